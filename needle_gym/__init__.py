@@ -1,0 +1,32 @@
+"""needle-gym: steering flexible bevel-tip needles under uncertainty (Lou, Zhang & Liang 2022).
+
+``import needle_gym`` registers ``NeedleSteering-v0`` (single env and native vector env).
+"""
+
+from gymnasium.envs.registration import register
+
+from .dynamics import K_NOMINAL, from_z, step_full, step_reduced, to_z
+from .env import NeedleSteeringEnv
+from .scenarios import SCENARIOS, Scenario, get_scenario, list_scenarios
+from .vector_env import NeedleSteeringVectorEnv
+
+__all__ = [
+    "K_NOMINAL",
+    "NeedleSteeringEnv",
+    "NeedleSteeringVectorEnv",
+    "SCENARIOS",
+    "Scenario",
+    "from_z",
+    "get_scenario",
+    "list_scenarios",
+    "step_full",
+    "step_reduced",
+    "to_z",
+]
+__version__ = "0.1.0"
+
+register(
+    id="NeedleSteering-v0",
+    entry_point="needle_gym.env:NeedleSteeringEnv",
+    vector_entry_point="needle_gym.vector_env:NeedleSteeringVectorEnv",
+)

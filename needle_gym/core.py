@@ -1,0 +1,124 @@
+"""The batched core of the plant: one set of pure functions behind the single env, the vector env and studies.
+
+A plant step (one control period ``dt``) is: draw the true curvature from the scenario's curvature model,
+integrate the full kinematics (eq. 6) with RK4 under a zero-order hold on the rotation speed, measure the tip
+offset through the scenario's measurement model, and score the step. Every function takes the state as a tuple
+of components and a namespace ``xp`` (:mod:`needle_gym.backend`): Python floats for a single env, arrays of
+shape (N,) for N envs — the same formulas, so a single env is a batch of one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .dynamics import full_rates, rk4
+from .scenarios import Scenario, get_scenario
+
+__all__ = ["PlantConfig", "init_episode", "advance", "score"]
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything that defines the plant and the task besides the random draws.
+
+    Attributes:
+        scenario: the :class:`~needle_gym.scenarios.Scenario` (or its name).
+        dt: control period in s (the paper's sampling time 0.05 s).
+        substeps: RK4 steps per control period (1 is accurate to ~1e-12 here; see the tests).
+        u_max: largest bevel rotation speed in rad/s; the env's action a in [-1, 1] means u = a * u_max.
+        x_limit: the episode terminates when |x| exceeds this (mm).
+        angle_limit: ... or when |beta| or |gamma| exceeds this (rad); the feedback-linearising law is
+            singular at 90 deg and the kinematics at |beta| = 90 deg.
+        x_scale: tracking errors are measured in units of x_scale mm in the reward.
+        action_cost: weight of a^2 (normalised action) in the reward.
+        max_time: episode length in s (None: the scenario's horizon).
+    """
+
+    scenario: Scenario | str = "paper-table3"
+    dt: float = 0.05
+    substeps: int = 1
+    u_max: float = 0.5
+    x_limit: float = 15.0
+    angle_limit: float = math.radians(80.0)
+    x_scale: float = 1.0
+    action_cost: float = 0.01
+    max_time: float | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "scenario", get_scenario(self.scenario))
+        checks = {
+            "dt": (self.dt, "a control period > 0 s"),
+            "u_max": (self.u_max, "a rotation speed > 0 rad/s"),
+            "x_limit": (self.x_limit, "a bound > 0 mm"),
+            "x_scale": (self.x_scale, "a length > 0 mm"),
+        }
+        for name, (value, allowed) in checks.items():
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be {allowed}, got {name}={value!r}")
+        if not (0 < self.angle_limit < math.pi / 2):
+            raise ValueError(f"angle_limit must lie in (0, pi/2) rad, got angle_limit={self.angle_limit!r}")
+        if not (math.isfinite(self.action_cost) and self.action_cost >= 0):
+            raise ValueError(f"action_cost must be >= 0, got action_cost={self.action_cost!r}")
+        if int(self.substeps) != self.substeps or self.substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got substeps={self.substeps!r}")
+        if self.max_time is not None and not (math.isfinite(self.max_time) and self.max_time > 0):
+            raise ValueError(f"max_time must be None or > 0 s, got max_time={self.max_time!r}")
+
+    @property
+    def horizon(self) -> float:
+        """Episode length in s."""
+        return self.scenario.horizon if self.max_time is None else self.max_time
+
+    @property
+    def max_steps(self) -> int:
+        """Control periods per episode (truncation)."""
+        return int(round(self.horizon / self.dt))
+
+    @property
+    def worst_reward(self) -> float:
+        """The lowest reward a step inside the safe region can earn: ``-(x_limit/x_scale)^2 - action_cost``."""
+        return -((self.x_limit / self.x_scale) ** 2) - self.action_cost
+
+
+def init_episode(cfg: PlantConfig, rn, ru, xp):
+    """Start of an episode from the reset draws: ``(q, curvature_state, breathing_phase)``.
+
+    ``q = (x, y, z, alpha, beta, gamma)`` with ``[x, beta, gamma] = start + start_std * rn[0:3]`` and
+    ``y = z = alpha = 0``.
+    """
+    sc = cfg.scenario
+    x0, b0, g0 = (m + sd * n for m, sd, n in zip(sc.start, sc.start_std, rn[:3]))
+    zero = 0.0 * x0
+    q = (x0, zero, zero, zero, b0, g0)
+    return q, sc.curvature.init(ru[0], rn[3], xp), sc.noise.init(ru[1], xp)
+
+
+def advance(cfg: PlantConfig, q, cstate, phase, t, u, sn, su, xp):
+    """One control period from time ``t`` with rotation speed ``u`` (rad/s) and step draws ``sn, su``.
+
+    Returns ``(q_next, cstate_next, kappa_true, y, R_true)``: the true curvature used over the period,
+    the measurement of the new tip offset (NaN when the frame is dropped) and the true noise variance.
+    """
+    sc = cfg.scenario
+    kappa, cstate = sc.curvature.step(cstate, sc.kappa, t, q[2], su[4], sn[1], cfg.dt, xp)
+    q = rk4(full_rates, q, cfg.dt, cfg.substeps, kappa, u, 1.0, xp)
+    y, var = sc.noise.measure(phase, q[0], t + cfg.dt, su[0], su[1], su[2], su[3], sn[0], xp)
+    return q, cstate, kappa, y, var
+
+
+def score(cfg: PlantConfig, q, r, a, xp):
+    """``(reward, terminated)`` of a step that ended in ``q`` with reference ``r`` and normalised action ``a``.
+
+    reward = -((x - r) / x_scale)^2 - action_cost * a^2. Termination (|x| > x_limit, |beta| or |gamma| >
+    angle_limit, or a non-finite state) is charged ``worst_reward`` for every remaining step by the env, so
+    leaving the safe region never pays.
+    """
+    x, beta, gamma = q[0], q[4], q[5]
+    e = (x - r) / cfg.x_scale
+    reward = -(e * e) - cfg.action_cost * (a * a)
+    lim = cfg.angle_limit
+    bad = (xp.abs(x) > cfg.x_limit) | (xp.abs(beta) > lim) | (xp.abs(gamma) > lim)
+    # NaN compares False above: catch it explicitly
+    bad = bad | (x != x) | (beta != beta) | (gamma != gamma)
+    return reward, bad

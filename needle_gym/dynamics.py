@@ -1,0 +1,133 @@
+"""Kinematics of a bevel-tip needle (Lou, Zhang & Liang 2022, section 2) and its feedback-linearising coordinates.
+
+State of the full model (eq. 6), in this order: ``q = [x, y, z, alpha, beta, gamma]`` — tip position in mm
+(z is the insertion depth) and three Euler angles in rad. The reduced model (eqs. 7-9) keeps
+``s = [x, beta, gamma]``; none of its rates depends on ``y, z, alpha``, so it is exact for those three states.
+
+With insertion speed ``u1`` (mm/s), bevel rotation speed ``u`` (rad/s) and true curvature ``kappa`` (1/mm)::
+
+    dx/dt     =  u1 sin(beta)
+    dy/dt     = -u1 cos(beta) sin(alpha)
+    dz/dt     =  u1 cos(beta) cos(alpha)
+    dalpha/dt =  u1 kappa cos(gamma) / cos(beta)
+    dbeta/dt  =  u1 kappa sin(gamma)
+    dgamma/dt = -u1 kappa cos(gamma) tan(beta) + u
+
+Every function here is written per component against a namespace ``xp`` (:mod:`needle_gym.backend`), so one
+formula serves a Python float (a single env) and arrays of any batch shape (a vector env, a Monte Carlo study).
+The array wrappers at the bottom take and return stacked states ``(..., 6)`` / ``(..., 3)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from .backend import NUMPY
+
+__all__ = [
+    "K_NOMINAL",
+    "REDUCED_INDEX",
+    "full_rates",
+    "reduced_rates",
+    "rk4",
+    "step_full",
+    "step_reduced",
+    "to_z",
+    "from_z",
+]
+
+#: Nominal curvature of the paper's needle, 1/122 mm^-1 (section 4).
+K_NOMINAL = 1.0 / 122.0
+#: Positions of the reduced state ``[x, beta, gamma]`` inside the full state.
+REDUCED_INDEX = (0, 4, 5)
+
+
+def full_rates(q: Sequence, kappa, u, u1=1.0, xp=NUMPY) -> tuple:
+    """Right-hand side of eq. 6 for the components ``q = (x, y, z, alpha, beta, gamma)``."""
+    _, _, _, alpha, beta, gamma = q
+    sa, ca = xp.sin(alpha), xp.cos(alpha)
+    sb, cb = xp.sin(beta), xp.cos(beta)
+    sg, cg = xp.sin(gamma), xp.cos(gamma)
+    kc = u1 * kappa * cg
+    return (u1 * sb, -u1 * cb * sa, u1 * cb * ca, kc / cb, u1 * kappa * sg, u - kc * sb / cb)
+
+
+def reduced_rates(s: Sequence, kappa, u, u1=1.0, xp=NUMPY) -> tuple:
+    """Right-hand side of eq. 9 for the components ``s = (x, beta, gamma)``."""
+    _, beta, gamma = s
+    sb, cb = xp.sin(beta), xp.cos(beta)
+    sg, cg = xp.sin(gamma), xp.cos(gamma)
+    return (u1 * sb, u1 * kappa * sg, u - u1 * kappa * cg * sb / cb)
+
+
+def rk4(rates: Callable[..., tuple], state: Sequence, dt: float, substeps: int, *args, **kwargs) -> tuple:
+    """Classical Runge-Kutta over ``dt`` in ``substeps`` equal steps; inputs held constant (zero-order hold).
+
+    ``rates(state, *args, **kwargs)`` returns the time derivative of each component of ``state``.
+    """
+    h = dt / substeps
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    s = tuple(state)
+    for _ in range(substeps):
+        k1 = rates(s, *args, **kwargs)
+        k2 = rates(tuple(a + h2 * b for a, b in zip(s, k1)), *args, **kwargs)
+        k3 = rates(tuple(a + h2 * b for a, b in zip(s, k2)), *args, **kwargs)
+        k4 = rates(tuple(a + h * b for a, b in zip(s, k3)), *args, **kwargs)
+        s = tuple(a + h6 * (b + 2.0 * c + 2.0 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4))
+    return s
+
+
+def _check_step_args(dt, substeps):
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite time step > 0 s, got dt={dt!r}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got substeps={substeps!r}")
+
+
+def step_full(q: np.ndarray, kappa, u, dt: float, substeps: int = 1, u1: float = 1.0) -> np.ndarray:
+    """Advance stacked full states ``q`` of shape ``(..., 6)`` by ``dt`` with RK4 (eq. 6).
+
+    ``kappa`` and ``u`` broadcast against the batch shape ``q.shape[:-1]``.
+    """
+    _check_step_args(dt, substeps)
+    q = np.asarray(q, dtype=np.float64)
+    out = rk4(full_rates, tuple(np.moveaxis(q, -1, 0)), dt, int(substeps), kappa, u, u1)
+    return np.stack(np.broadcast_arrays(*out), axis=-1)
+
+
+def step_reduced(s: np.ndarray, kappa, u, dt: float, substeps: int = 1, u1: float = 1.0) -> np.ndarray:
+    """Advance stacked reduced states ``s`` of shape ``(..., 3)`` by ``dt`` with RK4 (eq. 9)."""
+    _check_step_args(dt, substeps)
+    s = np.asarray(s, dtype=np.float64)
+    out = rk4(reduced_rates, tuple(np.moveaxis(s, -1, 0)), dt, int(substeps), kappa, u, u1)
+    return np.stack(np.broadcast_arrays(*out), axis=-1)
+
+
+def to_z(s: np.ndarray, kappa: float = K_NOMINAL) -> np.ndarray:
+    """Feedback-linearising coordinates (eq. 10, corrected per ERRATA): ``z = [x, sin b, k cos b sin g]``.
+
+    The print has a minus sign in z3; the Lie derivative of ``z2 = sin(beta)`` along eq. 9 is
+    ``k cos(beta) sin(gamma)``.
+    """
+    s = np.asarray(s, dtype=np.float64)
+    x, b, g = np.moveaxis(s, -1, 0)
+    return np.stack([x, np.sin(b), kappa * np.cos(b) * np.sin(g)], axis=-1)
+
+
+def from_z(z: np.ndarray, kappa: float = K_NOMINAL) -> np.ndarray:
+    """Inverse of :func:`to_z` on ``|beta| < 90 deg, |gamma| < 90 deg``; needs ``|z2| < 1, |z3| < k cos(beta)``."""
+    z = np.asarray(z, dtype=np.float64)
+    z1, z2, z3 = np.moveaxis(z, -1, 0)
+    if np.any(np.abs(z2) >= 1.0):
+        raise ValueError(f"z2 = sin(beta) must lie in (-1, 1), got max |z2| = {np.max(np.abs(z2))!r}")
+    b = np.arcsin(z2)
+    ratio = z3 / (kappa * np.cos(b))
+    if np.any(np.abs(ratio) > 1.0):
+        raise ValueError(
+            f"z3 must satisfy |z3| <= kappa cos(beta) (|z3| <= k always); got max |z3|/(k cos b) = "
+            f"{np.max(np.abs(ratio))!r}"
+        )
+    return np.stack([z1, b, np.arcsin(ratio)], axis=-1)

@@ -1,0 +1,261 @@
+"""The single Gymnasium environment ``NeedleSteering-v0``."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .backend import SCALAR
+from .core import PlantConfig, advance, init_episode, score
+from .draws import ScalarDraws
+from .estimation import make_env_estimator
+from .observations import check_obs_mode, observation_names, observation_space
+from .references import make_reference
+from .render import render_path
+
+__all__ = ["NeedleSteeringEnv", "parse_action"]
+
+
+def parse_action(action) -> float:
+    """The env's one action component as a float; ValueError for a wrong size or a non-finite value."""
+    if type(action) is np.ndarray and action.shape == (1,):
+        a = float(action[0])
+    else:
+        arr = np.asarray(action, dtype=np.float64)
+        if arr.size != 1:
+            raise ValueError(f"action must hold exactly 1 value in [-1, 1], got shape {arr.shape}: {action!r}")
+        a = float(arr.reshape(-1)[0])
+    if not math.isfinite(a):
+        raise ValueError(f"action must be a finite number in [-1, 1] (values outside are clipped), got {action!r}")
+    return a
+
+
+class NeedleSteeringEnv(gym.Env):
+    """Steer a flexible bevel-tip needle onto a target plane from noisy ultrasound measurements.
+
+    ## Description
+
+    A bevel-tip needle is pushed into tissue at 1 mm/s; the asymmetric tip makes it follow an arc of curvature
+    k' (nominally k = 1/122 mm^-1, truly ``k' = k + dk``, paper eq. 8). The only input is the bevel rotation
+    speed u (rad/s). The kinematics are the paper's eq. 6 (six states ``x, y, z, alpha, beta, gamma``);
+    the task variables are the tip offset ``x`` (mm) and two Euler angles, whose reduced model is eq. 9::
+
+        dx/dt = sin(beta),  dbeta/dt = k' sin(gamma),  dgamma/dt = -k' cos(gamma) tan(beta) + u
+
+    Ultrasound measures ``y = x + noise`` every control period (dt = 0.05 s, 20 Hz). The curvature
+    deviation and the measurement imperfections (variance off nominal, breathing, outliers, dropped frames)
+    come from a named scenario (``needle_gym.list_scenarios()``). The paper's task (Lou, Zhang & Liang 2022,
+    sec. 4) is to bring the tip from s0 = [-3 mm, 4 deg, 15 deg] onto the plane x = 0.
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``:
+
+    | Num | Action                                   | Min | Max |
+    |-----|------------------------------------------|-----|-----|
+    | 0   | bevel rotation speed u / u_max           | -1  | 1   |
+
+    ``u = a * u_max`` rad/s (``u_max`` = 0.5 rad/s by default). Actions outside [-1, 1] are clipped; a NaN or
+    infinite action raises ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (n,), float32)``, by ``obs_mode``:
+
+    | obs_mode      | components                                                                     |
+    |---------------|--------------------------------------------------------------------------------|
+    | "estimate"    | x_hat (mm), beta_hat, gamma_hat (rad), [sd_x, sd_beta, sd_gamma], x_ref, x_ref', a_prev |
+    | "measurement" | y (mm, latest frame; held when a frame is dropped), y_fresh (1 or 0), x_ref, x_ref', a_prev |
+    | "state"       | x (mm), beta, gamma (rad) — the true state, an oracle — x_ref, x_ref', a_prev  |
+
+    ``x_ref`` (mm) and ``x_ref'`` (mm/s) come from the reference; ``a_prev`` is the last (clipped) action.
+    In ``"estimate"`` mode a filter (``filter=``, default the adaptive SVD-UKF) runs inside the env on the
+    measurements, told only the scenario's nominal curvature and nominal noise variance.
+
+    ## Rewards
+
+    ``r = -((x - x_ref) / x_scale)^2 - action_cost * a^2`` per step (x_scale = 1 mm, action_cost = 0.01).
+    On termination the step is also charged ``worst_reward`` (-(x_limit/x_scale)^2 - action_cost) for every
+    remaining step of the episode, so that leaving the safe region never pays.
+
+    ## Starting State
+
+    ``[x, beta, gamma] = scenario.start + scenario.start_std * N(0, I)`` (the paper's s0, deterministic in
+    the paper scenarios), ``y = z = alpha = 0``; ``options={"start_state": [x, beta, gamma]}`` overrides it.
+    The first measurement is taken at t = 0 (never dropped).
+
+    ## Episode End
+
+    * Termination: |x| > x_limit (15 mm), or |beta| or |gamma| > angle_limit (80 deg; the kinematics are
+      singular at |beta| = 90 deg and the feedback-linearising law at |gamma| = 90 deg).
+    * Truncation: after ``max_time`` s (the scenario's horizon, 100 s = 100 mm of insertion by default).
+
+    ## Arguments
+
+    ``gym.make("NeedleSteering-v0", scenario="paper-table3", obs_mode="estimate", reference="regulate",
+    render_mode=None, dt=0.05, substeps=1, u_max=0.5, x_limit=15.0, angle_limit_deg=80.0, x_scale=1.0,
+    action_cost=0.01, max_time=None, filter="asvd-ukf", filter_options=None, include_cov=False)``
+
+    * ``scenario``: a name from ``list_scenarios()`` or a ``Scenario``;
+    * ``reference``: ``"regulate"`` (x_ref = 0), ``"step"`` (0 then 2 mm at 40 s), ``"sinusoid"`` (1 mm,
+      period 60 s) or a reference object (:mod:`needle_gym.references`);
+    * ``filter``: a preset name of ``filters.list_filters()`` or a filter object (``obs_mode="estimate"``).
+
+    ``info`` holds ``state`` (true [x, beta, gamma], float64), ``full_state`` (all six), ``curvature`` (true
+    k'), ``measurement`` (y, NaN when dropped), ``noise_variance`` (true R of that frame), ``t`` (s) and
+    ``x_ref``; in estimate mode also ``estimate`` and ``estimate_cov``.
+
+    ## Vectorized environment
+
+    ``gym.make_vec("NeedleSteering-v0", num_envs=N, vectorization_mode="vector_entry_point")`` returns
+    :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv`: the same formulas on arrays of N envs (and one
+    batched filter), with next-step autoreset. Env i of a vector env reset with ``seed=s`` makes the draws,
+    and so follows the trajectory, of a single env reset with ``seed=s + i``.
+
+    ## Version History
+
+    * v0: initial version.
+
+    ## Example
+
+    >>> import gymnasium as gym, numpy as np, needle_gym
+    >>> env = gym.make("NeedleSteering-v0", scenario="nominal", obs_mode="state")
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape, obs.dtype
+    ((6,), dtype('float32'))
+    >>> obs, reward, terminated, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+    >>> round(float(info["t"]), 2), bool(terminated)
+    (0.05, False)
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        *,
+        scenario="paper-table3",
+        obs_mode: str = "measurement",
+        reference="regulate",
+        render_mode: str | None = None,
+        dt: float = 0.05,
+        substeps: int = 1,
+        u_max: float = 0.5,
+        x_limit: float = 15.0,
+        angle_limit_deg: float = 80.0,
+        x_scale: float = 1.0,
+        action_cost: float = 0.01,
+        max_time: float | None = None,
+        filter="asvd-ukf",
+        filter_options: dict | None = None,
+        include_cov: bool = False,
+    ):
+        self.config = PlantConfig(
+            scenario=scenario, dt=dt, substeps=substeps, u_max=u_max, x_limit=x_limit,
+            angle_limit=math.radians(angle_limit_deg), x_scale=x_scale, action_cost=action_cost,
+            max_time=max_time,
+        )
+        self.scenario = self.config.scenario
+        self.obs_mode = check_obs_mode(obs_mode)
+        self.include_cov = bool(include_cov)
+        self.reference = make_reference(reference)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.u_max = self.config.u_max
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = observation_space(self.obs_mode, self.include_cov)
+        self.observation_names = observation_names(self.obs_mode, self.include_cov)
+        self._estimator = (
+            make_env_estimator(filter, self.config, 1, filter_options) if self.obs_mode == "estimate" else None
+        )
+        self._draws: ScalarDraws | None = None
+        self._q = None
+
+    # -- the episode -------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if self._draws is None or self._draws.rng is not self.np_random:
+            self._draws = ScalarDraws(self.np_random)
+        cfg = self.config
+        rn, ru = self._draws.episode()
+        q, self._cs, self._phase = init_episode(cfg, rn, ru, SCALAR)
+        if options and "start_state" in options:
+            s0 = np.asarray(options["start_state"], dtype=np.float64)
+            if s0.shape != (3,) or not np.all(np.isfinite(s0)):
+                raise ValueError(f"options['start_state'] must be 3 finite numbers [x, beta, gamma], got {s0!r}")
+            q = (float(s0[0]), 0.0, 0.0, 0.0, float(s0[1]), float(s0[2]))
+        sn, su = self._draws.step()
+        y, var = self.scenario.noise.measure(self._phase, q[0], 0.0, su[0], su[1], su[2], 1.0, sn[0], SCALAR)
+        self._q, self._t, self._k, self._a = q, 0.0, 0, 0.0
+        self._y, self._fresh, self._kappa, self._var = y, 1.0, self.scenario.kappa, var
+        if self._estimator is not None:
+            self._estimator.reset()
+            self._estimator.update(np.array([[y]]))
+        self._history = [(q[2], q[0], 0.0)] if self.render_mode else None
+        return self._obs(), self._info(y)
+
+    def step(self, action):
+        if self._q is None:
+            raise RuntimeError("call reset() before step()")
+        a = parse_action(action)
+        a = 1.0 if a > 1.0 else -1.0 if a < -1.0 else a
+        cfg = self.config
+        sn, su = self._draws.step()
+        u = a * cfg.u_max
+        q, self._cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, u, sn, su, SCALAR)
+        self._t = t = self._t + cfg.dt
+        self._k += 1
+        self._q, self._a, self._kappa, self._var = q, a, kappa, var
+        if y == y:
+            self._y, self._fresh = y, 1.0
+        else:
+            self._fresh = 0.0
+        r = self.reference.value(t)[0]
+        reward, terminated = score(cfg, q, r, a, SCALAR)
+        truncated = self._k >= cfg.max_steps
+        if terminated:
+            reward += cfg.worst_reward * (cfg.max_steps - self._k)
+        if self._estimator is not None:
+            self._estimator.step(np.array([[y]]), np.array([u]))
+        if self._history is not None:
+            self._history.append((q[2], q[0], r))
+        return self._obs(), float(reward), bool(terminated), bool(truncated and not terminated), self._info(y)
+
+    # -- views -------------------------------------------------------------------------------------------------
+    def _obs(self) -> np.ndarray:
+        r, dr = self.reference.value(self._t)
+        q = self._q
+        if self.obs_mode == "measurement":
+            return np.array((self._y, self._fresh, r, dr, self._a), dtype=np.float32)
+        if self.obs_mode == "state":
+            return np.array((q[0], q[4], q[5], r, dr, self._a), dtype=np.float32)
+        head = self._estimator.observation(self.include_cov)[0]
+        return np.concatenate((head, (r, dr, self._a))).astype(np.float32)
+
+    def _info(self, y) -> dict:
+        q = self._q
+        info = {
+            "state": np.array((q[0], q[4], q[5])),
+            "full_state": np.array(q),
+            "curvature": self._kappa,
+            "measurement": y,
+            "noise_variance": self._var,
+            "t": self._t,
+            "x_ref": self.reference.value(self._t)[0],
+        }
+        if self._estimator is not None:
+            info["estimate"] = self._estimator.x[0].copy()
+            info["estimate_cov"] = self._estimator.P[0].copy()
+        return info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to make().")
+            return None
+        h = np.asarray(self._history if self._history else np.zeros((0, 3)))
+        return render_path(
+            h[:, 0], h[:, 1], h[:, 0], h[:, 2], length=self.config.horizon, x_limit=self.config.x_limit
+        )

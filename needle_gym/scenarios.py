@@ -1,0 +1,155 @@
+"""Named scenarios: every value of the plant's uncertainty, and which of them the paper does not give.
+
+``needle_gym.list_scenarios()`` returns the names; ``get_scenario(name)`` the frozen :class:`Scenario`;
+``get_scenario(name).describe()`` prints every value with its source (``paper`` or ``assumed``).
+
+The paper (sec. 4) gives: start state s0 = [-3 mm, 4 deg, 15 deg], dt = 0.05 s, k = 1/122 mm^-1,
+R = 0.02 (read as mm^2, ERRATA.md), curvature "random fluctuation" of +/-2 % and +/-5 % (Table 1), noise
+statistics deviating by +/-5 % and +/-10 % (Table 2), both at +/-5 % (Table 3), and no uncertainty (Table 4).
+It does not give how the curvature fluctuation varies in time; our paper scenarios read it as one constant
+uniform offset per run (a slow, physically plausible tissue mismatch), and REPRODUCTION.md sweeps the other
+readings (a new value every step, a slow drift). The harder scenarios take their values from the real-world
+ranges in ERRATA.md: ultrasound noise sd 0.4 mm (R = 0.16 mm^2), layers changing curvature by -25 %..+75 %.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+from .dynamics import K_NOMINAL
+from .uncertainty import ConstantOffset, Drift, MeasurementNoise, Nominal, PerStep, TissueLayers
+
+__all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "PAPER_START"]
+
+#: The paper's start state [x (mm), beta (rad), gamma (rad)] (sec. 4).
+PAPER_START = (-3.0, math.radians(4.0), math.radians(15.0))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One complete setting of the plant's uncertainty.
+
+    Attributes:
+        name: the preset's id.
+        description: one line for humans.
+        kappa: nominal curvature (1/mm) — what controllers and filters are told.
+        curvature: curvature model (:mod:`needle_gym.uncertainty`) giving the true k'.
+        noise: measurement model; ``noise.variance`` is the nominal R a filter is told.
+        start: mean start state [x mm, beta rad, gamma rad].
+        start_std: standard deviation of the start state per component (0 = deterministic start).
+        horizon: episode length in s (insertion speed 1 mm/s, so also the insertion length in mm).
+        assumed: names of the fields whose values the paper does not give (our assumption).
+    """
+
+    name: str
+    description: str
+    kappa: float = K_NOMINAL
+    curvature: object = field(default_factory=Nominal)
+    noise: MeasurementNoise = field(default_factory=MeasurementNoise)
+    start: tuple[float, float, float] = PAPER_START
+    start_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    horizon: float = 100.0
+    assumed: tuple[str, ...] = ("horizon",)
+
+    def __post_init__(self):
+        if not (math.isfinite(self.kappa) and self.kappa > 0):
+            raise ValueError(f"kappa must be a finite curvature > 0 (1/mm), got kappa={self.kappa!r}")
+        if not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"horizon must be > 0 s, got horizon={self.horizon!r}")
+        if len(self.start) != 3 or not all(math.isfinite(v) for v in self.start):
+            raise ValueError(f"start must be 3 finite numbers [x, beta, gamma], got start={self.start!r}")
+        if len(self.start_std) != 3 or not all(math.isfinite(v) and v >= 0 for v in self.start_std):
+            raise ValueError(f"start_std must be 3 finite numbers >= 0, got start_std={self.start_std!r}")
+
+    def with_(self, **changes) -> Scenario:
+        """A copy with some fields changed (e.g. ``get_scenario('nominal').with_(horizon=60.0)``)."""
+        return replace(self, **changes)
+
+    def describe(self) -> str:
+        """Every value of the scenario, each marked ``paper`` or ``assumed``."""
+        lines = [f"{self.name}: {self.description}"]
+        for f in fields(self):
+            if f.name in ("name", "description", "assumed"):
+                continue
+            src = "assumed" if f.name in self.assumed else "paper"
+            lines.append(f"  {f.name:10s} = {getattr(self, f.name)!r}  [{src}]")
+        return "\n".join(lines)
+
+
+_R_PAPER = 0.02  # mm^2 (the paper's "R = 0.02", read as a variance: ERRATA.md)
+_R_US = 0.16  # mm^2: ultrasound sd 0.4 mm, the typical value in ERRATA.md's real-world ranges
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in [
+        Scenario("nominal", "no curvature deviation, measurement variance exactly 0.02 mm^2"),
+        Scenario(
+            "paper-table1-2pct",
+            "Table 1 / Fig. 2: curvature off by up to +/-2 % (one uniform offset per run)",
+            curvature=ConstantOffset(2.0),
+            assumed=("horizon", "curvature"),
+        ),
+        Scenario(
+            "paper-table1-5pct",
+            "Table 1: curvature off by up to +/-5 % (one uniform offset per run)",
+            curvature=ConstantOffset(5.0),
+            assumed=("horizon", "curvature"),
+        ),
+        Scenario(
+            "paper-table2-5pct",
+            "Table 2 / Fig. 3: measurement variance off by up to +/-5 % (new value every step)",
+            noise=MeasurementNoise(_R_PAPER, variance_deviation=0.05),
+            assumed=("horizon", "noise"),
+        ),
+        Scenario(
+            "paper-table2-10pct",
+            "Table 2 / Fig. 3: measurement variance off by up to +/-10 % (new value every step)",
+            noise=MeasurementNoise(_R_PAPER, variance_deviation=0.10),
+            assumed=("horizon", "noise"),
+        ),
+        Scenario(
+            "paper-table3",
+            "Table 3 / Figs. 4-7: curvature +/-5 % and measurement variance +/-5 %",
+            curvature=ConstantOffset(5.0),
+            noise=MeasurementNoise(_R_PAPER, variance_deviation=0.05),
+            assumed=("horizon", "curvature", "noise"),
+        ),
+        Scenario("paper-table4", "Table 4 / Fig. 8: no model uncertainty, no noise deviation"),
+        Scenario(
+            "breathing",
+            "ultrasound sd 0.4 mm with a breathing-like +/-80 % variance cycle (4 s), curvature drifting +/-5 %",
+            curvature=Drift(5.0, tau=20.0),
+            noise=MeasurementNoise(_R_US, breathing_amplitude=0.8, breathing_period=4.0),
+            assumed=("horizon", "curvature", "noise"),
+        ),
+        Scenario(
+            "tissue-layers",
+            "three tissue layers: curvature x1.0, then x1.5 from 30 mm, then x0.8 from 65 mm; sd 0.4 mm",
+            curvature=TissueLayers((0.0, 30.0, 65.0), (1.0, 1.5, 0.8)),
+            noise=MeasurementNoise(_R_US),
+            assumed=("horizon", "curvature", "noise"),
+        ),
+        Scenario(
+            "outliers-dropouts",
+            "sd 0.4 mm, 5 % outliers of +/-3 mm, 10 % dropped frames, curvature per-step +/-5 %",
+            curvature=PerStep(5.0),
+            noise=MeasurementNoise(_R_US, outlier_prob=0.05, outlier_magnitude=3.0, dropout_prob=0.10),
+            assumed=("horizon", "curvature", "noise"),
+        ),
+    ]
+}
+
+
+def list_scenarios() -> list[str]:
+    """Names of the scenario presets, in a fixed order."""
+    return list(SCENARIOS)
+
+
+def get_scenario(scenario: str | Scenario) -> Scenario:
+    """The preset called ``scenario`` (or ``scenario`` itself if it is already a :class:`Scenario`)."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {list_scenarios()} or a Scenario, got scenario={scenario!r}")
+    return SCENARIOS[scenario]

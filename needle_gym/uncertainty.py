@@ -1,0 +1,201 @@
+"""Uncertainty of the needle plant: how the true curvature and the ultrasound measurement deviate from nominal.
+
+Every model is a small frozen object whose formulas are written against a namespace ``xp``
+(:mod:`needle_gym.backend`) so they run on Python floats (one env) and on arrays (a batch). Models never draw
+random numbers themselves: the plant hands them standard draws taken from the episode's generator, in the fixed
+layout of :mod:`needle_gym.core` (``un`` uniforms on [0, 1), ``nn`` standard normals). This keeps every run
+reproducible bit for bit and makes a batch of N envs draw exactly what N single envs would.
+
+Curvature (paper eq. 8: ``k' = k + dk``) — the paper says only "random fluctuation within +/-p %"; each reading
+is a model here, and the scenarios say which one they use:
+
+=====================  ==============================================================================
+:class:`Nominal`       ``k' = k``
+:class:`ConstantOffset` one uniform offset per episode, ``k' = k (1 + p U(-1, 1))``
+:class:`PerStep`       a new uniform value every control period, ``k' = k (1 + p U(-1, 1))``
+:class:`Drift`         Ornstein-Uhlenbeck deviation with time constant ``tau``, clipped to +/-p
+:class:`TissueLayers`  piecewise-constant factor that changes at given insertion depths (mm)
+=====================  ==============================================================================
+
+Measurement (``y = x + noise``): :class:`MeasurementNoise` composes Gaussian noise of variance R, a per-step
+deviation of the variance by +/-q %, a breathing-like periodic factor, outliers, dropouts (NaN) and a bias.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+__all__ = [
+    "Nominal",
+    "ConstantOffset",
+    "PerStep",
+    "Drift",
+    "TissueLayers",
+    "MeasurementNoise",
+]
+
+
+def _check_fraction(name: str, value: float, upper: float = 1.0) -> None:
+    if not (math.isfinite(value) and 0.0 <= value <= upper):
+        raise ValueError(f"{name} must be a finite fraction in [0, {upper}], got {name}={value!r}")
+
+
+@dataclass(frozen=True)
+class Nominal:
+    """True curvature equals the nominal one: ``k' = k``."""
+
+    def init(self, u0, n0, xp):
+        """Episode state from the reset draws ``u0`` (uniform) and ``n0`` (normal)."""
+        return 0.0 * u0
+
+    def step(self, state, kappa, t, depth, u, n, dt, xp):
+        """Return ``(k', new_state)`` for one control period given the step draws ``u, n``."""
+        return kappa + 0.0 * depth, state
+
+
+@dataclass(frozen=True)
+class ConstantOffset:
+    """One uniform relative offset per episode: ``k' = k (1 + p (2 U - 1))``, ``p = percent / 100``."""
+
+    percent: float
+
+    def __post_init__(self):
+        _check_fraction("percent/100", self.percent / 100.0, 0.99)
+
+    def init(self, u0, n0, xp):
+        return (self.percent / 100.0) * (2.0 * u0 - 1.0)
+
+    def step(self, state, kappa, t, depth, u, n, dt, xp):
+        return kappa * (1.0 + state), state
+
+
+@dataclass(frozen=True)
+class PerStep:
+    """A fresh uniform relative deviation every control period: ``k'_k = k (1 + p (2 U_k - 1))``."""
+
+    percent: float
+
+    def __post_init__(self):
+        _check_fraction("percent/100", self.percent / 100.0, 0.99)
+
+    def init(self, u0, n0, xp):
+        return 0.0 * u0
+
+    def step(self, state, kappa, t, depth, u, n, dt, xp):
+        return kappa * (1.0 + (self.percent / 100.0) * (2.0 * u - 1.0)), state
+
+
+@dataclass(frozen=True)
+class Drift:
+    """Bounded slow drift: an Ornstein-Uhlenbeck relative deviation ``d`` clipped to +/-p.
+
+    ``d_{k+1} = clip(a d_k + sigma sqrt(1 - a^2) N_k, -p, p)`` with ``a = exp(-dt / tau)`` and stationary
+    standard deviation ``sigma = p / 2``; ``d_0 ~ clip(sigma N)``; ``k' = k (1 + d)``.
+    """
+
+    percent: float
+    tau: float = 10.0
+
+    def __post_init__(self):
+        _check_fraction("percent/100", self.percent / 100.0, 0.99)
+        if not (math.isfinite(self.tau) and self.tau > 0):
+            raise ValueError(f"tau must be a drift time constant > 0 s, got tau={self.tau!r}")
+
+    def init(self, u0, n0, xp):
+        p = self.percent / 100.0
+        return xp.clip(0.5 * p * n0, -p, p)
+
+    def step(self, state, kappa, t, depth, u, n, dt, xp):
+        p = self.percent / 100.0
+        a = math.exp(-dt / self.tau)
+        new = xp.clip(a * state + 0.5 * p * math.sqrt(1.0 - a * a) * n, -p, p)
+        return kappa * (1.0 + state), new
+
+
+@dataclass(frozen=True)
+class TissueLayers:
+    """Piecewise-constant curvature over insertion depth: factor ``factors[i]`` from depth ``starts[i]`` (mm).
+
+    ``starts`` must begin at 0 and increase; ``k' = k * factors[i]`` for ``starts[i] <= depth < starts[i+1]``.
+    """
+
+    starts: tuple[float, ...]
+    factors: tuple[float, ...]
+
+    def __post_init__(self):
+        if len(self.starts) != len(self.factors) or not self.starts or self.starts[0] != 0.0:
+            raise ValueError(
+                f"starts and factors must have the same length >= 1 and starts[0] == 0, got "
+                f"starts={self.starts!r}, factors={self.factors!r}"
+            )
+        if any(b <= a for a, b in zip(self.starts, self.starts[1:])):
+            raise ValueError(f"starts must increase strictly, got starts={self.starts!r}")
+        if any(not (math.isfinite(f) and f > 0) for f in self.factors):
+            raise ValueError(f"factors must be finite and > 0 (curvature > 0), got factors={self.factors!r}")
+
+    def init(self, u0, n0, xp):
+        return 0.0 * u0
+
+    def step(self, state, kappa, t, depth, u, n, dt, xp):
+        factor = self.factors[0] + 0.0 * depth
+        for start, prev, cur in zip(self.starts[1:], self.factors, self.factors[1:]):
+            factor = factor + xp.where(depth >= start, cur - prev, 0.0)
+        return kappa * factor, state
+
+
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """Ultrasound measurement of the tip offset: ``y = x + b + sqrt(R_k) N_k + outlier_k``, or NaN when dropped.
+
+    The true variance at step k is ``R_k = variance (1 + q (2 U - 1)) (1 + A sin(2 pi t / T + phi))`` with
+    ``q = variance_deviation`` (the paper's "+/-5 % / +/-10 % noise-statistics deviation", a new value every
+    step), breathing amplitude ``A`` and period ``T`` (s) with a random phase ``phi`` per episode. With
+    probability ``outlier_prob`` the frame carries an extra offset of +/-``outlier_magnitude`` mm; with
+    probability ``dropout_prob`` the frame is missing (NaN). A filter should be told only ``variance``.
+    """
+
+    variance: float = 0.02
+    variance_deviation: float = 0.0
+    breathing_amplitude: float = 0.0
+    breathing_period: float = 4.0
+    outlier_prob: float = 0.0
+    outlier_magnitude: float = 0.0
+    dropout_prob: float = 0.0
+    bias: float = 0.0
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self):
+        if not (math.isfinite(self.variance) and self.variance > 0):
+            raise ValueError(
+                f"variance must be a finite measurement-noise variance > 0 mm^2, got variance={self.variance!r}"
+            )
+        _check_fraction("variance_deviation", self.variance_deviation, 0.99)
+        _check_fraction("breathing_amplitude", self.breathing_amplitude, 0.99)
+        _check_fraction("outlier_prob", self.outlier_prob)
+        _check_fraction("dropout_prob", self.dropout_prob)
+        if not (math.isfinite(self.breathing_period) and self.breathing_period > 0):
+            raise ValueError(f"breathing_period must be > 0 s, got breathing_period={self.breathing_period!r}")
+        if not (math.isfinite(self.outlier_magnitude) and self.outlier_magnitude >= 0):
+            raise ValueError(f"outlier_magnitude must be >= 0 mm, got {self.outlier_magnitude!r}")
+        if not math.isfinite(self.bias):
+            raise ValueError(f"bias must be finite (mm), got bias={self.bias!r}")
+
+    def init(self, u0, xp):
+        """Episode state: the breathing phase in rad, from a reset uniform ``u0``."""
+        return 2.0 * math.pi * u0
+
+    def measure(self, phase, x, t, u_var, u_out, u_sign, u_drop, n, xp):
+        """Return ``(y, R_k)`` for true tip offsets ``x`` at time ``t`` given the step draws."""
+        var = self.variance
+        if self.variance_deviation:
+            var = var * (1.0 + self.variance_deviation * (2.0 * u_var - 1.0))
+        if self.breathing_amplitude:
+            var = var * (1.0 + self.breathing_amplitude * xp.sin(2.0 * math.pi * t / self.breathing_period + phase))
+        y = x + self.bias + xp.sqrt(var) * n
+        if self.outlier_prob:
+            sign = xp.where(u_sign < 0.5, -1.0, 1.0)
+            y = y + xp.where(u_out < self.outlier_prob, self.outlier_magnitude * sign, 0.0)
+        if self.dropout_prob:
+            y = xp.where(u_drop < self.dropout_prob, math.nan, y)
+        return y, var + 0.0 * x
