@@ -33,7 +33,19 @@ def observation_names(obs_mode: str, include_cov: bool = False) -> tuple[str, ..
     return head + tail
 
 
+#: Bounds per component: lengths in mm and rates in mm/s within +/-1000 (far beyond any reachable value),
+#: angles within +/-pi, flags and normalised actions in [0, 1] / [-1, 1]. Estimates are clipped to them.
+_BOUNDS = {
+    "y": (-1e3, 1e3), "y_fresh": (0.0, 1.0), "x": (-1e3, 1e3), "x_hat": (-1e3, 1e3),
+    "beta": (-np.pi, np.pi), "gamma": (-np.pi, np.pi), "beta_hat": (-np.pi, np.pi), "gamma_hat": (-np.pi, np.pi),
+    "sd_x": (0.0, 1e3), "sd_beta": (0.0, np.pi), "sd_gamma": (0.0, np.pi),
+    "x_ref": (-1e3, 1e3), "x_ref_rate": (-1e3, 1e3), "a_prev": (-1.0, 1.0),
+}
+
+
 def observation_space(obs_mode: str, include_cov: bool = False) -> spaces.Box:
-    """An unbounded float32 Box of the mode's length (measurements with outliers have no hard bound)."""
-    n = len(observation_names(obs_mode, include_cov))
-    return spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
+    """The float32 Box of the mode, bounded per component (see ``_BOUNDS``)."""
+    names = observation_names(obs_mode, include_cov)
+    low = np.array([_BOUNDS[n][0] for n in names], dtype=np.float32)
+    high = np.array([_BOUNDS[n][1] for n in names], dtype=np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
