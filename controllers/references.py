@@ -1,0 +1,79 @@
+"""Reference trajectories for the tip's x-position, with the derivatives a tracking controller feeds forward.
+
+A reference is any callable ``reference(t) -> array (..., 4)`` returning ``[r, r', r'', r''']`` (mm, mm/s,
+mm/s^2, mm/s^3) at the times ``t`` (s). The controllers call it with a float64 array ``t`` of shape ``(B,)``
+and accept a result of shape ``(B, 4)`` or ``(4,)`` (time-invariant). Two small ready-made ones are here.
+
+Feasibility: with insertion speed 1 mm/s, ``x' = sin(beta)`` and ``x'' = k cos(beta) sin(gamma)``, so a
+reference with ``|r'| >= 1`` or ``|r''| >= k`` (k = 1/122 mm^-1 nominal) cannot be followed; keep well inside.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ConstantReference", "SinusoidReference", "evaluate_reference"]
+
+
+@dataclass(frozen=True)
+class ConstantReference:
+    """Hold ``x = value`` (mm): returns ``[value, 0, 0, 0]``."""
+
+    value: float = 0.0
+
+    def __post_init__(self):
+        if not np.isfinite(self.value):
+            raise ValueError(f"value must be a finite position in mm, got value={self.value!r}")
+
+    def __call__(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        out = np.zeros(t.shape + (4,))
+        out[..., 0] = self.value
+        return out
+
+
+@dataclass(frozen=True)
+class SinusoidReference:
+    """``r(t) = offset + amplitude * sin(2 pi t / period + phase)`` (mm) and its first three derivatives.
+
+    Its second derivative peaks at ``amplitude (2 pi / period)^2``, which must stay well below the curvature
+    (``1/122`` mm^-1 nominal) for the needle to follow it.
+    """
+
+    amplitude: float = 0.5
+    period: float = 80.0
+    offset: float = 0.0
+    phase: float = 0.0
+
+    def __post_init__(self):
+        for name in ("amplitude", "offset", "phase"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {name}={getattr(self, name)!r}")
+        if not (np.isfinite(self.period) and self.period > 0):
+            raise ValueError(f"period must be a finite time > 0 s, got period={self.period!r}")
+
+    def __call__(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        w = 2.0 * np.pi / self.period
+        ph = w * np.mod(t, self.period) + self.phase  # mod first: stays finite and accurate for huge t
+        a, s, c = self.amplitude, np.sin(ph), np.cos(ph)
+        return np.stack([self.offset + a * s, a * w * c, -a * w**2 * s, -a * w**3 * c], axis=-1)
+
+
+def evaluate_reference(reference, t: np.ndarray) -> np.ndarray:
+    """Call ``reference(t)`` for times ``t`` of shape ``(B,)`` and return a finite float64 array ``(B, 4)``."""
+    try:
+        r = np.asarray(reference(t), dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"reference(t) must return a real array of shape (B, 4) or (4,); it raised {err!r}") from err
+    try:
+        r = np.broadcast_to(r, t.shape + (4,))
+    except ValueError:
+        raise ValueError(
+            f"reference(t) must return [r, r', r'', r'''] with shape {t.shape + (4,)} or (4,), got shape {r.shape}"
+        ) from None
+    if not np.all(np.isfinite(r)):
+        raise ValueError("reference(t) returned non-finite values; it must be finite [r, r', r'', r''']")
+    return r
