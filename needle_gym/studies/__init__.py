@@ -1,0 +1,8 @@
+"""Monte Carlo studies: batched rollouts, metrics with confidence intervals, resumable result files.
+
+* :mod:`~needle_gym.studies.rollout` — run controllers (and filters) over many seeds as one batch;
+* :mod:`~needle_gym.studies.metrics` — estimation / tracking / effort / failure metrics with 95 % CIs;
+* :mod:`~needle_gym.studies.store` — atomic CSV + Markdown results, resume after interruption;
+* :mod:`~needle_gym.studies.paper` and :mod:`~needle_gym.studies.closed_loop` — the two studies that
+  ``scripts/reproduce_paper.py`` and ``scripts/closed_loop.py`` run.
+"""

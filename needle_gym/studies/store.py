@@ -1,0 +1,96 @@
+"""Result files of a study: one JSON per finished cell, then CSV + Markdown tables, all written atomically.
+
+A study is a grid of cells (filter x controller x scenario x seeds). Each finished cell is saved at once as
+``<dir>/cells/<key>.json`` (written to a temporary file, then renamed), so an interrupted study loses at most
+the cell it was computing, and a rerun with the same settings skips the cells it already has (``resume``).
+The key holds every setting of the cell, so changed settings never reuse stale results.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+from collections.abc import Callable
+
+__all__ = ["atomic_write", "CellStore", "markdown_table", "write_csv"]
+
+
+def atomic_write(path: str, data: str | bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename: readers see all of it or nothing."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}"
+    mode = "wb" if isinstance(data, bytes) else "w"
+    with open(tmp, mode) as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class CellStore:
+    """Finished cells of a study under ``directory/cells``; ``get_or_compute`` resumes."""
+
+    def __init__(self, directory: str, *, resume: bool = True):
+        self.directory = directory
+        self.resume = resume
+        self.computed = 0
+        self.reused = 0
+
+    @staticmethod
+    def key(settings: dict) -> str:
+        text = json.dumps(settings, sort_keys=True, default=repr)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def path(self, settings: dict) -> str:
+        return os.path.join(self.directory, "cells", self.key(settings) + ".json")
+
+    def get_or_compute(self, settings: dict, compute: Callable[[], dict]) -> dict:
+        """The saved result of the cell ``settings`` if there is one (and ``resume``), else ``compute()``."""
+        path = self.path(settings)
+        if self.resume and os.path.exists(path):
+            with open(path) as f:
+                saved = json.load(f)
+            if saved.get("settings") == json.loads(json.dumps(settings, sort_keys=True, default=repr)):
+                self.reused += 1
+                return saved["result"]
+        result = compute()
+        atomic_write(path, json.dumps({"settings": settings, "result": result}, sort_keys=True, default=repr,
+                                      indent=1))
+        self.computed += 1
+        return result
+
+
+def _fmt(v, digits: int = 4) -> str:
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "-"
+        if math.isinf(v):
+            return "inf"
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def markdown_table(rows: list[dict], columns: list[str], headers: list[str] | None = None, digits: int = 4) -> str:
+    """A Markdown table of ``rows`` (dicts) with the given columns."""
+    headers = headers or columns
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r.get(c, ""), digits) for c in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(path: str, rows: list[dict]) -> None:
+    """All keys of ``rows`` as CSV columns (in first-seen order), written atomically."""
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols)
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    atomic_write(path, buf.getvalue())
