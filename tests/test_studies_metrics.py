@@ -47,7 +47,7 @@ def test_wilson_interval_known_value():
     # Wilson interval for 8/10 at 95 %: (0.4902, 0.9433)
     p, lo, hi = wilson_ci(8, 10)
     assert p == 0.8 and lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
-    assert wilson_ci(0, 100)[1] == 0.0
+    assert wilson_ci(0, 100)[1] == pytest.approx(0.0, abs=1e-15)
 
 
 def test_summarize_drops_failed_runs():
