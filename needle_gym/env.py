@@ -100,8 +100,8 @@ class NeedleSteeringEnv(gym.Env):
     action_cost=0.01, max_time=None, filter="asvd-ukf", filter_options=None, include_cov=False)``
 
     * ``scenario``: a name from ``list_scenarios()`` or a ``Scenario``;
-    * ``reference``: ``"regulate"`` (x_ref = 0), ``"step"`` (0 then 2 mm at 40 s), ``"sinusoid"`` (1 mm,
-      period 60 s) or a reference object (:mod:`needle_gym.references`);
+    * ``reference``: ``"regulate"`` (x_ref = 0), ``"step"`` (0 then 2 mm at 40 s), ``"sinusoid"`` (0.5 mm,
+      period 80 s) or a reference object (:mod:`needle_gym.references`);
     * ``filter``: a preset name of ``filters.list_filters()`` or a filter object (``obs_mode="estimate"``).
 
     ``info`` holds ``state`` (true [x, beta, gamma], float64), ``full_state`` (all six), ``curvature`` (true
@@ -213,7 +213,7 @@ class NeedleSteeringEnv(gym.Env):
             self._y, self._fresh = y, 1.0
         else:
             self._fresh = 0.0
-        r = self.reference.value(t)[0]
+        r = self.reference.at(t)[0]
         reward, terminated = score(cfg, q, r, a, SCALAR)
         truncated = self._k >= cfg.max_steps
         if terminated:
@@ -226,7 +226,7 @@ class NeedleSteeringEnv(gym.Env):
 
     # -- views -------------------------------------------------------------------------------------------------
     def _obs(self) -> np.ndarray:
-        r, dr = self.reference.value(self._t)
+        r, dr = self.reference.at(self._t)
         q = self._q
         if self.obs_mode == "measurement":
             return np.array((self._y, self._fresh, r, dr, self._a), dtype=np.float32)
@@ -244,7 +244,7 @@ class NeedleSteeringEnv(gym.Env):
             "measurement": y,
             "noise_variance": self._var,
             "t": self._t,
-            "x_ref": self.reference.value(self._t)[0],
+            "x_ref": self.reference.at(self._t)[0],
         }
         if self._estimator is not None:
             info["estimate"] = self._estimator.x[0].copy()

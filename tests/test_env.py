@@ -227,3 +227,13 @@ def test_list_scenarios_and_describe():
         assert n in names
     text = needle_gym.get_scenario("paper-table3").describe()
     assert "[assumed]" in text and "[paper]" in text
+
+
+@pytest.mark.parametrize("name", ["regulate", "step", "sinusoid"])
+def test_reference_fast_path_matches_array_path(name):
+    from needle_gym.references import make_reference
+
+    ref = make_reference(name)
+    for t in [0.0, 3.3, 39.99, 40.0, 77.7, 1e6]:
+        full = ref(np.array([t]))[0]
+        np.testing.assert_allclose(ref.at(t), full[:2], atol=1e-9)

@@ -1,0 +1,117 @@
+"""Estimation and tracking together (``scripts/closed_loop.py``): each estimator feeds the controller.
+
+Rows: true-state feedback (the oracle) and each filter preset in the loop of the feedback-linearising
+controller (plus any extra rows, e.g. trained policies); columns: x-estimation error, tracking error, effort
+and failure rate; one table per scenario. Every row of a scenario runs on the same seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+
+from .figures import path_3d_figure, tracking_vs_depth_figure
+from .metrics import per_run_errors, settling_time, summarize_runs
+from .rollout import rollout
+from .store import CellStore, atomic_write, markdown_table, write_csv
+
+__all__ = ["SCENARIOS", "FILTER_ROWS", "run_closed_loop_study", "closed_loop_cell"]
+
+SCENARIOS = ("paper-table3", "breathing", "tissue-layers", "outliers-dropouts")
+FILTER_ROWS = ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf")
+SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
+_SETTINGS_VERSION = 1
+
+
+def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, **env_kwargs):
+    """Summary of one row on one scenario, and its rollout."""
+    ro = rollout(controller, scenario=scenario, n_runs=n_runs, seed=seed, filter=filt, progress=progress,
+                 **env_kwargs)
+    diverged = np.zeros(n_runs, dtype=bool)
+    if ro.estimate is not None:
+        diverged = ~np.all(np.isfinite(ro.estimate), axis=(1, 2))
+    failed = ro.terminated | diverged
+    track = np.where(failed[:, None], 0.0, ro.state[:, 1:, 0] - ro.x_ref[:, 1:])
+    tr = per_run_errors(track)
+    per_run = {
+        "track_rmse": tr["rmse"],
+        "track_final": np.abs(track[:, -1]),
+        "settling_time": settling_time(track, ro.dt, SETTLE_BAND),
+        "effort_rms": np.sqrt(np.mean(ro.u**2, axis=1)),
+    }
+    if ro.estimate is not None:
+        est_err = np.where(failed[:, None], 0.0, ro.estimate[:, 1:, 0] - ro.state[:, 1:, 0])
+        e = per_run_errors(est_err)
+        per_run["est_rmse"], per_run["est_mean_abs"] = e["rmse"], e["mean_abs"]
+    summary = summarize_runs(per_run, failed)
+    summary["terminated"] = int(ro.terminated.sum())
+    summary["diverged"] = int(diverged.sum())
+    return summary, ro
+
+
+def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int = 200, seed: int = 0,
+                          scenarios=SCENARIOS, extra_rows: dict | None = None, resume: bool = True,
+                          progress: bool = False, figures: bool = True, log=print) -> dict:
+    """All rows x scenarios into ``out_dir`` (``closed_loop.md``, ``closed_loop.csv``, figures).
+
+    ``extra_rows``: ``{name: (controller, filter or None, env_kwargs)}`` added after the built-in rows.
+    """
+    from controllers import FeedbackLinearization
+
+    t0 = time.perf_counter()
+    store = CellStore(out_dir, resume=resume)
+    rows_def = {"oracle (true state) + FL": (FeedbackLinearization(), None, {})}
+    for f in FILTER_ROWS:
+        rows_def[f"{f} + FL"] = (FeedbackLinearization(), f, {})
+    rows_def.update(extra_rows or {})
+    all_rows, md = [], []
+    for scenario in scenarios:
+        curves, paths, table = {}, {}, []
+        for name, (ctrl, filt, kw) in rows_def.items():
+            settings = dict(study="closed-loop", v=_SETTINGS_VERSION, scenario=scenario, row=name, filter=filt,
+                            controller=repr(ctrl), env=kw, n_runs=n_runs, seed=seed)
+            cache = {}
+
+            def compute(ctrl=ctrl, filt=filt, kw=kw, cache=cache, scenario=scenario):
+                s, ro = closed_loop_cell(ctrl, scenario, filt, n_runs, seed, progress, **kw)
+                cache["ro"] = ro
+                return s
+
+            s = store.get_or_compute(settings, compute)
+            if figures:
+                ro = cache.get("ro") or closed_loop_cell(ctrl, scenario, filt, n_runs, seed, False, **kw)[1]
+                ok = ~ro.terminated
+                e = ro.state[ok, :, 0] - ro.x_ref[ok, :]
+                curves[name] = (ro.depth[ok].mean(axis=0), np.sqrt(np.mean(e**2, axis=0)))
+                paths[name] = (ro.state[0, :, 0], ro.lateral[0], ro.depth[0])
+            row = dict(scenario=scenario, row=name, **s)
+            table.append(row)
+            all_rows.append(row)
+            log(f"  {scenario:18s} {name:28s} track RMSE {s['track_rmse']:.4f} mm, "
+                f"est RMSE {s.get('est_rmse', float('nan')):.4f} mm, failed {s['failed']}/{s['runs']}")
+        md.append(_markdown(scenario, table, n_runs))
+        if figures:
+            grid = next(iter(curves.values()))[0]
+            tracking_vs_depth_figure(os.path.join(out_dir, f"tracking_vs_depth_{scenario}.png"), grid,
+                                     {k: v[1] for k, v in curves.items()}, f"tracking error, {scenario}")
+            if scenario == scenarios[0]:
+                path_3d_figure(os.path.join(out_dir, "needle_path_3d.png"),
+                               {k: v for k, v in paths.items() if k.startswith(("oracle", "asvd", "ukf "))},
+                               f"needle path, run 0, {scenario}")
+    atomic_write(os.path.join(out_dir, "closed_loop.md"), "\n".join(md))
+    write_csv(os.path.join(out_dir, "closed_loop.csv"), all_rows)
+    meta = dict(n_runs=n_runs, seed=seed, seconds=time.perf_counter() - t0, cells_computed=store.computed,
+                cells_reused=store.reused)
+    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
+    return dict(markdown="\n".join(md), rows=all_rows, **meta)
+
+
+def _markdown(scenario, rows, n_runs) -> str:
+    cols = ["row", "est_rmse", "track_rmse", "track_rmse_lo", "track_rmse_hi", "track_final", "settling_time_median",
+            "effort_rms", "failure_rate"]
+    heads = ["row", "est. RMSE x (mm)", "track RMSE (mm)", "95% lo", "95% hi", "final |e| (mm)",
+             f"settling (s, median, {SETTLE_BAND} mm)", "effort RMS u (rad/s)", "failure rate"]
+    return f"### {scenario} ({n_runs} runs per row)\n\n" + markdown_table(rows, cols, heads)

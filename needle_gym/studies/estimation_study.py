@@ -1,0 +1,42 @@
+"""The estimation study behind the paper's tables: every filter on the same closed-loop trajectories.
+
+The needle is driven by the feedback-linearising controller on the TRUE state (so that every filter sees the
+same trajectories and the same measurements — our reading; the paper does not say what drove the needle), and
+each filter runs offline on the recorded measurements and inputs. The metric is the error of the filter's
+estimate of x over steps 1..T (:mod:`needle_gym.studies.metrics`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .metrics import per_run_errors, summarize_runs
+from .rollout import Rollout, filter_offline, rollout
+
+__all__ = ["oracle_rollout", "estimation_cell"]
+
+
+def oracle_rollout(scenario, n_runs: int, seed: int, progress: bool = False, **env_kwargs) -> Rollout:
+    """The scenario under true-state feedback linearisation (default gains), ``n_runs`` seeds from ``seed``."""
+    from controllers import FeedbackLinearization
+
+    return rollout(FeedbackLinearization(), scenario=scenario, n_runs=n_runs, seed=seed, progress=progress,
+                   **env_kwargs)
+
+
+def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None = None):
+    """Summary metrics of one filter on a rollout, and the estimate itself: ``(summary, estimate)``.
+
+    ``summary`` has ``max``, ``mean_abs``, ``rmse`` and ``mse`` (mean over runs of the per-run mean squared
+    error) of the x-estimation error, each with ``_lo``/``_hi`` 95 % bounds, and the failure counts (runs
+    that left the safe region or whose filter diverged are excluded from the error metrics).
+    """
+    est, var, diverged = filter_offline(ro, filter_name, filter_options)
+    failed = diverged | ro.terminated
+    err = est[:, 1:, 0] - ro.state[:, 1:, 0]
+    err = np.where(failed[:, None], 0.0, err)
+    per_run = per_run_errors(err)
+    per_run["mse"] = per_run["rmse"] ** 2
+    summary = summarize_runs(per_run, failed)
+    summary["diverged"] = int(diverged.sum())
+    return summary, est

@@ -1,0 +1,100 @@
+"""Figures of the studies (matplotlib, Agg backend: no display needed). Each function writes one PNG."""
+
+from __future__ import annotations
+
+import io
+import os
+
+import numpy as np
+
+from .store import atomic_write
+
+__all__ = ["estimate_figure", "error_figure", "states_figure", "tracking_vs_depth_figure", "path_3d_figure"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    _plt().close(fig)
+    atomic_write(path, buf.getvalue())
+    return path
+
+
+def estimate_figure(path, t, curves: dict, title: str, run: int = 0) -> str:
+    """``curves = {name: (estimate, truth)}`` of x, each ``(runs, steps)``. Left: one run's true x (solid) and
+    estimates (dashed); right: each estimate's RMS error over runs against time."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    ax = axes[0]
+    for i, (name, (est, truth)) in enumerate(curves.items()):
+        line = ax.plot(t, truth[run], "-", lw=1.0, alpha=0.6, label=f"true x ({name})" if i == 0 else None)
+        ax.plot(t, est[run], "--", lw=1.0, color=line[0].get_color() if i else None, label=name)
+    ax.set(xlabel="t (s)", ylabel="x (mm)", title=f"{title}: run {run}")
+    ax.legend(fontsize=8)
+    ax = axes[1]
+    for name, (est, truth) in curves.items():
+        ax.plot(t, np.sqrt(np.mean((est - truth) ** 2, axis=0)), lw=1.0, label=name)
+    ax.set(xlabel="t (s)", ylabel="RMS error of x over runs (mm)", yscale="log", title="all runs")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def states_figure(path, t, truth3, est3, title: str, run: int = 0) -> str:
+    """The three states of one run: truth and estimate (the paper's Figs. 4-6)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
+    labels = ["x (mm)", "beta (deg)", "gamma (deg)"]
+    scale = [1.0, 180 / np.pi, 180 / np.pi]
+    for i, ax in enumerate(axes):
+        ax.plot(t, truth3[run, :, i] * scale[i], "k-", lw=1.2, label="true")
+        ax.plot(t, est3[run, :, i] * scale[i], "r--", lw=1.0, label="estimate")
+        ax.set(xlabel="t (s)", ylabel=labels[i])
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def error_figure(path, t, errors: dict, title: str, run: int = 0) -> str:
+    """Estimation error of x against time for several filters (the paper's Fig. 7): one run and mean |e|."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for name, e in errors.items():
+        axes[0].plot(t, e[run], lw=0.9, label=name)
+        axes[1].plot(t, np.mean(np.abs(e), axis=0), lw=1.0, label=name)
+    axes[0].set(xlabel="t (s)", ylabel="x_hat - x (mm)", title=f"{title}: run {run}")
+    axes[1].set(xlabel="t (s)", ylabel="mean |x_hat - x| over runs (mm)", yscale="log", title="all runs")
+    axes[0].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def tracking_vs_depth_figure(path, depth_grid, curves: dict, title: str) -> str:
+    """RMS tracking error over runs against insertion depth, one line per row of the closed-loop study."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, e in curves.items():
+        ax.plot(depth_grid, e, lw=1.0, label=name)
+    ax.set(xlabel="insertion depth z (mm)", ylabel="RMS of x - x_ref over runs (mm)", yscale="log", title=title)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def path_3d_figure(path, paths: dict, title: str) -> str:
+    """3-D needle paths ``{name: (x, y, z)}`` (mm), insertion depth z along the first axis."""
+    plt = _plt()
+    fig = plt.figure(figsize=(7, 5))
+    ax = fig.add_subplot(projection="3d")
+    for name, (x, y, z) in paths.items():
+        ax.plot(z, y, x, lw=1.2, label=name)
+    ax.set(xlabel="depth z (mm)", ylabel="y (mm)", zlabel="x (mm)", title=title)
+    ax.legend(fontsize=8)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    return _save(fig, path)

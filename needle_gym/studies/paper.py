@@ -1,0 +1,212 @@
+"""Reproduction of the paper's Tables 1-4 and Figs. 2-8 (``scripts/reproduce_paper.py``).
+
+Each table row is a cell: one filter on one scenario, ``n_runs`` seeds, the same seeds for every cell. The
+paper's printed values stand in adjacent columns. Its third column, "均方误差" (mean square error), cannot be
+the mean square of the same errors (Table 1: 0.0017 < 0.0538^2 — ERRATA.md), so we print both our RMSE and our
+MSE beside it and say which it resembles in REPRODUCTION.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+from .estimation_study import estimation_cell, oracle_rollout
+from .figures import error_figure, estimate_figure, states_figure
+from .store import CellStore, atomic_write, markdown_table, write_csv
+
+__all__ = ["TABLES", "SENSITIVITY", "run_paper_study"]
+
+# (label, scenario, filter, paper (max, mean, "mean square error"))
+TABLES = {
+    "table1": ("UKF estimation errors under curvature deviations", [
+        ("0%", "nominal", "ukf", (0.0617, 0.0538, 0.0017)),
+        ("±2%", "paper-table1-2pct", "ukf", (0.1892, 0.1008, 0.0051)),
+        ("±5%", "paper-table1-5pct", "ukf", (0.2245, 0.1242, 0.0207)),
+    ]),
+    "table2": ("UKF estimation errors under measurement-noise deviations", [
+        ("0%", "nominal", "ukf", (0.1144, 0.0946, 0.0051)),
+        ("±5%", "paper-table2-5pct", "ukf", (0.1697, 0.1422, 0.0125)),
+        ("±10%", "paper-table2-10pct", "ukf", (0.2053, 0.1738, 0.0206)),
+    ]),
+    "table3": ("Estimation errors of three filters (curvature ±5 %, noise ±5 %)", [
+        ("ASVD-UKF", "paper-table3", "asvd-ukf", (0.1582, 0.0576, 0.0017)),
+        ("AUKF", "paper-table3", "aukf", (0.2300, 0.1199, 0.0087)),
+        ("UKF", "paper-table3", "ukf", (0.3915, 0.3335, 0.0872)),
+    ]),
+    "table4": ("UKF and SVD-UKF without uncertainty", [
+        ("UKF", "paper-table4", "ukf", (0.0647, 0.0548, 0.0017)),
+        ("SVD-UKF", "paper-table4", "svd-ukf", (0.0376, 0.0268, 0.0005)),
+    ]),
+}
+
+#: Sensitivity of Table 3's conclusion (mean error ASVD-UKF < AUKF < UKF) to what the paper leaves open:
+#: (label, scenario override or None, filter options applied to all three filters).
+SENSITIVITY = [
+    ("as in Table 3 (our defaults)", None, {}),
+    ("curvature: new value every step", {"curvature": ("PerStep", 5.0)}, {}),
+    ("curvature: slow drift (OU, tau 20 s)", {"curvature": ("Drift", 5.0)}, {}),
+    ("Q x 10", None, {"Q_scale": 10.0}),
+    ("Q x 0.1", None, {"Q_scale": 0.1}),
+    ("P0 x 10", None, {"P0_scale": 10.0}),
+    ("P0 x 0.1", None, {"P0_scale": 0.1}),
+    ("initial estimate off by +1 mm in x", None, {"x0_offset": (1.0, 0.0, 0.0)}),
+    ("rho: literal reading (1.22 in place of sqrt(n+lambda))", None, {"spread": "literal", "rho": 1.22}),
+    ("adaptive factor: Yang's timing", None, {"timing": "yang"}),
+    ("adaptive factor: the print's inflation (1/sqrt(alpha))", None, {"inflation": "paper"}),
+    ("Sage-Husa b = 0.95", None, {"b": 0.95}),
+    ("Sage-Husa b = 0.99", None, {"b": 0.99}),
+]
+
+_SETTINGS_VERSION = 1
+
+
+def _scenario_variant(name: str, change):
+    from .. import uncertainty
+    from ..scenarios import get_scenario
+
+    sc = get_scenario(name)
+    if not change:
+        return sc
+    kind, pct = change["curvature"]
+    model = uncertainty.Drift(pct, tau=20.0) if kind == "Drift" else getattr(uncertainty, kind)(pct)
+    return sc.with_(name=f"{name}+{kind}", curvature=model)
+
+
+def _applicable(filter_name: str, options: dict) -> dict:
+    """Options that a preset understands (adaptive options only for the adaptive SVD-UKF, b for Sage-Husa)."""
+    out = dict(options)
+    if filter_name != "asvd-ukf":
+        out.pop("timing", None)
+        out.pop("inflation", None)
+    if filter_name == "ukf":
+        out.pop("b", None)
+    return out
+
+
+def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed: int = 0, sweep_runs: int = 300,
+                    resume: bool = True, progress: bool = False, figures: bool = True, log=print) -> dict:
+    """Tables 1-4 (Markdown + CSV), Figs. 2-8 (PNG) and the sensitivity sweep into ``out_dir``."""
+    t_start = time.perf_counter()
+    store = CellStore(out_dir, resume=resume)
+    rollouts: dict = {}
+
+    def get_rollout(scenario, runs):
+        key = (scenario if isinstance(scenario, str) else scenario.name, runs)
+        if key not in rollouts:
+            rollouts[key] = oracle_rollout(scenario, runs, seed, progress=progress)
+        return rollouts[key]
+
+    estimates: dict = {}
+    all_rows = []
+    tables_md = {}
+    for table, (title, rows) in TABLES.items():
+        out_rows = []
+        for label, scenario, filt, paper in rows:
+            settings = dict(study="paper", v=_SETTINGS_VERSION, table=table, row=label, scenario=scenario,
+                            filter=filt, n_runs=n_runs, seed=seed)
+
+            def compute(scenario=scenario, filt=filt):
+                summary, est = estimation_cell(get_rollout(scenario, n_runs), filt)
+                estimates[(scenario, filt)] = est
+                return summary
+
+            s = store.get_or_compute(settings, compute)
+            row = dict(table=table, row=label, scenario=scenario, filter=filt, **s,
+                       paper_max=paper[0], paper_mean=paper[1], paper_msq=paper[2])
+            out_rows.append(row)
+            all_rows.append(row)
+            log(f"  {table} {label:9s} {filt:9s} mean |e| = {s['mean_abs']:.4f} mm "
+                f"[{s['mean_abs_lo']:.4f}, {s['mean_abs_hi']:.4f}] (paper {paper[1]})")
+        md = _table_markdown(title, out_rows, n_runs)
+        tables_md[table] = md
+        atomic_write(os.path.join(out_dir, f"{table}.md"), md)
+    write_csv(os.path.join(out_dir, "tables.csv"), all_rows)
+
+    sweep = _sensitivity(store, get_rollout, sweep_runs, seed, log)
+    atomic_write(os.path.join(out_dir, "sensitivity.md"), _sweep_markdown(sweep, sweep_runs))
+    write_csv(os.path.join(out_dir, "sensitivity.csv"), sweep)
+
+    figs = []
+    if figures:
+        figs = _figures(out_dir, get_rollout, estimates, n_runs)
+    elapsed = time.perf_counter() - t_start
+    meta = dict(n_runs=n_runs, seed=seed, sweep_runs=sweep_runs, seconds=elapsed, cells_computed=store.computed,
+                cells_reused=store.reused, figures=[os.path.basename(f) for f in figs])
+    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
+    return dict(tables=tables_md, rows=all_rows, sweep=sweep, figures=figs, **meta)
+
+
+def _table_markdown(title: str, rows: list[dict], n_runs: int) -> str:
+    cols = ["row", "max", "mean_abs", "mean_abs_lo", "mean_abs_hi", "rmse", "mse", "failed", "paper_max",
+            "paper_mean", "paper_msq"]
+    heads = ["", "max (mm)", "mean abs (mm)", "95% lo", "95% hi", "RMSE (mm)", "MSE (mm²)", "failed runs",
+             "paper max", "paper mean", "paper 均方误差"]
+    return (f"### {title}\n\n{n_runs} runs per row; per-run metrics of the x-estimation error over steps 1..T, "
+            f"averaged over runs (95 % t-interval of the mean absolute error).\n\n"
+            + markdown_table(rows, cols, heads))
+
+
+def _sensitivity(store, get_rollout, runs, seed, log) -> list[dict]:
+    out = []
+    for label, change, options in SENSITIVITY:
+        scenario = _scenario_variant("paper-table3", change)
+        means = {}
+        for filt in ("asvd-ukf", "aukf", "ukf"):
+            opts = _applicable(filt, options)
+            settings = dict(study="paper-sweep", v=_SETTINGS_VERSION, variant=label, filter=filt, options=opts,
+                            scenario=repr(scenario), n_runs=runs, seed=seed)
+            s = store.get_or_compute(settings,
+                                     lambda f=filt, o=opts, sc=scenario: estimation_cell(get_rollout(sc, runs),
+                                                                                         f, o)[0])
+            means[filt] = s
+        order = means["asvd-ukf"]["mean_abs"] < means["aukf"]["mean_abs"] < means["ukf"]["mean_abs"]
+        row = dict(variant=label, **{f"{f}_mean_abs": means[f]["mean_abs"] for f in means},
+                   **{f"{f}_failed": means[f]["failed"] for f in means}, paper_order_holds=order)
+        out.append(row)
+        log(f"  sweep {label:55s} " + " ".join(f"{f}={means[f]['mean_abs']:.4f}" for f in means)
+            + f"  order holds: {order}")
+    return out
+
+
+def _sweep_markdown(rows, runs) -> str:
+    cols = ["variant", "asvd-ukf_mean_abs", "aukf_mean_abs", "ukf_mean_abs", "paper_order_holds"]
+    heads = ["variant", "ASVD-UKF mean abs (mm)", "AUKF", "UKF", "ASVD-UKF < AUKF < UKF"]
+    return (f"### Sensitivity of Table 3 to what the paper leaves open\n\n{runs} runs per cell, paper-table3 "
+            "unless the variant changes it.\n\n" + markdown_table(rows, cols, heads))
+
+
+def _figures(out_dir, get_rollout, estimates, n_runs) -> list[str]:
+    def est(scenario, filt):
+        if (scenario, filt) not in estimates:
+            estimates[(scenario, filt)] = estimation_cell(get_rollout(scenario, n_runs), filt)[1]
+        return estimates[(scenario, filt)]
+
+    figs = []
+    p = lambda name: os.path.join(out_dir, name)  # noqa: E731
+    t = get_rollout("nominal", n_runs).t
+    truth = lambda sc: get_rollout(sc, n_runs).state[:, :, 0]  # noqa: E731
+    def pair(sc, filt):
+        return est(sc, filt)[:, :, 0], truth(sc)
+
+    # Fig. 2: UKF with and without +/-2 % curvature deviation; Fig. 3: with noise-statistics deviations
+    figs.append(estimate_figure(p("fig2_ukf_curvature.png"), t,
+                                {"UKF, 0 %": pair("nominal", "ukf"), "UKF, ±2 %": pair("paper-table1-2pct", "ukf")},
+                                "Fig. 2: UKF, curvature deviation"))
+    figs.append(estimate_figure(p("fig3_ukf_noise.png"), t,
+                                {"UKF, 0 %": pair("nominal", "ukf"), "UKF, ±5 %": pair("paper-table2-5pct", "ukf"),
+                                 "UKF, ±10 %": pair("paper-table2-10pct", "ukf")},
+                                "Fig. 3: UKF, noise-statistics deviation"))
+    ro3 = get_rollout("paper-table3", n_runs)
+    for num, filt, name in [(4, "ukf", "UKF"), (5, "aukf", "AUKF"), (6, "asvd-ukf", "ASVD-UKF")]:
+        figs.append(states_figure(p(f"fig{num}_{filt}_states.png"), t, ro3.state, est("paper-table3", filt),
+                                  f"Fig. {num}: {name} on paper-table3 (curvature ±5 %, noise ±5 %)"))
+    figs.append(error_figure(p("fig7_errors.png"), t,
+                             {n: est("paper-table3", f)[:, :, 0] - ro3.state[:, :, 0]
+                              for n, f in [("UKF", "ukf"), ("AUKF", "aukf"), ("ASVD-UKF", "asvd-ukf")]},
+                             "Fig. 7: estimation errors of three filters"))
+    figs.append(estimate_figure(p("fig8_ukf_svdukf.png"), t,
+                                {"UKF": pair("paper-table4", "ukf"), "SVD-UKF": pair("paper-table4", "svd-ukf")},
+                                "Fig. 8: UKF and SVD-UKF without uncertainty"))
+    return figs

@@ -1,0 +1,176 @@
+"""Batched closed-loop rollouts: one vector env of ``n_runs`` needles, a controller, optionally a filter.
+
+``rollout`` runs a controller for a whole episode on ``n_runs`` seeds at once and records, per step, the true
+state, the measurement, the applied rotation speed, the true curvature and (with a filter in the loop) the
+estimate and its covariance diagonal. Run i uses the draws of a single env reset with ``seed + i``, so two
+rollouts with the same ``seed`` see the same curvature offsets and noise whatever their controller or filter.
+
+``filter_offline`` runs a filter on a recorded rollout (the estimation study of the paper: every filter sees
+the same trajectory and the same measurements).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core import PlantConfig
+from ..estimation import make_env_estimator
+from ..vector_env import NeedleSteeringVectorEnv
+
+__all__ = ["Rollout", "rollout", "filter_offline"]
+
+
+@dataclass
+class Rollout:
+    """What a batched rollout recorded; axis 0 is the run, axis 1 the step ``k = 0 .. T`` (t = k dt).
+
+    Attributes:
+        config: the plant configuration (scenario, dt, u_max, ...).
+        seed: run i used seed ``seed + i``.
+        state: true ``[x, beta, gamma]``, ``(R, T+1, 3)``.
+        depth: true insertion depth z (mm), ``(R, T+1)``; ``lateral``: true y (mm), ``(R, T+1)``.
+        x_ref: reference, ``(R, T+1)``.
+        measurement: ultrasound y (NaN when dropped), ``(R, T+1)``.
+        u: applied rotation speed over step k -> k+1 (rad/s), ``(R, T)``; ``curvature``: true k', ``(R, T)``.
+        estimate, estimate_var: the in-loop filter's posterior mean and covariance diagonal ``(R, T+1, 3)``
+            (None for true-state feedback).
+        alive: ``(R, T+1)``, False from the step after the run terminated.
+        terminated: ``(R,)`` the run left the safe region.
+    """
+
+    config: PlantConfig
+    seed: int
+    state: np.ndarray
+    depth: np.ndarray
+    lateral: np.ndarray
+    x_ref: np.ndarray
+    measurement: np.ndarray
+    u: np.ndarray
+    curvature: np.ndarray
+    estimate: np.ndarray | None
+    estimate_var: np.ndarray | None
+    alive: np.ndarray
+    terminated: np.ndarray
+
+    @property
+    def dt(self) -> float:
+        return self.config.dt
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.arange(self.state.shape[1]) * self.config.dt
+
+
+def _policy_action(controller, obs, states, t, u_max):
+    if getattr(controller, "uses_observations", False):
+        return np.clip(np.asarray(controller.act(obs), dtype=np.float64).reshape(-1), -1.0, 1.0)
+    u = np.asarray(controller(states, t), dtype=np.float64).reshape(-1)
+    return np.clip(u / u_max, -1.0, 1.0)
+
+
+def rollout(
+    controller,
+    *,
+    scenario="paper-table3",
+    n_runs: int = 100,
+    seed: int = 0,
+    filter=None,
+    filter_options: dict | None = None,
+    reference="regulate",
+    progress: bool = False,
+    **env_kwargs,
+) -> Rollout:
+    """Run ``controller`` on ``n_runs`` needles for one episode each.
+
+    ``controller(states, t) -> u`` (rad/s) gets the true state when ``filter`` is None (oracle feedback), else
+    the estimate of the filter preset/object ``filter`` running in the loop. An object with
+    ``uses_observations = True`` gets the env's observations instead (``act(obs) -> normalised action``), with
+    the env built from ``controller.env_kwargs`` plus ``env_kwargs``. ``env_kwargs`` go to the vector env
+    (``max_time``, ``u_max``, ...).
+    """
+    kwargs = dict(getattr(controller, "env_kwargs", {}) or {})
+    kwargs.update(env_kwargs)
+    if filter is not None:
+        kwargs.setdefault("obs_mode", "estimate")
+        kwargs["filter"] = filter
+        kwargs["filter_options"] = filter_options
+    else:
+        kwargs.setdefault("obs_mode", "state")
+    env = NeedleSteeringVectorEnv(n_runs, scenario=scenario, reference=reference, **kwargs)
+    cfg = env.config
+    steps = cfg.max_steps
+    obs, info = env.reset(seed=seed)
+    if hasattr(controller, "reset"):
+        controller.reset(n_runs)
+    R = n_runs
+    rec = dict(
+        state=np.empty((R, steps + 1, 3)), depth=np.empty((R, steps + 1)), lateral=np.empty((R, steps + 1)),
+        x_ref=np.empty((R, steps + 1)), measurement=np.empty((R, steps + 1)), u=np.empty((R, steps)),
+        curvature=np.empty((R, steps)),
+    )
+    in_loop = env._estimator is not None
+    if in_loop:
+        rec["estimate"], rec["estimate_var"] = np.empty((R, steps + 1, 3)), np.empty((R, steps + 1, 3))
+    alive = np.ones((R, steps + 1), dtype=bool)
+    terminated = np.zeros(R, dtype=bool)
+
+    def record(k, info):
+        rec["state"][:, k] = info["state"]
+        rec["depth"][:, k] = info["full_state"][:, 2]
+        rec["lateral"][:, k] = info["full_state"][:, 1]
+        rec["x_ref"][:, k] = info["x_ref"]
+        rec["measurement"][:, k] = info["measurement"]
+        if in_loop:
+            rec["estimate"][:, k] = info["estimate"]
+            rec["estimate_var"][:, k] = np.diagonal(info["estimate_cov"], axis1=1, axis2=2)
+
+    record(0, info)
+    bar = _progress(steps, progress, f"rollout {cfg.scenario.name} x{R}")
+    for k in range(steps):
+        states = info["estimate"] if in_loop else info["state"]
+        a = _policy_action(controller, obs, states, info["t"], cfg.u_max)
+        obs, _, term, trunc, info = env.step(a.astype(np.float32)[:, None])
+        rec["u"][:, k] = a * cfg.u_max
+        rec["curvature"][:, k] = info["curvature"]
+        record(k + 1, info)
+        alive[:, k + 1] = alive[:, k] & ~terminated
+        terminated |= term
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return Rollout(config=cfg, seed=seed, estimate=rec.pop("estimate", None),
+                   estimate_var=rec.pop("estimate_var", None), alive=alive, terminated=terminated, **rec)
+
+
+def filter_offline(ro: Rollout, filter, filter_options: dict | None = None):
+    """Run a filter preset/object over the recorded measurements and inputs of ``ro``.
+
+    Exactly what the env does in ``obs_mode="estimate"``: the filter starts from the scenario's nominal prior,
+    is updated with the measurement at t = 0, then for each step predicts with the applied ``u`` and updates
+    with the next measurement (no update on a dropped frame). Returns ``(estimate, estimate_var, diverged)``
+    with shapes ``(R, T+1, 3)``, ``(R, T+1, 3)``, ``(R,)``.
+    """
+    R, T1 = ro.measurement.shape
+    est = make_env_estimator(filter, ro.config, R, filter_options)
+    x = np.empty((R, T1, 3))
+    var = np.empty((R, T1, 3))
+    est.reset_rows(np.arange(R), ro.measurement[:, 0])
+    x[:, 0], var[:, 0] = est.x, np.diagonal(est.P, axis1=1, axis2=2)
+    for k in range(T1 - 1):
+        est.step(ro.measurement[:, k + 1], ro.u[:, k])
+        x[:, k + 1], var[:, k + 1] = est.x, np.diagonal(est.P, axis1=1, axis2=2)
+    diverged = ~np.all(np.isfinite(x), axis=(1, 2)) | est.diverged
+    return x, var, diverged
+
+
+def _progress(total, enabled, desc):
+    if not enabled:
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # pragma: no cover - tqdm comes with the rl extra
+        return None
+    return tqdm(total=total, desc=desc, leave=False)
