@@ -1,0 +1,226 @@
+"""A trained RL policy as one more controller: an SB3 model, its ``VecNormalize`` statistics and its settings.
+
+A saved policy is three files side by side (written by ``needle_gym.rl.train``)::
+
+    model.zip                # the SB3 model
+    model.vecnormalize.pkl   # its VecNormalize statistics (observation mean/variance, clip)
+    model.json               # the settings it was trained with: algo, env_kwargs (obs_mode, u_max, filter,
+                             # scenario, ...), action_repeat, history, obs_names; and how it was trained
+
+Two ways to use it (:meth:`PolicyController.load` picks nothing for you; both are always there):
+
+* the :class:`~controllers.Controller` protocol, for policies on ``"state"`` or ``"estimate"`` observations
+  (without covariance)::
+
+      ctrl = PolicyController.load("policies/sac_estimate_paper-table3.zip")
+      ctrl.reset(batch_size)
+      u = ctrl(states, t)        # states (B, 3) true state or filter estimate, t (s) -> u (B,) rad/s
+
+  It rebuilds the env's observation ``[x, beta, gamma, x_ref, x_ref', a_prev]`` from ``states``, ``t``, the
+  reference and its own last action, stacks the history, normalises with the saved statistics, acts
+  deterministically every ``action_repeat`` calls (holding the action in between) and returns
+  ``u = a * u_max`` with the ``u_max`` it was trained with.
+
+* ``uses_observations = True``: :meth:`act` takes the env's own observation ``(B, d)`` (float32) every control
+  period and returns normalised actions ``(B,)`` in [-1, 1] (history and action repeat handled inside), for
+  measurement policies; :attr:`env_kwargs` says which env settings it expects (``obs_mode``, ``u_max``,
+  ``filter``, ``scenario``, ...): build the env with them.
+
+Loading refuses, with a ``ValueError`` naming both sides, a model whose observation shape does not match its
+settings, or settings that disagree with what the caller expects (``obs_mode=``, ``obs_dim=``). This module does
+not import ``needle_gym`` or ``filters``; stable-baselines3 is imported only when a model is loaded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+
+import numpy as np
+
+from .base import check_states, check_time
+from .references import evaluate_reference
+
+__all__ = ["PolicyController", "OBS_LAYOUT", "policy_paths"]
+
+#: The env's observation components per ``obs_mode`` (same order as ``needle_gym.observations``; a test checks).
+OBS_LAYOUT = {
+    "measurement": ("y", "y_fresh", "x_ref", "x_ref_rate", "a_prev"),
+    "state": ("x", "beta", "gamma", "x_ref", "x_ref_rate", "a_prev"),
+    "estimate": ("x_hat", "beta_hat", "gamma_hat", "x_ref", "x_ref_rate", "a_prev"),
+    "estimate+cov": ("x_hat", "beta_hat", "gamma_hat", "sd_x", "sd_beta", "sd_gamma", "x_ref", "x_ref_rate",
+                     "a_prev"),
+}
+
+
+def policy_paths(path: str) -> tuple[str, str, str]:
+    """``(model.zip, model.vecnormalize.pkl, model.json)`` for a path to any of them or to the stem."""
+    stem = str(path)
+    for ext in (".zip", ".json", ".vecnormalize.pkl"):
+        if stem.endswith(ext):
+            stem = stem[: -len(ext)]
+            break
+    return stem + ".zip", stem + ".vecnormalize.pkl", stem + ".json"
+
+
+def _layout_key(obs_mode: str, include_cov: bool) -> str:
+    if obs_mode not in ("measurement", "state", "estimate"):
+        raise ValueError(f"obs_mode must be 'measurement', 'state' or 'estimate', got obs_mode={obs_mode!r}")
+    return "estimate+cov" if obs_mode == "estimate" and include_cov else obs_mode
+
+
+class PolicyController:
+    """A trained policy (see the module docstring). Build it with :meth:`load`.
+
+    Attributes: ``model`` (the SB3 model), ``meta`` (the JSON settings), ``env_kwargs``, ``obs_mode``,
+    ``u_max`` (rad/s), ``action_repeat``, ``history``, ``obs_dim`` (one frame), ``uses_observations``.
+    """
+
+    #: class default; each instance sets it: True for measurement (and covariance) policies, which need the env's
+    #: own observations (``act``), False for state / estimate policies (the ``Controller`` protocol suffices)
+    uses_observations = True
+
+    def __init__(self, model, meta: dict, obs_mean=None, obs_var=None, clip_obs: float = 10.0,
+                 epsilon: float = 1e-8, reference=None):
+        self.model = model
+        self.meta = meta
+        self.env_kwargs = dict(meta.get("env_kwargs", {}))
+        self.obs_mode = self.env_kwargs.get("obs_mode", "measurement")
+        self.include_cov = bool(self.env_kwargs.get("include_cov", False))
+        self.names = OBS_LAYOUT[_layout_key(self.obs_mode, self.include_cov)]
+        self.obs_dim = len(self.names)
+        self.uses_observations = self.obs_mode == "measurement" or self.include_cov
+        self.u_max = float(self.env_kwargs.get("u_max", 0.5))
+        self.action_repeat = int(meta.get("action_repeat", 1))
+        self.history = int(meta.get("history", 1))
+        want = (self.history * self.obs_dim,)
+        shape = tuple(model.observation_space.shape)
+        if shape != want:
+            raise ValueError(
+                f"model observation shape {shape} does not match its settings: obs_mode={self.obs_mode!r}"
+                f" (include_cov={self.include_cov}) x history={self.history} needs {want}"
+            )
+        if obs_mean is not None and np.shape(obs_mean) != want:
+            raise ValueError(f"VecNormalize statistics have shape {np.shape(obs_mean)}, the model needs {want}")
+        self.obs_mean = None if obs_mean is None else np.asarray(obs_mean, dtype=np.float64)
+        self.obs_sd = None if obs_var is None else np.sqrt(np.asarray(obs_var, dtype=np.float64) + epsilon)
+        self.clip_obs = float(clip_obs)
+        if reference is not None and not callable(reference):
+            raise ValueError(f"reference must be None or a callable ref(t) -> [r, r', r'', r'''], got {reference!r}")
+        self.reference = reference
+        self.reset(0)
+
+    # -- loading -----------------------------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str, *, obs_mode: str | None = None, obs_dim: int | None = None, reference=None,
+             device: str = "cpu") -> PolicyController:
+        """Load ``path`` (the model's .zip, .json or stem). ``obs_mode`` / ``obs_dim`` (per frame): refuse a policy
+        trained on other observations with a ``ValueError``. ``reference``: the x-reference the policy is to track
+        (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it was trained on)."""
+        zip_path, norm_path, meta_path = policy_paths(path)
+        for p in (zip_path, meta_path):
+            if not os.path.exists(p):
+                raise ValueError(f"no saved policy at {path!r}: {p} is missing")
+        with open(meta_path) as f:
+            meta = json.load(f)
+        kw = meta.get("env_kwargs", {})
+        mode = kw.get("obs_mode", "measurement")
+        if obs_mode is not None and obs_mode != mode:
+            raise ValueError(
+                f"{zip_path} was trained on obs_mode={mode!r} observations; it cannot act on obs_mode={obs_mode!r}"
+            )
+        names = OBS_LAYOUT[_layout_key(mode, bool(kw.get("include_cov", False)))]
+        if obs_dim is not None and obs_dim != len(names):
+            raise ValueError(
+                f"{zip_path} expects {len(names)} observation components per frame ({', '.join(names)}), "
+                f"got obs_dim={obs_dim}"
+            )
+        ref_name = kw.get("reference", "regulate")
+        if reference is None and ref_name not in (None, "regulate"):
+            raise ValueError(f"{zip_path} was trained on reference={ref_name!r}: pass reference=<callable>")
+        import stable_baselines3 as sb3
+
+        algo = getattr(sb3, meta.get("algo", "PPO"), None)
+        if algo is None:
+            import sb3_contrib  # pragma: no cover - optional
+
+            algo = getattr(sb3_contrib, meta["algo"])
+        model = algo.load(zip_path, device=device)
+        mean = var = None
+        clip, eps = 10.0, 1e-8
+        if os.path.exists(norm_path):
+            with open(norm_path, "rb") as f:
+                vn = pickle.load(f)
+            if getattr(vn, "norm_obs", False):
+                mean, var = vn.obs_rms.mean, vn.obs_rms.var
+            clip, eps = float(vn.clip_obs), float(vn.epsilon)
+        return cls(model, meta, mean, var, clip, eps, reference=reference)
+
+    # -- state -------------------------------------------------------------------------------------------------
+    def reset(self, batch_size: int) -> None:
+        """Forget history, held action and the decision counter; prepare for ``batch_size`` series."""
+        b = int(batch_size)
+        self._n = b
+        self._hist = None
+        self._count = 0
+        self._a = np.zeros(b)
+
+    def normalize(self, stacked: np.ndarray) -> np.ndarray:
+        """The saved VecNormalize transform of stacked observations ``(B, history * obs_dim)``."""
+        x = np.asarray(stacked, dtype=np.float64)
+        if self.obs_mean is not None:
+            x = np.clip((x - self.obs_mean) / self.obs_sd, -self.clip_obs, self.clip_obs)
+        return x.astype(np.float32)
+
+    def act(self, obs) -> np.ndarray:
+        """Normalised actions ``(B,)`` in [-1, 1] for the env's observations ``(B, obs_dim)`` of this period."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            raise ValueError(
+                f"obs must have shape (B, {self.obs_dim}) = {', '.join(self.names)} (obs_mode={self.obs_mode!r}),"
+                f" got {obs.shape}"
+            )
+        b = obs.shape[0]
+        if self._hist is None or self._hist.shape[0] != b or self._count == 0:
+            if self._n != b:
+                self.reset(b)
+            self._hist = np.repeat(obs[:, None, :], self.history, axis=1)
+        else:
+            self._hist[:, :-1] = self._hist[:, 1:]
+            self._hist[:, -1] = obs
+        if self._count % self.action_repeat == 0:
+            x = self.normalize(self._hist.reshape(b, -1))
+            a, _ = self.model.predict(x, deterministic=True)
+            self._a = np.clip(np.asarray(a, dtype=np.float64).reshape(b), -1.0, 1.0)
+        self._count += 1
+        return self._a.astype(np.float32)
+
+    def observation(self, states, t) -> np.ndarray:
+        """The env's observation ``(B, obs_dim)`` rebuilt from ``states`` (B, 3), ``t`` and the last action."""
+        if self.obs_mode == "measurement" or self.include_cov:
+            raise ValueError(
+                f"a policy on obs_mode={self.obs_mode!r}" + (" with include_cov" if self.include_cov else "")
+                + " cannot act on states (B, 3); feed its env observations to act(obs)"
+            )
+        s = check_states(states)
+        b = s.shape[0]
+        tt = check_time(t, b)
+        if self._a.shape[0] != b:
+            self.reset(b)
+        if self.reference is None:
+            r = np.zeros((b, 4))
+        else:
+            r = evaluate_reference(self.reference, tt)
+        obs = np.empty((b, 6), dtype=np.float32)
+        obs[:, :3] = s
+        obs[:, 3], obs[:, 4], obs[:, 5] = r[:, 0], r[:, 1], self._a
+        return obs
+
+    def __call__(self, states, t) -> np.ndarray:
+        """Rotation speeds ``u`` (B,) rad/s for ``states`` (B, 3) at times ``t`` (the Controller protocol)."""
+        return self.u_max * self.act(self.observation(states, t)).astype(np.float64)
+
+    def __repr__(self) -> str:
+        return (f"PolicyController(algo={self.meta.get('algo')!r}, obs_mode={self.obs_mode!r}, "
+                f"u_max={self.u_max}, action_repeat={self.action_repeat}, history={self.history})")

@@ -1,0 +1,131 @@
+"""Closed-loop evaluation of controllers on the native vector env: tracking RMSE over N seeded runs.
+
+Every controller runs on the same N envs (env i reset with seed ``seed + i``, so the same curvature offsets
+and noise draws), for one full episode each. Metrics (``x_ref`` the reference, e = x - x_ref in mm):
+
+* ``rmse_mm``: sqrt(mean over all periods of all runs of e^2) — the pooled tracking RMSE;
+* ``run_rmse_mean_mm`` and ``run_rmse_ci95_mm``: the mean over runs of each run's RMSE and its 95 % interval
+  (normal approximation, 1.96 standard errors);
+* a run that terminates (|x| > x_limit or an angle beyond the limit) is charged e = x_limit for each of its
+  remaining periods (the env's convention for the reward); ``terminated`` counts such runs;
+* ``final_abs_err_mm``: mean |e| over the last 10 s, ``max_abs_u``: the largest |u| applied (rad/s).
+
+A controller is either a :class:`controllers.Controller` (``u = controller(states, t)`` in rad/s; it is fed
+``info[feed]``: ``"estimate"`` — the env's own filter, the same filter for every controller — or ``"state"``)
+or has ``uses_observations = True`` and ``act(obs) -> a`` (normalised), fed the env's observation.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+__all__ = ["evaluate_controller", "fl_controller", "compare"]
+
+
+def fl_controller(u_max: float = 0.5, **kwargs):
+    """Feedback linearisation with its default gains (triple pole at -0.1) saturated at the env's ``u_max``."""
+    from controllers import FeedbackLinearization
+
+    return FeedbackLinearization(u_max=u_max, **kwargs)
+
+
+def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: str | None = None,
+                        start_state=None, **env_kwargs) -> dict:
+    """Run ``controller`` on ``n_runs`` envs (seeds ``seed .. seed + n_runs - 1``); return the metrics above.
+
+    ``env_kwargs`` go to :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv` (``scenario``, ``obs_mode``,
+    ``filter``, ``u_max``, ...). ``feed`` defaults to ``"estimate"`` in estimate mode, else ``"state"``.
+    ``start_state``: [x, beta, gamma] (or (n_runs, 3)) for every run, the reset option.
+    """
+    from controllers import reset_controller
+
+    from ..vector_env import NeedleSteeringVectorEnv
+
+    env = NeedleSteeringVectorEnv(n_runs, **env_kwargs)
+    cfg = env.config
+    feed = feed or ("estimate" if env.obs_mode == "estimate" else "state")
+    opts = None if start_state is None else {"start_state": start_state}
+    obs, info = env.reset(seed=seed, options=opts)
+    reset_controller(controller, n_runs)
+    uses_obs = bool(getattr(controller, "uses_observations", False))
+    n, T = n_runs, cfg.max_steps
+    sq = np.zeros(n)
+    alive = np.ones(n, dtype=bool)
+    last_window = int(round(10.0 / cfg.dt))
+    final_abs = np.zeros(n)
+    max_u = 0.0
+    t0 = time.perf_counter()
+    for step in range(T):
+        if uses_obs:
+            a = np.asarray(controller.act(obs), dtype=np.float64).reshape(n)
+        else:
+            u = np.asarray(controller(info[feed], info["t"]), dtype=np.float64).reshape(n)
+            a = u / env.u_max
+        a = np.clip(np.nan_to_num(a, nan=0.0), -1.0, 1.0)
+        max_u = max(max_u, float(np.max(np.abs(a[alive]))) * env.u_max if alive.any() else 0.0)
+        obs, _, term, trunc, info = env.step(a.astype(np.float32)[:, None])
+        e = info["state"][:, 0] - info["x_ref"]
+        sq[alive] += (e * e)[alive]
+        if step >= T - last_window:
+            final_abs[alive] += np.abs(e)[alive] / last_window
+        ended = term & alive
+        if ended.any():
+            left = T - (step + 1)
+            sq[ended] += left * cfg.x_limit**2
+            final_abs[ended] = cfg.x_limit
+            alive &= ~ended
+    wall = time.perf_counter() - t0
+    run_rmse = np.sqrt(sq / T)
+    return dict(
+        n_runs=n, seed=seed, steps=T, rmse_mm=float(math.sqrt(sq.sum() / (n * T))),
+        run_rmse_mean_mm=float(run_rmse.mean()),
+        run_rmse_ci95_mm=float(1.96 * run_rmse.std(ddof=1) / math.sqrt(n)) if n > 1 else float("nan"),
+        terminated=int((~alive).sum()), final_abs_err_mm=float(final_abs.mean()), max_abs_u=max_u,
+        wall_s=round(wall, 2),
+    )
+
+
+def compare(controllers: dict, **kwargs) -> dict:
+    """``{name: evaluate_controller(c, **kwargs)}`` for several controllers on the same seeds."""
+    return {name: evaluate_controller(c, **kwargs) for name, c in controllers.items()}
+
+
+def policy_env_kwargs(policy) -> dict:
+    """The env settings a loaded :class:`controllers.policy.PolicyController` was trained with (reference kept)."""
+    kw = dict(policy.env_kwargs)
+    kw.pop("reference", None) if kw.get("reference") == "regulate" else None
+    return kw
+
+
+def evaluate_policy_vs_fl(path: str, *, n_runs: int = 1000, seed: int = 0, start_state=None,
+                          fl_kwargs: dict | None = None, **env_overrides) -> dict:
+    """The saved policy at ``path`` and feedback linearisation (default gains, the policy's ``u_max``, fed the
+    same filter in estimate mode, the true state in state mode) on the same ``n_runs`` seeds; also the ratio."""
+    from controllers.policy import PolicyController
+
+    pol = PolicyController.load(path)
+    kw = {**policy_env_kwargs(pol), **env_overrides}
+    res_p = evaluate_controller(pol, n_runs=n_runs, seed=seed, start_state=start_state, **kw)
+    fl_kw = {k: v for k, v in kw.items() if k not in ("obs_mode",)}
+    fl_mode = kw.get("obs_mode", "state") if kw.get("obs_mode") != "measurement" else "estimate"
+    res_f = evaluate_controller(fl_controller(kw.get("u_max", 0.5), **(fl_kwargs or {})), n_runs=n_runs, seed=seed,
+                                start_state=start_state, obs_mode=fl_mode, **fl_kw)
+    return dict(policy=res_p, fl=res_f, ratio_rmse=res_p["rmse_mm"] / res_f["rmse_mm"], env_kwargs=kw,
+                fl_obs=fl_mode)
+
+
+def final_evaluation(out: str, *, n_runs: int = 1000, seed: int = 0) -> dict:
+    """Evaluate ``out/model`` and ``out/best/model`` against FL on ``n_runs`` seeds; write ``out/final_eval.json``."""
+    import json
+    import os
+
+    res = {}
+    for name, stem in (("final", os.path.join(out, "model")), ("best", os.path.join(out, "best", "model"))):
+        if os.path.exists(stem + ".zip"):
+            res[name] = evaluate_policy_vs_fl(stem, n_runs=n_runs, seed=seed)
+    with open(os.path.join(out, "final_eval.json"), "w") as f:
+        json.dump(res, f, indent=1, default=float)
+    return res

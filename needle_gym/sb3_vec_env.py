@@ -1,0 +1,303 @@
+"""A stable-baselines3 ``VecEnv`` backed by the native batched env: all envs, their filters and noise in one batch.
+
+SB3 does not take a Gymnasium ``VectorEnv``; :class:`NeedleSB3VecEnv` is the bridge. It follows SB3's
+conventions exactly like ``DummyVecEnv`` of single envs: it resets an env as soon as its episode ends and
+returns the new episode's first observation, with the last one in ``infos[i]["terminal_observation"]`` and
+``infos[i]["TimeLimit.truncated"]`` set when the episode was cut by the time limit; ``seed(s)`` seeds env i
+with ``s + i`` at the next ``reset()`` (the same draws as a single env reset with seed ``s + i``);
+``set_options({"start_state": ...})`` passes reset options.
+
+Two documented options on top of the plain env (both default off, so the defaults equal ``DummyVecEnv``):
+
+* ``action_repeat=k``: hold each action for k control periods (k * dt s; ~0.5 s, k = 10, helps learning on
+  this slow plant). One ``step`` is one decision; its reward is the sum of the k periods' rewards. An episode
+  that ends inside a held action ends the decision there (reward of its own periods only, its last
+  observation in ``terminal_observation``). The env restarts that row at once and plays ``a = 0`` for the
+  remaining periods of the decision, whose rewards are not credited; the new episode's first decision therefore
+  comes up to k - 1 periods after its start. Episodes that only end by the time limit (2000 periods, a multiple
+  of k for k in {1, 2, 4, 5, 8, 10, ...}) are unaffected.
+* ``history=h``: the observation is the last h control-period observations stacked, oldest first
+  (shape ``(h * d,)``); at an episode start all h slots hold the first observation. With action repeat the
+  history still has one slot per control period, so h = k covers exactly the frames of the last decision.
+
+``infos[i]`` holds ``t`` (s), ``state`` (true [x, beta, gamma]), ``x_ref``, ``sq_err`` (sum over the decision's
+periods of (x - x_ref)^2, mm^2) and ``periods`` (how many periods that sum covers), and in estimate mode
+``estimate``; the full batched info of the native env is in :attr:`NeedleSB3VecEnv.last_info`.
+
+>>> from needle_gym.sb3_vec_env import NeedleSB3VecEnv
+>>> venv = NeedleSB3VecEnv(4, obs_mode="state", action_repeat=10, history=2)
+>>> venv.seed(0)
+[0, 1, 2, 3]
+>>> venv.reset().shape
+(4, 12)
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from .vector_env import NeedleSteeringVectorEnv
+
+__all__ = ["NeedleSB3VecEnv", "ActionRepeat", "ObservationHistory", "make_single_env", "stacked_space"]
+
+
+def _check_int(name: str, value, low: int = 1) -> int:
+    if isinstance(value, bool) or int(value) != value or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {name}={value!r}")
+    return int(value)
+
+
+def stacked_space(space: spaces.Box, history: int) -> spaces.Box:
+    """The Box of ``history`` stacked copies of ``space`` (flat, oldest first)."""
+    if history == 1:
+        return space
+    return spaces.Box(np.tile(space.low, history), np.tile(space.high, history), dtype=space.dtype)
+
+
+class NeedleSB3VecEnv(VecEnv):
+    """``num_envs`` needle envs as one SB3 ``VecEnv`` (see the module docstring for the conventions).
+
+    Arguments: ``num_envs``; ``action_repeat`` (k >= 1 control periods per decision); ``history`` (h >= 1
+    stacked observations); ``info_keys`` (which of the native env's per-env info arrays to copy into each
+    ``infos[i]``; default ``("t", "state", "x_ref")`` plus ``"estimate"`` in estimate mode); every other
+    keyword goes to :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv` (``scenario``, ``obs_mode``,
+    ``u_max``, ``filter``, ``reference``, ``render_mode``, ...).
+
+    ``get_attr``/``env_method`` read or call the one batched env and return the answer once per requested
+    index; ``set_attr`` sets an attribute of the batched env and only for all envs at once (a batch has one
+    setting); ``render()`` draws env 0's path.
+    """
+
+    def __init__(self, num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, info_keys=None, **env_kwargs):
+        n = _check_int("num_envs", num_envs)
+        self.action_repeat = _check_int("action_repeat", action_repeat)
+        self.history = _check_int("history", history)
+        env_kwargs.pop("autoreset_mode", None)
+        self.env_kwargs = dict(env_kwargs)
+        self.venv = NeedleSteeringVectorEnv(n, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)
+        self.single_observation_space = self.venv.single_observation_space
+        obs_space = stacked_space(self.single_observation_space, self.history)
+        self.render_mode = self.venv.render_mode
+        super().__init__(n, obs_space, self.venv.single_action_space)
+        self.metadata = dict(self.venv.metadata)
+        self.obs_mode = self.venv.obs_mode
+        self.u_max = self.venv.u_max
+        self.config = self.venv.config
+        if info_keys is None:
+            info_keys = ("t", "state", "x_ref") + (("estimate",) if self.obs_mode == "estimate" else ())
+        self.info_keys = tuple(info_keys)
+        self._d = self.single_observation_space.shape[0]
+        self._hist = np.zeros((n, self.history, self._d), dtype=np.float32)
+        self._actions = np.zeros((n, 1), dtype=np.float32)
+        self.last_info: dict = {}
+        self._started = False
+
+    # -- history -----------------------------------------------------------------------------------------------
+    def _fill(self, rows, obs) -> None:
+        self._hist[rows] = obs[rows, None, :]
+
+    def _push(self, obs) -> None:
+        if self.history > 1:
+            self._hist[:, :-1] = self._hist[:, 1:]
+        self._hist[:, -1] = obs
+
+    def _stacked(self, rows=None) -> np.ndarray:
+        h = self._hist if rows is None else self._hist[rows]
+        return h.reshape(h.shape[0], -1).copy()
+
+    # -- VecEnv API --------------------------------------------------------------------------------------------
+    def reset(self):
+        seeds = self._seeds
+        seed = None if all(s is None for s in seeds) else seeds
+        if seed is not None and any(s is None for s in seeds):
+            raise ValueError(f"seed() all envs or none (a batch is seeded at once), got seeds {seeds!r}")
+        if seed is not None:
+            if any(int(s) != int(seeds[0]) + i for i, s in enumerate(seeds)):
+                raise ValueError(f"the batch seeds env i with seed + i; got non-consecutive seeds {seeds!r}")
+            seed = int(seeds[0])
+        options = self._batch_options()
+        obs, info = self.venv.reset(seed=seed, options=options)
+        self._fill(slice(None), obs)
+        self.last_info = info
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
+        self._started = True
+        return self._stacked()
+
+    def _batch_options(self):
+        opts = self._options
+        if all(not o for o in opts):
+            return None
+        keys = {k for o in opts for k in o}
+        if keys - {"start_state"}:
+            raise ValueError(f"only the reset option 'start_state' is supported, got {sorted(keys)}")
+        if any("start_state" not in o for o in opts):
+            raise ValueError("set 'start_state' for all envs or none")
+        return {"start_state": np.stack([np.asarray(o["start_state"], dtype=np.float64) for o in opts])}
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions, dtype=np.float32)
+        self._actions = a.reshape(self.num_envs, 1)
+
+    def step_wait(self):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        n, k = self.num_envs, self.action_repeat
+        rewards = np.zeros(n, dtype=np.float64)
+        sq_err = np.zeros(n)
+        periods = np.zeros(n, dtype=np.int64)
+        ended = np.zeros(n, dtype=bool)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        final_obs = np.zeros((n, self.history * self._d), dtype=np.float32)
+        final_info: dict[int, dict] = {}
+        actions = self._actions
+        for _ in range(k):
+            obs, r, te, tr, info = self.venv.step(actions)
+            live = ~ended
+            rewards[live] += r[live]
+            periods[live] += 1
+            done = te | tr
+            new = done & live
+            if new.any():
+                fin = info["final_obs"]
+                # the period's own errors come from the final info for rows that just ended
+                x, xr = info["final_info"]["state"][:, 0], info["final_info"]["x_ref"]
+                sq_err[live] += np.where(new, (x - xr) ** 2, (info["state"][:, 0] - info["x_ref"]) ** 2)[live]
+                self._push(np.where(new[:, None], fin, obs))
+                rows = np.flatnonzero(new)
+                final_obs[rows] = self._stacked(rows)
+                for i in rows:
+                    final_info[i] = {key: _item(info["final_info"][key], i) for key in self.info_keys
+                                     if key in info["final_info"]}
+                self._fill(rows, obs)
+                terminated |= te & live
+                truncated |= tr & live
+                ended |= new
+                actions = np.where(ended[:, None], np.float32(0.0), actions).astype(np.float32)
+            else:
+                sq_err[live] += ((info["state"][:, 0] - info["x_ref"]) ** 2)[live]
+                self._push(obs)
+        self.last_info = info
+        infos: list[dict[str, Any]] = []
+        for i in range(n):
+            if ended[i]:
+                d = final_info[i]
+                d["terminal_observation"] = final_obs[i]
+                d["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+            else:
+                d = {key: _item(info[key], i) for key in self.info_keys if key in info}
+                d["TimeLimit.truncated"] = False
+            d["sq_err"] = float(sq_err[i])
+            d["periods"] = int(periods[i])
+            infos.append(d)
+        return self._stacked(), rewards.astype(np.float32), ended, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def seed(self, seed: int | None = None):
+        """Seed env i with ``seed + i`` at the next ``reset()`` (returns the seeds, as SB3's ``VecEnv.seed``)."""
+        return super().seed(seed)
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        value = getattr(self, attr_name) if attr_name in ("action_repeat", "history", "env_kwargs") else \
+            getattr(self.venv, attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        idx = list(self._get_indices(indices))
+        if sorted(idx) != list(range(self.num_envs)):
+            raise ValueError(f"set_attr({attr_name!r}) must target all {self.num_envs} envs: they share one batch")
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+        return [result for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self):
+        if self.render_mode != "rgb_array":
+            warnings.warn(f"render_mode is {self.render_mode!r}; pass render_mode='rgb_array' for images", stacklevel=2)
+            return [None] * self.num_envs
+        img = self.venv.render()
+        return [img] + [None] * (self.num_envs - 1)
+
+    def render(self, mode: str | None = None):
+        """The path of env 0 since its last reset as an RGB array (``render_mode="rgb_array"``), else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        return self.venv.render()
+
+
+def _item(arr, i):
+    v = arr[i]
+    return v.copy() if isinstance(v, np.ndarray) else v.item() if hasattr(v, "item") else v
+
+
+# -- single-env equivalents (for DummyVecEnv / make_vec_env comparisons and check_env) --------------------------
+class ActionRepeat(gym.Wrapper):
+    """Hold each action for ``k`` control periods; the reward is their sum; the episode ends where it ends.
+
+    Adds ``sq_err`` and ``periods`` to ``info`` like :class:`NeedleSB3VecEnv`.
+    """
+
+    def __init__(self, env: gym.Env, k: int):
+        super().__init__(env)
+        self.k = _check_int("k", k)
+
+    def step(self, action):
+        total, sq, p = 0.0, 0.0, 0
+        for _ in range(self.k):
+            obs, r, te, tr, info = self.env.step(action)
+            total += r
+            sq += (info["state"][0] - info["x_ref"]) ** 2
+            p += 1
+            if te or tr:
+                break
+        info["sq_err"], info["periods"] = sq, p
+        return obs, total, te, tr, info
+
+
+class ObservationHistory(gym.Wrapper):
+    """Stack the last ``h`` control-period observations (oldest first); put it outside :class:`ActionRepeat`'s
+    inner env, i.e. ``ActionRepeat(ObservationHistory(env, h), k)``, so every period enters the history."""
+
+    def __init__(self, env: gym.Env, h: int):
+        super().__init__(env)
+        self.h = _check_int("h", h)
+        self.observation_space = stacked_space(env.observation_space, self.h)
+        self._buf = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._buf = np.tile(obs, (self.h, 1))
+        return self._buf.reshape(-1).copy(), info
+
+    def step(self, action):
+        obs, r, te, tr, info = self.env.step(action)
+        self._buf[:-1] = self._buf[1:]
+        self._buf[-1] = obs
+        return self._buf.reshape(-1).copy(), r, te, tr, info
+
+
+def make_single_env(*, action_repeat: int = 1, history: int = 1, **env_kwargs) -> gym.Env:
+    """``gym.make("NeedleSteering-v0", **env_kwargs)`` with the same history / action-repeat options, as one env."""
+    import needle_gym  # noqa: F401  (registers the env)
+
+    env = gym.make("NeedleSteering-v0", **env_kwargs)
+    if history > 1:
+        env = ObservationHistory(env, history)
+    if action_repeat > 1:
+        env = ActionRepeat(env, action_repeat)
+    return env
