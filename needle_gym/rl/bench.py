@@ -1,0 +1,121 @@
+"""Throughput of the SB3 adapter (:class:`~needle_gym.sb3_vec_env.NeedleSB3VecEnv`, one batched env) against
+SB3's own ``make_vec_env`` with ``DummyVecEnv`` (N single envs in a loop), measured in the same process.
+
+Figures (medians of ``repeats`` timed runs after a warm-up; ratios are adapter / DummyVecEnv):
+
+* VecEnv stepping with random actions, 16 envs, true-state observations: env-steps/s;
+* the same with the training settings (0.5 s action holds, i.e. action_repeat=10, the single envs wrapped in
+  the equivalent :class:`~needle_gym.sb3_vec_env.ActionRepeat`);
+* PPO training throughput (``learn``, 16 envs, 64 steps per env per rollout, 4 epochs, 64x64 MLP, one torch
+  thread): SB3 timesteps/s, wall time including the gradient updates.
+
+Called by ``scripts/benchmark.py`` (section "rl") as ``run(repeats=3)``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+__all__ = ["run", "step_rate", "ppo_rate"]
+
+N_ENVS = 16
+
+
+def _adapter(n, action_repeat=1, **kw):
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from ..sb3_vec_env import NeedleSB3VecEnv
+
+    return VecMonitor(NeedleSB3VecEnv(n, action_repeat=action_repeat, **kw))
+
+
+def _dummy(n, action_repeat=1, **kw):
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import needle_gym  # noqa: F401
+
+    from ..sb3_vec_env import ActionRepeat
+
+    if action_repeat == 1:
+        return make_vec_env("NeedleSteering-v0", n_envs=n, env_kwargs=kw, vec_env_cls=DummyVecEnv)
+    return make_vec_env("NeedleSteering-v0", n_envs=n, env_kwargs=kw, vec_env_cls=DummyVecEnv,
+                        wrapper_class=ActionRepeat, wrapper_kwargs={"k": action_repeat})
+
+
+def _median(fn, repeats):
+    fn(warm=True)
+    return statistics.median(fn() for _ in range(repeats))
+
+
+def step_rate(make, n_decisions: int, repeats: int, action_repeat: int = 1, **kw) -> float:
+    """Median env-steps/s (control periods) of ``make(N_ENVS, ...)`` stepped with random actions."""
+    venv = make(N_ENVS, action_repeat=action_repeat, **kw)
+    venv.seed(0)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (64, N_ENVS, 1)).astype(np.float32)
+
+    def once(warm=False):
+        m = max(1, n_decisions // 10) if warm else n_decisions
+        t0 = time.perf_counter()
+        for i in range(m):
+            venv.step(acts[i % 64])
+        return m * N_ENVS * action_repeat / (time.perf_counter() - t0)
+
+    r = _median(once, repeats)
+    venv.close()
+    return r
+
+
+def ppo_rate(make, timesteps: int, repeats: int, action_repeat: int = 10, **kw) -> float:
+    """Median SB3 timesteps/s of PPO ``learn`` on ``make(N_ENVS, ...)`` (VecNormalize on, one torch thread)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(1)
+    venv = VecNormalize(make(N_ENVS, action_repeat=action_repeat, **kw))
+    venv.seed(0)
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=256, n_epochs=4, seed=0, device="cpu",
+                policy_kwargs={"net_arch": [64, 64]})
+
+    def once(warm=False):
+        m = N_ENVS * 64 if warm else timesteps
+        t0 = time.perf_counter()
+        model.learn(m, reset_num_timesteps=False)
+        return m / (time.perf_counter() - t0)
+
+    r = _median(once, repeats)
+    venv.close()
+    return r
+
+
+def run(repeats: int = 3, quick: bool = False) -> list[dict]:
+    """The adapter's throughput figures against ``make_vec_env`` + ``DummyVecEnv`` (``ok``: target met)."""
+    nd = 200 if quick else 1000
+    rows = []
+    kw = {"obs_mode": "state"}
+    for k, label in ((1, "no action repeat"), (10, "action_repeat=10")):
+        dummy = step_rate(_dummy, nd // k * 2 if k > 1 else nd, repeats, k, **kw)
+        ours = step_rate(_adapter, nd // k * 2 if k > 1 else nd, repeats, k, **kw)
+        rows.append(dict(name=f"make_vec_env DummyVecEnv, {N_ENVS} envs, {label}, reference", value=dummy,
+                         unit="env-steps/s", target="-", ok=True))
+        rows.append(dict(name=f"NeedleSB3VecEnv, {N_ENVS} envs, {label}", value=ours, unit="env-steps/s",
+                         target=">= 1.5 x DummyVecEnv", ratio=ours / dummy, ok=ours >= 1.5 * dummy))
+    ts = N_ENVS * 64 * (2 if quick else 4)
+    dummy = ppo_rate(_dummy, ts, repeats, 10, **kw)
+    ours = ppo_rate(_adapter, ts, repeats, 10, **kw)
+    rows.append(dict(name=f"PPO learn on DummyVecEnv, {N_ENVS} envs, action_repeat=10, reference", value=dummy,
+                     unit="timesteps/s", target="-", ok=True))
+    rows.append(dict(name=f"PPO learn on NeedleSB3VecEnv, {N_ENVS} envs, action_repeat=10", value=ours,
+                     unit="timesteps/s", target=">= 1.2 x DummyVecEnv", ratio=ours / dummy, ok=ours >= 1.2 * dummy))
+    return rows
+
+
+if __name__ == "__main__":  # pragma: no cover
+    for row in run():
+        print(row)

@@ -1,0 +1,112 @@
+"""The SB3 VecEnv adapter: SB3's checks, DummyVecEnv equivalence, options, the policy adapter's obs layout."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3.common.env_checker import check_env  # noqa: E402
+from stable_baselines3.common.utils import check_for_correct_spaces  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecNormalize  # noqa: E402
+
+from needle_gym.sb3_vec_env import NeedleSB3VecEnv, make_single_env  # noqa: E402
+
+
+def _pair(n, k, h, **kw):
+    ours = NeedleSB3VecEnv(n, action_repeat=k, history=h, **kw)
+    ref = DummyVecEnv([lambda: make_single_env(action_repeat=k, history=h, **kw) for _ in range(n)])
+    return ours, ref
+
+
+def _compare_step(o1, r1, d1, i1, o2, r2, d2, i2):
+    np.testing.assert_allclose(o1, o2, atol=1e-5)
+    np.testing.assert_allclose(r1, r2, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(d1, d2)
+    for a, b in zip(i1, i2):
+        assert a["TimeLimit.truncated"] == b["TimeLimit.truncated"]
+        assert ("terminal_observation" in a) == ("terminal_observation" in b)
+        if "terminal_observation" in b:
+            np.testing.assert_allclose(a["terminal_observation"], b["terminal_observation"], atol=1e-5)
+        np.testing.assert_allclose(a["sq_err"], b.get("sq_err", a["sq_err"]), rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("mode", ["state", "measurement"])
+def test_matches_dummy_vec_env_with_terminations_and_truncations(mode):
+    # k = 1: exact, across terminations (full rotation drives |gamma| past 80 deg) and time-limit truncations
+    ours, ref = _pair(3, 1, 3, obs_mode=mode, max_time=4.0)
+    assert ours.seed(7) == ref.seed(7) == [7, 8, 9]
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
+    rng = np.random.default_rng(1)
+    ends = 0
+    for t in range(250):
+        a = np.ones((3, 1), np.float32) if t < 120 else rng.uniform(-0.3, 0.3, (3, 1)).astype(np.float32)
+        out1, out2 = ours.step(a), ref.step(a)
+        _compare_step(*out1, *out2)
+        ends += int(out1[2].sum())
+    assert ends >= 6
+
+
+def test_action_repeat_matches_when_episodes_end_on_decision_boundaries():
+    ours, ref = _pair(2, 10, 4, obs_mode="measurement", max_time=3.0)
+    ours.seed(3), ref.seed(3)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # 6 decisions per episode: 3 truncations per env
+        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
+        _compare_step(*ours.step(a), *ref.step(a))
+    # the reward of a decision is the sum over its 10 periods
+    info = ours.step(np.zeros((2, 1), np.float32))[3]
+    assert info[0]["periods"] == 10
+
+
+def test_action_repeat_termination_inside_a_decision():
+    ours, ref = _pair(2, 10, 1, obs_mode="state", max_time=20.0)
+    ours.seed(0), ref.seed(0)
+    ours.reset(), ref.reset()
+    a = np.ones((2, 1), np.float32)
+    for _ in range(10):
+        o1, r1, d1, i1 = ours.step(a)
+        o2, r2, d2, i2 = ref.step(a)
+        np.testing.assert_allclose(r1, r2, rtol=1e-6)
+        np.testing.assert_array_equal(d1, d2)
+        if d1.any():
+            np.testing.assert_allclose(i1[0]["terminal_observation"], i2[0]["terminal_observation"], atol=1e-5)
+            assert not i1[0]["TimeLimit.truncated"] and i1[0]["periods"] < 10
+            break
+    else:
+        raise AssertionError("full rotation should terminate within 5 s")
+
+
+def test_sb3_checks_and_api():
+    check_env(make_single_env(action_repeat=10, history=4, obs_mode="measurement"))
+    venv = NeedleSB3VecEnv(4, action_repeat=5, history=2, obs_mode="state", render_mode="rgb_array")
+    check_for_correct_spaces(venv, make_single_env(history=2, obs_mode="state").observation_space,
+                             venv.action_space)
+    v = VecCheckNan(VecNormalize(venv), raise_exception=True)
+    v.seed(0)
+    obs = v.reset()
+    assert obs.shape == (4, 12) and obs.dtype == np.float32
+    for _ in range(3):
+        obs, r, d, infos = v.step(np.stack([venv.action_space.sample() for _ in range(4)]))
+    assert r.dtype == np.float32 and len(infos) == 4 and {"t", "state", "x_ref"} <= set(infos[0])
+    assert venv.get_attr("u_max") == [0.5] * 4 and venv.get_attr("action_repeat", [1]) == [5]
+    with pytest.raises(ValueError, match="all 4 envs"):
+        venv.set_attr("u_max", 0.1, indices=[0])
+    assert venv.env_is_wrapped(object) == [False] * 4
+    img = venv.render()
+    assert img.ndim == 3 and img.shape[2] == 3
+    # reset options reach every env
+    venv.set_options({"start_state": [1.0, 0.0, 0.0]})
+    obs = venv.reset()
+    np.testing.assert_allclose(obs[:, -6], 1.0)
+    with pytest.raises(ValueError):
+        NeedleSB3VecEnv(2, action_repeat=0)
+
+
+def test_policy_obs_layout_matches_env():
+    from controllers.policy import OBS_LAYOUT
+    from needle_gym.observations import observation_names
+
+    for mode in ("measurement", "state", "estimate"):
+        assert OBS_LAYOUT[mode] == observation_names(mode)
+    assert OBS_LAYOUT["estimate+cov"] == observation_names("estimate", include_cov=True)
