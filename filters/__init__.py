@@ -1,0 +1,42 @@
+"""Batched sigma-point and extended Kalman filters (generic: no dependency on the needle model).
+
+One :class:`SigmaPointFilter` covers the UKF, the SVD-UKF, the AUKF (Sage-Husa) and the adaptive SVD-UKF of
+Lou, Zhang & Liang (2022) through three independent options (square root, adaptive factor, noise estimator);
+:class:`ExtendedKalmanFilter` is the baseline. Both run ``B`` filters at once on stacked arrays
+(``x (B, n)``, ``P (B, n, n)``) with batched model callables ``fx(X (B, k, n), u (B, 1, m)) -> (B, k, n)``
+and ``hx(X (B, k, n)) -> (B, k, p)``. :func:`make_filter` builds the named presets.
+"""
+
+from . import linalg
+from .adaptive import adaptive_factor, residual_statistic, three_segment_factor, two_segment_factor
+from .config import SigmaPointConfig
+from .ekf import ExtendedKalmanFilter, central_difference_jacobian
+from .errors import CholeskyError, FilterDivergedError, NonFiniteError
+from .presets import PAPER_DEFAULTS, list_filters, make_filter
+from .sage_husa import fading_weight, sage_husa_update
+from .sigma_point_filter import SigmaPointFilter, unscented_transform
+from .sigma_points import SigmaPointWeights, merwe_weights, sigma_points
+
+__all__ = [
+    "SigmaPointFilter",
+    "SigmaPointConfig",
+    "ExtendedKalmanFilter",
+    "make_filter",
+    "list_filters",
+    "PAPER_DEFAULTS",
+    "CholeskyError",
+    "NonFiniteError",
+    "FilterDivergedError",
+    "merwe_weights",
+    "sigma_points",
+    "SigmaPointWeights",
+    "unscented_transform",
+    "central_difference_jacobian",
+    "adaptive_factor",
+    "residual_statistic",
+    "two_segment_factor",
+    "three_segment_factor",
+    "fading_weight",
+    "sage_husa_update",
+    "linalg",
+]

@@ -1,0 +1,98 @@
+"""Yang's adaptive factor against dynamic-model error (paper sec. 3.2, eqs. 17-19 = 47-49; ERRATA).
+
+The predicted residual ``V = y_k - h(x-_k)`` (eq. 17 writes ``h - y``; only its norm matters) is compared with
+its predicted covariance ``Sigma_V = P_yy`` (the sigma-point spread of the predicted measurement *plus* R)::
+
+    dV = sqrt(V^T V / tr(Sigma_V))                                   (eq. 18 / 48)
+
+two-segment factor (eq. 19 / 49; the paper's, ``1 < c < 2.5``, paper ``c = 2``)::
+
+    alpha_k = 1            if |dV| <= c
+              c / |dV|     otherwise
+
+three-segment factor (Yang et al. 2001; ERRATA), ``c0 < c1``::
+
+    alpha_k = 1                                           if |dV| <= c0
+              (c0 / |dV|) ((c1 - |dV|) / (c1 - c0))^2     if c0 < |dV| <= c1
+              0                                           if |dV| > c1
+
+A factor of 0 would mean an infinite predicted covariance, so every factor is floored at ``factor_min``
+(default 0.01: at most a 100-fold inflation per step).
+
+The factor inflates the predicted covariance (eqs. 31-35) in one of two ways:
+
+``inflation="yang"`` (default)
+    Yang's adaptively robust filter: ``P- = (sum_i Wc_i dX_i dX_i^T) / alpha_k + Q``.
+``inflation="paper"``
+    eqs. 31-33 literally: the singular values of the propagated spread are divided by ``sqrt(alpha_k)``
+    before the points are redrawn, i.e. ``P- = (sum_i Wc_i dX_i dX_i^T) / sqrt(alpha_k) + Q``.
+
+and at one of two times:
+
+``timing="paper"`` (default)
+    the paper's steps 4-5: ``alpha_k`` is computed at the end of step ``k`` (from that step's predicted
+    residual and ``P_yy``, which includes that step's ``R_k``) and inflates the prediction of step ``k + 1``.
+``timing="yang"``
+    Yang's: the residual of step ``k`` is used at step ``k``. The prediction is made with the uninflated
+    ``P-``; the update computes ``V`` and ``Sigma_V = P_zz + R_(k-1)`` from it, then inflates ``P-``,
+    redraws the sigma points from it and performs the update with them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "ADAPTIVE_KINDS",
+    "TIMINGS",
+    "INFLATIONS",
+    "residual_statistic",
+    "two_segment_factor",
+    "three_segment_factor",
+    "adaptive_factor",
+    "inflation_scale",
+]
+
+ADAPTIVE_KINDS = (None, "two-segment", "three-segment")
+TIMINGS = ("paper", "yang")
+INFLATIONS = ("yang", "paper")
+
+
+def residual_statistic(V: np.ndarray, Pyy: np.ndarray) -> np.ndarray:
+    """``dV = sqrt(V^T V / tr(Sigma_V))`` (eq. 18 / 48) for ``V (B, p)`` and ``Pyy (B, p, p)``; returns ``(B,)``."""
+    if V.shape[-1] == 1:
+        return np.abs(V[:, 0]) / np.sqrt(Pyy[:, 0, 0])
+    vv = np.einsum("bi,bi->b", V, V)
+    tr = np.einsum("bii->b", Pyy)
+    return np.sqrt(vv / tr)
+
+
+def two_segment_factor(dV: np.ndarray, c: float) -> np.ndarray:
+    """Eq. 19 / 49: ``1`` for ``|dV| <= c``, else ``c / |dV|``."""
+    return c / np.maximum(np.abs(dV), c)
+
+
+def three_segment_factor(dV: np.ndarray, c0: float, c1: float) -> np.ndarray:
+    """``1`` / ``(c0/|dV|)((c1-|dV|)/(c1-c0))^2`` / ``0`` below ``c0`` / between / above ``c1``."""
+    a = np.abs(dV)
+    m = np.maximum(a, c0)
+    q = np.clip((c1 - m) / (c1 - c0), 0.0, 1.0)
+    return (c0 / m) * q * q
+
+
+def adaptive_factor(dV: np.ndarray, kind: str, c: float, c1: float, factor_min: float) -> np.ndarray:
+    """Adaptive factor ``alpha_k (B,)`` of the given ``kind``, floored at ``factor_min``."""
+    if kind == "two-segment":
+        f = two_segment_factor(dV, c)
+    elif kind == "three-segment":
+        f = three_segment_factor(dV, c, c1)
+    else:
+        raise ValueError(f"adaptive must be one of {ADAPTIVE_KINDS}, got adaptive={kind!r}")
+    return np.maximum(f, factor_min)
+
+
+def inflation_scale(factor: np.ndarray, inflation: str) -> np.ndarray:
+    """Multiplier of the propagated spread: ``1/alpha`` (Yang) or ``1/sqrt(alpha)`` (eqs. 31-33), ``(B,)``."""
+    if inflation == "yang":
+        return 1.0 / factor
+    return 1.0 / np.sqrt(factor)

@@ -1,0 +1,123 @@
+"""Hyperparameters of the sigma-point filter: one small frozen dataclass (as dynamax keeps its parameters).
+
+Every choice is independent of the others:
+
+* ``sqrt``: matrix square root for the sigma points - ``"cholesky"`` (standard UKF) or ``"svd"`` (paper
+  sec. 3.1: eigen-decomposition of the symmetric covariance with ``|eigenvalues|``; the gain then uses the
+  eigen pseudo-inverse of ``P_yy``, ERRATA eq. 44);
+* ``adaptive``: ``None`` (off), ``"two-segment"`` (eqs. 17-19 / 47-49) or ``"three-segment"`` (ERRATA), with
+  ``timing`` ``"paper"``/``"yang"`` and ``inflation`` ``"yang"``/``"paper"`` (see :mod:`filters.adaptive`);
+* ``noise``: ``None`` (R fixed) or ``"sage-husa"`` (eqs. 20-21 / 38-41 corrected, :mod:`filters.sage_husa`).
+
+Sigma-point parameters (:mod:`filters.sigma_points`): ``alpha``, ``beta``, ``kappa`` (the paper's eta),
+``rho``, ``spread``. Defaults are the paper's: ``alpha = 1, beta = 1, kappa = 0`` (so ``lambda = 0``,
+``Wm_0 = 0``, ``Wc_0 = beta``), ``c = 2``; ``b = 0.97`` (inside the paper's range, ERRATA).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from .adaptive import ADAPTIVE_KINDS, INFLATIONS, TIMINGS
+from .linalg import check_method
+from .sage_husa import DEFAULT_B, GUARDS
+from .sigma_points import SPREADS
+
+__all__ = ["SigmaPointConfig", "SQRT_METHODS", "NOISE_ESTIMATORS", "ON_FAILURE", "config_field_names"]
+
+SQRT_METHODS = ("cholesky", "svd")
+NOISE_ESTIMATORS = (None, "sage-husa")
+ON_FAILURE = ("raise", "mark")
+
+
+def _choice(name, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {name}={value!r}")
+
+
+def _finite(name, value, cond=None, what=""):
+    try:
+        ok = math.isfinite(value)
+    except TypeError:
+        ok = False
+    if not ok or (cond is not None and not cond(value)):
+        raise ValueError(f"{name} must be a finite number{what}, got {name}={value!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class SigmaPointConfig:
+    """Options of :class:`filters.SigmaPointFilter` (all keyword overrides of the constructor).
+
+    Attributes
+    ----------
+    sqrt : ``"cholesky"`` | ``"svd"``.
+    alpha, beta, kappa : Merwe's scaled-point parameters (``kappa`` is the paper's eta). Paper: 1, 1, 0.
+    rho : extra spread factor (``spread="consistent"``, default 1) or the paper's literal factor in place of
+        ``sqrt(n + lambda)`` (``spread="literal"``, default 1.22). ``None``: the default for ``spread``.
+    spread : ``"consistent"`` | ``"literal"``.
+    adaptive : ``None`` | ``"two-segment"`` | ``"three-segment"``.
+    c : threshold of the two-segment factor, and ``c0`` of the three-segment factor (paper: 2.0).
+    c1 : upper threshold of the three-segment factor (default 4.5, must exceed ``c``).
+    factor_min : floor of the adaptive factor (default 0.01, i.e. at most 100-fold inflation).
+    timing : ``"paper"`` (alpha_k from step k used at k+1) | ``"yang"`` (used at step k).
+    inflation : ``"yang"`` (spread / alpha) | ``"paper"`` (spread / sqrt(alpha), eqs. 31-33).
+    noise : ``None`` | ``"sage-husa"``.
+    b : Sage-Husa fading factor, ``0 < b < 1`` (paper's range 0.95-0.99; default 0.97).
+    estimate_mean : also estimate the measurement-noise mean ``r`` (default False).
+    guard : ``"clamp"`` | ``"fallback"`` (keeps R positive, :mod:`filters.sage_husa`).
+    R_min, R_max : bounds for the guard: ``None`` (``0.01 R0`` / ``100 R0``), a variance (times identity),
+        or an array ``(p, p)`` / ``(B, p, p)``.
+    on_failure : ``"raise"`` (raise :class:`filters.CholeskyError` / :class:`filters.NonFiniteError`) or
+        ``"mark"`` (set ``diverged`` for those rows, freeze their state, carry on with the others).
+    kernel : ``"auto"`` | ``"lapack"`` | ``"vectorized"`` - the small-matrix kernels of :mod:`filters.linalg`.
+    """
+
+    sqrt: str = "cholesky"
+    alpha: float = 1.0
+    beta: float = 1.0
+    kappa: float = 0.0
+    rho: float | None = None
+    spread: str = "consistent"
+    adaptive: str | None = None
+    c: float = 2.0
+    c1: float = 4.5
+    factor_min: float = 0.01
+    timing: str = "paper"
+    inflation: str = "yang"
+    noise: str | None = None
+    b: float = DEFAULT_B
+    estimate_mean: bool = False
+    guard: str = "clamp"
+    R_min: object = None
+    R_max: object = None
+    on_failure: str = "raise"
+    kernel: str = "auto"
+
+    def __post_init__(self):
+        _choice("sqrt", self.sqrt, SQRT_METHODS)
+        _choice("spread", self.spread, SPREADS)
+        _choice("adaptive", self.adaptive, ADAPTIVE_KINDS)
+        _choice("timing", self.timing, TIMINGS)
+        _choice("inflation", self.inflation, INFLATIONS)
+        _choice("noise", self.noise, NOISE_ESTIMATORS)
+        _choice("guard", self.guard, GUARDS)
+        _choice("on_failure", self.on_failure, ON_FAILURE)
+        check_method(self.kernel)
+        _finite("alpha", self.alpha, lambda v: v > 0, " > 0")
+        _finite("beta", self.beta)
+        _finite("kappa", self.kappa)
+        if self.rho is not None:
+            _finite("rho", self.rho, lambda v: v > 0, " > 0")
+        _finite("c", self.c, lambda v: v > 0, " > 0 (the paper uses 1 < c < 2.5)")
+        _finite("c1", self.c1)
+        if self.adaptive == "three-segment" and not self.c1 > self.c:
+            raise ValueError(f"c1 must exceed c for the three-segment factor, got c={self.c!r}, c1={self.c1!r}")
+        _finite("factor_min", self.factor_min, lambda v: 0 < v <= 1, " in (0, 1]")
+        _finite("b", self.b, lambda v: 0 < v < 1, " in (0, 1) (the paper's range is 0.95 < b < 0.99)")
+        if not isinstance(self.estimate_mean, bool):
+            raise ValueError(f"estimate_mean must be True or False, got estimate_mean={self.estimate_mean!r}")
+
+
+def config_field_names() -> tuple[str, ...]:
+    return tuple(f.name for f in fields(SigmaPointConfig))

@@ -1,0 +1,198 @@
+"""Batched extended Kalman filter: the baseline, with the interface and batching of the sigma-point filter.
+
+Same callables as :class:`filters.SigmaPointFilter`: ``fx(X, u)`` with ``X (B, k, n)``, ``u (B, 1, m)`` or
+None, and ``hx(X) -> (B, k, p)``. The EKF calls them with ``k = 1`` (the mean) or, for the finite-difference
+Jacobians, with ``k = 2n + 1`` points ``[x, x + h_i e_i, x - h_i e_i]`` in one call, so the mean propagation
+and the Jacobian cost one model call::
+
+    F[:, :, i] = (f(x + h_i e_i) - f(x - h_i e_i)) / (2 h_i),    h_i = fd_step * max(1, |x_i|)
+
+(central differences, default ``fd_step = eps^(1/3) ~ 6e-6``: error ~1e-10 relative). Or pass the analytic
+Jacobians ``F_jacobian(x (B, n), u (B, m) | None) -> (B, n, n)`` and ``H_jacobian(x (B, n)) -> (B, p, n)``.
+
+Equations: ``x- = f(x, u)``, ``P- = F P F^T + Q``; ``e = y - h(x-)``, ``S = H P- H^T + R``,
+``K = P- H^T S^-1``, ``x = x- + K e``, ``P = P- - K S K^T`` symmetrised. NaN measurement rows are skipped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from . import linalg
+from .sigma_point_filter import _gaussian_loglik
+from .validation import as_covariance, as_input, as_measurement, as_state, check_callable
+
+__all__ = ["ExtendedKalmanFilter", "central_difference_jacobian"]
+
+_FD_STEP = float(np.finfo(np.float64).eps ** (1.0 / 3.0))
+
+
+def _fd_points(x: np.ndarray, fd_step: float) -> tuple[np.ndarray, np.ndarray]:
+    B, n = x.shape
+    h = fd_step * np.maximum(1.0, np.abs(x))  # (B, n)
+    X = np.empty((B, 2 * n + 1, n))
+    X[:, 0, :] = x
+    xb = x[:, None, :]
+    D = h[:, :, None] * np.eye(n)  # (B, n, n): row i = h_i e_i
+    np.add(xb, D, out=X[:, 1 : n + 1, :])
+    np.subtract(xb, D, out=X[:, n + 1 :, :])
+    # the actual steps after rounding (x + h) - (x - h), for an exact divisor
+    h2 = np.diagonal(X[:, 1 : n + 1, :] - X[:, n + 1 :, :], axis1=1, axis2=2)
+    return X, h2
+
+
+def central_difference_jacobian(
+    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, fd_step: float = _FD_STEP
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(f(x), J)`` for a batched ``f: (B, k, n) -> (B, k, d)`` at ``x (B, n)``; ``J (B, d, n)``.
+
+    One call of ``f`` on the ``2n + 1`` points ``[x, x + h_i e_i, x - h_i e_i]``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    B, n = x.shape
+    X, h2 = _fd_points(x, fd_step)
+    FX = np.asarray(f(X), dtype=np.float64)
+    if FX.ndim != 3 or FX.shape[:2] != (B, 2 * n + 1):
+        raise ValueError(f"the model must return (B, k, d) for points of shape {X.shape}, got shape {FX.shape}")
+    J = (FX[:, 1 : n + 1, :] - FX[:, n + 1 :, :]) / h2[:, :, None]  # (B, n, d): row i = d f / d x_i
+    return FX[:, 0, :], J.swapaxes(-1, -2)
+
+
+class ExtendedKalmanFilter:
+    """Batch of ``B`` extended Kalman filters (keyword-only constructor).
+
+    Parameters
+    ----------
+    fx, hx, x0, P0, Q, R : as for :class:`filters.SigmaPointFilter` (``P0`` must be positive semidefinite).
+    F_jacobian, H_jacobian : analytic Jacobians, or None for batched central differences.
+    fd_step : relative finite-difference step (default ``eps^(1/3)``).
+
+    Attributes: ``x, P, x_prior, P_prior, x_post, P_post, Q, R, F, H, K, y, S, log_likelihood, diverged``
+    (always False: nothing is factorised).
+    """
+
+    def __init__(
+        self,
+        *,
+        fx: Callable,
+        hx: Callable,
+        x0,
+        P0,
+        Q,
+        R,
+        F_jacobian: Callable | None = None,
+        H_jacobian: Callable | None = None,
+        fd_step: float = _FD_STEP,
+    ):
+        check_callable("fx", fx)
+        check_callable("hx", hx)
+        if F_jacobian is not None:
+            check_callable("F_jacobian", F_jacobian)
+        if H_jacobian is not None:
+            check_callable("H_jacobian", H_jacobian)
+        if not (math.isfinite(fd_step) and fd_step > 0):
+            raise ValueError(f"fd_step must be a finite relative step > 0, got fd_step={fd_step!r}")
+        self.fx, self.hx = fx, hx
+        self.F_jacobian, self.H_jacobian = F_jacobian, H_jacobian
+        self.fd_step = float(fd_step)
+        x = as_state(x0)
+        B, n = x.shape
+        self._B, self._n = B, n
+        self.P = as_covariance("P0", P0, B, n, batch="expand")
+        self.Q = as_covariance("Q", Q, B, n)
+        R_arr = np.array(R, dtype=np.float64)
+        if R_arr.ndim == 0:
+            R_arr = R_arr.reshape(1, 1)
+        if R_arr.ndim < 2:
+            raise ValueError(f"R must have shape (p, p) or ({B}, p, p), got shape {R_arr.shape}")
+        p = R_arr.shape[-1]
+        self.R = as_covariance("R", R_arr, B, p, strict_diag=True)
+        self._p = p
+        self._m: int | None = None
+        self.x = x
+        self.x_prior, self.P_prior, self.x_post, self.P_post = x, self.P, x, self.P
+        self.F = np.broadcast_to(np.eye(n), (B, n, n))
+        self.H = np.zeros((B, p, n))
+        self.K = np.zeros((B, n, p))
+        self.y = np.full((B, p), np.nan)
+        self.S = np.full((B, p, p), np.nan)
+        self._Sinv = None
+        self._ll = None
+        self.diverged = np.zeros(B, dtype=bool)
+
+    @property
+    def batch_size(self) -> int:
+        return self._B
+
+    def predict(self, u=None) -> None:
+        """``x- = f(x, u)``, ``P- = F P F^T + Q``."""
+        B, n = self._B, self._n
+        u2 = None
+        u3 = None
+        if u is not None:
+            u2 = as_input(u, B, self._m)
+            self._m = u2.shape[1]
+            u3 = u2[:, None, :]
+        x = self.x
+        if self.F_jacobian is None:
+            xf, F = central_difference_jacobian(lambda X: self.fx(X, u3), x, self.fd_step)
+        else:
+            xf = np.asarray(self.fx(x[:, None, :], u3), dtype=np.float64)
+            if xf.shape != (B, 1, n):
+                raise ValueError(f"fx must return shape {(B, 1, n)} for points of shape {(B, 1, n)}, got {xf.shape}")
+            xf = xf[:, 0, :]
+            F = np.asarray(self.F_jacobian(x, u2), dtype=np.float64)
+            if F.shape != (B, n, n):
+                raise ValueError(f"F_jacobian must return shape {(B, n, n)}, got shape {F.shape}")
+        if xf.shape != (B, n):
+            raise ValueError(f"fx must return states of dimension {n}, got shape {xf.shape}")
+        P = F @ self.P @ F.swapaxes(-1, -2) + self.Q
+        self.F = F
+        self.x = self.x_prior = xf
+        self.P = self.P_prior = linalg.symmetrize(P)
+
+    def update(self, y) -> None:
+        """``K = P- H^T S^-1``, ``x = x- + K e``, ``P = P- - K S K^T``; NaN rows of ``y`` are skipped."""
+        B, n, p = self._B, self._n, self._p
+        y, skip = as_measurement(y, B, p)
+        x, P = self.x_prior, self.P_prior
+        if self.H_jacobian is None:
+            yp, H = central_difference_jacobian(self.hx, x, self.fd_step)
+        else:
+            yp = np.asarray(self.hx(x[:, None, :]), dtype=np.float64)[:, 0, :]
+            H = np.asarray(self.H_jacobian(x), dtype=np.float64)
+            if H.shape != (B, p, n):
+                raise ValueError(f"H_jacobian must return shape {(B, p, n)}, got shape {H.shape}")
+        if yp.shape != (B, p):
+            raise ValueError(f"hx must return measurements of dimension {p}, got shape {yp.shape}")
+        if skip is not None:
+            y = np.where(skip[:, None], yp, y)
+        e = y - yp
+        PHt = P @ H.swapaxes(-1, -2)
+        S = H @ PHt + self.R
+        Sinv = 1.0 / S if p == 1 else np.linalg.inv(S)
+        K = PHt @ Sinv
+        xn = x + (K @ e[:, :, None])[:, :, 0]
+        Pn = linalg.symmetrize(P - K @ S @ K.swapaxes(-1, -2))
+        if skip is not None:
+            xn = np.where(skip[:, None], x, xn)
+            Pn = np.where(skip[:, None, None], P, Pn)
+            e = np.where(skip[:, None], np.nan, e)
+        self.H, self.K, self.y, self.S, self._Sinv, self._ll = H, K, e, S, Sinv, None
+        self.x = self.x_post = xn
+        self.P = self.P_post = Pn
+
+    def step(self, y, u=None) -> None:
+        """``predict(u)`` then ``update(y)``."""
+        self.predict(u)
+        self.update(y)
+
+    @property
+    def log_likelihood(self) -> np.ndarray:
+        """Per-row ``log N(e; 0, S)`` of the last innovation (NaN for skipped rows)."""
+        if self._ll is None:
+            self._ll = _gaussian_loglik(self.y, self.S, self._Sinv)
+        return self._ll

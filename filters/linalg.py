@@ -1,0 +1,298 @@
+"""Small dense linear algebra over a batch: ``(B, n, n)`` stacks of symmetric matrices with small ``n``.
+
+NumPy's batched ``linalg`` calls LAPACK once per matrix; for a 3x3 matrix that costs about 0.1 us (Cholesky)
+and 0.9 us (``eigh``) per matrix here, plus a fixed ~3-5 us per call for the Python wrapper. For a large batch
+of tiny matrices it is cheaper to run the algorithm itself over the batch, one NumPy operation on a ``(B,)``
+array per scalar operation of the algorithm:
+
+* :func:`cholesky_batched` - the Cholesky-Banachiewicz recursion, looping over ``n`` (O(n^2) array ops on
+  ``(B,)`` arrays), reporting the rows whose pivot is not positive;
+* :func:`jacobi_eigh` - the cyclic Jacobi eigenvalue algorithm with rotations vectorised over the batch, run
+  until the off-diagonal mass of every matrix is below ``(eps * ||A||_F)^2`` (or ``max_sweeps``); it is
+  accurate to a few ulps of ``||A||`` (about 1e-15 relative for 3x3).
+
+For a batch of one (the single filter inside an environment) the fastest route is the LAPACK routine called
+directly through ``scipy.linalg.lapack`` (about 0.6-0.9 us); for small batches NumPy's gufuncs. The public
+functions dispatch on ``method``:
+
+``"auto"``
+    ``B == 1``: SciPy's LAPACK wrappers; ``B < VECTOR_MIN_BATCH[kernel]`` or ``n > VECTOR_MAX_N``: NumPy's gufuncs;
+    otherwise the vectorised kernels.
+``"lapack"``
+    always LAPACK (SciPy for ``B == 1``, NumPy's gufuncs otherwise).
+``"vectorized"``
+    always the vectorised kernels (any ``n``, but slow for large ``n``).
+
+All functions take and return float64 arrays with one leading batch axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import lapack as _lapack
+
+try:  # the raw gufuncs behind np.linalg: same LAPACK, without ~3 us of Python wrapper per call
+    from numpy.linalg import _umath_linalg as _ul
+
+    _gu_cholesky = _ul.cholesky_lo
+    _gu_eigh = _ul.eigh_lo
+except (ImportError, AttributeError):  # pragma: no cover - fallback for other NumPy versions
+    _gu_cholesky = None
+    _gu_eigh = None
+
+__all__ = [
+    "VECTOR_MIN_BATCH",
+    "VECTOR_MAX_N",
+    "symmetrize",
+    "cholesky_lower",
+    "cholesky_batched",
+    "eigh",
+    "jacobi_eigh",
+    "svd_sqrt",
+    "sym_pinv",
+    "check_method",
+]
+
+#: Smallest batch for which ``method="auto"`` uses the vectorised kernels, per kernel (measured crossovers
+#: for 3x3 on the development machine: Jacobi beats LAPACK's ``syevd`` from ~150 matrices on, the looped
+#: Cholesky beats ``potrf`` from ~200 on).
+VECTOR_MIN_BATCH = {"cholesky": 256, "eigh": 128}
+#: Largest matrix size for which ``method="auto"`` uses the vectorised kernels.
+VECTOR_MAX_N = 6
+
+_METHODS = ("auto", "lapack", "vectorized")
+_EPS = np.finfo(np.float64).eps
+_TINY = np.finfo(np.float64).tiny
+_HALF = np.array(0.5)
+
+
+def check_method(method: str) -> str:
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {_METHODS}, got method={method!r}")
+    return method
+
+
+def _use_vectorized(method: str, B: int, n: int, kernel: str) -> bool:
+    if method == "auto":
+        return B >= VECTOR_MIN_BATCH[kernel] and n <= VECTOR_MAX_N
+    return method == "vectorized"
+
+
+def symmetrize(P: np.ndarray) -> np.ndarray:
+    """``(P + P^T) / 2`` over the last two axes."""
+    S = P + P.swapaxes(-1, -2)
+    S *= _HALF
+    return S
+
+
+# ----------------------------------------------------------------------------------------------- Cholesky
+
+
+def cholesky_batched(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lower Cholesky factors of a stack ``P (B, n, n)`` (lower triangle read), vectorised over ``B``.
+
+    Returns ``(L, failed)``: ``failed (B,)`` is True where a pivot was not positive (or not finite), i.e.
+    where ``P`` is not numerically positive definite - the same criterion as LAPACK's ``potrf``. Failed rows
+    of ``L`` are set to zero.
+    """
+    P = np.asarray(P, dtype=np.float64)
+    B, n = P.shape[0], P.shape[-1]
+    L = np.zeros((B, n, n))
+    cols: list[list[np.ndarray]] = [[None] * n for _ in range(n)]  # cols[i][j] = L[:, i, j], j <= i
+    failed = np.zeros(B, dtype=bool)
+    for j in range(n):
+        d = P[:, j, j].copy()
+        for k in range(j):
+            d -= cols[j][k] * cols[j][k]
+        bad = ~(d > 0.0)  # catches NaN too
+        failed |= bad
+        d[bad] = 1.0
+        ljj = np.sqrt(d)
+        cols[j][j] = ljj
+        inv = 1.0 / ljj
+        for i in range(j + 1, n):
+            s = P[:, i, j].copy()
+            for k in range(j):
+                s -= cols[i][k] * cols[j][k]
+            s *= inv
+            cols[i][j] = s
+    for i in range(n):
+        for j in range(i + 1):
+            L[:, i, j] = cols[i][j]
+    if failed.any():
+        L[failed] = 0.0
+    return L, failed
+
+
+def cholesky_lower(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.ndarray | None]:
+    """Lower Cholesky factors ``L`` with ``L L^T = P`` for ``P (B, n, n)``; reads the lower triangle.
+
+    Returns ``(L, failed)`` where ``failed`` is ``None`` when every matrix was positive definite, else a
+    boolean ``(B,)`` array marking the rows that were not (their ``L`` is zero). Never raises for a failed
+    factorisation: the caller decides (see :class:`filters.errors.CholeskyError`). ``P`` must be finite
+    (LAPACK's ``potrf`` does not detect NaN).
+    """
+    B, n = P.shape[0], P.shape[-1]
+    if _use_vectorized(method, B, n, "cholesky"):
+        L, failed = cholesky_batched(P)
+        return L, (failed if failed.any() else None)
+    if B == 1:
+        c, info = _lapack.dpotrf(P[0], lower=1, clean=1)
+        if info == 0:
+            return c[None], None
+        return np.zeros((1, n, n)), np.ones(1, dtype=bool)
+    if _gu_cholesky is None:  # pragma: no cover
+        return _cholesky_rows(P)
+    with np.errstate(invalid="ignore"):  # failed matrices come back as NaN
+        L = _gu_cholesky(P)
+    bad = np.isnan(L[:, -1, -1])
+    if bad.any():
+        L[bad] = 0.0
+        return L, bad
+    return L, None
+
+
+def _cholesky_rows(P):  # pragma: no cover - only without numpy's private gufuncs
+    B, n = P.shape[0], P.shape[-1]
+    L = np.zeros((B, n, n))
+    bad = np.zeros(B, dtype=bool)
+    for b in range(B):
+        c, info = _lapack.dpotrf(P[b], lower=1, clean=1)
+        if info == 0:
+            L[b] = c
+        else:
+            bad[b] = True
+    return L, (bad if bad.any() else None)
+
+
+# ------------------------------------------------------------------------------------ symmetric eigensolver
+
+
+def jacobi_eigh(P: np.ndarray, *, max_sweeps: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Eigen-decomposition ``P = V diag(w) V^T`` of symmetric ``P (B, n, n)`` by cyclic Jacobi rotations.
+
+    Reads the lower triangle. Every rotation is applied to the whole batch at once (rows that are already
+    diagonal get the identity rotation). Sweeps stop when every matrix has off-diagonal mass
+    ``sum_{i<j} a_ij^2 <= (eps ||A||_F)^2`` or after ``max_sweeps`` (3x3 converges in 3-5 sweeps).
+    Eigenvalues are NOT sorted; ``V`` is orthogonal to rounding. Works for indefinite and singular ``P``.
+    """
+    P = np.asarray(P, dtype=np.float64)
+    B, n = P.shape[0], P.shape[-1]
+    # a[(i, j)], i <= j: contiguous (B,) copies of the entries (lower triangle read: P[:, j, i]).
+    a = {}
+    for i in range(n):
+        for j in range(i, n):
+            a[(i, j)] = np.ascontiguousarray(P[:, j, i])
+    one = np.ones(B)
+    zero = np.zeros(B)
+    v = [[one if r == c else zero for c in range(n)] for r in range(n)]
+    fro2 = zero
+    for i in range(n):
+        for j in range(i, n):
+            sq = a[(i, j)] * a[(i, j)]
+            fro2 = fro2 + (sq if i == j else sq + sq)
+    thresh = fro2 * (_EPS * _EPS)
+    pairs = [(p, q) for p in range(n - 1) for q in range(p + 1, n)]
+    for _ in range(max_sweeps):
+        off = zero
+        for p, q in pairs:
+            off = off + a[(p, q)] * a[(p, q)]
+        if not (off > thresh).any():
+            break
+        for p, q in pairs:
+            apq = a[(p, q)]
+            app = a[(p, p)]
+            aqq = a[(q, q)]
+            tau = aqq - app
+            apq2 = apq + apq
+            den = tau * tau
+            den += apq2 * apq2
+            np.sqrt(den, out=den)
+            den += np.abs(tau)
+            np.maximum(den, _TINY, out=den)  # den == 0 only where apq == 0: then t = 0
+            np.copysign(den, tau, out=den)  # sign(tau) (|tau| + sqrt(tau^2 + 4 apq^2)), sign(+0) = +1
+            t = apq2 / den  # tan of the rotation angle, |t| <= 1
+            c = t * t
+            c += 1.0
+            np.sqrt(c, out=c)
+            np.divide(1.0, c, out=c)
+            s = t * c
+            tapq = t * apq
+            a[(p, p)] = app - tapq
+            a[(q, q)] = aqq + tapq
+            a[(p, q)] = zero
+            for r in range(n):
+                if r == p or r == q:
+                    continue
+                kp = (r, p) if r < p else (p, r)
+                kq = (r, q) if r < q else (q, r)
+                arp = a[kp]
+                arq = a[kq]
+                a[kp] = c * arp - s * arq
+                a[kq] = s * arp + c * arq
+            for r in range(n):
+                vp = v[r][p]
+                vq = v[r][q]
+                v[r][p] = c * vp - s * vq
+                v[r][q] = s * vp + c * vq
+    w = np.empty((B, n))
+    V = np.empty((B, n, n))
+    for i in range(n):
+        w[:, i] = a[(i, i)]
+        for j in range(n):
+            V[:, i, j] = v[i][j]
+    return w, V
+
+
+def eigh(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """``(w, V)`` with ``P = V diag(w) V^T`` for symmetric finite ``P (B, n, n)`` (lower triangle read).
+
+    Order of the eigenvalues depends on the method (LAPACK: ascending; Jacobi: unsorted).
+    """
+    B, n = P.shape[0], P.shape[-1]
+    if _use_vectorized(method, B, n, "eigh"):
+        return jacobi_eigh(P)
+    if B == 1:
+        w, V, info = _lapack.dsyevd(P[0], lower=1)
+        if info != 0:  # pragma: no cover - only for non-finite input
+            raise np.linalg.LinAlgError(f"eigh: LAPACK dsyevd failed (info={info})")
+        return w[None], V[None]
+    if _gu_eigh is None:  # pragma: no cover
+        return np.linalg.eigh(P)
+    return _gu_eigh(P)
+
+
+def svd_sqrt(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """Square-root factor from the SVD of a symmetric matrix (paper sec. 3.1, eqs. 15, 24).
+
+    For symmetric ``P`` the SVD is the eigen-decomposition with ``|eigenvalues|``: ``P = U diag(s) V^T`` with
+    ``U = V`` up to signs and ``s = |w|``. Returns ``(A, s)`` with ``A = U diag(sqrt(s))`` (columns
+    ``U_i sqrt(s_i)``), so ``A A^T = U diag(|w|) U^T`` - which is ``P`` when ``P`` is positive semidefinite,
+    and the "absolute value" of ``P`` when it is indefinite (this is how the SVD suppresses negative
+    definiteness). Never fails for finite ``P``.
+    """
+    w, V = eigh(P, method)
+    s = np.abs(w)
+    r = np.sqrt(s)
+    return V * r[:, None, :], s
+
+
+def sym_pinv(S: np.ndarray, method: str = "auto", rtol: float | None = None) -> np.ndarray:
+    """Pseudo-inverse of symmetric ``S (B, p, p)`` through its eigen-decomposition (ERRATA, eq. 44).
+
+    Eigenvalues with ``|w| <= rtol * max|w|`` (default ``rtol = p * eps``, NumPy's ``pinv`` default) are
+    treated as zero. For ``p == 1`` this is ``1/S`` where ``S != 0`` and ``0`` elsewhere.
+    """
+    p = S.shape[-1]
+    if rtol is None:
+        rtol = p * _EPS
+    if p == 1:
+        out = np.zeros_like(S)
+        np.divide(1.0, S, out=out, where=np.abs(S) > 0.0)
+        return out
+    w, V = eigh(S, method)
+    aw = np.abs(w)
+    keep = aw > rtol * aw.max(axis=-1, keepdims=True)
+    winv = np.zeros_like(w)
+    np.divide(1.0, w, out=winv, where=keep)
+    return (V * winv[:, None, :]) @ V.swapaxes(-1, -2)

@@ -1,0 +1,101 @@
+"""Sub-optimal Sage-Husa estimator of the measurement noise (paper sec. 3.3, eqs. 20-21, 38-41; ERRATA).
+
+With fading factor ``b`` (``0.95 < b < 0.99``; default 0.97 - the paper's simulation value "b = 2" is outside
+its own range, ERRATA) and the update counter ``k = 0, 1, ...`` of each batch row::
+
+    d_k = (1 - b) / (1 - b^(k+1))                                   (eq. 40, corrected)
+    r_k = (1 - d_k) r_(k-1) + d_k (y_k - y-_k)                       (eq. 38 / 20; optional)
+    e_k = y_k - y-_k - r_k
+    R_k = (1 - d_k) R_(k-1) + d_k (e_k e_k^T - P_zz)                 (eq. 39 / 21, corrected)
+
+``P_zz`` is the sigma-point spread of the predicted measurement WITHOUT R (the print subtracts ``P_yy``,
+which by eq. 41 contains ``R_k`` itself). ``R_k`` then enters ``P_yy = P_zz + R_k`` of the same step.
+``d_0 = 1``: the first update replaces ``R_0`` by the first residual's estimate, which is often negative.
+
+Guards (``R`` must stay positive definite):
+
+``guard="clamp"`` (default)
+    clamp ``R_k`` to ``[R_min, R_max]`` (defaults ``0.01 R_0`` and ``100 R_0``); for ``p > 1`` the
+    eigenvalues of ``R_k`` are clamped to ``[min eig R_min, max eig R_max]``.
+``guard="fallback"``
+    ``R_k = (1 - d_k) R_(k-1)`` where the bracket ``e e^T - P_zz`` is negative (``p > 1``: has a negative
+    eigenvalue); then floored at ``R_min`` (the fallback alone gives ``R_0 = 0`` at ``k = 0``).
+
+Estimating the mean ``r`` is nearly unobservable here (``y = x + r``: a constant ``r`` looks like an offset
+in ``x``), so it is off by default (``estimate_mean=False``, ``r = 0``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["GUARDS", "DEFAULT_B", "fading_weight", "sage_husa_update"]
+
+GUARDS = ("clamp", "fallback")
+#: Default fading factor, inside the paper's range 0.95 < b < 0.99.
+DEFAULT_B = 0.97
+
+
+def fading_weight(b: float, b_pow: np.ndarray) -> np.ndarray:
+    """``d_k = (1 - b) / (1 - b^(k+1))`` given ``b_pow = b^(k+1)`` per row (eq. 40 corrected)."""
+    return (1.0 - b) / (1.0 - b_pow)
+
+
+def _eig_clip(R: np.ndarray, lo: np.ndarray | None, hi: np.ndarray | None) -> np.ndarray:
+    w, V = np.linalg.eigh(R)
+    w = np.clip(w, None if lo is None else lo[:, None], None if hi is None else hi[:, None])
+    return (V * w[:, None, :]) @ V.swapaxes(-1, -2)
+
+
+def sage_husa_update(
+    R: np.ndarray,
+    r: np.ndarray | None,
+    resid: np.ndarray,
+    Pzz: np.ndarray,
+    d: np.ndarray,
+    *,
+    guard: str,
+    R_lo: np.ndarray,
+    R_hi: np.ndarray,
+    R_lo_eig: np.ndarray | None = None,
+    R_hi_eig: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """One Sage-Husa step for all rows. Returns ``(R_k, r_k, e_k)``.
+
+    ``R (B, p, p)`` previous estimate, ``r (B, p)`` previous mean estimate or ``None`` (not estimated, zero),
+    ``resid = y - y- (B, p)``, ``Pzz (B, p, p)`` spread without R, ``d (B,)`` fading weights.
+    ``R_lo``/``R_hi`` broadcast to ``(B, p, p)`` (used directly for ``p = 1``); ``R_lo_eig``/``R_hi_eig``
+    ``(B,)`` or ``(1,)`` eigenvalue bounds for ``p > 1``.
+    """
+    p = resid.shape[-1]
+    d3 = d[:, None, None]
+    if r is not None:
+        r = r + d[:, None] * (resid - r)  # (1 - d) r + d resid
+        e = resid - r
+    else:
+        e = resid
+    bracket = e[:, :, None] * e[:, None, :]
+    bracket -= Pzz
+    keep = 1.0 - d3
+    if guard == "clamp":
+        Rn = R * keep
+        Rn += d3 * bracket
+        if p == 1:
+            np.maximum(Rn, R_lo, out=Rn)
+            np.minimum(Rn, R_hi, out=Rn)
+        else:
+            Rn = _eig_clip(0.5 * (Rn + Rn.swapaxes(-1, -2)), R_lo_eig, R_hi_eig)
+    elif guard == "fallback":
+        if p == 1:
+            neg = bracket < 0.0
+        else:
+            neg = (np.linalg.eigvalsh(bracket) < 0.0).any(axis=-1)[:, None, None]
+        Rn = R * keep
+        Rn += np.where(neg, 0.0, d3 * bracket)
+        if p == 1:
+            np.maximum(Rn, R_lo, out=Rn)
+        else:
+            Rn = _eig_clip(0.5 * (Rn + Rn.swapaxes(-1, -2)), R_lo_eig, None)
+    else:
+        raise ValueError(f"guard must be one of {GUARDS}, got guard={guard!r}")
+    return Rn, r, e

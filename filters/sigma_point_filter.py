@@ -1,0 +1,441 @@
+"""One batched sigma-point filter: UKF, SVD-UKF, AUKF and the adaptive SVD-UKF are option sets of it.
+
+Calling convention (``B`` filters at once, state dimension ``n``, measurement ``p``, input ``m``,
+``k = 2n + 1`` sigma points)::
+
+    fx(X, u) -> X_next     X: (B, k, n) sigma points; u: (B, 1, m), i.e. the input of each filter with an
+                           axis inserted so that it broadcasts over the points, or None; returns (B, k, n).
+    hx(X) -> Y             X: (B, k, n); returns (B, k, p).
+
+Both must be float64 and elementwise over the leading axes (point ``j`` of filter ``i`` depends only on
+``X[i, j]`` and ``u[i, 0]``).
+
+One step (paper sec. 3.4, ERRATA; the names are FilterPy's):
+
+``predict(u)``
+    1. square-root factor ``A`` of ``P`` (Cholesky, or ``U_i sqrt(s_i)`` from the SVD, eqs. 24-25), sigma
+       points ``X = [x, x + scale A_i, x - scale A_i]`` (eq. 25; weights eqs. 27-28 ERRATA form);
+    2. ``X_f = fx(X, u)`` (eq. 29); ``x- = sum Wm_i X_f,i`` (eq. 30 corrected: the weighted mean);
+       ``P- = inflate(sum_i Wc_i (X_f,i - x-)(X_f,i - x-)^T) + Q`` (eqs. 31-35; the sum includes i = 0,
+       ERRATA; inflation by the adaptive factor, :mod:`filters.adaptive`, else none);
+    3. sigma points redrawn from ``(x-, P-)`` (as FilterPy does) for the update: ``sigmas_f``.
+``update(y)``
+    4. ``Y = hx(sigmas_f)`` (eq. 36), ``y- = sum Wm_i Y_i`` (eq. 37), ``P_zz = sum Wc_i dY_i dY_i^T``,
+       ``P_xy = sum Wc_i dX_i dY_i^T`` (eq. 42);
+    5. optional Sage-Husa estimate ``R_k`` (eqs. 38-40 corrected), ``P_yy = P_zz + R_k`` (eq. 41);
+    6. ``K = P_xy P_yy^-1`` (eq. 44; eigen pseudo-inverse with ``sqrt="svd"``), ``x = x- + K e`` (eq. 45),
+       ``P = P- - K P_yy K^T`` (eq. 46, computed as ``P- - K P_xy^T``), then ``P = (P + P^T)/2``;
+    7. optional adaptive factor from the predicted residual (eqs. 47-49).
+
+A measurement row containing NaN means "no measurement": that row is not updated (``x = x-``, ``P = P-``,
+its R estimate and counter unchanged; its innovation and log-likelihood are NaN).
+
+Diagnostics after ``update``: ``y`` (innovation ``e = y - y- - r``, ``(B, p)``), ``S`` (``P_yy``), ``K``,
+``log_likelihood`` (per row, ``(B,)``), ``R`` (current estimate, ``(B, p, p)`` with Sage-Husa),
+``adaptive_factor`` and ``residual_statistic`` (``dV``), ``diverged``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from . import linalg
+from .adaptive import adaptive_factor, inflation_scale, residual_statistic
+from .config import SigmaPointConfig, config_field_names
+from .errors import CholeskyError, NonFiniteError
+from .sage_husa import fading_weight, sage_husa_update
+from .sigma_points import SigmaPointWeights, merwe_weights, sigma_points
+from .validation import as_covariance, as_input, as_measurement, as_state, check_callable
+
+__all__ = [
+    "SigmaPointFilter",
+    "unscented_transform",
+    "cross_covariance",
+    "kalman_gain_update",
+    "make_config",
+]
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+# ----------------------------------------------------------------------------------------- pure functions
+
+
+def unscented_transform(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray):
+    """Weighted mean ``(B, d)``, deviations ``(B, k, d)`` and spread ``(B, d, d)`` of ``sigmas (B, k, d)``.
+
+    ``mean = sum_i Wm_i X_i`` (eqs. 30, 37), ``spread = sum_i Wc_i (X_i - mean)(X_i - mean)^T`` (eqs. 35, 41
+    without the noise term).
+    """
+    mean = Wm @ sigmas
+    dev = sigmas - mean[:, None, :]
+    spread = (dev.swapaxes(-1, -2) * Wc) @ dev
+    return mean, dev, spread
+
+
+def cross_covariance(A: np.ndarray, WdY: np.ndarray, scale: float) -> np.ndarray:
+    """``P_xy = sum_i Wc_i (X_i - x-)(Y_i - y-)^T`` (eq. 42) for points drawn symmetrically from ``A``.
+
+    With ``X_0 = x-`` and ``X_i - x- = +/- scale A_i``: ``P_xy = scale A (WdY_(1..n) - WdY_(n+1..2n))``,
+    where ``WdY = Wc * (Y - y-)`` ``(B, k, p)``.
+    """
+    n = A.shape[-1]
+    M = WdY[:, 1 : n + 1, :] - WdY[:, n + 1 :, :]
+    Pxy = A @ M
+    Pxy *= scale
+    return Pxy
+
+
+def kalman_gain_update(x_prior, P_prior, Pxy, Sinv, e):
+    """``K = P_xy S^-1`` (eq. 44), ``x = x- + K e`` (eq. 45), ``P = P- - K P_xy^T`` (eq. 46), symmetrised."""
+    K = Pxy @ Sinv
+    x = x_prior + (K @ e[:, :, None])[:, :, 0]
+    P = P_prior - K @ Pxy.swapaxes(-1, -2)
+    return K, x, linalg.symmetrize(P)
+
+
+def make_config(config: SigmaPointConfig | None = None, **options) -> SigmaPointConfig:
+    """A :class:`SigmaPointConfig` from ``config`` (default: all defaults) with keyword overrides."""
+    cfg = SigmaPointConfig() if config is None else config
+    if not isinstance(cfg, SigmaPointConfig):
+        raise ValueError(f"config must be a SigmaPointConfig, got {type(cfg).__name__}")
+    unknown = sorted(set(options) - set(config_field_names()))
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown}; allowed: {list(config_field_names())}")
+    return dataclasses.replace(cfg, **options) if options else cfg
+
+
+# ------------------------------------------------------------------------------------------------ the class
+
+
+class SigmaPointFilter:
+    """Batch of ``B`` sigma-point Kalman filters sharing ``fx``, ``hx`` and the options.
+
+    Parameters (keyword-only)
+    -------------------------
+    fx, hx : batched model callables, see the module docstring.
+    x0 : ``(B, n)`` initial estimates (``(n,)`` for one filter).
+    P0 : ``(n, n)`` or ``(B, n, n)``: symmetric, finite, diagonal >= 0 (need not be positive definite for
+        ``sqrt="svd"``).
+    Q : ``(n, n)`` or ``(B, n, n)`` process noise per step: symmetric, finite, diagonal >= 0.
+    R : ``(p, p)`` or ``(B, p, p)`` measurement noise (initial value ``R_0`` with Sage-Husa): symmetric,
+        finite, diagonal > 0.
+    config : a :class:`SigmaPointConfig`; further keyword options override its fields (``sqrt``, ``alpha``,
+        ``beta``, ``kappa``, ``rho``, ``spread``, ``adaptive``, ``c``, ``c1``, ``factor_min``, ``timing``,
+        ``inflation``, ``noise``, ``b``, ``estimate_mean``, ``guard``, ``R_min``, ``R_max``, ``on_failure``,
+        ``kernel``).
+
+    Attributes
+    ----------
+    x, P : current estimate (after ``predict``: the prior, after ``update``: the posterior).
+    x_prior, P_prior, x_post, P_post : the last prior / posterior.
+    Q, R : noise covariances (``R`` is the current estimate with Sage-Husa, ``(B, p, p)``).
+    r : estimated measurement-noise mean ``(B, p)`` (zeros unless ``estimate_mean``).
+    K, y, S, log_likelihood : gain, innovation, innovation covariance, per-row log-likelihood.
+    Wm, Wc : sigma-point weights; ``sigmas_f``: the redrawn prior sigma points ``(B, k, n)``.
+    adaptive_factor, residual_statistic : the last adaptive factor ``alpha_k`` and ``dV`` ``(B,)``.
+    diverged : ``(B,)`` bool, rows marked with ``on_failure="mark"``.
+    """
+
+    def __init__(
+        self,
+        *,
+        fx: Callable[[np.ndarray, np.ndarray | None], np.ndarray],
+        hx: Callable[[np.ndarray], np.ndarray],
+        x0,
+        P0,
+        Q,
+        R,
+        config: SigmaPointConfig | None = None,
+        **options,
+    ):
+        check_callable("fx", fx)
+        check_callable("hx", hx)
+        cfg = make_config(config, **options)
+        self.config = cfg
+        self.fx = fx
+        self.hx = hx
+        x = as_state(x0)
+        B, n = x.shape
+        self._B, self._n = B, n
+        self.P = as_covariance("P0", P0, B, n, batch="expand")
+        self.Q = as_covariance("Q", Q, B, n)
+        R_arr = np.array(R, dtype=np.float64) if np.ndim(R) else np.array(R, dtype=np.float64).reshape(1, 1)
+        p = R_arr.shape[-1] if R_arr.ndim >= 2 else -1
+        if p < 1:
+            raise ValueError(f"R must have shape (p, p) or ({B}, p, p), got shape {R_arr.shape}")
+        R_arr = as_covariance("R", R_arr, B, p, strict_diag=True)
+        self._p = p
+        self._m: int | None = None
+        self.x = x
+        w: SigmaPointWeights = merwe_weights(
+            n, alpha=cfg.alpha, beta=cfg.beta, kappa=cfg.kappa, rho=cfg.rho, spread=cfg.spread
+        )
+        self.weights = w
+        self.Wm, self.Wc = w.Wm, w.Wc
+        self._scale = w.scale
+        self._k = w.num_sigmas
+        self._wc_nonneg = bool((w.Wc >= 0).all())
+        self._svd = cfg.sqrt == "svd"
+        self._kernel = cfg.kernel
+        self._mark = cfg.on_failure == "mark"
+        self._adaptive = cfg.adaptive
+        self._yang_timing = cfg.adaptive is not None and cfg.timing == "yang"
+        self._sage = cfg.noise == "sage-husa"
+        if self._sage:
+            self.R = np.broadcast_to(R_arr, (B, p, p)).copy()
+            R0 = self.R.copy()
+            self._R_lo = self._bound("R_min", cfg.R_min, 0.01 * R0, B, p)
+            self._R_hi = self._bound("R_max", cfg.R_max, 100.0 * R0, B, p)
+            if p > 1:
+                self._R_lo_eig = np.linalg.eigvalsh(np.broadcast_to(self._R_lo, (B, p, p))).min(axis=-1)
+                self._R_hi_eig = np.linalg.eigvalsh(np.broadcast_to(self._R_hi, (B, p, p))).max(axis=-1)
+            else:
+                self._R_lo_eig = self._R_hi_eig = None
+            self._b_pow = np.full(B, cfg.b)
+        else:
+            self.R = R_arr
+        self.r = np.zeros((B, p))
+        self.diverged = np.zeros(B, dtype=bool)
+        self._any_diverged = False
+        self.x_prior, self.P_prior = self.x, self.P
+        self.x_post, self.P_post = self.x, self.P
+        self.K = np.zeros((B, n, p))
+        self.y = np.full((B, p), np.nan)
+        self.S = np.full((B, p, p), np.nan)
+        self._Sinv = None
+        self._ll = None
+        self.adaptive_factor = np.ones(B)
+        self.residual_statistic = np.zeros(B)
+        self._alpha_next: np.ndarray | None = None  # paper timing: factor to apply at the next predict
+        self.sigmas_f: np.ndarray | None = None
+        self._A_prior: np.ndarray | None = None
+        self._spread: np.ndarray | None = None
+
+    # ------------------------------------------------------------------------------------------ helpers
+
+    @staticmethod
+    def _bound(name, value, default, B, p):
+        if value is None:
+            return default
+        v = np.array(value, dtype=np.float64)
+        if v.ndim == 0:
+            v = v * np.eye(p)
+        return as_covariance(name, v, B, p, strict_diag=True)
+
+    @property
+    def batch_size(self) -> int:
+        return self._B
+
+    @property
+    def dim_x(self) -> int:
+        return self._n
+
+    @property
+    def dim_z(self) -> int:
+        return self._p
+
+    def __repr__(self):
+        c = self.config
+        return (
+            f"SigmaPointFilter(B={self._B}, n={self._n}, p={self._p}, sqrt={c.sqrt!r}, adaptive={c.adaptive!r}, "
+            f"noise={c.noise!r})"
+        )
+
+    def _factor(self, P: np.ndarray):
+        """Square-root factor of ``P`` for the sigma points, and the rows where it failed (or None)."""
+        if self._svd:
+            A, _ = linalg.svd_sqrt(P, self._kernel)
+            return A, None
+        return linalg.cholesky_lower(P, self._kernel)
+
+    def _failed(self, bad: np.ndarray, step: str, what: str, cholesky: bool = True) -> None:
+        rows = np.flatnonzero(bad & ~self.diverged)
+        if rows.size == 0:
+            return
+        if not self._mark:
+            if cholesky:
+                raise CholeskyError(step=step, rows=rows, what=what)
+            raise NonFiniteError(step=step, rows=rows, what=what)
+        self.diverged = self.diverged | bad
+        self._any_diverged = True
+
+    # ---------------------------------------------------------------------------------------------- steps
+
+    def predict(self, u=None) -> None:
+        """Time update (eqs. 24-35): sigma points of ``(x, P)`` through ``fx``, then points redrawn from
+        ``(x-, P-)``. ``u``: ``(B, m)``, ``(B,)`` when ``m = 1``, a scalar when ``B = m = 1``, or None."""
+        B = self._B
+        if u is not None:
+            u = as_input(u, B, self._m)
+            self._m = u.shape[1]
+            u = u[:, None, :]
+        x, P = self.x, self.P
+        A, bad = self._factor(P)
+        if bad is not None:
+            self._failed(bad, "predict", "covariance P")
+        X = sigma_points(x, A, self._scale)
+        Xf = self.fx(X, u)
+        if not isinstance(Xf, np.ndarray) or Xf.dtype != np.float64:
+            Xf = np.asarray(Xf, dtype=np.float64)
+        if Xf.shape != X.shape:
+            raise ValueError(f"fx must return the shape of its input (B, k, n) = {X.shape}, got shape {Xf.shape}")
+        x_prior, _, spread = unscented_transform(Xf, self.Wm, self.Wc)
+        alpha = self._alpha_next
+        if alpha is not None:
+            P_prior = spread * inflation_scale(alpha, self.config.inflation)[:, None, None]
+            P_prior += self.Q
+        else:
+            P_prior = spread + self.Q
+        if not math.isfinite(P_prior.sum()):
+            bad = ~np.isfinite(P_prior.reshape(B, -1)).all(axis=1) | ~np.isfinite(x_prior).all(axis=1)
+            self._failed(bad, "predict", "predicted state/covariance (from fx)", cholesky=False)
+            x_prior = np.where(bad[:, None], x, x_prior)
+            P_prior = np.where(bad[:, None, None], P, P_prior)
+            spread = np.where(bad[:, None, None], 0.0, spread)
+        A, bad = self._factor(P_prior)
+        if bad is not None:
+            self._failed(bad, "predict", "predicted covariance P-")
+        if self._any_diverged:
+            dv = self.diverged
+            x_prior = np.where(dv[:, None], x, x_prior)
+            P_prior = np.where(dv[:, None, None], P, P_prior)
+            A = np.where(dv[:, None, None], 0.0, A)
+        self._spread = spread
+        self._A_prior = A
+        self.sigmas_f = sigma_points(x_prior, A, self._scale)
+        self.x = self.x_prior = x_prior
+        self.P = self.P_prior = P_prior
+        self._alpha_next = None
+
+    def _measure(self, X: np.ndarray, A: np.ndarray):
+        Y = self.hx(X)
+        if not isinstance(Y, np.ndarray) or Y.dtype != np.float64:
+            Y = np.asarray(Y, dtype=np.float64)
+        if Y.shape != (self._B, self._k, self._p):
+            raise ValueError(
+                f"hx must return shape (B, k, p) = {(self._B, self._k, self._p)} for points of shape {X.shape}, "
+                f"got shape {Y.shape}"
+            )
+        Wc = self.Wc
+        y_pred = self.Wm @ Y
+        dY = Y - y_pred[:, None, :]
+        WdY = dY * Wc[:, None]
+        Pzz = dY.swapaxes(-1, -2) @ WdY
+        Pxy = cross_covariance(A, WdY, self._scale)
+        return y_pred, Pzz, Pxy
+
+    def _inverse(self, Pyy: np.ndarray) -> np.ndarray:
+        if self._p == 1 and self._wc_nonneg:
+            return 1.0 / Pyy  # Pyy >= R > 0 here; equals the pseudo-inverse for a positive scalar
+        if self._svd:
+            return linalg.sym_pinv(Pyy, self._kernel)
+        L, bad = linalg.cholesky_lower(Pyy, self._kernel)
+        if bad is not None:
+            self._failed(bad, "update", "innovation covariance S = P_yy")
+            Pyy = np.where(bad[:, None, None], np.eye(self._p), Pyy)
+        return np.linalg.inv(Pyy)
+
+    def update(self, y) -> None:
+        """Measurement update (eqs. 36-49). ``y``: ``(B, p)`` (``(B,)`` when ``p = 1``); NaN rows are skipped."""
+        if self.sigmas_f is None:
+            raise RuntimeError("update() needs a predict() first (the sigma points come from the prior)")
+        B, p = self._B, self._p
+        y, skip = as_measurement(y, B, p)
+        if self._any_diverged:
+            skip = self.diverged.copy() if skip is None else (skip | self.diverged)
+        X, A = self.sigmas_f, self._A_prior
+        x_prior, P_prior = self.x_prior, self.P_prior
+        y_pred, Pzz, Pxy = self._measure(X, A)
+        if skip is not None:
+            y = np.where(skip[:, None], y_pred, y)  # skipped rows: zero residual, results discarded below
+        resid = y - y_pred
+        r_prev = self.r if self.config.estimate_mean else None
+        cfg = self.config
+        if self._yang_timing:
+            V = resid if r_prev is None else resid - r_prev
+            dV = residual_statistic(V, Pzz + self.R)
+            f = adaptive_factor(dV, cfg.adaptive, cfg.c, cfg.c1, cfg.factor_min)
+            if skip is not None:
+                f = np.where(skip, 1.0, f)
+            self.adaptive_factor, self.residual_statistic = f, dV
+            if (f < 1.0).any():  # inflate P-, redraw the points, measure again
+                P_prior = self._spread * inflation_scale(f, cfg.inflation)[:, None, None]
+                P_prior += self.Q
+                A, bad = self._factor(P_prior)
+                if bad is not None:
+                    self._failed(bad, "update", "inflated predicted covariance P-")
+                    skip = self.diverged.copy() if skip is None else (skip | self.diverged)
+                    A = np.where(skip[:, None, None], 0.0, A)
+                    P_prior = np.where(skip[:, None, None], self.P_prior, P_prior)
+                X = sigma_points(x_prior, A, self._scale)
+                y_pred, Pzz, Pxy = self._measure(X, A)
+                if skip is not None:
+                    y = np.where(skip[:, None], y_pred, y)
+                resid = y - y_pred
+                self.sigmas_f, self._A_prior = X, A
+                self.P_prior = P_prior
+        if self._sage:
+            d = fading_weight(cfg.b, self._b_pow)
+            R, r, e = sage_husa_update(
+                self.R, r_prev, resid, Pzz, d, guard=cfg.guard, R_lo=self._R_lo, R_hi=self._R_hi,
+                R_lo_eig=self._R_lo_eig, R_hi_eig=self._R_hi_eig,
+            )
+        else:
+            R, r = self.R, r_prev
+            e = resid if r_prev is None else resid - r_prev
+        Pyy = Pzz + R
+        Sinv = self._inverse(Pyy)
+        K, x, P = kalman_gain_update(x_prior, P_prior, Pxy, Sinv, e)
+        if self._adaptive is not None and not self._yang_timing:
+            dV = residual_statistic(e, Pyy)
+            f = adaptive_factor(dV, cfg.adaptive, cfg.c, cfg.c1, cfg.factor_min)
+            if skip is not None:
+                f = np.where(skip, 1.0, f)
+            self.adaptive_factor, self.residual_statistic = f, dV
+            self._alpha_next = f if (f < 1.0).any() else None
+        if skip is None:
+            if self._sage:
+                self.R = R
+                self._b_pow *= cfg.b
+                if r is not None:
+                    self.r = r
+        else:
+            s1, s3 = skip[:, None], skip[:, None, None]
+            x = np.where(s1, x_prior, x)
+            P = np.where(s3, P_prior, P)
+            e = np.where(s1, np.nan, e)
+            if self._sage:
+                self.R = np.where(s3, self.R, R)
+                self._b_pow = np.where(skip, self._b_pow, self._b_pow * cfg.b)
+                if r is not None:
+                    self.r = np.where(s1, self.r, r)
+        self.K, self.y, self.S, self._Sinv, self._ll = K, e, Pyy, Sinv, None
+        self.x = self.x_post = x
+        self.P = self.P_post = P
+
+    def step(self, y, u=None) -> None:
+        """``predict(u)`` then ``update(y)``."""
+        self.predict(u)
+        self.update(y)
+
+    @property
+    def log_likelihood(self) -> np.ndarray:
+        """Log-likelihood ``log N(e; 0, S)`` of the last innovation per row ``(B,)`` (NaN for skipped rows)."""
+        if self._ll is None:
+            self._ll = _gaussian_loglik(self.y, self.S, self._Sinv)
+        return self._ll
+
+
+def _gaussian_loglik(e: np.ndarray, S: np.ndarray, Sinv: np.ndarray | None) -> np.ndarray:
+    p = e.shape[-1]
+    if Sinv is None:
+        return np.full(e.shape[0], np.nan)
+    maha = np.einsum("bi,bij,bj->b", e, Sinv, e)
+    sign, logdet = np.linalg.slogdet(S)
+    logdet = np.where(sign > 0, logdet, np.nan)
+    return -0.5 * (maha + logdet + p * _LOG_2PI)

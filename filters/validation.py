@@ -1,0 +1,118 @@
+"""Argument checks at the points where arrays enter the filters (ValueError naming argument, value, rule)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["as_state", "as_covariance", "all_finite", "as_input", "as_measurement", "check_callable"]
+
+_SYM_RTOL = 1e-9
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """True when every element is finite (fast for the one-element arrays of a single filter)."""
+    if a.size == 1:
+        return math.isfinite(a.item())
+    return bool(np.isfinite(a).all())
+
+
+def _bad_rows(a: np.ndarray) -> list[int]:
+    return [int(i) for i in np.flatnonzero(~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1))][:10]
+
+
+def check_callable(name: str, f) -> None:
+    if not callable(f):
+        raise ValueError(f"{name} must be a callable, got {name}={f!r} ({type(f).__name__})")
+
+
+def as_state(x0) -> np.ndarray:
+    """``x0`` as a float64 ``(B, n)`` copy; ``(n,)`` means a batch of one."""
+    try:
+        x = np.array(x0, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"x0 must be a float array of shape (B, n) or (n,), got {x0!r}") from exc
+    if x.ndim == 1:
+        x = x[None, :]
+    if x.ndim != 2 or x.shape[0] < 1 or x.shape[1] < 1:
+        raise ValueError(f"x0 must have shape (B, n) (or (n,) for one filter) with B, n >= 1, got shape {x.shape}")
+    if not all_finite(x):
+        raise ValueError(f"x0 must be finite; got NaN/inf in batch rows {_bad_rows(x)}")
+    return x
+
+
+def as_covariance(
+    name: str, M, B: int, n: int, *, strict_diag: bool = False, batch: str = "keep", symmetric: bool = True
+) -> np.ndarray:
+    """Check a covariance argument: ``(n, n)`` (shared by the batch) or ``(B, n, n)``; finite, symmetric,
+    diagonal ``>= 0`` (``> 0`` with ``strict_diag``). ``batch="expand"`` returns a ``(B, n, n)`` copy,
+    ``"keep"`` a float64 copy of the shape given.
+    """
+    try:
+        A = np.array(M, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a float array of shape ({n}, {n}) or ({B}, {n}, {n}), got {M!r}") from exc
+    if A.ndim == 0 and n == 1:
+        A = A.reshape(1, 1)
+    if A.shape not in ((n, n), (B, n, n)):
+        raise ValueError(f"{name} must have shape ({n}, {n}) or ({B}, {n}, {n}) (B={B}, dimension {n}), got shape "
+                         f"{A.shape}")
+    if not all_finite(A):
+        raise ValueError(f"{name} must be finite; got NaN/inf in {name}")
+    d = np.diagonal(A, axis1=-2, axis2=-1)
+    if strict_diag and not (d > 0).all():
+        raise ValueError(f"{name} must have a positive diagonal (variances > 0); got diagonal min {d.min()!r}")
+    if not (d >= 0).all():
+        raise ValueError(f"{name} must have a non-negative diagonal (variances >= 0); got diagonal min {d.min()!r}")
+    if symmetric:
+        asym = np.abs(A - np.swapaxes(A, -1, -2)).max()
+        if asym > _SYM_RTOL * max(np.abs(A).max(), np.finfo(float).tiny):
+            raise ValueError(f"{name} must be symmetric; got max |{name} - {name}^T| = {asym!r}")
+    if batch == "expand" and A.ndim == 2:
+        A = np.broadcast_to(A, (B, n, n)).copy()
+    return A
+
+
+def as_input(u, B: int, m: int | None) -> np.ndarray:
+    """``u`` as ``(B, m)``: accepts ``(B, m)``, ``(B,)`` when ``m = 1`` and a scalar when ``B = m = 1``."""
+    u = np.asarray(u, dtype=np.float64)
+    if u.ndim == 2 and u.shape[0] == B:
+        pass
+    elif u.ndim == 1 and u.shape[0] == B and m in (None, 1):
+        u = u[:, None]
+    elif u.ndim == 0 and B == 1 and m in (None, 1):
+        u = u.reshape(1, 1)
+    else:
+        want = f"({B}, m)" if m is None else f"({B}, {m})"
+        raise ValueError(
+            f"u must have shape {want}, or ({B},) when m = 1 (a scalar when B = m = 1) or be None; got shape "
+            f"{u.shape}"
+        )
+    if m is not None and u.shape[1] != m:
+        raise ValueError(f"u must have {m} columns (the input dimension of the first call), got shape {u.shape}")
+    if not all_finite(u):
+        raise ValueError(f"u must be finite; got NaN/inf in batch rows {_bad_rows(u)}")
+    return u
+
+
+def as_measurement(y, B: int, p: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """``y`` as ``(B, p)`` and the rows to skip (any NaN) or ``None``; infinities raise.
+
+    Accepts ``(B, p)``, ``(B,)`` when ``p = 1`` and a scalar when ``B = p = 1``.
+    """
+    y = np.asarray(y, dtype=np.float64)
+    if y.shape == (B, p):
+        pass
+    elif y.ndim == 1 and y.shape[0] == B and p == 1:
+        y = y[:, None]
+    elif y.ndim == 0 and B == 1 and p == 1:
+        y = y.reshape(1, 1)
+    else:
+        raise ValueError(f"y must have shape ({B}, {p}) (or ({B},) when p = 1); got shape {y.shape}")
+    if all_finite(y):
+        return y, None
+    if np.isinf(y).any():
+        rows = [int(i) for i in np.flatnonzero(np.isinf(y).any(axis=1))][:10]
+        raise ValueError(f"y must be finite or NaN (NaN = no measurement); got inf in batch rows {rows}")
+    return y, np.isnan(y).any(axis=1)

@@ -1,0 +1,177 @@
+"""The reduced needle model (``s = [x, beta, gamma]``, ``y = x``) as batched callables for :mod:`filters`.
+
+:func:`needle_models` returns ``(fx, hx)`` with the calling convention of :class:`filters.SigmaPointFilter`:
+``fx(x, u)`` takes sigma points ``x`` of shape ``(..., 3)`` and the input ``u`` of shape ``(..., 1)``
+broadcastable against ``x[..., :1]`` (the filter passes ``(B, k, 3)`` and ``(B, 1, 1)``), and returns the
+states one sample later, same shape as ``x``; ``hx(x)`` returns ``x[..., :1]``.
+
+``fx`` is one zero-order-hold step (``substeps`` steps) of the classical Runge-Kutta scheme of
+:func:`needle_gym.dynamics.rk4` applied to :func:`needle_gym.dynamics.reduced_rates` (eq. 9): the same stages
+and weights, written fused on a component-stacked ``(3, N)`` array. The literal per-component form,
+:func:`reference_fx` (``rk4(reduced_rates, ...)``), makes some eighty small NumPy calls and costs about 45 us
+on a batch of one; this one makes about thirty-five (~15 us). The rates are evaluated as
+``[1, kappa, kappa] * [sin b, sin g, u/kappa - cos g tan b]``, so the result can differ from the literal form
+in the last bit (the tests check agreement to 1e-14).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from .dynamics import K_NOMINAL, reduced_rates, rk4
+
+__all__ = ["needle_models", "reference_fx", "default_filter_setup", "DEFAULT_Q_DIAG", "DEFAULT_ANGLE_SD0"]
+
+#: Default process-noise variances per filter step (dt = 0.05 s) of ``[x (mm^2), beta (rad^2), gamma (rad^2)]``;
+#: see :func:`default_filter_setup` for the reasoning.
+DEFAULT_Q_DIAG = (1e-6, 1e-7, 1e-6)
+#: Default initial standard deviations of ``beta`` and ``gamma`` (rad): 2 deg and 5 deg.
+DEFAULT_ANGLE_SD0 = (np.deg2rad(2.0), np.deg2rad(5.0))
+
+_HALF_PI = np.pi / 2.0
+
+
+def _check(dt, kappa, substeps):
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite time step > 0 s, got dt={dt!r}")
+    if not np.isfinite(kappa):
+        raise ValueError(f"kappa must be a finite curvature in 1/mm, got kappa={kappa!r}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got substeps={substeps!r}")
+
+
+def needle_models(
+    dt: float = 0.05, kappa: float = K_NOMINAL, substeps: int = 1
+) -> tuple[Callable[[np.ndarray, np.ndarray | None], np.ndarray], Callable[[np.ndarray], np.ndarray]]:
+    """Process and measurement functions of the reduced needle model for the batched filters.
+
+    Parameters
+    ----------
+    dt : sample time in s (the paper's 0.05 s).
+    kappa : curvature the filter assumes, 1/mm (nominal 1/122; the plant's true curvature is unknown to it).
+    substeps : RK4 substeps per sample (1 is accurate to ~1e-12 mm here: the rates change slowly).
+
+    Returns
+    -------
+    fx(x, u) -> x_next : ``x`` ``(..., 3)``; ``u`` the bevel rotation speed in rad/s, ``(..., 1)`` (or
+        ``None`` for zero), broadcast against ``x[..., :1]``.
+    hx(x) -> y : ``x[..., :1]`` (the tip x-position in mm), a view.
+    """
+    _check(dt, kappa, substeps)
+    n_sub = int(substeps)
+    h = dt / n_sub
+    kappa = float(kappa)
+    if kappa == 0.0:
+        raise ValueError("kappa must be non-zero (the fused form scales the gamma rate by 1/kappa)")
+    # 0-d arrays: a NumPy binary op with a 0-d array is cheaper than one with a Python float.
+    c_h2k = np.array(0.5 * h * kappa)
+    c_hk = np.array(h * kappa)
+    c_two = np.array(2.0)
+    c_inv_k = np.array(1.0 / kappa)
+    # RK4 weights h/6 times the rate scales [1, kappa, kappa] of r = [sin b, sin g, u/kappa - cos g tan b]
+    c_scale = np.array([h / 6.0, h * kappa / 6.0, h * kappa / 6.0]).reshape(3, 1)
+
+    def rates(A, ut, N):
+        # A = (beta, gamma) stage values (2, N); returns r (3, N) with d/dt [x, beta, gamma] = [1, k, k] * r
+        r = np.empty((3, N))
+        np.sin(A, out=r[:2])  # [sin beta, sin gamma]
+        C = np.cos(A)
+        t = r[0] / C[0]  # tan beta
+        t *= C[1]
+        np.subtract(ut, t, out=r[2])  # u / kappa - cos(gamma) tan(beta)
+        return r
+
+    def fx(x: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        shape = x.shape
+        if shape[-1:] != (3,):
+            raise ValueError(f"fx: x must have shape (..., 3) = [x, beta, gamma], got shape {shape}")
+        lead = shape[:-1]
+        N = math.prod(lead)
+        Z = x.reshape(N, 3).T  # (3, N): rows x, beta, gamma
+        if u is None:
+            ut = np.zeros(N)
+        else:
+            ut = np.empty(lead)
+            ut[...] = np.asarray(u, dtype=np.float64)[..., 0]
+            ut = ut.reshape(N)
+            ut *= c_inv_k
+        out = np.empty(shape)
+        Zo = out.reshape(N, 3).T
+        for _ in range(n_sub):
+            A = Z[1:]
+            k1 = rates(A, ut, N)
+            S = k1[1:] * c_h2k
+            S += A
+            k2 = rates(S, ut, N)
+            S = k2[1:] * c_h2k
+            S += A
+            k3 = rates(S, ut, N)
+            S = k3[1:] * c_hk
+            S += A
+            k4 = rates(S, ut, N)
+            k2 *= c_two
+            k2 += k1
+            k3 *= c_two
+            k2 += k3
+            k2 += k4
+            k2 *= c_scale
+            np.add(Z, k2, out=Zo)
+            Z = Zo
+        return out
+
+    def hx(x: np.ndarray) -> np.ndarray:
+        return x[..., :1]
+
+    return fx, hx
+
+
+def reference_fx(x: np.ndarray, u, dt: float = 0.05, kappa: float = K_NOMINAL, substeps: int = 1) -> np.ndarray:
+    """The literal form: ``rk4(reduced_rates, (x[..., 0], x[..., 1], x[..., 2]), dt, substeps, kappa, u)``."""
+    _check(dt, kappa, substeps)
+    x = np.asarray(x, dtype=np.float64)
+    uu = 0.0 if u is None else np.asarray(u, dtype=np.float64)[..., 0]
+    out = rk4(reduced_rates, (x[..., 0], x[..., 1], x[..., 2]), dt, int(substeps), kappa, uu)
+    return np.stack(np.broadcast_arrays(*out), axis=-1)
+
+
+def default_filter_setup(
+    R0: float = 0.02,
+    *,
+    q_diag: tuple[float, float, float] = DEFAULT_Q_DIAG,
+    angle_sd0: tuple[float, float] = DEFAULT_ANGLE_SD0,
+) -> dict[str, np.ndarray]:
+    """Noise and initial covariances the environment's filters use by default: ``{"Q", "P0", "R"}``.
+
+    ``R = [[R0]]``: the measurement-noise variance in mm^2 (the paper's 0.02, i.e. sd 0.141 mm, ERRATA).
+
+    ``Q = diag(1e-6, 1e-7, 1e-6)`` per step of 0.05 s - the paper gives none. The kinematic model is exact
+    for a constant known curvature, so ``Q`` stands for what the model leaves out, sized per step:
+
+    * ``x``: sd 1e-3 mm (~4.5 um over 1 s of random walk) for tip deflection and tissue motion; small
+      against the measurement sd (0.14 mm), so ``x`` is still smoothed over many frames;
+    * ``beta``: sd 3.2e-4 rad, the largest drift a curvature change of +75 % between tissue layers (ERRATA,
+      real-world ranges) produces in one step, ``0.75 k u1 dt = 0.75 / 122 * 0.05 ~ 3e-4`` rad
+      (``dbeta/dt = dk sin(gamma)``, ``|sin| <= 1``); also keeps ``P`` of the unmeasured angles from
+      collapsing, which is what makes a UKF over-confident under curvature error;
+    * ``gamma``: sd 1e-3 rad, a bevel-rotation error of 0.02 rad/s (shaft torsion/lag) over one step.
+
+    ``P0 = diag(R0, (2 deg)^2, (5 deg)^2)``: ``x`` known to one measurement, ``beta`` from the insertion guide,
+    the bevel angle ``gamma`` less well.
+    """
+    if not (np.isfinite(R0) and R0 > 0):
+        raise ValueError(f"R0 must be a finite measurement-noise variance > 0 (mm^2), got R0={R0!r}")
+    q = np.asarray(q_diag, dtype=np.float64)
+    if q.shape != (3,) or not np.all(np.isfinite(q)) or np.any(q < 0):
+        raise ValueError(f"q_diag must be 3 finite variances >= 0, got q_diag={q_diag!r}")
+    a = np.asarray(angle_sd0, dtype=np.float64)
+    if a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise ValueError(f"angle_sd0 must be 2 finite standard deviations > 0 (rad), got angle_sd0={angle_sd0!r}")
+    return {
+        "Q": np.diag(q),
+        "P0": np.diag([float(R0), a[0] ** 2, a[1] ** 2]),
+        "R": np.array([[float(R0)]]),
+    }
