@@ -49,6 +49,7 @@ __all__ = [
     "eigh",
     "jacobi_eigh",
     "svd_sqrt",
+    "sqrt_factor",
     "sym_pinv",
     "check_method",
 ]
@@ -129,8 +130,8 @@ def cholesky_lower(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.
 
     Returns ``(L, failed)`` where ``failed`` is ``None`` when every matrix was positive definite, else a
     boolean ``(B,)`` array marking the rows that were not (their ``L`` is zero). Never raises for a failed
-    factorisation: the caller decides (see :class:`filters.errors.CholeskyError`). ``P`` must be finite
-    (LAPACK's ``potrf`` does not detect NaN).
+    factorisation: the caller decides (see :class:`filters.errors.CholeskyError`). A NaN anywhere in the
+    lower triangle of ``P`` also marks its row as failed.
     """
     B, n = P.shape[0], P.shape[-1]
     if _use_vectorized(method, B, n, "cholesky"):
@@ -138,7 +139,7 @@ def cholesky_lower(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.
         return L, (failed if failed.any() else None)
     if B == 1:
         c, info = _lapack.dpotrf(P[0], lower=1, clean=1)
-        if info == 0:
+        if info == 0 and c[n - 1, n - 1] == c[n - 1, n - 1]:  # potrf lets NaN through: it reaches L[n-1, n-1]
             return c[None], None
         return np.zeros((1, n, n)), np.ones(1, dtype=bool)
     if _gu_cholesky is None:  # pragma: no cover
@@ -275,6 +276,34 @@ def svd_sqrt(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.ndarra
     s = np.abs(w)
     r = np.sqrt(s)
     return V * r[:, None, :], s
+
+
+def sqrt_factor(P: np.ndarray, kind: str, method: str = "auto") -> tuple[np.ndarray, np.ndarray | None]:
+    """Square-root factor for sigma points and the rows where it failed (``None`` if none).
+
+    ``kind="cholesky"``: ``L L^T = P``, fails where ``P`` is not positive definite or contains NaN.
+    ``kind="svd"``: ``A = U diag(sqrt(s))`` of :func:`svd_sqrt` (``A A^T = |P|``), fails only where ``P``
+    contains NaN. Failed rows of the factor are zero.
+    """
+    if kind == "cholesky":
+        return cholesky_lower(P, method)
+    B, n = P.shape[0], P.shape[-1]
+    if B == 1 and not _use_vectorized(method, B, n, "eigh"):
+        w, V, info = _lapack.dsyevd(P[0], lower=1)
+        if info != 0:
+            return np.zeros((1, n, n)), np.ones(1, dtype=bool)
+        return (V * np.sqrt(np.abs(w)))[None], None
+    if _use_vectorized(method, B, n, "eigh") or _gu_eigh is None:
+        w, V = jacobi_eigh(P) if _use_vectorized(method, B, n, "eigh") else np.linalg.eigh(P)
+    else:
+        with np.errstate(invalid="ignore"):
+            w, V = _gu_eigh(P)
+    A = V * np.sqrt(np.abs(w))[:, None, :]
+    bad = np.isnan(w).any(axis=1)
+    if bad.any():
+        A[bad] = 0.0
+        return A, bad
+    return A, None
 
 
 def sym_pinv(S: np.ndarray, method: str = "auto", rtol: float | None = None) -> np.ndarray:

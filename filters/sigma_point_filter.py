@@ -48,7 +48,7 @@ from .adaptive import adaptive_factor, inflation_scale, residual_statistic
 from .config import SigmaPointConfig, config_field_names
 from .errors import CholeskyError, NonFiniteError
 from .sage_husa import fading_weight, sage_husa_update
-from .sigma_points import SigmaPointWeights, merwe_weights, sigma_points
+from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
 from .validation import as_covariance, as_input, as_measurement, as_state, check_callable
 
 __all__ = [
@@ -180,12 +180,22 @@ class SigmaPointFilter:
         self._scale = w.scale
         self._k = w.num_sigmas
         self._wc_nonneg = bool((w.Wc >= 0).all())
+        self._Wc_col = w.Wc[:, None]
+        self._E = offset_matrix(n, w.scale)
+        self._y_shape = (B, self._k, p)
         self._svd = cfg.sqrt == "svd"
+        self._sqrt_kind = cfg.sqrt
         self._kernel = cfg.kernel
         self._mark = cfg.on_failure == "mark"
         self._adaptive = cfg.adaptive
         self._yang_timing = cfg.adaptive is not None and cfg.timing == "yang"
+        self._paper_timing = cfg.adaptive is not None and cfg.timing == "paper"
+        self._inflation = cfg.inflation
+        self._c, self._c1, self._factor_min = cfg.c, cfg.c1, cfg.factor_min
+        self._b, self._guard, self._estimate_mean = cfg.b, cfg.guard, cfg.estimate_mean
         self._sage = cfg.noise == "sage-husa"
+        # one filter with a scalar measurement: scalar arithmetic for the scalar quantities of the update
+        self._scalar = B == 1 and p == 1 and self._wc_nonneg
         if self._sage:
             self.R = np.broadcast_to(R_arr, (B, p, p)).copy()
             R0 = self.R.copy()
@@ -197,6 +207,8 @@ class SigmaPointFilter:
             else:
                 self._R_lo_eig = self._R_hi_eig = None
             self._b_pow = np.full(B, cfg.b)
+            self._R_lo_f = float(np.broadcast_to(self._R_lo, (B, p, p))[0, 0, 0])
+            self._R_hi_f = float(np.broadcast_to(self._R_hi, (B, p, p))[0, 0, 0])
         else:
             self.R = R_arr
         self.r = np.zeros((B, p))
@@ -246,23 +258,25 @@ class SigmaPointFilter:
             f"noise={c.noise!r})"
         )
 
-    def _factor(self, P: np.ndarray):
-        """Square-root factor of ``P`` for the sigma points, and the rows where it failed (or None)."""
-        if self._svd:
-            A, _ = linalg.svd_sqrt(P, self._kernel)
-            return A, None
-        return linalg.cholesky_lower(P, self._kernel)
-
-    def _failed(self, bad: np.ndarray, step: str, what: str, cholesky: bool = True) -> None:
+    def _failed(self, bad: np.ndarray, step: str, what: str, M: np.ndarray) -> None:
+        """Rows ``bad`` could not be factorised (``M`` the matrices): raise, or mark them diverged."""
         rows = np.flatnonzero(bad & ~self.diverged)
         if rows.size == 0:
             return
         if not self._mark:
-            if cholesky:
-                raise CholeskyError(step=step, rows=rows, what=what)
-            raise NonFiniteError(step=step, rows=rows, what=what)
+            nonfinite = ~np.isfinite(M[rows].reshape(rows.size, -1)).all(axis=1)
+            if nonfinite.any():
+                raise NonFiniteError(step=step, rows=rows[nonfinite], what=f"{what} (from fx/hx)")
+            raise CholeskyError(step=step, rows=rows, what=what)
         self.diverged = self.diverged | bad
         self._any_diverged = True
+
+    def _draw(self, x: np.ndarray, P: np.ndarray, step: str, what: str):
+        """Square-root factor of ``P`` and the sigma points of ``(x, P)``; failed rows handled."""
+        A, bad = linalg.sqrt_factor(P, self._sqrt_kind, self._kernel)
+        if bad is not None:
+            self._failed(bad, step, what, P)
+        return A, sigma_points(x, A, self._scale, self._E)
 
     # ---------------------------------------------------------------------------------------------- steps
 
@@ -275,57 +289,50 @@ class SigmaPointFilter:
             self._m = u.shape[1]
             u = u[:, None, :]
         x, P = self.x, self.P
-        A, bad = self._factor(P)
-        if bad is not None:
-            self._failed(bad, "predict", "covariance P")
-        X = sigma_points(x, A, self._scale)
+        _, X = self._draw(x, P, "predict", "covariance P")
         Xf = self.fx(X, u)
-        if not isinstance(Xf, np.ndarray) or Xf.dtype != np.float64:
+        if type(Xf) is not np.ndarray or Xf.dtype != np.float64:
             Xf = np.asarray(Xf, dtype=np.float64)
         if Xf.shape != X.shape:
             raise ValueError(f"fx must return the shape of its input (B, k, n) = {X.shape}, got shape {Xf.shape}")
-        x_prior, _, spread = unscented_transform(Xf, self.Wm, self.Wc)
+        x_prior = self.Wm @ Xf
+        D = Xf - x_prior[:, None, :]
+        spread = (D.swapaxes(1, 2) * self.Wc) @ D  # eq. 35 (from i = 0, ERRATA)
         alpha = self._alpha_next
-        if alpha is not None:
-            P_prior = spread * inflation_scale(alpha, self.config.inflation)[:, None, None]
-            P_prior += self.Q
-        else:
+        if alpha is None:
             P_prior = spread + self.Q
-        if not math.isfinite(P_prior.sum()):
-            bad = ~np.isfinite(P_prior.reshape(B, -1)).all(axis=1) | ~np.isfinite(x_prior).all(axis=1)
-            self._failed(bad, "predict", "predicted state/covariance (from fx)", cholesky=False)
-            x_prior = np.where(bad[:, None], x, x_prior)
-            P_prior = np.where(bad[:, None, None], P, P_prior)
-            spread = np.where(bad[:, None, None], 0.0, spread)
-        A, bad = self._factor(P_prior)
+        else:  # paper timing: factor of the previous step inflates this prediction (eqs. 31-33)
+            P_prior = spread * inflation_scale(alpha, self._inflation)[:, None, None]
+            P_prior += self.Q
+        A, bad = linalg.sqrt_factor(P_prior, self._sqrt_kind, self._kernel)
         if bad is not None:
-            self._failed(bad, "predict", "predicted covariance P-")
-        if self._any_diverged:
+            self._failed(bad, "predict", "predicted covariance P-", P_prior)
+        if self._any_diverged:  # frozen rows keep their last good state, points collapse onto it
             dv = self.diverged
             x_prior = np.where(dv[:, None], x, x_prior)
             P_prior = np.where(dv[:, None, None], P, P_prior)
+            spread = np.where(dv[:, None, None], 0.0, spread)
             A = np.where(dv[:, None, None], 0.0, A)
         self._spread = spread
         self._A_prior = A
-        self.sigmas_f = sigma_points(x_prior, A, self._scale)
+        self.sigmas_f = sigma_points(x_prior, A, self._scale, self._E)
         self.x = self.x_prior = x_prior
         self.P = self.P_prior = P_prior
         self._alpha_next = None
 
     def _measure(self, X: np.ndarray, A: np.ndarray):
+        """``y-``, ``P_zz`` and ``P_xy`` (eqs. 36-37, 41 without R, 42) from the prior points ``X``."""
         Y = self.hx(X)
-        if not isinstance(Y, np.ndarray) or Y.dtype != np.float64:
+        if type(Y) is not np.ndarray or Y.dtype != np.float64:
             Y = np.asarray(Y, dtype=np.float64)
-        if Y.shape != (self._B, self._k, self._p):
+        if Y.shape != self._y_shape:
             raise ValueError(
-                f"hx must return shape (B, k, p) = {(self._B, self._k, self._p)} for points of shape {X.shape}, "
-                f"got shape {Y.shape}"
+                f"hx must return shape (B, k, p) = {self._y_shape} for points of shape {X.shape}, got shape {Y.shape}"
             )
-        Wc = self.Wc
         y_pred = self.Wm @ Y
         dY = Y - y_pred[:, None, :]
-        WdY = dY * Wc[:, None]
-        Pzz = dY.swapaxes(-1, -2) @ WdY
+        WdY = dY * self._Wc_col
+        Pzz = dY.swapaxes(1, 2) @ WdY
         Pxy = cross_covariance(A, WdY, self._scale)
         return y_pred, Pzz, Pxy
 
@@ -334,66 +341,70 @@ class SigmaPointFilter:
             return 1.0 / Pyy  # Pyy >= R > 0 here; equals the pseudo-inverse for a positive scalar
         if self._svd:
             return linalg.sym_pinv(Pyy, self._kernel)
-        L, bad = linalg.cholesky_lower(Pyy, self._kernel)
+        _, bad = linalg.cholesky_lower(Pyy, self._kernel)
         if bad is not None:
-            self._failed(bad, "update", "innovation covariance S = P_yy")
+            self._failed(bad, "update", "innovation covariance S = P_yy", Pyy)
             Pyy = np.where(bad[:, None, None], np.eye(self._p), Pyy)
         return np.linalg.inv(Pyy)
+
+    def _inflate_and_redraw(self, f: np.ndarray, skip: np.ndarray | None):
+        """Yang timing: ``P- = spread / alpha + Q`` (or ``/ sqrt(alpha)``), points redrawn (eqs. 31-35)."""
+        P_prior = self._spread * inflation_scale(f, self._inflation)[:, None, None]
+        P_prior += self.Q
+        A, X = self._draw(self.x_prior, P_prior, "update", "inflated predicted covariance P-")
+        if self._any_diverged:
+            dv = self.diverged
+            P_prior = np.where(dv[:, None, None], self.P_prior, P_prior)
+            A = np.where(dv[:, None, None], 0.0, A)
+            X = sigma_points(self.x_prior, A, self._scale, self._E)
+            skip = dv.copy() if skip is None else (skip | dv)
+        self.sigmas_f, self._A_prior = X, A
+        self.P = self.P_prior = P_prior
+        return skip
 
     def update(self, y) -> None:
         """Measurement update (eqs. 36-49). ``y``: ``(B, p)`` (``(B,)`` when ``p = 1``); NaN rows are skipped."""
         if self.sigmas_f is None:
             raise RuntimeError("update() needs a predict() first (the sigma points come from the prior)")
-        B, p = self._B, self._p
-        y, skip = as_measurement(y, B, p)
+        y, skip = as_measurement(y, self._B, self._p)
         if self._any_diverged:
             skip = self.diverged.copy() if skip is None else (skip | self.diverged)
-        X, A = self.sigmas_f, self._A_prior
-        x_prior, P_prior = self.x_prior, self.P_prior
-        y_pred, Pzz, Pxy = self._measure(X, A)
+        if self._scalar and skip is None:
+            return self._update_scalar(y.item())
+        y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
         if skip is not None:
             y = np.where(skip[:, None], y_pred, y)  # skipped rows: zero residual, results discarded below
         resid = y - y_pred
-        r_prev = self.r if self.config.estimate_mean else None
-        cfg = self.config
-        if self._yang_timing:
+        r_prev = self.r if self._estimate_mean else None
+        if self._yang_timing:  # eqs. 47-49 on the uninflated prior, then inflate and redraw
             V = resid if r_prev is None else resid - r_prev
             dV = residual_statistic(V, Pzz + self.R)
-            f = adaptive_factor(dV, cfg.adaptive, cfg.c, cfg.c1, cfg.factor_min)
+            f = adaptive_factor(dV, self._adaptive, self._c, self._c1, self._factor_min)
             if skip is not None:
                 f = np.where(skip, 1.0, f)
             self.adaptive_factor, self.residual_statistic = f, dV
-            if (f < 1.0).any():  # inflate P-, redraw the points, measure again
-                P_prior = self._spread * inflation_scale(f, cfg.inflation)[:, None, None]
-                P_prior += self.Q
-                A, bad = self._factor(P_prior)
-                if bad is not None:
-                    self._failed(bad, "update", "inflated predicted covariance P-")
-                    skip = self.diverged.copy() if skip is None else (skip | self.diverged)
-                    A = np.where(skip[:, None, None], 0.0, A)
-                    P_prior = np.where(skip[:, None, None], self.P_prior, P_prior)
-                X = sigma_points(x_prior, A, self._scale)
-                y_pred, Pzz, Pxy = self._measure(X, A)
+            if (f < 1.0).any():
+                skip = self._inflate_and_redraw(f, skip)
+                y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
                 if skip is not None:
                     y = np.where(skip[:, None], y_pred, y)
                 resid = y - y_pred
-                self.sigmas_f, self._A_prior = X, A
-                self.P_prior = P_prior
-        if self._sage:
-            d = fading_weight(cfg.b, self._b_pow)
+        x_prior, P_prior = self.x_prior, self.P_prior
+        if self._sage:  # eqs. 38-40 (ERRATA): R_k from this step's residual and P_zz, then P_yy = P_zz + R_k
+            d = fading_weight(self._b, self._b_pow)
             R, r, e = sage_husa_update(
-                self.R, r_prev, resid, Pzz, d, guard=cfg.guard, R_lo=self._R_lo, R_hi=self._R_hi,
+                self.R, r_prev, resid, Pzz, d, guard=self._guard, R_lo=self._R_lo, R_hi=self._R_hi,
                 R_lo_eig=self._R_lo_eig, R_hi_eig=self._R_hi_eig,
             )
         else:
             R, r = self.R, r_prev
             e = resid if r_prev is None else resid - r_prev
-        Pyy = Pzz + R
+        Pyy = Pzz + R  # eq. 41
         Sinv = self._inverse(Pyy)
-        K, x, P = kalman_gain_update(x_prior, P_prior, Pxy, Sinv, e)
-        if self._adaptive is not None and not self._yang_timing:
+        K, x, P = kalman_gain_update(x_prior, P_prior, Pxy, Sinv, e)  # eqs. 44-46
+        if self._paper_timing:  # eqs. 47-49 at the end of step k, used at k + 1
             dV = residual_statistic(e, Pyy)
-            f = adaptive_factor(dV, cfg.adaptive, cfg.c, cfg.c1, cfg.factor_min)
+            f = adaptive_factor(dV, self._adaptive, self._c, self._c1, self._factor_min)
             if skip is not None:
                 f = np.where(skip, 1.0, f)
             self.adaptive_factor, self.residual_statistic = f, dV
@@ -401,7 +412,7 @@ class SigmaPointFilter:
         if skip is None:
             if self._sage:
                 self.R = R
-                self._b_pow *= cfg.b
+                self._b_pow = self._b_pow * self._b
                 if r is not None:
                     self.r = r
         else:
@@ -411,12 +422,69 @@ class SigmaPointFilter:
             e = np.where(s1, np.nan, e)
             if self._sage:
                 self.R = np.where(s3, self.R, R)
-                self._b_pow = np.where(skip, self._b_pow, self._b_pow * cfg.b)
+                self._b_pow = np.where(skip, self._b_pow, self._b_pow * self._b)
                 if r is not None:
                     self.r = np.where(s1, self.r, r)
         self.K, self.y, self.S, self._Sinv, self._ll = K, e, Pyy, Sinv, None
         self.x = self.x_post = x
         self.P = self.P_post = P
+
+    def _update_scalar(self, yv: float) -> None:
+        """The same update for one filter with a scalar measurement (B = p = 1), in Python floats where the
+        quantities are scalars: the Sage-Husa and adaptive-factor formulas are those of the batched path."""
+        y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
+        resid = yv - y_pred.item()
+        pzz = Pzz.item()
+        rv = self.r.item() if self._estimate_mean else 0.0
+        if self._yang_timing:
+            dV = abs(resid - rv) / math.sqrt(pzz + self.R.item())
+            f = self._factor_scalar(dV)
+            self.adaptive_factor, self.residual_statistic = np.array([f]), np.array([dV])
+            if f < 1.0:
+                self._inflate_and_redraw(np.array([f]), None)
+                y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
+                resid = yv - y_pred.item()
+                pzz = Pzz.item()
+        if self._sage:
+            b = self._b
+            b_pow = self._b_pow.item()
+            d = (1.0 - b) / (1.0 - b_pow)  # eq. 40 (ERRATA)
+            if self._estimate_mean:
+                rv = rv + d * (resid - rv)  # eq. 38
+            e = resid - rv
+            bracket = e * e - pzz  # eq. 39 (ERRATA: P_zz without R)
+            Rold = self.R.item()
+            if self._guard == "clamp":
+                Rv = min(max((1.0 - d) * Rold + d * bracket, self._R_lo_f), self._R_hi_f)
+            else:
+                Rv = max((1.0 - d) * Rold + (d * bracket if bracket >= 0.0 else 0.0), self._R_lo_f)
+            self.R = np.array(Rv).reshape(1, 1, 1)
+            self._b_pow = np.array([b_pow * b])
+            if self._estimate_mean:
+                self.r = np.array(rv).reshape(1, 1)
+        else:
+            Rv = self.R.item()
+            e = resid - rv
+        pyy = pzz + Rv
+        sinv = 1.0 / pyy
+        K = Pxy * sinv  # (1, n, 1), eq. 44
+        x = self.x_prior + K[:, :, 0] * e  # eq. 45
+        P = linalg.symmetrize(self.P_prior - K @ Pxy.swapaxes(1, 2))  # eq. 46
+        if self._paper_timing:
+            dV = abs(e) / math.sqrt(pyy)
+            f = self._factor_scalar(dV)
+            self.adaptive_factor, self.residual_statistic = np.array([f]), np.array([dV])
+            self._alpha_next = np.array([f]) if f < 1.0 else None
+        self.K = K
+        self.y = np.array(e).reshape(1, 1)
+        self.S = np.array(pyy).reshape(1, 1, 1)
+        self._Sinv = np.array(sinv).reshape(1, 1, 1)
+        self._ll = None
+        self.x = self.x_post = x
+        self.P = self.P_post = P
+
+    def _factor_scalar(self, dV: float) -> float:
+        return float(adaptive_factor(np.array([dV]), self._adaptive, self._c, self._c1, self._factor_min)[0])
 
     def step(self, y, u=None) -> None:
         """``predict(u)`` then ``update(y)``."""

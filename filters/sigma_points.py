@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SPREADS", "SigmaPointWeights", "merwe_weights", "sigma_points"]
+__all__ = ["SPREADS", "SigmaPointWeights", "merwe_weights", "offset_matrix", "sigma_points"]
 
 SPREADS = ("consistent", "literal")
 #: The paper's value of rho for the literal reading (1 <= rho <= sqrt(2), section 3.4).
@@ -98,12 +98,30 @@ def merwe_weights(
     )
 
 
-def sigma_points(x: np.ndarray, A: np.ndarray, scale: float) -> np.ndarray:
+def offset_matrix(n: int, scale: float) -> np.ndarray:
+    """``E (2n+1, n) = scale [0; I; -I]``: the sigma points are ``x + E A^T`` (one matmul, for small batches)."""
+    E = np.zeros((2 * n + 1, n))
+    E[1 : n + 1] = scale * np.eye(n)
+    E[n + 1 :] = -scale * np.eye(n)
+    E.flags.writeable = False
+    return E
+
+
+#: Batches at least this large fill the points by slices (a batched matmul of tiny matrices is slower there).
+FILL_MIN_BATCH = 32
+
+
+def sigma_points(x: np.ndarray, A: np.ndarray, scale: float, E: np.ndarray | None = None) -> np.ndarray:
     """Sigma points ``(B, 2n+1, n)``: ``[x, x + scale A_i, x - scale A_i]`` (eq. 25) for ``x (B, n)``, ``A (B, n, n)``.
 
-    ``A`` is a square-root factor with ``A A^T = P`` whose columns ``A_i`` are the directions.
+    ``A`` is a square-root factor with ``A A^T = P`` whose columns ``A_i`` are the directions. ``E``: the
+    precomputed :func:`offset_matrix` (used for small batches).
     """
     B, n = x.shape
+    if B < FILL_MIN_BATCH:
+        if E is None:
+            E = offset_matrix(n, scale)
+        return x[:, None, :] + E @ A.swapaxes(-1, -2)
     X = np.empty((B, 2 * n + 1, n))
     D = A.swapaxes(-1, -2) * scale  # rows = scaled columns of A
     xb = x[:, None, :]

@@ -7,11 +7,12 @@ states one sample later, same shape as ``x``; ``hx(x)`` returns ``x[..., :1]``.
 
 ``fx`` is one zero-order-hold step (``substeps`` steps) of the classical Runge-Kutta scheme of
 :func:`needle_gym.dynamics.rk4` applied to :func:`needle_gym.dynamics.reduced_rates` (eq. 9): the same stages
-and weights, written fused on a component-stacked ``(3, N)`` array. The literal per-component form,
-:func:`reference_fx` (``rk4(reduced_rates, ...)``), makes some eighty small NumPy calls and costs about 45 us
-on a batch of one; this one makes about thirty-five (~15 us). The rates are evaluated as
-``[1, kappa, kappa] * [sin b, sin g, u/kappa - cos g tan b]``, so the result can differ from the literal form
-in the last bit (the tests check agreement to 1e-14).
+and weights, written for speed. The literal per-component form, :func:`reference_fx`
+(``rk4(reduced_rates, ...)`` on arrays), makes some eighty small NumPy calls and costs about 45 us for the 7
+sigma points of one filter. Here, up to 16 points (one filter) run the same arithmetic in Python floats
+(~8 us for 7 points); more points run a fused NumPy form on a component-stacked ``(3, N)`` array (about
+forty calls whatever ``N``). Both perform the literal form's floating-point operations in its order, so all
+three agree bit for bit (the tests check it) and a batch gives the same numbers as single filters.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ DEFAULT_Q_DIAG = (1e-6, 1e-7, 1e-6)
 #: Default initial standard deviations of ``beta`` and ``gamma`` (rad): 2 deg and 5 deg.
 DEFAULT_ANGLE_SD0 = (np.deg2rad(2.0), np.deg2rad(5.0))
 
-_HALF_PI = np.pi / 2.0
+#: Up to this many points ``fx`` runs in Python floats (measured crossover with the NumPy form: ~20).
+_SCALAR_MAX_POINTS = 16
 
 
 def _check(dt, kappa, substeps):
@@ -64,25 +66,64 @@ def needle_models(
     n_sub = int(substeps)
     h = dt / n_sub
     kappa = float(kappa)
-    if kappa == 0.0:
-        raise ValueError("kappa must be non-zero (the fused form scales the gamma rate by 1/kappa)")
     # 0-d arrays: a NumPy binary op with a 0-d array is cheaper than one with a Python float.
-    c_h2k = np.array(0.5 * h * kappa)
-    c_hk = np.array(h * kappa)
+    c_h2 = np.array(0.5 * h)
+    c_h = np.array(h)
+    c_h6 = np.array(h / 6.0)
     c_two = np.array(2.0)
-    c_inv_k = np.array(1.0 / kappa)
-    # RK4 weights h/6 times the rate scales [1, kappa, kappa] of r = [sin b, sin g, u/kappa - cos g tan b]
-    c_scale = np.array([h / 6.0, h * kappa / 6.0, h * kappa / 6.0]).reshape(3, 1)
+    c_k = np.array(kappa)
 
-    def rates(A, ut, N):
-        # A = (beta, gamma) stage values (2, N); returns r (3, N) with d/dt [x, beta, gamma] = [1, k, k] * r
+    def rates(A, u, N):
+        # A = (beta, gamma) stage values (2, N); r = reduced_rates with u1 = 1, same operations in the same order
         r = np.empty((3, N))
         np.sin(A, out=r[:2])  # [sin beta, sin gamma]
+        r[1] *= c_k  # kappa sin gamma
         C = np.cos(A)
-        t = r[0] / C[0]  # tan beta
-        t *= C[1]
-        np.subtract(ut, t, out=r[2])  # u / kappa - cos(gamma) tan(beta)
+        t = c_k * C[1]
+        t *= r[0]
+        t /= C[0]
+        np.subtract(u, t, out=r[2])  # u - kappa cos(gamma) sin(beta) / cos(beta)
         return r
+
+    sin, cos = math.sin, math.cos
+    hf, h2f, h6f, kf = h, 0.5 * h, h / 6.0, kappa
+
+    def fx_points(flat: list, us: list | None, uu: float) -> list:
+        # the literal rk4(reduced_rates) arithmetic (u1 = 1), one point at a time, in Python floats
+        out = [0.0] * len(flat)
+        for j in range(len(flat) // 3):
+            i = 3 * j
+            x0, b0, g0 = flat[i], flat[i + 1], flat[i + 2]
+            if us is not None:
+                uu = us[j]
+            for _ in range(n_sub):
+                sb1 = sin(b0)
+                cb = cos(b0)
+                kb1 = kf * sin(g0)
+                kg1 = uu - kf * cos(g0) * sb1 / cb
+                b = b0 + h2f * kb1
+                g = g0 + h2f * kg1
+                sb2 = sin(b)
+                cb = cos(b)
+                kb2 = kf * sin(g)
+                kg2 = uu - kf * cos(g) * sb2 / cb
+                b = b0 + h2f * kb2
+                g = g0 + h2f * kg2
+                sb3 = sin(b)
+                cb = cos(b)
+                kb3 = kf * sin(g)
+                kg3 = uu - kf * cos(g) * sb3 / cb
+                b = b0 + hf * kb3
+                g = g0 + hf * kg3
+                sb4 = sin(b)
+                cb = cos(b)
+                kb4 = kf * sin(g)
+                kg4 = uu - kf * cos(g) * sb4 / cb
+                x0 = x0 + h6f * (sb1 + 2.0 * sb2 + 2.0 * sb3 + sb4)
+                b0 = b0 + h6f * (kb1 + 2.0 * kb2 + 2.0 * kb3 + kb4)
+                g0 = g0 + h6f * (kg1 + 2.0 * kg2 + 2.0 * kg3 + kg4)
+            out[i], out[i + 1], out[i + 2] = x0, b0, g0
+        return out
 
     def fx(x: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
@@ -91,6 +132,16 @@ def needle_models(
             raise ValueError(f"fx: x must have shape (..., 3) = [x, beta, gamma], got shape {shape}")
         lead = shape[:-1]
         N = math.prod(lead)
+        if N <= _SCALAR_MAX_POINTS:  # a few points (one filter): Python floats beat ~35 NumPy calls
+            if u is None:
+                us, uu = None, 0.0
+            else:
+                u = np.asarray(u, dtype=np.float64)
+                if u.size == 1:
+                    us, uu = None, u.item()
+                else:
+                    us, uu = np.broadcast_to(u[..., 0], lead).ravel().tolist(), 0.0
+            return np.array(fx_points(x.ravel().tolist(), us, uu)).reshape(shape)
         Z = x.reshape(N, 3).T  # (3, N): rows x, beta, gamma
         if u is None:
             ut = np.zeros(N)
@@ -98,19 +149,18 @@ def needle_models(
             ut = np.empty(lead)
             ut[...] = np.asarray(u, dtype=np.float64)[..., 0]
             ut = ut.reshape(N)
-            ut *= c_inv_k
         out = np.empty(shape)
         Zo = out.reshape(N, 3).T
         for _ in range(n_sub):
             A = Z[1:]
             k1 = rates(A, ut, N)
-            S = k1[1:] * c_h2k
+            S = k1[1:] * c_h2
             S += A
             k2 = rates(S, ut, N)
-            S = k2[1:] * c_h2k
+            S = k2[1:] * c_h2
             S += A
             k3 = rates(S, ut, N)
-            S = k3[1:] * c_hk
+            S = k3[1:] * c_h
             S += A
             k4 = rates(S, ut, N)
             k2 *= c_two
@@ -118,7 +168,7 @@ def needle_models(
             k3 *= c_two
             k2 += k3
             k2 += k4
-            k2 *= c_scale
+            k2 *= c_h6
             np.add(Z, k2, out=Zo)
             Z = Zo
         return out

@@ -1,0 +1,128 @@
+"""Small-matrix kernels of filters.linalg and the sigma points built on them."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from filters import linalg, merwe_weights, sigma_points
+
+
+def _spd(rng, B, n, cond=1e6):
+    Qm, _ = np.linalg.qr(rng.normal(size=(B, n, n)))
+    w = np.exp(rng.uniform(0, np.log(cond), size=(B, n)))
+    return (Qm * w[:, None, :]) @ Qm.swapaxes(-1, -2)
+
+
+@pytest.mark.parametrize("B", [1, 5, 300])
+def test_jacobi_reconstructs_and_matches_lapack(B):
+    rng = np.random.default_rng(B)
+    P = _spd(rng, B, 3)
+    w, V = linalg.jacobi_eigh(P)
+    scale = np.abs(P).max(axis=(1, 2))[:, None, None]
+    assert np.all(np.abs((V * w[:, None, :]) @ V.swapaxes(-1, -2) - P) <= 1e-14 * scale)
+    assert np.abs(V.swapaxes(-1, -2) @ V - np.eye(3)).max() < 1e-14
+    wl = np.linalg.eigvalsh(P)
+    assert np.all(np.abs(np.sort(w, axis=1) - wl) <= 1e-14 * np.abs(wl).max(axis=1, keepdims=True))
+
+
+def test_jacobi_indefinite_singular_diagonal_repeated():
+    rng = np.random.default_rng(0)
+    M = rng.normal(size=(50, 4, 4))
+    cases = [
+        M + M.swapaxes(-1, -2),  # indefinite
+        np.zeros((3, 4, 4)),  # singular
+        np.broadcast_to(np.diag([3.0, -1.0, 0.0, 2.0]), (2, 4, 4)).copy(),  # already diagonal
+        np.broadcast_to(np.eye(4), (2, 4, 4)).copy(),  # repeated eigenvalues
+        np.array([[[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1e-30]]]),  # rank deficient + tiny
+    ]
+    for P in cases:
+        w, V = linalg.jacobi_eigh(P)
+        assert np.all(np.isfinite(w)) and np.all(np.isfinite(V))
+        rec = (V * w[:, None, :]) @ V.swapaxes(-1, -2)
+        assert np.abs(rec - P).max() <= 1e-14 * max(np.abs(P).max(), 1e-300) + 1e-300
+
+
+@pytest.mark.parametrize("method", ["lapack", "vectorized", "auto"])
+@pytest.mark.parametrize("B", [1, 4, 300])
+def test_cholesky_methods_agree_and_report_rows(method, B):
+    rng = np.random.default_rng(B)
+    P = _spd(rng, B, 3)
+    L, failed = linalg.cholesky_lower(P, method)
+    assert failed is None
+    np.testing.assert_allclose(L, np.linalg.cholesky(P), rtol=0, atol=1e-13 * np.abs(P).max())
+    bad_rows = [0] if B == 1 else [1, B - 1]
+    P[bad_rows, 2, 2] = -1.0
+    L, failed = linalg.cholesky_lower(P, method)
+    assert list(np.flatnonzero(failed)) == bad_rows
+    assert np.all(L[bad_rows] == 0.0)
+    good = np.setdiff1d(np.arange(B), bad_rows)
+    if good.size:
+        np.testing.assert_allclose(L[good], np.linalg.cholesky(P[good]), atol=1e-13 * np.abs(P).max())
+
+
+@pytest.mark.parametrize("method", ["lapack", "vectorized"])
+def test_eigh_methods(method):
+    rng = np.random.default_rng(3)
+    P = _spd(rng, 7, 3)
+    w, V = linalg.eigh(P, method)
+    np.testing.assert_allclose((V * w[:, None, :]) @ V.swapaxes(-1, -2), P, atol=1e-14 * np.abs(P).max())
+
+
+def test_sym_pinv_matches_numpy():
+    rng = np.random.default_rng(4)
+    S = _spd(rng, 6, 2)
+    S[0] = [[1.0, 1.0], [1.0, 1.0]]  # singular
+    for method in ("lapack", "vectorized"):
+        np.testing.assert_allclose(linalg.sym_pinv(S, method), np.linalg.pinv(S, hermitian=True), rtol=1e-10,
+                                   atol=1e-12)
+    s1 = np.array([[[2.0]], [[0.0]]])
+    np.testing.assert_array_equal(linalg.sym_pinv(s1), [[[0.5]], [[0.0]]])
+
+
+def test_svd_sqrt_is_absolute_value_for_indefinite():
+    P = np.array([[[2.0, 0.0], [0.0, -3.0]]])
+    A, s = linalg.svd_sqrt(P)
+    np.testing.assert_allclose(A @ A.swapaxes(-1, -2), [[[2.0, 0.0], [0.0, 3.0]]], atol=1e-15)
+    np.testing.assert_allclose(np.sort(s[0]), [2.0, 3.0])
+
+
+# ------------------------------------------------------------------ property test: SVD sigma points
+
+_eig = st.one_of(
+    st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False),
+    st.sampled_from([0.0, 1e-300, -1e-300, 1e-18, -1e-18, 1e-12]),
+)
+
+
+@st.composite
+def symmetric_matrices(draw):
+    n = draw(st.integers(1, 5))
+    B = draw(st.sampled_from([1, 3, 130]))  # 130: the vectorised Jacobi kernel
+    w = np.array(draw(st.lists(_eig, min_size=n, max_size=n)))
+    seed = draw(st.integers(0, 2**31 - 1))
+    rng = np.random.default_rng(seed)
+    Qm, _ = np.linalg.qr(rng.normal(size=(B, n, n)))
+    scales = rng.uniform(0.5, 2.0, size=(B, 1))
+    P = (Qm * (w * scales)[:, None, :]) @ Qm.swapaxes(-1, -2)
+    P = 0.5 * (P + P.swapaxes(-1, -2))
+    return P, w * scales
+
+
+@settings(max_examples=60, deadline=None)
+@given(symmetric_matrices())
+def test_svd_sigma_points_never_fail_and_reproduce_P(case):
+    P, w = case
+    B, n = P.shape[0], P.shape[-1]
+    wt = merwe_weights(n, alpha=1.0, beta=1.0, kappa=0.0)
+    x = np.zeros((B, n))
+    A, s = linalg.svd_sqrt(P)  # must not raise
+    X = sigma_points(x, A, wt.scale)
+    assert np.all(np.isfinite(X))
+    D = X - x[:, None, :]
+    carried = (D.swapaxes(-1, -2) * wt.Wc) @ D
+    absP = (linalg.eigh(P)[1] * np.abs(linalg.eigh(P)[0])[:, None, :]) @ linalg.eigh(P)[1].swapaxes(-1, -2)
+    tol = 1e-12 * max(np.abs(P).max(), 1e-300)
+    assert np.abs(carried - absP).max() <= tol  # |P| always
+    if np.all(w > 0):
+        assert np.abs(carried - P).max() <= tol  # exactly P when positive definite
