@@ -50,6 +50,7 @@ __all__ = [
     "jacobi_eigh",
     "svd_sqrt",
     "sqrt_factor",
+    "sqrt_factor_one",
     "sym_pinv",
     "check_method",
 ]
@@ -278,6 +279,18 @@ def svd_sqrt(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.ndarra
     return V * r[:, None, :], s
 
 
+def sqrt_factor_one(P: np.ndarray, kind: str) -> np.ndarray | None:
+    """Factor of one ``(n, n)`` matrix through LAPACK (the fastest route for a single filter), ``None`` if it
+    failed: see :func:`sqrt_factor`."""
+    if kind == "cholesky":
+        c, info = _lapack.dpotrf(P, lower=1, clean=1)
+        n = P.shape[0]
+        # potrf lets NaN through; a NaN anywhere reaches L[n-1, n-1]
+        return c if info == 0 and c[n - 1, n - 1] == c[n - 1, n - 1] else None
+    w, V, info = _lapack.dsyevd(P, lower=1)
+    return V * np.sqrt(np.abs(w)) if info == 0 else None
+
+
 def sqrt_factor(P: np.ndarray, kind: str, method: str = "auto") -> tuple[np.ndarray, np.ndarray | None]:
     """Square-root factor for sigma points and the rows where it failed (``None`` if none).
 
@@ -289,10 +302,10 @@ def sqrt_factor(P: np.ndarray, kind: str, method: str = "auto") -> tuple[np.ndar
         return cholesky_lower(P, method)
     B, n = P.shape[0], P.shape[-1]
     if B == 1 and not _use_vectorized(method, B, n, "eigh"):
-        w, V, info = _lapack.dsyevd(P[0], lower=1)
-        if info != 0:
+        A = sqrt_factor_one(P[0], kind)
+        if A is None:
             return np.zeros((1, n, n)), np.ones(1, dtype=bool)
-        return (V * np.sqrt(np.abs(w)))[None], None
+        return A[None], None
     if _use_vectorized(method, B, n, "eigh") or _gu_eigh is None:
         w, V = jacobi_eigh(P) if _use_vectorized(method, B, n, "eigh") else np.linalg.eigh(P)
     else:

@@ -194,8 +194,10 @@ class SigmaPointFilter:
         self._c, self._c1, self._factor_min = cfg.c, cfg.c1, cfg.factor_min
         self._b, self._guard, self._estimate_mean = cfg.b, cfg.guard, cfg.estimate_mean
         self._sage = cfg.noise == "sage-husa"
-        # one filter with a scalar measurement: scalar arithmetic for the scalar quantities of the update
-        self._scalar = B == 1 and p == 1 and self._wc_nonneg
+        # one filter: LAPACK directly on the matrix; with a scalar measurement also scalar arithmetic for the
+        # scalar quantities of the update
+        self._one = B == 1 and cfg.kernel != "vectorized"
+        self._scalar = self._one and p == 1 and self._wc_nonneg
         if self._sage:
             self.R = np.broadcast_to(R_arr, (B, p, p)).copy()
             R0 = self.R.copy()
@@ -271,12 +273,26 @@ class SigmaPointFilter:
         self.diverged = self.diverged | bad
         self._any_diverged = True
 
-    def _draw(self, x: np.ndarray, P: np.ndarray, step: str, what: str):
-        """Square-root factor of ``P`` and the sigma points of ``(x, P)``; failed rows handled."""
+    def _factor(self, P: np.ndarray, step: str, what: str) -> np.ndarray:
+        """Square-root factor of ``P`` (failed rows: raise, or mark and zero)."""
+        if self._one:
+            A = linalg.sqrt_factor_one(P[0], self._sqrt_kind)
+            if A is not None:
+                return A[None]
         A, bad = linalg.sqrt_factor(P, self._sqrt_kind, self._kernel)
         if bad is not None:
             self._failed(bad, step, what, P)
-        return A, sigma_points(x, A, self._scale, self._E)
+        return A
+
+    def _points(self, x: np.ndarray, A: np.ndarray) -> np.ndarray:
+        if self._one:
+            return (np.dot(self._E, A[0].T) + x)[None]
+        return sigma_points(x, A, self._scale, self._E)
+
+    def _draw(self, x: np.ndarray, P: np.ndarray, step: str, what: str):
+        """Square-root factor of ``P`` and the sigma points of ``(x, P)``; failed rows handled."""
+        A = self._factor(P, step, what)
+        return A, self._points(x, A)
 
     # ---------------------------------------------------------------------------------------------- steps
 
@@ -289,7 +305,7 @@ class SigmaPointFilter:
             self._m = u.shape[1]
             u = u[:, None, :]
         x, P = self.x, self.P
-        _, X = self._draw(x, P, "predict", "covariance P")
+        X = self._points(x, self._factor(P, "predict", "covariance P"))
         Xf = self.fx(X, u)
         if type(Xf) is not np.ndarray or Xf.dtype != np.float64:
             Xf = np.asarray(Xf, dtype=np.float64)
@@ -304,9 +320,7 @@ class SigmaPointFilter:
         else:  # paper timing: factor of the previous step inflates this prediction (eqs. 31-33)
             P_prior = spread * inflation_scale(alpha, self._inflation)[:, None, None]
             P_prior += self.Q
-        A, bad = linalg.sqrt_factor(P_prior, self._sqrt_kind, self._kernel)
-        if bad is not None:
-            self._failed(bad, "predict", "predicted covariance P-", P_prior)
+        A = self._factor(P_prior, "predict", "predicted covariance P-")
         if self._any_diverged:  # frozen rows keep their last good state, points collapse onto it
             dv = self.diverged
             x_prior = np.where(dv[:, None], x, x_prior)
@@ -315,7 +329,7 @@ class SigmaPointFilter:
             A = np.where(dv[:, None, None], 0.0, A)
         self._spread = spread
         self._A_prior = A
-        self.sigmas_f = sigma_points(x_prior, A, self._scale, self._E)
+        self.sigmas_f = self._points(x_prior, A)
         self.x = self.x_prior = x_prior
         self.P = self.P_prior = P_prior
         self._alpha_next = None
@@ -356,7 +370,7 @@ class SigmaPointFilter:
             dv = self.diverged
             P_prior = np.where(dv[:, None, None], self.P_prior, P_prior)
             A = np.where(dv[:, None, None], 0.0, A)
-            X = sigma_points(self.x_prior, A, self._scale, self._E)
+            X = self._points(self.x_prior, A)
             skip = dv.copy() if skip is None else (skip | dv)
         self.sigmas_f, self._A_prior = X, A
         self.P = self.P_prior = P_prior
@@ -401,6 +415,8 @@ class SigmaPointFilter:
             e = resid if r_prev is None else resid - r_prev
         Pyy = Pzz + R  # eq. 41
         Sinv = self._inverse(Pyy)
+        if self._any_diverged:
+            skip = self.diverged.copy() if skip is None else (skip | self.diverged)
         K, x, P = kalman_gain_update(x_prior, P_prior, Pxy, Sinv, e)  # eqs. 44-46
         if self._paper_timing:  # eqs. 47-49 at the end of step k, used at k + 1
             dV = residual_statistic(e, Pyy)
@@ -429,12 +445,42 @@ class SigmaPointFilter:
         self.x = self.x_post = x
         self.P = self.P_post = P
 
+    def _measure_scalar(self):
+        """:meth:`_measure` for one filter with a scalar measurement: ``(y-, P_zz, P_xy (n,))``."""
+        X = self.sigmas_f
+        Y = self.hx(X)
+        if type(Y) is not np.ndarray or Y.dtype != np.float64:
+            Y = np.asarray(Y, dtype=np.float64)
+        if Y.shape != self._y_shape:
+            raise ValueError(
+                f"hx must return shape (B, k, p) = {self._y_shape} for points of shape {X.shape}, got shape {Y.shape}"
+            )
+        Yv = Y[0, :, 0]
+        y_pred = float(np.dot(self.Wm, Yv))
+        dY = Yv - y_pred
+        WdY = dY * self.Wc
+        n = self._n
+        Pxy = np.dot(self._A_prior[0], WdY[1 : n + 1] - WdY[n + 1 :])  # eq. 42, see cross_covariance
+        Pxy *= self._scale
+        return y_pred, float(np.dot(dY, WdY)), Pxy
+
+    def _factor_scalar(self, dV: float) -> float:
+        """:func:`filters.adaptive.adaptive_factor` for one float (same formulas)."""
+        c = self._c
+        a = abs(dV)
+        if self._adaptive == "two-segment":
+            f = c / max(a, c)
+        else:
+            m = max(a, c)
+            q = min(max((self._c1 - m) / (self._c1 - c), 0.0), 1.0)
+            f = (c / m) * q * q
+        return max(f, self._factor_min)
+
     def _update_scalar(self, yv: float) -> None:
-        """The same update for one filter with a scalar measurement (B = p = 1), in Python floats where the
-        quantities are scalars: the Sage-Husa and adaptive-factor formulas are those of the batched path."""
-        y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
-        resid = yv - y_pred.item()
-        pzz = Pzz.item()
+        """The update for one filter with a scalar measurement (B = p = 1): the same equations as the batched
+        path, with the scalar quantities (residual, P_zz, R, P_yy, factor) in Python floats."""
+        y_pred, pzz, Pxy = self._measure_scalar()
+        resid = yv - y_pred
         rv = self.r.item() if self._estimate_mean else 0.0
         if self._yang_timing:
             dV = abs(resid - rv) / math.sqrt(pzz + self.R.item())
@@ -442,49 +488,45 @@ class SigmaPointFilter:
             self.adaptive_factor, self.residual_statistic = np.array([f]), np.array([dV])
             if f < 1.0:
                 self._inflate_and_redraw(np.array([f]), None)
-                y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
-                resid = yv - y_pred.item()
-                pzz = Pzz.item()
+                y_pred, pzz, Pxy = self._measure_scalar()
+                resid = yv - y_pred
         if self._sage:
             b = self._b
-            b_pow = self._b_pow.item()
+            b_pow = self._b_pow[0]
             d = (1.0 - b) / (1.0 - b_pow)  # eq. 40 (ERRATA)
             if self._estimate_mean:
                 rv = rv + d * (resid - rv)  # eq. 38
+                self.r = np.array(rv).reshape(1, 1)
             e = resid - rv
             bracket = e * e - pzz  # eq. 39 (ERRATA: P_zz without R)
             Rold = self.R.item()
             if self._guard == "clamp":
-                Rv = min(max((1.0 - d) * Rold + d * bracket, self._R_lo_f), self._R_hi_f)
+                Rv = min(max(Rold * (1.0 - d) + d * bracket, self._R_lo_f), self._R_hi_f)
             else:
-                Rv = max((1.0 - d) * Rold + (d * bracket if bracket >= 0.0 else 0.0), self._R_lo_f)
+                Rv = max(Rold * (1.0 - d) + (d * bracket if bracket >= 0.0 else 0.0), self._R_lo_f)
             self.R = np.array(Rv).reshape(1, 1, 1)
             self._b_pow = np.array([b_pow * b])
-            if self._estimate_mean:
-                self.r = np.array(rv).reshape(1, 1)
         else:
             Rv = self.R.item()
             e = resid - rv
-        pyy = pzz + Rv
+        pyy = pzz + Rv  # eq. 41
         sinv = 1.0 / pyy
-        K = Pxy * sinv  # (1, n, 1), eq. 44
-        x = self.x_prior + K[:, :, 0] * e  # eq. 45
-        P = linalg.symmetrize(self.P_prior - K @ Pxy.swapaxes(1, 2))  # eq. 46
-        if self._paper_timing:
+        K = Pxy * sinv  # eq. 44
+        x = self.x_prior + K * e  # eq. 45
+        P = self.P_prior - np.multiply.outer(K, Pxy)  # eq. 46
+        P = linalg.symmetrize(P)
+        if self._paper_timing:  # eqs. 47-49, used at the next predict
             dV = abs(e) / math.sqrt(pyy)
             f = self._factor_scalar(dV)
             self.adaptive_factor, self.residual_statistic = np.array([f]), np.array([dV])
             self._alpha_next = np.array([f]) if f < 1.0 else None
-        self.K = K
+        self.K = K.reshape(1, self._n, 1)
         self.y = np.array(e).reshape(1, 1)
         self.S = np.array(pyy).reshape(1, 1, 1)
         self._Sinv = np.array(sinv).reshape(1, 1, 1)
         self._ll = None
         self.x = self.x_post = x
         self.P = self.P_post = P
-
-    def _factor_scalar(self, dV: float) -> float:
-        return float(adaptive_factor(np.array([dV]), self._adaptive, self._c, self._c1, self._factor_min)[0])
 
     def step(self, y, u=None) -> None:
         """``predict(u)`` then ``update(y)``."""

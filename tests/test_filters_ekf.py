@@ -1,0 +1,121 @@
+"""EKF baseline: exact on a linear model; finite-difference Jacobians against analytic ones."""
+
+import numpy as np
+import pytest
+
+from filters import ExtendedKalmanFilter, central_difference_jacobian, make_filter
+from needle_gym.dynamics import K_NOMINAL, reduced_rates
+from needle_gym.filter_model import default_filter_setup, needle_models
+
+
+def linear(seed=0, n=3, p=2):
+    rng = np.random.default_rng(seed)
+    F = np.eye(n) + 0.1 * rng.normal(size=(n, n))
+    F *= 0.97 / max(np.abs(np.linalg.eigvals(F)))
+    G = rng.normal(size=(n, 1))
+    H = rng.normal(size=(p, n))
+    Q = 0.01 * np.eye(n)
+    R = 0.1 * np.eye(p)
+    return F, G, H, Q, R
+
+
+@pytest.mark.parametrize("analytic", [False, True])
+def test_ekf_equals_kalman_filter_on_linear_model(analytic):
+    F, G, H, Q, R = linear()
+    B, T = 3, 150
+    rng = np.random.default_rng(1)
+    us = rng.normal(size=(T, B, 1))
+    ys = rng.normal(size=(T, B, 2))
+
+    def fx(X, u):
+        return X @ F.T + (0.0 if u is None else u @ G.T)
+
+    def hx(X):
+        return X @ H.T
+
+    jac = {}
+    if analytic:
+        jac = {"F_jacobian": lambda x, u: np.broadcast_to(F, (x.shape[0], 3, 3)),
+               "H_jacobian": lambda x: np.broadcast_to(H, (x.shape[0], 2, 3))}
+    f = make_filter("ekf", fx, hx, np.zeros((B, 3)), np.eye(3), Q, R, **jac)
+    assert isinstance(f, ExtendedKalmanFilter)
+    x = np.zeros((B, 3))
+    P = np.broadcast_to(np.eye(3), (B, 3, 3)).copy()
+    for t in range(T):
+        f.step(ys[t], us[t])
+        for b in range(B):
+            xb = F @ x[b] + G @ us[t, b]
+            Pb = F @ P[b] @ F.T + Q
+            S = H @ Pb @ H.T + R
+            K = Pb @ H.T @ np.linalg.inv(S)
+            x[b] = xb + K @ (ys[t, b] - H @ xb)
+            P[b] = Pb - K @ S @ K.T
+        np.testing.assert_allclose(f.x, x, atol=1e-9)
+        np.testing.assert_allclose(f.P, P, atol=1e-9)
+
+
+def test_finite_difference_jacobian_matches_analytic_rates():
+    rng = np.random.default_rng(2)
+    B = 50
+    s = np.column_stack([rng.normal(size=B), rng.uniform(-1, 1, B), rng.uniform(-1.2, 1.2, B)])
+    u = rng.normal(size=B)
+    k = K_NOMINAL
+
+    def rates(X):
+        return np.stack(reduced_rates(tuple(np.moveaxis(X, -1, 0)), k, u[:, None]), axis=-1)
+
+    f0, J = central_difference_jacobian(rates, s)
+    _, b, g = s.T
+    Ja = np.zeros((B, 3, 3))
+    Ja[:, 0, 1] = np.cos(b)
+    Ja[:, 1, 2] = k * np.cos(g)
+    Ja[:, 2, 1] = -k * np.cos(g) / np.cos(b) ** 2
+    Ja[:, 2, 2] = k * np.sin(g) * np.tan(b)
+    np.testing.assert_allclose(J, Ja, atol=1e-9)
+    np.testing.assert_allclose(f0, rates(s[:, None, :])[:, 0, :], rtol=0, atol=0)
+
+
+def test_ekf_fd_and_analytic_jacobians_agree_on_euler_needle_model():
+    k, dt = K_NOMINAL, 0.05
+
+    def fx(X, u):
+        r = reduced_rates(tuple(np.moveaxis(X, -1, 0)), k, 0.0 if u is None else u[..., 0])
+        return X + dt * np.stack(np.broadcast_arrays(*r), axis=-1)
+
+    def F_jac(x, u):
+        _, b, g = x.T
+        J = np.zeros((x.shape[0], 3, 3))
+        J[:, 0, 1] = np.cos(b)
+        J[:, 1, 2] = k * np.cos(g)
+        J[:, 2, 1] = -k * np.cos(g) / np.cos(b) ** 2
+        J[:, 2, 2] = k * np.sin(g) * np.tan(b)
+        return np.eye(3) + dt * J
+
+    def hx(X):
+        return X[..., :1]
+
+    d = default_filter_setup()
+    x0 = np.array([[-3.0, 0.07, 0.26], [-2.0, -0.1, 0.5]])
+    a = make_filter("ekf", fx, hx, x0, d["P0"], d["Q"], d["R"])
+    b = make_filter("ekf", fx, hx, x0, d["P0"], d["Q"], d["R"], F_jacobian=F_jac,
+                    H_jacobian=lambda x: np.broadcast_to([[1.0, 0.0, 0.0]], (x.shape[0], 1, 3)))
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        u = rng.normal(size=2) * 0.2
+        y = rng.normal(size=2) * 0.1 - 3
+        a.step(y, u)
+        b.step(y, u)
+        np.testing.assert_allclose(a.F, b.F, atol=1e-9)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-8)
+    np.testing.assert_allclose(a.P, b.P, atol=1e-10)
+
+
+def test_ekf_on_needle_model_runs_and_skips_nan():
+    fx, hx = needle_models()
+    d = default_filter_setup()
+    f = make_filter("ekf", fx, hx, np.array([[-3.0, 0.07, 0.26]] * 2), d["P0"], d["Q"], d["R"])
+    f.step(np.array([-3.0, np.nan]), np.array([0.1, 0.1]))
+    np.testing.assert_array_equal(f.x[1], f.x_prior[1])
+    assert np.isnan(f.log_likelihood[1]) and np.isfinite(f.log_likelihood[0])
+    with pytest.raises(ValueError, match="options"):
+        make_filter("ekf", fx, hx, [0.0, 0.0, 0.0], d["P0"], d["Q"], d["R"], sqrt="svd")

@@ -1,0 +1,52 @@
+"""needle_gym.filter_model: the batched needle callables for the filters."""
+
+import numpy as np
+import pytest
+
+from needle_gym.dynamics import K_NOMINAL, step_reduced
+from needle_gym.filter_model import default_filter_setup, needle_models, reference_fx
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+@pytest.mark.parametrize("shape", [(3,), (1, 7, 3), (5, 3), (4, 7, 3), (300, 7, 3)])
+def test_fx_is_bit_identical_to_rk4_of_reduced_rates(shape, substeps):
+    fx, hx = needle_models(dt=0.05, kappa=K_NOMINAL, substeps=substeps)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=shape) * [1.0, 0.5, 1.0]
+    u = rng.normal(size=shape[:-1] + (1,))
+    out = fx(x, u)
+    assert out.shape == x.shape and out.dtype == np.float64
+    np.testing.assert_array_equal(out, reference_fx(x, u, substeps=substeps))
+    np.testing.assert_array_equal(out, step_reduced(x, K_NOMINAL, u[..., 0], 0.05, substeps))
+    np.testing.assert_array_equal(fx(x, None), reference_fx(x, None, substeps=substeps))
+    np.testing.assert_array_equal(hx(x), x[..., :1])
+
+
+def test_fx_broadcasts_u_over_sigma_points():
+    fx, _ = needle_models()
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(4, 7, 3)) * 0.3
+    u = rng.normal(size=(4, 1, 1))
+    np.testing.assert_array_equal(fx(X, u), fx(X, np.broadcast_to(u, (4, 7, 1)).copy()))
+    X1 = X[:1]
+    np.testing.assert_array_equal(fx(X1, u[:1]), fx(X, u)[:1])  # few points (Python floats) = many (NumPy)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="dt"):
+        needle_models(dt=0.0)
+    with pytest.raises(ValueError, match="substeps"):
+        needle_models(substeps=0)
+    fx, _ = needle_models()
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., 3\)"):
+        fx(np.zeros((2, 4)), None)
+    with pytest.raises(ValueError, match="R0"):
+        default_filter_setup(R0=-1.0)
+
+
+def test_default_filter_setup():
+    d = default_filter_setup()
+    np.testing.assert_allclose(np.diag(d["Q"]), [1e-6, 1e-7, 1e-6])
+    np.testing.assert_allclose(d["R"], [[0.02]])
+    assert d["P0"][0, 0] == 0.02 and np.all(np.linalg.eigvalsh(d["P0"]) > 0)
+    assert default_filter_setup(R0=0.16)["R"][0, 0] == 0.16
