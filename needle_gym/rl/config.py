@@ -8,7 +8,8 @@ Layout::
         n_timesteps: 2.0e5    # SB3 timesteps = decisions (one decision = action_repeat control periods)
         policy: MlpPolicy
         env_kwargs: {obs_mode: estimate, filter: asvd-ukf, action_repeat: 10, history: 1}
-        normalize: {norm_obs: true, norm_reward: true, gamma: 0.99}
+        normalize: {norm_obs: true, norm_reward: false}
+        reward: {scale: 0.01, floor: -100}   # training reward (needle_gym.rl.wrappers.TrainingReward)
         policy_kwargs: {net_arch: [64, 64]}
         ...                   # every other key goes to the algorithm's constructor
       paper-table3:       # merged over default (dicts merged key by key)
@@ -30,7 +31,7 @@ __all__ = ["HYPERPARAMS_DIR", "ENV_ID", "load_hyperparams", "split_hyperparams"]
 HYPERPARAMS_DIR = os.path.join(os.path.dirname(__file__), "hyperparams")
 ENV_ID = "NeedleSteering-v0"
 #: keys of a YAML entry that are not arguments of the algorithm's constructor
-SETUP_KEYS = ("n_envs", "n_timesteps", "policy", "env_kwargs", "normalize", "eval_freq", "n_eval_envs")
+SETUP_KEYS = ("n_envs", "n_timesteps", "policy", "env_kwargs", "normalize", "reward", "eval_freq", "n_eval_envs")
 
 
 def _merge(base: dict, over: dict) -> dict:

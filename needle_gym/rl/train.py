@@ -64,16 +64,21 @@ def env_settings(hp_env: dict, *, obs: str | None = None, filter: str | None = N
 
 
 def make_training_env(n_envs: int, env_kwargs: dict, action_repeat: int, history: int, seed: int | None,
-                      normalize: dict | None, training: bool = True):
-    """``VecNormalize(VecMonitor(NeedleSB3VecEnv(...)))`` (no VecNormalize when ``normalize`` is falsy)."""
+                      normalize: dict | None, training: bool = True, reward: dict | None = None):
+    """``VecNormalize([TrainingReward](VecMonitor(NeedleSB3VecEnv(...))))``: no VecNormalize when ``normalize`` is
+    falsy; :class:`~needle_gym.rl.wrappers.TrainingReward` when ``reward={"scale":, "floor":}`` (VecMonitor sits inside
+    it, so logged episode returns and the eval ``mean_reward`` stay in the env's own reward)."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from ..sb3_vec_env import NeedleSB3VecEnv
+    from .wrappers import TrainingReward
 
     venv = NeedleSB3VecEnv(n_envs, action_repeat=action_repeat, history=history, **env_kwargs)
     if seed is not None:
         venv.seed(seed)
     venv = VecMonitor(venv)
+    if reward:  # also on the eval env: sync_envs_normalization needs the same wrapper chain
+        venv = TrainingReward(venv, **reward)
     if normalize:
         opts = dict(normalize)
         if not training:
@@ -238,8 +243,9 @@ def train(
     ckpt_dir = os.path.join(out, "checkpoints")
     command = command or " ".join(shlex.quote(a) for a in sys.argv)
 
-    env = make_training_env(n_envs, env_kwargs, k, h, seed, normalize, training=True)
-    eval_env = make_training_env(n_eval, env_kwargs, k, h, None, normalize, training=False)
+    reward = setup.get("reward")
+    env = make_training_env(n_envs, env_kwargs, k, h, seed, normalize, training=True, reward=reward)
+    eval_env = make_training_env(n_eval, env_kwargs, k, h, None, normalize, training=False, reward=reward)
     base = env.unwrapped if hasattr(env, "unwrapped") else env
     cfg = base.config
 
@@ -274,7 +280,7 @@ def train(
             format="needle-gym-policy/1", algo=algo_name, env_id=ENV_ID,
             env_kwargs={**env_kwargs, "reference": env_kwargs.get("reference", "regulate")},
             action_repeat=k, history=h, obs_names=list(base.venv.observation_names),
-            normalize=normalize,
+            normalize=normalize, training_reward=reward,
             training=dict(command=command, seed=seed, scenario=scenario, decisions=steps, env_steps=steps * k,
                           n_envs=n_envs, wall_s=round(prior_wall + time.perf_counter() - t0, 1),
                           hyperparams={kk: vv for kk, vv in hp.items()}, sb3=sb3.__version__,

@@ -12,7 +12,8 @@ NeedleSteering-v0:
       action_repeat: 10
       history: 1
       measurement_history: 10
-    normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0, clip_reward: 10.0}
+    normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
+    reward: {scale: 0.01, floor: -100.0}   # see sac.yml
     eval_freq: 20000
     n_eval_envs: 16
     n_steps: 256
