@@ -192,8 +192,7 @@ class NeedleSteeringEnv(gym.Env):
         self._q, self._t, self._k, self._a = q, 0.0, 0, 0.0
         self._y, self._fresh, self._kappa, self._var = y, 1.0, self.scenario.kappa, var
         if self._estimator is not None:
-            self._estimator.reset()
-            self._estimator.update(np.array([[y]]))
+            self._estimator.reset_rows(0, y)
         self._history = [(q[2], q[0], 0.0)] if self.render_mode else None
         return self._obs(), self._info(y)
 
@@ -219,7 +218,7 @@ class NeedleSteeringEnv(gym.Env):
         if terminated:
             reward += cfg.worst_reward * (cfg.max_steps - self._k)
         if self._estimator is not None:
-            self._estimator.step(np.array([[y]]), np.array([u]))
+            self._estimator.step(y, u)
         if self._history is not None:
             self._history.append((q[2], q[0], r))
         return self._obs(), float(reward), bool(terminated), bool(truncated and not terminated), self._info(y)
