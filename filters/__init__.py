@@ -14,8 +14,9 @@ from .ekf import ExtendedKalmanFilter, central_difference_jacobian
 from .errors import CholeskyError, FilterDivergedError, NonFiniteError
 from .presets import PAPER_DEFAULTS, list_filters, make_filter
 from .sage_husa import fading_weight, sage_husa_update
-from .sigma_point_filter import SigmaPointFilter, unscented_transform
+from .sigma_point_filter import SigmaPointFilter
 from .sigma_points import SigmaPointWeights, merwe_weights, sigma_points
+from .unscented import gain_update, measurement_moments, moments
 
 __all__ = [
     "SigmaPointFilter",
@@ -30,7 +31,9 @@ __all__ = [
     "merwe_weights",
     "sigma_points",
     "SigmaPointWeights",
-    "unscented_transform",
+    "moments",
+    "measurement_moments",
+    "gain_update",
     "central_difference_jacobian",
     "adaptive_factor",
     "residual_statistic",

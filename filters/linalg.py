@@ -95,11 +95,11 @@ def cholesky_batched(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     Returns ``(L, failed)``: ``failed (B,)`` is True where a pivot was not positive (or not finite), i.e.
     where ``P`` is not numerically positive definite - the same criterion as LAPACK's ``potrf``. Failed rows
-    of ``L`` are set to zero.
+    of ``L`` are set to zero. ``L`` is a batch-last view (``L.T`` is C-contiguous, see
+    :mod:`filters.unscented`).
     """
     P = np.asarray(P, dtype=np.float64)
     B, n = P.shape[0], P.shape[-1]
-    L = np.zeros((B, n, n))
     cols: list[list[np.ndarray]] = [[None] * n for _ in range(n)]  # cols[i][j] = L[:, i, j], j <= i
     failed = np.zeros(B, dtype=bool)
     for j in range(n):
@@ -118,12 +118,13 @@ def cholesky_batched(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 s -= cols[i][k] * cols[j][k]
             s *= inv
             cols[i][j] = s
+    Lt = np.zeros((n, n, B))  # batch-last: L = Lt.T, Lt[j, i] = L[:, i, j]
     for i in range(n):
         for j in range(i + 1):
-            L[:, i, j] = cols[i][j]
+            Lt[j, i] = cols[i][j]
     if failed.any():
-        L[failed] = 0.0
-    return L, failed
+        Lt[:, :, failed] = 0.0
+    return Lt.T, failed
 
 
 def cholesky_lower(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.ndarray | None]:
@@ -177,6 +178,7 @@ def jacobi_eigh(P: np.ndarray, *, max_sweeps: int = 12) -> tuple[np.ndarray, np.
     diagonal get the identity rotation). Sweeps stop when every matrix has off-diagonal mass
     ``sum_{i<j} a_ij^2 <= (eps ||A||_F)^2`` or after ``max_sweeps`` (3x3 converges in 3-5 sweeps).
     Eigenvalues are NOT sorted; ``V`` is orthogonal to rounding. Works for indefinite and singular ``P``.
+    ``w`` and ``V`` are batch-last views (see :mod:`filters.unscented`).
     """
     P = np.asarray(P, dtype=np.float64)
     B, n = P.shape[0], P.shape[-1]
@@ -237,13 +239,13 @@ def jacobi_eigh(P: np.ndarray, *, max_sweeps: int = 12) -> tuple[np.ndarray, np.
                 vq = v[r][q]
                 v[r][p] = c * vp - s * vq
                 v[r][q] = s * vp + c * vq
-    w = np.empty((B, n))
-    V = np.empty((B, n, n))
+    wt = np.empty((n, B))  # batch-last results: w = wt.T, V = Vt.T with Vt[c, r] = V[:, r, c]
+    Vt = np.empty((n, n, B))
     for i in range(n):
-        w[:, i] = a[(i, i)]
+        wt[i] = a[(i, i)]
         for j in range(n):
-            V[:, i, j] = v[i][j]
-    return w, V
+            Vt[j, i] = v[i][j]
+    return wt.T, Vt.T
 
 
 def eigh(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.ndarray]:

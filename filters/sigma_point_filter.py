@@ -49,53 +49,16 @@ from .config import SigmaPointConfig, config_field_names
 from .errors import CholeskyError, NonFiniteError
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
+from .unscented import gain_update, measurement_moments, moments
 from .validation import as_covariance, as_input, as_measurement, as_state, check_callable
 
-__all__ = [
-    "SigmaPointFilter",
-    "unscented_transform",
-    "cross_covariance",
-    "kalman_gain_update",
-    "make_config",
-]
+__all__ = ["SigmaPointFilter", "make_config"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
 # ----------------------------------------------------------------------------------------- pure functions
-
-
-def unscented_transform(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray):
-    """Weighted mean ``(B, d)``, deviations ``(B, k, d)`` and spread ``(B, d, d)`` of ``sigmas (B, k, d)``.
-
-    ``mean = sum_i Wm_i X_i`` (eqs. 30, 37), ``spread = sum_i Wc_i (X_i - mean)(X_i - mean)^T`` (eqs. 35, 41
-    without the noise term).
-    """
-    mean = Wm @ sigmas
-    dev = sigmas - mean[:, None, :]
-    spread = (dev.swapaxes(-1, -2) * Wc) @ dev
-    return mean, dev, spread
-
-
-def cross_covariance(A: np.ndarray, WdY: np.ndarray, scale: float) -> np.ndarray:
-    """``P_xy = sum_i Wc_i (X_i - x-)(Y_i - y-)^T`` (eq. 42) for points drawn symmetrically from ``A``.
-
-    With ``X_0 = x-`` and ``X_i - x- = +/- scale A_i``: ``P_xy = scale A (WdY_(1..n) - WdY_(n+1..2n))``,
-    where ``WdY = Wc * (Y - y-)`` ``(B, k, p)``.
-    """
-    n = A.shape[-1]
-    M = WdY[:, 1 : n + 1, :] - WdY[:, n + 1 :, :]
-    Pxy = A @ M
-    Pxy *= scale
-    return Pxy
-
-
-def kalman_gain_update(x_prior, P_prior, Pxy, Sinv, e):
-    """``K = P_xy S^-1`` (eq. 44), ``x = x- + K e`` (eq. 45), ``P = P- - K P_xy^T`` (eq. 46), symmetrised."""
-    K = Pxy @ Sinv
-    x = x_prior + (K @ e[:, :, None])[:, :, 0]
-    P = P_prior - K @ Pxy.swapaxes(-1, -2)
-    return K, x, linalg.symmetrize(P)
+# (the unscented transform and the Kalman update live in filters.unscented)
 
 
 def make_config(config: SigmaPointConfig | None = None, **options) -> SigmaPointConfig:
@@ -180,7 +143,6 @@ class SigmaPointFilter:
         self._scale = w.scale
         self._k = w.num_sigmas
         self._wc_nonneg = bool((w.Wc >= 0).all())
-        self._Wc_col = w.Wc[:, None]
         self._E = offset_matrix(n, w.scale)
         self._y_shape = (B, self._k, p)
         self._svd = cfg.sqrt == "svd"
@@ -311,9 +273,7 @@ class SigmaPointFilter:
             Xf = np.asarray(Xf, dtype=np.float64)
         if Xf.shape != X.shape:
             raise ValueError(f"fx must return the shape of its input (B, k, n) = {X.shape}, got shape {Xf.shape}")
-        x_prior = self.Wm @ Xf
-        D = Xf - x_prior[:, None, :]
-        spread = (D.swapaxes(1, 2) * self.Wc) @ D  # eq. 35 (from i = 0, ERRATA)
+        x_prior, spread = moments(Xf, self.Wm, self.Wc)  # eqs. 30, 35 (weighted mean; sum from i = 0, ERRATA)
         alpha = self._alpha_next
         if alpha is None:
             P_prior = spread + self.Q
@@ -343,12 +303,7 @@ class SigmaPointFilter:
             raise ValueError(
                 f"hx must return shape (B, k, p) = {self._y_shape} for points of shape {X.shape}, got shape {Y.shape}"
             )
-        y_pred = self.Wm @ Y
-        dY = Y - y_pred[:, None, :]
-        WdY = dY * self._Wc_col
-        Pzz = dY.swapaxes(1, 2) @ WdY
-        Pxy = cross_covariance(A, WdY, self._scale)
-        return y_pred, Pzz, Pxy
+        return measurement_moments(Y, A, self.Wm, self.Wc, self._scale)
 
     def _inverse(self, Pyy: np.ndarray) -> np.ndarray:
         if self._p == 1 and self._wc_nonneg:
@@ -417,7 +372,7 @@ class SigmaPointFilter:
         Sinv = self._inverse(Pyy)
         if self._any_diverged:
             skip = self.diverged.copy() if skip is None else (skip | self.diverged)
-        K, x, P = kalman_gain_update(x_prior, P_prior, Pxy, Sinv, e)  # eqs. 44-46
+        K, x, P = gain_update(x_prior, P_prior, Pxy, Sinv, e)  # eqs. 44-46
         if self._paper_timing:  # eqs. 47-49 at the end of step k, used at k + 1
             dV = residual_statistic(e, Pyy)
             f = adaptive_factor(dV, self._adaptive, self._c, self._c1, self._factor_min)
@@ -460,7 +415,7 @@ class SigmaPointFilter:
         dY = Yv - y_pred
         WdY = dY * self.Wc
         n = self._n
-        Pxy = np.dot(self._A_prior[0], WdY[1 : n + 1] - WdY[n + 1 :])  # eq. 42, see cross_covariance
+        Pxy = np.dot(self._A_prior[0], WdY[1 : n + 1] - WdY[n + 1 :])  # eq. 42, see unscented.measurement_moments
         Pxy *= self._scale
         return y_pred, float(np.dot(dY, WdY)), Pxy
 

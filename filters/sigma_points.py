@@ -107,8 +107,8 @@ def offset_matrix(n: int, scale: float) -> np.ndarray:
     return E
 
 
-#: Batches at least this large fill the points by slices (a batched matmul of tiny matrices is slower there).
-FILL_MIN_BATCH = 32
+#: Batches at least this large build the points in batch-last memory (see :mod:`filters.unscented`).
+FILL_MIN_BATCH = 48
 
 
 def sigma_points(x: np.ndarray, A: np.ndarray, scale: float, E: np.ndarray | None = None) -> np.ndarray:
@@ -122,10 +122,12 @@ def sigma_points(x: np.ndarray, A: np.ndarray, scale: float, E: np.ndarray | Non
         if E is None:
             E = offset_matrix(n, scale)
         return x[:, None, :] + E @ A.swapaxes(-1, -2)
-    X = np.empty((B, 2 * n + 1, n))
-    D = A.swapaxes(-1, -2) * scale  # rows = scaled columns of A
-    xb = x[:, None, :]
-    X[:, 0, :] = x
-    np.add(xb, D, out=X[:, 1 : n + 1, :])
-    np.subtract(xb, D, out=X[:, n + 1 :, :])
-    return X
+    # large batch: batch-last memory, X.T[:, j] = x.T +/- scale A[:, :, j-1].T  (see filters.unscented)
+    xt = x.T
+    sAt = A.T * scale  # (n, n, B): sAt[i, c] = scale * A[:, c, i] = direction i
+    Xt = np.empty((n, 2 * n + 1, B))
+    Xt[:, 0, :] = xt
+    D = sAt.transpose(1, 0, 2)  # D[c, i] = direction i, component c
+    np.add(xt[:, None, :], D, out=Xt[:, 1 : n + 1, :])
+    np.subtract(xt[:, None, :], D, out=Xt[:, n + 1 :, :])
+    return Xt.T

@@ -142,15 +142,28 @@ def needle_models(
                 else:
                     us, uu = np.broadcast_to(u[..., 0], lead).ravel().tolist(), 0.0
             return np.array(fx_points(x.ravel().tolist(), us, uu)).reshape(shape)
-        Z = x.reshape(N, 3).T  # (3, N): rows x, beta, gamma
+        xt = x.T
+        if x.ndim >= 2 and xt.flags.c_contiguous and not x.flags.c_contiguous:
+            # batch-last memory (the filters' layout for large batches): work on it in place, same layout out
+            Z = xt.reshape(3, N)
+            out_t = np.empty(xt.shape)
+            Zo = out_t.reshape(3, N)
+            out = out_t.T
+            transpose = True
+        else:
+            Z = x.reshape(N, 3).T  # (3, N): rows x, beta, gamma
+            out = np.empty(shape)
+            Zo = out.reshape(N, 3).T
+            transpose = False
         if u is None:
             ut = np.zeros(N)
         else:
-            ut = np.empty(lead)
-            ut[...] = np.asarray(u, dtype=np.float64)[..., 0]
+            uu = np.asarray(u, dtype=np.float64)[..., 0]
+            ut = np.empty(xt.shape[1:] if transpose else lead)
+            if transpose:
+                uu = uu.reshape((1,) * (len(lead) - uu.ndim) + uu.shape).T
+            ut[...] = uu
             ut = ut.reshape(N)
-        out = np.empty(shape)
-        Zo = out.reshape(N, 3).T
         for _ in range(n_sub):
             A = Z[1:]
             k1 = rates(A, ut, N)

@@ -32,6 +32,19 @@ def test_fx_broadcasts_u_over_sigma_points():
     np.testing.assert_array_equal(fx(X1, u[:1]), fx(X, u)[:1])  # few points (Python floats) = many (NumPy)
 
 
+def test_fx_accepts_batch_last_memory():
+    fx, _ = needle_models()
+    rng = np.random.default_rng(2)
+    Xt = rng.normal(size=(3, 7, 60)) * 0.4  # the filters' layout for large batches: X = Xt.T, (60, 7, 3)
+    X = Xt.T
+    for u in (rng.normal(size=(60, 1, 1)), rng.normal(size=(7, 1)), None):
+        out = fx(X, u)
+        ref = reference_fx(np.ascontiguousarray(X), u)
+        np.testing.assert_array_equal(out, ref)
+        if u is not None:
+            assert out.T.flags.c_contiguous  # layout kept
+
+
 def test_bad_arguments():
     with pytest.raises(ValueError, match="dt"):
         needle_models(dt=0.0)

@@ -1,0 +1,123 @@
+"""Speed of the batched filters on the needle model, against FilterPy's UKF in the same process.
+
+``run(repeats=5)`` returns a list of dicts ``{name, value, unit, reference, ratio, target}``:
+
+* ``value``: median over ``repeats`` runs of the time per *filter-step* (one predict + update of one
+  filter; for a batch, the batch-step time divided by ``B``), in microseconds;
+* ``reference``: the same median for FilterPy's ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints`` with the
+  paper's alpha = 1, beta = 1, kappa = 0), one filter, on the same model callables - FilterPy calls ``fx`` once
+  per sigma point on a ``(3,)`` state, which :func:`needle_gym.filter_model.needle_models` serves in Python
+  floats (the fastest form for one point);
+* ``ratio = value / reference`` and ``target``: the largest acceptable ratio (issue 3: batch of one
+  ASVD-UKF at least 2x faster than FilterPy, 10 000 filters: UKF <= 1/100, ASVD-UKF <= 1/50; ``None`` for
+  entries that are only informative).
+
+Timings use :func:`time.perf_counter`; every configuration is warmed up first. Run from the command line:
+``python -m needle_gym.bench.filters [repeats]``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from ..filter_model import default_filter_setup, needle_models
+
+__all__ = ["run", "main"]
+
+S0 = np.array([-3.0, np.deg2rad(4.0), np.deg2rad(15.0)])
+
+
+def _inputs(B: int, T: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    us = 0.2 * np.sin(0.01 * np.arange(T))[:, None] + 0.05 * rng.normal(size=(T, B))
+    ys = S0[0] + 0.05 * np.arange(T)[:, None] * 0.05 * np.sin(S0[1]) + 0.14 * rng.normal(size=(T, B))
+    return us, ys
+
+
+def _time_filterpy(steps: int, repeats: int) -> float:
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    fx, hx = needle_models()
+    d = default_filter_setup()
+    us, ys = _inputs(1, steps)
+    pts = MerweScaledSigmaPoints(3, alpha=1.0, beta=1.0, kappa=0.0)
+    times = []
+    for _ in range(repeats + 1):  # first run: warm-up
+        ukf = UnscentedKalmanFilter(dim_x=3, dim_z=1, dt=0.05, hx=hx, fx=lambda s, dt, u: fx(s, u), points=pts)
+        ukf.x, ukf.P, ukf.Q, ukf.R = S0.copy(), d["P0"].copy(), d["Q"].copy(), d["R"].copy()
+        u_arr = [np.array([u]) for u in us[:, 0]]
+        y_arr = [np.array([y]) for y in ys[:, 0]]
+        t0 = time.perf_counter()
+        for t in range(steps):
+            ukf.predict(u=u_arr[t])
+            ukf.update(y_arr[t])
+        times.append((time.perf_counter() - t0) / steps)
+    return statistics.median(times[1:]) * 1e6
+
+
+def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool) -> float:
+    import filters
+
+    fx, hx = needle_models()
+    d = default_filter_setup()
+    rng = np.random.default_rng(1)
+    x0 = S0 + rng.normal(size=(B, 3)) * [0.1, 0.01, 0.02]
+    us, ys = _inputs(B, steps)
+    if scalar_io:  # what an environment with one filter passes: Python floats
+        us_in = [float(u) for u in us[:, 0]]
+        ys_in = [float(y) for y in ys[:, 0]]
+    else:
+        us_in, ys_in = list(us), list(ys)
+    times = []
+    for _ in range(repeats + 1):
+        f = filters.make_filter(name, fx, hx, x0, d["P0"], d["Q"], d["R"])
+        t0 = time.perf_counter()
+        for t in range(steps):
+            f.predict(us_in[t])
+            f.update(ys_in[t])
+        times.append((time.perf_counter() - t0) / steps / B)
+    return statistics.median(times[1:]) * 1e6
+
+
+def _entry(name, value, reference, target, unit="us per filter-step"):
+    return {
+        "name": name,
+        "value": round(value, 3),
+        "unit": unit,
+        "reference": round(reference, 3),
+        "ratio": round(value / reference, 4),
+        "target": target,
+    }
+
+
+def run(repeats: int = 5) -> list[dict]:
+    """Medians of ``repeats`` timed runs (after one warm-up run each); see the module docstring."""
+    ref = _time_filterpy(300, repeats)
+    out = []
+    for name in ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf"):
+        v = _time_ours(name, 1, 1000, repeats, scalar_io=True)
+        target = 0.5 if name == "asvd-ukf" else None
+        out.append(_entry(f"{name} B=1 step vs FilterPy UKF", v, ref, target))
+    for name, target in (("ukf", 0.01), ("asvd-ukf", 0.02), ("aukf", None), ("svd-ukf", None)):
+        v = _time_ours(name, 10_000, 5, repeats, scalar_io=False)
+        out.append(_entry(f"{name} B=10000 per filter-step vs FilterPy UKF", v, ref, target))
+    out.append(_entry("FilterPy UKF B=1 step (reference)", ref, ref, None))
+    return out
+
+
+def main(argv=None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    repeats = int(argv[0]) if argv else 5
+    for e in run(repeats):
+        ok = "" if e["target"] is None else ("  OK" if e["ratio"] <= e["target"] else "  MISSED")
+        tgt = "" if e["target"] is None else f" (target <= {e['target']})"
+        print(f"{e['name']:50s} {e['value']:9.3f} {e['unit']}  ref {e['reference']:8.2f}  "
+              f"ratio {e['ratio']:.4f}{tgt}{ok}")
+
+
+if __name__ == "__main__":
+    main()
