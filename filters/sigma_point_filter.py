@@ -180,13 +180,19 @@ class SigmaPointFilter:
         self._any_diverged = False
         self.x_prior, self.P_prior = self.x, self.P
         self.x_post, self.P_post = self.x, self.P
-        self.K = np.zeros((B, n, p))
-        self.y = np.full((B, p), np.nan)
-        self.S = np.full((B, p, p), np.nan)
+        self._K = np.zeros((B, n, p))
+        self._y = np.full((B, p), np.nan)
+        self._S = np.full((B, p, p), np.nan)
         self._Sinv = None
         self._ll = None
-        self.adaptive_factor = np.ones(B)
-        self.residual_statistic = np.zeros(B)
+        self._af = np.ones(B)
+        self._dv = np.zeros(B)
+        self._diag: tuple | None = None  # single-filter diagnostics kept as floats until asked for
+        # single filter, scalar measurement: P_xy = A (G dY) with G = scale [0, diag(Wc_1..n), -diag(Wc_n+1..2n)]
+        G = np.zeros((n, self._k))
+        G[:, 1 : n + 1] = np.diag(w.Wc[1 : n + 1])
+        G[:, n + 1 :] = -np.diag(w.Wc[n + 1 :])
+        self._G = G * w.scale
         self._alpha_next: np.ndarray | None = None  # paper timing: factor to apply at the next predict
         self.sigmas_f: np.ndarray | None = None
         self._A_prior: np.ndarray | None = None
@@ -263,9 +269,15 @@ class SigmaPointFilter:
         ``(x-, P-)``. ``u``: ``(B, m)``, ``(B,)`` when ``m = 1``, a scalar when ``B = m = 1``, or None."""
         B = self._B
         if u is not None:
-            u = as_input(u, B, self._m)
-            self._m = u.shape[1]
-            u = u[:, None, :]
+            if type(u) is float and B == 1 and self._m in (None, 1) and math.isfinite(u):
+                u = np.array(u).reshape(1, 1, 1)
+                self._m = 1
+            else:
+                u = as_input(u, B, self._m)
+                self._m = u.shape[1]
+                u = u[:, None, :]
+        if self._one and not self._any_diverged and self._predict_one(u):
+            return
         x, P = self.x, self.P
         X = self._points(x, self._factor(P, "predict", "covariance P"))
         Xf = self.fx(X, u)
@@ -293,6 +305,42 @@ class SigmaPointFilter:
         self.x = self.x_prior = x_prior
         self.P = self.P_prior = P_prior
         self._alpha_next = None
+
+    def _predict_one(self, u) -> bool:
+        """:meth:`predict` for one filter on 2-D arrays (fewest NumPy calls); False (nothing changed) when a
+        factorisation fails, so that the general path handles it."""
+        kind, E = self._sqrt_kind, self._E
+        x = self.x
+        A = linalg.sqrt_factor_one(self.P[0], kind)
+        if A is None:
+            return False
+        X = (np.dot(E, A.T) + x)[None]
+        Xf = self.fx(X, u)
+        if type(Xf) is not np.ndarray or Xf.dtype != np.float64:
+            Xf = np.asarray(Xf, dtype=np.float64)
+        if Xf.shape != X.shape:
+            raise ValueError(f"fx must return the shape of its input (B, k, n) = {X.shape}, got shape {Xf.shape}")
+        Xf = Xf[0]
+        m = np.dot(self.Wm, Xf)  # eq. 30 (weighted mean)
+        D = Xf - m
+        spread = np.dot(D.T * self.Wc, D)  # eq. 35 (from i = 0)
+        Q = self.Q if self.Q.ndim == 2 else self.Q[0]
+        alpha = self._alpha_next
+        if alpha is None:
+            P_prior = spread + Q
+        else:  # eqs. 31-33, paper timing
+            P_prior = spread * inflation_scale(alpha, self._inflation)[0]
+            P_prior += Q
+        A2 = linalg.sqrt_factor_one(P_prior, kind)
+        if A2 is None:
+            return False
+        self._spread = spread[None]
+        self._A_prior = A2[None]
+        self.sigmas_f = (np.dot(E, A2.T) + m)[None]
+        self.x = self.x_prior = m[None]
+        self.P = self.P_prior = P_prior[None]
+        self._alpha_next = None
+        return True
 
     def _measure(self, X: np.ndarray, A: np.ndarray):
         """``y-``, ``P_zz`` and ``P_xy`` (eqs. 36-37, 41 without R, 42) from the prior points ``X``."""
@@ -335,6 +383,8 @@ class SigmaPointFilter:
         """Measurement update (eqs. 36-49). ``y``: ``(B, p)`` (``(B,)`` when ``p = 1``); NaN rows are skipped."""
         if self.sigmas_f is None:
             raise RuntimeError("update() needs a predict() first (the sigma points come from the prior)")
+        if self._scalar and type(y) is float and not self._any_diverged and math.isfinite(y):
+            return self._update_scalar(y)
         y, skip = as_measurement(y, self._B, self._p)
         if self._any_diverged:
             skip = self.diverged.copy() if skip is None else (skip | self.diverged)
@@ -351,7 +401,7 @@ class SigmaPointFilter:
             f = adaptive_factor(dV, self._adaptive, self._c, self._c1, self._factor_min)
             if skip is not None:
                 f = np.where(skip, 1.0, f)
-            self.adaptive_factor, self.residual_statistic = f, dV
+            self._af, self._dv = f, dV
             if (f < 1.0).any():
                 skip = self._inflate_and_redraw(f, skip)
                 y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
@@ -378,7 +428,7 @@ class SigmaPointFilter:
             f = adaptive_factor(dV, self._adaptive, self._c, self._c1, self._factor_min)
             if skip is not None:
                 f = np.where(skip, 1.0, f)
-            self.adaptive_factor, self.residual_statistic = f, dV
+            self._af, self._dv = f, dV
             self._alpha_next = f if (f < 1.0).any() else None
         if skip is None:
             if self._sage:
@@ -396,7 +446,8 @@ class SigmaPointFilter:
                 self._b_pow = np.where(skip, self._b_pow, self._b_pow * self._b)
                 if r is not None:
                     self.r = np.where(s1, self.r, r)
-        self.K, self.y, self.S, self._Sinv, self._ll = K, e, Pyy, Sinv, None
+        self._diag = None
+        self._K, self._y, self._S, self._Sinv, self._ll = K, e, Pyy, Sinv, None
         self.x = self.x_post = x
         self.P = self.P_post = P
 
@@ -411,13 +462,10 @@ class SigmaPointFilter:
                 f"hx must return shape (B, k, p) = {self._y_shape} for points of shape {X.shape}, got shape {Y.shape}"
             )
         Yv = Y[0, :, 0]
-        y_pred = float(np.dot(self.Wm, Yv))
+        y_pred = np.dot(self.Wm, Yv)  # eq. 37
         dY = Yv - y_pred
-        WdY = dY * self.Wc
-        n = self._n
-        Pxy = np.dot(self._A_prior[0], WdY[1 : n + 1] - WdY[n + 1 :])  # eq. 42, see unscented.measurement_moments
-        Pxy *= self._scale
-        return y_pred, float(np.dot(dY, WdY)), Pxy
+        Pxy = np.dot(self._A_prior[0], np.dot(self._G, dY))  # eq. 42, see unscented.measurement_moments
+        return float(y_pred), float(np.dot(dY * self.Wc, dY)), Pxy
 
     def _factor_scalar(self, dV: float) -> float:
         """:func:`filters.adaptive.adaptive_factor` for one float (same formulas)."""
@@ -437,10 +485,10 @@ class SigmaPointFilter:
         y_pred, pzz, Pxy = self._measure_scalar()
         resid = yv - y_pred
         rv = self.r.item() if self._estimate_mean else 0.0
+        f = dV = None
         if self._yang_timing:
             dV = abs(resid - rv) / math.sqrt(pzz + self.R.item())
             f = self._factor_scalar(dV)
-            self.adaptive_factor, self.residual_statistic = np.array([f]), np.array([dV])
             if f < 1.0:
                 self._inflate_and_redraw(np.array([f]), None)
                 y_pred, pzz, Pxy = self._measure_scalar()
@@ -460,7 +508,7 @@ class SigmaPointFilter:
             else:
                 Rv = max(Rold * (1.0 - d) + (d * bracket if bracket >= 0.0 else 0.0), self._R_lo_f)
             self.R = np.array(Rv).reshape(1, 1, 1)
-            self._b_pow = np.array([b_pow * b])
+            self._b_pow[0] = b_pow * b  # internal array
         else:
             Rv = self.R.item()
             e = resid - rv
@@ -473,12 +521,8 @@ class SigmaPointFilter:
         if self._paper_timing:  # eqs. 47-49, used at the next predict
             dV = abs(e) / math.sqrt(pyy)
             f = self._factor_scalar(dV)
-            self.adaptive_factor, self.residual_statistic = np.array([f]), np.array([dV])
             self._alpha_next = np.array([f]) if f < 1.0 else None
-        self.K = K.reshape(1, self._n, 1)
-        self.y = np.array(e).reshape(1, 1)
-        self.S = np.array(pyy).reshape(1, 1, 1)
-        self._Sinv = np.array(sinv).reshape(1, 1, 1)
+        self._diag = (K, e, pyy, sinv, f, dV)
         self._ll = None
         self.x = self.x_post = x
         self.P = self.P_post = P
@@ -488,11 +532,60 @@ class SigmaPointFilter:
         self.predict(u)
         self.update(y)
 
+    # ------------------------------------------------------------------------------------- diagnostics
+
+    def _sync(self) -> None:
+        K, e, pyy, sinv, f, dV = self._diag
+        self._diag = None
+        self._K = K.reshape(1, self._n, 1)
+        self._y = np.array(e).reshape(1, 1)
+        self._S = np.array(pyy).reshape(1, 1, 1)
+        self._Sinv = np.array(sinv).reshape(1, 1, 1)
+        if f is not None:
+            self._af, self._dv = np.array([f]), np.array([dV])
+
+    @property
+    def K(self) -> np.ndarray:
+        """Kalman gain of the last update ``(B, n, p)``."""
+        if self._diag is not None:
+            self._sync()
+        return self._K
+
+    @property
+    def y(self) -> np.ndarray:
+        """Innovation ``e = y - y- - r`` of the last update ``(B, p)`` (NaN for skipped rows)."""
+        if self._diag is not None:
+            self._sync()
+        return self._y
+
+    @property
+    def S(self) -> np.ndarray:
+        """Innovation covariance ``P_yy = P_zz + R`` of the last update ``(B, p, p)``."""
+        if self._diag is not None:
+            self._sync()
+        return self._S
+
+    @property
+    def adaptive_factor(self) -> np.ndarray:
+        """The last adaptive factor ``alpha_k`` per row ``(B,)`` (1 when off or not computed)."""
+        if self._diag is not None:
+            self._sync()
+        return self._af
+
+    @property
+    def residual_statistic(self) -> np.ndarray:
+        """The last ``dV = sqrt(V^T V / tr(Sigma_V))`` per row ``(B,)`` (eq. 18/48; 0 when not computed)."""
+        if self._diag is not None:
+            self._sync()
+        return self._dv
+
     @property
     def log_likelihood(self) -> np.ndarray:
         """Log-likelihood ``log N(e; 0, S)`` of the last innovation per row ``(B,)`` (NaN for skipped rows)."""
         if self._ll is None:
-            self._ll = _gaussian_loglik(self.y, self.S, self._Sinv)
+            if self._diag is not None:
+                self._sync()
+            self._ll = _gaussian_loglik(self._y, self._S, self._Sinv)
         return self._ll
 
 
