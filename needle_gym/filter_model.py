@@ -10,9 +10,12 @@ states one sample later, same shape as ``x``; ``hx(x)`` returns ``x[..., :1]``.
 and weights, written for speed. The literal per-component form, :func:`reference_fx`
 (``rk4(reduced_rates, ...)`` on arrays), makes some eighty small NumPy calls and costs about 45 us for the 7
 sigma points of one filter. Here, up to 16 points (one filter) run the same arithmetic in Python floats
-(~8 us for 7 points); more points run a fused NumPy form on a component-stacked ``(3, N)`` array (about
-forty calls whatever ``N``). Both perform the literal form's floating-point operations in its order, so all
-three agree bit for bit (the tests check it) and a batch gives the same numbers as single filters.
+(~8 us for 7 points), with the literal form's floating-point operations in its order, so the two agree bit
+for bit. More points run a fused NumPy form on a component-stacked ``(3, N)`` array (about fifty calls
+whatever ``N``) that evaluates sine and cosine through the tangent of the half angle,
+``sin = 2t/(1+t^2)``, ``cos = (1-t^2)/(1+t^2)``, ``t = tan(angle/2)``: NumPy vectorises ``tan`` (SIMD) but not
+``sin``/``cos`` in float64, so this is about twice as fast for a large batch; it agrees with the literal form
+to about one ulp (the tests check 1e-14 for ``|beta| < 1.3``, away from the model's singularity at 90 deg).
 """
 
 from __future__ import annotations
@@ -34,6 +37,9 @@ DEFAULT_ANGLE_SD0 = (np.deg2rad(2.0), np.deg2rad(5.0))
 
 #: Up to this many points ``fx`` runs in Python floats (measured crossover with the NumPy form: ~20).
 _SCALAR_MAX_POINTS = 16
+#: Points per strip of the NumPy form: a few-kB temporaries stay in cache and are reused by malloc (whole-batch
+#: temporaries of a large batch cost page faults on every call).
+_CHUNK = 4096
 
 
 def _check(dt, kappa, substeps):
@@ -67,23 +73,52 @@ def needle_models(
     h = dt / n_sub
     kappa = float(kappa)
     # 0-d arrays: a NumPy binary op with a 0-d array is cheaper than one with a Python float.
+    c_h4 = np.array(0.25 * h)  # stage offsets of the half angles: (h/2) / 2 and h / 2
     c_h2 = np.array(0.5 * h)
-    c_h = np.array(h)
     c_h6 = np.array(h / 6.0)
     c_two = np.array(2.0)
+    c_half = np.array(0.5)
+    c_one = np.array(1.0)
     c_k = np.array(kappa)
 
-    def rates(A, u, N):
-        # A = (beta, gamma) stage values (2, N); r = reduced_rates with u1 = 1, same operations in the same order
+    def rates(Ah, u, N):
+        # Ah = half stage angles (beta/2, gamma/2), (2, N). sin and cos through t = tan(angle/2):
+        # sin = 2t / (1 + t^2), cos = (1 - t^2) / (1 + t^2) (exact to ~1 ulp, also at +/- pi).
+        t = np.tan(Ah)
+        t2 = t * t
+        den = t2 + c_one
         r = np.empty((3, N))
-        np.sin(A, out=r[:2])  # [sin beta, sin gamma]
-        r[1] *= c_k  # kappa sin gamma
-        C = np.cos(A)
-        t = c_k * C[1]
-        t *= r[0]
-        t /= C[0]
-        np.subtract(u, t, out=r[2])  # u - kappa cos(gamma) sin(beta) / cos(beta)
+        np.divide(t + t, den, out=r[:2])  # [sin beta, sin gamma]
+        c = c_one - t2
+        c /= den  # [cos beta, cos gamma]
+        kc = c_k * c[1]
+        kc *= r[0]
+        kc /= c[0]
+        r[1] *= c_k
+        np.subtract(u, kc, out=r[2])  # reduced_rates (u1 = 1): [sin b, k sin g, u - k cos g sin b / cos b]
         return r
+
+    def rk4_block(Z, ut, Zo, N):
+        for _ in range(n_sub):
+            Ah = Z[1:] * c_half  # halving commutes with rounding: these are the stage angles / 2 exactly
+            k1 = rates(Ah, ut, N)
+            S = k1[1:] * c_h4
+            S += Ah
+            k2 = rates(S, ut, N)
+            S = k2[1:] * c_h4
+            S += Ah
+            k3 = rates(S, ut, N)
+            S = k3[1:] * c_h2
+            S += Ah
+            k4 = rates(S, ut, N)
+            k2 *= c_two
+            k2 += k1
+            k3 *= c_two
+            k2 += k3
+            k2 += k4
+            k2 *= c_h6
+            np.add(Z, k2, out=Zo)
+            Z = Zo
 
     sin, cos = math.sin, math.cos
     hf, h2f, h6f, kf = h, 0.5 * h, h / 6.0, kappa
@@ -164,26 +199,9 @@ def needle_models(
                 uu = uu.reshape((1,) * (len(lead) - uu.ndim) + uu.shape).T
             ut[...] = uu
             ut = ut.reshape(N)
-        for _ in range(n_sub):
-            A = Z[1:]
-            k1 = rates(A, ut, N)
-            S = k1[1:] * c_h2
-            S += A
-            k2 = rates(S, ut, N)
-            S = k2[1:] * c_h2
-            S += A
-            k3 = rates(S, ut, N)
-            S = k3[1:] * c_h
-            S += A
-            k4 = rates(S, ut, N)
-            k2 *= c_two
-            k2 += k1
-            k3 *= c_two
-            k2 += k3
-            k2 += k4
-            k2 *= c_h6
-            np.add(Z, k2, out=Zo)
-            Z = Zo
+        for i0 in range(0, N, _CHUNK):  # strips: temporaries stay small (cache-resident, no page faults)
+            i1 = min(i0 + _CHUNK, N)
+            rk4_block(Z[:, i0:i1], ut[i0:i1], Zo[:, i0:i1], i1 - i0)
         return out
 
     def hx(x: np.ndarray) -> np.ndarray:

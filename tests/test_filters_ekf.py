@@ -119,3 +119,41 @@ def test_ekf_on_needle_model_runs_and_skips_nan():
     assert np.isnan(f.log_likelihood[1]) and np.isfinite(f.log_likelihood[0])
     with pytest.raises(ValueError, match="options"):
         make_filter("ekf", fx, hx, [0.0, 0.0, 0.0], d["P0"], d["Q"], d["R"], sqrt="svd")
+
+
+@pytest.mark.parametrize("analytic", [False, True])
+def test_ekf_batch_equals_single_filters(analytic):
+    k, dt = K_NOMINAL, 0.05
+
+    def fx(X, u):  # one Euler step of reduced_rates: the same arithmetic whatever the batch size
+        r = reduced_rates(tuple(np.moveaxis(X, -1, 0)), k, 0.0 if u is None else u[..., 0])
+        return X + dt * np.stack(np.broadcast_arrays(*r), axis=-1)
+
+    def F_jac(x, u):
+        _, b, g = x.T
+        J = np.zeros((x.shape[0], 3, 3))
+        J[:, 0, 1] = np.cos(b)
+        J[:, 1, 2] = k * np.cos(g)
+        J[:, 2, 1] = -k * np.cos(g) / np.cos(b) ** 2
+        J[:, 2, 2] = k * np.sin(g) * np.tan(b)
+        return np.eye(3) + dt * J
+
+    def hx(X):
+        return X[..., :1]
+
+    jac = {"F_jacobian": F_jac, "H_jacobian": lambda x: np.broadcast_to([[1.0, 0.0, 0.0]], (x.shape[0], 1, 3))}
+    jac = jac if analytic else {}
+    d = default_filter_setup()
+    rng = np.random.default_rng(5)
+    B, T = 5, 150
+    x0 = np.array([-3.0, 0.07, 0.26]) + rng.normal(size=(B, 3)) * [0.1, 0.01, 0.02]
+    batch = make_filter("ekf", fx, hx, x0, d["P0"], d["Q"], d["R"], **jac)
+    singles = [make_filter("ekf", fx, hx, x0[b : b + 1], d["P0"], d["Q"], d["R"], **jac) for b in range(B)]
+    for _ in range(T):
+        u = rng.normal(size=B) * 0.2
+        y = -3.0 + 0.1 * rng.normal(size=B)
+        batch.step(y, u)
+        for b, s in enumerate(singles):
+            s.step(y[b : b + 1], u[b : b + 1])
+    np.testing.assert_allclose(batch.x, np.concatenate([s.x for s in singles]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(batch.P, np.concatenate([s.P for s in singles]), rtol=0, atol=1e-12)

@@ -8,8 +8,8 @@ from needle_gym.filter_model import default_filter_setup, needle_models, referen
 
 
 @pytest.mark.parametrize("substeps", [1, 3])
-@pytest.mark.parametrize("shape", [(3,), (1, 7, 3), (5, 3), (4, 7, 3), (300, 7, 3)])
-def test_fx_is_bit_identical_to_rk4_of_reduced_rates(shape, substeps):
+@pytest.mark.parametrize("shape", [(3,), (1, 7, 3), (5, 3), (2, 8, 3)])
+def test_fx_few_points_is_bit_identical_to_rk4_of_reduced_rates(shape, substeps):
     fx, hx = needle_models(dt=0.05, kappa=K_NOMINAL, substeps=substeps)
     rng = np.random.default_rng(0)
     x = rng.normal(size=shape) * [1.0, 0.5, 1.0]
@@ -22,6 +22,21 @@ def test_fx_is_bit_identical_to_rk4_of_reduced_rates(shape, substeps):
     np.testing.assert_array_equal(hx(x), x[..., :1])
 
 
+@pytest.mark.parametrize("substeps", [1, 3])
+@pytest.mark.parametrize("shape", [(17, 3), (4, 7, 3), (300, 7, 3)])
+def test_fx_many_points_agrees_with_rk4_of_reduced_rates(shape, substeps):
+    fx, _ = needle_models(dt=0.05, kappa=K_NOMINAL, substeps=substeps)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=shape) * [1.0, 0.3, 3.0]
+    x[..., 1] = np.clip(x[..., 1], -1.3, 1.3)
+    x[..., 2].flat[:3] = [np.pi, -np.pi, 20.0]  # half-angle tangent at +/- pi/2, a large angle
+    u = rng.normal(size=shape[:-1] + (1,)) * 3
+    for uu in (u, None):
+        out = fx(x, uu)
+        assert out.shape == x.shape
+        np.testing.assert_allclose(out, reference_fx(x, uu, substeps=substeps), rtol=0, atol=1e-14 * np.abs(x).max())
+
+
 def test_fx_broadcasts_u_over_sigma_points():
     fx, _ = needle_models()
     rng = np.random.default_rng(1)
@@ -29,7 +44,7 @@ def test_fx_broadcasts_u_over_sigma_points():
     u = rng.normal(size=(4, 1, 1))
     np.testing.assert_array_equal(fx(X, u), fx(X, np.broadcast_to(u, (4, 7, 1)).copy()))
     X1 = X[:1]
-    np.testing.assert_array_equal(fx(X1, u[:1]), fx(X, u)[:1])  # few points (Python floats) = many (NumPy)
+    np.testing.assert_allclose(fx(X1, u[:1]), fx(X, u)[:1], rtol=0, atol=1e-15)  # Python floats ~ NumPy
 
 
 def test_fx_accepts_batch_last_memory():
@@ -39,8 +54,8 @@ def test_fx_accepts_batch_last_memory():
     X = Xt.T
     for u in (rng.normal(size=(60, 1, 1)), rng.normal(size=(7, 1)), None):
         out = fx(X, u)
-        ref = reference_fx(np.ascontiguousarray(X), u)
-        np.testing.assert_array_equal(out, ref)
+        np.testing.assert_array_equal(out, fx(np.ascontiguousarray(X), u))  # same numbers in either layout
+        np.testing.assert_allclose(out, reference_fx(np.ascontiguousarray(X), u), rtol=0, atol=1e-14)
         if u is not None:
             assert out.T.flags.c_contiguous  # layout kept
 

@@ -183,8 +183,12 @@ def test_batch_equals_single_filters(name, opts, B, T):
             s.step(ys[t, b : b + 1], us[t, b : b + 1])
     xs = np.concatenate([s.x for s in singles])
     Ps = np.concatenate([s.P for s in singles])
-    np.testing.assert_allclose(batch.x, xs, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(batch.P, Ps, rtol=0, atol=1e-12)
+    # The needle fx evaluates one filter's points in Python floats and a batch's in NumPy (sin/cos through
+    # tan of the half angle): they differ by ~1 ulp, which the EKF's finite-difference Jacobians amplify by
+    # ~1/h = 1e5; the sigma-point filters stay within 1e-12.
+    tol = 1e-9 if name == "ekf" else 1e-12
+    np.testing.assert_allclose(batch.x, xs, rtol=0, atol=tol)
+    np.testing.assert_allclose(batch.P, Ps, rtol=0, atol=tol)
     if name in ("aukf", "asvd-ukf"):
         np.testing.assert_allclose(batch.R, np.concatenate([s.R for s in singles]), rtol=1e-10)
 
