@@ -7,8 +7,11 @@ Calling convention (``B`` filters at once, state dimension ``n``, measurement ``
                            axis inserted so that it broadcasts over the points, or None; returns (B, k, n).
     hx(X) -> Y             X: (B, k, n); returns (B, k, p).
 
-Both must be float64 and elementwise over the leading axes (point ``j`` of filter ``i`` depends only on
-``X[i, j]`` and ``u[i, 0]``).
+Both must be float64, must not modify ``X``, and must be elementwise over the leading axes (point ``j`` of
+filter ``i`` depends only on ``X[i, j]`` and ``u[i, 0]``). ``X`` is not always C-contiguous: for large
+batches (``B >= 48``) it is a transposed view of a ``(n, k, B)`` buffer (batch-last memory, see
+:mod:`filters.unscented`); index it by shape (``X[..., i]``), and return any layout of the right shape.
+For one filter ``u`` is ``(1, 1, m)``; ``predict`` also accepts a Python float for ``B = m = 1``.
 
 One step (paper sec. 3.4, ERRATA; the names are FilterPy's):
 
@@ -188,11 +191,14 @@ class SigmaPointFilter:
         self._af = np.ones(B)
         self._dv = np.zeros(B)
         self._diag: tuple | None = None  # single-filter diagnostics kept as floats until asked for
-        # single filter, scalar measurement: P_xy = A (G dY) with G = scale [0, diag(Wc_1..n), -diag(Wc_n+1..2n)]
-        G = np.zeros((n, self._k))
-        G[:, 1 : n + 1] = np.diag(w.Wc[1 : n + 1])
-        G[:, n + 1 :] = -np.diag(w.Wc[n + 1 :])
-        self._G = G * w.scale
+        # single filter, scalar measurement: [y-, M] = H Y with H = [Wm; G], G = scale [0, diag(Wc_1..n),
+        # -diag(Wc_n+1..2n)]; then P_xy = A M (the centre cancels: G's rows sum to zero, Wc_i = Wc_n+i)
+        H = np.zeros((n + 1, self._k))
+        H[0] = w.Wm
+        H[1:, 1 : n + 1] = w.scale * np.diag(w.Wc[1 : n + 1])
+        H[1:, n + 1 :] = -w.scale * np.diag(w.Wc[n + 1 :])
+        H.flags.writeable = False
+        self._H = H
         self._alpha_next: np.ndarray | None = None  # paper timing: factor to apply at the next predict
         self.sigmas_f: np.ndarray | None = None
         self._A_prior: np.ndarray | None = None
@@ -462,9 +468,10 @@ class SigmaPointFilter:
                 f"hx must return shape (B, k, p) = {self._y_shape} for points of shape {X.shape}, got shape {Y.shape}"
             )
         Yv = Y[0, :, 0]
-        y_pred = np.dot(self.Wm, Yv)  # eq. 37
+        h = np.dot(self._H, Yv)
+        y_pred = h[0]  # eq. 37
         dY = Yv - y_pred
-        Pxy = np.dot(self._A_prior[0], np.dot(self._G, dY))  # eq. 42, see unscented.measurement_moments
+        Pxy = np.dot(self._A_prior[0], h[1:])  # eq. 42, see unscented.measurement_moments
         return float(y_pred), float(np.dot(dY * self.Wc, dY)), Pxy
 
     def _factor_scalar(self, dV: float) -> float:

@@ -265,3 +265,26 @@ def test_u_none_and_shapes_of_u():
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.x, c.x)
     assert isinstance(a, SigmaPointFilter) and a.x.shape == (1, 3) and a.P.shape == (1, 3, 3)
+
+
+@pytest.mark.parametrize("name", SIGMA_PRESETS)
+def test_single_filter_fast_paths_match_the_general_path(name):
+    """B = 1 runs 2-D/float fast paths; kernel='vectorized' forces the general batched code on the same filter."""
+    fx, hx, x0, P0, Q, R = needle_setup()
+    us, ys = needle_data(200, B=1, seed=8)
+    ys[::7] = np.nan
+    a = make_filter(name, fx, hx, x0, P0, Q, R)
+    b = make_filter(name, fx, hx, x0, P0, Q, R, kernel="vectorized")
+    for t in range(200):
+        y = float(ys[t, 0])
+        a.step(y, float(us[t, 0]))
+        b.step(np.array([[y]]), us[t])
+        if np.isnan(y):
+            np.testing.assert_array_equal(a.x, a.x_prior)
+            assert np.isnan(a.log_likelihood[0])
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.P, b.P, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.S, b.S, rtol=1e-12)
+    np.testing.assert_allclose(a.log_likelihood, b.log_likelihood, rtol=1e-12)
+    np.testing.assert_allclose(a.adaptive_factor, b.adaptive_factor, rtol=1e-12)
+    np.testing.assert_allclose(a.R, b.R, rtol=1e-12)
