@@ -126,3 +126,27 @@ def test_svd_sigma_points_never_fail_and_reproduce_P(case):
     assert np.abs(carried - absP).max() <= tol  # |P| always
     if np.all(w > 0):
         assert np.abs(carried - P).max() <= tol  # exactly P when positive definite
+
+
+@settings(max_examples=40, deadline=None)
+@given(symmetric_matrices(), st.sampled_from(["paper", "yang"]))
+def test_svd_filter_never_raises_on_indefinite_or_singular_P(case, timing):
+    from filters import make_filter
+
+    P, _ = case
+    B, n = P.shape[0], P.shape[-1]
+    d = np.diagonal(P, axis1=1, axis2=2)
+    P = P + np.eye(n) * np.maximum(0.0, -d.min(axis=1))[:, None, None]  # diagonal >= 0 (variances), often indefinite
+    P = 0.5 * (P + P.swapaxes(-1, -2))
+
+    def fx(X, u):
+        return 0.9 * X
+
+    def hx(X):
+        return X[..., :1]
+
+    x0 = np.zeros((B, n))
+    f = make_filter("asvd-ukf", fx, hx, x0, P, np.zeros((n, n)), np.array([[0.5]]), timing=timing)
+    for _ in range(3):
+        f.step(np.ones(B), None)
+    assert np.all(np.isfinite(f.x)) and np.all(np.isfinite(f.P)) and not f.diverged.any()
