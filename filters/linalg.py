@@ -51,6 +51,8 @@ __all__ = [
     "svd_sqrt",
     "sqrt_factor",
     "sqrt_factor_one",
+    "cholesky_one",
+    "svd_sqrt_one",
     "sym_pinv",
     "check_method",
 ]
@@ -281,16 +283,30 @@ def svd_sqrt(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.ndarra
     return V * r[:, None, :], s
 
 
+_dpotrf = _lapack.dpotrf
+_dsyevd = _lapack.dsyevd
+
+
+def cholesky_one(P: np.ndarray) -> np.ndarray | None:
+    """Lower Cholesky factor of one ``(n, n)`` matrix (LAPACK ``potrf``), ``None`` if not positive definite
+    or NaN (``potrf`` lets NaN through; a NaN anywhere reaches ``L[n-1, n-1]``)."""
+    c, info = _dpotrf(P, lower=1, clean=1)
+    if info:
+        return None
+    v = c[-1, -1]
+    return c if v == v else None
+
+
+def svd_sqrt_one(P: np.ndarray) -> np.ndarray | None:
+    """:func:`svd_sqrt` factor ``U diag(sqrt|w|)`` of one ``(n, n)`` matrix (LAPACK ``syevd``), ``None`` for NaN."""
+    w, V, info = _dsyevd(P, lower=1)
+    return None if info else V * np.sqrt(np.abs(w))
+
+
 def sqrt_factor_one(P: np.ndarray, kind: str) -> np.ndarray | None:
     """Factor of one ``(n, n)`` matrix through LAPACK (the fastest route for a single filter), ``None`` if it
     failed: see :func:`sqrt_factor`."""
-    if kind == "cholesky":
-        c, info = _lapack.dpotrf(P, lower=1, clean=1)
-        n = P.shape[0]
-        # potrf lets NaN through; a NaN anywhere reaches L[n-1, n-1]
-        return c if info == 0 and c[n - 1, n - 1] == c[n - 1, n - 1] else None
-    w, V, info = _lapack.dsyevd(P, lower=1)
-    return V * np.sqrt(np.abs(w)) if info == 0 else None
+    return cholesky_one(P) if kind == "cholesky" else svd_sqrt_one(P)
 
 
 def sqrt_factor(P: np.ndarray, kind: str, method: str = "auto") -> tuple[np.ndarray, np.ndarray | None]:

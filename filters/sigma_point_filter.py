@@ -150,6 +150,7 @@ class SigmaPointFilter:
         self._y_shape = (B, self._k, p)
         self._svd = cfg.sqrt == "svd"
         self._sqrt_kind = cfg.sqrt
+        self._sqrt1 = linalg.cholesky_one if cfg.sqrt == "cholesky" else linalg.svd_sqrt_one
         self._kernel = cfg.kernel
         self._mark = cfg.on_failure == "mark"
         self._adaptive = cfg.adaptive
@@ -250,7 +251,7 @@ class SigmaPointFilter:
     def _factor(self, P: np.ndarray, step: str, what: str) -> np.ndarray:
         """Square-root factor of ``P`` (failed rows: raise, or mark and zero)."""
         if self._one:
-            A = linalg.sqrt_factor_one(P[0], self._sqrt_kind)
+            A = self._sqrt1(P[0])
             if A is not None:
                 return A[None]
         A, bad = linalg.sqrt_factor(P, self._sqrt_kind, self._kernel)
@@ -315,9 +316,9 @@ class SigmaPointFilter:
     def _predict_one(self, u) -> bool:
         """:meth:`predict` for one filter on 2-D arrays (fewest NumPy calls); False (nothing changed) when a
         factorisation fails, so that the general path handles it."""
-        kind, E = self._sqrt_kind, self._E
+        sqrt1, E = self._sqrt1, self._E
         x = self.x
-        A = linalg.sqrt_factor_one(self.P[0], kind)
+        A = sqrt1(self.P[0])
         if A is None:
             return False
         X = (np.dot(E, A.T) + x)[None]
@@ -337,7 +338,7 @@ class SigmaPointFilter:
         else:  # eqs. 31-33, paper timing
             P_prior = spread * inflation_scale(alpha, self._inflation)[0]
             P_prior += Q
-        A2 = linalg.sqrt_factor_one(P_prior, kind)
+        A2 = sqrt1(P_prior)
         if A2 is None:
             return False
         self._spread = spread[None]
