@@ -26,7 +26,8 @@ One step (paper sec. 3.4, ERRATA; the names are FilterPy's):
     4. ``Y = hx(sigmas_f)`` (eq. 36), ``y- = sum Wm_i Y_i`` (eq. 37), ``P_zz = sum Wc_i dY_i dY_i^T``,
        ``P_xy = sum Wc_i dX_i dY_i^T`` (eq. 42);
     5. optional Sage-Husa estimate ``R_k`` (eqs. 38-40 corrected), ``P_yy = P_zz + R_k`` (eq. 41);
-    6. ``K = P_xy P_yy^-1`` (eq. 44; eigen pseudo-inverse with ``sqrt="svd"``), ``x = x- + K e`` (eq. 45),
+    6. ``K = P_xy P_yy^-1`` (eq. 44; eigen pseudo-inverse with ``sqrt="svd"``, which for a scalar
+       ``P_yy >= R > 0`` is ``1 / P_yy``), ``x = x- + K e`` (eq. 45),
        ``P = P- - K P_yy K^T`` (eq. 46, computed as ``P- - K P_xy^T``), then ``P = (P + P^T)/2``;
     7. optional adaptive factor from the predicted residual (eqs. 47-49).
 
