@@ -54,7 +54,15 @@ from .errors import CholeskyError, NonFiniteError
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
 from .unscented import gain_update, measurement_moments, moments
-from .validation import as_covariance, as_input, as_measurement, as_state, check_callable
+from .validation import (
+    as_covariance,
+    as_input,
+    as_measurement,
+    as_rows,
+    as_state,
+    check_callable,
+    reset_values,
+)
 
 __all__ = ["SigmaPointFilter", "make_config"]
 
@@ -167,7 +175,7 @@ class SigmaPointFilter:
         self._scalar = self._one and p == 1 and self._wc_nonneg
         if self._sage:
             self.R = np.broadcast_to(R_arr, (B, p, p)).copy()
-            R0 = self.R.copy()
+            R0 = self._R0 = self.R.copy()
             self._R_lo = self._bound("R_min", cfg.R_min, 0.01 * R0, B, p)
             self._R_hi = self._bound("R_max", cfg.R_max, 100.0 * R0, B, p)
             if p > 1:
@@ -540,6 +548,39 @@ class SigmaPointFilter:
         """``predict(u)`` then ``update(y)``."""
         self.predict(u)
         self.update(y)
+
+    def reset_rows(self, rows, x0, P0) -> None:
+        """Restart batch ``rows`` (an int, ints, or a boolean mask) from ``x0`` ``(n,)``/``(r, n)`` and ``P0``
+        ``(n, n)``/``(r, n, n)``: their estimate, the Sage-Husa state (``R = R_0``, counter 0, ``r = 0``), the
+        pending adaptive factor and the ``diverged`` mark. Call it between steps (after ``update``); the other
+        rows are untouched. New arrays are made (arrays handed out before are not modified)."""
+        rows = as_rows(rows, self._B)
+        if rows.size == 0:
+            return
+        x0, P0 = reset_values(rows, x0, P0, self._n)
+        x = np.array(self.x)
+        P = np.array(self.P)
+        x[rows] = x0
+        P[rows] = P0
+        self.x = self.x_prior = self.x_post = x
+        self.P = self.P_prior = self.P_post = P
+        if self._sage:
+            R = np.array(self.R)
+            R[rows] = self._R0[rows]
+            self.R = R
+            self._b_pow = np.array(self._b_pow)
+            self._b_pow[rows] = self._b
+        if self._estimate_mean:
+            self.r = np.array(self.r)
+            self.r[rows] = 0.0
+        if self._alpha_next is not None:
+            self._alpha_next = np.array(self._alpha_next)
+            self._alpha_next[rows] = 1.0
+        if self._any_diverged:
+            self.diverged = np.array(self.diverged)
+            self.diverged[rows] = False
+            self._any_diverged = bool(self.diverged.any())
+        self.sigmas_f = None  # a reset row has no prior sigma points: the next call must be predict()
 
     # ------------------------------------------------------------------------------------- diagnostics
 

@@ -6,7 +6,16 @@ import math
 
 import numpy as np
 
-__all__ = ["as_state", "as_covariance", "all_finite", "as_input", "as_measurement", "check_callable"]
+__all__ = [
+    "as_state",
+    "as_covariance",
+    "all_finite",
+    "as_input",
+    "as_measurement",
+    "check_callable",
+    "as_rows",
+    "reset_values",
+]
 
 _SYM_RTOL = 1e-9
 
@@ -116,3 +125,30 @@ def as_measurement(y, B: int, p: int) -> tuple[np.ndarray, np.ndarray | None]:
         rows = [int(i) for i in np.flatnonzero(np.isinf(y).any(axis=1))][:10]
         raise ValueError(f"y must be finite or NaN (NaN = no measurement); got inf in batch rows {rows}")
     return y, np.isnan(y).any(axis=1)
+
+
+def as_rows(idx, B: int) -> np.ndarray:
+    """Batch rows as an int array: an int, a sequence of ints in ``[-B, B)``, or a boolean mask of length B."""
+    a = np.asarray(idx)
+    if a.dtype == bool:
+        if a.shape != (B,):
+            raise ValueError(f"a boolean row mask must have shape ({B},), got shape {a.shape}")
+        return np.flatnonzero(a)
+    if a.dtype.kind not in "iu" or a.ndim > 1:
+        raise ValueError(f"rows must be an int, a 1-D sequence of ints or a boolean mask, got {idx!r}")
+    a = a.reshape(-1).astype(np.int64)
+    if a.size and (a.min() < -B or a.max() >= B):
+        raise ValueError(f"rows must lie in [-{B}, {B}), got {idx!r}")
+    return np.unique(a % B)
+
+
+def reset_values(rows: np.ndarray, x0, P0, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``x0`` ``(n,)``/``(len(rows), n)`` and ``P0`` ``(n, n)``/``(len(rows), n, n)`` for :meth:`reset_rows`."""
+    r = rows.size
+    x = np.asarray(x0, dtype=np.float64)
+    if x.shape not in ((n,), (r, n)):
+        raise ValueError(f"x0 must have shape ({n},) or ({r}, {n}) for {r} rows, got shape {x.shape}")
+    if not all_finite(x):
+        raise ValueError("x0 must be finite")
+    P = as_covariance("P0", P0, r, n)
+    return np.broadcast_to(x, (r, n)), np.broadcast_to(P, (r, n, n))

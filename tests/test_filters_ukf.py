@@ -288,3 +288,46 @@ def test_single_filter_fast_paths_match_the_general_path(name):
     np.testing.assert_allclose(a.log_likelihood, b.log_likelihood, rtol=1e-12)
     np.testing.assert_allclose(a.adaptive_factor, b.adaptive_factor, rtol=1e-12)
     np.testing.assert_allclose(a.R, b.R, rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["ukf", "asvd-ukf", "ekf"])
+@pytest.mark.parametrize("B", [1, 4, 60])
+def test_reset_rows_restarts_only_those_rows(name, B):
+    fx, hx, x0, P0, Q, R = needle_setup()
+    us, ys = needle_data(40, B=B, seed=12)
+    f = make_filter(name, fx, hx, np.tile(x0, (B, 1)), P0, Q, R)
+    for t in range(20):
+        f.step(ys[t], us[t])
+    keep_x, keep_P = f.x.copy(), f.P.copy()
+    rows = [0] if B == 1 else [1, B - 1]
+    f.reset_rows(rows, x0, P0)
+    others = np.setdiff1d(np.arange(B), rows)
+    np.testing.assert_array_equal(f.x[others], keep_x[others])
+    np.testing.assert_array_equal(f.P[others], keep_P[others])
+    np.testing.assert_array_equal(f.x[rows], np.tile(x0, (len(rows), 1)))
+    np.testing.assert_array_equal(f.P[rows], np.tile(P0, (len(rows), 1, 1)))
+    fresh = make_filter(name, fx, hx, np.tile(x0, (B, 1)), P0, Q, R)
+    for t in range(20, 40):
+        f.step(ys[t], us[t])
+        fresh.step(ys[t], us[t])
+    np.testing.assert_allclose(f.x[rows], fresh.x[rows], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(f.P[rows], fresh.P[rows], rtol=0, atol=1e-12)
+    if name == "asvd-ukf":
+        np.testing.assert_allclose(f.R[rows], fresh.R[rows], rtol=1e-12)
+    with pytest.raises(ValueError, match="rows must lie"):
+        f.reset_rows([B], x0, P0)
+    with pytest.raises(ValueError, match="x0 must have shape"):
+        f.reset_rows(rows, np.zeros(2), P0)
+
+
+def test_reset_rows_clears_diverged():
+    fx, hx, x0, P0, Q, R = needle_setup()
+    bad = P0.copy()
+    bad[1, 2] = bad[2, 1] = 0.01
+    f = make_filter("ukf", fx, hx, np.tile(x0, (2, 1)), np.stack([P0, bad]), Q, R, on_failure="mark")
+    f.step(np.array([-3.0, -3.0]), np.zeros(2))
+    np.testing.assert_array_equal(f.diverged, [False, True])
+    f.reset_rows(1, x0, P0)
+    np.testing.assert_array_equal(f.diverged, [False, False])
+    f.step(np.array([-3.0, -3.0]), np.zeros(2))
+    assert not f.diverged.any()
