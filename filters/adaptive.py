@@ -17,7 +17,10 @@ three-segment factor (Yang et al. 2001; ERRATA), ``c0 < c1``::
               0                                           if |dV| > c1
 
 A factor of 0 would mean an infinite predicted covariance, so every factor is floored at ``factor_min``
-(default 0.01: at most a 100-fold inflation per step).
+(default 0.01: at most a 100-fold inflation per step). The factor inflates the whole ``P-``, including
+states the measurement does not see: on the needle model (``y = x``) the three-segment factor with Yang's
+timing, which reaches the floor for any residual beyond ``c1``, was seen to blow the angle covariances up
+within a few steps of a bad start; the two-segment factor (``c / |dV|``) is much gentler.
 
 The factor inflates the predicted covariance (eqs. 31-35) in one of two ways:
 
