@@ -137,7 +137,7 @@ class NeedleSteeringEnv(gym.Env):
         self,
         *,
         scenario="paper-table3",
-        obs_mode: str = "measurement",
+        obs_mode: str = "estimate",
         reference="regulate",
         render_mode: str | None = None,
         dt: float = 0.05,

@@ -56,7 +56,8 @@ class EnvEstimator:
         if isinstance(filter, str):
             if filter not in filters.list_filters():
                 raise ValueError(f"filter must be one of {filters.list_filters()} or a factory, got filter={filter!r}")
-            overrides.setdefault("on_failure", "mark")
+            if filter != "ekf":  # the EKF has no Cholesky step to fail
+                overrides.setdefault("on_failure", "mark")
             self.name = filter
             self.filter = filters.make_filter(filter, fx, hx, x0, self.P0, Q, R, **overrides)
         elif callable(filter):
@@ -68,6 +69,22 @@ class EnvEstimator:
                 f"(fx, hx, x0, P0, Q, R, **options) -> filter, got filter={filter!r}"
             )
         self.batch_size = batch_size
+
+    # the model callables are closures: pickle without them and rebuild them (subprocess vector envs)
+    def __getstate__(self):
+        import copy
+
+        state = dict(self.__dict__)
+        f = copy.copy(self.filter)
+        f.fx = f.hx = None
+        state["filter"] = f
+        return state
+
+    def __setstate__(self, state):
+        from .filter_model import needle_models
+
+        self.__dict__.update(state)
+        self.filter.fx, self.filter.hx = needle_models(dt=self.config.dt, kappa=self.config.scenario.kappa)
 
     @property
     def x(self) -> np.ndarray:
@@ -87,8 +104,13 @@ class EnvEstimator:
         self.filter.reset_rows(idx, self.x0, self.P0)
 
     def step(self, y, u) -> None:
-        """Predict with rotation speeds ``u`` (B,) rad/s, update with frames ``y`` (B,) mm (NaN: no update)."""
-        self.filter.step(np.reshape(y, (self.batch_size, 1)), np.reshape(u, (self.batch_size, 1)))
+        """Predict with rotation speeds ``u`` (B,) rad/s, update with frames ``y`` (B,) mm (NaN: no update).
+
+        A single env passes Python floats, which take the filters' scalar fast path."""
+        if self.batch_size == 1 and isinstance(y, float):
+            self.filter.step(y, u)
+        else:
+            self.filter.step(np.reshape(y, (self.batch_size, 1)), np.reshape(u, (self.batch_size, 1)))
 
     def observation(self, include_cov: bool) -> np.ndarray:
         """``(B, 3)`` estimates, or ``(B, 6)`` with the standard deviations, clipped to the observation bounds."""

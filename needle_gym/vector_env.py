@@ -40,7 +40,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         num_envs: int = 1,
         *,
         scenario="paper-table3",
-        obs_mode: str = "measurement",
+        obs_mode: str = "estimate",
         reference="regulate",
         render_mode: str | None = None,
         dt: float = 0.05,

@@ -14,7 +14,7 @@ import needle_gym
 import needle_gym.env
 from needle_gym.uncertainty import MeasurementNoise, TissueLayers
 
-PLANT_MODES = ["measurement", "state"]
+OBS_MODES = ["estimate", "measurement", "state"]
 
 
 def rollout(env, seed, n=300, actions=None):
@@ -31,7 +31,7 @@ def rollout(env, seed, n=300, actions=None):
 
 
 @pytest.mark.parametrize("scenario", needle_gym.list_scenarios())
-@pytest.mark.parametrize("obs_mode", PLANT_MODES)
+@pytest.mark.parametrize("obs_mode", OBS_MODES)
 def test_checkers_pass_without_warnings(scenario, obs_mode):
     env = gym.make("NeedleSteering-v0", scenario=scenario, obs_mode=obs_mode, max_time=5.0)
     with warnings.catch_warnings():
@@ -237,3 +237,50 @@ def test_reference_fast_path_matches_array_path(name):
     for t in [0.0, 3.3, 39.99, 40.0, 77.7, 1e6]:
         full = ref(np.array([t]))[0]
         np.testing.assert_allclose(ref.at(t), full[:2], atol=1e-9)
+
+
+def test_estimate_mode_is_the_default_and_matches_info():
+    env = gym.make("NeedleSteering-v0")
+    obs, info = env.reset(seed=0)
+    assert env.unwrapped.obs_mode == "estimate"
+    for _ in range(50):
+        obs, r, term, trunc, info = env.step(np.full(1, 0.1, np.float32))
+    np.testing.assert_allclose(obs[:3], info["estimate"], rtol=1e-6)
+    assert info["estimate_cov"].shape == (3, 3)
+    assert abs(info["estimate"][0] - info["state"][0]) < 0.2  # the filter tracks x (measurement sd 0.14 mm)
+
+
+@pytest.mark.parametrize("filter_name", ["ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf"])
+def test_estimate_mode_with_every_preset_and_cov(filter_name):
+    env = gym.make("NeedleSteering-v0", filter=filter_name, include_cov=True, max_time=5.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_check_env(env, warn=True)
+    obs, info = env.reset(seed=1)
+    assert obs.shape == (9,)
+    np.testing.assert_allclose(obs[3:6], np.sqrt(np.diag(info["estimate_cov"])), rtol=1e-6)
+
+
+def test_filter_is_told_only_nominal_curvature_and_variance():
+    """Two scenarios that differ only in the TRUE curvature and noise give the same filter: fed the same
+    frames and inputs, their estimates agree exactly."""
+    from needle_gym.core import PlantConfig
+    from needle_gym.estimation import make_env_estimator
+
+    a = make_env_estimator("asvd-ukf", PlantConfig(scenario="paper-table3"), 4)
+    b = make_env_estimator("asvd-ukf", PlantConfig(scenario="nominal"), 4)
+    rng = np.random.default_rng(0)
+    for est in (a, b):
+        est.reset_rows(np.arange(4))
+    for _ in range(100):
+        y, u = rng.normal(-3, 0.2, 4), rng.uniform(-0.5, 0.5, 4)
+        a.step(y, u)
+        b.step(y, u)
+    np.testing.assert_array_equal(a.x, b.x)
+    c = make_env_estimator("asvd-ukf", PlantConfig(scenario="breathing"), 4)  # nominal R = 0.16, not 0.02
+    assert c.filter.R[0, 0, 0] == pytest.approx(0.16) and a.filter.R[0, 0, 0] != c.filter.R[0, 0, 0]
+
+
+def test_bad_filter_name_raises():
+    with pytest.raises(ValueError, match="filter"):
+        gym.make("NeedleSteering-v0", filter="kalman9000")

@@ -23,7 +23,7 @@ def test_make_vec_returns_the_native_vector_env():
 
 
 @pytest.mark.parametrize("scenario", needle_gym.list_scenarios())
-@pytest.mark.parametrize("obs_mode", ["measurement", "state"])
+@pytest.mark.parametrize("obs_mode", ["estimate", "measurement", "state"])
 def test_vector_env_equals_single_envs_across_autoresets(scenario, obs_mode):
     n, kw = 3, dict(scenario=scenario, obs_mode=obs_mode, max_time=3.0)
     venv = make_vec(n, **kw)
@@ -45,6 +45,8 @@ def test_vector_env_equals_single_envs_across_autoresets(scenario, obs_mode):
                 o, r, te, tr, info = e.step(a[i])
             pending[i] = te or tr
             np.testing.assert_allclose(o, ov[i], rtol=1e-6, atol=1e-6)
+            if obs_mode == "estimate":  # one batched filter == N single filters (scalar fast path vs batch)
+                np.testing.assert_allclose(info["estimate"], iv["estimate"][i], rtol=1e-9, atol=1e-9)
             np.testing.assert_allclose(info["state"], iv["state"][i], rtol=1e-12, atol=1e-12)
             assert r == pytest.approx(rv[i], rel=1e-10, abs=1e-10)
             assert (te, tr) == (tv[i], trv[i])

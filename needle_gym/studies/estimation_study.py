@@ -16,12 +16,16 @@ from .rollout import Rollout, filter_offline, rollout
 __all__ = ["oracle_rollout", "estimation_cell"]
 
 
-def oracle_rollout(scenario, n_runs: int, seed: int, progress: bool = False, **env_kwargs) -> Rollout:
-    """The scenario under true-state feedback linearisation (default gains), ``n_runs`` seeds from ``seed``."""
-    from controllers import FeedbackLinearization
+def oracle_rollout(scenario, n_runs: int, seed: int, progress: bool = False, drive: str = "fl",
+                   **env_kwargs) -> Rollout:
+    """The scenario under true-state feedback linearisation (default gains; ``drive="open-loop"``: u = 0),
+    ``n_runs`` seeds from ``seed``."""
+    from controllers import FeedbackLinearization, OpenLoop
 
-    return rollout(FeedbackLinearization(), scenario=scenario, n_runs=n_runs, seed=seed, progress=progress,
-                   **env_kwargs)
+    if drive not in ("fl", "open-loop"):
+        raise ValueError(f"drive must be 'fl' or 'open-loop', got drive={drive!r}")
+    ctrl = FeedbackLinearization() if drive == "fl" else OpenLoop(0.0)
+    return rollout(ctrl, scenario=scenario, n_runs=n_runs, seed=seed, progress=progress, **env_kwargs)
 
 
 def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None = None):

@@ -42,9 +42,11 @@ TABLES = {
 }
 
 #: Sensitivity of Table 3's conclusion (mean error ASVD-UKF < AUKF < UKF) to what the paper leaves open:
-#: (label, scenario override or None, filter options applied to all three filters).
+#: (label, scenario override or None, filter options applied to all three filters). A scenario override may
+#: also change what drives the needle (``"drive": "open-loop"``: u = 0 instead of feedback linearisation).
 SENSITIVITY = [
     ("as in Table 3 (our defaults)", None, {}),
+    ("needle driven open loop (u = 0), not by feedback linearisation", {"drive": "open-loop"}, {}),
     ("curvature: new value every step", {"curvature": ("PerStep", 5.0)}, {}),
     ("curvature: slow drift (OU, tau 20 s)", {"curvature": ("Drift", 5.0)}, {}),
     ("Q x 10", None, {"Q_scale": 10.0}),
@@ -67,7 +69,7 @@ def _scenario_variant(name: str, change):
     from ..scenarios import get_scenario
 
     sc = get_scenario(name)
-    if not change:
+    if not change or "curvature" not in change:
         return sc
     kind, pct = change["curvature"]
     model = uncertainty.Drift(pct, tau=20.0) if kind == "Drift" else getattr(uncertainty, kind)(pct)
@@ -92,10 +94,10 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
     store = CellStore(out_dir, resume=resume)
     rollouts: dict = {}
 
-    def get_rollout(scenario, runs):
-        key = (scenario if isinstance(scenario, str) else scenario.name, runs)
+    def get_rollout(scenario, runs, drive="fl"):
+        key = (scenario if isinstance(scenario, str) else scenario.name, runs, drive)
         if key not in rollouts:
-            rollouts[key] = oracle_rollout(scenario, runs, seed, progress=progress)
+            rollouts[key] = oracle_rollout(scenario, runs, seed, progress=progress, drive=drive)
         return rollouts[key]
 
     estimates: dict = {}
@@ -135,7 +137,7 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
     meta = dict(n_runs=n_runs, seed=seed, sweep_runs=sweep_runs, seconds=elapsed, cells_computed=store.computed,
                 cells_reused=store.reused, figures=[os.path.basename(f) for f in figs])
     atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
-    return dict(tables=tables_md, rows=all_rows, sweep=sweep, figures=figs, **meta)
+    return dict(meta, tables=tables_md, rows=all_rows, sweep=sweep, figure_paths=figs)
 
 
 def _table_markdown(title: str, rows: list[dict], n_runs: int) -> str:
@@ -152,14 +154,17 @@ def _sensitivity(store, get_rollout, runs, seed, log) -> list[dict]:
     out = []
     for label, change, options in SENSITIVITY:
         scenario = _scenario_variant("paper-table3", change)
+        drive = (change or {}).get("drive", "fl")
         means = {}
         for filt in ("asvd-ukf", "aukf", "ukf"):
             opts = _applicable(filt, options)
             settings = dict(study="paper-sweep", v=_SETTINGS_VERSION, variant=label, filter=filt, options=opts,
-                            scenario=repr(scenario), n_runs=runs, seed=seed)
-            s = store.get_or_compute(settings,
-                                     lambda f=filt, o=opts, sc=scenario: estimation_cell(get_rollout(sc, runs),
-                                                                                         f, o)[0])
+                            scenario=repr(scenario), drive=drive, n_runs=runs, seed=seed)
+
+            def compute(f=filt, o=opts, sc=scenario, d=drive):
+                return estimation_cell(get_rollout(sc, runs, d), f, o)[0]
+
+            s = store.get_or_compute(settings, compute)
             means[filt] = s
         order = means["asvd-ukf"]["mean_abs"] < means["aukf"]["mean_abs"] < means["ukf"]["mean_abs"]
         row = dict(variant=label, **{f"{f}_mean_abs": means[f]["mean_abs"] for f in means},
