@@ -20,12 +20,16 @@ from needle_gym.bench import env as env_bench  # noqa: E402
 
 
 def _sections():
+    from needle_gym.bench import filters as filter_bench
+
     yield "environment", env_bench.run
-    try:
-        from needle_gym.bench import filters as filter_bench
-    except ImportError:
-        return
     yield "filters", filter_bench.run
+    try:  # the RL extra (stable-baselines3, torch)
+        from needle_gym.rl import bench as rl_bench
+    except ImportError as err:
+        print(f"(rl section skipped: {err})")
+        return
+    yield "rl", rl_bench.run
 
 
 def main(argv=None) -> int:
@@ -49,15 +53,16 @@ def main(argv=None) -> int:
             row["section"] = section
             rows.append(row)
             ratio = f"{row['ratio']:.3g}" if "ratio" in row else ""
-            print(f"| {section} | {row['name']} | {row['value']:,.4g} | {row['unit']} | {ratio} | {row['target']} | "
-                  f"{'yes' if row['ok'] else 'NO'} |", flush=True)
+            met = {True: "yes", False: "NO"}.get(row.get("ok"), "-")
+            print(f"| {section} | {row['name']} | {row['value']:,.4g} | {row['unit']} | {ratio} | "
+                  f"{row.get('target', '-')} | {met} |", flush=True)
     if args.json:
         tmp = args.json + ".tmp"
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(tmp, "w") as f:
             json.dump({"machine": stamp, "rows": rows}, f, indent=1, default=float)
         os.replace(tmp, args.json)
-    return 0 if all(r["ok"] for r in rows) else 1
+    return 0 if all(r.get("ok", True) for r in rows) else 1
 
 
 if __name__ == "__main__":
