@@ -71,7 +71,7 @@ def error_figure(path, t, errors: dict, title: str, run: int = 0) -> str:
         axes[0].plot(t, e[run], lw=0.9, label=name)
         axes[1].plot(t, np.mean(np.abs(e), axis=0), lw=1.0, label=name)
     axes[0].set(xlabel="t (s)", ylabel="x_hat - x (mm)", title=f"{title}: run {run}")
-    axes[1].set(xlabel="t (s)", ylabel="mean |x_hat - x| over runs (mm)", yscale="log", title="all runs")
+    axes[1].set(xlabel="t (s)", ylabel="mean |error| (mm)", yscale="log", title="mean over all runs")
     axes[0].legend(fontsize=8)
     return _save(fig, path)
 

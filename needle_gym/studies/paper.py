@@ -51,6 +51,8 @@ SENSITIVITY = [
     ("curvature: slow drift (OU, tau 20 s)", {"curvature": ("Drift", 5.0)}, {}),
     ("Q x 10", None, {"Q_scale": 10.0}),
     ("Q x 0.1", None, {"Q_scale": 0.1}),
+    ("Q x 0.01", None, {"Q_scale": 0.01}),
+    ("Q = 0 (no process noise: the paper never mentions Q)", None, {"Q_scale": 0.0}),
     ("P0 x 10", None, {"P0_scale": 10.0}),
     ("P0 x 0.1", None, {"P0_scale": 0.1}),
     ("initial estimate off by +1 mm in x", None, {"x0_offset": (1.0, 0.0, 0.0)}),
@@ -62,6 +64,8 @@ SENSITIVITY = [
 ]
 
 _SETTINGS_VERSION = 1
+#: The paper's literal reading of eq. 25 (ERRATA): rho = 1.22 in place of sqrt(n + lambda).
+LITERAL_RHO = {"spread": "literal", "rho": 1.22}
 
 
 def _scenario_variant(name: str, change):
@@ -94,11 +98,14 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
     store = CellStore(out_dir, resume=resume)
     rollouts: dict = {}
 
+    most = max(n_runs, sweep_runs)
+
     def get_rollout(scenario, runs, drive="fl"):
-        key = (scenario if isinstance(scenario, str) else scenario.name, runs, drive)
+        """Runs 0..runs-1 of one rollout of ``max(n_runs, sweep_runs)`` runs per scenario and drive."""
+        key = (scenario if isinstance(scenario, str) else scenario.name, drive)
         if key not in rollouts:
-            rollouts[key] = oracle_rollout(scenario, runs, seed, progress=progress, drive=drive)
-        return rollouts[key]
+            rollouts[key] = oracle_rollout(scenario, most, seed, progress=progress, drive=drive)
+        return rollouts[key].head(runs)
 
     estimates: dict = {}
     all_rows = []
@@ -115,13 +122,19 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
                 return summary
 
             s = store.get_or_compute(settings, compute)
+            lit = store.get_or_compute(
+                dict(settings, n_runs=sweep_runs, options=LITERAL_RHO),
+                lambda scenario=scenario, filt=filt: estimation_cell(get_rollout(scenario, sweep_runs), filt,
+                                                                     LITERAL_RHO)[0],
+            )
             row = dict(table=table, row=label, scenario=scenario, filter=filt, **s,
+                       literal_max=lit["max"], literal_mean_abs=lit["mean_abs"], literal_mse=lit["mse"],
                        paper_max=paper[0], paper_mean=paper[1], paper_msq=paper[2])
             out_rows.append(row)
             all_rows.append(row)
             log(f"  {table} {label:9s} {filt:9s} mean |e| = {s['mean_abs']:.4f} mm "
                 f"[{s['mean_abs_lo']:.4f}, {s['mean_abs_hi']:.4f}] (paper {paper[1]})")
-        md = _table_markdown(title, out_rows, n_runs)
+        md = _table_markdown(title, out_rows, n_runs, sweep_runs)
         tables_md[table] = md
         atomic_write(os.path.join(out_dir, f"{table}.md"), md)
     write_csv(os.path.join(out_dir, "tables.csv"), all_rows)
@@ -140,13 +153,14 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
     return dict(meta, tables=tables_md, rows=all_rows, sweep=sweep, figure_paths=figs)
 
 
-def _table_markdown(title: str, rows: list[dict], n_runs: int) -> str:
-    cols = ["row", "max", "mean_abs", "mean_abs_lo", "mean_abs_hi", "rmse", "mse", "failed", "paper_max",
-            "paper_mean", "paper_msq"]
+def _table_markdown(title: str, rows: list[dict], n_runs: int, sweep_runs: int) -> str:
+    cols = ["row", "max", "mean_abs", "mean_abs_lo", "mean_abs_hi", "rmse", "mse", "failed", "literal_max",
+            "literal_mean_abs", "paper_max", "paper_mean", "paper_msq"]
     heads = ["", "max (mm)", "mean abs (mm)", "95% lo", "95% hi", "RMSE (mm)", "MSE (mm²)", "failed runs",
-             "paper max", "paper mean", "paper 均方误差"]
+             "max, ρ literal", "mean abs, ρ literal", "paper max", "paper mean", "paper 均方误差"]
     return (f"### {title}\n\n{n_runs} runs per row; per-run metrics of the x-estimation error over steps 1..T, "
-            f"averaged over runs (95 % t-interval of the mean absolute error).\n\n"
+            f"averaged over runs (95 % t-interval of the mean absolute error). 'ρ literal': the same filter with "
+            f"the paper's literal eq. 25 (ρ = 1.22 in place of sqrt(n+λ)), first {sweep_runs} runs.\n\n"
             + markdown_table(rows, cols, heads))
 
 

@@ -58,6 +58,13 @@ class Rollout:
     def dt(self) -> float:
         return self.config.dt
 
+    def head(self, n: int) -> Rollout:
+        """The first ``n`` runs (identical to a rollout of ``n`` runs with the same seed)."""
+        if n > self.state.shape[0]:
+            raise ValueError(f"n must be <= {self.state.shape[0]} runs, got n={n}")
+        cut = {k: (v[:n] if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        return Rollout(**cut)
+
     @property
     def t(self) -> np.ndarray:
         return np.arange(self.state.shape[1]) * self.config.dt
@@ -130,9 +137,9 @@ def rollout(
     bar = _progress(steps, progress, f"rollout {cfg.scenario.name} x{R}")
     for k in range(steps):
         states = info["estimate"] if in_loop else info["state"]
-        a = _policy_action(controller, obs, states, info["t"], cfg.u_max)
-        obs, _, term, trunc, info = env.step(a.astype(np.float32)[:, None])
-        rec["u"][:, k] = a * cfg.u_max
+        a = _policy_action(controller, obs, states, info["t"], cfg.u_max).astype(np.float32)
+        obs, _, term, trunc, info = env.step(a[:, None])
+        rec["u"][:, k] = a.astype(np.float64) * cfg.u_max  # exactly what the env applied
         rec["curvature"][:, k] = info["curvature"]
         record(k + 1, info)
         alive[:, k + 1] = alive[:, k] & ~terminated

@@ -1,0 +1,61 @@
+"""The Monte Carlo engine: a batched rollout is N single-env episodes; offline filtering equals the in-loop one."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import needle_gym  # noqa: F401
+from controllers import FeedbackLinearization
+from needle_gym.studies.closed_loop import closed_loop_cell
+from needle_gym.studies.estimation_study import estimation_cell, oracle_rollout
+from needle_gym.studies.rollout import filter_offline, rollout
+
+
+def test_rollout_equals_single_env_episodes():
+    fl = FeedbackLinearization()
+    ro = rollout(fl, scenario="paper-table1-5pct", n_runs=3, seed=11, max_time=10.0)
+    for i in range(3):
+        env = gym.make("NeedleSteering-v0", scenario="paper-table1-5pct", obs_mode="state", max_time=10.0)
+        obs, info = env.reset(seed=11 + i)
+        xs = [info["state"]]
+        for _ in range(200):
+            u = fl(info["state"][None], info["t"])[0]
+            obs, r, term, trunc, info = env.step(np.array([u / 0.5], np.float32))
+            xs.append(info["state"])
+        np.testing.assert_allclose(np.array(xs), ro.state[i], rtol=0, atol=1e-12)
+
+
+def test_head_equals_a_smaller_rollout():
+    fl = FeedbackLinearization()
+    big = rollout(fl, scenario="outliers-dropouts", n_runs=5, seed=3, max_time=3.0)
+    small = rollout(fl, scenario="outliers-dropouts", n_runs=2, seed=3, max_time=3.0)
+    np.testing.assert_array_equal(big.head(2).state, small.state)
+    np.testing.assert_array_equal(big.head(2).measurement, small.measurement)
+
+
+@pytest.mark.parametrize("filt", ["ukf", "asvd-ukf"])
+def test_offline_filter_reproduces_the_in_loop_estimate(filt):
+    ro = rollout(FeedbackLinearization(), scenario="outliers-dropouts", n_runs=4, seed=0, filter=filt, max_time=5.0)
+    est, var, diverged = filter_offline(ro, filt)
+    np.testing.assert_allclose(est, ro.estimate, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(var, ro.estimate_var, rtol=0, atol=1e-12)
+    assert not diverged.any()
+
+
+def test_estimation_cell_metrics_match_a_direct_computation():
+    ro = oracle_rollout("paper-table3", 6, 0, max_time=5.0)
+    summary, est = estimation_cell(ro, "ukf")
+    e = est[:, 1:, 0] - ro.state[:, 1:, 0]
+    assert summary["mean_abs"] == pytest.approx(np.mean(np.abs(e)), rel=1e-12)
+    assert summary["max"] == pytest.approx(np.mean(np.max(np.abs(e), axis=1)), rel=1e-12)
+    assert summary["rmse"] == pytest.approx(np.mean(np.sqrt(np.mean(e**2, axis=1))), rel=1e-12)
+    assert summary["runs"] == 6 and summary["failed"] == 0
+
+
+def test_closed_loop_cell_counts_failures():
+    from controllers import OpenLoop
+
+    s, ro = closed_loop_cell(OpenLoop(0.5), "nominal", None, 3, 0, max_time=10.0)
+    assert s["failure_rate"] == 1.0 and s["terminated"] == 3  # spinning the bevel drives gamma past 80 deg
+    s, ro = closed_loop_cell(FeedbackLinearization(), "nominal", "ukf", 3, 0, max_time=10.0)
+    assert s["failed"] == 0 and 0 < s["track_rmse"] < 3.0
