@@ -23,8 +23,13 @@ Two ways to use it (:meth:`PolicyController.load` picks nothing for you; both ar
 
 * ``uses_observations = True``: :meth:`act` takes the env's own observation ``(B, d)`` (float32) every control
   period and returns normalised actions ``(B,)`` in [-1, 1] (history and action repeat handled inside), for
-  measurement policies; :attr:`env_kwargs` says which env settings it expects (``obs_mode``, ``u_max``,
-  ``filter``, ``scenario``, ...): build the env with them.
+  measurement policies; :attr:`env_kwargs` says which env settings it expects (``obs_mode``, ``u_max``, ...):
+  build the env with them (``needle_gym.studies.rollout.rollout`` does). The scenario is the caller's;
+  :attr:`trained_env_kwargs` has the full training settings, scenario included.
+
+Action repeat: the policy decides on calls 0, k, 2k, ... after :meth:`reset` (k = ``action_repeat``) and holds
+the action in between, exactly like the training env's decisions from an episode start; so call ``reset(B)``
+before each batch of episodes and call it once per control period.
 
 Loading refuses, with a ``ValueError`` naming both sides, a model whose observation shape does not match its
 settings, or settings that disagree with what the caller expects (``obs_mode=``, ``obs_dim=``). This module does
@@ -54,6 +59,15 @@ OBS_LAYOUT = {
 }
 
 
+#: env settings a policy's caller chooses itself (never in :attr:`PolicyController.env_kwargs`)
+_CALLER_KEYS = ("scenario", "reference")
+#: env settings that choose what feeds a Controller-protocol policy (the caller's filter or the true state)
+_FEED_KEYS = ("obs_mode", "filter", "filter_options", "include_cov")
+#: observation bounds of the env per component (``needle_gym.observations._BOUNDS``; estimates are clipped to them)
+_STATE_LOW = np.array([-1e3, -np.pi, -np.pi])
+_STATE_HIGH = -_STATE_LOW
+
+
 def policy_paths(path: str) -> tuple[str, str, str]:
     """``(model.zip, model.vecnormalize.pkl, model.json)`` for a path to any of them or to the stem."""
     stem = str(path)
@@ -73,8 +87,12 @@ def _layout_key(obs_mode: str, include_cov: bool) -> str:
 class PolicyController:
     """A trained policy (see the module docstring). Build it with :meth:`load`.
 
-    Attributes: ``model`` (the SB3 model), ``meta`` (the JSON settings), ``env_kwargs``, ``obs_mode``,
-    ``u_max`` (rad/s), ``action_repeat``, ``history``, ``obs_dim`` (one frame), ``uses_observations``.
+    Attributes: ``model`` (the SB3 model), ``meta`` (the JSON settings), ``trained_env_kwargs`` (all the env
+    settings it was trained with, scenario included), ``env_kwargs`` (those a caller must build its env with:
+    ``u_max`` and the like, plus ``obs_mode`` / ``filter`` for observation policies; never ``scenario`` or
+    ``reference``), ``obs_mode``, ``u_max`` (rad/s), ``action_repeat``, ``history``,
+    ``history_stride`` (frames every that many control periods), ``obs_dim`` (one frame),
+    ``uses_observations``.
     """
 
     #: class default; each instance sets it: True for measurement (and covariance) policies, which need the env's
@@ -85,15 +103,22 @@ class PolicyController:
                  epsilon: float = 1e-8, reference=None):
         self.model = model
         self.meta = meta
-        self.env_kwargs = dict(meta.get("env_kwargs", {}))
-        self.obs_mode = self.env_kwargs.get("obs_mode", "measurement")
-        self.include_cov = bool(self.env_kwargs.get("include_cov", False))
+        self.trained_env_kwargs = dict(meta.get("env_kwargs", {}))
+        self.obs_mode = self.trained_env_kwargs.get("obs_mode", "measurement")
+        self.include_cov = bool(self.trained_env_kwargs.get("include_cov", False))
         self.names = OBS_LAYOUT[_layout_key(self.obs_mode, self.include_cov)]
         self.obs_dim = len(self.names)
         self.uses_observations = self.obs_mode == "measurement" or self.include_cov
-        self.u_max = float(self.env_kwargs.get("u_max", 0.5))
+        self.u_max = float(self.trained_env_kwargs.get("u_max", 0.5))
+        # the env settings a caller must build its env with (rollout / closed-loop study merge them with their
+        # own): never scenario or reference (the caller's choice, passed separately); for Controller-protocol
+        # policies not obs_mode / filter either (the caller decides what feeds the policy)
+        drop = set(_CALLER_KEYS) | (set() if self.uses_observations else set(_FEED_KEYS))
+        self.env_kwargs = {k: v for k, v in self.trained_env_kwargs.items() if k not in drop}
         self.action_repeat = int(meta.get("action_repeat", 1))
         self.history = int(meta.get("history", 1))
+        self.history_stride = int(meta.get("history_stride", 1))
+        self._window = (self.history - 1) * self.history_stride + 1  # control periods the stacked frames span
         want = (self.history * self.obs_dim,)
         shape = tuple(model.observation_space.shape)
         if shape != want:
@@ -185,12 +210,12 @@ class PolicyController:
         if self._hist is None or self._hist.shape[0] != b or self._count == 0:
             if self._n != b:
                 self.reset(b)
-            self._hist = np.repeat(obs[:, None, :], self.history, axis=1)
+            self._hist = np.repeat(obs[:, None, :], self._window, axis=1)
         else:
             self._hist[:, :-1] = self._hist[:, 1:]
             self._hist[:, -1] = obs
         if self._count % self.action_repeat == 0:
-            x = self.normalize(self._hist.reshape(b, -1))
+            x = self.normalize(self._hist[:, :: self.history_stride].reshape(b, -1))
             a, _ = self.model.predict(x, deterministic=True)
             self._a = np.clip(np.asarray(a, dtype=np.float64).reshape(b), -1.0, 1.0)
         self._count += 1
@@ -213,7 +238,7 @@ class PolicyController:
         else:
             r = evaluate_reference(self.reference, tt)
         obs = np.empty((b, 6), dtype=np.float32)
-        obs[:, :3] = s
+        obs[:, :3] = np.clip(s, _STATE_LOW, _STATE_HIGH)
         obs[:, 3], obs[:, 4], obs[:, 5] = r[:, 0], r[:, 1], self._a
         return obs
 
@@ -223,4 +248,5 @@ class PolicyController:
 
     def __repr__(self) -> str:
         return (f"PolicyController(algo={self.meta.get('algo')!r}, obs_mode={self.obs_mode!r}, "
-                f"u_max={self.u_max}, action_repeat={self.action_repeat}, history={self.history})")
+                f"u_max={self.u_max}, action_repeat={self.action_repeat}, history={self.history}"
+                + (f", history_stride={self.history_stride}" if self.history_stride > 1 else "") + ")")

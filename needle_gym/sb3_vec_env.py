@@ -19,6 +19,8 @@ Two documented options on top of the plain env (both default off, so the default
 * ``history=h``: the observation is the last h control-period observations stacked, oldest first
   (shape ``(h * d,)``); at an episode start all h slots hold the first observation. With action repeat the
   history still has one slot per control period, so h = k covers exactly the frames of the last decision.
+* ``history_stride=s`` (with ``history=h``): the h stacked frames are every s-th control period, ending at the
+  current one (frames t - (h-1) s, ..., t - s, t): a window of (h - 1) s + 1 periods in h frames. Default 1.
 
 ``infos[i]`` holds ``t`` (s), ``state`` (true [x, beta, gamma]), ``x_ref``, ``sq_err`` (sum over the decision's
 periods of (x - x_ref)^2, mm^2) and ``periods`` (how many periods that sum covers), and in estimate mode
@@ -75,10 +77,12 @@ class NeedleSB3VecEnv(VecEnv):
     setting); ``render()`` draws env 0's path.
     """
 
-    def __init__(self, num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, info_keys=None, **env_kwargs):
+    def __init__(self, num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, history_stride: int = 1,
+                 info_keys=None, **env_kwargs):
         n = _check_int("num_envs", num_envs)
         self.action_repeat = _check_int("action_repeat", action_repeat)
         self.history = _check_int("history", history)
+        self.history_stride = _check_int("history_stride", history_stride)
         env_kwargs.pop("autoreset_mode", None)
         self.env_kwargs = dict(env_kwargs)
         self.venv = NeedleSteeringVectorEnv(n, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)
@@ -94,7 +98,8 @@ class NeedleSB3VecEnv(VecEnv):
             info_keys = ("t", "state", "x_ref") + (("estimate",) if self.obs_mode == "estimate" else ())
         self.info_keys = tuple(info_keys)
         self._d = self.single_observation_space.shape[0]
-        self._hist = np.zeros((n, self.history, self._d), dtype=np.float32)
+        # every control period of the window; the observation takes every history_stride-th, ending at the last
+        self._hist = np.zeros((n, (self.history - 1) * self.history_stride + 1, self._d), dtype=np.float32)
         self._actions = np.zeros((n, 1), dtype=np.float32)
         self.last_info: dict = {}
         self._started = False
@@ -104,12 +109,14 @@ class NeedleSB3VecEnv(VecEnv):
         self._hist[rows] = obs[rows, None, :]
 
     def _push(self, obs) -> None:
-        if self.history > 1:
+        if self._hist.shape[1] > 1:
             self._hist[:, :-1] = self._hist[:, 1:]
         self._hist[:, -1] = obs
 
     def _stacked(self, rows=None) -> np.ndarray:
         h = self._hist if rows is None else self._hist[rows]
+        if self.history_stride > 1:
+            h = h[:, :: self.history_stride]
         return h.reshape(h.shape[0], -1).copy()
 
     # -- VecEnv API --------------------------------------------------------------------------------------------
@@ -209,7 +216,8 @@ class NeedleSB3VecEnv(VecEnv):
         return super().seed(seed)
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        value = getattr(self, attr_name) if attr_name in ("action_repeat", "history", "env_kwargs") else \
+        value = getattr(self, attr_name) if attr_name in ("action_repeat", "history", "history_stride",
+                                                          "env_kwargs") else \
             getattr(self.venv, attr_name)
         return [value for _ in self._get_indices(indices)]
 
@@ -273,31 +281,35 @@ class ObservationHistory(gym.Wrapper):
     """Stack the last ``h`` control-period observations (oldest first); put it outside :class:`ActionRepeat`'s
     inner env, i.e. ``ActionRepeat(ObservationHistory(env, h), k)``, so every period enters the history."""
 
-    def __init__(self, env: gym.Env, h: int):
+    def __init__(self, env: gym.Env, h: int, stride: int = 1):
         super().__init__(env)
         self.h = _check_int("h", h)
+        self.stride = _check_int("stride", stride)
         self.observation_space = stacked_space(env.observation_space, self.h)
         self._buf = None
 
+    def _out(self):
+        return self._buf[:: self.stride].reshape(-1).copy()
+
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._buf = np.tile(obs, (self.h, 1))
-        return self._buf.reshape(-1).copy(), info
+        self._buf = np.tile(obs, ((self.h - 1) * self.stride + 1, 1))
+        return self._out(), info
 
     def step(self, action):
         obs, r, te, tr, info = self.env.step(action)
         self._buf[:-1] = self._buf[1:]
         self._buf[-1] = obs
-        return self._buf.reshape(-1).copy(), r, te, tr, info
+        return self._out(), r, te, tr, info
 
 
-def make_single_env(*, action_repeat: int = 1, history: int = 1, **env_kwargs) -> gym.Env:
+def make_single_env(*, action_repeat: int = 1, history: int = 1, history_stride: int = 1, **env_kwargs) -> gym.Env:
     """``gym.make("NeedleSteering-v0", **env_kwargs)`` with the same history / action-repeat options, as one env."""
     import needle_gym  # noqa: F401  (registers the env)
 
     env = gym.make("NeedleSteering-v0", **env_kwargs)
     if history > 1:
-        env = ObservationHistory(env, history)
+        env = ObservationHistory(env, history, history_stride)
     if action_repeat > 1:
         env = ActionRepeat(env, action_repeat)
     return env

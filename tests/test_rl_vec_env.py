@@ -110,3 +110,54 @@ def test_policy_obs_layout_matches_env():
     for mode in ("measurement", "state", "estimate"):
         assert OBS_LAYOUT[mode] == observation_names(mode)
     assert OBS_LAYOUT["estimate+cov"] == observation_names("estimate", include_cov=True)
+
+
+def test_history_stride_matches_single_env_and_frames():
+    ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=4)
+    assert ours.observation_space.shape == (15,)
+    ours.seed(1), ref.seed(1)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
+    rng = np.random.default_rng(2)
+    for _ in range(40):  # 30 decisions per episode: crosses a truncation
+        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
+        _compare_step(*ours.step(a), *ref.step(a))
+    # the frames are every 4th control period, oldest first, ending at the current one
+    frames = []
+    venv = NeedleSB3VecEnv(1, history=1, obs_mode="measurement", max_time=3.0)
+    venv.seed(1)
+    frames.append(venv.reset()[0])
+    strided = NeedleSB3VecEnv(1, history=3, history_stride=4, obs_mode="measurement", max_time=3.0)
+    strided.seed(1)
+    strided.reset()
+    for t in range(12):
+        a = np.full((1, 1), 0.1 * (t % 3), np.float32)
+        frames.append(venv.step(a)[0][0])
+        o = strided.step(a)[0][0]
+    np.testing.assert_allclose(o, np.concatenate([frames[4], frames[8], frames[12]]), atol=1e-6)
+
+
+def test_policy_adapter_history_stride_and_action_repeat():
+    """PolicyController stacks the same strided frames and decides every action_repeat calls."""
+    from gymnasium import spaces
+
+    from controllers.policy import PolicyController
+
+    class Fake:
+        observation_space = spaces.Box(-1e3, 1e3, (15,), np.float32)
+        seen = []
+
+        def predict(self, x, deterministic=True):
+            self.seen.append(x.copy())
+            return np.full((x.shape[0], 1), 0.25, np.float32), None
+
+    meta = {"env_kwargs": {"obs_mode": "measurement", "scenario": "paper-table3"}, "action_repeat": 2,
+            "history": 3, "history_stride": 4}
+    pol = PolicyController(Fake(), meta)
+    assert pol.env_kwargs == {"obs_mode": "measurement"} and pol.uses_observations
+    pol.reset(1)
+    obs = [np.full((1, 5), float(i), np.float32) for i in range(13)]
+    for o in obs:
+        assert pol.act(o)[0] == np.float32(0.25)
+    assert len(Fake.seen) == 7  # calls 0, 2, ..., 12
+    np.testing.assert_array_equal(Fake.seen[-1][0], np.repeat([4.0, 8.0, 12.0], 5))
+    np.testing.assert_array_equal(Fake.seen[0][0], np.zeros(15))

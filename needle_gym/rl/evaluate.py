@@ -95,7 +95,7 @@ def compare(controllers: dict, **kwargs) -> dict:
 
 def policy_env_kwargs(policy) -> dict:
     """The env settings a loaded :class:`controllers.policy.PolicyController` was trained with (reference kept)."""
-    kw = dict(policy.env_kwargs)
+    kw = dict(getattr(policy, "trained_env_kwargs", policy.env_kwargs))
     kw.pop("reference", None) if kw.get("reference") == "regulate" else None
     return kw
 
