@@ -284,3 +284,22 @@ def test_filter_is_told_only_nominal_curvature_and_variance():
 def test_bad_filter_name_raises():
     with pytest.raises(ValueError, match="filter"):
         gym.make("NeedleSteering-v0", filter="kalman9000")
+
+
+def test_bias_and_variance_deviation_and_breathing():
+    from needle_gym.uncertainty import MeasurementNoise
+
+    sc = needle_gym.get_scenario("nominal").with_(
+        name="biased", noise=MeasurementNoise(0.04, bias=0.5, variance_deviation=0.5, breathing_amplitude=0.5))
+    env = gym.make("NeedleSteering-v0", scenario=sc, obs_mode="measurement", max_time=500.0).unwrapped
+    env.reset(seed=2)
+    e, var = [], []
+    for _ in range(8000):
+        *_, info = env.step(np.zeros(1, np.float32))
+        e.append(info["measurement"] - info["state"][0])
+        var.append(info["noise_variance"])
+    e, var = np.array(e), np.array(var)
+    assert np.mean(e) == pytest.approx(0.5, abs=0.01)
+    assert np.mean(var) == pytest.approx(0.04, rel=0.02)  # zero-mean deviations: the mean variance is R
+    assert var.min() >= 0.04 * 0.5 * 0.5 - 1e-12 and var.max() <= 0.04 * 1.5 * 1.5 + 1e-12
+    assert np.var(e) == pytest.approx(np.mean(var), rel=0.06)

@@ -1,5 +1,7 @@
 """The Monte Carlo engine: a batched rollout is N single-env episodes; offline filtering equals the in-loop one."""
 
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -59,3 +61,28 @@ def test_closed_loop_cell_counts_failures():
     assert s["failure_rate"] == 1.0 and s["terminated"] == 3  # spinning the bevel drives gamma past 80 deg
     s, ro = closed_loop_cell(FeedbackLinearization(), "nominal", "ukf", 3, 0, max_time=10.0)
     assert s["failed"] == 0 and 0 < s["track_rmse"] < 3.0
+
+
+def test_paper_study_writes_every_table_and_figure_and_resumes(tmp_path):
+    from needle_gym.studies.paper import run_paper_study
+
+    out = str(tmp_path / "paper")
+    r = run_paper_study(out, n_runs=3, sweep_runs=2, max_time=1.0, log=lambda *a: None)
+    files = set(os.listdir(out))
+    assert {"table1.md", "table2.md", "table3.md", "table4.md", "tables.csv", "sensitivity.md"} <= files
+    assert len([f for f in files if f.startswith("fig") and f.endswith(".png")]) >= 7
+    assert r["cells_reused"] == 0 and not [f for f in files if ".tmp" in f]
+    again = run_paper_study(out, n_runs=3, sweep_runs=2, max_time=1.0, figures=False, log=lambda *a: None)
+    assert again["cells_computed"] == 0 and again["cells_reused"] == r["cells_computed"]
+    assert again["rows"] == r["rows"]
+
+
+def test_closed_loop_study_writes_its_tables_and_figures(tmp_path):
+    from needle_gym.studies.closed_loop import run_closed_loop_study
+
+    out = str(tmp_path / "cl")
+    r = run_closed_loop_study(out, n_runs=2, max_time=1.0, scenarios=("paper-table3", "tissue-layers"),
+                              log=lambda *a: None)
+    files = set(os.listdir(out))
+    assert {"closed_loop.md", "closed_loop.csv", "needle_path_3d.png", "tracking_vs_depth_paper-table3.png"} <= files
+    assert len(r["rows"]) == 2 * 6

@@ -54,7 +54,8 @@ def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *
 
 def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int = 200, seed: int = 0,
                           scenarios=SCENARIOS, extra_rows: dict | None = None, resume: bool = True,
-                          progress: bool = False, figures: bool = True, log=print) -> dict:
+                          progress: bool = False, figures: bool = True, max_time: float | None = None,
+                          log=print) -> dict:
     """All rows x scenarios into ``out_dir`` (``closed_loop.md``, ``closed_loop.csv``, figures).
 
     ``extra_rows``: ``{name: (controller, filter or None, env_kwargs)}`` added after the built-in rows.
@@ -71,6 +72,7 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
     for scenario in scenarios:
         curves, paths, table = {}, {}, []
         for name, (ctrl, filt, kw) in rows_def.items():
+            kw = dict(kw, max_time=max_time) if max_time is not None else kw
             settings = dict(study="closed-loop", v=_SETTINGS_VERSION, scenario=scenario, row=name, filter=filt,
                             controller=repr(ctrl), env=kw, n_runs=n_runs, seed=seed)
             cache = {}

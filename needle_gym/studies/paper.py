@@ -92,8 +92,11 @@ def _applicable(filter_name: str, options: dict) -> dict:
 
 
 def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed: int = 0, sweep_runs: int = 300,
-                    resume: bool = True, progress: bool = False, figures: bool = True, log=print) -> dict:
-    """Tables 1-4 (Markdown + CSV), Figs. 2-8 (PNG) and the sensitivity sweep into ``out_dir``."""
+                    resume: bool = True, progress: bool = False, figures: bool = True, max_time: float | None = None,
+                    log=print) -> dict:
+    """Tables 1-4 (Markdown + CSV), Figs. 2-8 (PNG) and the sensitivity sweep into ``out_dir``.
+
+    ``max_time`` shortens the episodes (None: the scenarios' 100 s; tests use a second or two)."""
     t_start = time.perf_counter()
     store = CellStore(out_dir, resume=resume)
     rollouts: dict = {}
@@ -104,7 +107,7 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
         """Runs 0..runs-1 of one rollout of ``max(n_runs, sweep_runs)`` runs per scenario and drive."""
         key = (scenario if isinstance(scenario, str) else scenario.name, drive)
         if key not in rollouts:
-            rollouts[key] = oracle_rollout(scenario, most, seed, progress=progress, drive=drive)
+            rollouts[key] = oracle_rollout(scenario, most, seed, progress=progress, drive=drive, max_time=max_time)
         return rollouts[key].head(runs)
 
     estimates: dict = {}
@@ -114,7 +117,7 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
         out_rows = []
         for label, scenario, filt, paper in rows:
             settings = dict(study="paper", v=_SETTINGS_VERSION, table=table, row=label, scenario=scenario,
-                            filter=filt, n_runs=n_runs, seed=seed)
+                            filter=filt, n_runs=n_runs, seed=seed, max_time=max_time)
 
             def compute(scenario=scenario, filt=filt):
                 summary, est = estimation_cell(get_rollout(scenario, n_runs), filt)
@@ -139,7 +142,7 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
         atomic_write(os.path.join(out_dir, f"{table}.md"), md)
     write_csv(os.path.join(out_dir, "tables.csv"), all_rows)
 
-    sweep = _sensitivity(store, get_rollout, sweep_runs, seed, log)
+    sweep = _sensitivity(store, get_rollout, sweep_runs, seed, max_time, log)
     atomic_write(os.path.join(out_dir, "sensitivity.md"), _sweep_markdown(sweep, sweep_runs))
     write_csv(os.path.join(out_dir, "sensitivity.csv"), sweep)
 
@@ -164,7 +167,7 @@ def _table_markdown(title: str, rows: list[dict], n_runs: int, sweep_runs: int) 
             + markdown_table(rows, cols, heads))
 
 
-def _sensitivity(store, get_rollout, runs, seed, log) -> list[dict]:
+def _sensitivity(store, get_rollout, runs, seed, max_time, log) -> list[dict]:
     out = []
     for label, change, options in SENSITIVITY:
         scenario = _scenario_variant("paper-table3", change)
@@ -173,7 +176,7 @@ def _sensitivity(store, get_rollout, runs, seed, log) -> list[dict]:
         for filt in ("asvd-ukf", "aukf", "ukf"):
             opts = _applicable(filt, options)
             settings = dict(study="paper-sweep", v=_SETTINGS_VERSION, variant=label, filter=filt, options=opts,
-                            scenario=repr(scenario), drive=drive, n_runs=runs, seed=seed)
+                            scenario=repr(scenario), drive=drive, n_runs=runs, seed=seed, max_time=max_time)
 
             def compute(f=filt, o=opts, sc=scenario, d=drive):
                 return estimation_cell(get_rollout(sc, runs, d), f, o)[0]
