@@ -9,11 +9,9 @@ import numpy as np
 from gymnasium import spaces
 
 from .backend import SCALAR
-from .core import PlantConfig, advance, init_episode, score
+from .core import advance, init_episode, score
 from .draws import ScalarDraws
-from .estimation import make_env_estimator
-from .observations import check_obs_mode, observation_names, observation_space
-from .references import make_reference
+from .env_setup import configure_env
 from .render import render_path
 
 __all__ = ["NeedleSteeringEnv", "parse_action"]
@@ -133,44 +131,9 @@ class NeedleSteeringEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
-    def __init__(
-        self,
-        *,
-        scenario="paper-table3",
-        obs_mode: str = "estimate",
-        reference="regulate",
-        render_mode: str | None = None,
-        dt: float = 0.05,
-        substeps: int = 1,
-        u_max: float = 0.5,
-        x_limit: float = 15.0,
-        angle_limit_deg: float = 80.0,
-        x_scale: float = 1.0,
-        action_cost: float = 0.01,
-        max_time: float | None = None,
-        filter="asvd-ukf",
-        filter_options: dict | None = None,
-        include_cov: bool = False,
-    ):
-        self.config = PlantConfig(
-            scenario=scenario, dt=dt, substeps=substeps, u_max=u_max, x_limit=x_limit,
-            angle_limit=math.radians(angle_limit_deg), x_scale=x_scale, action_cost=action_cost,
-            max_time=max_time,
-        )
-        self.scenario = self.config.scenario
-        self.obs_mode = check_obs_mode(obs_mode)
-        self.include_cov = bool(include_cov)
-        self.reference = make_reference(reference)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.render_mode = render_mode
-        self.u_max = self.config.u_max
+    def __init__(self, **settings):
+        self.observation_space = configure_env(self, 1, **settings)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        self.observation_space = observation_space(self.obs_mode, self.include_cov)
-        self.observation_names = observation_names(self.obs_mode, self.include_cov)
-        self._estimator = (
-            make_env_estimator(filter, self.config, 1, filter_options) if self.obs_mode == "estimate" else None
-        )
         self._draws: ScalarDraws | None = None
         self._q = None
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
@@ -11,11 +9,9 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .backend import NUMPY
-from .core import PlantConfig, advance, init_episode, score
+from .core import advance, init_episode, score
 from .draws import BatchDraws
-from .estimation import make_env_estimator
-from .observations import check_obs_mode, observation_names, observation_space
-from .references import make_reference
+from .env_setup import configure_env
 from .render import render_path
 
 __all__ = ["NeedleSteeringVectorEnv"]
@@ -35,42 +31,12 @@ class NeedleSteeringVectorEnv(VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        *,
-        scenario="paper-table3",
-        obs_mode: str = "estimate",
-        reference="regulate",
-        render_mode: str | None = None,
-        dt: float = 0.05,
-        substeps: int = 1,
-        u_max: float = 0.5,
-        x_limit: float = 15.0,
-        angle_limit_deg: float = 80.0,
-        x_scale: float = 1.0,
-        action_cost: float = 0.01,
-        max_time: float | None = None,
-        filter="asvd-ukf",
-        filter_options: dict | None = None,
-        include_cov: bool = False,
-        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-    ):
+    def __init__(self, num_envs: int = 1, *, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 **settings):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got num_envs={num_envs!r}")
         self.num_envs = n = int(num_envs)
-        self.config = PlantConfig(
-            scenario=scenario, dt=dt, substeps=substeps, u_max=u_max, x_limit=x_limit,
-            angle_limit=math.radians(angle_limit_deg), x_scale=x_scale, action_cost=action_cost,
-            max_time=max_time,
-        )
-        self.scenario = self.config.scenario
-        self.obs_mode = check_obs_mode(obs_mode)
-        self.include_cov = bool(include_cov)
-        self.reference = make_reference(reference)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.render_mode = render_mode
+        self.single_observation_space = configure_env(self, n, **settings)
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -81,15 +47,9 @@ class NeedleSteeringVectorEnv(VectorEnv):
             raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
-        self.u_max = self.config.u_max
         self.single_action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, n)
-        self.single_observation_space = observation_space(self.obs_mode, self.include_cov)
         self.observation_space = batch_space(self.single_observation_space, n)
-        self.observation_names = observation_names(self.obs_mode, self.include_cov)
-        self._estimator = (
-            make_env_estimator(filter, self.config, n, filter_options) if self.obs_mode == "estimate" else None
-        )
         self._draws: BatchDraws | None = None
         self._q = None
 

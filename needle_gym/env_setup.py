@@ -1,0 +1,55 @@
+"""The settings the single and the vector env share: one keyword list, one set of defaults and checks."""
+
+from __future__ import annotations
+
+import math
+
+from .core import PlantConfig
+from .estimation import make_env_estimator
+from .observations import check_obs_mode, observation_names, observation_space
+from .references import make_reference
+
+__all__ = ["configure_env"]
+
+
+def configure_env(
+    env,
+    batch_size: int,
+    *,
+    scenario="paper-table3",
+    obs_mode: str = "estimate",
+    reference="regulate",
+    render_mode: str | None = None,
+    dt: float = 0.05,
+    substeps: int = 1,
+    u_max: float = 0.5,
+    x_limit: float = 15.0,
+    angle_limit_deg: float = 80.0,
+    x_scale: float = 1.0,
+    action_cost: float = 0.01,
+    max_time: float | None = None,
+    filter="asvd-ukf",
+    filter_options: dict | None = None,
+    include_cov: bool = False,
+):
+    """Check the env's keyword arguments (see :class:`~needle_gym.env.NeedleSteeringEnv`, section Arguments) and
+    set ``config, scenario, obs_mode, include_cov, reference, render_mode, u_max, observation_names`` and the
+    in-env filter ``_estimator`` (for ``batch_size`` envs) on ``env``; return the single observation space."""
+    env.config = PlantConfig(
+        scenario=scenario, dt=dt, substeps=substeps, u_max=u_max, x_limit=x_limit,
+        angle_limit=math.radians(angle_limit_deg), x_scale=x_scale, action_cost=action_cost, max_time=max_time,
+    )
+    env.scenario = env.config.scenario
+    env.obs_mode = check_obs_mode(obs_mode)
+    env.include_cov = bool(include_cov)
+    env.reference = make_reference(reference)
+    modes = env.metadata["render_modes"]
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"render_mode must be None or one of {modes}, got render_mode={render_mode!r}")
+    env.render_mode = render_mode
+    env.u_max = env.config.u_max
+    env.observation_names = observation_names(env.obs_mode, env.include_cov)
+    env._estimator = (
+        make_env_estimator(filter, env.config, batch_size, filter_options) if env.obs_mode == "estimate" else None
+    )
+    return observation_space(env.obs_mode, env.include_cov)
