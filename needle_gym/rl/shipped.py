@@ -1,0 +1,59 @@
+"""The policies shipped in ``policies/`` as rows of the closed-loop study (``needle_gym.studies.closed_loop``).
+
+    from needle_gym.rl.shipped import closed_loop_rows
+    from needle_gym.studies.closed_loop import run_closed_loop_study
+    run_closed_loop_study(extra_rows=closed_loop_rows())
+
+Each row is ``name: (controller, filter or None, env_kwargs)``. The controller is a
+:class:`controllers.policy.PolicyController`; the study's rollout calls ``controller.reset(n_runs)``, then once
+per control period ``controller(states, t)`` with the row filter's estimate (or the true state when the filter is
+None), or ``controller.act(obs)`` for a measurement policy (``uses_observations``), and builds its env from
+``controller.env_kwargs`` (``u_max`` and the like; never the scenario) merged with the row's ``env_kwargs``.
+The adapter holds each action for the policy's ``action_repeat`` periods itself.
+
+Only the policies for the study's own setting (u_max 0.5 rad/s, the rows of feedback linearisation it is compared
+with) are rows; the u_max 0.01 oracle policy is not (its FL comparison is in ``policies/README.md``).
+Importing this module does not load anything; :func:`closed_loop_rows` loads the models (stable-baselines3).
+"""
+
+from __future__ import annotations
+
+import os
+
+__all__ = ["POLICIES_DIR", "SHIPPED", "closed_loop_rows", "shipped_path"]
+
+POLICIES_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                            "policies")
+
+#: row name -> (policy file stem in policies/, filter feeding it or None for the true state, required)
+SHIPPED = {
+    "RL (SAC) on asvd-ukf estimate": ("sac_estimate_paper-table3", "asvd-ukf", True),
+    "RL (SAC) on true state": ("sac_state_paper-table3", None, True),
+    "RL (SAC) on measurements": ("sac_measurement_paper-table3", None, False),
+}
+
+
+def shipped_path(stem: str, policies_dir: str | None = None) -> str:
+    """``policies/<stem>.zip``."""
+    return os.path.join(policies_dir or POLICIES_DIR, stem + ".zip")
+
+
+def closed_loop_rows(policies_dir: str | None = None) -> dict:
+    """``{name: (PolicyController, filter or None, env_kwargs)}`` for the shipped policies.
+
+    The estimate and true-state policies must be there (``ValueError`` otherwise); the measurement row is added
+    only if that policy was shipped.
+    """
+    from controllers.policy import PolicyController
+
+    rows = {}
+    for name, (stem, filt, required) in SHIPPED.items():
+        path = shipped_path(stem, policies_dir)
+        if not os.path.exists(path):
+            if required:
+                raise ValueError(f"shipped policy for row {name!r} is missing: {path}")
+            continue
+        want = "measurement" if "measurements" in name else ("estimate" if filt else "state")
+        ctrl = PolicyController.load(path, obs_mode=want)
+        rows[name] = (ctrl, filt, {})
+    return rows

@@ -1,0 +1,72 @@
+"""The shipped policies as closed-loop study rows: loadable, runnable by the study's rollout exactly as trained."""
+
+import os
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from needle_gym.rl.shipped import POLICIES_DIR, closed_loop_rows  # noqa: E402
+from needle_gym.studies.rollout import rollout  # noqa: E402
+
+EST = "RL (SAC) on asvd-ukf estimate"
+STATE = "RL (SAC) on true state"
+
+
+@pytest.fixture(scope="module")
+def rows():
+    return closed_loop_rows()
+
+
+def test_rows_and_their_settings(rows):
+    assert {EST, STATE} <= set(rows)
+    ctrl, filt, kw = rows[EST]
+    assert filt == "asvd-ukf" and kw == {} and not ctrl.uses_observations
+    assert ctrl.obs_mode == "estimate" and ctrl.trained_env_kwargs["filter"] == "asvd-ukf"
+    assert ctrl.action_repeat == 10
+    # the caller's choices never come from the policy (rollout passes scenario / reference itself)
+    for c, _, _ in rows.values():
+        assert not {"scenario", "reference"} & set(c.env_kwargs)
+    assert rows[STATE][1] is None and rows[STATE][0].obs_mode == "state"
+    for stem in ("sac_estimate_paper-table3", "sac_state_paper-table3"):
+        size = sum(os.path.getsize(os.path.join(POLICIES_DIR, stem + ext)) for ext in (".zip", ".vecnormalize.pkl"))
+        assert size < 500_000
+
+
+def test_estimate_policy_in_the_study_rollout(rows):
+    ctrl = rows[EST][0]
+    ro = rollout(ctrl, scenario="paper-table3", n_runs=8, filter="asvd-ukf", max_time=5.0)
+    assert ro.estimate is not None and ro.u.shape == (8, 100)
+    assert not ro.terminated.any() and np.all(np.isfinite(ro.estimate))
+    # the action is held for 10 periods (action repeat inside the adapter), and it is not all zero
+    u = ro.u.reshape(8, 10, 10)
+    np.testing.assert_array_equal(u, np.repeat(u[:, :, :1], 10, axis=2))
+    assert np.abs(ro.u).max() > 0
+
+
+def test_rollout_acts_like_the_training_env(rows):
+    """The study's rollout with the adapter = the model acting in its own training env (NeedleSB3VecEnv with
+    action repeat 10, the filter's observations, the saved normalisation) on the same seeds."""
+    from needle_gym.sb3_vec_env import NeedleSB3VecEnv
+
+    ctrl = rows[EST][0]
+    n = 4
+    ro = rollout(ctrl, scenario="paper-table3", n_runs=n, seed=5, filter="asvd-ukf", max_time=5.0)
+    venv = NeedleSB3VecEnv(n, action_repeat=ctrl.action_repeat, history=ctrl.history,
+                           **{**ctrl.trained_env_kwargs, "max_time": 5.0})
+    venv.seed(5)
+    obs = venv.reset()
+    u_env = []
+    for i in range(10):
+        a, _ = ctrl.model.predict(ctrl.normalize(obs), deterministic=True)
+        a = np.clip(a.reshape(n), -1, 1)
+        u_env.append(a * ctrl.u_max)
+        obs, _, done, _ = venv.step(a[:, None].astype(np.float32))
+        assert done.all() == (i == 9)  # 5 s = 10 decisions, then the time limit
+    np.testing.assert_allclose(ro.u[:, ::10], np.stack(u_env, axis=1), rtol=1e-5, atol=1e-7)
+
+
+def test_state_policy_in_the_study_rollout(rows):
+    ro = rollout(rows[STATE][0], scenario="paper-table3", n_runs=8, filter=None, max_time=5.0)
+    assert ro.estimate is None and not ro.terminated.any()
