@@ -12,6 +12,7 @@ from needle_gym.studies.rollout import rollout  # noqa: E402
 
 EST = "RL (SAC) on asvd-ukf estimate"
 STATE = "RL (SAC) on true state"
+MEAS = "RL (SAC) on measurements"
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +30,9 @@ def test_rows_and_their_settings(rows):
     for c, _, _ in rows.values():
         assert not {"scenario", "reference"} & set(c.env_kwargs)
     assert rows[STATE][1] is None and rows[STATE][0].obs_mode == "state"
+    if MEAS in rows:  # observation policy: the study feeds it env observations through act(obs)
+        meas = rows[MEAS][0]
+        assert rows[MEAS][1] is None and meas.uses_observations and meas.env_kwargs == {"obs_mode": "measurement"}
     for stem in ("sac_estimate_paper-table3", "sac_state_paper-table3"):
         size = sum(os.path.getsize(os.path.join(POLICIES_DIR, stem + ext)) for ext in (".zip", ".vecnormalize.pkl"))
         assert size < 500_000
@@ -45,16 +49,20 @@ def test_estimate_policy_in_the_study_rollout(rows):
     assert np.abs(ro.u).max() > 0
 
 
-def test_rollout_acts_like_the_training_env(rows):
+@pytest.mark.parametrize("name", [EST, MEAS])
+def test_rollout_acts_like_the_training_env(rows, name):
     """The study's rollout with the adapter = the model acting in its own training env (NeedleSB3VecEnv with
-    action repeat 10, the filter's observations, the saved normalisation) on the same seeds."""
+    action repeat 10, history / stride, the filter's or the raw observations, the saved normalisation) on the
+    same seeds."""
     from needle_gym.sb3_vec_env import NeedleSB3VecEnv
 
-    ctrl = rows[EST][0]
+    if name not in rows:
+        pytest.skip("no measurement policy shipped")
+    ctrl, filt, _ = rows[name]
     n = 4
-    ro = rollout(ctrl, scenario="paper-table3", n_runs=n, seed=5, filter="asvd-ukf", max_time=5.0)
+    ro = rollout(ctrl, scenario="paper-table3", n_runs=n, seed=5, filter=filt, max_time=5.0)
     venv = NeedleSB3VecEnv(n, action_repeat=ctrl.action_repeat, history=ctrl.history,
-                           **{**ctrl.trained_env_kwargs, "max_time": 5.0})
+                           history_stride=ctrl.history_stride, **{**ctrl.trained_env_kwargs, "max_time": 5.0})
     venv.seed(5)
     obs = venv.reset()
     u_env = []
