@@ -43,6 +43,8 @@ def main(argv=None) -> int:
     p.add_argument("--n-eval-envs", type=int, default=None, help="episodes per evaluation (one per env)")
     p.add_argument("--eval-seed", type=int, default=100_000, help="fixed seed of the evaluation env")
     p.add_argument("--checkpoint-freq", type=float, default=50_000)
+    p.add_argument("--init-from", default=None,
+                   help="start from a saved policy's weights and observation statistics (fine-tuning)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     p.add_argument("--hyperparams", default=None, help="another YAML file in the same layout")
     p.add_argument("--hp", action="append", default=[], metavar="KEY=VALUE", help="override a hyperparameter")
@@ -72,7 +74,7 @@ def main(argv=None) -> int:
         eval_seed=args.eval_seed, checkpoint_freq=int(args.checkpoint_freq), resume=args.resume,
         progress_bar=not args.no_progress_bar, tensorboard=not args.no_tensorboard,
         hyperparams_path=args.hyperparams, overrides=overrides, verbose=args.verbose, command=command,
-        threads=args.threads,
+        threads=args.threads, init_from=args.init_from,
     )
     print(f"trained {summary['algo']} seed {summary['seed']}: {summary['env_steps']:,} env steps "
           f"({summary['decisions']:,} decisions) in {summary['wall_s']:.0f} s -> {summary['out']}")

@@ -96,3 +96,23 @@ def test_hyperparams_layout():
         assert math.isclose(kwargs["gamma"], 0.99)
     with pytest.raises(ValueError, match="no hyperparameter file"):
         load_hyperparams("nope")
+
+
+def test_warm_start_copies_weights_entropy_and_obs_statistics(run_dir):
+    import torch
+    from stable_baselines3 import SAC
+
+    from needle_gym.rl.train import _warm_start, make_training_env
+
+    stem = os.path.join(run_dir, "model")
+    env = make_training_env(2, {"obs_mode": "estimate", "max_time": 20.0}, 10, 1, 0,
+                            {"norm_obs": True, "norm_reward": False})
+    fresh = SAC("MlpPolicy", env, seed=1, device="cpu", learning_starts=10, policy_kwargs={"net_arch": [64, 64]})
+    _warm_start(fresh, env, stem + ".zip")
+    saved = SAC.load(stem + ".zip", device="cpu")
+    for a, b in zip(fresh.policy.state_dict().values(), saved.policy.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    torch.testing.assert_close(fresh.log_ent_coef, saved.log_ent_coef)
+    pol = PolicyController.load(stem)
+    np.testing.assert_allclose(env.obs_rms.mean, pol.obs_mean)
+    env.close()

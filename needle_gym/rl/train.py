@@ -126,6 +126,36 @@ def latest_checkpoint(folder: str) -> tuple[str, str | None, str | None, int] | 
     return p, (vn if os.path.exists(vn) else None), (rb if os.path.exists(rb) else None), n
 
 
+def _warm_start(model, env, init_from: str) -> None:
+    """Load the network weights of the saved policy ``init_from`` into ``model`` and its VecNormalize observation
+    statistics into ``env`` (shapes must match: same observation layout, history and network)."""
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    stem = init_from
+    for ext in (".zip", ".json", ".vecnormalize.pkl"):
+        if stem.endswith(ext):
+            stem = stem[: -len(ext)]
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    model.set_parameters(stem + ".zip", exact_match=False, device="cpu")
+    # set_parameters loads networks and optimisers only; also take the tensors saved beside them (SAC's
+    # log_ent_coef: else the entropy weight restarts at 1 and the first updates wreck the loaded policy)
+    _, _, tensors = load_from_zip_file(stem + ".zip", device="cpu")
+    for name, value in (tensors or {}).items():
+        cur = getattr(model, name, None)
+        if hasattr(cur, "data") and getattr(cur, "shape", None) == value.shape:
+            cur.data.copy_(value.data)
+    if isinstance(env, VecNormalize) and os.path.exists(stem + ".vecnormalize.pkl"):
+        with open(stem + ".vecnormalize.pkl", "rb") as f:
+            old = pickle.load(f)
+        if old.obs_rms.mean.shape != env.obs_rms.mean.shape:
+            raise ValueError(f"{init_from}: observation statistics of shape {old.obs_rms.mean.shape}, "
+                             f"this run needs {env.obs_rms.mean.shape}")
+        env.obs_rms = old.obs_rms.copy()
+
+
 def _tracking_eval_callback_class():
     from stable_baselines3.common.callbacks import EvalCallback
 
@@ -210,12 +240,15 @@ def train(
     verbose: int = 0,
     command: str | None = None,
     threads: int = 1,
+    init_from: str | None = None,
 ) -> dict:
     """Train ``algo`` (any SB3 algorithm by name) with the YAML hyperparameters of ``scenario``; return a summary.
 
     Timesteps (``n_timesteps``, ``eval_freq``, ``checkpoint_freq``) count SB3 timesteps = decisions summed over
     envs; one decision is ``action_repeat`` control periods (env steps). ``overrides`` replace YAML keys
     (e.g. ``{"learning_rate": 1e-3}``). ``resume=True`` continues from the newest checkpoint in ``out``.
+    ``init_from``: a saved policy (stem, .zip or .json) whose network weights (and observation statistics) start
+    a fresh run (e.g. fine-tuning a true-state policy on the filter's estimate; the replay buffer starts empty).
     """
     import stable_baselines3 as sb3
     import torch
@@ -278,6 +311,8 @@ def train(
             os.remove(f_)
         model = cls(setup.get("policy", "MlpPolicy"), env, seed=seed, verbose=verbose, device="cpu",
                     tensorboard_log=os.path.join(out, "tb") if tensorboard else None, **algo_kwargs)
+        if init_from is not None:
+            _warm_start(model, env, init_from)
 
     t0 = time.perf_counter()
 
@@ -292,7 +327,8 @@ def train(
             training=dict(command=command, seed=seed, scenario=scenario, decisions=steps, env_steps=steps * k,
                           n_envs=n_envs, wall_s=round(prior_wall + time.perf_counter() - t0, 1),
                           hyperparams={kk: vv for kk, vv in hp.items()}, sb3=sb3.__version__,
-                          torch=torch.__version__, threads=int(threads)),
+                          torch=torch.__version__, threads=int(threads),
+                          **({"init_from": init_from} if init_from else {})),
         )
 
     Eval = _tracking_eval_callback_class()
