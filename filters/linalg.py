@@ -50,6 +50,8 @@ __all__ = [
     "jacobi_eigh",
     "svd_sqrt",
     "sqrt_factor",
+    "svd_sqrt_jacobi",
+    "uses_vectorized",
     "sqrt_factor_one",
     "cholesky_one",
     "svd_sqrt_one",
@@ -68,6 +70,7 @@ _METHODS = ("auto", "lapack", "vectorized")
 _EPS = np.finfo(np.float64).eps
 _TINY = np.finfo(np.float64).tiny
 _HALF = np.array(0.5)
+_ONE = np.array(1.0)
 
 
 def check_method(method: str) -> str:
@@ -76,10 +79,14 @@ def check_method(method: str) -> str:
     return method
 
 
-def _use_vectorized(method: str, B: int, n: int, kernel: str) -> bool:
+def uses_vectorized(method: str, B: int, n: int, kernel: str) -> bool:
+    """Whether ``method`` runs the vectorised ``kernel`` (``"cholesky"`` or ``"eigh"``) for ``B`` matrices ``n x n``."""
     if method == "auto":
         return B >= VECTOR_MIN_BATCH[kernel] and n <= VECTOR_MAX_N
     return method == "vectorized"
+
+
+_use_vectorized = uses_vectorized
 
 
 def symmetrize(P: np.ndarray) -> np.ndarray:
@@ -173,80 +180,176 @@ def _cholesky_rows(P):  # pragma: no cover - only without numpy's private gufunc
 # ------------------------------------------------------------------------------------ symmetric eigensolver
 
 
-def jacobi_eigh(P: np.ndarray, *, max_sweeps: int = 12) -> tuple[np.ndarray, np.ndarray]:
+def _batch_last(a: np.ndarray) -> np.ndarray:
+    t = a.T
+    return t if t.flags.c_contiguous else np.ascontiguousarray(t)
+
+
+def jacobi_eigh(
+    P: np.ndarray, *, max_sweeps: int = 12, V0: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Eigen-decomposition ``P = V diag(w) V^T`` of symmetric ``P (B, n, n)`` by cyclic Jacobi rotations.
 
     Reads the lower triangle. Every rotation is applied to the whole batch at once (rows that are already
     diagonal get the identity rotation). Sweeps stop when every matrix has off-diagonal mass
-    ``sum_{i<j} a_ij^2 <= (eps ||A||_F)^2`` or after ``max_sweeps`` (3x3 converges in 3-5 sweeps).
-    Eigenvalues are NOT sorted; ``V`` is orthogonal to rounding. Works for indefinite and singular ``P``.
-    ``w`` and ``V`` are batch-last views (see :mod:`filters.unscented`).
+    ``sum_{i<j} a_ij^2 <= (eps ||A||_F)^2`` or after ``max_sweeps`` (3x3: 2-3 sweeps). From the second sweep
+    on, a rotation is skipped when ``a_pq^2 <= (eps ||A||_F)^2 / (n (n - 1) / 2)`` in every matrix (threshold
+    Jacobi: it could not take the result past the stopping rule). Eigenvalues are NOT sorted; ``V`` is
+    orthogonal to rounding. Works for indefinite and singular ``P``. ``w`` and ``V`` are batch-last views (see
+    :mod:`filters.unscented`).
+
+    ``V0 (B, n, n)``: optional warm start, an orthogonal basis per matrix (e.g. the eigenvectors of a nearby
+    matrix): the rotations then start from ``V0^T P V0`` and accumulate onto ``V0`` (``V = V0 J_1 J_2 ...``), the
+    same algorithm and stopping rule on a nearly diagonal matrix. Its non-orthogonality is passed on to ``V``:
+    ``V0`` should be fresh from a factorisation, not the end of a long chain of warm starts (each link adds a
+    few ulps).
+
+    Bookkeeping that saves NumPy calls without changing a bit: entries known to be exactly zero (an annihilated
+    ``a_pq``, the zeros of the identity start) are not multiplied.
     """
     P = np.asarray(P, dtype=np.float64)
     B, n = P.shape[0], P.shape[-1]
-    # a[(i, j)], i <= j: contiguous (B,) copies of the entries (lower triangle read: P[:, j, i]).
-    a = {}
-    for i in range(n):
-        for j in range(i, n):
-            a[(i, j)] = np.ascontiguousarray(P[:, j, i])
-    one = np.ones(B)
-    zero = np.zeros(B)
-    v = [[one if r == c else zero for c in range(n)] for r in range(n)]
-    fro2 = zero
-    for i in range(n):
-        for j in range(i, n):
-            sq = a[(i, j)] * a[(i, j)]
-            fro2 = fro2 + (sq if i == j else sq + sq)
-    thresh = fro2 * (_EPS * _EPS)
+    Pt = P.T  # (n, n, B): Pt[j, i] = P[:, i, j]; the lower triangle of P is Pt[i, j] with i <= j
+    At = np.empty((n, n, B))  # the matrix being diagonalised: entry (i, j), i <= j, is the (B,) row At[i, j]
+    Vt = np.empty((n, n, B))  # Vt[c, r] = V[:, r, c]: column c of V is the (n, B) block Vt[c]
+    if V0 is None:
+        for i in range(n):
+            for j in range(i, n):
+                At[i, j] = Pt[i, j]
+        Vt[...] = 0.0
+        for c in range(n):
+            Vt[c, c] = 1.0
+        vnz = [[r == c for r in range(n)] for c in range(n)]  # vnz[c][r]: V[r, c] may be nonzero
+        thresh = np.zeros(B)
+        tmp = np.empty(B)
+        for i in range(n):
+            for j in range(i, n):
+                np.multiply(At[i, j], At[i, j], out=tmp)
+                if i != j:
+                    tmp += tmp
+                thresh += tmp
+    else:
+        S = np.array(Pt, order="C")  # symmetric from the lower triangle
+        for i in range(n):
+            for j in range(i + 1, n):
+                S[j, i] = Pt[i, j]
+        V0t = _batch_last(np.asarray(V0, dtype=np.float64))
+        W = np.einsum("jrb,cjb->crb", S, V0t)  # P V0: W[c] is its column c
+        np.einsum("irb,crb->icb", V0t, W, out=At)  # At[i, c] = (V0^T P V0)[c, i]
+        Vt[...] = V0t
+        vnz = None  # dense
+        thresh = np.einsum("ijb,ijb->b", S, S)  # ||P||_F^2
+    thresh *= _EPS * _EPS
     pairs = [(p, q) for p in range(n - 1) for q in range(p + 1, n)]
-    for _ in range(max_sweeps):
-        off = zero
-        for p, q in pairs:
-            off = off + a[(p, q)] * a[(p, q)]
-        if not (off > thresh).any():
-            break
-        for p, q in pairs:
-            apq = a[(p, q)]
-            app = a[(p, p)]
-            aqq = a[(q, q)]
-            tau = aqq - app
-            apq2 = apq + apq
-            den = tau * tau
-            den += apq2 * apq2
-            np.sqrt(den, out=den)
-            den += np.abs(tau)
-            np.maximum(den, _TINY, out=den)  # den == 0 only where apq == 0: then t = 0
-            np.copysign(den, tau, out=den)  # sign(tau) (|tau| + sqrt(tau^2 + 4 apq^2)), sign(+0) = +1
-            t = apq2 / den  # tan of the rotation angle, |t| <= 1
-            c = t * t
-            c += 1.0
-            np.sqrt(c, out=c)
-            np.divide(1.0, c, out=c)
-            s = t * c
-            tapq = t * apq
-            a[(p, p)] = app - tapq
-            a[(q, q)] = aqq + tapq
-            a[(p, q)] = zero
-            for r in range(n):
-                if r == p or r == q:
-                    continue
+    thresh_pair = thresh * (1.0 / max(len(pairs), 1))
+    plan = []  # per pair: key, views of a_pp, a_qq, a_pq, the entries (r, p), (r, q) of the other rows, p, q
+    for p, q in pairs:
+        others = []
+        for r in range(n):
+            if r != p and r != q:
                 kp = (r, p) if r < p else (p, r)
                 kq = (r, q) if r < q else (q, r)
-                arp = a[kp]
-                arq = a[kq]
-                a[kp] = c * arp - s * arq
-                a[kq] = s * arp + c * arq
-            for r in range(n):
-                vp = v[r][p]
-                vq = v[r][q]
-                v[r][p] = c * vp - s * vq
-                v[r][q] = s * vp + c * vq
-    wt = np.empty((n, B))  # batch-last results: w = wt.T, V = Vt.T with Vt[c, r] = V[:, r, c]
-    Vt = np.empty((n, n, B))
+                others.append((kp, kq, At[kp], At[kq]))
+        plan.append(((p, q), At[p, p], At[q, q], At[p, q], others, p, q))
+    half, den, t, c, s, a2, off = (np.empty(B) for _ in range(7))
+    flag = np.empty(B, dtype=bool)
+    T1 = np.empty((n, B))
+    T2 = np.empty((n, B))
+    zeros: set = set()  # keys of the entries that are exactly zero (annihilated by the last rotation of their pair)
+    for sweep in range(max_sweeps):
+        live = [At[key] for key in pairs if key not in zeros]
+        if not live:
+            break
+        np.multiply(live[0], live[0], out=off)
+        for x in live[1:]:
+            np.multiply(x, x, out=a2)
+            off += a2
+        np.greater(off, thresh, out=flag)
+        if not flag.any():
+            break
+        for key, app, aqq, apq, others, p, q in plan:
+            if key in zeros:
+                continue
+            np.multiply(apq, apq, out=a2)
+            if sweep:
+                np.greater(a2, thresh_pair, out=flag)
+                if not flag.any():
+                    continue
+            # t = tan of the rotation angle = a_pq / (h + sign(h) sqrt(h^2 + a_pq^2)), h = (a_qq - a_pp) / 2,
+            # sign(+0) = +1; |t| <= 1. (The same numbers as 2 a_pq / (tau + sign(tau) sqrt(tau^2 + 4 a_pq^2)).)
+            np.subtract(aqq, app, out=half)
+            half *= _HALF
+            np.multiply(half, half, out=den)
+            den += a2
+            np.sqrt(den, out=den)
+            np.maximum(den, _TINY, out=den)  # 0 only where a_pq == 0 == h: then t = 0
+            np.copysign(den, half, out=den)
+            den += half
+            np.divide(apq, den, out=t)
+            np.multiply(t, t, out=c)
+            c += _ONE
+            np.sqrt(c, out=c)
+            np.reciprocal(c, out=c)  # cos
+            np.multiply(t, c, out=s)  # sin
+            t *= apq
+            app -= t
+            aqq += t  # a_pq is now 0 (not stored: tracked in `zeros`)
+            for kp, kq, arp, arq in others:  # a_rp <- c a_rp - s a_rq, a_rq <- s a_rp + c a_rq
+                zp, zq = kp in zeros, kq in zeros
+                if zp and zq:
+                    continue
+                if zq:
+                    np.multiply(s, arp, out=arq)
+                    arp *= c
+                elif zp:
+                    np.multiply(s, arq, out=arp)
+                    np.negative(arp, out=arp)
+                    arq *= c
+                else:
+                    np.multiply(s, arq, out=a2)
+                    np.multiply(s, arp, out=half)
+                    arp *= c
+                    arp -= a2
+                    arq *= c
+                    arq += half
+                zeros.discard(kp)
+                zeros.discard(kq)
+            zeros.add(key)
+            Vp = Vt[p]  # V <- V J: columns p and q
+            Vq = Vt[q]
+            if vnz is not None and not all(vnz[p][r] and vnz[q][r] for r in range(n)):
+                for r in range(n):  # sparse columns (identity start): only the possibly nonzero entries
+                    zp, zq = not vnz[p][r], not vnz[q][r]
+                    if zp and zq:
+                        continue
+                    vp, vq = Vp[r], Vq[r]
+                    if zq:
+                        np.multiply(s, vp, out=vq)
+                        vp *= c
+                    elif zp:
+                        np.multiply(s, vq, out=vp)
+                        np.negative(vp, out=vp)
+                        vq *= c
+                    else:
+                        np.multiply(s, vq, out=a2)
+                        np.multiply(s, vp, out=half)
+                        vp *= c
+                        vp -= a2
+                        vq *= c
+                        vq += half
+                    vnz[p][r] = vnz[q][r] = True
+                if all(all(col) for col in vnz):
+                    vnz = None
+            else:
+                np.multiply(Vq, s, out=T1)
+                np.multiply(Vp, s, out=T2)
+                Vp *= c
+                Vp -= T1
+                Vq *= c
+                Vq += T2
+    wt = np.empty((n, B))  # batch-last results: w = wt.T, V = Vt.T
     for i in range(n):
-        wt[i] = a[(i, i)]
-        for j in range(n):
-            Vt[j, i] = v[i][j]
+        wt[i] = At[i, i]
     return wt.T, Vt.T
 
 
@@ -314,7 +417,7 @@ def sqrt_factor(P: np.ndarray, kind: str, method: str = "auto") -> tuple[np.ndar
 
     ``kind="cholesky"``: ``L L^T = P``, fails where ``P`` is not positive definite or contains NaN.
     ``kind="svd"``: ``A = U diag(sqrt(s))`` of :func:`svd_sqrt` (``A A^T = |P|``), fails only where ``P``
-    contains NaN. Failed rows of the factor are zero.
+    contains NaN (the vectorised kernel: NaN or infinity). Failed rows of the factor are zero.
     """
     if kind == "cholesky":
         return cholesky_lower(P, method)
@@ -324,8 +427,11 @@ def sqrt_factor(P: np.ndarray, kind: str, method: str = "auto") -> tuple[np.ndar
         if A is None:
             return np.zeros((1, n, n)), np.ones(1, dtype=bool)
         return A[None], None
-    if _use_vectorized(method, B, n, "eigh") or _gu_eigh is None:
-        w, V = jacobi_eigh(P) if _use_vectorized(method, B, n, "eigh") else np.linalg.eigh(P)
+    if _use_vectorized(method, B, n, "eigh"):
+        A, bad, _ = svd_sqrt_jacobi(P)
+        return A, bad
+    if _gu_eigh is None:  # pragma: no cover
+        w, V = np.linalg.eigh(P)
     else:
         with np.errstate(invalid="ignore"):
             w, V = _gu_eigh(P)
@@ -335,6 +441,25 @@ def sqrt_factor(P: np.ndarray, kind: str, method: str = "auto") -> tuple[np.ndar
         A[bad] = 0.0
         return A, bad
     return A, None
+
+
+def svd_sqrt_jacobi(
+    P: np.ndarray, V0: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """:func:`sqrt_factor` ``kind="svd"`` through the vectorised Jacobi kernel, optionally warm-started from
+    the orthogonal basis ``V0 (B, n, n)`` (see :func:`jacobi_eigh`). Returns ``(A, failed, V)``: ``V`` are the
+    eigenvectors (a warm start for a nearby matrix). Failed rows (NaN or infinity in ``P``) have a zero factor
+    and the identity as ``V``.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite rows are reported, not warned about
+        w, V = jacobi_eigh(P, V0=V0)
+        A = V * np.sqrt(np.abs(w))[:, None, :]
+    bad = ~np.isfinite(w).all(axis=1)
+    if bad.any():
+        A[bad] = 0.0
+        V[bad] = np.eye(P.shape[-1])
+        return A, bad, V
+    return A, None, V
 
 
 def sym_pinv(S: np.ndarray, method: str = "auto", rtol: float | None = None) -> np.ndarray:

@@ -173,6 +173,12 @@ class SigmaPointFilter:
         # scalar quantities of the update
         self._one = B == 1 and cfg.kernel != "vectorized"
         self._scalar = self._one and p == 1 and self._wc_nonneg
+        # SVD square root by the vectorised Jacobi kernel: P- is factorised from the eigenvectors of P found in
+        # the same predict (P- = spread of f(points of P) + Q is close to P), which saves about a third of the
+        # rotations. Only within one step: a chain of warm starts across steps would carry the basis's
+        # non-orthogonality along (a few ulps more per link), so P itself always starts from the identity.
+        self._jacobi = self._svd and not self._one and linalg.uses_vectorized(cfg.kernel, B, n, "eigh")
+        self._basis: np.ndarray | None = None  # eigenvectors of the last factorisation of this step
         if self._sage:
             self.R = np.broadcast_to(R_arr, (B, p, p)).copy()
             R0 = self._R0 = self.R.copy()
@@ -257,12 +263,20 @@ class SigmaPointFilter:
         self.diverged = self.diverged | bad
         self._any_diverged = True
 
-    def _factor(self, P: np.ndarray, step: str, what: str) -> np.ndarray:
-        """Square-root factor of ``P`` (failed rows: raise, or mark and zero)."""
+    def _factor(self, P: np.ndarray, step: str, what: str, warm: bool = False) -> np.ndarray:
+        """Square-root factor of ``P`` (failed rows: raise, or mark and zero). ``warm``: ``P`` is close to the
+        matrix factorised last in this step (Jacobi kernel: start from its eigenvectors)."""
         if self._one:
             A = self._sqrt1(P[0])
             if A is not None:
                 return A[None]
+        if self._jacobi:
+            A, bad, V = linalg.svd_sqrt_jacobi(P, self._basis if warm else None)
+            self._basis = None
+            if bad is not None:
+                self._failed(bad, step, what, P)
+            self._basis = V
+            return A
         A, bad = linalg.sqrt_factor(P, self._sqrt_kind, self._kernel)
         if bad is not None:
             self._failed(bad, step, what, P)
@@ -273,9 +287,9 @@ class SigmaPointFilter:
             return (np.dot(self._E, A[0].T) + x)[None]
         return sigma_points(x, A, self._scale, self._E)
 
-    def _draw(self, x: np.ndarray, P: np.ndarray, step: str, what: str):
+    def _draw(self, x: np.ndarray, P: np.ndarray, step: str, what: str, warm: bool = False):
         """Square-root factor of ``P`` and the sigma points of ``(x, P)``; failed rows handled."""
-        A = self._factor(P, step, what)
+        A = self._factor(P, step, what, warm)
         return A, self._points(x, A)
 
     # ---------------------------------------------------------------------------------------------- steps
@@ -308,7 +322,7 @@ class SigmaPointFilter:
         else:  # paper timing: factor of the previous step inflates this prediction (eqs. 31-33)
             P_prior = spread * inflation_scale(alpha, self._inflation)[:, None, None]
             P_prior += self.Q
-        A = self._factor(P_prior, "predict", "predicted covariance P-")
+        A = self._factor(P_prior, "predict", "predicted covariance P-", warm=True)
         if self._any_diverged:  # frozen rows keep their last good state, points collapse onto it
             dv = self.diverged
             x_prior = np.where(dv[:, None], x, x_prior)
@@ -384,7 +398,7 @@ class SigmaPointFilter:
         """Yang timing: ``P- = spread / alpha + Q`` (or ``/ sqrt(alpha)``), points redrawn (eqs. 31-35)."""
         P_prior = self._spread * inflation_scale(f, self._inflation)[:, None, None]
         P_prior += self.Q
-        A, X = self._draw(self.x_prior, P_prior, "update", "inflated predicted covariance P-")
+        A, X = self._draw(self.x_prior, P_prior, "update", "inflated predicted covariance P-", warm=True)
         if self._any_diverged:
             dv = self.diverged
             P_prior = np.where(dv[:, None, None], self.P_prior, P_prior)
@@ -581,6 +595,7 @@ class SigmaPointFilter:
             self.diverged[rows] = False
             self._any_diverged = bool(self.diverged.any())
         self.sigmas_f = None  # a reset row has no prior sigma points: the next call must be predict()
+        self._basis = None
 
     # ------------------------------------------------------------------------------------- diagnostics
 

@@ -13,9 +13,10 @@ sigma points of one filter. Here, up to 16 points (one filter) run the same arit
 (~8 us for 7 points), with the literal form's floating-point operations in its order, so the two agree bit
 for bit. More points run a fused NumPy form on a component-stacked ``(3, N)`` array (about fifty calls
 whatever ``N``) that evaluates sine and cosine through the tangent of the half angle,
-``sin = 2t/(1+t^2)``, ``cos = (1-t^2)/(1+t^2)``, ``t = tan(angle/2)``: NumPy vectorises ``tan`` (SIMD) but not
-``sin``/``cos`` in float64, so this is about twice as fast for a large batch; it agrees with the literal form
-to about one ulp (the tests check 1e-14 for ``|beta| < 1.3``, away from the model's singularity at 90 deg).
+``sin = 2t/(1+t^2)``, ``cos = (1-t^2)/(1+t^2)``, ``t = tan(angle/2)`` (and ``tan beta = 2t/(1-t^2)`` for the
+``cos gamma sin beta / cos beta`` term): NumPy vectorises ``tan`` (SIMD) but not ``sin``/``cos`` in float64, so
+this is more than twice as fast for a large batch; it agrees with the literal form to about one ulp (the tests
+check 1e-14 for ``|beta| < 1.3``, away from the model's singularity at 90 deg).
 """
 
 from __future__ import annotations
@@ -37,9 +38,11 @@ DEFAULT_ANGLE_SD0 = (np.deg2rad(2.0), np.deg2rad(5.0))
 
 #: Up to this many points ``fx`` runs in Python floats (measured crossover with the NumPy form: ~20).
 _SCALAR_MAX_POINTS = 16
-#: Points per strip of the NumPy form: a few-kB temporaries stay in cache and are reused by malloc (whole-batch
-#: temporaries of a large batch cost page faults on every call).
+#: Points per strip of the NumPy form for more than ``_ONE_STRIP_MAX`` points: temporaries of a few tens of kB stay
+#: in cache and are reused by malloc (whole-batch temporaries of a large batch cost page faults on every call).
+#: Up to ``_ONE_STRIP_MAX`` points (e.g. the 7168 sigma points of 1024 filters) one strip is faster.
 _CHUNK = 4096
+_ONE_STRIP_MAX = 8192
 
 
 def _check(dt, kappa, substeps):
@@ -80,22 +83,25 @@ def needle_models(
     c_half = np.array(0.5)
     c_one = np.array(1.0)
     c_k = np.array(kappa)
+    c_2k = np.array([[2.0], [2.0 * kappa]])
 
     def rates(Ah, u, N):
-        # Ah = half stage angles (beta/2, gamma/2), (2, N). sin and cos through t = tan(angle/2):
-        # sin = 2t / (1 + t^2), cos = (1 - t^2) / (1 + t^2) (exact to ~1 ulp, also at +/- pi).
+        # Ah = half stage angles (beta/2, gamma/2), (2, N). Through t = tan(angle/2), exact to ~1 ulp (also at
+        # +/- pi): sin = 2t / (1 + t^2), cos = (1 - t^2) / (1 + t^2), tan = 2t / (1 - t^2). Returns
+        # reduced_rates (u1 = 1): [sin b, k sin g, u - k cos g tan b].
         t = np.tan(Ah)
         t2 = t * t
         den = t2 + c_one
+        t *= c_2k  # [2 t_b, 2 k t_g]
         r = np.empty((3, N))
-        np.divide(t + t, den, out=r[:2])  # [sin beta, sin gamma]
-        c = c_one - t2
-        c /= den  # [cos beta, cos gamma]
-        kc = c_k * c[1]
-        kc *= r[0]
-        kc /= c[0]
-        r[1] *= c_k
-        np.subtract(u, kc, out=r[2])  # reduced_rates (u1 = 1): [sin b, k sin g, u - k cos g sin b / cos b]
+        np.divide(t, den, out=r[:2])  # [sin b, k sin g]
+        kc = c_one - t2[1]
+        kc *= t[0]  # (1 - t_g^2) 2 t_b
+        d = c_one - t2[0]
+        d *= den[1]  # (1 - t_b^2) (1 + t_g^2)
+        kc /= d  # cos g tan b
+        kc *= c_k
+        np.subtract(u, kc, out=r[2])
         return r
 
     def rk4_block(Z, ut, Zo, N):
@@ -111,13 +117,12 @@ def needle_models(
             S = k3[1:] * c_h2
             S += Ah
             k4 = rates(S, ut, N)
-            k2 *= c_two
-            k2 += k1
-            k3 *= c_two
             k2 += k3
-            k2 += k4
-            k2 *= c_h6
-            np.add(Z, k2, out=Zo)
+            k2 *= c_two
+            k1 += k4
+            k1 += k2
+            k1 *= c_h6  # h/6 (k1 + 2 k2 + 2 k3 + k4)
+            np.add(Z, k1, out=Zo)
             Z = Zo
 
     sin, cos = math.sin, math.cos
@@ -199,8 +204,9 @@ def needle_models(
                 uu = uu.reshape((1,) * (len(lead) - uu.ndim) + uu.shape).T
             ut[...] = uu
             ut = ut.reshape(N)
-        for i0 in range(0, N, _CHUNK):  # strips: temporaries stay small (cache-resident, no page faults)
-            i1 = min(i0 + _CHUNK, N)
+        chunk = N if N <= _ONE_STRIP_MAX else _CHUNK
+        for i0 in range(0, N, chunk):  # strips: temporaries stay small (cache-resident, no page faults)
+            i1 = min(i0 + chunk, N)
             rk4_block(Z[:, i0:i1], ut[i0:i1], Zo[:, i0:i1], i1 - i0)
         return out
 

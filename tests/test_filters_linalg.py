@@ -150,3 +150,59 @@ def test_svd_filter_never_raises_on_indefinite_or_singular_P(case, timing):
     for _ in range(3):
         f.step(np.ones(B), None)
     assert np.all(np.isfinite(f.x)) and np.all(np.isfinite(f.P)) and not f.diverged.any()
+
+
+# ------------------------------------------------------------------ Jacobi warm start and bookkeeping
+
+def _check_eigh(P, w, V, tol=1e-14):
+    scale = np.abs(P).max(axis=(1, 2))[:, None, None]
+    assert np.all(np.abs((V * w[:, None, :]) @ V.swapaxes(-1, -2) - P) <= tol * scale)
+    assert np.abs(V.swapaxes(-1, -2) @ V - np.eye(P.shape[-1])).max() < tol
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_jacobi_warm_start_from_a_nearby_basis(n):
+    rng = np.random.default_rng(n)
+    B = 200
+    P = _spd(rng, B, n, cond=1e4)
+    E = rng.normal(size=(B, n, n)) * 1e-3 * np.abs(P).max(axis=(1, 2))[:, None, None]
+    P2 = P + E + E.swapaxes(-1, -2)  # a nearby matrix (like P- after P)
+    _, V0 = linalg.jacobi_eigh(P)
+    w, V = linalg.jacobi_eigh(P2, V0=V0)
+    _check_eigh(P2, w, V)
+    wc, _ = linalg.jacobi_eigh(P2)
+    np.testing.assert_allclose(np.sort(w, axis=1), np.sort(wc, axis=1), rtol=0, atol=1e-14 * np.abs(P2).max())
+    # deterministic: the same inputs give the same bits
+    w2, V2 = linalg.jacobi_eigh(P2, V0=V0)
+    np.testing.assert_array_equal(w, w2)
+    np.testing.assert_array_equal(V, V2)
+    # a far basis (identity, random orthogonal) still gives the decomposition, only more sweeps
+    Q, _ = np.linalg.qr(rng.normal(size=(B, n, n)))
+    for basis in (np.broadcast_to(np.eye(n), (B, n, n)), Q):
+        _check_eigh(P2, *linalg.jacobi_eigh(P2, V0=basis))
+
+
+def test_jacobi_reads_only_the_lower_triangle_and_leaves_P_alone():
+    rng = np.random.default_rng(7)
+    P = _spd(rng, 150, 3)
+    Pu = P.copy()
+    iu = np.triu_indices(3, 1)
+    Pu[:, iu[0], iu[1]] = 1e6  # garbage above the diagonal
+    keep = Pu.copy()
+    _, V0 = linalg.jacobi_eigh(P)
+    for basis in (None, V0):
+        w, V = linalg.jacobi_eigh(Pu, V0=basis)
+        _check_eigh(P, w, V)
+    np.testing.assert_array_equal(Pu, keep)
+
+
+def test_svd_sqrt_jacobi_marks_non_finite_rows():
+    rng = np.random.default_rng(8)
+    P = _spd(rng, 140, 3)
+    P[3, 1, 1] = np.nan
+    P[5, 2, 2] = np.inf
+    A, bad, V = linalg.svd_sqrt_jacobi(P)
+    assert list(np.flatnonzero(bad)) == [3, 5]
+    assert np.all(A[[3, 5]] == 0.0) and np.all(V[[3, 5]] == np.eye(3))
+    ok = np.setdiff1d(np.arange(140), [3, 5])
+    np.testing.assert_allclose(A[ok] @ A[ok].swapaxes(-1, -2), P[ok], rtol=0, atol=1e-14 * np.abs(P[ok]).max())

@@ -331,3 +331,30 @@ def test_reset_rows_clears_diverged():
     np.testing.assert_array_equal(f.diverged, [False, False])
     f.step(np.array([-3.0, -3.0]), np.zeros(2))
     assert not f.diverged.any()
+
+
+@pytest.mark.parametrize("name", ["svd-ukf", "asvd-ukf"])
+def test_vectorised_svd_filter_is_deterministic_and_resets_rows(name):
+    """B >= 128: the Jacobi kernel with P- warm-started from the eigenvectors of P (within one predict)."""
+    fx, hx, x0, P0, Q, R = needle_setup()
+    B = 130
+    us, ys = needle_data(60, B=B, seed=13)
+    x0b = np.tile(x0, (B, 1)) + np.random.default_rng(3).normal(size=(B, 3)) * [0.1, 0.01, 0.02]
+    a = make_filter(name, fx, hx, x0b, P0, Q, R)
+    b = make_filter(name, fx, hx, x0b, P0, Q, R)
+    assert a._jacobi
+    for t in range(30):
+        a.step(ys[t], us[t])
+        b.step(ys[t], us[t])
+    np.testing.assert_array_equal(a.x, b.x)  # same inputs, same bits
+    np.testing.assert_array_equal(a.P, b.P)
+    rows = [0, 64, B - 1]
+    a.reset_rows(rows, x0, P0)
+    fresh = make_filter(name, fx, hx, np.tile(x0, (B, 1)), P0, Q, R)
+    for t in range(30, 60):
+        a.step(ys[t], us[t])
+        fresh.step(ys[t], us[t])
+    np.testing.assert_allclose(a.x[rows], fresh.x[rows], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.P[rows], fresh.P[rows], rtol=0, atol=1e-12)
+    V = np.linalg.eigh(a.P)[1]
+    assert np.all(np.isfinite(a.x)) and np.abs(V.swapaxes(1, 2) @ V - np.eye(3)).max() < 1e-14
