@@ -12,6 +12,13 @@ Jacobians ``F_jacobian(x (B, n), u (B, m) | None) -> (B, n, n)`` and ``H_jacobia
 
 Equations: ``x- = f(x, u)``, ``P- = F P F^T + Q``; ``e = y - h(x-)``, ``S = H P- H^T + R``,
 ``K = P- H^T S^-1``, ``x = x- + K e``, ``P = P- - K S K^T`` symmetrised. NaN measurement rows are skipped.
+
+Failures (``on_failure``, as :class:`filters.SigmaPointFilter`): a row whose innovation covariance ``S`` cannot
+be inverted (not positive definite, or not finite) or whose predicted or updated state/covariance is not
+finite (the model returned NaN/inf, or the covariance overflowed) raises :class:`filters.CholeskyError` /
+:class:`filters.NonFiniteError` naming the step and rows (``"raise"``, the default; the filter is left as it
+was before the call), or is marked in ``diverged`` and frozen at its last good estimate (``"mark"``: its
+innovation and log-likelihood are NaN, the other rows carry on) until :meth:`ExtendedKalmanFilter.reset_rows`.
 """
 
 from __future__ import annotations
@@ -22,6 +29,8 @@ from collections.abc import Callable
 import numpy as np
 
 from . import linalg
+from .config import ON_FAILURE
+from .errors import CholeskyError, NonFiniteError
 from .sigma_point_filter import _gaussian_loglik
 from .validation import (
     as_covariance,
@@ -77,9 +86,10 @@ class ExtendedKalmanFilter:
     fx, hx, x0, P0, Q, R : as for :class:`filters.SigmaPointFilter` (``P0`` must be positive semidefinite).
     F_jacobian, H_jacobian : analytic Jacobians, or None for batched central differences.
     fd_step : relative finite-difference step (default ``eps^(1/3)``).
+    on_failure : ``"raise"`` (default) or ``"mark"``, see the module docstring.
 
     Attributes: ``x, P, x_prior, P_prior, x_post, P_post, Q, R, F, H, K, y, S, log_likelihood, diverged``
-    (always False: nothing is factorised).
+    (``(B,)`` bool: rows marked with ``on_failure="mark"``).
     """
 
     def __init__(
@@ -94,7 +104,12 @@ class ExtendedKalmanFilter:
         F_jacobian: Callable | None = None,
         H_jacobian: Callable | None = None,
         fd_step: float = _FD_STEP,
+        on_failure: str = "raise",
     ):
+        if on_failure not in ON_FAILURE:
+            raise ValueError(f"on_failure must be one of {ON_FAILURE}, got on_failure={on_failure!r}")
+        self.on_failure = on_failure
+        self._mark = on_failure == "mark"
         check_callable("fx", fx)
         check_callable("hx", hx)
         if F_jacobian is not None:
@@ -130,10 +145,33 @@ class ExtendedKalmanFilter:
         self._Sinv = None
         self._ll = None
         self.diverged = np.zeros(B, dtype=bool)
+        self._any_diverged = False
 
     @property
     def batch_size(self) -> int:
         return self._B
+
+    def _failed(self, bad: np.ndarray, step: str, what: str, cholesky: bool = False) -> None:
+        """Rows ``bad`` (not yet diverged) failed in ``step``: raise, or mark them diverged."""
+        rows = np.flatnonzero(bad)
+        if rows.size == 0:
+            return
+        if not self._mark:
+            if cholesky:
+                raise CholeskyError(step=step, rows=rows, what=what, hint="Use on_failure='mark'")
+            raise NonFiniteError(step=step, rows=rows, what=what)
+        self.diverged = self.diverged | bad
+        self._any_diverged = True
+
+    @staticmethod
+    def _nonfinite_rows(*arrays: np.ndarray) -> np.ndarray | None:
+        """Rows with NaN/inf in any of the ``(B, ...)`` arrays, or None (fast when all are finite)."""
+        if all(np.isfinite(a).all() for a in arrays):
+            return None
+        bad = np.zeros(arrays[0].shape[0], dtype=bool)
+        for a in arrays:
+            bad |= ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
+        return bad
 
     def predict(self, u=None) -> None:
         """``x- = f(x, u)``, ``P- = F P F^T + Q``."""
@@ -157,10 +195,18 @@ class ExtendedKalmanFilter:
                 raise ValueError(f"F_jacobian must return shape {(B, n, n)}, got shape {F.shape}")
         if xf.shape != (B, n):
             raise ValueError(f"fx must return states of dimension {n}, got shape {xf.shape}")
-        P = F @ self.P @ F.swapaxes(-1, -2) + self.Q
+        with np.errstate(invalid="ignore", over="ignore"):  # non-finite rows are handled below
+            P = linalg.symmetrize(F @ self.P @ F.swapaxes(-1, -2) + self.Q)
+        bad = self._nonfinite_rows(xf, P)
+        if bad is not None:
+            self._failed(bad & ~self.diverged, "predict", "predicted state x- or covariance P- (from fx)")
+        if self._any_diverged:  # frozen rows keep their last good estimate
+            dv = self.diverged
+            xf = np.where(dv[:, None], x, xf)
+            P = np.where(dv[:, None, None], self.P, P)
         self.F = F
         self.x = self.x_prior = xf
-        self.P = self.P_prior = linalg.symmetrize(P)
+        self.P = self.P_prior = P
 
     def update(self, y) -> None:
         """``K = P- H^T S^-1``, ``x = x- + K e``, ``P = P- - K S K^T``; NaN rows of ``y`` are skipped."""
@@ -176,15 +222,50 @@ class ExtendedKalmanFilter:
                 raise ValueError(f"H_jacobian must return shape {(B, p, n)}, got shape {H.shape}")
         if yp.shape != (B, p):
             raise ValueError(f"hx must return measurements of dimension {p}, got shape {yp.shape}")
+        if self._any_diverged:
+            skip = self.diverged.copy() if skip is None else (skip | self.diverged)
+        bad = self._nonfinite_rows(yp, H)
+        if bad is not None:  # a non-finite measurement model: the row is not updated
+            if skip is not None:
+                bad &= ~skip
+            self._failed(bad, "update", "predicted measurement or its Jacobian (from hx)")
+            if self._mark:
+                skip = bad if skip is None else (skip | bad)
+                yp = np.where(bad[:, None], 0.0, yp)
+                H = np.where(bad[:, None, None], 0.0, H)
         if skip is not None:
             y = np.where(skip[:, None], yp, y)
         e = y - yp
-        PHt = P @ H.swapaxes(-1, -2)
-        S = H @ PHt + self.R
-        Sinv = 1.0 / S if p == 1 else np.linalg.inv(S)
-        K = PHt @ Sinv
-        xn = x + (K @ e[:, :, None])[:, :, 0]
-        Pn = linalg.symmetrize(P - K @ S @ K.swapaxes(-1, -2))
+        with np.errstate(invalid="ignore", over="ignore"):
+            PHt = P @ H.swapaxes(-1, -2)
+            S = H @ PHt + self.R
+        S_ok = S if skip is None else np.where(skip[:, None, None], self.R, S)
+        if p == 1:
+            s0 = S_ok[:, 0, 0]
+            bad = ~(s0 > 0.0) | ~np.isfinite(s0)
+            if bad.any():
+                self._failed(bad, "update", "innovation covariance S = H P- H^T + R", cholesky=True)
+                S_ok = np.where(bad[:, None, None], 1.0, S_ok)
+                skip = bad if skip is None else (skip | bad)
+            Sinv = 1.0 / S_ok
+        else:
+            _, bad = linalg.cholesky_lower(S_ok)
+            if bad is not None:
+                self._failed(bad, "update", "innovation covariance S = H P- H^T + R", cholesky=True)
+                S_ok = np.where(bad[:, None, None], np.eye(p), S_ok)
+                skip = bad if skip is None else (skip | bad)
+            Sinv = np.linalg.inv(S_ok)
+        with np.errstate(invalid="ignore", over="ignore"):  # non-finite rows are handled below
+            K = PHt @ Sinv
+            xn = x + (K @ e[:, :, None])[:, :, 0]
+            Pn = linalg.symmetrize(P - K @ S @ K.swapaxes(-1, -2))
+        bad = self._nonfinite_rows(xn, Pn)
+        if bad is not None:
+            if skip is not None:
+                bad &= ~skip
+            self._failed(bad, "update", "updated state x or covariance P")
+            if self._mark:
+                skip = bad if skip is None else (skip | bad)
         if skip is not None:
             xn = np.where(skip[:, None], x, xn)
             Pn = np.where(skip[:, None, None], P, Pn)
@@ -211,6 +292,10 @@ class ExtendedKalmanFilter:
         P[rows] = P0
         self.x = self.x_prior = self.x_post = x
         self.P = self.P_prior = self.P_post = P
+        if self._any_diverged:
+            self.diverged = np.array(self.diverged)
+            self.diverged[rows] = False
+            self._any_diverged = bool(self.diverged.any())
 
     @property
     def log_likelihood(self) -> np.ndarray:

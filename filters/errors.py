@@ -44,12 +44,13 @@ class FilterDivergedError(np.linalg.LinAlgError):
 class CholeskyError(FilterDivergedError):
     """A covariance needed a Cholesky factor but is not (numerically) positive definite."""
 
-    def __init__(self, *, step: str, rows: Iterable[int], what: str = "covariance"):
+    def __init__(self, *, step: str, rows: Iterable[int], what: str = "covariance", hint: str | None = None):
         rows = tuple(int(r) for r in rows)
+        if hint is None:
+            hint = "Use sqrt='svd' (eigen/SVD square root, tolerates indefinite matrices) or on_failure='mark'"
         super().__init__(
             f"Cholesky factorisation of the {what} failed in {step}: not positive definite in batch rows "
-            f"{_rows_text(rows)}. Use sqrt='svd' (eigen/SVD square root, tolerates indefinite matrices) or "
-            f"on_failure='mark' to mark these rows diverged and continue with the others.",
+            f"{_rows_text(rows)}. {hint} to mark these rows diverged and continue with the others.",
             step=step,
             rows=rows,
         )

@@ -6,7 +6,8 @@
 ``"aukf"``     UKF + Sage-Husa estimate of R (the paper's AUKF comparison).
 ``"asvd-ukf"`` the paper's filter: SVD square root + two-segment adaptive factor (c = 2, paper timing,
                Yang's inflation by default) + Sage-Husa estimate of R.
-``"ekf"``      extended Kalman filter (central-difference Jacobians unless ``F_jacobian``/``H_jacobian``).
+``"ekf"``      extended Kalman filter (central-difference Jacobians unless ``F_jacobian``/``H_jacobian``;
+               ``on_failure`` as for the sigma-point filters).
 =============  ==============================================================================================
 
 Sigma-point defaults are the paper's: ``alpha = 1, beta = 1, kappa (eta) = 0`` (``lambda = 0``,
@@ -61,7 +62,7 @@ def make_filter(name: str, fx, hx, x0, P0, Q, R, **overrides):
     if name not in PRESETS:
         raise ValueError(f"unknown filter name {name!r}; allowed names: {list_filters()}")
     if name == "ekf":
-        allowed = {"F_jacobian", "H_jacobian", "fd_step"}
+        allowed = {"F_jacobian", "H_jacobian", "fd_step", "on_failure"}
         bad = sorted(set(overrides) - allowed)
         if bad:
             raise ValueError(f"options {bad} do not apply to 'ekf'; allowed: {sorted(allowed)}")

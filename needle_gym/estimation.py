@@ -56,8 +56,7 @@ class EnvEstimator:
         if isinstance(filter, str):
             if filter not in filters.list_filters():
                 raise ValueError(f"filter must be one of {filters.list_filters()} or a factory, got filter={filter!r}")
-            if filter != "ekf":  # the EKF has no Cholesky step to fail
-                overrides.setdefault("on_failure", "mark")
+            overrides.setdefault("on_failure", "mark")
             self.name = filter
             self.filter = filters.make_filter(filter, fx, hx, x0, self.P0, Q, R, **overrides)
         elif callable(filter):

@@ -157,3 +157,105 @@ def test_ekf_batch_equals_single_filters(analytic):
             s.step(y[b : b + 1], u[b : b + 1])
     np.testing.assert_allclose(batch.x, np.concatenate([s.x for s in singles]), rtol=0, atol=1e-12)
     np.testing.assert_allclose(batch.P, np.concatenate([s.P for s in singles]), rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------------------- failures
+
+def _ekf_linear(R, B, on_failure, fx=None):
+    F, G, H, Q, _ = linear(p=2)
+
+    def fx_lin(X, u):
+        return X @ F.T + (0.0 if u is None else u @ G.T)
+
+    def hx(X):
+        return X @ H.T
+
+    return make_filter("ekf", fx or fx_lin, hx, np.zeros((B, 3)), np.eye(3), Q, R, on_failure=on_failure)
+
+
+def test_ekf_innovation_covariance_not_invertible_raises_or_marks():
+    from filters import CholeskyError
+
+    R_bad = np.array([[0.02, 0.05], [0.05, 0.02]])  # indefinite: S = H P H^T + R is not positive definite
+    R_good = 0.1 * np.eye(2)
+    Rs = np.stack([R_good, R_bad, R_good])
+    f = _ekf_linear(Rs, 3, "raise")
+    f.predict(np.zeros(3))
+    x_prior = f.x.copy()
+    # make row 1's S indefinite for sure: shrink its prior covariance
+    f.P = f.P_prior = np.where(np.arange(3)[:, None, None] == 1, 1e-9 * np.eye(3), f.P)
+    with pytest.raises(CholeskyError, match=r"innovation covariance.*update.*rows \[1\].*on_failure='mark'") as info:
+        f.update(np.ones((3, 2)))
+    assert info.value.rows == (1,) and info.value.step == "update"
+    np.testing.assert_array_equal(f.x, x_prior)  # nothing changed
+
+    g = _ekf_linear(Rs, 3, "mark")
+    ref = _ekf_linear(np.stack([R_good, R_good]), 2, "raise")
+    rng = np.random.default_rng(0)
+    for t in range(20):
+        u = rng.normal(size=(3, 1))
+        y = rng.normal(size=(3, 2))
+        g.predict(u)
+        if t == 0:
+            g.P = g.P_prior = np.where(np.arange(3)[:, None, None] == 1, 1e-9 * np.eye(3), g.P)
+        g.update(y)
+        ref.step(y[[0, 2]], u[[0, 2]])
+    np.testing.assert_array_equal(g.diverged, [False, True, False])
+    np.testing.assert_allclose(g.x[[0, 2]], ref.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(g.P[[0, 2]], ref.P, rtol=0, atol=1e-12)
+    assert np.all(np.isfinite(g.x)) and np.all(np.isfinite(g.P))
+    assert np.isnan(g.y[1]).all() and np.isnan(g.log_likelihood[1]) and np.isfinite(g.log_likelihood[[0, 2]]).all()
+    frozen_x, frozen_P = g.x[1].copy(), g.P[1].copy()
+    g.step(np.ones((3, 2)), np.ones((3, 1)))
+    np.testing.assert_array_equal(g.x[1], frozen_x)  # frozen
+    np.testing.assert_array_equal(g.P[1], frozen_P)
+    g.reset_rows(1, np.zeros(3), np.eye(3))
+    assert not g.diverged.any()
+
+
+@pytest.mark.parametrize("analytic", [False, True])
+def test_ekf_non_finite_state_raises_or_marks(analytic):
+    from filters import NonFiniteError
+
+    fx0, hx = needle_models()
+    d = default_filter_setup()
+
+    def fx(X, u):
+        out = np.array(fx0(X, u))
+        out[1] = np.nan  # the model fails for row 1
+        return out
+
+    jac = {}
+    if analytic:
+        jac = {"F_jacobian": lambda x, u: np.broadcast_to(np.eye(3), (x.shape[0], 3, 3)),
+               "H_jacobian": lambda x: np.broadcast_to([[1.0, 0.0, 0.0]], (x.shape[0], 1, 3))}
+    x0 = np.tile([-3.0, 0.07, 0.26], (3, 1))
+    f = make_filter("ekf", fx, hx, x0, d["P0"], d["Q"], d["R"], **jac)
+    with pytest.raises(NonFiniteError, match=r"predict.*rows \[1\]"):
+        f.predict(np.zeros(3))
+    np.testing.assert_array_equal(f.x, x0)
+    g = make_filter("ekf", fx, hx, x0, d["P0"], d["Q"], d["R"], on_failure="mark", **jac)
+    ok = make_filter("ekf", fx0, hx, x0[[0, 2]], d["P0"], d["Q"], d["R"], **jac)
+    for _ in range(5):
+        g.step(np.full(3, -3.0), np.full(3, 0.1))
+        ok.step(np.full(2, -3.0), np.full(2, 0.1))
+    np.testing.assert_array_equal(g.diverged, [False, True, False])
+    np.testing.assert_array_equal(g.x[1], x0[1])
+    np.testing.assert_allclose(g.x[[0, 2]], ok.x, rtol=0, atol=1e-12)
+    assert np.all(np.isfinite(g.x)) and np.all(np.isfinite(g.P))
+
+
+def test_ekf_on_failure_option_and_env_estimator():
+    from needle_gym.core import PlantConfig
+    from needle_gym.estimation import make_env_estimator
+
+    fx, hx = needle_models()
+    d = default_filter_setup()
+    with pytest.raises(ValueError, match="on_failure must be one of"):
+        make_filter("ekf", fx, hx, [0.0, 0.0, 0.0], d["P0"], d["Q"], d["R"], on_failure="ignore")
+    f = make_filter("ekf", fx, hx, [0.0, 0.0, 0.0], d["P0"], d["Q"], d["R"])
+    assert f.on_failure == "raise" and not f.diverged.any()
+    est = make_env_estimator("ekf", PlantConfig(), 4)
+    assert est.filter.on_failure == "mark"
+    est.step(np.full(4, 0.1), np.zeros(4))
+    assert est.diverged.shape == (4,) and not est.diverged.any()

@@ -1,6 +1,6 @@
 """Speed of the batched filters on the needle model, against FilterPy's UKF in the same process.
 
-``run(repeats=5)`` returns a list of dicts ``{name, value, unit, reference, ratio, target}``:
+``run(repeats=5)`` returns a list of dicts ``{name, value, unit, reference, ratio, limit, target, ok}``:
 
 * ``value``: median over ``repeats`` runs of the time per *filter-step* (one predict + update of one
   filter; for a batch, the batch-step time divided by ``B``), in microseconds;
@@ -8,9 +8,11 @@
   paper's alpha = 1, beta = 1, kappa = 0), one filter, on the same model callables - FilterPy calls ``fx`` once
   per sigma point on a ``(3,)`` state, which :func:`needle_gym.filter_model.needle_models` serves in Python
   floats (the fastest form for one point);
-* ``ratio = value / reference`` and ``target``: the largest acceptable ratio (issue 3: batch of one
+* ``ratio = value / reference`` and ``limit``: the largest acceptable ratio (issue 3: batch of one
   ASVD-UKF at least 2x faster than FilterPy, 10 000 filters: UKF <= 1/100, ASVD-UKF <= 1/50; ``None`` for
-  entries that are only informative).
+  entries that are only informative);
+* ``target``: the limit as text (``"<= 0.5 x FilterPy UKF"``, ``"-"`` without one) and ``ok``: whether it was
+  met (``ratio <= limit``; True for informative entries), as in :mod:`needle_gym.bench.env`.
 
 Timings use :func:`time.perf_counter`; every configuration is warmed up first. Run from the command line:
 ``python -m needle_gym.bench.filters [repeats]``.
@@ -83,28 +85,33 @@ def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool) -> 
     return statistics.median(times[1:]) * 1e6
 
 
-def _entry(name, value, reference, target, unit="us per filter-step"):
+def _entry(name, value, reference, limit, unit="us per filter-step"):
+    ratio = value / reference
     return {
         "name": name,
         "value": round(value, 3),
         "unit": unit,
         "reference": round(reference, 3),
-        "ratio": round(value / reference, 4),
-        "target": target,
+        "ratio": round(ratio, 4),
+        "limit": limit,
+        "target": "-" if limit is None else f"<= {limit:g} x FilterPy UKF",
+        "ok": True if limit is None else bool(ratio <= limit),
     }
 
 
-def run(repeats: int = 5) -> list[dict]:
-    """Medians of ``repeats`` timed runs (after one warm-up run each); see the module docstring."""
-    ref = _time_filterpy(300, repeats)
+def run(repeats: int = 5, quick: bool = False) -> list[dict]:
+    """Medians of ``repeats`` timed runs (after one warm-up run each); see the module docstring. ``quick``:
+    fewer steps per run (a smoke run, noisier)."""
+    n_ref, n_one, n_big = (60, 100, 2) if quick else (300, 1000, 5)
+    ref = _time_filterpy(n_ref, repeats)
     out = []
     for name in ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf"):
-        v = _time_ours(name, 1, 1000, repeats, scalar_io=True)
-        target = 0.5 if name == "asvd-ukf" else None
-        out.append(_entry(f"{name} B=1 step vs FilterPy UKF", v, ref, target))
-    for name, target in (("ukf", 0.01), ("asvd-ukf", 0.02), ("aukf", None), ("svd-ukf", None)):
-        v = _time_ours(name, 10_000, 5, repeats, scalar_io=False)
-        out.append(_entry(f"{name} B=10000 per filter-step vs FilterPy UKF", v, ref, target))
+        v = _time_ours(name, 1, n_one, repeats, scalar_io=True)
+        limit = 0.5 if name == "asvd-ukf" else None
+        out.append(_entry(f"{name} B=1 step vs FilterPy UKF", v, ref, limit))
+    for name, limit in (("ukf", 0.01), ("asvd-ukf", 0.02), ("aukf", None), ("svd-ukf", None)):
+        v = _time_ours(name, 10_000, n_big, repeats, scalar_io=False)
+        out.append(_entry(f"{name} B=10000 per filter-step vs FilterPy UKF", v, ref, limit))
     out.append(_entry("FilterPy UKF B=1 step (reference)", ref, ref, None))
     return out
 
@@ -113,8 +120,8 @@ def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     repeats = int(argv[0]) if argv else 5
     for e in run(repeats):
-        ok = "" if e["target"] is None else ("  OK" if e["ratio"] <= e["target"] else "  MISSED")
-        tgt = "" if e["target"] is None else f" (target <= {e['target']})"
+        ok = "" if e["limit"] is None else ("  OK" if e["ok"] else "  MISSED")
+        tgt = "" if e["limit"] is None else f" (target {e['target']})"
         print(f"{e['name']:50s} {e['value']:9.3f} {e['unit']}  ref {e['reference']:8.2f}  "
               f"ratio {e['ratio']:.4f}{tgt}{ok}")
 

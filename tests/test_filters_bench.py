@@ -1,0 +1,25 @@
+"""needle_gym.bench.filters: every row carries its target text and whether it was met."""
+
+from needle_gym.bench import filters as filter_bench
+
+
+def test_filter_bench_rows_have_target_and_ok():
+    rows = filter_bench.run(repeats=1, quick=True)
+    assert len(rows) == 10
+    for row in rows:
+        assert isinstance(row["ok"], bool) and isinstance(row["target"], str), row
+        assert row["value"] > 0 and row["reference"] > 0
+        if row["limit"] is None:
+            assert row["target"] == "-" and row["ok"]
+        else:
+            assert row["target"].startswith("<= ") and row["ok"] == (row["ratio"] <= row["limit"])
+    assert sum(r["limit"] is not None for r in rows) == 3
+
+
+def test_entry_fields():
+    e = filter_bench._entry("x", 2.0, 4.0, 0.5)
+    assert e["ratio"] == 0.5 and e["ok"] is True and e["target"] == "<= 0.5 x FilterPy UKF"
+    e = filter_bench._entry("x", 3.0, 4.0, 0.5)
+    assert e["ok"] is False
+    e = filter_bench._entry("x", 3.0, 4.0, None)
+    assert e["ok"] is True and e["target"] == "-" and e["limit"] is None
