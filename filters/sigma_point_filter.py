@@ -13,6 +13,12 @@ batches (``B >= 48``) it is a transposed view of a ``(n, k, B)`` buffer (batch-l
 :mod:`filters.unscented`); index it by shape (``X[..., i]``), and return any layout of the right shape.
 For one filter ``u`` is ``(1, 1, m)``; ``predict`` also accepts a Python float for ``B = m = 1``.
 
+One filter with ``n = 3``, ``p = 1`` (and no Yang timing) runs predict/update in Python floats (the same
+equations; the factorisations by LAPACK) when ``u`` and ``y`` are Python floats. Optionally ``fx`` and ``hx``
+may carry ``float_points``: ``fx.float_points(flat, u) -> flat`` and ``hx.float_points(flat) -> flat`` on the
+points as a flat point-major list of ``k n`` Python floats (``u`` a float or None; ``hx`` returns ``k p``
+values), giving the same numbers as ``fx``/``hx``; the float path then skips building arrays for them.
+
 One step (paper sec. 3.4, ERRATA; the names are FilterPy's):
 
 ``predict(u)``
@@ -67,6 +73,8 @@ from .validation import (
 __all__ = ["SigmaPointFilter", "make_config"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
+_dsyevd = linalg._lapack.dsyevd
+_dpotrf = linalg._lapack.dpotrf
 
 
 # ----------------------------------------------------------------------------------------- pure functions
@@ -215,8 +223,16 @@ class SigmaPointFilter:
         H[1:, n + 1 :] = -w.scale * np.diag(w.Wc[n + 1 :])
         H.flags.writeable = False
         self._H = H
+        # one filter, n = 3, p = 1 (the needle model in an env): predict and update in Python floats, the same
+        # equations as the batched path; fx/hx's optional float_points (see the module docstring) skip arrays
+        self._float = self._scalar and n == 3 and not self._yang_timing
+        self._wm, self._wc = w.Wm.tolist(), w.Wc.tolist()
+        self._h1 = np.diagonal(H[1:, 1 : n + 1]).tolist()  # scale Wc_j
+        self._h2 = np.diagonal(H[1:, n + 1 :]).tolist()  # -scale Wc_(n+j)
+        self._fprior: tuple | None = None  # last float predict: (x-, P- (flat), factor of P- (flat), points)
+        self._fpost: tuple | None = None  # last float update: (the array self.x, its values as a list)
         self._alpha_next: np.ndarray | None = None  # paper timing: factor to apply at the next predict
-        self.sigmas_f: np.ndarray | None = None
+        self._sigmas_f: np.ndarray | None = None
         self._A_prior: np.ndarray | None = None
         self._spread: np.ndarray | None = None
 
@@ -230,6 +246,24 @@ class SigmaPointFilter:
         if v.ndim == 0:
             v = v * np.eye(p)
         return as_covariance(name, v, B, p, strict_diag=True)
+
+    @property
+    def sigmas_f(self) -> np.ndarray | None:
+        """The prior sigma points ``(B, k, n)`` of the last predict (redrawn from ``(x-, P-)``)."""
+        if self._sigmas_f is None and self._fprior is not None:
+            self._materialize()
+        return self._sigmas_f
+
+    @sigmas_f.setter
+    def sigmas_f(self, X: np.ndarray | None) -> None:
+        self._sigmas_f = X
+        self._fprior = None
+
+    def _materialize(self) -> None:
+        """Arrays of the float prior (for the array paths)."""
+        _, _, A, pts = self._fprior
+        self._sigmas_f = np.array(pts).reshape(1, self._k, self._n)
+        self._A_prior = np.array(A).reshape(1, self._n, self._n)
 
     @property
     def batch_size(self) -> int:
@@ -298,6 +332,16 @@ class SigmaPointFilter:
         """Time update (eqs. 24-35): sigma points of ``(x, P)`` through ``fx``, then points redrawn from
         ``(x-, P-)``. ``u``: ``(B, m)``, ``(B,)`` when ``m = 1``, a scalar when ``B = m = 1``, or None."""
         B = self._B
+        if (
+            self._float
+            and not self._any_diverged
+            and self._m in (None, 1)
+            and (u is None or (type(u) is float and math.isfinite(u)))
+            and self._predict_float(u)
+        ):
+            if u is not None:
+                self._m = 1
+            return
         if u is not None:
             if type(u) is float and B == 1 and self._m in (None, 1) and math.isfinite(u):
                 u = np.array(u).reshape(1, 1, 1)
@@ -306,6 +350,8 @@ class SigmaPointFilter:
                 u = as_input(u, B, self._m)
                 self._m = u.shape[1]
                 u = u[:, None, :]
+        if self._float and not self._any_diverged and u is not None and u.size == 1 and self._predict_float(u.item()):
+            return
         if self._one and not self._any_diverged and self._predict_one(u):
             return
         x, P = self.x, self.P
@@ -335,6 +381,173 @@ class SigmaPointFilter:
         self.x = self.x_prior = x_prior
         self.P = self.P_prior = P_prior
         self._alpha_next = None
+
+    def _sqrt3(self, P: np.ndarray) -> tuple | None:
+        """Square-root factor of one 3x3 ``P`` by LAPACK as a row-major 9-tuple, ``None`` if it failed."""
+        if self._svd:
+            w, V, info = _dsyevd(P, lower=1)
+            if info:
+                return None
+            w0, w1, w2 = w.tolist()
+            if not math.isfinite(w0 + w1 + w2):
+                return None
+            r0, r1, r2 = math.sqrt(abs(w0)), math.sqrt(abs(w1)), math.sqrt(abs(w2))
+            (a, b, c), (d, e, f), (g, h, i) = V.tolist()
+            return (a * r0, b * r1, c * r2, d * r0, e * r1, f * r2, g * r0, h * r1, i * r2)
+        L, info = _dpotrf(P, lower=1, clean=1)
+        if info:
+            return None
+        (a, _, _), (d, e, _), (g, h, i) = L.tolist()
+        if not math.isfinite(a + d + e + g + h + i):
+            return None
+        return (a, 0.0, 0.0, d, e, 0.0, g, h, i)
+
+    def _points3(self, x0: float, x1: float, x2: float, A: tuple) -> list:
+        """The 7 sigma points ``[x, x + scale A_j, x - scale A_j]`` flat (point-major) from a :meth:`_sqrt3` factor."""
+        s = self._scale
+        a, b, c, d, e, f, g, h, i = A
+        a, b, c, d, e, f, g, h, i = s * a, s * b, s * c, s * d, s * e, s * f, s * g, s * h, s * i
+        return [
+            x0, x1, x2,
+            x0 + a, x1 + d, x2 + g, x0 + b, x1 + e, x2 + h, x0 + c, x1 + f, x2 + i,
+            x0 - a, x1 - d, x2 - g, x0 - b, x1 - e, x2 - h, x0 - c, x1 - f, x2 - i,
+        ]  # fmt: skip
+
+    def _predict_float(self, u: float | None) -> bool:
+        """:meth:`predict` for one filter with n = 3 in Python floats (the same equations and LAPACK factors as
+        :meth:`_predict_one`); False (nothing changed) when a factorisation fails."""
+        P = self.P
+        A = self._sqrt3(P[0])
+        if A is None:
+            return False
+        fp = self._fpost
+        x0, x1, x2 = fp[1] if fp is not None and fp[0] is self.x else self.x[0].tolist()
+        X = self._points3(x0, x1, x2, A)
+        fxf = getattr(self.fx, "float_points", None)
+        if fxf is not None:
+            Xf = fxf(X, u)
+        else:
+            Xa = np.array(X).reshape(1, 7, 3)
+            Xfa = self.fx(Xa, None if u is None else np.array(u).reshape(1, 1, 1))
+            if type(Xfa) is not np.ndarray or Xfa.dtype != np.float64:
+                Xfa = np.asarray(Xfa, dtype=np.float64)
+            if Xfa.shape != Xa.shape:
+                raise ValueError(f"fx must return the shape of its input (B, k, n) = {Xa.shape}, got shape {Xfa.shape}")
+            Xf = Xfa.ravel().tolist()
+        # eq. 30 (x- = sum Wm_i X_i) and eq. 35 (sum (Wc_i dX_i) dX_i^T from i = 0), unrolled over the 7 points
+        a0, b0, c0, a1, b1, c1, a2, b2, c2, a3, b3, c3, a4, b4, c4, a5, b5, c5, a6, b6, c6 = Xf
+        w0, w1, w2, w3, w4, w5, w6 = self._wm
+        m0 = w0 * a0 + w1 * a1 + w2 * a2 + w3 * a3 + w4 * a4 + w5 * a5 + w6 * a6
+        m1 = w0 * b0 + w1 * b1 + w2 * b2 + w3 * b3 + w4 * b4 + w5 * b5 + w6 * b6
+        m2 = w0 * c0 + w1 * c1 + w2 * c2 + w3 * c3 + w4 * c4 + w5 * c5 + w6 * c6
+        a0, a1, a2, a3, a4, a5, a6 = a0 - m0, a1 - m0, a2 - m0, a3 - m0, a4 - m0, a5 - m0, a6 - m0
+        b0, b1, b2, b3, b4, b5, b6 = b0 - m1, b1 - m1, b2 - m1, b3 - m1, b4 - m1, b5 - m1, b6 - m1
+        c0, c1, c2, c3, c4, c5, c6 = c0 - m2, c1 - m2, c2 - m2, c3 - m2, c4 - m2, c5 - m2, c6 - m2
+        w0, w1, w2, w3, w4, w5, w6 = self._wc
+        e0, e1, e2, e3, e4, e5, e6 = a0 * w0, a1 * w1, a2 * w2, a3 * w3, a4 * w4, a5 * w5, a6 * w6
+        s00 = e0 * a0 + e1 * a1 + e2 * a2 + e3 * a3 + e4 * a4 + e5 * a5 + e6 * a6
+        s01 = e0 * b0 + e1 * b1 + e2 * b2 + e3 * b3 + e4 * b4 + e5 * b5 + e6 * b6
+        s02 = e0 * c0 + e1 * c1 + e2 * c2 + e3 * c3 + e4 * c4 + e5 * c5 + e6 * c6
+        e0, e1, e2, e3, e4, e5, e6 = b0 * w0, b1 * w1, b2 * w2, b3 * w3, b4 * w4, b5 * w5, b6 * w6
+        s11 = e0 * b0 + e1 * b1 + e2 * b2 + e3 * b3 + e4 * b4 + e5 * b5 + e6 * b6
+        s12 = e0 * c0 + e1 * c1 + e2 * c2 + e3 * c3 + e4 * c4 + e5 * c5 + e6 * c6
+        s22 = (
+            (c0 * w0) * c0 + (c1 * w1) * c1 + (c2 * w2) * c2 + (c3 * w3) * c3 + (c4 * w4) * c4 + (c5 * w5) * c5
+            + (c6 * w6) * c6
+        )
+        q = self.Q.ravel().tolist()
+        alpha = self._alpha_next
+        if alpha is not None:  # eqs. 31-33, paper timing
+            a = float(alpha[0])
+            sc = 1.0 / a if self._inflation == "yang" else 1.0 / math.sqrt(a)
+            s00, s01, s02, s11, s12, s22 = s00 * sc, s01 * sc, s02 * sc, s11 * sc, s12 * sc, s22 * sc
+        Pp = [
+            s00 + q[0], s01 + q[1], s02 + q[2],
+            s01 + q[3], s11 + q[4], s12 + q[5],
+            s02 + q[6], s12 + q[7], s22 + q[8],
+        ]  # fmt: skip
+        Pa = np.array(Pp).reshape(1, 3, 3)
+        A2 = self._sqrt3(Pa[0])
+        if A2 is None:
+            return False
+        self._fprior = ((m0, m1, m2), Pp, A2, self._points3(m0, m1, m2, A2))
+        self._sigmas_f = self._A_prior = self._spread = None
+        self.x = self.x_prior = np.array(((m0, m1, m2),))
+        self.P = self.P_prior = Pa
+        self._alpha_next = None
+        return True
+
+    def _update_float(self, yv: float) -> None:
+        """:meth:`_update_scalar` after :meth:`_predict_float`: the whole update in Python floats."""
+        (x0, x1, x2), Pp, A, pts = self._fprior
+        hxf = getattr(self.hx, "float_points", None)
+        if hxf is not None:
+            Y = hxf(pts)
+        else:
+            Ya = self.hx(np.array(pts).reshape(1, 7, 3))
+            if type(Ya) is not np.ndarray or Ya.dtype != np.float64:
+                Ya = np.asarray(Ya, dtype=np.float64)
+            if Ya.shape != self._y_shape:
+                raise ValueError(f"hx must return shape (B, k, p) = {self._y_shape} for points of shape "
+                                 f"{(1, 7, 3)}, got shape {Ya.shape}")
+            Y = Ya.ravel().tolist()
+        y_pred = 0.0  # eq. 37
+        for w, v in zip(self._wm, Y):
+            y_pred += w * v
+        pzz = 0.0
+        for w, v in zip(self._wc, Y):
+            v -= y_pred
+            pzz += (v * w) * v
+        h1, h2 = self._h1, self._h2
+        M0 = h1[0] * Y[1] + h2[0] * Y[4]  # eq. 42: P_xy = A M (see unscented.measurement_moments)
+        M1 = h1[1] * Y[2] + h2[1] * Y[5]
+        M2 = h1[2] * Y[3] + h2[2] * Y[6]
+        a, b, c, d, e_, f, g, h, i = A
+        px0 = a * M0 + b * M1 + c * M2
+        px1 = d * M0 + e_ * M1 + f * M2
+        px2 = g * M0 + h * M1 + i * M2
+        resid = yv - y_pred
+        rv = self.r.item() if self._estimate_mean else 0.0
+        if self._sage:
+            b_ = self._b
+            b_pow = self._b_pow[0]
+            dw = (1.0 - b_) / (1.0 - b_pow)  # eq. 40 (ERRATA)
+            if self._estimate_mean:
+                rv = rv + dw * (resid - rv)  # eq. 38
+                self.r = np.array(rv).reshape(1, 1)
+            e = resid - rv
+            bracket = e * e - pzz  # eq. 39 (ERRATA: P_zz without R)
+            Rold = self.R.item()
+            if self._guard == "clamp":
+                Rv = min(max(Rold * (1.0 - dw) + dw * bracket, self._R_lo_f), self._R_hi_f)
+            else:
+                Rv = max(Rold * (1.0 - dw) + (dw * bracket if bracket >= 0.0 else 0.0), self._R_lo_f)
+            self.R = np.array(Rv).reshape(1, 1, 1)
+            self._b_pow[0] = b_pow * b_
+        else:
+            Rv = self.R.item()
+            e = resid - rv
+        pyy = pzz + Rv  # eq. 41
+        sinv = 1.0 / pyy
+        k0, k1, k2 = px0 * sinv, px1 * sinv, px2 * sinv  # eq. 44
+        xn = (x0 + k0 * e, x1 + k1 * e, x2 + k2 * e)  # eq. 45
+        p00 = Pp[0] - k0 * px0  # eq. 46, P = P- - K P_xy^T, then (P + P^T) / 2
+        p11 = Pp[4] - k1 * px1
+        p22 = Pp[8] - k2 * px2
+        p01 = ((Pp[1] - k0 * px1) + (Pp[3] - k1 * px0)) * 0.5
+        p02 = ((Pp[2] - k0 * px2) + (Pp[6] - k2 * px0)) * 0.5
+        p12 = ((Pp[5] - k1 * px2) + (Pp[7] - k2 * px1)) * 0.5
+        fac = dV = None
+        if self._paper_timing:  # eqs. 47-49, used at the next predict
+            dV = abs(e) / math.sqrt(pyy)
+            fac = self._factor_scalar(dV)
+            self._alpha_next = np.array([fac]) if fac < 1.0 else None
+        self._diag = ((k0, k1, k2), e, pyy, sinv, fac, dV)
+        self._ll = None
+        x = np.array((xn,))
+        self._fpost = (x, xn)
+        self.x = self.x_post = x
+        self.P = self.P_post = np.array((p00, p01, p02, p01, p11, p12, p02, p12, p22)).reshape(1, 3, 3)
 
     def _predict_one(self, u) -> bool:
         """:meth:`predict` for one filter on 2-D arrays (fewest NumPy calls); False (nothing changed) when a
@@ -411,14 +624,21 @@ class SigmaPointFilter:
 
     def update(self, y) -> None:
         """Measurement update (eqs. 36-49). ``y``: ``(B, p)`` (``(B,)`` when ``p = 1``); NaN rows are skipped."""
-        if self.sigmas_f is None:
+        fprior = self._fprior
+        if fprior is None and self._sigmas_f is None:
             raise RuntimeError("update() needs a predict() first (the sigma points come from the prior)")
         if self._scalar and type(y) is float and not self._any_diverged and math.isfinite(y):
+            if fprior is not None:
+                return self._update_float(y)
             return self._update_scalar(y)
+        if fprior is not None and self._A_prior is None:
+            self._materialize()
         y, skip = as_measurement(y, self._B, self._p)
         if self._any_diverged:
             skip = self.diverged.copy() if skip is None else (skip | self.diverged)
         if self._scalar and skip is None:
+            if fprior is not None:
+                return self._update_float(y.item())
             return self._update_scalar(y.item())
         y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
         if skip is not None:
@@ -602,7 +822,7 @@ class SigmaPointFilter:
     def _sync(self) -> None:
         K, e, pyy, sinv, f, dV = self._diag
         self._diag = None
-        self._K = K.reshape(1, self._n, 1)
+        self._K = np.array(K, dtype=np.float64).reshape(1, self._n, 1)
         self._y = np.array(e).reshape(1, 1)
         self._S = np.array(pyy).reshape(1, 1, 1)
         self._Sinv = np.array(sinv).reshape(1, 1, 1)

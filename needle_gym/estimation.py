@@ -117,8 +117,8 @@ class EnvEstimator:
         if include_cov:
             sd = np.sqrt(np.maximum(np.diagonal(self.filter.P, axis1=1, axis2=2), 0.0))
             out = np.concatenate([x, sd], axis=1)
-            return np.clip(out, _LOW, _HIGH)
-        return np.clip(x, _LOW[:3], _HIGH[:3])
+            return np.minimum(np.maximum(out, _LOW), _HIGH)  # np.clip's result, without its Python wrapper
+        return np.minimum(np.maximum(x, _LOW[:3]), _HIGH[:3])
 
 
 def make_env_estimator(filter, config, batch_size: int, options: dict | None = None) -> EnvEstimator:

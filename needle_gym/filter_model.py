@@ -70,6 +70,10 @@ def needle_models(
     fx(x, u) -> x_next : ``x`` ``(..., 3)``; ``u`` the bevel rotation speed in rad/s, ``(..., 1)`` (or
         ``None`` for zero), broadcast against ``x[..., :1]``.
     hx(x) -> y : ``x[..., :1]`` (the tip x-position in mm), a view.
+
+    Both carry ``float_points`` (the optional float protocol of :class:`filters.SigmaPointFilter`):
+    ``fx.float_points(flat, u)`` / ``hx.float_points(flat)`` take the points as a flat point-major list of
+    Python floats (``u`` a float or None) and return the same numbers as ``fx`` / ``hx`` as a flat list.
     """
     _check(dt, kappa, substeps)
     n_sub = int(substeps)
@@ -130,6 +134,9 @@ def needle_models(
 
     def fx_points(flat: list, us: list | None, uu: float) -> list:
         # the literal rk4(reduced_rates) arithmetic (u1 = 1), one point at a time, in Python floats
+        if us is None and n_sub == 1:
+            return fx_points_1(flat, uu)
+        sin_, cos_, hh, h2, h6, k = sin, cos, hf, h2f, h6f, kf  # locals: faster than closure cells
         out = [0.0] * len(flat)
         for j in range(len(flat) // 3):
             i = 3 * j
@@ -137,32 +144,68 @@ def needle_models(
             if us is not None:
                 uu = us[j]
             for _ in range(n_sub):
-                sb1 = sin(b0)
-                cb = cos(b0)
-                kb1 = kf * sin(g0)
-                kg1 = uu - kf * cos(g0) * sb1 / cb
-                b = b0 + h2f * kb1
-                g = g0 + h2f * kg1
-                sb2 = sin(b)
-                cb = cos(b)
-                kb2 = kf * sin(g)
-                kg2 = uu - kf * cos(g) * sb2 / cb
-                b = b0 + h2f * kb2
-                g = g0 + h2f * kg2
-                sb3 = sin(b)
-                cb = cos(b)
-                kb3 = kf * sin(g)
-                kg3 = uu - kf * cos(g) * sb3 / cb
-                b = b0 + hf * kb3
-                g = g0 + hf * kg3
-                sb4 = sin(b)
-                cb = cos(b)
-                kb4 = kf * sin(g)
-                kg4 = uu - kf * cos(g) * sb4 / cb
-                x0 = x0 + h6f * (sb1 + 2.0 * sb2 + 2.0 * sb3 + sb4)
-                b0 = b0 + h6f * (kb1 + 2.0 * kb2 + 2.0 * kb3 + kb4)
-                g0 = g0 + h6f * (kg1 + 2.0 * kg2 + 2.0 * kg3 + kg4)
+                sb1 = sin_(b0)
+                cb = cos_(b0)
+                kb1 = k * sin_(g0)
+                kg1 = uu - k * cos_(g0) * sb1 / cb
+                b = b0 + h2 * kb1
+                g = g0 + h2 * kg1
+                sb2 = sin_(b)
+                cb = cos_(b)
+                kb2 = k * sin_(g)
+                kg2 = uu - k * cos_(g) * sb2 / cb
+                b = b0 + h2 * kb2
+                g = g0 + h2 * kg2
+                sb3 = sin_(b)
+                cb = cos_(b)
+                kb3 = k * sin_(g)
+                kg3 = uu - k * cos_(g) * sb3 / cb
+                b = b0 + hh * kb3
+                g = g0 + hh * kg3
+                sb4 = sin_(b)
+                cb = cos_(b)
+                kb4 = k * sin_(g)
+                kg4 = uu - k * cos_(g) * sb4 / cb
+                x0 = x0 + h6 * (sb1 + 2.0 * sb2 + 2.0 * sb3 + sb4)
+                b0 = b0 + h6 * (kb1 + 2.0 * kb2 + 2.0 * kb3 + kb4)
+                g0 = g0 + h6 * (kg1 + 2.0 * kg2 + 2.0 * kg3 + kg4)
             out[i], out[i + 1], out[i + 2] = x0, b0, g0
+        return out
+
+    def fx_points_1(flat: list, uu: float) -> list:
+        # fx_points for one substep and one input for all points (the single filter's case): the same operations
+        sin_, cos_, hh, h2, h6, k = sin, cos, hf, h2f, h6f, kf
+        out: list = []
+        put = out.extend
+        it = iter(flat)
+        for x0, b0, g0 in zip(it, it, it):
+            sb1 = sin_(b0)
+            cb = cos_(b0)
+            kb1 = k * sin_(g0)
+            kg1 = uu - k * cos_(g0) * sb1 / cb
+            b = b0 + h2 * kb1
+            g = g0 + h2 * kg1
+            sb2 = sin_(b)
+            cb = cos_(b)
+            kb2 = k * sin_(g)
+            kg2 = uu - k * cos_(g) * sb2 / cb
+            b = b0 + h2 * kb2
+            g = g0 + h2 * kg2
+            sb3 = sin_(b)
+            cb = cos_(b)
+            kb3 = k * sin_(g)
+            kg3 = uu - k * cos_(g) * sb3 / cb
+            b = b0 + hh * kb3
+            g = g0 + hh * kg3
+            sb4 = sin_(b)
+            cb = cos_(b)
+            kb4 = k * sin_(g)
+            kg4 = uu - k * cos_(g) * sb4 / cb
+            put((
+                x0 + h6 * (sb1 + 2.0 * sb2 + 2.0 * sb3 + sb4),
+                b0 + h6 * (kb1 + 2.0 * kb2 + 2.0 * kb3 + kb4),
+                g0 + h6 * (kg1 + 2.0 * kg2 + 2.0 * kg3 + kg4),
+            ))
         return out
 
     def fx(x: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
@@ -213,6 +256,11 @@ def needle_models(
     def hx(x: np.ndarray) -> np.ndarray:
         return x[..., :1]
 
+    # the filters' optional float protocol (one filter): the same numbers on flat point-major lists
+    fx.float_points = (lambda flat, u: fx_points_1(flat, 0.0 if u is None else u)) if n_sub == 1 else (
+        lambda flat, u: fx_points(flat, None, 0.0 if u is None else u)
+    )
+    hx.float_points = lambda flat: flat[0::3]
     return fx, hx
 
 

@@ -358,3 +358,56 @@ def test_vectorised_svd_filter_is_deterministic_and_resets_rows(name):
     np.testing.assert_allclose(a.P[rows], fresh.P[rows], rtol=0, atol=1e-12)
     V = np.linalg.eigh(a.P)[1]
     assert np.all(np.isfinite(a.x)) and np.abs(V.swapaxes(1, 2) @ V - np.eye(3)).max() < 1e-14
+
+
+@pytest.mark.parametrize("name", SIGMA_PRESETS)
+def test_single_filter_float_path_equals_array_paths(name):
+    """B = 1, n = 3, p = 1: predict/update in Python floats == the 2-D NumPy paths (1e-12), and fx/hx without
+    their float protocol give the same bits as with it."""
+    fx, hx, x0, P0, Q, R = needle_setup()
+    us, ys = needle_data(200, B=1, seed=21)
+    ys[::9] = np.nan
+    a = make_filter(name, fx, hx, x0, P0, Q, R)
+    b = make_filter(name, fx, hx, x0, P0, Q, R)
+    b._float = False  # the NumPy single-filter paths (_predict_one, _update_scalar)
+    c = make_filter(name, lambda X, u: fx(X, u), lambda X: hx(X), x0, P0, Q, R)  # no float_points
+    assert a._float and not hasattr(c.fx, "float_points")
+    for t in range(200):
+        y, u = float(ys[t, 0]), float(us[t, 0])
+        a.predict(u)
+        b.predict(u)
+        c.predict(u)
+        np.testing.assert_allclose(a.sigmas_f, b.sigmas_f, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(a.sigmas_f, c.sigmas_f)
+        a.update(y)
+        b.update(y)
+        c.update(y)
+        np.testing.assert_array_equal(a.x, c.x)
+        np.testing.assert_array_equal(a.P, c.P)
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.P, b.P, rtol=0, atol=1e-12)
+    for attr in ("K", "S", "y", "log_likelihood", "adaptive_factor", "residual_statistic", "R"):
+        np.testing.assert_allclose(getattr(a, attr), getattr(b, attr), rtol=1e-12, atol=1e-15, err_msg=attr)
+    assert a.x.shape == (1, 3) and a.P.shape == (1, 3, 3) and a.K.shape == (1, 3, 1)
+    np.testing.assert_array_equal(a.P[0], a.P[0].T)
+
+
+def test_single_filter_float_path_input_forms_and_failure():
+    fx, hx, x0, P0, Q, R = needle_setup()
+    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
+    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
+    for _ in range(5):
+        a.step(-3.0, 0.1)
+        b.step(np.array([[-3.0]]), np.array([[0.1]]))  # arrays take the same float path: the same bits
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.P, b.P)
+    # a factorisation failure falls back to the general path, which raises / marks
+    bad = P0.copy()
+    bad[1, 2] = bad[2, 1] = 0.01  # not positive definite
+    f = make_filter("ukf", fx, hx, x0, bad, Q, R)
+    assert f._float
+    with pytest.raises(filters.CholeskyError):
+        f.predict(0.0)
+    g = make_filter("ukf", fx, hx, x0, bad, Q, R, on_failure="mark")
+    g.step(-3.0, 0.0)
+    assert g.diverged[0] and np.all(np.isfinite(g.x))
