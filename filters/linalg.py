@@ -68,7 +68,10 @@ VECTOR_MAX_N = 6
 
 _METHODS = ("auto", "lapack", "vectorized")
 _EPS = np.finfo(np.float64).eps
-_TINY = np.finfo(np.float64).tiny
+_TINY = np.array(np.finfo(np.float64).tiny)
+#: Range of ||A||_F^2 in which the Jacobi stopping rule needs no scaling (eps^2 ||A||^2 and the squares of the
+#: entries that matter stay normal numbers, ||A||^2 does not overflow); outside it, rows are scaled by 2^k.
+_NORM2_LO, _NORM2_HI = 1e-250, 1e300
 _HALF = np.array(0.5)
 _ONE = np.array(1.0)
 
@@ -212,33 +215,57 @@ def jacobi_eigh(
     Pt = P.T  # (n, n, B): Pt[j, i] = P[:, i, j]; the lower triangle of P is Pt[i, j] with i <= j
     At = np.empty((n, n, B))  # the matrix being diagonalised: entry (i, j), i <= j, is the (B,) row At[i, j]
     Vt = np.empty((n, n, B))  # Vt[c, r] = V[:, r, c]: column c of V is the (n, B) block Vt[c]
+    iu = [(i, j) for i in range(n) for j in range(i, n)]
+
+    def frobenius2(entries):  # ||A||_F^2 from the upper-triangle rows (inf on overflow: caught below)
+        f2 = np.zeros(B)
+        sq = np.empty(B)
+        with np.errstate(over="ignore"):
+            for (i, j), a in zip(iu, entries):
+                np.multiply(a, a, out=sq)
+                if i != j:
+                    sq += sq
+                f2 += sq
+        return f2
+
+    unscale = None
     if V0 is None:
-        for i in range(n):
-            for j in range(i, n):
-                At[i, j] = Pt[i, j]
+        for i, j in iu:
+            At[i, j] = Pt[i, j]
         Vt[...] = 0.0
         for c in range(n):
             Vt[c, c] = 1.0
         vnz = [[r == c for r in range(n)] for c in range(n)]  # vnz[c][r]: V[r, c] may be nonzero
-        thresh = np.zeros(B)
-        tmp = np.empty(B)
-        for i in range(n):
-            for j in range(i, n):
-                np.multiply(At[i, j], At[i, j], out=tmp)
-                if i != j:
-                    tmp += tmp
-                thresh += tmp
+        thresh = frobenius2([At[k] for k in iu])
     else:
         S = np.array(Pt, order="C")  # symmetric from the lower triangle
         for i in range(n):
             for j in range(i + 1, n):
                 S[j, i] = Pt[i, j]
+        thresh = frobenius2([S[k] for k in iu])
+        vnz = None  # dense
+    if not (thresh.min() >= _NORM2_LO and thresh.max() <= _NORM2_HI):
+        # ||A||^2 (or the squares of entries that matter) would under- or overflow: scale those rows by a power
+        # of two, an exact change that every rotation is invariant to, and scale the eigenvalues back at the end
+        amax = np.zeros(B)
+        for k in iu:
+            np.maximum(amax, np.abs((At if V0 is None else S)[k]), out=amax)
+        _, ex = np.frexp(amax)  # amax = m 2^ex, 0.5 <= m < 1 (ex = 0 for 0, inf and NaN)
+        ex = np.clip(np.where(np.isfinite(amax), ex, 0), -1000, 1000)  # 2^+-1000: finite and normal
+        factor = np.ldexp(1.0, -ex)
+        unscale = np.ldexp(1.0, ex)
+        if V0 is None:
+            for k in iu:  # (the lower triangle of At is not initialised)
+                At[k] *= factor
+            thresh = frobenius2([At[k] for k in iu])
+        else:
+            S *= factor
+            thresh = frobenius2([S[k] for k in iu])
+    if V0 is not None:
         V0t = _batch_last(np.asarray(V0, dtype=np.float64))
         W = np.einsum("jrb,cjb->crb", S, V0t)  # P V0: W[c] is its column c
         np.einsum("irb,crb->icb", V0t, W, out=At)  # At[i, c] = (V0^T P V0)[c, i]
         Vt[...] = V0t
-        vnz = None  # dense
-        thresh = np.einsum("ijb,ijb->b", S, S)  # ||P||_F^2
     thresh *= _EPS * _EPS
     pairs = [(p, q) for p in range(n - 1) for q in range(p + 1, n)]
     thresh_pair = thresh * (1.0 / max(len(pairs), 1))
@@ -350,6 +377,8 @@ def jacobi_eigh(
     wt = np.empty((n, B))  # batch-last results: w = wt.T, V = Vt.T
     for i in range(n):
         wt[i] = At[i, i]
+    if unscale is not None:
+        wt *= unscale
     return wt.T, Vt.T
 
 

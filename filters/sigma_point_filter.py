@@ -59,7 +59,7 @@ from .config import SigmaPointConfig, config_field_names
 from .errors import CholeskyError, NonFiniteError
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
-from .unscented import gain_update, measurement_moments, moments
+from .unscented import BATCH_LAST_MIN, expand_weights, gain_update, measurement_moments, moments
 from .validation import (
     as_covariance,
     as_input,
@@ -187,6 +187,7 @@ class SigmaPointFilter:
         # non-orthogonality along (a few ulps more per link), so P itself always starts from the identity.
         self._jacobi = self._svd and not self._one and linalg.uses_vectorized(cfg.kernel, B, n, "eigh")
         self._basis: np.ndarray | None = None  # eigenvectors of the last factorisation of this step
+        self._Wc_b = expand_weights(w.Wc, B) if B >= BATCH_LAST_MIN else None
         if self._sage:
             self.R = np.broadcast_to(R_arr, (B, p, p)).copy()
             R0 = self._R0 = self.R.copy()
@@ -361,7 +362,7 @@ class SigmaPointFilter:
             Xf = np.asarray(Xf, dtype=np.float64)
         if Xf.shape != X.shape:
             raise ValueError(f"fx must return the shape of its input (B, k, n) = {X.shape}, got shape {Xf.shape}")
-        x_prior, spread = moments(Xf, self.Wm, self.Wc)  # eqs. 30, 35 (weighted mean; sum from i = 0, ERRATA)
+        x_prior, spread = moments(Xf, self.Wm, self.Wc, self._Wc_b)  # eqs. 30, 35 (weighted mean; from i = 0)
         alpha = self._alpha_next
         if alpha is None:
             P_prior = spread + self.Q
@@ -594,7 +595,7 @@ class SigmaPointFilter:
             raise ValueError(
                 f"hx must return shape (B, k, p) = {self._y_shape} for points of shape {X.shape}, got shape {Y.shape}"
             )
-        return measurement_moments(Y, A, self.Wm, self.Wc, self._scale)
+        return measurement_moments(Y, A, self.Wm, self.Wc, self._scale, self._Wc_b)
 
     def _inverse(self, Pyy: np.ndarray) -> np.ndarray:
         if self._p == 1 and self._wc_nonneg:

@@ -24,7 +24,7 @@ import numpy as np
 
 from . import linalg
 
-__all__ = ["BATCH_LAST_MIN", "batch_last", "moments", "measurement_moments", "gain_update"]
+__all__ = ["BATCH_LAST_MIN", "batch_last", "expand_weights", "moments", "measurement_moments", "gain_update"]
 
 #: From this batch size on the kernels use batch-last memory (measured crossover ~30-60 for n = 3).
 BATCH_LAST_MIN = 48
@@ -36,8 +36,17 @@ def batch_last(a: np.ndarray) -> np.ndarray:
     return t if t.flags.c_contiguous else np.ascontiguousarray(t)
 
 
-def moments(X: np.ndarray, Wm: np.ndarray, Wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted mean ``(B, d)`` and spread ``(B, d, d)`` of the points ``X (B, k, d)``."""
+def expand_weights(W: np.ndarray, B: int) -> np.ndarray:
+    """``W (k,)`` repeated over a batch as a C-contiguous ``(k, B)`` array: the ``Wc_b`` argument below (NumPy
+    multiplies a batch-last ``(d, k, B)`` array by it faster than by the broadcast ``W[:, None]``)."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(W, dtype=np.float64)[:, None], (W.shape[0], B)))
+
+
+def moments(
+    X: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, Wc_b: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean ``(B, d)`` and spread ``(B, d, d)`` of the points ``X (B, k, d)``. ``Wc_b``: optionally
+    :func:`expand_weights` of ``Wc`` (large batches)."""
     if X.shape[0] < BATCH_LAST_MIN:
         mean = Wm @ X
         D = X - mean[:, None, :]
@@ -45,18 +54,18 @@ def moments(X: np.ndarray, Wm: np.ndarray, Wc: np.ndarray) -> tuple[np.ndarray, 
     Xt = batch_last(X)  # (d, k, B)
     mt = Wm @ Xt  # (d, B)
     Dt = Xt - mt[:, None, :]
-    St = np.einsum("akb,ckb->acb", Dt * Wc[:, None], Dt)  # (d, d, B), symmetric
+    St = np.einsum("akb,ckb->acb", Dt * (Wc[:, None] if Wc_b is None else Wc_b), Dt)  # (d, d, B), symmetric
     return mt.T, St.T
 
 
 def measurement_moments(
-    Y: np.ndarray, A: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, scale: float
+    Y: np.ndarray, A: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, scale: float, Wc_b: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``y- (B, p)``, ``P_zz (B, p, p)`` and ``P_xy (B, n, p)`` for measured prior points ``Y (B, k, p)``.
 
     The points were drawn as ``[x-, x- + scale A_i, x- - scale A_i]`` from the factor ``A (B, n, n)``, so
     ``X_i - x-`` is ``0`` or ``+/- scale A_i`` and ``P_xy = scale A (WdY_(1..n) - WdY_(n+1..2n))`` with
-    ``WdY = Wc * (Y - y-)`` (eq. 42).
+    ``WdY = Wc * (Y - y-)`` (eq. 42). ``Wc_b``: optionally :func:`expand_weights` of ``Wc`` (large batches).
     """
     n = A.shape[-1]
     if Y.shape[0] < BATCH_LAST_MIN:
@@ -70,7 +79,7 @@ def measurement_moments(
     Yt = batch_last(Y)  # (p, k, B)
     yt = Wm @ Yt  # (p, B)
     dYt = Yt - yt[:, None, :]
-    WdYt = dYt * Wc[:, None]
+    WdYt = dYt * (Wc[:, None] if Wc_b is None else Wc_b)
     Pzzt = np.einsum("akb,ckb->acb", WdYt, dYt)
     Mt = WdYt[:, 1 : n + 1, :] - WdYt[:, n + 1 :, :]  # (p, n, B): Mt[q, j] = M[:, j, q]
     At = batch_last(A)  # (n, n, B): At[j, i] = A[:, i, j]

@@ -206,3 +206,21 @@ def test_svd_sqrt_jacobi_marks_non_finite_rows():
     assert np.all(A[[3, 5]] == 0.0) and np.all(V[[3, 5]] == np.eye(3))
     ok = np.setdiff1d(np.arange(140), [3, 5])
     np.testing.assert_allclose(A[ok] @ A[ok].swapaxes(-1, -2), P[ok], rtol=0, atol=1e-14 * np.abs(P[ok]).max())
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-230, 1e-160, 1.0, 1e150, 1e200])
+def test_jacobi_at_extreme_scales(scale):
+    """The stopping rule squares entries: rows whose ||P||^2 would under- or overflow are scaled by 2^k."""
+    rng = np.random.default_rng(9)
+    P = _spd(rng, 140, 3, cond=1e3)
+    M = rng.normal(size=(140, 3, 3))
+    P[::2] = (M + M.swapaxes(-1, -2))[::2]  # indefinite rows too
+    Ps = P * scale
+    Ps[:3] = P[:3]  # a few rows of ordinary size in the same batch
+    _, V0 = linalg.jacobi_eigh(Ps)
+    for basis in (None, V0):
+        w, V = linalg.jacobi_eigh(Ps, V0=basis)
+        assert np.all(np.isfinite(w)) and np.all(np.isfinite(V))
+        rec = (V * w[:, None, :]) @ V.swapaxes(-1, -2)
+        assert np.all(np.abs(rec - Ps) <= 1e-14 * np.abs(Ps).max(axis=(1, 2))[:, None, None])
+        assert np.abs(V.swapaxes(-1, -2) @ V - np.eye(3)).max() < 1e-14
