@@ -157,8 +157,8 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None):
 
     Exactly what the env does in ``obs_mode="estimate"``: the filter starts from the scenario's nominal prior,
     ignores the frame at t = 0 (the prior already knows x to R0), then for each step predicts with the applied
-    ``u`` and updates with the next measurement (no update on a dropped frame). Returns ``(estimate, estimate_var, diverged)``
-    with shapes ``(R, T+1, 3)``, ``(R, T+1, 3)``, ``(R,)``.
+    ``u`` and updates with the next measurement (no update on a dropped frame). Returns
+    ``(estimate, estimate_var, diverged)`` with shapes ``(R, T+1, 3)``, ``(R, T+1, 3)``, ``(R,)``.
     """
     R, T1 = ro.measurement.shape
     est = make_env_estimator(filter, ro.config, R, filter_options)
