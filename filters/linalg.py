@@ -282,63 +282,68 @@ def jacobi_eigh(
     flag = np.empty(B, dtype=bool)
     T1 = np.empty((n, B))
     T2 = np.empty((n, B))
+    mul, add, sub, div, sqrt, gt = np.multiply, np.add, np.subtract, np.divide, np.sqrt, np.greater  # (positional
+    neg = np.negative  # `out` and local names: a few % of the time of these ~(B,)-sized calls)
+    # skip tests pay from the sweep in which some rotations are typically not needed: the second from a warm start,
+    # the third from the identity
+    first_skip = 1 if V0 is not None else 2
     zeros: set = set()  # keys of the entries that are exactly zero (annihilated by the last rotation of their pair)
     for sweep in range(max_sweeps):
         live = [At[key] for key in pairs if key not in zeros]
         if not live:
             break
-        np.multiply(live[0], live[0], out=off)
+        mul(live[0], live[0], off)
         for x in live[1:]:
-            np.multiply(x, x, out=a2)
-            off += a2
-        np.greater(off, thresh, out=flag)
+            mul(x, x, a2)
+            add(off, a2, off)
+        gt(off, thresh, flag)
         if not flag.any():
             break
         for key, app, aqq, apq, others, p, q in plan:
             if key in zeros:
                 continue
-            np.multiply(apq, apq, out=a2)
-            if sweep:
-                np.greater(a2, thresh_pair, out=flag)
+            mul(apq, apq, a2)
+            if sweep >= first_skip:
+                gt(a2, thresh_pair, flag)
                 if not flag.any():
                     continue
             # t = tan of the rotation angle = a_pq / (h + sign(h) sqrt(h^2 + a_pq^2)), h = (a_qq - a_pp) / 2,
             # sign(+0) = +1; |t| <= 1. (The same numbers as 2 a_pq / (tau + sign(tau) sqrt(tau^2 + 4 a_pq^2)).)
-            np.subtract(aqq, app, out=half)
-            half *= _HALF
-            np.multiply(half, half, out=den)
-            den += a2
-            np.sqrt(den, out=den)
+            sub(aqq, app, half)
+            mul(half, _HALF, half)
+            mul(half, half, den)
+            add(den, a2, den)
+            sqrt(den, den)
             np.maximum(den, _TINY, out=den)  # 0 only where a_pq == 0 == h: then t = 0
-            np.copysign(den, half, out=den)
-            den += half
-            np.divide(apq, den, out=t)
-            np.multiply(t, t, out=c)
-            c += _ONE
-            np.sqrt(c, out=c)
-            np.reciprocal(c, out=c)  # cos
-            np.multiply(t, c, out=s)  # sin
-            t *= apq
-            app -= t
-            aqq += t  # a_pq is now 0 (not stored: tracked in `zeros`)
+            np.copysign(den, half, den)
+            add(den, half, den)
+            div(apq, den, t)
+            mul(t, t, c)
+            add(c, _ONE, c)
+            sqrt(c, c)
+            np.reciprocal(c, c)  # cos
+            mul(t, c, s)  # sin
+            mul(t, apq, t)
+            sub(app, t, app)
+            add(aqq, t, aqq)  # a_pq is now 0 (not stored: tracked in `zeros`)
             for kp, kq, arp, arq in others:  # a_rp <- c a_rp - s a_rq, a_rq <- s a_rp + c a_rq
                 zp, zq = kp in zeros, kq in zeros
                 if zp and zq:
                     continue
                 if zq:
-                    np.multiply(s, arp, out=arq)
-                    arp *= c
+                    mul(s, arp, arq)
+                    mul(arp, c, arp)
                 elif zp:
-                    np.multiply(s, arq, out=arp)
-                    np.negative(arp, out=arp)
-                    arq *= c
+                    mul(s, arq, arp)
+                    neg(arp, arp)
+                    mul(arq, c, arq)
                 else:
-                    np.multiply(s, arq, out=a2)
-                    np.multiply(s, arp, out=half)
-                    arp *= c
-                    arp -= a2
-                    arq *= c
-                    arq += half
+                    mul(s, arq, a2)
+                    mul(s, arp, half)
+                    mul(arp, c, arp)
+                    sub(arp, a2, arp)
+                    mul(arq, c, arq)
+                    add(arq, half, arq)
                 zeros.discard(kp)
                 zeros.discard(kq)
             zeros.add(key)
@@ -351,29 +356,29 @@ def jacobi_eigh(
                         continue
                     vp, vq = Vp[r], Vq[r]
                     if zq:
-                        np.multiply(s, vp, out=vq)
-                        vp *= c
+                        mul(s, vp, vq)
+                        mul(vp, c, vp)
                     elif zp:
-                        np.multiply(s, vq, out=vp)
-                        np.negative(vp, out=vp)
-                        vq *= c
+                        mul(s, vq, vp)
+                        neg(vp, vp)
+                        mul(vq, c, vq)
                     else:
-                        np.multiply(s, vq, out=a2)
-                        np.multiply(s, vp, out=half)
-                        vp *= c
-                        vp -= a2
-                        vq *= c
-                        vq += half
+                        mul(s, vq, a2)
+                        mul(s, vp, half)
+                        mul(vp, c, vp)
+                        sub(vp, a2, vp)
+                        mul(vq, c, vq)
+                        add(vq, half, vq)
                     vnz[p][r] = vnz[q][r] = True
                 if all(all(col) for col in vnz):
                     vnz = None
             else:
-                np.multiply(Vq, s, out=T1)
-                np.multiply(Vp, s, out=T2)
-                Vp *= c
-                Vp -= T1
-                Vq *= c
-                Vq += T2
+                mul(Vq, s, T1)
+                mul(Vp, s, T2)
+                mul(Vp, c, Vp)
+                sub(Vp, T1, Vp)
+                mul(Vq, c, Vq)
+                add(Vq, T2, Vq)
     wt = np.empty((n, B))  # batch-last results: w = wt.T, V = Vt.T
     for i in range(n):
         wt[i] = At[i, i]
