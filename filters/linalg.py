@@ -9,7 +9,10 @@ array per scalar operation of the algorithm:
   ``(B,)`` arrays), reporting the rows whose pivot is not positive;
 * :func:`jacobi_eigh` - the cyclic Jacobi eigenvalue algorithm with rotations vectorised over the batch, run
   until the off-diagonal mass of every matrix is below ``(eps * ||A||_F)^2`` (or ``max_sweeps``); it is
-  accurate to a few ulps of ``||A||`` (about 1e-15 relative for 3x3).
+  accurate to a few ulps of ``||A||`` (about 1e-15 relative for 3x3). Optionally warm-started from a nearby
+  orthogonal basis (fewer rotations); :func:`svd_sqrt_jacobi` is the SVD square-root factor through it.
+  At ``B = 1024``, 3x3 its cost is about 25 NumPy calls on ``(B,)`` arrays per rotation (~7 rotations from the
+  identity, ~5 from a warm start), i.e. NumPy's per-call overhead, not arithmetic, sets its speed.
 
 For a batch of one (the single filter inside an environment) the fastest route is the LAPACK routine called
 directly through ``scipy.linalg.lapack`` (about 0.6-0.9 us); for small batches NumPy's gufuncs. The public

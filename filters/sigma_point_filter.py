@@ -14,7 +14,7 @@ batches (``B >= 48``) it is a transposed view of a ``(n, k, B)`` buffer (batch-l
 For one filter ``u`` is ``(1, 1, m)``; ``predict`` also accepts a Python float for ``B = m = 1``.
 
 One filter with ``n = 3``, ``p = 1`` (and no Yang timing) runs predict/update in Python floats (the same
-equations; the factorisations by LAPACK) when ``u`` and ``y`` are Python floats. Optionally ``fx`` and ``hx``
+equations as the batched path, the factorisations by LAPACK; tested equal to it to 1e-12). Optionally ``fx`` and ``hx``
 may carry ``float_points``: ``fx.float_points(flat, u) -> flat`` and ``hx.float_points(flat) -> flat`` on the
 points as a flat point-major list of ``k n`` Python floats (``u`` a float or None; ``hx`` returns ``k p``
 values), giving the same numbers as ``fx``/``hx``; the float path then skips building arrays for them.
@@ -230,8 +230,8 @@ class SigmaPointFilter:
         self._wm, self._wc = w.Wm.tolist(), w.Wc.tolist()
         self._h1 = np.diagonal(H[1:, 1 : n + 1]).tolist()  # scale Wc_j
         self._h2 = np.diagonal(H[1:, n + 1 :]).tolist()  # -scale Wc_(n+j)
-        self._fprior: tuple | None = None  # last float predict: (x-, P- (flat), factor of P- (flat), points)
-        self._fpost: tuple | None = None  # last float update: (the array self.x, its values as a list)
+        # last float predict: (the arrays x-, P-, x- and P- as floats, the factor of P- and the points, flat)
+        self._fprior: tuple | None = None
         self._alpha_next: np.ndarray | None = None  # paper timing: factor to apply at the next predict
         self._sigmas_f: np.ndarray | None = None
         self._A_prior: np.ndarray | None = None
@@ -262,7 +262,7 @@ class SigmaPointFilter:
 
     def _materialize(self) -> None:
         """Arrays of the float prior (for the array paths)."""
-        _, _, A, pts = self._fprior
+        *_, A, pts = self._fprior
         self._sigmas_f = np.array(pts).reshape(1, self._k, self._n)
         self._A_prior = np.array(A).reshape(1, self._n, self._n)
 
@@ -421,8 +421,7 @@ class SigmaPointFilter:
         A = self._sqrt3(P[0])
         if A is None:
             return False
-        fp = self._fpost
-        x0, x1, x2 = fp[1] if fp is not None and fp[0] is self.x else self.x[0].tolist()
+        x0, x1, x2 = self.x[0].tolist()
         X = self._points3(x0, x1, x2, A)
         fxf = getattr(self.fx, "float_points", None)
         if fxf is not None:
@@ -471,16 +470,17 @@ class SigmaPointFilter:
         A2 = self._sqrt3(Pa[0])
         if A2 is None:
             return False
-        self._fprior = ((m0, m1, m2), Pp, A2, self._points3(m0, m1, m2, A2))
+        xa = np.array(((m0, m1, m2),))
+        self._fprior = (xa, Pa, (m0, m1, m2), Pp, A2, self._points3(m0, m1, m2, A2))
         self._sigmas_f = self._A_prior = self._spread = None
-        self.x = self.x_prior = np.array(((m0, m1, m2),))
+        self.x = self.x_prior = xa
         self.P = self.P_prior = Pa
         self._alpha_next = None
         return True
 
     def _update_float(self, yv: float) -> None:
         """:meth:`_update_scalar` after :meth:`_predict_float`: the whole update in Python floats."""
-        (x0, x1, x2), Pp, A, pts = self._fprior
+        _, _, (x0, x1, x2), Pp, A, pts = self._fprior
         hxf = getattr(self.hx, "float_points", None)
         if hxf is not None:
             Y = hxf(pts)
@@ -545,9 +545,7 @@ class SigmaPointFilter:
             self._alpha_next = np.array([fac]) if fac < 1.0 else None
         self._diag = ((k0, k1, k2), e, pyy, sinv, fac, dV)
         self._ll = None
-        x = np.array((xn,))
-        self._fpost = (x, xn)
-        self.x = self.x_post = x
+        self.x = self.x_post = np.array((xn,))
         self.P = self.P_post = np.array((p00, p01, p02, p01, p11, p12, p02, p12, p22)).reshape(1, 3, 3)
 
     def _predict_one(self, u) -> bool:
@@ -626,6 +624,9 @@ class SigmaPointFilter:
     def update(self, y) -> None:
         """Measurement update (eqs. 36-49). ``y``: ``(B, p)`` (``(B,)`` when ``p = 1``); NaN rows are skipped."""
         fprior = self._fprior
+        if fprior is not None and (fprior[0] is not self.x_prior or fprior[1] is not self.P_prior):
+            self._materialize()  # x- or P- were replaced since the float predict: the array paths use them
+            fprior = self._fprior = None
         if fprior is None and self._sigmas_f is None:
             raise RuntimeError("update() needs a predict() first (the sigma points come from the prior)")
         if self._scalar and type(y) is float and not self._any_diverged and math.isfinite(y):

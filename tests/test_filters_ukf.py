@@ -411,3 +411,17 @@ def test_single_filter_float_path_input_forms_and_failure():
     g = make_filter("ukf", fx, hx, x0, bad, Q, R, on_failure="mark")
     g.step(-3.0, 0.0)
     assert g.diverged[0] and np.all(np.isfinite(g.x))
+
+
+def test_single_filter_float_path_uses_replaced_prior():
+    """Arrays assigned between predict and update (x_prior, P_prior) are used, as by the array paths."""
+    fx, hx, x0, P0, Q, R = needle_setup()
+    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
+    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
+    b._float = False
+    for f in (a, b):
+        f.predict(0.1)
+        f.P = f.P_prior = 2.0 * f.P_prior
+        f.update(-3.0)
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(a.P, b.P, rtol=0, atol=1e-13)
