@@ -165,8 +165,12 @@ class ExtendedKalmanFilter:
 
     @staticmethod
     def _nonfinite_rows(*arrays: np.ndarray) -> np.ndarray | None:
-        """Rows with NaN/inf in any of the ``(B, ...)`` arrays, or None (fast when all are finite)."""
-        if all(np.isfinite(a).all() for a in arrays):
+        """Rows with NaN/inf in any of the ``(B, ...)`` arrays, or None: a quick test first (a sum is finite when
+        every term is, barring overflow of the sum itself, which only sends it to the exact test)."""
+        for a in arrays:
+            if not math.isfinite(sum(a.ravel().tolist()) if a.size <= 32 else float(a.sum())):
+                break
+        else:
             return None
         bad = np.zeros(arrays[0].shape[0], dtype=bool)
         for a in arrays:
@@ -236,26 +240,30 @@ class ExtendedKalmanFilter:
         if skip is not None:
             y = np.where(skip[:, None], yp, y)
         e = y - yp
-        with np.errstate(invalid="ignore", over="ignore"):
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):  # non-finite rows are handled here
             PHt = P @ H.swapaxes(-1, -2)
             S = H @ PHt + self.R
-        S_ok = S if skip is None else np.where(skip[:, None, None], self.R, S)
-        if p == 1:
-            s0 = S_ok[:, 0, 0]
-            bad = ~(s0 > 0.0) | ~np.isfinite(s0)
-            if bad.any():
-                self._failed(bad, "update", "innovation covariance S = H P- H^T + R", cholesky=True)
-                S_ok = np.where(bad[:, None, None], 1.0, S_ok)
-                skip = bad if skip is None else (skip | bad)
-            Sinv = 1.0 / S_ok
-        else:
-            _, bad = linalg.cholesky_lower(S_ok)
-            if bad is not None:
-                self._failed(bad, "update", "innovation covariance S = H P- H^T + R", cholesky=True)
-                S_ok = np.where(bad[:, None, None], np.eye(p), S_ok)
-                skip = bad if skip is None else (skip | bad)
-            Sinv = np.linalg.inv(S_ok)
-        with np.errstate(invalid="ignore", over="ignore"):  # non-finite rows are handled below
+            S_ok = S if skip is None else np.where(skip[:, None, None], self.R, S)
+            if p == 1:
+                s0 = S_ok[:, 0, 0]
+                if B == 1:
+                    v = s0.item()
+                    ok = v > 0.0 and math.isfinite(v)
+                else:
+                    ok = s0.min() > 0.0 and math.isfinite(s0.max())
+                if not ok:
+                    bad = ~(s0 > 0.0) | ~np.isfinite(s0)
+                    self._failed(bad, "update", "innovation covariance S = H P- H^T + R", cholesky=True)
+                    S_ok = np.where(bad[:, None, None], 1.0, S_ok)
+                    skip = bad if skip is None else (skip | bad)
+                Sinv = 1.0 / S_ok
+            else:
+                _, bad = linalg.cholesky_lower(S_ok)
+                if bad is not None:
+                    self._failed(bad, "update", "innovation covariance S = H P- H^T + R", cholesky=True)
+                    S_ok = np.where(bad[:, None, None], np.eye(p), S_ok)
+                    skip = bad if skip is None else (skip | bad)
+                Sinv = np.linalg.inv(S_ok)
             K = PHt @ Sinv
             xn = x + (K @ e[:, :, None])[:, :, 0]
             Pn = linalg.symmetrize(P - K @ S @ K.swapaxes(-1, -2))
