@@ -167,6 +167,7 @@ def test_svd_ukf_equals_ukf_on_linear_model():
         ("ekf", {}, 6, 200),
         ("ukf", {}, 300, 20),  # vectorised Cholesky kernel in the batch, LAPACK in the singles
         ("asvd-ukf", {}, 300, 20),  # vectorised Jacobi kernel in the batch
+        ("asvd-ukf", {"timing": "yang", "inflation": "paper"}, 300, 20),  # + warm-started redraw in update
     ],
 )
 def test_batch_equals_single_filters(name, opts, B, T):
