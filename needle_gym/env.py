@@ -153,6 +153,7 @@ class NeedleSteeringEnv(gym.Env):
         sn, su = self._draws.step()
         y, var = self.scenario.noise.measure(self._phase, q[0], 0.0, su[0], su[1], su[2], 1.0, sn[0], SCALAR)
         self._q, self._t, self._k, self._a = q, 0.0, 0, 0.0
+        self._ref, self._max_steps = self.reference.at(0.0), cfg.max_steps
         self._y, self._fresh, self._kappa, self._var = y, 1.0, self.scenario.kappa, var
         if self._estimator is not None:
             self._estimator.reset_rows(0, y)
@@ -175,11 +176,12 @@ class NeedleSteeringEnv(gym.Env):
             self._y, self._fresh = y, 1.0
         else:
             self._fresh = 0.0
-        r = self.reference.at(t)[0]
+        self._ref = self.reference.at(t)
+        r = self._ref[0]
         reward, terminated = score(cfg, q, r, a, SCALAR)
-        truncated = self._k >= cfg.max_steps
+        truncated = self._k >= self._max_steps
         if terminated:
-            reward += cfg.worst_reward * (cfg.max_steps - self._k)
+            reward += cfg.worst_reward * (self._max_steps - self._k)
         if self._estimator is not None:
             self._estimator.step(y, u)
         if self._history is not None:
@@ -188,14 +190,14 @@ class NeedleSteeringEnv(gym.Env):
 
     # -- views -------------------------------------------------------------------------------------------------
     def _obs(self) -> np.ndarray:
-        r, dr = self.reference.at(self._t)
+        r, dr = self._ref
         q = self._q
         if self.obs_mode == "measurement":
             return np.array((self._y, self._fresh, r, dr, self._a), dtype=np.float32)
         if self.obs_mode == "state":
             return np.array((q[0], q[4], q[5], r, dr, self._a), dtype=np.float32)
-        head = self._estimator.observation(self.include_cov)[0]
-        return np.concatenate((head, (r, dr, self._a))).astype(np.float32)
+        head = self._estimator.observation(self.include_cov)[0].tolist()
+        return np.array((*head, r, dr, self._a), dtype=np.float32)
 
     def _info(self, y) -> dict:
         q = self._q
@@ -206,7 +208,7 @@ class NeedleSteeringEnv(gym.Env):
             "measurement": y,
             "noise_variance": self._var,
             "t": self._t,
-            "x_ref": self.reference.at(self._t)[0],
+            "x_ref": self._ref[0],
         }
         if self._estimator is not None:
             info["estimate"] = self._estimator.x[0].copy()
