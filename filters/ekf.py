@@ -36,10 +36,9 @@ from .validation import (
     as_covariance,
     as_input,
     as_measurement,
-    as_rows,
     as_state,
     check_callable,
-    reset_values,
+    restart_rows,
 )
 
 __all__ = ["ExtendedKalmanFilter", "central_difference_jacobian"]
@@ -290,20 +289,7 @@ class ExtendedKalmanFilter:
     def reset_rows(self, rows, x0, P0) -> None:
         """Restart batch ``rows`` from ``x0`` ``(n,)``/``(r, n)`` and ``P0`` ``(n, n)``/``(r, n, n)`` (between
         steps); as :meth:`filters.SigmaPointFilter.reset_rows`."""
-        rows = as_rows(rows, self._B)
-        if rows.size == 0:
-            return
-        x0, P0 = reset_values(rows, x0, P0, self._n)
-        x = np.array(self.x)
-        P = np.array(self.P)
-        x[rows] = x0
-        P[rows] = P0
-        self.x = self.x_prior = self.x_post = x
-        self.P = self.P_prior = self.P_post = P
-        if self._any_diverged:
-            self.diverged = np.array(self.diverged)
-            self.diverged[rows] = False
-            self._any_diverged = bool(self.diverged.any())
+        restart_rows(self, rows, x0, P0)
 
     @property
     def log_likelihood(self) -> np.ndarray:

@@ -64,10 +64,9 @@ from .validation import (
     as_covariance,
     as_input,
     as_measurement,
-    as_rows,
     as_state,
     check_callable,
-    reset_values,
+    restart_rows,
 )
 
 __all__ = ["SigmaPointFilter", "make_config"]
@@ -790,16 +789,9 @@ class SigmaPointFilter:
         ``(n, n)``/``(r, n, n)``: their estimate, the Sage-Husa state (``R = R_0``, counter 0, ``r = 0``), the
         pending adaptive factor and the ``diverged`` mark. Call it between steps (after ``update``); the other
         rows are untouched. New arrays are made (arrays handed out before are not modified)."""
-        rows = as_rows(rows, self._B)
+        rows = restart_rows(self, rows, x0, P0)
         if rows.size == 0:
             return
-        x0, P0 = reset_values(rows, x0, P0, self._n)
-        x = np.array(self.x)
-        P = np.array(self.P)
-        x[rows] = x0
-        P[rows] = P0
-        self.x = self.x_prior = self.x_post = x
-        self.P = self.P_prior = self.P_post = P
         if self._sage:
             R = np.array(self.R)
             R[rows] = self._R0[rows]
@@ -812,10 +804,6 @@ class SigmaPointFilter:
         if self._alpha_next is not None:
             self._alpha_next = np.array(self._alpha_next)
             self._alpha_next[rows] = 1.0
-        if self._any_diverged:
-            self.diverged = np.array(self.diverged)
-            self.diverged[rows] = False
-            self._any_diverged = bool(self.diverged.any())
         self.sigmas_f = None  # a reset row has no prior sigma points: the next call must be predict()
         self._basis = None
 
