@@ -156,7 +156,7 @@ class NeedleSteeringEnv(gym.Env):
         self._ref, self._max_steps = self.reference.at(0.0), cfg.max_steps
         self._y, self._fresh, self._kappa, self._var = y, 1.0, self.scenario.kappa, var
         if self._estimator is not None:
-            self._estimator.reset_rows(0, y)
+            self._estimator.reset_rows(0)
         self._history = [(q[2], q[0], 0.0)] if self.render_mode else None
         return self._obs(), self._info(y)
 

@@ -97,7 +97,7 @@ class EnvEstimator:
     def diverged(self) -> np.ndarray:
         return getattr(self.filter, "diverged", np.zeros(self.batch_size, dtype=bool))
 
-    def reset_rows(self, idx, y0=None) -> None:
+    def reset_rows(self, idx) -> None:
         """Rows ``idx`` start a new episode from the prior (the frame at t = 0 is not used: it carries no more
         than the prior's x variance R0 already says)."""
         self.filter.reset_rows(idx, self.x0, self.P0)

@@ -90,7 +90,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         self._y_now[idx] = y
         self._ref[idx] = self.reference(self._t[idx])
         if self._estimator is not None:
-            self._estimator.reset_rows(idx, y)
+            self._estimator.reset_rows(idx)
 
     def reset(self, *, seed=None, options: dict | None = None):
         super().reset(seed=seed)

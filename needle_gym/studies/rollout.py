@@ -164,7 +164,7 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None):
     est = make_env_estimator(filter, ro.config, R, filter_options)
     x = np.empty((R, T1, 3))
     var = np.empty((R, T1, 3))
-    est.reset_rows(np.arange(R), ro.measurement[:, 0])
+    est.reset_rows(np.arange(R))
     x[:, 0], var[:, 0] = est.x, np.diagonal(est.P, axis1=1, axis2=2)
     for k in range(T1 - 1):
         est.step(ro.measurement[:, k + 1], ro.u[:, k])
