@@ -225,8 +225,10 @@ class SigmaPointFilter:
         self._H = H
         # one filter, n = 3, p = 1 (the needle model in an env): predict and update in Python floats, the same
         # equations as the batched path; fx/hx's optional float_points (see the module docstring) skip arrays
-        self._float = self._scalar and n == 3 and not self._yang_timing
         self._wm, self._wc = w.Wm.tolist(), w.Wc.tolist()
+        self._wm0, self._wc0, self._w1 = self._wm[0], self._wc[0], self._wm[1]  # Wm_i = Wc_i for i >= 1
+        equal = all(v == self._w1 for v in self._wm[1:] + self._wc[1:])
+        self._float = self._scalar and n == 3 and not self._yang_timing and equal
         self._h1 = np.diagonal(H[1:, 1 : n + 1]).tolist()  # scale Wc_j
         self._h2 = np.diagonal(H[1:, n + 1 :]).tolist()  # -scale Wc_(n+j)
         # last float predict: (the arrays x-, P-, x- and P- as floats, the factor of P- and the points, flat)
@@ -433,27 +435,23 @@ class SigmaPointFilter:
             if Xfa.shape != Xa.shape:
                 raise ValueError(f"fx must return the shape of its input (B, k, n) = {Xa.shape}, got shape {Xfa.shape}")
             Xf = Xfa.ravel().tolist()
-        # eq. 30 (x- = sum Wm_i X_i) and eq. 35 (sum (Wc_i dX_i) dX_i^T from i = 0), unrolled over the 7 points
+        # eq. 30 (x- = sum Wm_i X_i) and eq. 35 (sum (Wc_i dX_i) dX_i^T from i = 0) over the 7 points, with the
+        # weights of points 1..6 equal (sigma_points: Wm_i = Wc_i = 1 / (2 (n + lambda))) factored out
         a0, b0, c0, a1, b1, c1, a2, b2, c2, a3, b3, c3, a4, b4, c4, a5, b5, c5, a6, b6, c6 = Xf
-        w0, w1, w2, w3, w4, w5, w6 = self._wm
-        m0 = w0 * a0 + w1 * a1 + w2 * a2 + w3 * a3 + w4 * a4 + w5 * a5 + w6 * a6
-        m1 = w0 * b0 + w1 * b1 + w2 * b2 + w3 * b3 + w4 * b4 + w5 * b5 + w6 * b6
-        m2 = w0 * c0 + w1 * c1 + w2 * c2 + w3 * c3 + w4 * c4 + w5 * c5 + w6 * c6
+        w0, w = self._wm0, self._w1
+        m0 = w0 * a0 + w * (a1 + a2 + a3 + a4 + a5 + a6)
+        m1 = w0 * b0 + w * (b1 + b2 + b3 + b4 + b5 + b6)
+        m2 = w0 * c0 + w * (c1 + c2 + c3 + c4 + c5 + c6)
         a0, a1, a2, a3, a4, a5, a6 = a0 - m0, a1 - m0, a2 - m0, a3 - m0, a4 - m0, a5 - m0, a6 - m0
         b0, b1, b2, b3, b4, b5, b6 = b0 - m1, b1 - m1, b2 - m1, b3 - m1, b4 - m1, b5 - m1, b6 - m1
         c0, c1, c2, c3, c4, c5, c6 = c0 - m2, c1 - m2, c2 - m2, c3 - m2, c4 - m2, c5 - m2, c6 - m2
-        w0, w1, w2, w3, w4, w5, w6 = self._wc
-        e0, e1, e2, e3, e4, e5, e6 = a0 * w0, a1 * w1, a2 * w2, a3 * w3, a4 * w4, a5 * w5, a6 * w6
-        s00 = e0 * a0 + e1 * a1 + e2 * a2 + e3 * a3 + e4 * a4 + e5 * a5 + e6 * a6
-        s01 = e0 * b0 + e1 * b1 + e2 * b2 + e3 * b3 + e4 * b4 + e5 * b5 + e6 * b6
-        s02 = e0 * c0 + e1 * c1 + e2 * c2 + e3 * c3 + e4 * c4 + e5 * c5 + e6 * c6
-        e0, e1, e2, e3, e4, e5, e6 = b0 * w0, b1 * w1, b2 * w2, b3 * w3, b4 * w4, b5 * w5, b6 * w6
-        s11 = e0 * b0 + e1 * b1 + e2 * b2 + e3 * b3 + e4 * b4 + e5 * b5 + e6 * b6
-        s12 = e0 * c0 + e1 * c1 + e2 * c2 + e3 * c3 + e4 * c4 + e5 * c5 + e6 * c6
-        s22 = (
-            (c0 * w0) * c0 + (c1 * w1) * c1 + (c2 * w2) * c2 + (c3 * w3) * c3 + (c4 * w4) * c4 + (c5 * w5) * c5
-            + (c6 * w6) * c6
-        )
+        w0 = self._wc0
+        s00 = w0 * a0 * a0 + w * (a1 * a1 + a2 * a2 + a3 * a3 + a4 * a4 + a5 * a5 + a6 * a6)
+        s01 = w0 * a0 * b0 + w * (a1 * b1 + a2 * b2 + a3 * b3 + a4 * b4 + a5 * b5 + a6 * b6)
+        s02 = w0 * a0 * c0 + w * (a1 * c1 + a2 * c2 + a3 * c3 + a4 * c4 + a5 * c5 + a6 * c6)
+        s11 = w0 * b0 * b0 + w * (b1 * b1 + b2 * b2 + b3 * b3 + b4 * b4 + b5 * b5 + b6 * b6)
+        s12 = w0 * b0 * c0 + w * (b1 * c1 + b2 * c2 + b3 * c3 + b4 * c4 + b5 * c5 + b6 * c6)
+        s22 = w0 * c0 * c0 + w * (c1 * c1 + c2 * c2 + c3 * c3 + c4 * c4 + c5 * c5 + c6 * c6)
         q = self.Q.ravel().tolist()
         alpha = self._alpha_next
         if alpha is not None:  # eqs. 31-33, paper timing
@@ -491,17 +489,21 @@ class SigmaPointFilter:
                 raise ValueError(f"hx must return shape (B, k, p) = {self._y_shape} for points of shape "
                                  f"{(1, 7, 3)}, got shape {Ya.shape}")
             Y = Ya.ravel().tolist()
-        y_pred = 0.0  # eq. 37
-        for w, v in zip(self._wm, Y):
-            y_pred += w * v
-        pzz = 0.0
-        for w, v in zip(self._wc, Y):
-            v -= y_pred
-            pzz += (v * w) * v
+        y0, y1, y2, y3, y4, y5, y6 = Y
+        w0, w1, w2, w3, w4, w5, w6 = self._wm
+        # eq. 37, summed left to right from 0.0 (the order of the loop it replaces)
+        y_pred = 0.0 + w0 * y0 + w1 * y1 + w2 * y2 + w3 * y3 + w4 * y4 + w5 * y5 + w6 * y6
+        w0, w1, w2, w3, w4, w5, w6 = self._wc
+        d0, d1, d2, d3 = y0 - y_pred, y1 - y_pred, y2 - y_pred, y3 - y_pred
+        d4, d5, d6 = y4 - y_pred, y5 - y_pred, y6 - y_pred
+        pzz = (
+            0.0 + (d0 * w0) * d0 + (d1 * w1) * d1 + (d2 * w2) * d2 + (d3 * w3) * d3 + (d4 * w4) * d4
+            + (d5 * w5) * d5 + (d6 * w6) * d6
+        )
         h1, h2 = self._h1, self._h2
-        M0 = h1[0] * Y[1] + h2[0] * Y[4]  # eq. 42: P_xy = A M (see unscented.measurement_moments)
-        M1 = h1[1] * Y[2] + h2[1] * Y[5]
-        M2 = h1[2] * Y[3] + h2[2] * Y[6]
+        M0 = h1[0] * y1 + h2[0] * y4  # eq. 42: P_xy = A M (see unscented.measurement_moments)
+        M1 = h1[1] * y2 + h2[1] * y5
+        M2 = h1[2] * y3 + h2[2] * y6
         a, b, c, d, e_, f, g, h, i = A
         px0 = a * M0 + b * M1 + c * M2
         px1 = d * M0 + e_ * M1 + f * M2
@@ -510,7 +512,7 @@ class SigmaPointFilter:
         rv = self.r.item() if self._estimate_mean else 0.0
         if self._sage:
             b_ = self._b
-            b_pow = self._b_pow[0]
+            b_pow = self._b_pow.item()  # a float: np.float64 arithmetic is slower
             dw = (1.0 - b_) / (1.0 - b_pow)  # eq. 40 (ERRATA)
             if self._estimate_mean:
                 rv = rv + dw * (resid - rv)  # eq. 38
@@ -747,7 +749,7 @@ class SigmaPointFilter:
                 resid = yv - y_pred
         if self._sage:
             b = self._b
-            b_pow = self._b_pow[0]
+            b_pow = self._b_pow.item()  # a float: np.float64 arithmetic is slower
             d = (1.0 - b) / (1.0 - b_pow)  # eq. 40 (ERRATA)
             if self._estimate_mean:
                 rv = rv + d * (resid - rv)  # eq. 38

@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .dynamics import full_rates, rk4
+from .backend import SCALAR
+from .dynamics import full_rates, rk4, rk4_full_float
 from .scenarios import Scenario, get_scenario
 
 __all__ = ["PlantConfig", "init_episode", "advance", "score"]
@@ -102,7 +103,10 @@ def advance(cfg: PlantConfig, q, cstate, phase, t, u, sn, su, xp):
     """
     sc = cfg.scenario
     kappa, cstate = sc.curvature.step(cstate, sc.kappa, t, q[2], su[4], sn[1], cfg.dt, xp)
-    q = rk4(full_rates, q, cfg.dt, cfg.substeps, kappa, u, 1.0, xp)
+    if xp is SCALAR:  # the same numbers as the generic form, written out for one env
+        q = rk4_full_float(q, cfg.dt, cfg.substeps, kappa, u)
+    else:
+        q = rk4(full_rates, q, cfg.dt, cfg.substeps, kappa, u, 1.0, xp)
     y, var = sc.noise.measure(phase, q[0], t + cfg.dt, su[0], su[1], su[2], su[3], sn[0], xp)
     return q, cstate, kappa, y, var
 

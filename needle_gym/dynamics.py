@@ -20,6 +20,7 @@ The array wrappers at the bottom take and return stacked states ``(..., 6)`` / `
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -32,6 +33,7 @@ __all__ = [
     "full_rates",
     "reduced_rates",
     "rk4",
+    "rk4_full_float",
     "step_full",
     "step_reduced",
     "to_z",
@@ -78,6 +80,50 @@ def rk4(rates: Callable[..., tuple], state: Sequence, dt: float, substeps: int, 
         k4 = rates(tuple(a + h * b for a, b in zip(s, k3)), *args, **kwargs)
         s = tuple(a + h6 * (b + 2.0 * c + 2.0 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4))
     return s
+
+
+def rk4_full_float(q: tuple, dt: float, substeps: int, kappa: float, u: float, u1: float = 1.0) -> tuple:
+    """``rk4(full_rates, q, dt, substeps, kappa, u, u1, SCALAR)`` for one state of Python floats, written out.
+
+    The same floating-point operations in the same order as the generic :func:`rk4` over :func:`full_rates`
+    (so the same numbers, bit for bit; tested), without its per-stage tuples and namespace look-ups: the single
+    env's plant step, about half the cost of the generic form.
+    """
+    sin, cos = math.sin, math.cos
+    h = dt / substeps
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    uk = u1 * kappa
+    nu1 = -u1
+    x, y, z, al, be, ga = q
+    for _ in range(substeps):
+        # k1 .. k4 of full_rates: (u1 sb, -u1 cb sa, u1 cb ca, kc / cb, u1 kappa sg, u - kc sb / cb), kc = u1 kappa cg
+        sb, cb = sin(be), cos(be)
+        sa, ca = sin(al), cos(al)
+        kc = uk * cos(ga)
+        x1, y1, z1, a1, b1, g1 = u1 * sb, nu1 * cb * sa, u1 * cb * ca, kc / cb, uk * sin(ga), u - kc * sb / cb
+        al2, be2, ga2 = al + h2 * a1, be + h2 * b1, ga + h2 * g1
+        sb, cb = sin(be2), cos(be2)
+        sa, ca = sin(al2), cos(al2)
+        kc = uk * cos(ga2)
+        x2, y2, z2, a2, b2, g2 = u1 * sb, nu1 * cb * sa, u1 * cb * ca, kc / cb, uk * sin(ga2), u - kc * sb / cb
+        al2, be2, ga2 = al + h2 * a2, be + h2 * b2, ga + h2 * g2
+        sb, cb = sin(be2), cos(be2)
+        sa, ca = sin(al2), cos(al2)
+        kc = uk * cos(ga2)
+        x3, y3, z3, a3, b3, g3 = u1 * sb, nu1 * cb * sa, u1 * cb * ca, kc / cb, uk * sin(ga2), u - kc * sb / cb
+        al2, be2, ga2 = al + h * a3, be + h * b3, ga + h * g3
+        sb, cb = sin(be2), cos(be2)
+        sa, ca = sin(al2), cos(al2)
+        kc = uk * cos(ga2)
+        x4, y4, z4, a4, b4, g4 = u1 * sb, nu1 * cb * sa, u1 * cb * ca, kc / cb, uk * sin(ga2), u - kc * sb / cb
+        x = x + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+        y = y + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+        z = z + h6 * (z1 + 2.0 * z2 + 2.0 * z3 + z4)
+        al = al + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        be = be + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        ga = ga + h6 * (g1 + 2.0 * g2 + 2.0 * g3 + g4)
+    return (x, y, z, al, be, ga)
 
 
 def _check_step_args(dt, substeps):

@@ -196,7 +196,7 @@ class NeedleSteeringEnv(gym.Env):
             return np.array((self._y, self._fresh, r, dr, self._a), dtype=np.float32)
         if self.obs_mode == "state":
             return np.array((q[0], q[4], q[5], r, dr, self._a), dtype=np.float32)
-        head = self._estimator.observation(self.include_cov)[0].tolist()
+        head = self._estimator.observation_row(self.include_cov)
         return np.array((*head, r, dr, self._a), dtype=np.float32)
 
     def _info(self, y) -> dict:

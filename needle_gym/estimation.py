@@ -23,6 +23,7 @@ __all__ = ["EnvEstimator", "make_env_estimator", "filter_prior"]
 _OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset")
 _LOW = np.array([-1e3, -np.pi, -np.pi, 0.0, 0.0, 0.0])
 _HIGH = np.array([1e3, np.pi, np.pi, 1e3, np.pi, np.pi])
+_X_HI, _A_HI = float(_HIGH[0]), float(_HIGH[1])  # the same bounds as floats
 
 
 def filter_prior(config, options: dict | None = None):
@@ -119,6 +120,16 @@ class EnvEstimator:
             out = np.concatenate([x, sd], axis=1)
             return np.minimum(np.maximum(out, _LOW), _HIGH)  # np.clip's result, without its Python wrapper
         return np.minimum(np.maximum(x, _LOW[:3]), _HIGH[:3])
+
+
+    def observation_row(self, include_cov: bool) -> list:
+        """Row 0 of :meth:`observation` as Python floats (the single env, without NumPy's small-array calls)."""
+        if include_cov:
+            return self.observation(True)[0].tolist()
+        x0, x1, x2 = self.filter.x[0].tolist()
+        hi, pi = _X_HI, _A_HI
+        return [-hi if x0 < -hi else hi if x0 > hi else x0, -pi if x1 < -pi else pi if x1 > pi else x1,
+                -pi if x2 < -pi else pi if x2 > pi else x2]
 
 
 def make_env_estimator(filter, config, batch_size: int, options: dict | None = None) -> EnvEstimator:

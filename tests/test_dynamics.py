@@ -12,6 +12,7 @@ from needle_gym.dynamics import (
     full_rates,
     reduced_rates,
     rk4,
+    rk4_full_float,
     step_full,
     step_reduced,
     to_z,
@@ -77,6 +78,16 @@ def test_scalar_and_numpy_backends_agree():
         qs = rk4(full_rates, qs, 0.05, 1, float(k), float(u), 1.0, SCALAR)
         qa = rk4(full_rates, qa, 0.05, 1, k, u, 1.0, NUMPY)
     np.testing.assert_allclose(np.array(qs), np.concatenate(qa), rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_written_out_float_rk4_equals_the_generic_form_bit_for_bit(substeps):
+    us, ks = _piecewise_inputs(300, seed=3)
+    qg = qf = tuple(Q0.tolist())
+    for u, k in zip(us, ks):
+        qg = rk4(full_rates, qg, 0.05, substeps, float(k), float(u), 0.8, SCALAR)
+        qf = rk4_full_float(qf, 0.05, substeps, float(k), float(u), 0.8)
+        assert qf == qg
 
 
 def test_batched_step_equals_one_by_one():

@@ -250,6 +250,13 @@ def test_estimate_mode_is_the_default_and_matches_info():
     assert abs(info["estimate"][0] - info["state"][0]) < 0.2  # the filter tracks x (measurement sd 0.14 mm)
 
 
+def test_single_env_estimate_row_clips_like_the_array_observation():
+    est = gym.make("NeedleSteering-v0").unwrapped._estimator
+    for x in ([-2.0, 0.1, 0.2], [2e3, -4.0, 3.5], [-5e3, 4.0, -3.5], [np.nan, 0.0, 0.0]):
+        est.filter.x = np.array([x])
+        np.testing.assert_array_equal(est.observation_row(False), est.observation(False)[0])
+
+
 @pytest.mark.parametrize("filter_name", ["ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf"])
 def test_estimate_mode_with_every_preset_and_cov(filter_name):
     env = gym.make("NeedleSteering-v0", filter=filter_name, include_cov=True, max_time=5.0)
