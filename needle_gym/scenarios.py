@@ -137,6 +137,15 @@ SCENARIOS: dict[str, Scenario] = {
             noise=MeasurementNoise(_R_US, outlier_prob=0.05, outlier_magnitude=3.0, dropout_prob=0.10),
             assumed=("horizon", "curvature", "noise"),
         ),
+        Scenario(
+            "wide-start",
+            "Table 3's uncertainty, start x0 ~ N(-3 mm, (1.5 mm)^2): from beyond about -5 mm feedback "
+            "linearisation demands more curvature than the needle has",
+            curvature=ConstantOffset(5.0),
+            noise=MeasurementNoise(_R_PAPER, variance_deviation=0.05),
+            start_std=(1.5, 0.0, 0.0),
+            assumed=("horizon", "curvature", "noise", "start_std"),
+        ),
     ]
 }
 

@@ -19,8 +19,6 @@ import os
 import shlex
 import sys
 
-import yaml
-
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 
@@ -55,15 +53,17 @@ def main(argv=None) -> int:
     p.add_argument("--verbose", type=int, default=0)
     args = p.parse_args(argv)
 
+    from needle_gym.rl.config import parse_override
     from needle_gym.rl.evaluate import final_evaluation
     from needle_gym.rl.train import train
 
     overrides = {}
     for item in args.hp:
-        if "=" not in item:
-            p.error(f"--hp expects KEY=VALUE, got {item!r}")
-        key, value = item.split("=", 1)
-        overrides[key] = yaml.safe_load(value)
+        try:
+            key, value = parse_override(item)
+        except ValueError as e:
+            p.error(str(e))
+        overrides[key] = value
     command = "python scripts/train_rl.py " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
     summary = train(
         args.algo, scenario=args.scenario, obs=args.obs, filter=args.filter, history=args.history,

@@ -33,7 +33,7 @@ def test_rows_and_their_settings(rows):
     if MEAS in rows:  # observation policy: the study feeds it env observations through act(obs)
         meas = rows[MEAS][0]
         assert rows[MEAS][1] is None and meas.uses_observations and meas.env_kwargs == {"obs_mode": "measurement"}
-    for stem in ("sac_estimate_paper-table3", "sac_state_paper-table3"):
+    for stem in ("sac_estimate_paper-table3", "sac_state_paper-table3", "sac_estimate_wide-start"):
         size = sum(os.path.getsize(os.path.join(POLICIES_DIR, stem + ext)) for ext in (".zip", ".vecnormalize.pkl"))
         assert size < 500_000
 
@@ -78,3 +78,15 @@ def test_rollout_acts_like_the_training_env(rows, name):
 def test_state_policy_in_the_study_rollout(rows):
     ro = rollout(rows[STATE][0], scenario="paper-table3", n_runs=8, filter=None, max_time=5.0)
     assert ro.estimate is None and not ro.terminated.any()
+
+
+def test_wide_start_policy_beats_fl_where_fl_reaches_its_singularity():
+    """From x0 = -5 mm FL's outer loop asks for more curvature than the needle has and drives gamma to the
+    80 deg limit in a share of the runs; the policy trained on wide-start (fed the same ASVD-UKF) does not."""
+    from needle_gym.rl.limits import compare_start_states
+
+    fl, rl = compare_start_states(48, starts_mm=(-5.0,), seed=0)[2:]
+    assert fl["controller"].startswith("FL") and rl["controller"].startswith("RL")
+    assert fl["terminated"] >= 3 and rl["terminated"] == 0
+    assert rl["rmse_mm"] < 0.6 * fl["rmse_mm"]
+    assert rl["run_rmse_mean_mm"] < fl["run_rmse_mean_mm"]

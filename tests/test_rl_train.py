@@ -12,7 +12,7 @@ pytest.importorskip("stable_baselines3")
 
 from controllers import Controller  # noqa: E402
 from controllers.policy import PolicyController  # noqa: E402
-from needle_gym.rl.config import load_hyperparams, split_hyperparams  # noqa: E402
+from needle_gym.rl.config import load_hyperparams, parse_override, split_hyperparams  # noqa: E402
 from needle_gym.rl.evaluate import evaluate_controller  # noqa: E402
 from needle_gym.rl.train import latest_checkpoint, train  # noqa: E402
 from needle_gym.vector_env import NeedleSteeringVectorEnv  # noqa: E402
@@ -96,6 +96,16 @@ def test_hyperparams_layout():
         assert math.isclose(kwargs["gamma"], 0.99)
     with pytest.raises(ValueError, match="no hyperparameter file"):
         load_hyperparams("nope")
+
+
+def test_hp_overrides_read_yaml_and_numbers_without_a_dot():
+    assert parse_override("learning_rate=1e-4") == ("learning_rate", 1e-4)  # YAML 1.1 alone gives "1e-4"
+    assert parse_override("gradient_steps=4") == ("gradient_steps", 4)
+    assert parse_override("policy_kwargs={net_arch: [128, 128]}") == ("policy_kwargs", {"net_arch": [128, 128]})
+    assert parse_override("ent_coef=auto") == ("ent_coef", "auto")
+    for bad in ("learning_rate", "=3"):
+        with pytest.raises(ValueError, match="KEY=VALUE"):
+            parse_override(bad)
 
 
 def test_warm_start_copies_weights_entropy_and_obs_statistics(run_dir):

@@ -26,7 +26,7 @@ import os
 
 import yaml
 
-__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "load_hyperparams", "split_hyperparams"]
+__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "load_hyperparams", "split_hyperparams", "parse_override"]
 
 HYPERPARAMS_DIR = os.path.join(os.path.dirname(__file__), "hyperparams")
 ENV_ID = "NeedleSteering-v0"
@@ -52,6 +52,21 @@ def load_hyperparams(algo: str, scenario: str = "paper-table3", env_id: str = EN
         raise ValueError(f"{path} has no entry for env id {env_id!r} (has {sorted(data)})")
     entry = data[env_id]
     return _merge(entry.get("default", {}), entry.get(scenario, {}))
+
+
+def parse_override(item: str) -> tuple[str, object]:
+    """``"KEY=VALUE"`` (a ``--hp`` argument) as ``(key, value)``, the value read as YAML; a number YAML 1.1 reads
+    as a string (``1e-4``: no dot) is a float."""
+    if "=" not in item or not item.split("=", 1)[0].strip():
+        raise ValueError(f"--hp expects KEY=VALUE, got {item!r}")
+    key, text = item.split("=", 1)
+    value = yaml.safe_load(text)
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    return key.strip(), value
 
 
 def _linear(initial: float):

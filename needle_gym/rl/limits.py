@@ -1,8 +1,18 @@
-"""Where feedback linearisation is limited: the shipped estimate policy against FL, both on the ASVD-UKF.
+"""Where feedback linearisation is limited, and how the policies trained on the ASVD-UKF estimate do there.
 
-Feedback linearisation divides by ``k cos(beta) cos(gamma)`` (corrected eq. 13); near ``|gamma| = 90 deg`` the
-denominator shrinks, the guard clamps it and the outer loop's demand is met only approximately. From start
-states with a large bevel angle gamma0 the comparison below shows how each controller copes.
+Feedback linearisation (corrected eq. 13) inverts ``dz3/dt = -k^2 z2 + k cos(beta) cos(gamma) u``, with
+``z3 = k cos(beta) sin(gamma)``. Its linear outer loop asks for a ``z3`` proportional to the error, but
+``|z3| <= k cos(beta)``: the needle cannot turn faster than its curvature. From a start several mm off the
+reference the demand exceeds what the needle can give, the loop drives the bevel angle ``gamma`` towards
+90 deg to get it, and there the input gain ``k cos(beta) cos(gamma)`` vanishes (the law's singularity): the
+guard clamps it, ``gamma`` overshoots and the run ends at the angle limit (80 deg). From ``x0 = -6 mm`` (the
+paper's start is -3 mm) FL fed the true state reaches ``gamma = 80 deg`` after 3.3 s.
+
+Two comparisons (both controllers fed the same ASVD-UKF in the env, the same seeds):
+
+* :func:`compare_start_states`: the policy trained on ``wide-start`` (the paper's Table 3 uncertainty with
+  ``x0 ~ N(-3, 1.5^2) mm``) against FL, on that scenario and from fixed starts ``x0 = -3 .. -6 mm``;
+* :func:`compare_near_singularity`: the paper-table3 policy against FL from large initial bevel angles.
 
     python -m needle_gym.rl.limits [runs]
 """
@@ -12,36 +22,72 @@ from __future__ import annotations
 import math
 import sys
 
-__all__ = ["compare_near_singularity"]
+__all__ = ["compare_start_states", "compare_near_singularity", "WIDE_START_POLICY"]
+
+#: The shipped policy trained on the ``wide-start`` scenario (policies/).
+WIDE_START_POLICY = "sac_estimate_wide-start"
 
 
-def compare_near_singularity(n_runs: int = 100, gammas_deg=(15.0, 60.0, 75.0), seed: int = 0) -> list[dict]:
-    """Tracking RMSE / final error / failure rate of FL and the shipped estimate policy from ``[-3 mm, 4 deg,
-    gamma0]`` on paper-table3 (ASVD-UKF in the loop of both), ``n_runs`` seeds."""
-    from controllers import FeedbackLinearization
+def _pair(policy_stem: str, scenario, n_runs: int, seed: int) -> list[dict]:
+    """:func:`~needle_gym.rl.evaluate.evaluate_controller` of FL and the policy, both fed the env's ASVD-UKF."""
     from controllers.policy import PolicyController
 
-    from ..scenarios import get_scenario
-    from ..studies.closed_loop import closed_loop_cell
+    from .evaluate import evaluate_controller, fl_controller
     from .shipped import shipped_path
 
-    pol = PolicyController.load(shipped_path("sac_estimate_paper-table3"), obs_mode="estimate")
+    pol = PolicyController.load(shipped_path(policy_stem), obs_mode="estimate")
+    rows = []
+    for name, ctrl in (("FL + asvd-ukf", fl_controller(pol.u_max)), ("RL (SAC) + asvd-ukf", pol)):
+        r = evaluate_controller(ctrl, n_runs=n_runs, seed=seed, scenario=scenario, obs_mode="estimate",
+                                filter="asvd-ukf", u_max=pol.u_max)
+        rows.append(dict(controller=name, **{k: r[k] for k in ("rmse_mm", "run_rmse_mean_mm", "run_rmse_ci95_mm",
+                                                                "terminated", "final_abs_err_mm", "n_runs")}))
+    return rows
+
+
+def compare_start_states(n_runs: int = 1000, starts_mm=(-3.0, -4.0, -5.0, -6.0), seed: int = 0,
+                         policy_stem: str = WIDE_START_POLICY) -> list[dict]:
+    """FL and the ``wide-start`` policy on the ``wide-start`` scenario, then from each fixed start ``x0`` in
+    ``starts_mm`` (the paper's angles; the scenario's start moved there, so the filter's prior mean is the true
+    start, as on the paper's scenario), over ``n_runs`` seeds. Metrics of
+    :func:`~needle_gym.rl.evaluate.evaluate_controller`: a terminated run is charged ``x_limit`` = 15 mm for
+    its remaining periods."""
+    from ..scenarios import get_scenario
+
+    wide = get_scenario("wide-start")
+    cases = [("wide-start (x0 ~ N(-3, 1.5^2) mm)", wide)]
+    for x0 in starts_mm:
+        cases.append((f"x0 = {x0:g} mm", wide.with_(name=f"wide-start, x0 = {x0:g} mm", start=(x0, *wide.start[1:]),
+                                                    start_std=(0.0, 0.0, 0.0))))
+    return [dict(start=label, **r) for label, sc in cases for r in _pair(policy_stem, sc, n_runs, seed)]
+
+
+def compare_near_singularity(n_runs: int = 100, gammas_deg=(15.0, 60.0, 75.0), seed: int = 0,
+                             policy_stem: str = "sac_estimate_paper-table3") -> list[dict]:
+    """FL and the paper-table3 estimate policy from ``[-3 mm, 4 deg, gamma0]`` on paper-table3."""
+    from ..scenarios import get_scenario
+
     base = get_scenario("paper-table3")
     rows = []
     for g in gammas_deg:
         sc = base.with_(name=f"paper-table3, gamma0 = {g:g} deg",
                         start=(base.start[0], base.start[1], math.radians(g)))
-        for name, ctrl in (("FL + asvd-ukf", FeedbackLinearization()), ("RL (SAC) + asvd-ukf", pol)):
-            s, _ = closed_loop_cell(ctrl, sc, "asvd-ukf", n_runs, seed)
-            rows.append(dict(gamma0_deg=g, controller=name, track_rmse=s["track_rmse"],
-                             track_final=s["track_final"], failure_rate=s["failure_rate"]))
+        rows += [dict(gamma0_deg=g, **r) for r in _pair(policy_stem, sc, n_runs, seed)]
     return rows
 
 
+def _table(rows: list[dict], key: str, head: str) -> str:
+    lines = [f"| {head} | controller | tracking RMSE (mm) | per-run RMSE (mm, 95 % CI) | terminated | "
+             "final |e| (mm) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        label = f"{r[key]:g}" if isinstance(r[key], float) else str(r[key])
+        lines.append(f"| {label} | {r['controller']} | {r['rmse_mm']:.4f} | {r['run_rmse_mean_mm']:.4f} +/- "
+                     f"{r['run_rmse_ci95_mm']:.4f} | {r['terminated']}/{r['n_runs']} | {r['final_abs_err_mm']:.4f} |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    runs = int(sys.argv[1]) if len(sys.argv) > 1 else 100
-    print("| gamma0 (deg) | controller | track RMSE (mm) | final |e| (mm) | failure rate |")
-    print("|---|---|---|---|---|")
-    for r in compare_near_singularity(runs):
-        print(f"| {r['gamma0_deg']:g} | {r['controller']} | {r['track_rmse']:.4f} | {r['track_final']:.4f} | "
-              f"{r['failure_rate']:.3f} |")
+    runs = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
+    print(_table(compare_start_states(runs), "start", "start"))
+    print()
+    print(_table(compare_near_singularity(runs), "gamma0_deg", "gamma0 (deg)"))

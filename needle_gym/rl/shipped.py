@@ -28,6 +28,7 @@ POLICIES_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.p
 #: row name -> (policy file stem in policies/, filter feeding it or None for the true state, required)
 SHIPPED = {
     "RL (SAC) on asvd-ukf estimate": ("sac_estimate_paper-table3", "asvd-ukf", True),
+    "RL (SAC, trained on wide-start) on asvd-ukf estimate": ("sac_estimate_wide-start", "asvd-ukf", True),
     "RL (SAC) on true state": ("sac_state_paper-table3", None, True),
     "RL (SAC) on measurements": ("sac_measurement_paper-table3", None, False),
 }

@@ -20,7 +20,7 @@ from .store import CellStore, atomic_write, markdown_table, write_csv
 
 __all__ = ["SCENARIOS", "FILTER_ROWS", "run_closed_loop_study", "closed_loop_cell"]
 
-SCENARIOS = ("paper-table3", "breathing", "tissue-layers", "outliers-dropouts")
+SCENARIOS = ("paper-table3", "wide-start", "breathing", "tissue-layers", "outliers-dropouts")
 FILTER_ROWS = ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf")
 SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
 _SETTINGS_VERSION = 1
