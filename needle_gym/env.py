@@ -82,7 +82,9 @@ class NeedleSteeringEnv(gym.Env):
     ## Starting State
 
     ``[x, beta, gamma] = scenario.start + scenario.start_std * N(0, I)`` (the paper's s0, deterministic in
-    the paper scenarios), ``y = z = alpha = 0``; ``options={"start_state": [x, beta, gamma]}`` overrides it.
+    the paper scenarios), ``y = z = alpha = 0``; ``options={"start_state": [x, beta, gamma]}`` overrides the
+    true start only: the filter's prior (estimate mode) stays the scenario's, so the filter starts off by the
+    difference. To move both, use a scenario ``get_scenario(name).with_(start=...)``.
     The first measurement is taken at t = 0 (never dropped).
 
     ## Episode End

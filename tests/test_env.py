@@ -147,6 +147,12 @@ def test_start_state_option():
     np.testing.assert_allclose(info["state"], [1.0, 0.0, 0.1])
     with pytest.raises(ValueError, match="start_state"):
         env.reset(options={"start_state": [1.0, np.nan, 0.0]})
+    # the option moves the truth only; a scenario's start moves the filter's prior too
+    sc = needle_gym.get_scenario("nominal")
+    _, info = gym.make("NeedleSteering-v0", scenario=sc).reset(seed=0, options={"start_state": [-5.0, 0.07, 0.26]})
+    assert info["state"][0] == -5.0 and info["estimate"][0] == sc.start[0]
+    _, info = gym.make("NeedleSteering-v0", scenario=sc.with_(start=(-5.0, 0.07, 0.26))).reset(seed=0)
+    assert info["state"][0] == -5.0 and info["estimate"][0] == -5.0
 
 
 def test_measurement_statistics_follow_the_scenario():
