@@ -3,11 +3,14 @@ SB3's own ``make_vec_env`` with ``DummyVecEnv`` (N single envs in a loop), measu
 
 Figures (medians of ``repeats`` timed runs after a warm-up; ratios are adapter / DummyVecEnv):
 
-* VecEnv stepping with random actions, 16 envs, true-state observations: env-steps/s;
-* the same with the training settings (0.5 s action holds, i.e. action_repeat=10, the single envs wrapped in
-  the equivalent :class:`~needle_gym.sb3_vec_env.ActionRepeat`);
-* PPO training throughput (``learn``, 16 envs, 64 steps per env per rollout, 4 epochs, 64x64 MLP, one torch
-  thread): SB3 timesteps/s, wall time including the gradient updates.
+* VecEnv stepping with random actions, 16 envs, on the ASVD-UKF estimate (the env's default observation and
+  the shipped policies' training setting: the adapter batches the 16 filters, DummyVecEnv runs 16 single
+  filters): env-steps/s, without and with the training's 0.5 s action holds (action_repeat=10, the single envs
+  wrapped in the equivalent :class:`~needle_gym.sb3_vec_env.ActionRepeat`);
+* the same on true-state observations (no filter), for reference, without a target: there the single env's
+  written-out float step is as fast per env as the batched NumPy step of 16 envs;
+* PPO training throughput on the estimate (``learn``, 16 envs, 64 steps per env per rollout, 4 epochs, 64x64
+  MLP, one torch thread): SB3 timesteps/s, wall time including the gradient updates.
 
 Called by ``scripts/benchmark.py`` (section "rl") as ``run(repeats=3)``.
 """
@@ -98,21 +101,29 @@ def run(repeats: int = 3, quick: bool = False) -> list[dict]:
     """The adapter's throughput figures against ``make_vec_env`` + ``DummyVecEnv`` (``ok``: target met)."""
     nd = 200 if quick else 1000
     rows = []
-    kw = {"obs_mode": "state"}
-    for k, label in ((1, "no action repeat"), (10, "action_repeat=10")):
-        dummy = step_rate(_dummy, nd // k * 2 if k > 1 else nd, repeats, k, **kw)
-        ours = step_rate(_adapter, nd // k * 2 if k > 1 else nd, repeats, k, **kw)
-        rows.append(dict(name=f"make_vec_env DummyVecEnv, {N_ENVS} envs, {label}, reference", value=dummy,
-                         unit="env-steps/s", target="-", ok=True))
-        rows.append(dict(name=f"NeedleSB3VecEnv, {N_ENVS} envs, {label}", value=ours, unit="env-steps/s",
-                         target=">= 1.5 x DummyVecEnv", ratio=ours / dummy, ok=ours >= 1.5 * dummy))
+    for mode, targeted in (("estimate", True), ("state", False)):
+        kw = {"obs_mode": mode}
+        for k, label in ((1, "no action repeat"), (10, "action_repeat=10")):
+            n = nd // k * 2 if k > 1 else nd
+            if mode == "estimate":
+                n //= 4
+            dummy = step_rate(_dummy, n, repeats, k, **kw)
+            ours = step_rate(_adapter, n, repeats, k, **kw)
+            what = f"{N_ENVS} envs, obs_mode={mode}, {label}"
+            rows.append(dict(name=f"make_vec_env DummyVecEnv, {what}, reference", value=dummy, unit="env-steps/s",
+                             target="-", ok=True))
+            target = ">= 1.5 x DummyVecEnv" if targeted else "-"
+            rows.append(dict(name=f"NeedleSB3VecEnv, {what}", value=ours, unit="env-steps/s", target=target,
+                             ratio=ours / dummy, ok=ours >= 1.5 * dummy if targeted else True))
+    kw = {"obs_mode": "estimate"}
     ts = N_ENVS * 64 * (2 if quick else 4)
     dummy = ppo_rate(_dummy, ts, repeats, 10, **kw)
     ours = ppo_rate(_adapter, ts, repeats, 10, **kw)
-    rows.append(dict(name=f"PPO learn on DummyVecEnv, {N_ENVS} envs, action_repeat=10, reference", value=dummy,
-                     unit="timesteps/s", target="-", ok=True))
-    rows.append(dict(name=f"PPO learn on NeedleSB3VecEnv, {N_ENVS} envs, action_repeat=10", value=ours,
-                     unit="timesteps/s", target=">= 1.2 x DummyVecEnv", ratio=ours / dummy, ok=ours >= 1.2 * dummy))
+    what = f"{N_ENVS} envs, obs_mode=estimate, action_repeat=10"
+    rows.append(dict(name=f"PPO learn on DummyVecEnv, {what}, reference", value=dummy, unit="timesteps/s",
+                     target="-", ok=True))
+    rows.append(dict(name=f"PPO learn on NeedleSB3VecEnv, {what}", value=ours, unit="timesteps/s",
+                     target=">= 1.2 x DummyVecEnv", ratio=ours / dummy, ok=ours >= 1.2 * dummy))
     return rows
 
 
