@@ -23,3 +23,20 @@ def test_entry_fields():
     assert e["ok"] is False
     e = filter_bench._entry("x", 3.0, 4.0, None)
     assert e["ok"] is True and e["target"] == "-" and e["limit"] is None
+
+
+def test_median_run_discards_the_warm_up_and_takes_the_median():
+    import pytest
+
+    from needle_gym.bench.timing import median_run
+
+    calls = []
+    figures = iter([100.0, 3.0, 1.0, 2.0])  # the warm-up's figure (100) must not count
+
+    def once(warm):
+        calls.append(warm)
+        return next(figures)
+
+    assert median_run(once, 3) == 2.0 and calls == [True, False, False, False]
+    with pytest.raises(ValueError, match="repeats"):
+        median_run(once, 0)

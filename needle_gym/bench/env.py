@@ -6,24 +6,12 @@ process, so the machine's speed cancels out. Called by ``scripts/benchmark.py``.
 
 from __future__ import annotations
 
-import statistics
-import time
-
 import gymnasium as gym
 import numpy as np
 
+from .timing import median_rate
+
 __all__ = ["median_rate", "single_env_rate", "vector_env_rate", "run"]
-
-
-def median_rate(fn, n: int, repeats: int) -> float:
-    """Median over ``repeats`` of ``n / seconds`` for ``fn(n)`` (one untimed warm-up call first)."""
-    fn(max(1, n // 10))
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn(n)
-        rates.append(n / (time.perf_counter() - t0))
-    return statistics.median(rates)
 
 
 def single_env_rate(env_id: str, n: int, repeats: int, **kwargs) -> float:

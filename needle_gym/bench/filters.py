@@ -20,13 +20,13 @@ Timings use :func:`time.perf_counter`; every configuration is warmed up first. R
 
 from __future__ import annotations
 
-import statistics
 import sys
 import time
 
 import numpy as np
 
 from ..filter_model import default_filter_setup, needle_models
+from .timing import median_run
 
 __all__ = ["run", "main"]
 
@@ -47,18 +47,19 @@ def _time_filterpy(steps: int, repeats: int) -> float:
     d = default_filter_setup()
     us, ys = _inputs(1, steps)
     pts = MerweScaledSigmaPoints(3, alpha=1.0, beta=1.0, kappa=0.0)
-    times = []
-    for _ in range(repeats + 1):  # first run: warm-up
+    u_arr = [np.array([u]) for u in us[:, 0]]
+    y_arr = [np.array([y]) for y in ys[:, 0]]
+
+    def once(warm: bool) -> float:
         ukf = UnscentedKalmanFilter(dim_x=3, dim_z=1, dt=0.05, hx=hx, fx=lambda s, dt, u: fx(s, u), points=pts)
         ukf.x, ukf.P, ukf.Q, ukf.R = S0.copy(), d["P0"].copy(), d["Q"].copy(), d["R"].copy()
-        u_arr = [np.array([u]) for u in us[:, 0]]
-        y_arr = [np.array([y]) for y in ys[:, 0]]
         t0 = time.perf_counter()
         for t in range(steps):
             ukf.predict(u=u_arr[t])
             ukf.update(y_arr[t])
-        times.append((time.perf_counter() - t0) / steps)
-    return statistics.median(times[1:]) * 1e6
+        return (time.perf_counter() - t0) / steps * 1e6
+
+    return median_run(once, repeats)
 
 
 def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool) -> float:
@@ -74,15 +75,15 @@ def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool) -> 
         ys_in = [float(y) for y in ys[:, 0]]
     else:
         us_in, ys_in = list(us), list(ys)
-    times = []
-    for _ in range(repeats + 1):
+    def once(warm: bool) -> float:
         f = filters.make_filter(name, fx, hx, x0, d["P0"], d["Q"], d["R"])
         t0 = time.perf_counter()
         for t in range(steps):
             f.predict(us_in[t])
             f.update(ys_in[t])
-        times.append((time.perf_counter() - t0) / steps / B)
-    return statistics.median(times[1:]) * 1e6
+        return (time.perf_counter() - t0) / steps / B * 1e6
+
+    return median_run(once, repeats)
 
 
 def _entry(name, value, reference, limit, unit="us per filter-step"):

@@ -17,10 +17,11 @@ Called by ``scripts/benchmark.py`` (section "rl") as ``run(repeats=3)``.
 
 from __future__ import annotations
 
-import statistics
 import time
 
 import numpy as np
+
+from ..bench.timing import median_run
 
 __all__ = ["run", "step_rate", "ppo_rate"]
 
@@ -49,11 +50,6 @@ def _dummy(n, action_repeat=1, **kw):
                         wrapper_class=ActionRepeat, wrapper_kwargs={"k": action_repeat})
 
 
-def _median(fn, repeats):
-    fn(warm=True)
-    return statistics.median(fn() for _ in range(repeats))
-
-
 def step_rate(make, n_decisions: int, repeats: int, action_repeat: int = 1, **kw) -> float:
     """Median env-steps/s (control periods) of ``make(N_ENVS, ...)`` stepped with random actions."""
     venv = make(N_ENVS, action_repeat=action_repeat, **kw)
@@ -69,7 +65,7 @@ def step_rate(make, n_decisions: int, repeats: int, action_repeat: int = 1, **kw
             venv.step(acts[i % 64])
         return m * N_ENVS * action_repeat / (time.perf_counter() - t0)
 
-    r = _median(once, repeats)
+    r = median_run(once, repeats)
     venv.close()
     return r
 
@@ -92,7 +88,7 @@ def ppo_rate(make, timesteps: int, repeats: int, action_repeat: int = 10, **kw) 
         model.learn(m, reset_num_timesteps=False)
         return m / (time.perf_counter() - t0)
 
-    r = _median(once, repeats)
+    r = median_run(once, repeats)
     venv.close()
     return r
 
