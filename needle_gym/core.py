@@ -12,8 +12,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .backend import SCALAR
-from .dynamics import full_rates, rk4, rk4_full_float
+import numpy as np
+
+from .backend import NUMPY, SCALAR
+from .dynamics import full_rates, rk4, rk4_full_float, rk4_full_stacked
 from .scenarios import Scenario, get_scenario
 
 __all__ = ["PlantConfig", "init_episode", "advance", "score"]
@@ -105,6 +107,8 @@ def advance(cfg: PlantConfig, q, cstate, phase, t, u, sn, su, xp):
     kappa, cstate = sc.curvature.step(cstate, sc.kappa, t, q[2], su[4], sn[1], cfg.dt, xp)
     if xp is SCALAR:  # the same numbers as the generic form, written out for one env
         q = rk4_full_float(q, cfg.dt, cfg.substeps, kappa, u)
+    elif xp is NUMPY:  # the same numbers, the six components stacked
+        q = tuple(rk4_full_stacked(np.stack(q), cfg.dt, cfg.substeps, kappa, u))
     else:
         q = rk4(full_rates, q, cfg.dt, cfg.substeps, kappa, u, 1.0, xp)
     y, var = sc.noise.measure(phase, q[0], t + cfg.dt, su[0], su[1], su[2], su[3], sn[0], xp)

@@ -34,6 +34,7 @@ __all__ = [
     "reduced_rates",
     "rk4",
     "rk4_full_float",
+    "rk4_full_stacked",
     "step_full",
     "step_reduced",
     "to_z",
@@ -124,6 +125,41 @@ def rk4_full_float(q: tuple, dt: float, substeps: int, kappa: float, u: float, u
         be = be + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
         ga = ga + h6 * (g1 + 2.0 * g2 + 2.0 * g3 + g4)
     return (x, y, z, al, be, ga)
+
+
+def _full_rates_stacked(S: np.ndarray, kappa, u, u1: float) -> np.ndarray:
+    """:func:`full_rates` of a component-stacked ``(6, ...)`` array into one ``(6, ...)`` array (same operations)."""
+    sa, ca = np.sin(S[3]), np.cos(S[3])
+    sb, cb = np.sin(S[4]), np.cos(S[4])
+    sg, cg = np.sin(S[5]), np.cos(S[5])
+    kc = u1 * kappa * cg
+    K = np.empty(S.shape)
+    K[0] = u1 * sb
+    K[1] = -u1 * cb * sa
+    K[2] = u1 * cb * ca
+    K[3] = kc / cb
+    K[4] = u1 * kappa * sg
+    K[5] = u - kc * sb / cb
+    return K
+
+
+def rk4_full_stacked(Q: np.ndarray, dt: float, substeps: int, kappa, u, u1: float = 1.0) -> np.ndarray:
+    """``rk4(full_rates, tuple(Q), dt, substeps, kappa, u, u1)`` on a component-stacked ``(6, ...)`` array.
+
+    The same element-wise operations in the same order as the generic form (the same numbers, bit for bit;
+    tested), with each stage's six components updated by one array operation instead of six: the batched
+    plant's step (the vector env, the studies), about a quarter fewer NumPy calls.
+    """
+    h = dt / substeps
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    for _ in range(substeps):
+        k1 = _full_rates_stacked(Q, kappa, u, u1)
+        k2 = _full_rates_stacked(Q + h2 * k1, kappa, u, u1)
+        k3 = _full_rates_stacked(Q + h2 * k2, kappa, u, u1)
+        k4 = _full_rates_stacked(Q + h * k3, kappa, u, u1)
+        Q = Q + h6 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return Q
 
 
 def _check_step_args(dt, substeps):

@@ -13,6 +13,7 @@ from needle_gym.dynamics import (
     reduced_rates,
     rk4,
     rk4_full_float,
+    rk4_full_stacked,
     step_full,
     step_reduced,
     to_z,
@@ -88,6 +89,18 @@ def test_written_out_float_rk4_equals_the_generic_form_bit_for_bit(substeps):
         qg = rk4(full_rates, qg, 0.05, substeps, float(k), float(u), 0.8, SCALAR)
         qf = rk4_full_float(qf, 0.05, substeps, float(k), float(u), 0.8)
         assert qf == qg
+
+
+@pytest.mark.parametrize("substeps", [1, 2])
+def test_stacked_array_rk4_equals_the_generic_form_bit_for_bit(substeps):
+    rng = np.random.default_rng(6)
+    q = tuple(Q0[:, None] + rng.normal(0, 0.2, (6, 33)))
+    k, u = K_NOMINAL * (1 + rng.uniform(-0.1, 0.1, 33)), rng.uniform(-1, 1, 33)
+    qg, qs = q, np.stack(q)
+    for _ in range(50):
+        qg = rk4(full_rates, qg, 0.05, substeps, k, u, 0.9, NUMPY)
+        qs = rk4_full_stacked(qs, 0.05, substeps, k, u, 0.9)
+        np.testing.assert_array_equal(qs, np.stack(qg))
 
 
 def test_batched_step_equals_one_by_one():
