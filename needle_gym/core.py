@@ -102,13 +102,15 @@ def advance(cfg: PlantConfig, q, cstate, phase, t, u, sn, su, xp):
 
     Returns ``(q_next, cstate_next, kappa_true, y, R_true)``: the true curvature used over the period,
     the measurement of the new tip offset (NaN when the frame is dropped) and the true noise variance.
+    ``q`` holds the six components: a tuple of floats (``SCALAR``) or of arrays, or one component-stacked
+    ``(6, ...)`` array; with ``NUMPY``, ``q_next`` is such an array (its rows are the components).
     """
     sc = cfg.scenario
     kappa, cstate = sc.curvature.step(cstate, sc.kappa, t, q[2], su[4], sn[1], cfg.dt, xp)
     if xp is SCALAR:  # the same numbers as the generic form, written out for one env
         q = rk4_full_float(q, cfg.dt, cfg.substeps, kappa, u)
-    elif xp is NUMPY:  # the same numbers, the six components stacked
-        q = tuple(rk4_full_stacked(np.stack(q), cfg.dt, cfg.substeps, kappa, u))
+    elif xp is NUMPY:  # the same numbers, the six components stacked (a (6, N) array in, the same out)
+        q = rk4_full_stacked(q if isinstance(q, np.ndarray) else np.stack(q), cfg.dt, cfg.substeps, kappa, u)
     else:
         q = rk4(full_rates, q, cfg.dt, cfg.substeps, kappa, u, 1.0, xp)
     y, var = sc.noise.measure(phase, q[0], t + cfg.dt, su[0], su[1], su[2], su[3], sn[0], xp)

@@ -11,10 +11,13 @@ from gymnasium.vector.utils import batch_space
 from .backend import NUMPY
 from .core import advance, init_episode, score
 from .draws import BatchDraws
+from .dynamics import REDUCED_INDEX
 from .env_setup import configure_env
 from .render import render_path
 
 __all__ = ["NeedleSteeringVectorEnv"]
+
+_REDUCED = list(REDUCED_INDEX)  # [x, beta, gamma] inside the full state
 
 
 class NeedleSteeringVectorEnv(VectorEnv):
@@ -76,7 +79,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         q, cs, ph = init_episode(cfg, rn, ru, NUMPY)
         if start_state is not None:
             q = (start_state[idx, 0], q[1], q[2], q[3], start_state[idx, 1], start_state[idx, 2])
-        for comp, new in zip(self._q, q):
+        for comp, new in zip(self._q, q):  # rows of the (6, N) state
             comp[idx] = new
         self._cs[idx] = cs
         self._phase[idx] = ph
@@ -97,7 +100,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         if seed is not None or self._draws is None:
             self._seed(seed)
         n = self.num_envs
-        self._q = [np.zeros(n) for _ in range(6)]
+        self._q = np.zeros((6, n))  # component-stacked state: row i is component i of every env
         self._cs, self._phase = np.zeros(n), np.zeros(n)
         self._t, self._k, self._a = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n)
         self._y, self._fresh, self._var = np.zeros(n), np.ones(n), np.zeros(n)
@@ -130,8 +133,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
         u = a * cfg.u_max
         redo = np.flatnonzero(self._done) if self.autoreset_mode is AutoresetMode.NEXT_STEP else None
         sn, su = self._draws.step()
-        q, cs, kappa, y, var = advance(cfg, tuple(self._q), self._cs, self._phase, self._t, u, sn, su, NUMPY)
-        self._q = list(q)
+        q, cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, u, sn, su, NUMPY)
+        self._q = q
         self._cs = cs
         self._t = self._t + cfg.dt
         self._ref = ref = self.reference(self._t)
@@ -184,8 +187,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
     def _info(self) -> dict:
         q = self._q
         info = {
-            "state": np.stack((q[0], q[4], q[5]), axis=-1),
-            "full_state": np.stack(q, axis=-1),
+            "state": q[_REDUCED].T.copy(),
+            "full_state": q.T.copy(),
             "curvature": self._kappa.copy(),
             "measurement": self._y_now.copy(),
             "noise_variance": self._var.copy(),
