@@ -45,6 +45,7 @@ import pickle
 import numpy as np
 
 from .base import check_states, check_time
+from .history import check_history_reduce, history_window, stack_history
 from .references import evaluate_reference
 
 __all__ = ["PolicyController", "OBS_LAYOUT", "policy_paths"]
@@ -91,7 +92,8 @@ class PolicyController:
     settings it was trained with, scenario included), ``env_kwargs`` (those a caller must build its env with:
     ``u_max`` and the like, plus ``obs_mode`` / ``filter`` for observation policies; never ``scenario`` or
     ``reference``), ``obs_mode``, ``u_max`` (rad/s), ``action_repeat``, ``history``,
-    ``history_stride`` (frames every that many control periods), ``obs_dim`` (one frame),
+    ``history_stride`` (frames every that many control periods), ``history_reduce`` (``"last"`` or ``"mean"``,
+    :mod:`controllers.history`), ``obs_dim`` (one frame),
     ``uses_observations``.
     """
 
@@ -118,7 +120,9 @@ class PolicyController:
         self.action_repeat = int(meta.get("action_repeat", 1))
         self.history = int(meta.get("history", 1))
         self.history_stride = int(meta.get("history_stride", 1))
-        self._window = (self.history - 1) * self.history_stride + 1  # control periods the stacked frames span
+        self.history_reduce = check_history_reduce(meta.get("history_reduce", "last"))
+        # control periods the stacked frames span (controllers.history)
+        self._window = history_window(self.history, self.history_stride, self.history_reduce)
         want = (self.history * self.obs_dim,)
         shape = tuple(model.observation_space.shape)
         if shape != want:
@@ -215,7 +219,7 @@ class PolicyController:
             self._hist[:, :-1] = self._hist[:, 1:]
             self._hist[:, -1] = obs
         if self._count % self.action_repeat == 0:
-            x = self.normalize(self._hist[:, :: self.history_stride].reshape(b, -1))
+            x = self.normalize(stack_history(self._hist, self.history, self.history_stride, self.history_reduce))
             a, _ = self.model.predict(x, deterministic=True)
             self._a = np.clip(np.asarray(a, dtype=np.float64).reshape(b), -1.0, 1.0)
         self._count += 1
@@ -249,4 +253,5 @@ class PolicyController:
     def __repr__(self) -> str:
         return (f"PolicyController(algo={self.meta.get('algo')!r}, obs_mode={self.obs_mode!r}, "
                 f"u_max={self.u_max}, action_repeat={self.action_repeat}, history={self.history}"
-                + (f", history_stride={self.history_stride}" if self.history_stride > 1 else "") + ")")
+                + (f", history_stride={self.history_stride}" if self.history_stride > 1 else "")
+                + (f", history_reduce={self.history_reduce!r}" if self.history_reduce != "last" else "") + ")")

@@ -21,6 +21,9 @@ Two documented options on top of the plain env (both default off, so the default
   history still has one slot per control period, so h = k covers exactly the frames of the last decision.
 * ``history_stride=s`` (with ``history=h``): the h stacked frames are every s-th control period, ending at the
   current one (frames t - (h-1) s, ..., t - s, t): a window of (h - 1) s + 1 periods in h frames. Default 1.
+* ``history_reduce="mean"`` (with a stride s > 1): each frame is instead the mean of its s periods' observations
+  (a window of h s periods; the noise of raw measurements averaged rather than skipped;
+  :mod:`controllers.history`). Default ``"last"``.
 
 ``infos[i]`` holds ``t`` (s), ``state`` (true [x, beta, gamma]), ``x_ref``, ``sq_err`` (sum over the decision's
 periods of (x - x_ref)^2, mm^2) and ``periods`` (how many periods that sum covers), and in estimate mode
@@ -44,6 +47,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from controllers.history import check_history_reduce, history_window, stack_history
 
 from .vector_env import NeedleSteeringVectorEnv
 
@@ -78,11 +83,12 @@ class NeedleSB3VecEnv(VecEnv):
     """
 
     def __init__(self, num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, history_stride: int = 1,
-                 info_keys=None, **env_kwargs):
+                 history_reduce: str = "last", info_keys=None, **env_kwargs):
         n = _check_int("num_envs", num_envs)
         self.action_repeat = _check_int("action_repeat", action_repeat)
         self.history = _check_int("history", history)
         self.history_stride = _check_int("history_stride", history_stride)
+        self.history_reduce = check_history_reduce(history_reduce)
         env_kwargs.pop("autoreset_mode", None)
         self.env_kwargs = dict(env_kwargs)
         self.venv = NeedleSteeringVectorEnv(n, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)
@@ -99,7 +105,8 @@ class NeedleSB3VecEnv(VecEnv):
         self.info_keys = tuple(info_keys)
         self._d = self.single_observation_space.shape[0]
         # every control period of the window; the observation takes every history_stride-th, ending at the last
-        self._hist = np.zeros((n, (self.history - 1) * self.history_stride + 1, self._d), dtype=np.float32)
+        window = history_window(self.history, self.history_stride, self.history_reduce)
+        self._hist = np.zeros((n, window, self._d), dtype=np.float32)
         self._actions = np.zeros((n, 1), dtype=np.float32)
         self.last_info: dict = {}
         self._started = False
@@ -115,9 +122,7 @@ class NeedleSB3VecEnv(VecEnv):
 
     def _stacked(self, rows=None) -> np.ndarray:
         h = self._hist if rows is None else self._hist[rows]
-        if self.history_stride > 1:
-            h = h[:, :: self.history_stride]
-        return h.reshape(h.shape[0], -1).copy()
+        return stack_history(h, self.history, self.history_stride, self.history_reduce)
 
     # -- VecEnv API --------------------------------------------------------------------------------------------
     def reset(self):
@@ -217,7 +222,7 @@ class NeedleSB3VecEnv(VecEnv):
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
         value = getattr(self, attr_name) if attr_name in ("action_repeat", "history", "history_stride",
-                                                          "env_kwargs") else \
+                                                          "history_reduce", "env_kwargs") else \
             getattr(self.venv, attr_name)
         return [value for _ in self._get_indices(indices)]
 
@@ -281,19 +286,20 @@ class ObservationHistory(gym.Wrapper):
     """Stack the last ``h`` control-period observations (oldest first); put it outside :class:`ActionRepeat`'s
     inner env, i.e. ``ActionRepeat(ObservationHistory(env, h), k)``, so every period enters the history."""
 
-    def __init__(self, env: gym.Env, h: int, stride: int = 1):
+    def __init__(self, env: gym.Env, h: int, stride: int = 1, reduce: str = "last"):
         super().__init__(env)
         self.h = _check_int("h", h)
         self.stride = _check_int("stride", stride)
+        self.reduce = check_history_reduce(reduce)
         self.observation_space = stacked_space(env.observation_space, self.h)
         self._buf = None
 
     def _out(self):
-        return self._buf[:: self.stride].reshape(-1).copy()
+        return stack_history(self._buf[None], self.h, self.stride, self.reduce)[0]
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._buf = np.tile(obs, ((self.h - 1) * self.stride + 1, 1))
+        self._buf = np.tile(obs, (history_window(self.h, self.stride, self.reduce), 1))
         return self._out(), info
 
     def step(self, action):
@@ -303,13 +309,14 @@ class ObservationHistory(gym.Wrapper):
         return self._out(), r, te, tr, info
 
 
-def make_single_env(*, action_repeat: int = 1, history: int = 1, history_stride: int = 1, **env_kwargs) -> gym.Env:
+def make_single_env(*, action_repeat: int = 1, history: int = 1, history_stride: int = 1, history_reduce: str = "last",
+                    **env_kwargs) -> gym.Env:
     """``gym.make("NeedleSteering-v0", **env_kwargs)`` with the same history / action-repeat options, as one env."""
     import needle_gym  # noqa: F401  (registers the env)
 
     env = gym.make("NeedleSteering-v0", **env_kwargs)
     if history > 1:
-        env = ObservationHistory(env, history, history_stride)
+        env = ObservationHistory(env, history, history_stride, history_reduce)
     if action_repeat > 1:
         env = ActionRepeat(env, action_repeat)
     return env

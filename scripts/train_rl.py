@@ -32,6 +32,8 @@ def main(argv=None) -> int:
     p.add_argument("--history", type=int, default=None, help="stacked control-period observations")
     p.add_argument("--history-stride", type=int, default=None,
                    help="stack every s-th control period (a window of (history - 1) * s + 1 periods)")
+    p.add_argument("--history-reduce", choices=["last", "mean"], default=None,
+                   help="with a stride: each frame is the last period's observation or the mean of its s periods")
     p.add_argument("--action-repeat", type=int, default=None, help="control periods each action is held")
     p.add_argument("--u-max", type=float, default=None, help="largest rotation speed, rad/s (env default 0.5)")
     p.add_argument("--seed", type=int, default=0)
@@ -67,7 +69,7 @@ def main(argv=None) -> int:
     command = "python scripts/train_rl.py " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
     summary = train(
         args.algo, scenario=args.scenario, obs=args.obs, filter=args.filter, history=args.history,
-        history_stride=args.history_stride,
+        history_stride=args.history_stride, history_reduce=args.history_reduce,
         action_repeat=args.action_repeat, u_max=args.u_max, seed=args.seed,
         n_timesteps=None if args.n_timesteps is None else int(args.n_timesteps), out=args.out,
         eval_freq=None if args.eval_freq is None else int(args.eval_freq), n_eval_envs=args.n_eval_envs,

@@ -62,7 +62,8 @@ def test_rollout_acts_like_the_training_env(rows, name):
     n = 4
     ro = rollout(ctrl, scenario="paper-table3", n_runs=n, seed=5, filter=filt, max_time=5.0)
     venv = NeedleSB3VecEnv(n, action_repeat=ctrl.action_repeat, history=ctrl.history,
-                           history_stride=ctrl.history_stride, **{**ctrl.trained_env_kwargs, "max_time": 5.0})
+                           history_stride=ctrl.history_stride, history_reduce=ctrl.history_reduce,
+                           **{**ctrl.trained_env_kwargs, "max_time": 5.0})
     venv.seed(5)
     obs = venv.reset()
     u_env = []

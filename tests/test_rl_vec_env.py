@@ -136,6 +136,47 @@ def test_history_stride_matches_single_env_and_frames():
     np.testing.assert_allclose(o, np.concatenate([frames[4], frames[8], frames[12]]), atol=1e-6)
 
 
+def test_history_mean_matches_single_env_and_averages_each_stride():
+    ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=4, history_reduce="mean")
+    ours.seed(1), ref.seed(1)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
+    rng = np.random.default_rng(2)
+    for _ in range(40):
+        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
+        _compare_step(*ours.step(a), *ref.step(a))
+    # frame j = mean of the 4 periods ending at t - (2 - j) 4: 12 periods in 3 frames
+    frames = []
+    venv = NeedleSB3VecEnv(1, history=1, obs_mode="measurement", max_time=3.0)
+    venv.seed(1)
+    frames.append(venv.reset()[0])
+    mean = NeedleSB3VecEnv(1, history=3, history_stride=4, history_reduce="mean", obs_mode="measurement",
+                           max_time=3.0)
+    mean.seed(1)
+    mean.reset()
+    for t in range(12):
+        a = np.full((1, 1), 0.1 * (t % 3), np.float32)
+        frames.append(venv.step(a)[0][0])
+        o = mean.step(a)[0][0]
+    f = np.array(frames[1:], dtype=np.float64)
+    np.testing.assert_allclose(o, f.reshape(3, 4, 5).mean(axis=1).ravel(), rtol=1e-6)
+    with pytest.raises(ValueError, match="history_reduce"):
+        NeedleSB3VecEnv(1, history=2, history_reduce="median")
+
+
+def test_stack_history_rule():
+    from controllers.history import history_window, stack_history
+
+    buf = np.arange(2 * 6 * 1, dtype=np.float32).reshape(2, 6, 1)
+    assert history_window(3, 2, "mean") == 6 and history_window(3, 2, "last") == 5
+    np.testing.assert_array_equal(stack_history(buf, 3, 2, "mean")[1], [6.5, 8.5, 10.5])
+    np.testing.assert_array_equal(stack_history(buf[:, 1:], 3, 2, "last")[0], [1, 3, 5])
+    out = stack_history(buf, 6, 1)
+    out[0, 0] = -1.0  # a copy, never a view of the buffer
+    assert buf[0, 0, 0] == 0.0
+    with pytest.raises(ValueError, match="needs 6"):
+        stack_history(buf[:, 1:], 3, 2, "mean")
+
+
 def test_policy_adapter_history_stride_and_action_repeat():
     """PolicyController stacks the same strided frames and decides every action_repeat calls."""
     from gymnasium import spaces
@@ -161,3 +202,10 @@ def test_policy_adapter_history_stride_and_action_repeat():
     assert len(Fake.seen) == 7  # calls 0, 2, ..., 12
     np.testing.assert_array_equal(Fake.seen[-1][0], np.repeat([4.0, 8.0, 12.0], 5))
     np.testing.assert_array_equal(Fake.seen[0][0], np.zeros(15))
+    # the same with frames averaged over each stride: 12 periods, frames = means of 1-4, 5-8, 9-12
+    Fake.seen.clear()
+    pol = PolicyController(Fake(), {**meta, "history_reduce": "mean"})
+    pol.reset(1)
+    for o in obs:
+        pol.act(o)
+    np.testing.assert_array_equal(Fake.seen[-1][0], np.repeat([2.5, 6.5, 10.5], 5))

@@ -65,7 +65,7 @@ def env_settings(hp_env: dict, *, obs: str | None = None, filter: str | None = N
 
 def make_training_env(n_envs: int, env_kwargs: dict, action_repeat: int, history: int, seed: int | None,
                       normalize: dict | None, training: bool = True, reward: dict | None = None,
-                      history_stride: int = 1):
+                      history_stride: int = 1, history_reduce: str = "last"):
     """``VecNormalize([TrainingReward](VecMonitor(NeedleSB3VecEnv(...))))``: no VecNormalize when ``normalize`` is
     falsy; :class:`~needle_gym.rl.wrappers.TrainingReward` when ``reward={"scale":, "floor":}`` (VecMonitor sits inside
     it, so logged episode returns and the eval ``mean_reward`` stay in the env's own reward)."""
@@ -75,6 +75,7 @@ def make_training_env(n_envs: int, env_kwargs: dict, action_repeat: int, history
     from .wrappers import TrainingReward
 
     venv = NeedleSB3VecEnv(n_envs, action_repeat=action_repeat, history=history, history_stride=history_stride,
+                           history_reduce=history_reduce,
                            **env_kwargs)
     if seed is not None:
         venv.seed(seed)
@@ -222,6 +223,7 @@ def train(
     filter: str | None = None,
     history: int | None = None,
     history_stride: int | None = None,
+    history_reduce: str | None = None,
     action_repeat: int | None = None,
     u_max: float | None = None,
     env_extra: dict | None = None,
@@ -268,6 +270,8 @@ def train(
                                     action_repeat=action_repeat, u_max=u_max, scenario=scenario, extra=env_extra)
     hs = int(history_stride if history_stride is not None else env_kwargs.pop("history_stride", 1))
     env_kwargs.pop("history_stride", None)
+    hr = str(history_reduce if history_reduce is not None else env_kwargs.pop("history_reduce", "last"))
+    env_kwargs.pop("history_reduce", None)
     n_envs = int(setup.get("n_envs", 8))
     total = int(float(n_timesteps if n_timesteps is not None else setup.get("n_timesteps", 100_000)))
     eval_freq = int(float(eval_freq if eval_freq is not None else setup.get("eval_freq", 20_000)))
@@ -283,9 +287,9 @@ def train(
 
     reward = setup.get("reward")
     env = make_training_env(n_envs, env_kwargs, k, h, seed, normalize, training=True, reward=reward,
-                            history_stride=hs)
+                            history_stride=hs, history_reduce=hr)
     eval_env = make_training_env(n_eval, env_kwargs, k, h, None, normalize, training=False, reward=reward,
-                                 history_stride=hs)
+                                 history_stride=hs, history_reduce=hr)
     base = env.unwrapped if hasattr(env, "unwrapped") else env
     cfg = base.config
 
@@ -322,6 +326,7 @@ def train(
             format="needle-gym-policy/1", algo=algo_name, env_id=ENV_ID,
             env_kwargs={**env_kwargs, "reference": env_kwargs.get("reference", "regulate")},
             action_repeat=k, history=h, **({"history_stride": hs} if hs > 1 else {}),
+            **({"history_reduce": hr} if hr != "last" else {}),
             obs_names=list(base.venv.observation_names),
             normalize=normalize, training_reward=reward,
             training=dict(command=command, seed=seed, scenario=scenario, decisions=steps, env_steps=steps * k,
@@ -359,7 +364,7 @@ def train(
     summary = dict(out=out, algo=algo_name, seed=seed, decisions=int(model.num_timesteps),
                    env_steps=int(model.num_timesteps) * k, wall_s=round(wall, 1), eval_curve=eval_cb.rows,
                    best_eval_rmse_mm=float(eval_cb.best_rmse), env_kwargs=env_kwargs, action_repeat=k, history=h,
-                   history_stride=hs)
+                   history_stride=hs, history_reduce=hr)
     with open(os.path.join(out, "train_summary.json"), "w") as f:
         json.dump(summary, f, indent=1, default=_jsonable)
     env.close()

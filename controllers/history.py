@@ -1,0 +1,44 @@
+"""Stacked observation histories: one rule for the training env, its single-env twin and the policy adapter.
+
+``history=h`` frames, ``stride=s`` control periods apart, oldest first, ending at the current period:
+
+* ``reduce="last"``: frame j is the observation of period t - (h - 1 - j) s (a window of (h - 1) s + 1 periods);
+* ``reduce="mean"``: frame j is the mean of the s observations of periods t - (h - j) s + 1 .. t - (h - 1 - j) s
+  (a window of h s periods): the same span in h frames with the measurement noise averaged over each stride
+  instead of skipped (decimation with a box filter; for raw measurements, the noise sd of a frame drops by
+  sqrt(s)). The mean is taken in float64 and stored as float32.
+
+The buffer holds one observation per period of the window, oldest first; a new episode fills it with its first
+observation, so every frame starts equal to it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["HISTORY_REDUCE", "history_window", "stack_history", "check_history_reduce"]
+
+HISTORY_REDUCE = ("last", "mean")
+
+
+def check_history_reduce(reduce: str) -> str:
+    if reduce not in HISTORY_REDUCE:
+        raise ValueError(f"history_reduce must be one of {HISTORY_REDUCE}, got history_reduce={reduce!r}")
+    return reduce
+
+
+def history_window(history: int, stride: int, reduce: str = "last") -> int:
+    """Periods the buffer holds for ``history`` frames ``stride`` periods apart."""
+    return history * stride if check_history_reduce(reduce) == "mean" else (history - 1) * stride + 1
+
+
+def stack_history(buf: np.ndarray, history: int, stride: int, reduce: str = "last") -> np.ndarray:
+    """``(B, history * d)`` float32 frames (oldest first) from the buffer ``buf`` ``(B, window, d)``."""
+    b, w, d = buf.shape
+    if w != history_window(history, stride, reduce):
+        raise ValueError(f"buffer of {w} periods; history={history}, stride={stride}, reduce={reduce!r} needs "
+                         f"{history_window(history, stride, reduce)}")
+    if reduce == "mean" and stride > 1:
+        frames = buf.reshape(b, history, stride, d).mean(axis=2, dtype=np.float64)
+        return frames.astype(np.float32).reshape(b, history * d)
+    return np.array(buf[:, ::stride], dtype=np.float32).reshape(b, history * d)  # a copy, never a view
