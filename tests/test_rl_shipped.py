@@ -33,7 +33,8 @@ def test_rows_and_their_settings(rows):
     if MEAS in rows:  # observation policy: the study feeds it env observations through act(obs)
         meas = rows[MEAS][0]
         assert rows[MEAS][1] is None and meas.uses_observations and meas.env_kwargs == {"obs_mode": "measurement"}
-    for stem in ("sac_estimate_paper-table3", "sac_state_paper-table3", "sac_estimate_wide-start"):
+    for stem in ("sac_estimate_paper-table3", "sac_state_paper-table3", "sac_estimate_wide-start",
+                 "sac_estimate_umax0.01_paper-table3"):
         size = sum(os.path.getsize(os.path.join(POLICIES_DIR, stem + ext)) for ext in (".zip", ".vecnormalize.pkl"))
         assert size < 500_000
 
@@ -91,3 +92,14 @@ def test_wide_start_policy_beats_fl_where_fl_reaches_its_singularity():
     assert fl["terminated"] >= 3 and rl["terminated"] == 0
     assert rl["rmse_mm"] < 0.6 * fl["rmse_mm"]
     assert rl["run_rmse_mean_mm"] < fl["run_rmse_mean_mm"]
+
+
+def test_umax_policy_trained_on_the_estimate_beats_saturated_fl():
+    """At u_max = 0.01 rad/s FL saturates; the policy trained there on the ASVD-UKF estimate (2 s holds), fed the
+    same filter, tracks better on the same seeds."""
+    from needle_gym.rl.limits import compare_saturation
+
+    fl, rl = compare_saturation(32, seed=0)
+    assert fl["controller"].startswith("FL") and rl["controller"].startswith("RL")
+    assert rl["terminated"] == fl["terminated"] == 0
+    assert rl["rmse_mm"] < 0.85 * fl["rmse_mm"] and rl["final_abs_err_mm"] < fl["final_abs_err_mm"]

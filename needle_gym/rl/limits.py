@@ -12,6 +12,8 @@ Two comparisons (both controllers fed the same ASVD-UKF in the env, the same see
 
 * :func:`compare_start_states`: the policy trained on ``wide-start`` (the paper's Table 3 uncertainty with
   ``x0 ~ N(-3, 1.5^2) mm``) against FL, on that scenario and from fixed starts ``x0 = -3 .. -6 mm``;
+* :func:`compare_saturation`: the policy trained on the estimate with ``u_max = 0.01 rad/s`` against FL saturated
+  there (FL's outer loop then asks for up to 0.043 rad/s from s0 and overshoots);
 * :func:`compare_near_singularity`: the paper-table3 policy against FL from large initial bevel angles.
 
     python -m needle_gym.rl.limits [runs]
@@ -22,10 +24,13 @@ from __future__ import annotations
 import math
 import sys
 
-__all__ = ["compare_start_states", "compare_near_singularity", "WIDE_START_POLICY"]
+__all__ = ["compare_start_states", "compare_saturation", "compare_near_singularity", "WIDE_START_POLICY",
+           "UMAX_POLICY"]
 
 #: The shipped policy trained on the ``wide-start`` scenario (policies/).
 WIDE_START_POLICY = "sac_estimate_wide-start"
+#: The shipped policy trained on the estimate with u_max = 0.01 rad/s, where FL saturates (policies/).
+UMAX_POLICY = "sac_estimate_umax0.01_paper-table3"
 
 
 def _pair(policy_stem: str, scenario, n_runs: int, seed: int) -> list[dict]:
@@ -62,6 +67,22 @@ def compare_start_states(n_runs: int = 1000, starts_mm=(-3.0, -4.0, -5.0, -6.0),
     return [dict(start=label, **r) for label, sc in cases for r in _pair(policy_stem, sc, n_runs, seed)]
 
 
+def compare_saturation(n_runs: int = 1000, seed: int = 0, policy_stem: str = UMAX_POLICY) -> list[dict]:
+    """FL saturated at the policy's ``u_max`` (0.01 rad/s; from s0 FL asks for up to 0.043 rad/s) and the policy
+    trained on the ASVD-UKF estimate at that ``u_max``, on paper-table3, both fed the same filter."""
+    u_max = _u_max(policy_stem)
+    return [dict(setting=f"paper-table3, u_max = {u_max:g} rad/s", **r)
+            for r in _pair(policy_stem, "paper-table3", n_runs, seed)]
+
+
+def _u_max(policy_stem: str) -> float:
+    from controllers.policy import PolicyController
+
+    from .shipped import shipped_path
+
+    return PolicyController.load(shipped_path(policy_stem)).u_max
+
+
 def compare_near_singularity(n_runs: int = 100, gammas_deg=(15.0, 60.0, 75.0), seed: int = 0,
                              policy_stem: str = "sac_estimate_paper-table3") -> list[dict]:
     """FL and the paper-table3 estimate policy from ``[-3 mm, 4 deg, gamma0]`` on paper-table3."""
@@ -89,5 +110,7 @@ def _table(rows: list[dict], key: str, head: str) -> str:
 if __name__ == "__main__":  # pragma: no cover
     runs = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
     print(_table(compare_start_states(runs), "start", "start"))
+    print()
+    print(_table(compare_saturation(runs), "setting", "setting"))
     print()
     print(_table(compare_near_singularity(runs), "gamma0_deg", "gamma0 (deg)"))
