@@ -12,7 +12,8 @@ None), or ``controller.act(obs)`` for a measurement policy (``uses_observations`
 The adapter holds each action for the policy's ``action_repeat`` periods itself.
 
 Only the policies for the study's own setting (u_max 0.5 rad/s, the rows of feedback linearisation it is compared
-with) are rows; the u_max 0.01 oracle policy is not (its FL comparison is in ``policies/README.md``).
+with) are rows; the two u_max 0.01 policies are not (their FL comparisons: ``policies/README.md`` and
+:func:`needle_gym.rl.limits.compare_saturation`).
 Importing this module does not load anything; :func:`closed_loop_rows` loads the models (stable-baselines3).
 """
 
