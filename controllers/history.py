@@ -6,7 +6,13 @@
 * ``reduce="mean"``: frame j is the mean of the s observations of periods t - (h - j) s + 1 .. t - (h - 1 - j) s
   (a window of h s periods): the same span in h frames with the measurement noise averaged over each stride
   instead of skipped (decimation with a box filter; for raw measurements, the noise sd of a frame drops by
-  sqrt(s)). The mean is taken in float64 and stored as float32.
+  sqrt(s));
+* ``reduce="geometric"``: consecutive means over blocks that double towards the past: the newest frame is the
+  mean of the last s periods, the one before of the 2 s periods before those, ..., the oldest of s 2^(h-1)
+  periods (a window of s (2^h - 1) periods: h = 8, s = 10 spans 127.5 s in 8 frames), for a long memory in few
+  inputs.
+
+Means are taken in float64 and stored as float32.
 
 The buffer holds one observation per period of the window, oldest first; a new episode fills it with its first
 observation, so every frame starts equal to it.
@@ -18,7 +24,7 @@ import numpy as np
 
 __all__ = ["HISTORY_REDUCE", "history_window", "stack_history", "check_history_reduce"]
 
-HISTORY_REDUCE = ("last", "mean")
+HISTORY_REDUCE = ("last", "mean", "geometric")
 
 
 def check_history_reduce(reduce: str) -> str:
@@ -29,7 +35,16 @@ def check_history_reduce(reduce: str) -> str:
 
 def history_window(history: int, stride: int, reduce: str = "last") -> int:
     """Periods the buffer holds for ``history`` frames ``stride`` periods apart."""
-    return history * stride if check_history_reduce(reduce) == "mean" else (history - 1) * stride + 1
+    reduce = check_history_reduce(reduce)
+    if reduce == "geometric":
+        return stride * (2**history - 1)
+    return history * stride if reduce == "mean" else (history - 1) * stride + 1
+
+
+def _block_starts(history: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(starts, spans)`` of the geometric blocks in the buffer (oldest first): first period and length."""
+    spans = stride * 2 ** np.arange(history - 1, -1, -1)
+    return np.concatenate([[0], np.cumsum(spans)[:-1]]), spans
 
 
 def stack_history(buf: np.ndarray, history: int, stride: int, reduce: str = "last") -> np.ndarray:
@@ -38,6 +53,10 @@ def stack_history(buf: np.ndarray, history: int, stride: int, reduce: str = "las
     if w != history_window(history, stride, reduce):
         raise ValueError(f"buffer of {w} periods; history={history}, stride={stride}, reduce={reduce!r} needs "
                          f"{history_window(history, stride, reduce)}")
+    if reduce == "geometric":
+        starts, spans = _block_starts(history, stride)
+        sums = np.add.reduceat(buf.astype(np.float64), starts, axis=1)
+        return (sums / spans[None, :, None]).astype(np.float32).reshape(b, history * d)
     if reduce == "mean" and stride > 1:
         frames = buf.reshape(b, history, stride, d).mean(axis=2, dtype=np.float64)
         return frames.astype(np.float32).reshape(b, history * d)

@@ -22,8 +22,9 @@ Two documented options on top of the plain env (both default off, so the default
 * ``history_stride=s`` (with ``history=h``): the h stacked frames are every s-th control period, ending at the
   current one (frames t - (h-1) s, ..., t - s, t): a window of (h - 1) s + 1 periods in h frames. Default 1.
 * ``history_reduce="mean"`` (with a stride s > 1): each frame is instead the mean of its s periods' observations
-  (a window of h s periods; the noise of raw measurements averaged rather than skipped;
-  :mod:`controllers.history`). Default ``"last"``.
+  (a window of h s periods; the noise of raw measurements averaged rather than skipped); ``"geometric"``: means
+  over blocks of s, 2 s, 4 s, ... periods towards the past (a window of s (2^h - 1) periods); see
+  :mod:`controllers.history`. Default ``"last"``.
 
 ``infos[i]`` holds ``t`` (s), ``state`` (true [x, beta, gamma]), ``x_ref``, ``sq_err`` (sum over the decision's
 periods of (x - x_ref)^2, mm^2) and ``periods`` (how many periods that sum covers), and in estimate mode

@@ -32,8 +32,9 @@ def main(argv=None) -> int:
     p.add_argument("--history", type=int, default=None, help="stacked control-period observations")
     p.add_argument("--history-stride", type=int, default=None,
                    help="stack every s-th control period (a window of (history - 1) * s + 1 periods)")
-    p.add_argument("--history-reduce", choices=["last", "mean"], default=None,
-                   help="with a stride: each frame is the last period's observation or the mean of its s periods")
+    p.add_argument("--history-reduce", choices=["last", "mean", "geometric"], default=None,
+                   help="each frame: the last period's observation, the mean of its s periods, or means over "
+                        "blocks doubling towards the past (controllers.history)")
     p.add_argument("--action-repeat", type=int, default=None, help="control periods each action is held")
     p.add_argument("--u-max", type=float, default=None, help="largest rotation speed, rad/s (env default 0.5)")
     p.add_argument("--seed", type=int, default=0)

@@ -175,6 +175,21 @@ def test_stack_history_rule():
     assert buf[0, 0, 0] == 0.0
     with pytest.raises(ValueError, match="needs 6"):
         stack_history(buf[:, 1:], 3, 2, "mean")
+    # geometric: blocks of 4, 2, 1 periods (stride 1, 3 frames) over a 7-period buffer, oldest first
+    g = np.arange(14, dtype=np.float32).reshape(1, 7, 2)
+    assert history_window(3, 1, "geometric") == 7 and history_window(2, 10, "geometric") == 30
+    np.testing.assert_array_equal(stack_history(g, 3, 1, "geometric")[0], [3, 4, 9, 10, 12, 13])
+
+
+def test_geometric_history_matches_single_env():
+    ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=2, history_reduce="geometric")
+    assert ours.observation_space.shape == (15,)
+    ours.seed(4), ref.seed(4)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
+        _compare_step(*ours.step(a), *ref.step(a))
 
 
 def test_policy_adapter_history_stride_and_action_repeat():
@@ -209,3 +224,28 @@ def test_policy_adapter_history_stride_and_action_repeat():
     for o in obs:
         pol.act(o)
     np.testing.assert_array_equal(Fake.seen[-1][0], np.repeat([2.5, 6.5, 10.5], 5))
+
+
+def test_policy_adapter_geometric_history():
+    from gymnasium import spaces
+
+    from controllers.policy import PolicyController
+
+    class Fake:
+        observation_space = spaces.Box(-1e3, 1e3, (10,), np.float32)
+        seen = []
+
+        def predict(self, x, deterministic=True):
+            self.seen.append(x.copy())
+            return np.zeros((x.shape[0], 1), np.float32), None
+
+    meta = {"env_kwargs": {"obs_mode": "measurement"}, "action_repeat": 2, "history": 2, "history_stride": 2,
+            "history_reduce": "geometric"}
+    pol = PolicyController(Fake(), meta)
+    pol.reset(1)
+    for i in range(7):
+        pol.act(np.full((1, 5), float(i), np.float32))
+    # decision at call 6: the 6-period buffer holds 1..6; blocks of 4 and 2 periods
+    np.testing.assert_array_equal(Fake.seen[-1][0], np.repeat([2.5, 5.5], 5))
+    with pytest.raises(ValueError, match="history_reduce"):
+        PolicyController(Fake(), {**meta, "history_reduce": "max"})
