@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["HISTORY_REDUCE", "history_window", "stack_history", "check_history_reduce"]
+__all__ = ["HISTORY_REDUCE", "MAX_WINDOW", "history_window", "stack_history", "check_history_reduce"]
 
 HISTORY_REDUCE = ("last", "mean", "geometric")
 
@@ -33,12 +33,21 @@ def check_history_reduce(reduce: str) -> str:
     return reduce
 
 
+#: Longest buffer (control periods) a history may need: 50 episodes of the paper's 2000 periods.
+MAX_WINDOW = 100_000
+
+
 def history_window(history: int, stride: int, reduce: str = "last") -> int:
-    """Periods the buffer holds for ``history`` frames ``stride`` periods apart."""
+    """Periods the buffer holds for ``history`` frames ``stride`` periods apart (at most :data:`MAX_WINDOW`)."""
     reduce = check_history_reduce(reduce)
     if reduce == "geometric":
-        return stride * (2**history - 1)
-    return history * stride if reduce == "mean" else (history - 1) * stride + 1
+        w = stride * (2**history - 1)
+    else:
+        w = history * stride if reduce == "mean" else (history - 1) * stride + 1
+    if w > MAX_WINDOW:
+        raise ValueError(f"history={history}, history_stride={stride}, history_reduce={reduce!r} needs a window of "
+                         f"{w} control periods; at most {MAX_WINDOW} are allowed")
+    return w
 
 
 def _block_starts(history: int, stride: int) -> tuple[np.ndarray, np.ndarray]:

@@ -92,8 +92,8 @@ class PolicyController:
     settings it was trained with, scenario included), ``env_kwargs`` (those a caller must build its env with:
     ``u_max`` and the like, plus ``obs_mode`` / ``filter`` for observation policies; never ``scenario`` or
     ``reference``), ``obs_mode``, ``u_max`` (rad/s), ``action_repeat``, ``history``,
-    ``history_stride`` (frames every that many control periods), ``history_reduce`` (``"last"`` or ``"mean"``,
-    :mod:`controllers.history`), ``obs_dim`` (one frame),
+    ``history_stride`` (frames every that many control periods), ``history_reduce`` (``"last"``, ``"mean"`` or
+    ``"geometric"``, :mod:`controllers.history`), ``obs_dim`` (one frame),
     ``uses_observations``.
     """
 

@@ -15,7 +15,10 @@ With insertion speed ``u1`` (mm/s), bevel rotation speed ``u`` (rad/s) and true 
 
 Every function here is written per component against a namespace ``xp`` (:mod:`needle_gym.backend`), so one
 formula serves a Python float (a single env) and arrays of any batch shape (a vector env, a Monte Carlo study).
-The array wrappers at the bottom take and return stacked states ``(..., 6)`` / ``(..., 3)``.
+The array wrappers at the bottom take and return stacked states ``(..., 6)`` / ``(..., 3)``. Two written-out
+forms of ``rk4(full_rates, ...)``, :func:`rk4_full_float` (one state of Python floats, the single env) and
+:func:`rk4_full_stacked` (a float64 ``(6, N)`` array, the batched plant), give the same numbers bit for bit
+with fewer interpreter steps and NumPy calls.
 """
 
 from __future__ import annotations
@@ -148,7 +151,8 @@ def rk4_full_stacked(Q: np.ndarray, dt: float, substeps: int, kappa, u, u1: floa
 
     The same element-wise operations in the same order as the generic form (the same numbers, bit for bit;
     tested), with each stage's six components updated by one array operation instead of six: the batched
-    plant's step (the vector env, the studies), about a quarter fewer NumPy calls.
+    plant's step (the vector env, the studies), about a quarter fewer NumPy calls. ``Q`` is float64 (the
+    stages are computed in float64).
     """
     h = dt / substeps
     h2 = 0.5 * h

@@ -7,7 +7,7 @@ returns the new episode's first observation, with the last one in ``infos[i]["te
 with ``s + i`` at the next ``reset()`` (the same draws as a single env reset with seed ``s + i``);
 ``set_options({"start_state": ...})`` passes reset options.
 
-Two documented options on top of the plain env (both default off, so the defaults equal ``DummyVecEnv``):
+Documented options on top of the plain env (all default off, so the defaults equal ``DummyVecEnv``):
 
 * ``action_repeat=k``: hold each action for k control periods (k * dt s; ~0.5 s, k = 10, helps learning on
   this slow plant). One ``step`` is one decision; its reward is the sum of the k periods' rewards. An episode
@@ -316,7 +316,7 @@ def make_single_env(*, action_repeat: int = 1, history: int = 1, history_stride:
     import needle_gym  # noqa: F401  (registers the env)
 
     env = gym.make("NeedleSteering-v0", **env_kwargs)
-    if history > 1:
+    if history_window(history, history_stride, history_reduce) > 1:  # also one frame averaged over a stride
         env = ObservationHistory(env, history, history_stride, history_reduce)
     if action_repeat > 1:
         env = ActionRepeat(env, action_repeat)

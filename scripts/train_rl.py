@@ -21,6 +21,8 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
+from controllers.history import HISTORY_REDUCE  # noqa: E402
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -31,8 +33,8 @@ def main(argv=None) -> int:
     p.add_argument("--filter", default=None, help="filter preset for --obs estimate (default from the YAML)")
     p.add_argument("--history", type=int, default=None, help="stacked control-period observations")
     p.add_argument("--history-stride", type=int, default=None,
-                   help="stack every s-th control period (a window of (history - 1) * s + 1 periods)")
-    p.add_argument("--history-reduce", choices=["last", "mean", "geometric"], default=None,
+                   help="frames s control periods apart (each frame's rule: --history-reduce)")
+    p.add_argument("--history-reduce", choices=list(HISTORY_REDUCE), default=None,
                    help="each frame: the last period's observation, the mean of its s periods, or means over "
                         "blocks doubling towards the past (controllers.history)")
     p.add_argument("--action-repeat", type=int, default=None, help="control periods each action is held")

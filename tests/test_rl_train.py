@@ -103,9 +103,11 @@ def test_hp_overrides_read_yaml_and_numbers_without_a_dot():
     assert parse_override("gradient_steps=4") == ("gradient_steps", 4)
     assert parse_override("policy_kwargs={net_arch: [128, 128]}") == ("policy_kwargs", {"net_arch": [128, 128]})
     assert parse_override("ent_coef=auto") == ("ent_coef", "auto")
-    for bad in ("learning_rate", "=3"):
+    for bad in ("learning_rate", "=3", "learning_rate="):
         with pytest.raises(ValueError, match="KEY=VALUE"):
             parse_override(bad)
+    with pytest.raises(ValueError, match="not a YAML value"):
+        parse_override("policy_kwargs=[1,")
 
 
 def test_warm_start_copies_weights_entropy_and_obs_statistics(run_dir):
@@ -125,4 +127,7 @@ def test_warm_start_copies_weights_entropy_and_obs_statistics(run_dir):
     torch.testing.assert_close(fresh.log_ent_coef, saved.log_ent_coef)
     pol = PolicyController.load(stem)
     np.testing.assert_allclose(env.obs_rms.mean, pol.obs_mean)
+    _warm_start(fresh, env, stem + ".zip", history=(1, 1, "last"))  # the saved policy's own frames: accepted
+    with pytest.raises(ValueError, match="history_reduce"):
+        _warm_start(fresh, env, stem + ".zip", history=(1, 4, "mean"))
     env.close()

@@ -181,6 +181,25 @@ def test_stack_history_rule():
     np.testing.assert_array_equal(stack_history(g, 3, 1, "geometric")[0], [3, 4, 9, 10, 12, 13])
 
 
+def test_one_frame_averaged_over_a_stride_matches_single_env():
+    ours, ref = _pair(2, 1, 1, obs_mode="measurement", max_time=2.0, history_stride=4, history_reduce="mean")
+    plain = NeedleSB3VecEnv(2, obs_mode="measurement", max_time=2.0)
+    for v in (ours, ref, plain):
+        v.seed(6)
+    p0 = plain.reset()
+    np.testing.assert_allclose(ours.reset(), p0, atol=1e-6)  # the buffer starts as 4 copies of the first frame
+    np.testing.assert_allclose(ref.reset(), p0, atol=1e-6)
+    a = np.full((2, 1), 0.2, np.float32)
+    p1 = plain.step(a)[0]
+    out1, out2 = ours.step(a), ref.step(a)
+    _compare_step(*out1, *out2)
+    np.testing.assert_allclose(out1[0], (3.0 * p0.astype(np.float64) + p1) / 4.0, rtol=1e-6, atol=1e-6)
+    for _ in range(45):  # crosses a truncation at 40 periods
+        _compare_step(*ours.step(a), *ref.step(a))
+    with pytest.raises(ValueError, match="window of"):
+        NeedleSB3VecEnv(1, history=30, history_stride=10, history_reduce="geometric")
+
+
 def test_geometric_history_matches_single_env():
     ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=2, history_reduce="geometric")
     assert ours.observation_space.shape == (15,)

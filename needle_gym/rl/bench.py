@@ -7,8 +7,8 @@ Figures (medians of ``repeats`` timed runs after a warm-up; ratios are adapter /
   the shipped policies' training setting: the adapter batches the 16 filters, DummyVecEnv runs 16 single
   filters): env-steps/s, without and with the training's 0.5 s action holds (action_repeat=10, the single envs
   wrapped in the equivalent :class:`~needle_gym.sb3_vec_env.ActionRepeat`);
-* the same on true-state observations (no filter), for reference, without a target: there the single env's
-  written-out float step is as fast per env as the batched NumPy step of 16 envs;
+* the same on true-state observations (no filter), for reference, without a target: there each single env is
+  a written-out float step, so batching 16 envs gains less;
 * PPO training throughput on the estimate (``learn``, 16 envs, 64 steps per env per rollout, 4 epochs, 64x64
   MLP, one torch thread): SB3 timesteps/s, wall time including the gradient updates.
 

@@ -60,7 +60,12 @@ def parse_override(item: str) -> tuple[str, object]:
     if "=" not in item or not item.split("=", 1)[0].strip():
         raise ValueError(f"--hp expects KEY=VALUE, got {item!r}")
     key, text = item.split("=", 1)
-    value = yaml.safe_load(text)
+    if not text.strip():
+        raise ValueError(f"--hp {key.strip()}: empty value (KEY=VALUE, VALUE a YAML value), got {item!r}")
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ValueError(f"--hp {key.strip()}: {text!r} is not a YAML value ({e.__class__.__name__})") from None
     if isinstance(value, str):
         try:
             value = float(value)

@@ -8,7 +8,7 @@ reference the demand exceeds what the needle can give, the loop drives the bevel
 guard clamps it, ``gamma`` overshoots and the run ends at the angle limit (80 deg). From ``x0 = -6 mm`` (the
 paper's start is -3 mm) FL fed the true state reaches ``gamma = 80 deg`` after 3.3 s.
 
-Two comparisons (both controllers fed the same ASVD-UKF in the env, the same seeds):
+Three comparisons (both controllers fed the same ASVD-UKF in the env, the same seeds):
 
 * :func:`compare_start_states`: the policy trained on ``wide-start`` (the paper's Table 3 uncertainty with
   ``x0 ~ N(-3, 1.5^2) mm``) against FL, on that scenario and from fixed starts ``x0 = -3 .. -6 mm``;

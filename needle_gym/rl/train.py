@@ -127,9 +127,11 @@ def latest_checkpoint(folder: str) -> tuple[str, str | None, str | None, int] | 
     return p, (vn if os.path.exists(vn) else None), (rb if os.path.exists(rb) else None), n
 
 
-def _warm_start(model, env, init_from: str) -> None:
+def _warm_start(model, env, init_from: str, history: tuple | None = None) -> None:
     """Load the network weights of the saved policy ``init_from`` into ``model`` and its VecNormalize observation
-    statistics into ``env`` (shapes must match: same observation layout, history and network)."""
+    statistics into ``env`` (shapes must match: same observation layout, history and network). ``history``:
+    this run's ``(history, history_stride, history_reduce)``, which the saved policy's must equal (the same
+    shapes with other frames would pass unnoticed)."""
     import pickle
 
     from stable_baselines3.common.vec_env import VecNormalize
@@ -138,6 +140,13 @@ def _warm_start(model, env, init_from: str) -> None:
     for ext in (".zip", ".json", ".vecnormalize.pkl"):
         if stem.endswith(ext):
             stem = stem[: -len(ext)]
+    if history is not None and os.path.exists(stem + ".json"):
+        with open(stem + ".json") as f:
+            meta = json.load(f)
+        saved = (int(meta.get("history", 1)), int(meta.get("history_stride", 1)), meta.get("history_reduce", "last"))
+        if saved != tuple(history):
+            raise ValueError(f"{init_from}: trained with (history, history_stride, history_reduce) = {saved}, "
+                             f"this run uses {tuple(history)}")
     from stable_baselines3.common.save_util import load_from_zip_file
 
     model.set_parameters(stem + ".zip", exact_match=False, device="cpu")
@@ -316,7 +325,7 @@ def train(
         model = cls(setup.get("policy", "MlpPolicy"), env, seed=seed, verbose=verbose, device="cpu",
                     tensorboard_log=os.path.join(out, "tb") if tensorboard else None, **algo_kwargs)
         if init_from is not None:
-            _warm_start(model, env, init_from)
+            _warm_start(model, env, init_from, history=(h, hs, hr))
 
     t0 = time.perf_counter()
 
