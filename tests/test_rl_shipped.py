@@ -87,7 +87,7 @@ def test_wide_start_policy_beats_fl_where_fl_reaches_its_singularity():
     80 deg limit in a share of the runs; the policy trained on wide-start (fed the same ASVD-UKF) does not."""
     from needle_gym.rl.limits import compare_start_states
 
-    fl, rl = compare_start_states(48, starts_mm=(-5.0,), seed=0)[2:]
+    fl, rl = compare_start_states(48, starts_mm=(-5.0,), seed=0, also=())[2:]
     assert fl["controller"].startswith("FL") and rl["controller"].startswith("RL")
     assert fl["terminated"] >= 3 and rl["terminated"] == 0
     assert rl["rmse_mm"] < 0.6 * fl["rmse_mm"]

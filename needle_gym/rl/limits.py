@@ -33,16 +33,20 @@ WIDE_START_POLICY = "sac_estimate_wide-start"
 UMAX_POLICY = "sac_estimate_umax0.01_paper-table3"
 
 
-def _pair(policy_stem: str, scenario, n_runs: int, seed: int) -> list[dict]:
-    """:func:`~needle_gym.rl.evaluate.evaluate_controller` of FL and the policy, both fed the env's ASVD-UKF."""
+def _pair(policy_stem: str, scenario, n_runs: int, seed: int, also: tuple = (),
+          label: str = "RL (SAC) + asvd-ukf") -> list[dict]:
+    """:func:`~needle_gym.rl.evaluate.evaluate_controller` of FL and the policy (then of the policies ``also``,
+    ``(label, stem)`` pairs, at the same ``u_max``), all fed the env's ASVD-UKF, on the same seeds."""
     from controllers.policy import PolicyController
 
     from .evaluate import evaluate_controller, fl_controller
     from .shipped import shipped_path
 
     pol = PolicyController.load(shipped_path(policy_stem), obs_mode="estimate")
+    ctrls = [("FL + asvd-ukf", fl_controller(pol.u_max)), (label, pol)]
+    ctrls += [(label, PolicyController.load(shipped_path(stem), obs_mode="estimate")) for label, stem in also]
     rows = []
-    for name, ctrl in (("FL + asvd-ukf", fl_controller(pol.u_max)), ("RL (SAC) + asvd-ukf", pol)):
+    for name, ctrl in ctrls:
         r = evaluate_controller(ctrl, n_runs=n_runs, seed=seed, scenario=scenario, obs_mode="estimate",
                                 filter="asvd-ukf", u_max=pol.u_max)
         rows.append(dict(controller=name, **{k: r[k] for k in ("rmse_mm", "run_rmse_mean_mm", "run_rmse_ci95_mm",
@@ -51,8 +55,11 @@ def _pair(policy_stem: str, scenario, n_runs: int, seed: int) -> list[dict]:
 
 
 def compare_start_states(n_runs: int = 1000, starts_mm=(-3.0, -4.0, -5.0, -6.0), seed: int = 0,
-                         policy_stem: str = WIDE_START_POLICY) -> list[dict]:
-    """FL and the ``wide-start`` policy on the ``wide-start`` scenario, then from each fixed start ``x0`` in
+                         policy_stem: str = WIDE_START_POLICY,
+                         also=(("RL (SAC, trained on paper-table3) + asvd-ukf", "sac_estimate_paper-table3"),)
+                         ) -> list[dict]:
+    """FL and the ``wide-start`` policy (and the paper-table3 policy, ``also``: trained from the paper's start
+    only) on the ``wide-start`` scenario, then from each fixed start ``x0`` in
     ``starts_mm`` (the paper's angles; the scenario's start moved there, so the filter's prior mean is the true
     start, as on the paper's scenario), over ``n_runs`` seeds. Metrics of
     :func:`~needle_gym.rl.evaluate.evaluate_controller`: a terminated run is charged ``x_limit`` = 15 mm for
@@ -64,7 +71,8 @@ def compare_start_states(n_runs: int = 1000, starts_mm=(-3.0, -4.0, -5.0, -6.0),
     for x0 in starts_mm:
         cases.append((f"x0 = {x0:g} mm", wide.with_(name=f"wide-start, x0 = {x0:g} mm", start=(x0, *wide.start[1:]),
                                                     start_std=(0.0, 0.0, 0.0))))
-    return [dict(start=label, **r) for label, sc in cases for r in _pair(policy_stem, sc, n_runs, seed)]
+    name = "RL (SAC, trained on wide-start) + asvd-ukf"
+    return [dict(start=label, **r) for label, sc in cases for r in _pair(policy_stem, sc, n_runs, seed, also, name)]
 
 
 def compare_saturation(n_runs: int = 1000, seed: int = 0, policy_stem: str = UMAX_POLICY) -> list[dict]:
