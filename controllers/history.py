@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["HISTORY_REDUCE", "MAX_WINDOW", "history_window", "stack_history", "check_history_reduce"]
+__all__ = ["HISTORY_REDUCE", "MAX_WINDOW", "HistoryBuffer", "history_window", "stack_history", "check_history_reduce"]
 
 HISTORY_REDUCE = ("last", "mean", "geometric")
 
@@ -70,3 +70,31 @@ def stack_history(buf: np.ndarray, history: int, stride: int, reduce: str = "las
         frames = buf.reshape(b, history, stride, d).mean(axis=2, dtype=np.float64)
         return frames.astype(np.float32).reshape(b, history * d)
     return np.array(buf[:, ::stride], dtype=np.float32).reshape(b, history * d)  # a copy, never a view
+
+
+class HistoryBuffer:
+    """The last ``window`` observations of ``batch`` series, ``(batch, window, d)`` float32, as a ring: a new
+    period overwrites the oldest slot (no shifting of the whole window every period); :meth:`stack` lays the
+    window out oldest first only when frames are needed (once per decision)."""
+
+    def __init__(self, batch: int, window: int, d: int):
+        self.buf = np.zeros((batch, window, d), dtype=np.float32)
+        self.pos = 0  # slot of the oldest period
+
+    def fill(self, rows, obs: np.ndarray) -> None:
+        """Every slot of ``rows`` holds ``obs[rows]`` (an episode start)."""
+        self.buf[rows] = obs[rows, None, :]
+
+    def push(self, obs: np.ndarray) -> None:
+        """Append one period ``obs`` ``(batch, d)`` for every series."""
+        self.buf[:, self.pos] = obs
+        self.pos = (self.pos + 1) % self.buf.shape[1]
+
+    def ordered(self, rows=None) -> np.ndarray:
+        """The window oldest first, ``(rows, window, d)``."""
+        b = self.buf if rows is None else self.buf[rows]
+        return b if self.pos == 0 else np.concatenate((b[:, self.pos:], b[:, : self.pos]), axis=1)
+
+    def stack(self, history: int, stride: int, reduce: str = "last", rows=None) -> np.ndarray:
+        """:func:`stack_history` of the window (``rows`` only, if given)."""
+        return stack_history(self.ordered(rows), history, stride, reduce)

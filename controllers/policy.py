@@ -45,7 +45,7 @@ import pickle
 import numpy as np
 
 from .base import check_states, check_time
-from .history import check_history_reduce, history_window, stack_history
+from .history import HistoryBuffer, check_history_reduce, history_window
 from .references import evaluate_reference
 
 __all__ = ["PolicyController", "OBS_LAYOUT", "policy_paths"]
@@ -211,15 +211,15 @@ class PolicyController:
                 f" got {obs.shape}"
             )
         b = obs.shape[0]
-        if self._hist is None or self._hist.shape[0] != b or self._count == 0:
+        if self._hist is None or self._hist.buf.shape[0] != b or self._count == 0:
             if self._n != b:
                 self.reset(b)
-            self._hist = np.repeat(obs[:, None, :], self._window, axis=1)
+            self._hist = HistoryBuffer(b, self._window, self.obs_dim)
+            self._hist.fill(slice(None), obs)
         else:
-            self._hist[:, :-1] = self._hist[:, 1:]
-            self._hist[:, -1] = obs
+            self._hist.push(obs)
         if self._count % self.action_repeat == 0:
-            x = self.normalize(stack_history(self._hist, self.history, self.history_stride, self.history_reduce))
+            x = self.normalize(self._hist.stack(self.history, self.history_stride, self.history_reduce))
             a, _ = self.model.predict(x, deterministic=True)
             self._a = np.clip(np.asarray(a, dtype=np.float64).reshape(b), -1.0, 1.0)
         self._count += 1

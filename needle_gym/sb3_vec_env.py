@@ -49,7 +49,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from controllers.history import check_history_reduce, history_window, stack_history
+from controllers.history import HistoryBuffer, check_history_reduce, history_window, stack_history
 
 from .vector_env import NeedleSteeringVectorEnv
 
@@ -107,23 +107,20 @@ class NeedleSB3VecEnv(VecEnv):
         self._d = self.single_observation_space.shape[0]
         # every control period of the window; the observation takes every history_stride-th, ending at the last
         window = history_window(self.history, self.history_stride, self.history_reduce)
-        self._hist = np.zeros((n, window, self._d), dtype=np.float32)
+        self._hist = HistoryBuffer(n, window, self._d)
         self._actions = np.zeros((n, 1), dtype=np.float32)
         self.last_info: dict = {}
         self._started = False
 
     # -- history -----------------------------------------------------------------------------------------------
     def _fill(self, rows, obs) -> None:
-        self._hist[rows] = obs[rows, None, :]
+        self._hist.fill(rows, obs)
 
     def _push(self, obs) -> None:
-        if self._hist.shape[1] > 1:
-            self._hist[:, :-1] = self._hist[:, 1:]
-        self._hist[:, -1] = obs
+        self._hist.push(obs)
 
     def _stacked(self, rows=None) -> np.ndarray:
-        h = self._hist if rows is None else self._hist[rows]
-        return stack_history(h, self.history, self.history_stride, self.history_reduce)
+        return self._hist.stack(self.history, self.history_stride, self.history_reduce, rows)
 
     # -- VecEnv API --------------------------------------------------------------------------------------------
     def reset(self):

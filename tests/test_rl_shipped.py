@@ -34,7 +34,7 @@ def test_rows_and_their_settings(rows):
         meas = rows[MEAS][0]
         assert rows[MEAS][1] is None and meas.uses_observations and meas.env_kwargs == {"obs_mode": "measurement"}
     for stem in ("sac_estimate_paper-table3", "sac_state_paper-table3", "sac_estimate_wide-start",
-                 "sac_estimate_umax0.01_paper-table3"):
+                 "sac_estimate_umax0.01_paper-table3", "sac_measurement_paper-table3"):
         size = sum(os.path.getsize(os.path.join(POLICIES_DIR, stem + ext)) for ext in (".zip", ".vecnormalize.pkl"))
         assert size < 500_000
 

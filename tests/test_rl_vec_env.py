@@ -268,3 +268,23 @@ def test_policy_adapter_geometric_history():
     np.testing.assert_array_equal(Fake.seen[-1][0], np.repeat([2.5, 5.5], 5))
     with pytest.raises(ValueError, match="history_reduce"):
         PolicyController(Fake(), {**meta, "history_reduce": "max"})
+
+
+def test_history_ring_buffer_equals_a_shifted_window():
+    from controllers.history import HistoryBuffer
+
+    rng = np.random.default_rng(0)
+    ring, shifted = HistoryBuffer(3, 7, 2), np.zeros((3, 7, 2), np.float32)
+    first = rng.normal(size=(3, 2)).astype(np.float32)
+    ring.fill(slice(None), first)
+    shifted[:] = first[:, None]
+    for t in range(30):
+        obs = rng.normal(size=(3, 2)).astype(np.float32)
+        ring.push(obs)
+        shifted[:, :-1] = shifted[:, 1:]
+        shifted[:, -1] = obs
+        np.testing.assert_array_equal(ring.ordered(), shifted)
+        np.testing.assert_array_equal(ring.ordered([0, 2]), shifted[[0, 2]])
+        if t == 11:  # a new episode in row 1
+            ring.fill([1], obs)
+            shifted[1] = obs[1]

@@ -31,7 +31,7 @@ SHIPPED = {
     "RL (SAC) on asvd-ukf estimate": ("sac_estimate_paper-table3", "asvd-ukf", True),
     "RL (SAC, trained on wide-start) on asvd-ukf estimate": ("sac_estimate_wide-start", "asvd-ukf", True),
     "RL (SAC) on true state": ("sac_state_paper-table3", None, True),
-    "RL (SAC) on measurements": ("sac_measurement_paper-table3", None, False),
+    "RL (SAC) on measurements": ("sac_measurement_paper-table3", None, True),
 }
 
 
@@ -43,8 +43,7 @@ def shipped_path(stem: str, policies_dir: str | None = None) -> str:
 def closed_loop_rows(policies_dir: str | None = None) -> dict:
     """``{name: (PolicyController, filter or None, env_kwargs)}`` for the shipped policies.
 
-    The estimate and true-state policies must be there (``ValueError`` otherwise); the measurement row is added
-    only if that policy was shipped.
+    Every policy of :data:`SHIPPED` marked required must be there (``ValueError`` otherwise; all are).
     """
     from controllers.policy import PolicyController
 
