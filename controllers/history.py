@@ -15,7 +15,7 @@
 Means are taken in float64 and stored as float32.
 
 The buffer holds one observation per period of the window, oldest first; a new episode fills it with its first
-observation, so every frame starts equal to it.
+observation, so every frame starts equal to it (the periods that follow enter as they are played).
 """
 
 from __future__ import annotations

@@ -17,8 +17,11 @@ Documented options on top of the plain env (all default off, so the defaults equ
   comes up to k - 1 periods after its start. Episodes that only end by the time limit (2000 periods, a multiple
   of k for k in {1, 2, 4, 5, 8, 10, ...}) are unaffected.
 * ``history=h``: the observation is the last h control-period observations stacked, oldest first
-  (shape ``(h * d,)``); at an episode start all h slots hold the first observation. With action repeat the
-  history still has one slot per control period, so h = k covers exactly the frames of the last decision.
+  (shape ``(h * d,)``); at an episode start all h slots hold the first observation (an episode restarted
+  inside a held action then also records the periods it plays with ``a = 0`` before its first decision, so its
+  first stacked observation differs from ``DummyVecEnv``'s, whose episode starts at the decision). With action
+  repeat the history still has one slot per control period, so h = k covers exactly the frames of the last
+  decision.
 * ``history_stride=s`` (with ``history=h``): the h stacked frames are every s-th control period, ending at the
   current one (frames t - (h-1) s, ..., t - s, t): a window of (h - 1) s + 1 periods in h frames. Default 1.
 * ``history_reduce="mean"`` (with a stride s > 1): each frame is instead the mean of its s periods' observations

@@ -30,9 +30,9 @@ def test_rows_and_their_settings(rows):
     for c, _, _ in rows.values():
         assert not {"scenario", "reference"} & set(c.env_kwargs)
     assert rows[STATE][1] is None and rows[STATE][0].obs_mode == "state"
-    if MEAS in rows:  # observation policy: the study feeds it env observations through act(obs)
-        meas = rows[MEAS][0]
-        assert rows[MEAS][1] is None and meas.uses_observations and meas.env_kwargs == {"obs_mode": "measurement"}
+    meas = rows[MEAS][0]  # observation policy: the study feeds it env observations through act(obs)
+    assert rows[MEAS][1] is None and meas.uses_observations and meas.env_kwargs == {"obs_mode": "measurement"}
+    assert meas.history_reduce == "geometric" and meas.history == 8
     for stem in ("sac_estimate_paper-table3", "sac_state_paper-table3", "sac_estimate_wide-start",
                  "sac_estimate_umax0.01_paper-table3", "sac_measurement_paper-table3"):
         size = sum(os.path.getsize(os.path.join(POLICIES_DIR, stem + ext)) for ext in (".zip", ".vecnormalize.pkl"))
@@ -57,8 +57,6 @@ def test_rollout_acts_like_the_training_env(rows, name):
     same seeds."""
     from needle_gym.sb3_vec_env import NeedleSB3VecEnv
 
-    if name not in rows:
-        pytest.skip("no measurement policy shipped")
     ctrl, filt, _ = rows[name]
     n = 4
     ro = rollout(ctrl, scenario="paper-table3", n_runs=n, seed=5, filter=filt, max_time=5.0)
@@ -88,6 +86,11 @@ def test_wide_start_policy_beats_fl_where_fl_reaches_its_singularity():
     from needle_gym.rl.limits import compare_start_states
 
     fl, rl = compare_start_states(48, starts_mm=(-5.0,), seed=0, also=())[2:]
+    # the default rows add the paper-table3 policy (the README's table); 4 runs are enough for the layout
+    rows = compare_start_states(4, starts_mm=(-5.0,), seed=0)
+    assert [r["controller"] for r in rows[:3]] == ["FL + asvd-ukf", "RL (SAC, trained on wide-start) + asvd-ukf",
+                                                   "RL (SAC, trained on paper-table3) + asvd-ukf"]
+    assert len(rows) == 6 and rows[3]["start"] == "x0 = -5 mm" and rows[3]["controller"] == "FL + asvd-ukf"
     assert fl["controller"].startswith("FL") and rl["controller"].startswith("RL")
     assert fl["terminated"] >= 3 and rl["terminated"] == 0
     assert rl["rmse_mm"] < 0.6 * fl["rmse_mm"]

@@ -11,7 +11,8 @@ paper's start is -3 mm) FL fed the true state reaches ``gamma = 80 deg`` after 3
 Three comparisons (both controllers fed the same ASVD-UKF in the env, the same seeds):
 
 * :func:`compare_start_states`: the policy trained on ``wide-start`` (the paper's Table 3 uncertainty with
-  ``x0 ~ N(-3, 1.5^2) mm``) against FL, on that scenario and from fixed starts ``x0 = -3 .. -6 mm``;
+  ``x0 ~ N(-3, 1.5^2) mm``) and the one trained on paper-table3 (from the paper's start only) against FL, on
+  that scenario and from fixed starts ``x0 = -3 .. -6 mm``;
 * :func:`compare_saturation`: the policy trained on the estimate with ``u_max = 0.01 rad/s`` against FL saturated
   there (FL's outer loop then asks for up to 0.043 rad/s from s0 and overshoots);
 * :func:`compare_near_singularity`: the paper-table3 policy against FL from large initial bevel angles.
@@ -44,7 +45,12 @@ def _pair(policy_stem: str, scenario, n_runs: int, seed: int, also: tuple = (),
 
     pol = PolicyController.load(shipped_path(policy_stem), obs_mode="estimate")
     ctrls = [("FL + asvd-ukf", fl_controller(pol.u_max)), (label, pol)]
-    ctrls += [(label, PolicyController.load(shipped_path(stem), obs_mode="estimate")) for label, stem in also]
+    for lab, stem in also:
+        other = PolicyController.load(shipped_path(stem), obs_mode="estimate")
+        if other.u_max != pol.u_max:
+            raise ValueError(f"{stem} was trained with u_max={other.u_max}, {policy_stem} with {pol.u_max}: "
+                             "compare policies of one u_max")
+        ctrls.append((lab, other))
     rows = []
     for name, ctrl in ctrls:
         r = evaluate_controller(ctrl, n_runs=n_runs, seed=seed, scenario=scenario, obs_mode="estimate",

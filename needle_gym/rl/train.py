@@ -140,7 +140,10 @@ def _warm_start(model, env, init_from: str, history: tuple | None = None) -> Non
     for ext in (".zip", ".json", ".vecnormalize.pkl"):
         if stem.endswith(ext):
             stem = stem[: -len(ext)]
-    if history is not None and os.path.exists(stem + ".json"):
+    if history is not None:
+        if not os.path.exists(stem + ".json"):
+            raise ValueError(f"init_from={init_from!r}: no {stem}.json beside it (a saved policy: model.zip with "
+                             "its .json and .vecnormalize.pkl, e.g. a run's model or best/model, not a checkpoint)")
         with open(stem + ".json") as f:
             meta = json.load(f)
         saved = (int(meta.get("history", 1)), int(meta.get("history_stride", 1)), meta.get("history_reduce", "last"))
