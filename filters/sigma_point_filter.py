@@ -508,27 +508,7 @@ class SigmaPointFilter:
         px0 = a * M0 + b * M1 + c * M2
         px1 = d * M0 + e_ * M1 + f * M2
         px2 = g * M0 + h * M1 + i * M2
-        resid = yv - y_pred
-        rv = self.r.item() if self._estimate_mean else 0.0
-        if self._sage:
-            b_ = self._b
-            b_pow = self._b_pow.item()  # a float: np.float64 arithmetic is slower
-            dw = (1.0 - b_) / (1.0 - b_pow)  # eq. 40 (ERRATA)
-            if self._estimate_mean:
-                rv = rv + dw * (resid - rv)  # eq. 38
-                self.r = np.array(rv).reshape(1, 1)
-            e = resid - rv
-            bracket = e * e - pzz  # eq. 39 (ERRATA: P_zz without R)
-            Rold = self.R.item()
-            if self._guard == "clamp":
-                Rv = min(max(Rold * (1.0 - dw) + dw * bracket, self._R_lo_f), self._R_hi_f)
-            else:
-                Rv = max(Rold * (1.0 - dw) + (dw * bracket if bracket >= 0.0 else 0.0), self._R_lo_f)
-            self.R = np.array(Rv).reshape(1, 1, 1)
-            self._b_pow[0] = b_pow * b_
-        else:
-            Rv = self.R.item()
-            e = resid - rv
+        e, Rv = self._noise_scalar(yv - y_pred, pzz)
         pyy = pzz + Rv  # eq. 41
         sinv = 1.0 / pyy
         k0, k1, k2 = px0 * sinv, px1 * sinv, px2 * sinv  # eq. 44
@@ -733,39 +713,45 @@ class SigmaPointFilter:
             f = (c / m) * q * q
         return max(f, self._factor_min)
 
+    def _noise_scalar(self, resid: float, pzz: float) -> tuple[float, float]:
+        """``(e, R)`` for one filter with a scalar measurement, in floats: the residual less the noise mean and the
+        measurement-noise variance of this update, after the Sage-Husa step when it is on (eqs. 38-40, ERRATA;
+        the same formulas as :func:`filters.sage_husa.sage_husa_update`)."""
+        rv = self.r.item() if self._estimate_mean else 0.0
+        if not self._sage:
+            return resid - rv, self.R.item()
+        b = self._b
+        b_pow = self._b_pow.item()  # a float: np.float64 arithmetic is slower
+        d = (1.0 - b) / (1.0 - b_pow)  # eq. 40 (ERRATA)
+        if self._estimate_mean:
+            rv = rv + d * (resid - rv)  # eq. 38
+            self.r = np.array(rv).reshape(1, 1)
+        e = resid - rv
+        bracket = e * e - pzz  # eq. 39 (ERRATA: P_zz without R)
+        Rold = self.R.item()
+        if self._guard == "clamp":
+            Rv = min(max(Rold * (1.0 - d) + d * bracket, self._R_lo_f), self._R_hi_f)
+        else:
+            Rv = max(Rold * (1.0 - d) + (d * bracket if bracket >= 0.0 else 0.0), self._R_lo_f)
+        self.R = np.array(Rv).reshape(1, 1, 1)
+        self._b_pow[0] = b_pow * b  # internal array
+        return e, Rv
+
     def _update_scalar(self, yv: float) -> None:
         """The update for one filter with a scalar measurement (B = p = 1): the same equations as the batched
         path, with the scalar quantities (residual, P_zz, R, P_yy, factor) in Python floats."""
         y_pred, pzz, Pxy = self._measure_scalar()
         resid = yv - y_pred
-        rv = self.r.item() if self._estimate_mean else 0.0
         f = dV = None
         if self._yang_timing:
+            rv = self.r.item() if self._estimate_mean else 0.0
             dV = abs(resid - rv) / math.sqrt(pzz + self.R.item())
             f = self._factor_scalar(dV)
             if f < 1.0:
                 self._inflate_and_redraw(np.array([f]), None)
                 y_pred, pzz, Pxy = self._measure_scalar()
                 resid = yv - y_pred
-        if self._sage:
-            b = self._b
-            b_pow = self._b_pow.item()  # a float: np.float64 arithmetic is slower
-            d = (1.0 - b) / (1.0 - b_pow)  # eq. 40 (ERRATA)
-            if self._estimate_mean:
-                rv = rv + d * (resid - rv)  # eq. 38
-                self.r = np.array(rv).reshape(1, 1)
-            e = resid - rv
-            bracket = e * e - pzz  # eq. 39 (ERRATA: P_zz without R)
-            Rold = self.R.item()
-            if self._guard == "clamp":
-                Rv = min(max(Rold * (1.0 - d) + d * bracket, self._R_lo_f), self._R_hi_f)
-            else:
-                Rv = max(Rold * (1.0 - d) + (d * bracket if bracket >= 0.0 else 0.0), self._R_lo_f)
-            self.R = np.array(Rv).reshape(1, 1, 1)
-            self._b_pow[0] = b_pow * b  # internal array
-        else:
-            Rv = self.R.item()
-            e = resid - rv
+        e, Rv = self._noise_scalar(resid, pzz)
         pyy = pzz + Rv  # eq. 41
         sinv = 1.0 / pyy
         K = Pxy * sinv  # eq. 44
