@@ -52,7 +52,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from controllers.history import HistoryBuffer, check_history_reduce, history_window, stack_history
+from controllers.history import HistoryBuffer, check_history_reduce, history_window
 
 from .vector_env import NeedleSteeringVectorEnv
 
@@ -116,12 +116,6 @@ class NeedleSB3VecEnv(VecEnv):
         self._started = False
 
     # -- history -----------------------------------------------------------------------------------------------
-    def _fill(self, rows, obs) -> None:
-        self._hist.fill(rows, obs)
-
-    def _push(self, obs) -> None:
-        self._hist.push(obs)
-
     def _stacked(self, rows=None) -> np.ndarray:
         return self._hist.stack(self.history, self.history_stride, self.history_reduce, rows)
 
@@ -137,7 +131,7 @@ class NeedleSB3VecEnv(VecEnv):
             seed = int(seeds[0])
         options = self._batch_options()
         obs, info = self.venv.reset(seed=seed, options=options)
-        self._fill(slice(None), obs)
+        self._hist.fill(slice(None), obs)
         self.last_info = info
         self.reset_infos = [{} for _ in range(self.num_envs)]
         self._reset_seeds()
@@ -185,20 +179,20 @@ class NeedleSB3VecEnv(VecEnv):
                 # the period's own errors come from the final info for rows that just ended
                 x, xr = info["final_info"]["state"][:, 0], info["final_info"]["x_ref"]
                 sq_err[live] += np.where(new, (x - xr) ** 2, (info["state"][:, 0] - info["x_ref"]) ** 2)[live]
-                self._push(np.where(new[:, None], fin, obs))
+                self._hist.push(np.where(new[:, None], fin, obs))
                 rows = np.flatnonzero(new)
                 final_obs[rows] = self._stacked(rows)
                 for i in rows:
                     final_info[i] = {key: _item(info["final_info"][key], i) for key in self.info_keys
                                      if key in info["final_info"]}
-                self._fill(rows, obs)
+                self._hist.fill(rows, obs)
                 terminated |= te & live
                 truncated |= tr & live
                 ended |= new
                 actions = np.where(ended[:, None], np.float32(0.0), actions).astype(np.float32)
             else:
                 sq_err[live] += ((info["state"][:, 0] - info["x_ref"]) ** 2)[live]
-                self._push(obs)
+                self._hist.push(obs)
         self.last_info = info
         infos: list[dict[str, Any]] = []
         for i in range(n):
@@ -293,20 +287,20 @@ class ObservationHistory(gym.Wrapper):
         self.stride = _check_int("stride", stride)
         self.reduce = check_history_reduce(reduce)
         self.observation_space = stacked_space(env.observation_space, self.h)
-        self._buf = None
+        self._buf: HistoryBuffer | None = None
 
     def _out(self):
-        return stack_history(self._buf[None], self.h, self.stride, self.reduce)[0]
+        return self._buf.stack(self.h, self.stride, self.reduce)[0]
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._buf = np.tile(obs, (history_window(self.h, self.stride, self.reduce), 1))
+        self._buf = HistoryBuffer(1, history_window(self.h, self.stride, self.reduce), obs.shape[-1])
+        self._buf.fill(slice(None), obs[None])
         return self._out(), info
 
     def step(self, action):
         obs, r, te, tr, info = self.env.step(action)
-        self._buf[:-1] = self._buf[1:]
-        self._buf[-1] = obs
+        self._buf.push(obs[None])
         return self._out(), r, te, tr, info
 
 
