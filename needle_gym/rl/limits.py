@@ -34,13 +34,12 @@ WIDE_START_POLICY = "sac_estimate_wide-start"
 UMAX_POLICY = "sac_estimate_umax0.01_paper-table3"
 
 
-def _pair(policy_stem: str, scenario, n_runs: int, seed: int, also: tuple = (),
-          label: str = "RL (SAC) + asvd-ukf") -> list[dict]:
-    """:func:`~needle_gym.rl.evaluate.evaluate_controller` of FL and the policy (then of the policies ``also``,
-    ``(label, stem)`` pairs, at the same ``u_max``), all fed the env's ASVD-UKF, on the same seeds."""
+def _controllers(policy_stem: str, label: str = "RL (SAC) + asvd-ukf", also: tuple = ()) -> tuple[list, float]:
+    """``([(name, controller), ...], u_max)``: FL at the policy's ``u_max``, the policy, then the policies ``also``
+    (``(label, stem)`` pairs, which must share that ``u_max``), each loaded once."""
     from controllers.policy import PolicyController
 
-    from .evaluate import evaluate_controller, fl_controller
+    from .evaluate import fl_controller
     from .shipped import shipped_path
 
     pol = PolicyController.load(shipped_path(policy_stem), obs_mode="estimate")
@@ -51,10 +50,18 @@ def _pair(policy_stem: str, scenario, n_runs: int, seed: int, also: tuple = (),
             raise ValueError(f"{stem} was trained with u_max={other.u_max}, {policy_stem} with {pol.u_max}: "
                              "compare policies of one u_max")
         ctrls.append((lab, other))
+    return ctrls, pol.u_max
+
+
+def _evaluate(ctrls: list, u_max: float, scenario, n_runs: int, seed: int) -> list[dict]:
+    """:func:`~needle_gym.rl.evaluate.evaluate_controller` of each controller, all fed the env's ASVD-UKF, on the
+    same seeds."""
+    from .evaluate import evaluate_controller
+
     rows = []
     for name, ctrl in ctrls:
         r = evaluate_controller(ctrl, n_runs=n_runs, seed=seed, scenario=scenario, obs_mode="estimate",
-                                filter="asvd-ukf", u_max=pol.u_max)
+                                filter="asvd-ukf", u_max=u_max)
         rows.append(dict(controller=name, **{k: r[k] for k in ("rmse_mm", "run_rmse_mean_mm", "run_rmse_ci95_mm",
                                                                 "terminated", "final_abs_err_mm", "n_runs")}))
     return rows
@@ -77,24 +84,16 @@ def compare_start_states(n_runs: int = 1000, starts_mm=(-3.0, -4.0, -5.0, -6.0),
     for x0 in starts_mm:
         cases.append((f"x0 = {x0:g} mm", wide.with_(name=f"wide-start, x0 = {x0:g} mm", start=(x0, *wide.start[1:]),
                                                     start_std=(0.0, 0.0, 0.0))))
-    name = "RL (SAC, trained on wide-start) + asvd-ukf"
-    return [dict(start=label, **r) for label, sc in cases for r in _pair(policy_stem, sc, n_runs, seed, also, name)]
+    ctrls, u_max = _controllers(policy_stem, "RL (SAC, trained on wide-start) + asvd-ukf", also)
+    return [dict(start=label, **r) for label, sc in cases for r in _evaluate(ctrls, u_max, sc, n_runs, seed)]
 
 
 def compare_saturation(n_runs: int = 1000, seed: int = 0, policy_stem: str = UMAX_POLICY) -> list[dict]:
     """FL saturated at the policy's ``u_max`` (0.01 rad/s; from s0 FL asks for up to 0.043 rad/s) and the policy
     trained on the ASVD-UKF estimate at that ``u_max``, on paper-table3, both fed the same filter."""
-    u_max = _u_max(policy_stem)
+    ctrls, u_max = _controllers(policy_stem)
     return [dict(setting=f"paper-table3, u_max = {u_max:g} rad/s", **r)
-            for r in _pair(policy_stem, "paper-table3", n_runs, seed)]
-
-
-def _u_max(policy_stem: str) -> float:
-    from controllers.policy import PolicyController
-
-    from .shipped import shipped_path
-
-    return PolicyController.load(shipped_path(policy_stem)).u_max
+            for r in _evaluate(ctrls, u_max, "paper-table3", n_runs, seed)]
 
 
 def compare_near_singularity(n_runs: int = 100, gammas_deg=(15.0, 60.0, 75.0), seed: int = 0,
@@ -103,11 +102,12 @@ def compare_near_singularity(n_runs: int = 100, gammas_deg=(15.0, 60.0, 75.0), s
     from ..scenarios import get_scenario
 
     base = get_scenario("paper-table3")
+    ctrls, u_max = _controllers(policy_stem)
     rows = []
     for g in gammas_deg:
         sc = base.with_(name=f"paper-table3, gamma0 = {g:g} deg",
                         start=(base.start[0], base.start[1], math.radians(g)))
-        rows += [dict(gamma0_deg=g, **r) for r in _pair(policy_stem, sc, n_runs, seed)]
+        rows += [dict(gamma0_deg=g, **r) for r in _evaluate(ctrls, u_max, sc, n_runs, seed)]
     return rows
 
 
