@@ -30,6 +30,48 @@ def _compare_step(o1, r1, d1, i1, o2, r2, d2, i2):
         np.testing.assert_allclose(a["sq_err"], b.get("sq_err", a["sq_err"]), rtol=1e-6, atol=1e-9)
 
 
+def _run_against_dummy(ours, ref, seed, rng_seed, steps=40):
+    """Seed both, compare the reset and ``steps`` steps of random actions."""
+    ours.seed(seed), ref.seed(seed)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
+    rng = np.random.default_rng(rng_seed)
+    for _ in range(steps):
+        a = rng.uniform(-1, 1, (ours.num_envs, 1)).astype(np.float32)
+        _compare_step(*ours.step(a), *ref.step(a))
+
+
+def _plain_frames_and_stacked(steps, **history):
+    """The single frames of ``steps`` periods after a reset (seed 1; reset frame first) and the stacked
+    observation of an env with the ``history`` options after the same periods."""
+    frames = []
+    venv = NeedleSB3VecEnv(1, history=1, obs_mode="measurement", max_time=3.0)
+    venv.seed(1)
+    frames.append(venv.reset()[0])
+    stacked = NeedleSB3VecEnv(1, obs_mode="measurement", max_time=3.0, **history)
+    stacked.seed(1)
+    stacked.reset()
+    for t in range(steps):
+        a = np.full((1, 1), 0.1 * (t % 3), np.float32)
+        frames.append(venv.step(a)[0][0])
+        o = stacked.step(a)[0][0]
+    return frames, o
+
+
+def _fake_model(dim, action=0.0):
+    """A stand-in SB3 model on ``dim`` observations: records what it is shown, answers ``action``."""
+    from gymnasium import spaces
+
+    class Fake:
+        observation_space = spaces.Box(-1e3, 1e3, (dim,), np.float32)
+        seen = []
+
+        def predict(self, x, deterministic=True):
+            self.seen.append(x.copy())
+            return np.full((x.shape[0], 1), action, np.float32), None
+
+    return Fake()
+
+
 @pytest.mark.parametrize("mode", ["state", "measurement"])
 def test_matches_dummy_vec_env_with_terminations_and_truncations(mode):
     # k = 1: exact, across terminations (full rotation drives |gamma| past 80 deg) and time-limit truncations
@@ -115,48 +157,17 @@ def test_policy_obs_layout_matches_env():
 def test_history_stride_matches_single_env_and_frames():
     ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=4)
     assert ours.observation_space.shape == (15,)
-    ours.seed(1), ref.seed(1)
-    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
-    rng = np.random.default_rng(2)
-    for _ in range(40):  # 30 decisions per episode: crosses a truncation
-        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
-        _compare_step(*ours.step(a), *ref.step(a))
+    _run_against_dummy(ours, ref, seed=1, rng_seed=2)  # 30 decisions per episode: crosses a truncation
     # the frames are every 4th control period, oldest first, ending at the current one
-    frames = []
-    venv = NeedleSB3VecEnv(1, history=1, obs_mode="measurement", max_time=3.0)
-    venv.seed(1)
-    frames.append(venv.reset()[0])
-    strided = NeedleSB3VecEnv(1, history=3, history_stride=4, obs_mode="measurement", max_time=3.0)
-    strided.seed(1)
-    strided.reset()
-    for t in range(12):
-        a = np.full((1, 1), 0.1 * (t % 3), np.float32)
-        frames.append(venv.step(a)[0][0])
-        o = strided.step(a)[0][0]
+    frames, o = _plain_frames_and_stacked(12, history=3, history_stride=4)
     np.testing.assert_allclose(o, np.concatenate([frames[4], frames[8], frames[12]]), atol=1e-6)
 
 
 def test_history_mean_matches_single_env_and_averages_each_stride():
     ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=4, history_reduce="mean")
-    ours.seed(1), ref.seed(1)
-    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
-    rng = np.random.default_rng(2)
-    for _ in range(40):
-        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
-        _compare_step(*ours.step(a), *ref.step(a))
+    _run_against_dummy(ours, ref, seed=1, rng_seed=2)
     # frame j = mean of the 4 periods ending at t - (2 - j) 4: 12 periods in 3 frames
-    frames = []
-    venv = NeedleSB3VecEnv(1, history=1, obs_mode="measurement", max_time=3.0)
-    venv.seed(1)
-    frames.append(venv.reset()[0])
-    mean = NeedleSB3VecEnv(1, history=3, history_stride=4, history_reduce="mean", obs_mode="measurement",
-                           max_time=3.0)
-    mean.seed(1)
-    mean.reset()
-    for t in range(12):
-        a = np.full((1, 1), 0.1 * (t % 3), np.float32)
-        frames.append(venv.step(a)[0][0])
-        o = mean.step(a)[0][0]
+    frames, o = _plain_frames_and_stacked(12, history=3, history_stride=4, history_reduce="mean")
     f = np.array(frames[1:], dtype=np.float64)
     np.testing.assert_allclose(o, f.reshape(3, 4, 5).mean(axis=1).ravel(), rtol=1e-6)
     with pytest.raises(ValueError, match="history_reduce"):
@@ -203,71 +214,50 @@ def test_one_frame_averaged_over_a_stride_matches_single_env():
 def test_geometric_history_matches_single_env():
     ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=2, history_reduce="geometric")
     assert ours.observation_space.shape == (15,)
-    ours.seed(4), ref.seed(4)
-    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
-    rng = np.random.default_rng(3)
-    for _ in range(40):
-        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
-        _compare_step(*ours.step(a), *ref.step(a))
+    _run_against_dummy(ours, ref, seed=4, rng_seed=3)
 
 
 def test_policy_adapter_history_stride_and_action_repeat():
     """PolicyController stacks the same strided frames and decides every action_repeat calls."""
-    from gymnasium import spaces
-
     from controllers.policy import PolicyController
 
-    class Fake:
-        observation_space = spaces.Box(-1e3, 1e3, (15,), np.float32)
-        seen = []
-
-        def predict(self, x, deterministic=True):
-            self.seen.append(x.copy())
-            return np.full((x.shape[0], 1), 0.25, np.float32), None
+    fake = _fake_model(15, 0.25)
 
     meta = {"env_kwargs": {"obs_mode": "measurement", "scenario": "paper-table3"}, "action_repeat": 2,
             "history": 3, "history_stride": 4}
-    pol = PolicyController(Fake(), meta)
+    pol = PolicyController(fake, meta)
     assert pol.env_kwargs == {"obs_mode": "measurement"} and pol.uses_observations
     pol.reset(1)
     obs = [np.full((1, 5), float(i), np.float32) for i in range(13)]
     for o in obs:
         assert pol.act(o)[0] == np.float32(0.25)
-    assert len(Fake.seen) == 7  # calls 0, 2, ..., 12
-    np.testing.assert_array_equal(Fake.seen[-1][0], np.repeat([4.0, 8.0, 12.0], 5))
-    np.testing.assert_array_equal(Fake.seen[0][0], np.zeros(15))
+    assert len(fake.seen) == 7  # calls 0, 2, ..., 12
+    np.testing.assert_array_equal(fake.seen[-1][0], np.repeat([4.0, 8.0, 12.0], 5))
+    np.testing.assert_array_equal(fake.seen[0][0], np.zeros(15))
     # the same with frames averaged over each stride: 12 periods, frames = means of 1-4, 5-8, 9-12
-    Fake.seen.clear()
-    pol = PolicyController(Fake(), {**meta, "history_reduce": "mean"})
+    fake.seen.clear()
+    pol = PolicyController(fake, {**meta, "history_reduce": "mean"})
     pol.reset(1)
     for o in obs:
         pol.act(o)
-    np.testing.assert_array_equal(Fake.seen[-1][0], np.repeat([2.5, 6.5, 10.5], 5))
+    np.testing.assert_array_equal(fake.seen[-1][0], np.repeat([2.5, 6.5, 10.5], 5))
 
 
 def test_policy_adapter_geometric_history():
-    from gymnasium import spaces
-
     from controllers.policy import PolicyController
 
-    class Fake:
-        observation_space = spaces.Box(-1e3, 1e3, (10,), np.float32)
-        seen = []
-
-        def predict(self, x, deterministic=True):
-            self.seen.append(x.copy())
-            return np.zeros((x.shape[0], 1), np.float32), None
+    fake = _fake_model(10)
 
     meta = {"env_kwargs": {"obs_mode": "measurement"}, "action_repeat": 2, "history": 2, "history_stride": 2,
             "history_reduce": "geometric"}
-    pol = PolicyController(Fake(), meta)
+    pol = PolicyController(fake, meta)
     pol.reset(1)
     for i in range(7):
         pol.act(np.full((1, 5), float(i), np.float32))
     # decision at call 6: the 6-period buffer holds 1..6; blocks of 4 and 2 periods
-    np.testing.assert_array_equal(Fake.seen[-1][0], np.repeat([2.5, 5.5], 5))
+    np.testing.assert_array_equal(fake.seen[-1][0], np.repeat([2.5, 5.5], 5))
     with pytest.raises(ValueError, match="history_reduce"):
-        PolicyController(Fake(), {**meta, "history_reduce": "max"})
+        PolicyController(fake, {**meta, "history_reduce": "max"})
 
 
 def test_history_ring_buffer_equals_a_shifted_window():
