@@ -15,6 +15,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from .needle import K_NOMINAL
+
 __all__ = [
     "K_NOMINAL",
     "DEFAULT_U_MAX",
@@ -28,9 +30,6 @@ __all__ = [
     "from_normalized_action",
 ]
 
-#: Nominal curvature of the paper's needle, 1/122 mm^-1 (section 4). Same value as
-#: ``needle_gym.dynamics.K_NOMINAL``; repeated here so that ``controllers`` does not import the simulator.
-K_NOMINAL = 1.0 / 122.0
 
 #: Default saturation of the rotation speed, rad/s. It equals the environment's default ``u_max`` (its action
 #: ``a`` in [-1, 1] is applied as ``u = u_max * a``), so a controller built with defaults never asks for more

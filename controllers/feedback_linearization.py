@@ -30,6 +30,7 @@ import control
 import numpy as np
 
 from .base import DEFAULT_U_MAX, K_NOMINAL, check_positive, check_states, check_time
+from .needle import to_z
 from .references import evaluate_reference
 
 __all__ = [
@@ -52,14 +53,8 @@ _C = np.array([[1.0, 0.0, 0.0]])
 _BIG = 1e100  # bound on each outer-loop term; far beyond anything that does not saturate u anyway
 
 
-def z_coordinates(states: np.ndarray, curvature: float = K_NOMINAL) -> np.ndarray:
-    """Feedback-linearising coordinates (eq. 10, corrected): ``z = [x, sin(beta), k cos(beta) sin(gamma)]``.
-
-    ``states`` ``(..., 3)`` -> ``z`` ``(..., 3)``. Same formula as ``needle_gym.dynamics.to_z``.
-    """
-    s = np.asarray(states, dtype=np.float64)
-    x, b, g = np.moveaxis(s, -1, 0)
-    return np.stack([x, np.sin(b), curvature * np.cos(b) * np.sin(g)], axis=-1)
+#: The coordinates of eq. 10 (corrected): :func:`controllers.needle.to_z` under the name this module has always used.
+z_coordinates = to_z
 
 
 def linear_model() -> control.StateSpace:

@@ -46,27 +46,17 @@ import numpy as np
 
 from .base import check_states, check_time
 from .history import HistoryBuffer, check_history_reduce, history_window
+from .observation import observation_bounds, observation_names
 from .references import evaluate_reference
 
-__all__ = ["PolicyController", "OBS_LAYOUT", "policy_paths"]
-
-#: The env's observation components per ``obs_mode`` (same order as ``needle_gym.observations``; a test checks).
-OBS_LAYOUT = {
-    "measurement": ("y", "y_fresh", "x_ref", "x_ref_rate", "a_prev"),
-    "state": ("x", "beta", "gamma", "x_ref", "x_ref_rate", "a_prev"),
-    "estimate": ("x_hat", "beta_hat", "gamma_hat", "x_ref", "x_ref_rate", "a_prev"),
-    "estimate+cov": ("x_hat", "beta_hat", "gamma_hat", "sd_x", "sd_beta", "sd_gamma", "x_ref", "x_ref_rate",
-                     "a_prev"),
-}
-
+__all__ = ["PolicyController", "policy_paths"]
 
 #: env settings a policy's caller chooses itself (never in :attr:`PolicyController.env_kwargs`)
 _CALLER_KEYS = ("scenario", "reference")
 #: env settings that choose what feeds a Controller-protocol policy (the caller's filter or the true state)
 _FEED_KEYS = ("obs_mode", "filter", "filter_options", "include_cov")
-#: observation bounds of the env per component (``needle_gym.observations._BOUNDS``; estimates are clipped to them)
-_STATE_LOW = np.array([-1e3, -np.pi, -np.pi])
-_STATE_HIGH = -_STATE_LOW
+#: observation bounds of the state components (estimates are clipped to them, as the env does)
+_STATE_LOW, _STATE_HIGH = observation_bounds(("x", "beta", "gamma"))
 
 
 def policy_paths(path: str) -> tuple[str, str, str]:
@@ -77,12 +67,6 @@ def policy_paths(path: str) -> tuple[str, str, str]:
             stem = stem[: -len(ext)]
             break
     return stem + ".zip", stem + ".vecnormalize.pkl", stem + ".json"
-
-
-def _layout_key(obs_mode: str, include_cov: bool) -> str:
-    if obs_mode not in ("measurement", "state", "estimate"):
-        raise ValueError(f"obs_mode must be 'measurement', 'state' or 'estimate', got obs_mode={obs_mode!r}")
-    return "estimate+cov" if obs_mode == "estimate" and include_cov else obs_mode
 
 
 class PolicyController:
@@ -108,7 +92,7 @@ class PolicyController:
         self.trained_env_kwargs = dict(meta.get("env_kwargs", {}))
         self.obs_mode = self.trained_env_kwargs.get("obs_mode", "measurement")
         self.include_cov = bool(self.trained_env_kwargs.get("include_cov", False))
-        self.names = OBS_LAYOUT[_layout_key(self.obs_mode, self.include_cov)]
+        self.names = observation_names(self.obs_mode, self.include_cov)
         self.obs_dim = len(self.names)
         self.uses_observations = self.obs_mode == "measurement" or self.include_cov
         self.u_max = float(self.trained_env_kwargs.get("u_max", 0.5))
@@ -159,7 +143,7 @@ class PolicyController:
             raise ValueError(
                 f"{zip_path} was trained on obs_mode={mode!r} observations; it cannot act on obs_mode={obs_mode!r}"
             )
-        names = OBS_LAYOUT[_layout_key(mode, bool(kw.get("include_cov", False)))]
+        names = observation_names(mode, bool(kw.get("include_cov", False)))
         if obs_dim is not None and obs_dim != len(names):
             raise ValueError(
                 f"{zip_path} expects {len(names)} observation components per frame ({', '.join(names)}), "

@@ -28,6 +28,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from controllers.needle import K_NOMINAL, from_z, to_z
+
 from .backend import NUMPY
 
 __all__ = [
@@ -44,8 +46,8 @@ __all__ = [
     "from_z",
 ]
 
-#: Nominal curvature of the paper's needle, 1/122 mm^-1 (section 4).
-K_NOMINAL = 1.0 / 122.0
+# K_NOMINAL, to_z and from_z live in controllers.needle (one home for both packages) and are re-exported here.
+
 #: Positions of the reduced state ``[x, beta, gamma]`` inside the full state.
 REDUCED_INDEX = (0, 4, 5)
 
@@ -190,30 +192,3 @@ def step_reduced(s: np.ndarray, kappa, u, dt: float, substeps: int = 1, u1: floa
     s = np.asarray(s, dtype=np.float64)
     out = rk4(reduced_rates, tuple(np.moveaxis(s, -1, 0)), dt, int(substeps), kappa, u, u1)
     return np.stack(np.broadcast_arrays(*out), axis=-1)
-
-
-def to_z(s: np.ndarray, kappa: float = K_NOMINAL) -> np.ndarray:
-    """Feedback-linearising coordinates (eq. 10, corrected per ERRATA): ``z = [x, sin b, k cos b sin g]``.
-
-    The print has a minus sign in z3; the Lie derivative of ``z2 = sin(beta)`` along eq. 9 is
-    ``k cos(beta) sin(gamma)``.
-    """
-    s = np.asarray(s, dtype=np.float64)
-    x, b, g = np.moveaxis(s, -1, 0)
-    return np.stack([x, np.sin(b), kappa * np.cos(b) * np.sin(g)], axis=-1)
-
-
-def from_z(z: np.ndarray, kappa: float = K_NOMINAL) -> np.ndarray:
-    """Inverse of :func:`to_z` on ``|beta| < 90 deg, |gamma| < 90 deg``; needs ``|z2| < 1, |z3| < k cos(beta)``."""
-    z = np.asarray(z, dtype=np.float64)
-    z1, z2, z3 = np.moveaxis(z, -1, 0)
-    if np.any(np.abs(z2) >= 1.0):
-        raise ValueError(f"z2 = sin(beta) must lie in (-1, 1), got max |z2| = {np.max(np.abs(z2))!r}")
-    b = np.arcsin(z2)
-    ratio = z3 / (kappa * np.cos(b))
-    if np.any(np.abs(ratio) > 1.0):
-        raise ValueError(
-            f"z3 must satisfy |z3| <= kappa cos(beta) (|z3| <= k always); got max |z3|/(k cos b) = "
-            f"{np.max(np.abs(ratio))!r}"
-        )
-    return np.stack([z1, b, np.arcsin(ratio)], axis=-1)

@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from controllers.observation import observation_bounds, observation_names
+
 __all__ = ["EnvEstimator", "make_env_estimator", "filter_prior"]
 
 _OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset")
-_LOW = np.array([-1e3, -np.pi, -np.pi, 0.0, 0.0, 0.0])
-_HIGH = np.array([1e3, np.pi, np.pi, 1e3, np.pi, np.pi])
+#: observation bounds of the estimate and its standard deviations (the one layout: controllers.observation)
+_LOW, _HIGH = observation_bounds(observation_names("estimate", include_cov=True)[:6])
 _X_HI, _A_HI = float(_HIGH[0]), float(_HIGH[1])  # the same bounds as floats
 
 

@@ -145,13 +145,27 @@ def test_sb3_checks_and_api():
         NeedleSB3VecEnv(2, action_repeat=0)
 
 
-def test_policy_obs_layout_matches_env():
-    from controllers.policy import OBS_LAYOUT
-    from needle_gym.observations import observation_names
+def test_observation_layout_names_what_the_env_observes():
+    """The one layout (controllers.observation) names the env's components in order: state mode observes the true
+    state, then the reference, its rate and the last action; estimate mode the filter's x and the sd's."""
+    import gymnasium as gym
 
-    for mode in ("measurement", "state", "estimate"):
-        assert OBS_LAYOUT[mode] == observation_names(mode)
-    assert OBS_LAYOUT["estimate+cov"] == observation_names("estimate", include_cov=True)
+    from controllers.observation import observation_names
+
+    env = gym.make("NeedleSteering-v0", obs_mode="state")
+    names = observation_names("state")
+    obs, info = env.reset(seed=3)
+    obs, *_, info = env.step(np.array([0.4], np.float32))
+    got = dict(zip(names, obs.tolist()))
+    np.testing.assert_allclose([got["x"], got["beta"], got["gamma"]], info["state"], rtol=1e-6)
+    assert got["x_ref"] == 0.0 and got["x_ref_rate"] == 0.0 and got["a_prev"] == pytest.approx(0.4)
+    env = gym.make("NeedleSteering-v0", obs_mode="estimate", include_cov=True)
+    names = observation_names("estimate", include_cov=True)
+    obs, info = env.reset(seed=3)
+    obs, *_, info = env.step(np.array([-0.2], np.float32))
+    got = dict(zip(names, obs.tolist()))
+    np.testing.assert_allclose([got["x_hat"], got["beta_hat"], got["gamma_hat"]], info["estimate"], rtol=1e-6)
+    assert 0 < got["sd_x"] < 1 and got["a_prev"] == pytest.approx(-0.2)
 
 
 def test_history_stride_matches_single_env_and_frames():
