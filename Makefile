@@ -1,4 +1,5 @@
 # Two commands: `make demo` runs the main job, `make test` runs lint + tests.
+# `make demo` and `make bench` run subcommands of the package's command line (`.venv/bin/needle-gym --help`).
 # Each sets itself up in a local .venv through the one constraints file.
 PY      ?= python3
 VENV    := .venv
@@ -18,7 +19,7 @@ $(STAMP): pyproject.toml constraints.txt
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python scripts/demo.py
+	$(BIN)/needle-gym demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check needle_gym filters controllers scripts tests
@@ -27,7 +28,7 @@ test: lint
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
-	$(BIN)/python scripts/benchmark.py
+	$(BIN)/needle-gym bench
 
 clean:
 	rm -rf $(VENV)

@@ -1,0 +1,261 @@
+"""The ``needle-gym`` command: the package's jobs as subcommands (``[project.scripts]`` in pyproject.toml).
+
+    needle-gym reproduce    the paper's Tables 1-4, Figs. 2-8 and the sensitivity sweep -> results/paper/
+    needle-gym closed-loop  each filter in the loop of feedback linearisation (and the shipped policies)
+                            -> results/closed_loop/
+    needle-gym demo         ``make demo``: reproduce, then closed-loop, both with their defaults
+    needle-gym train        train an SB3 policy (needs the ``rl`` extra; options: ``needle-gym train --help``)
+    needle-gym evaluate     evaluate a saved policy (needs the ``rl`` extra)
+    needle-gym bench        the speed figures against outside references (the README's table)
+
+Every subcommand has ``--help``. Without the console script (not installed): ``python -m needle_gym.cli ...``.
+``main(argv)`` returns the exit code, so scripts and tests can call it. Heavy modules (the studies, matplotlib,
+stable-baselines3) are imported only by the subcommand that needs them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+
+__all__ = ["main", "build_parser", "SUBCOMMANDS"]
+
+PROG = "needle-gym"
+
+#: Subcommands whose options belong to another module: the rest of the command line is handed to it unparsed
+#: (so ``needle-gym train --help`` prints the trainer's own options).
+_PASSTHROUGH = {
+    "train": ("train_main", "train an RL policy with stable-baselines3 (rl extra; see train --help)"),
+    "evaluate": ("evaluate_main", "evaluate a saved RL policy (rl extra; see evaluate --help)"),
+}
+
+
+def _positive(minimum: int):
+    """An argparse type: an integer >= ``minimum`` (the message names the value and the bound)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _max_time(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a time in s > 0, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite time > 0 s, got {text!r}")
+    return value
+
+
+# ------------------------------------------------------------------------------------------------- reproduce
+
+
+def _add_reproduce(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--runs", type=_positive(2), default=1000, help="Monte Carlo runs per table cell (paper: 50)")
+    p.add_argument("--seed", type=int, default=0, help="run i uses seed + i")
+    p.add_argument("--sweep-runs", type=_positive(2), default=300, help="runs per cell of the sensitivity sweep")
+    p.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
+    p.add_argument("--no-resume", action="store_true", help="recompute every cell (default: reuse finished ones)")
+    p.add_argument("--no-figures", action="store_true", help="tables only, no PNG figures")
+    p.add_argument("--progress", action="store_true", help="progress bars")
+    p.add_argument("--max-time", type=_max_time, default=None,
+                   help="shorten every episode to this many seconds (a smoke run; default: the scenarios' 100 s)")
+
+
+def _reproduce(a: argparse.Namespace) -> int:
+    from .studies.paper import run_paper_study
+
+    r = run_paper_study(a.out, n_runs=a.runs, seed=a.seed, sweep_runs=a.sweep_runs, resume=not a.no_resume,
+                        progress=a.progress, figures=not a.no_figures, max_time=a.max_time)
+    print()
+    for md in r["tables"].values():
+        print(md)
+    print(f"paper reproduction: {r['seconds']:.1f} s ({r['cells_computed']} cells computed, {r['cells_reused']} "
+          f"reused), results in {a.out}/")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------- closed-loop
+
+
+def _add_closed_loop(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--runs", type=_positive(2), default=200, help="Monte Carlo runs per row and scenario")
+    p.add_argument("--seed", type=int, default=0, help="run i uses seed + i")
+    p.add_argument("--out", default="results/closed_loop", help="output folder (default results/closed_loop)")
+    p.add_argument("--no-policies", action="store_true", help="leave out the shipped RL policies")
+    p.add_argument("--no-resume", action="store_true", help="recompute every cell (default: reuse finished ones)")
+    p.add_argument("--no-figures", action="store_true", help="tables only, no PNG figures")
+    p.add_argument("--progress", action="store_true", help="progress bars")
+    p.add_argument("--max-time", type=_max_time, default=None,
+                   help="shorten every episode to this many seconds (a smoke run; default: the scenarios' 100 s)")
+
+
+def _policy_rows() -> dict:
+    """Rows for the shipped RL policies, if they and the RL extra are there."""
+    try:
+        from .rl.shipped import closed_loop_rows
+    except ImportError:
+        return {}
+    return closed_loop_rows()
+
+
+def _closed_loop(a: argparse.Namespace) -> int:
+    from .studies.closed_loop import run_closed_loop_study
+
+    extra = {} if a.no_policies else _policy_rows()
+    r = run_closed_loop_study(a.out, n_runs=a.runs, seed=a.seed, extra_rows=extra, resume=not a.no_resume,
+                              progress=a.progress, figures=not a.no_figures, max_time=a.max_time)
+    print()
+    print(r["markdown"])
+    print(f"closed-loop study: {r['seconds']:.1f} s, results in {a.out}/")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------------ demo
+
+
+def _demo(a: argparse.Namespace) -> int:
+    parser = build_parser()
+    t0 = time.perf_counter()
+    rc = _reproduce(parser.parse_args(["reproduce"]))
+    rc |= _closed_loop(parser.parse_args(["closed-loop"]))
+    print(f"\nmake demo: {time.perf_counter() - t0:.0f} s. Results: results/paper/ (tables, figures, sensitivity) and "
+          "results/closed_loop/; what they mean: REPRODUCTION.md and README.md.")
+    return rc
+
+
+# ----------------------------------------------------------------------------------------------------- bench
+
+
+def _add_bench(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--repeats", type=_positive(1), default=5, help="timed runs per figure (median reported)")
+    p.add_argument("--quick", action="store_true", help="fewer steps per run (a smoke run, noisier)")
+    p.add_argument("--json", help="also write the rows to this JSON file")
+
+
+def _bench_sections():
+    from .bench import env as env_bench
+    from .bench import filters as filter_bench
+
+    yield "environment", env_bench.run
+    yield "filters", filter_bench.run
+    try:  # the RL extra (stable-baselines3, torch)
+        from .rl import bench as rl_bench
+    except ImportError as err:
+        print(f"(rl section skipped: {err})")
+        return
+    yield "rl", rl_bench.run
+
+
+def _bench(a: argparse.Namespace) -> int:
+    stamp = f"{datetime.date.today()}, {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    print(f"# needle-gym benchmark ({stamp})\n")
+    print("| section | figure | value | unit | ratio | target | met |")
+    print("|---|---|---:|---|---:|---|---|")
+    rows = []
+    for section, run in _bench_sections():
+        kwargs = {"repeats": a.repeats}
+        if "quick" in run.__code__.co_varnames:
+            kwargs["quick"] = a.quick
+        for row in run(**kwargs):
+            row["section"] = section
+            rows.append(row)
+            ratio = f"{row['ratio']:.3g}" if "ratio" in row else ""
+            met = {True: "yes", False: "NO"}.get(row.get("ok"), "-")
+            print(f"| {section} | {row['name']} | {row['value']:,.4g} | {row['unit']} | {ratio} | "
+                  f"{row.get('target', '-')} | {met} |", flush=True)
+    if a.json:
+        tmp = a.json + ".tmp"
+        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
+        with open(tmp, "w") as f:
+            json.dump({"machine": stamp, "rows": rows}, f, indent=1, default=float)
+        os.replace(tmp, a.json)
+    return 0 if all(r.get("ok", True) for r in rows) else 1
+
+
+# ------------------------------------------------------------------------------------------------ the parser
+
+#: name -> (one-line help, description, function adding the options or None, function running the namespace)
+SUBCOMMANDS = {
+    "reproduce": (
+        "the paper's Tables 1-4, Figs. 2-8 and the sensitivity sweep -> results/paper/",
+        "Regenerate the paper's Tables 1-4 (Markdown, CSV), Figs. 2-8 (PNG) and the sensitivity sweep into "
+        "results/paper/. An interrupted run resumes from the cells it finished (--no-resume recomputes "
+        "everything). What the tables mean: REPRODUCTION.md.", _add_reproduce, _reproduce),
+    "closed-loop": (
+        "each filter in the loop of feedback linearisation -> results/closed_loop/",
+        "Estimation and tracking together: each filter (and the oracle, and the shipped RL policies if the rl "
+        "extra is installed) in the loop of the feedback-linearising controller, on the paper's scenario and the "
+        "harder ones, into results/closed_loop/.", _add_closed_loop, _closed_loop),
+    "demo": (
+        "what `make demo` runs: reproduce, then closed-loop (defaults)",
+        "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "
+        "both with their default settings (about 3 min on 2 cores).", None, _demo),
+    "bench": (
+        "speed figures against outside references (the README's table)",
+        "Speed figures of needle-gym against outside references run in the same process (medians of several "
+        "runs). Prints the README's Markdown table with each target and whether it was met; the exit code is 1 "
+        "if a target was missed.", _add_bench, _bench),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every subcommand (``train`` and ``evaluate`` are listed, parsed elsewhere)."""
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="needle-gym: bevel-tip needle steering under uncertainty (Lou, Zhang & Liang 2022): the "
+                    "paper's reproduction, the closed-loop study, RL training and evaluation, the benchmark.",
+        epilog="Run `needle-gym SUBCOMMAND --help` for the options of each. What the results mean: "
+               "REPRODUCTION.md; the equations and the corrections to the paper: MODEL.md.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="SUBCOMMAND", required=True)
+    for name, (short, text, add, _) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=short, description=text)
+        if add is not None:
+            add(p)
+    for name, (_, short) in _PASSTHROUGH.items():
+        sub.add_parser(name, help=short, add_help=False)
+    return parser
+
+
+def _passthrough(name: str, argv: list[str]) -> int:
+    """``needle-gym train|evaluate ARGS``: ``needle_gym.rl.cli.<name>_main(ARGS)``, imported only now."""
+    func_name = _PASSTHROUGH[name][0]
+    try:
+        from .rl import cli as rl_cli
+    except ImportError as err:
+        print(f"{PROG} {name}: cannot import needle_gym.rl.cli ({err}); it needs the RL extra, "
+              "pip install -e '.[rl]'", file=sys.stderr)
+        return 2
+    rc = getattr(rl_cli, func_name)(argv)
+    return 0 if rc is None else int(rc)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``needle-gym`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] in _PASSTHROUGH:
+        return _passthrough(args[0], args[1:])
+    ns = build_parser().parse_args(args)
+    return SUBCOMMANDS[ns.command][3](ns)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""The ``needle-gym`` command (needle_gym.cli): help for every subcommand, the pass-through of train/evaluate,
+a tiny reproduction, and the console-script entry point declared in pyproject.toml."""
+
+import importlib
+import pathlib
+import re
+import sys
+import types
+
+import pytest
+
+import needle_gym.rl
+from needle_gym import cli
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+#: key options of the scripts each subcommand replaced (scripts/reproduce_paper.py, closed_loop.py, benchmark.py)
+OPTIONS = {
+    "reproduce": ["--runs", "--seed", "--sweep-runs", "--out", "--no-resume", "--no-figures", "--progress",
+                  "--max-time"],
+    "closed-loop": ["--runs", "--seed", "--out", "--no-policies", "--no-resume", "--no-figures", "--progress",
+                    "--max-time"],
+    "bench": ["--repeats", "--quick", "--json"],
+    "demo": [],
+}
+
+
+def _help(capsys, argv):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    assert exc.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_top_level_help_lists_every_subcommand(capsys):
+    out = _help(capsys, ["--help"])
+    assert out.startswith("usage: needle-gym")
+    for name in ["reproduce", "closed-loop", "demo", "bench", "train", "evaluate"]:
+        assert f"\n    {name}" in out, name
+    assert set(OPTIONS) == set(cli.SUBCOMMANDS)
+
+
+@pytest.mark.parametrize("name", list(OPTIONS))
+def test_subcommand_help_shows_its_options(capsys, name):
+    out = _help(capsys, [name, "--help"])
+    assert out.startswith(f"usage: needle-gym {name}")
+    for option in OPTIONS[name]:
+        assert option in out, option
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["reproduce", "--runs", "1"], "--runs"),
+    (["reproduce", "--sweep-runs", "0"], "--sweep-runs"),
+    (["closed-loop", "--runs", "x"], "--runs"),
+    (["bench", "--repeats", "0"], "--repeats"),
+    (["reproduce", "--max-time", "-1"], "--max-time"),
+])
+def test_bad_option_values_name_the_option(capsys, argv, option):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    assert exc.value.code == 2
+    assert option in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name, func", [("train", "train_main"), ("evaluate", "evaluate_main")])
+def test_train_and_evaluate_hand_the_rest_of_the_line_to_needle_gym_rl_cli(monkeypatch, name, func):
+    calls = []
+    fake = types.ModuleType("needle_gym.rl.cli")
+    setattr(fake, func, lambda argv: calls.append(list(argv)) or 3)
+    monkeypatch.setitem(sys.modules, "needle_gym.rl.cli", fake)
+    monkeypatch.setattr(needle_gym.rl, "cli", fake, raising=False)
+    assert cli.main([name, "--help", "--algo", "sac", "--hp", "a=1"]) == 3
+    assert calls == [["--help", "--algo", "sac", "--hp", "a=1"]]
+
+
+def test_train_help_shows_the_trainer_options(capsys):
+    pytest.importorskip("needle_gym.rl.cli")
+    out = _help(capsys, ["train", "--help"])
+    for option in ["--algo", "--obs", "--filter", "--history", "--seed", "--n-timesteps", "--out", "--hp"]:
+        assert option in out, option
+    assert "usage:" in _help(capsys, ["evaluate", "--help"])
+
+
+def test_tiny_reproduce_writes_the_tables(tmp_path, capsys):
+    out = tmp_path / "paper"
+    argv = ["reproduce", "--runs", "2", "--sweep-runs", "2", "--max-time", "0.5", "--no-figures", "--out", str(out)]
+    assert cli.main(argv) == 0
+    for table in ["table1.md", "table2.md", "table3.md", "table4.md", "tables.csv", "sensitivity.md"]:
+        assert (out / table).stat().st_size > 0, table
+    text = (out / "table3.md").read_text()
+    assert "ASVD-UKF" in text and "2 runs per row" in text
+    assert f"results in {out}/" in capsys.readouterr().out
+    assert not list(out.glob("*.png"))
+
+
+def test_console_script_names_an_importable_function():
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        tomllib = pytest.importorskip("tomli")
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    target = project["scripts"]["needle-gym"]
+    assert target == "needle_gym.cli:main"
+    module, _, attr = target.partition(":")
+    func = getattr(importlib.import_module(module), attr)
+    assert callable(func) and func is cli.main
+
+
+#: scripts/train_rl.py belongs to the RL part of issue 9, which replaces its sys.path line; drop it from here then.
+_NOT_YET_CONVERTED = {"scripts/train_rl.py"}
+
+
+_SYS_PATH_EDIT = re.compile(r"sys\.path\s*(\.(insert|append|extend)\b|\[|\+?=)")
+
+
+def test_no_sys_path_manipulation_anywhere():
+    offenders = []
+    for path in sorted(ROOT.glob("*/**/*.py")):
+        rel = str(path.relative_to(ROOT))
+        if rel.startswith((".venv", "results")) or rel in _NOT_YET_CONVERTED:
+            continue
+        if _SYS_PATH_EDIT.search(path.read_text(encoding="utf-8")):
+            offenders.append(rel)
+    assert not offenders, f"these files put directories on sys.path by hand: {offenders}"
