@@ -64,16 +64,21 @@ def _max_time(text: str) -> float:
 # ------------------------------------------------------------------------------------------------- reproduce
 
 
-def _add_reproduce(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--runs", type=_positive(2), default=1000, help="Monte Carlo runs per table cell (paper: 50)")
+def _add_study_options(p: argparse.ArgumentParser, out: str) -> None:
+    """The options both studies share (after their own ``--runs``)."""
     p.add_argument("--seed", type=int, default=0, help="run i uses seed + i")
-    p.add_argument("--sweep-runs", type=_positive(2), default=300, help="runs per cell of the sensitivity sweep")
-    p.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
+    p.add_argument("--out", default=out, help=f"output folder (default {out})")
     p.add_argument("--no-resume", action="store_true", help="recompute every cell (default: reuse finished ones)")
     p.add_argument("--no-figures", action="store_true", help="tables only, no PNG figures")
     p.add_argument("--progress", action="store_true", help="progress bars")
     p.add_argument("--max-time", type=_max_time, default=None,
                    help="shorten every episode to this many seconds (a smoke run; default: the scenarios' 100 s)")
+
+
+def _add_reproduce(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--runs", type=_positive(2), default=1000, help="Monte Carlo runs per table cell (paper: 50)")
+    p.add_argument("--sweep-runs", type=_positive(2), default=300, help="runs per cell of the sensitivity sweep")
+    _add_study_options(p, "results/paper")
 
 
 def _reproduce(a: argparse.Namespace) -> int:
@@ -94,14 +99,8 @@ def _reproduce(a: argparse.Namespace) -> int:
 
 def _add_closed_loop(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=_positive(2), default=200, help="Monte Carlo runs per row and scenario")
-    p.add_argument("--seed", type=int, default=0, help="run i uses seed + i")
-    p.add_argument("--out", default="results/closed_loop", help="output folder (default results/closed_loop)")
     p.add_argument("--no-policies", action="store_true", help="leave out the shipped RL policies")
-    p.add_argument("--no-resume", action="store_true", help="recompute every cell (default: reuse finished ones)")
-    p.add_argument("--no-figures", action="store_true", help="tables only, no PNG figures")
-    p.add_argument("--progress", action="store_true", help="progress bars")
-    p.add_argument("--max-time", type=_max_time, default=None,
-                   help="shorten every episode to this many seconds (a smoke run; default: the scenarios' 100 s)")
+    _add_study_options(p, "results/closed_loop")
 
 
 def _policy_rows() -> dict:
