@@ -43,6 +43,8 @@ and at one of two times:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -61,8 +63,18 @@ TIMINGS = ("paper", "yang")
 INFLATIONS = ("yang", "paper")
 
 
-def residual_statistic(V: np.ndarray, Pyy: np.ndarray) -> np.ndarray:
-    """``dV = sqrt(V^T V / tr(Sigma_V))`` (eq. 18 / 48) for ``V (B, p)`` and ``Pyy (B, p, p)``; returns ``(B,)``."""
+def _ops(x):
+    """``(abs, maximum, minimum)`` for a Python float (one filter: plain arithmetic, no NumPy call) or arrays."""
+    return (abs, max, min) if type(x) is float else (np.abs, np.maximum, np.minimum)
+
+
+def residual_statistic(V, Pyy):
+    """``dV = sqrt(V^T V / tr(Sigma_V))`` (eq. 18 / 48) for ``V (B, p)`` and ``Pyy (B, p, p)``; returns ``(B,)``.
+
+    One filter with a scalar measurement may pass Python floats ``V``, ``Pyy`` (then ``|V| / sqrt(Pyy)``, a float).
+    """
+    if type(V) is float:
+        return abs(V) / math.sqrt(Pyy)
     if V.shape[-1] == 1:
         return np.abs(V[:, 0]) / np.sqrt(Pyy[:, 0, 0])
     vv = np.einsum("bi,bi->b", V, V)
@@ -70,31 +82,33 @@ def residual_statistic(V: np.ndarray, Pyy: np.ndarray) -> np.ndarray:
     return np.sqrt(vv / tr)
 
 
-def two_segment_factor(dV: np.ndarray, c: float) -> np.ndarray:
-    """Eq. 19 / 49: ``1`` for ``|dV| <= c``, else ``c / |dV|``."""
-    return c / np.maximum(np.abs(dV), c)
+def two_segment_factor(dV, c: float):
+    """Eq. 19 / 49: ``1`` for ``|dV| <= c``, else ``c / |dV|`` (``dV`` an array or a float)."""
+    ab, mx, _ = _ops(dV)
+    return c / mx(ab(dV), c)
 
 
-def three_segment_factor(dV: np.ndarray, c0: float, c1: float) -> np.ndarray:
+def three_segment_factor(dV, c0: float, c1: float):
     """``1`` / ``(c0/|dV|)((c1-|dV|)/(c1-c0))^2`` / ``0`` below ``c0`` / between / above ``c1``."""
-    a = np.abs(dV)
-    m = np.maximum(a, c0)
-    q = np.clip((c1 - m) / (c1 - c0), 0.0, 1.0)
+    ab, mx, mn = _ops(dV)
+    m = mx(ab(dV), c0)
+    q = mn(mx((c1 - m) / (c1 - c0), 0.0), 1.0)
     return (c0 / m) * q * q
 
 
-def adaptive_factor(dV: np.ndarray, kind: str, c: float, c1: float, factor_min: float) -> np.ndarray:
-    """Adaptive factor ``alpha_k (B,)`` of the given ``kind``, floored at ``factor_min``."""
+def adaptive_factor(dV, kind: str, c: float, c1: float, factor_min: float):
+    """Adaptive factor ``alpha_k (B,)`` of the given ``kind``, floored at ``factor_min`` (a float for a float
+    ``dV``)."""
     if kind == "two-segment":
         f = two_segment_factor(dV, c)
     elif kind == "three-segment":
         f = three_segment_factor(dV, c, c1)
     else:
         raise ValueError(f"adaptive must be one of {ADAPTIVE_KINDS}, got adaptive={kind!r}")
-    return np.maximum(f, factor_min)
+    return _ops(f)[1](f, factor_min)
 
 
-def inflation_scale(factor: np.ndarray, inflation: str) -> np.ndarray:
+def inflation_scale(factor, inflation: str):
     """Multiplier of the propagated spread: ``1/alpha`` (Yang) or ``1/sqrt(alpha)`` (eqs. 31-33), ``(B,)``."""
     if inflation == "yang":
         return 1.0 / factor

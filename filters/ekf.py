@@ -29,17 +29,8 @@ from collections.abc import Callable
 import numpy as np
 
 from . import linalg
-from .config import ON_FAILURE
-from .errors import CholeskyError, NonFiniteError
-from .sigma_point_filter import _gaussian_loglik
-from .validation import (
-    as_covariance,
-    as_input,
-    as_measurement,
-    as_state,
-    check_callable,
-    restart_rows,
-)
+from .base import BatchFilter, Diagnostics
+from .validation import as_measurement, check_callable
 
 __all__ = ["ExtendedKalmanFilter", "central_difference_jacobian"]
 
@@ -77,7 +68,7 @@ def central_difference_jacobian(
     return FX[:, 0, :], J.swapaxes(-1, -2)
 
 
-class ExtendedKalmanFilter:
+class ExtendedKalmanFilter(BatchFilter):
     """Batch of ``B`` extended Kalman filters (keyword-only constructor).
 
     Parameters
@@ -87,8 +78,9 @@ class ExtendedKalmanFilter:
     fd_step : relative finite-difference step (default ``eps^(1/3)``).
     on_failure : ``"raise"`` (default) or ``"mark"``, see the module docstring.
 
-    Attributes: ``x, P, x_prior, P_prior, x_post, P_post, Q, R, F, H, K, y, S, log_likelihood, diverged``
-    (``(B,)`` bool: rows marked with ``on_failure="mark"``).
+    Attributes: ``x, P, x_prior, P_prior, x_post, P_post, Q, R, F, H, diverged`` (``(B,)`` bool: rows marked
+    with ``on_failure="mark"``) and the :class:`filters.base.Diagnostics` of the last update (``K, y, S,
+    log_likelihood``; see :class:`filters.base.BatchFilter`).
     """
 
     def __init__(
@@ -105,62 +97,24 @@ class ExtendedKalmanFilter:
         fd_step: float = _FD_STEP,
         on_failure: str = "raise",
     ):
-        if on_failure not in ON_FAILURE:
-            raise ValueError(f"on_failure must be one of {ON_FAILURE}, got on_failure={on_failure!r}")
+        self._init_state(fx=fx, hx=hx, x0=x0, P0=P0, Q=Q, R=R, on_failure=on_failure)
         self.on_failure = on_failure
-        self._mark = on_failure == "mark"
-        check_callable("fx", fx)
-        check_callable("hx", hx)
         if F_jacobian is not None:
             check_callable("F_jacobian", F_jacobian)
         if H_jacobian is not None:
             check_callable("H_jacobian", H_jacobian)
         if not (math.isfinite(fd_step) and fd_step > 0):
             raise ValueError(f"fd_step must be a finite relative step > 0, got fd_step={fd_step!r}")
-        self.fx, self.hx = fx, hx
         self.F_jacobian, self.H_jacobian = F_jacobian, H_jacobian
         self.fd_step = float(fd_step)
-        x = as_state(x0)
-        B, n = x.shape
-        self._B, self._n = B, n
-        self.P = as_covariance("P0", P0, B, n, batch="expand")
-        self.Q = as_covariance("Q", Q, B, n)
-        R_arr = np.array(R, dtype=np.float64)
-        if R_arr.ndim == 0:
-            R_arr = R_arr.reshape(1, 1)
-        if R_arr.ndim < 2:
-            raise ValueError(f"R must have shape (p, p) or ({B}, p, p), got shape {R_arr.shape}")
-        p = R_arr.shape[-1]
-        self.R = as_covariance("R", R_arr, B, p, strict_diag=True)
-        self._p = p
-        self._m: int | None = None
-        self.x = x
-        self.x_prior, self.P_prior, self.x_post, self.P_post = x, self.P, x, self.P
+        B, n, p = self._B, self._n, self._p
         self.F = np.broadcast_to(np.eye(n), (B, n, n))
         self.H = np.zeros((B, p, n))
-        self.K = np.zeros((B, n, p))
-        self.y = np.full((B, p), np.nan)
-        self.S = np.full((B, p, p), np.nan)
-        self._Sinv = None
-        self._ll = None
-        self.diverged = np.zeros(B, dtype=bool)
-        self._any_diverged = False
-
-    @property
-    def batch_size(self) -> int:
-        return self._B
+        self._no_factor = self._diagnostics.adaptive_factor, self._diagnostics.residual_statistic
 
     def _failed(self, bad: np.ndarray, step: str, what: str, cholesky: bool = False) -> None:
         """Rows ``bad`` (not yet diverged) failed in ``step``: raise, or mark them diverged."""
-        rows = np.flatnonzero(bad)
-        if rows.size == 0:
-            return
-        if not self._mark:
-            if cholesky:
-                raise CholeskyError(step=step, rows=rows, what=what, hint="Use on_failure='mark'")
-            raise NonFiniteError(step=step, rows=rows, what=what)
-        self.diverged = self.diverged | bad
-        self._any_diverged = True
+        self._fail(bad, step, what, cholesky=cholesky, hint="Use on_failure='mark'" if cholesky else None)
 
     @staticmethod
     def _nonfinite_rows(*arrays: np.ndarray) -> np.ndarray | None:
@@ -179,12 +133,8 @@ class ExtendedKalmanFilter:
     def predict(self, u=None) -> None:
         """``x- = f(x, u)``, ``P- = F P F^T + Q``."""
         B, n = self._B, self._n
-        u2 = None
-        u3 = None
-        if u is not None:
-            u2 = as_input(u, B, self._m)
-            self._m = u2.shape[1]
-            u3 = u2[:, None, :]
+        u3 = self._input(u)
+        u2 = None if u3 is None else u3[:, 0, :]
         x = self.x
         if self.F_jacobian is None:
             xf, F = central_difference_jacobian(lambda X: self.fx(X, u3), x, self.fd_step)
@@ -225,8 +175,7 @@ class ExtendedKalmanFilter:
                 raise ValueError(f"H_jacobian must return shape {(B, p, n)}, got shape {H.shape}")
         if yp.shape != (B, p):
             raise ValueError(f"hx must return measurements of dimension {p}, got shape {yp.shape}")
-        if self._any_diverged:
-            skip = self.diverged.copy() if skip is None else (skip | self.diverged)
+        skip = self._skip_diverged(skip)
         bad = self._nonfinite_rows(yp, H)
         if bad is not None:  # a non-finite measurement model: the row is not updated
             if skip is not None:
@@ -277,23 +226,8 @@ class ExtendedKalmanFilter:
             xn = np.where(skip[:, None], x, xn)
             Pn = np.where(skip[:, None, None], P, Pn)
             e = np.where(skip[:, None], np.nan, e)
-        self.H, self.K, self.y, self.S, self._Sinv, self._ll = H, K, e, S, Sinv, None
+        self.H = H
+        af, dv = self._no_factor
+        self._set_diagnostics(Diagnostics(K=K, y=e, S=S, adaptive_factor=af, residual_statistic=dv, S_inv=Sinv))
         self.x = self.x_post = xn
         self.P = self.P_post = Pn
-
-    def step(self, y, u=None) -> None:
-        """``predict(u)`` then ``update(y)``."""
-        self.predict(u)
-        self.update(y)
-
-    def reset_rows(self, rows, x0, P0) -> None:
-        """Restart batch ``rows`` from ``x0`` ``(n,)``/``(r, n)`` and ``P0`` ``(n, n)``/``(r, n, n)`` (between
-        steps); as :meth:`filters.SigmaPointFilter.reset_rows`."""
-        restart_rows(self, rows, x0, P0)
-
-    @property
-    def log_likelihood(self) -> np.ndarray:
-        """Per-row ``log N(e; 0, S)`` of the last innovation (NaN for skipped rows)."""
-        if self._ll is None:
-            self._ll = _gaussian_loglik(self.y, self.S, self._Sinv)
-        return self._ll

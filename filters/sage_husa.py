@@ -47,55 +47,60 @@ def _eig_clip(R: np.ndarray, lo: np.ndarray | None, hi: np.ndarray | None) -> np
     return (V * w[:, None, :]) @ V.swapaxes(-1, -2)
 
 
+def _clip(R, lo, hi):
+    """``R`` bounded below by ``lo`` and (unless None) above by ``hi``, elementwise; floats or arrays."""
+    if type(R) is float:
+        R = max(R, lo)
+        return R if hi is None else min(R, hi)
+    np.maximum(R, lo, out=R)
+    if hi is not None:
+        np.minimum(R, hi, out=R)
+    return R
+
+
 def sage_husa_update(
-    R: np.ndarray,
-    r: np.ndarray | None,
-    resid: np.ndarray,
-    Pzz: np.ndarray,
-    d: np.ndarray,
+    R,
+    r,
+    resid,
+    Pzz,
+    d,
     *,
     guard: str,
-    R_lo: np.ndarray,
-    R_hi: np.ndarray,
+    R_lo,
+    R_hi,
     R_lo_eig: np.ndarray | None = None,
     R_hi_eig: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+):
     """One Sage-Husa step for all rows. Returns ``(R_k, r_k, e_k)``.
 
     ``R (B, p, p)`` previous estimate, ``r (B, p)`` previous mean estimate or ``None`` (not estimated, zero),
     ``resid = y - y- (B, p)``, ``Pzz (B, p, p)`` spread without R, ``d (B,)`` fading weights.
     ``R_lo``/``R_hi`` broadcast to ``(B, p, p)`` (used directly for ``p = 1``); ``R_lo_eig``/``R_hi_eig``
-    ``(B,)`` or ``(1,)`` eigenvalue bounds for ``p > 1``.
+    ``(B,)`` or ``(1,)`` eigenvalue bounds for ``p > 1``. One filter with a scalar measurement may pass Python
+    floats for ``R, r, resid, Pzz, d, R_lo, R_hi``: the same formulas, the results are floats.
     """
-    p = resid.shape[-1]
-    d3 = d[:, None, None]
+    if guard not in GUARDS:
+        raise ValueError(f"guard must be one of {GUARDS}, got guard={guard!r}")
+    one = type(resid) is float
+    d2, d3 = (d, d) if one else (d[:, None], d[:, None, None])
     if r is not None:
-        r = r + d[:, None] * (resid - r)  # (1 - d) r + d resid
+        r = r + d2 * (resid - r)  # (1 - d) r + d resid
         e = resid - r
     else:
         e = resid
-    bracket = e[:, :, None] * e[:, None, :]
-    bracket -= Pzz
-    keep = 1.0 - d3
-    if guard == "clamp":
-        Rn = R * keep
-        Rn += d3 * bracket
-        if p == 1:
-            np.maximum(Rn, R_lo, out=Rn)
-            np.minimum(Rn, R_hi, out=Rn)
-        else:
-            Rn = _eig_clip(0.5 * (Rn + Rn.swapaxes(-1, -2)), R_lo_eig, R_hi_eig)
-    elif guard == "fallback":
-        if p == 1:
+    bracket = e * e - Pzz if one else e[:, :, None] * e[:, None, :] - Pzz
+    scalar = one or resid.shape[-1] == 1
+    step = d3 * bracket
+    if guard == "fallback":
+        if one:
             neg = bracket < 0.0
+            step = 0.0 if neg else step
         else:
-            neg = (np.linalg.eigvalsh(bracket) < 0.0).any(axis=-1)[:, None, None]
-        Rn = R * keep
-        Rn += np.where(neg, 0.0, d3 * bracket)
-        if p == 1:
-            np.maximum(Rn, R_lo, out=Rn)
-        else:
-            Rn = _eig_clip(0.5 * (Rn + Rn.swapaxes(-1, -2)), R_lo_eig, None)
-    else:
-        raise ValueError(f"guard must be one of {GUARDS}, got guard={guard!r}")
-    return Rn, r, e
+            neg = bracket < 0.0 if scalar else (np.linalg.eigvalsh(bracket) < 0.0).any(axis=-1)[:, None, None]
+            step = np.where(neg, 0.0, step)
+    Rn = R * (1.0 - d3) + step
+    hi = R_hi if guard == "clamp" else None
+    if scalar:
+        return _clip(Rn, R_lo, hi), r, e
+    hi_eig = R_hi_eig if guard == "clamp" else None
+    return _eig_clip(0.5 * (Rn + Rn.swapaxes(-1, -2)), R_lo_eig, hi_eig), r, e

@@ -15,7 +15,6 @@ __all__ = [
     "check_callable",
     "as_rows",
     "reset_values",
-    "restart_rows",
 ]
 
 _SYM_RTOL = 1e-9
@@ -153,24 +152,3 @@ def reset_values(rows: np.ndarray, x0, P0, n: int) -> tuple[np.ndarray, np.ndarr
         raise ValueError("x0 must be finite")
     P = as_covariance("P0", P0, r, n)
     return np.broadcast_to(x, (r, n)), np.broadcast_to(P, (r, n, n))
-
-
-def restart_rows(f, rows, x0, P0) -> np.ndarray:
-    """The part of ``reset_rows`` every filter shares: put ``x0, P0`` into batch ``rows`` of ``f.x, f.P`` (and
-    its prior/posterior aliases, as new arrays) and clear their ``diverged`` mark. Returns the rows as ints
-    (empty: nothing was done)."""
-    rows = as_rows(rows, f._B)
-    if rows.size == 0:
-        return rows
-    x0, P0 = reset_values(rows, x0, P0, f._n)
-    x = np.array(f.x)
-    P = np.array(f.P)
-    x[rows] = x0
-    P[rows] = P0
-    f.x = f.x_prior = f.x_post = x
-    f.P = f.P_prior = f.P_post = P
-    if f._any_diverged:
-        f.diverged = np.array(f.diverged)
-        f.diverged[rows] = False
-        f._any_diverged = bool(f.diverged.any())
-    return rows

@@ -12,6 +12,10 @@ them), ``x0_offset`` (added to the prior mean: a biased initial estimate), and a
 :func:`filters.make_filter` (``rho``, ``spread``, ``timing``, ``b``, ...). Filter rows that fail (a Cholesky
 failure, a non-finite estimate) are marked diverged and frozen (``on_failure="mark"``), never raised, so one bad
 episode cannot stop a batch; ``diverged`` tells which.
+
+A sigma-point preset gets ``single_kernel=`` :func:`needle_gym.filter_kernel.needle_float_kernel`, which a single
+env's filter (``B = 1``) runs on (Python floats, same equations); a batch declines it and runs the batched code.
+``filter_options={"single_kernel": None}`` runs the batched code for one env too.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ class EnvEstimator:
     def __init__(self, filter, config, batch_size: int, options: dict | None = None):
         import filters
 
+        from .filter_kernel import needle_float_kernel
         from .filter_model import needle_models
 
         self.config = config
@@ -60,6 +65,8 @@ class EnvEstimator:
             if filter not in filters.list_filters():
                 raise ValueError(f"filter must be one of {filters.list_filters()} or a factory, got filter={filter!r}")
             overrides.setdefault("on_failure", "mark")
+            if filter != "ekf":  # one env, one filter: the float kernel (it declines where it does not apply)
+                overrides.setdefault("single_kernel", needle_float_kernel)
             self.name = filter
             self.filter = filters.make_filter(filter, fx, hx, x0, self.P0, Q, R, **overrides)
         elif callable(filter):
@@ -108,7 +115,7 @@ class EnvEstimator:
     def step(self, y, u) -> None:
         """Predict with rotation speeds ``u`` (B,) rad/s, update with frames ``y`` (B,) mm (NaN: no update).
 
-        A single env passes Python floats, which take the filters' scalar fast path."""
+        A single env passes Python floats, which its filter's single kernel takes without making arrays."""
         if self.batch_size == 1 and isinstance(y, float):
             self.filter.step(y, u)
         else:
@@ -122,7 +129,6 @@ class EnvEstimator:
             out = np.concatenate([x, sd], axis=1)
             return np.minimum(np.maximum(out, _LOW), _HIGH)  # np.clip's result, without its Python wrapper
         return np.minimum(np.maximum(x, _LOW[:3]), _HIGH[:3])
-
 
     def observation_row(self, include_cov: bool) -> list:
         """Row 0 of :meth:`observation` as Python floats (the single env, without NumPy's small-array calls)."""

@@ -6,6 +6,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 import filters
 from filters import SigmaPointFilter, make_filter
+from needle_gym.filter_kernel import needle_float_kernel
 from needle_gym.filter_model import default_filter_setup, needle_models
 
 SIGMA_PRESETS = ["ukf", "svd-ukf", "aukf", "asvd-ukf"]
@@ -270,11 +271,12 @@ def test_u_none_and_shapes_of_u():
 
 @pytest.mark.parametrize("name", SIGMA_PRESETS)
 def test_single_filter_fast_paths_match_the_general_path(name):
-    """B = 1 runs 2-D/float fast paths; kernel='vectorized' forces the general batched code on the same filter."""
+    """B = 1 with the needle's float kernel (single_kernel) == the batched code (here with kernel='vectorized')."""
     fx, hx, x0, P0, Q, R = needle_setup()
     us, ys = needle_data(200, B=1, seed=8)
     ys[::7] = np.nan
-    a = make_filter(name, fx, hx, x0, P0, Q, R)
+    a = make_filter(name, fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
+    assert a.single_kernel is not None
     b = make_filter(name, fx, hx, x0, P0, Q, R, kernel="vectorized")
     for t in range(200):
         y = float(ys[t, 0])
@@ -368,11 +370,12 @@ def test_single_filter_float_path_equals_array_paths(name):
     fx, hx, x0, P0, Q, R = needle_setup()
     us, ys = needle_data(200, B=1, seed=21)
     ys[::9] = np.nan
-    a = make_filter(name, fx, hx, x0, P0, Q, R)
-    b = make_filter(name, fx, hx, x0, P0, Q, R)
-    b._float = False  # the NumPy single-filter paths (_predict_one, _update_scalar)
-    c = make_filter(name, lambda X, u: fx(X, u), lambda X: hx(X), x0, P0, Q, R)  # no float_points
-    assert a._float and not hasattr(c.fx, "float_points")
+    a = make_filter(name, fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
+    b = make_filter(name, fx, hx, x0, P0, Q, R)  # no kernel: the batched code for B = 1
+    c = make_filter(name, lambda X, u: fx(X, u), lambda X: hx(X), x0, P0, Q, R,  # no float_points
+                    single_kernel=needle_float_kernel)
+    assert a.single_kernel is not None and c.single_kernel is not None and b.single_kernel is None
+    assert not hasattr(c.fx, "float_points")
     for t in range(200):
         y, u = float(ys[t, 0]), float(us[t, 0])
         a.predict(u)
@@ -395,8 +398,8 @@ def test_single_filter_float_path_equals_array_paths(name):
 
 def test_single_filter_float_path_input_forms_and_failure():
     fx, hx, x0, P0, Q, R = needle_setup()
-    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
-    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
+    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
+    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
     for _ in range(5):
         a.step(-3.0, 0.1)
         b.step(np.array([[-3.0]]), np.array([[0.1]]))  # arrays take the same float path: the same bits
@@ -405,11 +408,11 @@ def test_single_filter_float_path_input_forms_and_failure():
     # a factorisation failure falls back to the general path, which raises / marks
     bad = P0.copy()
     bad[1, 2] = bad[2, 1] = 0.01  # not positive definite
-    f = make_filter("ukf", fx, hx, x0, bad, Q, R)
-    assert f._float
+    f = make_filter("ukf", fx, hx, x0, bad, Q, R, single_kernel=needle_float_kernel)
+    assert f.single_kernel is not None
     with pytest.raises(filters.CholeskyError):
         f.predict(0.0)
-    g = make_filter("ukf", fx, hx, x0, bad, Q, R, on_failure="mark")
+    g = make_filter("ukf", fx, hx, x0, bad, Q, R, on_failure="mark", single_kernel=needle_float_kernel)
     g.step(-3.0, 0.0)
     assert g.diverged[0] and np.all(np.isfinite(g.x))
 
@@ -417,12 +420,50 @@ def test_single_filter_float_path_input_forms_and_failure():
 def test_single_filter_float_path_uses_replaced_prior():
     """Arrays assigned between predict and update (x_prior, P_prior) are used, as by the array paths."""
     fx, hx, x0, P0, Q, R = needle_setup()
-    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
+    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
     b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
-    b._float = False
     for f in (a, b):
         f.predict(0.1)
         f.P = f.P_prior = 2.0 * f.P_prior
         f.update(-3.0)
     np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-13)
     np.testing.assert_allclose(a.P, b.P, rtol=0, atol=1e-13)
+
+
+def test_single_kernel_is_chosen_once_and_declines_where_it_does_not_apply():
+    """The factory is asked once at construction; the needle kernel declines a batch, Yang timing and
+    kernel='vectorized' (those filters run the batched code)."""
+    fx, hx, x0, P0, Q, R = needle_setup()
+    asked = []
+
+    def factory(f):
+        asked.append(f.batch_size)
+        return needle_float_kernel(f)
+
+    f = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=factory)
+    for _ in range(3):
+        f.step(-3.0, 0.1)
+    assert asked == [1] and f.single_kernel is not None
+    for opts, x in (({}, np.tile(x0, (2, 1))), ({"timing": "yang"}, x0), ({"kernel": "vectorized"}, x0)):
+        g = make_filter("asvd-ukf", fx, hx, x, P0, Q, R, single_kernel=needle_float_kernel, **opts)
+        assert g.single_kernel is None
+
+
+@pytest.mark.parametrize("name", SIGMA_PRESETS)
+def test_single_kernel_that_declines_every_step_gives_the_batched_bits(name):
+    """A kernel whose predict always fails leaves every step to the batched code: the same bits as no kernel."""
+    fx, hx, x0, P0, Q, R = needle_setup()
+    us, ys = needle_data(60, B=1, seed=5)
+
+    class Declines:
+        def predict(self, *args):  # (fx, x, P, Q, inflate, u)
+            return None
+
+    a = make_filter(name, fx, hx, x0, P0, Q, R, single_kernel=lambda f: Declines())
+    b = make_filter(name, fx, hx, x0, P0, Q, R)
+    for t in range(60):
+        a.step(float(ys[t, 0]), float(us[t, 0]))
+        b.step(ys[t], us[t])
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.P, b.P)
+    np.testing.assert_array_equal(a.log_likelihood, b.log_likelihood)

@@ -1,0 +1,217 @@
+"""What every batched filter of the package shares: its state, argument checks, failure marking and row resets.
+
+:class:`BatchFilter` holds ``B`` filters of state dimension ``n`` and measurement dimension ``p`` on stacked
+arrays: ``x (B, n)``, ``P (B, n, n)`` (the current estimate: the prior after ``predict``, the posterior after
+``update``), their aliases ``x_prior, P_prior, x_post, P_post``, ``Q (n, n)``/``(B, n, n)``,
+``R (p, p)``/``(B, p, p)`` and ``diverged (B,)``. A subclass implements ``predict(u)`` and ``update(y)`` and
+calls :meth:`BatchFilter._set_diagnostics` at the end of ``update``; :meth:`BatchFilter.step` and
+:meth:`BatchFilter.reset_rows` are common (a subclass with more per-row state extends
+:meth:`BatchFilter._reset_state`).
+
+The quantities of the last update live in one small dataclass, :class:`Diagnostics` (``filter.diagnostics``);
+the FilterPy-style attributes ``K, y, S, log_likelihood`` read it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from .config import ON_FAILURE
+from .errors import CholeskyError, NonFiniteError
+from .validation import as_covariance, as_input, as_rows, as_state, check_callable, reset_values
+
+__all__ = ["BatchFilter", "Diagnostics", "gaussian_loglik"]
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def gaussian_loglik(e: np.ndarray, S: np.ndarray, S_inv: np.ndarray | None) -> np.ndarray:
+    """``log N(e; 0, S)`` per row for ``e (B, p)``, ``S (B, p, p)`` and its inverse ``S_inv`` (NaN where
+    ``S`` is not positive definite or ``e`` is NaN; all NaN when ``S_inv`` is None: no update yet)."""
+    if S_inv is None:
+        return np.full(e.shape[0], np.nan)
+    maha = np.einsum("bi,bij,bj->b", e, S_inv, e)
+    sign, logdet = np.linalg.slogdet(S)
+    logdet = np.where(sign > 0, logdet, np.nan)
+    return -0.5 * (maha + logdet + e.shape[-1] * _LOG_2PI)
+
+
+@dataclass(eq=False)
+class Diagnostics:
+    """What the last ``update`` computed, per batch row.
+
+    Attributes
+    ----------
+    K : Kalman gain ``(B, n, p)`` (eq. 44).
+    y : innovation ``e = y - y- (- r)`` ``(B, p)`` (NaN for rows that were not updated).
+    S : innovation covariance ``P_yy`` ``(B, p, p)`` (eq. 41).
+    adaptive_factor : the last adaptive factor ``alpha_k`` ``(B,)`` (eq. 49; 1 when off or not computed).
+    residual_statistic : the last ``dV`` ``(B,)`` (eq. 48; 0 when not computed).
+    S_inv : the inverse of ``S`` used for the gain ``(B, p, p)``, or None before the first update.
+    log_likelihood : ``log N(y; 0, S)`` ``(B,)`` (computed when first read).
+    """
+
+    K: np.ndarray
+    y: np.ndarray
+    S: np.ndarray
+    adaptive_factor: np.ndarray
+    residual_statistic: np.ndarray
+    S_inv: np.ndarray | None = field(default=None, repr=False)
+
+    @cached_property
+    def log_likelihood(self) -> np.ndarray:
+        return gaussian_loglik(self.y, self.S, self.S_inv)
+
+    @classmethod
+    def initial(cls, B: int, n: int, p: int) -> Diagnostics:
+        """Before the first update: zero gain, NaN innovation and covariance."""
+        return cls(K=np.zeros((B, n, p)), y=np.full((B, p), np.nan), S=np.full((B, p, p), np.nan),
+                   adaptive_factor=np.ones(B), residual_statistic=np.zeros(B))
+
+
+class BatchFilter:
+    """Common state and methods of the batched filters (see the module docstring); not used on its own."""
+
+    def _init_state(self, *, fx, hx, x0, P0, Q, R, on_failure: str) -> None:
+        """Check and store the model, the initial estimate and the noise covariances (all batch rows)."""
+        if on_failure not in ON_FAILURE:
+            raise ValueError(f"on_failure must be one of {ON_FAILURE}, got on_failure={on_failure!r}")
+        check_callable("fx", fx)
+        check_callable("hx", hx)
+        self.fx, self.hx = fx, hx
+        self._mark = on_failure == "mark"
+        x = as_state(x0)
+        B, n = x.shape
+        self._B, self._n = B, n
+        self.P = as_covariance("P0", P0, B, n, batch="expand")
+        self.Q = as_covariance("Q", Q, B, n)
+        R_arr = np.array(R, dtype=np.float64)
+        if R_arr.ndim == 0:
+            R_arr = R_arr.reshape(1, 1)
+        if R_arr.ndim < 2:
+            raise ValueError(f"R must have shape (p, p) or ({B}, p, p), got shape {R_arr.shape}")
+        p = R_arr.shape[-1]
+        self.R = as_covariance("R", R_arr, B, p, strict_diag=True)
+        self._p = p
+        self._m: int | None = None  # input dimension, fixed by the first predict with an input
+        self.x = x
+        self.x_prior, self.P_prior, self.x_post, self.P_post = x, self.P, x, self.P
+        self.diverged = np.zeros(B, dtype=bool)
+        self._any_diverged = False
+        self._diagnostics = Diagnostics.initial(B, n, p)
+
+    # ------------------------------------------------------------------------------------------ shape
+
+    @property
+    def batch_size(self) -> int:
+        return self._B
+
+    @property
+    def dim_x(self) -> int:
+        return self._n
+
+    @property
+    def dim_z(self) -> int:
+        return self._p
+
+    def _input(self, u) -> np.ndarray | None:
+        """``u`` checked as ``(B, 1, m)`` (an axis for the points), or None; the first input fixes ``m``."""
+        if u is None:
+            return None
+        u = as_input(u, self._B, self._m)
+        self._m = u.shape[1]
+        return u[:, None, :]
+
+    # --------------------------------------------------------------------------------------- failures
+
+    def _fail(self, bad: np.ndarray, step: str, what: str, *, cholesky: bool = False,
+              hint: str | None = None) -> None:
+        """Rows ``bad`` failed in ``step``: raise :class:`CholeskyError` (``cholesky``) or
+        :class:`NonFiniteError`, or with ``on_failure="mark"`` mark them in ``diverged``."""
+        rows = np.flatnonzero(bad)
+        if rows.size == 0:
+            return
+        if not self._mark:
+            if cholesky:
+                raise CholeskyError(step=step, rows=rows, what=what, hint=hint)
+            raise NonFiniteError(step=step, rows=rows, what=what)
+        self.diverged = self.diverged | bad
+        self._any_diverged = True
+
+    def _skip_diverged(self, skip: np.ndarray | None) -> np.ndarray | None:
+        """``skip`` (rows not to update, or None) with the diverged rows added."""
+        if not self._any_diverged:
+            return skip
+        return self.diverged.copy() if skip is None else (skip | self.diverged)
+
+    # ---------------------------------------------------------------------------------------- the steps
+
+    def predict(self, u=None) -> None:  # pragma: no cover - implemented by the subclasses
+        raise NotImplementedError
+
+    def update(self, y) -> None:  # pragma: no cover - implemented by the subclasses
+        raise NotImplementedError
+
+    def step(self, y, u=None) -> None:
+        """``predict(u)`` then ``update(y)``."""
+        self.predict(u)
+        self.update(y)
+
+    def reset_rows(self, rows, x0, P0) -> None:
+        """Restart batch ``rows`` (an int, ints, or a boolean mask) from ``x0`` ``(n,)``/``(r, n)`` and ``P0``
+        ``(n, n)``/``(r, n, n)``: their estimate, the ``diverged`` mark and any further per-row state of the
+        filter (for the sigma-point filter: ``R = R_0``, the Sage-Husa counter, ``r = 0``, the pending adaptive
+        factor). Call it between steps (after ``update``); the other rows are untouched. New arrays are made
+        (arrays handed out before are not modified)."""
+        rows = as_rows(rows, self._B)
+        if rows.size == 0:
+            return
+        x0, P0 = reset_values(rows, x0, P0, self._n)
+        x = np.array(self.x)
+        P = np.array(self.P)
+        x[rows] = x0
+        P[rows] = P0
+        self.x = self.x_prior = self.x_post = x
+        self.P = self.P_prior = self.P_post = P
+        if self._any_diverged:
+            self.diverged = np.array(self.diverged)
+            self.diverged[rows] = False
+            self._any_diverged = bool(self.diverged.any())
+        self._reset_state(rows)
+
+    def _reset_state(self, rows: np.ndarray) -> None:
+        """Further per-row state of a subclass to restart in :meth:`reset_rows` (none here)."""
+
+    # ------------------------------------------------------------------------------------- diagnostics
+
+    def _set_diagnostics(self, d: Diagnostics) -> None:
+        self._diagnostics = d
+
+    @property
+    def diagnostics(self) -> Diagnostics:
+        """The :class:`Diagnostics` of the last update."""
+        return self._diagnostics
+
+    @property
+    def K(self) -> np.ndarray:
+        """Kalman gain of the last update ``(B, n, p)``."""
+        return self.diagnostics.K
+
+    @property
+    def y(self) -> np.ndarray:
+        """Innovation of the last update ``(B, p)`` (NaN for skipped rows)."""
+        return self.diagnostics.y
+
+    @property
+    def S(self) -> np.ndarray:
+        """Innovation covariance of the last update ``(B, p, p)``."""
+        return self.diagnostics.S
+
+    @property
+    def log_likelihood(self) -> np.ndarray:
+        """Log-likelihood ``log N(e; 0, S)`` of the last innovation per row ``(B,)`` (NaN for skipped rows)."""
+        return self.diagnostics.log_likelihood
