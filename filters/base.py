@@ -67,10 +67,24 @@ class Diagnostics:
         return gaussian_loglik(self.y, self.S, self.S_inv)
 
     @classmethod
+    def of_one(cls, K, e: float, S: float, S_inv: float, factor, stat, *, previous: Diagnostics) -> Diagnostics:
+        """One filter with a scalar measurement, from floats (``K``: ``n`` of them; ``factor``/``stat`` None:
+        not computed, the previous ones are kept)."""
+        return cls(K=np.array(K, dtype=np.float64).reshape(1, -1, 1), y=np.array(e).reshape(1, 1),
+                   S=np.array(S).reshape(1, 1, 1), S_inv=np.array(S_inv).reshape(1, 1, 1),
+                   adaptive_factor=previous.adaptive_factor if factor is None else np.array([factor]),
+                   residual_statistic=previous.residual_statistic if factor is None else np.array([stat]))
+
+    @classmethod
     def initial(cls, B: int, n: int, p: int) -> Diagnostics:
         """Before the first update: zero gain, NaN innovation and covariance."""
         return cls(K=np.zeros((B, n, p)), y=np.full((B, p), np.nan), S=np.full((B, p, p), np.nan),
                    adaptive_factor=np.ones(B), residual_statistic=np.zeros(B))
+
+
+def _field(name: str, doc: str) -> property:
+    """A read-only attribute of the filter that reads field ``name`` of its :class:`Diagnostics`."""
+    return property(lambda self: getattr(self.diagnostics, name), doc=doc)
 
 
 class BatchFilter:
@@ -196,22 +210,12 @@ class BatchFilter:
         """The :class:`Diagnostics` of the last update."""
         return self._diagnostics
 
-    @property
-    def K(self) -> np.ndarray:
-        """Kalman gain of the last update ``(B, n, p)``."""
-        return self.diagnostics.K
-
-    @property
-    def y(self) -> np.ndarray:
-        """Innovation of the last update ``(B, p)`` (NaN for skipped rows)."""
-        return self.diagnostics.y
-
-    @property
-    def S(self) -> np.ndarray:
-        """Innovation covariance of the last update ``(B, p, p)``."""
-        return self.diagnostics.S
-
-    @property
-    def log_likelihood(self) -> np.ndarray:
-        """Log-likelihood ``log N(e; 0, S)`` of the last innovation per row ``(B,)`` (NaN for skipped rows)."""
-        return self.diagnostics.log_likelihood
+    K = _field("K", "Kalman gain of the last update ``(B, n, p)``.")
+    y = _field("y", "Innovation of the last update ``(B, p)`` (NaN for skipped rows).")
+    S = _field("S", "Innovation covariance of the last update ``(B, p, p)``.")
+    log_likelihood = _field("log_likelihood", "``log N(e; 0, S)`` of the last innovation per row ``(B,)`` (NaN for "
+                            "skipped rows).")
+    adaptive_factor = _field("adaptive_factor", "The last adaptive factor ``alpha_k`` per row ``(B,)`` (1 when off "
+                             "or not computed).")
+    residual_statistic = _field("residual_statistic", "The last ``dV = sqrt(V^T V / tr(Sigma_V))`` per row ``(B,)`` "
+                                "(eq. 18/48; 0 when not computed).")

@@ -16,6 +16,7 @@ Sigma-point parameters (:mod:`filters.sigma_points`): ``alpha``, ``beta``, ``kap
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, fields
 
@@ -24,7 +25,9 @@ from .linalg import check_method
 from .sage_husa import DEFAULT_B, GUARDS
 from .sigma_points import SPREADS
 
-__all__ = ["SigmaPointConfig", "SQRT_METHODS", "NOISE_ESTIMATORS", "ON_FAILURE", "config_field_names"]
+__all__ = [
+    "SigmaPointConfig", "SQRT_METHODS", "NOISE_ESTIMATORS", "ON_FAILURE", "config_field_names", "make_config",
+]
 
 SQRT_METHODS = ("cholesky", "svd")
 NOISE_ESTIMATORS = (None, "sage-husa")
@@ -121,3 +124,14 @@ class SigmaPointConfig:
 
 def config_field_names() -> tuple[str, ...]:
     return tuple(f.name for f in fields(SigmaPointConfig))
+
+
+def make_config(config: SigmaPointConfig | None = None, **options) -> SigmaPointConfig:
+    """A :class:`SigmaPointConfig` from ``config`` (default: all defaults) with keyword overrides."""
+    cfg = SigmaPointConfig() if config is None else config
+    if not isinstance(cfg, SigmaPointConfig):
+        raise ValueError(f"config must be a SigmaPointConfig, got {type(cfg).__name__}")
+    unknown = sorted(set(options) - set(config_field_names()))
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown}; allowed: {list(config_field_names())}")
+    return dataclasses.replace(cfg, **options) if options else cfg

@@ -15,7 +15,7 @@ For one filter ``u`` is ``(1, 1, m)``; ``predict`` also accepts a Python float f
 
 The code below is the one implementation for every batch size. A specialised kernel for a single small filter,
 where NumPy's cost per call outweighs the arithmetic, can be plugged in with ``single_kernel=`` (an application
-supplies it for its model; the interface is described under :class:`SigmaPointFilter`).
+supplies it for its model; the interface: :mod:`filters.kernel`).
 
 One step (paper sec. 3.4, ERRATA; the names are FilterPy's):
 
@@ -46,7 +46,6 @@ attributes): ``y`` (innovation ``e = y - y- - r``, ``(B, p)``), ``S`` (``P_yy``)
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable
 
@@ -55,25 +54,14 @@ import numpy as np
 from . import linalg
 from .adaptive import adaptive_factor, inflation_scale, residual_statistic
 from .base import BatchFilter, Diagnostics
-from .config import SigmaPointConfig, config_field_names
+from .config import SigmaPointConfig, make_config
 from .errors import CholeskyError, NonFiniteError
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
 from .unscented import BATCH_LAST_MIN, expand_weights, gain_update, measurement_moments, moments
-from .validation import as_covariance, as_measurement
+from .validation import as_bound, as_measurement
 
 __all__ = ["SigmaPointFilter", "make_config"]
-
-
-def make_config(config: SigmaPointConfig | None = None, **options) -> SigmaPointConfig:
-    """A :class:`SigmaPointConfig` from ``config`` (default: all defaults) with keyword overrides."""
-    cfg = SigmaPointConfig() if config is None else config
-    if not isinstance(cfg, SigmaPointConfig):
-        raise ValueError(f"config must be a SigmaPointConfig, got {type(cfg).__name__}")
-    unknown = sorted(set(options) - set(config_field_names()))
-    if unknown:
-        raise ValueError(f"unknown option(s) {unknown}; allowed: {list(config_field_names())}")
-    return dataclasses.replace(cfg, **options) if options else cfg
 
 
 class SigmaPointFilter(BatchFilter):
@@ -93,20 +81,8 @@ class SigmaPointFilter(BatchFilter):
         ``inflation``, ``noise``, ``b``, ``estimate_mean``, ``guard``, ``R_min``, ``R_max``, ``on_failure``,
         ``kernel``).
     single_kernel : ``None`` (default: the batched code at every step) or a factory ``make(filter) -> kernel
-        | None``, called once here with this filter (it reads the public ``batch_size``, ``dim_x``, ``dim_z``,
-        ``config``, ``weights``, ``fx``, ``hx``) and returning None where it does not apply. A kernel has three
-        methods, computing the same equations for one filter (``B = 1``, ``p = 1``) its own way:
-
-        * ``predict(fx, x (1, n), P (1, n, n), Q, inflate, u) -> prior | None``: eqs. 24-35 with
-          ``P- = inflate * spread + Q`` (``inflate`` a float or None for 1; ``u`` a float or None); None when a
-          factorisation failed (the batched code then runs the step and raises or marks). ``prior`` has
-          ``x (1, n)``, ``P (1, n, n)`` and ``arrays() -> (sigmas_f (1, k, n), A (1, n, n))``;
-        * ``measure(hx, prior) -> (y-, P_zz, P_xy)`` floats, ``P_xy`` a sequence of ``n`` (eqs. 36-37, 42);
-        * ``correct(prior, P_xy, S_inv, e) -> (x (1, n), P (1, n, n), K (n floats))`` (eqs. 44-46).
-
-        The filter does the rest (Sage-Husa, the adaptive factor) with the same functions as for a batch, and
-        uses the batched code for a step the kernel cannot take (a NaN measurement, a diverged row, a prior
-        replaced between ``predict`` and ``update``).
+        | None`` of a specialised kernel for one filter, called once here (the interface:
+        :mod:`filters.kernel`).
 
     Attributes
     ----------
@@ -126,10 +102,7 @@ class SigmaPointFilter(BatchFilter):
         *,
         fx: Callable[[np.ndarray, np.ndarray | None], np.ndarray],
         hx: Callable[[np.ndarray], np.ndarray],
-        x0,
-        P0,
-        Q,
-        R,
+        x0, P0, Q, R,
         config: SigmaPointConfig | None = None,
         single_kernel: Callable | None = None,
         **options,
@@ -163,8 +136,8 @@ class SigmaPointFilter(BatchFilter):
         if self._sage:
             self.R = np.broadcast_to(self.R, (B, p, p)).copy()
             R0 = self._R0 = self.R.copy()
-            self._R_lo = self._bound("R_min", cfg.R_min, 0.01 * R0, B, p)
-            self._R_hi = self._bound("R_max", cfg.R_max, 100.0 * R0, B, p)
+            self._R_lo = as_bound("R_min", cfg.R_min, 0.01 * R0, B, p)
+            self._R_hi = as_bound("R_max", cfg.R_max, 100.0 * R0, B, p)
             if p > 1:
                 self._R_lo_eig = np.linalg.eigvalsh(np.broadcast_to(self._R_lo, (B, p, p))).min(axis=-1)
                 self._R_hi_eig = np.linalg.eigvalsh(np.broadcast_to(self._R_hi, (B, p, p))).max(axis=-1)
@@ -175,23 +148,10 @@ class SigmaPointFilter(BatchFilter):
             self._R_hi_f = float(np.broadcast_to(self._R_hi, (B, p, p))[0, 0, 0])  # (single kernel)
         self.r = np.zeros((B, p))
         self._alpha_next: np.ndarray | None = None  # paper timing: factor to apply at the next predict
-        self._sigmas_f: np.ndarray | None = None
-        self._A_prior: np.ndarray | None = None
-        self._spread: np.ndarray | None = None
+        self._sigmas_f = self._A_prior = self._spread = None  # prior points, their factor, the spread (eq. 35)
         self._prior = None  # the single kernel's prior of the last predict
         self._pending: tuple | None = None  # the single kernel's diagnostics as floats, until asked for
         self._single = None if single_kernel is None else single_kernel(self)
-
-    # ------------------------------------------------------------------------------------------ helpers
-
-    @staticmethod
-    def _bound(name, value, default, B, p):
-        if value is None:
-            return default
-        v = np.array(value, dtype=np.float64)
-        if v.ndim == 0:
-            v = v * np.eye(p)
-        return as_covariance(name, v, B, p, strict_diag=True)
 
     @property
     def sigmas_f(self) -> np.ndarray | None:
@@ -468,29 +428,10 @@ class SigmaPointFilter(BatchFilter):
         self.sigmas_f = None  # a reset row has no prior sigma points: the next call must be predict()
         self._basis = None
 
-    # ------------------------------------------------------------------------------------- diagnostics
-
     @property
     def diagnostics(self) -> Diagnostics:
         """The :class:`filters.base.Diagnostics` of the last update."""
         if self._pending is not None:  # the single kernel's floats, as arrays
-            K, e, pyy, sinv, f, dV = self._pending
+            self._diagnostics = Diagnostics.of_one(*self._pending, previous=self._diagnostics)
             self._pending = None
-            d = self._diagnostics
-            self._diagnostics = Diagnostics(
-                K=np.array(K, dtype=np.float64).reshape(1, self._n, 1), y=np.array(e).reshape(1, 1),
-                S=np.array(pyy).reshape(1, 1, 1), S_inv=np.array(sinv).reshape(1, 1, 1),
-                adaptive_factor=d.adaptive_factor if f is None else np.array([f]),
-                residual_statistic=d.residual_statistic if f is None else np.array([dV]),
-            )
         return self._diagnostics
-
-    @property
-    def adaptive_factor(self) -> np.ndarray:
-        """The last adaptive factor ``alpha_k`` per row ``(B,)`` (1 when off or not computed)."""
-        return self.diagnostics.adaptive_factor
-
-    @property
-    def residual_statistic(self) -> np.ndarray:
-        """The last ``dV = sqrt(V^T V / tr(Sigma_V))`` per row ``(B,)`` (eq. 18/48; 0 when not computed)."""
-        return self.diagnostics.residual_statistic

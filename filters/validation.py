@@ -9,6 +9,7 @@ import numpy as np
 __all__ = [
     "as_state",
     "as_covariance",
+    "as_bound",
     "all_finite",
     "as_input",
     "as_measurement",
@@ -81,6 +82,16 @@ def as_covariance(
     if batch == "expand" and A.ndim == 2:
         A = np.broadcast_to(A, (B, n, n)).copy()
     return A
+
+
+def as_bound(name: str, value, default: np.ndarray, B: int, p: int) -> np.ndarray:
+    """A bound of the Sage-Husa guard: ``default`` for None, a variance (times identity) or a covariance."""
+    if value is None:
+        return default
+    v = np.array(value, dtype=np.float64)
+    if v.ndim == 0:
+        v = v * np.eye(p)
+    return as_covariance(name, v, B, p, strict_diag=True)
 
 
 def as_input(u, B: int, m: int | None) -> np.ndarray:
