@@ -4,11 +4,14 @@ One :class:`SigmaPointFilter` covers the UKF, the SVD-UKF, the AUKF (Sage-Husa) 
 Lou, Zhang & Liang (2022) through three independent options (square root, adaptive factor, noise estimator);
 :class:`ExtendedKalmanFilter` is the baseline. Both run ``B`` filters at once on stacked arrays
 (``x (B, n)``, ``P (B, n, n)``) with batched model callables ``fx(X (B, k, n), u (B, 1, m)) -> (B, k, n)``
-and ``hx(X (B, k, n)) -> (B, k, p)``. :func:`make_filter` builds the named presets.
+and ``hx(X (B, k, n)) -> (B, k, p)``; their common state and methods are :class:`BatchFilter`'s, the quantities of
+the last update one :class:`Diagnostics`. :func:`make_filter` builds the named presets; :mod:`filters.kernel` is
+the hook for a specialised single-filter kernel (``single_kernel=``).
 """
 
 from . import linalg
 from .adaptive import adaptive_factor, residual_statistic, three_segment_factor, two_segment_factor
+from .base import BatchFilter, Diagnostics
 from .config import SigmaPointConfig
 from .ekf import ExtendedKalmanFilter, central_difference_jacobian
 from .errors import CholeskyError, FilterDivergedError, NonFiniteError
@@ -22,6 +25,8 @@ __all__ = [
     "SigmaPointFilter",
     "SigmaPointConfig",
     "ExtendedKalmanFilter",
+    "BatchFilter",
+    "Diagnostics",
     "make_filter",
     "list_filters",
     "PAPER_DEFAULTS",

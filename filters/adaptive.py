@@ -63,11 +63,6 @@ TIMINGS = ("paper", "yang")
 INFLATIONS = ("yang", "paper")
 
 
-def _ops(x):
-    """``(abs, maximum, minimum)`` for a Python float (one filter: plain arithmetic, no NumPy call) or arrays."""
-    return (abs, max, min) if type(x) is float else (np.abs, np.maximum, np.minimum)
-
-
 def residual_statistic(V, Pyy):
     """``dV = sqrt(V^T V / tr(Sigma_V))`` (eq. 18 / 48) for ``V (B, p)`` and ``Pyy (B, p, p)``; returns ``(B,)``.
 
@@ -83,16 +78,18 @@ def residual_statistic(V, Pyy):
 
 
 def two_segment_factor(dV, c: float):
-    """Eq. 19 / 49: ``1`` for ``|dV| <= c``, else ``c / |dV|`` (``dV`` an array or a float)."""
-    ab, mx, _ = _ops(dV)
-    return c / mx(ab(dV), c)
+    """Eq. 19 / 49: ``1`` for ``|dV| <= c``, else ``c / |dV|`` (``dV`` an array, or a float: no NumPy call)."""
+    return c / (max(abs(dV), c) if type(dV) is float else np.maximum(np.abs(dV), c))
 
 
 def three_segment_factor(dV, c0: float, c1: float):
     """``1`` / ``(c0/|dV|)((c1-|dV|)/(c1-c0))^2`` / ``0`` below ``c0`` / between / above ``c1``."""
-    ab, mx, mn = _ops(dV)
-    m = mx(ab(dV), c0)
-    q = mn(mx((c1 - m) / (c1 - c0), 0.0), 1.0)
+    if type(dV) is float:
+        m = max(abs(dV), c0)
+        q = min(max((c1 - m) / (c1 - c0), 0.0), 1.0)
+    else:
+        m = np.maximum(np.abs(dV), c0)
+        q = np.minimum(np.maximum((c1 - m) / (c1 - c0), 0.0), 1.0)
     return (c0 / m) * q * q
 
 
@@ -105,11 +102,12 @@ def adaptive_factor(dV, kind: str, c: float, c1: float, factor_min: float):
         f = three_segment_factor(dV, c, c1)
     else:
         raise ValueError(f"adaptive must be one of {ADAPTIVE_KINDS}, got adaptive={kind!r}")
-    return _ops(f)[1](f, factor_min)
+    return max(f, factor_min) if type(f) is float else np.maximum(f, factor_min)
 
 
 def inflation_scale(factor, inflation: str):
-    """Multiplier of the propagated spread: ``1/alpha`` (Yang) or ``1/sqrt(alpha)`` (eqs. 31-33), ``(B,)``."""
+    """Multiplier of the propagated spread: ``1/alpha`` (Yang) or ``1/sqrt(alpha)`` (eqs. 31-33), ``(B,)`` (a
+    float for a float ``factor``)."""
     if inflation == "yang":
         return 1.0 / factor
-    return 1.0 / np.sqrt(factor)
+    return 1.0 / (math.sqrt(factor) if type(factor) is float else np.sqrt(factor))

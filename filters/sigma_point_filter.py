@@ -123,6 +123,7 @@ class SigmaPointFilter(BatchFilter):
         self._svd = cfg.sqrt == "svd"
         self._kernel = cfg.kernel
         self._yang_timing = cfg.adaptive is not None and cfg.timing == "yang"
+        self._inflation, self._factor_args = cfg.inflation, (cfg.adaptive, cfg.c, cfg.c1, cfg.factor_min)
         self._paper_timing = cfg.adaptive is not None and cfg.timing == "paper"
         self._b, self._estimate_mean = cfg.b, cfg.estimate_mean
         self._sage = cfg.noise == "sage-husa"
@@ -235,9 +236,8 @@ class SigmaPointFilter(BatchFilter):
             u3 = self._input(u)
             uf = None if u3 is None else (u3.item() if u3.size == 1 else u3)
         alpha = self._alpha_next
-        inflate = None if alpha is None else inflation_scale(alpha, self.config.inflation)
         if self._single is not None and not self._any_diverged and type(uf) is not np.ndarray:
-            scale = None if inflate is None else inflate.item()
+            scale = None if alpha is None else inflation_scale(alpha.item(), self._inflation)
             prior = self._single.predict(self.fx, self.x, self.P, self.Q, scale, uf)
             if prior is not None:
                 if uf is not None:
@@ -254,10 +254,10 @@ class SigmaPointFilter(BatchFilter):
         X = self._points(x, self._factor(P, "predict", "covariance P"))
         Xf = self._model("fx", self.fx, X, u3)
         x_prior, spread = moments(Xf, self.Wm, self.Wc, self._Wc_b)  # eqs. 30, 35 (weighted mean; from i = 0)
-        if inflate is None:
+        if alpha is None:
             P_prior = spread + self.Q
         else:  # paper timing: factor of the previous step inflates this prediction (eqs. 31-33)
-            P_prior = spread * inflate[:, None, None]
+            P_prior = spread * inflation_scale(alpha, self._inflation)[:, None, None]
             P_prior += self.Q
         A = self._factor(P_prior, "predict", "predicted covariance P-", warm=True)
         if self._any_diverged:  # frozen rows keep their last good state, points collapse onto it
@@ -291,7 +291,7 @@ class SigmaPointFilter(BatchFilter):
 
     def _inflate_and_redraw(self, f: np.ndarray, skip: np.ndarray | None):
         """Yang timing: ``P- = spread / alpha + Q`` (or ``/ sqrt(alpha)``), points redrawn (eqs. 31-35)."""
-        P_prior = self._spread * inflation_scale(f, self.config.inflation)[:, None, None]
+        P_prior = self._spread * inflation_scale(f, self._inflation)[:, None, None]
         P_prior += self.Q
         A, X = self._draw(self.x_prior, P_prior, "update", "inflated predicted covariance P-", warm=True)
         if self._any_diverged:
@@ -306,8 +306,7 @@ class SigmaPointFilter(BatchFilter):
 
     def _factor_of(self, dV):
         """The adaptive factor (eqs. 48-49) for ``dV`` (``(B,)`` or a float)."""
-        c = self.config
-        return adaptive_factor(dV, c.adaptive, c.c, c.c1, c.factor_min)
+        return adaptive_factor(dV, *self._factor_args)
 
     def _noise(self, resid, Pzz, one: bool):
         """``(R_k, r_k, e_k)`` of this update (eqs. 38-40, :func:`filters.sage_husa.sage_husa_update` when it
@@ -404,7 +403,7 @@ class SigmaPointFilter(BatchFilter):
             self._alpha_next = np.array([f]) if f < 1.0 else None
         if self._sage:
             self.R = np.array(R).reshape(1, 1, 1)
-            self._b_pow = self._b_pow * self._b
+            self._b_pow[0] *= self._b  # (an array of this filter's own: reset_rows and the batched code copy)
             if r is not None:
                 self.r = np.array(r).reshape(1, 1)
         self._pending = (K, e, pyy, sinv, f, dV)

@@ -5,7 +5,7 @@ from needle_gym.bench import filters as filter_bench
 
 def test_filter_bench_rows_have_target_and_ok():
     rows = filter_bench.run(repeats=1, quick=True)
-    assert len(rows) == 10
+    assert len(rows) == 11
     for row in rows:
         assert isinstance(row["ok"], bool) and isinstance(row["target"], str), row
         assert row["value"] > 0 and row["reference"] > 0

@@ -467,3 +467,26 @@ def test_single_kernel_that_declines_every_step_gives_the_batched_bits(name):
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.P, b.P)
     np.testing.assert_array_equal(a.log_likelihood, b.log_likelihood)
+
+
+def test_diagnostics_dataclass_backs_the_filterpy_attributes():
+    """K, y, S, log_likelihood, adaptive_factor, residual_statistic are the fields of filter.diagnostics, for the
+    batched code, the single kernel and the EKF (all BatchFilters)."""
+    fx, hx, x0, P0, Q, R = needle_setup()
+    made = [make_filter("asvd-ukf", fx, hx, np.tile(x0, (3, 1)), P0, Q, R),
+            make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel),
+            make_filter("ekf", fx, hx, np.tile(x0, (2, 1)), P0, Q, R)]
+    for f in made:
+        assert isinstance(f, filters.BatchFilter)
+        B = f.batch_size
+        for y in (-3.0, -3.0, -3.0, -3.0, -1.0):  # then an outlier: the adaptive factor acts
+            f.step(np.full(B, y), np.full(B, 0.1))
+        d = f.diagnostics
+        assert isinstance(d, filters.Diagnostics)
+        for name in ("K", "y", "S", "log_likelihood", "adaptive_factor", "residual_statistic"):
+            np.testing.assert_array_equal(getattr(f, name), getattr(d, name), err_msg=name)
+        assert d.K.shape == (B, 3, 1) and d.y.shape == (B, 1) and d.S.shape == (B, 1, 1)
+        ll = -0.5 * (d.y[:, 0] ** 2 / d.S[:, 0, 0] + np.log(2 * np.pi * d.S[:, 0, 0]))
+        np.testing.assert_allclose(d.log_likelihood, ll, rtol=1e-12)
+        if not isinstance(f, filters.ExtendedKalmanFilter):
+            assert (d.adaptive_factor < 1.0).all() and (d.residual_statistic > 2.0).all()

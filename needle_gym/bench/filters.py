@@ -3,7 +3,10 @@
 ``run(repeats=5)`` returns a list of dicts ``{name, value, unit, reference, ratio, limit, target, ok}``:
 
 * ``value``: median over ``repeats`` runs of the time per *filter-step* (one predict + update of one
-  filter; for a batch, the batch-step time divided by ``B``), in microseconds;
+  filter; for a batch, the batch-step time divided by ``B``), in microseconds. One filter (``B = 1``) runs as
+  in an env: Python floats in, the sigma-point filters on the float kernel
+  :func:`needle_gym.filter_kernel.needle_float_kernel` (``single_kernel=``); one more row times the ASVD-UKF
+  at ``B = 1`` on the batched code alone (no kernel);
 * ``reference``: the same median for FilterPy's ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints`` with the
   paper's alpha = 1, beta = 1, kappa = 0), one filter, on the same model callables - FilterPy calls ``fx`` once
   per sigma point on a ``(3,)`` state, which :func:`needle_gym.filter_model.needle_models` serves in Python
@@ -62,8 +65,10 @@ def _time_filterpy(steps: int, repeats: int) -> float:
     return median_run(once, repeats)
 
 
-def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool) -> float:
+def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, kernel: bool = False) -> float:
     import filters
+
+    from ..filter_kernel import needle_float_kernel
 
     fx, hx = needle_models()
     d = default_filter_setup()
@@ -76,7 +81,8 @@ def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool) -> 
     else:
         us_in, ys_in = list(us), list(ys)
     def once(warm: bool) -> float:
-        f = filters.make_filter(name, fx, hx, x0, d["P0"], d["Q"], d["R"])
+        opts = {"single_kernel": needle_float_kernel} if kernel and name != "ekf" else {}
+        f = filters.make_filter(name, fx, hx, x0, d["P0"], d["Q"], d["R"], **opts)
         t0 = time.perf_counter()
         for t in range(steps):
             f.predict(us_in[t])
@@ -107,9 +113,11 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
     ref = _time_filterpy(n_ref, repeats)
     out = []
     for name in ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf"):
-        v = _time_ours(name, 1, n_one, repeats, scalar_io=True)
+        v = _time_ours(name, 1, n_one, repeats, scalar_io=True, kernel=True)
         limit = 0.5 if name == "asvd-ukf" else None
         out.append(_entry(f"{name} B=1 step vs FilterPy UKF", v, ref, limit))
+    v = _time_ours("asvd-ukf", 1, n_one, repeats, scalar_io=True)
+    out.append(_entry("asvd-ukf B=1 step, batched code (no single kernel)", v, ref, None))
     for name, limit in (("ukf", 0.01), ("asvd-ukf", 0.02), ("aukf", None), ("svd-ukf", None)):
         v = _time_ours(name, 10_000, n_big, repeats, scalar_io=False)
         out.append(_entry(f"{name} B=10000 per filter-step vs FilterPy UKF", v, ref, limit))
