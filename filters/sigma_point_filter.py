@@ -125,7 +125,7 @@ class SigmaPointFilter(BatchFilter):
         self._yang_timing = cfg.adaptive is not None and cfg.timing == "yang"
         self._inflation, self._factor_args = cfg.inflation, (cfg.adaptive, cfg.c, cfg.c1, cfg.factor_min)
         self._paper_timing = cfg.adaptive is not None and cfg.timing == "paper"
-        self._b, self._estimate_mean = cfg.b, cfg.estimate_mean
+        self._b, self._estimate_mean, self._guard = cfg.b, cfg.estimate_mean, cfg.guard
         self._sage = cfg.noise == "sage-husa"
         # SVD square root by the vectorised Jacobi kernel: P- is factorised from the eigenvectors of P found in
         # the same predict (P- = spread of f(points of P) + Q is close to P), which saves about a third of the
@@ -314,12 +314,11 @@ class SigmaPointFilter(BatchFilter):
         r_prev = None if not self._estimate_mean else (self.r.item() if one else self.r)
         if not self._sage:
             return (self.R.item() if one else self.R), r_prev, (resid if r_prev is None else resid - r_prev)
-        c = self.config
         if one:
             R, d, lo, hi = self.R.item(), fading_weight(self._b, self._b_pow.item()), self._R_lo_f, self._R_hi_f
         else:
             R, d, lo, hi = self.R, fading_weight(self._b, self._b_pow), self._R_lo, self._R_hi
-        return sage_husa_update(R, r_prev, resid, Pzz, d, guard=c.guard, R_lo=lo, R_hi=hi,
+        return sage_husa_update(R, r_prev, resid, Pzz, d, guard=self._guard, R_lo=lo, R_hi=hi,
                                 R_lo_eig=self._R_lo_eig, R_hi_eig=self._R_hi_eig)
 
     def update(self, y) -> None:
@@ -399,7 +398,7 @@ class SigmaPointFilter(BatchFilter):
         f = dV = None
         if self._paper_timing:  # eqs. 47-49, used at the next predict
             dV = residual_statistic(e, pyy)
-            f = self._factor_of(dV)
+            f = adaptive_factor(dV, *self._factor_args)
             self._alpha_next = np.array([f]) if f < 1.0 else None
         if self._sage:
             self.R = np.array(R).reshape(1, 1, 1)

@@ -99,11 +99,9 @@ class NeedleFloatKernel:
             x0 - a, x1 - d, x2 - g, x0 - b, x1 - e, x2 - h, x0 - c, x1 - f, x2 - i,
         ]  # fmt: skip
 
-    def _model(self, name: str, f, pts: list, shape: tuple, *args) -> list:
-        """``f.float_points(pts, *args)``, or ``f`` on the points as an array (returning a flat list)."""
-        ff = getattr(f, "float_points", None)
-        if ff is not None:
-            return ff(pts, *args)
+    @staticmethod
+    def _model(name: str, f, pts: list, shape: tuple, *args) -> list:
+        """``f`` (without ``float_points``) on the points as an array, returning a flat list."""
         X = np.array(pts).reshape(1, 7, 3)
         out = f(X, *[None if a is None else np.array(a).reshape(1, 1, 1) for a in args])
         if type(out) is not np.ndarray or out.dtype != np.float64:
@@ -119,7 +117,9 @@ class NeedleFloatKernel:
         if A is None:
             return None
         x0, x1, x2 = x[0].tolist()
-        Xf = self._model("fx", fx, self._points3(x0, x1, x2, A), (1, 7, 3), u)
+        X = self._points3(x0, x1, x2, A)
+        ff = getattr(fx, "float_points", None)
+        Xf = ff(X, u) if ff is not None else self._model("fx", fx, X, (1, 7, 3), u)
         # eq. 30 (x- = sum Wm_i X_i) and eq. 35 (sum (Wc_i dX_i) dX_i^T from i = 0) over the 7 points, with the
         # weights of points 1..6 equal factored out
         a0, b0, c0, a1, b1, c1, a2, b2, c2, a3, b3, c3, a4, b4, c4, a5, b5, c5, a6, b6, c6 = Xf
@@ -155,7 +155,9 @@ class NeedleFloatKernel:
     def measure(self, hx, prior: FloatPrior) -> tuple[float, float, tuple]:
         """``(y-, P_zz, P_xy)`` (eqs. 36-37, 41 without R, 42) from the prior points through ``hx``; ``P_xy``
         3 floats."""
-        y0, y1, y2, y3, y4, y5, y6 = self._model("hx", hx, prior.points, (1, 7, 1))
+        hf = getattr(hx, "float_points", None)
+        Y = hf(prior.points) if hf is not None else self._model("hx", hx, prior.points, (1, 7, 1))
+        y0, y1, y2, y3, y4, y5, y6 = Y
         w0, w1, w2, w3, w4, w5, w6 = self._wm
         # eq. 37, summed left to right from 0.0 (the order of the loop it replaces)
         y_pred = 0.0 + w0 * y0 + w1 * y1 + w2 * y2 + w3 * y3 + w4 * y4 + w5 * y5 + w6 * y6
