@@ -43,6 +43,8 @@ and at one of two times:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -61,8 +63,13 @@ TIMINGS = ("paper", "yang")
 INFLATIONS = ("yang", "paper")
 
 
-def residual_statistic(V: np.ndarray, Pyy: np.ndarray) -> np.ndarray:
-    """``dV = sqrt(V^T V / tr(Sigma_V))`` (eq. 18 / 48) for ``V (B, p)`` and ``Pyy (B, p, p)``; returns ``(B,)``."""
+def residual_statistic(V, Pyy):
+    """``dV = sqrt(V^T V / tr(Sigma_V))`` (eq. 18 / 48) for ``V (B, p)`` and ``Pyy (B, p, p)``; returns ``(B,)``.
+
+    One filter with a scalar measurement may pass Python floats ``V``, ``Pyy`` (then ``|V| / sqrt(Pyy)``, a float).
+    """
+    if type(V) is float:
+        return abs(V) / math.sqrt(Pyy)
     if V.shape[-1] == 1:
         return np.abs(V[:, 0]) / np.sqrt(Pyy[:, 0, 0])
     vv = np.einsum("bi,bi->b", V, V)
@@ -70,32 +77,37 @@ def residual_statistic(V: np.ndarray, Pyy: np.ndarray) -> np.ndarray:
     return np.sqrt(vv / tr)
 
 
-def two_segment_factor(dV: np.ndarray, c: float) -> np.ndarray:
-    """Eq. 19 / 49: ``1`` for ``|dV| <= c``, else ``c / |dV|``."""
-    return c / np.maximum(np.abs(dV), c)
+def two_segment_factor(dV, c: float):
+    """Eq. 19 / 49: ``1`` for ``|dV| <= c``, else ``c / |dV|`` (``dV`` an array, or a float: no NumPy call)."""
+    return c / (max(abs(dV), c) if type(dV) is float else np.maximum(np.abs(dV), c))
 
 
-def three_segment_factor(dV: np.ndarray, c0: float, c1: float) -> np.ndarray:
+def three_segment_factor(dV, c0: float, c1: float):
     """``1`` / ``(c0/|dV|)((c1-|dV|)/(c1-c0))^2`` / ``0`` below ``c0`` / between / above ``c1``."""
-    a = np.abs(dV)
-    m = np.maximum(a, c0)
-    q = np.clip((c1 - m) / (c1 - c0), 0.0, 1.0)
+    if type(dV) is float:
+        m = max(abs(dV), c0)
+        q = min(max((c1 - m) / (c1 - c0), 0.0), 1.0)
+    else:
+        m = np.maximum(np.abs(dV), c0)
+        q = np.minimum(np.maximum((c1 - m) / (c1 - c0), 0.0), 1.0)
     return (c0 / m) * q * q
 
 
-def adaptive_factor(dV: np.ndarray, kind: str, c: float, c1: float, factor_min: float) -> np.ndarray:
-    """Adaptive factor ``alpha_k (B,)`` of the given ``kind``, floored at ``factor_min``."""
+def adaptive_factor(dV, kind: str, c: float, c1: float, factor_min: float):
+    """Adaptive factor ``alpha_k (B,)`` of the given ``kind``, floored at ``factor_min`` (a float for a float
+    ``dV``)."""
     if kind == "two-segment":
         f = two_segment_factor(dV, c)
     elif kind == "three-segment":
         f = three_segment_factor(dV, c, c1)
     else:
         raise ValueError(f"adaptive must be one of {ADAPTIVE_KINDS}, got adaptive={kind!r}")
-    return np.maximum(f, factor_min)
+    return max(f, factor_min) if type(f) is float else np.maximum(f, factor_min)
 
 
-def inflation_scale(factor: np.ndarray, inflation: str) -> np.ndarray:
-    """Multiplier of the propagated spread: ``1/alpha`` (Yang) or ``1/sqrt(alpha)`` (eqs. 31-33), ``(B,)``."""
+def inflation_scale(factor, inflation: str):
+    """Multiplier of the propagated spread: ``1/alpha`` (Yang) or ``1/sqrt(alpha)`` (eqs. 31-33), ``(B,)`` (a
+    float for a float ``factor``)."""
     if inflation == "yang":
         return 1.0 / factor
-    return 1.0 / np.sqrt(factor)
+    return 1.0 / (math.sqrt(factor) if type(factor) is float else np.sqrt(factor))

@@ -9,13 +9,13 @@ import numpy as np
 __all__ = [
     "as_state",
     "as_covariance",
+    "as_bound",
     "all_finite",
     "as_input",
     "as_measurement",
     "check_callable",
     "as_rows",
     "reset_values",
-    "restart_rows",
 ]
 
 _SYM_RTOL = 1e-9
@@ -82,6 +82,16 @@ def as_covariance(
     if batch == "expand" and A.ndim == 2:
         A = np.broadcast_to(A, (B, n, n)).copy()
     return A
+
+
+def as_bound(name: str, value, default: np.ndarray, B: int, p: int) -> np.ndarray:
+    """A bound of the Sage-Husa guard: ``default`` for None, a variance (times identity) or a covariance."""
+    if value is None:
+        return default
+    v = np.array(value, dtype=np.float64)
+    if v.ndim == 0:
+        v = v * np.eye(p)
+    return as_covariance(name, v, B, p, strict_diag=True)
 
 
 def as_input(u, B: int, m: int | None) -> np.ndarray:
@@ -153,24 +163,3 @@ def reset_values(rows: np.ndarray, x0, P0, n: int) -> tuple[np.ndarray, np.ndarr
         raise ValueError("x0 must be finite")
     P = as_covariance("P0", P0, r, n)
     return np.broadcast_to(x, (r, n)), np.broadcast_to(P, (r, n, n))
-
-
-def restart_rows(f, rows, x0, P0) -> np.ndarray:
-    """The part of ``reset_rows`` every filter shares: put ``x0, P0`` into batch ``rows`` of ``f.x, f.P`` (and
-    its prior/posterior aliases, as new arrays) and clear their ``diverged`` mark. Returns the rows as ints
-    (empty: nothing was done)."""
-    rows = as_rows(rows, f._B)
-    if rows.size == 0:
-        return rows
-    x0, P0 = reset_values(rows, x0, P0, f._n)
-    x = np.array(f.x)
-    P = np.array(f.P)
-    x[rows] = x0
-    P[rows] = P0
-    f.x = f.x_prior = f.x_post = x
-    f.P = f.P_prior = f.P_post = P
-    if f._any_diverged:
-        f.diverged = np.array(f.diverged)
-        f.diverged[rows] = False
-        f._any_diverged = bool(f.diverged.any())
-    return rows
