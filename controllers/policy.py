@@ -1,6 +1,7 @@
 """A trained RL policy as one more controller: an SB3 model, its ``VecNormalize`` statistics and its settings.
 
-A saved policy is three files side by side (written by ``needle_gym.rl.train``)::
+A saved policy is three files side by side (written by ``needle_gym.rl.train``; the format, its suffixes and its
+JSON schema: :mod:`controllers.policy_file`, which reads the shipped older files too)::
 
     model.zip                # the SB3 model
     model.vecnormalize.pkl   # its VecNormalize statistics (observation mean/variance, clip)
@@ -38,15 +39,15 @@ not import ``needle_gym`` or ``filters``; stable-baselines3 is imported only whe
 
 from __future__ import annotations
 
-import json
 import os
 import pickle
 
 import numpy as np
 
 from .base import check_states, check_time
-from .history import HistoryBuffer, check_history_reduce, history_window
+from .history import HistoryBuffer, history_window
 from .observation import observation_bounds, observation_names
+from .policy_file import PolicyFile, policy_paths, read_policy
 from .references import evaluate_reference
 
 __all__ = ["PolicyController", "policy_paths"]
@@ -57,16 +58,6 @@ _CALLER_KEYS = ("scenario", "reference")
 _FEED_KEYS = ("obs_mode", "filter", "filter_options", "include_cov")
 #: observation bounds of the state components (estimates are clipped to them, as the env does)
 _STATE_LOW, _STATE_HIGH = observation_bounds(("x", "beta", "gamma"))
-
-
-def policy_paths(path: str) -> tuple[str, str, str]:
-    """``(model.zip, model.vecnormalize.pkl, model.json)`` for a path to any of them or to the stem."""
-    stem = str(path)
-    for ext in (".zip", ".json", ".vecnormalize.pkl"):
-        if stem.endswith(ext):
-            stem = stem[: -len(ext)]
-            break
-    return stem + ".zip", stem + ".vecnormalize.pkl", stem + ".json"
 
 
 class PolicyController:
@@ -87,9 +78,10 @@ class PolicyController:
 
     def __init__(self, model, meta: dict, obs_mean=None, obs_var=None, clip_obs: float = 10.0,
                  epsilon: float = 1e-8, reference=None):
+        rec = meta if isinstance(meta, PolicyFile) else PolicyFile.from_meta(meta)
         self.model = model
-        self.meta = meta
-        self.trained_env_kwargs = dict(meta.get("env_kwargs", {}))
+        self.meta = rec.meta
+        self.trained_env_kwargs = dict(rec.env_kwargs)
         self.obs_mode = self.trained_env_kwargs.get("obs_mode", "measurement")
         self.include_cov = bool(self.trained_env_kwargs.get("include_cov", False))
         self.names = observation_names(self.obs_mode, self.include_cov)
@@ -101,10 +93,10 @@ class PolicyController:
         # policies not obs_mode / filter either (the caller decides what feeds the policy)
         drop = set(_CALLER_KEYS) | (set() if self.uses_observations else set(_FEED_KEYS))
         self.env_kwargs = {k: v for k, v in self.trained_env_kwargs.items() if k not in drop}
-        self.action_repeat = int(meta.get("action_repeat", 1))
-        self.history = int(meta.get("history", 1))
-        self.history_stride = int(meta.get("history_stride", 1))
-        self.history_reduce = check_history_reduce(meta.get("history_reduce", "last"))
+        self.action_repeat = rec.action_repeat
+        self.history = rec.history
+        self.history_stride = rec.history_stride
+        self.history_reduce = rec.history_reduce
         # control periods the stacked frames span (controllers.history)
         self._window = history_window(self.history, self.history_stride, self.history_reduce)
         want = (self.history * self.obs_dim,)
@@ -131,13 +123,9 @@ class PolicyController:
         """Load ``path`` (the model's .zip, .json or stem). ``obs_mode`` / ``obs_dim`` (per frame): refuse a policy
         trained on other observations with a ``ValueError``. ``reference``: the x-reference the policy is to track
         (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it was trained on)."""
-        zip_path, norm_path, meta_path = policy_paths(path)
-        for p in (zip_path, meta_path):
-            if not os.path.exists(p):
-                raise ValueError(f"no saved policy at {path!r}: {p} is missing")
-        with open(meta_path) as f:
-            meta = json.load(f)
-        kw = meta.get("env_kwargs", {})
+        zip_path, norm_path, _ = policy_paths(path)
+        rec = read_policy(path)
+        kw = rec.env_kwargs
         mode = kw.get("obs_mode", "measurement")
         if obs_mode is not None and obs_mode != mode:
             raise ValueError(
@@ -154,11 +142,11 @@ class PolicyController:
             raise ValueError(f"{zip_path} was trained on reference={ref_name!r}: pass reference=<callable>")
         import stable_baselines3 as sb3
 
-        algo = getattr(sb3, meta.get("algo", "PPO"), None)
+        algo = getattr(sb3, rec.algo, None)
         if algo is None:
             import sb3_contrib  # pragma: no cover - optional
 
-            algo = getattr(sb3_contrib, meta["algo"])
+            algo = getattr(sb3_contrib, rec.algo)
         model = algo.load(zip_path, device=device)
         mean = var = None
         clip, eps = 10.0, 1e-8
@@ -168,7 +156,7 @@ class PolicyController:
             if getattr(vn, "norm_obs", False):
                 mean, var = vn.obs_rms.mean, vn.obs_rms.var
             clip, eps = float(vn.clip_obs), float(vn.epsilon)
-        return cls(model, meta, mean, var, clip, eps, reference=reference)
+        return cls(model, rec, mean, var, clip, eps, reference=reference)
 
     # -- state -------------------------------------------------------------------------------------------------
     def reset(self, batch_size: int) -> None:

@@ -1,27 +1,28 @@
 """A stable-baselines3 ``VecEnv`` backed by the native batched env: all envs, their filters and noise in one batch.
 
-SB3 does not take a Gymnasium ``VectorEnv``; :class:`NeedleSB3VecEnv` is the bridge. It follows SB3's
-conventions exactly like ``DummyVecEnv`` of single envs: it resets an env as soon as its episode ends and
-returns the new episode's first observation, with the last one in ``infos[i]["terminal_observation"]`` and
-``infos[i]["TimeLimit.truncated"]`` set when the episode was cut by the time limit; ``seed(s)`` seeds env i
-with ``s + i`` at the next ``reset()`` (the same draws as a single env reset with seed ``s + i``);
-``set_options({"start_state": ...})`` passes reset options.
+SB3 does not take a Gymnasium ``VectorEnv``; :class:`NeedleSB3VecEnv` is the bridge, and only that: one step is
+one control period of every env. It follows SB3's conventions exactly like ``DummyVecEnv`` of single envs: it
+resets an env as soon as its episode ends and returns the new episode's first observation, with the last one in
+``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]`` set when the episode was cut by the
+time limit; ``seed(s)`` seeds env i with ``s + i`` at the next ``reset()`` (the same draws as a single env reset
+with seed ``s + i``); ``set_options({"start_state": ...})`` passes reset options. Rewards are the native env's
+float64 (SB3's buffers store them as float32; :class:`~needle_gym.rl.vec_wrappers.VecActionRepeat` sums them
+in float64 first).
 
-Documented options on top of the plain env (all default off, so the defaults equal ``DummyVecEnv``):
+Action repeat and observation history are SB3 ``VecEnvWrapper`` s that wrap this adapter or any other VecEnv
+(:mod:`needle_gym.rl.vec_wrappers`: :class:`~needle_gym.rl.vec_wrappers.VecActionRepeat`,
+:class:`~needle_gym.rl.vec_wrappers.VecObservationHistory`, their conventions there, including an episode that
+ends inside a held action); :func:`make_sb3_vec_env` composes adapter and wrappers with the keywords
+``action_repeat``, ``history``, ``history_stride`` and ``history_reduce`` (all default off, so the defaults equal
+``DummyVecEnv``):
 
 * ``action_repeat=k``: hold each action for k control periods (k * dt s; ~0.5 s, k = 10, helps learning on
-  this slow plant). One ``step`` is one decision; its reward is the sum of the k periods' rewards. An episode
-  that ends inside a held action ends the decision there (reward of its own periods only, its last
-  observation in ``terminal_observation``). The env restarts that row at once and plays ``a = 0`` for the
-  remaining periods of the decision, whose rewards are not credited; the new episode's first decision therefore
-  comes up to k - 1 periods after its start. Episodes that only end by the time limit (2000 periods, a multiple
-  of k for k in {1, 2, 4, 5, 8, 10, ...}) are unaffected.
+  this slow plant). One ``step`` is one decision; its reward is the sum of the k periods' rewards.
 * ``history=h``: the observation is the last h control-period observations stacked, oldest first
   (shape ``(h * d,)``); at an episode start all h slots hold the first observation (an episode restarted
-  inside a held action then also records the periods it plays with ``a = 0`` before its first decision, so its
-  first stacked observation differs from ``DummyVecEnv``'s, whose episode starts at the decision). With action
-  repeat the history still has one slot per control period, so h = k covers exactly the frames of the last
-  decision.
+  inside a held action then also records the periods it plays with ``a = 0`` before its first decision). With
+  action repeat the history still has one slot per control period, so h = k covers exactly the frames of the
+  last decision.
 * ``history_stride=s`` (with ``history=h``): the h stacked frames are every s-th control period, ending at the
   current one (frames t - (h-1) s, ..., t - s, t): a window of (h - 1) s + 1 periods in h frames. Default 1.
 * ``history_reduce="mean"`` (with a stride s > 1): each frame is instead the mean of its s periods' observations
@@ -29,12 +30,13 @@ Documented options on top of the plain env (all default off, so the defaults equ
   over blocks of s, 2 s, 4 s, ... periods towards the past (a window of s (2^h - 1) periods); see
   :mod:`controllers.history`. Default ``"last"``.
 
-``infos[i]`` holds ``t`` (s), ``state`` (true [x, beta, gamma]), ``x_ref``, ``sq_err`` (sum over the decision's
-periods of (x - x_ref)^2, mm^2) and ``periods`` (how many periods that sum covers), and in estimate mode
-``estimate``; the full batched info of the native env is in :attr:`NeedleSB3VecEnv.last_info`.
+``infos[i]`` holds ``t`` (s), ``state`` (true [x, beta, gamma]), ``x_ref``, ``sq_err`` ((x - x_ref)^2 of the
+period, mm^2; summed over a decision by ``VecActionRepeat``, which adds ``periods``, how many periods the sum
+covers), and in estimate mode ``estimate``; the full batched info of the native env is in
+:attr:`NeedleSB3VecEnv.last_info`.
 
->>> from needle_gym.sb3_vec_env import NeedleSB3VecEnv
->>> venv = NeedleSB3VecEnv(4, obs_mode="state", action_repeat=10, history=2)
+>>> from needle_gym.sb3_vec_env import make_sb3_vec_env
+>>> venv = make_sb3_vec_env(4, obs_mode="state", action_repeat=10, history=2)
 >>> venv.seed(0)
 [0, 1, 2, 3]
 >>> venv.reset().shape
@@ -48,58 +50,46 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from controllers.history import HistoryBuffer, check_history_reduce, history_window
 
+from .rl.vec_wrappers import VecActionRepeat, VecObservationHistory, check_int, stacked_space
 from .vector_env import NeedleSteeringVectorEnv
 
-__all__ = ["NeedleSB3VecEnv", "ActionRepeat", "ObservationHistory", "make_single_env", "stacked_space"]
+__all__ = ["NeedleSB3VecEnv", "make_sb3_vec_env", "ActionRepeat", "ObservationHistory", "make_single_env",
+           "stacked_space"]
 
-
-def _check_int(name: str, value, low: int = 1) -> int:
-    if isinstance(value, bool) or int(value) != value or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {name}={value!r}")
-    return int(value)
-
-
-def stacked_space(space: spaces.Box, history: int) -> spaces.Box:
-    """The Box of ``history`` stacked copies of ``space`` (flat, oldest first)."""
-    if history == 1:
-        return space
-    return spaces.Box(np.tile(space.low, history), np.tile(space.high, history), dtype=space.dtype)
+_check_int = check_int
 
 
 class NeedleSB3VecEnv(VecEnv):
-    """``num_envs`` needle envs as one SB3 ``VecEnv`` (see the module docstring for the conventions).
+    """``num_envs`` needle envs as one SB3 ``VecEnv``, one control period per step (see the module docstring).
 
-    Arguments: ``num_envs``; ``action_repeat`` (k >= 1 control periods per decision); ``history`` (h >= 1
-    stacked observations); ``info_keys`` (which of the native env's per-env info arrays to copy into each
+    Arguments: ``num_envs``; ``info_keys`` (which of the native env's per-env info arrays to copy into each
     ``infos[i]``; default ``("t", "state", "x_ref")`` plus ``"estimate"`` in estimate mode); every other
     keyword goes to :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv` (``scenario``, ``obs_mode``,
-    ``u_max``, ``filter``, ``reference``, ``render_mode``, ...).
+    ``u_max``, ``filter``, ``reference``, ``render_mode``, ...). Action repeat and history:
+    :func:`make_sb3_vec_env`.
 
     ``get_attr``/``env_method`` read or call the one batched env and return the answer once per requested
     index; ``set_attr`` sets an attribute of the batched env and only for all envs at once (a batch has one
     setting); ``render()`` draws env 0's path.
     """
 
-    def __init__(self, num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, history_stride: int = 1,
-                 history_reduce: str = "last", info_keys=None, **env_kwargs):
+    def __init__(self, num_envs: int = 8, *, info_keys=None, **env_kwargs):
         n = _check_int("num_envs", num_envs)
-        self.action_repeat = _check_int("action_repeat", action_repeat)
-        self.history = _check_int("history", history)
-        self.history_stride = _check_int("history_stride", history_stride)
-        self.history_reduce = check_history_reduce(history_reduce)
+        for key in ("action_repeat", "history", "history_stride", "history_reduce"):
+            if key in env_kwargs:
+                raise TypeError(f"NeedleSB3VecEnv is only the batched env; {key}= is a VecEnvWrapper now: use "
+                                f"make_sb3_vec_env(num_envs, {key}=...) (needle_gym.rl.vec_wrappers)")
         env_kwargs.pop("autoreset_mode", None)
         self.env_kwargs = dict(env_kwargs)
         self.venv = NeedleSteeringVectorEnv(n, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)
         self.single_observation_space = self.venv.single_observation_space
-        obs_space = stacked_space(self.single_observation_space, self.history)
         self.render_mode = self.venv.render_mode
-        super().__init__(n, obs_space, self.venv.single_action_space)
+        super().__init__(n, self.single_observation_space, self.venv.single_action_space)
         self.metadata = dict(self.venv.metadata)
         self.obs_mode = self.venv.obs_mode
         self.u_max = self.venv.u_max
@@ -107,17 +97,9 @@ class NeedleSB3VecEnv(VecEnv):
         if info_keys is None:
             info_keys = ("t", "state", "x_ref") + (("estimate",) if self.obs_mode == "estimate" else ())
         self.info_keys = tuple(info_keys)
-        self._d = self.single_observation_space.shape[0]
-        # every control period of the window; the observation takes every history_stride-th, ending at the last
-        window = history_window(self.history, self.history_stride, self.history_reduce)
-        self._hist = HistoryBuffer(n, window, self._d)
         self._actions = np.zeros((n, 1), dtype=np.float32)
         self.last_info: dict = {}
         self._started = False
-
-    # -- history -----------------------------------------------------------------------------------------------
-    def _stacked(self, rows=None) -> np.ndarray:
-        return self._hist.stack(self.history, self.history_stride, self.history_reduce, rows)
 
     # -- VecEnv API --------------------------------------------------------------------------------------------
     def reset(self):
@@ -131,13 +113,12 @@ class NeedleSB3VecEnv(VecEnv):
             seed = int(seeds[0])
         options = self._batch_options()
         obs, info = self.venv.reset(seed=seed, options=options)
-        self._hist.fill(slice(None), obs)
         self.last_info = info
         self.reset_infos = [{} for _ in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
         self._started = True
-        return self._stacked()
+        return np.array(obs, dtype=np.float32)
 
     def _batch_options(self):
         opts = self._options
@@ -154,59 +135,33 @@ class NeedleSB3VecEnv(VecEnv):
         a = np.asarray(actions, dtype=np.float32)
         self._actions = a.reshape(self.num_envs, 1)
 
+    def _infos(self, info: dict) -> list[dict]:
+        """One dict per env of this period's ``info_keys`` (copies, so later periods do not change them)."""
+        keys = [k for k in self.info_keys if k in info]
+        cols = [list(np.array(info[k])) if np.ndim(info[k]) > 1 else np.asarray(info[k]).tolist() for k in keys]
+        return [dict(zip(keys, vals)) for vals in zip(*cols)] if keys else [{} for _ in range(self.num_envs)]
+
     def step_wait(self):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        n, k = self.num_envs, self.action_repeat
-        rewards = np.zeros(n, dtype=np.float64)
-        sq_err = np.zeros(n)
-        periods = np.zeros(n, dtype=np.int64)
-        ended = np.zeros(n, dtype=bool)
-        terminated = np.zeros(n, dtype=bool)
-        truncated = np.zeros(n, dtype=bool)
-        final_obs = np.zeros((n, self.history * self._d), dtype=np.float32)
-        final_info: dict[int, dict] = {}
-        actions = self._actions
-        for _ in range(k):
-            obs, r, te, tr, info = self.venv.step(actions)
-            live = ~ended
-            rewards[live] += r[live]
-            periods[live] += 1
-            done = te | tr
-            new = done & live
-            if new.any():
-                fin = info["final_obs"]
-                # the period's own errors come from the final info for rows that just ended
-                x, xr = info["final_info"]["state"][:, 0], info["final_info"]["x_ref"]
-                sq_err[live] += np.where(new, (x - xr) ** 2, (info["state"][:, 0] - info["x_ref"]) ** 2)[live]
-                self._hist.push(np.where(new[:, None], fin, obs))
-                rows = np.flatnonzero(new)
-                final_obs[rows] = self._stacked(rows)
-                for i in rows:
-                    final_info[i] = {key: _item(info["final_info"][key], i) for key in self.info_keys
-                                     if key in info["final_info"]}
-                self._hist.fill(rows, obs)
-                terminated |= te & live
-                truncated |= tr & live
-                ended |= new
-                actions = np.where(ended[:, None], np.float32(0.0), actions).astype(np.float32)
-            else:
-                sq_err[live] += ((info["state"][:, 0] - info["x_ref"]) ** 2)[live]
-                self._hist.push(obs)
+        obs, r, te, tr, info = self.venv.step(self._actions)
         self.last_info = info
-        infos: list[dict[str, Any]] = []
-        for i in range(n):
-            if ended[i]:
-                d = final_info[i]
-                d["terminal_observation"] = final_obs[i]
-                d["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-            else:
-                d = {key: _item(info[key], i) for key in self.info_keys if key in info}
+        sq = (info["state"][:, 0] - info["x_ref"]) ** 2
+        done = te | tr
+        infos = self._infos(info)
+        if done.any():
+            fi, fin = info["final_info"], info["final_obs"]
+            sq = np.where(done, (fi["state"][:, 0] - fi["x_ref"]) ** 2, sq)
+            for i in np.flatnonzero(done):
+                d = {key: _item(fi[key], i) for key in self.info_keys if key in fi}
+                d["terminal_observation"] = np.array(fin[i], dtype=np.float32)
+                d["TimeLimit.truncated"] = bool(tr[i] and not te[i])
+                infos[i] = d
+        for d, s, e in zip(infos, sq.tolist(), done.tolist()):
+            if not e:
                 d["TimeLimit.truncated"] = False
-            d["sq_err"] = float(sq_err[i])
-            d["periods"] = int(periods[i])
-            infos.append(d)
-        return self._stacked(), rewards.astype(np.float32), ended, infos
+            d["sq_err"] = s
+        return np.array(obs, dtype=np.float32), np.asarray(r, dtype=np.float64), done, infos
 
     def close(self) -> None:
         self.venv.close()
@@ -216,9 +171,7 @@ class NeedleSB3VecEnv(VecEnv):
         return super().seed(seed)
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        value = getattr(self, attr_name) if attr_name in ("action_repeat", "history", "history_stride",
-                                                          "history_reduce", "env_kwargs") else \
-            getattr(self.venv, attr_name)
+        value = self.env_kwargs if attr_name == "env_kwargs" else getattr(self.venv, attr_name)
         return [value for _ in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
@@ -246,6 +199,29 @@ class NeedleSB3VecEnv(VecEnv):
         if self.render_mode != "rgb_array":
             return None
         return self.venv.render()
+
+
+def make_sb3_vec_env(num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, history_stride: int = 1,
+                     history_reduce: str = "last", venv=None, **env_kwargs):
+    """``VecActionRepeat(VecObservationHistory(NeedleSB3VecEnv(num_envs, **env_kwargs)))``: the batched adapter
+    with action repeat and history (the history wrapper only when its window is longer than one period).
+
+    ``venv``: wrap this VecEnv instead of a new adapter (e.g. a ``DummyVecEnv`` or ``SubprocVecEnv`` of single
+    envs; ``num_envs`` and ``env_kwargs`` are then unused). The action-repeat wrapper is always there (k = 1 only
+    casts the float64 rewards to float32), so the chain's rewards are float32 like ``DummyVecEnv``'s.
+    """
+    k = _check_int("action_repeat", action_repeat)
+    h = _check_int("history", history)
+    s = _check_int("history_stride", history_stride)
+    window = history_window(h, s, check_history_reduce(history_reduce))
+    if venv is None:
+        venv = NeedleSB3VecEnv(num_envs, **env_kwargs)
+    elif env_kwargs:
+        raise TypeError(f"make_sb3_vec_env(venv=...) wraps the given VecEnv; env keywords {sorted(env_kwargs)} "
+                        "cannot apply")
+    if window > 1:  # also one frame averaged over a stride
+        venv = VecObservationHistory(venv, h, stride=s, reduce=history_reduce)
+    return VecActionRepeat(venv, k)
 
 
 def _item(arr, i):

@@ -55,12 +55,12 @@ def test_rollout_acts_like_the_training_env(rows, name):
     """The study's rollout with the adapter = the model acting in its own training env (NeedleSB3VecEnv with
     action repeat 10, history / stride, the filter's or the raw observations, the saved normalisation) on the
     same seeds."""
-    from needle_gym.sb3_vec_env import NeedleSB3VecEnv
+    from needle_gym.sb3_vec_env import make_sb3_vec_env
 
     ctrl, filt, _ = rows[name]
     n = 4
     ro = rollout(ctrl, scenario="paper-table3", n_runs=n, seed=5, filter=filt, max_time=5.0)
-    venv = NeedleSB3VecEnv(n, action_repeat=ctrl.action_repeat, history=ctrl.history,
+    venv = make_sb3_vec_env(n, action_repeat=ctrl.action_repeat, history=ctrl.history,
                            history_stride=ctrl.history_stride, history_reduce=ctrl.history_reduce,
                            **{**ctrl.trained_env_kwargs, "max_time": 5.0})
     venv.seed(5)

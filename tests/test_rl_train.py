@@ -12,7 +12,7 @@ pytest.importorskip("stable_baselines3")
 
 from controllers import Controller  # noqa: E402
 from controllers.policy import PolicyController  # noqa: E402
-from needle_gym.rl.config import load_hyperparams, parse_override, split_hyperparams  # noqa: E402
+from needle_gym.rl.config import TrainConfig, load_hyperparams, parse_override, split_hyperparams  # noqa: E402
 from needle_gym.rl.evaluate import evaluate_controller  # noqa: E402
 from needle_gym.rl.train import latest_checkpoint, train  # noqa: E402
 from needle_gym.vector_env import NeedleSteeringVectorEnv  # noqa: E402
@@ -21,10 +21,10 @@ from needle_gym.vector_env import NeedleSteeringVectorEnv  # noqa: E402
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("rl") / "run")
-    summary = train("sac", obs="state", n_timesteps=1200, eval_freq=600, n_eval_envs=2, checkpoint_freq=600,
-                    out=out, progress_bar=False, tensorboard=False,
-                    overrides={"learning_starts": 200, "n_envs": 4, "batch_size": 64},
-                    env_extra={"max_time": 20.0})
+    summary = train(TrainConfig.build("sac", obs="state", n_timesteps=1200, eval_freq=600, n_eval_envs=2,
+                                      checkpoint_freq=600, out=out, progress_bar=False, tensorboard=False,
+                                      hp={"learning_starts": 200, "n_envs": 4, "batch_size": 64},
+                                      env_extra={"max_time": 20.0}))
     assert summary["decisions"] == 1200 and summary["env_steps"] == 12000
     return out
 
@@ -83,9 +83,10 @@ def test_wrong_observation_mode_is_refused(run_dir, tmp_path):
 
 
 def test_resume_continues_from_checkpoint(run_dir):
-    s = train("sac", obs="state", n_timesteps=1600, eval_freq=400, n_eval_envs=2, checkpoint_freq=400,
-              out=run_dir, resume=True, progress_bar=False, tensorboard=False,
-              overrides={"learning_starts": 200, "n_envs": 4, "batch_size": 64}, env_extra={"max_time": 20.0})
+    s = train(TrainConfig.build("sac", obs="state", n_timesteps=1600, eval_freq=400, n_eval_envs=2,
+                                checkpoint_freq=400, out=run_dir, resume=True, progress_bar=False, tensorboard=False,
+                                hp={"learning_starts": 200, "n_envs": 4, "batch_size": 64},
+                                env_extra={"max_time": 20.0}))
     assert s["decisions"] == 1600
 
 
@@ -117,8 +118,9 @@ def test_warm_start_copies_weights_entropy_and_obs_statistics(run_dir):
     from needle_gym.rl.train import _warm_start, make_training_env
 
     stem = os.path.join(run_dir, "model")
-    env = make_training_env(2, {"obs_mode": "estimate", "max_time": 20.0}, 10, 1, 0,
-                            {"norm_obs": True, "norm_reward": False})
+    config = TrainConfig.build("sac", obs="estimate", env_extra={"max_time": 20.0}, out="unused")
+    config = config.replace(normalize={"norm_obs": True, "norm_reward": False}, reward=None)
+    env = make_training_env(config, n_envs=2, seed=0)
     fresh = SAC("MlpPolicy", env, seed=1, device="cpu", learning_starts=10, policy_kwargs={"net_arch": [64, 64]})
     _warm_start(fresh, env, stem + ".zip")
     saved = SAC.load(stem + ".zip", device="cpu")

@@ -1,4 +1,5 @@
-"""The SB3 VecEnv adapter: SB3's checks, DummyVecEnv equivalence, options, the policy adapter's obs layout."""
+"""The SB3 VecEnv adapter and its wrappers: SB3's checks, the same wrappers on the adapter and on DummyVecEnv of single
+envs, options, the policy adapter's obs layout."""
 
 import numpy as np
 import pytest
@@ -9,12 +10,19 @@ from stable_baselines3.common.env_checker import check_env  # noqa: E402
 from stable_baselines3.common.utils import check_for_correct_spaces  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecNormalize  # noqa: E402
 
-from needle_gym.sb3_vec_env import NeedleSB3VecEnv, make_single_env  # noqa: E402
+from needle_gym.sb3_vec_env import ActionRepeat, NeedleSB3VecEnv, make_sb3_vec_env, make_single_env  # noqa: E402
 
 
-def _pair(n, k, h, **kw):
-    ours = NeedleSB3VecEnv(n, action_repeat=k, history=h, **kw)
-    ref = DummyVecEnv([lambda: make_single_env(action_repeat=k, history=h, **kw) for _ in range(n)])
+def _single(**kw):
+    """One plain env that reports each period's ``sq_err`` (``ActionRepeat`` with k = 1), as the adapter does."""
+    return ActionRepeat(make_single_env(**kw), 1)
+
+
+def _pair(n, k, h, vec_cls=DummyVecEnv, **kw):
+    """The adapter and ``vec_cls`` of single envs, each in the same action-repeat / history wrappers."""
+    hist = {key: kw.pop(key) for key in ("history_stride", "history_reduce") if key in kw}
+    ours = make_sb3_vec_env(n, action_repeat=k, history=h, **hist, **kw)
+    ref = make_sb3_vec_env(action_repeat=k, history=h, **hist, venv=vec_cls([lambda: _single(**kw) for _ in range(n)]))
     return ours, ref
 
 
@@ -27,7 +35,8 @@ def _compare_step(o1, r1, d1, i1, o2, r2, d2, i2):
         assert ("terminal_observation" in a) == ("terminal_observation" in b)
         if "terminal_observation" in b:
             np.testing.assert_allclose(a["terminal_observation"], b["terminal_observation"], atol=1e-5)
-        np.testing.assert_allclose(a["sq_err"], b.get("sq_err", a["sq_err"]), rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(a["sq_err"], b["sq_err"], rtol=1e-6, atol=1e-9)
+        assert a["periods"] == b["periods"]
 
 
 def _run_against_dummy(ours, ref, seed, rng_seed, steps=40):
@@ -44,10 +53,10 @@ def _plain_frames_and_stacked(steps, **history):
     """The single frames of ``steps`` periods after a reset (seed 1; reset frame first) and the stacked
     observation of an env with the ``history`` options after the same periods."""
     frames = []
-    venv = NeedleSB3VecEnv(1, history=1, obs_mode="measurement", max_time=3.0)
+    venv = NeedleSB3VecEnv(1, obs_mode="measurement", max_time=3.0)
     venv.seed(1)
     frames.append(venv.reset()[0])
-    stacked = NeedleSB3VecEnv(1, obs_mode="measurement", max_time=3.0, **history)
+    stacked = make_sb3_vec_env(1, obs_mode="measurement", max_time=3.0, **history)
     stacked.seed(1)
     stacked.reset()
     for t in range(steps):
@@ -103,6 +112,7 @@ def test_action_repeat_matches_when_episodes_end_on_decision_boundaries():
 
 def test_action_repeat_termination_inside_a_decision():
     ours, ref = _pair(2, 10, 1, obs_mode="state", max_time=20.0)
+    assert ours.observation_space == ref.observation_space
     ours.seed(0), ref.seed(0)
     ours.reset(), ref.reset()
     a = np.ones((2, 1), np.float32)
@@ -119,9 +129,39 @@ def test_action_repeat_termination_inside_a_decision():
         raise AssertionError("full rotation should terminate within 5 s")
 
 
+@pytest.mark.parametrize("h", [1, 3])
+def test_after_a_termination_inside_a_held_action_both_follow_the_documented_convention(h):
+    """The wrappers restart the ended env and play a = 0 for the rest of the decision on any VecEnv, so the adapter
+    and DummyVecEnv of single envs stay equal step for step across terminations inside held actions."""
+    ours, ref = _pair(3, 10, h, obs_mode="state", max_time=20.0, history_stride=2)
+    ours.seed(4), ref.seed(4)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
+    inside = 0
+    for t in range(40):
+        a = np.full((3, 1), 1.0 if (t // 8) % 2 == 0 else -0.2, np.float32)
+        out1, out2 = ours.step(a), ref.step(a)
+        _compare_step(*out1, *out2)
+        inside += sum(1 for d, i in zip(out1[2], out1[3]) if d and i["periods"] < 10)
+    assert inside >= 3
+
+
+def test_the_wrappers_on_subproc_vec_env():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    def subproc(fns):
+        return SubprocVecEnv(fns, start_method="fork")
+
+    ours, ref = _pair(2, 5, 2, vec_cls=subproc, obs_mode="state", max_time=3.0, history_reduce="mean",
+                      history_stride=3)
+    try:
+        _run_against_dummy(ours, ref, seed=2, rng_seed=5, steps=15)  # 12 decisions per episode: a truncation
+    finally:
+        ref.close()
+
+
 def test_sb3_checks_and_api():
     check_env(make_single_env(action_repeat=10, history=4, obs_mode="measurement"))
-    venv = NeedleSB3VecEnv(4, action_repeat=5, history=2, obs_mode="state", render_mode="rgb_array")
+    venv = make_sb3_vec_env(4, action_repeat=5, history=2, obs_mode="state", render_mode="rgb_array")
     check_for_correct_spaces(venv, make_single_env(history=2, obs_mode="state").observation_space,
                              venv.action_space)
     v = VecCheckNan(VecNormalize(venv), raise_exception=True)
@@ -142,7 +182,9 @@ def test_sb3_checks_and_api():
     obs = venv.reset()
     np.testing.assert_allclose(obs[:, -6], 1.0)
     with pytest.raises(ValueError):
-        NeedleSB3VecEnv(2, action_repeat=0)
+        make_sb3_vec_env(2, action_repeat=0)
+    with pytest.raises(TypeError, match="make_sb3_vec_env"):  # the adapter is only the batched env now
+        NeedleSB3VecEnv(2, action_repeat=3)
 
 
 def test_observation_layout_names_what_the_env_observes():
@@ -185,7 +227,7 @@ def test_history_mean_matches_single_env_and_averages_each_stride():
     f = np.array(frames[1:], dtype=np.float64)
     np.testing.assert_allclose(o, f.reshape(3, 4, 5).mean(axis=1).ravel(), rtol=1e-6)
     with pytest.raises(ValueError, match="history_reduce"):
-        NeedleSB3VecEnv(1, history=2, history_reduce="median")
+        make_sb3_vec_env(1, history=2, history_reduce="median")
 
 
 def test_stack_history_rule():
@@ -208,7 +250,7 @@ def test_stack_history_rule():
 
 def test_one_frame_averaged_over_a_stride_matches_single_env():
     ours, ref = _pair(2, 1, 1, obs_mode="measurement", max_time=2.0, history_stride=4, history_reduce="mean")
-    plain = NeedleSB3VecEnv(2, obs_mode="measurement", max_time=2.0)
+    plain = make_sb3_vec_env(2, obs_mode="measurement", max_time=2.0)
     for v in (ours, ref, plain):
         v.seed(6)
     p0 = plain.reset()
@@ -222,7 +264,7 @@ def test_one_frame_averaged_over_a_stride_matches_single_env():
     for _ in range(45):  # crosses a truncation at 40 periods
         _compare_step(*ours.step(a), *ref.step(a))
     with pytest.raises(ValueError, match="window of"):
-        NeedleSB3VecEnv(1, history=30, history_stride=10, history_reduce="geometric")
+        make_sb3_vec_env(1, history=30, history_stride=10, history_reduce="geometric")
 
 
 def test_geometric_history_matches_single_env():

@@ -1,5 +1,8 @@
-"""Throughput of the SB3 adapter (:class:`~needle_gym.sb3_vec_env.NeedleSB3VecEnv`, one batched env) against
-SB3's own ``make_vec_env`` with ``DummyVecEnv`` (N single envs in a loop), measured in the same process.
+"""Throughput of the SB3 adapter (:class:`~needle_gym.sb3_vec_env.NeedleSB3VecEnv`, one batched env, with the
+action-repeat wrapper :class:`~needle_gym.rl.vec_wrappers.VecActionRepeat` as training uses it:
+:func:`~needle_gym.sb3_vec_env.make_sb3_vec_env`) against SB3's own ``make_vec_env`` with ``DummyVecEnv`` (N
+single envs in a loop, each holding its action in the single-env :class:`~needle_gym.sb3_vec_env.ActionRepeat`),
+measured in the same process.
 
 Figures (medians of ``repeats`` timed runs after a warm-up; ratios are adapter / DummyVecEnv):
 
@@ -31,9 +34,9 @@ N_ENVS = 16
 def _adapter(n, action_repeat=1, **kw):
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from ..sb3_vec_env import NeedleSB3VecEnv
+    from ..sb3_vec_env import make_sb3_vec_env
 
-    return VecMonitor(NeedleSB3VecEnv(n, action_repeat=action_repeat, **kw))
+    return VecMonitor(make_sb3_vec_env(n, action_repeat=action_repeat, **kw))
 
 
 def _dummy(n, action_repeat=1, **kw):

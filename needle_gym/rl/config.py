@@ -17,16 +17,30 @@ Layout::
 
 As in the zoo, ``policy_kwargs`` may also be a string such as ``"dict(net_arch=[64, 64])"``, and
 ``learning_rate`` may be ``"lin_3e-4"`` (linear decay to 0).
+
+:class:`TrainConfig` is the merged, effective setting of one run: :meth:`TrainConfig.build` reads the YAML entry,
+applies ``--hp KEY=VALUE`` overrides and the command-line choices (observation, filter, history, action repeat,
+``u_max``, timesteps, ...), and validates the result; ``needle_gym.rl.train.train(config)`` runs it and the saved
+policy's JSON records it (:mod:`controllers.policy_file`).
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
+import shlex
+import sys
+from dataclasses import dataclass, field
 
 import yaml
 
-__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "load_hyperparams", "split_hyperparams", "parse_override"]
+from controllers.history import HISTORY_REDUCE, history_window
+
+__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "OBS_CHOICES", "TrainConfig", "load_hyperparams", "split_hyperparams",
+           "parse_override", "env_settings"]
+
+OBS_CHOICES = ("estimate", "measurement", "state")
 
 HYPERPARAMS_DIR = os.path.join(os.path.dirname(__file__), "hyperparams")
 ENV_ID = "NeedleSteering-v0"
@@ -102,3 +116,184 @@ def split_hyperparams(hp: dict) -> tuple[dict, dict]:
     if isinstance(algo.get("train_freq"), list):
         algo["train_freq"] = tuple(algo["train_freq"])
     return setup, algo
+
+
+def env_settings(hp_env: dict, *, obs: str | None = None, filter: str | None = None, history: int | None = None,
+                 action_repeat: int | None = None, u_max: float | None = None, scenario: str | None = None,
+                 extra: dict | None = None) -> tuple[dict, int, int]:
+    """``(env_kwargs, action_repeat, history)`` from the YAML's ``env_kwargs`` and explicit overrides (the YAML's
+    ``measurement_history`` is the default history of raw-measurement observations)."""
+    kw = dict(hp_env or {})
+    k = int(kw.pop("action_repeat", 1) if action_repeat is None else action_repeat)
+    kw.pop("action_repeat", None)
+    h_yaml = kw.pop("history", None)
+    h_meas = kw.pop("measurement_history", 10)
+    if obs is not None:
+        if obs not in OBS_CHOICES:
+            raise ValueError(f"obs must be one of {OBS_CHOICES}, got obs={obs!r}")
+        kw["obs_mode"] = obs
+    kw.setdefault("obs_mode", "estimate")
+    if history is None:
+        history = h_meas if kw["obs_mode"] == "measurement" else (h_yaml or 1)
+    if filter is not None:
+        kw["filter"] = filter
+    if kw["obs_mode"] != "estimate":
+        kw.pop("filter", None)
+        kw.pop("filter_options", None)
+        kw.pop("include_cov", None)
+    if u_max is not None:
+        kw["u_max"] = float(u_max)
+    if scenario is not None:
+        kw["scenario"] = scenario
+    kw.update(extra or {})
+    return kw, k, int(history)
+
+
+_NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon", "norm_obs_keys")
+_INT_FIELDS = {"action_repeat": 1, "history": 1, "history_stride": 1, "n_envs": 1, "n_timesteps": 1,
+               "eval_freq": 1, "n_eval_envs": 1, "checkpoint_freq": 1, "threads": 1, "seed": 0, "eval_seed": 0,
+               "verbose": 0}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The effective settings of one training run (build it with :meth:`build`; every field is checked).
+
+    Timesteps (``n_timesteps``, ``eval_freq``, ``checkpoint_freq``) count SB3 timesteps = decisions summed over
+    envs; one decision is ``action_repeat`` control periods. ``env_kwargs``: the env's settings (``obs_mode``,
+    ``filter``, ``scenario``, ``u_max``, ...); ``hyperparams``: the algorithm's constructor arguments as in the
+    YAML (zoo strings unconverted; :meth:`algo_kwargs` converts them); ``normalize``: ``VecNormalize`` options
+    or None; ``reward``: :class:`~needle_gym.rl.wrappers.TrainingReward` options or None; ``eval_seed``: the
+    evaluation env's fixed seed; ``resume``: continue from the newest checkpoint in ``out``; ``init_from``: a
+    saved policy whose weights and observation statistics start a fresh run.
+    """
+
+    algo: str = "SAC"
+    scenario: str = "paper-table3"
+    env_kwargs: dict = field(default_factory=lambda: {"obs_mode": "estimate"})
+    action_repeat: int = 1
+    history: int = 1
+    history_stride: int = 1
+    history_reduce: str = "last"
+    n_envs: int = 8
+    n_timesteps: int = 100_000
+    seed: int = 0
+    policy: str = "MlpPolicy"
+    hyperparams: dict = field(default_factory=dict)
+    normalize: dict | None = None
+    reward: dict | None = None
+    eval_freq: int = 20_000
+    n_eval_envs: int = 16
+    eval_seed: int = 100_000
+    checkpoint_freq: int = 50_000
+    out: str = ""
+    resume: bool = False
+    init_from: str | None = None
+    threads: int = 1
+    progress_bar: bool = True
+    tensorboard: bool = True
+    verbose: int = 0
+    command: str = ""
+    hyperparams_path: str | None = None
+
+    def __post_init__(self):
+        for name, low in _INT_FIELDS.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"TrainConfig.{name} must be an integer >= {low}, got {name}={v!r}")
+        import stable_baselines3 as sb3
+
+        if not isinstance(self.algo, str) or self.algo != self.algo.upper() or not hasattr(sb3, self.algo):
+            raise ValueError(f"TrainConfig.algo must name an SB3 algorithm in capitals (PPO, SAC, TD3, A2C, DDPG, "
+                             f"...), got algo={self.algo!r}")
+        mode = self.env_kwargs.get("obs_mode") if isinstance(self.env_kwargs, dict) else None
+        if mode not in OBS_CHOICES:
+            raise ValueError(f"TrainConfig.env_kwargs['obs_mode'] must be one of {OBS_CHOICES}, got {mode!r}")
+        if self.history_reduce not in HISTORY_REDUCE:
+            raise ValueError(f"TrainConfig.history_reduce must be one of {HISTORY_REDUCE}, "
+                             f"got history_reduce={self.history_reduce!r}")
+        history_window(self.history, self.history_stride, self.history_reduce)
+        for name, keys in (("normalize", _NORMALIZE_KEYS), ("reward", ("scale", "floor"))):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, dict):
+                raise TypeError(f"TrainConfig.{name} must be a dict or None, got {name}={v!r}")
+            if v and set(v) - set(keys):
+                raise ValueError(f"TrainConfig.{name}: unknown keys {sorted(set(v) - set(keys))}; allowed: {keys}")
+        if not isinstance(self.hyperparams, dict):
+            raise TypeError(f"TrainConfig.hyperparams must be a dict, got hyperparams={self.hyperparams!r}")
+        if not self.out:
+            raise ValueError("TrainConfig.out must be a run folder, got out=''")
+
+    @property
+    def obs_mode(self) -> str:
+        return self.env_kwargs["obs_mode"]
+
+    def algo_kwargs(self) -> dict:
+        """The algorithm's constructor arguments (zoo strings converted, :func:`split_hyperparams`)."""
+        return split_hyperparams(self.hyperparams)[1]
+
+    def to_dict(self) -> dict:
+        """Every field as a plain dict (what the policy JSON stores under ``config``)."""
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes) -> TrainConfig:
+        """A copy with ``changes`` (checked again)."""
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def build(cls, algo: str = "SAC", scenario: str = "paper-table3", *, hyperparams_path: str | None = None,
+              hp: dict | None = None, obs: str | None = None, filter: str | None = None, history: int | None = None,
+              history_stride: int | None = None, history_reduce: str | None = None,
+              action_repeat: int | None = None, u_max: float | None = None, env_extra: dict | None = None,
+              **settings) -> TrainConfig:
+        """The YAML entry of ``algo`` / ``scenario`` (``hyperparams_path``: another file in the same layout) with
+        the ``hp`` overrides (YAML keys, e.g. ``{"learning_rate": 1e-3, "n_envs": 4}``), the env choices (None:
+        the YAML's) and ``settings``: any other field (``seed``, ``n_timesteps``, ``out``, ``eval_freq``,
+        ``n_eval_envs``, ``eval_seed``, ``checkpoint_freq``, ``resume``, ``init_from``, ``threads``,
+        ``progress_bar``, ``tensorboard``, ``verbose``, ``command``; None: the YAML's or the default)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        fixed = {"algo", "scenario", "env_kwargs", "action_repeat", "history", "history_stride", "history_reduce",
+                 "hyperparams", "normalize", "reward", "policy", "hyperparams_path"}
+        bad = set(settings) - (names - fixed)
+        if bad:
+            raise TypeError(f"TrainConfig.build got unknown settings {sorted(bad)}; allowed: "
+                            f"{sorted(names - fixed)}")
+        settings = {k: v for k, v in settings.items() if v is not None}
+        if not isinstance(algo, str):
+            raise TypeError(f"algo must be an SB3 algorithm name, got algo={algo!r}")
+        algo = algo.upper()
+        full = load_hyperparams(algo.lower(), scenario, path=hyperparams_path)
+        for k, v in (hp or {}).items():
+            full[k] = v
+        setup = {k: copy.deepcopy(full[k]) for k in SETUP_KEYS if k in full}
+        algo_hp = {k: copy.deepcopy(v) for k, v in full.items() if k not in SETUP_KEYS}
+        env_kwargs, k_rep, h = env_settings(setup.get("env_kwargs", {}), obs=obs, filter=filter, history=history,
+                                            action_repeat=action_repeat, u_max=u_max, scenario=scenario,
+                                            extra=env_extra)
+        hs = history_stride if history_stride is not None else env_kwargs.pop("history_stride", 1)
+        env_kwargs.pop("history_stride", None)
+        hr = history_reduce if history_reduce is not None else env_kwargs.pop("history_reduce", "last")
+        env_kwargs.pop("history_reduce", None)
+        normalize = setup.get("normalize", {"norm_obs": True, "norm_reward": True})
+        if isinstance(normalize, dict) and "gamma" not in normalize and "gamma" in algo_hp:
+            normalize = {**normalize, "gamma": algo_hp["gamma"]}
+        seed = settings.pop("seed", 0)
+        out = settings.pop("out", None) or os.path.join(
+            "results", "rl", "runs", f"{algo.lower()}-{env_kwargs['obs_mode']}-{scenario}-s{seed}")
+        command = settings.pop("command", None) or " ".join(shlex.quote(a) for a in sys.argv)
+
+        def count(name, default):
+            v = settings.pop(name, setup.get(name, default))
+            try:
+                return int(float(v))
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a number of timesteps, got {name}={v!r}") from None
+
+        return cls(algo=algo, scenario=scenario, env_kwargs=env_kwargs, action_repeat=int(k_rep), history=int(h),
+                   history_stride=int(hs), history_reduce=str(hr), n_envs=int(setup.get("n_envs", 8)),
+                   n_timesteps=count("n_timesteps", 100_000), seed=seed, policy=setup.get("policy", "MlpPolicy"),
+                   hyperparams=algo_hp, normalize=normalize or None, reward=setup.get("reward") or None,
+                   eval_freq=count("eval_freq", 20_000), n_eval_envs=int(settings.pop("n_eval_envs", None)
+                                                                          or setup.get("n_eval_envs", 16)),
+                   checkpoint_freq=count("checkpoint_freq", 50_000), out=out, command=command,
+                   hyperparams_path=hyperparams_path, **settings)

@@ -22,7 +22,8 @@ import time
 
 import numpy as np
 
-__all__ = ["evaluate_controller", "fl_controller", "compare"]
+__all__ = ["evaluate_controller", "fl_controller", "compare", "evaluate_policy_vs_fl", "evaluation_block",
+           "final_evaluation"]
 
 
 def fl_controller(u_max: float = 0.5, **kwargs):
@@ -117,15 +118,36 @@ def evaluate_policy_vs_fl(path: str, *, n_runs: int = 1000, seed: int = 0, start
                 fl_obs=fl_mode)
 
 
+#: the metrics of each controller an evaluation block keeps
+_BLOCK_METRICS = ("rmse_mm", "run_rmse_mean_mm", "run_rmse_ci95_mm", "terminated", "final_abs_err_mm", "max_abs_u")
+
+
+def evaluation_block(result: dict) -> dict:
+    """The ``evaluation`` block of a policy file (:mod:`controllers.policy_file`) from a result of
+    :func:`evaluate_policy_vs_fl`: the seeds, the env settings, what fed each controller, both metrics and the
+    RMSE ratio."""
+    p, f, kw = result["policy"], result["fl"], result["env_kwargs"]
+    mode = kw.get("obs_mode", "state")
+    feed = mode + (f" ({kw['filter']})" if mode == "estimate" and kw.get("filter") else "")
+    return dict(seeds=f"{p['seed']}..{p['seed'] + p['n_runs'] - 1}", n_runs=p["n_runs"],
+                scenario=kw.get("scenario", "paper-table3"), env_kwargs=dict(kw), policy_obs=feed,
+                fl_obs=result["fl_obs"], policy={k: p[k] for k in _BLOCK_METRICS},
+                fl={k: f[k] for k in _BLOCK_METRICS}, ratio_rmse=result["ratio_rmse"])
+
+
 def final_evaluation(out: str, *, n_runs: int = 1000, seed: int = 0) -> dict:
-    """Evaluate ``out/model`` and ``out/best/model`` against FL on ``n_runs`` seeds; write ``out/final_eval.json``."""
+    """Evaluate ``out/model`` and ``out/best/model`` against FL on ``n_runs`` seeds; write ``out/final_eval.json``
+    and each policy's ``evaluation`` block (:func:`evaluation_block`)."""
     import json
     import os
+
+    from controllers.policy_file import write_evaluation
 
     res = {}
     for name, stem in (("final", os.path.join(out, "model")), ("best", os.path.join(out, "best", "model"))):
         if os.path.exists(stem + ".zip"):
             res[name] = evaluate_policy_vs_fl(stem, n_runs=n_runs, seed=seed)
+            write_evaluation(stem, evaluation_block(res[name]))
     with open(os.path.join(out, "final_eval.json"), "w") as f:
         json.dump(res, f, indent=1, default=float)
     return res

@@ -9,107 +9,69 @@ What one run writes under ``out`` (default ``results/rl/runs/<algo>-<obs>-<scena
     tb/                                               TensorBoard logs
     final_eval.json                                   evaluation of the final and best policies
 
+In parts, as rl-baselines3-zoo's ``ExperimentManager``: the settings are a
+:class:`~needle_gym.rl.config.TrainConfig` (``TrainConfig.build``: the YAML + overrides, checked); :func:`setup`
+builds the envs and the model (fresh, resumed or warm-started), :func:`learn` runs SB3's ``learn`` with the
+module-level callbacks of :mod:`needle_gym.rl.callbacks`, :func:`save` writes the final policy (through
+:mod:`controllers.policy_file`) and the summary; :func:`train` does all three::
+
+    from needle_gym.rl.config import TrainConfig
+    from needle_gym.rl.train import train
+    summary = train(TrainConfig.build("sac", obs="state", seed=0, n_timesteps=20_000))
+
+The command line is :func:`needle_gym.rl.cli.train_main`.
+
 Observation choices (``obs``): ``"estimate"`` (a filter preset inside the env, ``filter=``), ``"measurement"``
 (raw ultrasound measurements with a short history, no filter), ``"state"`` (the true state, an oracle).
 """
 
 from __future__ import annotations
 
-import csv
 import glob
 import json
 import os
 import re
-import shlex
-import sys
 import time
+from dataclasses import dataclass
 
-import numpy as np
+from controllers.policy_file import policy_paths, read_policy
 
-from .config import ENV_ID, load_hyperparams, split_hyperparams
+from .config import OBS_CHOICES, TrainConfig
 
-__all__ = ["train", "make_training_env", "save_policy", "latest_checkpoint", "env_settings"]
-
-OBS_CHOICES = ("estimate", "measurement", "state")
-
-
-def env_settings(hp_env: dict, *, obs: str | None = None, filter: str | None = None, history: int | None = None,
-                 action_repeat: int | None = None, u_max: float | None = None, scenario: str | None = None,
-                 extra: dict | None = None) -> tuple[dict, int, int]:
-    """``(env_kwargs, action_repeat, history)`` from the YAML's ``env_kwargs`` and explicit overrides."""
-    kw = dict(hp_env or {})
-    k = int(kw.pop("action_repeat", 1) if action_repeat is None else action_repeat)
-    kw.pop("action_repeat", None)
-    h_yaml = kw.pop("history", None)
-    h_meas = kw.pop("measurement_history", 10)
-    if obs is not None:
-        if obs not in OBS_CHOICES:
-            raise ValueError(f"obs must be one of {OBS_CHOICES}, got obs={obs!r}")
-        kw["obs_mode"] = obs
-    kw.setdefault("obs_mode", "estimate")
-    if history is None:
-        history = h_meas if kw["obs_mode"] == "measurement" else (h_yaml or 1)
-    if filter is not None:
-        kw["filter"] = filter
-    if kw["obs_mode"] != "estimate":
-        kw.pop("filter", None)
-        kw.pop("filter_options", None)
-        kw.pop("include_cov", None)
-    if u_max is not None:
-        kw["u_max"] = float(u_max)
-    if scenario is not None:
-        kw["scenario"] = scenario
-    kw.update(extra or {})
-    return kw, k, int(history)
+__all__ = ["train", "setup", "learn", "save", "TrainingRun", "make_training_env", "latest_checkpoint",
+           "OBS_CHOICES"]
 
 
-def make_training_env(n_envs: int, env_kwargs: dict, action_repeat: int, history: int, seed: int | None,
-                      normalize: dict | None, training: bool = True, reward: dict | None = None,
-                      history_stride: int = 1, history_reduce: str = "last"):
-    """``VecNormalize([TrainingReward](VecMonitor(NeedleSB3VecEnv(...))))``: no VecNormalize when ``normalize`` is
-    falsy; :class:`~needle_gym.rl.wrappers.TrainingReward` when ``reward={"scale":, "floor":}`` (VecMonitor sits inside
-    it, so logged episode returns and the eval ``mean_reward`` stay in the env's own reward)."""
+def make_training_env(config: TrainConfig, *, n_envs: int, seed: int | None, training: bool = True,
+                      track: bool = False):
+    """``VecNormalize([TrainingReward](VecMonitor([EvalTracking](make_sb3_vec_env(...)))))`` for ``config``: no
+    VecNormalize when ``config.normalize`` is None; :class:`~needle_gym.rl.wrappers.TrainingReward` when
+    ``config.reward`` is set (VecMonitor sits inside it, so logged episode returns and the eval ``mean_reward``
+    stay in the env's own reward); :class:`~needle_gym.rl.callbacks.EvalTracking` when ``track`` (the eval env).
+    The adapter chain: :func:`needle_gym.sb3_vec_env.make_sb3_vec_env` (action repeat, history)."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from ..sb3_vec_env import NeedleSB3VecEnv
+    from ..sb3_vec_env import make_sb3_vec_env
+    from .callbacks import EvalTracking
     from .wrappers import TrainingReward
 
-    venv = NeedleSB3VecEnv(n_envs, action_repeat=action_repeat, history=history, history_stride=history_stride,
-                           history_reduce=history_reduce,
-                           **env_kwargs)
+    venv = make_sb3_vec_env(n_envs, action_repeat=config.action_repeat, history=config.history,
+                            history_stride=config.history_stride, history_reduce=config.history_reduce,
+                            **config.env_kwargs)
     if seed is not None:
         venv.seed(seed)
+    if track:
+        cfg = venv.unwrapped.config
+        venv = EvalTracking(venv, max_steps=cfg.max_steps, x_limit=cfg.x_limit, dt=cfg.dt)
     venv = VecMonitor(venv)
-    if reward:  # also on the eval env: sync_envs_normalization needs the same wrapper chain
-        venv = TrainingReward(venv, **reward)
-    if normalize:
-        opts = dict(normalize)
+    if config.reward:  # also on the eval env: sync_envs_normalization needs the same wrapper chain
+        venv = TrainingReward(venv, **config.reward)
+    if config.normalize:
+        opts = dict(config.normalize)
         if not training:
             opts["norm_reward"] = False
         venv = VecNormalize(venv, training=training, **opts)
     return venv
-
-
-def save_policy(model, venv, stem: str, meta: dict) -> None:
-    """Write ``stem.zip`` (model), ``stem.vecnormalize.pkl`` (if ``venv`` is a VecNormalize) and ``stem.json``."""
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    os.makedirs(os.path.dirname(os.path.abspath(stem)), exist_ok=True)
-    model.save(stem + ".zip", exclude=["replay_buffer", "ep_info_buffer", "ep_success_buffer"])
-    if isinstance(venv, VecNormalize):
-        venv.save(stem + ".vecnormalize.pkl")
-    tmp = stem + ".json.tmp"
-    with open(tmp, "w") as f:
-        json.dump(meta, f, indent=1, default=_jsonable)
-    os.replace(tmp, stem + ".json")
-
-
-def _jsonable(v):
-    if isinstance(v, (np.integer, np.floating)):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    return repr(v)
 
 
 def latest_checkpoint(folder: str) -> tuple[str, str | None, str | None, int] | None:
@@ -136,17 +98,14 @@ def _warm_start(model, env, init_from: str, history: tuple | None = None) -> Non
 
     from stable_baselines3.common.vec_env import VecNormalize
 
-    stem = init_from
-    for ext in (".zip", ".json", ".vecnormalize.pkl"):
-        if stem.endswith(ext):
-            stem = stem[: -len(ext)]
+    zip_path, norm_path, meta_path = policy_paths(init_from)
+    stem = zip_path[: -len(".zip")]
     if history is not None:
-        if not os.path.exists(stem + ".json"):
-            raise ValueError(f"init_from={init_from!r}: no {stem}.json beside it (a saved policy: model.zip with "
+        if not os.path.exists(meta_path):
+            raise ValueError(f"init_from={init_from!r}: no {meta_path} beside it (a saved policy: model.zip with "
                              "its .json and .vecnormalize.pkl, e.g. a run's model or best/model, not a checkpoint)")
-        with open(stem + ".json") as f:
-            meta = json.load(f)
-        saved = (int(meta.get("history", 1)), int(meta.get("history_stride", 1)), meta.get("history_reduce", "last"))
+        rec = read_policy(init_from)
+        saved = (rec.history, rec.history_stride, rec.history_reduce)
         if saved != tuple(history):
             raise ValueError(f"{init_from}: trained with (history, history_stride, history_reduce) = {saved}, "
                              f"this run uses {tuple(history)}")
@@ -169,150 +128,49 @@ def _warm_start(model, env, init_from: str, history: tuple | None = None) -> Non
         env.obs_rms = old.obs_rms.copy()
 
 
-def _tracking_eval_callback_class():
-    from stable_baselines3.common.callbacks import EvalCallback
+@dataclass
+class TrainingRun:
+    """What :func:`setup` builds: the model, its training and eval envs, where a resumed run starts
+    (``start_steps`` timesteps, ``prior_wall`` s of earlier parts), ``t0`` (``time.perf_counter()`` at the start
+    of this part) and the policy writer."""
 
-    class TrackingEvalCallback(EvalCallback):
-        """EvalCallback that re-seeds its env before every evaluation (the same episodes every time), also
-        measures the tracking RMSE (termination charged x_limit for every remaining period), writes a CSV row
-        per evaluation and saves the policy with the lowest RMSE together with its VecNormalize statistics."""
-
-        def __init__(self, eval_env, *, eval_seed: int, csv_path: str, best_stem: str | None, meta_fn, t0: float,
-                     action_repeat: int, max_steps: int, x_limit: float, **kwargs):
-            super().__init__(eval_env, **kwargs)
-            self.eval_seed, self.csv_path, self.best_stem, self.meta_fn = eval_seed, csv_path, best_stem, meta_fn
-            self.t0, self.k, self.max_steps, self.x_limit = t0, action_repeat, max_steps, x_limit
-            self.best_rmse = np.inf
-            self.rows: list[dict] = []
-
-        def _log_success_callback(self, locals_, globals_):
-            super()._log_success_callback(locals_, globals_)
-            info = locals_["info"]
-            self._sq += info.get("sq_err", 0.0)
-            self._periods += info.get("periods", 0)
-            if locals_["done"] and not info.get("TimeLimit.truncated", False):
-                left = self.max_steps - int(round(info["t"] / self.dt))
-                self._sq += left * self.x_limit**2
-                self._periods += left
-                self._terminated += 1
-
-        def _on_step(self) -> bool:
-            due = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
-            if due:
-                self.eval_env.seed(self.eval_seed)
-                self._sq, self._periods, self._terminated = 0.0, 0, 0
-                self.dt = self.eval_env.get_attr("config")[0].dt
-            cont = super()._on_step()
-            if due:
-                rmse = float(np.sqrt(self._sq / max(self._periods, 1)))
-                self.logger.record("eval/tracking_rmse_mm", rmse)
-                row = dict(timesteps=self.num_timesteps, env_steps=self.num_timesteps * self.k,
-                           wall_s=round(time.perf_counter() - self.t0, 1), mean_reward=float(self.last_mean_reward),
-                           tracking_rmse_mm=rmse, terminated=self._terminated)
-                self.rows.append(row)
-                new = not os.path.exists(self.csv_path)
-                with open(self.csv_path, "a", newline="") as f:
-                    w = csv.DictWriter(f, fieldnames=list(row))
-                    if new:
-                        w.writeheader()
-                    w.writerow(row)
-                if self.best_stem is not None and rmse < self.best_rmse:
-                    self.best_rmse = rmse
-                    meta = self.meta_fn()
-                    meta["selection"] = dict(eval_tracking_rmse_mm=rmse, timesteps=self.num_timesteps,
-                                             eval_seed=self.eval_seed, n_eval_episodes=self.n_eval_episodes)
-                    save_policy(self.model, self.model.get_env(), self.best_stem, meta)
-            return cont
-
-    return TrackingEvalCallback
+    config: TrainConfig
+    model: object
+    env: object
+    eval_env: object
+    start_steps: int
+    prior_wall: float
+    resumed: bool
+    t0: float
+    writer: object
 
 
-def train(
-    algo: str = "SAC",
-    *,
-    scenario: str = "paper-table3",
-    obs: str | None = None,
-    filter: str | None = None,
-    history: int | None = None,
-    history_stride: int | None = None,
-    history_reduce: str | None = None,
-    action_repeat: int | None = None,
-    u_max: float | None = None,
-    env_extra: dict | None = None,
-    seed: int = 0,
-    n_timesteps: int | None = None,
-    out: str | None = None,
-    eval_freq: int | None = None,
-    n_eval_envs: int | None = None,
-    eval_seed: int = 100_000,
-    checkpoint_freq: int = 50_000,
-    resume: bool = False,
-    progress_bar: bool = True,
-    tensorboard: bool = True,
-    hyperparams_path: str | None = None,
-    overrides: dict | None = None,
-    verbose: int = 0,
-    command: str | None = None,
-    threads: int = 1,
-    init_from: str | None = None,
-) -> dict:
-    """Train ``algo`` (any SB3 algorithm by name) with the YAML hyperparameters of ``scenario``; return a summary.
-
-    Timesteps (``n_timesteps``, ``eval_freq``, ``checkpoint_freq``) count SB3 timesteps = decisions summed over
-    envs; one decision is ``action_repeat`` control periods (env steps). ``overrides`` replace YAML keys
-    (e.g. ``{"learning_rate": 1e-3}``). ``resume=True`` continues from the newest checkpoint in ``out``.
-    ``init_from``: a saved policy (stem, .zip or .json) whose network weights (and observation statistics) start
-    a fresh run (e.g. fine-tuning a true-state policy on the filter's estimate; the replay buffer starts empty).
-    """
+def setup(config: TrainConfig) -> TrainingRun:
+    """Build the envs and the model of ``config`` (resumed from the newest checkpoint in ``config.out`` with
+    ``resume``; warm-started from ``init_from``); create the run folder."""
     import stable_baselines3 as sb3
     import torch
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
-    torch.set_num_threads(int(threads))
-    algo_name = algo.upper()
-    cls = getattr(sb3, algo_name, None)
-    if cls is None:
-        raise ValueError(f"unknown SB3 algorithm {algo!r}; use one of PPO, SAC, TD3, A2C, DDPG")
-    hp = load_hyperparams(algo_name.lower(), scenario, path=hyperparams_path)
-    for k_, v_ in (overrides or {}).items():
-        hp[k_] = v_
-    setup, algo_kwargs = split_hyperparams(hp)
-    env_kwargs, k, h = env_settings(setup.get("env_kwargs", {}), obs=obs, filter=filter, history=history,
-                                    action_repeat=action_repeat, u_max=u_max, scenario=scenario, extra=env_extra)
-    hs = int(history_stride if history_stride is not None else env_kwargs.pop("history_stride", 1))
-    env_kwargs.pop("history_stride", None)
-    hr = str(history_reduce if history_reduce is not None else env_kwargs.pop("history_reduce", "last"))
-    env_kwargs.pop("history_reduce", None)
-    n_envs = int(setup.get("n_envs", 8))
-    total = int(float(n_timesteps if n_timesteps is not None else setup.get("n_timesteps", 100_000)))
-    eval_freq = int(float(eval_freq if eval_freq is not None else setup.get("eval_freq", 20_000)))
-    n_eval = int(n_eval_envs if n_eval_envs is not None else setup.get("n_eval_envs", 16))
-    normalize = setup.get("normalize", {"norm_obs": True, "norm_reward": True})
-    if isinstance(normalize, dict) and "gamma" not in normalize and "gamma" in algo_kwargs:
-        normalize = {**normalize, "gamma": algo_kwargs["gamma"]}
-    mode = env_kwargs["obs_mode"]
-    out = out or os.path.join("results", "rl", "runs", f"{algo_name.lower()}-{mode}-{scenario}-s{seed}")
+    from .callbacks import PolicyWriter
+
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"train/setup take a TrainConfig (TrainConfig.build(...)), got {type(config).__name__}")
+    torch.set_num_threads(config.threads)
+    c = config
+    cls = getattr(sb3, c.algo)
+    out = c.out
     os.makedirs(out, exist_ok=True)
     ckpt_dir = os.path.join(out, "checkpoints")
-    command = command or " ".join(shlex.quote(a) for a in sys.argv)
-
-    reward = setup.get("reward")
-    env = make_training_env(n_envs, env_kwargs, k, h, seed, normalize, training=True, reward=reward,
-                            history_stride=hs, history_reduce=hr)
-    eval_env = make_training_env(n_eval, env_kwargs, k, h, None, normalize, training=False, reward=reward,
-                                 history_stride=hs, history_reduce=hr)
-    base = env.unwrapped if hasattr(env, "unwrapped") else env
-    cfg = base.config
-
-    start_steps = 0
-    prior_wall = 0.0
-    ck = latest_checkpoint(ckpt_dir) if resume else None
-    if resume and ck is None and os.path.exists(os.path.join(out, "model.json")):
+    env = make_training_env(c, n_envs=c.n_envs, seed=c.seed, training=True)
+    eval_env = make_training_env(c, n_envs=c.n_eval_envs, seed=None, training=False, track=True)
+    start_steps, prior_wall = 0, 0.0
+    ck = latest_checkpoint(ckpt_dir) if c.resume else None
+    if c.resume and ck is None and os.path.exists(os.path.join(out, "model.json")):
         raise ValueError(f"--resume: no checkpoint in {ckpt_dir}")
     if ck is not None:
         zip_path, vn_path, rb_path, start_steps = ck
-        if vn_path and normalize:
+        if vn_path and c.normalize:
             env = VecNormalize.load(vn_path, env.venv)
             env.training = True
         model = cls.load(zip_path, env=env, device="cpu")
@@ -325,60 +183,63 @@ def train(
     else:
         for f_ in glob.glob(os.path.join(out, "eval_curve.csv")):
             os.remove(f_)
-        model = cls(setup.get("policy", "MlpPolicy"), env, seed=seed, verbose=verbose, device="cpu",
-                    tensorboard_log=os.path.join(out, "tb") if tensorboard else None, **algo_kwargs)
-        if init_from is not None:
-            _warm_start(model, env, init_from, history=(h, hs, hr))
-
+        model = cls(c.policy, env, seed=c.seed, verbose=c.verbose, device="cpu",
+                    tensorboard_log=os.path.join(out, "tb") if c.tensorboard else None, **c.algo_kwargs())
+        if c.init_from is not None:
+            _warm_start(model, env, c.init_from, history=(c.history, c.history_stride, c.history_reduce))
     t0 = time.perf_counter()
+    names = env.unwrapped.venv.observation_names
+    return TrainingRun(config=c, model=model, env=env, eval_env=eval_env, start_steps=start_steps,
+                       prior_wall=prior_wall, resumed=ck is not None, t0=t0,
+                       writer=PolicyWriter(c, obs_names=names, t0=t0 - prior_wall))
 
-    def meta_fn() -> dict:
-        steps = int(model.num_timesteps)
-        return dict(
-            format="needle-gym-policy/1", algo=algo_name, env_id=ENV_ID,
-            env_kwargs={**env_kwargs, "reference": env_kwargs.get("reference", "regulate")},
-            action_repeat=k, history=h, **({"history_stride": hs} if hs > 1 else {}),
-            **({"history_reduce": hr} if hr != "last" else {}),
-            obs_names=list(base.venv.observation_names),
-            normalize=normalize, training_reward=reward,
-            training=dict(command=command, seed=seed, scenario=scenario, decisions=steps, env_steps=steps * k,
-                          n_envs=n_envs, wall_s=round(prior_wall + time.perf_counter() - t0, 1),
-                          hyperparams={kk: vv for kk, vv in hp.items()}, sb3=sb3.__version__,
-                          torch=torch.__version__, threads=int(threads),
-                          **({"init_from": init_from} if init_from else {})),
-        )
 
-    Eval = _tracking_eval_callback_class()
-    eval_cb = Eval(eval_env, eval_seed=eval_seed, csv_path=os.path.join(out, "eval_curve.csv"),
-                   best_stem=os.path.join(out, "best", "model"), meta_fn=meta_fn, t0=t0 - prior_wall,
-                   action_repeat=k, max_steps=cfg.max_steps, x_limit=cfg.x_limit,
-                   n_eval_episodes=n_eval, eval_freq=max(eval_freq // n_envs, 1), log_path=out,
-                   deterministic=True, verbose=verbose)
-    ckpt_cb = CheckpointCallback(save_freq=max(int(checkpoint_freq) // n_envs, 1), save_path=ckpt_dir,
+def learn(run: TrainingRun):
+    """``model.learn`` up to ``config.n_timesteps`` with the checkpoint, evaluation and train-state callbacks;
+    returns the :class:`~needle_gym.rl.callbacks.TrackingEvalCallback` (its ``rows`` and ``best_rmse``)."""
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+
+    from .callbacks import TrackingEvalCallback, TrainStateCallback
+
+    c, model = run.config, run.model
+    every = max(c.checkpoint_freq // c.n_envs, 1)
+    t0 = run.t0 - run.prior_wall
+    eval_cb = TrackingEvalCallback(run.eval_env, eval_seed=c.eval_seed, csv_path=os.path.join(c.out, "eval_curve.csv"),
+                                   best_stem=os.path.join(c.out, "best", "model"), writer=run.writer, t0=t0,
+                                   action_repeat=c.action_repeat, n_eval_episodes=c.n_eval_envs,
+                                   eval_freq=max(c.eval_freq // c.n_envs, 1), log_path=c.out, deterministic=True,
+                                   verbose=c.verbose)
+    ckpt_cb = CheckpointCallback(save_freq=every, save_path=os.path.join(c.out, "checkpoints"),
                                  name_prefix="rl_model", save_replay_buffer=hasattr(model, "replay_buffer"),
-                                 save_vecnormalize=bool(normalize))
+                                 save_vecnormalize=bool(c.normalize))
+    state_cb = TrainStateCallback(os.path.join(c.out, "train_state.json"), every=every, t0=t0)
+    remaining = max(c.n_timesteps - run.start_steps, 0)
+    model.learn(remaining, callback=CallbackList([ckpt_cb, eval_cb, state_cb]), progress_bar=c.progress_bar,
+                reset_num_timesteps=not run.resumed, tb_log_name=c.algo.lower())
+    return eval_cb
 
-    class _WallState(BaseCallback):
-        def _on_step(self_inner) -> bool:
-            if self_inner.n_calls % max(int(checkpoint_freq) // n_envs, 1) == 0:
-                with open(os.path.join(out, "train_state.json"), "w") as f:
-                    json.dump({"wall_s": prior_wall + time.perf_counter() - t0,
-                               "timesteps": int(model.num_timesteps)}, f)
-            return True
 
-    remaining = max(total - start_steps, 0)
-    model.learn(remaining, callback=CallbackList([ckpt_cb, eval_cb, _WallState()]), progress_bar=progress_bar,
-                reset_num_timesteps=ck is None, tb_log_name=f"{algo_name.lower()}")
-    wall = prior_wall + time.perf_counter() - t0
-    meta = meta_fn()
-    meta["training"]["wall_s"] = round(wall, 1)
-    save_policy(model, env, os.path.join(out, "model"), meta)
-    summary = dict(out=out, algo=algo_name, seed=seed, decisions=int(model.num_timesteps),
-                   env_steps=int(model.num_timesteps) * k, wall_s=round(wall, 1), eval_curve=eval_cb.rows,
-                   best_eval_rmse_mm=float(eval_cb.best_rmse), env_kwargs=env_kwargs, action_repeat=k, history=h,
-                   history_stride=hs, history_reduce=hr)
-    with open(os.path.join(out, "train_summary.json"), "w") as f:
-        json.dump(summary, f, indent=1, default=_jsonable)
-    env.close()
-    eval_env.close()
+def save(run: TrainingRun, eval_cb) -> dict:
+    """Write the final policy (``out/model.*``) and ``out/train_summary.json``; close the envs; return the
+    summary."""
+    c, model = run.config, run.model
+    wall = run.prior_wall + time.perf_counter() - run.t0
+    run.writer.save(model, run.env, os.path.join(c.out, "model"))
+    steps = int(model.num_timesteps)
+    summary = dict(out=c.out, algo=c.algo, seed=c.seed, decisions=steps, env_steps=steps * c.action_repeat,
+                   wall_s=round(wall, 1), eval_curve=eval_cb.rows, best_eval_rmse_mm=float(eval_cb.best_rmse),
+                   env_kwargs=c.env_kwargs, action_repeat=c.action_repeat, history=c.history,
+                   history_stride=c.history_stride, history_reduce=c.history_reduce)
+    with open(os.path.join(c.out, "train_summary.json"), "w") as f:
+        json.dump(summary, f, indent=1, default=float)
+    run.env.close()
+    run.eval_env.close()
     return summary
+
+
+def train(config: TrainConfig) -> dict:
+    """Train ``config`` (a :class:`~needle_gym.rl.config.TrainConfig`): :func:`setup`, :func:`learn`,
+    :func:`save`; return the summary (``out``, ``decisions``, ``env_steps``, ``wall_s``, ``eval_curve``, ...)."""
+    run = setup(config)
+    eval_cb = learn(run)
+    return save(run, eval_cb)

@@ -1,0 +1,154 @@
+"""The policy file format: one home for what training writes and :class:`~controllers.policy.PolicyController` reads.
+
+A saved policy is three files side by side, named from one stem::
+
+    <stem>.zip                # the SB3 model
+    <stem>.vecnormalize.pkl   # its VecNormalize statistics (observation mean/variance, clip), if normalised
+    <stem>.json               # its settings (below)
+
+The JSON (``format: "needle-gym-policy/2"``, written by :func:`write_policy`)::
+
+    format, algo, env_id
+    env_kwargs               the env settings it was trained with (obs_mode, filter, u_max, scenario, reference, ...)
+    action_repeat, history, history_stride, history_reduce     the decisions and frames it acts on
+    obs_names                one frame's components (controllers.observation)
+    normalize, training_reward
+    config                   the effective training settings as run (needle_gym.rl.config.TrainConfig)
+    git_commit               ``git rev-parse HEAD`` of the code that trained it, or null
+    training                 decisions, env steps, wall time, library versions, command
+    selection                (best-on-eval policies) the evaluation that selected it
+    evaluation               closed-loop evaluation against FL, written by code (needle_gym.rl.evaluate), or null
+
+:func:`read_policy` also reads the older ``needle-gym-policy/1`` files (the policies shipped in ``policies/``):
+the same top-level settings, ``history_stride`` / ``history_reduce`` only when not 1 / ``"last"``, no ``config``
+or ``git_commit``. Both give the same :class:`PolicyFile` record.
+
+This module does not import ``needle_gym``; stable-baselines3 is imported only inside :func:`write_policy`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .history import check_history_reduce
+
+__all__ = ["FORMAT", "READABLE_FORMATS", "SUFFIXES", "PolicyFile", "policy_paths", "read_policy", "write_policy",
+           "write_evaluation", "git_commit"]
+
+FORMAT = "needle-gym-policy/2"
+READABLE_FORMATS = ("needle-gym-policy/1", FORMAT)
+#: the three files of a saved policy: model, VecNormalize statistics, settings
+SUFFIXES = (".zip", ".vecnormalize.pkl", ".json")
+
+
+def policy_paths(path: str) -> tuple[str, str, str]:
+    """``(stem.zip, stem.vecnormalize.pkl, stem.json)`` for a path to any of them or to the stem."""
+    stem = str(path)
+    for ext in SUFFIXES:
+        if stem.endswith(ext):
+            stem = stem[: -len(ext)]
+            break
+    return tuple(stem + ext for ext in SUFFIXES)
+
+
+@dataclass(frozen=True)
+class PolicyFile:
+    """What :func:`read_policy` returns: the settings a policy acts with, and the raw JSON (``meta``)."""
+
+    algo: str
+    env_kwargs: dict
+    action_repeat: int = 1
+    history: int = 1
+    history_stride: int = 1
+    history_reduce: str = "last"
+    obs_names: tuple = ()
+    format: str = FORMAT
+    meta: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def from_meta(cls, meta: dict) -> PolicyFile:
+        """The record of a JSON dict of either readable format (``ValueError`` for an unknown one)."""
+        fmt = meta.get("format", "needle-gym-policy/1")
+        if fmt not in READABLE_FORMATS:
+            raise ValueError(f"policy format {fmt!r} is not readable here; readable: {READABLE_FORMATS}")
+        return cls(algo=str(meta.get("algo", "PPO")), env_kwargs=dict(meta.get("env_kwargs", {})),
+                   action_repeat=int(meta.get("action_repeat", 1)), history=int(meta.get("history", 1)),
+                   history_stride=int(meta.get("history_stride", 1)),
+                   history_reduce=check_history_reduce(meta.get("history_reduce", "last")),
+                   obs_names=tuple(meta.get("obs_names", ())), format=fmt, meta=meta)
+
+
+def read_policy(path: str) -> PolicyFile:
+    """The :class:`PolicyFile` of the policy at ``path`` (its .zip, .json or stem); ``ValueError`` if the model
+    or its JSON is missing."""
+    zip_path, _, meta_path = policy_paths(path)
+    for p in (zip_path, meta_path):
+        if not os.path.exists(p):
+            raise ValueError(f"no saved policy at {path!r}: {p} is missing")
+    with open(meta_path) as f:
+        return PolicyFile.from_meta(json.load(f))
+
+
+def git_commit(folder: str | None = None) -> str | None:
+    """``git rev-parse HEAD`` in ``folder`` (default: this package's folder), or None if there is no git or repo."""
+    folder = folder or os.path.dirname(os.path.abspath(__file__))
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=folder, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (out.stdout.strip() or None) if out.returncode == 0 else None
+
+
+def _jsonable(v):
+    if isinstance(v, (np.integer, np.floating, np.bool_)):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return repr(v)
+
+
+def _write_json(path: str, meta: dict) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(meta, f, indent=1, default=_jsonable)
+    os.replace(tmp, path)
+
+
+def write_policy(stem: str, model, venv, *, algo: str, env_id: str, env_kwargs: dict, action_repeat: int,
+                 history: int, history_stride: int, history_reduce: str, obs_names, normalize, training_reward,
+                 config: dict, training: dict, selection: dict | None = None, evaluation: dict | None = None,
+                 commit: str | None = None) -> dict:
+    """Write ``stem.zip`` (``model``, without replay buffer), ``stem.vecnormalize.pkl`` (if ``venv`` is a
+    ``VecNormalize``) and ``stem.json`` (the settings above; ``commit``: default :func:`git_commit`); return the
+    JSON dict. ``config``: the effective training settings as a plain dict."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    os.makedirs(os.path.dirname(os.path.abspath(stem)) or ".", exist_ok=True)
+    model.save(stem + ".zip", exclude=["replay_buffer", "ep_info_buffer", "ep_success_buffer"])
+    if isinstance(venv, VecNormalize):
+        venv.save(stem + ".vecnormalize.pkl")
+    meta = dict(format=FORMAT, algo=str(algo), env_id=env_id, env_kwargs=dict(env_kwargs),
+                action_repeat=int(action_repeat), history=int(history), history_stride=int(history_stride),
+                history_reduce=check_history_reduce(history_reduce), obs_names=list(obs_names),
+                normalize=normalize, training_reward=training_reward, config=config,
+                git_commit=git_commit() if commit is None else commit, training=training,
+                **({"selection": selection} if selection is not None else {}), evaluation=evaluation)
+    _write_json(stem + ".json", meta)
+    return meta
+
+
+def write_evaluation(path: str, evaluation: dict) -> dict:
+    """Set the ``evaluation`` block of the policy at ``path`` (a dict produced by code, e.g.
+    ``needle_gym.rl.evaluate.evaluation_block``); return the updated JSON dict."""
+    _, _, meta_path = policy_paths(path)
+    with open(meta_path) as f:
+        meta = json.load(f)
+    PolicyFile.from_meta(meta)  # refuses an unknown format before writing
+    meta["evaluation"] = evaluation
+    _write_json(meta_path, meta)
+    return meta

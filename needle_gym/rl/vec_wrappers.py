@@ -1,0 +1,158 @@
+"""Action repeat and observation history as stable-baselines3 ``VecEnvWrapper`` s, usable on any ``VecEnv``.
+
+In the style of SB3's ``VecFrameStack``: they wrap the batched adapter
+(:class:`~needle_gym.sb3_vec_env.NeedleSB3VecEnv`), a ``DummyVecEnv`` or a ``SubprocVecEnv`` of single envs alike,
+and an rl-zoo run can put them in its wrapper chain. Stack them with the history inside the repeat, so that every
+control period enters the history::
+
+    venv = VecActionRepeat(VecObservationHistory(NeedleSB3VecEnv(16), 3, stride=4), 10)
+
+(:func:`needle_gym.sb3_vec_env.make_sb3_vec_env` builds exactly that chain.)
+
+* :class:`VecActionRepeat` (``k``): hold each action for k steps of the inner env (k control periods); one
+  ``step`` is one decision, its reward the sum of the k periods' rewards (summed in float64, returned as
+  float32). An env whose episode ends inside a held action ends the decision there: ``dones[i]`` is set, its
+  ``infos[i]`` is the info of the period it ended in (``terminal_observation``, ``TimeLimit.truncated``), and
+  only its own periods are credited (reward, ``periods``, the summed info keys such as ``sq_err``). The inner
+  env has already restarted that env (SB3's auto-reset); the wrapper plays ``a = 0`` there for the remaining
+  periods of the decision, whose rewards are not credited, so the new episode's first decision comes up to
+  k - 1 periods after its start. ``infos[i]["periods"]``: the periods the decision covered.
+* :class:`VecObservationHistory` (``history=h``, ``stride=s``, ``reduce``): the observation is h frames of the
+  inner env's observations, oldest first, by the one rule of :mod:`controllers.history` (the frame of every s-th
+  period, the mean of each s periods, or geometric blocks); a new episode fills every slot with its first
+  observation; ``terminal_observation`` becomes the stacked frames of the episode's last period.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvWrapper
+
+from controllers.history import HistoryBuffer, check_history_reduce, history_window
+
+__all__ = ["VecActionRepeat", "VecObservationHistory", "stacked_space", "check_int"]
+
+
+def check_int(name: str, value, low: int = 1) -> int:
+    """``value`` as an int >= ``low`` (``ValueError`` naming ``name`` otherwise)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)) or int(value) != value \
+            or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {name}={value!r}")
+    return int(value)
+
+
+def stacked_space(space: spaces.Box, history: int) -> spaces.Box:
+    """The Box of ``history`` stacked copies of ``space`` (flat, oldest first)."""
+    if history == 1:
+        return space
+    return spaces.Box(np.tile(space.low, history), np.tile(space.high, history), dtype=space.dtype)
+
+
+class _OwnAttrs(VecEnvWrapper):
+    """``get_attr`` answers the wrapper's own settings (:attr:`OWN`), everything else from the inner env."""
+
+    OWN: tuple[str, ...] = ()
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        if attr_name in self.OWN:
+            return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+        return self.venv.get_attr(attr_name, indices)
+
+
+class VecActionRepeat(_OwnAttrs):
+    """Hold each action for ``action_repeat`` inner steps (see the module docstring for the conventions).
+
+    ``sum_info_keys``: per-period info values summed over the credited periods of a decision (default
+    ``("sq_err",)``, the squared tracking error the adapter reports; absent keys are skipped).
+    """
+
+    OWN = ("action_repeat",)
+
+    def __init__(self, venv, action_repeat: int, *, sum_info_keys=("sq_err",)):
+        self.action_repeat = check_int("action_repeat", action_repeat)
+        self.sum_info_keys = tuple(sum_info_keys)
+        super().__init__(venv)
+        self._actions = None
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_async(self, actions) -> None:
+        self._actions = np.array(actions)
+
+    def step_wait(self):
+        n = self.num_envs
+        actions = self._actions
+        rewards = np.zeros(n, dtype=np.float64)
+        periods = np.zeros(n, dtype=np.int64)
+        sums = {key: [0.0] * n for key in self.sum_info_keys}
+        ended = np.zeros(n, dtype=bool)
+        end_infos: dict[int, dict] = {}
+        for _ in range(self.action_repeat):
+            obs, r, dones, infos = self.venv.step(actions)
+            live = ~ended
+            rewards[live] += r[live]
+            periods[live] += 1
+            for key, acc in sums.items():
+                for i in np.flatnonzero(live):
+                    if key in infos[i]:
+                        acc[i] += infos[i][key]
+            new = dones & live
+            if new.any():
+                for i in np.flatnonzero(new):
+                    end_infos[int(i)] = infos[i]
+                ended |= new
+                actions = np.where(ended.reshape((n,) + (1,) * (actions.ndim - 1)), np.zeros_like(actions), actions)
+        out = []
+        for i in range(n):
+            d = end_infos.get(i, infos[i])
+            for key, acc in sums.items():
+                if key in d:
+                    d[key] = acc[i]
+            d["periods"] = int(periods[i])
+            out.append(d)
+        return obs, rewards.astype(np.float32), ended, out
+
+
+class VecObservationHistory(_OwnAttrs):
+    """The last ``history`` frames of the inner env's observations (:mod:`controllers.history`), flat, oldest
+    first, shape ``(num_envs, history * d)`` float32; see the module docstring."""
+
+    OWN = ("history", "history_stride", "history_reduce")
+
+    def __init__(self, venv, history: int, *, stride: int = 1, reduce: str = "last"):
+        self.history = check_int("history", history)
+        self.history_stride = check_int("history_stride", stride)
+        self.history_reduce = check_history_reduce(reduce)
+        space = venv.observation_space
+        if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+            raise ValueError(f"VecObservationHistory needs a flat Box observation space, got {space!r}")
+        window = history_window(self.history, self.history_stride, self.history_reduce)
+        super().__init__(venv, observation_space=stacked_space(space, self.history))
+        self._buf = HistoryBuffer(venv.num_envs, window, space.shape[0])
+
+    def _stack(self, rows=None) -> np.ndarray:
+        return self._buf.stack(self.history, self.history_stride, self.history_reduce, rows)
+
+    def reset(self):
+        obs = self.venv.reset()
+        self._buf.fill(slice(None), np.asarray(obs))
+        return self._stack()
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        obs = np.asarray(obs)
+        if dones.any():
+            rows = np.flatnonzero(dones)
+            last = obs.copy()
+            for i in rows:
+                last[i] = infos[i]["terminal_observation"]
+            self._buf.push(last)
+            final = self._stack(rows)
+            for j, i in enumerate(rows):
+                infos[i]["terminal_observation"] = final[j]
+            self._buf.fill(rows, obs)
+        else:
+            self._buf.push(obs)
+        return self._stack(), rewards, dones, infos
