@@ -37,6 +37,10 @@ def test_training_saves_everything(run_dir):
         meta = json.load(f)
     assert meta["env_kwargs"]["obs_mode"] == "state" and meta["action_repeat"] == 10
     assert meta["training"]["env_steps"] == 12000 and meta["training"]["seed"] == 0
+    # the effective settings as run (TrainConfig), through the one policy-file module
+    assert meta["format"] == "needle-gym-policy/2" and "git_commit" in meta and meta["evaluation"] is None
+    assert meta["config"]["n_envs"] == 4 and meta["config"]["env_kwargs"]["max_time"] == 20.0
+    assert TrainConfig(**meta["config"]).history == meta["history"] == 1
     assert os.path.getsize(os.path.join(run_dir, "model.zip")) < 1_000_000
     assert latest_checkpoint(os.path.join(run_dir, "checkpoints"))[3] == 1200
 

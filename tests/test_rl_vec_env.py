@@ -334,3 +334,66 @@ def test_history_ring_buffer_equals_a_shifted_window():
         if t == 11:  # a new episode in row 1
             ring.fill([1], obs)
             shifted[1] = obs[1]
+
+
+def test_action_repeat_wrapper_follows_its_documented_convention_period_by_period():
+    """VecActionRepeat against the plain adapter stepped by hand: the reward and sq_err of a decision are the
+    float64 sums of its own periods (cast to float32 once), an env that ends inside the decision ends it there
+    (its info is that period's) and plays a = 0 for the rest; the observation is the last period's."""
+    from needle_gym.rl.vec_wrappers import VecActionRepeat
+
+    k = 10
+    wrapped = VecActionRepeat(NeedleSB3VecEnv(3, obs_mode="state", max_time=20.0), k)
+    plain = NeedleSB3VecEnv(3, obs_mode="state", max_time=20.0)
+    wrapped.seed(0), plain.seed(0)
+    np.testing.assert_array_equal(wrapped.reset(), plain.reset())
+    inside = 0
+    for t in range(12):
+        a = np.full((3, 1), 1.0 if t < 6 else 0.3, np.float32)
+        obs, r, d, infos = wrapped.step(a)
+        act, rew, sq, per = a.copy(), np.zeros(3), [0.0] * 3, [0] * 3
+        ended, end_info = np.zeros(3, bool), {}
+        for _ in range(k):
+            o, rr, dd, ii = plain.step(act)
+            assert rr.dtype == np.float64
+            for i in np.flatnonzero(~ended):
+                rew[i] += rr[i]
+                sq[i] += ii[i]["sq_err"]
+                per[i] += 1
+                if dd[i]:
+                    end_info[i] = ii[i]
+            ended |= dd
+            act[ended] = 0.0
+        np.testing.assert_array_equal(obs, o)
+        np.testing.assert_array_equal(r, rew.astype(np.float32))
+        np.testing.assert_array_equal(d, ended)
+        for i in range(3):
+            assert infos[i]["sq_err"] == sq[i] and infos[i]["periods"] == per[i]
+            if ended[i]:
+                np.testing.assert_array_equal(infos[i]["terminal_observation"], end_info[i]["terminal_observation"])
+                inside += per[i] < k
+        assert r.dtype == np.float32
+    assert inside >= 3
+
+
+@pytest.mark.parametrize("hist", [dict(history=3, history_stride=2), dict(history=2, history_stride=3,
+                                                                          history_reduce="mean"),
+                                  dict(history=2, history_stride=2, history_reduce="geometric")])
+def test_history_wrapper_equals_the_single_env_twin(hist):
+    """VecObservationHistory on the adapter = DummyVecEnv of single envs each in the Gymnasium twin
+    ObservationHistory (an independent ring per env), across terminations and truncations, terminal frames
+    included."""
+    from needle_gym.rl.vec_wrappers import VecActionRepeat
+
+    ours = make_sb3_vec_env(3, action_repeat=4, obs_mode="state", max_time=2.0, **hist)
+    ref = VecActionRepeat(DummyVecEnv([lambda: _single(obs_mode="state", max_time=2.0, **hist) for _ in range(3)]),
+                          4)
+    ours.seed(5), ref.seed(5)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
+    ends = 0
+    for t in range(30):
+        a = np.full((3, 1), 1.0 if (t // 5) % 2 == 0 else -0.5, np.float32)
+        out1, out2 = ours.step(a), ref.step(a)
+        _compare_step(*out1, *out2)
+        ends += int(out1[2].sum())
+    assert ends >= 6

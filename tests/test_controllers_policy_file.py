@@ -1,0 +1,121 @@
+"""The policy file format (controllers.policy_file): paths, both schemas, writing the effective settings, the
+evaluation block, and the layering (no needle_gym, no SB3 at import)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from controllers.policy_file import (
+    FORMAT,
+    SUFFIXES,
+    PolicyFile,
+    git_commit,
+    policy_paths,
+    read_policy,
+    write_evaluation,
+    write_policy,
+)
+
+POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies")
+
+
+def test_policy_paths_from_any_file_or_the_stem():
+    want = ("a/model.zip", "a/model.vecnormalize.pkl", "a/model.json")
+    assert SUFFIXES == (".zip", ".vecnormalize.pkl", ".json")
+    for p in ("a/model", "a/model.zip", "a/model.json", "a/model.vecnormalize.pkl"):
+        assert policy_paths(p) == want
+    from controllers.policy import policy_paths as again  # the controller's name is the same function
+
+    assert again is policy_paths
+
+
+@pytest.mark.parametrize("stem", sorted(f[:-5] for f in os.listdir(POLICIES) if f.endswith(".json")))
+def test_every_shipped_policy_reads_with_the_old_schema(stem):
+    rec = read_policy(os.path.join(POLICIES, stem + ".zip"))
+    with open(os.path.join(POLICIES, stem + ".json")) as f:
+        raw = json.load(f)
+    assert rec.format == raw["format"] == "needle-gym-policy/1" and rec.meta == raw
+    assert rec.algo == raw["algo"] and rec.env_kwargs == raw["env_kwargs"]
+    assert rec.action_repeat == raw["action_repeat"] and rec.history == raw["history"]
+    assert rec.history_stride == raw.get("history_stride", 1)
+    assert rec.history_reduce == raw.get("history_reduce", "last")
+    assert rec.obs_names == tuple(raw["obs_names"])
+
+
+def test_the_measurement_policy_keeps_its_frames():
+    rec = read_policy(os.path.join(POLICIES, "sac_measurement_paper-table3"))
+    assert (rec.history, rec.history_stride, rec.history_reduce) == (8, 10, "geometric")
+
+
+class _FakeModel:
+    def __init__(self):
+        self.saved = []
+
+    def save(self, path, exclude=None):
+        self.saved.append((path, tuple(exclude)))
+        with open(path, "wb") as f:
+            f.write(b"model")
+
+
+def _write(stem, **over):
+    kw = dict(algo="SAC", env_id="NeedleSteering-v0", env_kwargs={"obs_mode": "state", "scenario": "paper-table3"},
+              action_repeat=10, history=3, history_stride=2, history_reduce="mean",
+              obs_names=["x", "beta", "gamma", "x_ref", "x_ref_rate", "a_prev"], normalize=None, training_reward=None,
+              config={"algo": "SAC", "n_envs": 4}, training={"decisions": 5})
+    kw.update(over)
+    model = _FakeModel()
+    return model, write_policy(stem, model, None, **kw)
+
+
+def test_write_then_read_gives_the_same_record(tmp_path):
+    stem = str(tmp_path / "run" / "model")
+    model, meta = _write(stem)
+    assert model.saved == [(stem + ".zip", ("replay_buffer", "ep_info_buffer", "ep_success_buffer"))]
+    assert not os.path.exists(stem + ".vecnormalize.pkl")  # no VecNormalize: no statistics file
+    with open(stem + ".json") as f:
+        assert json.load(f) == meta
+    assert meta["format"] == FORMAT and meta["config"] == {"algo": "SAC", "n_envs": 4}
+    assert meta["evaluation"] is None and "selection" not in meta
+    rec = read_policy(stem)
+    assert rec == PolicyFile(algo="SAC", env_kwargs=meta["env_kwargs"], action_repeat=10, history=3,
+                             history_stride=2, history_reduce="mean", obs_names=tuple(meta["obs_names"]))
+    # the commit of the code, as git reports it here (None outside a repository)
+    assert meta["git_commit"] == git_commit()
+    _, meta = _write(stem, commit="abc", selection={"timesteps": 3})
+    assert meta["git_commit"] == "abc" and meta["selection"] == {"timesteps": 3}
+
+
+def test_git_commit_outside_a_repository_is_none(tmp_path):
+    assert git_commit(str(tmp_path)) is None
+    here = git_commit()
+    assert here is None or (len(here) == 40 and int(here, 16) >= 0)
+
+
+def test_evaluation_block_and_unknown_formats(tmp_path):
+    stem = str(tmp_path / "model")
+    _write(stem)
+    meta = write_evaluation(stem + ".json", {"ratio_rmse": 0.9})
+    assert read_policy(stem).meta["evaluation"] == {"ratio_rmse": 0.9} == meta["evaluation"]
+    meta["format"] = "needle-gym-policy/99"
+    with open(stem + ".json", "w") as f:
+        json.dump(meta, f)
+    with pytest.raises(ValueError, match="needle-gym-policy/99"):
+        read_policy(stem)
+    with pytest.raises(ValueError, match="needle-gym-policy/99"):
+        write_evaluation(stem, {})
+    with pytest.raises(ValueError, match="no saved policy"):
+        read_policy(str(tmp_path / "missing"))
+    with pytest.raises(ValueError, match="history_reduce"):
+        PolicyFile.from_meta({"history_reduce": "max"})
+
+
+def test_importing_it_imports_neither_needle_gym_nor_sb3():
+    code = ("import sys, controllers.policy_file, controllers.policy; "
+            "bad = [m for m in ('needle_gym', 'stable_baselines3', 'torch') if m in sys.modules]; "
+            "sys.exit(str(bad) if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": os.path.dirname(POLICIES)})
+    assert out.returncode == 0, out.stdout + out.stderr
