@@ -229,11 +229,13 @@ def _item(arr, i):
     return v.copy() if isinstance(v, np.ndarray) else v.item() if hasattr(v, "item") else v
 
 
-# -- single-env equivalents (for DummyVecEnv / make_vec_env comparisons and check_env) --------------------------
+# -- single-env twins: Gymnasium wrappers for one env (check_env, gym users, make_vec_env references) ----------
 class ActionRepeat(gym.Wrapper):
-    """Hold each action for ``k`` control periods; the reward is their sum; the episode ends where it ends.
+    """Hold each action for ``k`` control periods; the reward is their sum; the episode ends where it ends (a
+    single env has no other rows to keep stepping, unlike :class:`~needle_gym.rl.vec_wrappers.VecActionRepeat`).
 
-    Adds ``sq_err`` and ``periods`` to ``info`` like :class:`NeedleSB3VecEnv`.
+    Adds ``sq_err`` (summed over the periods) and ``periods`` to ``info``, as the adapter chain does
+    (k = 1: each period's own ``sq_err``).
     """
 
     def __init__(self, env: gym.Env, k: int):
@@ -254,8 +256,10 @@ class ActionRepeat(gym.Wrapper):
 
 
 class ObservationHistory(gym.Wrapper):
-    """Stack the last ``h`` control-period observations (oldest first); put it outside :class:`ActionRepeat`'s
-    inner env, i.e. ``ActionRepeat(ObservationHistory(env, h), k)``, so every period enters the history."""
+    """Stack the last ``h`` control-period observations (oldest first; the rule and ring of
+    :mod:`controllers.history`, as :class:`~needle_gym.rl.vec_wrappers.VecObservationHistory`); put it inside
+    :class:`ActionRepeat`, i.e. ``ActionRepeat(ObservationHistory(env, h), k)``, so every period enters the
+    history."""
 
     def __init__(self, env: gym.Env, h: int, stride: int = 1, reduce: str = "last"):
         super().__init__(env)
@@ -282,7 +286,9 @@ class ObservationHistory(gym.Wrapper):
 
 def make_single_env(*, action_repeat: int = 1, history: int = 1, history_stride: int = 1, history_reduce: str = "last",
                     **env_kwargs) -> gym.Env:
-    """``gym.make("NeedleSteering-v0", **env_kwargs)`` with the same history / action-repeat options, as one env."""
+    """``gym.make("NeedleSteering-v0", **env_kwargs)`` with the same history / action-repeat options, as one env
+    (the twins above; for a VecEnv of such envs with the adapter's conventions, wrap a ``DummyVecEnv`` of plain
+    single envs with :func:`make_sb3_vec_env` ``(venv=...)``)."""
     import needle_gym  # noqa: F401  (registers the env)
 
     env = gym.make("NeedleSteering-v0", **env_kwargs)

@@ -108,3 +108,49 @@ def test_evaluate_command_line_on_a_shipped_policy(tmp_path, capsys):
     assert open(path[:-4] + ".json").read() == before  # the shipped file is not rewritten
     with pytest.raises(SystemExit):
         evaluate_main([str(tmp_path / "missing.zip")])
+
+
+def test_eval_tracking_charges_terminations_like_the_closed_loop_evaluation():
+    """The training's eval tracking RMSE (EvalTracking over the first episode of each env) equals
+    evaluate_controller's pooled RMSE for the same actions on the same seeds: a run that terminates is charged
+    x_limit for every remaining period."""
+    import numpy as np
+
+    from needle_gym.rl.callbacks import EvalTracking
+    from needle_gym.rl.evaluate import evaluate_controller
+    from needle_gym.sb3_vec_env import make_sb3_vec_env
+
+    acts = np.array([1.0, 0.05, -1.0], np.float32)
+
+    class Constant:
+        uses_observations = True
+
+        def reset(self, batch_size):
+            pass
+
+        def act(self, obs):
+            return acts
+
+    ref = evaluate_controller(Constant(), n_runs=3, seed=7, obs_mode="state", max_time=10.0)
+    assert 1 <= ref["terminated"] < 3
+    venv = make_sb3_vec_env(3, obs_mode="state", max_time=10.0)
+    cfg = venv.unwrapped.config
+    tr = EvalTracking(venv, max_steps=cfg.max_steps, x_limit=cfg.x_limit, dt=cfg.dt)
+    tr.seed(7)
+    tr.reset()
+    for _ in range(cfg.max_steps + 5):  # past the end: second episodes are not counted
+        tr.step(acts[:, None])
+    assert tr.terminated == ref["terminated"] and tr.periods == 3 * cfg.max_steps
+    assert np.isclose(tr.rmse, ref["rmse_mm"], rtol=1e-12)
+    tr.reset()
+    assert (tr.sq, tr.periods, tr.terminated) == (0.0, 0, 0)
+
+
+def test_the_command_line_module_imports_no_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, needle_gym.rl.cli; bad = [m for m in ('stable_baselines3', 'torch') if m in sys.modules]; "
+            "sys.exit(str(bad) if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr

@@ -1,8 +1,13 @@
 """Reinforcement learning on needle-gym with stable-baselines3 (training, evaluation, hyperparameters, benchmark).
 
-* :func:`needle_gym.rl.train.train` — train any SB3 algorithm with the zoo-style YAML of
-  ``needle_gym/rl/hyperparams/<algo>.yml`` (keyed by env id, then scenario), ``VecNormalize`` saved with the
-  model, ``EvalCallback`` on a separate env with fixed seeds, checkpoints, ``resume``, TensorBoard.
+* :class:`needle_gym.rl.config.TrainConfig` — the effective settings of a run, built from the zoo-style YAML of
+  ``needle_gym/rl/hyperparams/<algo>.yml`` (keyed by env id, then scenario) and overrides, checked.
+* :func:`needle_gym.rl.train.train` — train any SB3 algorithm in parts (setup, learn, save): ``VecNormalize``
+  saved with the model, an ``EvalCallback`` on a separate env with fixed seeds (:mod:`needle_gym.rl.callbacks`),
+  checkpoints, ``resume``, TensorBoard; the policy written through :mod:`controllers.policy_file`.
+* :mod:`needle_gym.rl.vec_wrappers` — action repeat and observation history as SB3 ``VecEnvWrapper`` s on any
+  VecEnv.
+* :mod:`needle_gym.rl.cli` — the ``train`` and ``evaluate`` command lines (``train_main``, ``evaluate_main``).
 * :func:`needle_gym.rl.evaluate.evaluate_controller` — closed-loop tracking RMSE of any controller (a
   trained policy through :class:`controllers.policy.PolicyController`, feedback linearisation, ...) over N
   seeded runs of the native vector env.

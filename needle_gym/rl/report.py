@@ -82,12 +82,13 @@ def curves(runs: list[str], out: str, fl_rmse: float | None = None) -> dict:
 
 def ship(stem: str, dest: str, note: str = "") -> None:
     """Copy ``stem.{zip,vecnormalize.pkl,json}`` to ``dest.*`` and write ``dest.md`` describing its training."""
+    from controllers.policy_file import policy_paths, read_policy
+
     os.makedirs(os.path.dirname(os.path.abspath(dest)), exist_ok=True)
-    for ext in (".zip", ".vecnormalize.pkl", ".json"):
-        if os.path.exists(stem + ext):
-            shutil.copy(stem + ext, dest + ext)
-    with open(stem + ".json") as f:
-        meta = json.load(f)
+    meta = read_policy(stem).meta
+    for src, dst in zip(policy_paths(stem), policy_paths(dest)):
+        if os.path.exists(src):
+            shutil.copy(src, dst)
     tr = meta["training"]
     sel = meta.get("selection")
     lines = [
@@ -99,7 +100,7 @@ def ship(stem: str, dest: str, note: str = "") -> None:
         f"- env steps (0.05 s periods): {tr['env_steps']:,} ({tr['decisions']:,} decisions over {tr['n_envs']} envs)",
         f"- wall time: {tr['wall_s']:.0f} s ({tr['threads']} torch thread, 2-core machine shared with others)",
         f"- versions: stable-baselines3 {tr['sb3']}, torch {tr['torch']}",
-    ]
+    ] + ([f"- code: git commit {meta['git_commit']}"] if meta.get("git_commit") else [])
     if sel:
         lines.append(f"- selected as the lowest eval tracking RMSE ({sel['eval_tracking_rmse_mm']:.3f} mm) at "
                      f"{sel['timesteps']:,} decisions on {sel['n_eval_episodes']} fixed eval episodes "
