@@ -7,7 +7,9 @@ control period enters the history::
 
     venv = VecActionRepeat(VecObservationHistory(NeedleSB3VecEnv(16), 3, stride=4), 10)
 
-(:func:`needle_gym.sb3_vec_env.make_sb3_vec_env` builds exactly that chain.)
+(:func:`needle_gym.sb3_vec_env.make_sb3_vec_env` builds exactly that chain; in an rl-baselines3-zoo hyperparameter
+file the same chain is ``vec_env_wrapper: [{needle_gym.rl.vec_wrappers.VecObservationHistory: {history: 3,
+stride: 4}}, {needle_gym.rl.vec_wrappers.VecActionRepeat: {action_repeat: 10}}]``, applied in that order.)
 
 * :class:`VecActionRepeat` (``k``): hold each action for k steps of the inner env (k control periods); one
   ``step`` is one decision, its reward the sum of the k periods' rewards (summed in float64, returned as
