@@ -135,11 +135,14 @@ class NeedleSB3VecEnv(VecEnv):
         a = np.asarray(actions, dtype=np.float32)
         self._actions = a.reshape(self.num_envs, 1)
 
-    def _infos(self, info: dict) -> list[dict]:
-        """One dict per env of this period's ``info_keys`` (copies, so later periods do not change them)."""
+    def _infos(self, info: dict, sq: np.ndarray) -> list[dict]:
+        """One dict per env of this period's ``info_keys`` (copies, so later periods do not change them), with
+        ``TimeLimit.truncated`` False and the period's ``sq_err``."""
         keys = [k for k in self.info_keys if k in info]
         cols = [list(np.array(info[k])) if np.ndim(info[k]) > 1 else np.asarray(info[k]).tolist() for k in keys]
-        return [dict(zip(keys, vals)) for vals in zip(*cols)] if keys else [{} for _ in range(self.num_envs)]
+        keys += ["TimeLimit.truncated", "sq_err"]
+        cols += [[False] * self.num_envs, sq.tolist()]
+        return [dict(zip(keys, vals)) for vals in zip(*cols)]
 
     def step_wait(self):
         if not self._started:
@@ -148,19 +151,17 @@ class NeedleSB3VecEnv(VecEnv):
         self.last_info = info
         sq = (info["state"][:, 0] - info["x_ref"]) ** 2
         done = te | tr
-        infos = self._infos(info)
-        if done.any():
-            fi, fin = info["final_info"], info["final_obs"]
-            sq = np.where(done, (fi["state"][:, 0] - fi["x_ref"]) ** 2, sq)
-            for i in np.flatnonzero(done):
-                d = {key: _item(fi[key], i) for key in self.info_keys if key in fi}
-                d["terminal_observation"] = np.array(fin[i], dtype=np.float32)
-                d["TimeLimit.truncated"] = bool(tr[i] and not te[i])
-                infos[i] = d
-        for d, s, e in zip(infos, sq.tolist(), done.tolist()):
-            if not e:
-                d["TimeLimit.truncated"] = False
-            d["sq_err"] = s
+        if not done.any():
+            return np.array(obs, dtype=np.float32), np.asarray(r, dtype=np.float64), done, self._infos(info, sq)
+        fi, fin = info["final_info"], info["final_obs"]
+        sq = np.where(done, (fi["state"][:, 0] - fi["x_ref"]) ** 2, sq)
+        infos = self._infos(info, sq)
+        for i in np.flatnonzero(done).tolist():
+            d = {key: _item(fi[key], i) for key in self.info_keys if key in fi}
+            d["terminal_observation"] = np.array(fin[i], dtype=np.float32)
+            d["TimeLimit.truncated"] = bool(tr[i] and not te[i])
+            d["sq_err"] = infos[i]["sq_err"]
+            infos[i] = d
         return np.array(obs, dtype=np.float32), np.asarray(r, dtype=np.float64), done, infos
 
     def close(self) -> None:

@@ -49,6 +49,20 @@ def _run_against_dummy(ours, ref, seed, rng_seed, steps=40):
         _compare_step(*ours.step(a), *ref.step(a))
 
 
+def _run_alternating(ours, ref, seed, steps, every, low):
+    """Seed both, compare the reset and ``steps`` steps of full rotation for ``every`` decisions, then ``low``, in
+    turn (terminations inside held actions); return ``ours``' (dones, infos) of every step."""
+    ours.seed(seed), ref.seed(seed)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
+    seen = []
+    for t in range(steps):
+        a = np.full((ours.num_envs, 1), 1.0 if (t // every) % 2 == 0 else low, np.float32)
+        out1, out2 = ours.step(a), ref.step(a)
+        _compare_step(*out1, *out2)
+        seen.append((out1[2], out1[3]))
+    return seen
+
+
 def _plain_frames_and_stacked(steps, **history):
     """The single frames of ``steps`` periods after a reset (seed 1; reset frame first) and the stacked
     observation of an env with the ``history`` options after the same periods."""
@@ -134,15 +148,8 @@ def test_after_a_termination_inside_a_held_action_both_follow_the_documented_con
     """The wrappers restart the ended env and play a = 0 for the rest of the decision on any VecEnv, so the adapter
     and DummyVecEnv of single envs stay equal step for step across terminations inside held actions."""
     ours, ref = _pair(3, 10, h, obs_mode="state", max_time=20.0, history_stride=2)
-    ours.seed(4), ref.seed(4)
-    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
-    inside = 0
-    for t in range(40):
-        a = np.full((3, 1), 1.0 if (t // 8) % 2 == 0 else -0.2, np.float32)
-        out1, out2 = ours.step(a), ref.step(a)
-        _compare_step(*out1, *out2)
-        inside += sum(1 for d, i in zip(out1[2], out1[3]) if d and i["periods"] < 10)
-    assert inside >= 3
+    seen = _run_alternating(ours, ref, seed=4, steps=40, every=8, low=-0.2)
+    assert sum(1 for dones, infos in seen for d, i in zip(dones, infos) if d and i["periods"] < 10) >= 3
 
 
 def test_the_wrappers_on_subproc_vec_env():
@@ -388,12 +395,5 @@ def test_history_wrapper_equals_the_single_env_twin(hist):
     ours = make_sb3_vec_env(3, action_repeat=4, obs_mode="state", max_time=2.0, **hist)
     ref = VecActionRepeat(DummyVecEnv([lambda: _single(obs_mode="state", max_time=2.0, **hist) for _ in range(3)]),
                           4)
-    ours.seed(5), ref.seed(5)
-    np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
-    ends = 0
-    for t in range(30):
-        a = np.full((3, 1), 1.0 if (t // 5) % 2 == 0 else -0.5, np.float32)
-        out1, out2 = ours.step(a), ref.step(a)
-        _compare_step(*out1, *out2)
-        ends += int(out1[2].sum())
-    assert ends >= 6
+    seen = _run_alternating(ours, ref, seed=5, steps=30, every=5, low=-0.5)
+    assert sum(int(dones.sum()) for dones, _ in seen) >= 6

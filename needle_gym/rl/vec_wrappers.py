@@ -96,14 +96,17 @@ class VecActionRepeat(_OwnAttrs):
             live = ~ended
             rewards[live] += r[live]
             periods[live] += 1
-            for key, acc in sums.items():
-                for i in np.flatnonzero(live):
-                    if key in infos[i]:
-                        acc[i] += infos[i][key]
+            if sums:
+                rows = np.flatnonzero(live).tolist()
+                for key, acc in sums.items():
+                    for i in rows:
+                        v = infos[i].get(key)
+                        if v is not None:
+                            acc[i] += v
             new = dones & live
             if new.any():
-                for i in np.flatnonzero(new):
-                    end_infos[int(i)] = infos[i]
+                for i in np.flatnonzero(new).tolist():
+                    end_infos[i] = infos[i]
                 ended |= new
                 actions = np.where(ended.reshape((n,) + (1,) * (actions.ndim - 1)), np.zeros_like(actions), actions)
         out = []
