@@ -63,6 +63,8 @@ _STATE_LOW, _STATE_HIGH = observation_bounds(("x", "beta", "gamma"))
 class PolicyController:
     """A trained policy (see the module docstring). Build it with :meth:`load`.
 
+    Arguments: ``model`` and ``meta`` (the JSON dict or its :class:`~controllers.policy_file.PolicyFile` record).
+
     Attributes: ``model`` (the SB3 model), ``meta`` (the JSON settings), ``trained_env_kwargs`` (all the env
     settings it was trained with, scenario included), ``env_kwargs`` (those a caller must build its env with:
     ``u_max`` and the like, plus ``obs_mode`` / ``filter`` for observation policies; never ``scenario`` or
@@ -76,7 +78,7 @@ class PolicyController:
     #: own observations (``act``), False for state / estimate policies (the ``Controller`` protocol suffices)
     uses_observations = True
 
-    def __init__(self, model, meta: dict, obs_mean=None, obs_var=None, clip_obs: float = 10.0,
+    def __init__(self, model, meta: dict | PolicyFile, obs_mean=None, obs_var=None, clip_obs: float = 10.0,
                  epsilon: float = 1e-8, reference=None):
         rec = meta if isinstance(meta, PolicyFile) else PolicyFile.from_meta(meta)
         self.model = model
