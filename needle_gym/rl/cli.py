@@ -49,9 +49,13 @@ periods of all runs), their ratio, terminations, and the per-run RMSE mean with 
 """
 
 
-def _prog(default: str) -> str:
-    p = sys.argv[0] if sys.argv and sys.argv[0] else default
-    return f"python {p}" if p.endswith(".py") else os.path.basename(p)
+def _prog(sub: str) -> str:
+    """The program name for usage lines and the recorded command: ``python scripts/x.py``, ``needle-gym <sub>``."""
+    p = sys.argv[0] if sys.argv and sys.argv[0] else "needle-gym"
+    if p.endswith(".py"):
+        return f"python {p}"
+    base = os.path.basename(p)
+    return f"{base} {sub}" if base == "needle-gym" else base
 
 
 def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
@@ -99,7 +103,7 @@ def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
 
 def train_main(argv=None) -> int:
     """Train from the command line (``--help`` for the options); return 0."""
-    p = train_parser(_prog("needle-gym train"))
+    p = train_parser(_prog("train"))
     argv = sys.argv[1:] if argv is None else list(argv)
     args = p.parse_args(argv)
 
@@ -155,7 +159,7 @@ def evaluate_parser(prog: str | None = None) -> argparse.ArgumentParser:
 
 def evaluate_main(argv=None) -> int:
     """Evaluate a saved policy against FL from the command line (``--help``); return 0."""
-    p = evaluate_parser(_prog("needle-gym evaluate"))
+    p = evaluate_parser(_prog("evaluate"))
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
     if args.n_runs < 1:
         p.error(f"--n-runs must be >= 1, got {args.n_runs}")
