@@ -107,9 +107,6 @@ def test_console_script_names_an_importable_function():
 
 
 #: scripts/train_rl.py belongs to the RL part of issue 9, which replaces its sys.path line; drop it from here then.
-_NOT_YET_CONVERTED = {"scripts/train_rl.py"}
-
-
 _SYS_PATH_EDIT = re.compile(r"sys\.path\s*(\.(insert|append|extend)\b|\[|\+?=)")
 
 
@@ -117,7 +114,7 @@ def test_no_sys_path_manipulation_anywhere():
     offenders = []
     for path in sorted(ROOT.glob("*/**/*.py")):
         rel = str(path.relative_to(ROOT))
-        if rel.startswith((".venv", "results")) or rel in _NOT_YET_CONVERTED:
+        if rel.startswith((".venv", "results")):
             continue
         if _SYS_PATH_EDIT.search(path.read_text(encoding="utf-8")):
             offenders.append(rel)
