@@ -30,7 +30,7 @@ from .feedback_linearization import (
     outer_loop_gain,
     z_coordinates,
 )
-from .references import ConstantReference, SinusoidReference
+from .references import ConstantReference, SinusoidReference, StepReference, make_reference
 
 __all__ = [
     "Controller",
@@ -42,6 +42,8 @@ __all__ = [
     "OpenLoop",
     "ConstantReference",
     "SinusoidReference",
+    "StepReference",
+    "make_reference",
     "to_normalized_action",
     "from_normalized_action",
     "linear_model",

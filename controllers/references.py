@@ -2,7 +2,10 @@
 
 A reference is any callable ``reference(t) -> array (..., 4)`` returning ``[r, r', r'', r''']`` (mm, mm/s,
 mm/s^2, mm/s^3) at the times ``t`` (s). The controllers call it with a float64 array ``t`` of shape ``(B,)``
-and accept a result of shape ``(B, 4)`` or ``(4,)`` (time-invariant). Two small ready-made ones are here.
+and accept a result of shape ``(B, 4)`` or ``(4,)`` (time-invariant). The environment also needs
+``at(t) -> (r, r')`` at a scalar time, a cheap path it calls every step. This module is the one home of the
+references (``needle_gym`` uses them): the three ready-made ones, :data:`REFERENCES` (``"regulate"``,
+``"step"``, ``"sinusoid"``), have both, and :func:`make_reference` turns a name into one.
 
 Feasibility: with insertion speed 1 mm/s, ``x' = sin(beta)`` and ``x'' = k cos(beta) sin(gamma)``, so a
 reference with ``|r'| >= 1`` or ``|r''| >= k`` (k = 1/122 mm^-1 nominal) cannot be followed; keep well inside.
@@ -10,11 +13,19 @@ reference with ``|r'| >= 1`` or ``|r''| >= k`` (k = 1/122 mm^-1 nominal) cannot 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ConstantReference", "SinusoidReference", "evaluate_reference"]
+__all__ = ["ConstantReference", "StepReference", "SinusoidReference", "REFERENCES", "make_reference",
+           "evaluate_reference"]
+
+
+def _check_finite(ref, *names: str) -> None:
+    for name in names:
+        if not np.isfinite(getattr(ref, name)):
+            raise ValueError(f"{name} must be finite, got {name}={getattr(ref, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -33,6 +44,32 @@ class ConstantReference:
         out[..., 0] = self.value
         return out
 
+    def at(self, t: float) -> tuple[float, float]:
+        """``(r, r')`` at a scalar time."""
+        return self.value, 0.0
+
+
+@dataclass(frozen=True)
+class StepReference:
+    """Target ``before`` (mm) until ``t_step`` (s), then ``after``; derivatives are zero (no feed-forward)."""
+
+    before: float = 0.0
+    after: float = 2.0
+    t_step: float = 40.0
+
+    def __post_init__(self):
+        _check_finite(self, "before", "after", "t_step")
+
+    def __call__(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        out = np.zeros(t.shape + (4,))
+        out[..., 0] = np.where(t < self.t_step, self.before, self.after)
+        return out
+
+    def at(self, t: float) -> tuple[float, float]:
+        """``(r, r')`` at a scalar time."""
+        return (self.before if t < self.t_step else self.after), 0.0
+
 
 @dataclass(frozen=True)
 class SinusoidReference:
@@ -48,9 +85,7 @@ class SinusoidReference:
     phase: float = 0.0
 
     def __post_init__(self):
-        for name in ("amplitude", "offset", "phase"):
-            if not np.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be finite, got {name}={getattr(self, name)!r}")
+        _check_finite(self, "amplitude", "offset", "phase")
         if not (np.isfinite(self.period) and self.period > 0):
             raise ValueError(f"period must be a finite time > 0 s, got period={self.period!r}")
 
@@ -60,6 +95,29 @@ class SinusoidReference:
         ph = w * np.mod(t, self.period) + self.phase  # mod first: stays finite and accurate for huge t
         a, s, c = self.amplitude, np.sin(ph), np.cos(ph)
         return np.stack([self.offset + a * s, a * w * c, -a * w**2 * s, -a * w**3 * c], axis=-1)
+
+    def at(self, t: float) -> tuple[float, float]:
+        """``(r, r')`` at a scalar time, in Python floats."""
+        w = 2.0 * math.pi / self.period
+        ph = w * math.fmod(t, self.period) + self.phase
+        return self.offset + self.amplitude * math.sin(ph), self.amplitude * w * math.cos(ph)
+
+
+#: The ready-made references by name (``make_reference(name)`` builds one with its defaults).
+REFERENCES = {"regulate": ConstantReference, "step": StepReference, "sinusoid": SinusoidReference}
+
+
+def make_reference(reference):
+    """A reference from a name in :data:`REFERENCES` or an object with ``__call__(t)`` and ``at(t)``."""
+    if isinstance(reference, str):
+        if reference not in REFERENCES:
+            raise ValueError(f"reference must be one of {sorted(REFERENCES)} or a reference object, got {reference!r}")
+        return REFERENCES[reference]()
+    if callable(reference) and hasattr(reference, "at"):
+        return reference
+    raise ValueError(
+        f"reference must be one of {sorted(REFERENCES)} or an object with __call__(t) and at(t), got {reference!r}"
+    )
 
 
 def evaluate_reference(reference, t: np.ndarray) -> np.ndarray:

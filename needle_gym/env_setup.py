@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 
+from controllers.references import make_reference
+
 from .core import PlantConfig
 from .estimation import make_env_estimator
 from .observations import check_obs_mode, observation_names, observation_space
-from .references import make_reference
 
 __all__ = ["configure_env"]
 
