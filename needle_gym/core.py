@@ -2,9 +2,10 @@
 
 A plant step (one control period ``dt``) is: draw the true curvature from the scenario's curvature model,
 integrate the full kinematics (eq. 6) with RK4 under a zero-order hold on the rotation speed, measure the tip
-offset through the scenario's measurement model, and score the step. Every function takes the state as a tuple
-of components and a namespace ``xp`` (:mod:`needle_gym.backend`): Python floats for a single env, arrays of
-shape (N,) for N envs — the same formulas, so a single env is a batch of one.
+offset with the scenario's sensor (:class:`~needle_gym.sensor.Ultrasound`), and score the step. Every function
+takes the state as a tuple of components, the named draws of :mod:`needle_gym.draws` and a namespace ``xp``
+(:mod:`needle_gym.backend`): Python floats for a single env, arrays of shape (N,) for N envs — the same
+formulas, so a single env is a batch of one.
 """
 
 from __future__ import annotations
@@ -12,10 +13,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from .backend import NUMPY, SCALAR
-from .dynamics import full_rates, rk4, rk4_full_float, rk4_full_stacked
+from .backend import SCALAR
+from .draws import ResetDraws, StepDraws
+from .dynamics import full_rates, rk4, rk4_full_float
 from .scenarios import Scenario, get_scenario
 
 __all__ = ["PlantConfig", "init_episode", "advance", "score"]
@@ -84,36 +84,35 @@ class PlantConfig:
         return -((self.x_limit / self.x_scale) ** 2) - self.action_cost
 
 
-def init_episode(cfg: PlantConfig, rn, ru, xp):
-    """Start of an episode from the reset draws: ``(q, curvature_state, breathing_phase)``.
+def init_episode(cfg: PlantConfig, draws: ResetDraws, xp):
+    """Start of an episode from the reset draws: ``(q, curvature_state, sensor_state)``.
 
-    ``q = (x, y, z, alpha, beta, gamma)`` with ``[x, beta, gamma] = start + start_std * rn[0:3]`` and
-    ``y = z = alpha = 0``.
+    ``q = (x, y, z, alpha, beta, gamma)`` with ``[x, beta, gamma] = start + start_std * [draws.start_x,
+    draws.start_beta, draws.start_gamma]`` and ``y = z = alpha = 0``.
     """
     sc = cfg.scenario
-    x0, b0, g0 = (m + sd * n for m, sd, n in zip(sc.start, sc.start_std, rn[:3]))
+    start = (draws.start_x, draws.start_beta, draws.start_gamma)
+    x0, b0, g0 = (m + sd * n for m, sd, n in zip(sc.start, sc.start_std, start))
     zero = 0.0 * x0
     q = (x0, zero, zero, zero, b0, g0)
-    return q, sc.curvature.init(ru[0], rn[3], xp), sc.noise.init(ru[1], xp)
+    return q, sc.curvature.init(draws.offset, draws.drift, xp), sc.noise.init(draws, xp)
 
 
-def advance(cfg: PlantConfig, q, cstate, phase, t, u, sn, su, xp):
-    """One control period from time ``t`` with rotation speed ``u`` (rad/s) and step draws ``sn, su``.
+def advance(cfg: PlantConfig, q, cstate, phase, t, u, draws: StepDraws, xp):
+    """One control period from time ``t`` with rotation speed ``u`` (rad/s) and the step's ``draws``.
 
     Returns ``(q_next, cstate_next, kappa_true, y, R_true)``: the true curvature used over the period,
-    the measurement of the new tip offset (NaN when the frame is dropped) and the true noise variance.
-    ``q`` holds the six components: a tuple of floats (``SCALAR``) or of arrays, or one component-stacked
-    ``(6, ...)`` array; with ``NUMPY``, ``q_next`` is such an array (its rows are the components).
+    the sensor's frame of the new tip offset (NaN when dropped) and its true noise variance. ``q`` holds the
+    six components, floats (``SCALAR``: the written-out :func:`~needle_gym.dynamics.rk4_full_float`) or arrays
+    of one shape (``NUMPY``: the generic :func:`~needle_gym.dynamics.rk4`); the same numbers either way.
     """
     sc = cfg.scenario
-    kappa, cstate = sc.curvature.step(cstate, sc.kappa, t, q[2], su[4], sn[1], cfg.dt, xp)
-    if xp is SCALAR:  # the same numbers as the generic form, written out for one env
+    kappa, cstate = sc.curvature.step(cstate, sc.kappa, t, q[2], draws.curvature, draws.drift, cfg.dt, xp)
+    if xp is SCALAR:
         q = rk4_full_float(q, cfg.dt, cfg.substeps, kappa, u)
-    elif xp is NUMPY:  # the same numbers, the six components stacked (a (6, N) array in, the same out)
-        q = rk4_full_stacked(q if isinstance(q, np.ndarray) else np.stack(q), cfg.dt, cfg.substeps, kappa, u)
     else:
         q = rk4(full_rates, q, cfg.dt, cfg.substeps, kappa, u, 1.0, xp)
-    y, var = sc.noise.measure(phase, q[0], t + cfg.dt, su[0], su[1], su[2], su[3], sn[0], xp)
+    y, var = sc.noise.measure(phase, q[0], t + cfg.dt, draws, xp)
     return q, cstate, kappa, y, var
 
 

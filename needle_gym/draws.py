@@ -6,26 +6,44 @@ uniforms; a new block follows when one is used up. Because the order depends on 
 generator, a vector env of N envs seeded ``seed, seed + 1, ...`` makes exactly the draws of N single envs so
 seeded, at the cost of one generator call per env every ``BLOCK`` steps.
 
-Layout (index: meaning):
+Layout (the order of the generator's columns; the sensor's names come from
+:class:`~needle_gym.sensor.Ultrasound`, so a new measurement model changes only its own file):
 
-* reset normals: 0-2 start-state perturbation (x, beta, gamma), 3 curvature-drift initial value;
-* reset uniforms: 0 curvature offset, 1 breathing phase;
-* step normals: 0 measurement noise, 1 curvature drift;
-* step uniforms: 0 variance deviation, 1 outlier, 2 outlier sign, 3 dropout, 4 per-step curvature.
+* reset normals: ``start_x, start_beta, start_gamma`` (start-state perturbation), ``drift`` (curvature-drift
+  initial value), then the sensor's (none);
+* reset uniforms: ``offset`` (curvature offset), then the sensor's (``phase``: breathing phase);
+* step normals: the sensor's (``noise``: measurement noise), then ``drift`` (curvature drift);
+* step uniforms: the sensor's (``deviation, outlier, outlier_sign, dropout``), then ``curvature``
+  (per-step curvature).
+
+The plant gets them as named fields: :data:`ResetDraws` and :data:`StepDraws` (floats for one env, arrays
+``(n,)`` for a batch).
 """
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 
-__all__ = ["BLOCK", "RESET_NORMALS", "RESET_UNIFORMS", "STEP_NORMALS", "STEP_UNIFORMS", "ScalarDraws",
-           "BatchDraws"]
+from .sensor import Ultrasound
+
+__all__ = ["BLOCK", "RESET_NORMALS", "RESET_UNIFORMS", "STEP_NORMALS", "STEP_UNIFORMS", "ResetDraws", "StepDraws",
+           "ScalarDraws", "BatchDraws"]
 
 BLOCK = 256
-RESET_NORMALS = 4
-RESET_UNIFORMS = 2
-STEP_NORMALS = 2
-STEP_UNIFORMS = 5
+_RESET_NORMAL_NAMES = ("start_x", "start_beta", "start_gamma", "drift", *Ultrasound.RESET_NORMALS)
+_RESET_UNIFORM_NAMES = ("offset", *Ultrasound.RESET_UNIFORMS)
+_STEP_NORMAL_NAMES = (*Ultrasound.STEP_NORMALS, "drift")
+_STEP_UNIFORM_NAMES = (*Ultrasound.STEP_UNIFORMS, "curvature")
+RESET_NORMALS = len(_RESET_NORMAL_NAMES)
+RESET_UNIFORMS = len(_RESET_UNIFORM_NAMES)
+STEP_NORMALS = len(_STEP_NORMAL_NAMES)
+STEP_UNIFORMS = len(_STEP_UNIFORM_NAMES)
+#: The draws of an episode start, by name (the normals, then the uniforms).
+ResetDraws = namedtuple("ResetDraws", _RESET_NORMAL_NAMES + _RESET_UNIFORM_NAMES)
+#: The draws of one control period, by name (the normals, then the uniforms).
+StepDraws = namedtuple("StepDraws", _STEP_NORMAL_NAMES + _STEP_UNIFORM_NAMES)
 
 
 class ScalarDraws:
@@ -42,20 +60,20 @@ class ScalarDraws:
         self._u = self.rng.random((BLOCK, STEP_UNIFORMS)).tolist()
         self._pos = 0
 
-    def episode(self) -> tuple[list, list]:
-        """Reset draws ``(normals, uniforms)``; starts a fresh block."""
+    def episode(self) -> ResetDraws:
+        """The reset draws (floats); starts a fresh block."""
         rn = self.rng.standard_normal(RESET_NORMALS).tolist()
         ru = self.rng.random(RESET_UNIFORMS).tolist()
         self._refill()
-        return rn, ru
+        return ResetDraws(*rn, *ru)
 
-    def step(self) -> tuple[list, list]:
-        """Step draws ``(normals, uniforms)`` as lists of floats."""
+    def step(self) -> StepDraws:
+        """The draws of the next step (floats)."""
         if self._pos == BLOCK:
             self._refill()
         p = self._pos
         self._pos = p + 1
-        return self._n[p], self._u[p]
+        return StepDraws(*self._n[p], *self._u[p])
 
 
 class BatchDraws:
@@ -79,8 +97,8 @@ class BatchDraws:
         self._u[:, sl] = self.rngs[i].random((BLOCK, STEP_UNIFORMS)).T
         self._pos[i] = 0
 
-    def episode(self, idx) -> tuple[np.ndarray, np.ndarray]:
-        """Reset draws for envs ``idx``: arrays ``(RESET_NORMALS, len(idx))`` and ``(RESET_UNIFORMS, len(idx))``."""
+    def episode(self, idx) -> ResetDraws:
+        """Reset draws for envs ``idx``: each field an array ``(len(idx),)``."""
         idx = np.atleast_1d(idx)
         rn = np.empty((RESET_NORMALS, idx.size))
         ru = np.empty((RESET_UNIFORMS, idx.size))
@@ -88,10 +106,10 @@ class BatchDraws:
             rn[:, j] = self.rngs[i].standard_normal(RESET_NORMALS)
             ru[:, j] = self.rngs[i].random(RESET_UNIFORMS)
             self._refill(i)
-        return rn, ru
+        return ResetDraws(*rn, *ru)
 
-    def step(self, idx=None) -> tuple[np.ndarray, np.ndarray]:
-        """Step draws for all envs (or envs ``idx``): arrays ``(STEP_NORMALS, n)`` and ``(STEP_UNIFORMS, n)``."""
+    def step(self, idx=None) -> StepDraws:
+        """Step draws for all envs (or envs ``idx``): each field an array ``(n,)``."""
         if idx is None:
             pos = self._pos
             if pos.max() == BLOCK:
@@ -105,7 +123,7 @@ class BatchDraws:
                 self._refill(i)
             flat = self._base[idx] + self._pos[idx]
             self._pos[idx] += 1
-        return self._n.take(flat, axis=1), self._u.take(flat, axis=1)
+        return StepDraws(*self._n.take(flat, axis=1), *self._u.take(flat, axis=1))
 
     def unstep(self, idx) -> None:
         """Give back the step draws just taken by envs ``idx`` (they were reset instead of stepped)."""

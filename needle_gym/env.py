@@ -101,7 +101,7 @@ class NeedleSteeringEnv(gym.Env):
 
     * ``scenario``: a name from ``list_scenarios()`` or a ``Scenario``;
     * ``reference``: ``"regulate"`` (x_ref = 0), ``"step"`` (0 then 2 mm at 40 s), ``"sinusoid"`` (0.5 mm,
-      period 80 s) or a reference object (:mod:`needle_gym.references`);
+      period 80 s) or a reference object (:mod:`controllers.references`);
     * ``filter``: a preset name of ``filters.list_filters()`` or a filter object (``obs_mode="estimate"``).
 
     ``info`` holds ``state`` (true [x, beta, gamma], float64), ``full_state`` (all six), ``curvature`` (true
@@ -145,15 +145,13 @@ class NeedleSteeringEnv(gym.Env):
         if self._draws is None or self._draws.rng is not self.np_random:
             self._draws = ScalarDraws(self.np_random)
         cfg = self.config
-        rn, ru = self._draws.episode()
-        q, self._cs, self._phase = init_episode(cfg, rn, ru, SCALAR)
+        q, self._cs, self._phase = init_episode(cfg, self._draws.episode(), SCALAR)
         if options and "start_state" in options:
             s0 = np.asarray(options["start_state"], dtype=np.float64)
             if s0.shape != (3,) or not np.all(np.isfinite(s0)):
                 raise ValueError(f"options['start_state'] must be 3 finite numbers [x, beta, gamma], got {s0!r}")
             q = (float(s0[0]), 0.0, 0.0, 0.0, float(s0[1]), float(s0[2]))
-        sn, su = self._draws.step()
-        y, var = self.scenario.noise.measure(self._phase, q[0], 0.0, su[0], su[1], su[2], 1.0, sn[0], SCALAR)
+        y, var = self.scenario.noise.measure(self._phase, q[0], 0.0, self._draws.step(), SCALAR, can_drop=False)
         self._q, self._t, self._k, self._a = q, 0.0, 0, 0.0
         self._ref, self._max_steps = self.reference.at(0.0), cfg.max_steps
         self._y, self._fresh, self._kappa, self._var = y, 1.0, self.scenario.kappa, var
@@ -168,9 +166,9 @@ class NeedleSteeringEnv(gym.Env):
         a = parse_action(action)
         a = 1.0 if a > 1.0 else -1.0 if a < -1.0 else a
         cfg = self.config
-        sn, su = self._draws.step()
         u = a * cfg.u_max
-        q, self._cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, u, sn, su, SCALAR)
+        q, self._cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, u, self._draws.step(),
+                                             SCALAR)
         self._t = t = self._t + cfg.dt
         self._k += 1
         self._q, self._a, self._kappa, self._var = q, a, kappa, var

@@ -41,7 +41,7 @@ def filter_prior(config, options: dict | None = None):
     x0 = np.asarray(sc.start, dtype=np.float64) + np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
     if x0.shape != (3,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0_offset must be 3 finite numbers [x, beta, gamma], got {x0 - np.asarray(sc.start)!r}")
-    return x0, P0, Q, setup["R"], opts
+    return x0, P0, Q, sc.noise.R, opts  # R: the sensor's nominal covariance (needle_gym.sensor)
 
 
 class EnvEstimator:

@@ -3,20 +3,23 @@
 :func:`needle_models` returns ``(fx, hx)`` with the calling convention of :class:`filters.SigmaPointFilter`:
 ``fx(x, u)`` takes sigma points ``x`` of shape ``(..., 3)`` and the input ``u`` of shape ``(..., 1)``
 broadcastable against ``x[..., :1]`` (the filter passes ``(B, k, 3)`` and ``(B, 1, 1)``), and returns the
-states one sample later, same shape as ``x``; ``hx(x)`` returns ``x[..., :1]``.
+states one sample later, same shape as ``x``; ``hx`` is the sensor's measurement function
+:attr:`needle_gym.sensor.Ultrasound.hx` (``x[..., :1]``): the measurement model has its one home there.
 
 ``fx`` is one zero-order-hold step (``substeps`` steps) of the classical Runge-Kutta scheme of
-:func:`needle_gym.dynamics.rk4` applied to :func:`needle_gym.dynamics.reduced_rates` (eq. 9): the same stages
-and weights, written for speed. The literal per-component form, :func:`reference_fx`
-(``rk4(reduced_rates, ...)`` on arrays), makes some eighty small NumPy calls and costs about 45 us for the 7
-sigma points of one filter. Here, up to 16 points (one filter) run the same arithmetic in Python floats
-(~8 us for 7 points), with the literal form's floating-point operations in its order, so the two agree bit
-for bit. More points run a fused NumPy form on a component-stacked ``(3, N)`` array (about fifty calls
-whatever ``N``) that evaluates sine and cosine through the tangent of the half angle,
-``sin = 2t/(1+t^2)``, ``cos = (1-t^2)/(1+t^2)``, ``t = tan(angle/2)`` (and ``tan beta = 2t/(1-t^2)`` for the
-``cos gamma sin beta / cos beta`` term): NumPy vectorises ``tan`` (SIMD) but not ``sin``/``cos`` in float64, so
-this is more than twice as fast for a large batch; it agrees with the literal form to about one ulp (the tests
-check 1e-14 for ``|beta| < 1.3``, away from the model's singularity at 90 deg).
+:func:`needle_gym.dynamics.rk4` applied to :func:`needle_gym.dynamics.reduced_rates` (eq. 9), whose literal
+array form is :func:`needle_gym.dynamics.step_reduced` (some eighty small NumPy calls, about 45 us for the 7
+sigma points of one filter). ``fx`` has two kernels, chosen by the number of points:
+
+* up to 16 points (one filter): the same arithmetic in Python floats, one stage loop (~9 us for 7 points)
+  with the literal form's floating-point operations in its order, so the two agree bit for bit (tested);
+* more points: a fused NumPy form on a component-stacked ``(3, N)`` array (about fifty calls whatever ``N``)
+  that evaluates sine and cosine through the tangent of the half angle, ``sin = 2t/(1+t^2)``,
+  ``cos = (1-t^2)/(1+t^2)``, ``t = tan(angle/2)`` (and ``tan beta = 2t/(1-t^2)`` for the
+  ``cos gamma sin beta / cos beta`` term): NumPy vectorises ``tan`` (SIMD) but not ``sin``/``cos`` in float64,
+  so this is more than twice as fast for a large batch; it agrees with the literal form to about one ulp (the
+  tests check 1e-14 for ``|beta| < 1.3``, away from the model's singularity at 90 deg). It is a different
+  evaluation of the rates, not a copy of the literal form: the batched filters' numbers (the studies) are its.
 """
 
 from __future__ import annotations
@@ -26,9 +29,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .dynamics import K_NOMINAL, reduced_rates, rk4
+from .dynamics import K_NOMINAL
+from .sensor import Ultrasound
 
-__all__ = ["needle_models", "reference_fx", "default_filter_setup", "DEFAULT_Q_DIAG", "DEFAULT_ANGLE_SD0"]
+__all__ = ["needle_models", "default_filter_setup", "DEFAULT_Q_DIAG", "DEFAULT_ANGLE_SD0"]
 
 #: Default process-noise variances per filter step (dt = 0.05 s) of ``[x (mm^2), beta (rad^2), gamma (rad^2)]``;
 #: see :func:`default_filter_setup` for the reasoning.
@@ -69,7 +73,7 @@ def needle_models(
     -------
     fx(x, u) -> x_next : ``x`` ``(..., 3)``; ``u`` the bevel rotation speed in rad/s, ``(..., 1)`` (or
         ``None`` for zero), broadcast against ``x[..., :1]``.
-    hx(x) -> y : ``x[..., :1]`` (the tip x-position in mm), a view.
+    hx(x) -> y : ``x[..., :1]`` (the tip x-position in mm), a view: :attr:`needle_gym.sensor.Ultrasound.hx`.
 
     Both carry ``float_points`` (the optional float protocol of :class:`filters.SigmaPointFilter`):
     ``fx.float_points(flat, u)`` / ``hx.float_points(flat)`` take the points as a flat point-major list of
@@ -129,83 +133,29 @@ def needle_models(
             np.add(Z, k1, out=Zo)
             Z = Zo
 
-    sin, cos = math.sin, math.cos
-    hf, h2f, h6f, kf = h, 0.5 * h, h / 6.0, kappa
+    h6 = h / 6.0
+    stages = ((1.0, 0.5 * h), (2.0, 0.5 * h), (2.0, h), (1.0, 0.0))  # (weight of the stage, next offset)
 
-    def fx_points(flat: list, us: list | None, uu: float) -> list:
-        # the literal rk4(reduced_rates) arithmetic (u1 = 1), one point at a time, in Python floats
-        if us is None and n_sub == 1:
-            return fx_points_1(flat, uu)
-        sin_, cos_, hh, h2, h6, k = sin, cos, hf, h2f, h6f, kf  # locals: faster than closure cells
-        out = [0.0] * len(flat)
-        for j in range(len(flat) // 3):
-            i = 3 * j
-            x0, b0, g0 = flat[i], flat[i + 1], flat[i + 2]
-            if us is not None:
-                uu = us[j]
-            for _ in range(n_sub):
-                sb1 = sin_(b0)
-                cb = cos_(b0)
-                kb1 = k * sin_(g0)
-                kg1 = uu - k * cos_(g0) * sb1 / cb
-                b = b0 + h2 * kb1
-                g = g0 + h2 * kg1
-                sb2 = sin_(b)
-                cb = cos_(b)
-                kb2 = k * sin_(g)
-                kg2 = uu - k * cos_(g) * sb2 / cb
-                b = b0 + h2 * kb2
-                g = g0 + h2 * kg2
-                sb3 = sin_(b)
-                cb = cos_(b)
-                kb3 = k * sin_(g)
-                kg3 = uu - k * cos_(g) * sb3 / cb
-                b = b0 + hh * kb3
-                g = g0 + hh * kg3
-                sb4 = sin_(b)
-                cb = cos_(b)
-                kb4 = k * sin_(g)
-                kg4 = uu - k * cos_(g) * sb4 / cb
-                x0 = x0 + h6 * (sb1 + 2.0 * sb2 + 2.0 * sb3 + sb4)
-                b0 = b0 + h6 * (kb1 + 2.0 * kb2 + 2.0 * kb3 + kb4)
-                g0 = g0 + h6 * (kg1 + 2.0 * kg2 + 2.0 * kg3 + kg4)
-            out[i], out[i + 1], out[i + 2] = x0, b0, g0
-        return out
-
-    def fx_points_1(flat: list, uu: float) -> list:
-        # fx_points for one substep and one input for all points (the single filter's case): the same operations
-        sin_, cos_, hh, h2, h6, k = sin, cos, hf, h2f, h6f, kf
+    def fx_points(flat: list, us: list) -> list:
+        # rk4(reduced_rates) (u1 = 1) on points of Python floats, input us[j] for point j: one stage loop with the
+        # generic form's operations in its order (the sum k1 + 2 k2 + 2 k3 + k4 accumulated from -0.0, exact)
+        sin_, cos_, k, c6 = math.sin, math.cos, kappa, h6  # locals: faster than closure cells
         out: list = []
         put = out.extend
         it = iter(flat)
-        for x0, b0, g0 in zip(it, it, it):
-            sb1 = sin_(b0)
-            cb = cos_(b0)
-            kb1 = k * sin_(g0)
-            kg1 = uu - k * cos_(g0) * sb1 / cb
-            b = b0 + h2 * kb1
-            g = g0 + h2 * kg1
-            sb2 = sin_(b)
-            cb = cos_(b)
-            kb2 = k * sin_(g)
-            kg2 = uu - k * cos_(g) * sb2 / cb
-            b = b0 + h2 * kb2
-            g = g0 + h2 * kg2
-            sb3 = sin_(b)
-            cb = cos_(b)
-            kb3 = k * sin_(g)
-            kg3 = uu - k * cos_(g) * sb3 / cb
-            b = b0 + hh * kb3
-            g = g0 + hh * kg3
-            sb4 = sin_(b)
-            cb = cos_(b)
-            kb4 = k * sin_(g)
-            kg4 = uu - k * cos_(g) * sb4 / cb
-            put((
-                x0 + h6 * (sb1 + 2.0 * sb2 + 2.0 * sb3 + sb4),
-                b0 + h6 * (kb1 + 2.0 * kb2 + 2.0 * kb3 + kb4),
-                g0 + h6 * (kg1 + 2.0 * kg2 + 2.0 * kg3 + kg4),
-            ))
+        for x0, b0, g0, uu in zip(it, it, it, us):
+            for _ in range(n_sub):
+                b, g = b0, g0
+                dx = db = dg = -0.0
+                for w, c in stages:
+                    sb = sin_(b)
+                    rb, rg = k * sin_(g), uu - k * cos_(g) * sb / cos_(b)
+                    dx += w * sb
+                    db += w * rb
+                    dg += w * rg
+                    b, g = b0 + c * rb, g0 + c * rg
+                x0, b0, g0 = x0 + c6 * dx, b0 + c6 * db, g0 + c6 * dg
+            put((x0, b0, g0))
         return out
 
     def fx(x: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
@@ -217,14 +167,11 @@ def needle_models(
         N = math.prod(lead)
         if N <= _SCALAR_MAX_POINTS:  # a few points (one filter): Python floats beat ~35 NumPy calls
             if u is None:
-                us, uu = None, 0.0
+                us = [0.0] * N
             else:
                 u = np.asarray(u, dtype=np.float64)
-                if u.size == 1:
-                    us, uu = None, u.item()
-                else:
-                    us, uu = np.broadcast_to(u[..., 0], lead).ravel().tolist(), 0.0
-            return np.array(fx_points(x.ravel().tolist(), us, uu)).reshape(shape)
+                us = [u.item()] * N if u.size == 1 else np.broadcast_to(u[..., 0], lead).ravel().tolist()
+            return np.array(fx_points(x.ravel().tolist(), us)).reshape(shape)
         xt = x.T
         if x.ndim >= 2 and xt.flags.c_contiguous and not x.flags.c_contiguous:
             # batch-last memory (the filters' layout for large batches): work on it in place, same layout out
@@ -253,24 +200,9 @@ def needle_models(
             rk4_block(Z[:, i0:i1], ut[i0:i1], Zo[:, i0:i1], i1 - i0)
         return out
 
-    def hx(x: np.ndarray) -> np.ndarray:
-        return x[..., :1]
-
     # the filters' optional float protocol (one filter): the same numbers on flat point-major lists
-    fx.float_points = (lambda flat, u: fx_points_1(flat, 0.0 if u is None else u)) if n_sub == 1 else (
-        lambda flat, u: fx_points(flat, None, 0.0 if u is None else u)
-    )
-    hx.float_points = lambda flat: flat[0::3]
-    return fx, hx
-
-
-def reference_fx(x: np.ndarray, u, dt: float = 0.05, kappa: float = K_NOMINAL, substeps: int = 1) -> np.ndarray:
-    """The literal form: ``rk4(reduced_rates, (x[..., 0], x[..., 1], x[..., 2]), dt, substeps, kappa, u)``."""
-    _check(dt, kappa, substeps)
-    x = np.asarray(x, dtype=np.float64)
-    uu = 0.0 if u is None else np.asarray(u, dtype=np.float64)[..., 0]
-    out = rk4(reduced_rates, (x[..., 0], x[..., 1], x[..., 2]), dt, int(substeps), kappa, uu)
-    return np.stack(np.broadcast_arrays(*out), axis=-1)
+    fx.float_points = lambda flat, u: fx_points(flat, [0.0 if u is None else u] * (len(flat) // 3))
+    return fx, Ultrasound.hx
 
 
 def default_filter_setup(
@@ -308,5 +240,5 @@ def default_filter_setup(
     return {
         "Q": np.diag(q),
         "P0": np.diag([float(R0), a[0] ** 2, a[1] ** 2]),
-        "R": np.array([[float(R0)]]),
+        "R": Ultrasound(variance=float(R0)).R,
     }

@@ -18,7 +18,8 @@ import math
 from dataclasses import dataclass, field, fields, replace
 
 from .dynamics import K_NOMINAL
-from .uncertainty import ConstantOffset, Drift, MeasurementNoise, Nominal, PerStep, TissueLayers
+from .sensor import Ultrasound
+from .uncertainty import ConstantOffset, Drift, Nominal, PerStep, TissueLayers
 
 __all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "PAPER_START"]
 
@@ -35,7 +36,8 @@ class Scenario:
         description: one line for humans.
         kappa: nominal curvature (1/mm) — what controllers and filters are told.
         curvature: curvature model (:mod:`needle_gym.uncertainty`) giving the true k'.
-        noise: measurement model; ``noise.variance`` is the nominal R a filter is told.
+        noise: the sensor (:class:`~needle_gym.sensor.Ultrasound`): the measurement model, and the ``hx`` and
+            nominal ``R`` (``[[noise.variance]]``) a filter is told.
         start: mean start state [x mm, beta rad, gamma rad].
         start_std: standard deviation of the start state per component (0 = deterministic start).
         horizon: episode length in s (insertion speed 1 mm/s, so also the insertion length in mm).
@@ -46,7 +48,7 @@ class Scenario:
     description: str
     kappa: float = K_NOMINAL
     curvature: object = field(default_factory=Nominal)
-    noise: MeasurementNoise = field(default_factory=MeasurementNoise)
+    noise: Ultrasound = field(default_factory=Ultrasound)
     start: tuple[float, float, float] = PAPER_START
     start_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
     horizon: float = 100.0
@@ -99,20 +101,20 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario(
             "paper-table2-5pct",
             "Table 2 / Fig. 3: measurement variance off by up to +/-5 % (new value every step)",
-            noise=MeasurementNoise(_R_PAPER, variance_deviation=0.05),
+            noise=Ultrasound(_R_PAPER, variance_deviation=0.05),
             assumed=("horizon", "noise"),
         ),
         Scenario(
             "paper-table2-10pct",
             "Table 2 / Fig. 3: measurement variance off by up to +/-10 % (new value every step)",
-            noise=MeasurementNoise(_R_PAPER, variance_deviation=0.10),
+            noise=Ultrasound(_R_PAPER, variance_deviation=0.10),
             assumed=("horizon", "noise"),
         ),
         Scenario(
             "paper-table3",
             "Table 3 / Figs. 4-7: curvature +/-5 % and measurement variance +/-5 %",
             curvature=ConstantOffset(5.0),
-            noise=MeasurementNoise(_R_PAPER, variance_deviation=0.05),
+            noise=Ultrasound(_R_PAPER, variance_deviation=0.05),
             assumed=("horizon", "curvature", "noise"),
         ),
         Scenario("paper-table4", "Table 4 / Fig. 8: no model uncertainty, no noise deviation"),
@@ -120,21 +122,21 @@ SCENARIOS: dict[str, Scenario] = {
             "breathing",
             "ultrasound sd 0.4 mm with a breathing-like +/-80 % variance cycle (4 s), curvature drifting +/-5 %",
             curvature=Drift(5.0, tau=20.0),
-            noise=MeasurementNoise(_R_US, breathing_amplitude=0.8, breathing_period=4.0),
+            noise=Ultrasound(_R_US, breathing_amplitude=0.8, breathing_period=4.0),
             assumed=("horizon", "curvature", "noise"),
         ),
         Scenario(
             "tissue-layers",
             "three tissue layers: curvature x1.0, then x1.5 from 30 mm, then x0.8 from 65 mm; sd 0.4 mm",
             curvature=TissueLayers((0.0, 30.0, 65.0), (1.0, 1.5, 0.8)),
-            noise=MeasurementNoise(_R_US),
+            noise=Ultrasound(_R_US),
             assumed=("horizon", "curvature", "noise"),
         ),
         Scenario(
             "outliers-dropouts",
             "sd 0.4 mm, 5 % outliers of +/-3 mm, 10 % dropped frames, curvature per-step +/-5 %",
             curvature=PerStep(5.0),
-            noise=MeasurementNoise(_R_US, outlier_prob=0.05, outlier_magnitude=3.0, dropout_prob=0.10),
+            noise=Ultrasound(_R_US, outlier_prob=0.05, outlier_magnitude=3.0, dropout_prob=0.10),
             assumed=("horizon", "curvature", "noise"),
         ),
         Scenario(
@@ -142,7 +144,7 @@ SCENARIOS: dict[str, Scenario] = {
             "Table 3's uncertainty, start x0 ~ N(-3 mm, (1.5 mm)^2): from beyond about -5 mm feedback "
             "linearisation demands more curvature than the needle has",
             curvature=ConstantOffset(5.0),
-            noise=MeasurementNoise(_R_PAPER, variance_deviation=0.05),
+            noise=Ultrasound(_R_PAPER, variance_deviation=0.05),
             start_std=(1.5, 0.0, 0.0),
             assumed=("horizon", "curvature", "noise", "start_std"),
         ),

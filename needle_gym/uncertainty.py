@@ -3,7 +3,8 @@
 Every model is a small frozen object whose formulas are written against a namespace ``xp``
 (:mod:`needle_gym.backend`) so they run on Python floats (one env) and on arrays (a batch). Models never draw
 random numbers themselves: the plant hands them standard draws taken from the episode's generator, in the fixed
-layout of :mod:`needle_gym.core` (``un`` uniforms on [0, 1), ``nn`` standard normals). This keeps every run
+layout of :mod:`needle_gym.draws` (uniforms on [0, 1), standard normals; ``offset``, ``drift`` and ``curvature``
+are the curvature models'). This keeps every run
 reproducible bit for bit and makes a batch of N envs draw exactly what N single envs would.
 
 Curvature (paper eq. 8: ``k' = k + dk``) — the paper says only "random fluctuation within +/-p %"; each reading
@@ -17,14 +18,17 @@ is a model here, and the scenarios say which one they use:
 :class:`TissueLayers`  piecewise-constant factor that changes at given insertion depths (mm)
 =====================  ==============================================================================
 
-Measurement (``y = x + noise``): :class:`MeasurementNoise` composes Gaussian noise of variance R, a per-step
-deviation of the variance by +/-q %, a breathing-like periodic factor, outliers, dropouts (NaN) and a bias.
+The measurement model (``y = x + noise``: Gaussian noise of variance R, a per-step deviation of the variance by
++/-q %, a breathing-like periodic factor, outliers, dropouts (NaN) and a bias) is the sensor's:
+:class:`needle_gym.sensor.Ultrasound`, re-exported here under its former name ``MeasurementNoise``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+
+from .sensor import Ultrasound as MeasurementNoise
 
 __all__ = [
     "Nominal",
@@ -142,60 +146,3 @@ class TissueLayers:
         for start, prev, cur in zip(self.starts[1:], self.factors, self.factors[1:]):
             factor = factor + xp.where(depth >= start, cur - prev, 0.0)
         return kappa * factor, state
-
-
-@dataclass(frozen=True)
-class MeasurementNoise:
-    """Ultrasound measurement of the tip offset: ``y = x + b + sqrt(R_k) N_k + outlier_k``, or NaN when dropped.
-
-    The true variance at step k is ``R_k = variance (1 + q (2 U - 1)) (1 + A sin(2 pi t / T + phi))`` with
-    ``q = variance_deviation`` (the paper's "+/-5 % / +/-10 % noise-statistics deviation", a new value every
-    step), breathing amplitude ``A`` and period ``T`` (s) with a random phase ``phi`` per episode. With
-    probability ``outlier_prob`` the frame carries an extra offset of +/-``outlier_magnitude`` mm; with
-    probability ``dropout_prob`` the frame is missing (NaN). A filter should be told only ``variance``.
-    """
-
-    variance: float = 0.02
-    variance_deviation: float = 0.0
-    breathing_amplitude: float = 0.0
-    breathing_period: float = 4.0
-    outlier_prob: float = 0.0
-    outlier_magnitude: float = 0.0
-    dropout_prob: float = 0.0
-    bias: float = 0.0
-    extra: dict = field(default_factory=dict, compare=False, repr=False)
-
-    def __post_init__(self):
-        if not (math.isfinite(self.variance) and self.variance > 0):
-            raise ValueError(
-                f"variance must be a finite measurement-noise variance > 0 mm^2, got variance={self.variance!r}"
-            )
-        _check_fraction("variance_deviation", self.variance_deviation, 0.99)
-        _check_fraction("breathing_amplitude", self.breathing_amplitude, 0.99)
-        _check_fraction("outlier_prob", self.outlier_prob)
-        _check_fraction("dropout_prob", self.dropout_prob)
-        if not (math.isfinite(self.breathing_period) and self.breathing_period > 0):
-            raise ValueError(f"breathing_period must be > 0 s, got breathing_period={self.breathing_period!r}")
-        if not (math.isfinite(self.outlier_magnitude) and self.outlier_magnitude >= 0):
-            raise ValueError(f"outlier_magnitude must be >= 0 mm, got {self.outlier_magnitude!r}")
-        if not math.isfinite(self.bias):
-            raise ValueError(f"bias must be finite (mm), got bias={self.bias!r}")
-
-    def init(self, u0, xp):
-        """Episode state: the breathing phase in rad, from a reset uniform ``u0``."""
-        return 2.0 * math.pi * u0
-
-    def measure(self, phase, x, t, u_var, u_out, u_sign, u_drop, n, xp):
-        """Return ``(y, R_k)`` for true tip offsets ``x`` at time ``t`` given the step draws."""
-        var = self.variance
-        if self.variance_deviation:
-            var = var * (1.0 + self.variance_deviation * (2.0 * u_var - 1.0))
-        if self.breathing_amplitude:
-            var = var * (1.0 + self.breathing_amplitude * xp.sin(2.0 * math.pi * t / self.breathing_period + phase))
-        y = x + self.bias + xp.sqrt(var) * n
-        if self.outlier_prob:
-            sign = xp.where(u_sign < 0.5, -1.0, 1.0)
-            y = y + xp.where(u_out < self.outlier_prob, self.outlier_magnitude * sign, 0.0)
-        if self.dropout_prob:
-            y = xp.where(u_drop < self.dropout_prob, math.nan, y)
-        return y, var + 0.0 * x

@@ -75,16 +75,14 @@ class NeedleSteeringVectorEnv(VectorEnv):
     def _reset_rows(self, idx: np.ndarray, start_state=None) -> None:
         """Start new episodes in envs ``idx`` (state, measurement at t = 0, filter)."""
         cfg = self.config
-        rn, ru = self._draws.episode(idx)
-        q, cs, ph = init_episode(cfg, rn, ru, NUMPY)
+        q, cs, ph = init_episode(cfg, self._draws.episode(idx), NUMPY)
         if start_state is not None:
             q = (start_state[idx, 0], q[1], q[2], q[3], start_state[idx, 1], start_state[idx, 2])
-        for comp, new in zip(self._q, q):  # rows of the (6, N) state
+        for comp, new in zip(self._q, q):  # the six component arrays (N,)
             comp[idx] = new
         self._cs[idx] = cs
         self._phase[idx] = ph
-        sn, su = self._draws.step(idx)
-        y, var = self.scenario.noise.measure(ph, q[0], 0.0, su[0], su[1], su[2], 1.0, sn[0], NUMPY)
+        y, var = self.scenario.noise.measure(ph, q[0], 0.0, self._draws.step(idx), NUMPY, can_drop=False)
         self._t[idx] = 0.0
         self._k[idx] = 0
         self._a[idx] = 0.0
@@ -100,7 +98,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         if seed is not None or self._draws is None:
             self._seed(seed)
         n = self.num_envs
-        self._q = np.zeros((6, n))  # component-stacked state: row i is component i of every env
+        self._q = tuple(np.zeros(n) for _ in range(6))  # the state: component i of every env, (N,) each
         self._cs, self._phase = np.zeros(n), np.zeros(n)
         self._t, self._k, self._a = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n)
         self._y, self._fresh, self._var = np.zeros(n), np.ones(n), np.zeros(n)
@@ -132,8 +130,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         a = np.clip(a, -1.0, 1.0)
         u = a * cfg.u_max
         redo = np.flatnonzero(self._done) if self.autoreset_mode is AutoresetMode.NEXT_STEP else None
-        sn, su = self._draws.step()
-        q, cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, u, sn, su, NUMPY)
+        q, cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, u, self._draws.step(), NUMPY)
         self._q = q
         self._cs = cs
         self._t = self._t + cfg.dt
@@ -186,9 +183,10 @@ class NeedleSteeringVectorEnv(VectorEnv):
 
     def _info(self) -> dict:
         q = self._q
+        full = np.stack(q, axis=1)
         info = {
-            "state": q[_REDUCED].T.copy(),
-            "full_state": q.T.copy(),
+            "state": full[:, _REDUCED],
+            "full_state": full,
             "curvature": self._kappa.copy(),
             "measurement": self._y_now.copy(),
             "noise_variance": self._var.copy(),

@@ -13,7 +13,6 @@ from needle_gym.dynamics import (
     reduced_rates,
     rk4,
     rk4_full_float,
-    rk4_full_stacked,
     step_full,
     step_reduced,
     to_z,
@@ -92,15 +91,18 @@ def test_written_out_float_rk4_equals_the_generic_form_bit_for_bit(substeps):
 
 
 @pytest.mark.parametrize("substeps", [1, 2])
-def test_stacked_array_rk4_equals_the_generic_form_bit_for_bit(substeps):
+def test_written_out_float_rk4_keeps_signed_zeros_bit_for_bit(substeps):
+    """States, inputs and curvatures with +0.0 / -0.0 components (a reset state has y = z = alpha = -0.0 when
+    x0 < 0): the float kernel returns the generic form's numbers including the sign of every zero."""
     rng = np.random.default_rng(6)
-    q = tuple(Q0[:, None] + rng.normal(0, 0.2, (6, 33)))
-    k, u = K_NOMINAL * (1 + rng.uniform(-0.1, 0.1, 33)), rng.uniform(-1, 1, 33)
-    qg, qs = q, np.stack(q)
-    for _ in range(50):
-        qg = rk4(full_rates, qg, 0.05, substeps, k, u, 0.9, NUMPY)
-        qs = rk4_full_stacked(qs, 0.05, substeps, k, u, 0.9)
-        np.testing.assert_array_equal(qs, np.stack(qg))
+    for _ in range(400):
+        q = tuple(float(rng.choice([0.0, -0.0])) if rng.random() < 0.4 else float(rng.uniform(-1.4, 1.4))
+                  for _ in range(6))
+        u = float(rng.choice([0.0, -0.0, rng.uniform(-1, 1)]))
+        for k in (K_NOMINAL, 0.0, -0.0):
+            qg = rk4(full_rates, q, 0.05, substeps, k, u, 1.0, SCALAR)
+            qf = rk4_full_float(q, 0.05, substeps, k, u)
+            assert np.array(qf).tobytes() == np.array(qg).tobytes(), (q, u, k)
 
 
 def test_batched_step_equals_one_by_one():

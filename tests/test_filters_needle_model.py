@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from needle_gym.dynamics import K_NOMINAL, step_reduced
-from needle_gym.filter_model import default_filter_setup, needle_models, reference_fx
+from needle_gym.filter_model import default_filter_setup, needle_models
+from needle_gym.sensor import Ultrasound
+
+
+def reference_fx(x, u, substeps=1):
+    """The literal form ``rk4(reduced_rates, ...)`` on arrays, with the filters' input convention ``(..., 1)``."""
+    return step_reduced(x, K_NOMINAL, 0.0 if u is None else np.asarray(u)[..., 0], 0.05, substeps)
 
 
 @pytest.mark.parametrize("substeps", [1, 3])
@@ -35,6 +41,26 @@ def test_fx_many_points_agrees_with_rk4_of_reduced_rates(shape, substeps):
         out = fx(x, uu)
         assert out.shape == x.shape
         np.testing.assert_allclose(out, reference_fx(x, uu, substeps=substeps), rtol=0, atol=1e-14 * np.abs(x).max())
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_fx_float_points_keep_signed_zeros_bit_for_bit(substeps):
+    """The float kernel (fx.float_points, the single filter's path) on points with +0.0 / -0.0 components."""
+    fx, hx = needle_models(substeps=substeps)
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        x = np.where(rng.random((7, 3)) < 0.4, rng.choice([0.0, -0.0], (7, 3)), rng.uniform(-1.4, 1.4, (7, 3)))
+        u = float(rng.choice([0.0, -0.0, rng.uniform(-1, 1)]))
+        out = np.array(fx.float_points(x.ravel().tolist(), u))
+        assert out.tobytes() == reference_fx(x, np.full((7, 1), u), substeps).ravel().tobytes()
+        assert fx(x, np.array([[u]])).tobytes() == out.tobytes()
+        assert hx.float_points(x.ravel().tolist()) == x[:, 0].tolist()
+
+
+def test_hx_and_R_come_from_the_sensor():
+    _, hx = needle_models()
+    assert hx is Ultrasound.hx and hx is needle_models(dt=0.1, substeps=2)[1]
+    np.testing.assert_array_equal(default_filter_setup(0.16)["R"], Ultrasound(0.16).R)
 
 
 def test_fx_broadcasts_u_over_sigma_points():
