@@ -44,6 +44,7 @@ STEP_UNIFORMS = len(_STEP_UNIFORM_NAMES)
 ResetDraws = namedtuple("ResetDraws", _RESET_NORMAL_NAMES + _RESET_UNIFORM_NAMES)
 #: The draws of one control period, by name (the normals, then the uniforms).
 StepDraws = namedtuple("StepDraws", _STEP_NORMAL_NAMES + _STEP_UNIFORM_NAMES)
+_new_tuple = tuple.__new__
 
 
 class ScalarDraws:
@@ -52,12 +53,12 @@ class ScalarDraws:
     def __init__(self, rng: np.random.Generator):
         self.rng = rng
         self._pos = BLOCK
-        self._n: list = []
-        self._u: list = []
+        self._rows: list = []
 
     def _refill(self) -> None:
-        self._n = self.rng.standard_normal((BLOCK, STEP_NORMALS)).tolist()
-        self._u = self.rng.random((BLOCK, STEP_UNIFORMS)).tolist()
+        n = self.rng.standard_normal((BLOCK, STEP_NORMALS))
+        u = self.rng.random((BLOCK, STEP_UNIFORMS))
+        self._rows = np.concatenate((n, u), axis=1).tolist()  # row p: the fields of StepDraws at step p
         self._pos = 0
 
     def episode(self) -> ResetDraws:
@@ -73,7 +74,7 @@ class ScalarDraws:
             self._refill()
         p = self._pos
         self._pos = p + 1
-        return StepDraws(*self._n[p], *self._u[p])
+        return _new_tuple(StepDraws, self._rows[p])  # StepDraws._make without its Python-level checks
 
 
 class BatchDraws:

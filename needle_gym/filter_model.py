@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from itertools import repeat
 
 import numpy as np
 
@@ -136,9 +137,9 @@ def needle_models(
     h6 = h / 6.0
     stages = ((1.0, 0.5 * h), (2.0, 0.5 * h), (2.0, h), (1.0, 0.0))  # (weight of the stage, next offset)
 
-    def fx_points(flat: list, us: list) -> list:
-        # rk4(reduced_rates) (u1 = 1) on points of Python floats, input us[j] for point j: one stage loop with the
-        # generic form's operations in its order (the sum k1 + 2 k2 + 2 k3 + k4 accumulated from -0.0, exact)
+    def fx_points(flat: list, us) -> list:
+        # rk4(reduced_rates) (u1 = 1) on points of Python floats, the j-th input of the iterable us for point j: one
+        # stage loop with the generic form's operations in its order (k1 + 2 k2 + 2 k3 + k4 summed from -0.0: exact)
         sin_, cos_, k, c6 = math.sin, math.cos, kappa, h6  # locals: faster than closure cells
         out: list = []
         put = out.extend
@@ -201,7 +202,7 @@ def needle_models(
         return out
 
     # the filters' optional float protocol (one filter): the same numbers on flat point-major lists
-    fx.float_points = lambda flat, u: fx_points(flat, [0.0 if u is None else u] * (len(flat) // 3))
+    fx.float_points = lambda flat, u: fx_points(flat, repeat(0.0 if u is None else u))
     return fx, Ultrasound.hx
 
 

@@ -12,7 +12,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import needle_gym
 import needle_gym.env
-from needle_gym.uncertainty import MeasurementNoise, TissueLayers
+from needle_gym.sensor import Ultrasound
+from needle_gym.uncertainty import TissueLayers
 
 OBS_MODES = ["estimate", "measurement", "state"]
 
@@ -111,11 +112,11 @@ def test_bad_uncertainty_values_raise():
         with pytest.raises(ValueError, match="kappa"):
             needle_gym.get_scenario("nominal").with_(kappa=k)
     with pytest.raises(ValueError, match="variance"):
-        MeasurementNoise(-0.02)
+        Ultrasound(-0.02)
     with pytest.raises(ValueError, match="variance"):
-        MeasurementNoise(0.0)
+        Ultrasound(0.0)
     with pytest.raises(ValueError, match="dropout_prob"):
-        MeasurementNoise(0.02, dropout_prob=1.5)
+        Ultrasound(0.02, dropout_prob=1.5)
     with pytest.raises(ValueError, match="factors"):
         TissueLayers((0.0, 10.0), (1.0, -0.5))
 
@@ -237,9 +238,11 @@ def test_list_scenarios_and_describe():
 
 @pytest.mark.parametrize("name", ["regulate", "step", "sinusoid"])
 def test_reference_fast_path_matches_array_path(name):
-    from needle_gym.references import make_reference
+    from controllers.references import make_reference
+    from needle_gym import references
 
     ref = make_reference(name)
+    assert references.make_reference is make_reference  # needle_gym.references only re-exports the one home
     for t in [0.0, 3.3, 39.99, 40.0, 77.7, 1e6]:
         full = ref(np.array([t]))[0]
         np.testing.assert_allclose(ref.at(t), full[:2], atol=1e-9)
@@ -300,10 +303,8 @@ def test_bad_filter_name_raises():
 
 
 def test_bias_and_variance_deviation_and_breathing():
-    from needle_gym.uncertainty import MeasurementNoise
-
     sc = needle_gym.get_scenario("nominal").with_(
-        name="biased", noise=MeasurementNoise(0.04, bias=0.5, variance_deviation=0.5, breathing_amplitude=0.5))
+        name="biased", noise=Ultrasound(0.04, bias=0.5, variance_deviation=0.5, breathing_amplitude=0.5))
     env = gym.make("NeedleSteering-v0", scenario=sc, obs_mode="measurement", max_time=500.0).unwrapped
     env.reset(seed=2)
     e, var = [], []
