@@ -80,22 +80,23 @@ class ScalarDraws:
 class BatchDraws:
     """Draws of N envs as arrays; env i uses ``rngs[i]`` exactly as :class:`ScalarDraws` would.
 
-    The blocks are stored component-major, ``(STEP_NORMALS, N * BLOCK)``, so that one ``take`` gathers the
-    current row of every env.
+    The blocks of all envs are stored in one array ``(STEP_NORMALS + STEP_UNIFORMS, N * (BLOCK + 1))``, the
+    block of env i from column ``i * (BLOCK + 1)``, so that one ``take`` gathers the current row of every env.
+    The one spare column per env keeps the gathered columns off a 2 kB stride (``BLOCK`` float64), which would
+    put them all in the same few cache sets: three times slower when the envs keep step.
     """
 
     def __init__(self, rngs: list[np.random.Generator]):
         self.rngs = list(rngs)
         n = len(self.rngs)
-        self._n = np.zeros((STEP_NORMALS, n * BLOCK))
-        self._u = np.zeros((STEP_UNIFORMS, n * BLOCK))
+        self._d = np.zeros((STEP_NORMALS + STEP_UNIFORMS, n * (BLOCK + 1)))
         self._pos = np.full(n, BLOCK, dtype=np.intp)
-        self._base = np.arange(n, dtype=np.intp) * BLOCK
+        self._base = np.arange(n, dtype=np.intp) * (BLOCK + 1)
 
     def _refill(self, i: int) -> None:
-        sl = slice(i * BLOCK, (i + 1) * BLOCK)
-        self._n[:, sl] = self.rngs[i].standard_normal((BLOCK, STEP_NORMALS)).T
-        self._u[:, sl] = self.rngs[i].random((BLOCK, STEP_UNIFORMS)).T
+        cols = slice(int(self._base[i]), int(self._base[i]) + BLOCK)
+        self._d[:STEP_NORMALS, cols] = self.rngs[i].standard_normal((BLOCK, STEP_NORMALS)).T
+        self._d[STEP_NORMALS:, cols] = self.rngs[i].random((BLOCK, STEP_UNIFORMS)).T
         self._pos[i] = 0
 
     def episode(self, idx) -> ResetDraws:
@@ -124,7 +125,7 @@ class BatchDraws:
                 self._refill(i)
             flat = self._base[idx] + self._pos[idx]
             self._pos[idx] += 1
-        return StepDraws(*self._n.take(flat, axis=1), *self._u.take(flat, axis=1))
+        return StepDraws(*self._d.take(flat, axis=1))
 
     def unstep(self, idx) -> None:
         """Give back the step draws just taken by envs ``idx`` (they were reset instead of stepped)."""

@@ -62,6 +62,9 @@ def full_rates(q: Sequence, kappa, u, u1=1.0, xp=NUMPY) -> tuple:
     return (u1 * sb, -u1 * cb * sa, u1 * cb * ca, kc / cb, u1 * kappa * sg, u - kc * sb / cb)
 
 
+full_rates.reads = (3, 4, 5)  # the rates depend on the angles alpha, beta, gamma only
+
+
 def reduced_rates(s: Sequence, kappa, u, u1=1.0, xp=NUMPY) -> tuple:
     """Right-hand side of eq. 9 for the components ``s = (x, beta, gamma)``."""
     _, beta, gamma = s
@@ -70,21 +73,34 @@ def reduced_rates(s: Sequence, kappa, u, u1=1.0, xp=NUMPY) -> tuple:
     return (u1 * sb, u1 * kappa * sg, u - u1 * kappa * cg * sb / cb)
 
 
+reduced_rates.reads = (1, 2)  # beta, gamma only
+
+
 def rk4(rates: Callable[..., tuple], state: Sequence, dt: float, substeps: int, *args, **kwargs) -> tuple:
     """Classical Runge-Kutta over ``dt`` in ``substeps`` equal steps; inputs held constant (zero-order hold).
 
-    ``rates(state, *args, **kwargs)`` returns the time derivative of each component of ``state``.
+    ``rates(state, *args, **kwargs)`` returns the time derivative of each component of ``state``. If
+    ``rates.reads`` lists the components the rates depend on (:func:`full_rates`: the three angles), the inner
+    stage points are formed in those only (the others are not read): the same numbers, fewer operations.
     """
     h = dt / substeps
     h2 = 0.5 * h
     h6 = h / 6.0
     s = tuple(state)
+    reads = getattr(rates, "reads", range(len(s)))
     for _ in range(substeps):
         k1 = rates(s, *args, **kwargs)
-        k2 = rates(tuple(a + h2 * b for a, b in zip(s, k1)), *args, **kwargs)
-        k3 = rates(tuple(a + h2 * b for a, b in zip(s, k2)), *args, **kwargs)
-        k4 = rates(tuple(a + h * b for a, b in zip(s, k3)), *args, **kwargs)
-        s = tuple(a + h6 * (b + 2.0 * c + 2.0 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4))
+        p = list(s)
+        for i in reads:
+            p[i] = s[i] + h2 * k1[i]
+        k2 = rates(p, *args, **kwargs)
+        for i in reads:
+            p[i] = s[i] + h2 * k2[i]
+        k3 = rates(p, *args, **kwargs)
+        for i in reads:
+            p[i] = s[i] + h * k3[i]
+        k4 = rates(p, *args, **kwargs)
+        s = tuple([a + h6 * (b + 2.0 * c + 2.0 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4)])
     return s
 
 

@@ -183,10 +183,10 @@ class NeedleSteeringVectorEnv(VectorEnv):
 
     def _info(self) -> dict:
         q = self._q
-        full = np.stack(q, axis=1)
+        Q = np.array(q)  # (6, N)
         info = {
-            "state": full[:, _REDUCED],
-            "full_state": full,
+            "state": Q[_REDUCED].T.copy(),
+            "full_state": Q.T.copy(),
             "curvature": self._kappa.copy(),
             "measurement": self._y_now.copy(),
             "noise_variance": self._var.copy(),

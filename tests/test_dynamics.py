@@ -105,6 +105,27 @@ def test_written_out_float_rk4_keeps_signed_zeros_bit_for_bit(substeps):
             assert np.array(qf).tobytes() == np.array(qg).tobytes(), (q, u, k)
 
 
+@pytest.mark.parametrize("xp", [SCALAR, NUMPY])
+def test_rk4_forms_stage_points_only_in_the_components_the_rates_read(xp):
+    """``full_rates.reads``: rk4 skips the stage points of x, y, z (unread); a rates function without ``reads``
+    (every stage component formed) gives the same numbers bit for bit."""
+    assert full_rates.reads == (3, 4, 5) and reduced_rates.reads == (1, 2)
+    rng = np.random.default_rng(7)
+    for rates, n in ((full_rates, 6), (reduced_rates, 3)):
+        def plain(q, *a, rates=rates):
+            assert not hasattr(plain, "reads")
+            return rates(q, *a)
+
+        for _ in range(50):
+            if xp is SCALAR:
+                q, k, u = tuple(rng.normal(0, 0.5, n).tolist()), float(rng.uniform(0, 0.02)), float(rng.normal())
+            else:
+                q, k, u = tuple(rng.normal(0, 0.5, (n, 9))), rng.uniform(0, 0.02, 9), rng.normal(size=9)
+            a = rk4(rates, q, 0.05, 2, k, u, 0.9, xp)
+            b = rk4(plain, q, 0.05, 2, k, u, 0.9, xp)
+            assert np.array(a).tobytes() == np.array(b).tobytes()
+
+
 def test_batched_step_equals_one_by_one():
     rng = np.random.default_rng(4)
     q = Q0 + rng.normal(0, 0.1, (7, 6))
