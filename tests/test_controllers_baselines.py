@@ -132,3 +132,21 @@ def test_sinusoid_reference_derivatives():
         SinusoidReference(period=0.0)
     with pytest.raises(ValueError, match="value"):
         ConstantReference(np.inf)
+
+
+def test_step_reference_and_make_reference():
+    from controllers.references import REFERENCES, StepReference, make_reference
+
+    ref = StepReference(before=-1.0, after=2.5, t_step=10.0)
+    np.testing.assert_array_equal(ref(np.array([0.0, 9.99, 10.0, 50.0])),
+                                  [[-1.0, 0, 0, 0], [-1.0, 0, 0, 0], [2.5, 0, 0, 0], [2.5, 0, 0, 0]])
+    assert ref.at(9.99) == (-1.0, 0.0) and ref.at(10.0) == (2.5, 0.0)
+    with pytest.raises(ValueError, match="t_step"):
+        StepReference(t_step=np.nan)
+    assert sorted(REFERENCES) == ["regulate", "sinusoid", "step"]
+    assert make_reference("step") == StepReference() and make_reference("regulate") == ConstantReference()
+    assert make_reference(ref) is ref
+    with pytest.raises(ValueError, match="reference must be one of"):
+        make_reference("bogus")
+    with pytest.raises(ValueError, match=r"__call__\(t\) and at\(t\)"):
+        make_reference(lambda t: t)  # no at(t)
