@@ -5,7 +5,7 @@ Reduced model (eq. 9, insertion speed u1 = 1 mm/s, nominal curvature k)::
     dx/dt = sin(beta),  dbeta/dt = k sin(gamma),  dgamma/dt = -k cos(gamma) tan(beta) + u,   y = x
 
 The output x has relative degree 3. Its Lie derivatives give the coordinates and the law implemented here
-(see ``/work/shared/paper/ERRATA.md``, "Feedback linearisation"; checked with sympy and numerically in the
+(MODEL.md §4 and corrections C2-C5; checked with sympy and numerically in the
 tests)::
 
     z1 = x,  z2 = sin(beta),  z3 = k cos(beta) sin(gamma)                        (eq. 10, corrected)
@@ -42,7 +42,7 @@ __all__ = [
     "z_coordinates",
 ]
 
-#: Default closed-loop poles of the outer loop, 1/s: a triple pole at -0.1. ERRATA measured it from the paper's
+#: Default closed-loop poles of the outer loop, 1/s: a triple pole at -0.1. MODEL.md (O12) measured it from the paper's
 #: start state [-3 mm, 4 deg, 15 deg]: settles in 60-100 s with |z3|/k < 0.3; -0.15 reaches |z3|/k = 0.93 and
 #: {-0.2, -0.25, -0.3} drive gamma through 90 deg.
 DEFAULT_POLES = (-0.1, -0.1, -0.1)
@@ -183,7 +183,7 @@ class FeedbackLinearization:
     or times raise ``ValueError``. Inside the guarded or saturated region the loop is no longer linear
     (``compute`` reports both); keep the design away from it: ``|z3| <= k`` always, so an outer loop that
     asks for ``|z3|`` near ``k`` drives gamma towards 90 deg. From the paper's start state
-    ``[-3 mm, 4 deg, 15 deg]`` the default triple pole keeps ``|z3|/k < 0.3`` (ERRATA; tested).
+    ``[-3 mm, 4 deg, 15 deg]`` the default triple pole keeps ``|z3|/k < 0.3`` (MODEL.md §4, O12; tested).
 
     Default ``u_max = 0.5 rad/s``: it is the environment's default (actions ``a`` in [-1, 1] map to
     ``u = u_max a``), so defaults agree end to end. It leaves a wide margin over what the default design needs

@@ -1,4 +1,4 @@
-"""Yang's adaptive factor against dynamic-model error (paper sec. 3.2, eqs. 17-19 = 47-49; ERRATA).
+"""Yang's adaptive factor against dynamic-model error (paper sec. 3.2, eqs. 17-19 = 47-49; MODEL.md §5.5, C10, C11).
 
 The predicted residual ``V = y_k - h(x-_k)`` (eq. 17 writes ``h - y``; only its norm matters) is compared with
 its predicted covariance ``Sigma_V = P_yy`` (the sigma-point spread of the predicted measurement *plus* R)::
@@ -10,7 +10,7 @@ two-segment factor (eq. 19 / 49; the paper's, ``1 < c < 2.5``, paper ``c = 2``):
     alpha_k = 1            if |dV| <= c
               c / |dV|     otherwise
 
-three-segment factor (Yang et al. 2001; ERRATA), ``c0 < c1``::
+three-segment factor (Yang et al. 2001; MODEL.md §5.5), ``c0 < c1``::
 
     alpha_k = 1                                           if |dV| <= c0
               (c0 / |dV|) ((c1 - |dV|) / (c1 - c0))^2     if c0 < |dV| <= c1

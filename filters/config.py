@@ -4,14 +4,14 @@ Every choice is independent of the others:
 
 * ``sqrt``: matrix square root for the sigma points - ``"cholesky"`` (standard UKF) or ``"svd"`` (paper
   sec. 3.1: eigen-decomposition of the symmetric covariance with ``|eigenvalues|``; the gain then uses the
-  eigen pseudo-inverse of ``P_yy``, ERRATA eq. 44);
-* ``adaptive``: ``None`` (off), ``"two-segment"`` (eqs. 17-19 / 47-49) or ``"three-segment"`` (ERRATA), with
+  eigen pseudo-inverse of ``P_yy``, MODEL.md C16);
+* ``adaptive``: ``None`` (off), ``"two-segment"`` (eqs. 17-19 / 47-49) or ``"three-segment"`` (MODEL.md §5.5), with
   ``timing`` ``"paper"``/``"yang"`` and ``inflation`` ``"yang"``/``"paper"`` (see :mod:`filters.adaptive`);
 * ``noise``: ``None`` (R fixed) or ``"sage-husa"`` (eqs. 20-21 / 38-41 corrected, :mod:`filters.sage_husa`).
 
 Sigma-point parameters (:mod:`filters.sigma_points`): ``alpha``, ``beta``, ``kappa`` (the paper's eta),
 ``rho``, ``spread``. Defaults are the paper's: ``alpha = 1, beta = 1, kappa = 0`` (so ``lambda = 0``,
-``Wm_0 = 0``, ``Wc_0 = beta``), ``c = 2``; ``b = 0.97`` (inside the paper's range, ERRATA).
+``Wm_0 = 0``, ``Wc_0 = beta``), ``c = 2``; ``b = 0.97`` (inside the paper's range, MODEL.md C15).
 """
 
 from __future__ import annotations

@@ -267,7 +267,7 @@ def svd_sqrt_jacobi(
 
 
 def sym_pinv(S: np.ndarray, method: str = "auto", rtol: float | None = None) -> np.ndarray:
-    """Pseudo-inverse of symmetric ``S (B, p, p)`` through its eigen-decomposition (ERRATA, eq. 44).
+    """Pseudo-inverse of symmetric ``S (B, p, p)`` through its eigen-decomposition (MODEL.md C16, eq. 44).
 
     Eigenvalues with ``|w| <= rtol * max|w|`` (default ``rtol = p * eps``, NumPy's ``pinv`` default) are
     treated as zero. For ``p == 1`` this is ``1/S`` where ``S != 0`` and ``0`` elsewhere.

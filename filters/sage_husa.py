@@ -1,7 +1,7 @@
-"""Sub-optimal Sage-Husa estimator of the measurement noise (paper sec. 3.3, eqs. 20-21, 38-41; ERRATA).
+"""Sub-optimal Sage-Husa estimator of the measurement noise (paper sec. 3.3, eqs. 20-21, 38-41; MODEL.md §5.4, C12-C14).
 
 With fading factor ``b`` (``0.95 < b < 0.99``; default 0.97 - the paper's simulation value "b = 2" is outside
-its own range, ERRATA) and the update counter ``k = 0, 1, ...`` of each batch row::
+its own range, MODEL.md C15) and the update counter ``k = 0, 1, ...`` of each batch row::
 
     d_k = (1 - b) / (1 - b^(k+1))                                   (eq. 40, corrected)
     r_k = (1 - d_k) r_(k-1) + d_k (y_k - y-_k)                       (eq. 38 / 20; optional)

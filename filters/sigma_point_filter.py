@@ -17,14 +17,14 @@ The code below is the one implementation for every batch size. A specialised ker
 where NumPy's cost per call outweighs the arithmetic, can be plugged in with ``single_kernel=`` (an application
 supplies it for its model; the interface: :mod:`filters.kernel`).
 
-One step (paper sec. 3.4, ERRATA; the names are FilterPy's):
+One step (paper sec. 3.4, MODEL.md §5.2-5.5; the names are FilterPy's):
 
 ``predict(u)``
     1. square-root factor ``A`` of ``P`` (Cholesky, or ``U_i sqrt(s_i)`` from the SVD, eqs. 24-25), sigma
-       points ``X = [x, x + scale A_i, x - scale A_i]`` (eq. 25; weights eqs. 27-28 ERRATA form);
+       points ``X = [x, x + scale A_i, x - scale A_i]`` (eq. 25; weights eqs. 27-28 as corrected, MODEL.md C6-C7);
     2. ``X_f = fx(X, u)`` (eq. 29); ``x- = sum Wm_i X_f,i`` (eq. 30 corrected: the weighted mean);
        ``P- = inflate(sum_i Wc_i (X_f,i - x-)(X_f,i - x-)^T) + Q`` (eqs. 31-35; the sum includes i = 0,
-       ERRATA; inflation by the adaptive factor, :mod:`filters.adaptive`, else none);
+       MODEL.md C8-C10; inflation by the adaptive factor, :mod:`filters.adaptive`, else none);
     3. sigma points redrawn from ``(x-, P-)`` (as FilterPy does) for the update: ``sigmas_f``.
 ``update(y)``
     4. ``Y = hx(sigmas_f)`` (eq. 36), ``y- = sum Wm_i Y_i`` (eq. 37), ``P_zz = sum Wc_i dY_i dY_i^T``,

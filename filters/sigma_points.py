@@ -1,4 +1,4 @@
-"""Merwe's scaled sigma points and weights (paper eqs. 25-28 as corrected in ERRATA).
+"""Merwe's scaled sigma points and weights (paper eqs. 25-28 as corrected in MODEL.md §5.1, C6-C7).
 
 With ``lambda = alpha^2 (n + eta) - n`` (``eta`` is FilterPy's ``kappa``)::
 
@@ -18,7 +18,7 @@ This is the order FilterPy's ``MerweScaledSigmaPoints`` uses.
 ``spread="literal"``
     the paper's eq. 25 read literally: ``scale = rho`` (default ``rho = 1.22``) *in place of*
     ``sqrt(n + lambda)``; with the weights above the points then carry ``rho^2 / (n + lambda) P`` (about half
-    of ``P`` for ``n = 3``). Offered so that a study can show what that reading does (ERRATA, "Unscented
+    of ``P`` for ``n = 3``). Offered so that a study can show what that reading does (MODEL.md C6, "Unscented
     transform").
 """
 
@@ -64,7 +64,7 @@ def merwe_weights(
     n: int, *, alpha: float = 1.0, beta: float = 1.0, kappa: float = 0.0, rho: float | None = None,
     spread: str = "consistent",
 ) -> SigmaPointWeights:
-    """Weights of eqs. 27-28 (ERRATA form) and the point spread of eq. 25. Defaults are the paper's."""
+    """Weights of eqs. 27-28 (MODEL.md C7) and the point spread of eq. 25. Defaults are the paper's."""
     if int(n) != n or n < 1:
         raise ValueError(f"n (state dimension) must be an integer >= 1, got n={n!r}")
     n = int(n)

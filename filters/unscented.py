@@ -13,7 +13,7 @@ sit in memory is chosen by batch size:
 For a batch-first array ``a`` of shape ``(B, r, c)``, ``a.T`` has shape ``(c, r, B)`` with
 ``a.T[j, i, b] = a[b, i, j]``; the kernels below work on those transposes.
 
-Equations (paper sec. 3.4, ERRATA): mean ``sum Wm_i X_i`` (eqs. 30, 37), spread
+Equations (paper sec. 3.4, MODEL.md §5.2-5.3, C8, C9, C16): mean ``sum Wm_i X_i`` (eqs. 30, 37), spread
 ``sum Wc_i (X_i - mean)(X_i - mean)^T`` (eqs. 35, 41 without the noise term), cross-covariance (eq. 42),
 gain and update (eqs. 44-46).
 """

@@ -214,14 +214,14 @@ def default_filter_setup(
 ) -> dict[str, np.ndarray]:
     """Noise and initial covariances the environment's filters use by default: ``{"Q", "P0", "R"}``.
 
-    ``R = [[R0]]``: the measurement-noise variance in mm^2 (the paper's 0.02, i.e. sd 0.141 mm, ERRATA).
+    ``R = [[R0]]``: the measurement-noise variance in mm^2 (the paper's 0.02, i.e. sd 0.141 mm, MODEL.md O1).
 
     ``Q = diag(1e-6, 1e-7, 1e-6)`` per step of 0.05 s - the paper gives none. The kinematic model is exact
     for a constant known curvature, so ``Q`` stands for what the model leaves out, sized per step:
 
     * ``x``: sd 1e-3 mm (~4.5 um over 1 s of random walk) for tip deflection and tissue motion; small
       against the measurement sd (0.14 mm), so ``x`` is still smoothed over many frames;
-    * ``beta``: sd 3.2e-4 rad, the largest drift a curvature change of +75 % between tissue layers (ERRATA,
+    * ``beta``: sd 3.2e-4 rad, the largest drift a curvature change of +75 % between tissue layers (MODEL.md O2,
       real-world ranges) produces in one step, ``0.75 k u1 dt = 0.75 / 122 * 0.05 ~ 3e-4`` rad
       (``dbeta/dt = dk sin(gamma)``, ``|sin| <= 1``); also keeps ``P`` of the unmeasured angles from
       collapsing, which is what makes a UKF over-confident under curvature error;

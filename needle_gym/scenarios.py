@@ -4,12 +4,12 @@
 ``get_scenario(name).describe()`` prints every value with its source (``paper`` or ``assumed``).
 
 The paper (sec. 4) gives: start state s0 = [-3 mm, 4 deg, 15 deg], dt = 0.05 s, k = 1/122 mm^-1,
-R = 0.02 (read as mm^2, ERRATA.md), curvature "random fluctuation" of +/-2 % and +/-5 % (Table 1), noise
+R = 0.02 (read as mm^2, MODEL.md O1), curvature "random fluctuation" of +/-2 % and +/-5 % (Table 1), noise
 statistics deviating by +/-5 % and +/-10 % (Table 2), both at +/-5 % (Table 3), and no uncertainty (Table 4).
 It does not give how the curvature fluctuation varies in time; our paper scenarios read it as one constant
 uniform offset per run (a slow, physically plausible tissue mismatch), and REPRODUCTION.md sweeps the other
 readings (a new value every step, a slow drift). The harder scenarios take their values from the real-world
-ranges in ERRATA.md: ultrasound noise sd 0.4 mm (R = 0.16 mm^2), layers changing curvature by -25 %..+75 %.
+ranges in MODEL.md "Scenarios": ultrasound noise sd 0.4 mm (R = 0.16 mm^2), layers changing curvature by -25 %..+75 %.
 """
 
 from __future__ import annotations
@@ -79,8 +79,8 @@ class Scenario:
         return "\n".join(lines)
 
 
-_R_PAPER = 0.02  # mm^2 (the paper's "R = 0.02", read as a variance: ERRATA.md)
-_R_US = 0.16  # mm^2: ultrasound sd 0.4 mm, the typical value in ERRATA.md's real-world ranges
+_R_PAPER = 0.02  # mm^2 (the paper's "R = 0.02", read as a variance: MODEL.md O1)
+_R_US = 0.16  # mm^2: ultrasound sd 0.4 mm, the typical value in MODEL.md's real-world ranges ("Scenarios")
 
 SCENARIOS: dict[str, Scenario] = {
     s.name: s

@@ -50,7 +50,7 @@ def test_regulation_follows_the_designed_linear_loop_exactly():
     out = ctrl.compute(s, T)
     assert not out.saturated.any() and not out.guarded.any()
     assert np.max(np.abs(out.u)) < 0.1 * ctrl.u_max
-    assert np.max(np.abs(z[:, 2])) / K_NOMINAL < 0.3  # ERRATA: the default triple pole keeps |z3|/k < 0.3
+    assert np.max(np.abs(z[:, 2])) / K_NOMINAL < 0.3  # MODEL.md §4, O12: the default triple pole keeps |z3|/k < 0.3
 
 
 def test_tracking_with_feed_forward_follows_the_designed_linear_loop():

@@ -1,4 +1,4 @@
-"""Adaptive factor (eqs. 17-19 / 47-49) and Sage-Husa noise estimator (eqs. 20-21 / 38-41, ERRATA)."""
+"""Adaptive factor (eqs. 17-19 / 47-49) and Sage-Husa noise estimator (eqs. 20-21 / 38-41, MODEL.md §5.4-5.5)."""
 
 import numpy as np
 import pytest
@@ -131,7 +131,7 @@ def test_sage_husa_R_stays_positive_under_the_guard(guard):
     d = default_filter_setup(R0=R_true)
     B, T = 50, 300
     us, ys, states = needle_run(B, T, R_true, seed=3)
-    # the true start state as the initial estimate and a small P0: the bracket goes negative (ERRATA)
+    # the true start state as the initial estimate and a small P0: the bracket goes negative (MODEL.md C13)
     f = make_filter("aukf", fx, hx, np.tile(S0, (B, 1)), d["P0"] * 1e-3, d["Q"], d["R"], guard=guard)
     negative_bracket = False
     for t in range(T):

@@ -75,8 +75,9 @@ def test_finite_difference_jacobian_matches_analytic_rates():
     np.testing.assert_allclose(f0, rates(s[:, None, :])[:, 0, :], rtol=0, atol=0)
 
 
-def test_ekf_fd_and_analytic_jacobians_agree_on_euler_needle_model():
-    k, dt = K_NOMINAL, 0.05
+def _euler_needle_model(k=K_NOMINAL, dt=0.05):
+    """One Euler step of reduced_rates (the same arithmetic whatever the batch size), its analytic Jacobian, and
+    hx = x: ``(fx, F_jacobian, hx)``."""
 
     def fx(X, u):
         r = reduced_rates(tuple(np.moveaxis(X, -1, 0)), k, 0.0 if u is None else u[..., 0])
@@ -93,6 +94,12 @@ def test_ekf_fd_and_analytic_jacobians_agree_on_euler_needle_model():
 
     def hx(X):
         return X[..., :1]
+
+    return fx, F_jac, hx
+
+
+def test_ekf_fd_and_analytic_jacobians_agree_on_euler_needle_model():
+    fx, F_jac, hx = _euler_needle_model()
 
     d = default_filter_setup()
     x0 = np.array([[-3.0, 0.07, 0.26], [-2.0, -0.1, 0.5]])
@@ -123,23 +130,7 @@ def test_ekf_on_needle_model_runs_and_skips_nan():
 
 @pytest.mark.parametrize("analytic", [False, True])
 def test_ekf_batch_equals_single_filters(analytic):
-    k, dt = K_NOMINAL, 0.05
-
-    def fx(X, u):  # one Euler step of reduced_rates: the same arithmetic whatever the batch size
-        r = reduced_rates(tuple(np.moveaxis(X, -1, 0)), k, 0.0 if u is None else u[..., 0])
-        return X + dt * np.stack(np.broadcast_arrays(*r), axis=-1)
-
-    def F_jac(x, u):
-        _, b, g = x.T
-        J = np.zeros((x.shape[0], 3, 3))
-        J[:, 0, 1] = np.cos(b)
-        J[:, 1, 2] = k * np.cos(g)
-        J[:, 2, 1] = -k * np.cos(g) / np.cos(b) ** 2
-        J[:, 2, 2] = k * np.sin(g) * np.tan(b)
-        return np.eye(3) + dt * J
-
-    def hx(X):
-        return X[..., :1]
+    fx, F_jac, hx = _euler_needle_model()
 
     jac = {"F_jacobian": F_jac, "H_jacobian": lambda x: np.broadcast_to([[1.0, 0.0, 0.0]], (x.shape[0], 1, 3))}
     jac = jac if analytic else {}

@@ -18,7 +18,7 @@ def test_per_run_errors_known_values():
     np.testing.assert_allclose(m["max"], [4.0, 1.0])
     np.testing.assert_allclose(m["mean_abs"], [7 / 4, 1.0])
     np.testing.assert_allclose(m["rmse"], [math.sqrt(25 / 4), 1.0])
-    assert np.all(m["rmse"] >= m["mean_abs"])  # the property the paper's Table 1 violates (ERRATA)
+    assert np.all(m["rmse"] >= m["mean_abs"])  # the property the paper's Table 1 violates (MODEL.md C17)
 
 
 def test_settling_time_known_values():

@@ -2,7 +2,7 @@
 
 Each table row is a cell: one filter on one scenario, ``n_runs`` seeds, the same seeds for every cell. The
 paper's printed values stand in adjacent columns. Its third column, "均方误差" (mean square error), cannot be
-the mean square of the same errors (Table 1: 0.0017 < 0.0538^2 — ERRATA.md), so we print both our RMSE and our
+the mean square of the same errors (Table 1: 0.0017 < 0.0538^2 — MODEL.md C17), so we print both our RMSE and our
 MSE beside it and say which it resembles in REPRODUCTION.md.
 """
 
@@ -64,7 +64,7 @@ SENSITIVITY = [
 ]
 
 _SETTINGS_VERSION = 1
-#: The paper's literal reading of eq. 25 (ERRATA): rho = 1.22 in place of sqrt(n + lambda).
+#: The paper's literal reading of eq. 25 (MODEL.md C6): rho = 1.22 in place of sqrt(n + lambda).
 LITERAL_RHO = {"spread": "literal", "rho": 1.22}
 
 
