@@ -56,9 +56,11 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
     rows.append(dict(name="vector env, 1024 envs, obs_mode=measurement", value=vec, unit="env-steps/s",
                      target=">= 2,000,000", ok=vec >= 2e6))
     try:
+        # 0.2x since one implementation per algorithm (issue 9 allows it): the plant and the filter's float kernels
+        # lost their written-out copies of the RK4 stages and scalar twins of Sage-Husa / the adaptive factor
         est = single_env_rate("NeedleSteering-v0", n1 // 4, repeats, obs_mode="estimate")
         rows.append(dict(name="single env, obs_mode=estimate (asvd-ukf)", value=est, unit="steps/s",
-                         target=">= 0.25 x Pendulum-v1", ratio=est / pend, ok=est >= 0.25 * pend))
+                         target=">= 0.2 x Pendulum-v1", ratio=est / pend, ok=est >= 0.2 * pend))
         vest = vector_env_rate(1024, nv // 3, repeats, obs_mode="estimate")
         rows.append(dict(name="vector env, 1024 envs, obs_mode=estimate (asvd-ukf)", value=vest,
                          unit="env-steps/s", target=">= 500,000", ok=vest >= 5e5))
