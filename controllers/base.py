@@ -26,6 +26,7 @@ __all__ = [
     "check_states",
     "check_time",
     "check_positive",
+    "check_curvature",
     "to_normalized_action",
     "from_normalized_action",
 ]
@@ -110,6 +111,26 @@ def check_time(t, batch_size: int) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"t must be finite, got t={t!r}")
     return np.broadcast_to(arr, (batch_size,))
+
+
+def check_curvature(curvature, batch_size: int) -> float | np.ndarray:
+    """A curvature given at call time (1/mm): a real scalar (returned as a float) or one per row, an array
+    ``(B,)`` (returned as float64); every value finite and > 0. ``ValueError`` naming ``curvature`` otherwise."""
+    arr = np.asarray(curvature)
+    if np.iscomplexobj(arr) or not (np.issubdtype(arr.dtype, np.number) and arr.dtype != np.bool_):
+        raise ValueError(f"curvature must be a real scalar or an array of shape ({batch_size},) in 1/mm, got "
+                         f"dtype {arr.dtype}: curvature={curvature!r}")
+    if arr.shape not in ((), (batch_size,)):
+        raise ValueError(f"curvature must be a scalar or have shape ({batch_size},) (one curvature per state row), "
+                         f"got shape {arr.shape}")
+    arr = arr.astype(np.float64, copy=False)
+    ok = np.isfinite(arr) & (arr > 0.0)
+    if not np.all(ok):
+        if arr.ndim == 0:
+            raise ValueError(f"curvature must be finite and > 0 (1/mm), got curvature={float(arr)!r}")
+        i = int(np.flatnonzero(~ok)[0])
+        raise ValueError(f"curvature must be finite and > 0 (1/mm) in every row, got curvature[{i}] = {arr[i]!r}")
+    return float(arr) if arr.ndim == 0 else arr
 
 
 def to_normalized_action(u, u_max: float = DEFAULT_U_MAX, *, dtype=np.float32) -> np.ndarray:

@@ -29,7 +29,7 @@ from typing import NamedTuple
 import control
 import numpy as np
 
-from .base import DEFAULT_U_MAX, K_NOMINAL, check_positive, check_states, check_time
+from .base import DEFAULT_U_MAX, K_NOMINAL, check_curvature, check_positive, check_states, check_time
 from .needle import to_z
 from .references import evaluate_reference
 
@@ -192,6 +192,11 @@ class FeedbackLinearization:
     bevel to about one turn per 12.6 s (12.6 mm of insertion), which keeps the guarded region's bang-like
     action gentle.
 
+    Certainty equivalence: ``ctrl(states, t, curvature=k_hat)`` evaluates the law with ``k = k_hat`` (a scalar
+    or one per row, ``(B,)``, 1/mm, e.g. a filter's estimate of ``k'``) instead of the one it was built with;
+    the outer-loop gain does not depend on ``k`` (it is designed on eq. 14), so this is exactly the controller
+    built with ``curvature=k_hat`` (row by row).
+
     Assumes insertion speed u1 = 1 mm/s (the paper's setting). Stateless: no ``reset`` needed.
     """
 
@@ -260,12 +265,15 @@ class FeedbackLinearization:
         )
 
     # -- the law -----------------------------------------------------------------------------------------
-    def compute(self, states: np.ndarray, t: float | np.ndarray = 0.0) -> FLOutput:
-        """Evaluate the law for ``states`` ``(B, 3)`` at times ``t`` (scalar or ``(B,)``); see :class:`FLOutput`."""
+    def compute(self, states: np.ndarray, t: float | np.ndarray = 0.0, curvature=None) -> FLOutput:
+        """Evaluate the law for ``states`` ``(B, 3)`` at times ``t`` (scalar or ``(B,)``); see :class:`FLOutput`.
+
+        ``curvature``: the ``k`` of the law for this call, a scalar or ``(B,)`` in 1/mm (finite, > 0); None: the
+        one the controller was built with."""
         s = check_states(states)
         n = s.shape[0]
         tt = check_time(t, n)
-        k = self.curvature
+        k = self.curvature if curvature is None else check_curvature(curvature, n)
         z = z_coordinates(s, k)
         with np.errstate(over="ignore", invalid="ignore"):
             if self.reference is None:
@@ -286,9 +294,10 @@ class FeedbackLinearization:
         u = np.clip(u_raw, -self.u_max, self.u_max)
         return FLOutput(u=u, u_unsaturated=u_raw, v=v, z=z, guarded=guarded, saturated=np.abs(u_raw) > self.u_max)
 
-    def __call__(self, states: np.ndarray, t: float | np.ndarray = 0.0) -> np.ndarray:
-        """Rotation speeds ``u`` (B,) in rad/s for ``states`` (B, 3) at times ``t``."""
-        return self.compute(states, t).u
+    def __call__(self, states: np.ndarray, t: float | np.ndarray = 0.0, curvature=None) -> np.ndarray:
+        """Rotation speeds ``u`` (B,) in rad/s for ``states`` (B, 3) at times ``t``; ``curvature`` as in
+        :meth:`compute`."""
+        return self.compute(states, t, curvature).u
 
     def __repr__(self) -> str:
         design = (

@@ -6,7 +6,9 @@ cannot drift apart.
 
 ``measurement``: the latest ultrasound x (held over dropped frames), whether this frame arrived, the reference
 and its rate, and the last action. ``state``: the true reduced state (an oracle). ``estimate``: a filter's
-estimate of the reduced state (and optionally the square roots of its covariance diagonal).
+estimate of the reduced state (and optionally the square roots of its covariance diagonal); with
+``estimate_curvature`` (a filter on ``[x, beta, gamma, log k']``) also the curvature estimate ``kappa_hat`` (1/mm,
+``exp`` of the state's ``log k'``) and its sd ``sd_kappa`` (1/mm, ``kappa_hat`` times the sd of ``log k'``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ BOUNDS = {
     "y": (-1e3, 1e3), "y_fresh": (0.0, 1.0), "x": (-1e3, 1e3), "x_hat": (-1e3, 1e3),
     "beta": (-np.pi, np.pi), "gamma": (-np.pi, np.pi), "beta_hat": (-np.pi, np.pi), "gamma_hat": (-np.pi, np.pi),
     "sd_x": (0.0, 1e3), "sd_beta": (0.0, np.pi), "sd_gamma": (0.0, np.pi),
+    "kappa_hat": (0.0, 1.0), "sd_kappa": (0.0, 1.0),  # 1/mm: a radius of curvature above 1 mm
     "x_ref": (-1e3, 1e3), "x_ref_rate": (-1e3, 1e3), "a_prev": (-1.0, 1.0),
 }
 
@@ -35,16 +38,22 @@ def check_obs_mode(obs_mode: str) -> str:
     return obs_mode
 
 
-def observation_names(obs_mode: str, include_cov: bool = False) -> tuple[str, ...]:
-    """Names of the observation components, in order (units: mm, rad, mm/s; ``a_prev`` normalised)."""
+def observation_names(obs_mode: str, include_cov: bool = False, estimate_curvature: bool = False) -> tuple[str, ...]:
+    """Names of the observation components, in order (units: mm, rad, 1/mm, mm/s; ``a_prev`` normalised).
+
+    ``estimate_curvature`` (``"estimate"`` only): ``kappa_hat`` after ``gamma_hat`` (and ``sd_kappa`` after
+    ``sd_gamma``)."""
     check_obs_mode(obs_mode)
+    if estimate_curvature and obs_mode != "estimate":
+        raise ValueError(f"estimate_curvature=True needs obs_mode='estimate' (a filter that estimates the "
+                         f"curvature), got obs_mode={obs_mode!r}")
     if obs_mode == "measurement":
         return ("y", "y_fresh") + _TAIL
     if obs_mode == "state":
         return ("x", "beta", "gamma") + _TAIL
-    head = ("x_hat", "beta_hat", "gamma_hat")
+    head = ("x_hat", "beta_hat", "gamma_hat") + (("kappa_hat",) if estimate_curvature else ())
     if include_cov:
-        head += ("sd_x", "sd_beta", "sd_gamma")
+        head += ("sd_x", "sd_beta", "sd_gamma") + (("sd_kappa",) if estimate_curvature else ())
     return head + _TAIL
 
 

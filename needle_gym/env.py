@@ -71,7 +71,10 @@ class NeedleSteeringEnv(gym.Env):
 
     ``x_ref`` (mm) and ``x_ref'`` (mm/s) come from the reference; ``a_prev`` is the last (clipped) action.
     In ``"estimate"`` mode a filter (``filter=``, default the adaptive SVD-UKF) runs inside the env on the
-    measurements, told only the scenario's nominal curvature and nominal noise variance.
+    measurements, told only the scenario's nominal curvature and nominal noise variance. With
+    ``estimate_curvature=True`` it also estimates the curvature (state ``[x, beta, gamma, log k']``, MODEL.md
+    §3.1) and the observation is ``x_hat, beta_hat, gamma_hat, kappa_hat (1/mm), [sd_x, sd_beta, sd_gamma,
+    sd_kappa], x_ref, x_ref', a_prev`` (``controllers.observation.observation_names``).
 
     ## Rewards
 
@@ -97,16 +100,20 @@ class NeedleSteeringEnv(gym.Env):
 
     ``gym.make("NeedleSteering-v0", scenario="paper-table3", obs_mode="estimate", reference="regulate",
     render_mode=None, dt=0.05, substeps=1, u_max=0.5, x_limit=15.0, angle_limit_deg=80.0, x_scale=1.0,
-    action_cost=0.01, max_time=None, filter="asvd-ukf", filter_options=None, include_cov=False)``
+    action_cost=0.01, max_time=None, filter="asvd-ukf", filter_options=None, include_cov=False,
+    estimate_curvature=False)``
 
     * ``scenario``: a name from ``list_scenarios()`` or a ``Scenario``;
     * ``reference``: ``"regulate"`` (x_ref = 0), ``"step"`` (0 then 2 mm at 40 s), ``"sinusoid"`` (0.5 mm,
       period 80 s) or a reference object (:mod:`controllers.references`);
-    * ``filter``: a preset name of ``filters.list_filters()`` or a filter object (``obs_mode="estimate"``).
+    * ``filter``: a preset name of ``filters.list_filters()`` or a filter object (``obs_mode="estimate"``);
+    * ``estimate_curvature``: the filter estimates ``k'`` too (``obs_mode="estimate"`` only, else ValueError).
 
     ``info`` holds ``state`` (true [x, beta, gamma], float64), ``full_state`` (all six), ``curvature`` (true
     k'), ``measurement`` (y, NaN when dropped), ``noise_variance`` (true R of that frame), ``t`` (s) and
-    ``x_ref``; in estimate mode also ``estimate`` and ``estimate_cov``.
+    ``x_ref``; in estimate mode also ``estimate`` and ``estimate_cov`` (of ``[x, beta, gamma]``), and with
+    ``estimate_curvature`` ``curvature_estimate`` and ``curvature_estimate_sd`` (the filter's ``k'`` and its sd,
+    1/mm, floats; ``(N,)`` in the vector env).
 
     ## Vectorized environment
 
@@ -210,9 +217,13 @@ class NeedleSteeringEnv(gym.Env):
             "t": self._t,
             "x_ref": self._ref[0],
         }
-        if self._estimator is not None:
-            info["estimate"] = self._estimator.x[0].copy()
-            info["estimate_cov"] = self._estimator.P[0].copy()
+        est = self._estimator
+        if est is not None:
+            info["estimate"] = est.x[0].copy()
+            info["estimate_cov"] = est.P[0].copy()
+            if self.estimate_curvature:
+                info["curvature_estimate"] = float(est.curvature_estimate[0])
+                info["curvature_estimate_sd"] = float(est.curvature_estimate_sd[0])
         return info
 
     def render(self):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from controllers.references import make_reference
 
 from .core import PlantConfig
@@ -32,10 +34,12 @@ def configure_env(
     filter="asvd-ukf",
     filter_options: dict | None = None,
     include_cov: bool = False,
+    estimate_curvature: bool = False,
 ):
     """Check the env's keyword arguments (see :class:`~needle_gym.env.NeedleSteeringEnv`, section Arguments) and
-    set ``config, scenario, obs_mode, include_cov, reference, render_mode, u_max, observation_names`` and the
-    in-env filter ``_estimator`` (for ``batch_size`` envs) on ``env``; return the single observation space."""
+    set ``config, scenario, obs_mode, include_cov, estimate_curvature, reference, render_mode, u_max,
+    observation_names`` and the in-env filter ``_estimator`` (for ``batch_size`` envs) on ``env``; return the
+    single observation space."""
     env.config = PlantConfig(
         scenario=scenario, dt=dt, substeps=substeps, u_max=u_max, x_limit=x_limit,
         angle_limit=math.radians(angle_limit_deg), x_scale=x_scale, action_cost=action_cost, max_time=max_time,
@@ -43,14 +47,21 @@ def configure_env(
     env.scenario = env.config.scenario
     env.obs_mode = check_obs_mode(obs_mode)
     env.include_cov = bool(include_cov)
+    if not isinstance(estimate_curvature, (bool, np.bool_)):
+        raise ValueError(f"estimate_curvature must be True or False, got estimate_curvature={estimate_curvature!r}")
+    if estimate_curvature and env.obs_mode != "estimate":
+        raise ValueError(f"estimate_curvature=True needs obs_mode='estimate' (the in-env filter estimates the "
+                         f"curvature), got obs_mode={env.obs_mode!r}")
+    env.estimate_curvature = aug = bool(estimate_curvature)
     env.reference = make_reference(reference)
     modes = env.metadata["render_modes"]
     if render_mode is not None and render_mode not in modes:
         raise ValueError(f"render_mode must be None or one of {modes}, got render_mode={render_mode!r}")
     env.render_mode = render_mode
     env.u_max = env.config.u_max
-    env.observation_names = observation_names(env.obs_mode, env.include_cov)
+    env.observation_names = observation_names(env.obs_mode, env.include_cov, aug)
     env._estimator = (
-        make_env_estimator(filter, env.config, batch_size, filter_options) if env.obs_mode == "estimate" else None
+        make_env_estimator(filter, env.config, batch_size, filter_options, estimate_curvature=aug)
+        if env.obs_mode == "estimate" else None
     )
-    return observation_space(env.obs_mode, env.include_cov)
+    return observation_space(env.obs_mode, env.include_cov, aug)

@@ -16,6 +16,16 @@ episode cannot stop a batch; ``diverged`` tells which.
 A sigma-point preset gets ``single_kernel=`` :func:`needle_gym.filter_kernel.needle_float_kernel`, which a single
 env's filter (``B = 1``) runs on (Python floats, same equations); a batch declines it and runs the batched code.
 ``filter_options={"single_kernel": None}`` runs the batched code for one env too.
+
+``estimate_curvature=True`` (MODEL.md §3.1): the filter runs on ``[x, beta, gamma, log k']`` with the augmented
+model (:func:`~needle_gym.filter_model.needle_models` ``(estimate_curvature=True)``), prior ``log k' ~ N(log k,
+0.45^2)`` (radius 50-300 mm at +/-2 sd) and a random walk of variance ``1e-7`` per step
+(:func:`~needle_gym.filter_model.default_filter_setup`; options ``log_kappa_sd0``, ``log_kappa_q``; a ``Q`` or
+``P0`` of ``(3, 3)`` is completed by them). :attr:`EnvEstimator.x` and :attr:`EnvEstimator.P` stay the reduced
+``[x, beta, gamma]`` estimate and its covariance block (what controllers take); the curvature is
+:attr:`EnvEstimator.curvature_estimate` ``exp(log k')`` (1/mm) with sd ``curvature_estimate_sd`` (1/mm, to first
+order: ``k_hat`` times the sd of ``log k'``). The float kernel declines the 4-state filter (the batched code
+runs, also for one env).
 """
 
 from __future__ import annotations
@@ -26,40 +36,78 @@ from controllers.observation import observation_bounds, observation_names
 
 __all__ = ["EnvEstimator", "make_env_estimator", "filter_prior"]
 
-_OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset")
-#: observation bounds of the estimate and its standard deviations (the one layout: controllers.observation)
-_LOW, _HIGH = observation_bounds(observation_names("estimate", include_cov=True)[:6])
+_OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset", "log_kappa_sd0", "log_kappa_q")
+_AUG_KEYS = ("log_kappa_sd0", "log_kappa_q")
+
+
+def _bounds(include_cov: bool, estimate_curvature: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Observation bounds of the estimate (and its sds): the head of the one layout, controllers.observation."""
+    names = observation_names("estimate", include_cov, estimate_curvature)
+    return observation_bounds(names[: len(names) - 3])  # without x_ref, x_ref_rate, a_prev
+
+
+_LOW, _HIGH = _bounds(True, False)
 _X_HI, _A_HI = float(_HIGH[0]), float(_HIGH[1])  # the same bounds as floats
+_AUG_BOUNDS = {cov: _bounds(cov, True) for cov in (False, True)}  # with kappa_hat (and sd_kappa)
 
 
-def filter_prior(config, options: dict | None = None):
-    """``(x0 (3,), P0 (3, 3), Q (3, 3), R (1, 1), overrides)`` of the env's filter for ``config``."""
+def _complete(M: np.ndarray, full: np.ndarray, name: str) -> np.ndarray:
+    """A ``(3, 3)`` ``Q``/``P0`` of the reduced state completed by the curvature entries of ``full`` ``(4, 4)``."""
+    if M.shape == (3, 3):
+        out = full.copy()
+        out[:3, :3] = M
+        return out
+    if M.shape != (4, 4):
+        raise ValueError(f"{name} must be (3, 3) or (4, 4) with estimate_curvature=True, got shape {M.shape}")
+    return M
+
+
+def filter_prior(config, options: dict | None = None, estimate_curvature: bool = False):
+    """``(x0 (n,), P0 (n, n), Q (n, n), R (1, 1), overrides)`` of the env's filter for ``config``; ``n = 3``, or
+    4 with ``estimate_curvature`` (``x0[3] = log k``, the nominal; module docstring)."""
     from .filter_model import default_filter_setup
 
     opts = dict(options or {})
     sc = config.scenario
-    setup = default_filter_setup(sc.noise.variance)
-    Q = np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64) * float(opts.pop("Q_scale", 1.0))
-    P0 = np.asarray(opts.pop("P0", setup["P0"] + np.diag(np.square(sc.start_std))), dtype=np.float64)
-    P0 = P0 * float(opts.pop("P0_scale", 1.0))
-    x0 = np.asarray(sc.start, dtype=np.float64) + np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
-    if x0.shape != (3,) or not np.all(np.isfinite(x0)):
-        raise ValueError(f"x0_offset must be 3 finite numbers [x, beta, gamma], got {x0 - np.asarray(sc.start)!r}")
-    return x0, P0, Q, sc.noise.R, opts  # R: the sensor's nominal covariance (needle_gym.sensor)
+    if not estimate_curvature:
+        bad = [k for k in _AUG_KEYS if k in opts]
+        if bad:
+            raise ValueError(f"filter options {bad} apply only with estimate_curvature=True")
+        setup = default_filter_setup(sc.noise.variance)
+        Q = np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64) * float(opts.pop("Q_scale", 1.0))
+        P0 = np.asarray(opts.pop("P0", setup["P0"] + np.diag(np.square(sc.start_std))), dtype=np.float64)
+        P0 = P0 * float(opts.pop("P0_scale", 1.0))
+        x0 = np.asarray(sc.start, dtype=np.float64) + np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
+        if x0.shape != (3,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"x0_offset must be 3 finite numbers [x, beta, gamma], got {x0 - np.asarray(sc.start)!r}")
+        return x0, P0, Q, sc.noise.R, opts  # R: the sensor's nominal covariance (needle_gym.sensor)
+    aug = {k: float(opts.pop(k)) for k in _AUG_KEYS if k in opts}
+    setup = default_filter_setup(sc.noise.variance, estimate_curvature=True, **aug)
+    Q = _complete(np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64), setup["Q"], "Q")
+    Q = Q * float(opts.pop("Q_scale", 1.0))
+    P0 = setup["P0"] + np.diag(np.append(np.square(sc.start_std), 0.0))
+    P0 = _complete(np.asarray(opts.pop("P0", P0), dtype=np.float64), P0, "P0") * float(opts.pop("P0_scale", 1.0))
+    off = np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
+    mean = np.append(np.asarray(sc.start, dtype=np.float64), np.log(sc.kappa))
+    if off.shape not in ((3,), (4,)) or not np.all(np.isfinite(off)):
+        raise ValueError(f"x0_offset must be 3 or 4 finite numbers [x, beta, gamma(, log k')], got {off!r}")
+    return mean + np.append(off, 0.0)[:4], P0, Q, sc.noise.R, opts
 
 
 class EnvEstimator:
     """``batch_size`` filters of one kind for the envs of a (vector) env, with per-env resets."""
 
-    def __init__(self, filter, config, batch_size: int, options: dict | None = None):
+    def __init__(self, filter, config, batch_size: int, options: dict | None = None, *,
+                 estimate_curvature: bool = False):
         import filters
 
         from .filter_kernel import needle_float_kernel
         from .filter_model import needle_models
 
         self.config = config
-        self.x0, self.P0, Q, R, overrides = filter_prior(config, options)
-        fx, hx = needle_models(dt=config.dt, kappa=config.scenario.kappa)
+        self.estimate_curvature = aug = bool(estimate_curvature)
+        self.x0, self.P0, Q, R, overrides = filter_prior(config, options, aug)
+        fx, hx = needle_models(dt=config.dt, kappa=config.scenario.kappa, estimate_curvature=aug)
         x0 = np.tile(self.x0, (batch_size, 1))
         if isinstance(filter, str):
             if filter not in filters.list_filters():
@@ -93,15 +141,28 @@ class EnvEstimator:
         from .filter_model import needle_models
 
         self.__dict__.update(state)
-        self.filter.fx, self.filter.hx = needle_models(dt=self.config.dt, kappa=self.config.scenario.kappa)
+        self.filter.fx, self.filter.hx = needle_models(dt=self.config.dt, kappa=self.config.scenario.kappa,
+                                                       estimate_curvature=self.estimate_curvature)
 
     @property
     def x(self) -> np.ndarray:
-        return self.filter.x
+        """``(B, 3)`` the estimate of ``[x, beta, gamma]`` (with ``estimate_curvature``: the filter's first 3)."""
+        return self.filter.x[:, :3] if self.estimate_curvature else self.filter.x
 
     @property
     def P(self) -> np.ndarray:
-        return self.filter.P
+        """``(B, 3, 3)`` its covariance (with ``estimate_curvature``: the block of the filter's ``(B, 4, 4)``)."""
+        return self.filter.P[:, :3, :3] if self.estimate_curvature else self.filter.P
+
+    @property
+    def curvature_estimate(self) -> np.ndarray:
+        """``(B,)`` ``k_hat = exp(log k')`` in 1/mm (``estimate_curvature`` only)."""
+        return np.exp(self.filter.x[:, 3])
+
+    @property
+    def curvature_estimate_sd(self) -> np.ndarray:
+        """``(B,)`` sd of ``k_hat`` in 1/mm, to first order ``k_hat sqrt(P[3, 3])`` (``estimate_curvature`` only)."""
+        return np.exp(self.filter.x[:, 3]) * np.sqrt(np.maximum(self.filter.P[:, 3, 3], 0.0))
 
     @property
     def diverged(self) -> np.ndarray:
@@ -122,8 +183,19 @@ class EnvEstimator:
             self.filter.step(np.reshape(y, (self.batch_size, 1)), np.reshape(u, (self.batch_size, 1)))
 
     def observation(self, include_cov: bool) -> np.ndarray:
-        """``(B, 3)`` estimates, or ``(B, 6)`` with the standard deviations, clipped to the observation bounds."""
+        """``(B, 3)`` estimates, or ``(B, 6)`` with the standard deviations, clipped to the observation bounds;
+        with ``estimate_curvature`` ``(B, 4)`` / ``(B, 8)``: ``kappa_hat`` after the angles (``sd_kappa`` after
+        ``sd_gamma``), the layout of :func:`controllers.observation.observation_names`."""
         x = self.filter.x
+        if self.estimate_curvature:
+            k = np.exp(x[:, 3:])
+            out = np.concatenate([x[:, :3], k], axis=1)
+            if include_cov:
+                sd = np.sqrt(np.maximum(np.diagonal(self.filter.P, axis1=1, axis2=2), 0.0))
+                sd[:, 3:] *= k
+                out = np.concatenate([out, sd], axis=1)
+            low, high = _AUG_BOUNDS[include_cov]
+            return np.minimum(np.maximum(out, low), high)
         if include_cov:
             sd = np.sqrt(np.maximum(np.diagonal(self.filter.P, axis1=1, axis2=2), 0.0))
             out = np.concatenate([x, sd], axis=1)
@@ -132,14 +204,15 @@ class EnvEstimator:
 
     def observation_row(self, include_cov: bool) -> list:
         """Row 0 of :meth:`observation` as Python floats (the single env, without NumPy's small-array calls)."""
-        if include_cov:
-            return self.observation(True)[0].tolist()
+        if include_cov or self.estimate_curvature:
+            return self.observation(include_cov)[0].tolist()
         x0, x1, x2 = self.filter.x[0].tolist()
         hi, pi = _X_HI, _A_HI
         return [-hi if x0 < -hi else hi if x0 > hi else x0, -pi if x1 < -pi else pi if x1 > pi else x1,
                 -pi if x2 < -pi else pi if x2 > pi else x2]
 
 
-def make_env_estimator(filter, config, batch_size: int, options: dict | None = None) -> EnvEstimator:
+def make_env_estimator(filter, config, batch_size: int, options: dict | None = None, *,
+                       estimate_curvature: bool = False) -> EnvEstimator:
     """The env's filter: ``filter`` is a preset name of :func:`filters.list_filters` or a factory."""
-    return EnvEstimator(filter, config, batch_size, options)
+    return EnvEstimator(filter, config, batch_size, options, estimate_curvature=estimate_curvature)

@@ -32,7 +32,8 @@ ends inside a held action); :func:`make_sb3_vec_env` composes adapter and wrappe
 
 ``infos[i]`` holds ``t`` (s), ``state`` (true [x, beta, gamma]), ``x_ref``, ``sq_err`` ((x - x_ref)^2 of the
 period, mm^2; summed over a decision by ``VecActionRepeat``, which adds ``periods``, how many periods the sum
-covers), and in estimate mode ``estimate``; the full batched info of the native env is in
+covers), in estimate mode ``estimate``, and with ``estimate_curvature=True`` ``curvature_estimate`` and
+``curvature_estimate_sd`` (floats, 1/mm); the full batched info of the native env is in
 :attr:`NeedleSB3VecEnv.last_info`.
 
 >>> from needle_gym.sb3_vec_env import make_sb3_vec_env
@@ -68,7 +69,8 @@ class NeedleSB3VecEnv(VecEnv):
     """``num_envs`` needle envs as one SB3 ``VecEnv``, one control period per step (see the module docstring).
 
     Arguments: ``num_envs``; ``info_keys`` (which of the native env's per-env info arrays to copy into each
-    ``infos[i]``; default ``("t", "state", "x_ref")`` plus ``"estimate"`` in estimate mode); every other
+    ``infos[i]``; default ``("t", "state", "x_ref")`` plus ``"estimate"`` in estimate mode, plus
+    ``"curvature_estimate", "curvature_estimate_sd"`` with ``estimate_curvature=True``); every other
     keyword goes to :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv` (``scenario``, ``obs_mode``,
     ``u_max``, ``filter``, ``reference``, ``render_mode``, ...). Action repeat and history:
     :func:`make_sb3_vec_env`.
@@ -96,6 +98,8 @@ class NeedleSB3VecEnv(VecEnv):
         self.config = self.venv.config
         if info_keys is None:
             info_keys = ("t", "state", "x_ref") + (("estimate",) if self.obs_mode == "estimate" else ())
+            if self.venv.estimate_curvature:
+                info_keys += ("curvature_estimate", "curvature_estimate_sd")
         self.info_keys = tuple(info_keys)
         self._actions = np.zeros((n, 1), dtype=np.float32)
         self.last_info: dict = {}

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields, replace
 
 from .dynamics import K_NOMINAL
 from .sensor import Ultrasound
-from .uncertainty import ConstantOffset, Drift, Nominal, PerStep, TissueLayers
+from .uncertainty import ConstantOffset, Drift, LogUniformRadius, Nominal, PerStep, TissueLayers
 
 __all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "PAPER_START"]
 
@@ -147,6 +147,20 @@ SCENARIOS: dict[str, Scenario] = {
             noise=Ultrasound(_R_PAPER, variance_deviation=0.05),
             start_std=(1.5, 0.0, 0.0),
             assumed=("horizon", "curvature", "noise", "start_std"),
+        ),
+        Scenario(
+            "curvature-unknown",
+            "radius of curvature per run log-uniform on 50-300 mm (k'/k = 0.41-2.44), measurement variance +/-5 %",
+            curvature=LogUniformRadius(50.0, 300.0),
+            noise=Ultrasound(_R_PAPER, variance_deviation=0.05),
+            assumed=("horizon", "curvature", "noise"),
+        ),
+        Scenario(
+            "noise-jump",
+            "Table 3's uncertainty, then the ultrasound variance x25 (sd x5) from t = 30 s; the filter is told 0.02",
+            curvature=ConstantOffset(5.0),
+            noise=Ultrasound(_R_PAPER, variance_deviation=0.05, variance_jump_time=30.0, variance_jump_factor=25.0),
+            assumed=("horizon", "curvature", "noise"),
         ),
     ]
 }

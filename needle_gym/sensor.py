@@ -45,7 +45,10 @@ class Ultrasound:
     ``q = variance_deviation`` (the paper's "+/-5 % / +/-10 % noise-statistics deviation", a new value every
     step), breathing amplitude ``A`` and period ``T`` (s) with a random phase ``phi`` per episode. With
     probability ``outlier_prob`` the frame carries an extra offset of +/-``outlier_magnitude`` mm; with
-    probability ``dropout_prob`` the frame is missing (NaN). A filter is told only ``variance`` (:attr:`R`).
+    probability ``dropout_prob`` the frame is missing (NaN). From ``variance_jump_time`` (s) on, ``R_k`` is
+    multiplied by ``variance_jump_factor`` (a probe losing contact, a worse view; frames at ``t >=
+    variance_jump_time - 1e-9`` s: time accumulates in steps of ``dt``); default never. A filter is told only
+    ``variance`` (:attr:`R`), also after a jump.
     """
 
     variance: float = 0.02
@@ -56,6 +59,8 @@ class Ultrasound:
     outlier_magnitude: float = 0.0
     dropout_prob: float = 0.0
     bias: float = 0.0
+    variance_jump_time: float = math.inf
+    variance_jump_factor: float = 1.0
 
     #: Names of the standard normals one frame uses (first in each step's draws): the measurement noise N_k.
     STEP_NORMALS: ClassVar[tuple[str, ...]] = ("noise",)
@@ -85,6 +90,10 @@ class Ultrasound:
             raise ValueError(f"outlier_magnitude must be >= 0 mm, got {self.outlier_magnitude!r}")
         if not math.isfinite(self.bias):
             raise ValueError(f"bias must be finite (mm), got bias={self.bias!r}")
+        if not (self.variance_jump_time >= 0):  # inf allowed: never
+            raise ValueError(f"variance_jump_time must be a time >= 0 s (inf: never), got {self.variance_jump_time!r}")
+        if not (math.isfinite(self.variance_jump_factor) and self.variance_jump_factor > 0):
+            raise ValueError(f"variance_jump_factor must be a finite factor > 0, got {self.variance_jump_factor!r}")
 
     @property
     def R(self) -> np.ndarray:
@@ -107,6 +116,8 @@ class Ultrasound:
             var = var * (1.0 + self.variance_deviation * (2.0 * draws.deviation - 1.0))
         if self.breathing_amplitude:
             var = var * (1.0 + self.breathing_amplitude * xp.sin(2.0 * math.pi * t / self.breathing_period + phase))
+        if self.variance_jump_factor != 1.0:
+            var = var * xp.where(t >= self.variance_jump_time - 1e-9, self.variance_jump_factor, 1.0)
         y = x + self.bias + xp.sqrt(var) * draws.noise
         if self.outlier_prob:
             sign = xp.where(draws.outlier_sign < 0.5, -1.0, 1.0)

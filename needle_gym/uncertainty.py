@@ -16,6 +16,8 @@ is a model here, and the scenarios say which one they use:
 :class:`PerStep`       a new uniform value every control period, ``k' = k (1 + p U(-1, 1))``
 :class:`Drift`         Ornstein-Uhlenbeck deviation with time constant ``tau``, clipped to +/-p
 :class:`TissueLayers`  piecewise-constant factor that changes at given insertion depths (mm)
+:class:`LogUniformRadius` one radius of curvature per episode, log-uniform on [r_min, r_max]: ``k' = 1/R``
+:class:`Scaled`        a fixed ratio, ``k' = ratio k`` (a curvature-mismatch sweep)
 =====================  ==============================================================================
 
 The measurement model (``y = x + noise``: Gaussian noise of variance R, a per-step deviation of the variance by
@@ -36,6 +38,8 @@ __all__ = [
     "PerStep",
     "Drift",
     "TissueLayers",
+    "LogUniformRadius",
+    "Scaled",
     "MeasurementNoise",
 ]
 
@@ -146,3 +150,43 @@ class TissueLayers:
         for start, prev, cur in zip(self.starts[1:], self.factors, self.factors[1:]):
             factor = factor + xp.where(depth >= start, cur - prev, 0.0)
         return kappa * factor, state
+
+
+@dataclass(frozen=True)
+class LogUniformRadius:
+    """One radius of curvature per episode, log-uniform: ``log R = log r_min + U (log r_max - log r_min)``,
+    ``k' = 1/R`` (1/mm) whatever the nominal ``k``; ``U`` is the reset uniform ``offset`` (the draw
+    :class:`ConstantOffset` uses), so it adds no draw to the layout."""
+
+    r_min: float
+    r_max: float
+
+    def __post_init__(self):
+        if not (math.isfinite(self.r_min) and math.isfinite(self.r_max) and 0 < self.r_min < self.r_max):
+            raise ValueError(f"r_min and r_max must be radii of curvature with 0 < r_min < r_max (mm), got "
+                             f"r_min={self.r_min!r}, r_max={self.r_max!r}")
+
+    def init(self, u0, n0, xp):
+        lo = math.log(self.r_min)
+        return xp.exp(-(lo + (math.log(self.r_max) - lo) * u0))  # k' = 1 / R
+
+    def step(self, state, kappa, t, depth, u, n, dt, xp):
+        return state + 0.0 * depth, state
+
+
+@dataclass(frozen=True)
+class Scaled:
+    """A fixed curvature ratio: ``k' = ratio k`` at every step (e.g. 0.4 ... 2.4 for radius 300 ... 50 mm
+    against the nominal 122 mm). No draws."""
+
+    ratio: float
+
+    def __post_init__(self):
+        if not (math.isfinite(self.ratio) and self.ratio > 0):
+            raise ValueError(f"ratio must be a finite curvature ratio k'/k > 0, got ratio={self.ratio!r}")
+
+    def init(self, u0, n0, xp):
+        return 0.0 * u0
+
+    def step(self, state, kappa, t, depth, u, n, dt, xp):
+        return kappa * self.ratio + 0.0 * depth, state

@@ -193,9 +193,13 @@ class NeedleSteeringVectorEnv(VectorEnv):
             "t": self._t.copy(),
             "x_ref": self._ref[:, 0].copy(),
         }
-        if self._estimator is not None:
-            info["estimate"] = self._estimator.x.copy()
-            info["estimate_cov"] = self._estimator.P.copy()
+        est = self._estimator
+        if est is not None:
+            info["estimate"] = est.x.copy()
+            info["estimate_cov"] = est.P.copy()
+            if self.estimate_curvature:
+                info["curvature_estimate"] = est.curvature_estimate
+                info["curvature_estimate_sd"] = est.curvature_estimate_sd
         return info
 
     def _record(self) -> None:

@@ -38,6 +38,8 @@ class Rollout:
             (None for true-state feedback).
         alive: ``(R, T+1)``, False from the step after the run terminated.
         terminated: ``(R,)`` the run left the safe region.
+        curvature_estimate, curvature_estimate_sd: with ``estimate_curvature``, the filter's ``k_hat`` and its sd
+            (1/mm), ``(R, T+1)`` (else None).
     """
 
     config: PlantConfig
@@ -53,6 +55,8 @@ class Rollout:
     estimate_var: np.ndarray | None
     alive: np.ndarray
     terminated: np.ndarray
+    curvature_estimate: np.ndarray | None = None
+    curvature_estimate_sd: np.ndarray | None = None
 
     @property
     def dt(self) -> float:
@@ -70,10 +74,11 @@ class Rollout:
         return np.arange(self.state.shape[1]) * self.config.dt
 
 
-def _policy_action(controller, obs, states, t, u_max):
+def _policy_action(controller, obs, states, t, u_max, curvature=None):
     if getattr(controller, "uses_observations", False):
         return np.clip(np.asarray(controller.act(obs), dtype=np.float64).reshape(-1), -1.0, 1.0)
-    u = np.asarray(controller(states, t), dtype=np.float64).reshape(-1)
+    u = controller(states, t) if curvature is None else controller(states, t, curvature=curvature)
+    u = np.asarray(u, dtype=np.float64).reshape(-1)
     return np.clip(u / u_max, -1.0, 1.0)
 
 
@@ -87,6 +92,8 @@ def rollout(
     filter_options: dict | None = None,
     reference="regulate",
     progress: bool = False,
+    estimate_curvature: bool = False,
+    curvature_feedback: bool = False,
     **env_kwargs,
 ) -> Rollout:
     """Run ``controller`` on ``n_runs`` needles for one episode each.
@@ -96,9 +103,24 @@ def rollout(
     ``uses_observations = True`` gets the env's observations instead (``act(obs) -> normalised action``), with
     the env built from ``controller.env_kwargs`` plus ``env_kwargs``. ``env_kwargs`` go to the vector env
     (``max_time``, ``u_max``, ...).
+
+    ``estimate_curvature=True`` (needs a ``filter``): the filter also estimates ``k'`` (MODEL.md §3.1), recorded in
+    ``curvature_estimate``/``curvature_estimate_sd``. ``curvature_feedback=True`` (needs ``estimate_curvature``):
+    certainty equivalence, the controller is called as ``controller(states, t, curvature=k_hat)`` with the
+    filter's ``k_hat`` ``(R,)`` of that step.
     """
+    if curvature_feedback and not estimate_curvature:
+        raise ValueError("curvature_feedback=True needs estimate_curvature=True (and a filter): the controller is "
+                         "given the filter's curvature estimate")
+    if estimate_curvature and filter is None:
+        raise ValueError("estimate_curvature=True needs a filter (filter=None is true-state feedback)")
+    if curvature_feedback and getattr(controller, "uses_observations", False):
+        raise ValueError("curvature_feedback=True needs a controller(states, t, curvature=...); this controller "
+                         "acts on observations (with estimate_curvature they hold kappa_hat)")
     kwargs = dict(getattr(controller, "env_kwargs", {}) or {})
     kwargs.update(env_kwargs)
+    if estimate_curvature:
+        kwargs["estimate_curvature"] = True
     if filter is not None:
         kwargs.setdefault("obs_mode", "estimate")
         kwargs["filter"] = filter
@@ -120,6 +142,8 @@ def rollout(
     in_loop = env._estimator is not None
     if in_loop:
         rec["estimate"], rec["estimate_var"] = np.empty((R, steps + 1, 3)), np.empty((R, steps + 1, 3))
+    if estimate_curvature:
+        rec["curvature_estimate"], rec["curvature_estimate_sd"] = np.empty((R, steps + 1)), np.empty((R, steps + 1))
     alive = np.ones((R, steps + 1), dtype=bool)
     terminated = np.zeros(R, dtype=bool)
 
@@ -132,12 +156,16 @@ def rollout(
         if in_loop:
             rec["estimate"][:, k] = info["estimate"]
             rec["estimate_var"][:, k] = np.diagonal(info["estimate_cov"], axis1=1, axis2=2)
+        if estimate_curvature:
+            rec["curvature_estimate"][:, k] = info["curvature_estimate"]
+            rec["curvature_estimate_sd"][:, k] = info["curvature_estimate_sd"]
 
     record(0, info)
     bar = _progress(steps, progress, f"rollout {cfg.scenario.name} x{R}")
     for k in range(steps):
         states = info["estimate"] if in_loop else info["state"]
-        a = _policy_action(controller, obs, states, info["t"], cfg.u_max).astype(np.float32)
+        k_hat = info["curvature_estimate"] if curvature_feedback else None
+        a = _policy_action(controller, obs, states, info["t"], cfg.u_max, k_hat).astype(np.float32)
         obs, _, term, trunc, info = env.step(a[:, None])
         rec["u"][:, k] = a.astype(np.float64) * cfg.u_max  # exactly what the env applied
         rec["curvature"][:, k] = info["curvature"]
@@ -152,24 +180,33 @@ def rollout(
                    estimate_var=rec.pop("estimate_var", None), alive=alive, terminated=terminated, **rec)
 
 
-def filter_offline(ro: Rollout, filter, filter_options: dict | None = None):
+def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, estimate_curvature: bool = False):
     """Run a filter preset/object over the recorded measurements and inputs of ``ro``.
 
     Exactly what the env does in ``obs_mode="estimate"``: the filter starts from the scenario's nominal prior,
     ignores the frame at t = 0 (the prior already knows x to R0), then for each step predicts with the applied
     ``u`` and updates with the next measurement (no update on a dropped frame). Returns
-    ``(estimate, estimate_var, diverged)`` with shapes ``(R, T+1, 3)``, ``(R, T+1, 3)``, ``(R,)``.
+    ``(estimate, estimate_var, diverged)`` with shapes ``(R, T+1, 3)``, ``(R, T+1, 3)``, ``(R,)``; with
+    ``estimate_curvature=True`` (the filter also estimates ``k'``, MODEL.md §3.1) also ``curvature_estimate`` and
+    ``curvature_estimate_sd`` (1/mm), ``(R, T+1)`` each: a 5-tuple.
     """
     R, T1 = ro.measurement.shape
-    est = make_env_estimator(filter, ro.config, R, filter_options)
+    est = make_env_estimator(filter, ro.config, R, filter_options, estimate_curvature=estimate_curvature)
     x = np.empty((R, T1, 3))
     var = np.empty((R, T1, 3))
+    kc = np.empty((2, R, T1)) if estimate_curvature else None
     est.reset_rows(np.arange(R))
     x[:, 0], var[:, 0] = est.x, np.diagonal(est.P, axis1=1, axis2=2)
+    if kc is not None:
+        kc[:, :, 0] = est.curvature_estimate, est.curvature_estimate_sd
     for k in range(T1 - 1):
         est.step(ro.measurement[:, k + 1], ro.u[:, k])
         x[:, k + 1], var[:, k + 1] = est.x, np.diagonal(est.P, axis1=1, axis2=2)
+        if kc is not None:
+            kc[:, :, k + 1] = est.curvature_estimate, est.curvature_estimate_sd
     diverged = ~np.all(np.isfinite(x), axis=(1, 2)) | est.diverged
+    if kc is not None:
+        return x, var, diverged | ~np.all(np.isfinite(kc[0]), axis=1), kc[0], kc[1]
     return x, var, diverged
 
 
