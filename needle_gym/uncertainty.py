@@ -10,15 +10,15 @@ reproducible bit for bit and makes a batch of N envs draw exactly what N single 
 Curvature (paper eq. 8: ``k' = k + dk``) — the paper says only "random fluctuation within +/-p %"; each reading
 is a model here, and the scenarios say which one they use:
 
-=====================  ==============================================================================
-:class:`Nominal`       ``k' = k``
-:class:`ConstantOffset` one uniform offset per episode, ``k' = k (1 + p U(-1, 1))``
-:class:`PerStep`       a new uniform value every control period, ``k' = k (1 + p U(-1, 1))``
-:class:`Drift`         Ornstein-Uhlenbeck deviation with time constant ``tau``, clipped to +/-p
-:class:`TissueLayers`  piecewise-constant factor that changes at given insertion depths (mm)
-:class:`LogUniformRadius` one radius of curvature per episode, log-uniform on [r_min, r_max]: ``k' = 1/R``
-:class:`Scaled`        a fixed ratio, ``k' = ratio k`` (a curvature-mismatch sweep)
-=====================  ==============================================================================
+=========================  ==============================================================================
+:class:`Nominal`           ``k' = k``
+:class:`ConstantOffset`    one uniform offset per episode, ``k' = k (1 + p U(-1, 1))``
+:class:`PerStep`           a new uniform value every control period, ``k' = k (1 + p U(-1, 1))``
+:class:`Drift`             Ornstein-Uhlenbeck deviation with time constant ``tau``, clipped to +/-p
+:class:`TissueLayers`      piecewise-constant factor that changes at given insertion depths (mm)
+:class:`LogUniformRadius`  one radius of curvature per episode, log-uniform on [r_min, r_max]: ``k' = 1/R``
+:class:`Scaled`            a fixed ratio, ``k' = ratio k`` (a curvature-mismatch sweep)
+=========================  ==============================================================================
 
 The measurement model (``y = x + noise``: Gaussian noise of variance R, a per-step deviation of the variance by
 +/-q %, a breathing-like periodic factor, outliers, dropouts (NaN) and a bias) is the sensor's:
