@@ -23,8 +23,9 @@ sigma points of one filter). ``fx`` has two kernels, chosen by the number of poi
 
 **Curvature as a state** (``estimate_curvature=True``, MODEL.md §3.1): the state is ``[x, beta, gamma, log k']``
 ``(..., 4)``; ``fx`` propagates the first three by the same two kernels with ``k' = exp(state[3])`` per point
-(``np.exp`` in both, so the two kernels see the same ``k'``) and keeps ``log k'`` (a random walk: its
-variance enters only through ``Q``, :data:`DEFAULT_LOG_KAPPA_Q`); ``hx`` is the sensor's ``x[..., :1]``.
+(``np.exp`` in both, so the two kernels see the same ``k'``; ``log k'`` clipped to radius 10 mm ... 10 m) and
+keeps ``log k'`` (a random walk: its variance enters only through ``Q``, :data:`DEFAULT_LOG_KAPPA_Q`); ``hx`` is
+the sensor's ``x[..., :1]``.
 The prior on ``log k'`` is ``N(log k, DEFAULT_LOG_KAPPA_SD0^2)`` (:func:`default_filter_setup`).
 """
 
@@ -52,6 +53,9 @@ DEFAULT_LOG_KAPPA_SD0 = 0.45
 #: Random-walk variance of ``log k'`` per filter step (dt = 0.05 s); see :func:`default_filter_setup`.
 DEFAULT_LOG_KAPPA_Q = 1e-7
 
+#: The augmented model's curvature is ``exp(log k')`` with ``log k'`` clipped to radius 10 mm ... 10 m: a sigma
+#: point far out in ``log k'`` (a covariance inflated by an adaptive factor) then still moves like a needle.
+_LOG_KAPPA_MIN, _LOG_KAPPA_MAX = math.log(1e-4), math.log(1e-1)
 #: Up to this many points ``fx`` runs in Python floats (measured crossover with the NumPy form: ~20).
 _SCALAR_MAX_POINTS = 16
 #: Points per strip of the NumPy form for more than ``_ONE_STRIP_MAX`` points: temporaries of a few tens of kB stay
@@ -184,7 +188,7 @@ def needle_models(
         lk = flat[3::4]
         flat3 = list(flat)
         del flat3[3::4]
-        out3 = fx_points(flat3, us, np.exp(lk).tolist())
+        out3 = fx_points(flat3, us, np.exp(np.clip(lk, _LOG_KAPPA_MIN, _LOG_KAPPA_MAX)).tolist())
         out = list(flat)
         out[0::4], out[1::4], out[2::4] = out3[0::3], out3[1::3], out3[2::3]
         return out
@@ -231,7 +235,7 @@ def needle_models(
         chunk = N if N <= _ONE_STRIP_MAX else _CHUNK
         if estimate_curvature:
             Zo[3] = Z[3]  # log k': a random walk, its noise is in Q
-            ks = np.exp(Z[3])
+            ks = np.exp(np.clip(Z[3], _LOG_KAPPA_MIN, _LOG_KAPPA_MAX))
             k2s = np.empty((2, N))
             k2s[0] = 2.0
             np.multiply(ks, 2.0, out=k2s[1])
