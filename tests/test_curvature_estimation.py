@@ -290,3 +290,19 @@ def test_fl_curvature_argument_is_validated(bad, match):
     assert "curvature" in str(err.value)
     with pytest.raises(ValueError, match=match):
         FeedbackLinearization().compute(s, 0.0, curvature=bad)
+
+
+def test_log_k_is_clipped_to_a_needle_radius_and_the_estimator_pickles():
+    import pickle
+
+    fx, _ = needle_models(estimate_curvature=True)
+    for n in (3, 40):  # the float and the NumPy kernel
+        x = np.tile([0.5, 0.1, 0.2, 5.0], (n, 1))
+        edge = x.copy()
+        edge[:, 3] = math.log(0.1)  # radius 10 mm
+        np.testing.assert_array_equal(fx(x, None)[:, :3], fx(edge, None)[:, :3])
+        np.testing.assert_array_equal(fx(x, None)[:, 3], x[:, 3])
+    env = gym.make("NeedleSteering-v0", scenario="curvature-unknown", filter="ukf", estimate_curvature=True)
+    env.reset(seed=0)
+    est = pickle.loads(pickle.dumps(env.unwrapped._estimator))
+    assert est.estimate_curvature and est.filter.fx(np.zeros((1, 4)), None).shape == (1, 4)
