@@ -53,6 +53,11 @@ class Diagnostics:
     residual_statistic : the last ``dV`` ``(B,)`` (eq. 48; 0 when not computed).
     S_inv : the inverse of ``S`` used for the gain ``(B, p, p)``, or None before the first update.
     log_likelihood : ``log N(y; 0, S)`` ``(B,)`` (computed when first read).
+    nis : normalised innovation squared ``e^T S^-1 e`` ``(B,)`` (NaN for rows without a measurement). With the
+        robust update (:mod:`filters.robust`) it is the NIS against ``S0 = P_zz + R`` (before any weighting),
+        given for the gated rows too; otherwise computed from ``y`` and ``S_inv`` when first read.
+    gated : ``(B,)`` bool, rows rejected by the NIS gate (None: no gate). weight : robust weight ``w`` ``(B,)``
+        (None: no weighting).
     """
 
     K: np.ndarray
@@ -61,10 +66,21 @@ class Diagnostics:
     adaptive_factor: np.ndarray
     residual_statistic: np.ndarray
     S_inv: np.ndarray | None = field(default=None, repr=False)
+    gated: np.ndarray | None = None
+    weight: np.ndarray | None = None
+    nis_given: np.ndarray | None = field(default=None, repr=False)
 
     @cached_property
     def log_likelihood(self) -> np.ndarray:
         return gaussian_loglik(self.y, self.S, self.S_inv)
+
+    @cached_property
+    def nis(self) -> np.ndarray:
+        if self.nis_given is not None:
+            return self.nis_given
+        if self.S_inv is None:
+            return np.full(self.y.shape[0], np.nan)
+        return np.einsum("bi,bij,bj->b", self.y, self.S_inv, self.y)
 
     @classmethod
     def of_one(cls, K, e: float, S: float, S_inv: float, factor, stat, *, previous: Diagnostics) -> Diagnostics:
@@ -213,6 +229,7 @@ class BatchFilter:
     K = _field("K", "Kalman gain of the last update ``(B, n, p)``.")
     y = _field("y", "Innovation of the last update ``(B, p)`` (NaN for skipped rows).")
     S = _field("S", "Innovation covariance of the last update ``(B, p, p)``.")
+    nis = _field("nis", "Normalised innovation squared of the last update per row ``(B,)`` (NaN for skipped rows).")
     log_likelihood = _field("log_likelihood", "``log N(e; 0, S)`` of the last innovation per row ``(B,)`` (NaN for "
                             "skipped rows).")
     adaptive_factor = _field("adaptive_factor", "The last adaptive factor ``alpha_k`` per row ``(B,)`` (1 when off "

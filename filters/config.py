@@ -7,7 +7,9 @@ Every choice is independent of the others:
   eigen pseudo-inverse of ``P_yy``, MODEL.md C16);
 * ``adaptive``: ``None`` (off), ``"two-segment"`` (eqs. 17-19 / 47-49) or ``"three-segment"`` (MODEL.md §5.5), with
   ``timing`` ``"paper"``/``"yang"`` and ``inflation`` ``"yang"``/``"paper"`` (see :mod:`filters.adaptive`);
-* ``noise``: ``None`` (R fixed) or ``"sage-husa"`` (eqs. 20-21 / 38-41 corrected, :mod:`filters.sage_husa`).
+* ``noise``: ``None`` (R fixed), ``"sage-husa"`` (eqs. 20-21 / 38-41 corrected, :mod:`filters.sage_husa`) or
+  ``"vb"`` (variational Bayes, Särkkä & Nummenmaa 2009, :mod:`filters.robust`);
+* ``gate``, ``weighting``: the outlier-robust update (NIS gate, Huber / Student-t weights, :mod:`filters.robust`).
 
 Sigma-point parameters (:mod:`filters.sigma_points`): ``alpha``, ``beta``, ``kappa`` (the paper's eta),
 ``rho``, ``spread``. Defaults are the paper's: ``alpha = 1, beta = 1, kappa = 0`` (so ``lambda = 0``,
@@ -22,6 +24,7 @@ from dataclasses import dataclass, fields
 
 from .adaptive import ADAPTIVE_KINDS, INFLATIONS, TIMINGS
 from .linalg import check_method
+from .robust import check_robust_options
 from .sage_husa import DEFAULT_B, GUARDS
 from .sigma_points import SPREADS
 
@@ -30,7 +33,7 @@ __all__ = [
 ]
 
 SQRT_METHODS = ("cholesky", "svd")
-NOISE_ESTIMATORS = (None, "sage-husa")
+NOISE_ESTIMATORS = (None, "sage-husa", "vb")
 ON_FAILURE = ("raise", "mark")
 
 
@@ -65,12 +68,17 @@ class SigmaPointConfig:
     factor_min : floor of the adaptive factor (default 0.01, i.e. at most 100-fold inflation).
     timing : ``"paper"`` (alpha_k from step k used at k+1) | ``"yang"`` (used at step k).
     inflation : ``"yang"`` (spread / alpha) | ``"paper"`` (spread / sqrt(alpha), eqs. 31-33).
-    noise : ``None`` | ``"sage-husa"``.
+    noise : ``None`` | ``"sage-husa"`` | ``"vb"``.
     b : Sage-Husa fading factor, ``0 < b < 1`` (paper's range 0.95-0.99; default 0.97).
     estimate_mean : also estimate the measurement-noise mean ``r`` (default False).
     guard : ``"clamp"`` | ``"fallback"`` (keeps R positive, :mod:`filters.sage_husa`).
     R_min, R_max : bounds for the guard: ``None`` (``0.01 R0`` / ``100 R0``), a variance (times identity),
         or an array ``(p, p)`` / ``(B, p, p)``.
+    gate : ``None`` (off) or a probability in (0, 1): rows with ``NIS > chi2.ppf(gate, p)`` are not updated.
+    weighting : ``None`` | ``"huber"`` | ``"student-t"``: robust weight ``w`` per row, the update uses ``R / w``.
+    huber_k : Huber threshold on ``sqrt(NIS)`` (default 2.0). dof : Student-t degrees of freedom (default 4.0).
+    vb_forgetting : VB forgetting factor ``rho`` in (0, 1] (default 0.98). vb_iterations : fixed-point iterations
+        per update (default 3). vb_strength : prior ``alpha_0`` (default None: ``1 / (2 (1 - rho))``).
     on_failure : ``"raise"`` (raise :class:`filters.CholeskyError` / :class:`filters.NonFiniteError`) or
         ``"mark"`` (set ``diverged`` for those rows, freeze their state, carry on with the others).
     kernel : ``"auto"`` | ``"lapack"`` | ``"vectorized"`` - the small-matrix kernels of :mod:`filters.linalg`.
@@ -96,6 +104,13 @@ class SigmaPointConfig:
     R_max: object = None
     on_failure: str = "raise"
     kernel: str = "auto"
+    gate: float | None = None
+    weighting: str | None = None
+    huber_k: float = 2.0
+    dof: float = 4.0
+    vb_forgetting: float = 0.98
+    vb_iterations: int = 3
+    vb_strength: float | None = None
 
     def __post_init__(self):
         _choice("sqrt", self.sqrt, SQRT_METHODS)
@@ -118,6 +133,9 @@ class SigmaPointConfig:
             raise ValueError(f"c1 must exceed c for the three-segment factor, got c={self.c!r}, c1={self.c1!r}")
         _finite("factor_min", self.factor_min, lambda v: 0 < v <= 1, " in (0, 1]")
         _finite("b", self.b, lambda v: 0 < v < 1, " in (0, 1) (the paper's range is 0.95 < b < 0.99)")
+        check_robust_options(gate=self.gate, weighting=self.weighting, huber_k=self.huber_k, dof=self.dof,
+                             vb_forgetting=self.vb_forgetting, vb_iterations=self.vb_iterations,
+                             vb_strength=self.vb_strength if self.noise == "vb" else 1.0)
         if not isinstance(self.estimate_mean, bool):
             raise ValueError(f"estimate_mean must be True or False, got estimate_mean={self.estimate_mean!r}")
 

@@ -13,6 +13,11 @@ Jacobians ``F_jacobian(x (B, n), u (B, m) | None) -> (B, n, n)`` and ``H_jacobia
 Equations: ``x- = f(x, u)``, ``P- = F P F^T + Q``; ``e = y - h(x-)``, ``S = H P- H^T + R``,
 ``K = P- H^T S^-1``, ``x = x- + K e``, ``P = P- - K S K^T`` symmetrised. NaN measurement rows are skipped.
 
+The outlier-robust update and the VB noise estimate are those of the sigma-point filter, one implementation in
+:mod:`filters.robust` on ``(e, H P- H^T, R)``: options ``gate``, ``weighting``, ``huber_k``, ``dof``,
+``noise`` (``None`` | ``"vb"``), ``vb_forgetting``, ``vb_iterations``, ``vb_strength`` (defaults as in
+:class:`filters.SigmaPointConfig`; all off by default).
+
 Failures (``on_failure``, as :class:`filters.SigmaPointFilter`): a row whose innovation covariance ``S`` cannot
 be inverted (not positive definite, or not finite) or whose predicted or updated state/covariance is not
 finite (the model returned NaN/inf, or the covariance overflowed) raises :class:`filters.CholeskyError` /
@@ -25,11 +30,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from types import SimpleNamespace
 
 import numpy as np
 
 from . import linalg
 from .base import BatchFilter, Diagnostics
+from .config import SigmaPointConfig
+from .robust import check_robust_options, from_options
 from .validation import as_measurement, check_callable
 
 __all__ = ["ExtendedKalmanFilter", "central_difference_jacobian"]
@@ -77,6 +85,9 @@ class ExtendedKalmanFilter(BatchFilter):
     F_jacobian, H_jacobian : analytic Jacobians, or None for batched central differences.
     fd_step : relative finite-difference step (default ``eps^(1/3)``).
     on_failure : ``"raise"`` (default) or ``"mark"``, see the module docstring.
+    gate, weighting, huber_k, dof, noise, vb_forgetting, vb_iterations, vb_strength : the robust update and the
+        VB noise estimate (:mod:`filters.robust`; ``noise`` is ``None`` or ``"vb"``); ``R`` is then the current
+        estimate ``(B, p, p)``, and :meth:`reset_rows` restarts the VB statistics of its rows.
 
     Attributes: ``x, P, x_prior, P_prior, x_post, P_post, Q, R, F, H, diverged`` (``(B,)`` bool: rows marked
     with ``on_failure="mark"``) and the :class:`filters.base.Diagnostics` of the last update (``K, y, S,
@@ -96,8 +107,25 @@ class ExtendedKalmanFilter(BatchFilter):
         H_jacobian: Callable | None = None,
         fd_step: float = _FD_STEP,
         on_failure: str = "raise",
+        **robust_options,
     ):
         self._init_state(fx=fx, hx=hx, x0=x0, P0=P0, Q=Q, R=R, on_failure=on_failure)
+        names = ("gate", "weighting", "huber_k", "dof", "noise", "vb_forgetting", "vb_iterations", "vb_strength")
+        bad = sorted(set(robust_options) - set(names))
+        if bad:
+            raise ValueError(f"unknown option(s) {bad} of the EKF; allowed: F_jacobian, H_jacobian, fd_step, "
+                             f"on_failure, {', '.join(names)}")
+        if robust_options.get("noise") not in (None, "vb"):
+            raise ValueError(f"noise must be None or 'vb' for the EKF, got noise={robust_options['noise']!r}")
+        defaults = SigmaPointConfig()
+        opts = SimpleNamespace(**{k: robust_options.get(k, getattr(defaults, k)) for k in names})
+        checked = {k: getattr(opts, k) for k in names if k != "noise"}
+        if opts.noise != "vb":  # (the VB options are checked only with VB on, as in SigmaPointConfig)
+            checked["vb_strength"] = 1.0
+        check_robust_options(**checked)
+        self._robust = from_options(opts, self.R, self._B)
+        if self._robust is not None and self._robust.vb:
+            self.R = self._robust.R
         self.on_failure = on_failure
         if F_jacobian is not None:
             check_callable("F_jacobian", F_jacobian)
@@ -188,10 +216,17 @@ class ExtendedKalmanFilter(BatchFilter):
         if skip is not None:
             y = np.where(skip[:, None], yp, y)
         e = y - yp
+        rob, R = self._robust, self.R
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):  # non-finite rows are handled here
             PHt = P @ H.swapaxes(-1, -2)
-            S = H @ PHt + self.R
-            S_ok = S if skip is None else np.where(skip[:, None, None], self.R, S)
+            if rob is None:
+                S = H @ PHt + R
+            else:  # gate, weights and VB R from (e, H P- H^T, R), filters.robust
+                Pzz = H @ PHt
+                skip = rob.screen(e, Pzz, R, skip)
+                R = rob.noise(e, Pzz, R, skip)
+                S = Pzz + R
+            S_ok = S if skip is None else np.where(skip[:, None, None], R, S)
             if p == 1:
                 s0 = S_ok[:, 0, 0]
                 if B == 1:
@@ -227,7 +262,16 @@ class ExtendedKalmanFilter(BatchFilter):
             Pn = np.where(skip[:, None, None], P, Pn)
             e = np.where(skip[:, None], np.nan, e)
         self.H = H
+        if rob is not None and rob.vb:
+            self.R = rob.finish(skip)  # (rows that failed after the VB step get their statistics back)
         af, dv = self._no_factor
-        self._set_diagnostics(Diagnostics(K=K, y=e, S=S, adaptive_factor=af, residual_statistic=dv, S_inv=Sinv))
+        self._set_diagnostics(Diagnostics(K=K, y=e, S=S, adaptive_factor=af, residual_statistic=dv, S_inv=Sinv,
+                                          **({} if rob is None else rob.extras)))
         self.x = self.x_post = xn
         self.P = self.P_post = Pn
+
+    def _reset_state(self, rows: np.ndarray) -> None:
+        """The rest of :meth:`reset_rows`: the VB statistics of ``rows`` (with ``noise="vb"``)."""
+        if self._robust is not None and self._robust.vb:
+            self._robust.reset(rows)
+            self.R = self._robust.R

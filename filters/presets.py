@@ -6,6 +6,8 @@
 ``"aukf"``     UKF + Sage-Husa estimate of R (the paper's AUKF comparison).
 ``"asvd-ukf"`` the paper's filter: SVD square root + two-segment adaptive factor (c = 2, paper timing,
                Yang's inflation by default) + Sage-Husa estimate of R.
+``"robust-ukf"`` the recommended filter: SVD square root + NIS gate + robust weights + VB estimate of R
+               (:mod:`filters.robust`; settings ``ROBUST_UKF`` below, chosen by measurements on needle data).
 ``"ekf"``      extended Kalman filter (central-difference Jacobians unless ``F_jacobian``/``H_jacobian``;
                ``on_failure`` as for the sigma-point filters).
 =============  ==============================================================================================
@@ -37,14 +39,18 @@ PRESETS: dict[str, dict] = {
     "asvd-ukf": {
         "sqrt": "svd", "adaptive": "two-segment", "timing": "paper", "inflation": "yang", "noise": "sage-husa",
     },
+    "robust-ukf": {"sqrt": "svd", "adaptive": None, "noise": "vb", "gate": 0.999, "weighting": "huber",
+                   "huber_k": 2.0, "vb_forgetting": 0.98, "vb_iterations": 3},
     "ekf": {},
 }
+ROBUST_UKF = PRESETS["robust-ukf"]
 
 DESCRIPTIONS = {
     "ukf": "standard UKF (Cholesky square root, fixed R)",
     "svd-ukf": "UKF with SVD/eigen square root and pseudo-inverse gain (sec. 3.1)",
     "aukf": "UKF + Sage-Husa measurement-noise estimator (the paper's AUKF)",
     "asvd-ukf": "SVD-UKF + two-segment adaptive factor + Sage-Husa (the paper's ASVD-UKF)",
+    "robust-ukf": "SVD-UKF + NIS gate + Huber weights + variational-Bayes R (recommended)",
     "ekf": "extended Kalman filter (finite-difference or analytic Jacobians)",
 }
 
@@ -62,7 +68,8 @@ def make_filter(name: str, fx, hx, x0, P0, Q, R, **overrides):
     if name not in PRESETS:
         raise ValueError(f"unknown filter name {name!r}; allowed names: {list_filters()}")
     if name == "ekf":
-        allowed = {"F_jacobian", "H_jacobian", "fd_step", "on_failure"}
+        allowed = {"F_jacobian", "H_jacobian", "fd_step", "on_failure", "gate", "weighting", "huber_k", "dof",
+                   "noise", "vb_forgetting", "vb_iterations", "vb_strength"}
         bad = sorted(set(overrides) - allowed)
         if bad:
             raise ValueError(f"options {bad} do not apply to 'ekf'; allowed: {sorted(allowed)}")

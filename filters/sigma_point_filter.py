@@ -15,7 +15,8 @@ For one filter ``u`` is ``(1, 1, m)``; ``predict`` also accepts a Python float f
 
 The code below is the one implementation for every batch size. A specialised kernel for a single small filter,
 where NumPy's cost per call outweighs the arithmetic, can be plugged in with ``single_kernel=`` (an application
-supplies it for its model; the interface: :mod:`filters.kernel`).
+supplies it for its model; the interface: :mod:`filters.kernel`); it is not used with the robust update or VB
+noise (``gate``, ``weighting``, ``noise="vb"``, :mod:`filters.robust`): then the batched code runs.
 
 One step (paper sec. 3.4, MODEL.md §5.2-5.5; the names are FilterPy's):
 
@@ -56,6 +57,7 @@ from .adaptive import adaptive_factor, inflation_scale, residual_statistic
 from .base import BatchFilter, Diagnostics
 from .config import SigmaPointConfig, make_config
 from .errors import CholeskyError, NonFiniteError
+from .robust import from_options
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
 from .unscented import BATCH_LAST_MIN, expand_weights, gain_update, measurement_moments, moments
@@ -152,7 +154,10 @@ class SigmaPointFilter(BatchFilter):
         self._sigmas_f = self._A_prior = self._spread = None  # prior points, their factor, the spread (eq. 35)
         self._prior = None  # the single kernel's prior of the last predict
         self._pending: tuple | None = None  # the single kernel's diagnostics as floats, until asked for
-        self._single = None if single_kernel is None else single_kernel(self)
+        self._robust = from_options(cfg, self.R, B)  # gate, weights, VB noise (None: all off)
+        if self._robust is not None and self._robust.vb:
+            self.R = self._robust.R
+        self._single = None if single_kernel is None or self._robust is not None else single_kernel(self)
 
     @property
     def sigmas_f(self) -> np.ndarray | None:
@@ -353,8 +358,12 @@ class SigmaPointFilter(BatchFilter):
                 if skip is not None:
                     y = np.where(skip[:, None], y_pred, y)
                 resid = y - y_pred
-        x_prior, P_prior = self.x_prior, self.P_prior
+        x_prior, P_prior, rob = self.x_prior, self.P_prior, self._robust
+        if rob is not None:  # NIS gate and robust weights from S0 = P_zz + R (filters.robust)
+            skip = rob.screen(resid if not self._estimate_mean else resid - self.r, Pzz, self.R, skip)
         R, r, e = self._noise(resid, Pzz, False)  # eqs. 38-40: R_k from this step's residual and P_zz
+        if rob is not None:
+            R = rob.noise(e, Pzz, R, skip)  # R_hat / w (VB statistics updated where not skipped)
         Pyy = Pzz + R  # eq. 41
         Sinv = self._inverse(Pyy)
         skip = self._skip_diverged(skip)
@@ -381,8 +390,11 @@ class SigmaPointFilter(BatchFilter):
                 self._b_pow = np.where(skip, self._b_pow, self._b_pow * self._b)
                 if r is not None:
                     self.r = np.where(s1, self.r, r)
+        if rob is not None and rob.vb:
+            self.R = rob.finish(skip)
         self._pending = None
-        self._set_diagnostics(Diagnostics(K=K, y=e, S=Pyy, adaptive_factor=af, residual_statistic=dv, S_inv=Sinv))
+        self._set_diagnostics(Diagnostics(K=K, y=e, S=Pyy, adaptive_factor=af, residual_statistic=dv, S_inv=Sinv,
+                                          **({} if rob is None else rob.extras)))
         self.x = self.x_post = x
         self.P = self.P_post = P
 
@@ -423,6 +435,9 @@ class SigmaPointFilter(BatchFilter):
         if self._alpha_next is not None:
             self._alpha_next = np.array(self._alpha_next)
             self._alpha_next[rows] = 1.0
+        if self._robust is not None and self._robust.vb:
+            self._robust.reset(rows)
+            self.R = self._robust.R
         self.sigmas_f = None  # a reset row has no prior sigma points: the next call must be predict()
         self._basis = None
 

@@ -48,9 +48,10 @@ def test_bad_constructor_arguments(kwargs, match):
 
 
 def test_unknown_preset_lists_names():
-    with pytest.raises(ValueError, match=r"allowed names: \['ukf', 'svd-ukf', 'aukf', 'asvd-ukf', 'ekf'\]"):
+    names = r"\['ukf', 'svd-ukf', 'aukf', 'asvd-ukf', 'robust-ukf', 'ekf'\]"
+    with pytest.raises(ValueError, match=r"allowed names: " + names):
         mk("asvd")
-    assert filters.list_filters() == ["ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf"]
+    assert filters.list_filters() == ["ukf", "svd-ukf", "aukf", "asvd-ukf", "robust-ukf", "ekf"]
 
 
 def test_bad_step_arguments():
