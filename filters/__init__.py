@@ -1,7 +1,8 @@
 """Batched sigma-point and extended Kalman filters (generic: no dependency on the needle model).
 
 One :class:`SigmaPointFilter` covers the UKF, the SVD-UKF, the AUKF (Sage-Husa) and the adaptive SVD-UKF of
-Lou, Zhang & Liang (2022) through three independent options (square root, adaptive factor, noise estimator);
+Lou, Zhang & Liang (2022) through independent options (square root, adaptive factor, noise estimator: Sage-Husa
+or variational Bayes, and the outlier-robust update of :mod:`filters.robust`: NIS gate, Huber / Student-t weights);
 :class:`ExtendedKalmanFilter` is the baseline. Both run ``B`` filters at once on stacked arrays
 (``x (B, n)``, ``P (B, n, n)``) with batched model callables ``fx(X (B, k, n), u (B, 1, m)) -> (B, k, n)``
 and ``hx(X (B, k, n)) -> (B, k, p)``; their common state and methods are :class:`BatchFilter`'s, the quantities of
@@ -16,6 +17,7 @@ from .config import SigmaPointConfig
 from .ekf import ExtendedKalmanFilter, central_difference_jacobian
 from .errors import CholeskyError, FilterDivergedError, NonFiniteError
 from .presets import PAPER_DEFAULTS, list_filters, make_filter
+from .robust import gate_threshold, robust_weight
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_point_filter import SigmaPointFilter
 from .sigma_points import SigmaPointWeights, merwe_weights, sigma_points
@@ -46,5 +48,7 @@ __all__ = [
     "three_segment_factor",
     "fading_weight",
     "sage_husa_update",
+    "gate_threshold",
+    "robust_weight",
     "linalg",
 ]

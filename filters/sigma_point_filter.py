@@ -40,9 +40,10 @@ A measurement row containing NaN means "no measurement": that row is not updated
 its R estimate and counter unchanged; its innovation and log-likelihood are NaN).
 
 Diagnostics after ``update`` (one :class:`filters.base.Diagnostics`, ``filter.diagnostics``, also read as
-attributes): ``y`` (innovation ``e = y - y- - r``, ``(B, p)``), ``S`` (``P_yy``), ``K``, ``log_likelihood``
-(per row, ``(B,)``), ``adaptive_factor`` and ``residual_statistic`` (``dV``); further ``R`` (current estimate,
-``(B, p, p)`` with Sage-Husa) and ``diverged``.
+attributes): ``y`` (innovation ``e = y - y- - r``, ``(B, p)``), ``S`` (``P_yy``), ``K``, ``log_likelihood``, ``nis``
+(per row, ``(B,)``), ``adaptive_factor``, ``residual_statistic`` (``dV``), ``gated``, ``weight``; further ``R``
+(current estimate, ``(B, p, p)`` with Sage-Husa or VB) and ``diverged``. Step 5 with the robust update: gate and
+weights from the NIS, ``R_k`` by VB, ``P_yy = P_zz + R_k / w`` (:mod:`filters.robust`).
 """
 
 from __future__ import annotations
@@ -78,10 +79,8 @@ class SigmaPointFilter(BatchFilter):
     Q : ``(n, n)`` or ``(B, n, n)`` process noise per step: symmetric, finite, diagonal >= 0.
     R : ``(p, p)`` or ``(B, p, p)`` measurement noise (initial value ``R_0`` with Sage-Husa): symmetric,
         finite, diagonal > 0.
-    config : a :class:`SigmaPointConfig`; further keyword options override its fields (``sqrt``, ``alpha``,
-        ``beta``, ``kappa``, ``rho``, ``spread``, ``adaptive``, ``c``, ``c1``, ``factor_min``, ``timing``,
-        ``inflation``, ``noise``, ``b``, ``estimate_mean``, ``guard``, ``R_min``, ``R_max``, ``on_failure``,
-        ``kernel``).
+    config : a :class:`SigmaPointConfig`; further keyword options override its fields (any of them: ``sqrt``,
+        ``adaptive``, ``noise``, ``gate``, ``weighting``, ``on_failure``, ``kernel``, ...; see its docstring).
     single_kernel : ``None`` (default: the batched code at every step) or a factory ``make(filter) -> kernel
         | None`` of a specialised kernel for one filter, called once here (the interface:
         :mod:`filters.kernel`).
@@ -90,7 +89,7 @@ class SigmaPointFilter(BatchFilter):
     ----------
     x, P : current estimate (after ``predict``: the prior, after ``update``: the posterior).
     x_prior, P_prior, x_post, P_post : the last prior / posterior.
-    Q, R : noise covariances (``R`` is the current estimate with Sage-Husa, ``(B, p, p)``).
+    Q, R : noise covariances (``R`` is the current estimate with Sage-Husa or VB, ``(B, p, p)``).
     r : estimated measurement-noise mean ``(B, p)`` (zeros unless ``estimate_mean``).
     diagnostics : :class:`filters.base.Diagnostics` of the last update; its fields ``K, y, S, log_likelihood,
         adaptive_factor, residual_statistic`` are also attributes of the filter.

@@ -14,6 +14,9 @@
 * ``ratio = value / reference`` and ``limit``: the largest acceptable ratio (issue 3: batch of one
   ASVD-UKF at least 2x faster than FilterPy, 10 000 filters: UKF <= 1/100, ASVD-UKF <= 1/50; ``None`` for
   entries that are only informative);
+* one row times the recommended ``robust-ukf`` (NIS gate, Huber weights, VB noise; no single kernel, it
+  declines the robust update) at ``B = 10 000`` against the ASVD-UKF at the same ``B``: its ``reference`` is
+  the ASVD-UKF's figure and its limit 2.5 (issue 10's target, stated for the 4-state curvature model);
 * ``target``: the limit as text (``"<= 0.5 x FilterPy UKF"``, ``"-"`` without one) and ``ok``: whether it was
   met (``ratio <= limit``; True for informative entries), as in :mod:`needle_gym.bench.env`.
 
@@ -92,7 +95,7 @@ def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, ker
     return median_run(once, repeats)
 
 
-def _entry(name, value, reference, limit, unit="us per filter-step"):
+def _entry(name, value, reference, limit, unit="us per filter-step", versus="FilterPy UKF"):
     ratio = value / reference
     return {
         "name": name,
@@ -101,7 +104,7 @@ def _entry(name, value, reference, limit, unit="us per filter-step"):
         "reference": round(reference, 3),
         "ratio": round(ratio, 4),
         "limit": limit,
-        "target": "-" if limit is None else f"<= {limit:g} x FilterPy UKF",
+        "target": "-" if limit is None else f"<= {limit:g} x {versus}",
         "ok": True if limit is None else bool(ratio <= limit),
     }
 
@@ -118,9 +121,13 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
         out.append(_entry(f"{name} B=1 step vs FilterPy UKF", v, ref, limit))
     v = _time_ours("asvd-ukf", 1, n_one, repeats, scalar_io=True)
     out.append(_entry("asvd-ukf B=1 step, batched code (no single kernel)", v, ref, None))
+    big = {}
     for name, limit in (("ukf", 0.01), ("asvd-ukf", 0.02), ("aukf", None), ("svd-ukf", None)):
-        v = _time_ours(name, 10_000, n_big, repeats, scalar_io=False)
+        v = big[name] = _time_ours(name, 10_000, n_big, repeats, scalar_io=False)
         out.append(_entry(f"{name} B=10000 per filter-step vs FilterPy UKF", v, ref, limit))
+    v = _time_ours("robust-ukf", 10_000, n_big, repeats, scalar_io=False)
+    out.append(_entry("robust-ukf B=10000 (n=3) per filter-step vs ASVD-UKF B=10000", v, big["asvd-ukf"], 2.5,
+                      versus="ASVD-UKF"))
     out.append(_entry("FilterPy UKF B=1 step (reference)", ref, ref, None))
     return out
 
