@@ -226,6 +226,9 @@ class BatchFilter:
         """The :class:`Diagnostics` of the last update."""
         return self._diagnostics
 
+    robust = property(lambda self: getattr(self, "_robust", None), doc="The :class:`filters.robust.RobustUpdate` "
+                      "of the filter (its VB statistics ``alpha, beta`` ``(B, p)``, the gate ``threshold``), or None.")
+
     K = _field("K", "Kalman gain of the last update ``(B, n, p)``.")
     y = _field("y", "Innovation of the last update ``(B, p)`` (NaN for skipped rows).")
     S = _field("S", "Innovation covariance of the last update ``(B, p, p)``.")

@@ -291,3 +291,23 @@ def test_ekf_rejects_unknown_and_sage_husa_options():
         build("ekf", fx, hx, np.zeros(2), np.eye(2), Q, R, gating=0.99)
     with pytest.raises(ValueError, match=r"noise must be None or 'vb' for the EKF, got noise='sage-husa'"):
         build("ekf", fx, hx, np.zeros(2), np.eye(2), Q, R, noise="sage-husa")
+
+
+@pytest.mark.parametrize("name", ["ukf", "svd-ukf", "aukf", "asvd-ukf", "robust-ukf", "ekf"])
+def test_every_preset_takes_the_gate_and_a_gated_row_keeps_its_noise_state(name):
+    F, H, Q, R, fx, hx = linear_model()
+    B = 3
+    f = filters.make_filter(name, fx, hx, np.zeros((B, 2)), np.eye(2), Q, R, gate=0.999)
+    _, ys = simulate(F, H, Q, R, B, 30, seed=6)
+    for t in range(30):
+        f.step(ys[t])
+    R_before = np.array(np.broadcast_to(f.R, (B, 1, 1)))
+    b_pow = getattr(f, "_b_pow", None)
+    f.predict()
+    x_prior = f.x.copy()
+    f.update(np.array([[40.0], [ys[-1, 1, 0]], [ys[-1, 2, 0]]]))
+    assert f.diagnostics.gated.tolist() == [True, False, False]
+    np.testing.assert_array_equal(f.x[0], x_prior[0])
+    np.testing.assert_array_equal(np.broadcast_to(f.R, (B, 1, 1))[0], R_before[0])
+    if b_pow is not None:  # the Sage-Husa counter of the gated row did not advance
+        assert f._b_pow[0] == b_pow[0] and f._b_pow[1] != b_pow[1]

@@ -107,7 +107,7 @@ def test_a_gated_outlier_leaves_the_vb_statistics_unchanged(kind):
     for t in range(T):
         f.step(ys[t])
     R_before = f.R.copy()
-    rob = f._robust
+    rob = f.robust
     a, b = rob.alpha.copy(), rob.beta.copy()
     f.step(np.array([[ys[-1, 0, 0] + 50.0], [ys[-1, 1, 0]], [np.nan]]))  # row 0: outlier; row 2: no measurement
     assert f.diagnostics.gated[0] and not f.diagnostics.gated[1]
@@ -161,10 +161,10 @@ def test_reset_rows_restarts_the_vb_statistics(kind):
 def test_vb_prior_strength_and_stationary_default():
     F, H, Q, R, fx, hx = linear_model()
     f = build("ukf", fx, hx, np.zeros(2), np.eye(2), Q, R, noise="vb", vb_forgetting=0.98)
-    assert f._robust.alpha[0, 0] == pytest.approx(25.0)  # 1 / (2 (1 - rho))
+    assert f.robust.alpha[0, 0] == pytest.approx(25.0)  # 1 / (2 (1 - rho))
     np.testing.assert_array_equal(f.R, R[None])  # prior mean beta / alpha = R
     g = build("ukf", fx, hx, np.zeros(2), np.eye(2), Q, R, noise="vb", vb_strength=3.0)
-    assert g._robust.alpha[0, 0] == 3.0 and g._robust.beta[0, 0] == pytest.approx(3.0 * R[0, 0])
+    assert g.robust.alpha[0, 0] == 3.0 and g.robust.beta[0, 0] == pytest.approx(3.0 * R[0, 0])
 
 
 def test_vb_needs_a_diagonal_R():
