@@ -126,7 +126,7 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
         v = big[name] = _time_ours(name, 10_000, n_big, repeats, scalar_io=False)
         out.append(_entry(f"{name} B=10000 per filter-step vs FilterPy UKF", v, ref, limit))
     v = _time_ours("robust-ukf", 10_000, n_big, repeats, scalar_io=False)
-    out.append(_entry("robust-ukf B=10000 (n=3) per filter-step vs ASVD-UKF B=10000", v, big["asvd-ukf"], 2.5,
+    out.append(_entry("robust-ukf B=10000 (n=3) vs ASVD-UKF B=10000", v, big["asvd-ukf"], 2.5,
                       versus="ASVD-UKF"))
     out.append(_entry("FilterPy UKF B=1 step (reference)", ref, ref, None))
     return out
