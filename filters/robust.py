@@ -7,8 +7,8 @@ filter's ``sum Wc dY dY^T``, eq. 42) and the noise covariance ``R (B, p, p)`` go
 here is written in them, so the two filters run one implementation (and agree on a linear model, where both
 equal the exact Kalman filter).
 
-1. Gating (``gate = P``, e.g. 0.999; Bar-Shalom, Li & Kirubarajan, *Estimation with Applications to Tracking
-   and Navigation*, Wiley 2001, sec. 5.4)::
+1. Gating (``gate = P``, e.g. 0.999; the NIS and its chi-square law as in Bar-Shalom, Li & Kirubarajan,
+   *Estimation with Applications to Tracking and Navigation*, Wiley 2001, sec. 5.4)::
 
        NIS = e^T S0^-1 e,   S0 = P_zz + R        (chi-square with p degrees of freedom if the model holds)
        gated  <=>  NIS > chi2.ppf(P, p)
