@@ -15,7 +15,8 @@ For one filter ``u`` is ``(1, 1, m)``; ``predict`` also accepts a Python float f
 
 The code below is the one implementation for every batch size. A specialised kernel for a single small filter,
 where NumPy's cost per call outweighs the arithmetic, can be plugged in with ``single_kernel=`` (an application
-supplies it for its model; the interface: :mod:`filters.kernel`).
+supplies it for its model; the interface: :mod:`filters.kernel`); it is not used with the robust update or VB
+noise (``gate``, ``weighting``, ``noise="vb"``, :mod:`filters.robust`): then the batched code runs.
 
 One step (paper sec. 3.4, MODEL.md §5.2-5.5; the names are FilterPy's):
 
@@ -39,9 +40,10 @@ A measurement row containing NaN means "no measurement": that row is not updated
 its R estimate and counter unchanged; its innovation and log-likelihood are NaN).
 
 Diagnostics after ``update`` (one :class:`filters.base.Diagnostics`, ``filter.diagnostics``, also read as
-attributes): ``y`` (innovation ``e = y - y- - r``, ``(B, p)``), ``S`` (``P_yy``), ``K``, ``log_likelihood``
-(per row, ``(B,)``), ``adaptive_factor`` and ``residual_statistic`` (``dV``); further ``R`` (current estimate,
-``(B, p, p)`` with Sage-Husa) and ``diverged``.
+attributes): ``y`` (innovation ``e = y - y- - r``, ``(B, p)``), ``S`` (``P_yy``), ``K``, ``log_likelihood``, ``nis``
+(per row, ``(B,)``), ``adaptive_factor``, ``residual_statistic`` (``dV``), ``gated``, ``weight``; further ``R``
+(current estimate, ``(B, p, p)`` with Sage-Husa or VB) and ``diverged``. Step 5 with the robust update: gate and
+weights from the NIS, ``R_k`` by VB, ``P_yy = P_zz + R_k / w`` (:mod:`filters.robust`).
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ from .adaptive import adaptive_factor, inflation_scale, residual_statistic
 from .base import BatchFilter, Diagnostics
 from .config import SigmaPointConfig, make_config
 from .errors import CholeskyError, NonFiniteError
+from .robust import from_options
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
 from .unscented import BATCH_LAST_MIN, expand_weights, gain_update, measurement_moments, moments
@@ -76,10 +79,8 @@ class SigmaPointFilter(BatchFilter):
     Q : ``(n, n)`` or ``(B, n, n)`` process noise per step: symmetric, finite, diagonal >= 0.
     R : ``(p, p)`` or ``(B, p, p)`` measurement noise (initial value ``R_0`` with Sage-Husa): symmetric,
         finite, diagonal > 0.
-    config : a :class:`SigmaPointConfig`; further keyword options override its fields (``sqrt``, ``alpha``,
-        ``beta``, ``kappa``, ``rho``, ``spread``, ``adaptive``, ``c``, ``c1``, ``factor_min``, ``timing``,
-        ``inflation``, ``noise``, ``b``, ``estimate_mean``, ``guard``, ``R_min``, ``R_max``, ``on_failure``,
-        ``kernel``).
+    config : a :class:`SigmaPointConfig`; further keyword options override its fields (any of them: ``sqrt``,
+        ``adaptive``, ``noise``, ``gate``, ``weighting``, ``on_failure``, ``kernel``, ...; see its docstring).
     single_kernel : ``None`` (default: the batched code at every step) or a factory ``make(filter) -> kernel
         | None`` of a specialised kernel for one filter, called once here (the interface:
         :mod:`filters.kernel`).
@@ -88,7 +89,7 @@ class SigmaPointFilter(BatchFilter):
     ----------
     x, P : current estimate (after ``predict``: the prior, after ``update``: the posterior).
     x_prior, P_prior, x_post, P_post : the last prior / posterior.
-    Q, R : noise covariances (``R`` is the current estimate with Sage-Husa, ``(B, p, p)``).
+    Q, R : noise covariances (``R`` is the current estimate with Sage-Husa or VB, ``(B, p, p)``).
     r : estimated measurement-noise mean ``(B, p)`` (zeros unless ``estimate_mean``).
     diagnostics : :class:`filters.base.Diagnostics` of the last update; its fields ``K, y, S, log_likelihood,
         adaptive_factor, residual_statistic`` are also attributes of the filter.
@@ -152,7 +153,10 @@ class SigmaPointFilter(BatchFilter):
         self._sigmas_f = self._A_prior = self._spread = None  # prior points, their factor, the spread (eq. 35)
         self._prior = None  # the single kernel's prior of the last predict
         self._pending: tuple | None = None  # the single kernel's diagnostics as floats, until asked for
-        self._single = None if single_kernel is None else single_kernel(self)
+        self._robust = from_options(cfg, self.R, B)  # gate, weights, VB noise (None: all off)
+        if self._robust is not None and self._robust.vb:
+            self.R = self._robust.R
+        self._single = None if single_kernel is None or self._robust is not None else single_kernel(self)
 
     @property
     def sigmas_f(self) -> np.ndarray | None:
@@ -353,8 +357,12 @@ class SigmaPointFilter(BatchFilter):
                 if skip is not None:
                     y = np.where(skip[:, None], y_pred, y)
                 resid = y - y_pred
-        x_prior, P_prior = self.x_prior, self.P_prior
+        x_prior, P_prior, rob = self.x_prior, self.P_prior, self._robust
+        if rob is not None:  # NIS gate and robust weights from S0 = P_zz + R (filters.robust)
+            skip = rob.screen(resid if not self._estimate_mean else resid - self.r, Pzz, self.R, skip)
         R, r, e = self._noise(resid, Pzz, False)  # eqs. 38-40: R_k from this step's residual and P_zz
+        if rob is not None:
+            R = rob.noise(e, Pzz, R, skip)  # R_hat / w (VB statistics updated where not skipped)
         Pyy = Pzz + R  # eq. 41
         Sinv = self._inverse(Pyy)
         skip = self._skip_diverged(skip)
@@ -381,8 +389,11 @@ class SigmaPointFilter(BatchFilter):
                 self._b_pow = np.where(skip, self._b_pow, self._b_pow * self._b)
                 if r is not None:
                     self.r = np.where(s1, self.r, r)
+        if rob is not None and rob.vb:
+            self.R = rob.finish(skip)
         self._pending = None
-        self._set_diagnostics(Diagnostics(K=K, y=e, S=Pyy, adaptive_factor=af, residual_statistic=dv, S_inv=Sinv))
+        self._set_diagnostics(Diagnostics(K=K, y=e, S=Pyy, adaptive_factor=af, residual_statistic=dv, S_inv=Sinv,
+                                          **({} if rob is None else rob.extras)))
         self.x = self.x_post = x
         self.P = self.P_post = P
 
@@ -423,6 +434,9 @@ class SigmaPointFilter(BatchFilter):
         if self._alpha_next is not None:
             self._alpha_next = np.array(self._alpha_next)
             self._alpha_next[rows] = 1.0
+        if self._robust is not None and self._robust.vb:
+            self._robust.reset(rows)
+            self.R = self._robust.R
         self.sigmas_f = None  # a reset row has no prior sigma points: the next call must be predict()
         self._basis = None
 
