@@ -39,15 +39,12 @@ not import ``needle_gym`` or ``filters``; stable-baselines3 is imported only whe
 
 from __future__ import annotations
 
-import os
-import pickle
-
 import numpy as np
 
 from .base import check_states, check_time
 from .history import HistoryBuffer, history_window
 from .observation import observation_bounds, observation_names
-from .policy_file import PolicyFile, policy_paths, read_policy
+from .policy_file import PolicyFile, policy_paths, read_normalization, read_policy
 from .references import evaluate_reference
 
 __all__ = ["PolicyController", "policy_paths"]
@@ -84,8 +81,8 @@ class PolicyController:
         self.model = model
         self.meta = rec.meta
         self.trained_env_kwargs = dict(rec.env_kwargs)
-        self.obs_mode = self.trained_env_kwargs.get("obs_mode", "measurement")
-        self.include_cov = bool(self.trained_env_kwargs.get("include_cov", False))
+        self.obs_mode = rec.obs_mode
+        self.include_cov = rec.include_cov
         self.names = observation_names(self.obs_mode, self.include_cov)
         self.obs_dim = len(self.names)
         self.uses_observations = self.obs_mode == "measurement" or self.include_cov
@@ -125,15 +122,15 @@ class PolicyController:
         """Load ``path`` (the model's .zip, .json or stem). ``obs_mode`` / ``obs_dim`` (per frame): refuse a policy
         trained on other observations with a ``ValueError``. ``reference``: the x-reference the policy is to track
         (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it was trained on)."""
-        zip_path, norm_path, _ = policy_paths(path)
+        zip_path = policy_paths(path)[0]
         rec = read_policy(path)
         kw = rec.env_kwargs
-        mode = kw.get("obs_mode", "measurement")
+        mode = rec.obs_mode
         if obs_mode is not None and obs_mode != mode:
             raise ValueError(
                 f"{zip_path} was trained on obs_mode={mode!r} observations; it cannot act on obs_mode={obs_mode!r}"
             )
-        names = observation_names(mode, bool(kw.get("include_cov", False)))
+        names = observation_names(mode, rec.include_cov)
         if obs_dim is not None and obs_dim != len(names):
             raise ValueError(
                 f"{zip_path} expects {len(names)} observation components per frame ({', '.join(names)}), "
@@ -152,12 +149,11 @@ class PolicyController:
         model = algo.load(zip_path, device=device)
         mean = var = None
         clip, eps = 10.0, 1e-8
-        if os.path.exists(norm_path):
-            with open(norm_path, "rb") as f:
-                vn = pickle.load(f)
-            if getattr(vn, "norm_obs", False):
-                mean, var = vn.obs_rms.mean, vn.obs_rms.var
-            clip, eps = float(vn.clip_obs), float(vn.epsilon)
+        norm = read_normalization(path)
+        if norm is not None:
+            if norm.norm_obs:
+                mean, var = norm.obs_rms.mean, norm.obs_rms.var
+            clip, eps = norm.clip_obs, norm.epsilon
         return cls(model, rec, mean, var, clip, eps, reference=reference)
 
     # -- state -------------------------------------------------------------------------------------------------

@@ -30,20 +30,26 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import subprocess
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .history import check_history_reduce
+from .observation import check_obs_mode
 
-__all__ = ["FORMAT", "READABLE_FORMATS", "SUFFIXES", "PolicyFile", "policy_paths", "read_policy", "write_policy",
-           "write_evaluation", "git_commit"]
+__all__ = ["FORMAT", "READABLE_FORMATS", "SUFFIXES", "DEFAULT_OBS_MODE", "PolicyFile", "Normalization",
+           "policy_paths", "read_policy", "read_normalization", "write_policy", "write_evaluation", "git_commit"]
 
 FORMAT = "needle-gym-policy/2"
 READABLE_FORMATS = ("needle-gym-policy/1", FORMAT)
 #: the three files of a saved policy: model, VecNormalize statistics, settings
 SUFFIXES = (".zip", ".vecnormalize.pkl", ".json")
+#: ``obs_mode`` of a file whose ``env_kwargs`` lack it: the env's own default (``NeedleSteering-v0`` builds
+#: ``obs_mode="estimate"`` when not told otherwise), so the observations such a policy was trained on. Every
+#: file training writes (both formats, all shipped policies) names its ``obs_mode``.
+DEFAULT_OBS_MODE = "estimate"
 
 
 def policy_paths(path: str) -> tuple[str, str, str]:
@@ -58,7 +64,10 @@ def policy_paths(path: str) -> tuple[str, str, str]:
 
 @dataclass(frozen=True)
 class PolicyFile:
-    """What :func:`read_policy` returns: the settings a policy acts with, and the raw JSON (``meta``)."""
+    """What :func:`read_policy` returns: the settings a policy acts with, and the raw JSON (``meta``).
+
+    ``obs_mode`` / ``include_cov``: the observations it acts on (``env_kwargs``' own, or
+    :data:`DEFAULT_OBS_MODE` / False when the file does not say)."""
 
     algo: str
     env_kwargs: dict
@@ -69,6 +78,16 @@ class PolicyFile:
     obs_names: tuple = ()
     format: str = FORMAT
     meta: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def obs_mode(self) -> str:
+        """The observations it acts on: ``env_kwargs["obs_mode"]``, or :data:`DEFAULT_OBS_MODE` if not there."""
+        return check_obs_mode(self.env_kwargs.get("obs_mode", DEFAULT_OBS_MODE))
+
+    @property
+    def include_cov(self) -> bool:
+        """Whether its estimate observations carry the covariance's square-root diagonal (default False)."""
+        return bool(self.env_kwargs.get("include_cov", False))
 
     @classmethod
     def from_meta(cls, meta: dict) -> PolicyFile:
@@ -94,6 +113,32 @@ def read_policy(path: str) -> PolicyFile:
         return PolicyFile.from_meta(json.load(f))
 
 
+@dataclass(frozen=True)
+class Normalization:
+    """The saved ``VecNormalize`` statistics of a policy (:func:`read_normalization`).
+
+    ``obs_rms``: SB3's ``RunningMeanStd`` (``mean``, ``var`` of shape ``(history * obs_dim,)``); ``norm_obs``:
+    whether observations were normalised; ``clip_obs``, ``epsilon``: the transform
+    ``clip((x - mean) / sqrt(var + epsilon), -clip_obs, clip_obs)``."""
+
+    obs_rms: object
+    norm_obs: bool
+    clip_obs: float
+    epsilon: float
+
+
+def read_normalization(path: str) -> Normalization | None:
+    """The :class:`Normalization` saved beside the policy at ``path`` (its .zip, .json or stem), or None if it has
+    no ``.vecnormalize.pkl`` (unpickling it imports stable-baselines3)."""
+    _, norm_path, _ = policy_paths(path)
+    if not os.path.exists(norm_path):
+        return None
+    with open(norm_path, "rb") as f:
+        vn = pickle.load(f)  # noqa: S301 (our own VecNormalize.save)
+    return Normalization(obs_rms=vn.obs_rms, norm_obs=bool(getattr(vn, "norm_obs", False)),
+                         clip_obs=float(vn.clip_obs), epsilon=float(vn.epsilon))
+
+
 def git_commit(folder: str | None = None) -> str | None:
     """``git rev-parse HEAD`` in ``folder`` (default: this package's folder), or None if there is no git or repo."""
     folder = folder or os.path.dirname(os.path.abspath(__file__))
@@ -104,18 +149,28 @@ def git_commit(folder: str | None = None) -> str | None:
     return (out.stdout.strip() or None) if out.returncode == 0 else None
 
 
-def _jsonable(v):
+def _jsonable(v, key: str = "?"):
+    """``v`` as JSON (numpy scalars and arrays converted, dicts and lists walked); ``TypeError`` naming the key of
+    anything else that JSON cannot hold (a callable schedule, an object)."""
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return v
     if isinstance(v, (np.integer, np.floating, np.bool_)):
         return v.item()
     if isinstance(v, np.ndarray):
         return v.tolist()
-    return repr(v)
+    if isinstance(v, dict):
+        return {k: _jsonable(x, f"{key}.{k}") for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x, f"{key}[{i}]") for i, x in enumerate(v)]
+    raise TypeError(f"policy JSON key {key!r}: a {type(v).__name__} ({v!r}) cannot be written as JSON; "
+                    "allowed: None, bool, int, float, str, numpy scalars and arrays, dicts and lists of them")
 
 
 def _write_json(path: str, meta: dict) -> None:
+    meta = {k: _jsonable(v, k) for k, v in meta.items()}
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
-        json.dump(meta, f, indent=1, default=_jsonable)
+        json.dump(meta, f, indent=1)
     os.replace(tmp, path)
 
 
@@ -129,16 +184,17 @@ def write_policy(stem: str, model, venv, *, algo: str, env_id: str, env_kwargs: 
     from stable_baselines3.common.vec_env import VecNormalize
 
     os.makedirs(os.path.dirname(os.path.abspath(stem)) or ".", exist_ok=True)
-    model.save(stem + ".zip", exclude=["replay_buffer", "ep_info_buffer", "ep_success_buffer"])
+    zip_path, norm_path, meta_path = policy_paths(stem)
+    model.save(zip_path, exclude=["replay_buffer", "ep_info_buffer", "ep_success_buffer"])
     if isinstance(venv, VecNormalize):
-        venv.save(stem + ".vecnormalize.pkl")
+        venv.save(norm_path)
     meta = dict(format=FORMAT, algo=str(algo), env_id=env_id, env_kwargs=dict(env_kwargs),
                 action_repeat=int(action_repeat), history=int(history), history_stride=int(history_stride),
                 history_reduce=check_history_reduce(history_reduce), obs_names=list(obs_names),
                 normalize=normalize, training_reward=training_reward, config=config,
                 git_commit=git_commit() if commit is None else commit, training=training,
                 **({"selection": selection} if selection is not None else {}), evaluation=evaluation)
-    _write_json(stem + ".json", meta)
+    _write_json(meta_path, meta)
     return meta
 
 

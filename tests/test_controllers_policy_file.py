@@ -119,3 +119,31 @@ def test_importing_it_imports_neither_needle_gym_nor_sb3():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": os.path.dirname(POLICIES)})
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_objects_json_cannot_hold_are_refused_by_key(tmp_path):
+    stem = str(tmp_path / "model")
+    with pytest.raises(TypeError, match=r"'config\.learning_rate'.*function"):
+        _write(stem, config={"algo": "SAC", "learning_rate": lambda p: 3e-4 * p})
+    with pytest.raises(TypeError, match=r"'training\.sizes\[1\]'"):
+        _write(stem, training={"sizes": [1, object()]})
+    import numpy as np
+
+    _write(stem, config={"gamma": np.float32(0.5), "net": (64, 64), "mask": np.array([1, 2])})
+    with open(stem + ".json") as f:
+        assert json.load(f)["config"] == {"gamma": 0.5, "net": [64, 64], "mask": [1, 2]}
+
+
+def test_obs_mode_is_the_files_or_the_envs_default():
+    from controllers.policy_file import DEFAULT_OBS_MODE
+
+    assert DEFAULT_OBS_MODE == "estimate"
+    assert PolicyFile.from_meta({"env_kwargs": {}}).obs_mode == DEFAULT_OBS_MODE
+    assert not PolicyFile.from_meta({"env_kwargs": {}}).include_cov
+    rec = PolicyFile.from_meta({"env_kwargs": {"obs_mode": "measurement", "include_cov": True}})
+    assert rec.obs_mode == "measurement" and rec.include_cov
+    for stem in sorted(f[:-5] for f in os.listdir(POLICIES) if f.endswith(".json")):
+        rec = read_policy(os.path.join(POLICIES, stem))
+        assert rec.obs_mode == rec.env_kwargs["obs_mode"]  # every shipped file names its own
+    with pytest.raises(ValueError, match="obs_mode"):
+        PolicyFile.from_meta({"env_kwargs": {"obs_mode": "pixels"}}).obs_mode  # noqa: B018

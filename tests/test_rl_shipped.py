@@ -106,3 +106,46 @@ def test_umax_policy_trained_on_the_estimate_beats_saturated_fl():
     assert fl["controller"].startswith("FL") and rl["controller"].startswith("RL")
     assert rl["terminated"] == fl["terminated"] == 0
     assert rl["rmse_mm"] < 0.85 * fl["rmse_mm"] and rl["final_abs_err_mm"] < fl["final_abs_err_mm"]
+
+
+def test_saved_statistics_are_read_once_for_every_reader():
+    import pickle
+
+    from controllers.policy import PolicyController
+    from controllers.policy_file import policy_paths, read_normalization
+
+    stem = os.path.join(POLICIES_DIR, "sac_measurement_paper-table3")
+    with open(policy_paths(stem)[1], "rb") as f:
+        vn = pickle.load(f)
+    norm = read_normalization(stem + ".json")
+    assert norm.norm_obs is True and (norm.clip_obs, norm.epsilon) == (float(vn.clip_obs), float(vn.epsilon))
+    assert np.array_equal(norm.obs_rms.mean, vn.obs_rms.mean) and np.array_equal(norm.obs_rms.var, vn.obs_rms.var)
+    ctrl = PolicyController.load(stem)
+    assert np.array_equal(ctrl.obs_mean, vn.obs_rms.mean)
+    assert np.array_equal(ctrl.obs_sd, np.sqrt(vn.obs_rms.var + vn.epsilon)) and ctrl.clip_obs == vn.clip_obs
+    assert read_normalization(os.path.join(POLICIES_DIR, "no_such_policy")) is None
+
+
+def test_a_file_without_obs_mode_acts_on_the_envs_default(tmp_path):
+    import json
+    import shutil
+
+    from controllers.policy import PolicyController
+    from controllers.policy_file import policy_paths
+    from needle_gym.env import NeedleSteeringEnv
+    from needle_gym.rl.evaluate import evaluate_policy_vs_fl
+
+    src = os.path.join(POLICIES_DIR, "sac_estimate_paper-table3")
+    dst = str(tmp_path / "old")
+    for a, b in zip(policy_paths(src), policy_paths(dst)):
+        shutil.copy(a, b)
+    with open(dst + ".json") as f:
+        meta = json.load(f)
+    assert meta["env_kwargs"].pop("obs_mode") == "estimate" == NeedleSteeringEnv().obs_mode
+    with open(dst + ".json", "w") as f:
+        json.dump(meta, f)
+    ctrl = PolicyController.load(dst, obs_mode="estimate")
+    assert ctrl.obs_mode == "estimate" and not ctrl.uses_observations
+    a, b = (evaluate_policy_vs_fl(p, n_runs=2, max_time=5.0) for p in (src, dst))
+    assert a["fl_obs"] == b["fl_obs"] == "estimate" and b["env_kwargs"]["obs_mode"] == "estimate"
+    assert a["policy"]["rmse_mm"] == b["policy"]["rmse_mm"] and a["fl"]["rmse_mm"] == b["fl"]["rmse_mm"]

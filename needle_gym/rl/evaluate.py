@@ -95,8 +95,10 @@ def compare(controllers: dict, **kwargs) -> dict:
 
 
 def policy_env_kwargs(policy) -> dict:
-    """The env settings a loaded :class:`controllers.policy.PolicyController` was trained with (reference kept)."""
+    """The env settings a loaded :class:`controllers.policy.PolicyController` was trained with (reference kept;
+    ``obs_mode``: the policy file's, :class:`controllers.policy_file.PolicyFile`)."""
     kw = dict(getattr(policy, "trained_env_kwargs", policy.env_kwargs))
+    kw.setdefault("obs_mode", policy.obs_mode)
     kw.pop("reference", None) if kw.get("reference") == "regulate" else None
     return kw
 
@@ -111,7 +113,7 @@ def evaluate_policy_vs_fl(path: str, *, n_runs: int = 1000, seed: int = 0, start
     kw = {**policy_env_kwargs(pol), **env_overrides}
     res_p = evaluate_controller(pol, n_runs=n_runs, seed=seed, start_state=start_state, **kw)
     fl_kw = {k: v for k, v in kw.items() if k not in ("obs_mode",)}
-    fl_mode = kw.get("obs_mode", "state") if kw.get("obs_mode") != "measurement" else "estimate"
+    fl_mode = kw["obs_mode"] if kw["obs_mode"] != "measurement" else "estimate"
     res_f = evaluate_controller(fl_controller(kw.get("u_max", 0.5), **(fl_kwargs or {})), n_runs=n_runs, seed=seed,
                                 start_state=start_state, obs_mode=fl_mode, **fl_kw)
     return dict(policy=res_p, fl=res_f, ratio_rmse=res_p["rmse_mm"] / res_f["rmse_mm"], env_kwargs=kw,
@@ -127,7 +129,7 @@ def evaluation_block(result: dict) -> dict:
     :func:`evaluate_policy_vs_fl`: the seeds, the env settings, what fed each controller, both metrics and the
     RMSE ratio."""
     p, f, kw = result["policy"], result["fl"], result["env_kwargs"]
-    mode = kw.get("obs_mode", "state")
+    mode = kw["obs_mode"]
     feed = mode + (f" ({kw['filter']})" if mode == "estimate" and kw.get("filter") else "")
     return dict(seeds=f"{p['seed']}..{p['seed'] + p['n_runs'] - 1}", n_runs=p["n_runs"],
                 scenario=kw.get("scenario", "paper-table3"), env_kwargs=dict(kw), policy_obs=feed,
@@ -141,11 +143,11 @@ def final_evaluation(out: str, *, n_runs: int = 1000, seed: int = 0) -> dict:
     import json
     import os
 
-    from controllers.policy_file import write_evaluation
+    from controllers.policy_file import policy_paths, write_evaluation
 
     res = {}
     for name, stem in (("final", os.path.join(out, "model")), ("best", os.path.join(out, "best", "model"))):
-        if os.path.exists(stem + ".zip"):
+        if os.path.exists(policy_paths(stem)[0]):
             res[name] = evaluate_policy_vs_fl(stem, n_runs=n_runs, seed=seed)
             write_evaluation(stem, evaluation_block(res[name]))
     with open(os.path.join(out, "final_eval.json"), "w") as f:

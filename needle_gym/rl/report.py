@@ -85,7 +85,8 @@ def ship(stem: str, dest: str, note: str = "") -> None:
     from controllers.policy_file import policy_paths, read_policy
 
     os.makedirs(os.path.dirname(os.path.abspath(dest)), exist_ok=True)
-    meta = read_policy(stem).meta
+    rec = read_policy(stem)
+    meta = rec.meta
     for src, dst in zip(policy_paths(stem), policy_paths(dest)):
         if os.path.exists(src):
             shutil.copy(src, dst)
@@ -93,8 +94,8 @@ def ship(stem: str, dest: str, note: str = "") -> None:
     sel = meta.get("selection")
     lines = [
         f"# {os.path.basename(dest)}", "",
-        f"{meta['algo']} policy for `{meta['env_id']}`, env settings `{json.dumps(meta['env_kwargs'])}`, "
-        f"action held for {meta['action_repeat']} control periods, history {meta['history']}.", "",
+        f"{rec.algo} policy for `{meta['env_id']}`, env settings `{json.dumps(rec.env_kwargs)}`, "
+        f"action held for {rec.action_repeat} control periods, history {rec.history}.", "",
         f"- command: `{tr['command']}`",
         f"- training seed: {tr['seed']}",
         f"- env steps (0.05 s periods): {tr['env_steps']:,} ({tr['decisions']:,} decisions over {tr['n_envs']} envs)",

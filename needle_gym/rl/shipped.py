@@ -36,8 +36,10 @@ SHIPPED = {
 
 
 def shipped_path(stem: str, policies_dir: str | None = None) -> str:
-    """``policies/<stem>.zip``."""
-    return os.path.join(policies_dir or POLICIES_DIR, stem + ".zip")
+    """``policies/<stem>.zip`` (the model file, :func:`controllers.policy_file.policy_paths`)."""
+    from controllers.policy_file import policy_paths
+
+    return policy_paths(os.path.join(policies_dir or POLICIES_DIR, stem))[0]
 
 
 def closed_loop_rows(policies_dir: str | None = None) -> dict:

@@ -34,12 +34,11 @@ import re
 import time
 from dataclasses import dataclass
 
-from controllers.policy_file import policy_paths, read_policy
+from controllers.policy_file import policy_paths, read_normalization, read_policy
 
-from .config import OBS_CHOICES, TrainConfig
+from .config import TrainConfig
 
-__all__ = ["train", "setup", "learn", "save", "TrainingRun", "make_training_env", "latest_checkpoint",
-           "OBS_CHOICES"]
+__all__ = ["train", "setup", "learn", "save", "TrainingRun", "make_training_env", "latest_checkpoint"]
 
 
 def make_training_env(config: TrainConfig, *, n_envs: int, seed: int | None, training: bool = True,
@@ -94,12 +93,9 @@ def _warm_start(model, env, init_from: str, history: tuple | None = None) -> Non
     statistics into ``env`` (shapes must match: same observation layout, history and network). ``history``:
     this run's ``(history, history_stride, history_reduce)``, which the saved policy's must equal (the same
     shapes with other frames would pass unnoticed)."""
-    import pickle
-
     from stable_baselines3.common.vec_env import VecNormalize
 
-    zip_path, norm_path, meta_path = policy_paths(init_from)
-    stem = zip_path[: -len(".zip")]
+    zip_path, _, meta_path = policy_paths(init_from)
     if history is not None:
         if not os.path.exists(meta_path):
             raise ValueError(f"init_from={init_from!r}: no {meta_path} beside it (a saved policy: model.zip with "
@@ -111,17 +107,16 @@ def _warm_start(model, env, init_from: str, history: tuple | None = None) -> Non
                              f"this run uses {tuple(history)}")
     from stable_baselines3.common.save_util import load_from_zip_file
 
-    model.set_parameters(stem + ".zip", exact_match=False, device="cpu")
+    model.set_parameters(zip_path, exact_match=False, device="cpu")
     # set_parameters loads networks and optimisers only; also take the tensors saved beside them (SAC's
     # log_ent_coef: else the entropy weight restarts at 1 and the first updates wreck the loaded policy)
-    _, _, tensors = load_from_zip_file(stem + ".zip", device="cpu")
+    _, _, tensors = load_from_zip_file(zip_path, device="cpu")
     for name, value in (tensors or {}).items():
         cur = getattr(model, name, None)
         if hasattr(cur, "data") and getattr(cur, "shape", None) == value.shape:
             cur.data.copy_(value.data)
-    if isinstance(env, VecNormalize) and os.path.exists(stem + ".vecnormalize.pkl"):
-        with open(stem + ".vecnormalize.pkl", "rb") as f:
-            old = pickle.load(f)
+    old = read_normalization(init_from) if isinstance(env, VecNormalize) else None
+    if old is not None:
         if old.obs_rms.mean.shape != env.obs_rms.mean.shape:
             raise ValueError(f"{init_from}: observation statistics of shape {old.obs_rms.mean.shape}, "
                              f"this run needs {env.obs_rms.mean.shape}")
@@ -181,8 +176,9 @@ def setup(config: TrainConfig) -> TrainingRun:
             with open(state_path) as f:
                 prior_wall = json.load(f).get("wall_s", 0.0)
     else:
-        for f_ in glob.glob(os.path.join(out, "eval_curve.csv")):
-            os.remove(f_)
+        curve = os.path.join(out, "eval_curve.csv")
+        if os.path.exists(curve):
+            os.remove(curve)
         model = cls(c.policy, env, seed=c.seed, verbose=c.verbose, device="cpu",
                     tensorboard_log=os.path.join(out, "tb") if c.tensorboard else None, **c.algo_kwargs())
         if c.init_from is not None:
