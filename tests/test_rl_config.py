@@ -154,3 +154,67 @@ def test_the_command_line_module_imports_no_torch():
             "sys.exit(str(bad) if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_build_takes_n_envs_as_a_setting_over_the_yaml():
+    assert TrainConfig.build("sac", out="x").n_envs == 8  # the YAML's
+    assert TrainConfig.build("sac", n_envs=4, out="x").n_envs == 4
+    assert TrainConfig.build("sac", n_envs=4, hp={"n_envs": 2}, out="x").n_envs == 4  # a setting beats the YAML
+
+
+def _yaml(tmp_path, text):
+    path = tmp_path / "hp.yml"
+    path.write_text("NeedleSteering-v0:\n  default:\n" + "".join(f"    {line}\n" for line in text.splitlines()))
+    return str(path)
+
+
+def test_checkpoint_freq_in_the_yaml_is_a_setting_not_an_algorithm_argument(tmp_path):
+    path = _yaml(tmp_path, "checkpoint_freq: 1234\nlearning_rate: 1.0e-3")
+    c = TrainConfig.build("sac", hyperparams_path=path, out="x")
+    assert c.checkpoint_freq == 1234 and "checkpoint_freq" not in c.hyperparams
+    assert c.algo_kwargs() == {"learning_rate": 1e-3}
+    assert TrainConfig.build("sac", hyperparams_path=path, checkpoint_freq=99, out="x").checkpoint_freq == 99
+    c = TrainConfig.build("sac", hp={"checkpoint_freq": 500}, out="x")
+    assert c.checkpoint_freq == 500 and "checkpoint_freq" not in c.algo_kwargs()
+
+
+def test_defaults_of_build_and_of_the_command_line_are_the_fields(tmp_path, monkeypatch):
+    import dataclasses
+
+    from needle_gym.rl import config as config_module
+    from needle_gym.rl.cli import train_parser
+    from needle_gym.rl.config import field_default
+
+    fields = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}
+    names = ("n_envs", "n_timesteps", "eval_freq", "n_eval_envs", "checkpoint_freq", "policy", "seed",
+             "eval_seed", "threads", "verbose", "history_stride", "history_reduce")
+    assert all(field_default(n) == fields[n] for n in names)
+    c = TrainConfig.build("sac", hyperparams_path=_yaml(tmp_path, "learning_rate: 1.0e-3"), out="x")
+    assert {n: getattr(c, n) for n in names} == {n: fields[n] for n in names}
+    # the command line leaves every one of them to build (None), so a YAML value is not overridden by a copy
+    args = train_parser().parse_args([])
+    for opt in ("seed", "n_timesteps", "eval_freq", "n_eval_envs", "eval_seed", "checkpoint_freq", "threads",
+                "verbose"):
+        assert getattr(args, opt) is None, opt
+    assert args.algo == fields["algo"].lower() and args.scenario == fields["scenario"]
+    # a changed field default reaches build (nothing repeats it)
+    monkeypatch.setitem(config_module._FIELD_DEFAULTS, "n_envs", 3)
+    assert TrainConfig.build("sac", hyperparams_path=_yaml(tmp_path, "learning_rate: 1.0e-3"), out="x").n_envs == 3
+
+
+def test_observation_choices_are_the_observation_modules():
+    from controllers.observation import OBS_MODES
+    from needle_gym.rl.cli import train_parser
+
+    obs = next(a for a in train_parser()._actions if a.dest == "obs")
+    assert tuple(obs.choices) == OBS_MODES
+    for mode in OBS_MODES:
+        assert TrainConfig.build("sac", obs=mode, out="x").obs_mode == mode
+
+
+def test_train_script_does_nothing_on_import():
+    import runpy
+
+    script = os.path.join(os.path.dirname(POLICIES_DIR), "scripts", "train_rl.py")
+    ns = runpy.run_path(script, run_name="not_main")  # no training, no SystemExit
+    assert callable(ns["train_main"])

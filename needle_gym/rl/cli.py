@@ -1,8 +1,8 @@
 """Command lines of the RL part: training (:func:`train_main`) and evaluation of a saved policy (:func:`evaluate_main`).
 
-``needle-gym train`` / ``needle-gym evaluate`` call these two functions; ``scripts/train_rl.py`` calls
-:func:`train_main`. Both take ``argv`` (default ``sys.argv[1:]``) and return the exit status. Importing this
-module imports neither torch nor stable-baselines3.
+``needle-gym train`` / ``needle-gym evaluate`` call these two functions (``scripts/train_rl.py``, the old name
+of ``needle-gym train``, calls :func:`train_main`). Both take ``argv`` (default ``sys.argv[1:]``) and return the
+exit status. Importing this module imports neither torch nor stable-baselines3.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import shlex
 import sys
 
 from controllers.history import HISTORY_REDUCE
+from controllers.observation import OBS_MODES
 
 __all__ = ["train_main", "evaluate_main", "train_parser", "evaluate_parser"]
 
@@ -60,13 +61,16 @@ def _prog(sub: str) -> str:
 
 def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
     """The argument parser of :func:`train_main`."""
+    from .config import field_default as d
+
     p = argparse.ArgumentParser(prog=prog, description=TRAIN_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     a = p.add_argument
-    a("--algo", default="sac", help="any SB3 algorithm by name (ppo, sac, td3, a2c, ...; default: sac)")
-    a("--scenario", default="paper-table3", help="scenario of the env and key of the YAML entry "
-                                                 "(default: paper-table3)")
-    a("--obs", choices=["estimate", "measurement", "state"], default=None,
+    a("--algo", default=d("algo").lower(),
+      help=f"any SB3 algorithm by name (ppo, sac, td3, a2c, ...; default: {d('algo').lower()})")
+    a("--scenario", default=d("scenario"),
+      help=f"scenario of the env and key of the YAML entry (default: {d('scenario')})")
+    a("--obs", choices=list(OBS_MODES), default=None,
       help="estimate: a filter's estimate; measurement: raw measurements with a history; state: oracle "
            "(default from the YAML: estimate)")
     a("--filter", default=None, help="filter preset for --obs estimate (default from the YAML: asvd-ukf)")
@@ -80,24 +84,26 @@ def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
     a("--action-repeat", type=int, default=None, help="control periods each action is held (default from the "
                                                       "YAML: 10)")
     a("--u-max", type=float, default=None, help="largest rotation speed, rad/s (env default 0.5)")
-    a("--seed", type=int, default=0, help="seed of the model and of the training envs (env i: seed + i)")
+    a("--seed", type=int, default=None, help="seed of the model and of the training envs (env i: seed + i; "
+                                             f"default {d('seed')})")
     a("--n-timesteps", type=float, default=None, help="SB3 timesteps (decisions over all envs; default from the "
                                                       "YAML)")
     a("--out", default=None, help="run folder (default results/rl/runs/<algo>-<obs>-<scenario>-s<seed>)")
     a("--eval-freq", type=float, default=None, help="timesteps between evaluations (default from the YAML)")
     a("--n-eval-envs", type=int, default=None, help="episodes per evaluation, one per env (default from the YAML)")
-    a("--eval-seed", type=int, default=100_000, help="fixed seed of the evaluation env (default 100000)")
-    a("--checkpoint-freq", type=float, default=50_000, help="timesteps between checkpoints (default 50000)")
+    a("--eval-seed", type=int, default=None, help=f"fixed seed of the evaluation env (default {d('eval_seed')})")
+    a("--checkpoint-freq", type=float, default=None, help="timesteps between checkpoints (default from the YAML, "
+                                                          f"else {d('checkpoint_freq')})")
     a("--init-from", default=None,
       help="start from a saved policy's weights and observation statistics (fine-tuning)")
     a("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     a("--hyperparams", default=None, help="another YAML file in the same layout")
     a("--hp", action="append", default=[], metavar="KEY=VALUE", help="override a hyperparameter (repeatable)")
-    a("--threads", type=int, default=1, help="torch threads (default 1: a shared 2-core machine)")
+    a("--threads", type=int, default=None, help=f"torch threads (default {d('threads')}: a shared 2-core machine)")
     a("--no-progress-bar", action="store_true", help="no progress bar")
     a("--no-tensorboard", action="store_true", help="no TensorBoard logs")
     a("--final-runs", type=int, default=1000, help="seeded runs of the final evaluation (0: skip; default 1000)")
-    a("--verbose", type=int, default=0, help="SB3 verbosity (0, 1, 2)")
+    a("--verbose", type=int, default=None, help=f"SB3 verbosity (0, 1, 2; default {d('verbose')})")
     return p
 
 

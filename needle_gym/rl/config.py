@@ -36,16 +36,16 @@ from dataclasses import dataclass, field
 import yaml
 
 from controllers.history import HISTORY_REDUCE, history_window
+from controllers.observation import OBS_MODES
 
-__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "OBS_CHOICES", "TrainConfig", "load_hyperparams", "split_hyperparams",
-           "parse_override", "env_settings"]
-
-OBS_CHOICES = ("estimate", "measurement", "state")
+__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TrainConfig", "load_hyperparams", "split_hyperparams", "parse_override",
+           "env_settings", "field_default"]
 
 HYPERPARAMS_DIR = os.path.join(os.path.dirname(__file__), "hyperparams")
 ENV_ID = "NeedleSteering-v0"
 #: keys of a YAML entry that are not arguments of the algorithm's constructor
-SETUP_KEYS = ("n_envs", "n_timesteps", "policy", "env_kwargs", "normalize", "reward", "eval_freq", "n_eval_envs")
+SETUP_KEYS = ("n_envs", "n_timesteps", "policy", "env_kwargs", "normalize", "reward", "eval_freq", "n_eval_envs",
+              "checkpoint_freq")
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -129,8 +129,8 @@ def env_settings(hp_env: dict, *, obs: str | None = None, filter: str | None = N
     h_yaml = kw.pop("history", None)
     h_meas = kw.pop("measurement_history", 10)
     if obs is not None:
-        if obs not in OBS_CHOICES:
-            raise ValueError(f"obs must be one of {OBS_CHOICES}, got obs={obs!r}")
+        if obs not in OBS_MODES:
+            raise ValueError(f"obs must be one of {OBS_MODES}, got obs={obs!r}")
         kw["obs_mode"] = obs
     kw.setdefault("obs_mode", "estimate")
     if history is None:
@@ -207,8 +207,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.algo must name an SB3 algorithm in capitals (PPO, SAC, TD3, A2C, DDPG, "
                              f"...), got algo={self.algo!r}")
         mode = self.env_kwargs.get("obs_mode") if isinstance(self.env_kwargs, dict) else None
-        if mode not in OBS_CHOICES:
-            raise ValueError(f"TrainConfig.env_kwargs['obs_mode'] must be one of {OBS_CHOICES}, got {mode!r}")
+        if mode not in OBS_MODES:
+            raise ValueError(f"TrainConfig.env_kwargs['obs_mode'] must be one of {OBS_MODES}, got {mode!r}")
         if self.history_reduce not in HISTORY_REDUCE:
             raise ValueError(f"TrainConfig.history_reduce must be one of {HISTORY_REDUCE}, "
                              f"got history_reduce={self.history_reduce!r}")
@@ -270,30 +270,41 @@ class TrainConfig:
         env_kwargs, k_rep, h = env_settings(setup.get("env_kwargs", {}), obs=obs, filter=filter, history=history,
                                             action_repeat=action_repeat, u_max=u_max, scenario=scenario,
                                             extra=env_extra)
-        hs = history_stride if history_stride is not None else env_kwargs.pop("history_stride", 1)
-        env_kwargs.pop("history_stride", None)
-        hr = history_reduce if history_reduce is not None else env_kwargs.pop("history_reduce", "last")
-        env_kwargs.pop("history_reduce", None)
+        hs = env_kwargs.pop("history_stride", field_default("history_stride"))
+        hs = hs if history_stride is None else history_stride
+        hr = env_kwargs.pop("history_reduce", field_default("history_reduce"))
+        hr = hr if history_reduce is None else history_reduce
         normalize = setup.get("normalize", {"norm_obs": True, "norm_reward": True})
         if isinstance(normalize, dict) and "gamma" not in normalize and "gamma" in algo_hp:
             normalize = {**normalize, "gamma": algo_hp["gamma"]}
-        seed = settings.pop("seed", 0)
+        seed = settings.pop("seed", field_default("seed"))
         out = settings.pop("out", None) or os.path.join(
             "results", "rl", "runs", f"{algo.lower()}-{env_kwargs['obs_mode']}-{scenario}-s{seed}")
         command = settings.pop("command", None) or " ".join(shlex.quote(a) for a in sys.argv)
 
-        def count(name, default):
-            v = settings.pop(name, setup.get(name, default))
+        def setting(name):
+            """``settings``' value of ``name``, else the YAML's, else the field's default."""
+            return settings.pop(name, setup.get(name, field_default(name)))
+
+        def count(name):
+            v = setting(name)
             try:
                 return int(float(v))
             except (TypeError, ValueError):
                 raise ValueError(f"{name} must be a number of timesteps, got {name}={v!r}") from None
 
         return cls(algo=algo, scenario=scenario, env_kwargs=env_kwargs, action_repeat=int(k_rep), history=int(h),
-                   history_stride=int(hs), history_reduce=str(hr), n_envs=int(setup.get("n_envs", 8)),
-                   n_timesteps=count("n_timesteps", 100_000), seed=seed, policy=setup.get("policy", "MlpPolicy"),
+                   history_stride=int(hs), history_reduce=str(hr), n_envs=int(setting("n_envs")),
+                   n_timesteps=count("n_timesteps"), seed=seed, policy=setup.get("policy", field_default("policy")),
                    hyperparams=algo_hp, normalize=normalize or None, reward=setup.get("reward") or None,
-                   eval_freq=count("eval_freq", 20_000), n_eval_envs=int(settings.pop("n_eval_envs", None)
-                                                                          or setup.get("n_eval_envs", 16)),
-                   checkpoint_freq=count("checkpoint_freq", 50_000), out=out, command=command,
+                   eval_freq=count("eval_freq"), n_eval_envs=int(setting("n_eval_envs")),
+                   checkpoint_freq=count("checkpoint_freq"), out=out, command=command,
                    hyperparams_path=hyperparams_path, **settings)
+
+
+def field_default(name: str):
+    """The default of the :class:`TrainConfig` field ``name`` (``KeyError`` for a field without a plain default)."""
+    return _FIELD_DEFAULTS[name]
+
+
+_FIELD_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}
