@@ -15,7 +15,7 @@ Figures (medians of ``repeats`` timed runs after a warm-up; ratios are adapter /
 * PPO training throughput on the estimate (``learn``, 16 envs, 64 steps per env per rollout, 4 epochs, 64x64
   MLP, one torch thread): SB3 timesteps/s, wall time including the gradient updates.
 
-Called by ``scripts/benchmark.py`` (section "rl") as ``run(repeats=3)``.
+Called by ``needle-gym bench`` (section "rl", :mod:`needle_gym.cli`) as ``run(repeats=3)``.
 """
 
 from __future__ import annotations
