@@ -1,5 +1,13 @@
-"""The SB3 VecEnv adapter and its wrappers: SB3's checks, the same wrappers on the adapter and on DummyVecEnv of single
-envs, options, the policy adapter's obs layout."""
+"""The SB3 VecEnv adapter and its wrappers: SB3's checks, options, the policy adapter's obs layout, and the adapter
+chain (``make_sb3_vec_env``: VecActionRepeat / VecObservationHistory on the batched adapter) against two references
+built from single envs (:func:`_pair`):
+
+* ``"wrappers"``: the same VecActionRepeat / VecObservationHistory on a DummyVecEnv of plain single envs: checks the
+  batched adapter under the wrappers;
+* ``"twins"``: a DummyVecEnv of the independent single-env twins (``make_single_env(action_repeat=k, history=h,
+  ...)``: Gymnasium ``ActionRepeat`` / ``ObservationHistory`` per env): checks the wrappers too. Only where the
+  episode-end conventions agree: k = 1, or episodes that end on decision boundaries (the twin ends a decision
+  where its episode ends; VecActionRepeat restarts that env and plays a = 0 for the rest of the decision)."""
 
 import numpy as np
 import pytest
@@ -18,12 +26,31 @@ def _single(**kw):
     return ActionRepeat(make_single_env(**kw), 1)
 
 
-def _pair(n, k, h, vec_cls=DummyVecEnv, **kw):
-    """The adapter and ``vec_cls`` of single envs, each in the same action-repeat / history wrappers."""
+def _twin(k, h, **kw):
+    """One single-env twin: ``make_single_env(action_repeat=k, history=h, ...)`` (k = 1: in ``ActionRepeat(., 1)``
+    for its ``sq_err``)."""
+    env = make_single_env(action_repeat=k, history=h, **kw)
+    return env if k > 1 else ActionRepeat(env, 1)
+
+
+def _pair(n, k, h, vec_cls=DummyVecEnv, reference="wrappers", **kw):
+    """The adapter chain and a reference of ``n`` single envs in ``vec_cls``: ``"wrappers"``, the same
+    action-repeat / history VecEnv wrappers on plain single envs; ``"twins"``, the single-env twins (module
+    docstring)."""
     hist = {key: kw.pop(key) for key in ("history_stride", "history_reduce") if key in kw}
     ours = make_sb3_vec_env(n, action_repeat=k, history=h, **hist, **kw)
-    ref = make_sb3_vec_env(action_repeat=k, history=h, **hist, venv=vec_cls([lambda: _single(**kw) for _ in range(n)]))
+    if reference == "twins":
+        ref = vec_cls([lambda: _twin(k, h, **hist, **kw) for _ in range(n)])
+    elif reference == "wrappers":
+        ref = make_sb3_vec_env(action_repeat=k, history=h, **hist,
+                               venv=vec_cls([lambda: _single(**kw) for _ in range(n)]))
+    else:
+        raise ValueError(f"reference must be 'wrappers' or 'twins', got {reference!r}")
     return ours, ref
+
+
+#: both references of :func:`_pair`, for the tests where both apply
+REFERENCES = pytest.mark.parametrize("reference", ["wrappers", "twins"])
 
 
 def _compare_step(o1, r1, d1, i1, o2, r2, d2, i2):
@@ -95,10 +122,11 @@ def _fake_model(dim, action=0.0):
     return Fake()
 
 
+@REFERENCES
 @pytest.mark.parametrize("mode", ["state", "measurement"])
-def test_matches_dummy_vec_env_with_terminations_and_truncations(mode):
+def test_k1_chain_equals_single_envs_across_terminations_and_truncations(mode, reference):
     # k = 1: exact, across terminations (full rotation drives |gamma| past 80 deg) and time-limit truncations
-    ours, ref = _pair(3, 1, 3, obs_mode=mode, max_time=4.0)
+    ours, ref = _pair(3, 1, 3, obs_mode=mode, max_time=4.0, reference=reference)
     assert ours.seed(7) == ref.seed(7) == [7, 8, 9]
     np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
     rng = np.random.default_rng(1)
@@ -111,8 +139,9 @@ def test_matches_dummy_vec_env_with_terminations_and_truncations(mode):
     assert ends >= 6
 
 
-def test_action_repeat_matches_when_episodes_end_on_decision_boundaries():
-    ours, ref = _pair(2, 10, 4, obs_mode="measurement", max_time=3.0)
+@REFERENCES
+def test_action_repeat_chain_equals_single_envs_when_episodes_end_on_decision_boundaries(reference):
+    ours, ref = _pair(2, 10, 4, obs_mode="measurement", max_time=3.0, reference=reference)
     ours.seed(3), ref.seed(3)
     np.testing.assert_allclose(ours.reset(), ref.reset(), atol=1e-6)
     rng = np.random.default_rng(0)
@@ -124,8 +153,10 @@ def test_action_repeat_matches_when_episodes_end_on_decision_boundaries():
     assert info[0]["periods"] == 10
 
 
-def test_action_repeat_termination_inside_a_decision():
-    ours, ref = _pair(2, 10, 1, obs_mode="state", max_time=20.0)
+@REFERENCES
+def test_action_repeat_chain_equals_single_envs_up_to_a_termination_inside_a_decision(reference):
+    # up to the first episode end only: there the two references' conventions part (module docstring)
+    ours, ref = _pair(2, 10, 1, obs_mode="state", max_time=20.0, reference=reference)
     assert ours.observation_space == ref.observation_space
     ours.seed(0), ref.seed(0)
     ours.reset(), ref.reset()
@@ -144,7 +175,7 @@ def test_action_repeat_termination_inside_a_decision():
 
 
 @pytest.mark.parametrize("h", [1, 3])
-def test_after_a_termination_inside_a_held_action_both_follow_the_documented_convention(h):
+def test_adapter_and_wrapped_single_envs_after_a_termination_inside_a_held_action(h):
     """The wrappers restart the ended env and play a = 0 for the rest of the decision on any VecEnv, so the adapter
     and DummyVecEnv of single envs stay equal step for step across terminations inside held actions."""
     ours, ref = _pair(3, 10, h, obs_mode="state", max_time=20.0, history_stride=2)
@@ -152,7 +183,7 @@ def test_after_a_termination_inside_a_held_action_both_follow_the_documented_con
     assert sum(1 for dones, infos in seen for d, i in zip(dones, infos) if d and i["periods"] < 10) >= 3
 
 
-def test_the_wrappers_on_subproc_vec_env():
+def test_adapter_chain_equals_the_same_wrappers_on_subproc_vec_env():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     def subproc(fns):
@@ -217,8 +248,9 @@ def test_observation_layout_names_what_the_env_observes():
     assert 0 < got["sd_x"] < 1 and got["a_prev"] == pytest.approx(-0.2)
 
 
-def test_history_stride_matches_single_env_and_frames():
-    ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=4)
+@REFERENCES
+def test_history_stride_chain_equals_single_envs_and_frames(reference):
+    ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=4, reference=reference)
     assert ours.observation_space.shape == (15,)
     _run_against_dummy(ours, ref, seed=1, rng_seed=2)  # 30 decisions per episode: crosses a truncation
     # the frames are every 4th control period, oldest first, ending at the current one
@@ -226,8 +258,10 @@ def test_history_stride_matches_single_env_and_frames():
     np.testing.assert_allclose(o, np.concatenate([frames[4], frames[8], frames[12]]), atol=1e-6)
 
 
-def test_history_mean_matches_single_env_and_averages_each_stride():
-    ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=4, history_reduce="mean")
+@REFERENCES
+def test_history_mean_chain_equals_single_envs_and_averages_each_stride(reference):
+    ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=4, history_reduce="mean",
+                      reference=reference)
     _run_against_dummy(ours, ref, seed=1, rng_seed=2)
     # frame j = mean of the 4 periods ending at t - (2 - j) 4: 12 periods in 3 frames
     frames, o = _plain_frames_and_stacked(12, history=3, history_stride=4, history_reduce="mean")
@@ -255,8 +289,10 @@ def test_stack_history_rule():
     np.testing.assert_array_equal(stack_history(g, 3, 1, "geometric")[0], [3, 4, 9, 10, 12, 13])
 
 
-def test_one_frame_averaged_over_a_stride_matches_single_env():
-    ours, ref = _pair(2, 1, 1, obs_mode="measurement", max_time=2.0, history_stride=4, history_reduce="mean")
+@REFERENCES
+def test_one_frame_averaged_over_a_stride_chain_equals_single_envs(reference):
+    ours, ref = _pair(2, 1, 1, obs_mode="measurement", max_time=2.0, history_stride=4, history_reduce="mean",
+                      reference=reference)
     plain = make_sb3_vec_env(2, obs_mode="measurement", max_time=2.0)
     for v in (ours, ref, plain):
         v.seed(6)
@@ -274,8 +310,10 @@ def test_one_frame_averaged_over_a_stride_matches_single_env():
         make_sb3_vec_env(1, history=30, history_stride=10, history_reduce="geometric")
 
 
-def test_geometric_history_matches_single_env():
-    ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=2, history_reduce="geometric")
+@REFERENCES
+def test_geometric_history_chain_equals_single_envs(reference):
+    ours, ref = _pair(2, 2, 3, obs_mode="measurement", max_time=3.0, history_stride=2, history_reduce="geometric",
+                      reference=reference)
     assert ours.observation_space.shape == (15,)
     _run_against_dummy(ours, ref, seed=4, rng_seed=3)
 
