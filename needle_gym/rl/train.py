@@ -161,7 +161,7 @@ def setup(config: TrainConfig) -> TrainingRun:
     eval_env = make_training_env(c, n_envs=c.n_eval_envs, seed=None, training=False, track=True)
     start_steps, prior_wall = 0, 0.0
     ck = latest_checkpoint(ckpt_dir) if c.resume else None
-    if c.resume and ck is None and os.path.exists(os.path.join(out, "model.json")):
+    if c.resume and ck is None and os.path.exists(policy_paths(os.path.join(out, "model"))[2]):
         raise ValueError(f"--resume: no checkpoint in {ckpt_dir}")
     if ck is not None:
         zip_path, vn_path, rb_path, start_steps = ck
