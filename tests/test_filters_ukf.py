@@ -490,3 +490,28 @@ def test_diagnostics_dataclass_backs_the_filterpy_attributes():
         np.testing.assert_allclose(d.log_likelihood, ll, rtol=1e-12)
         if not isinstance(f, filters.ExtendedKalmanFilter):
             assert (d.adaptive_factor < 1.0).all() and (d.residual_statistic > 2.0).all()
+
+
+@pytest.mark.parametrize("opts", [{"timing": "yang"}, {"gate": 0.999}, {"noise": "vb"}, {"kernel": "vectorized"}])
+def test_filter_does_not_hand_a_step_it_needs_to_a_kernel_that_would_take_it(opts):
+    """The filter, not the factory, guards the single-kernel preconditions (filters.kernel): a factory that never
+    declines is not asked for Yang timing, the robust update, VB noise or kernel='vectorized', and the filter
+    gives the batched code's numbers bit for bit (with Yang timing a kernel would skip the adaptive factor)."""
+    from needle_gym.filter_kernel import NeedleFloatKernel
+
+    fx, hx, x0, P0, Q, R = needle_setup()
+    asked = []
+
+    def eager(f):  # a kernel for any filter, never declining
+        asked.append(1)
+        w = f.weights
+        return NeedleFloatKernel(sqrt=f.config.sqrt, scale=w.scale, Wm=w.Wm.tolist(), Wc=w.Wc.tolist())
+
+    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=eager, **opts)
+    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, **opts)
+    assert asked == [] and a.single_kernel is None
+    for y in (-3.0, -3.0, 5.0, 5.0, -3.0):
+        a.step(y, 0.1)
+        b.step(y, 0.1)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.adaptive_factor, b.adaptive_factor)
