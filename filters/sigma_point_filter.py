@@ -156,11 +156,8 @@ class SigmaPointFilter(BatchFilter):
         self._robust = from_options(cfg, self.R, B)  # gate, weights, VB noise (None: all off)
         if self._robust is not None and self._robust.vb:
             self.R = self._robust.R
-        # the kernel hook serves only steps the single-filter update can take (filters.kernel): one filter, a scalar
-        # measurement, the paper's timing, no robust update / VB noise; elsewhere the factory is not even asked
-        usable = (B == 1 and p == 1 and not self._yang_timing and self._robust is None and self._wc_nonneg
-                  and cfg.kernel != "vectorized")
-        self._single = single_kernel(self) if single_kernel is not None and usable else None
+        usable = B == p == 1 and not self._yang_timing and self._robust is None and self._wc_nonneg  # filters.kernel
+        self._single = single_kernel(self) if single_kernel and usable and cfg.kernel != "vectorized" else None
 
     @property
     def sigmas_f(self) -> np.ndarray | None:
