@@ -7,8 +7,8 @@ called once when the filter is built, and only for a filter whose steps the sing
 filter (``B = 1``), a scalar measurement (``p = 1``), the paper's timing of the adaptive factor (not
 ``timing="yang"``), weights ``Wc >= 0``, no robust update or VB noise and not ``kernel="vectorized"``; any other
 filter runs the batched code without asking the factory. It may read the filter's public ``batch_size``,
-``dim_x``, ``dim_z``, ``config``, ``weights``, ``fx`` and ``hx``, and returns None where it does not apply (then the batched code runs
-every step). The filter does the rest of the step (the Sage-Husa step, the adaptive factor) with the same
+``dim_x``, ``dim_z``, ``config``, ``weights``, ``fx`` and ``hx``, and returns None where it does not apply
+(then the batched code runs every step). The filter does the rest of the step (the Sage-Husa step, the adaptive factor) with the same
 functions as for a batch, and runs the batched code for a step the kernel cannot take (a NaN measurement, a
 diverged row, a prior replaced between ``predict`` and ``update``, a failed factorisation).
 """
