@@ -1,16 +1,16 @@
 """The hook for a specialised single-filter kernel of :class:`filters.SigmaPointFilter` (``single_kernel=``).
 
-For one filter (``B = 1``) with a scalar measurement NumPy's cost per call on tiny arrays outweighs the
-arithmetic; an application may then supply a kernel that computes the same equations its own way (e.g. in Python
-floats for its state dimension). ``single_kernel`` is a factory ``make(filter) -> SingleFilterKernel | None``,
-called once when the filter is built, and only for a filter whose steps the single-filter update can take: one
-filter (``B = 1``), a scalar measurement (``p = 1``), the paper's timing of the adaptive factor (not
-``timing="yang"``), weights ``Wc >= 0``, no robust update or VB noise and not ``kernel="vectorized"``; any other
-filter runs the batched code without asking the factory. It may read the filter's public ``batch_size``,
-``dim_x``, ``dim_z``, ``config``, ``weights``, ``fx`` and ``hx``, and returns None where it does not apply
-(then the batched code runs every step). The filter does the rest of the step (the Sage-Husa step, the adaptive factor) with the same
-functions as for a batch, and runs the batched code for a step the kernel cannot take (a NaN measurement, a
-diverged row, a prior replaced between ``predict`` and ``update``, a failed factorisation).
+For one filter (``B = 1``) with a scalar measurement NumPy's cost per call on tiny arrays outweighs the arithmetic;
+an application may then supply a kernel that computes the same equations its own way (e.g. in Python floats for its
+state dimension). ``single_kernel`` is a factory ``make(filter) -> SingleFilterKernel | None``, called once when
+the filter is built, and only for a filter whose steps the single-filter update can take: one filter (``B = 1``), a
+scalar measurement (``p = 1``), the paper's timing of the adaptive factor (not ``timing="yang"``), weights ``Wc >=
+0``, no robust update or VB noise and not ``kernel="vectorized"``; any other filter runs the batched code without
+asking the factory. It may read the filter's public ``batch_size``, ``dim_x``, ``dim_z``, ``config``, ``weights``,
+``fx`` and ``hx``, and returns None where it does not apply (then the batched code runs every step). The filter
+does the rest of the step (the Sage-Husa step, the adaptive factor) with the same functions as for a batch, and
+runs the batched code for a step the kernel cannot take (a NaN measurement, a diverged row, a prior replaced
+between ``predict`` and ``update``, a failed factorisation).
 """
 
 from __future__ import annotations
