@@ -5,7 +5,7 @@ from needle_gym.bench import filters as filter_bench
 
 def test_filter_bench_rows_have_target_and_ok():
     rows = filter_bench.run(repeats=1, quick=True)
-    assert len(rows) == 12
+    assert len(rows) == 13
     for row in rows:
         assert isinstance(row["ok"], bool) and isinstance(row["target"], str), row
         assert row["value"] > 0 and row["reference"] > 0
@@ -14,7 +14,8 @@ def test_filter_bench_rows_have_target_and_ok():
         else:
             assert row["target"].startswith("<= ") and row["ok"] == (row["ratio"] <= row["limit"])
     assert sum(r["limit"] is not None for r in rows) == 4
-    assert rows[-2]["name"].startswith("robust-ukf B=10000") and rows[-2]["target"] == "<= 2.5 x ASVD-UKF"
+    assert rows[-2]["name"].startswith("robust-ukf + curvature state (n=4) B=10000")
+    assert rows[-2]["target"] == "<= 2.5 x ASVD-UKF"
 
 
 def test_entry_fields():

@@ -68,15 +68,19 @@ def _time_filterpy(steps: int, repeats: int) -> float:
     return median_run(once, repeats)
 
 
-def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, kernel: bool = False) -> float:
+def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, kernel: bool = False,
+               estimate_curvature: bool = False) -> float:
     import filters
 
+    from ..dynamics import K_NOMINAL
     from ..filter_kernel import needle_float_kernel
 
-    fx, hx = needle_models()
-    d = default_filter_setup()
+    fx, hx = needle_models(estimate_curvature=estimate_curvature)
+    d = default_filter_setup(estimate_curvature=estimate_curvature)
     rng = np.random.default_rng(1)
     x0 = S0 + rng.normal(size=(B, 3)) * [0.1, 0.01, 0.02]
+    if estimate_curvature:  # [x, beta, gamma, log k'] (the curvature state), the prior at the nominal
+        x0 = np.concatenate([x0, np.full((B, 1), np.log(K_NOMINAL))], axis=1)
     us, ys = _inputs(B, steps)
     if scalar_io:  # what an environment with one filter passes: Python floats
         us_in = [float(u) for u in us[:, 0]]
@@ -126,7 +130,9 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
         v = big[name] = _time_ours(name, 10_000, n_big, repeats, scalar_io=False)
         out.append(_entry(f"{name} B=10000 per filter-step vs FilterPy UKF", v, ref, limit))
     v = _time_ours("robust-ukf", 10_000, n_big, repeats, scalar_io=False)
-    out.append(_entry("robust-ukf B=10000 (n=3) vs ASVD-UKF B=10000", v, big["asvd-ukf"], 2.5,
+    out.append(_entry("robust-ukf B=10000 (n=3) vs ASVD-UKF B=10000", v, big["asvd-ukf"], None, versus="ASVD-UKF"))
+    v = _time_ours("robust-ukf", 10_000, n_big, repeats, scalar_io=False, estimate_curvature=True)
+    out.append(_entry("robust-ukf + curvature state (n=4) B=10000 vs ASVD-UKF B=10000", v, big["asvd-ukf"], 2.5,
                       versus="ASVD-UKF"))
     out.append(_entry("FilterPy UKF B=1 step (reference)", ref, ref, None))
     return out
