@@ -13,7 +13,8 @@ import time
 
 import numpy as np
 
-from .figures import path_3d_figure, tracking_vs_depth_figure
+from .consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE, consistency_summary
+from .figures import consistency_figure, path_3d_figure, tracking_vs_depth_figure
 from .metrics import per_run_errors, settling_time, summarize_runs
 from .rollout import rollout
 from .store import CellStore, atomic_write, markdown_table, write_csv
@@ -22,17 +23,16 @@ __all__ = ["SCENARIOS", "FILTER_ROWS", "run_closed_loop_study", "closed_loop_cel
 
 SCENARIOS = ("paper-table3", "wide-start", "breathing", "tissue-layers", "outliers-dropouts")
 FILTER_ROWS = ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf")
+CONSISTENCY_SCENARIO = "paper-table3"  # the scenario of consistency.png
 SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
-_SETTINGS_VERSION = 1
+_SETTINGS_VERSION = 2  # 2: the cells hold the consistency figures (NEES, NIS)
 
 
 def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, **env_kwargs):
     """Summary of one row on one scenario, and its rollout."""
     ro = rollout(controller, scenario=scenario, n_runs=n_runs, seed=seed, filter=filt, progress=progress,
                  **env_kwargs)
-    diverged = np.zeros(n_runs, dtype=bool)
-    if ro.estimate is not None:
-        diverged = ~np.all(np.isfinite(ro.estimate), axis=(1, 2))
+    diverged = _diverged(ro)
     failed = ro.terminated | diverged
     track = np.where(failed[:, None], 0.0, ro.state[:, 1:, 0] - ro.x_ref[:, 1:])
     tr = per_run_errors(track)
@@ -49,7 +49,17 @@ def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *
     summary = summarize_runs(per_run, failed)
     summary["terminated"] = int(ro.terminated.sum())
     summary["diverged"] = int(diverged.sum())
+    if ro.nees is not None:
+        summary.update(consistency_summary(ro.nees, ro.nis, dim_x=ro.nees_dof, dim_z=ro.nis_dof, ok=~failed,
+                                           dt=ro.dt))
     return summary, ro
+
+
+def _diverged(ro) -> np.ndarray:
+    """``(R,)``: the in-loop filter's estimate became non-finite (all False for true-state feedback)."""
+    if ro.estimate is None:
+        return np.zeros(ro.state.shape[0], dtype=bool)
+    return ~np.all(np.isfinite(ro.estimate), axis=(1, 2))
 
 
 def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int = 200, seed: int = 0,
@@ -70,7 +80,7 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
     rows_def.update(extra_rows or {})
     all_rows, md = [], []
     for scenario in scenarios:
-        curves, paths, table = {}, {}, []
+        curves, paths, table, nees = {}, {}, [], {}
         for name, (ctrl, filt, kw) in rows_def.items():
             kw = dict(kw, max_time=max_time) if max_time is not None else kw
             settings = dict(study="closed-loop", v=_SETTINGS_VERSION, scenario=scenario, row=name, filter=filt,
@@ -89,6 +99,8 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
                 e = ro.state[ok, :, 0] - ro.x_ref[ok, :]
                 curves[name] = (ro.depth[ok].mean(axis=0), np.sqrt(np.mean(e**2, axis=0)))
                 paths[name] = (ro.state[0, :, 0], ro.lateral[0], ro.depth[0])
+                if ro.nees is not None:
+                    nees[name] = (ro.nees[ok & ~_diverged(ro)], ro.nees_dof)
             row = dict(scenario=scenario, row=name, **s)
             table.append(row)
             all_rows.append(row)
@@ -103,6 +115,9 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
                 path_3d_figure(os.path.join(out_dir, "needle_path_3d.png"),
                                {k: v for k, v in paths.items() if k.startswith(("oracle", "asvd", "ukf "))},
                                f"needle path, run 0, {scenario}")
+            if scenario == CONSISTENCY_SCENARIO and nees:
+                consistency_figure(os.path.join(out_dir, "consistency.png"), ro.t, nees,
+                                   f"NEES of the filters in the loop of FL, {scenario}")
     atomic_write(os.path.join(out_dir, "closed_loop.md"), "\n".join(md))
     write_csv(os.path.join(out_dir, "closed_loop.csv"), all_rows)
     meta = dict(n_runs=n_runs, seed=seed, seconds=time.perf_counter() - t0, cells_computed=store.computed,
@@ -113,7 +128,7 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
 
 def _markdown(scenario, rows, n_runs) -> str:
     cols = ["row", "est_rmse", "track_rmse", "track_rmse_lo", "track_rmse_hi", "track_final", "settling_time_median",
-            "effort_rms", "failure_rate"]
+            "effort_rms", "failure_rate", *CONSISTENCY_KEYS]
     heads = ["row", "est. RMSE x (mm)", "track RMSE (mm)", "95% lo", "95% hi", "final |e| (mm)",
-             f"settling (s, median, {SETTLE_BAND} mm)", "effort RMS u (rad/s)", "failure rate"]
-    return f"### {scenario} ({n_runs} runs per row)\n\n" + markdown_table(rows, cols, heads)
+             f"settling (s, median, {SETTLE_BAND} mm)", "effort RMS u (rad/s)", "failure rate", *CONSISTENCY_HEADS]
+    return f"### {scenario} ({n_runs} runs per row)\n\n{CONSISTENCY_NOTE}\n\n" + markdown_table(rows, cols, heads)

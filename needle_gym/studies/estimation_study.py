@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .consistency import ConsistencyRecorder, consistency_summary
 from .metrics import per_run_errors, summarize_runs
 from .rollout import Rollout, filter_offline, rollout
 
@@ -33,9 +34,12 @@ def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None =
 
     ``summary`` has ``max``, ``mean_abs``, ``rmse`` and ``mse`` (mean over runs of the per-run mean squared
     error) of the x-estimation error, each with ``_lo``/``_hi`` 95 % bounds, and the failure counts (runs
-    that left the safe region or whose filter diverged are excluded from the error metrics).
+    that left the safe region or whose filter diverged are excluded from the error metrics), then the
+    consistency figures ``nees_mean``, ``nees_in_band``, ``nis_mean``, ``nis_in_band``
+    (:func:`~needle_gym.studies.consistency.consistency_summary`).
     """
-    est, var, diverged = filter_offline(ro, filter_name, filter_options)
+    rec = ConsistencyRecorder(*ro.measurement.shape)
+    est, var, diverged = filter_offline(ro, filter_name, filter_options, recorder=rec)
     failed = diverged | ro.terminated
     err = est[:, 1:, 0] - ro.state[:, 1:, 0]
     err = np.where(failed[:, None], 0.0, err)
@@ -43,4 +47,5 @@ def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None =
     per_run["mse"] = per_run["rmse"] ** 2
     summary = summarize_runs(per_run, failed)
     summary["diverged"] = int(diverged.sum())
+    summary.update(consistency_summary(rec.nees, rec.nis, dim_x=rec.dim_x, dim_z=rec.dim_z, ok=~failed, dt=ro.dt))
     return summary, est

@@ -9,7 +9,8 @@ import numpy as np
 
 from .store import atomic_write
 
-__all__ = ["estimate_figure", "error_figure", "states_figure", "tracking_vs_depth_figure", "path_3d_figure"]
+__all__ = ["estimate_figure", "error_figure", "states_figure", "tracking_vs_depth_figure", "path_3d_figure",
+           "consistency_figure"]
 
 
 def _plt():
@@ -97,4 +98,28 @@ def path_3d_figure(path, paths: dict, title: str) -> str:
     ax.set(xlabel="depth z (mm)", ylabel="y (mm)", zlabel="x (mm)", title=title)
     ax.legend(fontsize=8)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    return _save(fig, path)
+
+
+def consistency_figure(path, t, nees: dict, title: str) -> str:
+    """The N-run average NEES against time, ``nees = {name: (per-run NEES (N, T+1), dof n)}``, each with its
+    chi-square 95 % band (:func:`~needle_gym.studies.consistency.chi2_band`, dashed) and the consistent
+    value n (dotted)."""
+    from .consistency import BURN_IN, chi2_band, run_average
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    bands = {}
+    for name, (values, dof) in nees.items():
+        mean, count = run_average(values)
+        line = ax.plot(t[1:], mean[1:], lw=1.0, label=name)[0]
+        key = (dof, int(count[1:].max(initial=0)))
+        if key not in bands:
+            lo, hi = chi2_band(count[1:], dof)
+            bands[key] = ax.fill_between(t[1:], lo, hi, color=line.get_color(), alpha=0.12, lw=0)
+            ax.axhline(dof, color="k", ls=":", lw=0.8)
+    ax.axvline(BURN_IN, color="grey", ls="--", lw=0.8)
+    ax.set(xlabel="t (s)", ylabel="N-run average NEES", yscale="log",
+           title=title + " (shaded: 95 % band; dashed: burn-in)")
+    ax.legend(fontsize=8)
     return _save(fig, path)

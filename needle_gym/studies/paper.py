@@ -12,6 +12,7 @@ import json
 import os
 import time
 
+from .consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE
 from .estimation_study import estimation_cell, oracle_rollout
 from .figures import error_figure, estimate_figure, states_figure
 from .store import CellStore, atomic_write, markdown_table, write_csv
@@ -63,7 +64,7 @@ SENSITIVITY = [
     ("Sage-Husa b = 0.99", None, {"b": 0.99}),
 ]
 
-_SETTINGS_VERSION = 1
+_SETTINGS_VERSION = 2  # 2: the cells hold the consistency figures (NEES, NIS)
 #: The paper's literal reading of eq. 25 (MODEL.md C6): rho = 1.22 in place of sqrt(n + lambda).
 LITERAL_RHO = {"spread": "literal", "rho": 1.22}
 
@@ -130,9 +131,11 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
                 lambda scenario=scenario, filt=filt: estimation_cell(get_rollout(scenario, sweep_runs), filt,
                                                                      LITERAL_RHO)[0],
             )
-            row = dict(table=table, row=label, scenario=scenario, filter=filt, **s,
+            row = dict(table=table, row=label, scenario=scenario, filter=filt,
+                       **{k: v for k, v in s.items() if k not in CONSISTENCY_KEYS},
                        literal_max=lit["max"], literal_mean_abs=lit["mean_abs"], literal_mse=lit["mse"],
-                       paper_max=paper[0], paper_mean=paper[1], paper_msq=paper[2])
+                       paper_max=paper[0], paper_mean=paper[1], paper_msq=paper[2],
+                       **{k: s[k] for k in CONSISTENCY_KEYS})
             out_rows.append(row)
             all_rows.append(row)
             log(f"  {table} {label:9s} {filt:9s} mean |e| = {s['mean_abs']:.4f} mm "
@@ -158,13 +161,13 @@ def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed:
 
 def _table_markdown(title: str, rows: list[dict], n_runs: int, sweep_runs: int) -> str:
     cols = ["row", "max", "mean_abs", "mean_abs_lo", "mean_abs_hi", "rmse", "mse", "failed", "literal_max",
-            "literal_mean_abs", "paper_max", "paper_mean", "paper_msq"]
+            "literal_mean_abs", "paper_max", "paper_mean", "paper_msq", *CONSISTENCY_KEYS]
     heads = ["", "max (mm)", "mean abs (mm)", "95% lo", "95% hi", "RMSE (mm)", "MSE (mm²)", "failed runs",
-             "max, ρ literal", "mean abs, ρ literal", "paper max", "paper mean", "paper 均方误差"]
+             "max, ρ literal", "mean abs, ρ literal", "paper max", "paper mean", "paper 均方误差", *CONSISTENCY_HEADS]
     return (f"### {title}\n\n{n_runs} runs per row; per-run metrics of the x-estimation error over steps 1..T, "
             f"averaged over runs (95 % t-interval of the mean absolute error). 'ρ literal': the same filter with "
-            f"the paper's literal eq. 25 (ρ = 1.22 in place of sqrt(n+λ)), first {sweep_runs} runs.\n\n"
-            + markdown_table(rows, cols, heads))
+            f"the paper's literal eq. 25 (ρ = 1.22 in place of sqrt(n+λ)), first {sweep_runs} runs. "
+            + CONSISTENCY_NOTE + "\n\n" + markdown_table(rows, cols, heads))
 
 
 def _sensitivity(store, get_rollout, runs, seed, max_time, log) -> list[dict]:
@@ -185,7 +188,8 @@ def _sensitivity(store, get_rollout, runs, seed, max_time, log) -> list[dict]:
             means[filt] = s
         order = means["asvd-ukf"]["mean_abs"] < means["aukf"]["mean_abs"] < means["ukf"]["mean_abs"]
         row = dict(variant=label, **{f"{f}_mean_abs": means[f]["mean_abs"] for f in means},
-                   **{f"{f}_failed": means[f]["failed"] for f in means}, paper_order_holds=order)
+                   **{f"{f}_failed": means[f]["failed"] for f in means}, paper_order_holds=order,
+                   **{f"{f}_{k}": means[f][k] for f in means for k in CONSISTENCY_KEYS})
         out.append(row)
         log(f"  sweep {label:55s} " + " ".join(f"{f}={means[f]['mean_abs']:.4f}" for f in means)
             + f"  order holds: {order}")
@@ -195,8 +199,12 @@ def _sensitivity(store, get_rollout, runs, seed, max_time, log) -> list[dict]:
 def _sweep_markdown(rows, runs) -> str:
     cols = ["variant", "asvd-ukf_mean_abs", "aukf_mean_abs", "ukf_mean_abs", "paper_order_holds"]
     heads = ["variant", "ASVD-UKF mean abs (mm)", "AUKF", "UKF", "ASVD-UKF < AUKF < UKF"]
+    for f, name in (("asvd-ukf", "ASVD-UKF"), ("aukf", "AUKF"), ("ukf", "UKF")):
+        cols += [f"{f}_nees_mean", f"{f}_nees_in_band"]
+        heads += [f"{name} NEES", f"{name} NEES in band"]
     return (f"### Sensitivity of Table 3 to what the paper leaves open\n\n{runs} runs per cell, paper-table3 "
-            "unless the variant changes it.\n\n" + markdown_table(rows, cols, heads))
+            "unless the variant changes it. " + CONSISTENCY_NOTE + " NIS: sensitivity.csv.\n\n"
+            + markdown_table(rows, cols, heads))
 
 
 def _figures(out_dir, get_rollout, estimates, n_runs) -> list[str]:

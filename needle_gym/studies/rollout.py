@@ -18,6 +18,7 @@ import numpy as np
 from ..core import PlantConfig
 from ..estimation import make_env_estimator
 from ..vector_env import NeedleSteeringVectorEnv
+from .consistency import ConsistencyRecorder
 
 __all__ = ["Rollout", "rollout", "filter_offline"]
 
@@ -38,6 +39,9 @@ class Rollout:
             (None for true-state feedback).
         alive: ``(R, T+1)``, False from the step after the run terminated.
         terminated: ``(R,)`` the run left the safe region.
+        nees, nis: the in-loop filter's NEES and NIS per run and step ``(R, T+1)`` (NaN at k = 0 and where
+            undefined; :mod:`~needle_gym.studies.consistency`), their dof ``nees_dof``/``nis_dof`` (None for
+            true-state feedback).
     """
 
     config: PlantConfig
@@ -53,6 +57,10 @@ class Rollout:
     estimate_var: np.ndarray | None
     alive: np.ndarray
     terminated: np.ndarray
+    nees: np.ndarray | None = None
+    nis: np.ndarray | None = None
+    nees_dof: int | None = None
+    nis_dof: int | None = None
 
     @property
     def dt(self) -> float:
@@ -122,6 +130,7 @@ def rollout(
         rec["estimate"], rec["estimate_var"] = np.empty((R, steps + 1, 3)), np.empty((R, steps + 1, 3))
     alive = np.ones((R, steps + 1), dtype=bool)
     terminated = np.zeros(R, dtype=bool)
+    cons = ConsistencyRecorder(R, steps + 1) if in_loop else None
 
     def record(k, info):
         rec["state"][:, k] = info["state"]
@@ -142,23 +151,29 @@ def rollout(
         rec["u"][:, k] = a.astype(np.float64) * cfg.u_max  # exactly what the env applied
         rec["curvature"][:, k] = info["curvature"]
         record(k + 1, info)
+        if cons is not None:
+            cons.record_estimator(k + 1, info["state"], info["curvature"], env._estimator)
         alive[:, k + 1] = alive[:, k] & ~terminated
         terminated |= term
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
+    if cons is not None:
+        rec.update(nees=cons.nees, nis=cons.nis, nees_dof=cons.dim_x, nis_dof=cons.dim_z)
     return Rollout(config=cfg, seed=seed, estimate=rec.pop("estimate", None),
                    estimate_var=rec.pop("estimate_var", None), alive=alive, terminated=terminated, **rec)
 
 
-def filter_offline(ro: Rollout, filter, filter_options: dict | None = None):
+def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *,
+                   recorder: ConsistencyRecorder | None = None):
     """Run a filter preset/object over the recorded measurements and inputs of ``ro``.
 
     Exactly what the env does in ``obs_mode="estimate"``: the filter starts from the scenario's nominal prior,
     ignores the frame at t = 0 (the prior already knows x to R0), then for each step predicts with the applied
     ``u`` and updates with the next measurement (no update on a dropped frame). Returns
-    ``(estimate, estimate_var, diverged)`` with shapes ``(R, T+1, 3)``, ``(R, T+1, 3)``, ``(R,)``.
+    ``(estimate, estimate_var, diverged)`` with shapes ``(R, T+1, 3)``, ``(R, T+1, 3)``, ``(R,)``. A
+    ``recorder`` (``ConsistencyRecorder(R, T+1)``) gets the NEES and NIS of every step.
     """
     R, T1 = ro.measurement.shape
     est = make_env_estimator(filter, ro.config, R, filter_options)
@@ -169,6 +184,8 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None):
     for k in range(T1 - 1):
         est.step(ro.measurement[:, k + 1], ro.u[:, k])
         x[:, k + 1], var[:, k + 1] = est.x, np.diagonal(est.P, axis1=1, axis2=2)
+        if recorder is not None:
+            recorder.record_estimator(k + 1, ro.state[:, k + 1], ro.curvature[:, k], est)
     diverged = ~np.all(np.isfinite(x), axis=(1, 2)) | est.diverged
     return x, var, diverged
 
