@@ -3,6 +3,8 @@
     needle-gym reproduce    the paper's Tables 1-4, Figs. 2-8 and the sensitivity sweep -> results/paper/
     needle-gym closed-loop  each filter in the loop of feedback linearisation (and the shipped policies)
                             -> results/closed_loop/
+    needle-gym sweep-curvature  every filter offline and in the loop at true curvature k' = r k, r in
+                            {0.4, 0.7, 1, 1.5, 2.4} (and curvature-unknown, noise-jump) -> results/curvature_sweep/
     needle-gym demo         ``make demo``: reproduce, then closed-loop, both with their defaults
     needle-gym train        train an SB3 policy (needs the ``rl`` extra; options: ``needle-gym train --help``)
     needle-gym evaluate     evaluate a saved policy (needs the ``rl`` extra)
@@ -51,25 +53,34 @@ def _positive(minimum: int):
     return parse
 
 
-def _max_time(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a time in s > 0, got {text!r}") from None
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite time > 0 s, got {text!r}")
-    return value
+def _positive_number(expected: str, bound: str):
+    """An argparse type: a finite number > 0 (the messages say what was ``expected`` and the ``bound``)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if not (value > 0 and value < float("inf")):
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
+        return value
+
+    return parse
+
+
+_max_time = _positive_number("a time in s > 0", "a finite time > 0 s")
 
 
 # ------------------------------------------------------------------------------------------------- reproduce
 
 
-def _add_study_options(p: argparse.ArgumentParser, out: str) -> None:
-    """The options both studies share (after their own ``--runs``)."""
+def _add_study_options(p: argparse.ArgumentParser, out: str, figures: bool = True) -> None:
+    """The options the studies share (after their own ``--runs``); ``--no-figures`` if they draw ``figures``."""
     p.add_argument("--seed", type=int, default=0, help="run i uses seed + i")
     p.add_argument("--out", default=out, help=f"output folder (default {out})")
     p.add_argument("--no-resume", action="store_true", help="recompute every cell (default: reuse finished ones)")
-    p.add_argument("--no-figures", action="store_true", help="tables only, no PNG figures")
+    if figures:
+        p.add_argument("--no-figures", action="store_true", help="tables only, no PNG figures")
     p.add_argument("--progress", action="store_true", help="progress bars")
     p.add_argument("--max-time", type=_max_time, default=None,
                    help="shorten every episode to this many seconds (a smoke run; default: the scenarios' 100 s)")
@@ -121,6 +132,44 @@ def _closed_loop(a: argparse.Namespace) -> int:
     print()
     print(r["markdown"])
     print(f"closed-loop study: {r['seconds']:.1f} s, results in {a.out}/")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------- sweep-curvature
+
+
+_ratio = _positive_number("a curvature ratio k'/k > 0", "a finite ratio k'/k > 0")
+
+
+def _add_sweep_curvature(p: argparse.ArgumentParser) -> None:
+    from .studies.sweeps import EXTRA_SCENARIOS, RATIOS
+
+    p.add_argument("--runs", type=_positive(2), default=200, help="Monte Carlo runs per cell")
+    p.add_argument("--ratios", type=_ratio, nargs="+", default=list(RATIOS),
+                   help=f"true/nominal curvature ratios k'/k (default {' '.join(f'{r:g}' for r in RATIOS)})")
+    p.add_argument("--filters", nargs="+", default=None, help="filter presets (default: filters.list_filters())")
+    p.add_argument("--scenarios", nargs="*", default=list(EXTRA_SCENARIOS),
+                   help=f"named scenarios swept as well where they exist (default {' '.join(EXTRA_SCENARIOS)})")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--offline-only", action="store_true", help="only the offline estimation rows")
+    mode.add_argument("--loop-only", action="store_true", help="only the closed-loop rows")
+    _add_study_options(p, "results/curvature_sweep", figures=False)
+
+
+def _sweep_curvature(a: argparse.Namespace) -> int:
+    import filters
+
+    from .studies.sweeps import run_curvature_sweep
+
+    bad = [f for f in (a.filters or []) if f not in filters.list_filters()]
+    if bad:
+        print(f"{PROG} sweep-curvature: --filters must be among {filters.list_filters()}, got {bad}", file=sys.stderr)
+        return 2
+    r = run_curvature_sweep(a.out, n_runs=a.runs, seed=a.seed, ratios=a.ratios, filter_names=a.filters,
+                            scenarios=a.scenarios, offline=not a.loop_only, in_loop=not a.offline_only,
+                            resume=not a.no_resume, progress=a.progress, max_time=a.max_time)
+    print(f"curvature sweep: {r['seconds']:.1f} s ({r['cells_computed']} cells computed, {r['cells_reused']} "
+          f"reused), results in {a.out}/: {', '.join(r['files'])}")
     return 0
 
 
@@ -200,6 +249,14 @@ SUBCOMMANDS = {
         "Estimation and tracking together: each filter (and the oracle, and the shipped RL policies if the rl "
         "extra is installed) in the loop of the feedback-linearising controller, on the paper's scenario and the "
         "harder ones, into results/closed_loop/.", _add_closed_loop, _closed_loop),
+    "sweep-curvature": (
+        "every filter offline and in the loop under a curvature mismatch -> results/curvature_sweep/",
+        "The curvature-mismatch sweep: the true curvature is k' = r k (r = k'/k, default 0.4 0.7 1 1.5 2.4: "
+        "radius of curvature 305 ... 51 mm) on paper-table3, the filters and the controller told the nominal k; "
+        "every filter offline (the estimation study's protocol) and in the loop of feedback linearisation (with "
+        "the nominal curvature and, where the engine offers curvature estimation, the certainty-equivalence FL), "
+        "plus the scenarios curvature-unknown and noise-jump where they exist. Tables with NEES/NIS into "
+        "results/curvature_sweep/ (resumable).", _add_sweep_curvature, _sweep_curvature),
     "demo": (
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "

@@ -21,6 +21,8 @@ OPTIONS = {
     "closed-loop": ["--runs", "--seed", "--out", "--no-policies", "--no-resume", "--no-figures", "--progress",
                     "--max-time"],
     "bench": ["--repeats", "--quick", "--json"],
+    "sweep-curvature": ["--runs", "--ratios", "--filters", "--scenarios", "--offline-only", "--loop-only", "--seed",
+                        "--out", "--no-resume", "--progress", "--max-time"],
     "demo": [],
 }
 

@@ -28,8 +28,9 @@ SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
 _SETTINGS_VERSION = 2  # 2: the cells hold the consistency figures (NEES, NIS)
 
 
-def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, **env_kwargs):
-    """Summary of one row on one scenario, and its rollout."""
+def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *, metrics=None, **env_kwargs):
+    """Summary of one row on one scenario, and its rollout. ``metrics(ro, failed) -> (per_run, extra)`` adds
+    per-run metrics (summarised like the others) and plain values."""
     ro = rollout(controller, scenario=scenario, n_runs=n_runs, seed=seed, filter=filt, progress=progress,
                  **env_kwargs)
     diverged = _diverged(ro)
@@ -46,7 +47,12 @@ def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *
         est_err = np.where(failed[:, None], 0.0, ro.estimate[:, 1:, 0] - ro.state[:, 1:, 0])
         e = per_run_errors(est_err)
         per_run["est_rmse"], per_run["est_mean_abs"] = e["rmse"], e["mean_abs"]
+    extra = {}
+    if metrics is not None:
+        more, extra = metrics(ro, failed)
+        per_run.update(more)
     summary = summarize_runs(per_run, failed)
+    summary.update(extra)
     summary["terminated"] = int(ro.terminated.sum())
     summary["diverged"] = int(diverged.sum())
     if ro.nees is not None:

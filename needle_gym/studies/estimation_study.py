@@ -29,23 +29,31 @@ def oracle_rollout(scenario, n_runs: int, seed: int, progress: bool = False, dri
     return rollout(ctrl, scenario=scenario, n_runs=n_runs, seed=seed, progress=progress, **env_kwargs)
 
 
-def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None = None):
+def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None = None, *, metrics=None,
+                    **offline_kwargs):
     """Summary metrics of one filter on a rollout, and the estimate itself: ``(summary, estimate)``.
 
     ``summary`` has ``max``, ``mean_abs``, ``rmse`` and ``mse`` (mean over runs of the per-run mean squared
     error) of the x-estimation error, each with ``_lo``/``_hi`` 95 % bounds, and the failure counts (runs
     that left the safe region or whose filter diverged are excluded from the error metrics), then the
     consistency figures ``nees_mean``, ``nees_in_band``, ``nis_mean``, ``nis_in_band``
-    (:func:`~needle_gym.studies.consistency.consistency_summary`).
+    (:func:`~needle_gym.studies.consistency.consistency_summary`). ``metrics(est, failed) -> (per_run, extra)``
+    adds per-run metrics (summarised like the others) and plain values; ``offline_kwargs`` go to
+    :func:`~needle_gym.studies.rollout.filter_offline`.
     """
     rec = ConsistencyRecorder(*ro.measurement.shape)
-    est, var, diverged = filter_offline(ro, filter_name, filter_options, recorder=rec)
+    est, var, diverged = filter_offline(ro, filter_name, filter_options, recorder=rec, **offline_kwargs)
     failed = diverged | ro.terminated
     err = est[:, 1:, 0] - ro.state[:, 1:, 0]
     err = np.where(failed[:, None], 0.0, err)
     per_run = per_run_errors(err)
     per_run["mse"] = per_run["rmse"] ** 2
+    extra = {}
+    if metrics is not None:
+        more, extra = metrics(est, failed)
+        per_run.update(more)
     summary = summarize_runs(per_run, failed)
+    summary.update(extra)
     summary["diverged"] = int(diverged.sum())
     summary.update(consistency_summary(rec.nees, rec.nis, dim_x=rec.dim_x, dim_z=rec.dim_z, ok=~failed, dt=ro.dt))
     return summary, est

@@ -1,0 +1,310 @@
+"""The curvature-mismatch sweep (``needle-gym sweep-curvature``): every filter, offline and in the loop, at true
+curvatures ``k' = r k`` for ``r = k'/k`` in :data:`RATIOS` (radius of curvature 305 ... 51 mm against the nominal
+122 mm), plus the named scenarios of :data:`EXTRA_SCENARIOS` where they exist.
+
+A study row is a small declarative record, :class:`Row`: the filter preset and its options, whether the filter
+estimates the curvature (``estimate_curvature``), the controller and whether it gets the estimated curvature
+(``curvature_feedback``: certainty-equivalence feedback linearisation). :func:`offline_cell` and
+:func:`loop_cell` turn a row into the rollout calls of :mod:`needle_gym.studies.rollout`; the kwargs
+``estimate_curvature`` / ``curvature_feedback`` are passed only when a row sets them, so the rows that do not
+use them run on any version of the engine. The filter and the controller are always told the scenario's
+NOMINAL k; only the plant's true curvature is ``r k``.
+
+Offline (the estimation study's protocol, :mod:`~needle_gym.studies.estimation_study`): the needle is driven by
+FL on the true state, every filter runs on the same recorded measurements. In the loop: the row's controller
+on the row's filter (plus FL on the true state). Per cell (the same seeds for every row of a variant): x error,
+mean |gamma error| over the last 50 s (deg), NEES/NIS (:mod:`~needle_gym.studies.consistency`), failures; in
+the loop also the final tracking error (mean |x - x_ref| over the last 10 s); for a filter with a curvature
+estimate also the fraction of runs whose estimate is within 5 % of the true k' at t = 60 s. A "last s"
+window longer than half a (shortened) episode is cut to its second half.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .closed_loop import closed_loop_cell
+from .consistency import CONSISTENCY_KEYS, CONSISTENCY_NOTE
+from .estimation_study import estimation_cell, oracle_rollout
+from .rollout import filter_offline, rollout
+from .store import CellStore, atomic_write, markdown_table, write_csv
+
+__all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "curvature_rows_available",
+           "offline_rows", "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
+
+#: k'/k of the sweep (issue 10): radius of curvature 50-300 mm against the nominal 122 mm.
+RATIOS = (0.4, 0.7, 1.0, 1.5, 2.4)
+#: named scenarios swept as well, where :func:`needle_gym.list_scenarios` has them.
+EXTRA_SCENARIOS = ("curvature-unknown", "noise-jump")
+#: controller kinds of a :class:`Row`: ``"fl"`` is feedback linearisation at its default gains.
+CONTROLLERS = ("fl",)
+FINAL_WINDOW = 10.0  # s: the final tracking error is the mean |x - x_ref| over the last 10 s
+GAMMA_WINDOW = 50.0  # s: mean |gamma error| over the last 50 s
+CURVATURE_CHECK = (60.0, 0.05)  # the curvature estimate within 5 % of k' at t = 60 s
+_SETTINGS_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of a study, declared.
+
+    Attributes:
+        name: the label in the tables.
+        filter: a preset of :func:`filters.list_filters`, or None (the controller gets the true state).
+        filter_options: options of the env's filter (:mod:`needle_gym.estimation`) as ``(key, value)`` pairs
+            (a dict is accepted and frozen).
+        estimate_curvature: the filter estimates k' (the augmented model).
+        controller: one of :data:`CONTROLLERS`.
+        curvature_feedback: the controller gets the estimated curvature (certainty equivalence); needs
+            ``estimate_curvature``.
+    """
+
+    name: str
+    filter: str | None = None
+    filter_options: tuple = ()
+    estimate_curvature: bool = False
+    controller: str = "fl"
+    curvature_feedback: bool = False
+
+    def __post_init__(self):
+        import filters
+
+        if isinstance(self.filter_options, dict):
+            object.__setattr__(self, "filter_options", tuple(sorted(self.filter_options.items())))
+        if self.filter is not None and self.filter not in filters.list_filters():
+            raise ValueError(f"filter must be None or one of {filters.list_filters()}, got filter={self.filter!r}")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got controller={self.controller!r}")
+        if self.filter is None and (self.estimate_curvature or self.filter_options):
+            raise ValueError(f"row {self.name!r}: estimate_curvature and filter_options need a filter, got "
+                             f"filter=None")
+        if self.curvature_feedback and not self.estimate_curvature:
+            raise ValueError(f"row {self.name!r}: curvature_feedback=True needs estimate_curvature=True")
+
+    @property
+    def options(self) -> dict | None:
+        return dict(self.filter_options) or None
+
+    def make_controller(self):
+        from controllers import FeedbackLinearization
+
+        return FeedbackLinearization()
+
+    def offline_kwargs(self) -> dict:
+        """Keyword arguments of :func:`~needle_gym.studies.rollout.filter_offline` beyond filter and options."""
+        return {"estimate_curvature": True} if self.estimate_curvature else {}
+
+    def rollout_kwargs(self) -> dict:
+        """Keyword arguments of :func:`~needle_gym.studies.rollout.rollout` for this row (no controller)."""
+        kw: dict = {"filter": self.filter}
+        if self.filter_options:
+            kw["filter_options"] = self.options
+        if self.estimate_curvature:
+            kw["estimate_curvature"] = True
+        if self.curvature_feedback:
+            kw["curvature_feedback"] = True
+        return kw
+
+    def settings(self) -> dict:
+        return asdict(self)
+
+
+def _accepts(func, name: str) -> bool:
+    return name in inspect.signature(func).parameters
+
+
+def curvature_rows_available() -> dict[str, bool]:
+    """Which curvature rows the engine can run: ``offline`` (``filter_offline(..., estimate_curvature=)``) and
+    ``loop`` (``rollout(..., curvature_feedback=)``, whose vector env then takes ``estimate_curvature``)."""
+    return {"offline": _accepts(filter_offline, "estimate_curvature"), "loop": _accepts(rollout, "curvature_feedback")}
+
+
+def mismatch_scenario(ratio: float, base: str = "paper-table3"):
+    """``base`` with the true curvature ``k' = ratio * k`` at every step (the filter and the controller are
+    still told k): ``uncertainty.Scaled(ratio)`` where it exists, else the one-layer
+    ``TissueLayers((0.0,), (ratio,))``, which gives the same k' (``k * (ratio + 0 depth)``)."""
+    from .. import uncertainty
+    from ..scenarios import get_scenario
+
+    r = float(ratio)
+    if not (math.isfinite(r) and r > 0):
+        raise ValueError(f"ratio must be a finite k'/k > 0, got ratio={ratio!r}")
+    scaled = getattr(uncertainty, "Scaled", None)
+    model = scaled(r) if scaled is not None else uncertainty.TissueLayers((0.0,), (r,))
+    sc = get_scenario(base)
+    return sc.with_(name=f"{base} k'/k={r:g}", description=f"{sc.description}; true curvature {r:g} x nominal",
+                    curvature=model, assumed=tuple(dict.fromkeys(sc.assumed + ("curvature",))))
+
+
+def offline_rows(filter_names, curvature: bool) -> list[Row]:
+    """Each filter; with ``curvature`` also each filter estimating k'."""
+    rows = [Row(f, f) for f in filter_names]
+    if curvature:
+        rows += [Row(f"{f} +k'", f, estimate_curvature=True) for f in filter_names]
+    return rows
+
+
+def loop_rows(filter_names, curvature: bool) -> list[Row]:
+    """FL on the true state, each filter + nominal-curvature FL; with ``curvature`` also each filter
+    estimating k' with the nominal FL and with the certainty-equivalence FL (``CE-FL``)."""
+    rows = [Row("oracle (true state) + FL")] + [Row(f"{f} + FL", f) for f in filter_names]
+    if curvature:
+        rows += [Row(f"{f} +k' + FL", f, estimate_curvature=True) for f in filter_names]
+        rows += [Row(f"{f} +k' + CE-FL", f, estimate_curvature=True, curvature_feedback=True) for f in filter_names]
+    return rows
+
+
+def _window(T1: int, dt: float, seconds: float) -> slice:
+    """Steps of the last ``seconds`` (at most the second half of the steps 1..T)."""
+    return slice(max(T1 - int(round(seconds / dt)), T1 // 2, 1), T1)
+
+
+def _curvature_estimate(est: np.ndarray, ro) -> np.ndarray | None:
+    """``(R, T+1)`` estimated k' (1/mm): ``ro.curvature_estimate`` if the rollout has it, else ``exp`` of the
+    4th state (log k') of a 4-dimensional estimate; None for a filter without a curvature state."""
+    k = getattr(ro, "curvature_estimate", None)
+    if k is not None:
+        return np.asarray(k)
+    if est is not None and est.shape[-1] >= 4:
+        return np.exp(est[..., 3])
+    return None
+
+
+def _estimate_metrics(est, ro, failed) -> dict:
+    """Per-run gamma error (deg, last 50 s) and, with a curvature estimate, the 5 %-at-60 s hit rate."""
+    T1 = ro.state.shape[1]
+    w = _window(T1, ro.dt, GAMMA_WINDOW)
+    g = np.where(failed[:, None], 0.0, est[:, w, 2] - ro.state[:, w, 2])
+    per_run = {"gamma_abs_deg": np.degrees(np.mean(np.abs(g), axis=1))}
+    out = {}
+    k_hat = _curvature_estimate(est, ro)
+    if k_hat is not None:
+        t_check, tol = CURVATURE_CHECK
+        k = min(int(round(t_check / ro.dt)), T1 - 1)
+        rel = np.abs(k_hat[:, k] / ro.curvature[:, k - 1] - 1.0)
+        per_run["curvature_rel_err"] = np.where(failed, 0.0, rel)
+        ok = ~failed
+        out["curvature_within_5pct"] = float(np.mean(rel[ok] <= tol)) if ok.any() else math.nan
+    return per_run, out
+
+
+def offline_cell(ro, row: Row) -> dict:
+    """One offline row on a recorded rollout: the estimation cell (x error, NEES/NIS) plus the gamma error and
+    the curvature metrics."""
+    return estimation_cell(ro, row.filter, row.options, metrics=lambda est, failed: _estimate_metrics(est, ro, failed),
+                           **row.offline_kwargs())[0]
+
+
+def _loop_metrics(ro, failed):
+    w = _window(ro.state.shape[1], ro.dt, FINAL_WINDOW)
+    e = np.where(failed[:, None], 0.0, ro.state[:, w, 0] - ro.x_ref[:, w])
+    per_run, extra = {"final_last10": np.mean(np.abs(e), axis=1)}, {}
+    if ro.estimate is not None:
+        more, extra = _estimate_metrics(ro.estimate, ro, failed)
+        per_run.update(more)
+    return per_run, extra
+
+
+def loop_cell(row: Row, scenario, n_runs: int, seed: int, progress: bool = False, **env_kwargs) -> dict:
+    """One row in the loop: :func:`~needle_gym.studies.closed_loop.closed_loop_cell` plus the final tracking
+    error over the last 10 s, the gamma error and the curvature metrics."""
+    kw = row.rollout_kwargs()
+    filt = kw.pop("filter")
+    return closed_loop_cell(row.make_controller(), scenario, filt, n_runs, seed, progress, metrics=_loop_metrics,
+                            **kw, **env_kwargs)[0]
+
+
+def _variants(ratios, scenarios, base):
+    from ..scenarios import list_scenarios
+
+    out = [(f"k'/k = {r:g}", mismatch_scenario(r, base)) for r in ratios]
+    missing = [s for s in scenarios if s not in list_scenarios()]
+    out += [(s, s) for s in scenarios if s in list_scenarios()]
+    return out, missing
+
+
+def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int = 200, seed: int = 0,
+                        ratios=RATIOS, filter_names=None, scenarios=EXTRA_SCENARIOS, base: str = "paper-table3",
+                        offline: bool = True, in_loop: bool = True, resume: bool = True, progress: bool = False,
+                        max_time: float | None = None, log=print) -> dict:
+    """The sweep into ``out_dir``: ``sweep_offline.md/.csv`` and ``sweep_loop.md/.csv`` (one row per variant
+    and row), ``run.json``. ``filter_names``: default every preset of :func:`filters.list_filters`. Rows that
+    need the curvature API of the engine are left out (and said so) while it does not exist."""
+    import filters
+
+    t0 = time.perf_counter()
+    names = list(filters.list_filters() if filter_names is None else filter_names)
+    have = curvature_rows_available()
+    for mode, ok in have.items():
+        if not ok:
+            log(f"  curvature-estimation rows ({mode}) left out: the engine has no such option yet")
+    variants, missing = _variants(ratios, scenarios, base)
+    for s in missing:
+        log(f"  scenario {s!r} left out: not in needle_gym.list_scenarios() yet")
+    store = CellStore(out_dir, resume=resume)
+    env = {} if max_time is None else {"max_time": max_time}
+    results = {"offline": [], "loop": []}
+    for label, scenario in variants:
+        sc_key = scenario if isinstance(scenario, str) else repr(scenario)
+        common = dict(study="curvature-sweep", v=_SETTINGS_VERSION, scenario=sc_key, n_runs=n_runs, seed=seed,
+                      max_time=max_time)
+        if offline:
+            cache = {}
+
+            def get_ro(scenario=scenario, cache=cache):
+                if "ro" not in cache:
+                    cache["ro"] = oracle_rollout(scenario, n_runs, seed, progress=progress, **env)
+                return cache["ro"]
+
+            for row in offline_rows(names, have["offline"]):
+                s = store.get_or_compute(dict(common, mode="offline", row=row.settings()),
+                                         lambda row=row, get_ro=get_ro: offline_cell(get_ro(), row))
+                results["offline"].append(dict(variant=label, row=row.name, **s))
+                log(f"  offline {label:16s} {row.name:18s} mean |x err| {s['mean_abs']:.4f} mm, "
+                    f"|gamma err| {s['gamma_abs_deg']:.2f} deg, NEES {s['nees_mean']:.3g}, failed {s['failed']}")
+        if in_loop:
+            for row in loop_rows(names, have["loop"]):
+                s = store.get_or_compute(dict(common, mode="loop", row=row.settings()),
+                                         lambda row=row, scenario=scenario: loop_cell(row, scenario, n_runs, seed,
+                                                                                      progress, **env))
+                results["loop"].append(dict(variant=label, row=row.name, **s))
+                log(f"  loop    {label:16s} {row.name:26s} final |e| {s['final_last10']:.4f} mm, "
+                    f"failed {s['failed']}/{s['runs']}")
+    files = []
+    for mode, rows in results.items():
+        if rows:
+            atomic_write(os.path.join(out_dir, f"sweep_{mode}.md"), _markdown(mode, rows, n_runs, base))
+            write_csv(os.path.join(out_dir, f"sweep_{mode}.csv"), rows)
+            files += [f"sweep_{mode}.md", f"sweep_{mode}.csv"]
+    meta = dict(n_runs=n_runs, seed=seed, ratios=list(ratios), filters=names, scenarios_missing=missing,
+                curvature_rows=have, seconds=time.perf_counter() - t0, cells_computed=store.computed,
+                cells_reused=store.reused, files=files)
+    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
+    return dict(meta, **results)
+
+
+def _markdown(mode: str, rows: list[dict], n_runs: int, base: str) -> str:
+    if mode == "offline":
+        cols = ["variant", "row", "mean_abs", "mean_abs_lo", "mean_abs_hi", "rmse", "gamma_abs_deg",
+                "curvature_within_5pct", "failed", *CONSISTENCY_KEYS]
+        heads = ["variant", "filter", "mean abs x err (mm)", "95% lo", "95% hi", "RMSE x (mm)",
+                 "mean abs gamma err, last 50 s (deg)", "k_hat within 5 % at 60 s", "failed runs",
+                 "NEES", "NEES in 95% band", "NIS", "NIS in 95% band"]
+        what = "every filter offline on the same trajectories (FL on the true state drives the needle)"
+    else:
+        cols = ["variant", "row", "final_last10", "final_last10_lo", "final_last10_hi", "track_rmse", "est_mean_abs",
+                "gamma_abs_deg", "curvature_within_5pct", "failure_rate", *CONSISTENCY_KEYS]
+        heads = ["variant", "row", "final abs err, last 10 s (mm)", "95% lo", "95% hi", "track RMSE (mm)",
+                 "mean abs x err (mm)", "mean abs gamma err, last 50 s (deg)", "k_hat within 5 % at 60 s",
+                 "failure rate", "NEES", "NEES in 95% band", "NIS", "NIS in 95% band"]
+        what = "each filter in the loop of feedback linearisation (CE-FL: given the estimated curvature)"
+    return (f"### Curvature mismatch, {what}\n\n{n_runs} runs per cell, the same seeds in every row; {base} with "
+            f"the true curvature k' = (k'/k) x nominal, filters and controller told the nominal. {CONSISTENCY_NOTE}"
+            "\n\n" + markdown_table(rows, cols, heads))

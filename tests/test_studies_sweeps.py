@@ -1,0 +1,124 @@
+"""The curvature-mismatch sweep (needle_gym.studies.sweeps): declarative rows, the true curvature r k with the
+filter and controller told k, cells that agree with the closed-loop study, resumable result files, the CLI."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from controllers import FeedbackLinearization
+from needle_gym import cli
+from needle_gym.scenarios import get_scenario
+from needle_gym.studies.closed_loop import closed_loop_cell
+from needle_gym.studies.estimation_study import estimation_cell, oracle_rollout
+from needle_gym.studies.sweeps import (
+    Row,
+    curvature_rows_available,
+    loop_cell,
+    loop_rows,
+    mismatch_scenario,
+    offline_cell,
+    offline_rows,
+    run_curvature_sweep,
+)
+
+_CURV = curvature_rows_available()
+
+
+def _same(a, b):
+    """Every value of ``b`` equal in ``a`` (NaN equals NaN)."""
+    return all(a[k] == v or (v != v and a[k] != a[k]) for k, v in b.items())
+
+
+def test_row_turns_into_rollout_kwargs_and_validates():
+    assert Row("u", "ukf").rollout_kwargs() == {"filter": "ukf"}  # no curvature kwargs unless asked for
+    r = Row("ce", "ukf", filter_options={"Q_scale": 2.0}, estimate_curvature=True, curvature_feedback=True)
+    assert r.rollout_kwargs() == {"filter": "ukf", "filter_options": {"Q_scale": 2.0}, "estimate_curvature": True,
+                                  "curvature_feedback": True}
+    assert r.offline_kwargs() == {"estimate_curvature": True} and hash(r) == hash(Row(**r.settings()))
+    assert isinstance(r.make_controller(), FeedbackLinearization)
+    with pytest.raises(ValueError, match="filter must be None or one of"):
+        Row("x", "kalman")
+    with pytest.raises(ValueError, match="controller must be one of"):
+        Row("x", "ukf", controller="mpc")
+    with pytest.raises(ValueError, match="curvature_feedback=True needs estimate_curvature=True"):
+        Row("x", "ukf", curvature_feedback=True)
+    with pytest.raises(ValueError, match="need a filter"):
+        Row("x", None, estimate_curvature=True)
+
+
+def test_rows_of_the_sweep():
+    assert [r.name for r in offline_rows(["ukf", "ekf"], False)] == ["ukf", "ekf"]
+    assert len(offline_rows(["ukf", "ekf"], True)) == 4
+    loop = loop_rows(["ukf"], True)
+    assert [r.name for r in loop] == ["oracle (true state) + FL", "ukf + FL", "ukf +k' + FL", "ukf +k' + CE-FL"]
+    assert loop[0].filter is None and loop[3].curvature_feedback and not loop[2].curvature_feedback
+
+
+@pytest.mark.parametrize("ratio", [0.4, 2.4])
+def test_mismatch_scenario_scales_the_true_curvature_only(ratio):
+    sc = mismatch_scenario(ratio)
+    base = get_scenario("paper-table3")
+    assert sc.kappa == base.kappa and sc.noise == base.noise  # the filter and FL are told the nominal k
+    ro = oracle_rollout(sc, 3, 0, max_time=2.0)
+    np.testing.assert_array_equal(ro.curvature, ratio * base.kappa)
+    b = oracle_rollout("paper-table3", 3, 0, max_time=2.0)
+    np.testing.assert_allclose(ro.measurement - ro.state[:, :, 0], b.measurement - b.state[:, :, 0], rtol=0,
+                               atol=1e-12)  # the same noise draws
+    with pytest.raises(ValueError, match="ratio must be"):
+        mismatch_scenario(0.0)
+
+
+def test_cells_agree_with_the_two_studies():
+    sc = mismatch_scenario(0.7)
+    ro = oracle_rollout(sc, 4, 0, max_time=12.0)
+    s = offline_cell(ro, Row("asvd-ukf", "asvd-ukf"))
+    ref, est = estimation_cell(ro, "asvd-ukf")
+    assert _same(s, ref)
+    g = np.degrees(np.mean(np.abs(est[:, 120:, 2] - ro.state[:, 120:, 2]), axis=1))  # t >= 6 s: the second half
+    assert s["gamma_abs_deg"] == pytest.approx(g.mean(), rel=1e-12)
+    assert "curvature_within_5pct" not in s  # no curvature state
+    s = loop_cell(Row("ukf + FL", "ukf"), sc, 4, 0, max_time=30.0)
+    ref, ro = closed_loop_cell(FeedbackLinearization(), sc, "ukf", 4, 0, max_time=30.0)
+    assert _same(s, ref)
+    final = np.mean(np.abs(ro.state[:, 401:, 0] - ro.x_ref[:, 401:]), axis=1)  # the last 10 s: t in (20 s, 30 s]
+    assert s["final_last10"] == pytest.approx(final.mean(), rel=1e-12)
+
+
+def test_sweep_writes_its_tables_and_resumes(tmp_path):
+    out = str(tmp_path / "sw")
+    kw = dict(n_runs=3, ratios=(0.4, 2.4), filter_names=["ukf", "aukf"], max_time=2.0, log=lambda *a: None)
+    r = run_curvature_sweep(out, **kw)
+    assert {"sweep_offline.md", "sweep_offline.csv", "sweep_loop.md", "sweep_loop.csv", "run.json"} <= set(
+        os.listdir(out))
+    n_off, n_loop = (2, 3) if not _CURV["offline"] else (4, 7)
+    assert len(r["offline"]) == 2 * n_off and len(r["loop"]) == 2 * n_loop
+    assert [x["variant"] for x in r["loop"]][::n_loop] == ["k'/k = 0.4", "k'/k = 2.4"]
+    again = run_curvature_sweep(out, **kw)
+    assert again["cells_computed"] == 0 and again["cells_reused"] == r["cells_computed"]
+    assert json.load(open(os.path.join(out, "run.json")))["cells_reused"] == r["cells_computed"]
+    md = open(os.path.join(out, "sweep_loop.md")).read()
+    assert "final abs err, last 10 s" in md and "NEES in 95% band" in md
+
+
+def test_sweep_command(tmp_path, capsys):
+    out = str(tmp_path / "cli")
+    assert cli.main(["sweep-curvature", "--runs", "2", "--ratios", "0.4", "--filters", "ukf", "--offline-only",
+                     "--scenarios", "--max-time", "1", "--out", out]) == 0
+    assert "sweep_offline.md" in capsys.readouterr().out and not os.path.exists(os.path.join(out, "sweep_loop.md"))
+    assert cli.main(["sweep-curvature", "--filters", "kalman", "--out", out]) == 2
+    with pytest.raises(SystemExit):
+        cli.main(["sweep-curvature", "--ratios", "-1"])
+
+
+@pytest.mark.skipif(not (_CURV["offline"] and _CURV["loop"]),
+                    reason="waits for the curvature helper's API: filter_offline(..., estimate_curvature=) and "
+                           "rollout(..., curvature_feedback=)")
+def test_curvature_rows_run_and_report_the_curvature_estimate():
+    sc = mismatch_scenario(0.4)
+    ro = oracle_rollout(sc, 3, 0, max_time=8.0)
+    s = offline_cell(ro, Row("ukf +k'", "ukf", estimate_curvature=True))
+    assert 0.0 <= s["curvature_within_5pct"] <= 1.0 and s["nees_mean"] > 0
+    s = loop_cell(Row("ce", "ukf", estimate_curvature=True, curvature_feedback=True), sc, 3, 0, max_time=8.0)
+    assert 0.0 <= s["curvature_within_5pct"] <= 1.0 and s["failed"] == 0
