@@ -48,25 +48,36 @@ CONSISTENCY_NOTE = (f"NEES / NIS: the time average over t >= {BURN_IN:g} s (burn
 def mahalanobis(e: np.ndarray, P: np.ndarray) -> np.ndarray:
     """``e_b^T P_b^-1 e_b`` per row for ``e (B, n)`` and symmetric ``P (B, n, n)`` (its lower triangle is read).
 
-    A Cholesky factorisation written out on ``(B,)`` columns (fast for the small n of a filter: about a
-    quarter of the cost of ``np.linalg.solve`` at n = 3); NaN where ``P`` is not positive definite or ``e``
-    is not finite."""
+    An LDL^T factorisation ``P = L D L^T`` written out on ``(B,)`` columns, ``e^T P^-1 e = sum_j z_j^2 / D_j``
+    with ``L z = e`` (no square roots; about a third of the cost of ``np.linalg.solve`` for the small n of a
+    filter); NaN where ``P`` is not positive definite (some ``D_j <= 0``) or ``e`` is not finite."""
     e = np.asarray(e, dtype=np.float64)
     P = np.asarray(P, dtype=np.float64)
     if e.ndim != 2 or P.shape != e.shape + (e.shape[1],):
         raise ValueError(f"e must be (B, n) and P (B, n, n), got e {e.shape} and P {P.shape}")
     n = e.shape[1]
-    L: list[list] = [[None] * n for _ in range(n)]
+    L: list[list] = [[None] * n for _ in range(n)]  # L[i][m], m < i
+    LD: list[list] = [[None] * n for _ in range(n)]  # L[i][m] * D[m]
+    D: list = [None] * n
     z: list = [None] * n
-    out = np.zeros(e.shape[0])
+    out = None
     for j in range(n):
-        s = P[:, j, j] - sum(L[j][m] * L[j][m] for m in range(j)) if j else P[:, 0, 0]
-        d = np.sqrt(np.where(s > 0, s, np.nan))
-        L[j][j] = d
+        d = P[:, j, j]
+        for m in range(j):
+            d = d - L[j][m] * LD[j][m]
+        D[j] = d = np.where(d > 0, d, np.nan)
         for i in range(j + 1, n):
-            L[i][j] = (P[:, i, j] - sum(L[i][m] * L[j][m] for m in range(j))) / d if j else P[:, i, 0] / d
-        z[j] = (e[:, j] - sum(L[j][m] * z[m] for m in range(j))) / d if j else e[:, 0] / d
-        out = out + z[j] * z[j]
+            c = P[:, i, j]
+            for m in range(j):
+                c = c - L[i][m] * LD[j][m]
+            LD[i][j] = c
+            L[i][j] = c / d
+        zj = e[:, j]
+        for m in range(j):
+            zj = zj - L[j][m] * z[m]
+        z[j] = zj
+        term = zj * zj / d
+        out = term if out is None else out + term
     return out
 
 
@@ -82,27 +93,37 @@ def filter_truth(state: np.ndarray, curvature: np.ndarray, n: int) -> np.ndarray
 
 class ConsistencyRecorder:
     """Per-run NEES and NIS of a filter over an episode: ``nees``, ``nis`` ``(runs, steps)`` (NaN until
-    recorded, and where undefined); ``dim_x``, ``dim_z`` their dof, set by the first record."""
+    recorded, and where undefined; views of step-major arrays, so that recording a step writes contiguous
+    memory); ``dim_x``, ``dim_z`` their dof, set by the first record."""
 
     def __init__(self, runs: int, steps: int):
-        self.nees = np.full((runs, steps), np.nan)
-        self.nis = np.full((runs, steps), np.nan)
+        self._nees = np.full((steps, runs), np.nan)
+        self._nis = np.full((steps, runs), np.nan)
         self.dim_x: int | None = None
         self.dim_z: int | None = None
+
+    @property
+    def nees(self) -> np.ndarray:
+        return self._nees.T
+
+    @property
+    def nis(self) -> np.ndarray:
+        return self._nis.T
 
     def record(self, k: int, truth: np.ndarray, x: np.ndarray, P: np.ndarray, y=None, S=None) -> None:
         """Step ``k``: truth and estimate ``(B, n)``, ``P (B, n, n)``, innovation ``y (B, p)`` and ``S (B, p, p)``
         (None: no NIS)."""
         self.dim_x = x.shape[1]
-        self.nees[:, k] = mahalanobis(truth - x, P)
+        self._nees[k] = mahalanobis(truth - x, P)
         if y is not None and S is not None:
             y = np.asarray(y, dtype=np.float64)
             self.dim_z = y.shape[1]
             if self.dim_z == 1:
-                S = np.asarray(S, dtype=np.float64)[:, 0, 0]
-                self.nis[:, k] = np.where(S > 0, y[:, 0] * y[:, 0] / np.where(S > 0, S, 1.0), np.nan)
+                s = np.asarray(S, dtype=np.float64)[:, 0, 0]
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    self._nis[k] = np.where(s > 0, y[:, 0] * y[:, 0] / s, np.nan)
             else:
-                self.nis[:, k] = mahalanobis(y, S)
+                self._nis[k] = mahalanobis(y, S)
 
     def record_estimator(self, k: int, state: np.ndarray, curvature: np.ndarray, estimator) -> None:
         """Step ``k`` of an :class:`~needle_gym.estimation.EnvEstimator` (its ``x``, ``P`` and the filter's
