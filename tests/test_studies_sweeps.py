@@ -122,3 +122,16 @@ def test_curvature_rows_run_and_report_the_curvature_estimate():
     assert 0.0 <= s["curvature_within_5pct"] <= 1.0 and s["nees_mean"] > 0
     s = loop_cell(Row("ce", "ukf", estimate_curvature=True, curvature_feedback=True), sc, 3, 0, max_time=8.0)
     assert 0.0 <= s["curvature_within_5pct"] <= 1.0 and s["failed"] == 0
+
+
+def test_closed_loop_study_takes_row_records(tmp_path):
+    from needle_gym.studies.closed_loop import run_closed_loop_study
+
+    row = Row("ukf, Q x 10", "ukf", filter_options={"Q_scale": 10.0})
+    r = run_closed_loop_study(str(tmp_path / "cl"), n_runs=2, max_time=6.0, scenarios=("paper-table3",),
+                              extra_rows={row.name: row}, figures=False, log=lambda *a: None)
+    got = [x for x in r["rows"] if x["row"] == row.name][0]
+    ref, _ = closed_loop_cell(FeedbackLinearization(), "paper-table3", "ukf", 2, 0, max_time=6.0,
+                              filter_options={"Q_scale": 10.0})
+    plain = [x for x in r["rows"] if x["row"] == "ukf + FL"][0]
+    assert _same(got, ref) and got["est_rmse"] != plain["est_rmse"]

@@ -19,10 +19,14 @@ from .metrics import per_run_errors, settling_time, summarize_runs
 from .rollout import rollout
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
-__all__ = ["SCENARIOS", "FILTER_ROWS", "run_closed_loop_study", "closed_loop_cell"]
+__all__ = ["SCENARIOS", "FILTER_ROWS", "CURVATURE_ROWS", "curvature_rows", "run_closed_loop_study",
+           "closed_loop_cell"]
 
 SCENARIOS = ("paper-table3", "wide-start", "breathing", "tissue-layers", "outliers-dropouts")
 FILTER_ROWS = ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf")
+#: filters that also get a certainty-equivalence row (the filter estimates k', FL uses it), where the preset
+#: exists and the engine has curvature estimation (:func:`~needle_gym.studies.rows.curvature_rows_available`).
+CURVATURE_ROWS = ("ukf", "robust-ukf")
 CONSISTENCY_SCENARIO = "paper-table3"  # the scenario of consistency.png
 SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
 _SETTINGS_VERSION = 2  # 2: the cells hold the consistency figures (NEES, NIS)
@@ -61,6 +65,29 @@ def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *
     return summary, ro
 
 
+def curvature_rows() -> dict:
+    """``{name: Row}`` of the certainty-equivalence rows the study adds today (empty while the engine has no
+    curvature estimation)."""
+    import filters
+
+    from .rows import Row, curvature_rows_available
+
+    if not curvature_rows_available()["loop"]:
+        return {}
+    return {f"{f} +k' + CE-FL": Row(f"{f} +k' + CE-FL", f, estimate_curvature=True, curvature_feedback=True)
+            for f in CURVATURE_ROWS if f in filters.list_filters()}
+
+
+def _row_def(row) -> tuple:
+    """A :class:`~needle_gym.studies.rows.Row` as ``(controller, filter, rollout kwargs)``; tuples pass."""
+    from .rows import Row
+
+    if not isinstance(row, Row):
+        return row
+    kw = row.rollout_kwargs()
+    return row.make_controller(), kw.pop("filter"), kw
+
+
 def _diverged(ro) -> np.ndarray:
     """``(R,)``: the in-loop filter's estimate became non-finite (all False for true-state feedback)."""
     if ro.estimate is None:
@@ -74,7 +101,9 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
                           log=print) -> dict:
     """All rows x scenarios into ``out_dir`` (``closed_loop.md``, ``closed_loop.csv``, figures).
 
-    ``extra_rows``: ``{name: (controller, filter or None, env_kwargs)}`` added after the built-in rows.
+    ``extra_rows``: ``{name: (controller, filter or None, env_kwargs)}`` or ``{name: Row}``
+    (:class:`~needle_gym.studies.rows.Row`) added after the built-in rows (true-state FL, each of
+    :data:`FILTER_ROWS` + FL, :func:`curvature_rows`).
     """
     from controllers import FeedbackLinearization
 
@@ -83,7 +112,9 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
     rows_def = {"oracle (true state) + FL": (FeedbackLinearization(), None, {})}
     for f in FILTER_ROWS:
         rows_def[f"{f} + FL"] = (FeedbackLinearization(), f, {})
+    rows_def.update(curvature_rows())
     rows_def.update(extra_rows or {})
+    rows_def = {name: _row_def(row) for name, row in rows_def.items()}
     all_rows, md = [], []
     for scenario in scenarios:
         curves, paths, table, nees = {}, {}, [], {}

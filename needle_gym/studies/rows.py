@@ -1,0 +1,90 @@
+"""A study row as a small declarative record: :class:`Row` (filter, its options, curvature estimation, the
+controller and whether it gets the estimated curvature), which the studies turn into rollout calls
+(:mod:`needle_gym.studies.sweeps`, :mod:`needle_gym.studies.closed_loop`)."""
+
+from __future__ import annotations
+
+import inspect
+from dataclasses import asdict, dataclass
+
+from .rollout import filter_offline, rollout
+
+__all__ = ["CONTROLLERS", "Row", "curvature_rows_available"]
+
+#: controller kinds of a :class:`Row`: ``"fl"`` is feedback linearisation at its default gains.
+CONTROLLERS = ("fl",)
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of a study, declared.
+
+    Attributes:
+        name: the label in the tables.
+        filter: a preset of :func:`filters.list_filters`, or None (the controller gets the true state).
+        filter_options: options of the env's filter (:mod:`needle_gym.estimation`) as ``(key, value)`` pairs
+            (a dict is accepted and frozen).
+        estimate_curvature: the filter estimates k' (the augmented model).
+        controller: one of :data:`CONTROLLERS`.
+        curvature_feedback: the controller gets the estimated curvature (certainty equivalence); needs
+            ``estimate_curvature``.
+    """
+
+    name: str
+    filter: str | None = None
+    filter_options: tuple = ()
+    estimate_curvature: bool = False
+    controller: str = "fl"
+    curvature_feedback: bool = False
+
+    def __post_init__(self):
+        import filters
+
+        if isinstance(self.filter_options, dict):
+            object.__setattr__(self, "filter_options", tuple(sorted(self.filter_options.items())))
+        if self.filter is not None and self.filter not in filters.list_filters():
+            raise ValueError(f"filter must be None or one of {filters.list_filters()}, got filter={self.filter!r}")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got controller={self.controller!r}")
+        if self.filter is None and (self.estimate_curvature or self.filter_options):
+            raise ValueError(f"row {self.name!r}: estimate_curvature and filter_options need a filter, got "
+                             f"filter=None")
+        if self.curvature_feedback and not self.estimate_curvature:
+            raise ValueError(f"row {self.name!r}: curvature_feedback=True needs estimate_curvature=True")
+
+    @property
+    def options(self) -> dict | None:
+        return dict(self.filter_options) or None
+
+    def make_controller(self):
+        from controllers import FeedbackLinearization
+
+        return FeedbackLinearization()
+
+    def offline_kwargs(self) -> dict:
+        """Keyword arguments of :func:`~needle_gym.studies.rollout.filter_offline` beyond filter and options."""
+        return {"estimate_curvature": True} if self.estimate_curvature else {}
+
+    def rollout_kwargs(self) -> dict:
+        """Keyword arguments of :func:`~needle_gym.studies.rollout.rollout` for this row (no controller)."""
+        kw: dict = {"filter": self.filter}
+        if self.filter_options:
+            kw["filter_options"] = self.options
+        if self.estimate_curvature:
+            kw["estimate_curvature"] = True
+        if self.curvature_feedback:
+            kw["curvature_feedback"] = True
+        return kw
+
+    def settings(self) -> dict:
+        return asdict(self)
+
+
+def _accepts(func, name: str) -> bool:
+    return name in inspect.signature(func).parameters
+
+
+def curvature_rows_available() -> dict[str, bool]:
+    """Which curvature rows the engine can run: ``offline`` (``filter_offline(..., estimate_curvature=)``) and
+    ``loop`` (``rollout(..., curvature_feedback=)``, whose vector env then takes ``estimate_curvature``)."""
+    return {"offline": _accepts(filter_offline, "estimate_curvature"), "loop": _accepts(rollout, "curvature_feedback")}
