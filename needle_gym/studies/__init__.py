@@ -2,7 +2,10 @@
 
 * :mod:`~needle_gym.studies.rollout` — run controllers (and filters) over many seeds as one batch;
 * :mod:`~needle_gym.studies.metrics` — estimation / tracking / effort / failure metrics with 95 % CIs;
+* :mod:`~needle_gym.studies.consistency` — NEES / NIS against the chi-square 95 % bands;
 * :mod:`~needle_gym.studies.store` — atomic CSV + Markdown results, resume after interruption;
+* :mod:`~needle_gym.studies.rows` — a study row as a declarative record (filter, curvature estimation, controller);
 * :mod:`~needle_gym.studies.paper` and :mod:`~needle_gym.studies.closed_loop` — the two studies that
-  ``scripts/reproduce_paper.py`` and ``scripts/closed_loop.py`` run.
+  ``scripts/reproduce_paper.py`` and ``scripts/closed_loop.py`` run; :mod:`~needle_gym.studies.sweeps` — the
+  curvature-mismatch sweep (``needle-gym sweep-curvature``).
 """
