@@ -126,11 +126,12 @@ class ConsistencyRecorder:
                 self._nis[k] = mahalanobis(y, S)
 
     def record_estimator(self, k: int, state: np.ndarray, curvature: np.ndarray, estimator) -> None:
-        """Step ``k`` of an :class:`~needle_gym.estimation.EnvEstimator` (its ``x``, ``P`` and the filter's
-        ``diagnostics.y``/``.S`` of the last update) against the plant's ``state (B, 3)`` and true
-        ``curvature (B,)``."""
-        x, P = estimator.x, estimator.P
-        d = getattr(estimator.filter, "diagnostics", None)
+        """Step ``k`` of an :class:`~needle_gym.estimation.EnvEstimator`: its filter's full state ``x``, ``P``
+        (with a curvature state all 4 dof, not the reduced view) and ``diagnostics.y``/``.S`` of the last update,
+        against the plant's ``state (B, 3)`` and true ``curvature (B,)``."""
+        f = estimator.filter
+        x, P = f.x, f.P
+        d = getattr(f, "diagnostics", None)
         y, S = (d.y, d.S) if d is not None else (None, None)
         self.record(k, filter_truth(state, curvature, x.shape[1]), x, P, y, S)
 

@@ -37,12 +37,15 @@ def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None =
     error) of the x-estimation error, each with ``_lo``/``_hi`` 95 % bounds, and the failure counts (runs
     that left the safe region or whose filter diverged are excluded from the error metrics), then the
     consistency figures ``nees_mean``, ``nees_in_band``, ``nis_mean``, ``nis_in_band``
-    (:func:`~needle_gym.studies.consistency.consistency_summary`). ``metrics(est, failed) -> (per_run, extra)``
+    (:func:`~needle_gym.studies.consistency.consistency_summary`). ``metrics(est, failed, k_hat) -> (per_run,
+    extra)`` (``k_hat``: the curvature estimate ``(R, T+1)`` of a filter with a curvature state, else None)
     adds per-run metrics (summarised like the others) and plain values; ``offline_kwargs`` go to
     :func:`~needle_gym.studies.rollout.filter_offline`.
     """
     rec = ConsistencyRecorder(*ro.measurement.shape)
-    est, var, diverged = filter_offline(ro, filter_name, filter_options, recorder=rec, **offline_kwargs)
+    out = filter_offline(ro, filter_name, filter_options, recorder=rec, **offline_kwargs)
+    est, var, diverged = out[:3]
+    k_hat = out[3] if len(out) > 3 else None  # with estimate_curvature: the curvature estimate (R, T+1)
     failed = diverged | ro.terminated
     err = est[:, 1:, 0] - ro.state[:, 1:, 0]
     err = np.where(failed[:, None], 0.0, err)
@@ -50,7 +53,7 @@ def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None =
     per_run["mse"] = per_run["rmse"] ** 2
     extra = {}
     if metrics is not None:
-        more, extra = metrics(est, failed)
+        more, extra = metrics(est, failed, k_hat)
         per_run.update(more)
     summary = summarize_runs(per_run, failed)
     summary.update(extra)

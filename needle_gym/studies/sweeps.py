@@ -87,10 +87,11 @@ def _window(T1: int, dt: float, seconds: float) -> slice:
     return slice(max(T1 - int(round(seconds / dt)), T1 // 2, 1), T1)
 
 
-def _curvature_estimate(est: np.ndarray, ro) -> np.ndarray | None:
-    """``(R, T+1)`` estimated k' (1/mm): ``ro.curvature_estimate`` if the rollout has it, else ``exp`` of the
-    4th state (log k') of a 4-dimensional estimate; None for a filter without a curvature state."""
-    k = getattr(ro, "curvature_estimate", None)
+def _curvature_estimate(est: np.ndarray, ro, k_hat=None) -> np.ndarray | None:
+    """``(R, T+1)`` estimated k' (1/mm): ``k_hat`` (the offline filter's), else ``ro.curvature_estimate`` if the
+    rollout has it, else ``exp`` of the 4th state (log k') of a 4-dimensional estimate; None for a filter
+    without a curvature state."""
+    k = k_hat if k_hat is not None else getattr(ro, "curvature_estimate", None)
     if k is not None:
         return np.asarray(k)
     if est is not None and est.shape[-1] >= 4:
@@ -98,14 +99,14 @@ def _curvature_estimate(est: np.ndarray, ro) -> np.ndarray | None:
     return None
 
 
-def _estimate_metrics(est, ro, failed) -> dict:
+def _estimate_metrics(est, ro, failed, k_hat=None) -> tuple[dict, dict]:
     """Per-run gamma error (deg, last 50 s) and, with a curvature estimate, the 5 %-at-60 s hit rate."""
     T1 = ro.state.shape[1]
     w = _window(T1, ro.dt, GAMMA_WINDOW)
     g = np.where(failed[:, None], 0.0, est[:, w, 2] - ro.state[:, w, 2])
     per_run = {"gamma_abs_deg": np.degrees(np.mean(np.abs(g), axis=1))}
     out = {}
-    k_hat = _curvature_estimate(est, ro)
+    k_hat = _curvature_estimate(est, ro, k_hat)
     if k_hat is not None:
         t_check, tol = CURVATURE_CHECK
         k = min(int(round(t_check / ro.dt)), T1 - 1)
@@ -119,8 +120,10 @@ def _estimate_metrics(est, ro, failed) -> dict:
 def offline_cell(ro, row: Row) -> dict:
     """One offline row on a recorded rollout: the estimation cell (x error, NEES/NIS) plus the gamma error and
     the curvature metrics."""
-    return estimation_cell(ro, row.filter, row.options, metrics=lambda est, failed: _estimate_metrics(est, ro, failed),
-                           **row.offline_kwargs())[0]
+    def metrics(est, failed, k_hat):
+        return _estimate_metrics(est, ro, failed, k_hat)
+
+    return estimation_cell(ro, row.filter, row.options, metrics=metrics, **row.offline_kwargs())[0]
 
 
 def _loop_metrics(ro, failed):
