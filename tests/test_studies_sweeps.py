@@ -88,7 +88,8 @@ def test_cells_agree_with_the_two_studies():
 
 def test_sweep_writes_its_tables_and_resumes(tmp_path):
     out = str(tmp_path / "sw")
-    kw = dict(n_runs=3, ratios=(0.4, 2.4), filter_names=["ukf", "aukf"], max_time=2.0, log=lambda *a: None)
+    kw = dict(n_runs=3, ratios=(0.4, 2.4), filter_names=["ukf", "aukf"], scenarios=(), max_time=2.0,
+              log=lambda *a: None)
     r = run_curvature_sweep(out, **kw)
     assert {"sweep_offline.md", "sweep_offline.csv", "sweep_loop.md", "sweep_loop.csv", "run.json"} <= set(
         os.listdir(out))
