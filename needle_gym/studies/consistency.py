@@ -40,7 +40,7 @@ CONSISTENCY_KEYS = ("nees_mean", "nees_in_band", "nis_mean", "nis_in_band")
 #: headers of the consistency columns, and what they mean (under each table)
 CONSISTENCY_HEADS = ["NEES", "NEES in 95% band", "NIS", "NIS in 95% band"]
 CONSISTENCY_NOTE = (f"NEES / NIS: the time average over t >= {BURN_IN:g} s (burn-in) of the N-run mean "
-                    "(consistent: the filter's state dimension, 3, and 1); "
+                    "(consistent: the filter's state dimension n, 3, or 4 with a curvature state; NIS 1); "
                     "'in 95% band': the fraction of those steps whose N-run mean lies inside its chi-square 95 % "
                     "band (consistent: about 0.95; needle_gym.studies.consistency).")
 
