@@ -13,26 +13,31 @@ import time
 
 import numpy as np
 
-from .figures import path_3d_figure, tracking_vs_depth_figure
+from .consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE, consistency_summary
+from .figures import consistency_figure, path_3d_figure, tracking_vs_depth_figure
 from .metrics import per_run_errors, settling_time, summarize_runs
 from .rollout import rollout
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
-__all__ = ["SCENARIOS", "FILTER_ROWS", "run_closed_loop_study", "closed_loop_cell"]
+__all__ = ["SCENARIOS", "FILTER_ROWS", "CURVATURE_ROWS", "curvature_rows", "run_closed_loop_study",
+           "closed_loop_cell"]
 
 SCENARIOS = ("paper-table3", "wide-start", "breathing", "tissue-layers", "outliers-dropouts")
 FILTER_ROWS = ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf")
+#: filters that also get a certainty-equivalence row (the filter estimates k', FL uses it), where the preset
+#: exists and the engine has curvature estimation (:func:`~needle_gym.studies.rows.curvature_rows_available`).
+CURVATURE_ROWS = ("ukf", "robust-ukf")
+CONSISTENCY_SCENARIO = "paper-table3"  # the scenario of consistency.png
 SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
-_SETTINGS_VERSION = 1
+_SETTINGS_VERSION = 2  # 2: the cells hold the consistency figures (NEES, NIS)
 
 
-def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, **env_kwargs):
-    """Summary of one row on one scenario, and its rollout."""
+def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *, metrics=None, **env_kwargs):
+    """Summary of one row on one scenario, and its rollout. ``metrics(ro, failed) -> (per_run, extra)`` adds
+    per-run metrics (summarised like the others) and plain values."""
     ro = rollout(controller, scenario=scenario, n_runs=n_runs, seed=seed, filter=filt, progress=progress,
                  **env_kwargs)
-    diverged = np.zeros(n_runs, dtype=bool)
-    if ro.estimate is not None:
-        diverged = ~np.all(np.isfinite(ro.estimate), axis=(1, 2))
+    diverged = _diverged(ro)
     failed = ro.terminated | diverged
     track = np.where(failed[:, None], 0.0, ro.state[:, 1:, 0] - ro.x_ref[:, 1:])
     tr = per_run_errors(track)
@@ -46,10 +51,48 @@ def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *
         est_err = np.where(failed[:, None], 0.0, ro.estimate[:, 1:, 0] - ro.state[:, 1:, 0])
         e = per_run_errors(est_err)
         per_run["est_rmse"], per_run["est_mean_abs"] = e["rmse"], e["mean_abs"]
+    extra = {}
+    if metrics is not None:
+        more, extra = metrics(ro, failed)
+        per_run.update(more)
     summary = summarize_runs(per_run, failed)
+    summary.update(extra)
     summary["terminated"] = int(ro.terminated.sum())
     summary["diverged"] = int(diverged.sum())
+    if ro.nees is not None:
+        summary.update(consistency_summary(ro.nees, ro.nis, dim_x=ro.nees_dof, dim_z=ro.nis_dof, ok=~failed,
+                                           dt=ro.dt))
     return summary, ro
+
+
+def curvature_rows() -> dict:
+    """``{name: Row}`` of the certainty-equivalence rows the study adds today (empty while the engine has no
+    curvature estimation)."""
+    import filters
+
+    from .rows import Row, curvature_rows_available
+
+    if not curvature_rows_available()["loop"]:
+        return {}
+    return {f"{f} +k' + CE-FL": Row(f"{f} +k' + CE-FL", f, estimate_curvature=True, curvature_feedback=True)
+            for f in CURVATURE_ROWS if f in filters.list_filters()}
+
+
+def _row_def(row) -> tuple:
+    """A :class:`~needle_gym.studies.rows.Row` as ``(controller, filter, rollout kwargs)``; tuples pass."""
+    from .rows import Row
+
+    if not isinstance(row, Row):
+        return row
+    kw = row.rollout_kwargs()
+    return row.make_controller(), kw.pop("filter"), kw
+
+
+def _diverged(ro) -> np.ndarray:
+    """``(R,)``: the in-loop filter's estimate became non-finite (all False for true-state feedback)."""
+    if ro.estimate is None:
+        return np.zeros(ro.state.shape[0], dtype=bool)
+    return ~np.all(np.isfinite(ro.estimate), axis=(1, 2))
 
 
 def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int = 200, seed: int = 0,
@@ -58,7 +101,9 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
                           log=print) -> dict:
     """All rows x scenarios into ``out_dir`` (``closed_loop.md``, ``closed_loop.csv``, figures).
 
-    ``extra_rows``: ``{name: (controller, filter or None, env_kwargs)}`` added after the built-in rows.
+    ``extra_rows``: ``{name: (controller, filter or None, env_kwargs)}`` or ``{name: Row}``
+    (:class:`~needle_gym.studies.rows.Row`) added after the built-in rows (true-state FL, each of
+    :data:`FILTER_ROWS` + FL, :func:`curvature_rows`).
     """
     from controllers import FeedbackLinearization
 
@@ -67,10 +112,12 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
     rows_def = {"oracle (true state) + FL": (FeedbackLinearization(), None, {})}
     for f in FILTER_ROWS:
         rows_def[f"{f} + FL"] = (FeedbackLinearization(), f, {})
+    rows_def.update(curvature_rows())
     rows_def.update(extra_rows or {})
+    rows_def = {name: _row_def(row) for name, row in rows_def.items()}
     all_rows, md = [], []
     for scenario in scenarios:
-        curves, paths, table = {}, {}, []
+        curves, paths, table, nees = {}, {}, [], {}
         for name, (ctrl, filt, kw) in rows_def.items():
             kw = dict(kw, max_time=max_time) if max_time is not None else kw
             settings = dict(study="closed-loop", v=_SETTINGS_VERSION, scenario=scenario, row=name, filter=filt,
@@ -89,6 +136,8 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
                 e = ro.state[ok, :, 0] - ro.x_ref[ok, :]
                 curves[name] = (ro.depth[ok].mean(axis=0), np.sqrt(np.mean(e**2, axis=0)))
                 paths[name] = (ro.state[0, :, 0], ro.lateral[0], ro.depth[0])
+                if ro.nees is not None:
+                    nees[name] = (ro.nees[ok & ~_diverged(ro)], ro.nees_dof)
             row = dict(scenario=scenario, row=name, **s)
             table.append(row)
             all_rows.append(row)
@@ -103,6 +152,9 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
                 path_3d_figure(os.path.join(out_dir, "needle_path_3d.png"),
                                {k: v for k, v in paths.items() if k.startswith(("oracle", "asvd", "ukf "))},
                                f"needle path, run 0, {scenario}")
+            if scenario == CONSISTENCY_SCENARIO and nees:
+                consistency_figure(os.path.join(out_dir, "consistency.png"), ro.t, nees,
+                                   f"NEES of the filters in the loop of FL, {scenario}")
     atomic_write(os.path.join(out_dir, "closed_loop.md"), "\n".join(md))
     write_csv(os.path.join(out_dir, "closed_loop.csv"), all_rows)
     meta = dict(n_runs=n_runs, seed=seed, seconds=time.perf_counter() - t0, cells_computed=store.computed,
@@ -113,7 +165,7 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
 
 def _markdown(scenario, rows, n_runs) -> str:
     cols = ["row", "est_rmse", "track_rmse", "track_rmse_lo", "track_rmse_hi", "track_final", "settling_time_median",
-            "effort_rms", "failure_rate"]
+            "effort_rms", "failure_rate", *CONSISTENCY_KEYS]
     heads = ["row", "est. RMSE x (mm)", "track RMSE (mm)", "95% lo", "95% hi", "final |e| (mm)",
-             f"settling (s, median, {SETTLE_BAND} mm)", "effort RMS u (rad/s)", "failure rate"]
-    return f"### {scenario} ({n_runs} runs per row)\n\n" + markdown_table(rows, cols, heads)
+             f"settling (s, median, {SETTLE_BAND} mm)", "effort RMS u (rad/s)", "failure rate", *CONSISTENCY_HEADS]
+    return f"### {scenario} ({n_runs} runs per row)\n\n{CONSISTENCY_NOTE}\n\n" + markdown_table(rows, cols, heads)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .consistency import ConsistencyRecorder, consistency_summary
 from .metrics import per_run_errors, summarize_runs
 from .rollout import Rollout, filter_offline, rollout
 
@@ -28,19 +29,34 @@ def oracle_rollout(scenario, n_runs: int, seed: int, progress: bool = False, dri
     return rollout(ctrl, scenario=scenario, n_runs=n_runs, seed=seed, progress=progress, **env_kwargs)
 
 
-def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None = None):
+def estimation_cell(ro: Rollout, filter_name: str, filter_options: dict | None = None, *, metrics=None,
+                    **offline_kwargs):
     """Summary metrics of one filter on a rollout, and the estimate itself: ``(summary, estimate)``.
 
     ``summary`` has ``max``, ``mean_abs``, ``rmse`` and ``mse`` (mean over runs of the per-run mean squared
     error) of the x-estimation error, each with ``_lo``/``_hi`` 95 % bounds, and the failure counts (runs
-    that left the safe region or whose filter diverged are excluded from the error metrics).
+    that left the safe region or whose filter diverged are excluded from the error metrics), then the
+    consistency figures ``nees_mean``, ``nees_in_band``, ``nis_mean``, ``nis_in_band``
+    (:func:`~needle_gym.studies.consistency.consistency_summary`). ``metrics(est, failed, k_hat) -> (per_run,
+    extra)`` (``k_hat``: the curvature estimate ``(R, T+1)`` of a filter with a curvature state, else None)
+    adds per-run metrics (summarised like the others) and plain values; ``offline_kwargs`` go to
+    :func:`~needle_gym.studies.rollout.filter_offline`.
     """
-    est, var, diverged = filter_offline(ro, filter_name, filter_options)
+    rec = ConsistencyRecorder(*ro.measurement.shape)
+    out = filter_offline(ro, filter_name, filter_options, recorder=rec, **offline_kwargs)
+    est, var, diverged = out[:3]
+    k_hat = out[3] if len(out) > 3 else None  # with estimate_curvature: the curvature estimate (R, T+1)
     failed = diverged | ro.terminated
     err = est[:, 1:, 0] - ro.state[:, 1:, 0]
     err = np.where(failed[:, None], 0.0, err)
     per_run = per_run_errors(err)
     per_run["mse"] = per_run["rmse"] ** 2
+    extra = {}
+    if metrics is not None:
+        more, extra = metrics(est, failed, k_hat)
+        per_run.update(more)
     summary = summarize_runs(per_run, failed)
+    summary.update(extra)
     summary["diverged"] = int(diverged.sum())
+    summary.update(consistency_summary(rec.nees, rec.nis, dim_x=rec.dim_x, dim_z=rec.dim_z, ok=~failed, dt=ro.dt))
     return summary, est

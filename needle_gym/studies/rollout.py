@@ -18,6 +18,7 @@ import numpy as np
 from ..core import PlantConfig
 from ..estimation import make_env_estimator
 from ..vector_env import NeedleSteeringVectorEnv
+from .consistency import ConsistencyRecorder
 
 __all__ = ["Rollout", "rollout", "filter_offline"]
 
@@ -40,6 +41,9 @@ class Rollout:
         terminated: ``(R,)`` the run left the safe region.
         curvature_estimate, curvature_estimate_sd: with ``estimate_curvature``, the filter's ``k_hat`` and its sd
             (1/mm), ``(R, T+1)`` (else None).
+        nees, nis: the in-loop filter's NEES and NIS per run and step ``(R, T+1)`` (NaN at k = 0 and where
+            undefined; :mod:`~needle_gym.studies.consistency`), their dof ``nees_dof``/``nis_dof`` (None for
+            true-state feedback).
     """
 
     config: PlantConfig
@@ -57,6 +61,10 @@ class Rollout:
     terminated: np.ndarray
     curvature_estimate: np.ndarray | None = None
     curvature_estimate_sd: np.ndarray | None = None
+    nees: np.ndarray | None = None
+    nis: np.ndarray | None = None
+    nees_dof: int | None = None
+    nis_dof: int | None = None
 
     @property
     def dt(self) -> float:
@@ -146,6 +154,7 @@ def rollout(
         rec["curvature_estimate"], rec["curvature_estimate_sd"] = np.empty((R, steps + 1)), np.empty((R, steps + 1))
     alive = np.ones((R, steps + 1), dtype=bool)
     terminated = np.zeros(R, dtype=bool)
+    cons = ConsistencyRecorder(R, steps + 1) if in_loop else None
 
     def record(k, info):
         rec["state"][:, k] = info["state"]
@@ -170,17 +179,22 @@ def rollout(
         rec["u"][:, k] = a.astype(np.float64) * cfg.u_max  # exactly what the env applied
         rec["curvature"][:, k] = info["curvature"]
         record(k + 1, info)
+        if cons is not None:
+            cons.record_estimator(k + 1, info["state"], info["curvature"], env._estimator)
         alive[:, k + 1] = alive[:, k] & ~terminated
         terminated |= term
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
+    if cons is not None:
+        rec.update(nees=cons.nees, nis=cons.nis, nees_dof=cons.dim_x, nis_dof=cons.dim_z)
     return Rollout(config=cfg, seed=seed, estimate=rec.pop("estimate", None),
                    estimate_var=rec.pop("estimate_var", None), alive=alive, terminated=terminated, **rec)
 
 
-def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, estimate_curvature: bool = False):
+def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, estimate_curvature: bool = False,
+                   recorder: ConsistencyRecorder | None = None):
     """Run a filter preset/object over the recorded measurements and inputs of ``ro``.
 
     Exactly what the env does in ``obs_mode="estimate"``: the filter starts from the scenario's nominal prior,
@@ -189,6 +203,7 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, e
     ``(estimate, estimate_var, diverged)`` with shapes ``(R, T+1, 3)``, ``(R, T+1, 3)``, ``(R,)``; with
     ``estimate_curvature=True`` (the filter also estimates ``k'``, MODEL.md §3.1) also ``curvature_estimate`` and
     ``curvature_estimate_sd`` (1/mm), ``(R, T+1)`` each: a 5-tuple.
+    A ``recorder`` (``ConsistencyRecorder(R, T+1)``) gets the NEES and NIS of every step.
     """
     R, T1 = ro.measurement.shape
     est = make_env_estimator(filter, ro.config, R, filter_options, estimate_curvature=estimate_curvature)
@@ -204,6 +219,8 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, e
         x[:, k + 1], var[:, k + 1] = est.x, np.diagonal(est.P, axis1=1, axis2=2)
         if kc is not None:
             kc[:, :, k + 1] = est.curvature_estimate, est.curvature_estimate_sd
+        if recorder is not None:
+            recorder.record_estimator(k + 1, ro.state[:, k + 1], ro.curvature[:, k], est)
     diverged = ~np.all(np.isfinite(x), axis=(1, 2)) | est.diverged
     if kc is not None:
         return x, var, diverged | ~np.all(np.isfinite(kc[0]), axis=1), kc[0], kc[1]
