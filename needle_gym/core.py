@@ -112,7 +112,7 @@ def advance(cfg: PlantConfig, q, cstate, phase, t, u, draws: StepDraws, xp):
         q = rk4_full_float(q, cfg.dt, cfg.substeps, kappa, u)
     else:
         q = rk4(full_rates, q, cfg.dt, cfg.substeps, kappa, u, 1.0, xp)
-    y, var = sc.noise.measure(phase, q[0], t + cfg.dt, draws, xp)
+    y, var = sc.noise.measure(phase, q, t + cfg.dt, draws, xp)
     return q, cstate, kappa, y, var
 
 

@@ -158,7 +158,7 @@ class NeedleSteeringEnv(gym.Env):
             if s0.shape != (3,) or not np.all(np.isfinite(s0)):
                 raise ValueError(f"options['start_state'] must be 3 finite numbers [x, beta, gamma], got {s0!r}")
             q = (float(s0[0]), 0.0, 0.0, 0.0, float(s0[1]), float(s0[2]))
-        y, var = self.scenario.noise.measure(self._phase, q[0], 0.0, self._draws.step(), SCALAR, can_drop=False)
+        y, var = self.scenario.noise.measure(self._phase, q, 0.0, self._draws.step(), SCALAR, can_drop=False)
         self._q, self._t, self._k, self._a = q, 0.0, 0, 0.0
         self._ref, self._max_steps = self.reference.at(0.0), cfg.max_steps
         self._y, self._fresh, self._kappa, self._var = y, 1.0, self.scenario.kappa, var

@@ -104,13 +104,16 @@ class Ultrasound:
         """Episode state from the reset draws (a :class:`~needle_gym.draws.ResetDraws`): the breathing phase."""
         return 2.0 * math.pi * draws.phase
 
-    def measure(self, phase, x, t, draws, xp, *, can_drop: bool = True):
-        """``(y, R_k)`` for true tip offsets ``x`` (mm) at time ``t`` (s) from one step's draws.
+    def measure(self, phase, q, t, draws, xp, *, can_drop: bool = True):
+        """``(y, R_k)`` of the plant state ``q`` (its six components ``x, y, z, alpha, beta, gamma``; the sensor
+        sees the tip offset ``x`` in mm, as :attr:`hx` does on the filter's state) at time ``t`` (s) from one step's
+        draws.
 
         ``draws`` is a :class:`~needle_gym.draws.StepDraws` (fields ``noise, deviation, outlier, outlier_sign,
         dropout``); ``phase`` the episode state of :meth:`init`. ``can_drop=False``: the frame is never
         dropped (the first frame of an episode). ``y`` is NaN for a dropped frame.
         """
+        x = q[0]
         var = self.variance
         if self.variance_deviation:
             var = var * (1.0 + self.variance_deviation * (2.0 * draws.deviation - 1.0))

@@ -82,7 +82,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
             comp[idx] = new
         self._cs[idx] = cs
         self._phase[idx] = ph
-        y, var = self.scenario.noise.measure(ph, q[0], 0.0, self._draws.step(idx), NUMPY, can_drop=False)
+        y, var = self.scenario.noise.measure(ph, q, 0.0, self._draws.step(idx), NUMPY, can_drop=False)
         self._t[idx] = 0.0
         self._k[idx] = 0
         self._a[idx] = 0.0

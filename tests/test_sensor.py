@@ -52,9 +52,10 @@ def test_measure_equals_the_written_out_model_bit_for_bit(sensor):
         d, db = draws.step(), batch.step()
         x, t = float(rng.normal()), 0.05 * (k + 1)
         want = expected_frame(sensor, phase, x, t, *d[:1], *d[2:6], can_drop=k > 0)
-        got = sensor.measure(phase, x, t, d, SCALAR, can_drop=k > 0)
+        got = sensor.measure(phase, (x, 0.0, 0.0, 0.0, 0.0, 0.0), t, d, SCALAR, can_drop=k > 0)
         assert np.array(got).tobytes() == np.array(want).tobytes()
-        arr = sensor.measure(np.array([phase]), np.array([x]), t, db, NUMPY, can_drop=k > 0)
+        arr = sensor.measure(np.array([phase]), np.array([[x], [0.0], [0.0], [0.0], [0.0], [0.0]]), t, db, NUMPY,
+                             can_drop=k > 0)
         assert np.array(arr).ravel().tobytes() == np.array(want).tobytes()
 
 
