@@ -95,7 +95,7 @@ def needle_models(
     hx(x) -> y : ``x[..., :1]`` (the tip x-position in mm), a view: :attr:`needle_gym.sensor.Ultrasound.hx`
         (any state dimension).
 
-    Both carry ``float_points`` (the optional float protocol of :class:`filters.SigmaPointFilter`):
+    Both carry ``float_points`` (the float protocol of :mod:`needle_gym.filter_kernel`, the B = 1 kernel):
     ``fx.float_points(flat, u)`` / ``hx.float_points(flat)`` take the points as a flat point-major list of
     Python floats (``u`` a float or None) and return the same numbers as ``fx`` / ``hx`` as a flat list.
     ``hx.float_points`` reads 3-state points (the float kernel's ``n = 3``, which declines the augmented model).

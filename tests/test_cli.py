@@ -108,7 +108,6 @@ def test_console_script_names_an_importable_function():
     assert callable(func) and func is cli.main
 
 
-#: scripts/train_rl.py belongs to the RL part of issue 9, which replaces its sys.path line; drop it from here then.
 _SYS_PATH_EDIT = re.compile(r"sys\.path\s*(\.(insert|append|extend)\b|\[|\+?=)")
 
 

@@ -365,7 +365,7 @@ def test_vectorised_svd_filter_is_deterministic_and_resets_rows(name):
 
 @pytest.mark.parametrize("name", SIGMA_PRESETS)
 def test_single_filter_float_path_equals_array_paths(name):
-    """B = 1, n = 3, p = 1: predict/update in Python floats == the 2-D NumPy paths (1e-12), and fx/hx without
+    """B = 1, n = 3, p = 1: predict/update in Python floats == the batched code (1e-12), and fx/hx without
     their float protocol give the same bits as with it."""
     fx, hx, x0, P0, Q, R = needle_setup()
     us, ys = needle_data(200, B=1, seed=21)

@@ -1,7 +1,7 @@
 """Speed of the environment, measured against Gymnasium's Pendulum-v1 in the same process.
 
 Each figure is the median of ``repeats`` timed runs after a warm-up; ratios compare medians taken in the same
-process, so the machine's speed cancels out. Called by ``scripts/benchmark.py``.
+process, so the machine's speed cancels out. Called by ``needle-gym bench``.
 """
 
 from __future__ import annotations

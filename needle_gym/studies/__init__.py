@@ -6,6 +6,6 @@
 * :mod:`~needle_gym.studies.store` — atomic CSV + Markdown results, resume after interruption;
 * :mod:`~needle_gym.studies.rows` — a study row as a declarative record (filter, curvature estimation, controller);
 * :mod:`~needle_gym.studies.paper` and :mod:`~needle_gym.studies.closed_loop` — the two studies that
-  ``scripts/reproduce_paper.py`` and ``scripts/closed_loop.py`` run; :mod:`~needle_gym.studies.sweeps` — the
+  ``needle-gym reproduce`` and ``needle-gym closed-loop`` run; :mod:`~needle_gym.studies.sweeps` — the
   curvature-mismatch sweep (``needle-gym sweep-curvature``).
 """

@@ -1,4 +1,4 @@
-"""Estimation and tracking together (``scripts/closed_loop.py``): each estimator feeds the controller.
+"""Estimation and tracking together (``needle-gym closed-loop``): each estimator feeds the controller.
 
 Rows: true-state feedback (the oracle) and each filter preset in the loop of the feedback-linearising
 controller (plus any extra rows, e.g. trained policies); columns: x-estimation error, tracking error, effort

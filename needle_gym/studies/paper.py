@@ -1,4 +1,4 @@
-"""Reproduction of the paper's Tables 1-4 and Figs. 2-8 (``scripts/reproduce_paper.py``).
+"""Reproduction of the paper's Tables 1-4 and Figs. 2-8 (``needle-gym reproduce``).
 
 Each table row is a cell: one filter on one scenario, ``n_runs`` seeds, the same seeds for every cell. The
 paper's printed values stand in adjacent columns. Its third column, "均方误差" (mean square error), cannot be
