@@ -162,8 +162,8 @@ class NeedleSteeringEnv(gym.Env):
         self._q, self._t, self._k, self._a = q, 0.0, 0, 0.0
         self._ref, self._max_steps = self.reference.at(0.0), cfg.max_steps
         self._y, self._fresh, self._kappa, self._var = y, 1.0, self.scenario.kappa, var
-        if self._estimator is not None:
-            self._estimator.reset_rows(0)
+        if self.estimator is not None:
+            self.estimator.reset_rows(0)
         self._history = [(q[2], q[0], 0.0)] if self.render_mode else None
         return self._obs(), self._info(y)
 
@@ -189,8 +189,8 @@ class NeedleSteeringEnv(gym.Env):
         truncated = self._k >= self._max_steps
         if terminated:
             reward += cfg.worst_reward * (self._max_steps - self._k)
-        if self._estimator is not None:
-            self._estimator.step(y, u)
+        if self.estimator is not None:
+            self.estimator.step(y, u)
         if self._history is not None:
             self._history.append((q[2], q[0], r))
         return self._obs(), float(reward), bool(terminated), bool(truncated and not terminated), self._info(y)
@@ -203,7 +203,7 @@ class NeedleSteeringEnv(gym.Env):
             return np.array((self._y, self._fresh, r, dr, self._a), dtype=np.float32)
         if self.obs_mode == "state":
             return np.array((q[0], q[4], q[5], r, dr, self._a), dtype=np.float32)
-        head = self._estimator.observation_row(self.include_cov)
+        head = self.estimator.observation_row(self.include_cov)
         return np.array((*head, r, dr, self._a), dtype=np.float32)
 
     def _info(self, y) -> dict:
@@ -217,7 +217,7 @@ class NeedleSteeringEnv(gym.Env):
             "t": self._t,
             "x_ref": self._ref[0],
         }
-        est = self._estimator
+        est = self.estimator
         if est is not None:
             info["estimate"] = est.x[0].copy()
             info["estimate_cov"] = est.P[0].copy()

@@ -38,7 +38,7 @@ def configure_env(
 ):
     """Check the env's keyword arguments (see :class:`~needle_gym.env.NeedleSteeringEnv`, section Arguments) and
     set ``config, scenario, obs_mode, include_cov, estimate_curvature, reference, render_mode, u_max,
-    observation_names`` and the in-env filter ``_estimator`` (for ``batch_size`` envs) on ``env``; return the
+    observation_names`` and the in-env filter ``estimator`` (for ``batch_size`` envs) on ``env``; return the
     single observation space."""
     env.config = PlantConfig(
         scenario=scenario, dt=dt, substeps=substeps, u_max=u_max, x_limit=x_limit,
@@ -60,7 +60,7 @@ def configure_env(
     env.render_mode = render_mode
     env.u_max = env.config.u_max
     env.observation_names = observation_names(env.obs_mode, env.include_cov, aug)
-    env._estimator = (
+    env.estimator = (
         make_env_estimator(filter, env.config, batch_size, filter_options, estimate_curvature=aug)
         if env.obs_mode == "estimate" else None
     )

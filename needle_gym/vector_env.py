@@ -90,8 +90,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
         self._kappa[idx] = self.scenario.kappa
         self._y_now[idx] = y
         self._ref[idx] = self.reference(self._t[idx])
-        if self._estimator is not None:
-            self._estimator.reset_rows(idx)
+        if self.estimator is not None:
+            self.estimator.reset_rows(idx)
 
     def reset(self, *, seed=None, options: dict | None = None):
         super().reset(seed=seed)
@@ -143,8 +143,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
         reward, terminated = score(cfg, q, ref[:, 0], a, NUMPY)
         truncated = (self._k >= cfg.max_steps) & ~terminated
         reward = reward + np.where(terminated, cfg.worst_reward * (cfg.max_steps - self._k), 0.0)
-        if self._estimator is not None:
-            self._estimator.step(y, u)
+        if self.estimator is not None:
+            self.estimator.step(y, u)
         info_extra = {}
         if redo is not None:
             if redo.size:
@@ -177,7 +177,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         elif self.obs_mode == "state":
             out[:, 0], out[:, 1], out[:, 2] = q[0], q[4], q[5]
         else:
-            out[:, :-3] = self._estimator.observation(self.include_cov)
+            out[:, :-3] = self.estimator.observation(self.include_cov)
         out[:, -3], out[:, -2], out[:, -1] = ref[:, 0], ref[:, 1], self._a
         return out
 
@@ -193,7 +193,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
             "t": self._t.copy(),
             "x_ref": self._ref[:, 0].copy(),
         }
-        est = self._estimator
+        est = self.estimator
         if est is not None:
             info["estimate"] = est.x.copy()
             info["estimate_cov"] = est.P.copy()

@@ -141,7 +141,7 @@ def test_single_env_exposes_the_curvature_estimate(include_cov):
     assert env.observation_space.contains(obs)
     assert isinstance(info["curvature_estimate"], float) and isinstance(info["curvature_estimate_sd"], float)
     assert info["estimate"].shape == (3,) and info["estimate_cov"].shape == (3, 3)
-    est = env.unwrapped._estimator
+    est = env.unwrapped.estimator
     assert est.filter.x.shape == (1, 4)
     assert info["curvature_estimate"] == math.exp(est.filter.x[0, 3])
     assert obs[names.index("kappa_hat")] == np.float32(info["curvature_estimate"])
@@ -304,5 +304,5 @@ def test_log_k_is_clipped_to_a_needle_radius_and_the_estimator_pickles():
         np.testing.assert_array_equal(fx(x, None)[:, 3], x[:, 3])
     env = gym.make("NeedleSteering-v0", scenario="curvature-unknown", filter="ukf", estimate_curvature=True)
     env.reset(seed=0)
-    est = pickle.loads(pickle.dumps(env.unwrapped._estimator))
+    est = pickle.loads(pickle.dumps(env.unwrapped.estimator))
     assert est.estimate_curvature and est.filter.fx(np.zeros((1, 4)), None).shape == (1, 4)

@@ -260,7 +260,7 @@ def test_estimate_mode_is_the_default_and_matches_info():
 
 
 def test_single_env_estimate_row_clips_like_the_array_observation():
-    est = gym.make("NeedleSteering-v0").unwrapped._estimator
+    est = gym.make("NeedleSteering-v0").unwrapped.estimator
     for x in ([-2.0, 0.1, 0.2], [2e3, -4.0, 3.5], [-5e3, 4.0, -3.5], [np.nan, 0.0, 0.0]):
         est.filter.x = np.array([x])
         np.testing.assert_array_equal(est.observation_row(False), est.observation(False)[0])

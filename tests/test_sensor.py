@@ -84,7 +84,7 @@ def test_the_filters_hx_and_R_are_the_sensors():
     sc = needle_gym.get_scenario("breathing")
     env = gym.make("NeedleSteering-v0", scenario=sc).unwrapped
     venv = NeedleSteeringVectorEnv(3, scenario=sc.with_(noise=Ultrasound(0.3)))
-    for f, sensor in ((env._estimator.filter, sc.noise), (venv._estimator.filter, Ultrasound(0.3))):
+    for f, sensor in ((env.estimator.filter, sc.noise), (venv.estimator.filter, Ultrasound(0.3))):
         assert f.hx is Ultrasound.hx
         np.testing.assert_array_equal(f.R, np.broadcast_to(sensor.R, f.R.shape))
     assert Ultrasound(0.3).R.shape == (1, 1) and Ultrasound(0.3).R[0, 0] == 0.3

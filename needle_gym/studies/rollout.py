@@ -147,7 +147,7 @@ def rollout(
         x_ref=np.empty((R, steps + 1)), measurement=np.empty((R, steps + 1)), u=np.empty((R, steps)),
         curvature=np.empty((R, steps)),
     )
-    in_loop = env._estimator is not None
+    in_loop = env.estimator is not None
     if in_loop:
         rec["estimate"], rec["estimate_var"] = np.empty((R, steps + 1, 3)), np.empty((R, steps + 1, 3))
     if estimate_curvature:
@@ -180,7 +180,7 @@ def rollout(
         rec["curvature"][:, k] = info["curvature"]
         record(k + 1, info)
         if cons is not None:
-            cons.record_estimator(k + 1, info["state"], info["curvature"], env._estimator)
+            cons.record_estimator(k + 1, info["state"], info["curvature"], env.estimator)
         alive[:, k + 1] = alive[:, k] & ~terminated
         terminated |= term
         if bar is not None:
