@@ -14,16 +14,14 @@ from needle_gym.studies.closed_loop import closed_loop_cell
 from needle_gym.studies.estimation_study import estimation_cell, oracle_rollout
 from needle_gym.studies.sweeps import (
     Row,
-    curvature_rows_available,
     loop_cell,
     loop_rows,
     mismatch_scenario,
     offline_cell,
     offline_rows,
+    recommended_loop_rows,
     run_curvature_sweep,
 )
-
-_CURV = curvature_rows_available()
 
 
 def _same(a, b):
@@ -93,7 +91,7 @@ def test_sweep_writes_its_tables_and_resumes(tmp_path):
     r = run_curvature_sweep(out, **kw)
     assert {"sweep_offline.md", "sweep_offline.csv", "sweep_loop.md", "sweep_loop.csv", "run.json"} <= set(
         os.listdir(out))
-    n_off, n_loop = (2, 3) if not _CURV["offline"] else (4, 7)
+    n_off, n_loop = 4, 7
     assert len(r["offline"]) == 2 * n_off and len(r["loop"]) == 2 * n_loop
     assert [x["variant"] for x in r["loop"]][::n_loop] == ["k'/k = 0.4", "k'/k = 2.4"]
     again = run_curvature_sweep(out, **kw)
@@ -113,9 +111,6 @@ def test_sweep_command(tmp_path, capsys):
         cli.main(["sweep-curvature", "--ratios", "-1"])
 
 
-@pytest.mark.skipif(not (_CURV["offline"] and _CURV["loop"]),
-                    reason="waits for the curvature helper's API: filter_offline(..., estimate_curvature=) and "
-                           "rollout(..., curvature_feedback=)")
 def test_curvature_rows_run_and_report_the_curvature_estimate():
     sc = mismatch_scenario(0.4)
     ro = oracle_rollout(sc, 3, 0, max_time=8.0)
@@ -136,3 +131,45 @@ def test_closed_loop_study_takes_row_records(tmp_path):
                               filter_options={"Q_scale": 10.0})
     plain = [x for x in r["rows"] if x["row"] == "ukf + FL"][0]
     assert _same(got, ref) and got["est_rmse"] != plain["est_rmse"]
+
+
+def test_x_error_after_30_s():
+    ro = oracle_rollout("noise-jump", 3, 0, max_time=40.0)
+    s = offline_cell(ro, Row("ukf", "ukf"))
+    _, est = estimation_cell(ro, "ukf")
+    x = np.mean(np.abs(est[:, 600:, 0] - ro.state[:, 600:, 0]), axis=1)  # t >= 30 s: steps 600..800
+    assert s["x_err_after30"] == pytest.approx(x.mean(), rel=1e-12)
+    s = loop_cell(Row("ukf + FL", "ukf"), "noise-jump", 3, 0, max_time=40.0)
+    _, ro = closed_loop_cell(FeedbackLinearization(), "noise-jump", "ukf", 3, 0, max_time=40.0)
+    x = np.mean(np.abs(ro.estimate[:, 600:, 0] - ro.state[:, 600:, 0]), axis=1)
+    assert s["x_err_after30"] == pytest.approx(x.mean(), rel=1e-12)
+
+
+def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
+    from needle_gym import list_scenarios
+
+    assert [r.name for r in recommended_loop_rows()] == [
+        "oracle (true state) + FL", "robust-ukf + FL", "robust-ukf +k' + FL", "robust-ukf +k' + CE-FL"]
+    out, lines = str(tmp_path / "rec"), []
+    kw = dict(n_runs=2, ratios=(0.4,), filter_names=["ekf", "robust-ukf"], scenarios=("nominal",), max_time=1.0)
+    r = run_curvature_sweep(out, log=lines.append, **kw)
+    others = [s for s in list_scenarios() if s != "nominal"]
+    assert r["recommended_scenarios"] == others and r["cut"] == []
+    assert [x["variant"] for x in r["offline"]] == ["k'/k = 0.4"] * 4 + ["nominal"] * 4
+    loop = [(x["variant"], x["row"]) for x in r["loop"]]
+    assert len(loop) == 2 * 7 + 4 * len(others) and ("breathing", "robust-ukf +k' + CE-FL") in loop
+    assert ("breathing", "ekf + FL") not in loop
+    # the order of computation: the recommended filter and FL on the true state first, ekf +k' + FL last
+    done = [x.split()[0:1] + [x] for x in lines if x.startswith("  ")]
+    first_ekf = min(i for i, (_, x) in enumerate(done) if "ekf" in x.replace("ukf", ""))
+    assert first_ekf > 0 and all("robust-ukf" in x or "oracle" in x for _, x in done[:first_ekf])
+    assert "ekf +k' + FL" in done[-1][1]
+    # a budget cuts the cells not computed yet, never the computed ones
+    cut = run_curvature_sweep(str(tmp_path / "cut"), budget=1e-9, log=lambda *a: None, **kw)
+    assert cut["offline"] == [] and cut["loop"] == [] and len(cut["cut"]) == len(r["offline"]) + len(r["loop"])
+    again = run_curvature_sweep(out, budget=1e-9, log=lambda *a: None, **kw)
+    assert again["cut"] == [] and again["cells_reused"] == r["cells_computed"]
+    assert not run_curvature_sweep(str(tmp_path / "n"), all_scenarios=False, log=lambda *a: None,
+                                   **kw)["recommended_scenarios"]
+    with pytest.raises(ValueError, match="scenarios must be among"):
+        run_curvature_sweep(out, scenarios=("atlantis",), log=lambda *a: None)

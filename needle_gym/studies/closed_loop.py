@@ -25,7 +25,7 @@ __all__ = ["SCENARIOS", "FILTER_ROWS", "CURVATURE_ROWS", "curvature_rows", "run_
 SCENARIOS = ("paper-table3", "wide-start", "breathing", "tissue-layers", "outliers-dropouts")
 FILTER_ROWS = ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf")
 #: filters that also get a certainty-equivalence row (the filter estimates k', FL uses it), where the preset
-#: exists and the engine has curvature estimation (:func:`~needle_gym.studies.rows.curvature_rows_available`).
+#: exists.
 CURVATURE_ROWS = ("ukf", "robust-ukf")
 CONSISTENCY_SCENARIO = "paper-table3"  # the scenario of consistency.png
 SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
@@ -66,14 +66,11 @@ def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *
 
 
 def curvature_rows() -> dict:
-    """``{name: Row}`` of the certainty-equivalence rows the study adds today (empty while the engine has no
-    curvature estimation)."""
+    """``{name: Row}`` of the certainty-equivalence rows the study adds."""
     import filters
 
-    from .rows import Row, curvature_rows_available
+    from .rows import Row
 
-    if not curvature_rows_available()["loop"]:
-        return {}
     return {f"{f} +k' + CE-FL": Row(f"{f} +k' + CE-FL", f, estimate_curvature=True, curvature_feedback=True)
             for f in CURVATURE_ROWS if f in filters.list_filters()}
 

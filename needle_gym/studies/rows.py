@@ -4,12 +4,9 @@ controller and whether it gets the estimated curvature), which the studies turn 
 
 from __future__ import annotations
 
-import inspect
 from dataclasses import asdict, dataclass
 
-from .rollout import filter_offline, rollout
-
-__all__ = ["CONTROLLERS", "Row", "curvature_rows_available"]
+__all__ = ["CONTROLLERS", "Row"]
 
 #: controller kinds of a :class:`Row`: ``"fl"`` is feedback linearisation at its default gains.
 CONTROLLERS = ("fl",)
@@ -79,12 +76,3 @@ class Row:
     def settings(self) -> dict:
         return asdict(self)
 
-
-def _accepts(func, name: str) -> bool:
-    return name in inspect.signature(func).parameters
-
-
-def curvature_rows_available() -> dict[str, bool]:
-    """Which curvature rows the engine can run: ``offline`` (``filter_offline(..., estimate_curvature=)``) and
-    ``loop`` (``rollout(..., curvature_feedback=)``, whose vector env then takes ``estimate_curvature``)."""
-    return {"offline": _accepts(filter_offline, "estimate_curvature"), "loop": _accepts(rollout, "curvature_feedback")}

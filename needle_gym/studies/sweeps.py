@@ -1,19 +1,21 @@
 """The curvature-mismatch sweep (``needle-gym sweep-curvature``): every filter, offline and in the loop, at true
 curvatures ``k' = r k`` for ``r = k'/k`` in :data:`RATIOS` (radius of curvature 305 ... 51 mm against the nominal
-122 mm), plus the named scenarios of :data:`EXTRA_SCENARIOS` where they exist.
+122 mm), plus the named scenarios of :data:`EXTRA_SCENARIOS`; and the recommended filter (:data:`RECOMMENDED`)
+in the loop on every other scenario of :func:`needle_gym.list_scenarios` (the "never fails in the loop on any
+scenario" claim of issue 10).
 
 A study row is a small declarative record, :class:`Row`: the filter preset and its options, whether the filter
 estimates the curvature (``estimate_curvature``), the controller and whether it gets the estimated curvature
 (``curvature_feedback``: certainty-equivalence feedback linearisation). :func:`offline_cell` and
 :func:`loop_cell` turn a row into the rollout calls of :mod:`needle_gym.studies.rollout`; the kwargs
-``estimate_curvature`` / ``curvature_feedback`` are passed only when a row sets them, so the rows that do not
-use them run on any version of the engine. The filter and the controller are always told the scenario's
-NOMINAL k; only the plant's true curvature is ``r k``.
+``estimate_curvature`` / ``curvature_feedback`` are passed only when a row sets them. The filter and the
+controller are always told the scenario's NOMINAL k; only the plant's true curvature is ``r k``.
 
 Offline (the estimation study's protocol, :mod:`~needle_gym.studies.estimation_study`): the needle is driven by
 FL on the true state, every filter runs on the same recorded measurements. In the loop: the row's controller
 on the row's filter (plus FL on the true state). Per cell (the same seeds for every row of a variant): x error,
-mean |gamma error| over the last 50 s (deg), NEES/NIS (:mod:`~needle_gym.studies.consistency`), failures; in
+mean |gamma error| over the last 50 s (deg), mean |x error| from t = 30 s on (``x_err_after30``: the
+noise-jump scenario's "after the jump"), NEES/NIS (:mod:`~needle_gym.studies.consistency`), failures; in
 the loop also the final tracking error (mean |x - x_ref| over the last 10 s); for a filter with a curvature
 estimate also the fraction of runs whose estimate is within 5 % of the true k' at t = 60 s. A "last s"
 window longer than half a (shortened) episode is cut to its second half.
@@ -31,40 +33,41 @@ import numpy as np
 from .closed_loop import closed_loop_cell
 from .consistency import CONSISTENCY_KEYS, CONSISTENCY_NOTE
 from .estimation_study import estimation_cell, oracle_rollout
-from .rows import CONTROLLERS, Row, curvature_rows_available
+from .rows import CONTROLLERS, Row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
-__all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "curvature_rows_available",
-           "offline_rows", "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
+__all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED",
+           "offline_rows", "recommended_loop_rows", "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
 
 #: k'/k of the sweep (issue 10): radius of curvature 50-300 mm against the nominal 122 mm.
 RATIOS = (0.4, 0.7, 1.0, 1.5, 2.4)
-#: named scenarios swept as well, where :func:`needle_gym.list_scenarios` has them.
-EXTRA_SCENARIOS = ("curvature-unknown", "noise-jump")
+#: named scenarios swept as well (every row, offline and in the loop): those issue 10's acceptance names.
+EXTRA_SCENARIOS = ("paper-table3", "nominal", "curvature-unknown", "noise-jump", "outliers-dropouts")
+#: the recommended preset: in the loop on every scenario of :func:`needle_gym.list_scenarios` as well.
+RECOMMENDED = "robust-ukf"
 FINAL_WINDOW = 10.0  # s: the final tracking error is the mean |x - x_ref| over the last 10 s
 GAMMA_WINDOW = 50.0  # s: mean |gamma error| over the last 50 s
 CURVATURE_CHECK = (60.0, 0.05)  # the curvature estimate within 5 % of k' at t = 60 s
-_SETTINGS_VERSION = 1
+AFTER_TIME = 30.0  # s: x error from t = 30 s on (noise-jump: the variance x25 from t = 30 s)
+_SETTINGS_VERSION = 2  # 2: the cells hold x_err_after30
 
 
 def mismatch_scenario(ratio: float, base: str = "paper-table3"):
     """``base`` with the true curvature ``k' = ratio * k`` at every step (the filter and the controller are
-    still told k): ``uncertainty.Scaled(ratio)`` where it exists, else the one-layer
-    ``TissueLayers((0.0,), (ratio,))``, which gives the same k' (``k * (ratio + 0 depth)``)."""
+    still told k): ``uncertainty.Scaled(ratio)``."""
     from .. import uncertainty
     from ..scenarios import get_scenario
 
     r = float(ratio)
     if not (math.isfinite(r) and r > 0):
         raise ValueError(f"ratio must be a finite k'/k > 0, got ratio={ratio!r}")
-    scaled = getattr(uncertainty, "Scaled", None)
-    model = scaled(r) if scaled is not None else uncertainty.TissueLayers((0.0,), (r,))
+    model = uncertainty.Scaled(r)
     sc = get_scenario(base)
     return sc.with_(name=f"{base} k'/k={r:g}", description=f"{sc.description}; true curvature {r:g} x nominal",
                     curvature=model, assumed=tuple(dict.fromkeys(sc.assumed + ("curvature",))))
 
 
-def offline_rows(filter_names, curvature: bool) -> list[Row]:
+def offline_rows(filter_names, curvature: bool = True) -> list[Row]:
     """Each filter; with ``curvature`` also each filter estimating k'."""
     rows = [Row(f, f) for f in filter_names]
     if curvature:
@@ -72,7 +75,7 @@ def offline_rows(filter_names, curvature: bool) -> list[Row]:
     return rows
 
 
-def loop_rows(filter_names, curvature: bool) -> list[Row]:
+def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
     """FL on the true state, each filter + nominal-curvature FL; with ``curvature`` also each filter
     estimating k' with the nominal FL and with the certainty-equivalence FL (``CE-FL``)."""
     rows = [Row("oracle (true state) + FL")] + [Row(f"{f} + FL", f) for f in filter_names]
@@ -80,6 +83,29 @@ def loop_rows(filter_names, curvature: bool) -> list[Row]:
         rows += [Row(f"{f} +k' + FL", f, estimate_curvature=True) for f in filter_names]
         rows += [Row(f"{f} +k' + CE-FL", f, estimate_curvature=True, curvature_feedback=True) for f in filter_names]
     return rows
+
+
+def recommended_loop_rows(name: str = RECOMMENDED) -> list[Row]:
+    """The loop rows of the recommended filter alone (on the scenarios the full rows do not cover): FL on
+    the true state, the filter + FL, with k' + FL and with k' + CE-FL."""
+    return [r for r in loop_rows([name]) if r.filter in (None, name)]
+
+
+def _priority(row: Row, mode: str) -> int:
+    """Order of the cells: 0 the recommended filter, the UKF (its reference) and FL on the true state; 1 the
+    ASVD-UKF (the paper's); 2 the other filters; 3 the other filters' curvature state with the nominal FL."""
+    if row.filter in (None, RECOMMENDED, "ukf"):
+        return 0
+    if row.filter == "asvd-ukf":
+        return 1
+    return 3 if mode == "loop" and row.estimate_curvature and not row.curvature_feedback else 2
+
+
+def _settings(scenario, mode: str, row: Row, n_runs: int, seed: int, max_time) -> dict:
+    """The key of a cell in the :class:`~needle_gym.studies.store.CellStore`."""
+    sc_key = scenario if isinstance(scenario, str) else repr(scenario)
+    return dict(study="curvature-sweep", v=_SETTINGS_VERSION, scenario=sc_key, n_runs=n_runs, seed=seed,
+                max_time=max_time, mode=mode, row=row.settings())
 
 
 def _window(T1: int, dt: float, seconds: float) -> slice:
@@ -99,12 +125,21 @@ def _curvature_estimate(est: np.ndarray, ro, k_hat=None) -> np.ndarray | None:
     return None
 
 
+def _after(T1: int, dt: float, t0: float) -> slice:
+    """Steps with ``t >= t0`` (the second half of the steps 1..T in an episode not longer than ``t0``)."""
+    k = int(round(t0 / dt))
+    return slice(max(k if k < T1 else T1 // 2, 1), T1)
+
+
 def _estimate_metrics(est, ro, failed, k_hat=None) -> tuple[dict, dict]:
-    """Per-run gamma error (deg, last 50 s) and, with a curvature estimate, the 5 %-at-60 s hit rate."""
+    """Per-run gamma error (deg, last 50 s), x error from t = 30 s on and, with a curvature estimate, the
+    5 %-at-60 s hit rate."""
     T1 = ro.state.shape[1]
     w = _window(T1, ro.dt, GAMMA_WINDOW)
     g = np.where(failed[:, None], 0.0, est[:, w, 2] - ro.state[:, w, 2])
-    per_run = {"gamma_abs_deg": np.degrees(np.mean(np.abs(g), axis=1))}
+    a = _after(T1, ro.dt, AFTER_TIME)
+    x = np.where(failed[:, None], 0.0, est[:, a, 0] - ro.state[:, a, 0])
+    per_run = {"gamma_abs_deg": np.degrees(np.mean(np.abs(g), axis=1)), "x_err_after30": np.mean(np.abs(x), axis=1)}
     out = {}
     k_hat = _curvature_estimate(est, ro, k_hat)
     if k_hat is not None:
@@ -148,68 +183,85 @@ def loop_cell(row: Row, scenario, n_runs: int, seed: int, progress: bool = False
 def _variants(ratios, scenarios, base):
     from ..scenarios import list_scenarios
 
-    out = [(f"k'/k = {r:g}", mismatch_scenario(r, base)) for r in ratios]
     missing = [s for s in scenarios if s not in list_scenarios()]
-    out += [(s, s) for s in scenarios if s in list_scenarios()]
-    return out, missing
+    if missing:
+        raise ValueError(f"scenarios must be among {list_scenarios()}, got {missing}")
+    return [(f"k'/k = {r:g}", mismatch_scenario(r, base)) for r in ratios] + [(s, s) for s in scenarios]
 
 
 def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int = 200, seed: int = 0,
                         ratios=RATIOS, filter_names=None, scenarios=EXTRA_SCENARIOS, base: str = "paper-table3",
-                        offline: bool = True, in_loop: bool = True, resume: bool = True, progress: bool = False,
-                        max_time: float | None = None, log=print) -> dict:
+                        offline: bool = True, in_loop: bool = True, all_scenarios: bool = True,
+                        resume: bool = True, progress: bool = False, max_time: float | None = None,
+                        budget: float | None = None, log=print) -> dict:
     """The sweep into ``out_dir``: ``sweep_offline.md/.csv`` and ``sweep_loop.md/.csv`` (one row per variant
-    and row), ``run.json``. ``filter_names``: default every preset of :func:`filters.list_filters`. Rows that
-    need the curvature API of the engine are left out (and said so) while it does not exist."""
+    and row), ``run.json``. ``filter_names``: default every preset of :func:`filters.list_filters`.
+    ``scenarios``: named scenarios (every row); ``all_scenarios``: also :func:`recommended_loop_rows` in the
+    loop on every other scenario of :func:`needle_gym.list_scenarios` (when the recommended filter is among
+    ``filter_names``). The cells run in the order of :func:`_priority` (the acceptance figures first); with
+    ``budget`` (s) no new cell starts after that wall time: the rest is cut (listed in ``run.json``) and the
+    tables hold the cells computed."""
     import filters
+
+    from ..scenarios import list_scenarios
 
     t0 = time.perf_counter()
     names = list(filters.list_filters() if filter_names is None else filter_names)
-    have = curvature_rows_available()
-    for mode, ok in have.items():
-        if not ok:
-            log(f"  curvature-estimation rows ({mode}) left out: the engine has no such option yet")
-    variants, missing = _variants(ratios, scenarios, base)
-    for s in missing:
-        log(f"  scenario {s!r} left out: not in needle_gym.list_scenarios() yet")
+    variants = _variants(ratios, scenarios, base)
+    full = len(variants)
+    if all_scenarios and in_loop and RECOMMENDED in names:
+        variants += [(s, s) for s in list_scenarios() if s not in scenarios]
     store = CellStore(out_dir, resume=resume)
     env = {} if max_time is None else {"max_time": max_time}
-    results = {"offline": [], "loop": []}
-    for label, scenario in variants:
-        sc_key = scenario if isinstance(scenario, str) else repr(scenario)
-        common = dict(study="curvature-sweep", v=_SETTINGS_VERSION, scenario=sc_key, n_runs=n_runs, seed=seed,
-                      max_time=max_time)
-        if offline:
-            cache = {}
-
-            def get_ro(scenario=scenario, cache=cache):
-                if "ro" not in cache:
-                    cache["ro"] = oracle_rollout(scenario, n_runs, seed, progress=progress, **env)
-                return cache["ro"]
-
-            for row in offline_rows(names, have["offline"]):
-                s = store.get_or_compute(dict(common, mode="offline", row=row.settings()),
-                                         lambda row=row, get_ro=get_ro: offline_cell(get_ro(), row))
-                results["offline"].append(dict(variant=label, row=row.name, **s))
-                log(f"  offline {label:16s} {row.name:18s} mean |x err| {s['mean_abs']:.4f} mm, "
-                    f"|gamma err| {s['gamma_abs_deg']:.2f} deg, NEES {s['nees_mean']:.3g}, failed {s['failed']}")
+    cells = []  # (label, scenario, mode, row) in table order
+    for i, (label, scenario) in enumerate(variants):
+        if offline and i < full:
+            cells += [(i, label, scenario, "offline", row) for row in offline_rows(names)]
         if in_loop:
-            for row in loop_rows(names, have["loop"]):
-                s = store.get_or_compute(dict(common, mode="loop", row=row.settings()),
-                                         lambda row=row, scenario=scenario: loop_cell(row, scenario, n_runs, seed,
-                                                                                      progress, **env))
-                results["loop"].append(dict(variant=label, row=row.name, **s))
-                log(f"  loop    {label:16s} {row.name:26s} final |e| {s['final_last10']:.4f} mm, "
-                    f"failed {s['failed']}/{s['runs']}")
+            cells += [(i, label, scenario, "loop", row) for row in (loop_rows(names) if i < full
+                                                                    else recommended_loop_rows())]
+    order = sorted(range(len(cells)), key=lambda c: (_priority(cells[c][4], cells[c][3]), c))
+    rollouts, done, cut = {}, {}, []
+    for c in order:
+        i, label, scenario, mode, row = cells[c]
+        key = _settings(scenario, mode, row, n_runs, seed, max_time)
+        if budget is not None and time.perf_counter() - t0 > budget and not (
+                store.resume and os.path.exists(store.path(key))):
+            cut.append(f"{mode} {label} {row.name}")
+            continue
+
+        def get_ro(i=i, scenario=scenario):
+            if i not in rollouts:
+                rollouts[i] = oracle_rollout(scenario, n_runs, seed, progress=progress, **env)
+            return rollouts[i]
+
+        if mode == "offline":
+            compute = lambda row=row, get_ro=get_ro: offline_cell(get_ro(), row)  # noqa: E731
+        else:
+            compute = lambda row=row, scenario=scenario: loop_cell(row, scenario, n_runs, seed,  # noqa: E731
+                                                                   progress, **env)
+        s = done[c] = store.get_or_compute(key, compute)
+        if mode == "offline":
+            log(f"  offline {label:16s} {row.name:18s} mean |x err| {s['mean_abs']:.4f} mm, "
+                f"|gamma err| {s['gamma_abs_deg']:.2f} deg, NEES {s['nees_mean']:.3g}, failed {s['failed']}")
+        else:
+            log(f"  loop    {label:16s} {row.name:26s} final |e| {s['final_last10']:.4f} mm, "
+                f"failed {s['failed']}/{s['runs']}")
+    for x in cut:
+        log(f"  cut (not computed within the budget of {budget:g} s): {x}")
+    results = {"offline": [], "loop": []}
+    for c, (_, label, _, mode, row) in enumerate(cells):
+        if c in done:
+            results[mode].append(dict(variant=label, row=row.name, **done[c]))
     files = []
     for mode, rows in results.items():
         if rows:
             atomic_write(os.path.join(out_dir, f"sweep_{mode}.md"), _markdown(mode, rows, n_runs, base))
             write_csv(os.path.join(out_dir, f"sweep_{mode}.csv"), rows)
             files += [f"sweep_{mode}.md", f"sweep_{mode}.csv"]
-    meta = dict(n_runs=n_runs, seed=seed, ratios=list(ratios), filters=names, scenarios_missing=missing,
-                curvature_rows=have, seconds=time.perf_counter() - t0, cells_computed=store.computed,
-                cells_reused=store.reused, files=files)
+    meta = dict(n_runs=n_runs, seed=seed, ratios=list(ratios), filters=names, scenarios=list(scenarios),
+                recommended_scenarios=[label for label, _ in variants[full:]], seconds=time.perf_counter() - t0,
+                cells_computed=store.computed, cells_reused=store.reused, cut=cut, files=files)
     atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
     return dict(meta, **results)
 
@@ -217,17 +269,20 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
 def _markdown(mode: str, rows: list[dict], n_runs: int, base: str) -> str:
     if mode == "offline":
         cols = ["variant", "row", "mean_abs", "mean_abs_lo", "mean_abs_hi", "rmse", "gamma_abs_deg",
-                "curvature_within_5pct", "failed", *CONSISTENCY_KEYS]
+                "x_err_after30", "curvature_within_5pct", "failed", *CONSISTENCY_KEYS]
         heads = ["variant", "filter", "mean abs x err (mm)", "95% lo", "95% hi", "RMSE x (mm)",
-                 "mean abs gamma err, last 50 s (deg)", "k_hat within 5 % at 60 s", "failed runs",
+                 "mean abs gamma err, last 50 s (deg)", "mean abs x err, t >= 30 s (mm)", "k_hat within 5 % at 60 s",
+                 "failed runs",
                  "NEES", "NEES in 95% band", "NIS", "NIS in 95% band"]
         what = "every filter offline on the same trajectories (FL on the true state drives the needle)"
     else:
         cols = ["variant", "row", "final_last10", "final_last10_lo", "final_last10_hi", "track_rmse", "est_mean_abs",
-                "gamma_abs_deg", "curvature_within_5pct", "failure_rate", *CONSISTENCY_KEYS]
+                "gamma_abs_deg", "x_err_after30", "curvature_within_5pct", "failure_rate", "failed",
+                *CONSISTENCY_KEYS]
         heads = ["variant", "row", "final abs err, last 10 s (mm)", "95% lo", "95% hi", "track RMSE (mm)",
-                 "mean abs x err (mm)", "mean abs gamma err, last 50 s (deg)", "k_hat within 5 % at 60 s",
-                 "failure rate", "NEES", "NEES in 95% band", "NIS", "NIS in 95% band"]
+                 "mean abs x err (mm)", "mean abs gamma err, last 50 s (deg)", "mean abs x err, t >= 30 s (mm)",
+                 "k_hat within 5 % at 60 s", "failure rate", "failed runs", "NEES", "NEES in 95% band", "NIS",
+                 "NIS in 95% band"]
         what = "each filter in the loop of feedback linearisation (CE-FL: given the estimated curvature)"
     return (f"### Curvature mismatch, {what}\n\n{n_runs} runs per cell, the same seeds in every row; {base} with "
             f"the true curvature k' = (k'/k) x nominal, filters and controller told the nominal. {CONSISTENCY_NOTE}"
