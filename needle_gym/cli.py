@@ -149,10 +149,16 @@ def _add_sweep_curvature(p: argparse.ArgumentParser) -> None:
                    help=f"true/nominal curvature ratios k'/k (default {' '.join(f'{r:g}' for r in RATIOS)})")
     p.add_argument("--filters", nargs="+", default=None, help="filter presets (default: filters.list_filters())")
     p.add_argument("--scenarios", nargs="*", default=list(EXTRA_SCENARIOS),
-                   help=f"named scenarios swept as well where they exist (default {' '.join(EXTRA_SCENARIOS)})")
+                   help=f"named scenarios swept as well, every row (default {' '.join(EXTRA_SCENARIOS)})")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--offline-only", action="store_true", help="only the offline estimation rows")
     mode.add_argument("--loop-only", action="store_true", help="only the closed-loop rows")
+    p.add_argument("--named-only", action="store_true",
+                   help="not the recommended filter in the loop on every other scenario of list_scenarios()")
+    p.add_argument("--acceptance-only", action="store_true",
+                   help="only write OUT/acceptance.md (issue 10's criteria, met / not met) from the result files")
+    p.add_argument("--budget", type=_positive_number("a wall time in seconds > 0", "a finite time > 0"), default=None,
+                   help="no new cell starts after this many seconds (the acceptance cells run first; the rest is cut)")
     _add_study_options(p, "results/curvature_sweep", figures=False)
 
 
@@ -165,11 +171,29 @@ def _sweep_curvature(a: argparse.Namespace) -> int:
     if bad:
         print(f"{PROG} sweep-curvature: --filters must be among {filters.list_filters()}, got {bad}", file=sys.stderr)
         return 2
+    from . import list_scenarios
+    from .studies.acceptance import write_acceptance
+
+    bad = [s for s in a.scenarios if s not in list_scenarios()]
+    if bad:
+        print(f"{PROG} sweep-curvature: --scenarios must be among {list_scenarios()}, got {bad}", file=sys.stderr)
+        return 2
+    if a.acceptance_only:
+        try:
+            print(write_acceptance(a.out))
+        except ValueError as exc:
+            print(f"{PROG} sweep-curvature: {exc}", file=sys.stderr)
+            return 2
+        return 0
     r = run_curvature_sweep(a.out, n_runs=a.runs, seed=a.seed, ratios=a.ratios, filter_names=a.filters,
                             scenarios=a.scenarios, offline=not a.loop_only, in_loop=not a.offline_only,
+                            all_scenarios=not a.named_only, budget=a.budget,
                             resume=not a.no_resume, progress=a.progress, max_time=a.max_time)
     print(f"curvature sweep: {r['seconds']:.1f} s ({r['cells_computed']} cells computed, {r['cells_reused']} "
           f"reused), results in {a.out}/: {', '.join(r['files'])}")
+    if r["files"]:
+        write_acceptance(a.out)
+        print(f"acceptance summary: {a.out}/acceptance.md")
     return 0
 
 

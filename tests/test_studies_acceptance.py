@@ -1,0 +1,111 @@
+"""The acceptance summary of issue 10 (needle_gym.studies.acceptance): it reads the sweep's result files and
+decides met / not met at the boundary of each target."""
+
+import json
+
+import pytest
+
+from needle_gym import cli
+from needle_gym.studies.acceptance import acceptance_criteria, read_sweep, write_acceptance
+from needle_gym.studies.consistency import chi2_band
+from needle_gym.studies.store import write_csv
+
+R, RK = "robust-ukf", "robust-ukf +k'"
+LOOP = ("ukf + FL", "asvd-ukf + FL", "robust-ukf + FL", "robust-ukf +k' + FL", "robust-ukf +k' + CE-FL")
+LO, HI = (float(x) for x in chi2_band(1000, 4))
+
+
+def _off(variant, row, **kw):
+    base = dict(variant=variant, row=row, runs=1000, failed=0, mean_abs=1.0, x_err_after30=1.0, gamma_abs_deg=0.5,
+                nees_mean=4.0, nees_in_band=0.9)
+    return dict(base, **kw)
+
+
+def _loop(variant, row, **kw):
+    base = dict(variant=variant, row=row, runs=1000, failed=0, est_mean_abs=1.0, x_err_after30=1.0,
+                final_last10=0.03, gamma_abs_deg=0.5, curvature_within_5pct=0.9)
+    return dict(base, **kw)
+
+
+def _sweep(tmp_path, off=None, loop=None, ratios=(0.4, 2.4)):
+    """A synthetic sweep: every criterion exactly at its boundary (met) unless ``off``/``loop`` override a cell
+    ``{(variant, row): {column: value}}``."""
+    off, loop = off or {}, loop or {}
+    variants = ["paper-table3", "nominal", "curvature-unknown", "noise-jump", "outliers-dropouts"]
+    o = []
+    for v in variants:
+        for row in ("ukf", R, RK):
+            kw = dict(mean_abs=1.05, x_err_after30=0.7) if row == RK else {}
+            if v == "outliers-dropouts" and row == RK:
+                kw["mean_abs"] = 0.7
+            if v == "curvature-unknown" and row == RK:
+                kw.update(curvature_within_5pct=0.9, gamma_abs_deg=1.0)
+            o.append(_off(v, row, **dict(kw, **off.get((v, row), {}))))
+    lp = []
+    for v in [f"k'/k = {r:g}" for r in ratios] + variants + ["breathing"]:
+        for row in LOOP if v != "breathing" else LOOP[2:]:
+            lp.append(_loop(v, row, **loop.get((v, row), {})))
+    d = tmp_path / "sw"
+    d.mkdir()
+    write_csv(str(d / "sweep_offline.csv"), o)
+    write_csv(str(d / "sweep_loop.csv"), lp)
+    (d / "run.json").write_text(json.dumps(dict(n_runs=1000, seed=0, ratios=list(ratios), scenarios=variants,
+                                                recommended_scenarios=["breathing"], cut=[])))
+    return str(d)
+
+
+def _verdicts(d):
+    return [c.met for c in acceptance_criteria(*read_sweep(d))]
+
+
+def test_every_criterion_met_at_its_boundary(tmp_path):
+    d = _sweep(tmp_path)
+    crit = acceptance_criteria(*read_sweep(d))
+    assert all(c.met is True for c in crit), [c.what for c in crit if c.met is not True]
+    text = write_acceptance(d)
+    assert open(f"{d}/acceptance.md").read() == text
+    assert "paper-table3: robust-ukf +k' mean |x err| / UKF's = 1.05" in text and "(target <= 1.05): **met**" in text
+    assert f"95 % band [{LO:.3f}, {HI:.3f}]" in text and "inside; fraction of steps in band 0.9" in text
+    assert "in 90 % of runs" in text and "k'/k = 0.4: 0.03 mm, 2.4: 0.03 mm" in text
+    assert "not met" not in text and "not measured" not in text
+
+
+@pytest.mark.parametrize("off, loop, index", [
+    ({("paper-table3", RK): dict(mean_abs=1.0501)}, {}, 0),  # just over 1.05 x the UKF's
+    ({("nominal", RK): dict(nees_mean=HI + 1e-6)}, {}, 3),  # the mean NEES just above the band
+    ({("nominal", RK): dict(nees_mean=LO - 1e-6)}, {}, 3),  # ... just below it
+    ({("curvature-unknown", RK): dict(curvature_within_5pct=0.899)}, {}, 4),
+    ({("curvature-unknown", RK): dict(gamma_abs_deg=1.001)}, {}, 5),
+    ({}, {("k'/k = 2.4", "robust-ukf +k' + CE-FL"): dict(final_last10=0.0301)}, 6),  # one ratio over 0.03 mm
+    ({("noise-jump", RK): dict(x_err_after30=0.7001)}, {}, 7),
+    ({}, {("outliers-dropouts", "robust-ukf + FL"): dict(failed=1)}, 8),
+    ({("outliers-dropouts", RK): dict(mean_abs=0.7001)}, {}, 9),
+])
+def test_a_figure_just_past_its_target_is_not_met(tmp_path, off, loop, index):
+    v = _verdicts(_sweep(tmp_path, off, loop))
+    assert v[index] is False and all(x is True for i, x in enumerate(v) if i != index and i < 10)
+
+
+def test_failures_per_scenario_and_missing_rows(tmp_path):
+    d = _sweep(tmp_path, loop={("breathing", "robust-ukf +k' + CE-FL"): dict(failed=2)})
+    crit = acceptance_criteria(*read_sweep(d))
+    line = [c for c in crit if c.what.startswith("breathing:")][0]
+    assert line.met is False and "robust-ukf +k' + CE-FL: 2" in line.what
+    assert crit[-1].met is False and "failures on breathing" in crit[-1].what
+    d2 = tmp_path / "partial"
+    d2.mkdir()
+    write_csv(str(d2 / "sweep_offline.csv"), [_off("paper-table3", "ukf")])  # no robust-ukf row, no loop file
+    crit = acceptance_criteria(*read_sweep(str(d2)))
+    off, loop, meta = read_sweep(str(d2))
+    assert loop == {} and meta == {} and off[("paper-table3", "ukf")]["mean_abs"] == 1.0
+    assert crit[0].met is None and "not measured" in crit[0].line() and crit[-1].met is None
+    with pytest.raises(ValueError, match="directory must hold"):
+        write_acceptance(str(tmp_path / "nothing"))
+
+
+def test_acceptance_only_flag(tmp_path, capsys):
+    d = _sweep(tmp_path)
+    assert cli.main(["sweep-curvature", "--acceptance-only", "--out", d]) == 0
+    assert "**met**" in capsys.readouterr().out
+    assert cli.main(["sweep-curvature", "--acceptance-only", "--out", str(tmp_path / "none")]) == 2
+    assert cli.main(["sweep-curvature", "--scenarios", "atlantis", "--out", d]) == 2
