@@ -11,7 +11,8 @@ from needle_gym.studies.consistency import chi2_band
 from needle_gym.studies.store import write_csv
 
 R, RK = "robust-ukf", "robust-ukf +k'"
-LOOP = ("ukf + FL", "asvd-ukf + FL", "robust-ukf + FL", "robust-ukf +k' + FL", "robust-ukf +k' + CE-FL")
+LOOP = ("oracle (true state) + FL", "ukf + FL", "asvd-ukf + FL", "robust-ukf + FL", "robust-ukf +k' + FL",
+        "robust-ukf +k' + CE-FL")
 LO, HI = (float(x) for x in chi2_band(1000, 4))
 
 
@@ -43,7 +44,7 @@ def _sweep(tmp_path, off=None, loop=None, ratios=(0.4, 2.4)):
             o.append(_off(v, row, **dict(kw, **off.get((v, row), {}))))
     lp = []
     for v in [f"k'/k = {r:g}" for r in ratios] + variants + ["breathing"]:
-        for row in LOOP if v != "breathing" else LOOP[2:]:
+        for row in LOOP if v != "breathing" else LOOP[:1] + LOOP[3:]:
             lp.append(_loop(v, row, **loop.get((v, row), {})))
     d = tmp_path / "sw"
     d.mkdir()
@@ -90,7 +91,8 @@ def test_failures_per_scenario_and_missing_rows(tmp_path):
     d = _sweep(tmp_path, loop={("breathing", "robust-ukf +k' + CE-FL"): dict(failed=2)})
     crit = acceptance_criteria(*read_sweep(d))
     line = [c for c in crit if c.what.startswith("breathing:")][0]
-    assert line.met is False and "robust-ukf +k' + CE-FL: 2" in line.what
+    assert line.met is False and "robust-ukf +k' + CE-FL: 2 (FL on the true state: 0)" in line.what
+    assert line.what.startswith("breathing: robust-ukf failures in the loop robust-ukf + FL: 0, ")
     assert crit[-1].met is False and "failures on breathing" in crit[-1].what
     d2 = tmp_path / "partial"
     d2.mkdir()

@@ -4,6 +4,8 @@
 
 One line per estimation / closed-loop criterion of the issue's "What it must show" (not speed, not tests):
 the measured figure(s), the target and ``met`` / ``not met`` (``not measured`` where the sweep lacks the row).
+The failure lines give the failures of FL on the true state beside the filter's (a start outside the safe
+region fails every row).
 "The recommended filter with curvature estimation" is the row ``robust-ukf +k'`` offline (the estimation
 study's protocol: FL on the true state drives the needle, every filter on the same measurements) and the rows
 ``robust-ukf + FL``, ``robust-ukf +k' + FL``, ``robust-ukf +k' + CE-FL`` in the loop. An estimation criterion
@@ -29,6 +31,7 @@ __all__ = ["Criterion", "acceptance_criteria", "read_sweep", "write_acceptance",
 
 ROBUST = "robust-ukf"  #: the recommended preset
 REFERENCE = "ukf"  #: the filter the issue's ratios compare with
+ORACLE = "oracle (true state) + FL"
 LOOP_ROWS = (f"{ROBUST} + FL", f"{ROBUST} +k' + FL", f"{ROBUST} +k' + CE-FL")
 RATIO_TARGET = 1.05  # paper-table3 / nominal: within 5 % of the UKF's mean |x error|
 CURVATURE_TARGET = (0.90, 1.0, 0.03)  # k_hat within 5 % in >= 90 % of runs; |gamma err| <= 1 deg; final |e| mm
@@ -169,7 +172,9 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
         n = sum(f for _, f in fl)
         if not n == 0:
             bad.append(v)
-        out.append(Criterion(f"{v}: {ROBUST} failures in the loop " + ", ".join(f"{r}: {_f(f, 4)}" for r, f in fl),
+        oracle = _get(loop, v, ORACLE, "failed")
+        out.append(Criterion(f"{v}: {ROBUST} failures in the loop " + ", ".join(f"{r}: {_f(f, 4)}" for r, f in fl)
+                             + (f" (FL on the true state: {_f(oracle, 4)})" if math.isfinite(oracle) else ""),
                              "0", None if not all(math.isfinite(f) for _, f in fl) else n == 0))
     expected = meta.get("scenarios", []) + meta.get("recommended_scenarios", [])
     missing = [s for s in expected if s not in measured]
