@@ -171,13 +171,38 @@ def _loop_metrics(ro, failed):
     return per_run, extra
 
 
+class _ValidCurvature:
+    """A controller taking ``curvature=`` at call time, given its own nominal curvature in the rows whose
+    ``curvature`` is not a finite number > 0 (a diverged filter's k_hat, e.g. exp of a log k' that underflowed);
+    ``bad (B,)`` marks the rows that ever were."""
+
+    def __init__(self, controller):
+        self.controller, self.bad = controller, None
+
+    def __call__(self, states, t, curvature=None):
+        if curvature is None:
+            return self.controller(states, t)
+        k = np.asarray(curvature, dtype=np.float64)
+        bad = ~(np.isfinite(k) & (k > 0))
+        self.bad = bad if self.bad is None else self.bad | bad
+        if bad.any():
+            k = np.where(bad, self.controller.curvature, k)
+        return self.controller(states, t, curvature=k)
+
+
 def loop_cell(row: Row, scenario, n_runs: int, seed: int, progress: bool = False, **env_kwargs) -> dict:
     """One row in the loop: :func:`~needle_gym.studies.closed_loop.closed_loop_cell` plus the final tracking
-    error over the last 10 s, the gamma error and the curvature metrics."""
+    error over the last 10 s, the gamma error and the curvature metrics. A CE-FL row also reports
+    ``k_hat_invalid``: the runs whose k_hat was ever not a finite number > 0 (the FL got the nominal there)."""
     kw = row.rollout_kwargs()
     filt = kw.pop("filter")
-    return closed_loop_cell(row.make_controller(), scenario, filt, n_runs, seed, progress, metrics=_loop_metrics,
-                            **kw, **env_kwargs)[0]
+    ctrl = row.make_controller()
+    if row.curvature_feedback:
+        ctrl = _ValidCurvature(ctrl)
+    s = closed_loop_cell(ctrl, scenario, filt, n_runs, seed, progress, metrics=_loop_metrics, **kw, **env_kwargs)[0]
+    if row.curvature_feedback:
+        s["k_hat_invalid"] = 0 if ctrl.bad is None else int(ctrl.bad.sum())
+    return s
 
 
 def _variants(ratios, scenarios, base):
@@ -278,11 +303,11 @@ def _markdown(mode: str, rows: list[dict], n_runs: int, base: str) -> str:
     else:
         cols = ["variant", "row", "final_last10", "final_last10_lo", "final_last10_hi", "track_rmse", "est_mean_abs",
                 "gamma_abs_deg", "x_err_after30", "curvature_within_5pct", "failure_rate", "failed",
-                *CONSISTENCY_KEYS]
+                "k_hat_invalid", *CONSISTENCY_KEYS]
         heads = ["variant", "row", "final abs err, last 10 s (mm)", "95% lo", "95% hi", "track RMSE (mm)",
                  "mean abs x err (mm)", "mean abs gamma err, last 50 s (deg)", "mean abs x err, t >= 30 s (mm)",
-                 "k_hat within 5 % at 60 s", "failure rate", "failed runs", "NEES", "NEES in 95% band", "NIS",
-                 "NIS in 95% band"]
+                 "k_hat within 5 % at 60 s", "failure rate", "failed runs", "CE-FL runs with an invalid k_hat", "NEES",
+                 "NEES in 95% band", "NIS", "NIS in 95% band"]
         what = "each filter in the loop of feedback linearisation (CE-FL: given the estimated curvature)"
     return (f"### Curvature mismatch, {what}\n\n{n_runs} runs per cell, the same seeds in every row; {base} with "
             f"the true curvature k' = (k'/k) x nominal, filters and controller told the nominal. {CONSISTENCY_NOTE}"
