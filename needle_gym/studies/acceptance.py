@@ -145,10 +145,12 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     have = [v for _, v in finals]
     met = None if not have or not all(math.isfinite(v) for v in have) else all(v <= final_t for v in have)
     cu_final = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "final_last10")
+    fails = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} +k' + CE-FL", "failed")) for r in ratios]
     out.append(Criterion(f"{ROBUST} +k' + CE-FL in the loop, final |e| (last 10 s) at k'/k = "
                          + ", ".join(f"{r:g}: {_f(v, 3)} mm" for r, v in finals)
                          + f"; on {cu} {_f(cu_final, 3)} mm (nominal FL on {ROBUST}: "
-                         + ", ".join(f"{r:g}: {_f(v, 3)}" for r, v in nominal_fl) + " mm)",
+                         + ", ".join(f"{r:g}: {_f(v, 3)}" for r, v in nominal_fl) + " mm); failed runs of the "
+                         "CE-FL row (left out of |e|): " + ", ".join(f"{r:g}: {_f(f, 4)}" for r, f in fails),
                          f"<= {final_t:g} mm at every k'/k", met))
     out.append(_x_ratio(offline, loop, "noise-jump", "x_err_after30", ROBUST_TARGET,
                         "mean |x err| after the jump (t >= 30 s)"))
