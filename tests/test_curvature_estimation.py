@@ -306,3 +306,30 @@ def test_log_k_is_clipped_to_a_needle_radius_and_the_estimator_pickles():
     env.reset(seed=0)
     est = pickle.loads(pickle.dumps(env.unwrapped.estimator))
     assert est.estimate_curvature and est.filter.fx(np.zeros((1, 4)), None).shape == (1, 4)
+
+
+def test_rollout_gives_the_controller_the_nominal_where_the_curvature_estimate_is_invalid(monkeypatch):
+    """A diverged filter's k_hat may be NaN or 0 (exp of an underflowed log k'): the rollout hands the
+    certainty-equivalence controller the nominal k in those rows (they are marked in curvature_fallback) instead of
+    crashing on the controller's input check, and the other rows are untouched."""
+    from controllers import FeedbackLinearization
+    from needle_gym.estimation import EnvEstimator
+    from needle_gym.studies.rollout import rollout
+
+    kw = dict(scenario="paper-table3", n_runs=3, seed=0, filter="ukf", estimate_curvature=True,
+              curvature_feedback=True, max_time=2.0)
+    ref = rollout(FeedbackLinearization(), **kw)
+    assert not ref.curvature_fallback.any()
+    good = EnvEstimator.curvature_estimate
+    seen = []
+
+    def spy(states, t, curvature=None):
+        seen.append(np.array(curvature))
+        return FeedbackLinearization()(states, t, curvature=curvature)
+
+    monkeypatch.setattr(EnvEstimator, "curvature_estimate",
+                        property(lambda self: good.fget(self) * [1.0, np.nan, 0.0]))  # row 1 NaN, row 2 zero
+    ro = rollout(spy, **kw)
+    np.testing.assert_array_equal(ro.curvature_fallback, [False, True, True])
+    assert all(np.all(c[1:] == ro.config.scenario.kappa) for c in seen)
+    np.testing.assert_array_equal(ro.state[0], ref.state[0])

@@ -173,18 +173,3 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
                                    **kw)["recommended_scenarios"]
     with pytest.raises(ValueError, match="scenarios must be among"):
         run_curvature_sweep(out, scenarios=("atlantis",), log=lambda *a: None)
-
-
-def test_ce_fl_gets_the_nominal_where_k_hat_is_not_a_positive_number():
-    from needle_gym.studies.sweeps import _ValidCurvature
-
-    fl = FeedbackLinearization()
-    states = np.array([[0.5, 0.1, 0.2]] * 3)
-    c = _ValidCurvature(FeedbackLinearization())
-    u = c(states, 1.0, curvature=np.array([0.5 * fl.curvature, 0.0, np.nan]))
-    np.testing.assert_array_equal(c.bad, [False, True, True])
-    np.testing.assert_array_equal(u[1:], fl(states, 1.0)[1:])  # the nominal in the bad rows
-    assert u[0] == fl(states[:1], 1.0, curvature=0.5 * fl.curvature)[0] and u[0] != u[1]
-    np.testing.assert_array_equal(c(states, 1.0), fl(states, 1.0))
-    c(states, 1.0, curvature=np.full(3, fl.curvature))
-    np.testing.assert_array_equal(c.bad, [False, True, True])  # ever bad

@@ -41,6 +41,8 @@ class Rollout:
         terminated: ``(R,)`` the run left the safe region.
         curvature_estimate, curvature_estimate_sd: with ``estimate_curvature``, the filter's ``k_hat`` and its sd
             (1/mm), ``(R, T+1)`` (else None).
+        curvature_fallback: with ``curvature_feedback``, ``(R,)``: the runs whose curvature estimate was ever not a
+            finite number > 0 (a diverged filter); the controller got the scenario's nominal k there.
         nees, nis: the in-loop filter's NEES and NIS per run and step ``(R, T+1)`` (NaN at k = 0 and where
             undefined; :mod:`~needle_gym.studies.consistency`), their dof ``nees_dof``/``nis_dof`` (None for
             true-state feedback).
@@ -61,6 +63,7 @@ class Rollout:
     terminated: np.ndarray
     curvature_estimate: np.ndarray | None = None
     curvature_estimate_sd: np.ndarray | None = None
+    curvature_fallback: np.ndarray | None = None
     nees: np.ndarray | None = None
     nis: np.ndarray | None = None
     nees_dof: int | None = None
@@ -170,10 +173,17 @@ def rollout(
             rec["curvature_estimate_sd"][:, k] = info["curvature_estimate_sd"]
 
     record(0, info)
+    fallback = np.zeros(R, dtype=bool)
     bar = _progress(steps, progress, f"rollout {cfg.scenario.name} x{R}")
     for k in range(steps):
         states = info["estimate"] if in_loop else info["state"]
-        k_hat = info["curvature_estimate"] if curvature_feedback else None
+        k_hat = None
+        if curvature_feedback:  # a diverged row's k_hat may be NaN or 0: the controller gets the nominal there
+            k_hat = info["curvature_estimate"]
+            bad = ~(np.isfinite(k_hat) & (k_hat > 0))
+            if bad.any():
+                fallback |= bad
+                k_hat = np.where(bad, cfg.scenario.kappa, k_hat)
         a = _policy_action(controller, obs, states, info["t"], cfg.u_max, k_hat).astype(np.float32)
         obs, _, term, trunc, info = env.step(a[:, None])
         rec["u"][:, k] = a.astype(np.float64) * cfg.u_max  # exactly what the env applied
@@ -187,6 +197,8 @@ def rollout(
             bar.update(1)
     if bar is not None:
         bar.close()
+    if curvature_feedback:
+        rec["curvature_fallback"] = fallback
     if cons is not None:
         rec.update(nees=cons.nees, nis=cons.nis, nees_dof=cons.dim_x, nis_dof=cons.dim_z)
     return Rollout(config=cfg, seed=seed, estimate=rec.pop("estimate", None),

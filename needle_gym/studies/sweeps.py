@@ -171,37 +171,16 @@ def _loop_metrics(ro, failed):
     return per_run, extra
 
 
-class _ValidCurvature:
-    """A controller taking ``curvature=`` at call time, given its own nominal curvature in the rows whose
-    ``curvature`` is not a finite number > 0 (a diverged filter's k_hat, e.g. exp of a log k' that underflowed);
-    ``bad (B,)`` marks the rows that ever were."""
-
-    def __init__(self, controller):
-        self.controller, self.bad = controller, None
-
-    def __call__(self, states, t, curvature=None):
-        if curvature is None:
-            return self.controller(states, t)
-        k = np.asarray(curvature, dtype=np.float64)
-        bad = ~(np.isfinite(k) & (k > 0))
-        self.bad = bad if self.bad is None else self.bad | bad
-        if bad.any():
-            k = np.where(bad, self.controller.curvature, k)
-        return self.controller(states, t, curvature=k)
-
-
 def loop_cell(row: Row, scenario, n_runs: int, seed: int, progress: bool = False, **env_kwargs) -> dict:
     """One row in the loop: :func:`~needle_gym.studies.closed_loop.closed_loop_cell` plus the final tracking
     error over the last 10 s, the gamma error and the curvature metrics. A CE-FL row also reports
     ``k_hat_invalid``: the runs whose k_hat was ever not a finite number > 0 (the FL got the nominal there)."""
     kw = row.rollout_kwargs()
     filt = kw.pop("filter")
-    ctrl = row.make_controller()
+    s, ro = closed_loop_cell(row.make_controller(), scenario, filt, n_runs, seed, progress, metrics=_loop_metrics,
+                             **kw, **env_kwargs)
     if row.curvature_feedback:
-        ctrl = _ValidCurvature(ctrl)
-    s = closed_loop_cell(ctrl, scenario, filt, n_runs, seed, progress, metrics=_loop_metrics, **kw, **env_kwargs)[0]
-    if row.curvature_feedback:
-        s["k_hat_invalid"] = 0 if ctrl.bad is None else int(ctrl.bad.sum())
+        s["k_hat_invalid"] = int(ro.curvature_fallback.sum())
     return s
 
 
