@@ -257,6 +257,12 @@ def test_estimate_mode_is_the_default_and_matches_info():
     np.testing.assert_allclose(obs[:3], info["estimate"], rtol=1e-6)
     assert info["estimate_cov"].shape == (3, 3)
     assert abs(info["estimate"][0] - info["state"][0]) < 0.2  # the filter tracks x (measurement sd 0.14 mm)
+    errs = []
+    for _ in range(300):
+        obs, r, term, trunc, info = env.step(np.full(1, 0.1, np.float32))
+        errs.append(abs(info["estimate"][0] - info["state"][0]))
+    # it filters: about 0.011 mm against the raw frames' 0.115 mm (a "filter" passing the frame on would fail)
+    assert np.mean(errs) < 0.04
 
 
 def test_single_env_estimate_row_clips_like_the_array_observation():

@@ -157,7 +157,7 @@ def test_sage_husa_mean_estimate_optional():
     fx, hx = needle_models()
     d = default_filter_setup(R0=R_true)
     B, T = 10, 400
-    us, ys, _ = needle_run(B, T, R_true, seed=4)
+    us, ys, xs = needle_run(B, T, R_true, seed=4)
     ys = ys + 0.3  # a constant measurement bias
     off = make_filter("aukf", fx, hx, np.tile(S0, (B, 1)), d["P0"], d["Q"], d["R"])
     on = make_filter("aukf", fx, hx, np.tile(S0, (B, 1)), d["P0"], d["Q"], d["R"], estimate_mean=True)
@@ -166,6 +166,10 @@ def test_sage_husa_mean_estimate_optional():
         on.step(ys[t], us[t])
     assert np.all(off.r == 0.0)
     assert np.all(on.r != 0.0) and np.all(np.isfinite(on.r))
+    # it finds the planted 0.3 mm bias (mean 0.31 over the rows) and so removes it from the estimate of x
+    assert abs(np.mean(on.r) - 0.3) < 0.05 and np.all(np.abs(on.r - 0.3) < 0.15)
+    x_true = xs[-1][:, 0]
+    assert np.mean(np.abs(on.x[:, 0] - x_true)) < 0.5 * np.mean(np.abs(off.x[:, 0] - x_true))
     # single-row scalar path = batched path
     one = make_filter("aukf", fx, hx, S0, d["P0"], d["Q"], d["R"], estimate_mean=True)
     for t in range(T):

@@ -61,6 +61,11 @@ def test_closed_loop_cell_counts_failures():
     assert s["failure_rate"] == 1.0 and s["terminated"] == 3  # spinning the bevel drives gamma past 80 deg
     s, ro = closed_loop_cell(FeedbackLinearization(), "nominal", "ukf", 3, 0, max_time=10.0)
     assert s["failed"] == 0 and 0 < s["track_rmse"] < 3.0
+    # over 60 s FL on the UKF tracks like FL on the true state (1.41 mm) and far from no control (u = 0: 2.28 mm,
+    # final |e| 4.75 mm): a loop that ignored its estimate, or a cell that scored the wrong rows, would miss this
+    oracle, _ = closed_loop_cell(FeedbackLinearization(), "nominal", None, 3, 0, max_time=60.0)
+    s, _ = closed_loop_cell(FeedbackLinearization(), "nominal", "ukf", 3, 0, max_time=60.0)
+    assert abs(s["track_rmse"] / oracle["track_rmse"] - 1.0) < 0.01 and s["track_final"] < 0.2
 
 
 def test_paper_study_writes_every_table_and_figure_and_resumes(tmp_path):
