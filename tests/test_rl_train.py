@@ -87,10 +87,16 @@ def test_wrong_observation_mode_is_refused(run_dir, tmp_path):
 
 
 def test_resume_continues_from_checkpoint(run_dir):
-    s = train(TrainConfig.build("sac", obs="state", n_timesteps=1600, eval_freq=400, n_eval_envs=2,
-                                checkpoint_freq=400, out=run_dir, resume=True, progress_bar=False, tensorboard=False,
-                                hp={"learning_starts": 200, "n_envs": 4, "batch_size": 64},
-                                env_extra={"max_time": 20.0}))
+    from needle_gym.rl.train import learn, save, setup
+
+    cfg = TrainConfig.build("sac", obs="state", n_timesteps=1600, eval_freq=400, n_eval_envs=2,
+                            checkpoint_freq=400, out=run_dir, resume=True, progress_bar=False, tensorboard=False,
+                            hp={"learning_starts": 200, "n_envs": 4, "batch_size": 64}, env_extra={"max_time": 20.0})
+    run = setup(cfg)
+    # it starts from the fixture's last checkpoint (1200 decisions), not from scratch: a silent retrain would start
+    # at 0 with fresh weights
+    assert run.resumed and run.start_steps == 1200 and run.model.num_timesteps == 1200
+    s = save(run, learn(run))
     assert s["decisions"] == 1600
 
 
