@@ -164,7 +164,7 @@ def test_build_takes_n_envs_as_a_setting_over_the_yaml():
 
 def _yaml(tmp_path, text):
     path = tmp_path / "hp.yml"
-    path.write_text("NeedleSteering-v0:\n  default:\n" + "".join(f"    {line}\n" for line in text.splitlines()))
+    path.write_text("NeedleSteering-v0:\n" + "".join(f"  {line}\n" for line in text.splitlines()))
     return str(path)
 
 

@@ -1,27 +1,33 @@
-"""Hyperparameters in the rl-baselines3-zoo layout: ``hyperparams/<algo>.yml`` keyed by env id, then scenario.
+"""Hyperparameters in rl-baselines3-zoo's format: ``hyperparams/<algo>.yml``, flat keys per env id, read by the
+zoo (``python -m rl_zoo3.train --conf-file``) and, translated, by the project's trainer.
 
 Layout::
 
-    NeedleSteering-v0:
-      default:            # any scenario
-        n_envs: 16
-        n_timesteps: 2.0e5    # SB3 timesteps = decisions (one decision = action_repeat control periods)
-        policy: MlpPolicy
-        env_kwargs: {obs_mode: estimate, filter: asvd-ukf, action_repeat: 10, history: 1}
-        normalize: {norm_obs: true, norm_reward: false}
-        reward: {scale: 0.01, floor: -100}   # training reward (needle_gym.rl.wrappers.TrainingReward)
-        policy_kwargs: {net_arch: [64, 64]}
-        ...                   # every other key goes to the algorithm's constructor
-      paper-table3:       # merged over default (dicts merged key by key)
-        ...
+    NeedleSteering-v0:            # what rl-zoo reads (every scenario: the zoo keys by env id only)
+      n_envs: 8
+      n_timesteps: !!float 2e5    # SB3 timesteps = decisions (one decision = action_repeat control periods)
+      policy: MlpPolicy
+      env_kwargs: {obs_mode: estimate, filter: asvd-ukf}
+      env_wrapper:                # action repeat and history (needle_gym.rl.wrappers.repeat_and_history)
+        - needle_gym.rl.wrappers.repeat_and_history: {action_repeat: 10, history: 1, measurement_history: 10}
+      vec_env_wrapper:            # training reward (needle_gym.rl.wrappers.TrainingReward)
+        - needle_gym.rl.wrappers.TrainingReward: {scale: 0.01, floor: -100.0}
+      normalize: {norm_obs: true, norm_reward: false}
+      policy_kwargs: {net_arch: [64, 64]}
+      ...                         # every other key goes to the algorithm's constructor
+    needle-gym-trainer:           # the project trainer's settings that are zoo command-line flags
+      NeedleSteering-v0: {eval_freq: 10000, n_eval_envs: 16}
 
-As in the zoo, ``policy_kwargs`` may also be a string such as ``"dict(net_arch=[64, 64])"``, and
-``learning_rate`` may be ``"lin_3e-4"`` (linear decay to 0).
+:func:`load_hyperparams` translates an entry into the trainer's flat view (``env_kwargs`` with ``action_repeat``,
+``history``, ``measurement_history``, ...; ``reward``; ``normalize``; ``eval_freq``, ...), refusing a wrapper or
+callback the trainer cannot apply. As in the zoo, ``policy_kwargs`` may also be a string such as
+``"dict(net_arch=[64, 64])"``, and ``learning_rate`` may be ``"lin_3e-4"`` (linear decay to 0).
 
 :class:`TrainConfig` is the merged, effective setting of one run: :meth:`TrainConfig.build` reads the YAML entry,
-applies ``--hp KEY=VALUE`` overrides and the command-line choices (observation, filter, history, action repeat,
-``u_max``, timesteps, ...), and validates the result; ``needle_gym.rl.train.train(config)`` runs it and the saved
-policy's JSON records it (:mod:`controllers.policy_file`).
+applies ``--hp KEY=VALUE`` overrides (keys of the trainer's view) and the command-line choices (observation,
+filter, history, action repeat, ``u_max``, scenario, timesteps, ...), and validates the result;
+``needle_gym.rl.train.train(config)`` runs it and the saved policy's JSON records it
+(:mod:`controllers.policy_file`).
 """
 
 from __future__ import annotations
@@ -38,25 +44,46 @@ import yaml
 from controllers.history import HISTORY_REDUCE, history_window
 from controllers.observation import OBS_MODES
 
-__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TrainConfig", "load_hyperparams", "split_hyperparams", "parse_override",
-           "env_settings", "field_default"]
+__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TRAINER_KEY", "ENV_WRAPPER", "REWARD_WRAPPER", "TrainConfig",
+           "load_hyperparams", "split_hyperparams", "parse_override", "env_settings", "history_for", "field_default"]
 
 HYPERPARAMS_DIR = os.path.join(os.path.dirname(__file__), "hyperparams")
 ENV_ID = "NeedleSteering-v0"
 #: keys of a YAML entry that are not arguments of the algorithm's constructor
 SETUP_KEYS = ("n_envs", "n_timesteps", "policy", "env_kwargs", "normalize", "reward", "eval_freq", "n_eval_envs",
               "checkpoint_freq")
+#: top-level key of the trainer's own settings in a hyperparameter file (rl-zoo reads only the env id's entry)
+TRAINER_KEY = "needle-gym-trainer"
+#: the zoo ``env_wrapper`` and ``vec_env_wrapper`` the trainer applies itself (on the batched adapter)
+ENV_WRAPPER = "needle_gym.rl.wrappers.repeat_and_history"
+REWARD_WRAPPER = "needle_gym.rl.wrappers.TrainingReward"
+_ENV_WRAPPER_KEYS = ("action_repeat", "history", "measurement_history", "history_stride", "history_reduce")
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+def _entries(path: str, key: str, value) -> list[tuple[str, dict]]:
+    """A zoo wrapper / callback value (a name, ``{name: kwargs}``, or a list of them) as ``[(name, kwargs)]``."""
+    out = []
+    for item in value if isinstance(value, list) else [] if value is None else [value]:
+        if isinstance(item, str):
+            out.append((item, {}))
+        elif isinstance(item, dict) and len(item) == 1 and isinstance(next(iter(item.values())) or {}, dict):
+            name, kw = next(iter(item.items()))
+            out.append((name, dict(kw or {})))
+        else:
+            raise ValueError(f"{path}: {key} entries must be a class name or {{name: {{kwargs}}}}, got {item!r}")
     return out
 
 
 def load_hyperparams(algo: str, scenario: str = "paper-table3", env_id: str = ENV_ID, path: str | None = None) -> dict:
-    """The merged entry ``default`` + ``scenario`` of ``env_id`` in ``<algo>.yml`` (or the file at ``path``)."""
+    """The entry of ``env_id`` in ``<algo>.yml`` (or the file at ``path``), in the trainer's flat view.
+
+    The zoo entry's ``env_wrapper`` :data:`ENV_WRAPPER` becomes ``env_kwargs`` keys (``action_repeat``,
+    ``history``, ``measurement_history``, ``history_stride``, ``history_reduce``), its ``vec_env_wrapper``
+    :data:`REWARD_WRAPPER` the ``reward`` options; the :data:`TRAINER_KEY` section's entry of ``env_id`` is
+    merged over it. Any other wrapper, a ``callback`` or ``frame_stack``: ``ValueError`` (the trainer would
+    silently not apply it). Every scenario reads the same entry (rl-zoo keys by env id only; ``scenario`` is
+    accepted for the callers' sake and selects nothing: :meth:`TrainConfig.build` puts it into ``env_kwargs``).
+    """
     path = path or os.path.join(HYPERPARAMS_DIR, f"{algo.lower()}.yml")
     if not os.path.exists(path):
         raise ValueError(f"no hyperparameter file for algo={algo!r}: {path} does not exist")
@@ -64,8 +91,41 @@ def load_hyperparams(algo: str, scenario: str = "paper-table3", env_id: str = EN
         data = yaml.safe_load(f) or {}
     if env_id not in data:
         raise ValueError(f"{path} has no entry for env id {env_id!r} (has {sorted(data)})")
-    entry = data[env_id]
-    return _merge(entry.get("default", {}), entry.get(scenario, {}))
+    hp = copy.deepcopy(data[env_id])
+    if not isinstance(hp, dict) or any(isinstance(hp.get(k), dict) for k in ("default", scenario)):
+        raise ValueError(f"{path}: the entry of {env_id!r} must hold flat keys (rl-zoo's format; scenarios are env "
+                         f"keywords), got keys {sorted(hp) if isinstance(hp, dict) else hp!r}")
+    env_kwargs = dict(hp.get("env_kwargs") or {})
+    for name, kw in _entries(path, "env_wrapper", hp.pop("env_wrapper", None)):
+        if name != ENV_WRAPPER or set(kw) - set(_ENV_WRAPPER_KEYS):
+            raise ValueError(f"{path}: env_wrapper {name!r} {kw}: the project's trainer applies only {ENV_WRAPPER} "
+                             f"with keys {_ENV_WRAPPER_KEYS}")
+        env_kwargs.update(kw)
+    hp["env_kwargs"] = env_kwargs
+    for name, kw in _entries(path, "vec_env_wrapper", hp.pop("vec_env_wrapper", None)):
+        if name != REWARD_WRAPPER:
+            raise ValueError(f"{path}: vec_env_wrapper {name!r}: the project's trainer applies only {REWARD_WRAPPER}")
+        hp["reward"] = kw
+    for key in ("callback", "frame_stack", "monitor_kwargs"):
+        if key in hp:
+            raise ValueError(f"{path}: {key}={hp[key]!r} is an rl-zoo key the project's trainer does not apply; "
+                             "remove it or train with rl_zoo3.train")
+    trainer = (data.get(TRAINER_KEY) or {}).get(env_id) or {}
+    bad = set(trainer) - set(SETUP_KEYS)
+    if bad:
+        raise ValueError(f"{path}: {TRAINER_KEY}.{env_id} has unknown keys {sorted(bad)}; allowed: {SETUP_KEYS}")
+    hp.update(copy.deepcopy(trainer))
+    return hp
+
+
+def history_for(obs_mode: str, history: int | None, measurement_history: int = 10) -> int:
+    """Frames of history for ``obs_mode``: ``measurement_history`` for raw measurements (no filter), else
+    ``history`` (None: 1); the one rule of the trainer and of :func:`~needle_gym.rl.wrappers.repeat_and_history`."""
+    h = measurement_history if obs_mode == "measurement" else (1 if history is None else history)
+    if isinstance(h, bool) or not isinstance(h, int) or h < 1:
+        raise ValueError(f"history must be an integer >= 1, got {h!r} for obs_mode={obs_mode!r} (history={history!r}, "
+                         f"measurement_history={measurement_history!r})")
+    return h
 
 
 def parse_override(item: str) -> tuple[str, object]:
@@ -134,7 +194,7 @@ def env_settings(hp_env: dict, *, obs: str | None = None, filter: str | None = N
         kw["obs_mode"] = obs
     kw.setdefault("obs_mode", "estimate")
     if history is None:
-        history = h_meas if kw["obs_mode"] == "measurement" else (h_yaml or 1)
+        history = history_for(kw["obs_mode"], h_yaml, h_meas)
     if filter is not None:
         kw["filter"] = filter
     if kw["obs_mode"] != "estimate":
