@@ -1,7 +1,8 @@
 """Reinforcement learning on needle-gym with stable-baselines3 (training, evaluation, hyperparameters, benchmark).
 
-* :class:`needle_gym.rl.config.TrainConfig` — the effective settings of a run, built from the zoo-style YAML of
-  ``needle_gym/rl/hyperparams/<algo>.yml`` (keyed by env id, then scenario) and overrides, checked.
+* :class:`needle_gym.rl.config.TrainConfig` — the effective settings of a run, built from
+  ``needle_gym/rl/hyperparams/<algo>.yml`` (rl-baselines3-zoo's format: ``rl_zoo3.train --conf-file`` reads the
+  same files) and overrides, checked.
 * :func:`needle_gym.rl.train.train` — train any SB3 algorithm in parts (setup, learn, save): ``VecNormalize``
   saved with the model, an ``EvalCallback`` on a separate env with fixed seeds (:mod:`needle_gym.rl.callbacks`),
   checkpoints, ``resume``, TensorBoard; the policy written through :mod:`controllers.policy_file`.

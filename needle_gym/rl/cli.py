@@ -26,9 +26,10 @@ examples:
   %(prog)s --algo sac --obs state --out results/rl/runs/oracle --resume
   %(prog)s --algo sac --hp learning_rate=1e-3 --hp gradient_steps=4
 
-Hyperparameters come from needle_gym/rl/hyperparams/<algo>.yml (keyed by env id, then scenario); --hp KEY=VALUE
-overrides one (VALUE parsed as YAML); the options below override the YAML's env settings. Timesteps count SB3
-timesteps = decisions summed over envs (one decision = --action-repeat control periods of 0.05 s).
+Hyperparameters come from needle_gym/rl/hyperparams/<algo>.yml (rl-zoo's format, one entry for every
+scenario); --hp KEY=VALUE overrides one (VALUE parsed as YAML); the options below override the YAML's env
+settings. Timesteps count SB3 timesteps = decisions summed over envs (one decision = --action-repeat control
+periods of 0.05 s).
 
 Writes into --out: the model, its VecNormalize statistics and settings (model.zip, model.vecnormalize.pkl,
 model.json: the effective settings, the git commit and, after the final evaluation, its results), the
@@ -69,7 +70,7 @@ def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
     a("--algo", default=d("algo").lower(),
       help=f"any SB3 algorithm by name (ppo, sac, td3, a2c, ...; default: {d('algo').lower()})")
     a("--scenario", default=d("scenario"),
-      help=f"scenario of the env and key of the YAML entry (default: {d('scenario')})")
+      help=f"scenario of the env (default: {d('scenario')})")
     a("--obs", choices=list(OBS_MODES), default=None,
       help="estimate: a filter's estimate; measurement: raw measurements with a history; state: oracle "
            "(default from the YAML: estimate)")
