@@ -59,6 +59,23 @@ def test_the_zoo_names_resolve_to_the_wrappers_and_the_entries_are_flat():
     assert mod == wrappers.__name__ and getattr(wrappers, name) is wrappers.TrainingReward
 
 
+def test_the_yaml_env_kwargs_are_the_env_defaults_that_the_zoo_eval_env_gets():
+    """rl-zoo 2.x builds its eval env with the CLI's --env-kwargs or, without them, the env's defaults (not the
+    YAML's env_kwargs): a YAML setting that is not a default would train and evaluate different envs."""
+    import inspect
+
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    from needle_gym.env_setup import configure_env
+
+    src = inspect.getsource(ExperimentManager.__init__)
+    assert "self.eval_env_kwargs: dict[str, Any] = eval_env_kwargs or self.env_kwargs" in src  # the zoo's rule
+    defaults = {k: p.default for k, p in inspect.signature(configure_env).parameters.items()}
+    for algo in ("sac", "ppo"):
+        kw = _shipped(algo)["NeedleSteering-v0"]["env_kwargs"]
+        assert kw and all(defaults[k] == v for k, v in kw.items()), (algo, kw)
+
+
 # the effective settings of the old nested files (default + paper-table3: {}), typed from those files (git show
 # 603502a:needle_gym/rl/hyperparams/sac.yml / ppo.yml), not produced by the code under test
 OLD = {

@@ -7,7 +7,7 @@ NeedleSteering-v0:
   n_envs: 16
   n_timesteps: !!float 5e5
   policy: MlpPolicy
-  env_kwargs: {obs_mode: estimate, filter: asvd-ukf}
+  env_kwargs: {obs_mode: estimate, filter: asvd-ukf}   # the env's defaults: see sac.yml
   env_wrapper:
     - needle_gym.rl.wrappers.repeat_and_history: {action_repeat: 10, history: 1, measurement_history: 10}
   vec_env_wrapper:

@@ -8,6 +8,8 @@ NeedleSteering-v0:
   n_envs: 8
   n_timesteps: !!float 2e5
   policy: MlpPolicy
+  # the env's defaults, kept so: rl-zoo 2.x gives its eval env the YAML's env_kwargs only when --env-kwargs is
+  # given (else the env's defaults); choose others with --env-kwargs, which reaches the eval env and enjoy too
   env_kwargs: {obs_mode: estimate, filter: asvd-ukf}
   # decisions of 0.5 s (action_repeat 10 periods) with the observation history inside them, applied inside the
   # zoo's Monitor so that every episode length (training log, eval, enjoy) counts decisions;
