@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -12,23 +10,10 @@ from .backend import SCALAR
 from .core import advance, init_episode, score
 from .draws import ScalarDraws
 from .env_setup import configure_env
+from .inputs import parse_action, reset_options
 from .render import render_path
 
-__all__ = ["NeedleSteeringEnv", "parse_action"]
-
-
-def parse_action(action) -> float:
-    """The env's one action component as a float; ValueError for a wrong size or a non-finite value."""
-    if type(action) is np.ndarray and action.shape == (1,):
-        a = float(action[0])
-    else:
-        arr = np.asarray(action, dtype=np.float64)
-        if arr.size != 1:
-            raise ValueError(f"action must hold exactly 1 value in [-1, 1], got shape {arr.shape}: {action!r}")
-        a = float(arr.reshape(-1)[0])
-    if not math.isfinite(a):
-        raise ValueError(f"action must be a finite number in [-1, 1] (values outside are clipped), got {action!r}")
-    return a
+__all__ = ["NeedleSteeringEnv", "parse_action"]  # parse_action: re-exported from needle_gym.inputs
 
 
 class NeedleSteeringEnv(gym.Env):
@@ -57,7 +42,8 @@ class NeedleSteeringEnv(gym.Env):
     | 0   | bevel rotation speed u / u_max           | -1  | 1   |
 
     ``u = a * u_max`` rad/s (``u_max`` = 0.5 rad/s by default). Actions outside [-1, 1] are clipped; a NaN or
-    infinite action raises ``ValueError``.
+    infinite action raises ``ValueError``, a string, complex or bool action ``TypeError``
+    (:mod:`needle_gym.inputs`).
 
     ## Observation Space
 
@@ -100,13 +86,16 @@ class NeedleSteeringEnv(gym.Env):
 
     ``gym.make("NeedleSteering-v0", scenario="paper-table3", obs_mode="estimate", reference="regulate",
     render_mode=None, dt=0.05, substeps=1, u_max=0.5, x_limit=15.0, angle_limit_deg=80.0, x_scale=1.0,
-    action_cost=0.01, max_time=None, filter="asvd-ukf", filter_options=None, include_cov=False,
+    action_cost=0.01, max_time=None, filter=None, filter_options=None, include_cov=False,
     estimate_curvature=False)``
 
-    * ``scenario``: a name from ``list_scenarios()`` or a ``Scenario``;
+    * ``scenario``: a name from ``list_scenarios()``, a ``Scenario`` or a dict of its fields (what
+      ``EnvSpec.to_json()`` makes of one; :func:`~needle_gym.scenarios.scenario_from_arg`);
     * ``reference``: ``"regulate"`` (x_ref = 0), ``"step"`` (0 then 2 mm at 40 s), ``"sinusoid"`` (0.5 mm,
       period 80 s) or a reference object (:mod:`controllers.references`);
-    * ``filter``: a preset name of ``filters.list_filters()`` or a filter object (``obs_mode="estimate"``);
+    * ``filter``: a preset name of ``filters.list_filters()`` or a filter object (default ``"asvd-ukf"``);
+      ``filter``, ``filter_options`` and ``include_cov=True`` apply to ``obs_mode="estimate"`` only (else
+      ValueError);
     * ``estimate_curvature``: the filter estimates ``k'`` too (``obs_mode="estimate"`` only, else ValueError).
 
     ``info`` holds ``state`` (true [x, beta, gamma], float64), ``full_state`` (all six), ``curvature`` (true
@@ -145,18 +134,17 @@ class NeedleSteeringEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._draws: ScalarDraws | None = None
         self._q = None
+        self._history = None
 
     # -- the episode -------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        s0, _ = reset_options(options)
         super().reset(seed=seed)
         if self._draws is None or self._draws.rng is not self.np_random:
             self._draws = ScalarDraws(self.np_random)
         cfg = self.config
         q, self._cs, self._phase = init_episode(cfg, self._draws.episode(), SCALAR)
-        if options and "start_state" in options:
-            s0 = np.asarray(options["start_state"], dtype=np.float64)
-            if s0.shape != (3,) or not np.all(np.isfinite(s0)):
-                raise ValueError(f"options['start_state'] must be 3 finite numbers [x, beta, gamma], got {s0!r}")
+        if s0 is not None:
             q = (float(s0[0]), 0.0, 0.0, 0.0, float(s0[1]), float(s0[2]))
         y, var = self.scenario.noise.measure(self._phase, q, 0.0, self._draws.step(), SCALAR, can_drop=False)
         self._q, self._t, self._k, self._a = q, 0.0, 0, 0.0
@@ -230,6 +218,8 @@ class NeedleSteeringEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to make().")
             return None
+        if self._q is None:
+            raise RuntimeError("call reset() before render(): there is no episode to draw yet")
         h = np.asarray(self._history if self._history else np.zeros((0, 3)))
         return render_path(
             h[:, 0], h[:, 1], h[:, 0], h[:, 2], length=self.config.horizon, x_limit=self.config.x_limit

@@ -15,13 +15,14 @@ ranges in MODEL.md "Scenarios": ultrasound noise sd 0.4 mm (R = 0.16 mm^2), laye
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 
 from .dynamics import K_NOMINAL
 from .sensor import Ultrasound
-from .uncertainty import ConstantOffset, Drift, LogUniformRadius, Nominal, PerStep, TissueLayers
+from .uncertainty import ConstantOffset, Drift, LogUniformRadius, Nominal, PerStep, Scaled, TissueLayers
 
-__all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "PAPER_START"]
+__all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "scenario_from_arg", "PAPER_START"]
 
 #: The paper's start state [x (mm), beta (rad), gamma (rad)] (sec. 4).
 PAPER_START = (-3.0, math.radians(4.0), math.radians(15.0))
@@ -175,6 +176,86 @@ def get_scenario(scenario: str | Scenario) -> Scenario:
     """The preset called ``scenario`` (or ``scenario`` itself if it is already a :class:`Scenario`)."""
     if isinstance(scenario, Scenario):
         return scenario
-    if scenario not in SCENARIOS:
+    if not isinstance(scenario, str) or scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {list_scenarios()} or a Scenario, got scenario={scenario!r}")
     return SCENARIOS[scenario]
+
+
+#: the curvature models a scenario dict may name (``{"type": "PerStep", "percent": 5.0}``)
+CURVATURE_MODELS = {c.__name__: c for c in (Nominal, ConstantOffset, PerStep, Drift, TissueLayers, LogUniformRadius,
+                                            Scaled)}
+_TUPLE_FIELDS = ("start", "start_std", "assumed")
+
+
+def _fields_of(cls) -> list[str]:
+    return [f.name for f in fields(cls)]
+
+
+def _curvature_from_dict(d: Mapping, base: Scenario | None):
+    """The curvature model of a dict of its fields (what ``EnvSpec.to_json`` makes of one): the class named by
+    ``"type"``, else the one class whose fields are exactly the dict's keys, else (ambiguous, e.g. ``percent``
+    alone fits ConstantOffset, PerStep and Drift) the class of the preset the scenario dict is named after."""
+    d = dict(d)
+    name = d.pop("type", None)
+    if name is not None:
+        if name not in CURVATURE_MODELS:
+            raise ValueError(f"scenario['curvature']['type'] must be one of {list(CURVATURE_MODELS)}, got {name!r}")
+        candidates = [CURVATURE_MODELS[name]]
+    else:
+        candidates = [c for c in CURVATURE_MODELS.values() if set(_fields_of(c)) == set(d)]
+        if len(candidates) > 1 and base is not None and type(base.curvature) in candidates:
+            candidates = [type(base.curvature)]
+    if len(candidates) != 1:
+        fits = [c.__name__ for c in candidates] or "none"
+        raise ValueError(f"scenario['curvature']={d!r} does not say which curvature model it is (fits: {fits}); add "
+                         f"'type': one of {list(CURVATURE_MODELS)}, or pass the model object")
+    cls = candidates[0]
+    unknown = [k for k in d if k not in _fields_of(cls)]
+    if unknown:
+        raise ValueError(f"scenario['curvature'] has unknown field(s) {unknown} for {cls.__name__}; its fields are "
+                         f"{_fields_of(cls)}")
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def scenario_from_arg(value) -> Scenario:
+    """The :class:`Scenario` an env's ``scenario=`` argument means: a preset name (``list_scenarios()``), a
+    ``Scenario``, or a dict of Scenario fields -- what ``EnvSpec.to_json()`` / ``from_json()`` make of a Scenario,
+    with ``curvature`` and ``noise`` as dicts of their fields and tuples as lists.
+
+    A dict is checked: unknown fields are named; fields it leaves out come from the preset named by its ``name``
+    (or the Scenario defaults); ``curvature`` as a dict is resolved by :func:`_curvature_from_dict`, ``noise`` as a
+    dict builds an :class:`~needle_gym.sensor.Ultrasound`. Anything else is a ``TypeError`` naming what is allowed.
+    """
+    if isinstance(value, Scenario):
+        return value
+    if isinstance(value, str):
+        return get_scenario(value)
+    if not isinstance(value, Mapping):
+        raise TypeError(f"scenario must be a name from list_scenarios() {list_scenarios()}, a Scenario or a dict of "
+                        f"Scenario fields, got scenario={value!r} (a {type(value).__name__})")
+    allowed = _fields_of(Scenario)
+    unknown = [k for k in value if k not in allowed]
+    if unknown:
+        raise ValueError(f"scenario dict has unknown field(s) {unknown}; the fields of a Scenario are {allowed}")
+    kw = dict(value)
+    base = SCENARIOS.get(kw.get("name")) if isinstance(kw.get("name"), str) else None
+    if base is None and not {"name", "description"} <= set(kw):
+        raise ValueError(f"scenario dict must have 'name' and 'description' (or a preset's name, "
+                         f"{list_scenarios()}), got the fields {list(kw)}")
+    if isinstance(kw.get("curvature"), Mapping):
+        kw["curvature"] = _curvature_from_dict(kw["curvature"], base)
+    if isinstance(kw.get("noise"), Mapping):
+        noise = dict(kw["noise"])
+        unknown = [k for k in noise if k not in _fields_of(Ultrasound)]
+        if unknown:
+            raise ValueError(f"scenario['noise'] has unknown field(s) {unknown}; the fields of Ultrasound are "
+                             f"{_fields_of(Ultrasound)}")
+        kw["noise"] = Ultrasound(**noise)
+    for key in _TUPLE_FIELDS:
+        if isinstance(kw.get(key), list):
+            kw[key] = tuple(kw[key])
+    try:
+        out = replace(base, **kw) if base is not None else Scenario(**kw)
+    except TypeError as e:  # a field of the wrong type deep inside (e.g. a str where a number belongs)
+        raise TypeError(f"scenario dict {value!r} does not make a Scenario: {e}") from None
+    return base if out == base else out

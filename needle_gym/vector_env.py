@@ -13,6 +13,7 @@ from .core import advance, init_episode, score
 from .draws import BatchDraws
 from .dynamics import REDUCED_INDEX
 from .env_setup import configure_env
+from .inputs import parse_actions, reset_options
 from .render import render_path
 
 __all__ = ["NeedleSteeringVectorEnv"]
@@ -33,10 +34,13 @@ class NeedleSteeringVectorEnv(VectorEnv):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    #: keywords of this class besides the env's (named in the error for an unknown keyword)
+    OWN_KWARGS = ("num_envs", "autoreset_mode")
 
     def __init__(self, num_envs: int = 1, *, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  **settings):
-        if int(num_envs) != num_envs or num_envs < 1:
+        if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer, float)) \
+                or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got num_envs={num_envs!r}")
         self.num_envs = n = int(num_envs)
         self.single_observation_space = configure_env(self, n, **settings)
@@ -94,6 +98,9 @@ class NeedleSteeringVectorEnv(VectorEnv):
             self.estimator.reset_rows(idx)
 
     def reset(self, *, seed=None, options: dict | None = None):
+        start, mask = reset_options(options, self.num_envs)
+        if mask is not None:
+            return self._reset_masked(mask, seed, start)
         super().reset(seed=seed)
         if seed is not None or self._draws is None:
             self._seed(seed)
@@ -104,14 +111,23 @@ class NeedleSteeringVectorEnv(VectorEnv):
         self._y, self._fresh, self._var = np.zeros(n), np.ones(n), np.zeros(n)
         self._kappa, self._y_now = np.zeros(n), np.zeros(n)
         self._done = np.zeros(n, dtype=bool)
-        start = None
-        if options and "start_state" in options:
-            start = np.broadcast_to(np.asarray(options["start_state"], dtype=np.float64), (n, 3))
-            if not np.all(np.isfinite(start)):
-                raise ValueError(f"options['start_state'] must be finite [x, beta, gamma] (3 or ({n}, 3))")
         self._ref = np.zeros((n, 4))
         self._reset_rows(np.arange(n), start)
         self._history = [] if self.render_mode else None
+        self._record()
+        return self._obs(), self._info()
+
+    def _reset_masked(self, mask, seed, start):
+        """Gymnasium's partial reset ``options={"reset_mask": mask}``: new episodes in the envs where ``mask`` is
+        True (their generators continue, as a single env's ``reset()`` without a seed); the others go on."""
+        if self._q is None:
+            raise RuntimeError("call reset() before a partial reset with options['reset_mask']")
+        if seed is not None:
+            raise ValueError(f"seed={seed!r} with options['reset_mask'] is not supported (the batch is seeded at "
+                             "once): reset(seed=s) reseeds every env, env i with s + i")
+        idx = np.flatnonzero(mask)
+        self._reset_rows(idx, start)
+        self._done[idx] = False
         self._record()
         return self._obs(), self._info()
 
@@ -120,14 +136,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         if self._q is None:
             raise RuntimeError("call reset() before step()")
         n, cfg = self.num_envs, self.config
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape not in ((n,), (n, 1)):
-            raise ValueError(f"actions must have shape ({n}, 1) or ({n},), got {a.shape}")
-        a = a.reshape(n)
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"actions must be finite numbers in [-1, 1] (clipped), got non-finite rows "
-                             f"{np.flatnonzero(~np.isfinite(a)).tolist()}")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.clip(parse_actions(actions, n), -1.0, 1.0)
         u = a * cfg.u_max
         redo = np.flatnonzero(self._done) if self.autoreset_mode is AutoresetMode.NEXT_STEP else None
         q, cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, u, self._draws.step(), NUMPY)
@@ -212,6 +221,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
         """The path of env 0 since its last reset, as an RGB image (``render_mode="rgb_array"``)."""
         if self.render_mode is None:
             return None
+        if self._q is None:
+            raise RuntimeError("call reset() before render(): there is no episode to draw yet")
         h = np.asarray(self._history)
         return render_path(h[:, 0], h[:, 1], h[:, 0], h[:, 2], length=self.config.horizon,
                            x_limit=self.config.x_limit)

@@ -1,0 +1,107 @@
+"""What the envs accept at run time, checked in one place: actions and reset options.
+
+The single env (:class:`~needle_gym.env.NeedleSteeringEnv`), the native vector env and the SB3 adapter read their
+inputs through these functions, so that a misuse gets the same ``TypeError`` / ``ValueError`` everywhere, naming
+the argument, the value and what is allowed:
+
+* an action is a real number in [-1, 1] (values outside are clipped): a float or int, or an array of them of
+  shape ``(1,)`` for one env, ``(N,)`` or ``(N, 1)`` for N envs. Strings (``"0.3"``), complex numbers, bools and
+  objects are refused (``TypeError``), as are NaN and infinity (``ValueError``). The check is one ``dtype.kind``
+  test per call, so the per-step cost stays negligible.
+* ``reset(options=...)``: ``None`` or a dict with the keys :data:`RESET_OPTIONS` (``"start_state"``: the true
+  start ``[x (mm), beta, gamma (rad)]``, 3 finite numbers, or ``(N, 3)`` for N envs); the vector env also takes
+  Gymnasium's ``"reset_mask"`` (a bool array ``(N,)``: reset only those envs).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+__all__ = ["RESET_OPTIONS", "VECTOR_RESET_OPTIONS", "parse_action", "parse_actions", "reset_options"]
+
+#: the reset options of the single env
+RESET_OPTIONS = ("start_state",)
+#: the reset options of the vector env (Gymnasium's partial reset ``reset_mask`` too)
+VECTOR_RESET_OPTIONS = RESET_OPTIONS + ("reset_mask",)
+_REAL_KINDS = "fiu"  # numpy dtype kinds of real numbers: float, signed and unsigned int (not bool, complex, str)
+_ALLOWED = "a real number in [-1, 1] (float or int; values outside are clipped)"
+
+
+def _refuse_kind(name: str, value, arr: np.ndarray):
+    raise TypeError(f"{name} must be {_ALLOWED} or an array of them, got {name}={value!r} "
+                    f"(a {type(value).__name__}, dtype {arr.dtype}): strings, complex numbers, bools and objects "
+                    "are not actions")
+
+
+def parse_action(action) -> float:
+    """The single env's one action component as a float (``TypeError`` for a non-real value, ``ValueError`` for
+    a wrong size or a non-finite value)."""
+    if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":  # the fast path
+        a = float(action[0])
+    else:
+        arr = np.asarray(action)
+        if arr.dtype.kind not in _REAL_KINDS:
+            _refuse_kind("action", action, arr)
+        if arr.size != 1:
+            raise ValueError(f"action must hold exactly 1 value, {_ALLOWED}, got shape {arr.shape}: {action!r}")
+        a = float(arr.reshape(-1)[0])
+    if not math.isfinite(a):
+        raise ValueError(f"action must be a finite number in [-1, 1] (values outside are clipped), got {action!r}")
+    return a
+
+
+def parse_actions(actions, n: int) -> np.ndarray:
+    """The actions of ``n`` envs as a new float64 array ``(n,)`` (``(n,)`` or ``(n, 1)`` accepted; errors as
+    :func:`parse_action`, naming the rows that are not finite)."""
+    a = np.asarray(actions)
+    if a.dtype.kind not in _REAL_KINDS:
+        _refuse_kind("actions", actions, a)
+    if a.shape not in ((n,), (n, 1)):
+        raise ValueError(f"actions must have shape ({n}, 1) or ({n},), one action per env ({_ALLOWED}), "
+                         f"got shape {a.shape}")
+    a = a.reshape(n).astype(np.float64)
+    if not np.isfinite(a).all():
+        raise ValueError(f"actions must be finite numbers in [-1, 1] (clipped), got non-finite rows "
+                         f"{np.flatnonzero(~np.isfinite(a)).tolist()}")
+    return a
+
+
+def reset_options(options, n: int | None = None):
+    """Check ``reset(options=...)``; return ``(start_state, reset_mask)``, each None if not given.
+
+    ``n`` None: the single env (``start_state`` (3,)); else the vector env of ``n`` envs (``start_state`` (3,) or
+    ``(n, 3)``, returned as ``(n, 3)``; ``reset_mask`` a bool array ``(n,)``)."""
+    if options is None:
+        return None, None
+    allowed = RESET_OPTIONS if n is None else VECTOR_RESET_OPTIONS
+    if not isinstance(options, Mapping):
+        raise TypeError(f"options must be None or a dict with keys {allowed}, got options={options!r} "
+                        f"(a {type(options).__name__})")
+    unknown = [k for k in options if k not in allowed]
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown} in options={options!r}: the allowed keys are {allowed} "
+                         "('start_state': the true start [x (mm), beta, gamma (rad)])")
+    start = mask = None
+    if options.get("start_state") is not None:
+        value = options["start_state"]
+        s0 = np.asarray(value)
+        want = "3 finite numbers [x, beta, gamma]" + ("" if n is None else f", or ({n}, 3) for one start per env")
+        if s0.dtype.kind not in _REAL_KINDS:
+            raise TypeError(f"options['start_state'] must be {want}, got {value!r} (dtype {s0.dtype})")
+        if s0.shape != (3,) and (n is None or s0.shape != (n, 3)):
+            raise ValueError(f"options['start_state'] must be {want}, got shape {s0.shape}: {value!r}")
+        s0 = s0.astype(np.float64)
+        if not np.isfinite(s0).all():
+            raise ValueError(f"options['start_state'] must be {want}, got non-finite values: {value!r}")
+        start = s0 if n is None else np.broadcast_to(s0, (n, 3))
+    if n is not None and options.get("reset_mask") is not None:
+        value = options["reset_mask"]
+        m = np.asarray(value)
+        if m.dtype.kind != "b" or m.shape != (n,):
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},) (True: reset that env), "
+                             f"got {value!r}")
+        mask = m
+    return start, mask
