@@ -56,6 +56,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from controllers.history import HistoryBuffer, check_history_reduce, history_window
 
+from .inputs import parse_actions, reset_options
+from .render import render_path
 from .rl.vec_wrappers import VecActionRepeat, VecObservationHistory, check_int, stacked_space
 from .vector_env import NeedleSteeringVectorEnv
 
@@ -65,24 +67,42 @@ __all__ = ["NeedleSB3VecEnv", "make_sb3_vec_env", "ActionRepeat", "ObservationHi
 _check_int = check_int
 
 
+#: attributes fixed when the batch is built: ``set_attr`` of one is a ``ValueError`` naming the constructor
+_SETTINGS = ("config", "scenario", "obs_mode", "include_cov", "estimate_curvature", "reference", "render_mode",
+             "u_max", "observation_names", "estimator", "num_envs", "observation_space", "action_space",
+             "single_observation_space", "single_action_space", "autoreset_mode", "metadata", "spec", "env_kwargs",
+             "info_keys")
+#: settings of the VecEnvWrappers of :func:`make_sb3_vec_env`, not of the adapter
+_WRAPPER_SETTINGS = ("action_repeat", "history", "history_stride", "history_reduce")
+
+
 class NeedleSB3VecEnv(VecEnv):
     """``num_envs`` needle envs as one SB3 ``VecEnv``, one control period per step (see the module docstring).
 
     Arguments: ``num_envs``; ``info_keys`` (which of the native env's per-env info arrays to copy into each
-    ``infos[i]``; default ``("t", "state", "x_ref")`` plus ``"estimate"`` in estimate mode, plus
-    ``"curvature_estimate", "curvature_estimate_sd"`` with ``estimate_curvature=True``); every other
+    ``infos[i]`` and ``reset_infos[i]``; default ``("t", "state", "x_ref")`` plus ``"estimate"`` in estimate
+    mode, plus ``"curvature_estimate", "curvature_estimate_sd"`` with ``estimate_curvature=True``); every other
     keyword goes to :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv` (``scenario``, ``obs_mode``,
     ``u_max``, ``filter``, ``reference``, ``render_mode``, ...). Action repeat and history:
     :func:`make_sb3_vec_env`.
 
-    ``get_attr``/``env_method`` read or call the one batched env and return the answer once per requested
-    index; ``set_attr`` sets an attribute of the batched env and only for all envs at once (a batch has one
-    setting); ``render()`` draws env 0's path.
+    The VecEnv contract as ``DummyVecEnv`` of single envs keeps it (tests/test_sb3_vec_contract.py):
+    ``get_attr`` answers per env (``observation_space`` / ``action_space``: one env's spaces; ``env_kwargs``:
+    copies of the settings); ``set_attr`` sets an attribute of the batched env for all envs at once -- one batch
+    cannot hold per-env values, so a subset of indices, a setting fixed at construction (``u_max``, ``obs_mode``,
+    ``env_kwargs``, ...) or a wrapper's setting (``action_repeat``, ``history*``) is a ``ValueError`` naming the
+    alternative; ``env_method("reset", indices=...)`` restarts only those envs (their generators continue; a
+    ``seed`` for a subset is refused: ``seed(s)`` then ``reset()``), ``env_method("render", indices=...)`` draws
+    each env's own path, ``get_wrapper_attr`` / ``set_wrapper_attr`` / ``has_wrapper_attr`` act as
+    ``get_attr`` / ``set_attr``; another method of the native env is called once on the batch (all indices only);
+    ``reset_infos`` holds each env's reset info (after SB3's auto-reset too); ``get_images()`` one image per env and
+    ``render()`` their tiling (SB3's ``VecEnv.render``, with its warning for another mode). With
+    ``render_mode="rgb_array"`` the adapter records each env's path since its last reset for these images.
     """
 
     def __init__(self, num_envs: int = 8, *, info_keys=None, **env_kwargs):
         n = _check_int("num_envs", num_envs)
-        for key in ("action_repeat", "history", "history_stride", "history_reduce"):
+        for key in _WRAPPER_SETTINGS:
             if key in env_kwargs:
                 raise TypeError(f"NeedleSB3VecEnv is only the batched env; {key}= is a VecEnvWrapper now: use "
                                 f"make_sb3_vec_env(num_envs, {key}=...) (needle_gym.rl.vec_wrappers)")
@@ -101,9 +121,11 @@ class NeedleSB3VecEnv(VecEnv):
             if self.venv.estimate_curvature:
                 info_keys += ("curvature_estimate", "curvature_estimate_sd")
         self.info_keys = tuple(info_keys)
-        self._actions = np.zeros((n, 1), dtype=np.float32)
+        self._actions = np.zeros(n)
         self.last_info: dict = {}
         self._started = False
+        self._paths: list | None = None  # rgb_array: per period (N, 3) [depth, x, x_ref] of every env
+        self._path_start = np.zeros(n, dtype=np.int64)  # the period each env's episode started at
 
     # -- VecEnv API --------------------------------------------------------------------------------------------
     def reset(self):
@@ -118,26 +140,31 @@ class NeedleSB3VecEnv(VecEnv):
         options = self._batch_options()
         obs, info = self.venv.reset(seed=seed, options=options)
         self.last_info = info
-        self.reset_infos = [{} for _ in range(self.num_envs)]
+        self.reset_infos = [self._env_info(info, i) for i in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
         self._started = True
+        if self.render_mode == "rgb_array":
+            self._paths = []
+            self._path_start[:] = 0
+            self._record(info)
         return np.array(obs, dtype=np.float32)
 
     def _batch_options(self):
         opts = self._options
         if all(not o for o in opts):
             return None
-        keys = {k for o in opts for k in o}
-        if keys - {"start_state"}:
-            raise ValueError(f"only the reset option 'start_state' is supported, got {sorted(keys)}")
+        for o in opts:
+            reset_options(o)  # each env's options: a dict of known keys, 3 finite start numbers
         if any("start_state" not in o for o in opts):
             raise ValueError("set 'start_state' for all envs or none")
         return {"start_state": np.stack([np.asarray(o["start_state"], dtype=np.float64) for o in opts])}
 
     def step_async(self, actions: np.ndarray) -> None:
-        a = np.asarray(actions, dtype=np.float32)
-        self._actions = a.reshape(self.num_envs, 1)
+        self._actions = parse_actions(actions, self.num_envs)
+
+    def _env_info(self, info: dict, i: int) -> dict:
+        return {key: _item(info[key], i) for key in self.info_keys if key in info}
 
     def _infos(self, info: dict, sq: np.ndarray) -> list[dict]:
         """One dict per env of this period's ``info_keys`` (copies, so later periods do not change them), with
@@ -155,6 +182,9 @@ class NeedleSB3VecEnv(VecEnv):
         self.last_info = info
         sq = (info["state"][:, 0] - info["x_ref"]) ** 2
         done = te | tr
+        if self._paths is not None:
+            self._path_start[done] = len(self._paths)
+            self._record(info)
         if not done.any():
             return np.array(obs, dtype=np.float32), np.asarray(r, dtype=np.float64), done, self._infos(info, sq)
         fi, fin = info["final_info"], info["final_obs"]
@@ -166,6 +196,7 @@ class NeedleSB3VecEnv(VecEnv):
             d["TimeLimit.truncated"] = bool(tr[i] and not te[i])
             d["sq_err"] = infos[i]["sq_err"]
             infos[i] = d
+            self.reset_infos[i] = self._env_info(info, i)  # SAME_STEP: info is the new episode's
         return np.array(obs, dtype=np.float32), np.asarray(r, dtype=np.float64), done, infos
 
     def close(self) -> None:
@@ -175,35 +206,121 @@ class NeedleSB3VecEnv(VecEnv):
         """Seed env i with ``seed + i`` at the next ``reset()`` (returns the seeds, as SB3's ``VecEnv.seed``)."""
         return super().seed(seed)
 
+    # -- per-env access (the contract of DummyVecEnv where one batch allows it) ---------------------------------
+    def _indices(self, indices) -> list[int]:
+        n = self.num_envs
+        idx = list(self._get_indices(indices))
+        bad = [i for i in idx if not isinstance(i, (int, np.integer)) or not -n <= i < n]
+        if bad:
+            raise ValueError(f"indices must be env indices in [-{n}, {n}), got {bad}")
+        return [int(i) % n for i in idx]
+
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        value = self.env_kwargs if attr_name == "env_kwargs" else getattr(self.venv, attr_name)
-        return [value for _ in self._get_indices(indices)]
+        idx = self._indices(indices)
+        if attr_name in _WRAPPER_SETTINGS:
+            raise AttributeError(f"NeedleSB3VecEnv has no {attr_name!r}: it is a setting of the VecEnvWrapper "
+                                 f"make_sb3_vec_env(num_envs, {attr_name}=...) adds, which answers get_attr for it")
+        if attr_name == "env_kwargs":
+            return [dict(self.env_kwargs) for _ in idx]
+        if attr_name in ("observation_space", "action_space"):
+            attr_name = "single_" + attr_name
+        value = getattr(self.venv, attr_name)
+        return [value for _ in idx]
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        idx = list(self._get_indices(indices))
-        if sorted(idx) != list(range(self.num_envs)):
-            raise ValueError(f"set_attr({attr_name!r}) must target all {self.num_envs} envs: they share one batch")
+        idx = self._indices(indices)
+        n = self.num_envs
+        if sorted(set(idx)) != list(range(n)):
+            raise ValueError(f"set_attr({attr_name!r}, indices={list(self._get_indices(indices))}) must target all "
+                             f"{n} envs: they share one batch, which holds one value (for per-env attributes use a "
+                             "DummyVecEnv of single envs)")
+        if attr_name in _WRAPPER_SETTINGS:
+            raise ValueError(f"NeedleSB3VecEnv has no {attr_name!r}: build the chain with "
+                             f"make_sb3_vec_env({n}, {attr_name}=...)")
+        if attr_name in _SETTINGS:
+            how = "**env_kwargs" if attr_name == "env_kwargs" else f"{attr_name}=..."
+            raise ValueError(f"{attr_name} is fixed when the batch is built (the env's settings, spaces and filter "
+                             f"follow from it): make a new NeedleSB3VecEnv({n}, {how})")
         setattr(self.venv, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        idx = self._indices(indices)
+        if method_name == "reset":
+            return self._reset_envs(idx, *method_args, **method_kwargs)
+        if method_name == "render":
+            return [self._image(i) for i in idx]
+        if method_name == "get_wrapper_attr":
+            return self.get_attr(*method_args, indices=idx, **method_kwargs)
+        if method_name == "has_wrapper_attr":
+            name = method_args[0]
+            return [name == "env_kwargs" or hasattr(self.venv, name) for _ in idx]
+        if method_name == "set_wrapper_attr":
+            method_kwargs.pop("force", None)
+            self.set_attr(*method_args, indices=idx, **method_kwargs)
+            return [None for _ in idx]
+        if sorted(set(idx)) != list(range(self.num_envs)):
+            raise ValueError(f"env_method({method_name!r}) calls the one batched env, so it needs all "
+                             f"{self.num_envs} envs (indices=None); per env: 'reset', 'render', 'get_wrapper_attr', "
+                             "'set_wrapper_attr', 'has_wrapper_attr'")
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
-        return [result for _ in self._get_indices(indices)]
+        return [result for _ in idx]
+
+    def _reset_envs(self, idx: list[int], *, seed=None, options=None) -> list[tuple]:
+        """``env_method("reset", indices=idx)``: new episodes in envs ``idx`` only; ``[(obs_i, info_i), ...]``."""
+        if seed is not None:
+            raise ValueError(f"env_method('reset', seed={seed!r}) on some envs: the batch is seeded at once; "
+                             "call seed(s) then reset() (env i gets s + i)")
+        if not self._started:
+            raise RuntimeError("call reset() before env_method('reset', indices=...)")
+        start, _ = reset_options(options, self.num_envs)
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[idx] = True
+        obs, info = self.venv.reset(options={"reset_mask": mask, "start_state": start})
+        self.last_info = info
+        for i in idx:
+            self.reset_infos[i] = self._env_info(info, i)
+        if self._paths is not None:
+            self._path_start[mask] = len(self._paths)
+            self._paths.append(self._paths[-1].copy())  # a period row for the restarted envs' first point
+            self._paths[-1][mask] = self._path_rows(info)[mask]
+        return [(np.array(obs[i], dtype=np.float32), self.reset_infos[i]) for i in idx]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
+        return [False for _ in self._indices(indices)]
+
+    # -- images --------------------------------------------------------------------------------------------------
+    @staticmethod
+    def _path_rows(info: dict) -> np.ndarray:
+        return np.stack((info["full_state"][:, 2], info["state"][:, 0], info["x_ref"]), axis=1)
+
+    def _record(self, info: dict) -> None:
+        self._paths.append(self._path_rows(info))
+        first = int(self._path_start.min())
+        if first > 0:  # forget periods no current episode needs
+            del self._paths[:first]
+            self._path_start -= first
+
+    def _image(self, i: int):
+        """Env ``i``'s path since its last reset as an RGB array (``render_mode="rgb_array"``), else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        if not self._started:
+            raise RuntimeError("call reset() before render(): there is no episode to draw yet")
+        h = np.array([row[i] for row in self._paths[self._path_start[i]:]])
+        return render_path(h[:, 0], h[:, 1], h[:, 0], h[:, 2], length=self.config.horizon,
+                           x_limit=self.config.x_limit)
 
     def get_images(self):
         if self.render_mode != "rgb_array":
-            warnings.warn(f"render_mode is {self.render_mode!r}; pass render_mode='rgb_array' for images", stacklevel=2)
+            warnings.warn(f"The render mode is {self.render_mode}, but this method assumes it is `rgb_array` to "
+                          "obtain images.", stacklevel=2)
             return [None] * self.num_envs
-        img = self.venv.render()
-        return [img] + [None] * (self.num_envs - 1)
+        return [self._image(i) for i in range(self.num_envs)]
 
     def render(self, mode: str | None = None):
-        """The path of env 0 since its last reset as an RGB array (``render_mode="rgb_array"``), else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        return self.venv.render()
+        """SB3's ``VecEnv.render``: the tiled images of every env (``render_mode="rgb_array"``; another ``mode``
+        warns and returns None, as for ``DummyVecEnv``)."""
+        return super().render(mode=mode)
 
 
 def make_sb3_vec_env(num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, history_stride: int = 1,

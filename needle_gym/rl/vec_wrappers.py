@@ -52,14 +52,30 @@ def stacked_space(space: spaces.Box, history: int) -> spaces.Box:
 
 
 class _OwnAttrs(VecEnvWrapper):
-    """``get_attr`` answers the wrapper's own settings (:attr:`OWN`), everything else from the inner env."""
+    """``get_attr`` / ``set_attr`` answer the wrapper's own settings (:attr:`OWN`), everything else goes to the
+    inner env. ``set_attr`` of an own setting changes it for all envs (one wrapper holds one value: a subset of
+    indices is a ``ValueError``) if it is in :attr:`SETTABLE`, else it is a ``ValueError`` naming
+    ``make_sb3_vec_env`` (the setting fixes the observation space and the history buffer)."""
 
     OWN: tuple[str, ...] = ()
+    SETTABLE: tuple[str, ...] = ()
 
     def get_attr(self, attr_name: str, indices=None) -> list:
         if attr_name in self.OWN:
             return [getattr(self, attr_name) for _ in self._get_indices(indices)]
         return self.venv.get_attr(attr_name, indices)
+
+    def set_attr(self, attr_name: str, value, indices=None) -> None:
+        if attr_name not in self.OWN:
+            return self.venv.set_attr(attr_name, value, indices)
+        n, cls = self.num_envs, type(self).__name__
+        if attr_name not in self.SETTABLE:
+            raise ValueError(f"{attr_name} is fixed when {cls} is built (it sets the observation space and the "
+                             f"history buffer): build a new chain, make_sb3_vec_env(num_envs, {attr_name}=...)")
+        if sorted({int(i) % n for i in self._get_indices(indices)}) != list(range(n)):
+            raise ValueError(f"set_attr({attr_name!r}) must target all {n} envs: {cls} holds one {attr_name} for "
+                             "the batch (per env: a DummyVecEnv of make_single_env envs)")
+        setattr(self, attr_name, check_int(attr_name, value))
 
 
 class VecActionRepeat(_OwnAttrs):
@@ -69,7 +85,7 @@ class VecActionRepeat(_OwnAttrs):
     ``("sq_err",)``, the squared tracking error the adapter reports; absent keys are skipped).
     """
 
-    OWN = ("action_repeat",)
+    OWN = SETTABLE = ("action_repeat",)
 
     def __init__(self, venv, action_repeat: int, *, sum_info_keys=("sq_err",)):
         self.action_repeat = check_int("action_repeat", action_repeat)
@@ -144,6 +160,19 @@ class VecObservationHistory(_OwnAttrs):
         obs = self.venv.reset()
         self._buf.fill(slice(None), np.asarray(obs))
         return self._stack()
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
+        """The inner env's ``env_method``; ``"reset"`` of some envs also starts their history anew (every slot
+        their first observation) and returns their stacked observations."""
+        out = self.venv.env_method(method_name, *method_args, indices=indices, **method_kwargs)
+        if method_name != "reset":
+            return out
+        rows = np.array([int(i) % self.num_envs for i in self._get_indices(indices)], dtype=np.int64)
+        first = np.zeros((self.num_envs, self._buf.buf.shape[2]), dtype=self._buf.buf.dtype)
+        first[rows] = np.stack([np.asarray(o) for o, _ in out])
+        self._buf.fill(rows, first)
+        stacked = self._stack(rows)
+        return [(stacked[j], info) for j, (_, info) in enumerate(out)]
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
