@@ -8,6 +8,10 @@ JSON schema: :mod:`controllers.policy_file`, which reads the shipped older files
     model.json               # the settings it was trained with: algo, env_kwargs (obs_mode, u_max, filter,
                              # scenario, ...), action_repeat, history, obs_names; and how it was trained
 
+A model trained elsewhere (rl-baselines3-zoo, a user's script) has no ``.json``: :meth:`PolicyController.load`
+refuses it naming the missing file, and :meth:`PolicyController.from_sb3` takes the model object with the
+settings said out loud (``obs_mode``, ``u_max``, ``action_repeat``, ``vecnormalize``, ...).
+
 Two ways to use it (:meth:`PolicyController.load` picks nothing for you; both are always there):
 
 * the :class:`~controllers.Controller` protocol, for policies on ``"state"`` or ``"estimate"`` observations
@@ -39,12 +43,15 @@ not import ``needle_gym`` or ``filters``; stable-baselines3 is imported only whe
 
 from __future__ import annotations
 
+import os
+import pickle
+
 import numpy as np
 
 from .base import check_states, check_time
-from .history import HistoryBuffer, history_window
-from .observation import observation_bounds, observation_names
-from .policy_file import PolicyFile, policy_paths, read_normalization, read_policy
+from .history import HistoryBuffer, check_history_reduce, history_window
+from .observation import check_obs_mode, observation_bounds, observation_names
+from .policy_file import FORMAT, Normalization, PolicyFile, policy_paths, read_normalization, read_policy
 from .references import evaluate_reference
 
 __all__ = ["PolicyController", "policy_paths"]
@@ -57,8 +64,24 @@ _FEED_KEYS = ("obs_mode", "filter", "filter_options", "include_cov")
 _STATE_LOW, _STATE_HIGH = observation_bounds(("x", "beta", "gamma"))
 
 
+def _normalization(vecnormalize) -> Normalization:
+    """The :class:`~controllers.policy_file.Normalization` of a ``VecNormalize`` (or anything with ``obs_rms``,
+    ``clip_obs``, ``epsilon``) or of the path of its pickle."""
+    vn = vecnormalize
+    if isinstance(vn, (str, os.PathLike)):
+        if not os.path.exists(vn):
+            raise ValueError(f"vecnormalize={str(vn)!r}: no such file (the VecNormalize statistics, a .pkl)")
+        with open(vn, "rb") as f:
+            vn = pickle.load(f)  # noqa: S301 (the caller's own VecNormalize.save)
+    if not all(hasattr(vn, k) for k in ("obs_rms", "clip_obs", "epsilon")):
+        raise ValueError(f"vecnormalize must be a VecNormalize, the path of its .pkl or None, got {vecnormalize!r}")
+    return Normalization(obs_rms=vn.obs_rms, norm_obs=bool(getattr(vn, "norm_obs", True)),
+                         clip_obs=float(vn.clip_obs), epsilon=float(vn.epsilon))
+
+
 class PolicyController:
-    """A trained policy (see the module docstring). Build it with :meth:`load`.
+    """A trained policy (see the module docstring). Build it with :meth:`load`, or :meth:`from_sb3` for a model
+    trained elsewhere.
 
     Arguments: ``model`` and ``meta`` (the JSON dict or its :class:`~controllers.policy_file.PolicyFile` record).
 
@@ -117,12 +140,71 @@ class PolicyController:
 
     # -- loading -----------------------------------------------------------------------------------------------
     @classmethod
+    def from_sb3(cls, model, *, obs_mode: str, u_max: float, action_repeat: int = 1, vecnormalize=None,
+                 history: int = 1, history_stride: int = 1, history_reduce: str = "last", include_cov: bool = False,
+                 reference=None, env_kwargs: dict | None = None) -> PolicyController:
+        """A policy from an SB3 model trained elsewhere (rl-baselines3-zoo's, a user's script), without the
+        ``.json`` the project's trainer writes: say what it was trained on.
+
+        ``model``: the SB3 model object (e.g. ``SAC.load("logs/sac/NeedleSteering-v0_1/best_model.zip")``);
+        ``obs_mode``, ``u_max`` (rad/s), ``include_cov``: the env settings it was trained with (the zoo's default
+        env: ``obs_mode="estimate"``, ``u_max=0.5``); ``action_repeat``, ``history``, ``history_stride``,
+        ``history_reduce``: the decisions and frames it acts on, as :mod:`controllers.history` stacks them
+        (``VecObservationHistory``; SB3's ``VecFrameStack`` pads an episode start with zeros instead, so a
+        frame-stacked model sees other first frames); ``vecnormalize``: its observation statistics, a
+        ``VecNormalize`` or the path of its ``.pkl`` (``vecnormalize.pkl`` in a zoo run's folder), or None;
+        ``reference``: as :meth:`load`; ``env_kwargs``: further env settings it was trained with (``filter``,
+        ``max_time``, ...; kept in :attr:`trained_env_kwargs`). A ``ValueError`` names any setting that
+        disagrees with the model (observation shape, action space)."""
+        for name in ("predict", "observation_space", "action_space"):
+            if not hasattr(model, name):
+                raise ValueError(f"model must be a stable-baselines3 model (with predict, observation_space and "
+                                 f"action_space), got {type(model).__name__} without {name!r}")
+        act = model.action_space
+        if getattr(act, "shape", None) != (1,):
+            raise ValueError(f"the model acts on {act!r}; the needle env's action space is Box(-1, 1, (1,))")
+        check_obs_mode(obs_mode)
+        if isinstance(u_max, bool) or not isinstance(u_max, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(u_max) or u_max <= 0:
+            raise ValueError(f"u_max must be the rotation speed > 0 rad/s the model was trained with, got "
+                             f"u_max={u_max!r}")
+        if not isinstance(include_cov, (bool, np.bool_)):
+            raise ValueError(f"include_cov must be True or False, got include_cov={include_cov!r}")
+        if include_cov and obs_mode != "estimate":
+            raise ValueError(f"include_cov=True needs obs_mode='estimate', got obs_mode={obs_mode!r}")
+        for name, value in (("action_repeat", action_repeat), ("history", history),
+                            ("history_stride", history_stride)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {name}={value!r}")
+        kw = dict(env_kwargs or {})
+        kw.update(obs_mode=obs_mode, u_max=float(u_max))
+        if include_cov:
+            kw["include_cov"] = True
+        meta = dict(format=FORMAT, algo=type(model).__name__, env_kwargs=kw, action_repeat=int(action_repeat),
+                    history=int(history), history_stride=int(history_stride),
+                    history_reduce=check_history_reduce(history_reduce),
+                    obs_names=list(observation_names(obs_mode, include_cov)), source="PolicyController.from_sb3")
+        mean = var = None
+        clip, eps = 10.0, 1e-8
+        if vecnormalize is not None:
+            norm = _normalization(vecnormalize)
+            if norm.norm_obs:
+                mean, var = norm.obs_rms.mean, norm.obs_rms.var
+            clip, eps = norm.clip_obs, norm.epsilon
+        return cls(model, meta, mean, var, clip, eps, reference=reference)
+
+    @classmethod
     def load(cls, path: str, *, obs_mode: str | None = None, obs_dim: int | None = None, reference=None,
              device: str = "cpu") -> PolicyController:
         """Load ``path`` (the model's .zip, .json or stem). ``obs_mode`` / ``obs_dim`` (per frame): refuse a policy
         trained on other observations with a ``ValueError``. ``reference``: the x-reference the policy is to track
         (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it was trained on)."""
-        zip_path = policy_paths(path)[0]
+        zip_path, _, json_path = policy_paths(path)
+        if os.path.exists(zip_path) and not os.path.exists(json_path):
+            raise ValueError(f"{json_path} is missing: load() reads a policy the project's trainer saved (model, "
+                             f"its .json settings, its VecNormalize statistics). For a model trained elsewhere "
+                             f"(rl-zoo, your own script) use PolicyController.from_sb3(SAC.load({zip_path!r}), "
+                             f"obs_mode=..., u_max=..., action_repeat=..., vecnormalize=...)")
         rec = read_policy(path)
         kw = rec.env_kwargs
         mode = rec.obs_mode

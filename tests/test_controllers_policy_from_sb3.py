@@ -1,0 +1,77 @@
+"""``PolicyController.from_sb3``: an SB3 model trained elsewhere, without the project's ``.json`` (issue 13, item 7).
+
+The reference is independent of the controller: the env's own observation, normalised by hand with the
+VecNormalize statistics, fed to ``model.predict``."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+import needle_gym  # noqa: F401  (registers the env)
+from controllers.policy import PolicyController
+
+KW = dict(scenario="paper-table3", obs_mode="state", u_max=0.3, max_time=3.0)
+
+
+@pytest.fixture(scope="module")
+def model_and_stats():
+    env = gym.make("NeedleSteering-v0", **KW)
+    model = PPO("MlpPolicy", env, seed=0, n_steps=64, batch_size=64, device="cpu")
+    vn = VecNormalize(DummyVecEnv([lambda: gym.make("NeedleSteering-v0", **KW)]), clip_obs=3.0)
+    vn.obs_rms.mean = np.array([-2.0, 0.05, 0.2, 0.0, 0.0, 0.1])
+    vn.obs_rms.var = np.array([4.0, 0.01, 0.04, 1.0, 1.0, 0.25])
+    return model, vn
+
+
+@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("stats_as", ["object", "path"])
+def test_it_acts_as_the_model_on_the_envs_own_observations(model_and_stats, tmp_path, k, stats_as):
+    model, vn = model_and_stats
+    stats = vn
+    if stats_as == "path":
+        stats = str(tmp_path / "vecnormalize.pkl")
+        vn.save(stats)
+    ctrl = PolicyController.from_sb3(model, obs_mode="state", u_max=0.3, action_repeat=k, vecnormalize=stats)
+    assert ctrl.u_max == 0.3 and ctrl.action_repeat == k and not ctrl.uses_observations
+    env = gym.make("NeedleSteering-v0", **KW)
+    obs, info = env.reset(seed=2)
+    ctrl.reset(1)
+    a_held = None
+    for step in range(12):
+        u = ctrl(info["state"][None], np.array([info["t"]]))
+        if step % k == 0:  # a decision: the model on the hand-normalised env observation
+            x = np.clip((obs - vn.obs_rms.mean) / np.sqrt(vn.obs_rms.var + vn.epsilon), -3.0, 3.0)
+            a_held = float(np.clip(model.predict(x.astype(np.float32)[None], deterministic=True)[0], -1, 1).ravel()[0])
+        assert u.shape == (1,) and u[0] == pytest.approx(0.3 * a_held, rel=1e-5, abs=1e-7)
+        obs, _, _, _, info = env.step(np.array([u[0] / 0.3], dtype=np.float32))
+
+
+def test_settings_that_disagree_with_the_model_are_named(model_and_stats):
+    model, _ = model_and_stats
+    cases = [
+        (dict(obs_mode="measurement", u_max=0.3), "observation shape"),
+        (dict(obs_mode="state", u_max=0.3, history=2), "history=2"),
+        (dict(obs_mode="pixels", u_max=0.3), "obs_mode"),
+        (dict(obs_mode="state", u_max=0.0), "u_max"),
+        (dict(obs_mode="state", u_max=0.3, action_repeat=0), "action_repeat"),
+        (dict(obs_mode="state", u_max=0.3, include_cov=True), "include_cov"),
+        (dict(obs_mode="state", u_max=0.3, vecnormalize="/no/such.pkl"), "no such file"),
+        (dict(obs_mode="state", u_max=0.3, vecnormalize=3), "VecNormalize"),
+    ]
+    for kwargs, words in cases:
+        with pytest.raises(ValueError, match=words):
+            PolicyController.from_sb3(model, **kwargs)
+    with pytest.raises(ValueError, match="stable-baselines3 model"):
+        PolicyController.from_sb3(object(), obs_mode="state", u_max=0.3)
+
+
+def test_load_without_the_json_names_it_and_points_to_from_sb3(model_and_stats, tmp_path):
+    model, _ = model_and_stats
+    model.save(tmp_path / "zoo_model.zip")
+    with pytest.raises(ValueError) as e:
+        PolicyController.load(str(tmp_path / "zoo_model.zip"))
+    assert str(tmp_path / "zoo_model.json") in str(e.value) and "PolicyController.from_sb3" in str(e.value)
