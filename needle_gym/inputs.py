@@ -6,8 +6,9 @@ the argument, the value and what is allowed:
 
 * an action is a real number in [-1, 1] (values outside are clipped): a float or int, or an array of them of
   shape ``(1,)`` for one env, ``(N,)`` or ``(N, 1)`` for N envs. Strings (``"0.3"``), complex numbers, bools and
-  objects are refused (``TypeError``), as are NaN and infinity (``ValueError``). The check is one ``dtype.kind``
-  test per call, so the per-step cost stays negligible.
+  objects are refused (``TypeError``), as are NaN and infinity (``ValueError``). The check of the usual float array
+  ``(1,)`` is one type lookup (about 80 ns a step, 1-2 % of a single env step); other inputs take one
+  ``dtype.kind`` test.
 * ``reset(options=...)``: ``None`` or a dict with the keys :data:`RESET_OPTIONS` (``"start_state"``: the true
   start ``[x (mm), beta, gamma (rad)]``, 3 finite numbers, or ``(N, 3)`` for N envs); the vector env also takes
   Gymnasium's ``"reset_mask"`` (a bool array ``(N,)``: reset only those envs).
@@ -27,6 +28,9 @@ RESET_OPTIONS = ("start_state",)
 #: the reset options of the vector env (Gymnasium's partial reset ``reset_mask`` too)
 VECTOR_RESET_OPTIONS = RESET_OPTIONS + ("reset_mask",)
 _REAL_KINDS = "fiu"  # numpy dtype kinds of real numbers: float, signed and unsigned int (not bool, complex, str)
+#: scalar types of a float array's element: a set of types (hashed by identity) costs ~80 ns a step, where
+#: ``dtype.kind`` or a set of dtypes (hashed by value) cost ~250-330 ns
+_FLOAT_SCALARS = frozenset((np.float16, np.float32, np.float64))
 _ALLOWED = "a real number in [-1, 1] (float or int; values outside are clipped)"
 
 
@@ -39,8 +43,9 @@ def _refuse_kind(name: str, value, arr: np.ndarray):
 def parse_action(action) -> float:
     """The single env's one action component as a float (``TypeError`` for a non-real value, ``ValueError`` for
     a wrong size or a non-finite value)."""
-    if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":  # the fast path
-        a = float(action[0])
+    x = action[0] if type(action) is np.ndarray and action.shape == (1,) else None
+    if type(x) in _FLOAT_SCALARS:  # the fast path: a float array (1,), as from action_space.sample()
+        a = float(x)
     else:
         arr = np.asarray(action)
         if arr.dtype.kind not in _REAL_KINDS:
