@@ -30,7 +30,9 @@ class NeedleSteeringVectorEnv(VectorEnv):
     ``reset(seed=s)`` env i draws what a single env reset with ``seed=s + i`` draws, so it follows the same
     trajectory (to the last few ulps: the single env evaluates the formulas on Python floats). ``info`` holds
     the single env's keys as arrays with a leading axis of ``num_envs``. In ``obs_mode="estimate"`` one
-    batched filter serves all envs.
+    batched filter serves all envs. ``reset(options=...)``: ``{"start_state": (3,) or (N, 3)}`` and Gymnasium's
+    partial reset ``{"reset_mask": bool (N,)}`` (only those envs restart; no ``seed`` with it); other keys, and
+    actions that are not real numbers, are refused (:mod:`needle_gym.inputs`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
