@@ -56,7 +56,9 @@ def test_render_and_images_as_sb3_expects():
         assert np.array_equal(implicit, tile_images(images))
         per_index = v.env_method("render", indices=[2, 0])
         assert np.array_equal(per_index[0], images[2]) and np.array_equal(per_index[1], images[0])
-        out[kind] = images
+        for _ in range(8):  # past the autoreset at the 10th period: each image is the new episode's path
+            v.step(ACTIONS)
+        out[kind] = images + v.get_images()
     for a, b in zip(out["adapter"], out["dummy"]):
         assert np.array_equal(a, b)
 
