@@ -1,0 +1,102 @@
+"""A real Ray cluster for the tests, inside a network namespace of its own with only loopback (issue 12).
+
+:func:`run_in_cluster` runs, in a fresh ``unshare --net --pid --fork --mount-proc --kill-child`` namespace with
+``ip link set lo up`` (so that Ray can neither listen on nor probe any address but 127.0.0.1):
+
+1. ``ray start --head --node-ip-address=127.0.0.1 --port=PORT --num-cpus=C --include-dashboard=false``,
+2. ``ray start --address=127.0.0.1:PORT --num-cpus=C`` for each further node,
+3. the Python driver ``script`` (it connects with ``ray.init(address=ADDRESS)``; ``RAY_ADDRESS`` is set too),
+4. ``ray stop``; then the namespace ends (its pid 1 exits, the kernel ends whatever is left in it).
+
+Every node has its own ``HOME`` and ``--temp-dir`` under one temporary folder (removed afterwards), so that
+nothing is shared with other Ray users of the machine (``~/.ray``, ``/tmp/ray``). The test process itself never
+starts Ray. :data:`SKIP_REASON` is None where namespaces can be made (root, ``unshare``, ``ip`` present), else
+why not; mark tests with ``pytest.mark.skipif(SKIP_REASON is not None, reason=SKIP_REASON or "")``.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+
+__all__ = ["PORT", "ADDRESS", "OBJECT_STORE_BYTES", "SKIP_REASON", "namespace_skip_reason", "run_in_cluster"]
+
+PORT = 6379  # the namespace is fresh: nothing else listens in it
+ADDRESS = f"127.0.0.1:{PORT}"
+OBJECT_STORE_BYTES = 300_000_000  # per node: small, the machine is shared
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+_RAY = str(pathlib.Path(sys.executable).with_name("ray"))
+_UNSHARE = ["unshare", "--net", "--pid", "--fork", "--mount-proc", "--kill-child"]
+
+
+def namespace_skip_reason() -> str | None:
+    """None if a loopback-only namespace can be made here and Ray is installed, else the reason why not."""
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return "ray is not installed (the distributed extra: pip install -e '.[distributed]')"
+    if not os.path.exists(_RAY):
+        return f"the ray command is not next to the Python executable ({_RAY})"
+    for tool in ("unshare", "ip"):
+        if shutil.which(tool) is None:
+            return f"{tool!r} is not on PATH (util-linux / iproute2)"
+    try:
+        r = subprocess.run([*_UNSHARE, "bash", "-c", "ip link set lo up"], capture_output=True, text=True,
+                           timeout=30)
+    except (OSError, subprocess.TimeoutExpired) as err:
+        return f"unshare failed: {err}"
+    if r.returncode != 0:
+        return f"unshare --net --pid is not permitted here (needs root or CAP_SYS_ADMIN): {r.stderr.strip()}"
+    return None
+
+
+SKIP_REASON = namespace_skip_reason()
+
+
+def run_in_cluster(script: str, *, nodes: int = 2, cpus_per_node: int = 1, timeout: float = 180,
+                   env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run the Python ``script`` as the driver of a fresh ``nodes``-node Ray cluster (``cpus_per_node`` CPUs each)
+    inside its own loopback-only namespace; returns the driver's completed process (``stdout``, ``stderr`` as
+    text; ``returncode`` is the driver's, or 97 if a node did not start: its log is in ``stderr``).
+
+    ``env``: extra environment variables (of the nodes, hence of the workers, and of the driver); the repository
+    root is put first on ``PYTHONPATH`` so that the workers import this checkout. On ``timeout`` (s) the
+    namespace is ended and :class:`subprocess.TimeoutExpired` raised."""
+    if int(nodes) < 1 or int(cpus_per_node) < 1:
+        raise ValueError(f"nodes and cpus_per_node must be >= 1, got nodes={nodes!r}, cpus_per_node={cpus_per_node!r}")
+    tmp = tempfile.mkdtemp(prefix="rayns.", dir="/tmp")  # short: Ray's unix sockets live under it
+    try:
+        driver = os.path.join(tmp, "driver.py")
+        with open(driver, "w") as f:
+            f.write(script)
+        full_env = dict(os.environ)
+        full_env.update(env or {})
+        full_env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [full_env.get("PYTHONPATH")])])
+        full_env.update(HOME=tmp, RAY_USAGE_STATS_ENABLED="0")
+        full_env.pop("RAY_ADDRESS", None)
+        q = shlex.quote
+        common = (f"--node-ip-address=127.0.0.1 --num-cpus={int(cpus_per_node)} "
+                  f"--object-store-memory={OBJECT_STORE_BYTES}")
+        lines = [
+            "ip link set lo up",
+            f"{q(_RAY)} start --head --port={PORT} {common} --include-dashboard=false --temp-dir={q(tmp)}/ray "
+            f"--disable-usage-stats > {q(tmp)}/node0.log 2>&1 || {{ cat {q(tmp)}/node0.log >&2; exit 97; }}",
+        ]
+        for i in range(1, int(nodes)):
+            lines.append(f"{q(_RAY)} start --address={ADDRESS} {common} --disable-usage-stats > {q(tmp)}/node{i}.log "
+                         f"2>&1 || {{ cat {q(tmp)}/node{i}.log >&2; {q(_RAY)} stop > /dev/null 2>&1; exit 97; }}")
+        lines += [
+            f"RAY_ADDRESS={ADDRESS} {q(sys.executable)} {q(driver)}",
+            "rc=$?",
+            f"{q(_RAY)} stop > /dev/null 2>&1",
+            "exit $rc",
+        ]
+        return subprocess.run([*_UNSHARE, "bash", "-c", "\n".join(lines)], capture_output=True, text=True,
+                              timeout=timeout, env=full_env, cwd=str(ROOT))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
