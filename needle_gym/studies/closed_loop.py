@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from .consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE, consistency_summary
+from .executor import Cell, CellsFailed, Executor, Job, JobFailed, resolve_executor, run_cells
 from .figures import consistency_figure, path_3d_figure, tracking_vs_depth_figure
 from .metrics import per_run_errors, settling_time, summarize_runs
 from .rollout import rollout
@@ -92,16 +93,50 @@ def _diverged(ro) -> np.ndarray:
     return ~np.all(np.isfinite(ro.estimate), axis=(1, 2))
 
 
+def _cell_job(ctrl, scenario, filt, n_runs, seed, kw, figures):
+    """A cell: the summary of :func:`closed_loop_cell`; with ``figures`` also :func:`_figure_data` of its rollout."""
+    s, ro = closed_loop_cell(ctrl, scenario, filt, n_runs, seed, False, **kw)
+    return (s, _figure_data(ro)) if figures else s
+
+
+def _figure_job(ctrl, scenario, filt, n_runs, seed, kw):
+    """The figures' data of a cell taken from the store (its rollout run again)."""
+    return _figure_data(closed_loop_cell(ctrl, scenario, filt, n_runs, seed, False, **kw)[1])
+
+
+def _figure_data(ro) -> dict:
+    """What the figures draw of a row's rollout: the RMS tracking error against depth, run 0's path, the NEES."""
+    ok = ~ro.terminated
+    e = ro.state[ok, :, 0] - ro.x_ref[ok, :]
+    nees = None if ro.nees is None else (ro.nees[ok & ~_diverged(ro)], ro.nees_dof)
+    return dict(curve=(ro.depth[ok].mean(axis=0), np.sqrt(np.mean(e**2, axis=0))),
+                path=(ro.state[0, :, 0], ro.lateral[0], ro.depth[0]), nees=nees, t=ro.t)
+
+
 def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int = 200, seed: int = 0,
                           scenarios=SCENARIOS, extra_rows: dict | None = None, resume: bool = True,
                           progress: bool = False, figures: bool = True, max_time: float | None = None,
-                          log=print) -> dict:
+                          executor: Executor | None = None, ray_address: str | None = None, log=print) -> dict:
     """All rows x scenarios into ``out_dir`` (``closed_loop.md``, ``closed_loop.csv``, figures).
 
     ``extra_rows``: ``{name: (controller, filter or None, env_kwargs)}`` or ``{name: Row}``
     (:class:`~needle_gym.studies.rows.Row`) added after the built-in rows (true-state FL, each of
-    :data:`FILTER_ROWS` + FL, :func:`curvature_rows`).
+    :data:`FILTER_ROWS` + FL, :func:`curvature_rows`). The cells run on ``executor``
+    (:mod:`~needle_gym.studies.executor`; default in this process) or, with ``ray_address``, as Ray tasks on that
+    cluster (a controller must then pickle); the results are the same bit for bit. ``progress``: a bar counting
+    finished cells.
     """
+    ex, owned = resolve_executor(executor, ray_address)
+    try:
+        return _closed_loop_study(out_dir, n_runs, seed, scenarios, extra_rows, resume, progress, figures,
+                                  max_time, ex, log)
+    finally:
+        if owned:
+            ex.close()
+
+
+def _closed_loop_study(out_dir, n_runs, seed, scenarios, extra_rows, resume, progress, figures, max_time, ex,
+                       log) -> dict:
     from controllers import FeedbackLinearization
 
     t0 = time.perf_counter()
@@ -112,29 +147,26 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
     rows_def.update(curvature_rows())
     rows_def.update(extra_rows or {})
     rows_def = {name: _row_def(row) for name, row in rows_def.items()}
-    all_rows, md = [], []
+    cells, args = [], []
     for scenario in scenarios:
-        curves, paths, table, nees = {}, {}, [], {}
         for name, (ctrl, filt, kw) in rows_def.items():
             kw = dict(kw, max_time=max_time) if max_time is not None else kw
             settings = dict(study="closed-loop", v=_SETTINGS_VERSION, scenario=scenario, row=name, filter=filt,
                             controller=repr(ctrl), env=kw, n_runs=n_runs, seed=seed)
-            cache = {}
-
-            def compute(ctrl=ctrl, filt=filt, kw=kw, cache=cache, scenario=scenario):
-                s, ro = closed_loop_cell(ctrl, scenario, filt, n_runs, seed, progress, **kw)
-                cache["ro"] = ro
-                return s
-
-            s = store.get_or_compute(settings, compute)
-            if figures:
-                ro = cache.get("ro") or closed_loop_cell(ctrl, scenario, filt, n_runs, seed, False, **kw)[1]
-                ok = ~ro.terminated
-                e = ro.state[ok, :, 0] - ro.x_ref[ok, :]
-                curves[name] = (ro.depth[ok].mean(axis=0), np.sqrt(np.mean(e**2, axis=0)))
-                paths[name] = (ro.state[0, :, 0], ro.lateral[0], ro.depth[0])
-                if ro.nees is not None:
-                    nees[name] = (ro.nees[ok & ~_diverged(ro)], ro.nees_dof)
+            args.append((ctrl, scenario, filt, n_runs, seed, kw))
+            cells.append(Cell(settings, Job(_cell_job, (*args[-1], figures)), split=figures))
+    results, figdata = run_cells(store, cells, ex, progress=progress)
+    if figures:
+        missing = [i for i, d in enumerate(figdata) if d is None]
+        for i, d in zip(missing, ex.run([Job(_figure_job, args[i]) for i in missing])):
+            if isinstance(d, JobFailed):
+                raise CellsFailed([(dict(cells[i].settings, figure_data=True), d.error)])
+            figdata[i] = d
+    all_rows, md = [], []
+    for j, scenario in enumerate(scenarios):
+        table, part = [], range(j * len(rows_def), (j + 1) * len(rows_def))
+        for name, i in zip(rows_def, part):
+            s = results[i]
             row = dict(scenario=scenario, row=name, **s)
             table.append(row)
             all_rows.append(row)
@@ -142,22 +174,30 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
                 f"est RMSE {s.get('est_rmse', float('nan')):.4f} mm, failed {s['failed']}/{s['runs']}")
         md.append(_markdown(scenario, table, n_runs))
         if figures:
-            grid = next(iter(curves.values()))[0]
-            tracking_vs_depth_figure(os.path.join(out_dir, f"tracking_vs_depth_{scenario}.png"), grid,
-                                     {k: v[1] for k, v in curves.items()}, f"tracking error, {scenario}")
-            if scenario == scenarios[0]:
-                path_3d_figure(os.path.join(out_dir, "needle_path_3d.png"),
-                               {k: v for k, v in paths.items() if k.startswith(("oracle", "asvd", "ukf "))},
-                               f"needle path, run 0, {scenario}")
-            if scenario == CONSISTENCY_SCENARIO and nees:
-                consistency_figure(os.path.join(out_dir, "consistency.png"), ro.t, nees,
-                                   f"NEES of the filters in the loop of FL, {scenario}")
+            _scenario_figures(out_dir, scenario, scenario == scenarios[0],
+                              {name: figdata[i] for name, i in zip(rows_def, part)})
     atomic_write(os.path.join(out_dir, "closed_loop.md"), "\n".join(md))
     write_csv(os.path.join(out_dir, "closed_loop.csv"), all_rows)
     meta = dict(n_runs=n_runs, seed=seed, seconds=time.perf_counter() - t0, cells_computed=store.computed,
                 cells_reused=store.reused)
     atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
     return dict(markdown="\n".join(md), rows=all_rows, **meta)
+
+
+def _scenario_figures(out_dir, scenario, first: bool, data: dict) -> None:
+    """The tracking-vs-depth figure of ``scenario``, the 3-D paths (the ``first`` scenario) and the NEES
+    (:data:`CONSISTENCY_SCENARIO`), from ``{row: _figure_data(...)}``."""
+    grid = next(iter(data.values()))["curve"][0]
+    tracking_vs_depth_figure(os.path.join(out_dir, f"tracking_vs_depth_{scenario}.png"), grid,
+                             {k: v["curve"][1] for k, v in data.items()}, f"tracking error, {scenario}")
+    if first:
+        path_3d_figure(os.path.join(out_dir, "needle_path_3d.png"),
+                       {k: v["path"] for k, v in data.items() if k.startswith(("oracle", "asvd", "ukf "))},
+                       f"needle path, run 0, {scenario}")
+    nees = {k: v["nees"] for k, v in data.items() if v["nees"] is not None}
+    if scenario == CONSISTENCY_SCENARIO and nees:
+        consistency_figure(os.path.join(out_dir, "consistency.png"), list(data.values())[-1]["t"], nees,
+                           f"NEES of the filters in the loop of FL, {scenario}")
 
 
 def _markdown(scenario, rows, n_runs) -> str:

@@ -14,10 +14,11 @@ import time
 
 from .consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE
 from .estimation_study import estimation_cell, oracle_rollout
+from .executor import Cell, CellsFailed, Executor, Job, JobFailed, resolve_executor, run_cells
 from .figures import error_figure, estimate_figure, states_figure
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
-__all__ = ["TABLES", "SENSITIVITY", "run_paper_study"]
+__all__ = ["TABLES", "SENSITIVITY", "FIGURE_ESTIMATES", "run_paper_study"]
 
 # (label, scenario, filter, paper (max, mean, "mean square error"))
 TABLES = {
@@ -94,64 +95,101 @@ def _applicable(filter_name: str, options: dict) -> dict:
 
 def run_paper_study(out_dir: str = "results/paper", *, n_runs: int = 1000, seed: int = 0, sweep_runs: int = 300,
                     resume: bool = True, progress: bool = False, figures: bool = True, max_time: float | None = None,
-                    log=print) -> dict:
+                    executor: Executor | None = None, ray_address: str | None = None, log=print) -> dict:
     """Tables 1-4 (Markdown + CSV), Figs. 2-8 (PNG) and the sensitivity sweep into ``out_dir``.
 
-    ``max_time`` shortens the episodes (None: the scenarios' 100 s; tests use a second or two)."""
+    ``max_time`` shortens the episodes (None: the scenarios' 100 s; tests use a second or two). The cells run on
+    ``executor`` (:mod:`~needle_gym.studies.executor`; default in this process) or, with ``ray_address``, as
+    Ray tasks on that cluster; the tables and figures are the same bit for bit. ``progress``: a bar counting
+    finished cells."""
+    ex, owned = resolve_executor(executor, ray_address)
+    try:
+        return _paper_study(out_dir, n_runs, seed, sweep_runs, resume, progress, figures, max_time, ex, log)
+    finally:
+        if owned:
+            ex.close()
+
+
+def _summary(ro, runs: int, filt: str, options, keep_estimate: bool = False):
+    """A cell: :func:`estimation_cell` of ``filt`` on the first ``runs`` runs of ``ro``; with ``keep_estimate``
+    also the estimate (for the figures)."""
+    summary, est = estimation_cell(ro.head(runs), filt, options)
+    return (summary, est) if keep_estimate else summary
+
+
+def _estimate(ro, runs: int, filt: str):
+    """The estimate alone (a figure's, of a cell taken from the store)."""
+    return estimation_cell(ro.head(runs), filt)[1]
+
+
+def _paper_study(out_dir, n_runs, seed, sweep_runs, resume, progress, figures, max_time, ex, log) -> dict:
     t_start = time.perf_counter()
     store = CellStore(out_dir, resume=resume)
+    most = max(n_runs, sweep_runs)
     rollouts: dict = {}
 
-    most = max(n_runs, sweep_runs)
-
-    def get_rollout(scenario, runs, drive="fl"):
-        """Runs 0..runs-1 of one rollout of ``max(n_runs, sweep_runs)`` runs per scenario and drive."""
+    def rollout_job(scenario, drive="fl") -> Job:
+        """Runs 0..most-1 of the scenario under ``drive``: one job per scenario and drive, its cells take heads."""
         key = (scenario if isinstance(scenario, str) else scenario.name, drive)
         if key not in rollouts:
-            rollouts[key] = oracle_rollout(scenario, most, seed, progress=progress, drive=drive, max_time=max_time)
-        return rollouts[key].head(runs)
+            rollouts[key] = Job(oracle_rollout, (scenario, most, seed), dict(drive=drive, max_time=max_time))
+        return rollouts[key]
 
-    estimates: dict = {}
-    all_rows = []
-    tables_md = {}
-    for table, (title, rows) in TABLES.items():
-        out_rows = []
+    cells, rows_def, keep = [], [], set()
+    for table, (_, rows) in TABLES.items():
         for label, scenario, filt, paper in rows:
             settings = dict(study="paper", v=_SETTINGS_VERSION, table=table, row=label, scenario=scenario,
                             filter=filt, n_runs=n_runs, seed=seed, max_time=max_time)
+            split = figures and (scenario, filt) in FIGURE_ESTIMATES and (scenario, filt) not in keep
+            if split:
+                keep.add((scenario, filt))
+            cells.append(Cell(settings, Job(_summary, (rollout_job(scenario), n_runs, filt, None, split)), split))
+            cells.append(Cell(dict(settings, n_runs=sweep_runs, options=LITERAL_RHO),
+                              Job(_summary, (rollout_job(scenario), sweep_runs, filt, LITERAL_RHO))))
+            rows_def.append((table, label, scenario, filt, paper))
+    n_table = len(cells)
+    for label, change, options in SENSITIVITY:
+        scenario = _scenario_variant("paper-table3", change)
+        drive = (change or {}).get("drive", "fl")
+        for filt in ("asvd-ukf", "aukf", "ukf"):
+            opts = _applicable(filt, options)
+            settings = dict(study="paper-sweep", v=_SETTINGS_VERSION, variant=label, filter=filt, options=opts,
+                            scenario=repr(scenario), drive=drive, n_runs=sweep_runs, seed=seed, max_time=max_time)
+            cells.append(Cell(settings, Job(_summary, (rollout_job(scenario, drive), sweep_runs, filt, opts))))
+    results, aux = run_cells(store, cells, ex, progress=progress)
 
-            def compute(scenario=scenario, filt=filt):
-                summary, est = estimation_cell(get_rollout(scenario, n_runs), filt)
-                estimates[(scenario, filt)] = est
-                return summary
-
-            s = store.get_or_compute(settings, compute)
-            lit = store.get_or_compute(
-                dict(settings, n_runs=sweep_runs, options=LITERAL_RHO),
-                lambda scenario=scenario, filt=filt: estimation_cell(get_rollout(scenario, sweep_runs), filt,
-                                                                     LITERAL_RHO)[0],
-            )
-            row = dict(table=table, row=label, scenario=scenario, filter=filt,
-                       **{k: v for k, v in s.items() if k not in CONSISTENCY_KEYS},
-                       literal_max=lit["max"], literal_mean_abs=lit["mean_abs"], literal_mse=lit["mse"],
-                       paper_max=paper[0], paper_mean=paper[1], paper_msq=paper[2],
-                       **{k: s[k] for k in CONSISTENCY_KEYS})
-            out_rows.append(row)
-            all_rows.append(row)
-            log(f"  {table} {label:9s} {filt:9s} mean |e| = {s['mean_abs']:.4f} mm "
-                f"[{s['mean_abs_lo']:.4f}, {s['mean_abs_hi']:.4f}] (paper {paper[1]})")
-        md = _table_markdown(title, out_rows, n_runs, sweep_runs)
-        tables_md[table] = md
+    estimates = {key: a for c, a in zip(cells, aux) if c.split and a is not None
+                 for key in [(c.settings["scenario"], c.settings["filter"])]}
+    all_rows, tables_md, by_table = [], {}, {}
+    for k, (table, label, scenario, filt, paper) in enumerate(rows_def):
+        s, lit = results[2 * k], results[2 * k + 1]
+        row = dict(table=table, row=label, scenario=scenario, filter=filt,
+                   **{key: v for key, v in s.items() if key not in CONSISTENCY_KEYS},
+                   literal_max=lit["max"], literal_mean_abs=lit["mean_abs"], literal_mse=lit["mse"],
+                   paper_max=paper[0], paper_mean=paper[1], paper_msq=paper[2],
+                   **{key: s[key] for key in CONSISTENCY_KEYS})
+        by_table.setdefault(table, []).append(row)
+        all_rows.append(row)
+        log(f"  {table} {label:9s} {filt:9s} mean |e| = {s['mean_abs']:.4f} mm "
+            f"[{s['mean_abs_lo']:.4f}, {s['mean_abs_hi']:.4f}] (paper {paper[1]})")
+    for table, (title, _) in TABLES.items():
+        md = tables_md[table] = _table_markdown(title, by_table[table], n_runs, sweep_runs)
         atomic_write(os.path.join(out_dir, f"{table}.md"), md)
     write_csv(os.path.join(out_dir, "tables.csv"), all_rows)
 
-    sweep = _sensitivity(store, get_rollout, sweep_runs, seed, max_time, log)
+    sweep = _sensitivity(results[n_table:], log)
     atomic_write(os.path.join(out_dir, "sensitivity.md"), _sweep_markdown(sweep, sweep_runs))
     write_csv(os.path.join(out_dir, "sensitivity.csv"), sweep)
 
     figs = []
     if figures:
-        figs = _figures(out_dir, get_rollout, estimates, n_runs)
+        missing = sorted(FIGURE_ESTIMATES - set(estimates))
+        jobs = [Job(_estimate, (rollout_job(sc), n_runs, f)) for sc, f in missing]
+        for key, est in zip(missing, ex.run(jobs)):
+            if isinstance(est, JobFailed):
+                raise CellsFailed([(dict(figure_estimate=key, n_runs=n_runs, seed=seed), est.error)])
+            estimates[key] = est
+        figs = _figures(out_dir, lambda sc: ex.get(rollout_job(sc)).head(n_runs), estimates)
     elapsed = time.perf_counter() - t_start
     meta = dict(n_runs=n_runs, seed=seed, sweep_runs=sweep_runs, seconds=elapsed, cells_computed=store.computed,
                 cells_reused=store.reused, figures=[os.path.basename(f) for f in figs])
@@ -170,22 +208,11 @@ def _table_markdown(title: str, rows: list[dict], n_runs: int, sweep_runs: int) 
             + CONSISTENCY_NOTE + "\n\n" + markdown_table(rows, cols, heads))
 
 
-def _sensitivity(store, get_rollout, runs, seed, max_time, log) -> list[dict]:
+def _sensitivity(results: list[dict], log) -> list[dict]:
+    """The sweep's rows from its cells' results (:data:`SENSITIVITY` x ASVD-UKF, AUKF, UKF, in that order)."""
     out = []
-    for label, change, options in SENSITIVITY:
-        scenario = _scenario_variant("paper-table3", change)
-        drive = (change or {}).get("drive", "fl")
-        means = {}
-        for filt in ("asvd-ukf", "aukf", "ukf"):
-            opts = _applicable(filt, options)
-            settings = dict(study="paper-sweep", v=_SETTINGS_VERSION, variant=label, filter=filt, options=opts,
-                            scenario=repr(scenario), drive=drive, n_runs=runs, seed=seed, max_time=max_time)
-
-            def compute(f=filt, o=opts, sc=scenario, d=drive):
-                return estimation_cell(get_rollout(sc, runs, d), f, o)[0]
-
-            s = store.get_or_compute(settings, compute)
-            means[filt] = s
+    for k, (label, _, _) in enumerate(SENSITIVITY):
+        means = dict(zip(("asvd-ukf", "aukf", "ukf"), results[3 * k:3 * k + 3]))
         order = means["asvd-ukf"]["mean_abs"] < means["aukf"]["mean_abs"] < means["ukf"]["mean_abs"]
         row = dict(variant=label, **{f"{f}_mean_abs": means[f]["mean_abs"] for f in means},
                    **{f"{f}_failed": means[f]["failed"] for f in means}, paper_order_holds=order,
@@ -207,16 +234,22 @@ def _sweep_markdown(rows, runs) -> str:
             + markdown_table(rows, cols, heads))
 
 
-def _figures(out_dir, get_rollout, estimates, n_runs) -> list[str]:
+#: the (scenario, filter) estimates that Figs. 2-8 draw (:func:`_figures`)
+FIGURE_ESTIMATES = frozenset({("nominal", "ukf"), ("paper-table1-2pct", "ukf"), ("paper-table2-5pct", "ukf"),
+                              ("paper-table2-10pct", "ukf"), ("paper-table3", "ukf"), ("paper-table3", "aukf"),
+                              ("paper-table3", "asvd-ukf"), ("paper-table4", "ukf"), ("paper-table4", "svd-ukf")})
+
+
+def _figures(out_dir, get_rollout, estimates) -> list[str]:
+    """Figs. 2-8 from the rollouts (``get_rollout(scenario)``: its first n_runs runs) and ``estimates``
+    (:data:`FIGURE_ESTIMATES`)."""
     def est(scenario, filt):
-        if (scenario, filt) not in estimates:
-            estimates[(scenario, filt)] = estimation_cell(get_rollout(scenario, n_runs), filt)[1]
         return estimates[(scenario, filt)]
 
     figs = []
     p = lambda name: os.path.join(out_dir, name)  # noqa: E731
-    t = get_rollout("nominal", n_runs).t
-    truth = lambda sc: get_rollout(sc, n_runs).state[:, :, 0]  # noqa: E731
+    t = get_rollout("nominal").t
+    truth = lambda sc: get_rollout(sc).state[:, :, 0]  # noqa: E731
     def pair(sc, filt):
         return est(sc, filt)[:, :, 0], truth(sc)
 
@@ -228,7 +261,7 @@ def _figures(out_dir, get_rollout, estimates, n_runs) -> list[str]:
                                 {"UKF, 0 %": pair("nominal", "ukf"), "UKF, ±5 %": pair("paper-table2-5pct", "ukf"),
                                  "UKF, ±10 %": pair("paper-table2-10pct", "ukf")},
                                 "Fig. 3: UKF, noise-statistics deviation"))
-    ro3 = get_rollout("paper-table3", n_runs)
+    ro3 = get_rollout("paper-table3")
     for num, filt, name in [(4, "ukf", "UKF"), (5, "aukf", "AUKF"), (6, "asvd-ukf", "ASVD-UKF")]:
         figs.append(states_figure(p(f"fig{num}_{filt}_states.png"), t, ro3.state, est("paper-table3", filt),
                                   f"Fig. {num}: {name} on paper-table3 (curvature ±5 %, noise ±5 %)"))

@@ -48,19 +48,32 @@ class CellStore:
     def path(self, settings: dict) -> str:
         return os.path.join(self.directory, "cells", self.key(settings) + ".json")
 
-    def get_or_compute(self, settings: dict, compute: Callable[[], dict]) -> dict:
-        """The saved result of the cell ``settings`` if there is one (and ``resume``), else ``compute()``."""
+    def load(self, settings: dict) -> dict | None:
+        """The saved result of the cell ``settings`` (with ``resume``; counted as reused), else None."""
         path = self.path(settings)
-        if self.resume and os.path.exists(path):
-            with open(path) as f:
-                saved = json.load(f)
-            if saved.get("settings") == json.loads(json.dumps(settings, sort_keys=True, default=repr)):
-                self.reused += 1
-                return saved["result"]
-        result = compute()
-        atomic_write(path, json.dumps({"settings": settings, "result": result}, sort_keys=True, default=repr,
-                                      indent=1))
+        if not (self.resume and os.path.exists(path)):
+            return None
+        with open(path) as f:
+            saved = json.load(f)
+        if saved.get("settings") != json.loads(json.dumps(settings, sort_keys=True, default=repr)):
+            return None
+        self.reused += 1
+        return saved["result"]
+
+    def save(self, settings: dict, result: dict) -> None:
+        """Write the finished cell ``settings`` atomically (counted as computed)."""
+        atomic_write(self.path(settings), json.dumps({"settings": settings, "result": result}, sort_keys=True,
+                                                     default=repr, indent=1))
         self.computed += 1
+
+    def get_or_compute(self, settings: dict, compute: Callable[[], dict]) -> dict:
+        """The saved result of the cell ``settings`` if there is one (and ``resume``), else ``compute()`` (saved).
+        Many cells at once, on any executor: :func:`~needle_gym.studies.executor.run_cells`."""
+        saved = self.load(settings)
+        if saved is not None:
+            return saved
+        result = compute()
+        self.save(settings, result)
         return result
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from .closed_loop import closed_loop_cell
 from .consistency import CONSISTENCY_KEYS, CONSISTENCY_NOTE
 from .estimation_study import estimation_cell, oracle_rollout
+from .executor import Cell, Executor, Job, resolve_executor, run_cells
 from .rows import CONTROLLERS, Row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
@@ -197,14 +198,17 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
                         ratios=RATIOS, filter_names=None, scenarios=EXTRA_SCENARIOS, base: str = "paper-table3",
                         offline: bool = True, in_loop: bool = True, all_scenarios: bool = True,
                         resume: bool = True, progress: bool = False, max_time: float | None = None,
-                        budget: float | None = None, log=print) -> dict:
+                        budget: float | None = None, executor: Executor | None = None,
+                        ray_address: str | None = None, log=print) -> dict:
     """The sweep into ``out_dir``: ``sweep_offline.md/.csv`` and ``sweep_loop.md/.csv`` (one row per variant
     and row), ``run.json``. ``filter_names``: default every preset of :func:`filters.list_filters`.
     ``scenarios``: named scenarios (every row); ``all_scenarios``: also :func:`recommended_loop_rows` in the
     loop on every other scenario of :func:`needle_gym.list_scenarios` (when the recommended filter is among
     ``filter_names``). The cells run in the order of :func:`_priority` (the acceptance figures first); with
     ``budget`` (s) no new cell starts after that wall time: the rest is cut (listed in ``run.json``) and the
-    tables hold the cells computed."""
+    tables hold the cells computed (cells already in the store are never cut). The cells run on ``executor``
+    (:mod:`~needle_gym.studies.executor`; default in this process) or, with ``ray_address``, as Ray tasks on
+    that cluster; the results are the same bit for bit."""
     import filters
 
     from ..scenarios import list_scenarios
@@ -225,26 +229,31 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
             cells += [(i, label, scenario, "loop", row) for row in (loop_rows(names) if i < full
                                                                     else recommended_loop_rows())]
     order = sorted(range(len(cells)), key=lambda c: (_priority(cells[c][4], cells[c][3]), c))
-    rollouts, done, cut = {}, {}, []
+    rollouts, jobs = {}, []
     for c in order:
         i, label, scenario, mode, row = cells[c]
-        key = _settings(scenario, mode, row, n_runs, seed, max_time)
-        if budget is not None and time.perf_counter() - t0 > budget and not (
-                store.resume and os.path.exists(store.path(key))):
+        if mode == "offline":
+            if i not in rollouts:
+                rollouts[i] = Job(oracle_rollout, (scenario, n_runs, seed), env)
+            jobs.append(Cell(_settings(scenario, mode, row, n_runs, seed, max_time), Job(offline_cell,
+                                                                                        (rollouts[i], row))))
+        else:
+            jobs.append(Cell(_settings(scenario, mode, row, n_runs, seed, max_time),
+                             Job(loop_cell, (row, scenario, n_runs, seed, False), env)))
+    deadline = None if budget is None else t0 + budget
+    ex, owned = resolve_executor(executor, ray_address)
+    try:
+        outcome = run_cells(store, jobs, ex, progress=progress, deadline=deadline)[0]
+    finally:
+        if owned:
+            ex.close()
+    done, cut = {}, []
+    for c, s in zip(order, outcome):
+        _, label, _, mode, row = cells[c]
+        if s is None:
             cut.append(f"{mode} {label} {row.name}")
             continue
-
-        def get_ro(i=i, scenario=scenario):
-            if i not in rollouts:
-                rollouts[i] = oracle_rollout(scenario, n_runs, seed, progress=progress, **env)
-            return rollouts[i]
-
-        if mode == "offline":
-            compute = lambda row=row, get_ro=get_ro: offline_cell(get_ro(), row)  # noqa: E731
-        else:
-            compute = lambda row=row, scenario=scenario: loop_cell(row, scenario, n_runs, seed,  # noqa: E731
-                                                                   progress, **env)
-        s = done[c] = store.get_or_compute(key, compute)
+        done[c] = s
         if mode == "offline":
             log(f"  offline {label:16s} {row.name:18s} mean |x err| {s['mean_abs']:.4f} mm, "
                 f"|gamma err| {s['gamma_abs_deg']:.2f} deg, NEES {s['nees_mean']:.3g}, failed {s['failed']}")
