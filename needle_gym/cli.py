@@ -5,6 +5,7 @@
                             -> results/closed_loop/
     needle-gym sweep-curvature  every filter offline and in the loop at true curvature k' = r k, r in
                             {0.4, 0.7, 1, 1.5, 2.4} (and curvature-unknown, noise-jump) -> results/curvature_sweep/
+    (reproduce, closed-loop and sweep-curvature take ``--ray [ADDRESS]``: the cells as Ray tasks, same results)
     needle-gym demo         ``make demo``: reproduce, then closed-loop, both with their defaults
     needle-gym train        train an SB3 policy (needs the ``rl`` extra; options: ``needle-gym train --help``)
     needle-gym evaluate     evaluate a saved policy (needs the ``rl`` extra)
@@ -84,6 +85,48 @@ def _add_study_options(p: argparse.ArgumentParser, out: str, figures: bool = Tru
     p.add_argument("--progress", action="store_true", help="progress bars")
     p.add_argument("--max-time", type=_max_time, default=None,
                    help="shorten every episode to this many seconds (a smoke run; default: the scenarios' 100 s)")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="compute the cells as Ray tasks (distributed extra): on the cluster at ADDRESS (HEAD:PORT), "
+                        "or without ADDRESS on a local Ray started here; same results as without --ray")
+    p.add_argument("--ray-cpus", type=_positive(1), default=None,
+                   help="CPUs of the local Ray started by --ray without ADDRESS (default: all)")
+
+
+def _executor(a: argparse.Namespace):
+    """The executor of ``--ray [ADDRESS]`` (None: serial), or an error message."""
+    if a.ray is None:
+        if a.ray_cpus is not None:
+            return None, "--ray-cpus needs --ray (a local Ray)"
+        return None, None
+    if a.ray and a.ray_cpus is not None:
+        return None, "--ray-cpus is for a local Ray (--ray without ADDRESS); a cluster has its own CPUs"
+    try:
+        from .studies.executor import RayExecutor
+
+        return RayExecutor(address=a.ray or None, num_cpus=a.ray_cpus), None
+    except ImportError as err:
+        return None, str(err)
+
+
+def _run_study(name: str, a: argparse.Namespace, run):
+    """``run(executor)`` on the executor of ``--ray``; a failed cell is reported, exit code 1."""
+    from .studies.executor import CellsFailed
+
+    executor, error = _executor(a)
+    if error:
+        print(f"{PROG} {name}: {error}", file=sys.stderr)
+        return None, 2
+    try:
+        result = run(executor)
+        if executor is not None:
+            print(f"ray: the cells ran on {len(executor.nodes_used())} node(s)")
+        return result, 0
+    except CellsFailed as exc:
+        print(f"{PROG} {name}: {exc}", file=sys.stderr)
+        return None, 1
+    finally:
+        if executor is not None:
+            executor.close()
 
 
 def _add_reproduce(p: argparse.ArgumentParser) -> None:
@@ -95,8 +138,11 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
 def _reproduce(a: argparse.Namespace) -> int:
     from .studies.paper import run_paper_study
 
-    r = run_paper_study(a.out, n_runs=a.runs, seed=a.seed, sweep_runs=a.sweep_runs, resume=not a.no_resume,
-                        progress=a.progress, figures=not a.no_figures, max_time=a.max_time)
+    r, rc = _run_study("reproduce", a, lambda ex: run_paper_study(
+        a.out, n_runs=a.runs, seed=a.seed, sweep_runs=a.sweep_runs, resume=not a.no_resume, progress=a.progress,
+        figures=not a.no_figures, max_time=a.max_time, executor=ex))
+    if r is None:
+        return rc
     print()
     for md in r["tables"].values():
         print(md)
@@ -127,8 +173,11 @@ def _closed_loop(a: argparse.Namespace) -> int:
     from .studies.closed_loop import run_closed_loop_study
 
     extra = {} if a.no_policies else _policy_rows()
-    r = run_closed_loop_study(a.out, n_runs=a.runs, seed=a.seed, extra_rows=extra, resume=not a.no_resume,
-                              progress=a.progress, figures=not a.no_figures, max_time=a.max_time)
+    r, rc = _run_study("closed-loop", a, lambda ex: run_closed_loop_study(
+        a.out, n_runs=a.runs, seed=a.seed, extra_rows=extra, resume=not a.no_resume, progress=a.progress,
+        figures=not a.no_figures, max_time=a.max_time, executor=ex))
+    if r is None:
+        return rc
     print()
     print(r["markdown"])
     print(f"closed-loop study: {r['seconds']:.1f} s, results in {a.out}/")
@@ -185,10 +234,12 @@ def _sweep_curvature(a: argparse.Namespace) -> int:
             print(f"{PROG} sweep-curvature: {exc}", file=sys.stderr)
             return 2
         return 0
-    r = run_curvature_sweep(a.out, n_runs=a.runs, seed=a.seed, ratios=a.ratios, filter_names=a.filters,
-                            scenarios=a.scenarios, offline=not a.loop_only, in_loop=not a.offline_only,
-                            all_scenarios=not a.named_only, budget=a.budget,
-                            resume=not a.no_resume, progress=a.progress, max_time=a.max_time)
+    r, rc = _run_study("sweep-curvature", a, lambda ex: run_curvature_sweep(
+        a.out, n_runs=a.runs, seed=a.seed, ratios=a.ratios, filter_names=a.filters, scenarios=a.scenarios,
+        offline=not a.loop_only, in_loop=not a.offline_only, all_scenarios=not a.named_only, budget=a.budget,
+        resume=not a.no_resume, progress=a.progress, max_time=a.max_time, executor=ex))
+    if r is None:
+        return rc
     print(f"curvature sweep: {r['seconds']:.1f} s ({r['cells_computed']} cells computed, {r['cells_reused']} "
           f"reused), results in {a.out}/: {', '.join(r['files'])}")
     if r["files"]:
