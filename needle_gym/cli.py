@@ -273,9 +273,11 @@ def _add_bench(p: argparse.ArgumentParser) -> None:
 def _bench_sections():
     from .bench import env as env_bench
     from .bench import filters as filter_bench
+    from .bench import studies as study_bench
 
     yield "environment", env_bench.run
     yield "filters", filter_bench.run
+    yield "studies", study_bench.run  # Ray inside a loopback-only namespace; its rows say so if skipped
     try:  # the RL extra (stable-baselines3, torch)
         from .rl import bench as rl_bench
     except ImportError as err:
