@@ -17,12 +17,12 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 #: key options of the scripts each subcommand replaced (scripts/reproduce_paper.py, closed_loop.py, benchmark.py)
 OPTIONS = {
     "reproduce": ["--runs", "--seed", "--sweep-runs", "--out", "--no-resume", "--no-figures", "--progress",
-                  "--max-time"],
+                  "--max-time", "--ray", "--ray-cpus"],
     "closed-loop": ["--runs", "--seed", "--out", "--no-policies", "--no-resume", "--no-figures", "--progress",
-                    "--max-time"],
+                    "--max-time", "--ray", "--ray-cpus"],
     "bench": ["--repeats", "--quick", "--json"],
     "sweep-curvature": ["--runs", "--ratios", "--filters", "--scenarios", "--offline-only", "--loop-only", "--seed",
-                        "--out", "--no-resume", "--progress", "--max-time"],
+                        "--out", "--no-resume", "--progress", "--max-time", "--ray"],
     "demo": [],
 }
 

@@ -37,3 +37,14 @@ def test_executor_arguments_are_checked():
                          (dict(address=""), "address")):
         with pytest.raises(ValueError, match=name):  # refused before Ray is started
             RayExecutor(**kwargs)
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["reproduce", "--ray-cpus", "2"], "--ray-cpus needs --ray"),
+    (["closed-loop", "--ray", "127.0.0.1:1", "--ray-cpus", "2"], "--ray-cpus is for a local Ray"),
+])
+def test_cli_ray_options_are_checked_before_anything_runs(capsys, argv, says):
+    from needle_gym import cli
+
+    assert cli.main(argv) == 2
+    assert says in capsys.readouterr().err
