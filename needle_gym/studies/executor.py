@@ -272,8 +272,7 @@ def run_cells(store, cells: Sequence[Cell], executor: Executor, *, progress: boo
             failures.append((cell.settings, value.error))
         else:
             result, extra = value if cell.split else (value, None)
-            store.save(cell.settings, result)
-            results[todo[k]], aux[todo[k]] = result, extra
+            results[todo[k]], aux[todo[k]] = store.save(cell.settings, result), extra
         if bar is not None:
             bar.update(1)
 

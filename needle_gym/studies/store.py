@@ -60,11 +60,14 @@ class CellStore:
         self.reused += 1
         return saved["result"]
 
-    def save(self, settings: dict, result: dict) -> None:
-        """Write the finished cell ``settings`` atomically (counted as computed)."""
-        atomic_write(self.path(settings), json.dumps({"settings": settings, "result": result}, sort_keys=True,
-                                                     default=repr, indent=1))
+    def save(self, settings: dict, result: dict) -> dict:
+        """Write the finished cell ``settings`` atomically (counted as computed); returns the result as
+        :meth:`load` will read it back (keys sorted), so that a table is the same whether its cells were just
+        computed or resumed."""
+        text = json.dumps({"settings": settings, "result": result}, sort_keys=True, default=repr, indent=1)
+        atomic_write(self.path(settings), text)
         self.computed += 1
+        return json.loads(text)["result"]
 
     def get_or_compute(self, settings: dict, compute: Callable[[], dict]) -> dict:
         """The saved result of the cell ``settings`` if there is one (and ``resume``), else ``compute()`` (saved).
@@ -72,9 +75,7 @@ class CellStore:
         saved = self.load(settings)
         if saved is not None:
             return saved
-        result = compute()
-        self.save(settings, result)
-        return result
+        return self.save(settings, compute())
 
 
 def _fmt(v, digits: int = 4) -> str:
