@@ -131,9 +131,10 @@ class SerialExecutor(Executor):
 
 
 class RayExecutor(Executor):
-    """Every job as a Ray task (``max_retries`` retries, of a crashed worker as of an exception), at most
-    ``window`` jobs in flight (default twice the cluster's CPUs); a job's inputs are Ray objects, fetched by the
-    node that needs them.
+    """Every job as a Ray task (``max_retries`` retries, of a crashed worker as of an exception); a job's inputs
+    are Ray objects, fetched by the node that needs them. All jobs are submitted at once (Ray's scheduler fills
+    the CPUs as their inputs are ready), except with a ``deadline``: then at most ``window`` (default the
+    cluster's CPUs) are in flight, so that no job starts after it.
 
     ``address``: a running cluster (``"HEAD:PORT"``, ``"auto"``); None starts a local Ray with ``num_cpus``
     CPUs (None: all), without the dashboard. If Ray is already initialised, it is used as it is. ``init_kwargs``
@@ -160,8 +161,7 @@ class RayExecutor(Executor):
                 if num_cpus is not None:
                     raise ValueError(f"num_cpus is for a local Ray; the cluster at address={address!r} has its own")
                 ray.init(address=address, **init_kwargs)
-        cpus = int(ray.cluster_resources().get("CPU", 1))
-        self.window = int(window) if window is not None else max(2, 2 * cpus)
+        self.window = int(window) if window is not None else max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._task = ray.remote(max_retries=max_retries, retry_exceptions=True)(_ray_call)
         self._refs: dict[int, tuple[Job, Any]] = {}
         self._nodes: list = []
@@ -184,7 +184,7 @@ class RayExecutor(Executor):
         pending: dict = {}
         nxt = 0
         while nxt < len(jobs) or pending:
-            while nxt < len(jobs) and len(pending) < self.window:
+            while nxt < len(jobs) and (deadline is None or len(pending) < self.window):
                 if deadline is not None and time.perf_counter() > deadline:
                     nxt = len(jobs)  # no job starts after the deadline
                     break
