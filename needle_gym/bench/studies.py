@@ -8,6 +8,8 @@ Rows (called by ``needle-gym bench``; ``python -m needle_gym.bench.studies [--qu
   by the driver either way), 1,000 runs per table cell and 300 per sweep cell (the defaults);
 * the same study as Ray tasks, its wall time without Ray's start-up, ``ratio = serial / Ray`` (target >= 1.6);
 * Ray's start-up: ``ray.init(num_cpus=2)`` plus one trivial task per CPU (the workers up);
+* the CPU seconds of the Ray run (all processes of the namespace: driver, Ray's daemons, workers) against the
+  serial run's, a figure that does not depend on the machine's other load (Ray's overhead);
 * whether the Ray run's tables are byte-identical to the serial run's.
 
 One timed run each (``repeats`` is not used: a run takes minutes); ``quick``: 100 / 30 runs per cell.
@@ -44,18 +46,18 @@ def measure(n_runs: int, sweep_runs: int, tmp: str) -> dict:
     def quiet(*a):
         return None
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_seconds()
     run_paper_study(os.path.join(tmp, "serial"), n_runs=n_runs, sweep_runs=sweep_runs, figures=False, log=quiet)
-    serial = time.perf_counter() - t0
+    serial, serial_cpu = time.perf_counter() - t0, _cpu_seconds() - c0
     t0 = time.perf_counter()
     ex = RayExecutor(num_cpus=CPUS, _temp_dir=os.path.join(tmp, "ray"))
     ray.get([ray.remote(lambda: None).remote() for _ in range(CPUS)])
     startup = time.perf_counter() - t0
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_seconds()
         run_paper_study(os.path.join(tmp, "on_ray"), n_runs=n_runs, sweep_runs=sweep_runs, figures=False, log=quiet,
                         executor=ex)
-        on_ray = time.perf_counter() - t0
+        on_ray, ray_cpu = time.perf_counter() - t0, _cpu_seconds() - c0
     finally:
         ex.close()
 
@@ -63,7 +65,22 @@ def measure(n_runs: int, sweep_runs: int, tmp: str) -> dict:
         return [open(os.path.join(tmp, d, f), "rb").read() for f in _TABLES]
 
     return dict(serial=serial, ray=on_ray, startup=startup, identical=tables("serial") == tables("on_ray"),
-                n_runs=n_runs, sweep_runs=sweep_runs)
+                n_runs=n_runs, sweep_runs=sweep_runs, serial_cpu=serial_cpu, ray_cpu=ray_cpu)
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds (user + system) of every process in sight: inside the namespace, this run's alone (the
+    driver, Ray's daemons and workers), so the figure does not depend on what else the machine runs."""
+    import psutil
+
+    total = 0.0
+    for p in psutil.process_iter():
+        try:
+            t = p.cpu_times()
+        except psutil.Error:
+            continue
+        total += t.user + t.system
+    return total
 
 
 def _in_namespace(quick: bool) -> dict:
@@ -106,6 +123,8 @@ def run(repeats: int = 1, quick: bool = False) -> list[dict]:
              target=f">= {TARGET} x faster than serial", ok=ratio >= TARGET),
         dict(name=f"Ray start-up (ray.init(num_cpus={CPUS}) + first tasks)", value=m["startup"], unit="s",
              ratio=m["serial"] / (m["ray"] + m["startup"]), target="- (ratio: with start-up)", ok=True),
+        dict(name="CPU seconds, Ray run (all its processes) / serial run", value=m["ray_cpu"], unit="CPU s",
+             ratio=m["ray_cpu"] / m["serial_cpu"], target="- (Ray's overhead; 1 = none)", ok=True),
         dict(name="Ray tables byte-identical to serial", value=float(m["identical"]), unit="1 = yes", target="1",
              ok=bool(m["identical"])),
     ]
