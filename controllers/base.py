@@ -23,6 +23,7 @@ __all__ = [
     "Controller",
     "Resettable",
     "reset_controller",
+    "as_real",
     "check_states",
     "check_time",
     "check_positive",
@@ -70,23 +71,34 @@ def reset_controller(controller: Controller, batch_size: int) -> None:
         reset(int(batch_size))
 
 
-def check_positive(name: str, value, what: str = "a finite number > 0") -> float:
-    """Return ``float(value)`` or raise ``ValueError`` naming ``name`` unless it is finite and > 0."""
+def as_real(name: str, value) -> np.ndarray:
+    """``value`` as a float64 array; ``ValueError`` naming ``name`` unless it holds real numbers (an int or float
+    dtype: not bool, complex - whose imaginary part would be dropped -, str or other objects)."""
     try:
-        v = float(value)
-    except (TypeError, ValueError):
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a real array or number, got {name}={value!r:.200} ({err})") from None
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"{name} must be a real array or number (int or float), got dtype {arr.dtype}: "
+                         f"{name}={value!r:.200}")
+    return arr.astype(np.float64, copy=False)
+
+
+def check_positive(name: str, value, what: str = "a finite number > 0") -> float:
+    """Return ``float(value)`` or raise ``ValueError`` naming ``name`` unless it is a real number (not a bool or
+    a string), finite and > 0."""
+    try:
+        arr = as_real(name, value)
+    except ValueError:
         raise ValueError(f"{name} must be {what}, got {name}={value!r}") from None
-    if not (np.isfinite(v) and v > 0.0):
+    if arr.ndim != 0 or not (np.isfinite(arr) and arr > 0.0):
         raise ValueError(f"{name} must be {what}, got {name}={value!r}")
-    return v
+    return float(arr)
 
 
 def check_states(states) -> np.ndarray:
     """Return ``states`` as a float64 array ``(B, 3)``; raise ``ValueError`` for other shapes or non-finite values."""
-    arr = np.asarray(states)
-    if np.iscomplexobj(arr) or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_):
-        raise ValueError(f"states must be a real array of shape (B, 3), got dtype {arr.dtype}")
-    arr = arr.astype(np.float64, copy=False)
+    arr = as_real("states", states)
     if arr.ndim != 2 or arr.shape[1] != 3:
         hint = " (for one state use states[None])" if arr.shape == (3,) else ""
         raise ValueError(
@@ -140,7 +152,7 @@ def to_normalized_action(u, u_max: float = DEFAULT_U_MAX, *, dtype=np.float32) -
     and ``dtype`` (float32 by default, the dtype of a Gymnasium ``Box`` action).
     """
     u_max = check_positive("u_max", u_max, "a finite rotation speed > 0 rad/s")
-    u = np.asarray(u, dtype=np.float64)
+    u = as_real("u", u)
     if not np.all(np.isfinite(u)):
         raise ValueError(f"u must be finite, got u={u!r}")
     return np.clip(u / u_max, -1.0, 1.0).astype(dtype)
@@ -149,7 +161,7 @@ def to_normalized_action(u, u_max: float = DEFAULT_U_MAX, *, dtype=np.float32) -
 def from_normalized_action(a, u_max: float = DEFAULT_U_MAX) -> np.ndarray:
     """Inverse of :func:`to_normalized_action`: ``u = u_max * clip(a, -1, 1)`` in rad/s (float64)."""
     u_max = check_positive("u_max", u_max, "a finite rotation speed > 0 rad/s")
-    a = np.asarray(a, dtype=np.float64)
+    a = as_real("a", a)
     if not np.all(np.isfinite(a)):
         raise ValueError(f"a must be finite, got a={a!r}")
     return u_max * np.clip(a, -1.0, 1.0)

@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .base import DEFAULT_U_MAX, K_NOMINAL, check_positive, check_states, check_time
+from .base import DEFAULT_U_MAX, K_NOMINAL, as_real, check_positive, check_states, check_time
 from .references import evaluate_reference
 
 __all__ = ["PDController", "OpenLoop", "DEFAULT_PD_GAINS"]
@@ -63,8 +63,9 @@ class PDController:
     ):
         for name, value in (("kp", kp), ("kd", kd), ("k_gamma", k_gamma)):
             try:
-                ok = np.isfinite(float(value)) and float(value) >= 0.0
-            except (TypeError, ValueError):
+                arr = as_real(name, value)
+                ok = arr.ndim == 0 and bool(np.isfinite(arr)) and float(arr) >= 0.0
+            except ValueError:
                 ok = False
             if not ok:
                 raise ValueError(f"{name} must be a finite gain >= 0, got {name}={value!r}")
@@ -117,10 +118,10 @@ class OpenLoop:
         if callable(u):
             self.u = u
         else:
-            try:
-                value = float(u)
-            except (TypeError, ValueError):
-                raise ValueError(f"u must be a finite number (rad/s) or a callable u(t), got u={u!r}") from None
+            arr = np.asarray(u) if not isinstance(u, str) else None
+            if arr is None or arr.dtype.kind not in "fiu" or arr.ndim != 0:
+                raise ValueError(f"u must be a finite number (rad/s) or a callable u(t), got u={u!r}")
+            value = float(arr)
             if not (np.isfinite(value) and abs(value) <= self.u_max):
                 raise ValueError(f"u must be finite with |u| <= u_max = {self.u_max} rad/s, got u={u!r}")
             self.u = value
@@ -133,7 +134,7 @@ class OpenLoop:
         if not callable(self.u):
             return np.full(n, self.u)
         try:
-            out = np.broadcast_to(np.asarray(self.u(tt), dtype=np.float64), (n,))
+            out = np.broadcast_to(as_real("the schedule's value u(t)", self.u(tt)), (n,))
         except (TypeError, ValueError) as err:
             raise ValueError(f"the schedule u(t) must return real values broadcastable to ({n},): {err}") from err
         if not np.all(np.isfinite(out)):

@@ -29,7 +29,7 @@ from typing import NamedTuple
 import control
 import numpy as np
 
-from .base import DEFAULT_U_MAX, K_NOMINAL, check_curvature, check_positive, check_states, check_time
+from .base import DEFAULT_U_MAX, K_NOMINAL, as_real, check_curvature, check_positive, check_states, check_time
 from .needle import to_z
 from .references import evaluate_reference
 
@@ -64,9 +64,12 @@ def linear_model() -> control.StateSpace:
 
 def _check_poles(poles) -> np.ndarray:
     try:
-        p = np.asarray(poles, dtype=np.complex128)
+        p = np.asarray(poles)
     except (TypeError, ValueError):
-        raise ValueError(f"poles must be 3 numbers (closed-loop poles, 1/s), got poles={poles!r}") from None
+        p = None
+    if p is None or p.dtype.kind not in "fiuc":  # (not bool, str or objects)
+        raise ValueError(f"poles must be 3 numbers (closed-loop poles, 1/s), got poles={poles!r}")
+    p = p.astype(np.complex128)
     if p.shape != (3,):
         raise ValueError(
             f"poles must be 3 closed-loop poles (one per z-state of eq. 14), got poles={poles!r} "
@@ -85,11 +88,8 @@ def _check_poles(poles) -> np.ndarray:
 
 
 def _check_weights(Q, R) -> tuple[np.ndarray, np.ndarray]:
-    try:
-        q = np.asarray(Q, dtype=np.float64)
-        r = np.asarray(R, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"Q and R must be real arrays, got Q={Q!r}, R={R!r}") from None
+    q = as_real("Q", Q)
+    r = as_real("R", R)
     if q.shape != (3, 3):
         raise ValueError(f"Q must be a (3, 3) state weight on z, got shape {q.shape}")
     if not np.all(np.isfinite(q)):

@@ -23,9 +23,23 @@ __all__ = ["ConstantReference", "StepReference", "SinusoidReference", "REFERENCE
 
 
 def _check_finite(ref, *names: str) -> None:
+    """Each field ``name`` of ``ref`` a finite real number (not a bool, complex or str): ``ValueError`` naming it."""
     for name in names:
-        if not np.isfinite(getattr(ref, name)):
-            raise ValueError(f"{name} must be finite, got {name}={getattr(ref, name)!r}")
+        v = getattr(ref, name)
+        a = np.asarray(v) if not isinstance(v, str) else None
+        if a is None or a.dtype.kind not in "fiu" or a.ndim != 0 or not np.isfinite(a):
+            raise ValueError(f"{name} must be a finite real number, got {name}={v!r}")
+
+
+def _times(t) -> np.ndarray:
+    """``t`` as a float64 array of finite times: ``ValueError`` naming ``t`` otherwise."""
+    a = np.asarray(t)
+    if a.dtype.kind not in "fiu":
+        raise ValueError(f"t must be real times in s (int or float), got dtype {a.dtype}: t={t!r:.200}")
+    a = a.astype(np.float64, copy=False)
+    if not np.isfinite(a).all():
+        raise ValueError(f"t must be finite, got t={t!r:.200}")
+    return a
 
 
 @dataclass(frozen=True)
@@ -35,11 +49,10 @@ class ConstantReference:
     value: float = 0.0
 
     def __post_init__(self):
-        if not np.isfinite(self.value):
-            raise ValueError(f"value must be a finite position in mm, got value={self.value!r}")
+        _check_finite(self, "value")
 
     def __call__(self, t) -> np.ndarray:
-        t = np.asarray(t, dtype=np.float64)
+        t = _times(t)
         out = np.zeros(t.shape + (4,))
         out[..., 0] = self.value
         return out
@@ -61,7 +74,7 @@ class StepReference:
         _check_finite(self, "before", "after", "t_step")
 
     def __call__(self, t) -> np.ndarray:
-        t = np.asarray(t, dtype=np.float64)
+        t = _times(t)
         out = np.zeros(t.shape + (4,))
         out[..., 0] = np.where(t < self.t_step, self.before, self.after)
         return out
@@ -85,12 +98,12 @@ class SinusoidReference:
     phase: float = 0.0
 
     def __post_init__(self):
-        _check_finite(self, "amplitude", "offset", "phase")
-        if not (np.isfinite(self.period) and self.period > 0):
+        _check_finite(self, "amplitude", "offset", "phase", "period")
+        if not self.period > 0:
             raise ValueError(f"period must be a finite time > 0 s, got period={self.period!r}")
 
     def __call__(self, t) -> np.ndarray:
-        t = np.asarray(t, dtype=np.float64)
+        t = _times(t)
         w = 2.0 * np.pi / self.period
         ph = w * np.mod(t, self.period) + self.phase  # mod first: stays finite and accurate for huge t
         a, s, c = self.amplitude, np.sin(ph), np.cos(ph)

@@ -22,7 +22,7 @@ import numpy as np
 
 from .config import ON_FAILURE
 from .errors import CholeskyError, NonFiniteError
-from .validation import as_covariance, as_input, as_rows, as_state, check_callable, reset_values
+from .validation import as_covariance, as_input, as_real, as_rows, as_state, check_callable, reset_values
 
 __all__ = ["BatchFilter", "Diagnostics", "gaussian_loglik"]
 
@@ -119,7 +119,7 @@ class BatchFilter:
         self._B, self._n = B, n
         self.P = as_covariance("P0", P0, B, n, batch="expand")
         self.Q = as_covariance("Q", Q, B, n)
-        R_arr = np.array(R, dtype=np.float64)
+        R_arr = as_real("R", R)
         if R_arr.ndim == 0:
             R_arr = R_arr.reshape(1, 1)
         if R_arr.ndim < 2:
@@ -171,6 +171,37 @@ class BatchFilter:
             raise NonFiniteError(step=step, rows=rows, what=what)
         self.diverged = self.diverged | bad
         self._any_diverged = True
+
+    @staticmethod
+    def _nonfinite_rows(*arrays: np.ndarray) -> np.ndarray | None:
+        """Rows with NaN/inf in any of the ``(B, ...)`` arrays, or None: a quick test first (a sum is finite when
+        every term is, barring overflow of the sum itself, which only sends it to the exact test)."""
+        for a in arrays:
+            if not math.isfinite(sum(a.ravel().tolist()) if a.size <= 32 else float(a.sum())):
+                break
+        else:
+            return None
+        bad = np.zeros(arrays[0].shape[0], dtype=bool)
+        for a in arrays:
+            bad |= ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
+        return bad
+
+    def _fail_update(self, x: np.ndarray, P: np.ndarray, skip: np.ndarray | None) -> np.ndarray | None:
+        """The posterior ``x, P`` of an update checked for NaN/inf in the rows not in ``skip``: raise
+        :class:`NonFiniteError` (the VB statistics of this update taken back first, so the filter is as before
+        the call), or mark those rows diverged; returns ``skip`` with them added."""
+        bad = self._nonfinite_rows(x, P)
+        if bad is None:
+            return skip
+        if skip is not None:
+            bad &= ~skip
+        if not bad.any():
+            return skip
+        rob = getattr(self, "_robust", None)
+        if not self._mark and rob is not None and rob.vb:
+            rob.finish(np.ones(self._B, dtype=bool))
+        self._fail(bad, "update", "updated state x or covariance P")
+        return bad if skip is None else (skip | bad)
 
     def _skip_diverged(self, skip: np.ndarray | None) -> np.ndarray | None:
         """``skip`` (rows not to update, or None) with the diverged rows added."""

@@ -38,7 +38,7 @@ from . import linalg
 from .base import BatchFilter, Diagnostics
 from .config import SigmaPointConfig
 from .robust import check_robust_options, from_options
-from .validation import as_measurement, check_callable
+from .validation import as_measurement, as_real, check_callable
 
 __all__ = ["ExtendedKalmanFilter", "central_difference_jacobian"]
 
@@ -69,7 +69,7 @@ def central_difference_jacobian(
     x = np.asarray(x, dtype=np.float64)
     B, n = x.shape
     X, h2 = _fd_points(x, fd_step)
-    FX = np.asarray(f(X), dtype=np.float64)
+    FX = as_real("the value the model returned", f(X))
     if FX.ndim != 3 or FX.shape[:2] != (B, 2 * n + 1):
         raise ValueError(f"the model must return (B, k, d) for points of shape {X.shape}, got shape {FX.shape}")
     J = (FX[:, 1 : n + 1, :] - FX[:, n + 1 :, :]) / h2[:, :, None]  # (B, n, d): row i = d f / d x_i
@@ -144,20 +144,6 @@ class ExtendedKalmanFilter(BatchFilter):
         """Rows ``bad`` (not yet diverged) failed in ``step``: raise, or mark them diverged."""
         self._fail(bad, step, what, cholesky=cholesky, hint="Use on_failure='mark'" if cholesky else None)
 
-    @staticmethod
-    def _nonfinite_rows(*arrays: np.ndarray) -> np.ndarray | None:
-        """Rows with NaN/inf in any of the ``(B, ...)`` arrays, or None: a quick test first (a sum is finite when
-        every term is, barring overflow of the sum itself, which only sends it to the exact test)."""
-        for a in arrays:
-            if not math.isfinite(sum(a.ravel().tolist()) if a.size <= 32 else float(a.sum())):
-                break
-        else:
-            return None
-        bad = np.zeros(arrays[0].shape[0], dtype=bool)
-        for a in arrays:
-            bad |= ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
-        return bad
-
     def predict(self, u=None) -> None:
         """``x- = f(x, u)``, ``P- = F P F^T + Q``."""
         B, n = self._B, self._n
@@ -167,11 +153,11 @@ class ExtendedKalmanFilter(BatchFilter):
         if self.F_jacobian is None:
             xf, F = central_difference_jacobian(lambda X: self.fx(X, u3), x, self.fd_step)
         else:
-            xf = np.asarray(self.fx(x[:, None, :], u3), dtype=np.float64)
+            xf = as_real("the value fx returned", self.fx(x[:, None, :], u3))
             if xf.shape != (B, 1, n):
                 raise ValueError(f"fx must return shape {(B, 1, n)} for points of shape {(B, 1, n)}, got {xf.shape}")
             xf = xf[:, 0, :]
-            F = np.asarray(self.F_jacobian(x, u2), dtype=np.float64)
+            F = as_real("the value F_jacobian returned", self.F_jacobian(x, u2))
             if F.shape != (B, n, n):
                 raise ValueError(f"F_jacobian must return shape {(B, n, n)}, got shape {F.shape}")
         if xf.shape != (B, n):
@@ -197,8 +183,12 @@ class ExtendedKalmanFilter(BatchFilter):
         if self.H_jacobian is None:
             yp, H = central_difference_jacobian(self.hx, x, self.fd_step)
         else:
-            yp = np.asarray(self.hx(x[:, None, :]), dtype=np.float64)[:, 0, :]
-            H = np.asarray(self.H_jacobian(x), dtype=np.float64)
+            yp = as_real("the value hx returned", self.hx(x[:, None, :]))
+            if yp.ndim != 3 or yp.shape[:2] != (B, 1):
+                raise ValueError(f"hx must return shape ({B}, 1, {p}) for points of shape {(B, 1, n)}, got shape "
+                                 f"{yp.shape}")
+            yp = yp[:, 0, :]
+            H = as_real("the value H_jacobian returned", self.H_jacobian(x))
             if H.shape != (B, p, n):
                 raise ValueError(f"H_jacobian must return shape {(B, p, n)}, got shape {H.shape}")
         if yp.shape != (B, p):
@@ -250,13 +240,7 @@ class ExtendedKalmanFilter(BatchFilter):
             K = PHt @ Sinv
             xn = x + (K @ e[:, :, None])[:, :, 0]
             Pn = linalg.symmetrize(P - K @ S @ K.swapaxes(-1, -2))
-        bad = self._nonfinite_rows(xn, Pn)
-        if bad is not None:
-            if skip is not None:
-                bad &= ~skip
-            self._failed(bad, "update", "updated state x or covariance P")
-            if self._mark:
-                skip = bad if skip is None else (skip | bad)
+        skip = self._fail_update(xn, Pn, skip)
         if skip is not None:
             xn = np.where(skip[:, None], x, xn)
             Pn = np.where(skip[:, None, None], P, Pn)

@@ -62,7 +62,7 @@ from .robust import from_options
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
 from .unscented import BATCH_LAST_MIN, expand_weights, gain_update, measurement_moments, moments
-from .validation import as_bound, as_measurement
+from .validation import as_bound, as_measurement, as_real
 
 __all__ = ["SigmaPointFilter", "make_config"]
 
@@ -222,7 +222,7 @@ class SigmaPointFilter(BatchFilter):
         """``f(X, *args)`` as float64, checked to have the shape the filter needs."""
         out = f(X, *args)
         if type(out) is not np.ndarray or out.dtype != np.float64:
-            out = np.asarray(out, dtype=np.float64)
+            out = as_real(f"the value {name} returned", out)
         if name == "fx" and out.shape != X.shape:
             raise ValueError(f"fx must return the shape of its input (B, k, n) = {X.shape}, got shape {out.shape}")
         if name == "hx" and out.shape != self._y_shape:
@@ -368,6 +368,7 @@ class SigmaPointFilter(BatchFilter):
         Sinv = self._inverse(Pyy)
         skip = self._skip_diverged(skip)
         K, x, P = gain_update(x_prior, P_prior, Pxy, Sinv, e)  # eqs. 44-46
+        skip = self._fail_update(x, P, skip)  # (NaN/inf from an overflow in the update: raise or mark)
         if self._paper_timing:  # eqs. 47-49 at the end of step k, used at k + 1
             dv = residual_statistic(e, Pyy)
             af = self._factor_of(dv)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 __all__ = [
+    "as_real",
     "as_state",
     "as_covariance",
     "as_bound",
@@ -28,6 +29,22 @@ def all_finite(a: np.ndarray) -> bool:
     return bool(np.isfinite(a).all())
 
 
+def as_real(name: str, value, *, copy: bool = False) -> np.ndarray:
+    """``value`` as a float64 array; ``TypeError`` naming ``name`` unless its elements are real numbers (int or
+    float dtypes: no bool, complex - whose imaginary part would be dropped - str, bytes, None or other objects),
+    ``ValueError`` for a ragged nesting. ``copy``: always a new array."""
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        return value.copy() if copy else value
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a float array, got {name}={value!r:.200} ({exc})") from exc
+    if a.dtype.kind not in "fiu":
+        raise TypeError(f"{name} must hold real numbers (an int or float array), got dtype {a.dtype} "
+                        f"({name}={value!r:.200})")
+    return a.astype(np.float64, copy=copy)
+
+
 def _bad_rows(a: np.ndarray) -> list[int]:
     return [int(i) for i in np.flatnonzero(~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1))][:10]
 
@@ -39,10 +56,7 @@ def check_callable(name: str, f) -> None:
 
 def as_state(x0) -> np.ndarray:
     """``x0`` as a float64 ``(B, n)`` copy; ``(n,)`` means a batch of one."""
-    try:
-        x = np.array(x0, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"x0 must be a float array of shape (B, n) or (n,), got {x0!r}") from exc
+    x = as_real("x0", x0, copy=True)
     if x.ndim == 1:
         x = x[None, :]
     if x.ndim != 2 or x.shape[0] < 1 or x.shape[1] < 1:
@@ -59,10 +73,7 @@ def as_covariance(
     diagonal ``>= 0`` (``> 0`` with ``strict_diag``). ``batch="expand"`` returns a ``(B, n, n)`` copy,
     ``"keep"`` a float64 copy of the shape given.
     """
-    try:
-        A = np.array(M, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a float array of shape ({n}, {n}) or ({B}, {n}, {n}), got {M!r}") from exc
+    A = as_real(name, M, copy=True)
     if A.ndim == 0 and n == 1:
         A = A.reshape(1, 1)
     if A.shape not in ((n, n), (B, n, n)):
@@ -88,7 +99,7 @@ def as_bound(name: str, value, default: np.ndarray, B: int, p: int) -> np.ndarra
     """A bound of the Sage-Husa guard: ``default`` for None, a variance (times identity) or a covariance."""
     if value is None:
         return default
-    v = np.array(value, dtype=np.float64)
+    v = as_real(name, value)
     if v.ndim == 0:
         v = v * np.eye(p)
     return as_covariance(name, v, B, p, strict_diag=True)
@@ -96,7 +107,7 @@ def as_bound(name: str, value, default: np.ndarray, B: int, p: int) -> np.ndarra
 
 def as_input(u, B: int, m: int | None) -> np.ndarray:
     """``u`` as ``(B, m)``: accepts ``(B, m)``, ``(B,)`` when ``m = 1`` and a scalar when ``B = m = 1``."""
-    u = np.asarray(u, dtype=np.float64)
+    u = as_real("u", u)
     if u.ndim == 2 and u.shape[0] == B:
         pass
     elif u.ndim == 1 and u.shape[0] == B and m in (None, 1):
@@ -121,7 +132,7 @@ def as_measurement(y, B: int, p: int) -> tuple[np.ndarray, np.ndarray | None]:
 
     Accepts ``(B, p)``, ``(B,)`` when ``p = 1`` and a scalar when ``B = p = 1``.
     """
-    y = np.asarray(y, dtype=np.float64)
+    y = as_real("y", y)
     if y.shape == (B, p):
         pass
     elif y.ndim == 1 and y.shape[0] == B and p == 1:
@@ -156,7 +167,7 @@ def as_rows(idx, B: int) -> np.ndarray:
 def reset_values(rows: np.ndarray, x0, P0, n: int) -> tuple[np.ndarray, np.ndarray]:
     """``x0`` ``(n,)``/``(len(rows), n)`` and ``P0`` ``(n, n)``/``(len(rows), n, n)`` for :meth:`reset_rows`."""
     r = rows.size
-    x = np.asarray(x0, dtype=np.float64)
+    x = as_real("x0", x0)
     if x.shape not in ((n,), (r, n)):
         raise ValueError(f"x0 must have shape ({n},) or ({r}, {n}) for {r} rows, got shape {x.shape}")
     if not all_finite(x):
