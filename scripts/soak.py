@@ -1,0 +1,26 @@
+"""Soak runs and the vector env's memory per env (:mod:`needle_gym.bench.soak`): one JSON line per result.
+
+``python scripts/soak.py`` runs 10^6 single-env steps and 10^4 autoreset episodes of a 1024-env vector env (episodes
+of ``--max-time`` s) in state and estimate mode, then memory and throughput at 4,096 and 65,536 envs. Smaller
+runs: ``--single-steps``, ``--vector-episodes``, ``--sizes``, ``--modes``.
+"""
+
+import argparse
+
+from needle_gym.bench.soak import run
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--single-steps", type=int, default=10**6)
+    p.add_argument("--vector-episodes", type=int, default=10**4)
+    p.add_argument("--vector-envs", type=int, default=1024)
+    p.add_argument("--max-time", type=float, default=5.0, help="episode length of the vector soak, s")
+    p.add_argument("--sizes", type=int, nargs="*", default=[4096, 65536])
+    p.add_argument("--modes", nargs="+", default=["state", "estimate"])
+    a = p.parse_args(argv)
+    run(a.single_steps, a.vector_episodes, a.vector_envs, a.max_time, tuple(a.sizes), tuple(a.modes))
+
+
+if __name__ == "__main__":
+    main()
