@@ -166,6 +166,7 @@ class BatchFilter:
         if rows.size == 0:
             return
         if not self._mark:
+            self._before_raise()
             if cholesky:
                 raise CholeskyError(step=step, rows=rows, what=what, hint=hint)
             raise NonFiniteError(step=step, rows=rows, what=what)
@@ -188,8 +189,7 @@ class BatchFilter:
 
     def _fail_update(self, x: np.ndarray, P: np.ndarray, skip: np.ndarray | None) -> np.ndarray | None:
         """The posterior ``x, P`` of an update checked for NaN/inf in the rows not in ``skip``: raise
-        :class:`NonFiniteError` (the VB statistics of this update taken back first, so the filter is as before
-        the call), or mark those rows diverged; returns ``skip`` with them added."""
+        :class:`NonFiniteError`, or mark those rows diverged; returns ``skip`` with them added."""
         bad = self._nonfinite_rows(x, P)
         if bad is None:
             return skip
@@ -197,11 +197,14 @@ class BatchFilter:
             bad &= ~skip
         if not bad.any():
             return skip
-        rob = getattr(self, "_robust", None)
-        if not self._mark and rob is not None and rob.vb:
-            rob.finish(np.ones(self._B, dtype=bool))
         self._fail(bad, "update", "updated state x or covariance P")
         return bad if skip is None else (skip | bad)
+
+    def _before_raise(self) -> None:
+        """A step is about to raise: the VB statistics it changed are restored (the filter stays as it was)."""
+        rob = getattr(self, "_robust", None)
+        if rob is not None and rob.vb:
+            rob.undo()
 
     def _skip_diverged(self, skip: np.ndarray | None) -> np.ndarray | None:
         """``skip`` (rows not to update, or None) with the diverged rows added."""

@@ -22,6 +22,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, fields
 
+import numpy as np
+
 from .adaptive import ADAPTIVE_KINDS, INFLATIONS, TIMINGS
 from .linalg import check_method
 from .robust import check_robust_options
@@ -44,7 +46,7 @@ def _choice(name, value, allowed):
 
 def _finite(name, value, cond=None, what=""):
     try:
-        ok = math.isfinite(value)
+        ok = not isinstance(value, (bool, np.bool_)) and math.isfinite(value)  # (a bool is not a number here)
     except TypeError:
         ok = False
     if not ok or (cond is not None and not cond(value)):
@@ -136,6 +138,8 @@ class SigmaPointConfig:
         check_robust_options(gate=self.gate, weighting=self.weighting, huber_k=self.huber_k, dof=self.dof,
                              vb_forgetting=self.vb_forgetting, vb_iterations=self.vb_iterations,
                              vb_strength=self.vb_strength if self.noise == "vb" else 1.0)
+        if isinstance(self.estimate_mean, np.bool_):
+            object.__setattr__(self, "estimate_mean", bool(self.estimate_mean))
         if not isinstance(self.estimate_mean, bool):
             raise ValueError(f"estimate_mean must be True or False, got estimate_mean={self.estimate_mean!r}")
 

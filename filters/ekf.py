@@ -60,18 +60,18 @@ def _fd_points(x: np.ndarray, fd_step: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def central_difference_jacobian(
-    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, fd_step: float = _FD_STEP
+    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, fd_step: float = _FD_STEP, *, name: str = "the model"
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(f(x), J)`` for a batched ``f: (B, k, n) -> (B, k, d)`` at ``x (B, n)``; ``J (B, d, n)``.
 
-    One call of ``f`` on the ``2n + 1`` points ``[x, x + h_i e_i, x - h_i e_i]``.
+    One call of ``f`` on the ``2n + 1`` points ``[x, x + h_i e_i, x - h_i e_i]``; ``name`` names ``f`` in errors.
     """
     x = np.asarray(x, dtype=np.float64)
     B, n = x.shape
     X, h2 = _fd_points(x, fd_step)
-    FX = as_real("the value the model returned", f(X))
+    FX = as_real(f"the value {name} returned", f(X))
     if FX.ndim != 3 or FX.shape[:2] != (B, 2 * n + 1):
-        raise ValueError(f"the model must return (B, k, d) for points of shape {X.shape}, got shape {FX.shape}")
+        raise ValueError(f"{name} must return (B, k, d) for points of shape {X.shape}, got shape {FX.shape}")
     J = (FX[:, 1 : n + 1, :] - FX[:, n + 1 :, :]) / h2[:, :, None]  # (B, n, d): row i = d f / d x_i
     return FX[:, 0, :], J.swapaxes(-1, -2)
 
@@ -131,7 +131,8 @@ class ExtendedKalmanFilter(BatchFilter):
             check_callable("F_jacobian", F_jacobian)
         if H_jacobian is not None:
             check_callable("H_jacobian", H_jacobian)
-        if not (math.isfinite(fd_step) and fd_step > 0):
+        ok = isinstance(fd_step, (int, float, np.integer, np.floating)) and not isinstance(fd_step, bool)
+        if not (ok and math.isfinite(fd_step) and fd_step > 0):
             raise ValueError(f"fd_step must be a finite relative step > 0, got fd_step={fd_step!r}")
         self.F_jacobian, self.H_jacobian = F_jacobian, H_jacobian
         self.fd_step = float(fd_step)
@@ -151,7 +152,7 @@ class ExtendedKalmanFilter(BatchFilter):
         u2 = None if u3 is None else u3[:, 0, :]
         x = self.x
         if self.F_jacobian is None:
-            xf, F = central_difference_jacobian(lambda X: self.fx(X, u3), x, self.fd_step)
+            xf, F = central_difference_jacobian(lambda X: self.fx(X, u3), x, self.fd_step, name="fx")
         else:
             xf = as_real("the value fx returned", self.fx(x[:, None, :], u3))
             if xf.shape != (B, 1, n):
@@ -181,7 +182,7 @@ class ExtendedKalmanFilter(BatchFilter):
         y, skip = as_measurement(y, B, p)
         x, P = self.x_prior, self.P_prior
         if self.H_jacobian is None:
-            yp, H = central_difference_jacobian(self.hx, x, self.fd_step)
+            yp, H = central_difference_jacobian(self.hx, x, self.fd_step, name="hx")
         else:
             yp = as_real("the value hx returned", self.hx(x[:, None, :]))
             if yp.ndim != 3 or yp.shape[:2] != (B, 1):

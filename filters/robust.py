@@ -78,7 +78,7 @@ WEIGHTINGS = (None, "huber", "student-t")
 
 def _number(name, value, cond, what):
     try:
-        ok = not isinstance(value, bool) and math.isfinite(value) and cond(value)
+        ok = not isinstance(value, (bool, np.bool_)) and math.isfinite(value) and cond(value)
     except TypeError:
         ok = False
     if not ok:
@@ -237,7 +237,14 @@ class RobustUpdate:
             a, b = self._previous
             self.alpha = np.where(skip[:, None], a, self.alpha)
             self.beta = np.where(skip[:, None], b, self.beta)
+        self._previous = None
         return self.R
+
+    def undo(self) -> None:
+        """An update that raised after :meth:`noise`: the VB statistics of before it back (no-op otherwise)."""
+        if getattr(self, "_previous", None) is not None:
+            self.alpha, self.beta = self._previous
+            self._previous = None
 
     def reset(self, rows: np.ndarray) -> None:
         """The VB statistics of ``rows`` back to the prior."""

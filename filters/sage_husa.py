@@ -47,6 +47,14 @@ def _eig_clip(R: np.ndarray, lo: np.ndarray | None, hi: np.ndarray | None) -> np
     return (V * w[:, None, :]) @ V.swapaxes(-1, -2)
 
 
+def _negative_definite_part(M: np.ndarray) -> np.ndarray:
+    """``(B,)``: the symmetric ``M`` has an eigenvalue < 0 (False for rows with NaN/inf, left to the caller)."""
+    ok = np.isfinite(M).all(axis=(1, 2))
+    out = np.zeros(M.shape[0], dtype=bool)
+    out[ok] = (np.linalg.eigvalsh(M[ok]) < 0.0).any(axis=-1)
+    return out
+
+
 def _clip(R, lo, hi):
     """``R`` bounded below by ``lo`` and (unless None) above by ``hi``, elementwise; floats or arrays."""
     if type(R) is float:
@@ -96,11 +104,20 @@ def sage_husa_update(
             neg = bracket < 0.0
             step = 0.0 if neg else step
         else:
-            neg = bracket < 0.0 if scalar else (np.linalg.eigvalsh(bracket) < 0.0).any(axis=-1)[:, None, None]
+            neg = bracket < 0.0 if scalar else _negative_definite_part(bracket)[:, None, None]
             step = np.where(neg, 0.0, step)
     Rn = R * (1.0 - d3) + step
     hi = R_hi if guard == "clamp" else None
     if scalar:
         return _clip(Rn, R_lo, hi), r, e
     hi_eig = R_hi_eig if guard == "clamp" else None
-    return _eig_clip(0.5 * (Rn + Rn.swapaxes(-1, -2)), R_lo_eig, hi_eig), r, e
+    Rn = 0.5 * (Rn + Rn.swapaxes(-1, -2))
+    bad = ~np.isfinite(Rn).all(axis=(1, 2))
+    if not bad.any():
+        return _eig_clip(Rn, R_lo_eig, hi_eig), r, e
+    # (rows with NaN/inf, e.g. an overflowed residual: NaN, for the filter to report; NumPy's eigh raises on them)
+    good = np.flatnonzero(~bad)
+    out = np.full_like(Rn, np.nan)
+    lo, hi = (None if b is None else np.broadcast_to(b, bad.shape)[good] for b in (R_lo_eig, hi_eig))
+    out[good] = _eig_clip(Rn[good], lo, hi)
+    return out, r, e

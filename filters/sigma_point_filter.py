@@ -189,11 +189,27 @@ class SigmaPointFilter(BatchFilter):
         if rows.size == 0:
             return
         if not self._mark:
+            self._before_raise()
             nonfinite = ~np.isfinite(M[rows].reshape(rows.size, -1)).all(axis=1)
             if nonfinite.any():
                 raise NonFiniteError(step=step, rows=rows[nonfinite], what=f"{what} (from fx/hx)")
             raise CholeskyError(step=step, rows=rows, what=what)
         self._fail(bad, step, what)
+
+    def _fail_rows(self, skip: np.ndarray | None, what: str, *arrays: np.ndarray, fill=0.0):
+        """Rows of ``arrays`` with NaN/inf (not in ``skip``) failed in the update: raise :class:`NonFiniteError`,
+        or mark them and return them added to ``skip`` with ``fill`` in their place (so that the other rows'
+        arithmetic stays warning-free and NumPy's eigen solvers are never given NaN)."""
+        bad = self._nonfinite_rows(*arrays)
+        if bad is None:
+            return skip, arrays
+        if skip is not None:
+            bad &= ~skip
+        if not bad.any():
+            return skip, arrays
+        self._fail(bad, "update", what)
+        fixed = tuple(np.where(bad.reshape((-1,) + (1,) * (a.ndim - 1)), fill, a) for a in arrays)
+        return (bad if skip is None else (skip | bad)), fixed
 
     def _factor(self, P: np.ndarray, step: str, what: str, warm: bool = False) -> np.ndarray:
         """Square-root factor of ``P`` (failed rows: raise, or mark and zero). ``warm``: ``P`` is close to the
@@ -264,6 +280,10 @@ class SigmaPointFilter(BatchFilter):
         else:  # paper timing: factor of the previous step inflates this prediction (eqs. 31-33)
             P_prior = spread * inflation_scale(alpha, self._inflation)[:, None, None]
             P_prior += self.Q
+        bad = self._nonfinite_rows(x_prior, P_prior)
+        if bad is not None:  # NaN/inf from fx (or an overflow): raise, or mark the rows (frozen below)
+            self._fail(bad & ~self.diverged, "predict", "predicted state x- or covariance P- (from fx)")
+            P_prior = np.where(bad[:, None, None], P, P_prior)
         A = self._factor(P_prior, "predict", "predicted covariance P-", warm=True)
         if self._any_diverged:  # frozen rows keep their last good state, points collapse onto it
             dv = self.diverged
@@ -341,6 +361,8 @@ class SigmaPointFilter(BatchFilter):
             return self._update_single(prior, y.item())
         skip = self._skip_diverged(skip)
         y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
+        skip, (y_pred, Pzz, Pxy) = self._fail_rows(skip, "predicted measurement y- or P_zz, P_xy (from hx)",
+                                                   y_pred, Pzz, Pxy)
         if skip is not None:
             y = np.where(skip[:, None], y_pred, y)  # skipped rows: zero residual, results discarded below
         resid = y - y_pred
@@ -365,6 +387,8 @@ class SigmaPointFilter(BatchFilter):
         if rob is not None:
             R = rob.noise(e, Pzz, R, skip)  # R_hat / w (VB statistics updated where not skipped)
         Pyy = Pzz + R  # eq. 41
+        skip, (Pyy,) = self._fail_rows(skip, "innovation covariance S = P_zz + R (R estimate overflowed)", Pyy,
+                                       fill=np.eye(self._p))
         Sinv = self._inverse(Pyy)
         skip = self._skip_diverged(skip)
         K, x, P = gain_update(x_prior, P_prior, Pxy, Sinv, e)  # eqs. 44-46

@@ -151,7 +151,10 @@ def as_measurement(y, B: int, p: int) -> tuple[np.ndarray, np.ndarray | None]:
 
 def as_rows(idx, B: int) -> np.ndarray:
     """Batch rows as an int array: an int, a sequence of ints in ``[-B, B)``, or a boolean mask of length B."""
-    a = np.asarray(idx)
+    try:
+        a = np.asarray(idx)
+    except (TypeError, ValueError):
+        raise ValueError(f"rows must be an int, a 1-D sequence of ints or a boolean mask, got {idx!r}") from None
     if a.dtype == bool:
         if a.shape != (B,):
             raise ValueError(f"a boolean row mask must have shape ({B},), got shape {a.shape}")
