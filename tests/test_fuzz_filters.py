@@ -80,7 +80,7 @@ def bad_array(shape):
         ("str", good.astype(str)), ("object", good.astype(object)), ("None", None), ("dict", {"a": 1}),
         ("text", "abc"), ("ragged", [[1.0], [1.0, 2.0]]), ("nan", np.full(shape, np.nan)),
         ("inf", np.full(shape, np.inf)), ("-inf", np.full(shape, -np.inf)), ("huge", np.full(shape, 1e300)),
-        ("tiny", np.full(shape, 1e-300)), ("wrong-shape", np.ones(shape + (2,))), ("empty", np.ones((0,) + shape)),
+        ("tiny", np.full(shape, 1e-300)), ("wrong-shape", np.ones(shape + (7,))), ("empty", np.ones((0,) + shape)),
         ("scalar", 1.0), ("int", np.ones(shape, dtype=np.int64)), ("float32", good.astype(np.float32)),
         ("good", good),
     ])
@@ -272,3 +272,115 @@ def test_reset_rows_arguments(s, data):
             assert documented(exc, None)
             return
     check_state(f)
+
+
+# ------------------------------------------------------------------- regressions: defects the fuzzing found
+
+
+def _make(name, n=2, p=1, B=2, model=None, P0=1.0, **opts):
+    fx, hx = model or linear_model(n, p)
+    return make_filter(name, fx, hx, np.zeros((B, n)), P0 * np.eye(n), 1e-3 * np.eye(n), 0.1 * np.eye(p), **opts)
+
+
+@pytest.mark.parametrize("arg, value", [("x0", np.zeros((2, 2)) + 1j), ("P0", np.eye(2, dtype=bool)),
+                                        ("Q", np.full((2, 2), "0.001")), ("R", np.array([[0.1]], dtype=object))])
+def test_constructor_refuses_non_real_dtypes(arg, value):
+    """complex was cast to real (imaginary part dropped), bool/str/object parsed as numbers."""
+    fx, hx = linear_model(2, 1)
+    kw = dict(x0=np.zeros((2, 2)), P0=np.eye(2), Q=1e-3 * np.eye(2), R=np.eye(1)) | {arg: value}
+    with pytest.raises(TypeError, match=rf"{arg} must hold real numbers .*got dtype"):
+        make_filter("ukf", fx, hx, **kw)
+
+
+@pytest.mark.parametrize("name", ["ukf", "ekf"])
+def test_step_inputs_refuse_non_real_dtypes(name):
+    f = _make(name)
+    with pytest.raises(TypeError, match=r"u must hold real numbers"):
+        f.predict(np.ones((2, 1), dtype=bool))
+    f.predict(np.zeros((2, 1)))
+    with pytest.raises(TypeError, match=r"y must hold real numbers"):
+        f.update(np.array([["1.0"], ["2.0"]]))
+    with pytest.raises(TypeError, match=r"y must hold real numbers"):
+        f.update(np.ones((2, 1)) + 0j)
+    fx, _ = linear_model(2, 1)
+    g = _make(name, model=(lambda X, u: fx(X, u) + 1j, linear_model(2, 1)[1]))
+    with pytest.raises(TypeError, match=r"the value fx returned must hold real numbers"):
+        g.predict(np.zeros((2, 1)))
+
+
+@pytest.mark.parametrize("name", ["robust-ukf", "svd-ukf", "ekf"])
+def test_an_update_that_overflows_is_reported_not_returned_as_nan(name):
+    """robust-ukf (VB noise) returned a NaN posterior from update, unmarked; the error came at the next predict."""
+    opts = {"noise": "vb"} if name != "robust-ukf" else {}
+    f = _make(name, P0=1e300, **opts)
+    R_before = f.R.copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        f.predict(np.zeros((2, 1)))
+        with pytest.raises(FilterDivergedError) as info:
+            f.update(np.ones((2, 1)))
+    assert info.value.step == "update" and info.value.rows == (0, 1)
+    np.testing.assert_array_equal(f.R, R_before)  # the VB statistics are restored: left as before the call
+    g = _make(name, P0=1e300, on_failure="mark", **opts)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        g.predict(np.zeros((2, 1)))
+        x_prior = g.x.copy()
+        g.update(np.ones((2, 1)))
+    assert g.diverged.all()
+    np.testing.assert_array_equal(g.x, x_prior)  # frozen at the last finite estimate
+    check_state(g)
+
+
+def test_nan_from_fx_marks_the_row_and_keeps_its_last_estimate():
+    """n = 1 with the SVD square root: a NaN prior was not detected in predict, the row was frozen at NaN."""
+    fx, hx = linear_model(1, 1)
+    nan_fx = (lambda X, u: np.full_like(fx(X, u), np.nan), hx)
+    f = _make("asvd-ukf", n=1, B=1, model=nan_fx, on_failure="mark")
+    x0 = f.x.copy()
+    f.predict(np.zeros((1, 1)))
+    assert f.diverged.all()
+    np.testing.assert_array_equal(f.x, x0)
+    g = _make("asvd-ukf", n=1, B=1, model=nan_fx)
+    with pytest.raises(filters.NonFiniteError, match="in predict") as info:
+        g.predict(np.zeros((1, 1)))
+    assert info.value.step == "predict"
+
+
+@pytest.mark.parametrize("on_failure", ["raise", "mark"])
+def test_sage_husa_with_an_overflowing_residual_is_a_filter_error(on_failure):
+    """p > 1: NumPy's eigh raised its own LinAlgError('Eigenvalues did not converge') from inside Sage-Husa."""
+    fx, hx = linear_model(3, 3)
+    huge = (lambda X, u: np.full_like(fx(X, u), 1e300), hx)
+    f = _make("aukf", n=3, p=3, B=2, model=huge, on_failure=on_failure)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        f.predict(np.zeros((2, 1)))
+        if on_failure == "raise":
+            with pytest.raises(filters.NonFiniteError) as info:
+                f.update(np.ones((2, 3)))
+            assert info.value.step == "update"
+        else:
+            f.update(np.ones((2, 3)))
+            assert f.diverged.all()
+            check_state(f)
+
+
+@pytest.mark.parametrize("option, value", [("alpha", True), ("c", np.True_), ("gate", np.True_),
+                                           ("fd_step", "1e-6"), ("fd_step", True)])
+def test_bool_and_text_options_are_refused(option, value):
+    """alpha=True etc. were taken as 1.0 (the robust options already refused a bool); fd_step='1e-6' raised an
+    unnamed TypeError from math.isfinite."""
+    name = "ekf" if option in ("fd_step", "gate") else "ukf"
+    with pytest.raises(ValueError, match=option):
+        _make(name, **{option: value})
+
+
+def test_numpy_bool_estimate_mean_is_accepted():
+    assert _make("aukf", estimate_mean=np.True_).config.estimate_mean is True
+
+
+def test_ragged_rows_are_named():
+    f = _make("ukf")
+    with pytest.raises(ValueError, match="rows must be an int"):
+        f.reset_rows([[0], [0, 1]], np.zeros(2), np.eye(2))
