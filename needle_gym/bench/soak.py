@@ -164,9 +164,10 @@ def _generator_bytes(n: int = 2000) -> int:
     return int(size)
 
 
-def memory_per_env(num_envs: int, obs_mode: str = "estimate", steps: int = 20, seed: int = 0) -> dict:
-    """RSS growth per env of ``make_vec`` + ``reset`` + ``steps`` steps, the throughput of those steps (env-steps/s,
-    after one warm-up step) and the bytes per env of the env's arrays by path (largest first)."""
+def memory_per_env(num_envs: int, obs_mode: str = "estimate", steps: int = 10, repeats: int = 3, seed: int = 0) -> dict:
+    """RSS growth per env of ``make_vec`` + ``reset`` + ``repeats`` runs of ``steps`` steps, the throughput
+    (env-steps/s of the fastest run, after one warm-up step) and the bytes per env of the env's arrays by path
+    (largest first)."""
     import gymnasium as gym
 
     import needle_gym  # noqa: F401
@@ -177,10 +178,12 @@ def memory_per_env(num_envs: int, obs_mode: str = "estimate", steps: int = 20, s
     env.reset(seed=seed)
     a = _actions(rng, env.action_space.shape)
     env.step(a)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        env.step(a)
-    dt = time.perf_counter() - t0
+    dt = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            env.step(a)
+        dt = min(dt, time.perf_counter() - t0)
     r1 = rss_bytes()
     parts = array_bytes(env.unwrapped if hasattr(env, "unwrapped") else env)
     top = sorted(parts.items(), key=lambda kv: -kv[1])[:8]
@@ -197,13 +200,16 @@ def in_fresh_process(fn, **kwargs) -> dict:
 
 def run(single_steps: int = 10**6, vector_episodes: int = 10**4, vector_envs: int = 1024, max_time: float = 5.0,
         sizes=(4096, 65536), modes=("state", "estimate"), out=print) -> list[dict]:
-    """Every soak run and memory measurement, each in a fresh process; ``out`` gets one JSON line per result."""
+    """Every soak run (skipped when its count is 0) and memory measurement, each in a fresh process; ``out`` gets
+    one JSON line per result."""
     results = []
-    for mode in modes:
+    for mode in modes if single_steps or vector_episodes else ():
         every = max(1, single_steps // 100)
         for fn, kw in ((soak_single, dict(n_steps=single_steps, obs_mode=mode, sample_every=every)),
                        (soak_vector, dict(num_envs=vector_envs, n_episodes=vector_episodes, obs_mode=mode,
                                           max_time=max_time))):
+            if not (kw.get("n_steps") or kw.get("n_episodes")):
+                continue
             res = in_fresh_process(fn, **kw)
             results.append(res)
             out(json.dumps(res))
