@@ -99,8 +99,9 @@ class BatchDraws:
         self._d[STEP_NORMALS:, cols] = self.rngs[i].random((BLOCK, STEP_UNIFORMS)).T
         self._pos[i] = 0
 
-    def episode(self, idx) -> ResetDraws:
-        """Reset draws for envs ``idx``: each field an array ``(len(idx),)``."""
+    def episode(self, idx, *, rows: bool = False):
+        """Reset draws for envs ``idx``: each field an array ``(len(idx),)`` (``rows=True``: a list of one
+        :data:`ResetDraws` of floats per env)."""
         idx = np.atleast_1d(idx)
         rn = np.empty((RESET_NORMALS, idx.size))
         ru = np.empty((RESET_UNIFORMS, idx.size))
@@ -108,25 +109,39 @@ class BatchDraws:
             rn[:, j] = self.rngs[i].standard_normal(RESET_NORMALS)
             ru[:, j] = self.rngs[i].random(RESET_UNIFORMS)
             self._refill(i)
+        if rows:
+            return [_new_tuple(ResetDraws, r) for r in np.concatenate((rn, ru)).T.tolist()]
         return ResetDraws(*rn, *ru)
 
-    def step(self, idx=None) -> StepDraws:
-        """Step draws for all envs (or envs ``idx``): each field an array ``(n,)``."""
+    def step(self, idx=None, *, skip=None, rows: bool = False):
+        """Step draws for all envs (or envs ``idx``): each field an array ``(n,)``.
+
+        ``skip``: envs (indices) that take no draws this step (they start a new episode instead, next-step
+        autoreset): their block is neither advanced nor refilled, so the reset that follows draws from their
+        generator exactly where a single env's reset would; their fields hold a stale value to be discarded.
+        ``rows=True``: a list of one :data:`StepDraws` of floats per env instead (the small-batch path).
+        """
         if idx is None:
             pos = self._pos
+            if skip is not None and len(skip):
+                held = pos[skip]
+                pos[skip] = 0  # read a stale draw, never refill
+            else:
+                held = None
             if pos.max() == BLOCK:
                 for i in np.flatnonzero(pos == BLOCK).tolist():
                     self._refill(i)
             flat = self._base + pos
             pos += 1
+            if held is not None:
+                pos[skip] = held
         else:
             idx = np.atleast_1d(idx)
             for i in idx[self._pos[idx] == BLOCK].tolist():
                 self._refill(i)
             flat = self._base[idx] + self._pos[idx]
             self._pos[idx] += 1
-        return StepDraws(*self._d.take(flat, axis=1))
-
-    def unstep(self, idx) -> None:
-        """Give back the step draws just taken by envs ``idx`` (they were reset instead of stepped)."""
-        self._pos[idx] -= 1
+        d = self._d.take(flat, axis=1)
+        if rows:
+            return [_new_tuple(StepDraws, r) for r in d.T.tolist()]
+        return StepDraws(*d)

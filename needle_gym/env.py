@@ -12,6 +12,7 @@ from .backend import SCALAR
 from .core import advance, init_episode, score
 from .draws import ScalarDraws
 from .env_setup import configure_env
+from .env_spec import complete_spec
 from .render import render_path
 
 __all__ = ["NeedleSteeringEnv", "parse_action"]
@@ -94,7 +95,9 @@ class NeedleSteeringEnv(gym.Env):
 
     * Termination: |x| > x_limit (15 mm), or |beta| or |gamma| > angle_limit (80 deg; the kinematics are
       singular at |beta| = 90 deg and the feedback-linearising law at |gamma| = 90 deg).
-    * Truncation: after ``max_time`` s (the scenario's horizon, 100 s = 100 mm of insertion by default).
+    * Truncation: after ``max_time`` s (the scenario's horizon, 100 s = 100 mm of insertion by default), i.e.
+      ``max_time / dt`` steps (2000), which ``env.spec.max_episode_steps`` reports.
+    * Stepping a finished episode without ``reset()`` raises ``RuntimeError``.
 
     ## Arguments
 
@@ -110,17 +113,20 @@ class NeedleSteeringEnv(gym.Env):
     * ``estimate_curvature``: the filter estimates ``k'`` too (``obs_mode="estimate"`` only, else ValueError).
 
     ``info`` holds ``state`` (true [x, beta, gamma], float64), ``full_state`` (all six), ``curvature`` (true
-    k'), ``measurement`` (y, NaN when dropped), ``noise_variance`` (true R of that frame), ``t`` (s) and
-    ``x_ref``; in estimate mode also ``estimate`` and ``estimate_cov`` (of ``[x, beta, gamma]``), and with
+    k'), ``measurement`` (the latest frame y in mm, held when a frame is dropped, as in the observation),
+    ``measurement_fresh`` (True when that frame is new, False when this step's frame was dropped: the filter got
+    no update), ``noise_variance`` (true R of that frame), ``t`` (s) and ``x_ref``; (a held frame rather than
+    NaN, so that two equal episodes give equal infos: ``gymnasium.utils.env_match.check_environments_match``); in estimate mode also ``estimate`` and ``estimate_cov`` (of ``[x, beta, gamma]``), and with
     ``estimate_curvature`` ``curvature_estimate`` and ``curvature_estimate_sd`` (the filter's ``k'`` and its sd,
     1/mm, floats; ``(N,)`` in the vector env).
 
     ## Vectorized environment
 
-    ``gym.make_vec("NeedleSteering-v0", num_envs=N, vectorization_mode="vector_entry_point")`` returns
+    ``gym.make_vec("NeedleSteering-v0", num_envs=N)`` returns
     :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv`: the same formulas on arrays of N envs (and one
-    batched filter), with next-step autoreset. Env i of a vector env reset with ``seed=s`` makes the draws,
-    and so follows the trajectory, of a single env reset with ``seed=s + i``.
+    batched filter), with next-step autoreset; it takes what ``make_vec`` passes to ``SyncVectorEnv``
+    (``max_episode_steps``, seed lists, ``render_mode``). Env i of a vector env reset with ``seed=s`` makes the
+    draws, and so follows the trajectory, of a single env reset with ``seed=s + i``.
 
     ## Version History
 
@@ -145,6 +151,16 @@ class NeedleSteeringEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._draws: ScalarDraws | None = None
         self._q = None
+        self._done = False
+
+    @property
+    def spec(self):
+        """The ``EnvSpec`` (from ``gym.make``), with ``max_episode_steps`` the episode length the env keeps."""
+        return getattr(self, "_spec", None)
+
+    @spec.setter
+    def spec(self, value):
+        self._spec = complete_spec(value, self.config.max_steps)
 
     # -- the episode -------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -162,14 +178,18 @@ class NeedleSteeringEnv(gym.Env):
         self._q, self._t, self._k, self._a = q, 0.0, 0, 0.0
         self._ref, self._max_steps = self.reference.at(0.0), cfg.max_steps
         self._y, self._fresh, self._kappa, self._var = y, 1.0, self.scenario.kappa, var
+        self._done = False
         if self.estimator is not None:
             self.estimator.reset_rows(0)
-        self._history = [(q[2], q[0], 0.0)] if self.render_mode else None
-        return self._obs(), self._info(y)
+        self._history = [(q[2], q[0], self._ref[0])] if self.render_mode else None
+        return self._obs(), self._info()
 
     def step(self, action):
         if self._q is None:
             raise RuntimeError("call reset() before step()")
+        if self._done:
+            raise RuntimeError("the episode has ended (terminated or truncated at t = "
+                               f"{self._t:g} s): call reset() before step()")
         a = parse_action(action)
         a = 1.0 if a > 1.0 else -1.0 if a < -1.0 else a
         cfg = self.config
@@ -187,13 +207,14 @@ class NeedleSteeringEnv(gym.Env):
         r = self._ref[0]
         reward, terminated = score(cfg, q, r, a, SCALAR)
         truncated = self._k >= self._max_steps
+        self._done = terminated or truncated
         if terminated:
             reward += cfg.worst_reward * (self._max_steps - self._k)
         if self.estimator is not None:
             self.estimator.step(y, u)
         if self._history is not None:
             self._history.append((q[2], q[0], r))
-        return self._obs(), float(reward), bool(terminated), bool(truncated and not terminated), self._info(y)
+        return self._obs(), float(reward), bool(terminated), bool(truncated and not terminated), self._info()
 
     # -- views -------------------------------------------------------------------------------------------------
     def _obs(self) -> np.ndarray:
@@ -206,13 +227,14 @@ class NeedleSteeringEnv(gym.Env):
         head = self.estimator.observation_row(self.include_cov)
         return np.array((*head, r, dr, self._a), dtype=np.float32)
 
-    def _info(self, y) -> dict:
+    def _info(self) -> dict:
         q = self._q
         info = {
             "state": np.array((q[0], q[4], q[5])),
             "full_state": np.array(q),
             "curvature": self._kappa,
-            "measurement": y,
+            "measurement": self._y,
+            "measurement_fresh": self._fresh == 1.0,
             "noise_variance": self._var,
             "t": self._t,
             "x_ref": self._ref[0],

@@ -196,14 +196,14 @@ class NeedleSB3VecEnv(VecEnv):
         if self.render_mode != "rgb_array":
             warnings.warn(f"render_mode is {self.render_mode!r}; pass render_mode='rgb_array' for images", stacklevel=2)
             return [None] * self.num_envs
-        img = self.venv.render()
+        img = self.venv.render()[0]
         return [img] + [None] * (self.num_envs - 1)
 
     def render(self, mode: str | None = None):
         """The path of env 0 since its last reset as an RGB array (``render_mode="rgb_array"``), else None."""
         if self.render_mode != "rgb_array":
             return None
-        return self.venv.render()
+        return self.venv.render()[0]
 
 
 def make_sb3_vec_env(num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, history_stride: int = 1,

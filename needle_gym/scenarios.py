@@ -15,13 +15,13 @@ ranges in MODEL.md "Scenarios": ultrasound noise sd 0.4 mm (R = 0.16 mm^2), laye
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 from .dynamics import K_NOMINAL
 from .sensor import Ultrasound
-from .uncertainty import ConstantOffset, Drift, LogUniformRadius, Nominal, PerStep, TissueLayers
+from .uncertainty import ConstantOffset, Drift, LogUniformRadius, Nominal, PerStep, Scaled, TissueLayers
 
-__all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "PAPER_START"]
+__all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "scenario_to_dict", "PAPER_START"]
 
 #: The paper's start state [x (mm), beta (rad), gamma (rad)] (sec. 4).
 PAPER_START = (-3.0, math.radians(4.0), math.radians(15.0))
@@ -171,10 +171,61 @@ def list_scenarios() -> list[str]:
     return list(SCENARIOS)
 
 
-def get_scenario(scenario: str | Scenario) -> Scenario:
-    """The preset called ``scenario`` (or ``scenario`` itself if it is already a :class:`Scenario`)."""
+_CURVATURE_MODELS = {c.__name__: c for c in (Nominal, ConstantOffset, PerStep, Drift, TissueLayers, LogUniformRadius,
+                                                Scaled)}
+_TUPLE_FIELDS = ("start", "start_std", "assumed")
+
+
+def scenario_to_dict(scenario: Scenario) -> dict:
+    """``scenario`` as plain JSON types, the curvature model tagged by its class (``{"model": "ConstantOffset",
+    "percent": 5.0}``); :func:`get_scenario` takes it back. This is what an env's ``spec.kwargs["scenario"]``
+    holds, so that ``EnvSpec.to_json()`` / ``from_json()`` and ``gym.make`` of the result rebuild the env."""
+    sc = get_scenario(scenario)
+    out = {f.name: getattr(sc, f.name) for f in fields(sc)}
+    out["curvature"] = {"model": type(sc.curvature).__name__, **asdict(sc.curvature)}
+    out["noise"] = asdict(sc.noise)
+    for key in _TUPLE_FIELDS:
+        out[key] = list(out[key])
+    if "starts" in out["curvature"]:
+        out["curvature"]["starts"] = list(out["curvature"]["starts"])
+        out["curvature"]["factors"] = list(out["curvature"]["factors"])
+    return out
+
+
+def _scenario_from_dict(d: dict) -> Scenario:
+    names = {f.name for f in fields(Scenario)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"scenario dict has unknown keys {unknown}; allowed: {sorted(names)} (see scenario_to_dict)")
+    kw = dict(d)
+    cur = kw.get("curvature")
+    if isinstance(cur, dict):
+        cur = dict(cur)
+        model = cur.pop("model", None)
+        if model not in _CURVATURE_MODELS:
+            raise ValueError(f"scenario['curvature'] must name its model, 'model' one of {sorted(_CURVATURE_MODELS)}, "
+                             f"got {d['curvature']!r}")
+        cls = _CURVATURE_MODELS[model]
+        kw["curvature"] = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in cur.items()})
+    if isinstance(kw.get("noise"), dict):
+        kw["noise"] = Ultrasound(**kw["noise"])
+    for key in _TUPLE_FIELDS:
+        if isinstance(kw.get(key), list):
+            kw[key] = tuple(kw[key])
+    try:
+        return Scenario(**kw)
+    except TypeError as e:
+        raise ValueError(f"scenario dict {d!r} does not make a Scenario: {e}") from None
+
+
+def get_scenario(scenario: str | Scenario | dict) -> Scenario:
+    """The preset called ``scenario`` (or ``scenario`` itself if it is already a :class:`Scenario`, or the
+    Scenario of a :func:`scenario_to_dict` dict)."""
     if isinstance(scenario, Scenario):
         return scenario
-    if scenario not in SCENARIOS:
-        raise ValueError(f"scenario must be one of {list_scenarios()} or a Scenario, got scenario={scenario!r}")
+    if isinstance(scenario, dict):
+        return _scenario_from_dict(scenario)
+    if not isinstance(scenario, str) or scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {list_scenarios()}, a Scenario or a scenario_to_dict() dict, "
+                         f"got scenario={scenario!r}")
     return SCENARIOS[scenario]

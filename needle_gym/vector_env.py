@@ -3,119 +3,207 @@
 from __future__ import annotations
 
 import numpy as np
-from gymnasium import spaces
+from gymnasium import logger, spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .backend import NUMPY
+from .backend import NUMPY, SCALAR
 from .core import advance, init_episode, score
 from .draws import BatchDraws
-from .dynamics import REDUCED_INDEX
 from .env_setup import configure_env
+from .env_spec import complete_spec
 from .render import render_path
 
 __all__ = ["NeedleSteeringVectorEnv"]
 
-_REDUCED = list(REDUCED_INDEX)  # [x, beta, gamma] inside the full state
+_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED)
+_NONE = np.zeros(0, dtype=np.intp)
+
+
+def _check_seed(seed, n: int) -> list:
+    """``seed`` (None, an int, or one int/None per env) as a list of ``n`` seeds."""
+    if seed is None:
+        return [None] * n
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        return [int(seed) + i for i in range(n)]
+    if isinstance(seed, (list, tuple, np.ndarray)):
+        seeds = list(seed)
+        ok = all(s is None or (isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s >= 0)
+                 for s in seeds)
+        if len(seeds) == n and ok:
+            return [None if s is None else int(s) for s in seeds]
+    raise ValueError(f"seed must be None, an int >= 0 (env i gets seed + i) or {n} ints >= 0 / None (one per "
+                     f"env), got seed={seed!r}")
 
 
 class NeedleSteeringVectorEnv(VectorEnv):
     """``num_envs`` needle-steering envs stepped as one batch (see :class:`~needle_gym.env.NeedleSteeringEnv`).
 
-    Same arguments as the single env plus ``num_envs`` and ``autoreset_mode`` (``AutoresetMode.NEXT_STEP``,
-    the default, or ``AutoresetMode.SAME_STEP``, which returns the reset observation at once and puts the
-    last one in ``info["final_obs"]`` / ``info["final_info"]``). Each env has its own generator: after
-    ``reset(seed=s)`` env i draws what a single env reset with ``seed=s + i`` draws, so it follows the same
-    trajectory (to the last few ulps: the single env evaluates the formulas on Python floats). ``info`` holds
-    the single env's keys as arrays with a leading axis of ``num_envs``. In ``obs_mode="estimate"`` one
-    batched filter serves all envs.
+    Same arguments as the single env plus ``num_envs``, ``autoreset_mode`` (``AutoresetMode.NEXT_STEP``, the
+    default; ``SAME_STEP``, which returns the reset observation at once and puts the last one in
+    ``info["final_obs"]`` / ``info["final_info"]``; or ``DISABLED``: stepping a finished env raises, reset it
+    with ``reset(options={"reset_mask": mask})``), ``max_episode_steps`` (truncate there too, as
+    ``gym.make(..., max_episode_steps=...)``'s ``TimeLimit`` does, so that ``make_vec`` takes the same kwargs
+    for this env as for ``SyncVectorEnv``) and ``render_envs`` (the envs :meth:`render` draws, default all).
+
+    Equal to ``SyncVectorEnv`` of single envs: after ``reset(seed=s)`` env i draws what a single env reset
+    with ``seed=s + i`` draws (``seed=[s0, s1, ...]``: env i draws with ``s_i``), also across autoresets, so it
+    follows the same trajectory. Batches of up to :attr:`SCALAR_MAX_ENVS` envs step each env with the single
+    env's Python-float code (bit for bit the single env's numbers, and faster than NumPy on tiny arrays);
+    larger ones evaluate the same formulas on arrays (to the last few ulps: NumPy and libm may round ``sin``
+    differently). ``info`` holds the single env's keys as arrays with a leading axis of ``num_envs``. In
+    ``obs_mode="estimate"`` one batched filter serves all envs.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    #: Batches up to this many envs step env by env on Python floats (see the class docstring).
+    SCALAR_MAX_ENVS = 8
 
     def __init__(self, num_envs: int = 1, *, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 **settings):
+                 max_episode_steps: int | None = None, render_envs=None, **settings):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got num_envs={num_envs!r}")
+        self._spec = None
         self.num_envs = n = int(num_envs)
         self.single_observation_space = configure_env(self, n, **settings)
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:
-            raise ValueError(
-                f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}"
-            ) from None
-        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
+            mode = None
+        if mode not in _MODES:
+            raise ValueError(f"autoreset_mode must be an AutoresetMode (NEXT_STEP, SAME_STEP or DISABLED), "
+                             f"got autoreset_mode={autoreset_mode!r}")
+        if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or
+                                              int(max_episode_steps) != max_episode_steps or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be None or an integer >= 1, got "
+                             f"max_episode_steps={max_episode_steps!r}")
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self._limit = min(self.config.max_steps, self.max_episode_steps or self.config.max_steps)
+        envs = list(range(n)) if render_envs is None else [int(i) for i in np.atleast_1d(render_envs)]
+        if any(not 0 <= i < n for i in envs):
+            raise ValueError(f"render_envs must be env indices in [0, {n}), got render_envs={render_envs!r}")
+        self.render_envs = envs
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
         self.single_action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, n)
         self.observation_space = batch_space(self.single_observation_space, n)
+        self._scalar = n <= self.SCALAR_MAX_ENVS
         self._draws: BatchDraws | None = None
         self._q = None
 
+    @property
+    def spec(self):
+        """The ``EnvSpec`` (from ``make_vec``), with ``max_episode_steps`` the episode length the env keeps."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, value):
+        self._spec = complete_spec(value, self._limit)
+
     # -- seeding and resets ------------------------------------------------------------------------------------
-    def _seed(self, seed) -> None:
-        n = self.num_envs
-        if seed is None:
-            root, _ = seeding.np_random(None)
-            seeds = root.integers(0, 2**31 - 1, size=n).tolist()
-        elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + i for i in range(n)]
+    def _seed(self, seeds: list, idx: np.ndarray) -> None:
+        """New generators for envs ``idx`` from ``seeds`` (one per env; None keeps an env's generator)."""
+        if self._draws is None:
+            self._draws = BatchDraws([seeding.np_random(s)[0] for s in seeds])
         else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"seed must be None, an int or {n} ints (one per env), got {len(seeds)} seeds")
-        self._rngs = [seeding.np_random(s)[0] for s in seeds]
-        self._np_random = self._rngs[0]
-        self._draws = BatchDraws(self._rngs)
+            for i in idx.tolist():
+                if seeds[i] is not None:
+                    self._draws.rngs[i] = seeding.np_random(seeds[i])[0]
+        self._np_random = self._draws.rngs[0]
+        self._np_random_seed = seeds[0] if seeds[0] is not None else self._np_random_seed
+
+    def _start_rows(self, idx: np.ndarray):
+        """The starts of new episodes in envs ``idx``: ``(q components, curvature state, phase, y, var)``."""
+        cfg, noise = self.config, self.scenario.noise
+        if not self._scalar:
+            q, cs, ph = init_episode(cfg, self._draws.episode(idx), NUMPY)
+            y, var = noise.measure(ph, q, 0.0, self._draws.step(idx), NUMPY, can_drop=False)
+            return q, cs, ph, y, var
+        rows = []
+        for i, d in zip(idx.tolist(), self._draws.episode(idx, rows=True)):
+            q, cs, ph = init_episode(cfg, d, SCALAR)
+            y, var = noise.measure(ph, q, 0.0, self._draws.step([i], rows=True)[0], SCALAR, can_drop=False)
+            rows.append((*q, cs, ph, y, var))
+        out = np.array(rows).T
+        return tuple(out[:6]), out[6], out[7], out[8], out[9]
 
     def _reset_rows(self, idx: np.ndarray, start_state=None) -> None:
         """Start new episodes in envs ``idx`` (state, measurement at t = 0, filter)."""
-        cfg = self.config
-        q, cs, ph = init_episode(cfg, self._draws.episode(idx), NUMPY)
+        q, cs, ph, y, var = self._start_rows(idx)
         if start_state is not None:
             q = (start_state[idx, 0], q[1], q[2], q[3], start_state[idx, 1], start_state[idx, 2])
         for comp, new in zip(self._q, q):  # the six component arrays (N,)
             comp[idx] = new
-        self._cs[idx] = cs
-        self._phase[idx] = ph
-        y, var = self.scenario.noise.measure(ph, q, 0.0, self._draws.step(idx), NUMPY, can_drop=False)
-        self._t[idx] = 0.0
-        self._k[idx] = 0
-        self._a[idx] = 0.0
-        self._y[idx], self._fresh[idx], self._var[idx] = y, 1.0, var
+        self._cs[idx], self._phase[idx] = cs, ph
+        self._t[idx], self._k[idx], self._a[idx] = 0.0, 0, 0.0
+        self._y[idx], self._fresh[idx], self._var[idx] = y, True, var
         self._kappa[idx] = self.scenario.kappa
-        self._y_now[idx] = y
-        self._ref[idx] = self.reference(self._t[idx])
+        self._ref[idx] = self.reference(np.zeros(idx.size))[:, :2]
+        self._done[idx] = False
         if self.estimator is not None:
             self.estimator.reset_rows(idx)
+        if self._hist is not None:
+            for i in set(idx.tolist()).intersection(self._hist):
+                self._hist[i] = [(self._q[2][i], self._q[0][i], self._ref[i, 0])]
 
     def reset(self, *, seed=None, options: dict | None = None):
-        super().reset(seed=seed)
-        if seed is not None or self._draws is None:
-            self._seed(seed)
         n = self.num_envs
-        self._q = tuple(np.zeros(n) for _ in range(6))  # the state: component i of every env, (N,) each
-        self._cs, self._phase = np.zeros(n), np.zeros(n)
-        self._t, self._k, self._a = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n)
-        self._y, self._fresh, self._var = np.zeros(n), np.ones(n), np.zeros(n)
-        self._kappa, self._y_now = np.zeros(n), np.zeros(n)
-        self._done = np.zeros(n, dtype=bool)
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.dtype != bool or mask.shape != (n,):
+                raise ValueError(f"options['reset_mask'] must be {n} booleans (the envs to reset), got {mask!r}")
+            if self._q is None and not mask.all():
+                raise ValueError("the first reset() resets every env: options['reset_mask'] must be all True")
+        idx = np.arange(n) if mask is None else np.flatnonzero(mask)
+        seeds = _check_seed(seed, n)
+        if seed is not None or self._draws is None:
+            self._seed(seeds, idx)
+        if self._q is None or mask is None:
+            self._q = tuple(np.zeros(n) for _ in range(6))  # the state: component i of every env, (N,) each
+            self._cs, self._phase = np.zeros(n), np.zeros(n)
+            self._t, self._k, self._a = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n)
+            self._y, self._fresh, self._var = np.zeros(n), np.ones(n, dtype=bool), np.zeros(n)
+            self._kappa, self._ref = np.zeros(n), np.zeros((n, 2))
+            self._done = np.zeros(n, dtype=bool)
+            self._hist = {i: [] for i in self.render_envs} if self.render_mode else None
         start = None
-        if options and "start_state" in options:
+        if "start_state" in options:
             start = np.broadcast_to(np.asarray(options["start_state"], dtype=np.float64), (n, 3))
             if not np.all(np.isfinite(start)):
                 raise ValueError(f"options['start_state'] must be finite [x, beta, gamma] (3 or ({n}, 3))")
-        self._ref = np.zeros((n, 4))
-        self._reset_rows(np.arange(n), start)
-        self._history = [] if self.render_mode else None
-        self._record()
+        self._reset_rows(idx, start)
         return self._obs(), self._info()
 
     # -- stepping ----------------------------------------------------------------------------------------------
+    def _advance_scalar(self, a: np.ndarray, skip: np.ndarray):
+        """One period of every env on Python floats (the single env's code path, env by env)."""
+        cfg, ref_at = self.config, self.reference.at
+        dt, u_max = cfg.dt, cfg.u_max
+        rows = []
+        for q, c, ph, t, ai, d in zip(zip(*[c.tolist() for c in self._q]), self._cs.tolist(), self._phase.tolist(),
+                                      self._t.tolist(), a.tolist(), self._draws.step(skip=skip, rows=True)):
+            q, c, kappa, y, var = advance(cfg, q, c, ph, t, ai * u_max, d, SCALAR)
+            t = t + dt
+            r, dr = ref_at(t)
+            reward, term = score(cfg, q, r, ai, SCALAR)
+            rows.append((*q, c, kappa, y, var, t, r, dr, reward, term))
+        out = np.array(rows).T.copy()
+        return tuple(out[:6]), out[6], out[7], out[8], out[9], out[10], out[11:13].T, out[13], out[14] != 0.0
+
+    def _advance_numpy(self, a: np.ndarray, skip: np.ndarray):
+        """One period of every env on arrays."""
+        cfg = self.config
+        q, cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, a * cfg.u_max,
+                                       self._draws.step(skip=skip), NUMPY)
+        t = self._t + cfg.dt
+        ref = self.reference(t)[:, :2]
+        reward, term = score(cfg, q, ref[:, 0], a, NUMPY)
+        return q, cs, kappa, y, var, t, ref, reward, term
+
     def step(self, actions):
         if self._q is None:
             raise RuntimeError("call reset() before step()")
@@ -127,44 +215,46 @@ class NeedleSteeringVectorEnv(VectorEnv):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"actions must be finite numbers in [-1, 1] (clipped), got non-finite rows "
                              f"{np.flatnonzero(~np.isfinite(a)).tolist()}")
-        a = np.clip(a, -1.0, 1.0)
-        u = a * cfg.u_max
-        redo = np.flatnonzero(self._done) if self.autoreset_mode is AutoresetMode.NEXT_STEP else None
-        q, cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, u, self._draws.step(), NUMPY)
-        self._q = q
-        self._cs = cs
-        self._t = self._t + cfg.dt
-        self._ref = ref = self.reference(self._t)
-        self._k = self._k + 1
-        self._a, self._kappa, self._var, self._y_now = a, kappa, var, y
-        fresh = y == y
-        self._fresh = fresh.astype(np.float64)
+        a = np.minimum(np.maximum(a, -1.0), 1.0)
+        mode = self.autoreset_mode
+        redo = _NONE
+        if self._done.any():
+            redo = np.flatnonzero(self._done)
+            if mode is AutoresetMode.DISABLED:
+                raise RuntimeError(f"envs {redo.tolist()} have finished their episodes (terminated or truncated) "
+                                   f"and autoreset_mode is DISABLED: reset(options={{'reset_mask': mask}}) first")
+        step = self._advance_scalar if self._scalar else self._advance_numpy
+        q, cs, kappa, y, var, t, ref, reward, terminated = step(a, redo)
+        self._q, self._cs, self._t, self._ref = q, cs, t, ref
+        self._k = k = self._k + 1
+        self._a, self._kappa, self._var = a, kappa, var
+        self._fresh = fresh = y == y
         self._y = np.where(fresh, y, self._y)
-        reward, terminated = score(cfg, q, ref[:, 0], a, NUMPY)
-        truncated = (self._k >= cfg.max_steps) & ~terminated
-        reward = reward + np.where(terminated, cfg.worst_reward * (cfg.max_steps - self._k), 0.0)
+        truncated = (k >= cfg.max_steps) & ~terminated
+        if self.max_episode_steps is not None:  # what gym.make's TimeLimit adds
+            truncated |= k >= self.max_episode_steps
+        reward = reward + np.where(terminated, cfg.worst_reward * (cfg.max_steps - k), 0.0)
         if self.estimator is not None:
-            self.estimator.step(y, u)
+            self.estimator.step(y, a * cfg.u_max)
+        self._record(redo)
         info_extra = {}
-        if redo is not None:
+        if mode is AutoresetMode.NEXT_STEP:
             if redo.size:
-                self._draws.unstep(redo)
                 self._reset_rows(redo)
                 reward[redo] = 0.0
                 terminated[redo] = False
                 truncated[redo] = False
             self._done = terminated | truncated
         else:
-            done = np.flatnonzero(terminated | truncated)
-            if done.size:
-                mask = terminated | truncated
+            mask = terminated | truncated
+            self._done = mask.copy()
+            if mode is AutoresetMode.SAME_STEP and mask.any():
                 info_extra = {"final_obs": self._obs(), "final_info": self._info(), "_final_obs": mask,
                               "_final_info": mask}
-                self._reset_rows(done)
-        self._record()
+                self._reset_rows(np.flatnonzero(mask))
         info = self._info()
         info.update(info_extra)
-        return self._obs(), reward.astype(np.float64), terminated, truncated, info
+        return self._obs(), reward, terminated, truncated, info
 
     # -- views -------------------------------------------------------------------------------------------------
     def _obs(self) -> np.ndarray:
@@ -182,13 +272,13 @@ class NeedleSteeringVectorEnv(VectorEnv):
         return out
 
     def _info(self) -> dict:
-        q = self._q
-        Q = np.array(q)  # (6, N)
+        Q = np.array(self._q)  # (6, N)
         info = {
-            "state": Q[_REDUCED].T.copy(),
+            "state": Q[[0, 4, 5]].T,
             "full_state": Q.T.copy(),
             "curvature": self._kappa.copy(),
-            "measurement": self._y_now.copy(),
+            "measurement": self._y.copy(),
+            "measurement_fresh": self._fresh.copy(),
             "noise_variance": self._var.copy(),
             "t": self._t.copy(),
             "x_ref": self._ref[:, 0].copy(),
@@ -202,16 +292,25 @@ class NeedleSteeringVectorEnv(VectorEnv):
                 info["curvature_estimate_sd"] = est.curvature_estimate_sd
         return info
 
-    def _record(self) -> None:
-        if self._history is not None:
-            self._history.append((self._q[2][0], self._q[0][0], self.reference(self._t[:1])[0, 0], self._k[0]))
-            if self._k[0] == 0:
-                self._history = self._history[-1:]
+    def _record(self, skip: np.ndarray) -> None:
+        """Append this step's point to the drawn envs' paths (not to envs ``skip``, which start anew)."""
+        if self._hist is not None:
+            q0, q2, r = self._q[0], self._q[2], self._ref[:, 0]
+            for i, h in self._hist.items():
+                if i not in skip:
+                    h.append((q2[i], q0[i], r[i]))
 
     def render(self):
-        """The path of env 0 since its last reset, as an RGB image (``render_mode="rgb_array"``)."""
+        """A tuple of RGB images, the path of each env of ``render_envs`` (default all) since its last reset
+        (``render_mode="rgb_array"``), as ``VectorEnv.render`` of ``SyncVectorEnv`` returns."""
         if self.render_mode is None:
+            logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to make_vec().")
             return None
-        h = np.asarray(self._history)
-        return render_path(h[:, 0], h[:, 1], h[:, 0], h[:, 2], length=self.config.horizon,
-                           x_limit=self.config.x_limit)
+        if self._q is None:
+            raise RuntimeError("call reset() before render()")
+        frames = []
+        for i in self.render_envs:
+            h = np.asarray(self._hist[i])
+            frames.append(render_path(h[:, 0], h[:, 1], h[:, 0], h[:, 2], length=self.config.horizon,
+                                      x_limit=self.config.x_limit))
+        return tuple(frames)

@@ -162,7 +162,7 @@ def test_measurement_statistics_follow_the_scenario():
     ys, xs = [], []
     for _ in range(20000):
         obs, r, term, trunc, info = env.step(np.zeros(1, np.float32))
-        ys.append(info["measurement"])
+        ys.append(info["measurement"] if info["measurement_fresh"] else np.nan)  # a dropped frame: the last held
         xs.append(info["state"][0])
         if term or trunc:
             env.reset()
@@ -315,9 +315,11 @@ def test_bias_and_variance_deviation_and_breathing():
     env.reset(seed=2)
     e, var = [], []
     for _ in range(8000):
-        *_, info = env.step(np.zeros(1, np.float32))
+        *_, term, trunc, info = env.step(np.zeros(1, np.float32))
         e.append(info["measurement"] - info["state"][0])
         var.append(info["noise_variance"])
+        if term or trunc:
+            env.reset()
     e, var = np.array(e), np.array(var)
     assert np.mean(e) == pytest.approx(0.5, abs=0.01)
     assert np.mean(var) == pytest.approx(0.04, rel=0.02)  # zero-mean deviations: the mean variance is R

@@ -69,14 +69,19 @@ def test_single_env_frames_are_the_sensors_from_the_env_draws():
     d = twin.step()
     want = expected_frame(EVERYTHING, phase, info["full_state"][0], 0.0, *d[:1], *d[2:6], can_drop=False)
     assert (info["measurement"], info["noise_variance"]) == want
+    held = info["measurement"]
     dropped = 0
     for _ in range(200):
-        _, _, _, _, info = env.step(np.array([0.3], dtype=np.float32))
+        _, _, term, trunc, info = env.step(np.array([0.3], dtype=np.float32))
         d = twin.step()
         y, var = expected_frame(EVERYTHING, phase, info["full_state"][0], info["t"], *d[:1], *d[2:6])
         assert info["noise_variance"] == var
-        assert info["measurement"] == y or (math.isnan(y) and math.isnan(info["measurement"]))
+        assert info["measurement_fresh"] == (not math.isnan(y))
+        assert info["measurement"] == y or (math.isnan(y) and info["measurement"] == held)  # dropped: last frame
+        held = info["measurement"]
         dropped += math.isnan(y)
+        if term or trunc:  # 152 steps: the tip leaves the safe band
+            break
     assert 20 < dropped < 90  # dropout_prob = 0.25
 
 

@@ -96,4 +96,5 @@ def test_vector_env_pickles_and_renders():
     a = venv.step(np.ones((2, 1), np.float32))[0]
     b = clone.step(np.ones((2, 1), np.float32))[0]
     np.testing.assert_array_equal(a, b)
-    assert venv.render().shape[2] == 3
+    frames = venv.render()
+    assert len(frames) == 2 and all(f.ndim == 3 and f.shape[2] == 3 for f in frames)

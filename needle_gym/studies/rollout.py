@@ -164,7 +164,7 @@ def rollout(
         rec["depth"][:, k] = info["full_state"][:, 2]
         rec["lateral"][:, k] = info["full_state"][:, 1]
         rec["x_ref"][:, k] = info["x_ref"]
-        rec["measurement"][:, k] = info["measurement"]
+        rec["measurement"][:, k] = np.where(info["measurement_fresh"], info["measurement"], np.nan)  # NaN: dropped
         if in_loop:
             rec["estimate"][:, k] = info["estimate"]
             rec["estimate_var"][:, k] = np.diagonal(info["estimate_cov"], axis1=1, axis2=2)
