@@ -19,6 +19,7 @@ __all__ = ["NeedleSteeringVectorEnv"]
 
 _MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED)
 _NONE = np.zeros(0, dtype=np.intp)
+_COPY_ON_RESET = ("_cs", "_phase", "_t", "_k", "_a", "_y", "_fresh", "_var", "_kappa", "_ref", "_done")
 
 
 def _check_seed(seed, n: int) -> list:
@@ -90,6 +91,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, n)
         self.observation_space = batch_space(self.single_observation_space, n)
         self._scalar = n <= self.SCALAR_MAX_ENVS
+        self._worst = self.config.worst_reward
         self._draws: BatchDraws | None = None
         self._q = None
 
@@ -134,6 +136,9 @@ class NeedleSteeringVectorEnv(VectorEnv):
         q, cs, ph, y, var = self._start_rows(idx)
         if start_state is not None:
             q = (start_state[idx, 0], q[1], q[2], q[3], start_state[idx, 1], start_state[idx, 2])
+        for name in _COPY_ON_RESET:  # new arrays: the infos already returned keep their values
+            setattr(self, name, getattr(self, name).copy())
+        self._q = tuple(comp.copy() for comp in self._q)
         for comp, new in zip(self._q, q):  # the six component arrays (N,)
             comp[idx] = new
         self._cs[idx], self._phase[idx] = cs, ph
@@ -179,22 +184,27 @@ class NeedleSteeringVectorEnv(VectorEnv):
         return self._obs(), self._info()
 
     # -- stepping ----------------------------------------------------------------------------------------------
-    def _advance_scalar(self, a: np.ndarray, skip: np.ndarray):
+    def _advance_scalar(self, a: np.ndarray, k: np.ndarray, skip: np.ndarray):
         """One period of every env on Python floats (the single env's code path, env by env)."""
         cfg, ref_at = self.config, self.reference.at
-        dt, u_max = cfg.dt, cfg.u_max
+        dt, u_max, worst, n_max = cfg.dt, cfg.u_max, self._worst, cfg.max_steps
+        limit = n_max + 1 if self.max_episode_steps is None else self.max_episode_steps  # TimeLimit's
         rows = []
-        for q, c, ph, t, ai, d in zip(zip(*[c.tolist() for c in self._q]), self._cs.tolist(), self._phase.tolist(),
-                                      self._t.tolist(), a.tolist(), self._draws.step(skip=skip, rows=True)):
+        for q, c, ph, t, ai, ki, d in zip(zip(*[c.tolist() for c in self._q]), self._cs.tolist(),
+                                          self._phase.tolist(), self._t.tolist(), a.tolist(), k.tolist(),
+                                          self._draws.step(skip=skip, rows=True)):
             q, c, kappa, y, var = advance(cfg, q, c, ph, t, ai * u_max, d, SCALAR)
             t = t + dt
             r, dr = ref_at(t)
             reward, term = score(cfg, q, r, ai, SCALAR)
-            rows.append((*q, c, kappa, y, var, t, r, dr, reward, term))
+            if term:
+                reward += worst * (n_max - ki)
+            rows.append((*q, c, kappa, y, var, t, r, dr, reward, term, (ki >= n_max and not term) or ki >= limit))
         out = np.array(rows).T.copy()
-        return tuple(out[:6]), out[6], out[7], out[8], out[9], out[10], out[11:13].T, out[13], out[14] != 0.0
+        return (tuple(out[:6]), out[6], out[7], out[8], out[9], out[10], out[11:13].T, out[13], out[14] != 0.0,
+                out[15] != 0.0)
 
-    def _advance_numpy(self, a: np.ndarray, skip: np.ndarray):
+    def _advance_numpy(self, a: np.ndarray, k: np.ndarray, skip: np.ndarray):
         """One period of every env on arrays."""
         cfg = self.config
         q, cs, kappa, y, var = advance(cfg, self._q, self._cs, self._phase, self._t, a * cfg.u_max,
@@ -202,7 +212,11 @@ class NeedleSteeringVectorEnv(VectorEnv):
         t = self._t + cfg.dt
         ref = self.reference(t)[:, :2]
         reward, term = score(cfg, q, ref[:, 0], a, NUMPY)
-        return q, cs, kappa, y, var, t, ref, reward, term
+        reward = reward + np.where(term, self._worst * (cfg.max_steps - k), 0.0)
+        trunc = (k >= cfg.max_steps) & ~term
+        if self.max_episode_steps is not None:  # what gym.make's TimeLimit adds
+            trunc |= k >= self.max_episode_steps
+        return q, cs, kappa, y, var, t, ref, reward, term, trunc
 
     def step(self, actions):
         if self._q is None:
@@ -212,7 +226,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         if a.shape not in ((n,), (n, 1)):
             raise ValueError(f"actions must have shape ({n}, 1) or ({n},), got {a.shape}")
         a = a.reshape(n)
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError(f"actions must be finite numbers in [-1, 1] (clipped), got non-finite rows "
                              f"{np.flatnonzero(~np.isfinite(a)).tolist()}")
         a = np.minimum(np.maximum(a, -1.0), 1.0)
@@ -223,19 +237,18 @@ class NeedleSteeringVectorEnv(VectorEnv):
             if mode is AutoresetMode.DISABLED:
                 raise RuntimeError(f"envs {redo.tolist()} have finished their episodes (terminated or truncated) "
                                    f"and autoreset_mode is DISABLED: reset(options={{'reset_mask': mask}}) first")
-        step = self._advance_scalar if self._scalar else self._advance_numpy
-        q, cs, kappa, y, var, t, ref, reward, terminated = step(a, redo)
-        self._q, self._cs, self._t, self._ref = q, cs, t, ref
         self._k = k = self._k + 1
+        step = self._advance_scalar if self._scalar else self._advance_numpy
+        q, cs, kappa, y, var, t, ref, reward, terminated, truncated = step(a, k, redo)
+        self._q, self._cs, self._t, self._ref = q, cs, t, ref
         self._a, self._kappa, self._var = a, kappa, var
         self._fresh = fresh = y == y
         self._y = np.where(fresh, y, self._y)
-        truncated = (k >= cfg.max_steps) & ~terminated
-        if self.max_episode_steps is not None:  # what gym.make's TimeLimit adds
-            truncated |= k >= self.max_episode_steps
-        reward = reward + np.where(terminated, cfg.worst_reward * (cfg.max_steps - k), 0.0)
         if self.estimator is not None:
-            self.estimator.step(y, a * cfg.u_max)
+            if n == 1:  # floats: the single env's filter kernel
+                self.estimator.step(float(y[0]), float(a[0]) * cfg.u_max)
+            else:
+                self.estimator.step(y, a * cfg.u_max)
         self._record(redo)
         info_extra = {}
         if mode is AutoresetMode.NEXT_STEP:
@@ -272,16 +285,16 @@ class NeedleSteeringVectorEnv(VectorEnv):
         return out
 
     def _info(self) -> dict:
-        Q = np.array(self._q)  # (6, N)
+        Q = np.array(self._q).T  # (N, 6), a new array; the others are replaced, never written, after this step
         info = {
-            "state": Q[[0, 4, 5]].T,
-            "full_state": Q.T.copy(),
-            "curvature": self._kappa.copy(),
-            "measurement": self._y.copy(),
-            "measurement_fresh": self._fresh.copy(),
-            "noise_variance": self._var.copy(),
-            "t": self._t.copy(),
-            "x_ref": self._ref[:, 0].copy(),
+            "state": Q[:, [0, 4, 5]],
+            "full_state": Q,
+            "curvature": self._kappa,
+            "measurement": self._y,
+            "measurement_fresh": self._fresh,
+            "noise_variance": self._var,
+            "t": self._t,
+            "x_ref": self._ref[:, 0],
         }
         est = self.estimator
         if est is not None:
