@@ -115,10 +115,12 @@ class NeedleSteeringEnv(gym.Env):
     ``info`` holds ``state`` (true [x, beta, gamma], float64), ``full_state`` (all six), ``curvature`` (true
     k'), ``measurement`` (the latest frame y in mm, held when a frame is dropped, as in the observation),
     ``measurement_fresh`` (True when that frame is new, False when this step's frame was dropped: the filter got
-    no update), ``noise_variance`` (true R of that frame), ``t`` (s) and ``x_ref``; (a held frame rather than
-    NaN, so that two equal episodes give equal infos: ``gymnasium.utils.env_match.check_environments_match``); in estimate mode also ``estimate`` and ``estimate_cov`` (of ``[x, beta, gamma]``), and with
+    no update), ``noise_variance`` (true R of that frame), ``t`` (s) and ``x_ref``; in estimate mode also
+    ``estimate`` and ``estimate_cov`` (of ``[x, beta, gamma]``), and with
     ``estimate_curvature`` ``curvature_estimate`` and ``curvature_estimate_sd`` (the filter's ``k'`` and its sd,
-    1/mm, floats; ``(N,)`` in the vector env).
+    1/mm, floats; ``(N,)`` in the vector env). A dropped frame shows as the held frame and
+    ``measurement_fresh=False`` rather than NaN, so that two equal episodes give equal infos
+    (``gymnasium.utils.env_match.check_environments_match``, ``data_equivalence``).
 
     ## Vectorized environment
 
