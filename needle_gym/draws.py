@@ -29,7 +29,7 @@ import numpy as np
 from .sensor import Ultrasound
 
 __all__ = ["BLOCK", "RESET_NORMALS", "RESET_UNIFORMS", "STEP_NORMALS", "STEP_UNIFORMS", "ResetDraws", "StepDraws",
-           "ScalarDraws", "BatchDraws"]
+           "ScalarDraws", "BatchDraws", "RowDraws"]
 
 BLOCK = 256
 _RESET_NORMAL_NAMES = ("start_x", "start_beta", "start_gamma", "drift", *Ultrasound.RESET_NORMALS)
@@ -99,9 +99,12 @@ class BatchDraws:
         self._d[STEP_NORMALS:, cols] = self.rngs[i].random((BLOCK, STEP_UNIFORMS)).T
         self._pos[i] = 0
 
-    def episode(self, idx, *, rows: bool = False):
-        """Reset draws for envs ``idx``: each field an array ``(len(idx),)`` (``rows=True``: a list of one
-        :data:`ResetDraws` of floats per env)."""
+    def reseed(self, i: int, rng: np.random.Generator) -> None:
+        """Env ``i`` draws from ``rng`` from its next episode on."""
+        self.rngs[i] = rng
+
+    def episode(self, idx) -> ResetDraws:
+        """Reset draws for envs ``idx``: each field an array ``(len(idx),)``."""
         idx = np.atleast_1d(idx)
         rn = np.empty((RESET_NORMALS, idx.size))
         ru = np.empty((RESET_UNIFORMS, idx.size))
@@ -109,17 +112,14 @@ class BatchDraws:
             rn[:, j] = self.rngs[i].standard_normal(RESET_NORMALS)
             ru[:, j] = self.rngs[i].random(RESET_UNIFORMS)
             self._refill(i)
-        if rows:
-            return [_new_tuple(ResetDraws, r) for r in np.concatenate((rn, ru)).T.tolist()]
         return ResetDraws(*rn, *ru)
 
-    def step(self, idx=None, *, skip=None, rows: bool = False):
+    def step(self, idx=None, *, skip=None) -> StepDraws:
         """Step draws for all envs (or envs ``idx``): each field an array ``(n,)``.
 
         ``skip``: envs (indices) that take no draws this step (they start a new episode instead, next-step
         autoreset): their block is neither advanced nor refilled, so the reset that follows draws from their
         generator exactly where a single env's reset would; their fields hold a stale value to be discarded.
-        ``rows=True``: a list of one :data:`StepDraws` of floats per env instead (the small-batch path).
         """
         if idx is None:
             pos = self._pos
@@ -141,7 +141,34 @@ class BatchDraws:
                 self._refill(i)
             flat = self._base[idx] + self._pos[idx]
             self._pos[idx] += 1
-        d = self._d.take(flat, axis=1)
-        if rows:
-            return [_new_tuple(StepDraws, r) for r in d.T.tolist()]
-        return StepDraws(*d)
+        return StepDraws(*self._d.take(flat, axis=1))
+
+
+class RowDraws:
+    """Draws of N envs as one :class:`ScalarDraws` each: lists of float :data:`StepDraws` / :data:`ResetDraws`,
+    the same numbers as :class:`BatchDraws` (the same generator calls in the same order); the interface of
+    :class:`BatchDraws` for a small batch stepped env by env on floats."""
+
+    _STALE = StepDraws(*[0.5] * (STEP_NORMALS + STEP_UNIFORMS))  # for envs that skip a step (to be discarded)
+
+    def __init__(self, rngs: list[np.random.Generator]):
+        self.rngs = list(rngs)
+        self._rows = [ScalarDraws(r) for r in self.rngs]
+
+    def reseed(self, i: int, rng: np.random.Generator) -> None:
+        self.rngs[i] = rng
+        self._rows[i] = ScalarDraws(rng)
+
+    def episode(self, idx) -> list:
+        """Reset draws for envs ``idx``: one :data:`ResetDraws` of floats each."""
+        return [self._rows[i].episode() for i in np.atleast_1d(idx).tolist()]
+
+    def step(self, idx=None, *, skip=None) -> list:
+        """Step draws for all envs (or envs ``idx``): one :data:`StepDraws` of floats each; envs ``skip`` take
+        none (see :meth:`BatchDraws.step`) and get a stale value."""
+        if idx is not None:
+            return [self._rows[i].step() for i in np.atleast_1d(idx).tolist()]
+        if skip is None or not len(skip):
+            return [r.step() for r in self._rows]
+        skip = set(np.asarray(skip).tolist())
+        return [self._STALE if i in skip else r.step() for i, r in enumerate(self._rows)]

@@ -61,7 +61,8 @@ def configure_env(
     env.u_max = env.config.u_max
     env.observation_names = observation_names(env.obs_mode, env.include_cov, aug)
     env.estimator = (
-        make_env_estimator(filter, env.config, batch_size, filter_options, estimate_curvature=aug)
+        make_env_estimator(filter, env.config, batch_size, filter_options, estimate_curvature=aug,
+                           rows=getattr(env, "SCALAR_MAX_ENVS", 0) >= batch_size)
         if env.obs_mode == "estimate" else None
     )
     return observation_space(env.obs_mode, env.include_cov, aug)

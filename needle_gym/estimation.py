@@ -34,7 +34,7 @@ import numpy as np
 
 from controllers.observation import observation_bounds, observation_names
 
-__all__ = ["EnvEstimator", "make_env_estimator", "filter_prior"]
+__all__ = ["EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior"]
 
 _OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset", "log_kappa_sd0", "log_kappa_q")
 _AUG_KEYS = ("log_kappa_sd0", "log_kappa_q")
@@ -212,7 +212,75 @@ class EnvEstimator:
                 -pi if x2 < -pi else pi if x2 > pi else x2]
 
 
+class _StackedFilter:
+    """The rows' filters read as one: ``x``, ``P`` and ``diagnostics.y`` / ``.S`` stacked; the model and the
+    settings (``fx, hx, Q, R, ...``, the same in every row) from the first."""
+
+    def __init__(self, filters):
+        from types import SimpleNamespace
+
+        self._filters = filters
+        self.x = np.concatenate([f.x for f in filters])
+        self.P = np.concatenate([f.P for f in filters])
+        d = [f.diagnostics for f in filters]
+        self.diagnostics = SimpleNamespace(y=np.concatenate([e.y for e in d]), S=np.concatenate([e.S for e in d]))
+
+    def __getattr__(self, name):
+        return getattr(self._filters[0], name)
+
+
+class EnvEstimatorRows:
+    """``B`` single-env filters (``B = 1`` each) behind the :class:`EnvEstimator` interface.
+
+    For a small vector env whose filter has a float kernel: B float kernels beat one batched filter on arrays
+    of a few rows (NumPy's cost per call dominates there), and each row computes exactly what a single env's
+    filter computes. :attr:`filter` stacks the rows' ``x``, ``P`` and last ``diagnostics.y`` / ``.S`` (what
+    :class:`~needle_gym.studies.consistency.ConsistencyRecorder` reads).
+    """
+
+    def __init__(self, rows: list[EnvEstimator]):
+        self.rows = list(rows)
+        self.batch_size = len(self.rows)
+        self.name, self.estimate_curvature = self.rows[0].name, self.rows[0].estimate_curvature
+        self.x0, self.P0, self.config = self.rows[0].x0, self.rows[0].P0, self.rows[0].config
+
+    def _stack(self, name):
+        return np.concatenate([getattr(r, name) for r in self.rows])
+
+    x = property(lambda self: self._stack("x"))
+    P = property(lambda self: self._stack("P"))
+    curvature_estimate = property(lambda self: self._stack("curvature_estimate"))
+    curvature_estimate_sd = property(lambda self: self._stack("curvature_estimate_sd"))
+    diverged = property(lambda self: self._stack("diverged"))
+
+    @property
+    def filter(self):
+        return _StackedFilter([r.filter for r in self.rows])
+
+    def reset_rows(self, idx) -> None:
+        for i in np.atleast_1d(idx).tolist():
+            self.rows[i].reset_rows(0)
+
+    def step(self, y, u) -> None:
+        for r, yi, ui in zip(self.rows, np.asarray(y).tolist(), np.asarray(u).tolist()):
+            r.step(yi, ui)
+
+    def observation(self, include_cov: bool) -> np.ndarray:
+        if include_cov or self.estimate_curvature:
+            return np.concatenate([r.observation(include_cov) for r in self.rows])
+        return np.array([r.observation_row(False) for r in self.rows])
+
+
 def make_env_estimator(filter, config, batch_size: int, options: dict | None = None, *,
-                       estimate_curvature: bool = False) -> EnvEstimator:
-    """The env's filter: ``filter`` is a preset name of :func:`filters.list_filters` or a factory."""
+                       estimate_curvature: bool = False, rows: bool = False) -> EnvEstimator | EnvEstimatorRows:
+    """The env's filter: ``filter`` is a preset name of :func:`filters.list_filters` or a factory.
+
+    ``rows=True`` (a small vector env): ``batch_size`` single filters (:class:`EnvEstimatorRows`) if the filter
+    runs on its float kernel, else the one batched filter."""
+    if rows and batch_size > 1:
+        first = EnvEstimator(filter, config, 1, options, estimate_curvature=estimate_curvature)
+        if getattr(first.filter, "single_kernel", None) is not None:
+            rest = [EnvEstimator(filter, config, 1, options, estimate_curvature=estimate_curvature)
+                    for _ in range(batch_size - 1)]
+            return EnvEstimatorRows([first, *rest])
     return EnvEstimator(filter, config, batch_size, options, estimate_curvature=estimate_curvature)

@@ -10,7 +10,7 @@ from gymnasium.vector.utils import batch_space
 
 from .backend import NUMPY, SCALAR
 from .core import advance, init_episode, score
-from .draws import BatchDraws
+from .draws import BatchDraws, RowDraws
 from .env_setup import configure_env
 from .env_spec import complete_spec
 from .render import render_path
@@ -92,8 +92,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, n)
         self._scalar = n <= self.SCALAR_MAX_ENVS
         self._worst = self.config.worst_reward
-        self._draws: BatchDraws | None = None
-        self._q = None
+        self._draws: BatchDraws | RowDraws | None = None
+        self._q = self._rows = None
 
     @property
     def spec(self):
@@ -108,11 +108,12 @@ class NeedleSteeringVectorEnv(VectorEnv):
     def _seed(self, seeds: list, idx: np.ndarray) -> None:
         """New generators for envs ``idx`` from ``seeds`` (one per env; None keeps an env's generator)."""
         if self._draws is None:
-            self._draws = BatchDraws([seeding.np_random(s)[0] for s in seeds])
+            draws = RowDraws if self._scalar else BatchDraws
+            self._draws = draws([seeding.np_random(s)[0] for s in seeds])
         else:
             for i in idx.tolist():
                 if seeds[i] is not None:
-                    self._draws.rngs[i] = seeding.np_random(seeds[i])[0]
+                    self._draws.reseed(i, seeding.np_random(seeds[i])[0])
         self._np_random = self._draws.rngs[0]
         self._np_random_seed = seeds[0] if seeds[0] is not None else self._np_random_seed
 
@@ -124,9 +125,9 @@ class NeedleSteeringVectorEnv(VectorEnv):
             y, var = noise.measure(ph, q, 0.0, self._draws.step(idx), NUMPY, can_drop=False)
             return q, cs, ph, y, var
         rows = []
-        for i, d in zip(idx.tolist(), self._draws.episode(idx, rows=True)):
+        for i, d in zip(idx.tolist(), self._draws.episode(idx)):
             q, cs, ph = init_episode(cfg, d, SCALAR)
-            y, var = noise.measure(ph, q, 0.0, self._draws.step([i], rows=True)[0], SCALAR, can_drop=False)
+            y, var = noise.measure(ph, q, 0.0, self._draws.step([i])[0], SCALAR, can_drop=False)
             rows.append((*q, cs, ph, y, var))
         out = np.array(rows).T
         return tuple(out[:6]), out[6], out[7], out[8], out[9]
@@ -134,6 +135,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
     def _reset_rows(self, idx: np.ndarray, start_state=None) -> None:
         """Start new episodes in envs ``idx`` (state, measurement at t = 0, filter)."""
         q, cs, ph, y, var = self._start_rows(idx)
+        self._rows = None  # the float path's copy of the state is stale
         if start_state is not None:
             q = (start_state[idx, 0], q[1], q[2], q[3], start_state[idx, 1], start_state[idx, 2])
         for name in _COPY_ON_RESET:  # new arrays: the infos already returned keep their values
@@ -189,19 +191,22 @@ class NeedleSteeringVectorEnv(VectorEnv):
         cfg, ref_at = self.config, self.reference.at
         dt, u_max, worst, n_max = cfg.dt, cfg.u_max, self._worst, cfg.max_steps
         limit = n_max + 1 if self.max_episode_steps is None else self.max_episode_steps  # TimeLimit's
+        state = self._rows  # per env (x, y, z, alpha, beta, gamma, curvature state, t) as floats
+        if state is None:
+            state = list(zip(*[c.tolist() for c in self._q], self._cs.tolist(), self._t.tolist()))
+            self._phases = self._phase.tolist()
         rows = []
-        for q, c, ph, t, ai, ki, d in zip(zip(*[c.tolist() for c in self._q]), self._cs.tolist(),
-                                          self._phase.tolist(), self._t.tolist(), a.tolist(), k.tolist(),
-                                          self._draws.step(skip=skip, rows=True)):
-            q, c, kappa, y, var = advance(cfg, q, c, ph, t, ai * u_max, d, SCALAR)
-            t = t + dt
+        for s, ph, ai, ki, d in zip(state, self._phases, a.tolist(), k.tolist(), self._draws.step(skip=skip)):
+            q, c, kappa, y, var = advance(cfg, s[:6], s[6], ph, s[7], ai * u_max, d, SCALAR)
+            t = s[7] + dt
             r, dr = ref_at(t)
             reward, term = score(cfg, q, r, ai, SCALAR)
             if term:
                 reward += worst * (n_max - ki)
-            rows.append((*q, c, kappa, y, var, t, r, dr, reward, term, (ki >= n_max and not term) or ki >= limit))
+            rows.append((*q, c, t, kappa, y, var, r, dr, reward, term, (ki >= n_max and not term) or ki >= limit))
+        self._rows = rows
         out = np.array(rows).T.copy()
-        return (tuple(out[:6]), out[6], out[7], out[8], out[9], out[10], out[11:13].T, out[13], out[14] != 0.0,
+        return (tuple(out[:6]), out[6], out[8], out[9], out[10], out[7], out[11:13].T, out[13], out[14] != 0.0,
                 out[15] != 0.0)
 
     def _advance_numpy(self, a: np.ndarray, k: np.ndarray, skip: np.ndarray):
