@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from gymnasium import logger, spaces
 from gymnasium.utils import seeding
@@ -231,10 +233,16 @@ class NeedleSteeringVectorEnv(VectorEnv):
         if a.shape not in ((n,), (n, 1)):
             raise ValueError(f"actions must have shape ({n}, 1) or ({n},), got {a.shape}")
         a = a.reshape(n)
-        if not np.isfinite(a).all():
+        if self._scalar:  # a few envs: Python floats are cheaper than NumPy calls (the same clipped values)
+            al = a.tolist()
+            finite = all(map(math.isfinite, al))
+            a = np.array([1.0 if v > 1.0 else -1.0 if v < -1.0 else v for v in al])
+        else:
+            finite = np.isfinite(a).all()
+            a = np.minimum(np.maximum(a, -1.0), 1.0)
+        if not finite:
             raise ValueError(f"actions must be finite numbers in [-1, 1] (clipped), got non-finite rows "
                              f"{np.flatnonzero(~np.isfinite(a)).tolist()}")
-        a = np.minimum(np.maximum(a, -1.0), 1.0)
         mode = self.autoreset_mode
         redo = _NONE
         if self._done.any():
@@ -284,6 +292,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
             out[:, 0], out[:, 1] = self._y, self._fresh
         elif self.obs_mode == "state":
             out[:, 0], out[:, 1], out[:, 2] = q[0], q[4], q[5]
+        elif n == 1:
+            out[0, :-3] = self.estimator.observation_row(self.include_cov)
         else:
             out[:, :-3] = self.estimator.observation(self.include_cov)
         out[:, -3], out[:, -2], out[:, -1] = ref[:, 0], ref[:, 1], self._a

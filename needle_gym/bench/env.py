@@ -11,7 +11,7 @@ import numpy as np
 
 from .timing import median_rate
 
-__all__ = ["median_rate", "single_env_rate", "vector_env_rate", "run"]
+__all__ = ["median_rate", "single_env_rate", "vector_env_rate", "native_vs_sync_rows", "run"]
 
 
 def single_env_rate(env_id: str, n: int, repeats: int, **kwargs) -> float:
@@ -29,9 +29,11 @@ def single_env_rate(env_id: str, n: int, repeats: int, **kwargs) -> float:
     return median_rate(loop, n, repeats)
 
 
-def vector_env_rate(num_envs: int, n: int, repeats: int, **kwargs) -> float:
-    """Env-steps per second of the native vector env (``n`` batched steps of ``num_envs`` envs)."""
-    env = gym.make_vec("NeedleSteering-v0", num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+def vector_env_rate(num_envs: int, n: int, repeats: int, vectorization_mode: str = "vector_entry_point",
+                    **kwargs) -> float:
+    """Env-steps per second of ``make_vec`` (``n`` batched steps of ``num_envs`` envs): the native vector env, or
+    with ``vectorization_mode="sync"`` Gymnasium's ``SyncVectorEnv`` of single envs."""
+    env = gym.make_vec("NeedleSteering-v0", num_envs=num_envs, vectorization_mode=vectorization_mode, **kwargs)
     env.reset(seed=0)
     actions = np.full((num_envs, 1), 0.1, dtype=np.float32)
 
@@ -40,6 +42,27 @@ def vector_env_rate(num_envs: int, n: int, repeats: int, **kwargs) -> float:
             env.step(actions)
 
     return median_rate(loop, n, repeats) * num_envs
+
+
+#: Batch sizes of the native-vs-SyncVectorEnv rows, and env-steps per timed run by obs_mode (full, quick).
+NATIVE_VS_SYNC_ENVS = (1, 2, 16, 1024)
+_BUDGET = {"state": (40000, 4000), "estimate": (6000, 1200)}
+
+
+def native_vs_sync_rows(repeats: int = 5, quick: bool = False) -> list[dict]:
+    """Native vector env against ``SyncVectorEnv`` (both from ``make_vec``) at :data:`NATIVE_VS_SYNC_ENVS` envs in
+    ``obs_mode`` state and estimate: env-steps/s, medians of ``repeats`` runs; target: at least as fast."""
+    rows = []
+    for mode, budget in _BUDGET.items():
+        for n in NATIVE_VS_SYNC_ENVS:
+            steps = max(3, budget[quick] // n)
+            sync = vector_env_rate(n, steps, repeats, "sync", obs_mode=mode)
+            native = vector_env_rate(n, steps, repeats, obs_mode=mode)
+            rows.append(dict(name=f"SyncVectorEnv, {n} envs, obs_mode={mode}, reference", value=sync,
+                             unit="env-steps/s", target="-", ok=True))
+            rows.append(dict(name=f"native vector env, {n} envs, obs_mode={mode}", value=native, unit="env-steps/s",
+                             target=">= 1.0 x SyncVectorEnv", ratio=native / sync, ok=native >= sync))
+    return rows
 
 
 def run(repeats: int = 5, quick: bool = False) -> list[dict]:
@@ -66,4 +89,5 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
                          unit="env-steps/s", target=">= 500,000", ok=vest >= 5e5))
     except NotImplementedError:
         pass
+    rows += native_vs_sync_rows(repeats, quick)
     return rows
