@@ -1,13 +1,15 @@
 """needle-gym: steering flexible bevel-tip needles under uncertainty (Lou, Zhang & Liang 2022).
 
-``import needle_gym`` registers ``NeedleSteering-v0`` (single env and native vector env).
+``import needle_gym`` registers ``NeedleSteering-v0`` (single env and native vector env, which ``make_vec`` picks
+by default). The registration sets no ``max_episode_steps`` (so no ``TimeLimit`` wrapper): the env truncates at
+``max_time / dt`` steps itself and reports that length as ``env.spec.max_episode_steps``.
 """
 
 from gymnasium.envs.registration import register
 
 from .dynamics import K_NOMINAL, from_z, step_full, step_reduced, to_z
 from .env import NeedleSteeringEnv
-from .scenarios import SCENARIOS, Scenario, get_scenario, list_scenarios
+from .scenarios import SCENARIOS, Scenario, get_scenario, list_scenarios, scenario_to_dict
 from .vector_env import NeedleSteeringVectorEnv
 
 __all__ = [
@@ -19,6 +21,7 @@ __all__ = [
     "from_z",
     "get_scenario",
     "list_scenarios",
+    "scenario_to_dict",
     "step_full",
     "step_reduced",
     "to_z",
