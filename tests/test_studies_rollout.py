@@ -93,3 +93,21 @@ def test_closed_loop_study_writes_its_tables_and_figures(tmp_path):
     from needle_gym.studies.closed_loop import curvature_rows
 
     assert len(r["rows"]) == 2 * (6 + len(curvature_rows()))  # oracle, 5 filters (+ the certainty-equivalence rows)
+
+
+def test_rollout_records_nan_for_dropped_frames():
+    """info["measurement"] holds the last frame on a drop (equal-comparable infos); the record keeps NaN there."""
+    fl = FeedbackLinearization()
+    ro = rollout(fl, scenario="outliers-dropouts", n_runs=2, seed=5, max_time=3.0)
+    env = gym.make("NeedleSteering-v0", scenario="outliers-dropouts", obs_mode="state", max_time=3.0)
+    _, info = env.reset(seed=6)  # run 1
+    fresh, ys = [info["measurement_fresh"]], [info["measurement"]]
+    for _ in range(60):
+        u = fl(info["state"][None], info["t"])[0]
+        *_, info = env.step(np.array([u / 0.5], np.float32))
+        fresh.append(info["measurement_fresh"])
+        ys.append(info["measurement"])
+    fresh = np.array(fresh)
+    assert 0 < (~fresh).sum() < 20
+    np.testing.assert_array_equal(np.isnan(ro.measurement[1]), ~fresh)
+    np.testing.assert_array_equal(ro.measurement[1][fresh], np.array(ys)[fresh])
