@@ -119,16 +119,23 @@ class NeedleSteeringVectorEnv(VectorEnv):
         self._np_random = self._draws.rngs[0]
         self._np_random_seed = seeds[0] if seeds[0] is not None else self._np_random_seed
 
-    def _start_rows(self, idx: np.ndarray):
-        """The starts of new episodes in envs ``idx``: ``(q components, curvature state, phase, y, var)``."""
+    def _start_rows(self, idx: np.ndarray, start_state=None):
+        """The starts of new episodes in envs ``idx``: ``(q components, curvature state, phase, y, var)``; the
+        true start ``[x, beta, gamma]`` of env i replaced by ``start_state[i]`` if given (before the first frame)."""
         cfg, noise = self.config, self.scenario.noise
         if not self._scalar:
             q, cs, ph = init_episode(cfg, self._draws.episode(idx), NUMPY)
+            if start_state is not None:
+                s = start_state[idx]
+                q = (s[:, 0].copy(), q[1], q[2], q[3], s[:, 1].copy(), s[:, 2].copy())
             y, var = noise.measure(ph, q, 0.0, self._draws.step(idx), NUMPY, can_drop=False)
             return q, cs, ph, y, var
         rows = []
         for i, d in zip(idx.tolist(), self._draws.episode(idx)):
             q, cs, ph = init_episode(cfg, d, SCALAR)
+            if start_state is not None:
+                x0, b0, g0 = start_state[i].tolist()
+                q = (x0, q[1], q[2], q[3], b0, g0)
             y, var = noise.measure(ph, q, 0.0, self._draws.step([i])[0], SCALAR, can_drop=False)
             rows.append((*q, cs, ph, y, var))
         out = np.array(rows).T
@@ -136,10 +143,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
 
     def _reset_rows(self, idx: np.ndarray, start_state=None) -> None:
         """Start new episodes in envs ``idx`` (state, measurement at t = 0, filter)."""
-        q, cs, ph, y, var = self._start_rows(idx)
+        q, cs, ph, y, var = self._start_rows(idx, start_state)
         self._rows = None  # the float path's copy of the state is stale
-        if start_state is not None:
-            q = (start_state[idx, 0], q[1], q[2], q[3], start_state[idx, 1], start_state[idx, 2])
         for name in _COPY_ON_RESET:  # new arrays: the infos already returned keep their values
             setattr(self, name, getattr(self, name).copy())
         self._q = tuple(comp.copy() for comp in self._q)

@@ -154,3 +154,17 @@ def test_render_returns_one_frame_per_env_and_records_video(tmp_path):
         rec.step(np.zeros((3, 1), np.float32))
     rec.close()
     assert any(name.endswith(".mp4") for name in os.listdir(tmp_path))
+
+
+@pytest.mark.parametrize("scalar", [True, False], ids=["float-path", "array-path"])
+def test_start_state_is_measured_like_the_single_env(scalar):
+    """The first frame is taken of the given start state (x = 2 mm), as the single env takes it."""
+    kw = dict(scenario="outliers-dropouts", obs_mode="measurement")
+    venv = NeedleSteeringVectorEnv(2, **kw)
+    venv._scalar = scalar
+    start = [[2.0, 0.01, 0.02], [-1.0, 0.0, 0.1]]
+    ov, iv = venv.reset(seed=8, options={"start_state": start})
+    for i in range(2):
+        o, info = gym.make("NeedleSteering-v0", **kw).reset(seed=8 + i, options={"start_state": start[i]})
+        np.testing.assert_array_equal(o, ov[i])
+        assert info["measurement"] == iv["measurement"][i] and info["state"].tolist() == start[i]
