@@ -9,7 +9,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from .timing import median_rate
+from .timing import median_rate, median_rates_in_turn
 
 __all__ = ["median_rate", "single_env_rate", "vector_env_rate", "native_vs_sync_rows", "run"]
 
@@ -49,15 +49,31 @@ NATIVE_VS_SYNC_ENVS = (1, 2, 16, 1024)
 _BUDGET = {"state": (40000, 4000), "estimate": (6000, 1200)}
 
 
+def _vec_stepper(num_envs: int, vectorization_mode: str, **kwargs):
+    """``loop(k)``: ``k`` batched steps of ``make_vec`` with a fixed action (after ``reset(seed=0)``)."""
+    env = gym.make_vec("NeedleSteering-v0", num_envs=num_envs, vectorization_mode=vectorization_mode, **kwargs)
+    env.reset(seed=0)
+    actions = np.full((num_envs, 1), 0.1, dtype=np.float32)
+
+    def loop(k):
+        for _ in range(k):
+            env.step(actions)
+
+    return loop
+
+
 def native_vs_sync_rows(repeats: int = 5, quick: bool = False) -> list[dict]:
     """Native vector env against ``SyncVectorEnv`` (both from ``make_vec``) at :data:`NATIVE_VS_SYNC_ENVS` envs in
-    ``obs_mode`` state and estimate: env-steps/s, medians of ``repeats`` runs; target: at least as fast."""
+    ``obs_mode`` state and estimate: env-steps/s, medians of ``repeats`` runs timed in turn
+    (:func:`~needle_gym.bench.timing.median_rates_in_turn`); target: at least as fast."""
     rows = []
     for mode, budget in _BUDGET.items():
         for n in NATIVE_VS_SYNC_ENVS:
             steps = max(3, budget[quick] // n)
-            sync = vector_env_rate(n, steps, repeats, "sync", obs_mode=mode)
-            native = vector_env_rate(n, steps, repeats, obs_mode=mode)
+            loops = {"sync": _vec_stepper(n, "sync", obs_mode=mode),
+                     "native": _vec_stepper(n, "vector_entry_point", obs_mode=mode)}
+            rates = median_rates_in_turn(loops, steps, repeats)
+            sync, native = rates["sync"] * n, rates["native"] * n
             rows.append(dict(name=f"SyncVectorEnv, {n} envs, obs_mode={mode}, reference", value=sync,
                              unit="env-steps/s", target="-", ok=True))
             rows.append(dict(name=f"native vector env, {n} envs, obs_mode={mode}", value=native, unit="env-steps/s",

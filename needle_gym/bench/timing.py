@@ -6,7 +6,7 @@ import statistics
 import time
 from collections.abc import Callable
 
-__all__ = ["median_run", "median_rate"]
+__all__ = ["median_run", "median_rate", "median_rates_in_turn"]
 
 
 def median_run(once: Callable[[bool], float], repeats: int) -> float:
@@ -28,3 +28,20 @@ def median_rate(fn: Callable[[int], object], n: int, repeats: int) -> float:
         return k / (time.perf_counter() - t0)
 
     return median_run(once, repeats)
+
+
+def median_rates_in_turn(fns: dict[str, Callable[[int], object]], n: int, repeats: int) -> dict[str, float]:
+    """:func:`median_rate` of several ``fns`` (by name) compared with each other: after one warm-up
+    ``fn(n // 10)`` each, the ``repeats`` timed runs take turns (run i of every fn, then run i + 1), so that a
+    change in the machine's load during the measurement hits all of them alike."""
+    if int(repeats) < 1:
+        raise ValueError(f"repeats must be an integer >= 1, got repeats={repeats!r}")
+    for fn in fns.values():
+        fn(max(1, n // 10))
+    rates: dict[str, list] = {key: [] for key in fns}
+    for _ in range(int(repeats)):
+        for key, fn in fns.items():
+            t0 = time.perf_counter()
+            fn(n)
+            rates[key].append(n / (time.perf_counter() - t0))
+    return {key: statistics.median(r) for key, r in rates.items()}
