@@ -95,7 +95,7 @@ def _configure(
     env.observation_names = observation_names(env.obs_mode, env.include_cov, aug)
     env.estimator = (
         make_env_estimator(DEFAULT_FILTER if filter is None else filter, env.config, batch_size, filter_options,
-                           estimate_curvature=aug)
+                           estimate_curvature=aug, rows=getattr(env, "SCALAR_MAX_ENVS", 0) >= batch_size)
         if env.obs_mode == "estimate" else None
     )
     return observation_space(env.obs_mode, env.include_cov, aug)

@@ -57,7 +57,6 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from controllers.history import HistoryBuffer, check_history_reduce, history_window
 
 from .inputs import parse_actions, reset_options
-from .render import render_path
 from .rl.vec_wrappers import VecActionRepeat, VecObservationHistory, check_int, stacked_space
 from .vector_env import NeedleSteeringVectorEnv
 
@@ -97,7 +96,7 @@ class NeedleSB3VecEnv(VecEnv):
     ``get_attr`` / ``set_attr``; another method of the native env is called once on the batch (all indices only);
     ``reset_infos`` holds each env's reset info (after SB3's auto-reset too); ``get_images()`` one image per env and
     ``render()`` their tiling (SB3's ``VecEnv.render``, with its warning for another mode). With
-    ``render_mode="rgb_array"`` the adapter records each env's path since its last reset for these images.
+    ``render_mode="rgb_array"`` the native env records each env's path since its last reset for these images.
     """
 
     def __init__(self, num_envs: int = 8, *, info_keys=None, **env_kwargs):
@@ -106,6 +105,9 @@ class NeedleSB3VecEnv(VecEnv):
             if key in env_kwargs:
                 raise TypeError(f"NeedleSB3VecEnv is only the batched env; {key}= is a VecEnvWrapper now: use "
                                 f"make_sb3_vec_env(num_envs, {key}=...) (needle_gym.rl.vec_wrappers)")
+        if "render_envs" in env_kwargs:
+            raise TypeError("NeedleSB3VecEnv draws every env (get_images(), env_method('render', indices=...)): "
+                            f"leave render_envs={env_kwargs['render_envs']!r} out")
         env_kwargs.pop("autoreset_mode", None)
         self.env_kwargs = dict(env_kwargs)
         self.venv = NeedleSteeringVectorEnv(n, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)
@@ -124,8 +126,6 @@ class NeedleSB3VecEnv(VecEnv):
         self._actions = np.zeros(n)
         self.last_info: dict = {}
         self._started = False
-        self._paths: list | None = None  # rgb_array: per period (N, 3) [depth, x, x_ref] of every env
-        self._path_start = np.zeros(n, dtype=np.int64)  # the period each env's episode started at
 
     # -- VecEnv API --------------------------------------------------------------------------------------------
     def reset(self):
@@ -144,10 +144,6 @@ class NeedleSB3VecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self._started = True
-        if self.render_mode == "rgb_array":
-            self._paths = []
-            self._path_start[:] = 0
-            self._record(info)
         return np.array(obs, dtype=np.float32)
 
     def _batch_options(self):
@@ -182,9 +178,6 @@ class NeedleSB3VecEnv(VecEnv):
         self.last_info = info
         sq = (info["state"][:, 0] - info["x_ref"]) ** 2
         done = te | tr
-        if self._paths is not None:
-            self._path_start[done] = len(self._paths)
-            self._record(info)
         if not done.any():
             return np.array(obs, dtype=np.float32), np.asarray(r, dtype=np.float64), done, self._infos(info, sq)
         fi, fin = info["final_info"], info["final_obs"]
@@ -279,36 +272,20 @@ class NeedleSB3VecEnv(VecEnv):
         self.last_info = info
         for i in idx:
             self.reset_infos[i] = self._env_info(info, i)
-        if self._paths is not None:
-            self._path_start[mask] = len(self._paths)
-            self._paths.append(self._paths[-1].copy())  # a period row for the restarted envs' first point
-            self._paths[-1][mask] = self._path_rows(info)[mask]
         return [(np.array(obs[i], dtype=np.float32), self.reset_infos[i]) for i in idx]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False for _ in self._indices(indices)]
 
     # -- images --------------------------------------------------------------------------------------------------
-    @staticmethod
-    def _path_rows(info: dict) -> np.ndarray:
-        return np.stack((info["full_state"][:, 2], info["state"][:, 0], info["x_ref"]), axis=1)
-
-    def _record(self, info: dict) -> None:
-        self._paths.append(self._path_rows(info))
-        first = int(self._path_start.min())
-        if first > 0:  # forget periods no current episode needs
-            del self._paths[:first]
-            self._path_start -= first
-
     def _image(self, i: int):
-        """Env ``i``'s path since its last reset as an RGB array (``render_mode="rgb_array"``), else None."""
+        """Env ``i``'s path since its last reset as an RGB array (``render_mode="rgb_array"``), else None: the
+        native env's frame of it (the native env records every env's path, also across SB3's auto-resets)."""
         if self.render_mode != "rgb_array":
             return None
         if not self._started:
             raise RuntimeError("call reset() before render(): there is no episode to draw yet")
-        h = np.array([row[i] for row in self._paths[self._path_start[i]:]])
-        return render_path(h[:, 0], h[:, 1], h[:, 0], h[:, 2], length=self.config.horizon,
-                           x_limit=self.config.x_limit)
+        return self.venv.frame(i)
 
     def get_images(self):
         if self.render_mode != "rgb_array":
@@ -321,7 +298,6 @@ class NeedleSB3VecEnv(VecEnv):
         """SB3's ``VecEnv.render``: the tiled images of every env (``render_mode="rgb_array"``; another ``mode``
         warns and returns None, as for ``DummyVecEnv``)."""
         return super().render(mode=mode)
-
 
 def make_sb3_vec_env(num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, history_stride: int = 1,
                      history_reduce: str = "last", venv=None, **env_kwargs):

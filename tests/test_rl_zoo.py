@@ -66,11 +66,12 @@ def test_the_yaml_env_kwargs_are_the_env_defaults_that_the_zoo_eval_env_gets():
 
     from rl_zoo3.exp_manager import ExperimentManager
 
-    from needle_gym.env_setup import configure_env
+    from needle_gym.env_setup import DEFAULT_FILTER, ENV_KWARGS, _configure
 
     src = inspect.getsource(ExperimentManager.__init__)
     assert "self.eval_env_kwargs: dict[str, Any] = eval_env_kwargs or self.env_kwargs" in src  # the zoo's rule
-    defaults = {k: p.default for k, p in inspect.signature(configure_env).parameters.items()}
+    defaults = {k: p.default for k, p in inspect.signature(_configure).parameters.items() if k in ENV_KWARGS}
+    defaults["filter"] = DEFAULT_FILTER  # filter=None: this preset in estimate mode
     for algo in ("sac", "ppo"):
         kw = _shipped(algo)["NeedleSteering-v0"]["env_kwargs"]
         assert kw and all(defaults[k] == v for k, v in kw.items()), (algo, kw)
