@@ -29,7 +29,7 @@ import numpy as np
 from .sensor import Ultrasound
 
 __all__ = ["BLOCK", "RESET_NORMALS", "RESET_UNIFORMS", "STEP_NORMALS", "STEP_UNIFORMS", "ResetDraws", "StepDraws",
-           "ScalarDraws", "BatchDraws"]
+           "ScalarDraws", "BatchDraws", "RowDraws"]
 
 BLOCK = 256
 _RESET_NORMAL_NAMES = ("start_x", "start_beta", "start_gamma", "drift", *Ultrasound.RESET_NORMALS)
@@ -99,6 +99,10 @@ class BatchDraws:
         self._d[STEP_NORMALS:, cols] = self.rngs[i].random((BLOCK, STEP_UNIFORMS)).T
         self._pos[i] = 0
 
+    def reseed(self, i: int, rng: np.random.Generator) -> None:
+        """Env ``i`` draws from ``rng`` from its next episode on."""
+        self.rngs[i] = rng
+
     def episode(self, idx) -> ResetDraws:
         """Reset draws for envs ``idx``: each field an array ``(len(idx),)``."""
         idx = np.atleast_1d(idx)
@@ -110,15 +114,27 @@ class BatchDraws:
             self._refill(i)
         return ResetDraws(*rn, *ru)
 
-    def step(self, idx=None) -> StepDraws:
-        """Step draws for all envs (or envs ``idx``): each field an array ``(n,)``."""
+    def step(self, idx=None, *, skip=None) -> StepDraws:
+        """Step draws for all envs (or envs ``idx``): each field an array ``(n,)``.
+
+        ``skip``: envs (indices) that take no draws this step (they start a new episode instead, next-step
+        autoreset): their block is neither advanced nor refilled, so the reset that follows draws from their
+        generator exactly where a single env's reset would; their fields hold a stale value to be discarded.
+        """
         if idx is None:
             pos = self._pos
+            if skip is not None and len(skip):
+                held = pos[skip]
+                pos[skip] = 0  # read a stale draw, never refill
+            else:
+                held = None
             if pos.max() == BLOCK:
                 for i in np.flatnonzero(pos == BLOCK).tolist():
                     self._refill(i)
             flat = self._base + pos
             pos += 1
+            if held is not None:
+                pos[skip] = held
         else:
             idx = np.atleast_1d(idx)
             for i in idx[self._pos[idx] == BLOCK].tolist():
@@ -127,6 +143,32 @@ class BatchDraws:
             self._pos[idx] += 1
         return StepDraws(*self._d.take(flat, axis=1))
 
-    def unstep(self, idx) -> None:
-        """Give back the step draws just taken by envs ``idx`` (they were reset instead of stepped)."""
-        self._pos[idx] -= 1
+
+class RowDraws:
+    """Draws of N envs as one :class:`ScalarDraws` each: lists of float :data:`StepDraws` / :data:`ResetDraws`,
+    the same numbers as :class:`BatchDraws` (the same generator calls in the same order); the interface of
+    :class:`BatchDraws` for a small batch stepped env by env on floats."""
+
+    _STALE = StepDraws(*[0.5] * (STEP_NORMALS + STEP_UNIFORMS))  # for envs that skip a step (to be discarded)
+
+    def __init__(self, rngs: list[np.random.Generator]):
+        self.rngs = list(rngs)
+        self._rows = [ScalarDraws(r) for r in self.rngs]
+
+    def reseed(self, i: int, rng: np.random.Generator) -> None:
+        self.rngs[i] = rng
+        self._rows[i] = ScalarDraws(rng)
+
+    def episode(self, idx) -> list:
+        """Reset draws for envs ``idx``: one :data:`ResetDraws` of floats each."""
+        return [self._rows[i].episode() for i in np.atleast_1d(idx).tolist()]
+
+    def step(self, idx=None, *, skip=None) -> list:
+        """Step draws for all envs (or envs ``idx``): one :data:`StepDraws` of floats each; envs ``skip`` take
+        none (see :meth:`BatchDraws.step`) and get a stale value."""
+        if idx is not None:
+            return [self._rows[i].step() for i in np.atleast_1d(idx).tolist()]
+        if skip is None or not len(skip):
+            return [r.step() for r in self._rows]
+        skip = set(np.asarray(skip).tolist())
+        return [self._STALE if i in skip else r.step() for i, r in enumerate(self._rows)]

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 from .dynamics import K_NOMINAL
 from .sensor import Ultrasound
 from .uncertainty import ConstantOffset, Drift, LogUniformRadius, Nominal, PerStep, Scaled, TissueLayers
 
-__all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "scenario_from_arg", "PAPER_START"]
+__all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "scenario_from_arg", "scenario_to_dict",
+           "PAPER_START"]
 
 #: The paper's start state [x (mm), beta (rad), gamma (rad)] (sec. 4).
 PAPER_START = (-3.0, math.radians(4.0), math.radians(15.0))
@@ -172,18 +173,11 @@ def list_scenarios() -> list[str]:
     return list(SCENARIOS)
 
 
-def get_scenario(scenario: str | Scenario) -> Scenario:
-    """The preset called ``scenario`` (or ``scenario`` itself if it is already a :class:`Scenario`)."""
-    if isinstance(scenario, Scenario):
-        return scenario
-    if not isinstance(scenario, str) or scenario not in SCENARIOS:
-        raise ValueError(f"scenario must be one of {list_scenarios()} or a Scenario, got scenario={scenario!r}")
-    return SCENARIOS[scenario]
-
-
 #: the curvature models a scenario dict may name (``{"type": "PerStep", "percent": 5.0}``)
 CURVATURE_MODELS = {c.__name__: c for c in (Nominal, ConstantOffset, PerStep, Drift, TissueLayers, LogUniformRadius,
                                             Scaled)}
+#: the key of a curvature dict that names its model (written by :func:`scenario_to_dict`)
+CURVATURE_TAG = "type"
 _TUPLE_FIELDS = ("start", "start_std", "assumed")
 
 
@@ -191,15 +185,47 @@ def _fields_of(cls) -> list[str]:
     return [f.name for f in fields(cls)]
 
 
+def _jsonable(value):
+    return [_jsonable(v) for v in value] if isinstance(value, (tuple, list)) else value
+
+
+def scenario_to_dict(scenario) -> dict:
+    """``scenario`` as plain JSON types (tuples as lists; ``noise`` a dict of its fields; ``curvature`` a dict of
+    its fields tagged with its class, ``{"type": "ConstantOffset", "percent": 5.0}``); :func:`scenario_from_arg`
+    (and :func:`get_scenario`) take it back. This is what an env's ``spec.kwargs["scenario"]`` holds, so that
+    ``EnvSpec.to_json()`` / ``from_json()`` and ``gym.make`` of the result rebuild the env."""
+    sc = get_scenario(scenario)
+    out = {name: _jsonable(getattr(sc, name)) for name in _fields_of(Scenario)}
+    out["curvature"] = {CURVATURE_TAG: type(sc.curvature).__name__,
+                        **{k: _jsonable(v) for k, v in asdict(sc.curvature).items()}}
+    out["noise"] = {k: _jsonable(v) for k, v in asdict(sc.noise).items()}
+    return out
+
+
+def get_scenario(scenario) -> Scenario:
+    """The preset called ``scenario`` (or ``scenario`` itself if it is already a :class:`Scenario`; a dict:
+    :func:`scenario_from_arg`, e.g. of what :func:`scenario_to_dict` writes)."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, Mapping):
+        return scenario_from_arg(scenario)
+    if not isinstance(scenario, str) or scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {list_scenarios()}, a Scenario or a dict of Scenario fields "
+                         f"(scenario_to_dict), got scenario={scenario!r}")
+    return SCENARIOS[scenario]
+
+
 def _curvature_from_dict(d: Mapping, base: Scenario | None):
-    """The curvature model of a dict of its fields (what ``EnvSpec.to_json`` makes of one): the class named by
-    ``"type"``, else the one class whose fields are exactly the dict's keys, else (ambiguous, e.g. ``percent``
-    alone fits ConstantOffset, PerStep and Drift) the class of the preset the scenario dict is named after."""
+    """The curvature model of a dict of its fields: the class named by ``"type"`` (as :func:`scenario_to_dict`
+    writes), else (a plain ``dataclasses.asdict``, what ``EnvSpec.to_json`` makes of a Scenario object) the one
+    class whose fields are exactly the dict's keys, else (ambiguous, e.g. ``percent`` alone fits ConstantOffset,
+    PerStep and Drift) the class of the preset the scenario dict is named after."""
     d = dict(d)
-    name = d.pop("type", None)
+    name = d.pop(CURVATURE_TAG, None)
     if name is not None:
         if name not in CURVATURE_MODELS:
-            raise ValueError(f"scenario['curvature']['type'] must be one of {list(CURVATURE_MODELS)}, got {name!r}")
+            raise ValueError(f"scenario['curvature']['{CURVATURE_TAG}'] must be one of {list(CURVATURE_MODELS)}, "
+                             f"got {name!r}")
         candidates = [CURVATURE_MODELS[name]]
     else:
         candidates = [c for c in CURVATURE_MODELS.values() if set(_fields_of(c)) == set(d)]
@@ -208,7 +234,7 @@ def _curvature_from_dict(d: Mapping, base: Scenario | None):
     if len(candidates) != 1:
         fits = [c.__name__ for c in candidates] or "none"
         raise ValueError(f"scenario['curvature']={d!r} does not say which curvature model it is (fits: {fits}); add "
-                         f"'type': one of {list(CURVATURE_MODELS)}, or pass the model object")
+                         f"'{CURVATURE_TAG}': one of {list(CURVATURE_MODELS)}, or pass the model object")
     cls = candidates[0]
     unknown = [k for k in d if k not in _fields_of(cls)]
     if unknown:
@@ -219,10 +245,11 @@ def _curvature_from_dict(d: Mapping, base: Scenario | None):
 
 def scenario_from_arg(value) -> Scenario:
     """The :class:`Scenario` an env's ``scenario=`` argument means: a preset name (``list_scenarios()``), a
-    ``Scenario``, or a dict of Scenario fields -- what ``EnvSpec.to_json()`` / ``from_json()`` make of a Scenario,
-    with ``curvature`` and ``noise`` as dicts of their fields and tuples as lists.
+    ``Scenario``, or a dict of Scenario fields -- what :func:`scenario_to_dict` writes (the env's
+    ``spec.kwargs``), or what ``EnvSpec.to_json()`` / ``from_json()`` make of a Scenario object
+    (``dataclasses.asdict``: ``curvature`` and ``noise`` as dicts of their fields, tuples as lists).
 
-    A dict is checked: unknown fields are named; fields it leaves out come from the preset named by its ``name``
+    A dict is checked: unknown keys are named; fields it leaves out come from the preset named by its ``name``
     (or the Scenario defaults); ``curvature`` as a dict is resolved by :func:`_curvature_from_dict`, ``noise`` as a
     dict builds an :class:`~needle_gym.sensor.Ultrasound`. Anything else is a ``TypeError`` naming what is allowed.
     """
@@ -236,7 +263,7 @@ def scenario_from_arg(value) -> Scenario:
     allowed = _fields_of(Scenario)
     unknown = [k for k in value if k not in allowed]
     if unknown:
-        raise ValueError(f"scenario dict has unknown field(s) {unknown}; the fields of a Scenario are {allowed}")
+        raise ValueError(f"scenario dict has unknown keys {unknown}; the fields of a Scenario are {allowed}")
     kw = dict(value)
     base = SCENARIOS.get(kw.get("name")) if isinstance(kw.get("name"), str) else None
     if base is None and not {"name", "description"} <= set(kw):

@@ -35,7 +35,7 @@ def test_unknown_keyword_is_named_with_the_valid_ones(make):
 
 
 def test_vector_env_lists_its_own_keywords_too():
-    with pytest.raises(TypeError, match="num_envs.*autoreset_mode.*scenario"):
+    with pytest.raises(TypeError, match="num_envs.*autoreset_mode.*max_episode_steps.*render_envs.*scenario"):
         NeedleSteeringVectorEnv(2, foo=1)
 
 
@@ -180,8 +180,14 @@ def test_partial_reset_mask_resets_only_those_envs():
     np.testing.assert_allclose(obs[1], ref, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="reset_mask.*bool array of shape"):
         venv.reset(options={"reset_mask": [1, 0, 0]})
-    with pytest.raises(ValueError, match="seed=.*reset_mask"):
-        venv.reset(seed=1, options={"reset_mask": np.array([True, False, False])})
+    with pytest.raises(ValueError, match="reset_mask.*at least one"):
+        venv.reset(options={"reset_mask": np.zeros(3, dtype=bool)})
+    # with a seed, as SyncVectorEnv: the reset envs only, env i with seed + i (env 2 goes on)
+    obs, info = venv.reset(seed=1, options={"reset_mask": np.array([True, False, False])})
+    np.testing.assert_array_equal(obs[0], single.reset(seed=1)[0])
+    np.testing.assert_allclose(info["t"], [0.0, 0.15, 0.35])
+    info = venv.step(np.full((3, 1), 0.2))[4]
+    assert info["curvature"][0] == single.step(np.full(1, 0.2))[4]["curvature"]  # the run's k': from seed 1
 
 
 @pytest.mark.parametrize("kwargs, words", [
