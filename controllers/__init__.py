@@ -6,6 +6,7 @@ Every controller has the interface of :class:`Controller`::
 
 - :class:`FeedbackLinearization`: corrected eq. 13 of Lou, Zhang & Liang (2022) with an outer loop on eq. 14
   designed by pole placement or LQR (python-control), reference feed-forward, saturation and a singularity guard.
+- :class:`BoundedFeedbackLinearization`: the same with its demand on z3 bounded below the curvature limit.
 - :class:`PDController`, :class:`OpenLoop`: plain baselines.
 - :func:`to_normalized_action`: rad/s to the environment's action in [-1, 1] (``u = u_max * a``).
 
@@ -22,6 +23,7 @@ from .base import (
     to_normalized_action,
 )
 from .baselines import DEFAULT_PD_GAINS, OpenLoop, PDController
+from .bounded_fl import DEFAULT_RHO, BoundedFeedbackLinearization
 from .feedback_linearization import (
     DEFAULT_POLES,
     FeedbackLinearization,
@@ -38,6 +40,8 @@ __all__ = [
     "reset_controller",
     "FeedbackLinearization",
     "FLOutput",
+    "BoundedFeedbackLinearization",
+    "DEFAULT_RHO",
     "PDController",
     "OpenLoop",
     "ConstantReference",

@@ -275,14 +275,9 @@ class FeedbackLinearization:
         tt = check_time(t, n)
         k = self.curvature if curvature is None else check_curvature(curvature, n)
         z = z_coordinates(s, k)
+        r = np.zeros((n, 4)) if self.reference is None else evaluate_reference(self.reference, tt)
         with np.errstate(over="ignore", invalid="ignore"):
-            if self.reference is None:
-                err, ff = z, np.zeros(n)
-            else:
-                r = evaluate_reference(self.reference, tt)
-                err, ff = z - r[:, :3], r[:, 3]
-            terms = np.nan_to_num(err * self.K, nan=0.0, posinf=_BIG, neginf=-_BIG)
-            v = np.clip(ff, -_BIG, _BIG) - np.clip(terms, -_BIG, _BIG).sum(axis=1)
+            v = self._outer_loop(z - r[:, :3], r, s, k)
         beta, gamma = s[:, 1], s[:, 2]
         c = np.cos(beta) * np.cos(gamma)
         guarded = np.abs(c) < self.denominator_floor
@@ -293,6 +288,12 @@ class FeedbackLinearization:
         u_raw = np.nan_to_num(u_raw, nan=0.0)  # only reachable for absurd curvatures (k * floor underflows to 0)
         u = np.clip(u_raw, -self.u_max, self.u_max)
         return FLOutput(u=u, u_unsaturated=u_raw, v=v, z=z, guarded=guarded, saturated=np.abs(u_raw) > self.u_max)
+
+    def _outer_loop(self, err: np.ndarray, r: np.ndarray, states: np.ndarray, k) -> np.ndarray:
+        """The outer loop ``v = r3 - K err`` (``err = z - [r, r', r'']`` (B, 3); ``r`` (B, 4) the reference and its
+        derivatives, ``r3`` its third), each term bounded by ``_BIG`` so it stays finite."""
+        terms = np.nan_to_num(err * self.K, nan=0.0, posinf=_BIG, neginf=-_BIG)
+        return np.clip(r[:, 3], -_BIG, _BIG) - np.clip(terms, -_BIG, _BIG).sum(axis=1)
 
     def __call__(self, states: np.ndarray, t: float | np.ndarray = 0.0, curvature=None) -> np.ndarray:
         """Rotation speeds ``u`` (B,) in rad/s for ``states`` (B, 3) at times ``t``; ``curvature`` as in
