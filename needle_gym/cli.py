@@ -5,6 +5,8 @@
                             -> results/closed_loop/
     needle-gym sweep-curvature  every filter offline and in the loop at true curvature k' = r k, r in
                             {0.4, 0.7, 1, 1.5, 2.4} (and curvature-unknown, noise-jump) -> results/curvature_sweep/
+    needle-gym tune         tune FL's gains per comparison setting (validation seeds) -> tuned_gains.json
+    needle-gym baselines    default / tuned / bounded FL per setting on test seeds -> results/baselines/
     needle-gym demo         ``make demo``: reproduce, then closed-loop, both with their defaults
     needle-gym train        train an SB3 policy (needs the ``rl`` extra; options: ``needle-gym train --help``)
     needle-gym evaluate     evaluate a saved policy (needs the ``rl`` extra)
@@ -197,6 +199,50 @@ def _sweep_curvature(a: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------------- tune, baselines
+
+
+def _add_tune(p: argparse.ArgumentParser) -> None:
+    from .studies.settings import list_settings
+
+    p.add_argument("--runs", type=_positive(2), default=200, help="validation runs per evaluation (at most 500)")
+    p.add_argument("--settings", nargs="+", default=None, choices=list_settings(), metavar="SETTING",
+                   help=f"settings to tune (default all: {', '.join(list_settings())})")
+
+
+def _tune(a: argparse.Namespace) -> int:
+    from .studies.tuning import RECORD, TABLE, run_tuning, tuned_table
+
+    t0 = time.perf_counter()
+    try:
+        rec = run_tuning(a.runs, a.settings)
+    except ValueError as exc:
+        print(f"{PROG} tune: {exc}", file=sys.stderr)
+        return 2
+    print(tuned_table(rec))
+    print(f"tuning: {time.perf_counter() - t0:.0f} s; record {RECORD}, table {TABLE}")
+    return 0
+
+
+def _add_baselines(p: argparse.ArgumentParser) -> None:
+    from .studies.settings import list_settings
+
+    p.add_argument("--runs", type=_positive(2), default=1000, help="test runs per row (seeds 0 .. runs - 1)")
+    p.add_argument("--settings", nargs="+", default=None, choices=list_settings(), metavar="SETTING",
+                   help="settings (default all)")
+    p.add_argument("--out", default="results/baselines", help="output folder (default results/baselines)")
+    p.add_argument("--no-resume", action="store_true", help="recompute every cell")
+
+
+def _baselines(a: argparse.Namespace) -> int:
+    from .studies.baselines import run_baselines
+
+    r = run_baselines(a.out, n_runs=a.runs, settings=a.settings, resume=not a.no_resume)
+    print(r["markdown"])
+    print(f"baselines: {r['seconds']:.0f} s, results in {a.out}/")
+    return 0
+
+
 # ------------------------------------------------------------------------------------------------------ demo
 
 
@@ -281,6 +327,17 @@ SUBCOMMANDS = {
         "the nominal curvature and, where the engine offers curvature estimation, the certainty-equivalence FL), "
         "plus the scenarios curvature-unknown and noise-jump where they exist. Tables with NEES/NIS into "
         "results/curvature_sweep/ (resumable).", _add_sweep_curvature, _sweep_curvature),
+    "tune": (
+        "tune FL's gains per comparison setting on validation seeds -> needle_gym/studies/tuned_gains.json",
+        "Tune feedback linearisation's gains (triple pole, distinct poles, the bounded FL's pole and rho) per "
+        "comparison setting by minimising the tracking RMSE on validation seeds 5000.. only (the env's ASVD-UKF "
+        "estimate); writes the packaged record needle_gym/studies/tuned_gains.json and tuned_gains.md.",
+        _add_tune, _tune),
+    "baselines": (
+        "default, tuned and bounded FL per comparison setting on test seeds -> results/baselines/",
+        "The baselines table: per comparison setting, default FL, tuned FL and the tuned bounded FL, on test "
+        "seeds 0 .. runs - 1, all fed the env's ASVD-UKF: tracking RMSE, per-run 95 % interval, terminations, "
+        "final |e|, into results/baselines/baselines.md and .csv.", _add_baselines, _baselines),
     "demo": (
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "
