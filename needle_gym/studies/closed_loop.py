@@ -1,7 +1,9 @@
 """Estimation and tracking together (``needle-gym closed-loop``): each estimator feeds the controller.
 
 Rows: true-state feedback (the oracle) and each filter preset in the loop of the feedback-linearising
-controller (plus any extra rows, e.g. trained policies); columns: x-estimation error, tracking error, effort
+controller, the tuned FL and the tuned curvature-limit-aware FL on the ASVD-UKF (:data:`TUNED_ROWS`; gains of the
+comparison setting that is the scenario, else paper-table3's), plus any extra rows (e.g. trained policies);
+columns: x-estimation error, tracking error, effort
 and failure rate; one table per scenario. Every row of a scenario runs on the same seeds.
 """
 
@@ -17,9 +19,10 @@ from .consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE, 
 from .figures import consistency_figure, path_3d_figure, tracking_vs_depth_figure
 from .metrics import per_run_errors, settling_time, summarize_runs
 from .rollout import rollout
+from .rows import Row as _Row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
-__all__ = ["SCENARIOS", "FILTER_ROWS", "CURVATURE_ROWS", "curvature_rows", "run_closed_loop_study",
+__all__ = ["SCENARIOS", "FILTER_ROWS", "TUNED_ROWS", "CURVATURE_ROWS", "curvature_rows", "run_closed_loop_study",
            "closed_loop_cell"]
 
 SCENARIOS = ("paper-table3", "wide-start", "breathing", "tissue-layers", "outliers-dropouts")
@@ -27,6 +30,11 @@ FILTER_ROWS = ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf")
 #: filters that also get a certainty-equivalence row (the filter estimates k', FL uses it), where the preset
 #: exists.
 CURVATURE_ROWS = ("ukf", "robust-ukf")
+#: the tuned model-based baselines in the loop of the ASVD-UKF (:mod:`needle_gym.studies.tuning`): on a scenario
+#: that is a comparison setting (paper-table3, wide-start, outliers-dropouts) the gains tuned for it, on the others
+#: (breathing, tissue-layers) paper-table3's
+TUNED_ROWS = {name: _Row(name, "asvd-ukf", controller=kind)
+              for name, kind in (("asvd-ukf + tuned FL", "tuned-fl"), ("asvd-ukf + bounded FL", "bounded-fl"))}
 CONSISTENCY_SCENARIO = "paper-table3"  # the scenario of consistency.png
 SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
 _SETTINGS_VERSION = 2  # 2: the cells hold the consistency figures (NEES, NIS)
@@ -75,14 +83,15 @@ def curvature_rows() -> dict:
             for f in CURVATURE_ROWS if f in filters.list_filters()}
 
 
-def _row_def(row) -> tuple:
-    """A :class:`~needle_gym.studies.rows.Row` as ``(controller, filter, rollout kwargs)``; tuples pass."""
+def _row_def(row, scenario=None) -> tuple:
+    """A :class:`~needle_gym.studies.rows.Row` as ``(controller, filter, rollout kwargs)`` on ``scenario`` (the
+    tuned rows take that scenario's gains); tuples pass."""
     from .rows import Row
 
     if not isinstance(row, Row):
         return row
     kw = row.rollout_kwargs()
-    return row.make_controller(), kw.pop("filter"), kw
+    return row.make_controller(scenario), kw.pop("filter"), kw
 
 
 def _diverged(ro) -> np.ndarray:
@@ -100,7 +109,7 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
 
     ``extra_rows``: ``{name: (controller, filter or None, env_kwargs)}`` or ``{name: Row}``
     (:class:`~needle_gym.studies.rows.Row`) added after the built-in rows (true-state FL, each of
-    :data:`FILTER_ROWS` + FL, :func:`curvature_rows`).
+    :data:`FILTER_ROWS` + FL, :func:`curvature_rows`, :data:`TUNED_ROWS`).
     """
     from controllers import FeedbackLinearization
 
@@ -110,12 +119,13 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
     for f in FILTER_ROWS:
         rows_def[f"{f} + FL"] = (FeedbackLinearization(), f, {})
     rows_def.update(curvature_rows())
+    rows_def.update(TUNED_ROWS)
     rows_def.update(extra_rows or {})
-    rows_def = {name: _row_def(row) for name, row in rows_def.items()}
     all_rows, md = [], []
     for scenario in scenarios:
         curves, paths, table, nees = {}, {}, [], {}
-        for name, (ctrl, filt, kw) in rows_def.items():
+        for name, row in rows_def.items():
+            ctrl, filt, kw = _row_def(row, scenario)
             kw = dict(kw, max_time=max_time) if max_time is not None else kw
             settings = dict(study="closed-loop", v=_SETTINGS_VERSION, scenario=scenario, row=name, filter=filt,
                             controller=repr(ctrl), env=kw, n_runs=n_runs, seed=seed)

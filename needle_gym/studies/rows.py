@@ -8,8 +8,11 @@ from dataclasses import asdict, dataclass
 
 __all__ = ["CONTROLLERS", "Row"]
 
-#: controller kinds of a :class:`Row`: ``"fl"`` is feedback linearisation at its default gains.
-CONTROLLERS = ("fl",)
+#: controller kinds of a :class:`Row`: ``"fl"`` is feedback linearisation at its default gains; ``"tuned-fl"`` and
+#: ``"bounded-fl"`` the tuned FL and the tuned curvature-limit-aware FL of :mod:`needle_gym.studies.tuning`, with
+#: the gains of the comparison setting that is the row's scenario, else paper-table3's
+#: (:func:`~needle_gym.studies.tuning.setting_for_scenario`).
+CONTROLLERS = ("fl", "tuned-fl", "bounded-fl")
 
 
 @dataclass(frozen=True)
@@ -53,10 +56,16 @@ class Row:
     def options(self) -> dict | None:
         return dict(self.filter_options) or None
 
-    def make_controller(self):
+    def make_controller(self, scenario=None):
+        """The row's controller; the tuned kinds take the gains tuned for ``scenario`` (a name or a Scenario)."""
         from controllers import FeedbackLinearization
 
-        return FeedbackLinearization()
+        if self.controller == "fl":
+            return FeedbackLinearization()
+        from .tuning import setting_for_scenario, tuned_controller
+
+        kind = "fl" if self.controller == "tuned-fl" else "bounded"
+        return tuned_controller(setting_for_scenario(scenario), kind)
 
     def offline_kwargs(self) -> dict:
         """Keyword arguments of :func:`~needle_gym.studies.rollout.filter_offline` beyond filter and options."""

@@ -37,7 +37,7 @@ from .settings import FILTER, get_setting, list_settings
 from .store import atomic_write, markdown_table
 
 __all__ = ["RECORD", "TABLE", "POLE_BOUNDS", "RHO_GRID", "validation_seeds", "search_pole", "search_poles",
-           "tune_setting", "run_tuning", "load_record", "tuned_controller"]
+           "tune_setting", "run_tuning", "load_record", "tuned_controller", "setting_for_scenario"]
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 RECORD = os.path.join(_HERE, "tuned_gains.json")
@@ -210,6 +210,17 @@ def tuned_table(rec: dict) -> str:
              "tuned distinct poles", "RMSE", "tuned FL uses", "bounded FL (pole, rho)", "RMSE", "commit"]
     return ("Tuned gains (objective: pooled tracking RMSE in mm on validation seeds, fed the env's "
             f"{rec['filter']}; written by `needle-gym tune`)\n\n" + markdown_table(rows, cols, heads))
+
+
+def setting_for_scenario(scenario) -> str:
+    """The comparison setting whose tuned gains a study row on ``scenario`` (a name, a Scenario or None) uses:
+    the setting that is that scenario unchanged (paper-table3, wide-start, outliers-dropouts), else paper-table3."""
+    from .settings import SETTINGS
+
+    name = getattr(scenario, "name", scenario)
+    s = SETTINGS.get(name)
+    return name if s is not None and s.scenario_name == name and s.x0 is None and not s.env_kwargs \
+        else "paper-table3"
 
 
 def tuned_controller(setting_name: str, kind: str = "fl", record: str = RECORD):

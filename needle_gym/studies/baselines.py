@@ -1,0 +1,82 @@
+"""The baselines table (``needle-gym baselines``): per comparison setting, the model-based controllers on test seeds.
+
+Rows per setting (:mod:`needle_gym.studies.settings`): FL at its default gains (triple pole -0.1), the tuned FL
+and the tuned curvature-limit-aware FL (:func:`~needle_gym.studies.tuning.tuned_controller`, tuned on validation
+seeds only), then any ``extra_rows`` (``{name: callable(setting) -> controller}``, e.g. MPC or policies). Every
+row runs :func:`~needle_gym.rl.evaluate.evaluate_controller` on test seeds ``seed .. seed + n_runs - 1`` (default
+0..999), fed the setting's estimate (the env's ASVD-UKF), so every row of a setting sees the same runs.
+Columns: pooled tracking RMSE (a terminated run charged ``x_limit`` for its remaining periods), the mean per-run
+RMSE with its 95 % interval, terminations, final |e| (mean over the last 10 s). Finished cells are kept
+(:class:`~needle_gym.studies.store.CellStore`), the table is written atomically as ``baselines.md`` and ``.csv``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+from ..seeds import TEST_SEEDS
+from .settings import FILTER, get_setting, list_settings
+from .store import CellStore, atomic_write, markdown_table, write_csv
+
+__all__ = ["builtin_rows", "run_baselines"]
+
+_METRICS = ("rmse_mm", "run_rmse_mean_mm", "run_rmse_ci95_mm", "terminated", "final_abs_err_mm", "n_runs")
+
+
+def builtin_rows() -> dict:
+    """``{name: callable(setting) -> controller}``: default FL, tuned FL, tuned bounded FL."""
+    from ..rl.evaluate import fl_controller
+    from .tuning import tuned_controller
+
+    return {
+        "FL, default (-0.1 x3)": lambda s: fl_controller(s.u_max),
+        "FL, tuned": lambda s: tuned_controller(s.name, "fl"),
+        "bounded FL, tuned": lambda s: tuned_controller(s.name, "bounded"),
+    }
+
+
+def _evaluate(ctrl, setting, n_runs, seed):
+    from ..rl.evaluate import evaluate_controller
+
+    return evaluate_controller(ctrl, n_runs=n_runs, seed=seed, obs_mode="estimate", **setting.env())
+
+
+def run_baselines(out_dir: str = "results/baselines", *, n_runs: int = 1000, seed: int = 0, settings=None,
+                  extra_rows: dict | None = None, resume: bool = True, log=print) -> dict:
+    """Every row on every setting into ``out_dir``; returns ``{"rows", "markdown", "seconds"}``."""
+    if not (seed in TEST_SEEDS and seed + n_runs - 1 in TEST_SEEDS):
+        raise ValueError(f"the baselines run on test seeds {TEST_SEEDS.start}..{TEST_SEEDS.stop - 1}, got seeds "
+                         f"{seed}..{seed + n_runs - 1}")
+    names = list(settings or list_settings())
+    rows_def = {**builtin_rows(), **(extra_rows or {})}
+    store = CellStore(out_dir, resume=resume)
+    t0 = time.perf_counter()
+    rows = []
+    for name in names:
+        setting = get_setting(name)
+        for row, make in rows_def.items():
+            ctrl = make(setting)
+            key = dict(study="baselines", setting=name, row=row, controller=repr(ctrl), n_runs=n_runs, seed=seed)
+            r = store.get_or_compute(key, lambda c=ctrl, s=setting: _evaluate(c, s, n_runs, seed))
+            rows.append(dict(setting=name, controller=row, **{k: r[k] for k in _METRICS},
+                             wall_s=r.get("wall_s", float("nan")), design=repr(ctrl)))
+            log(f"  {name:18s} {row:26s} RMSE {r['rmse_mm']:.4f} mm, terminated {r['terminated']}/{n_runs}")
+    for r in rows:
+        r["ci"] = f"{r['run_rmse_mean_mm']:.4f} +/- {r['run_rmse_ci95_mm']:.4f}"
+        r["term"] = f"{r['terminated']}/{r['n_runs']}"
+    cols = ["setting", "controller", "rmse_mm", "ci", "term", "final_abs_err_mm"]
+    heads = ["setting", "controller", "tracking RMSE (mm)", "per-run RMSE (mm, 95 % CI)", "terminated",
+             "final |e| (mm)"]
+    md = (f"Baselines on test seeds {seed}..{seed + n_runs - 1}, every controller fed the env's {FILTER} "
+          "(a terminated run is charged x_limit for its remaining periods); written by `needle-gym baselines`.\n\n"
+          + markdown_table(rows, cols, heads))
+    atomic_write(os.path.join(out_dir, "baselines.md"), md)
+    write_csv(os.path.join(out_dir, "baselines.csv"), [{k: v for k, v in r.items() if k not in ("ci", "term")}
+                                                       for r in rows])
+    seconds = time.perf_counter() - t0
+    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(dict(n_runs=n_runs, seed=seed, seconds=seconds,
+                                                                     cells_computed=store.computed,
+                                                                     cells_reused=store.reused), indent=1))
+    return dict(rows=rows, markdown=md, seconds=seconds)
