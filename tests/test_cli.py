@@ -23,6 +23,8 @@ OPTIONS = {
     "bench": ["--repeats", "--quick", "--json"],
     "sweep-curvature": ["--runs", "--ratios", "--filters", "--scenarios", "--offline-only", "--loop-only", "--seed",
                         "--out", "--no-resume", "--progress", "--max-time"],
+    "tune": ["--runs", "--settings"],
+    "baselines": ["--runs", "--settings", "--out", "--no-resume"],
     "demo": [],
 }
 

@@ -90,6 +90,7 @@ def test_closed_loop_study_writes_its_tables_and_figures(tmp_path):
                               log=lambda *a: None)
     files = set(os.listdir(out))
     assert {"closed_loop.md", "closed_loop.csv", "needle_path_3d.png", "tracking_vs_depth_paper-table3.png"} <= files
-    from needle_gym.studies.closed_loop import curvature_rows
+    from needle_gym.studies.closed_loop import TUNED_ROWS, curvature_rows
 
-    assert len(r["rows"]) == 2 * (6 + len(curvature_rows()))  # oracle, 5 filters (+ the certainty-equivalence rows)
+    # oracle, 5 filters (+ the certainty-equivalence rows, + the tuned FL and bounded FL on the ASVD-UKF)
+    assert len(r["rows"]) == 2 * (6 + len(curvature_rows()) + len(TUNED_ROWS))
