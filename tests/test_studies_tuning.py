@@ -107,3 +107,12 @@ def test_closed_loop_tuned_rows_exist_and_run():
     np.testing.assert_array_equal(other.K, FeedbackLinearization(poles=rec["paper-table3"]["fl"]["poles"]).K)
     s, _ = closed_loop_cell(ctrl, "wide-start", filt, 2, 0, max_time=5.0, **kw)
     assert s["runs"] == 2 and np.isfinite(s["track_rmse"])
+
+
+def test_merge_records(tmp_path, watched):
+    a, b, merged = (str(tmp_path / f"{n}.json") for n in ("a", "b", "m"))
+    tuning.run_tuning(10, ["wide-start"], record=a, table=a + ".md", log=lambda *_: None)
+    tuning.run_tuning(12, ["paper-table3"], record=b, table=b + ".md", log=lambda *_: None)
+    rec = tuning.merge_records([a, b], record=merged, table=str(tmp_path / "m.md"))
+    assert list(rec["settings"]) == ["paper-table3", "wide-start"]  # in the settings' order
+    assert rec["settings"]["wide-start"]["n_runs"] == 10 and tuning.load_record(merged) == rec

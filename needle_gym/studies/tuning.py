@@ -37,7 +37,8 @@ from .settings import FILTER, get_setting, list_settings
 from .store import atomic_write, markdown_table
 
 __all__ = ["RECORD", "TABLE", "POLE_BOUNDS", "RHO_GRID", "validation_seeds", "search_pole", "search_poles",
-           "tune_setting", "run_tuning", "load_record", "tuned_controller", "setting_for_scenario"]
+           "tune_setting", "run_tuning", "load_record", "tuned_controller", "setting_for_scenario",
+           "merge_records"]
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 RECORD = os.path.join(_HERE, "tuned_gains.json")
@@ -191,6 +192,20 @@ def run_tuning(n_runs: int = 200, settings=None, record: str = RECORD, table: st
     atomic_write(table, tuned_table(rec))
     return rec
 
+
+def merge_records(paths, record: str = RECORD, table: str = TABLE) -> dict:
+    """Merge the settings of the records at ``paths`` (e.g. from :func:`run_tuning` runs of disjoint settings in
+    parallel processes) into ``record`` (later paths win) and rewrite its table."""
+    rec = load_record(record) if os.path.exists(record) else None
+    entries = dict(rec["settings"]) if rec else {}
+    for p in paths:
+        other = load_record(p)
+        rec = rec or other
+        entries.update(other["settings"])
+    rec = {**rec, "settings": {n: entries[n] for n in list_settings() if n in entries}}
+    atomic_write(record, json.dumps(rec, indent=1) + "\n")
+    atomic_write(table, tuned_table(rec))
+    return rec
 
 def tuned_table(rec: dict) -> str:
     def poles(p):
