@@ -40,9 +40,13 @@ class Setting:
 
         return float(self.env_kwargs.get("u_max", DEFAULT_U_MAX))
 
-    def env(self) -> dict:
-        """Keyword arguments of the vector env / ``rollout`` for this setting (scenario, filter, the rest)."""
-        return dict(scenario=self.scenario(), filter=FILTER, **self.env_kwargs)
+    def env(self, obs_mode: str = "estimate") -> dict:
+        """Keyword arguments of the vector env for this setting: scenario, ``obs_mode`` (``"estimate"``: the env
+        runs :data:`FILTER`; ``"state"``: true-state feedback, no filter) and the rest."""
+        kw = dict(scenario=self.scenario(), obs_mode=obs_mode, **self.env_kwargs)
+        if obs_mode == "estimate":
+            kw["filter"] = FILTER
+        return kw
 
 
 SETTINGS: dict[str, Setting] = {s.name: s for s in (
