@@ -6,6 +6,8 @@ Every controller has the interface of :class:`Controller`::
 
 - :class:`FeedbackLinearization`: corrected eq. 13 of Lou, Zhang & Liang (2022) with an outer loop on eq. 14
   designed by pole placement or LQR (python-control), reference feed-forward, saturation and a singularity guard.
+- :class:`MPC`: nonlinear model-predictive control on eq. 9 (batched single shooting, adjoint gradient,
+  scipy L-BFGS-B) with the input bound and a soft bound on gamma.
 - :class:`PDController`, :class:`OpenLoop`: plain baselines.
 - :func:`to_normalized_action`: rad/s to the environment's action in [-1, 1] (``u = u_max * a``).
 
@@ -30,6 +32,7 @@ from .feedback_linearization import (
     outer_loop_gain,
     z_coordinates,
 )
+from .mpc import MPC, MPC_DEFAULTS
 from .references import ConstantReference, SinusoidReference, StepReference, make_reference
 
 __all__ = [
@@ -38,6 +41,8 @@ __all__ = [
     "reset_controller",
     "FeedbackLinearization",
     "FLOutput",
+    "MPC",
+    "MPC_DEFAULTS",
     "PDController",
     "OpenLoop",
     "ConstantReference",

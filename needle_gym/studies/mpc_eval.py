@@ -1,0 +1,94 @@
+"""MPC on the comparison settings: evaluation beside default FL, tuning on validation seeds, solver timing.
+
+* :func:`evaluate_mpc` runs :class:`controllers.MPC` (fed the env's ASVD-UKF estimate, ``u_max`` of the setting)
+  and default FL on the same seeds of each setting (:mod:`needle_gym.studies.settings`), timing each.
+* :func:`tune_mpc` scores candidate weights on validation seeds (:data:`needle_gym.seeds.VALIDATION`) only.
+* :func:`time_solvers` times one solve of python-control's ``control.optimal.solve_ocp`` and of the MPC's
+  batched adjoint L-BFGS-B on the same problem (the measured choice in the MPC docstring).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+__all__ = ["evaluate_mpc", "tune_mpc", "time_solvers"]
+
+
+def _settings(settings):
+    from .settings import SETTINGS, get_setting
+
+    if settings is None:
+        return list(SETTINGS.values())
+    return [get_setting(s) if isinstance(s, str) else s for s in settings]
+
+
+def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bool = True, **mpc_kwargs) -> dict:
+    """``{setting name: {"mpc": metrics, "fl": metrics}}`` of ``evaluate_controller`` (obs_mode="estimate")."""
+    from controllers import MPC
+
+    from ..rl.evaluate import evaluate_controller, fl_controller
+
+    out = {}
+    for st in _settings(settings):
+        row = {}
+        ctrls = {"mpc": MPC(u_max=st.u_max, **mpc_kwargs)}
+        if with_fl:
+            ctrls["fl"] = fl_controller(st.u_max)
+        for name, c in ctrls.items():
+            t0 = time.perf_counter()
+            m = evaluate_controller(c, n_runs=n_runs, seed=seed, obs_mode="estimate", **st.env())
+            m["total_wall_s"] = round(time.perf_counter() - t0, 2)
+            row[name] = m
+        out[st.name] = row
+    return out
+
+
+def tune_mpc(candidates: dict, settings=None, n_runs: int = 50, seed: int | None = None) -> dict:
+    """Score each ``{label: mpc_kwargs}`` on validation seeds (default: the first of the validation range)."""
+    from ..seeds import VALIDATION_SEEDS
+
+    seed = VALIDATION_SEEDS.start if seed is None else seed
+    if seed not in VALIDATION_SEEDS or seed + n_runs - 1 not in VALIDATION_SEEDS:
+        raise ValueError(f"tuning must use validation seeds {VALIDATION_SEEDS.start}..{VALIDATION_SEEDS.stop - 1}, "
+                         f"got seed={seed}, n_runs={n_runs}")
+    return {label: evaluate_mpc(settings, n_runs, seed, with_fl=False, **kw) for label, kw in candidates.items()}
+
+
+def time_solvers(x0=(-3.0, np.radians(4.0), np.radians(15.0)), rows: int = 200) -> dict:
+    """Seconds for one decision from ``x0``: ``control.optimal.solve_ocp`` (one row) and the MPC (1 and ``rows``
+    rows, cold start), on the MPC's default problem (horizon, weights, input bound 0.5 rad/s)."""
+    import control
+    import control.optimal as opt
+
+    from controllers import MPC
+
+    mpc = MPC()
+    k, umax, gmax = mpc.curvature, mpc.u_max, mpc.gamma_max
+
+    def upd(t, x, u, params):
+        return np.array([np.sin(x[1]), k * np.sin(x[2]), -k * np.cos(x[2]) * np.tan(x[1]) + u[0]])
+
+    def cost(x, u):
+        o = max(abs(x[2]) - gmax, 0.0)
+        return mpc.q_x * x[0] ** 2 + mpc.q_v * np.sin(x[1]) ** 2 + mpc.q_gamma * o * o + mpc.r_u * (u[0] / umax) ** 2
+
+    def terminal(x, u):
+        return mpc.w_terminal * (mpc.q_x * x[0] ** 2 + mpc.q_v * np.sin(x[1]) ** 2)
+
+    sys = control.nlsys(upd, None, states=3, inputs=1, outputs=3)
+    tp = np.linspace(0.0, mpc.horizon, mpc.n_moves + 1)
+    t0 = time.perf_counter()
+    res = opt.solve_ocp(sys, tp, list(x0), cost, [opt.input_range_constraint(sys, [-umax], [umax])],
+                        terminal_cost=terminal, initial_guess=np.zeros((1, tp.size)))
+    out = dict(control_optimal_s=time.perf_counter() - t0, control_optimal_success=bool(res.success),
+               control_optimal_u0=float(res.inputs[0, 0]))
+    for n in (1, rows):
+        s = np.tile(np.asarray(x0, dtype=np.float64), (n, 1))
+        t0 = time.perf_counter()
+        u = mpc.plan(s, 0.0)
+        out[f"mpc_{n}_rows_s"] = time.perf_counter() - t0
+        out[f"mpc_{n}_rows_nit"] = mpc.last_solve["nit"]
+    out["mpc_u0"] = float(u[0, 0])
+    return out
