@@ -6,7 +6,8 @@ Model (eq. 9, insertion speed u1 = 1 mm/s, curvature k)::
 
 Every ``period`` seconds each row solves, from its current state (estimate) ``s0`` at time ``t``::
 
-    min over a_0..a_{N-1} in [-1, 1]   J = sum_j h l(s_j, t + j h) + w_T (q_x e_M^2 + q_v d_M^2) + period r_u sum_m a_m^2
+    min over a_0..a_{N-1} in [-1, 1]:
+        J = sum_j h l(s_j, t + j h) + w_T (q_x e_M^2 + q_v d_M^2) + period r_u sum_m a_m^2
     l = q_x e^2 + q_v d^2 + q_gamma max(0, |gamma| - gamma_max)^2,   e = x - r,  d = sin(beta) - r'
 
 with ``u = u_max a`` piecewise constant over N = ``n_moves`` moves of ``period`` s (horizon N period), the model

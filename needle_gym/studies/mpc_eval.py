@@ -56,9 +56,9 @@ def tune_mpc(candidates: dict, settings=None, n_runs: int = 50, seed: int | None
     return {label: evaluate_mpc(settings, n_runs, seed, with_fl=False, **kw) for label, kw in candidates.items()}
 
 
-def time_solvers(x0=(-3.0, np.radians(4.0), np.radians(15.0)), rows: int = 200) -> dict:
+def time_solvers(x0=(-3.0, 0.0698131700797732, 0.2617993877991494), rows: int = 200) -> dict:
     """Seconds for one decision from ``x0``: ``control.optimal.solve_ocp`` (one row) and the MPC (1 and ``rows``
-    rows, cold start), on the MPC's default problem (horizon, weights, input bound 0.5 rad/s)."""
+    rows, cold start; default ``x0`` = [-3 mm, 4 deg, 15 deg] in rad), on the MPC's default problem (horizon, weights, input bound 0.5 rad/s)."""
     import control
     import control.optimal as opt
 
