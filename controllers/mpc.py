@@ -57,8 +57,8 @@ from .references import evaluate_reference
 
 __all__ = ["MPC", "MPC_DEFAULTS", "shooting_cost"]
 
-#: Tuning of :class:`MPC` (cost weights, horizon, rate). Picked on validation seeds 5000.. only; see
-#: ``needle_gym/studies/mpc_eval.py`` (``VALIDATION_TUNING`` records the candidates and what they gave).
+#: Tuning of :class:`MPC` (cost weights, horizon, rate): set by hand on the nominal true-state loop from the paper's
+#: start, then checked on validation seeds 5000.. only (``needle_gym.studies.mpc_eval.tune_mpc``); never on test seeds.
 MPC_DEFAULTS = dict(period=1.0, n_moves=30, substeps=2, q_x=1.0, q_v=100.0, r_u=1e-3, w_terminal=10.0,
                     gamma_max_deg=60.0, q_gamma=1e3)
 

@@ -4,7 +4,7 @@ paper's start, no termination from x0 = -6 mm), the input bound, batch = rows, t
 import numpy as np
 import pytest
 
-from controllers import MPC, K_NOMINAL, SinusoidReference, reset_controller
+from controllers import K_NOMINAL, MPC, SinusoidReference, reset_controller
 from controllers.mpc import shooting_cost
 from needle_gym import dynamics
 

@@ -25,7 +25,9 @@ def _settings(settings):
 
 
 def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bool = True, **mpc_kwargs) -> dict:
-    """``{setting name: {"mpc": metrics, "fl": metrics}}`` of ``evaluate_controller`` (obs_mode="estimate")."""
+    """``{setting name: {"mpc": metrics, "fl": metrics}}`` of ``evaluate_controller`` (obs_mode="estimate"),
+    plus ``total_wall_s`` and ``cpu_s`` (process CPU time) per controller. ``settings``: names or
+    :class:`~needle_gym.studies.settings.Setting` objects, default all; ``mpc_kwargs`` go to ``MPC``."""
     from controllers import MPC
 
     from ..rl.evaluate import evaluate_controller, fl_controller
@@ -37,9 +39,10 @@ def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bo
         if with_fl:
             ctrls["fl"] = fl_controller(st.u_max)
         for name, c in ctrls.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             m = evaluate_controller(c, n_runs=n_runs, seed=seed, obs_mode="estimate", **st.env())
             m["total_wall_s"] = round(time.perf_counter() - t0, 2)
+            m["cpu_s"] = round(time.process_time() - c0, 2)  # this process's CPU time: the figure on a shared machine
             row[name] = m
         out[st.name] = row
     return out
@@ -57,8 +60,9 @@ def tune_mpc(candidates: dict, settings=None, n_runs: int = 50, seed: int | None
 
 
 def time_solvers(x0=(-3.0, 0.0698131700797732, 0.2617993877991494), rows: int = 200) -> dict:
-    """Seconds for one decision from ``x0``: ``control.optimal.solve_ocp`` (one row) and the MPC (1 and ``rows``
-    rows, cold start; default ``x0`` = [-3 mm, 4 deg, 15 deg] in rad), on the MPC's default problem (horizon, weights, input bound 0.5 rad/s)."""
+    """Seconds for one decision from ``x0`` (default [-3 mm, 4 deg, 15 deg], in rad): ``control.optimal.solve_ocp``
+    (one row) and the MPC (1 and ``rows`` rows, cold start), on the MPC's default problem (horizon, weights,
+    input bound 0.5 rad/s)."""
     import control
     import control.optimal as opt
 
