@@ -22,15 +22,24 @@ plans on the nonlinear model itself, so it sees the limit directly, and the soft
 ``|gamma| <= gamma_max`` (default 60 deg, a quadratic penalty of weight ``q_gamma``) keeps the plan well away
 from 90 deg. beta is not constrained (|beta| stays below ~10 deg in the settings studied).
 
-Solver, by measurement (2-core machine, one decision from [-3 mm, 4 deg, 15 deg], N = 30 moves of 1 s,
-horizon 30 s; ``needle_gym/studies/mpc_eval.py:time_solvers`` prints these):
+Solver, by measurement (one decision from [-3 mm, 4 deg, 15 deg], N = 30 moves of 1 s, horizon 30 s, u_max
+0.5; ``needle_gym.studies.mpc_eval.time_solvers`` runs both; the 2-core machine was shared, load 5-15):
 
-* python-control ``control.optimal.solve_ocp`` (shooting, SLSQP, finite-difference gradients), one row:
-  see ``MPC_SOLVER_TIMING`` below;
-* this module: single shooting with the adjoint (reverse-mode) gradient of the Euler-discretised cost written
-  out in numpy, all rows' separable costs summed and minimised jointly by ``scipy.optimize`` L-BFGS-B (each
-  row's gradient is its own block; ``pgtol`` bounds every row's projected gradient), warm-started from the
-  previous plan shifted by one move.
+* python-control ``control.optimal.solve_ocp`` (shooting over the 31 input points, SLSQP with finite-difference
+  gradients, solve_ivp per cost call), one row: 154 s wall, stopped at SLSQP's iteration limit (12,713 cost
+  calls) -- far too slow for 200 runs x 100 decisions;
+* this module, one row, cold start: 1.4 s to convergence (54 L-BFGS-B iterations, 120 cost+gradient calls of
+  about 6 ms each, substeps 4); 200 rows at once: 7.9 s for 200 iterations (one cost+gradient call for all 200
+  rows about 13-40 ms, so the batch is 50-100x cheaper per row than one row at a time). In closed loop the
+  warm start and ``maxiter = 30`` bound a decision.
+
+The method: single shooting with the adjoint (reverse-mode) gradient of the Euler-discretised cost written
+out in numpy, all rows' separable costs summed and minimised jointly by ``scipy.optimize`` L-BFGS-B, warm-started
+from the previous plan shifted by one move. The rows are independent problems, but they share the optimiser's
+iterations and line search: solved to convergence a batch gives each row its own optimum (tested, within
+1e-3 rad/s), while at the default ``maxiter = 30`` a row's plan is approximate and depends on the other rows of
+its batch (deterministic for a given batch; the first move of the paper's start was seen at 0.50 rad/s in a
+batch of 2 and 0.19 alone: the cost is flat along how fast gamma is turned within a move).
 
 The own code is the gradient (about 40 lines): neither scipy nor python-control gives the adjoint of a batch of
 independent shooting problems, and finite differences over B N variables would cost B N forward passes.
