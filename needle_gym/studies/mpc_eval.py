@@ -13,7 +13,12 @@ import time
 
 import numpy as np
 
-__all__ = ["evaluate_mpc", "tune_mpc", "time_solvers"]
+__all__ = ["SETTING_TUNING", "evaluate_mpc", "tune_mpc", "time_solvers"]
+
+#: Per-setting departures from ``controllers.MPC_DEFAULTS``, chosen with :func:`tune_mpc` on validation seeds
+#: 5000..5029 (30 runs): at u_max = 0.01 rad/s gamma turns at most 0.3 rad in the default 30 s horizon, and a
+#: 60 s horizon (30 moves of 2 s) tracked better there than the default.
+SETTING_TUNING = {"u_max = 0.01": dict(period=2.0, n_moves=30, substeps=4)}
 
 
 def _settings(settings):
@@ -24,10 +29,16 @@ def _settings(settings):
     return [get_setting(s) if isinstance(s, str) else s for s in settings]
 
 
-def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bool = True, **mpc_kwargs) -> dict:
+def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bool = True, tuning=None,
+                 **mpc_kwargs) -> dict:
     """``{setting name: {"mpc": metrics, "fl": metrics}}`` of ``evaluate_controller`` (obs_mode="estimate"),
     plus ``total_wall_s`` and ``cpu_s`` (process CPU time) per controller. ``settings``: names or
-    :class:`~needle_gym.studies.settings.Setting` objects, default all; ``mpc_kwargs`` go to ``MPC``."""
+    :class:`~needle_gym.studies.settings.Setting` objects, default all; ``mpc_kwargs`` go to ``MPC``, after
+    ``tuning[setting name]`` (``tuning="validated"``: :data:`SETTING_TUNING`; default None: none)."""
+    if isinstance(tuning, str):
+        if tuning != "validated":
+            raise ValueError(f"tuning must be None, 'validated' or a dict per setting name, got tuning={tuning!r}")
+        tuning = SETTING_TUNING
     from controllers import MPC
 
     from ..rl.evaluate import evaluate_controller, fl_controller
@@ -35,7 +46,7 @@ def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bo
     out = {}
     for st in _settings(settings):
         row = {}
-        ctrls = {"mpc": MPC(u_max=st.u_max, **mpc_kwargs)}
+        ctrls = {"mpc": MPC(u_max=st.u_max, **{**(tuning or {}).get(st.name, {}), **mpc_kwargs})}
         if with_fl:
             ctrls["fl"] = fl_controller(st.u_max)
         for name, c in ctrls.items():
