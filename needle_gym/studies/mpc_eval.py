@@ -16,9 +16,9 @@ import numpy as np
 __all__ = ["SETTING_TUNING", "evaluate_mpc", "tune_mpc", "time_solvers"]
 
 #: Per-setting departures from ``controllers.MPC_DEFAULTS``, chosen with :func:`tune_mpc` on validation seeds
-#: 5000..5029 (30 runs): at u_max = 0.01 rad/s gamma turns at most 0.3 rad in the default 30 s horizon, and a
-#: 60 s horizon (30 moves of 2 s) tracked better there than the default.
-SETTING_TUNING = {"u_max = 0.01": dict(period=2.0, n_moves=30, substeps=4)}
+#: 5000..5029 (30 runs): at u_max = 0.01 rad/s gamma turns at most 0.3 rad in the default 30 s horizon; of the
+#: default, 30 moves of 2 s and 60 moves of 1 s (both a 60 s horizon), the last had the lowest validation RMSE.
+SETTING_TUNING = {"u_max = 0.01": dict(n_moves=60)}
 
 
 def _settings(settings):
