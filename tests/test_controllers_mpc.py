@@ -129,3 +129,13 @@ def test_invalid_call_names_the_argument(states, t, kw, name):
         MPC()(states, t, **kw)
     with pytest.raises(ValueError, match="batch_size"):
         MPC().reset(-1)
+
+
+def test_mpc_tuning_refuses_test_seeds():
+    from needle_gym.studies.mpc_eval import evaluate_mpc, tune_mpc
+
+    for seed, n in ((0, 10), (4999, 2), (5490, 20)):
+        with pytest.raises(ValueError, match="validation seeds"):
+            tune_mpc({"default": {}}, ["paper-table3"], n_runs=n, seed=seed)
+    with pytest.raises(ValueError, match="tuning"):
+        evaluate_mpc(["paper-table3"], n_runs=1, tuning="best")
