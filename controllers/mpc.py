@@ -4,7 +4,9 @@ Model (eq. 9, insertion speed u1 = 1 mm/s, curvature k)::
 
     dx/dt = sin(beta),  dbeta/dt = k sin(gamma),  dgamma/dt = -k cos(gamma) tan(beta) + u
 
-Every ``period`` seconds each row solves, from its current state (estimate) ``s0`` at time ``t``::
+Rate and horizon (:data:`MPC_DEFAULTS`): a decision every ``period`` = 1 s (20 env steps of 0.05 s), a horizon
+of ``n_moves`` = 30 moves of 1 s (30 s), Euler steps of h = 0.5 s. Every ``period`` seconds each row solves,
+from its current state (estimate) ``s0`` at time ``t``::
 
     min over a_0..a_{N-1} in [-1, 1]:
         J = sum_j h l(s_j, t + j h) + w_T (q_x e_M^2 + q_v d_M^2) + period r_u sum_m a_m^2
@@ -20,7 +22,7 @@ limit: the feedback-linearising coordinate ``z3 = k cos(beta) sin(gamma)`` (eq. 
 ``k cos(beta)``, and near ``|gamma| = 90 deg`` eq. 13 is singular and the env terminates at 80 deg; the MPC
 plans on the nonlinear model itself, so it sees the limit directly, and the soft constraint
 ``|gamma| <= gamma_max`` (default 60 deg, a quadratic penalty of weight ``q_gamma``) keeps the plan well away
-from 90 deg. beta is not constrained (|beta| stays below ~10 deg in the settings studied).
+from 90 deg. beta is not constrained (no penalty; the tracking cost keeps the slope sin(beta) small).
 
 Solver, by measurement (one decision from [-3 mm, 4 deg, 15 deg], N = 30 moves of 1 s, horizon 30 s, u_max
 0.5; ``needle_gym.studies.mpc_eval.time_solvers`` runs both; the 2-core machine was shared, load 5-15):
