@@ -28,12 +28,13 @@ Solver, by measurement (one decision from [-3 mm, 4 deg, 15 deg], N = 30 moves o
 0.5; ``needle_gym.studies.mpc_eval.time_solvers`` runs both; the 2-core machine was shared, load 5-15):
 
 * python-control ``control.optimal.solve_ocp`` (shooting over the 31 input points, SLSQP with finite-difference
-  gradients, solve_ivp per cost call), one row: 154 s wall, stopped at SLSQP's iteration limit (12,713 cost
-  calls) -- far too slow for 200 runs x 100 decisions;
-* this module, one row, cold start: 1.4 s to convergence (54 L-BFGS-B iterations, 120 cost+gradient calls of
-  about 6 ms each, substeps 4); 200 rows at once: 7.9 s for 200 iterations (one cost+gradient call for all 200
-  rows about 13-40 ms, so the batch is 50-100x cheaper per row than one row at a time). In closed loop the
-  warm start and ``maxiter = 30`` bound a decision.
+  gradients, solve_ivp per cost call), one row: 154 s wall (load ~10) and 484 s (load ~17, ``time_solvers``),
+  both stopped at SLSQP's iteration limit (12,713 cost calls) -- far too slow for 200 runs x 100 decisions;
+* this module, one row, cold start, substeps 4: 1.4 s to convergence (54 L-BFGS-B iterations, 120
+  cost+gradient calls of about 6 ms); ``time_solvers`` with the defaults (substeps 2, maxiter 30, load ~17):
+  2.3 s for one row and 4.2 s for 200 rows at once (30 iterations each), so the batch is ~100x cheaper per
+  row. In closed loop the warm start and ``maxiter = 30`` bound a decision; 200 runs of 100 s took 21-56 s of
+  CPU per setting (``needle_gym.studies.mpc_eval.evaluate_mpc``, including the env and its UKF).
 
 The method: single shooting with the adjoint (reverse-mode) gradient of the Euler-discretised cost written
 out in numpy, all rows' separable costs summed and minimised jointly by ``scipy.optimize`` L-BFGS-B, warm-started
