@@ -13,6 +13,13 @@ from needle_gym.studies.executor import CellsFailed, SerialExecutor, resolve_exe
 LOOP = dict(n_runs=2, max_time=0.5, scenarios=("paper-table3",), figures=False)
 
 
+def _n_builtin() -> int:
+    """The closed-loop study's built-in rows: the oracle, each filter + FL, the CE rows, the tuned rows."""
+    from needle_gym.studies.closed_loop import FILTER_ROWS, TUNED_ROWS, curvature_rows
+
+    return 1 + len(FILTER_ROWS) + len(curvature_rows()) + len(TUNED_ROWS)
+
+
 def test_serial_failing_cell_is_reported_and_the_others_saved(tmp_path):
     """The same contract without Ray (not retried): the other cells are saved, the error names the cell."""
     attempts = tmp_path / "attempts"
@@ -21,7 +28,7 @@ def test_serial_failing_cell_is_reported_and_the_others_saved(tmp_path):
                               log=lambda *a: None, **LOOP)
     assert [s["row"] for s, _ in exc.value.failures] == ["fails"]
     assert len(attempts.read_text().split()) == 1
-    assert sorted(os.listdir(tmp_path / "s")) == ["cells"] and len(os.listdir(tmp_path / "s" / "cells")) == 8
+    assert sorted(os.listdir(tmp_path / "s")) == ["cells"] and len(os.listdir(tmp_path / "s" / "cells")) == _n_builtin()
 
 
 def test_executor_arguments_are_checked():

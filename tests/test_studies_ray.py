@@ -118,6 +118,9 @@ def test_a_failing_cell_is_retried_then_reported_and_nothing_half_written(cluste
     names = sorted(p.name for p in failed.rglob("*") if p.is_file())
     assert all(n.endswith(".json") for n in names) and not any(".tmp" in n for n in names), names
     cells = [json.loads(p.read_text()) for p in (failed / "cells").iterdir()]
-    assert len(cells) == len(names) == 8  # the 8 built-in rows, whole; not the failed one, no tables
+    from needle_gym.studies.closed_loop import FILTER_ROWS, TUNED_ROWS, curvature_rows
+
+    n_builtin = 1 + len(FILTER_ROWS) + len(curvature_rows()) + len(TUNED_ROWS)
+    assert len(cells) == len(names) == n_builtin  # the built-in rows, whole; not the failed one, no tables
     assert all(set(c) == {"settings", "result"} and c["settings"]["row"] != "fails" for c in cells)
 
