@@ -90,11 +90,13 @@ class TrackingEvalCallback(EvalCallback):
     (``n_eval_episodes == eval_env.num_envs``); ``csv_path``: the evaluation curve; ``best_stem``: where the best
     policy goes (None: not saved); ``writer``: a :class:`PolicyWriter`; ``t0``: ``time.perf_counter()`` at the
     run's start (minus the wall time of earlier parts of a resumed run); ``action_repeat``: periods per
-    timestep, for the CSV's env steps. Other keywords go to ``EvalCallback``.
+    timestep, for the CSV's env steps; ``on_evaluation``: called as ``on_evaluation(self, row)`` after every
+    evaluation (its CSV row written, the best policy saved), e.g. the Tune report of :mod:`needle_gym.rl.sweep`.
+    Other keywords go to ``EvalCallback``.
     """
 
     def __init__(self, eval_env, *, eval_seed: int, csv_path: str, best_stem: str | None, writer, t0: float,
-                 action_repeat: int, **kwargs):
+                 action_repeat: int, on_evaluation=None, **kwargs):
         super().__init__(eval_env, **kwargs)
         self.tracking = find_wrapper(eval_env, EvalTracking)
         if self.tracking is None:
@@ -104,7 +106,7 @@ class TrackingEvalCallback(EvalCallback):
             raise ValueError(f"n_eval_episodes must equal the eval env's {eval_env.num_envs} envs (one episode "
                              f"each), got n_eval_episodes={self.n_eval_episodes}")
         self.eval_seed, self.csv_path, self.best_stem, self.writer = eval_seed, csv_path, best_stem, writer
-        self.t0, self.k = t0, action_repeat
+        self.t0, self.k, self.on_evaluation = t0, action_repeat, on_evaluation
         self.best_rmse = np.inf
         self.rows: list[dict] = []
 
@@ -131,6 +133,8 @@ class TrackingEvalCallback(EvalCallback):
                 selection = dict(eval_tracking_rmse_mm=rmse, timesteps=self.num_timesteps,
                                  eval_seed=self.eval_seed, n_eval_episodes=self.n_eval_episodes)
                 self.writer.save(self.model, self.model.get_env(), self.best_stem, selection=selection)
+            if self.on_evaluation is not None:
+                self.on_evaluation(self, row)
         return cont
 
 

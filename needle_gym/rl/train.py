@@ -190,9 +190,9 @@ def setup(config: TrainConfig) -> TrainingRun:
                        writer=PolicyWriter(c, obs_names=names, t0=t0 - prior_wall))
 
 
-def learn(run: TrainingRun):
-    """``model.learn`` up to ``config.n_timesteps`` with the checkpoint, evaluation and train-state callbacks;
-    returns the :class:`~needle_gym.rl.callbacks.TrackingEvalCallback` (its ``rows`` and ``best_rmse``)."""
+def learn(run: TrainingRun, *, on_evaluation=None):
+    """``model.learn`` up to ``config.n_timesteps`` with the checkpoint, evaluation and train-state callbacks
+    (``on_evaluation``: the evaluation callback's hook, called after every evaluation); returns the :class:`~needle_gym.rl.callbacks.TrackingEvalCallback` (its ``rows`` and ``best_rmse``)."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
     from .callbacks import TrackingEvalCallback, TrainStateCallback
@@ -204,7 +204,7 @@ def learn(run: TrainingRun):
                                    best_stem=os.path.join(c.out, "best", "model"), writer=run.writer, t0=t0,
                                    action_repeat=c.action_repeat, n_eval_episodes=c.n_eval_envs,
                                    eval_freq=max(c.eval_freq // c.n_envs, 1), log_path=c.out, deterministic=True,
-                                   verbose=c.verbose)
+                                   verbose=c.verbose, on_evaluation=on_evaluation)
     ckpt_cb = CheckpointCallback(save_freq=every, save_path=os.path.join(c.out, "checkpoints"),
                                  name_prefix="rl_model", save_replay_buffer=hasattr(model, "replay_buffer"),
                                  save_vecnormalize=bool(c.normalize))

@@ -1,0 +1,238 @@
+"""RL sweeps on Ray Tune: several seeds and/or a hyperparameter search of one trainer, on a laptop or a cluster.
+
+``run_sweep(spec, out=..., ray_address=...)`` (the command line: ``needle-gym sweep CONFIG.yml [--ray ADDRESS]``)
+runs every trial of a :class:`~needle_gym.rl.sweep_spec.SweepSpec` as a Tune function trainable around the
+trainer's own parts (:func:`needle_gym.rl.train.setup`, :func:`~needle_gym.rl.train.learn`,
+:func:`~needle_gym.rl.train.save`; the seeds are the trainer's config fields ``seed`` / ``eval_seed``, whose ranges
+live in :mod:`needle_gym.seeds`). At every evaluation of
+:class:`~needle_gym.rl.callbacks.TrackingEvalCallback` a trial calls ``tune.report`` with ``eval_rmse`` (the
+tracking RMSE on the selection seeds, mm), ``best_eval_rmse``, ``mean_reward``, ``timesteps`` and a Tune
+``Checkpoint`` holding the policy as it is then (model, VecNormalize, JSON: :mod:`controllers.policy_file`);
+Tune keeps each trial's best one (``CheckpointConfig(num_to_keep=1)`` scored on the metric).
+
+What a sweep writes under ``<out>/<name>/`` (``out`` default ``results/rl/sweeps``)::
+
+    sweep.json                    the checked sweep file (a resume must match it)
+    <Tune's experiment state, one folder per trial with its result.json and best checkpoint>
+    runs/<trial_id>/              the trainer's run folder (eval_curve.csv, checkpoints/, best/, model.*)
+    policies/<trial_id>.{zip,vecnormalize.pkl,json}   each trial's best checkpoint as a policy file
+    trials.csv                    one row per trial: its parameters, seed, score (best metric), policy
+    leaderboard.csv, leaderboard.md   per hyperparameter configuration: seeds, mean, std, 95 % t interval, range
+
+Searchers: ``grid`` is Tune's ``BasicVariantGenerator`` over grid domains; ``random`` and ``optuna`` are
+``ray.tune.search.optuna.OptunaSearch`` with Optuna's ``RandomSampler`` / ``TPESampler`` (seeded by
+``search_seed``), wrapped in ``Repeater`` when a seed grid repeats each configuration. An interrupted sweep
+(Ctrl-C, a killed driver) resumes with ``Tuner.restore`` when run again (``Tuner.can_restore``): finished trials
+are kept, unfinished ones restart from the trainer's newest checkpoint in their run folder. Trials read and
+write their folders under ``out``: on a cluster of several machines ``out`` must be a shared file system.
+Ray is imported only here, when a sweep runs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import tempfile
+
+import numpy as np
+
+from .sweep_spec import SweepSpec, load_sweep
+
+__all__ = ["run_sweep", "trial_params", "leaderboard", "format_leaderboard", "DEFAULT_OUT"]
+
+DEFAULT_OUT = os.path.join("results", "rl", "sweeps")
+TRIAL_INDEX = "__trial_index__"  # ray.tune.search.repeater.TRIAL_INDEX (not imported: no Ray needed here)
+
+
+def trial_params(spec: SweepSpec, config: dict) -> tuple[dict, int | None]:
+    """``(params, seed)`` of a trial from its Tune ``config``: the sampled hyperparameters without the seed, and
+    the run seed (from ``seed`` or, repeated by ``Repeater``, the seed grid's entry ``__trial_index__``)."""
+    params = {k: v for k, v in config.items() if k in spec.space}
+    seed = params.pop("seed", None)
+    if spec.repeat > 1:
+        seed = spec.seeds[int(config[TRIAL_INDEX])]
+    return params, seed
+
+
+def _trainable(config: dict, *, spec_dict: dict, sweep_dir: str) -> None:
+    """One trial (a Tune function trainable): train, reporting at every evaluation (module docstring)."""
+    from ray import tune
+
+    from .train import latest_checkpoint, learn, save, setup
+
+    spec = load_sweep(spec_dict)
+    params, seed = trial_params(spec, config)
+    out = os.path.join(sweep_dir, "runs", tune.get_context().get_trial_id())
+    cfg = spec.train_config({**params, **({"seed": seed} if seed is not None else {})}, out=out,
+                            command=f"needle-gym sweep {spec.name}")
+    # a restarted trial (a resumed sweep) continues the trainer's newest checkpoint (model, VecNormalize, replay
+    # buffer) in its run folder; a new trial's folder has none
+    cfg = cfg.replace(resume=latest_checkpoint(os.path.join(out, "checkpoints")) is not None)
+    run = setup(cfg)
+
+    def report(cb, row):
+        with tempfile.TemporaryDirectory() as d:
+            selection = dict(eval_tracking_rmse_mm=row["tracking_rmse_mm"], timesteps=row["timesteps"],
+                             eval_seed=cb.eval_seed, n_eval_episodes=cb.n_eval_episodes)
+            cb.writer.save(cb.model, cb.model.get_env(), os.path.join(d, "model"), selection=selection)
+            tune.report(dict(eval_rmse=row["tracking_rmse_mm"], best_eval_rmse=float(cb.best_rmse),
+                             mean_reward=row["mean_reward"], timesteps=row["timesteps"], seed=cfg.seed,
+                             terminated=row["terminated"]),
+                        checkpoint=tune.Checkpoint.from_directory(d))
+
+    eval_cb = learn(run, on_evaluation=report)
+    save(run, eval_cb)
+    if not eval_cb.rows:
+        raise ValueError(f"trial {out}: no evaluation in {cfg.n_timesteps} timesteps (eval_freq={cfg.eval_freq})")
+
+
+def _searcher(spec: SweepSpec):
+    from ray.tune.search import BasicVariantGenerator, Repeater
+
+    if spec.search == "grid":
+        return BasicVariantGenerator(random_state=spec.search_seed)
+    import optuna
+    from ray.tune.search.optuna import OptunaSearch
+
+    sampler = (optuna.samplers.RandomSampler(seed=spec.search_seed) if spec.search == "random"
+               else optuna.samplers.TPESampler(seed=spec.search_seed))
+    alg = OptunaSearch(sampler=sampler)
+    return Repeater(alg, repeat=spec.repeat, set_index=True) if spec.repeat > 1 else alg
+
+
+def _param_space(spec: SweepSpec) -> dict:
+    from ray import tune
+
+    make = {"uniform": lambda a: tune.uniform(*a), "loguniform": lambda a: tune.loguniform(*a),
+            "randint": lambda a: tune.randint(*a), "choice": tune.choice, "grid": tune.grid_search}
+    return {k: make[next(iter(d))](next(iter(d.values()))) for k, d in spec.sampled_space().items()}
+
+
+def _copy_policy(src_dir: str, stem: str) -> str:
+    from controllers.policy_file import policy_paths
+
+    os.makedirs(os.path.dirname(stem), exist_ok=True)
+    for a, b in zip(policy_paths(os.path.join(src_dir, "model")), policy_paths(stem)):
+        if os.path.exists(a):
+            shutil.copyfile(a, b)
+    return policy_paths(stem)[0]
+
+
+def leaderboard(trials: list[dict], *, mode: str = "min") -> list[dict]:
+    """Per hyperparameter configuration (``trials``' ``params``), the scores over its seeds: ``n``, ``seeds``,
+    ``mean``, ``std`` (ddof 1), ``ci95`` (half-width of the t interval of the mean), ``min``, ``max``; best mean
+    first (``mode``). Trials without a score (failed) are left out."""
+    from scipy import stats
+
+    groups: dict[str, dict] = {}
+    for t in trials:
+        if t.get("score") is None:
+            continue
+        key = json.dumps(t["params"], sort_keys=True, default=str)
+        g = groups.setdefault(key, {"params": t["params"], "scores": [], "seeds": []})
+        g["scores"].append(float(t["score"]))
+        g["seeds"].append(t.get("seed"))
+    rows = []
+    for g in groups.values():
+        s = np.asarray(g["scores"])
+        n = len(s)
+        std = float(s.std(ddof=1)) if n > 1 else math.nan
+        ci = float(stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else math.nan
+        rows.append(dict(params=g["params"], n=n, seeds=g["seeds"], mean=float(s.mean()), std=std, ci95=ci,
+                         min=float(s.min()), max=float(s.max())))
+    rows.sort(key=lambda r: r["mean"] if mode == "min" else -r["mean"])
+    return rows
+
+
+def format_leaderboard(rows: list[dict], metric: str) -> str:
+    """The leaderboard as a Markdown table."""
+    lines = [f"| rank | configuration | seeds | {metric} mean | std | 95 % interval | min .. max |",
+             "| ---: | --- | --- | ---: | ---: | --- | --- |"]
+    for i, r in enumerate(rows, 1):
+        conf = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in r["params"].items())
+        ci = "n/a" if math.isnan(r["ci95"]) else f"{r['mean'] - r['ci95']:.4f} .. {r['mean'] + r['ci95']:.4f}"
+        std = "n/a" if math.isnan(r["std"]) else f"{r['std']:.4f}"
+        lines.append(f"| {i} | {conf or '(base)'} | {', '.join(map(str, r['seeds']))} | {r['mean']:.4f} | {std} | "
+                     f"{ci} | {r['min']:.4f} .. {r['max']:.4f} |")
+    return "\n".join(lines)
+
+
+def _write_tables(spec: SweepSpec, sweep_dir: str, trials: list[dict], rows: list[dict]) -> None:
+    with open(os.path.join(sweep_dir, "trials.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["trial_id", "status", "params", "seed", f"best_{spec.metric}", "policy"])
+        for t in trials:
+            w.writerow([t["trial_id"], t["status"], json.dumps(t["params"], sort_keys=True), t["seed"], t["score"],
+                        t["policy"]])
+    with open(os.path.join(sweep_dir, "leaderboard.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["rank", "params", "n_seeds", "seeds", "mean", "std", "ci95", "min", "max"])
+        for i, r in enumerate(rows, 1):
+            w.writerow([i, json.dumps(r["params"], sort_keys=True), r["n"], " ".join(map(str, r["seeds"])),
+                        r["mean"], r["std"], r["ci95"], r["min"], r["max"]])
+    with open(os.path.join(sweep_dir, "leaderboard.md"), "w") as f:
+        f.write(format_leaderboard(rows, spec.metric) + "\n")
+
+
+def run_sweep(spec: SweepSpec | str | dict, *, out: str = DEFAULT_OUT, ray_address: str | None = None,
+              num_cpus: int | None = None, callbacks: list | None = None, verbose: int = 1) -> dict:
+    """Run (or resume) the sweep ``spec`` (a :class:`SweepSpec`, a path to its YAML or its dict) under
+    ``<out>/<name>``; return ``{"dir", "trials", "leaderboard", "resumed"}``. ``ray_address``: a running cluster
+    (``HEAD:PORT``), else a local Ray with ``num_cpus`` CPUs (default all); an already initialised Ray is used as
+    it is. ``callbacks``: Tune callbacks. Raises ``ValueError`` if ``<out>/<name>`` holds another sweep."""
+    import ray
+    from ray import tune
+
+    spec = spec if isinstance(spec, SweepSpec) else load_sweep(spec)
+    sweep_dir = os.path.join(os.path.abspath(out), spec.name)
+    stored = os.path.join(sweep_dir, "sweep.json")
+    wanted = json.loads(json.dumps(spec.to_dict()))
+    if os.path.exists(stored):
+        with open(stored) as f:
+            had = json.load(f)
+        if had != wanted:
+            raise ValueError(f"{sweep_dir} holds another sweep (sweep.json differs from this one); use another "
+                             f"--out or name, or remove it")
+    os.makedirs(sweep_dir, exist_ok=True)
+    with open(stored, "w") as f:
+        json.dump(wanted, f, indent=1)
+    if not ray.is_initialized():
+        ray.init(address=ray_address, num_cpus=None if ray_address else num_cpus, log_to_driver=verbose > 1)
+    trainable = tune.with_resources(tune.with_parameters(_trainable, spec_dict=spec.to_dict(), sweep_dir=sweep_dir),
+                                    {"cpu": spec.cpus_per_trial})
+    resumed = tune.Tuner.can_restore(sweep_dir)
+    if resumed:
+        tuner = tune.Tuner.restore(sweep_dir, trainable=trainable, resume_unfinished=True, resume_errored=True)
+    else:
+        tuner = tune.Tuner(
+            trainable, param_space=_param_space(spec),
+            tune_config=tune.TuneConfig(metric=spec.metric, mode=spec.mode, search_alg=_searcher(spec),
+                                        num_samples=spec.num_samples * spec.repeat,
+                                        max_concurrent_trials=spec.max_concurrent or None),
+            run_config=tune.RunConfig(
+                name=spec.name, storage_path=os.path.abspath(out), callbacks=callbacks, verbose=verbose,
+                checkpoint_config=tune.CheckpointConfig(num_to_keep=1, checkpoint_score_attribute=spec.metric,
+                                                        checkpoint_score_order=spec.mode),
+                failure_config=tune.FailureConfig(max_failures=0)))
+    grid = tuner.fit()
+    trials = []
+    for res in grid:
+        params, seed = trial_params(spec, res.config)
+        trial_id = res.metrics.get("trial_id") or os.path.basename(res.path)
+        score, policy = None, None
+        df = res.metrics_dataframe
+        if res.error is None and df is not None and spec.metric in df:
+            score = float(df[spec.metric].min() if spec.mode == "min" else df[spec.metric].max())
+            best = res.get_best_checkpoint(spec.metric, spec.mode)
+            if best is not None:
+                with best.as_directory() as d:
+                    policy = _copy_policy(d, os.path.join(sweep_dir, "policies", trial_id))
+        trials.append(dict(trial_id=trial_id, status="error" if res.error else "done", params=params, seed=seed,
+                           score=score, policy=policy, error=None if res.error is None else str(res.error)))
+    trials.sort(key=lambda t: t["trial_id"])
+    rows = leaderboard(trials, mode=spec.mode)
+    _write_tables(spec, sweep_dir, trials, rows)
+    return dict(dir=sweep_dir, trials=trials, leaderboard=rows, resumed=resumed)

@@ -1,0 +1,177 @@
+"""RL sweeps on Ray Tune (needle_gym.rl.sweep): a real two-node Ray cluster on 127.0.0.1 in a loopback-only
+namespace (tests/ray_namespace.py), no mocks; and the sweep file's checks (needle_gym.rl.sweep_spec, no Ray)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from needle_gym.rl.sweep import leaderboard
+from needle_gym.rl.sweep_spec import EXAMPLE, load_sweep
+
+from ray_namespace import can_run_cluster, run_in_cluster
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+#: two trials (run seeds 0 and 1) of a tiny SAC on true states: 200 decisions, two evaluations on 2 episodes of
+#: 20 s each, a trainer checkpoint every 100 decisions
+TINY = {"base": {"algo": "sac", "obs": "state", "scenario": "paper-table3", "n_timesteps": 200, "n_envs": 2,
+                 "n_eval_envs": 2, "eval_freq": 100, "checkpoint_freq": 100, "env_kwargs": {"max_time": 20.0}},
+        "space": {"seed": {"grid": [0, 1]}}, "search": "grid", "metric": "eval_rmse", "mode": "min"}
+
+DRIVER = r'''
+import json, os, subprocess, sys, textwrap
+from needle_gym.rl.sweep import run_sweep
+SPEC, OUT = json.loads(os.environ["SWEEP_SPEC"]), os.environ["SWEEP_OUT"]
+address = os.environ["RAY_ADDRESS"]
+
+def summary(res):
+    return {k: res[k] for k in ("dir", "trials", "leaderboard", "resumed")}
+
+# 1. a two-trial sweep on both nodes
+res = run_sweep({**SPEC, "name": "two"}, out=OUT, ray_address=address, verbose=0)
+print("RESULT two " + json.dumps(summary(res)), flush=True)
+
+# 2. the same sweep one trial at a time, its driver killed (os._exit) a few seconds after the first trial finished,
+#    then resumed by a new driver
+KILLED = textwrap.dedent("""
+    import json, os, time
+    from ray import tune
+    from needle_gym.rl.sweep import run_sweep
+    class KillAfterFirst(tune.Callback):
+        done = None
+        def on_trial_complete(self, iteration, trials, trial, **info):
+            print("FIRST " + trial.trial_id, flush=True)
+            self.done = time.monotonic()
+        def on_step_end(self, iteration, trials, **info):
+            if self.done is not None and time.monotonic() - self.done > 2.0:
+                os._exit(3)
+    SPEC = json.loads(os.environ["SWEEP_SPEC"])
+    run_sweep({**SPEC, "name": "resume", "max_concurrent": 1}, out=os.environ["SWEEP_OUT"],
+              ray_address=os.environ["RAY_ADDRESS"], callbacks=[KillAfterFirst()], verbose=0)
+    print("NOT KILLED", flush=True)
+""")
+p = subprocess.run([sys.executable, "-c", KILLED], capture_output=True, text=True,
+                   env={**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "0"})
+print("KILLED rc=%d %s" % (p.returncode, p.stdout.replace(chr(10), " | ")), flush=True)
+first = [w[len("FIRST "):] for w in p.stdout.splitlines() if w.startswith("FIRST ")]
+d = os.path.join(OUT, "resume")
+before = {}
+for t in first:
+    with open(os.path.join(d, "runs", t, "eval_curve.csv")) as f:
+        before[t] = f.read()
+print("BEFORE " + json.dumps(before), flush=True)
+res = run_sweep({**SPEC, "name": "resume", "max_concurrent": 1}, out=OUT, ray_address=address, verbose=0)
+print("RESULT resume " + json.dumps(summary(res)), flush=True)
+'''
+
+
+def _results(stdout: str) -> dict:
+    out = {}
+    for line in stdout.splitlines():
+        for tag in ("RESULT two ", "RESULT resume ", "BEFORE "):
+            if line.startswith(tag):
+                out[tag.strip()] = json.loads(line[len(tag):])
+        if line.startswith("KILLED "):
+            out["KILLED"] = line
+    return out
+
+
+def _check_sweep(res: dict) -> None:
+    """Two finished trials (seeds 0, 1) with a policy file each whose selection is the trial's best score, and
+    a leaderboard of one configuration whose mean and spread are those of the two scores."""
+    from controllers.policy_file import policy_paths, read_policy
+
+    trials = res["trials"]
+    assert [t["status"] for t in trials] == ["done", "done"]
+    assert sorted(t["seed"] for t in trials) == [0, 1]
+    for t in trials:
+        assert all(os.path.exists(p) for p in policy_paths(t["policy"])), t["policy"]
+        rec = read_policy(t["policy"])
+        assert rec.meta["selection"]["eval_tracking_rmse_mm"] == pytest.approx(t["score"], rel=1e-12)
+        assert rec.meta["config"]["seed"] == t["seed"]
+        with open(os.path.join(res["dir"], "runs", t["trial_id"], "eval_curve.csv")) as f:
+            rmse = [float(r.split(",")[4]) for r in f.read().splitlines()[1:]]
+        assert len(rmse) == 2 and t["score"] == pytest.approx(min(rmse), rel=1e-12)  # the trainer's own curve
+    (row,) = res["leaderboard"]
+    scores = np.array([t["score"] for t in trials])
+    assert row["n"] == 2 and sorted(row["seeds"]) == [0, 1]
+    assert row["mean"] == pytest.approx(scores.mean()) and row["std"] == pytest.approx(abs(scores[0] - scores[1])
+                                                                                      / math.sqrt(2))
+    with open(os.path.join(res["dir"], "leaderboard.md")) as f:
+        assert f"{row['mean']:.4f}" in f.read()
+
+
+@pytest.mark.ray
+@pytest.mark.skipif(not can_run_cluster(), reason="needs root, unshare, ip and the ray command")
+def test_sweep_on_two_node_cluster_finishes_and_resumes(tmp_path):
+    env = {"PYTHONPATH": os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p),
+           "SWEEP_SPEC": json.dumps(TINY), "SWEEP_OUT": str(tmp_path)}
+    proc = run_in_cluster(DRIVER, nodes=2, cpus_per_node=1, timeout=240, env=env)
+    got = _results(proc.stdout)
+    assert proc.returncode == 0 and "RESULT resume" in got, proc.stdout[-3000:] + proc.stderr[-5000:]
+    two = got["RESULT two"]
+    assert not two["resumed"]
+    _check_sweep(two)
+    # the interrupted sweep: its driver was killed after the first trial, the new driver restored it
+    assert "rc=3" in got["KILLED"] and "NOT KILLED" not in got["KILLED"], got["KILLED"]
+    res = got["RESULT resume"]
+    assert res["resumed"]
+    _check_sweep(res)
+    (first,) = got["BEFORE"]
+    with open(os.path.join(res["dir"], "runs", first, "eval_curve.csv")) as f:
+        assert f.read() == got["BEFORE"][first]  # the finished trial did not run again
+    (rj,) = [os.path.join(r, "result.json") for r, _, fs in os.walk(res["dir"]) if first in os.path.basename(r)
+             and "result.json" in fs]
+    with open(rj) as f:
+        assert len(f.read().splitlines()) == 2  # its two evaluations, reported once
+
+
+def test_example_sweep_reads():
+    spec = load_sweep(EXAMPLE)
+    assert spec.search == "random" and spec.seeds == (0, 1, 2) and spec.repeat == 3
+    assert set(spec.sampled_space()) == {"learning_rate"}
+    cfg = spec.train_config({"learning_rate": 3e-4, "seed": 2}, out="x")
+    assert cfg.seed == 2 and cfg.hyperparams["learning_rate"] == 3e-4 and cfg.obs_mode == "estimate"
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"space": {"lr": {"uniform": [1, 2]}}}, ["'lr'"]),
+    ({"space": {"learning_rate": {"loguniform": [0, 1e-3]}}}, ["space.learning_rate.loguniform", "[0, 0.001]"]),
+    ({"space": {"learning_rate": {"uniform": [1e-3, 1e-4]}}}, ["low < high"]),
+    ({"space": {"learning_rate": 1e-3}}, ["space.learning_rate", "0.001", "base"]),
+    ({"space": {"learning_rate": {"grid": [1e-3, 1e-4]}}, "search": "optuna"}, ["space.learning_rate", "grid"]),
+    ({"space": {"seed": {"grid": [0, -1]}}}, ["space.seed", "-1"]),
+    ({"search": "bayes"}, ["search", "'bayes'"]),
+    ({"search": "grid", "num_samples": 3}, ["num_samples", "3"]),
+    ({"metric": "rmse"}, ["metric", "'rmse'"]),
+    ({"mode": "low"}, ["mode", "'low'"]),
+    ({"surprise": 1}, ["'surprise'"]),
+    ({"base": {"out": "x"}}, ["base.out"]),
+    ({"base": {"obs": "pixels"}}, ["obs", "'pixels'"]),
+    ({"base": {"eval_freq": 500, "n_timesteps": 200}}, ["base.eval_freq", "500"]),
+    ({"cpus_per_trial": 0}, ["cpus_per_trial", "0"]),
+])
+def test_bad_sweep_file_names_the_key_and_value(change, words):
+    data = json.loads(json.dumps(TINY))
+    data["space"] = {}
+    for k, v in change.items():
+        data[k] = {**data[k], **v} if k == "base" else v
+    with pytest.raises(ValueError) as e:
+        load_sweep(data)
+    for w in words:
+        assert w in str(e.value), (w, str(e.value))
+
+
+def test_leaderboard_groups_seeds_of_a_configuration():
+    trials = [dict(params={"lr": 1e-3}, seed=s, score=v) for s, v in ((0, 2.0), (1, 4.0), (2, 3.0))]
+    trials += [dict(params={"lr": 1e-4}, seed=0, score=1.0), dict(params={"lr": 1e-4}, seed=1, score=None)]
+    a, b = leaderboard(trials, mode="min")
+    assert b["params"] == {"lr": 1e-3} and b["n"] == 3 and b["mean"] == 3.0 and b["std"] == 1.0
+    assert b["ci95"] == pytest.approx(4.302652729911275 / math.sqrt(3))  # t_{0.975, 2}
+    assert a["params"] == {"lr": 1e-4} and a["n"] == 1 and math.isnan(a["std"])
+    assert [r["params"] for r in leaderboard(trials, mode="max")] == [{"lr": 1e-3}, {"lr": 1e-4}]
