@@ -24,7 +24,8 @@ TINY = {"base": {"algo": "sac", "obs": "state", "scenario": "paper-table3", "n_t
         "space": {"seed": {"grid": [0, 1]}}, "search": "grid", "metric": "eval_rmse", "mode": "min"}
 
 DRIVER = r'''
-import json, os, subprocess, sys, textwrap
+import json, os, subprocess, sys, textwrap, time
+T0 = time.monotonic()
 from needle_gym.rl.sweep import run_sweep
 SPEC, OUT = json.loads(os.environ["SWEEP_SPEC"]), os.environ["SWEEP_OUT"]
 address = os.environ["RAY_ADDRESS"]
@@ -35,28 +36,31 @@ def summary(res):
 # 1. a two-trial sweep on both nodes
 res = run_sweep({**SPEC, "name": "two"}, out=OUT, ray_address=address, verbose=0)
 print("RESULT two " + json.dumps(summary(res)), flush=True)
+print("TIME two %.1f" % (time.monotonic() - T0), flush=True)
 
 # 2. the same sweep one trial at a time, its driver killed (os._exit) a few seconds after the first trial finished,
 #    then resumed by a new driver
 KILLED = textwrap.dedent("""
-    import json, os, time
+    import json, os
     from ray import tune
     from needle_gym.rl.sweep import run_sweep
     class KillAfterFirst(tune.Callback):
         done = None
         def on_trial_complete(self, iteration, trials, trial, **info):
             print("FIRST " + trial.trial_id, flush=True)
-            self.done = time.monotonic()
-        def on_step_end(self, iteration, trials, **info):
-            if self.done is not None and time.monotonic() - self.done > 2.0:
+            self.done = trial.trial_id
+        def on_trial_result(self, iteration, trials, trial, result, **info):
+            if self.done is not None and trial.trial_id != self.done:  # the second trial is under way
                 os._exit(3)
     SPEC = json.loads(os.environ["SWEEP_SPEC"])
     run_sweep({**SPEC, "name": "resume", "max_concurrent": 1}, out=os.environ["SWEEP_OUT"],
               ray_address=os.environ["RAY_ADDRESS"], callbacks=[KillAfterFirst()], verbose=0)
     print("NOT KILLED", flush=True)
 """)
+
 p = subprocess.run([sys.executable, "-c", KILLED], capture_output=True, text=True,
                    env={**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "0"})
+print("TIME killed %.1f" % (time.monotonic() - T0), flush=True)
 print("KILLED rc=%d %s" % (p.returncode, p.stdout.replace(chr(10), " | ")), flush=True)
 first = [w[len("FIRST "):] for w in p.stdout.splitlines() if w.startswith("FIRST ")]
 d = os.path.join(OUT, "resume")
@@ -67,6 +71,7 @@ for t in first:
 print("BEFORE " + json.dumps(before), flush=True)
 res = run_sweep({**SPEC, "name": "resume", "max_concurrent": 1}, out=OUT, ray_address=address, verbose=0)
 print("RESULT resume " + json.dumps(summary(res)), flush=True)
+print("TIME resume %.1f" % (time.monotonic() - T0), flush=True)
 '''
 
 

@@ -211,7 +211,7 @@ def run_sweep(spec: SweepSpec | str | dict, *, out: str = DEFAULT_OUT, ray_addre
             trainable, param_space=_param_space(spec),
             tune_config=tune.TuneConfig(metric=spec.metric, mode=spec.mode, search_alg=_searcher(spec),
                                         num_samples=spec.num_samples * spec.repeat,
-                                        max_concurrent_trials=spec.max_concurrent or None),
+                                        max_concurrent_trials=spec.max_concurrent or None, reuse_actors=True),
             run_config=tune.RunConfig(
                 name=spec.name, storage_path=os.path.abspath(out), callbacks=callbacks, verbose=verbose,
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=1, checkpoint_score_attribute=spec.metric,
