@@ -8,6 +8,7 @@
     needle-gym demo         ``make demo``: reproduce, then closed-loop, both with their defaults
     needle-gym train        train an SB3 policy (needs the ``rl`` extra; options: ``needle-gym train --help``)
     needle-gym evaluate     evaluate a saved policy (needs the ``rl`` extra)
+    needle-gym sweep        RL seeds / hyperparameter search on Ray Tune (``rl`` and ``distributed`` extras)
     needle-gym bench        the speed figures against outside references (the README's table)
 
 Every subcommand has ``--help``. Without the console script (not installed): ``python -m needle_gym.cli ...``.
@@ -35,6 +36,7 @@ PROG = "needle-gym"
 _PASSTHROUGH = {
     "train": ("train_main", "train an RL policy with stable-baselines3 (rl extra; see train --help)"),
     "evaluate": ("evaluate_main", "evaluate a saved RL policy (rl extra; see evaluate --help)"),
+    "sweep": ("sweep_main", "RL seeds / hyperparameter search on Ray Tune (rl + distributed extras; sweep --help)"),
 }
 
 
@@ -316,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _passthrough(name: str, argv: list[str]) -> int:
-    """``needle-gym train|evaluate ARGS``: ``needle_gym.rl.cli.<name>_main(ARGS)``, imported only now."""
+    """``needle-gym train|evaluate|sweep ARGS``: ``needle_gym.rl.cli.<name>_main(ARGS)``, imported only now."""
     func_name = _PASSTHROUGH[name][0]
     try:
         from .rl import cli as rl_cli

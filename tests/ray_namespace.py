@@ -13,11 +13,11 @@ touched. Each call has its own ``--temp-dir`` (other clusters on the machine kee
 from __future__ import annotations
 
 import os
+import secrets
 import shlex
 import shutil
 import subprocess
 import sys
-import secrets
 import tempfile
 
 __all__ = ["run_in_cluster", "can_run_cluster"]

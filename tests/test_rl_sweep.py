@@ -9,11 +9,10 @@ import os
 
 import numpy as np
 import pytest
+from ray_namespace import can_run_cluster, run_in_cluster
 
 from needle_gym.rl.sweep import leaderboard
 from needle_gym.rl.sweep_spec import EXAMPLE, load_sweep
-
-from ray_namespace import can_run_cluster, run_in_cluster
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -180,3 +179,18 @@ def test_leaderboard_groups_seeds_of_a_configuration():
     assert b["ci95"] == pytest.approx(4.302652729911275 / math.sqrt(3))  # t_{0.975, 2}
     assert a["params"] == {"lr": 1e-4} and a["n"] == 1 and math.isnan(a["std"])
     assert [r["params"] for r in leaderboard(trials, mode="max")] == [{"lr": 1e-3}, {"lr": 1e-4}]
+
+
+def test_cli_sweep_rejects_a_bad_file_naming_the_key(tmp_path, capsys):
+    from needle_gym.cli import main
+
+    bad = tmp_path / "bad.yml"
+    bad.write_text("base: {algo: sac}\nspace: {learning_rate: {loguniform: [1.0e-3, 1.0e-4]}}\n")
+    with pytest.raises(SystemExit) as e:
+        main(["sweep", str(bad)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "space.learning_rate.loguniform" in err and "[0.001, 0.0001]" in err and "low < high" in err
+    with pytest.raises(SystemExit):
+        main(["sweep", "--help"])
+    assert "Tuner.restore" in capsys.readouterr().out

@@ -1,8 +1,9 @@
-"""Command lines of the RL part: training (:func:`train_main`) and evaluation of a saved policy (:func:`evaluate_main`).
+"""Command lines of the RL part: training (:func:`train_main`), evaluation of a saved policy (:func:`evaluate_main`)
+and sweeps on Ray Tune (:func:`sweep_main`).
 
-``needle-gym train`` / ``needle-gym evaluate`` call these two functions (``scripts/train_rl.py``, the old name
-of ``needle-gym train``, calls :func:`train_main`). Both take ``argv`` (default ``sys.argv[1:]``) and return the
-exit status. Importing this module imports neither torch nor stable-baselines3.
+``needle-gym train`` / ``needle-gym evaluate`` / ``needle-gym sweep`` call these functions
+(``scripts/train_rl.py``, the old name of ``needle-gym train``, calls :func:`train_main`). They take ``argv`` (default ``sys.argv[1:]``) and return the
+exit status. Importing this module imports neither torch nor stable-baselines3 nor Ray.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import sys
 from controllers.history import HISTORY_REDUCE
 from controllers.observation import OBS_MODES
 
-__all__ = ["train_main", "evaluate_main", "train_parser", "evaluate_parser"]
+__all__ = ["train_main", "evaluate_main", "sweep_main", "train_parser", "evaluate_parser", "sweep_parser"]
 
 TRAIN_DESCRIPTION = """Train an RL policy on NeedleSteering-v0 with stable-baselines3 (needle_gym.rl.train).
 
@@ -192,3 +193,58 @@ def evaluate_main(argv=None) -> int:
     if args.write_evaluation:
         write_evaluation(args.policy, evaluation_block(res))
     return 0
+
+
+SWEEP_DESCRIPTION = """Train several seeds and/or search hyperparameters with Ray Tune (needle_gym.rl.sweep).
+
+examples:
+  %(prog)s needle_gym/rl/sweeps/example.yml                   # a local Ray on this machine's CPUs
+  %(prog)s my_sweep.yml --ray 10.0.0.1:6379                   # a running cluster (ray start --head ...)
+  %(prog)s my_sweep.yml --num-cpus 2 --out results/rl/sweeps
+
+The sweep file (keys: needle_gym/rl/sweep_spec.py; a complete one: needle_gym/rl/sweeps/example.yml) gives the
+trainer's base settings, the search space, the searcher (random, grid, optuna) and the metric. Each trial reports
+its evaluation tracking RMSE at every evaluation with a checkpoint of its policy. Writes into --out/<name>/:
+Tune's experiment, runs/<trial>/ (the trainer's run folders), policies/<trial>.* (each trial's best checkpoint as
+a policy file), trials.csv, leaderboard.csv and leaderboard.md (mean and spread over seeds per configuration).
+Run the same command again to resume an interrupted sweep (Tuner.restore).
+"""
+
+
+def sweep_parser(prog: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser of :func:`sweep_main`."""
+    p = argparse.ArgumentParser(prog=prog, description=SWEEP_DESCRIPTION,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    a = p.add_argument
+    a("config", help="the sweep's YAML file")
+    a("--ray", default=None, metavar="ADDRESS", help="a running Ray cluster, HEAD:PORT (default: start a local Ray)")
+    a("--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: all; ignored with --ray)")
+    a("--out", default=None, help="parent folder of the sweep's folder (default results/rl/sweeps)")
+    a("--verbose", type=int, default=1, choices=(0, 1, 2, 3), help="Tune's verbosity (default 1)")
+    return p
+
+
+def sweep_main(argv=None) -> int:
+    """Run or resume a sweep from the command line (``--help``); return 0."""
+    p = sweep_parser(_prog("sweep"))
+    args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
+    if args.num_cpus is not None and args.num_cpus < 1:
+        p.error(f"--num-cpus must be >= 1, got {args.num_cpus}")
+
+    from .sweep import DEFAULT_OUT, format_leaderboard, run_sweep
+    from .sweep_spec import load_sweep
+
+    try:
+        spec = load_sweep(args.config)
+    except ValueError as e:
+        p.error(f"{args.config}: {e}")
+    res = run_sweep(spec, out=args.out or DEFAULT_OUT, ray_address=args.ray, num_cpus=args.num_cpus,
+                    verbose=args.verbose)
+    done = sum(t["status"] == "done" for t in res["trials"])
+    print(f"{spec.name}: {done} of {len(res['trials'])} trials finished{' (resumed)' if res['resumed'] else ''}"
+          f" -> {res['dir']}")
+    for t in res["trials"]:
+        if t["status"] != "done":
+            print(f"  trial {t['trial_id']} {t['params']} seed {t['seed']} failed: {t['error']}")
+    print(format_leaderboard(res["leaderboard"], spec.metric))
+    return 0 if done == len(res["trials"]) else 1

@@ -192,7 +192,8 @@ def setup(config: TrainConfig) -> TrainingRun:
 
 def learn(run: TrainingRun, *, on_evaluation=None):
     """``model.learn`` up to ``config.n_timesteps`` with the checkpoint, evaluation and train-state callbacks
-    (``on_evaluation``: the evaluation callback's hook, called after every evaluation); returns the :class:`~needle_gym.rl.callbacks.TrackingEvalCallback` (its ``rows`` and ``best_rmse``)."""
+    (``on_evaluation``: the evaluation callback's hook, called after every evaluation); returns the
+    :class:`~needle_gym.rl.callbacks.TrackingEvalCallback` (its ``rows`` and ``best_rmse``)."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
     from .callbacks import TrackingEvalCallback, TrainStateCallback
