@@ -2,8 +2,9 @@
 and sweeps on Ray Tune (:func:`sweep_main`).
 
 ``needle-gym train`` / ``needle-gym evaluate`` / ``needle-gym sweep`` call these functions
-(``scripts/train_rl.py``, the old name of ``needle-gym train``, calls :func:`train_main`). They take ``argv`` (default ``sys.argv[1:]``) and return the
-exit status. Importing this module imports neither torch nor stable-baselines3 nor Ray.
+(``scripts/train_rl.py``, the old name of ``needle-gym train``, calls :func:`train_main`). They take ``argv``
+(default ``sys.argv[1:]``) and return the exit status. Importing this module imports neither torch nor
+stable-baselines3 nor Ray.
 """
 
 from __future__ import annotations
