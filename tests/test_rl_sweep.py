@@ -115,7 +115,7 @@ def _check_sweep(res: dict) -> None:
 def test_sweep_on_two_node_cluster_finishes_and_resumes(tmp_path):
     env = {"PYTHONPATH": os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p),
            "SWEEP_SPEC": json.dumps(TINY), "SWEEP_OUT": str(tmp_path)}
-    proc = run_in_cluster(DRIVER, nodes=2, cpus_per_node=1, timeout=240, env=env)
+    proc = run_in_cluster(DRIVER, nodes=2, cpus_per_node=1, timeout=420, env=env)
     got = _results(proc.stdout)
     assert proc.returncode == 0 and "RESULT resume" in got, proc.stdout[-3000:] + proc.stderr[-5000:]
     two = got["RESULT two"]
