@@ -40,22 +40,38 @@ print("TIME two %.1f" % (time.monotonic() - T0), flush=True)
 # 2. the same sweep one trial at a time, its driver killed (os._exit) a few seconds after the first trial finished,
 #    then resumed by a new driver
 KILLED = textwrap.dedent("""
-    import json, os
+    import glob, json, os
     from ray import tune
     from needle_gym.rl.sweep import run_sweep
+    SPEC, OUT = json.loads(os.environ["SWEEP_SPEC"]), os.environ["SWEEP_OUT"]
+
+    def stored_status():
+        files = sorted(glob.glob(os.path.join(OUT, "resume", "experiment_state-*.json")), key=os.path.getmtime)
+        try:
+            with open(files[-1]) as f:
+                data = json.load(f)
+        except (IndexError, OSError, ValueError):
+            return {}
+        return {t["trial_id"]: t["status"] for t in (json.loads(x[0]) for x in data["trial_data"])}
+
     class KillAfterFirst(tune.Callback):
+        # kill the driver once the experiment state in storage records the first trial as finished
         done = None
         def on_trial_complete(self, iteration, trials, trial, **info):
-            print("FIRST " + trial.trial_id, flush=True)
-            self.done = trial.trial_id
-        def on_trial_result(self, iteration, trials, trial, result, **info):
-            if self.done is not None and trial.trial_id != self.done:  # the second trial is under way
-                os._exit(3)
-    SPEC = json.loads(os.environ["SWEEP_SPEC"])
-    run_sweep({**SPEC, "name": "resume", "max_concurrent": 1}, out=os.environ["SWEEP_OUT"],
-              ray_address=os.environ["RAY_ADDRESS"], callbacks=[KillAfterFirst()], verbose=0)
+            if self.done is None:
+                print("FIRST " + trial.trial_id, flush=True)
+                self.done = trial.trial_id
+        def on_step_end(self, iteration, trials, **info):
+            if self.done is not None:
+                status = stored_status()
+                if status.get(self.done) == "TERMINATED":
+                    print("STORED " + json.dumps(status), flush=True)
+                    os._exit(3)
+    run_sweep({**SPEC, "name": "resume", "max_concurrent": 1}, out=OUT, ray_address=os.environ["RAY_ADDRESS"],
+              callbacks=[KillAfterFirst()], verbose=0)
     print("NOT KILLED", flush=True)
 """)
+
 
 p = subprocess.run([sys.executable, "-c", KILLED], capture_output=True, text=True,
                    env={**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "0"})
@@ -91,7 +107,7 @@ def _check_sweep(res: dict) -> None:
     from controllers.policy_file import policy_paths, read_policy
 
     trials = res["trials"]
-    assert [t["status"] for t in trials] == ["done", "done"]
+    assert [t["status"] for t in trials] == ["done", "done"], [t["error"] for t in trials]
     assert sorted(t["seed"] for t in trials) == [0, 1]
     for t in trials:
         assert all(os.path.exists(p) for p in policy_paths(t["policy"])), t["policy"]
@@ -123,6 +139,8 @@ def test_sweep_on_two_node_cluster_finishes_and_resumes(tmp_path):
     _check_sweep(two)
     # the interrupted sweep: its driver was killed after the first trial, the new driver restored it
     assert "rc=3" in got["KILLED"] and "NOT KILLED" not in got["KILLED"], got["KILLED"]
+    stored = json.loads(got["KILLED"].split("STORED ", 1)[1].split(" | ", 1)[0])
+    assert sorted(stored.values())[0] != "TERMINATED" and list(stored.values()).count("TERMINATED") == 1, stored
     res = got["RESULT resume"]
     assert res["resumed"]
     _check_sweep(res)

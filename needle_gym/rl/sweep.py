@@ -86,7 +86,22 @@ def _trainable(config: dict, *, spec_dict: dict, sweep_dir: str) -> None:
     eval_cb = learn(run, on_evaluation=report)
     save(run, eval_cb)
     if not eval_cb.rows:
+        _report_stored(tune, out, cfg)
+
+
+def _report_stored(tune, out: str, cfg) -> None:
+    """A restarted trial whose evaluations all ran before the restart (Tune persists its experiment state
+    asynchronously, so a driver killed just after a trial finished may restart it): report the trainer's stored
+    evaluation curve's last row with its best policy (``out/best``) instead of training again."""
+    path = os.path.join(out, "eval_curve.csv")
+    rows = list(csv.DictReader(open(path))) if os.path.exists(path) else []
+    if not rows or not os.path.exists(os.path.join(out, "best", "model.zip")):
         raise ValueError(f"trial {out}: no evaluation in {cfg.n_timesteps} timesteps (eval_freq={cfg.eval_freq})")
+    rmse = [float(r["tracking_rmse_mm"]) for r in rows]
+    last = rows[-1]
+    tune.report(dict(eval_rmse=rmse[-1], best_eval_rmse=min(rmse), mean_reward=float(last["mean_reward"]),
+                     timesteps=int(last["timesteps"]), seed=cfg.seed, terminated=int(last["terminated"])),
+                checkpoint=tune.Checkpoint.from_directory(os.path.join(out, "best")))
 
 
 def _searcher(spec: SweepSpec):
