@@ -212,3 +212,14 @@ def test_cli_sweep_rejects_a_bad_file_naming_the_key(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["sweep", "--help"])
     assert "Tuner.restore" in capsys.readouterr().out
+
+
+def test_importing_the_sweep_modules_imports_no_ray():
+    import subprocess
+    import sys
+
+    code = ("import sys, needle_gym.rl.sweep, needle_gym.rl.sweep_spec, needle_gym.rl.cli; "
+            "print(sorted(m for m in sys.modules if m == 'ray' or m.startswith('ray.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": ROOT}).stdout
+    assert out.strip() == "[]", out

@@ -7,7 +7,11 @@
   checkpoints, ``resume``, TensorBoard; the policy written through :mod:`controllers.policy_file`.
 * :mod:`needle_gym.rl.vec_wrappers` — action repeat and observation history as SB3 ``VecEnvWrapper`` s on any
   VecEnv.
-* :mod:`needle_gym.rl.cli` — the ``train`` and ``evaluate`` command lines (``train_main``, ``evaluate_main``).
+* :mod:`needle_gym.rl.cli` — the ``train``, ``evaluate`` and ``sweep`` command lines (``train_main``,
+  ``evaluate_main``, ``sweep_main``).
+* :func:`needle_gym.rl.sweep.run_sweep` — seeds and hyperparameter searches on Ray Tune from a YAML sweep file
+  (:mod:`needle_gym.rl.sweep_spec`), each trial reporting its evaluation tracking RMSE with a policy checkpoint,
+  a leaderboard over seeds, resume (``Tuner.restore``); Ray imported only there.
 * :func:`needle_gym.rl.evaluate.evaluate_controller` — closed-loop tracking RMSE of any controller (a
   trained policy through :class:`controllers.policy.PolicyController`, feedback linearisation, ...) over N
   seeded runs of the native vector env.

@@ -152,7 +152,9 @@ def leaderboard(trials: list[dict], *, mode: str = "min") -> list[dict]:
         g["seeds"].append(t.get("seed"))
     rows = []
     for g in groups.values():
-        s = np.asarray(g["scores"])
+        pairs = sorted(zip(g["seeds"], g["scores"]), key=lambda p: (p[0] is None, p[0] or 0))
+        g["seeds"] = [p[0] for p in pairs]
+        s = np.asarray([p[1] for p in pairs])
         n = len(s)
         std = float(s.std(ddof=1)) if n > 1 else math.nan
         ci = float(stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else math.nan
