@@ -86,6 +86,12 @@ for t in first:
 print("BEFORE " + json.dumps(before), flush=True)
 res = run_sweep({**SPEC, "name": "resume", "max_concurrent": 1}, out=OUT, ray_address=address, verbose=0)
 print("RESULT resume " + json.dumps(summary(res)), flush=True)
+import glob  # the stored experiment states, oldest first (for a failure's message)
+states = []
+for f in sorted(glob.glob(os.path.join(d, "experiment_state-*.json")), key=os.path.getmtime):
+    with open(f) as fh:
+        states.append([(json.loads(x[0])["trial_id"], json.loads(x[0])["status"]) for x in json.load(fh)["trial_data"]])
+print("STATES " + json.dumps(states), flush=True)
 print("TIME resume %.1f" % (time.monotonic() - T0), flush=True)
 '''
 
@@ -93,7 +99,7 @@ print("TIME resume %.1f" % (time.monotonic() - T0), flush=True)
 def _results(stdout: str) -> dict:
     out = {}
     for line in stdout.splitlines():
-        for tag in ("RESULT two ", "RESULT resume ", "BEFORE "):
+        for tag in ("RESULT two ", "RESULT resume ", "BEFORE ", "STATES "):
             if line.startswith(tag):
                 out[tag.strip()] = json.loads(line[len(tag):])
         if line.startswith("KILLED "):
@@ -143,6 +149,7 @@ def test_sweep_on_two_node_cluster_finishes_and_resumes(tmp_path):
     assert sorted(stored.values())[0] != "TERMINATED" and list(stored.values()).count("TERMINATED") == 1, stored
     res = got["RESULT resume"]
     assert res["resumed"]
+    assert len(res["trials"]) == 2, (got["KILLED"], got.get("STATES"), proc.stdout[-4000:])
     _check_sweep(res)
     (first,) = got["BEFORE"]
     with open(os.path.join(res["dir"], "runs", first, "eval_curve.csv")) as f:
