@@ -46,7 +46,8 @@ KILLED = textwrap.dedent("""
     SPEC, OUT = json.loads(os.environ["SWEEP_SPEC"]), os.environ["SWEEP_OUT"]
 
     def stored_status():
-        files = sorted(glob.glob(os.path.join(OUT, "resume", "experiment_state-*.json")), key=os.path.getmtime)
+        # the experiment state the sweep restores from: its last readable copy (needle_gym.rl.sweep._state_keeper)
+        files = sorted(glob.glob(os.path.join(OUT, "resume", "experiment_state-*.json.ok")), key=os.path.getmtime)
         try:
             with open(files[-1]) as f:
                 data = json.load(f)
@@ -55,7 +56,7 @@ KILLED = textwrap.dedent("""
         return {t["trial_id"]: t["status"] for t in (json.loads(x[0]) for x in data["trial_data"])}
 
     class KillAfterFirst(tune.Callback):
-        # kill the driver once the experiment state in storage records the first trial as finished
+        # kill the driver once the kept experiment state records the first trial as finished
         done = None
         def on_trial_complete(self, iteration, trials, trial, **info):
             if self.done is None:
@@ -89,8 +90,12 @@ print("RESULT resume " + json.dumps(summary(res)), flush=True)
 import glob  # the stored experiment states, oldest first (for a failure's message)
 states = []
 for f in sorted(glob.glob(os.path.join(d, "experiment_state-*.json")), key=os.path.getmtime):
-    with open(f) as fh:
-        states.append([(json.loads(x[0])["trial_id"], json.loads(x[0])["status"]) for x in json.load(fh)["trial_data"]])
+    try:
+        with open(f) as fh:
+            states.append([(json.loads(x[0])["trial_id"], json.loads(x[0])["status"])
+                           for x in json.load(fh)["trial_data"]])
+    except ValueError as e:
+        states.append(f"{f}: {e}")
 print("STATES " + json.dumps(states), flush=True)
 print("TIME resume %.1f" % (time.monotonic() - T0), flush=True)
 '''

@@ -136,6 +136,59 @@ def _copy_policy(src_dir: str, stem: str) -> str:
     return policy_paths(stem)[0]
 
 
+def _state_keeper(sweep_dir: str):
+    """A Tune callback that keeps the last readable copy of the experiment state beside it (``<file>.ok``,
+    replaced atomically, checked at most once a second). Why our own: Tune writes its experiment state in place, so
+    a driver killed while writing leaves an empty or cut file, and ``Tuner.restore`` then restarts the whole
+    sweep from scratch (seen here with a driver killed between two trials); :func:`_repair_state` puts the copy
+    back before the restore."""
+    import glob
+    import time
+
+    from ray import tune
+
+    class KeepState(tune.Callback):
+        def __init__(self):
+            self.last, self.seen = 0.0, {}
+
+        def on_step_end(self, iteration, trials, **info):
+            if time.monotonic() - self.last < 1.0:
+                return
+            self.last = time.monotonic()
+            for path in glob.glob(os.path.join(sweep_dir, "experiment_state-*.json")):
+                try:
+                    with open(path, "rb") as f:
+                        data = f.read()
+                    json.loads(data)
+                except (OSError, ValueError):
+                    continue
+                if self.seen.get(path) != data:
+                    with open(path + ".ok.tmp", "wb") as f:
+                        f.write(data)
+                    os.replace(path + ".ok.tmp", path + ".ok")
+                    self.seen[path] = data
+
+    return KeepState()
+
+
+def _repair_state(sweep_dir: str) -> list[str]:
+    """Put back the last readable copy (``.ok``) of every experiment state file that does not parse; return the
+    files repaired."""
+    import glob
+
+    repaired = []
+    for path in glob.glob(os.path.join(sweep_dir, "experiment_state-*.json")):
+        try:
+            with open(path) as f:
+                json.load(f)
+        except (OSError, ValueError):
+            if os.path.exists(path + ".ok"):
+                shutil.copyfile(path + ".ok", path + ".tmp")
+                os.replace(path + ".tmp", path)
+                repaired.append(path)
+    return repaired
+
+
 def leaderboard(trials: list[dict], *, mode: str = "min") -> list[dict]:
     """Per hyperparameter configuration (``trials``' ``params``), the scores over its seeds: ``n``, ``seeds``,
     ``mean``, ``std`` (ddof 1), ``ci95`` (half-width of the t interval of the mean), ``min``, ``max``; best mean
@@ -221,7 +274,10 @@ def run_sweep(spec: SweepSpec | str | dict, *, out: str = DEFAULT_OUT, ray_addre
     trainable = tune.with_resources(tune.with_parameters(_trainable, spec_dict=spec.to_dict(), sweep_dir=sweep_dir),
                                     {"cpu": spec.cpus_per_trial})
     resumed = tune.Tuner.can_restore(sweep_dir)
+    callbacks = [*(callbacks or []), _state_keeper(sweep_dir)]
     if resumed:
+        for path in _repair_state(sweep_dir):
+            print(f"{path}: cut off (a killed driver); restored its last readable copy")
         tuner = tune.Tuner.restore(sweep_dir, trainable=trainable, resume_unfinished=True, resume_errored=True)
     else:
         tuner = tune.Tuner(

@@ -211,7 +211,9 @@ def learn(run: TrainingRun, *, on_evaluation=None):
                                  save_vecnormalize=bool(c.normalize))
     state_cb = TrainStateCallback(os.path.join(c.out, "train_state.json"), every=every, t0=t0)
     remaining = max(c.n_timesteps - run.start_steps, 0)
-    model.learn(remaining, callback=CallbackList([ckpt_cb, eval_cb, state_cb]), progress_bar=c.progress_bar,
+    # the evaluation before the checkpoint of the same step: a run resumed from the checkpoint at step n has had
+    # (and reported) its evaluation at n, else a run stopped between the two would skip that evaluation for good
+    model.learn(remaining, callback=CallbackList([eval_cb, ckpt_cb, state_cb]), progress_bar=c.progress_bar,
                 reset_num_timesteps=not run.resumed, tb_log_name=c.algo.lower())
     return eval_cb
 
