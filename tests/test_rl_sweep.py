@@ -235,3 +235,23 @@ def test_importing_the_sweep_modules_imports_no_ray():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHONPATH": ROOT}).stdout
     assert out.strip() == "[]", out
+
+
+def test_a_cut_experiment_state_is_put_back_from_its_last_readable_copy(tmp_path):
+    """Tune writes its experiment state in place; a driver killed meanwhile leaves a cut file (seen: empty), from
+    which Tuner.restore would restart the whole sweep. The sweep's callback keeps the last readable copy and
+    _repair_state puts it back (no Ray process: the callback is called directly)."""
+    pytest.importorskip("ray.tune")
+    from needle_gym.rl.sweep import _repair_state, _state_keeper
+
+    path = tmp_path / "experiment_state-2026-01-01_00-00-00.json"
+    good = json.dumps({"trial_data": [["{}", "{}"]], "runner_data": {}, "stats": {}})
+    path.write_text(good)
+    keeper = _state_keeper(str(tmp_path))
+    keeper.on_step_end(iteration=0, trials=[])
+    path.write_text(good[: len(good) // 2])  # cut while being written
+    keeper.last = 0.0
+    keeper.on_step_end(iteration=1, trials=[])  # an unreadable state is not kept
+    assert _repair_state(str(tmp_path)) == [str(path)]
+    assert path.read_text() == good
+    assert _repair_state(str(tmp_path)) == []  # a readable state is left alone
