@@ -38,7 +38,7 @@ from . import linalg
 from .base import BatchFilter, Diagnostics
 from .config import SigmaPointConfig
 from .robust import check_robust_options, from_options
-from .validation import as_measurement, check_callable
+from .validation import as_measurement, as_real, check_callable
 
 __all__ = ["ExtendedKalmanFilter", "central_difference_jacobian"]
 
@@ -60,18 +60,18 @@ def _fd_points(x: np.ndarray, fd_step: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def central_difference_jacobian(
-    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, fd_step: float = _FD_STEP
+    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, fd_step: float = _FD_STEP, *, name: str = "the model"
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(f(x), J)`` for a batched ``f: (B, k, n) -> (B, k, d)`` at ``x (B, n)``; ``J (B, d, n)``.
 
-    One call of ``f`` on the ``2n + 1`` points ``[x, x + h_i e_i, x - h_i e_i]``.
+    One call of ``f`` on the ``2n + 1`` points ``[x, x + h_i e_i, x - h_i e_i]``; ``name`` names ``f`` in errors.
     """
     x = np.asarray(x, dtype=np.float64)
     B, n = x.shape
     X, h2 = _fd_points(x, fd_step)
-    FX = np.asarray(f(X), dtype=np.float64)
+    FX = as_real(f"the value {name} returned", f(X))
     if FX.ndim != 3 or FX.shape[:2] != (B, 2 * n + 1):
-        raise ValueError(f"the model must return (B, k, d) for points of shape {X.shape}, got shape {FX.shape}")
+        raise ValueError(f"{name} must return (B, k, d) for points of shape {X.shape}, got shape {FX.shape}")
     J = (FX[:, 1 : n + 1, :] - FX[:, n + 1 :, :]) / h2[:, :, None]  # (B, n, d): row i = d f / d x_i
     return FX[:, 0, :], J.swapaxes(-1, -2)
 
@@ -131,7 +131,8 @@ class ExtendedKalmanFilter(BatchFilter):
             check_callable("F_jacobian", F_jacobian)
         if H_jacobian is not None:
             check_callable("H_jacobian", H_jacobian)
-        if not (math.isfinite(fd_step) and fd_step > 0):
+        ok = isinstance(fd_step, (int, float, np.integer, np.floating)) and not isinstance(fd_step, bool)
+        if not (ok and math.isfinite(fd_step) and fd_step > 0):
             raise ValueError(f"fd_step must be a finite relative step > 0, got fd_step={fd_step!r}")
         self.F_jacobian, self.H_jacobian = F_jacobian, H_jacobian
         self.fd_step = float(fd_step)
@@ -144,20 +145,6 @@ class ExtendedKalmanFilter(BatchFilter):
         """Rows ``bad`` (not yet diverged) failed in ``step``: raise, or mark them diverged."""
         self._fail(bad, step, what, cholesky=cholesky, hint="Use on_failure='mark'" if cholesky else None)
 
-    @staticmethod
-    def _nonfinite_rows(*arrays: np.ndarray) -> np.ndarray | None:
-        """Rows with NaN/inf in any of the ``(B, ...)`` arrays, or None: a quick test first (a sum is finite when
-        every term is, barring overflow of the sum itself, which only sends it to the exact test)."""
-        for a in arrays:
-            if not math.isfinite(sum(a.ravel().tolist()) if a.size <= 32 else float(a.sum())):
-                break
-        else:
-            return None
-        bad = np.zeros(arrays[0].shape[0], dtype=bool)
-        for a in arrays:
-            bad |= ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
-        return bad
-
     def predict(self, u=None) -> None:
         """``x- = f(x, u)``, ``P- = F P F^T + Q``."""
         B, n = self._B, self._n
@@ -165,13 +152,13 @@ class ExtendedKalmanFilter(BatchFilter):
         u2 = None if u3 is None else u3[:, 0, :]
         x = self.x
         if self.F_jacobian is None:
-            xf, F = central_difference_jacobian(lambda X: self.fx(X, u3), x, self.fd_step)
+            xf, F = central_difference_jacobian(lambda X: self.fx(X, u3), x, self.fd_step, name="fx")
         else:
-            xf = np.asarray(self.fx(x[:, None, :], u3), dtype=np.float64)
+            xf = as_real("the value fx returned", self.fx(x[:, None, :], u3))
             if xf.shape != (B, 1, n):
                 raise ValueError(f"fx must return shape {(B, 1, n)} for points of shape {(B, 1, n)}, got {xf.shape}")
             xf = xf[:, 0, :]
-            F = np.asarray(self.F_jacobian(x, u2), dtype=np.float64)
+            F = as_real("the value F_jacobian returned", self.F_jacobian(x, u2))
             if F.shape != (B, n, n):
                 raise ValueError(f"F_jacobian must return shape {(B, n, n)}, got shape {F.shape}")
         if xf.shape != (B, n):
@@ -195,10 +182,14 @@ class ExtendedKalmanFilter(BatchFilter):
         y, skip = as_measurement(y, B, p)
         x, P = self.x_prior, self.P_prior
         if self.H_jacobian is None:
-            yp, H = central_difference_jacobian(self.hx, x, self.fd_step)
+            yp, H = central_difference_jacobian(self.hx, x, self.fd_step, name="hx")
         else:
-            yp = np.asarray(self.hx(x[:, None, :]), dtype=np.float64)[:, 0, :]
-            H = np.asarray(self.H_jacobian(x), dtype=np.float64)
+            yp = as_real("the value hx returned", self.hx(x[:, None, :]))
+            if yp.ndim != 3 or yp.shape[:2] != (B, 1):
+                raise ValueError(f"hx must return shape ({B}, 1, {p}) for points of shape {(B, 1, n)}, got shape "
+                                 f"{yp.shape}")
+            yp = yp[:, 0, :]
+            H = as_real("the value H_jacobian returned", self.H_jacobian(x))
             if H.shape != (B, p, n):
                 raise ValueError(f"H_jacobian must return shape {(B, p, n)}, got shape {H.shape}")
         if yp.shape != (B, p):
@@ -250,13 +241,7 @@ class ExtendedKalmanFilter(BatchFilter):
             K = PHt @ Sinv
             xn = x + (K @ e[:, :, None])[:, :, 0]
             Pn = linalg.symmetrize(P - K @ S @ K.swapaxes(-1, -2))
-        bad = self._nonfinite_rows(xn, Pn)
-        if bad is not None:
-            if skip is not None:
-                bad &= ~skip
-            self._failed(bad, "update", "updated state x or covariance P")
-            if self._mark:
-                skip = bad if skip is None else (skip | bad)
+        skip = self._fail_update(xn, Pn, skip)
         if skip is not None:
             xn = np.where(skip[:, None], x, xn)
             Pn = np.where(skip[:, None, None], P, Pn)

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 import pytest
-from ray_namespace import can_run_cluster, run_in_cluster
+from ray_namespace import SKIP_REASON, run_in_cluster
 
 from needle_gym.rl.sweep import leaderboard
 from needle_gym.rl.sweep_spec import EXAMPLE, load_sweep
@@ -138,7 +138,7 @@ def _check_sweep(res: dict) -> None:
 
 
 @pytest.mark.ray
-@pytest.mark.skipif(not can_run_cluster(), reason="needs root, unshare, ip and the ray command")
+@pytest.mark.skipif(SKIP_REASON is not None, reason=SKIP_REASON or "")
 def test_sweep_on_two_node_cluster_finishes_and_resumes(tmp_path):
     env = {"PYTHONPATH": os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p),
            "SWEEP_SPEC": json.dumps(TINY), "SWEEP_OUT": str(tmp_path)}
