@@ -138,7 +138,7 @@ def _copy_policy(src_dir: str, stem: str) -> str:
 
 def _state_keeper(sweep_dir: str):
     """A Tune callback that keeps the last readable copy of the experiment state beside it (``<file>.ok``,
-    replaced atomically, checked at most once a second). Why our own: Tune writes its experiment state in place, so
+    replaced atomically, checked at most every 0.2 s). Why our own: Tune writes its experiment state in place, so
     a driver killed while writing leaves an empty or cut file, and ``Tuner.restore`` then restarts the whole
     sweep from scratch (seen here with a driver killed between two trials); :func:`_repair_state` puts the copy
     back before the restore."""
@@ -152,7 +152,7 @@ def _state_keeper(sweep_dir: str):
             self.last, self.seen = 0.0, {}
 
         def on_step_end(self, iteration, trials, **info):
-            if time.monotonic() - self.last < 1.0:
+            if time.monotonic() - self.last < 0.2:
                 return
             self.last = time.monotonic()
             for path in glob.glob(os.path.join(sweep_dir, "experiment_state-*.json")):
@@ -274,7 +274,7 @@ def run_sweep(spec: SweepSpec | str | dict, *, out: str = DEFAULT_OUT, ray_addre
     trainable = tune.with_resources(tune.with_parameters(_trainable, spec_dict=spec.to_dict(), sweep_dir=sweep_dir),
                                     {"cpu": spec.cpus_per_trial})
     resumed = tune.Tuner.can_restore(sweep_dir)
-    callbacks = [*(callbacks or []), _state_keeper(sweep_dir)]
+    callbacks = [_state_keeper(sweep_dir), *(callbacks or [])]  # first: later callbacks see the kept state
     if resumed:
         for path in _repair_state(sweep_dir):
             print(f"{path}: cut off (a killed driver); restored its last readable copy")
