@@ -98,7 +98,7 @@ def _results(stdout: str) -> dict:
     return out
 
 
-def _check_sweep(res: dict) -> None:
+def _check_sweep(res: dict, resumed=()) -> None:
     """Two finished trials (seeds 0, 1) with a policy file each whose selection is the trial's best score, and
     a leaderboard of one configuration whose mean and spread are those of the two scores."""
     from controllers.policy_file import policy_paths, read_policy
@@ -113,8 +113,11 @@ def _check_sweep(res: dict) -> None:
         assert rec.meta["config"]["seed"] == t["seed"]
         with open(os.path.join(res["dir"], "runs", t["trial_id"], "eval_curve.csv")) as f:
             rmse = [float(r.split(",")[4]) for r in f.read().splitlines()[1:]]
-        # the trainer's own curve (a trial stopped and resumed from its checkpoint may evaluate a step twice)
-        assert len(rmse) >= 2 and t["score"] == pytest.approx(min(rmse), rel=1e-12)
+        # the trainer's own curve; a trial stopped and resumed from its checkpoint may evaluate a step twice, and
+        # an evaluation whose report was in flight at the stop is not Tune's: its score is one of the curve's
+        assert len(rmse) >= 2 and min(abs(t["score"] - r) for r in rmse) <= 1e-12 * t["score"]
+        if t["trial_id"] not in resumed:
+            assert t["score"] == pytest.approx(min(rmse), rel=1e-12)
     (row,) = res["leaderboard"]
     scores = np.array([t["score"] for t in trials])
     assert row["n"] == 2 and sorted(row["seeds"]) == [0, 1]
@@ -140,8 +143,8 @@ def test_sweep_on_two_node_cluster_finishes_and_resumes(tmp_path):
     res = got["RESULT resume"]
     assert res["resumed"]
     assert len(res["trials"]) == 2, (got["KILLED"], got.get("STATES"), proc.stdout[-4000:])
-    _check_sweep(res)
     (first,) = got["BEFORE"]
+    _check_sweep(res, resumed=[t["trial_id"] for t in res["trials"] if t["trial_id"] != first])
     with open(os.path.join(res["dir"], "runs", first, "eval_curve.csv")) as f:
         assert f.read() == got["BEFORE"][first]  # the finished trial did not run again
     (rj,) = [os.path.join(r, "result.json") for r, _, fs in os.walk(res["dir"]) if first in os.path.basename(r)
