@@ -14,16 +14,17 @@ def test_rows_files_and_resume(tmp_path):
     extra = {"open loop": lambda s: OpenLoop()}
     r = run_baselines(str(tmp_path), n_runs=3, settings=["u_max = 0.01"], extra_rows=extra, log=lambda *_: None)
     names = [row["controller"] for row in r["rows"]]
-    assert names == ["FL, default (-0.1 x3)", "FL, tuned", "bounded FL, tuned", "open loop"]
+    assert names == ["FL, default (-0.1 x3)", "FL, tuned", "bounded FL, tuned", "MPC", "open loop"]
     # an independent evaluation of the extra row on test seeds 0..2 gives the table's number: same seeds, same feed
     s = get_setting("u_max = 0.01")
     ref = evaluate_controller(OpenLoop(), n_runs=3, seed=0, **s.env())
-    assert r["rows"][3]["rmse_mm"] == ref["rmse_mm"] and r["rows"][3]["terminated"] == ref["terminated"]
+    assert r["rows"][4]["rmse_mm"] == ref["rmse_mm"] and r["rows"][4]["terminated"] == ref["terminated"]
+    assert "n_moves=60" in r["rows"][3]["design"]  # MPC with the setting's validated horizon
     assert r["rows"][0]["design"].startswith("FeedbackLinearization(") and "u_max=0.01" in r["rows"][0]["design"]
     md = (tmp_path / "baselines.md").read_text()
     assert "test seeds 0..2" in md and "open loop" in md
     with open(tmp_path / "baselines.csv") as f:
-        assert len(list(csv.DictReader(f))) == 4
+        assert len(list(csv.DictReader(f))) == 5
     again = run_baselines(str(tmp_path), n_runs=3, settings=["u_max = 0.01"], extra_rows=extra, log=lambda *_: None)
     assert [x["rmse_mm"] for x in again["rows"]] == [x["rmse_mm"] for x in r["rows"]]
 

@@ -99,7 +99,9 @@ def test_closed_loop_tuned_rows_exist_and_run():
     from needle_gym.studies.closed_loop import TUNED_ROWS, _row_def, closed_loop_cell
 
     rec = tuning.load_record()["settings"]
-    assert set(TUNED_ROWS) == {"asvd-ukf + tuned FL", "asvd-ukf + bounded FL"}
+    assert set(TUNED_ROWS) == {"asvd-ukf + tuned FL", "asvd-ukf + bounded FL", "asvd-ukf + MPC"}
+    mpc, _, _ = _row_def(TUNED_ROWS["asvd-ukf + MPC"], "paper-table3")
+    assert type(mpc).__name__ == "MPC" and mpc.n_moves == 30
     ctrl, filt, kw = _row_def(TUNED_ROWS["asvd-ukf + bounded FL"], "wide-start")
     assert filt == "asvd-ukf" and ctrl.rho == rec["wide-start"]["bounded"]["rho"]
     np.testing.assert_array_equal(ctrl.K, FeedbackLinearization(poles=rec["wide-start"]["bounded"]["poles"]).K)

@@ -20,20 +20,26 @@ from ..seeds import TEST_SEEDS
 from .settings import FILTER, get_setting, list_settings
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
-__all__ = ["builtin_rows", "run_baselines"]
+__all__ = ["ROW_RUNS", "builtin_rows", "run_baselines"]
 
 _METRICS = ("rmse_mm", "run_rmse_mean_mm", "run_rmse_ci95_mm", "terminated", "final_abs_err_mm", "n_runs")
 
 
+#: rows that run on fewer seeds (the first ``n`` of the table's): MPC costs about 100x FL per step
+ROW_RUNS = {"MPC": 200}
+
+
 def builtin_rows() -> dict:
-    """``{name: callable(setting) -> controller}``: default FL, tuned FL, tuned bounded FL."""
+    """``{name: callable(setting) -> controller}``: default FL, tuned FL, tuned bounded FL, MPC."""
     from ..rl.evaluate import fl_controller
+    from .mpc_eval import mpc_for_setting
     from .tuning import tuned_controller
 
     return {
         "FL, default (-0.1 x3)": lambda s: fl_controller(s.u_max),
         "FL, tuned": lambda s: tuned_controller(s.name, "fl"),
         "bounded FL, tuned": lambda s: tuned_controller(s.name, "bounded"),
+        "MPC": lambda s: mpc_for_setting(s.name),
     }
 
 
@@ -58,18 +64,20 @@ def run_baselines(out_dir: str = "results/baselines", *, n_runs: int = 1000, see
         setting = get_setting(name)
         for row, make in rows_def.items():
             ctrl = make(setting)
-            key = dict(study="baselines", setting=name, row=row, controller=repr(ctrl), n_runs=n_runs, seed=seed)
-            r = store.get_or_compute(key, lambda c=ctrl, s=setting: _evaluate(c, s, n_runs, seed))
+            n = min(n_runs, ROW_RUNS.get(row, n_runs))
+            key = dict(study="baselines", setting=name, row=row, controller=repr(ctrl), n_runs=n, seed=seed)
+            r = store.get_or_compute(key, lambda c=ctrl, s=setting, n=n: _evaluate(c, s, n, seed))
             rows.append(dict(setting=name, controller=row, **{k: r[k] for k in _METRICS},
                              wall_s=r.get("wall_s", float("nan")), design=repr(ctrl)))
-            log(f"  {name:18s} {row:26s} RMSE {r['rmse_mm']:.4f} mm, terminated {r['terminated']}/{n_runs}")
+            log(f"  {name:18s} {row:26s} RMSE {r['rmse_mm']:.4f} mm, terminated {r['terminated']}/{n}")
     for r in rows:
         r["ci"] = f"{r['run_rmse_mean_mm']:.4f} +/- {r['run_rmse_ci95_mm']:.4f}"
         r["term"] = f"{r['terminated']}/{r['n_runs']}"
     cols = ["setting", "controller", "rmse_mm", "ci", "term", "final_abs_err_mm"]
     heads = ["setting", "controller", "tracking RMSE (mm)", "per-run RMSE (mm, 95 % CI)", "terminated",
              "final |e| (mm)"]
-    md = (f"Baselines on test seeds {seed}..{seed + n_runs - 1}, every controller fed the env's {FILTER} "
+    md = (f"Baselines on test seeds {seed}..{seed + n_runs - 1} (rows with fewer runs: the first ones, "
+          f"{ROW_RUNS}), every controller fed the env's {FILTER} "
           "(a terminated run is charged x_limit for its remaining periods); written by `needle-gym baselines`.\n\n"
           + markdown_table(rows, cols, heads))
     atomic_write(os.path.join(out_dir, "baselines.md"), md)

@@ -35,7 +35,8 @@ CURVATURE_ROWS = ("ukf", "robust-ukf")
 #: that is a comparison setting (paper-table3, wide-start, outliers-dropouts) the gains tuned for it, on the others
 #: (breathing, tissue-layers) paper-table3's
 TUNED_ROWS = {name: _Row(name, "asvd-ukf", controller=kind)
-              for name, kind in (("asvd-ukf + tuned FL", "tuned-fl"), ("asvd-ukf + bounded FL", "bounded-fl"))}
+              for name, kind in (("asvd-ukf + tuned FL", "tuned-fl"), ("asvd-ukf + bounded FL", "bounded-fl"),
+                                 ("asvd-ukf + MPC", "mpc"))}
 CONSISTENCY_SCENARIO = "paper-table3"  # the scenario of consistency.png
 SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
 _SETTINGS_VERSION = 2  # 2: the cells hold the consistency figures (NEES, NIS)

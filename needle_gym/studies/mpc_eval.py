@@ -13,12 +13,23 @@ import time
 
 import numpy as np
 
-__all__ = ["SETTING_TUNING", "evaluate_mpc", "tune_mpc", "time_solvers"]
+__all__ = ["SETTING_TUNING", "mpc_for_setting", "evaluate_mpc", "tune_mpc", "time_solvers"]
 
 #: Per-setting departures from ``controllers.MPC_DEFAULTS``, chosen with :func:`tune_mpc` on validation seeds
 #: 5000..5029 (30 runs): at u_max = 0.01 rad/s gamma turns at most 0.3 rad in the default 30 s horizon; of the
 #: default, 30 moves of 2 s and 60 moves of 1 s (both a 60 s horizon), the last had the lowest validation RMSE.
 SETTING_TUNING = {"u_max = 0.01": dict(n_moves=60)}
+
+
+def mpc_for_setting(setting_name: str, u_max: float | None = None):
+    """``controllers.MPC`` with :data:`SETTING_TUNING` of ``setting_name`` (a comparison setting) at ``u_max``
+    (default: the setting's)."""
+    from controllers import MPC
+
+    from .settings import get_setting
+
+    st = get_setting(setting_name)
+    return MPC(u_max=st.u_max if u_max is None else u_max, **SETTING_TUNING.get(st.name, {}))
 
 
 def _settings(settings):

@@ -11,8 +11,9 @@ __all__ = ["CONTROLLERS", "Row"]
 #: controller kinds of a :class:`Row`: ``"fl"`` is feedback linearisation at its default gains; ``"tuned-fl"`` and
 #: ``"bounded-fl"`` the tuned FL and the tuned curvature-limit-aware FL of :mod:`needle_gym.studies.tuning`, with
 #: the gains of the comparison setting that is the row's scenario, else paper-table3's
-#: (:func:`~needle_gym.studies.tuning.setting_for_scenario`).
-CONTROLLERS = ("fl", "tuned-fl", "bounded-fl")
+#: (:func:`~needle_gym.studies.tuning.setting_for_scenario`); ``"mpc"`` :class:`controllers.MPC` with that
+#: setting's validated departures (:func:`~needle_gym.studies.mpc_eval.mpc_for_setting`).
+CONTROLLERS = ("fl", "tuned-fl", "bounded-fl", "mpc")
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,10 @@ class Row:
             return FeedbackLinearization()
         from .tuning import setting_for_scenario, tuned_controller
 
+        if self.controller == "mpc":
+            from .mpc_eval import mpc_for_setting
+
+            return mpc_for_setting(setting_for_scenario(scenario))
         kind = "fl" if self.controller == "tuned-fl" else "bounded"
         return tuned_controller(setting_for_scenario(scenario), kind)
 
