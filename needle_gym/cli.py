@@ -390,8 +390,8 @@ SUBCOMMANDS = {
         _add_tune, _tune),
     "baselines": (
         "default, tuned and bounded FL per comparison setting on test seeds -> results/baselines/",
-        "The baselines table: per comparison setting, default FL, tuned FL and the tuned bounded FL, on test "
-        "seeds 0 .. runs - 1, all fed the env's ASVD-UKF: tracking RMSE, per-run 95 % interval, terminations, "
+        "The baselines table: per comparison setting, default FL, tuned FL, the tuned bounded FL and MPC (on the "
+        "first 200 runs), on test seeds 0 .. runs - 1, all fed the env's ASVD-UKF: tracking RMSE, per-run 95 % interval, terminations, "
         "final |e|, into results/baselines/baselines.md and .csv.", _add_baselines, _baselines),
     "demo": (
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
