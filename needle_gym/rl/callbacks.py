@@ -25,7 +25,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from controllers.policy_file import write_policy
+from controllers.policy_file import git_commit, write_policy
 
 from .config import ENV_ID, TrainConfig
 
@@ -150,10 +150,13 @@ class TrainStateCallback(BaseCallback):
 
 class PolicyWriter:
     """Saves the run's policies (:func:`controllers.policy_file.write_policy`): the effective settings
-    (``config``), the observation names of one frame, and a training block with the wall time since ``t0``."""
+    (``config``), the observation names of one frame, the git commit of the code at the run's start (read once
+    here, so a commit made while the run trains is not recorded as its code) and a training block with the wall
+    time since ``t0``."""
 
     def __init__(self, config: TrainConfig, *, obs_names, t0: float):
         self.config, self.obs_names, self.t0 = config, list(obs_names), t0
+        self.commit = git_commit()
 
     def training_block(self, model) -> dict:
         import stable_baselines3 as sb3
@@ -172,4 +175,4 @@ class PolicyWriter:
                             action_repeat=c.action_repeat, history=c.history, history_stride=c.history_stride,
                             history_reduce=c.history_reduce, obs_names=self.obs_names, normalize=c.normalize,
                             training_reward=c.reward, config=c.to_dict(), training=self.training_block(model),
-                            selection=selection)
+                            selection=selection, commit=self.commit)

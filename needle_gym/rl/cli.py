@@ -84,14 +84,15 @@ def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
     a("--action-repeat", type=int, default=None, help="control periods each action is held (default from the "
                                                       "YAML: 10)")
     a("--u-max", type=float, default=None, help="largest rotation speed, rad/s (env default 0.5)")
-    a("--seed", type=int, default=None, help="seed of the model and of the training envs (env i: seed + i; "
-                                             f"default {d('seed')})")
+    a("--seed", type=int, default=None, help="seed of the model and of the run (training env i starts at "
+                                             f"needle_gym.seeds.training_seed(seed) + i; default {d('seed')})")
     a("--n-timesteps", type=float, default=None, help="SB3 timesteps (decisions over all envs; default from the "
                                                       "YAML)")
     a("--out", default=None, help="run folder (default results/rl/runs/<algo>-<obs>-<scenario>-s<seed>)")
     a("--eval-freq", type=float, default=None, help="timesteps between evaluations (default from the YAML)")
     a("--n-eval-envs", type=int, default=None, help="episodes per evaluation, one per env (default from the YAML)")
-    a("--eval-seed", type=int, default=None, help=f"fixed seed of the evaluation env (default {d('eval_seed')})")
+    a("--eval-seed", type=int, default=None,
+      help=f"fixed seed of the evaluation env, inside needle_gym.seeds.SELECTION_SEEDS (default {d('eval_seed')})")
     a("--checkpoint-freq", type=float, default=None, help="timesteps between checkpoints (default from the YAML, "
                                                           f"else {d('checkpoint_freq')})")
     a("--init-from", default=None,

@@ -38,6 +38,8 @@ import yaml
 from controllers.history import HISTORY_REDUCE, history_window
 from controllers.observation import OBS_MODES
 
+from ..seeds import SELECTION_SEEDS, check_disjoint, training_seed
+
 __all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TrainConfig", "load_hyperparams", "split_hyperparams", "parse_override",
            "env_settings", "field_default"]
 
@@ -163,9 +165,11 @@ class TrainConfig:
     envs; one decision is ``action_repeat`` control periods. ``env_kwargs``: the env's settings (``obs_mode``,
     ``filter``, ``scenario``, ``u_max``, ...); ``hyperparams``: the algorithm's constructor arguments as in the
     YAML (zoo strings unconverted; :meth:`algo_kwargs` converts them); ``normalize``: ``VecNormalize`` options
-    or None; ``reward``: :class:`~needle_gym.rl.wrappers.TrainingReward` options or None; ``eval_seed``: the
-    evaluation env's fixed seed; ``resume``: continue from the newest checkpoint in ``out``; ``init_from``: a
-    saved policy whose weights and observation statistics start a fresh run.
+    or None; ``reward``: :class:`~needle_gym.rl.wrappers.TrainingReward` options or None; ``seed``: the run seed
+    (the model's; training env i starts at ``needle_gym.seeds.training_seed(seed) + i``, :attr:`train_env_seed`);
+    ``eval_seed``: the evaluation env's fixed seed (its env i: ``eval_seed + i``, all inside
+    ``needle_gym.seeds.SELECTION_SEEDS``, checked); ``resume``: continue from the newest checkpoint in ``out``;
+    ``init_from``: a saved policy whose weights and observation statistics start a fresh run.
     """
 
     algo: str = "SAC"
@@ -184,7 +188,7 @@ class TrainConfig:
     reward: dict | None = None
     eval_freq: int = 20_000
     n_eval_envs: int = 16
-    eval_seed: int = 100_000
+    eval_seed: int = SELECTION_SEEDS.start
     checkpoint_freq: int = 50_000
     out: str = ""
     resume: bool = False
@@ -223,6 +227,17 @@ class TrainConfig:
             raise TypeError(f"TrainConfig.hyperparams must be a dict, got hyperparams={self.hyperparams!r}")
         if not self.out:
             raise ValueError("TrainConfig.out must be a run folder, got out=''")
+        last = self.eval_seed + self.n_eval_envs - 1
+        if self.eval_seed not in SELECTION_SEEDS or last not in SELECTION_SEEDS:
+            raise ValueError(f"TrainConfig.eval_seed: the eval env's seeds {self.eval_seed}..{last} must lie in the "
+                             f"checkpoint-selection seeds {SELECTION_SEEDS.start}..{SELECTION_SEEDS.stop - 1} "
+                             f"(needle_gym.seeds), got eval_seed={self.eval_seed}, n_eval_envs={self.n_eval_envs}")
+        check_disjoint("TrainConfig training envs", range(self.train_env_seed, self.train_env_seed + self.n_envs))
+
+    @property
+    def train_env_seed(self) -> int:
+        """The first training env's seed, ``needle_gym.seeds.training_seed(seed)`` (env i: that + i)."""
+        return training_seed(self.seed)
 
     @property
     def obs_mode(self) -> str:

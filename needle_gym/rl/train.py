@@ -157,7 +157,7 @@ def setup(config: TrainConfig) -> TrainingRun:
     out = c.out
     os.makedirs(out, exist_ok=True)
     ckpt_dir = os.path.join(out, "checkpoints")
-    env = make_training_env(c, n_envs=c.n_envs, seed=c.seed, training=True)
+    env = make_training_env(c, n_envs=c.n_envs, seed=c.train_env_seed, training=True)
     eval_env = make_training_env(c, n_envs=c.n_eval_envs, seed=None, training=False, track=True)
     start_steps, prior_wall = 0, 0.0
     ck = latest_checkpoint(ckpt_dir) if c.resume else None
@@ -183,6 +183,9 @@ def setup(config: TrainConfig) -> TrainingRun:
                     tensorboard_log=os.path.join(out, "tb") if c.tensorboard else None, **c.algo_kwargs())
         if c.init_from is not None:
             _warm_start(model, env, c.init_from, history=(c.history, c.history_stride, c.history_reduce))
+    # SB3's constructor seeds the env with the model's seed (set_random_seed: env i would start at test seed
+    # seed + i); the training envs take their own range (needle_gym.seeds.training_seed), also when resumed
+    env.seed(c.train_env_seed)
     t0 = time.perf_counter()
     names = env.unwrapped.venv.observation_names
     return TrainingRun(config=c, model=model, env=env, eval_env=eval_env, start_steps=start_steps,
