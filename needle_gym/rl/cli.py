@@ -159,8 +159,10 @@ def evaluate_parser(prog: str | None = None) -> argparse.ArgumentParser:
     a("--start-state", type=float, nargs=3, default=None, metavar=("X", "BETA", "GAMMA"),
       help="start every run here ([x mm, beta rad, gamma rad]; default: the scenario's draws)")
     a("--json", default=None, metavar="PATH", help="also write the full results to PATH")
-    a("--write-evaluation", action="store_true",
-      help="store the evaluation block in the policy's JSON (controllers.policy_file)")
+    a("--write-record", "--write-evaluation", dest="write_record", action="store_true",
+      help="store the evaluation block in the policy's JSON (controllers.policy_file; needle_gym.rl.records): "
+           "only for the policy's own setting on test seeds 0..N-1 (no --scenario, --max-time, --start-state, "
+           "--seed)")
     return p
 
 
@@ -171,12 +173,21 @@ def evaluate_main(argv=None) -> int:
     if args.n_runs < 1:
         p.error(f"--n-runs must be >= 1, got {args.n_runs}")
 
-    from controllers.policy_file import policy_paths, write_evaluation
+    from controllers.policy_file import policy_paths
 
-    from .evaluate import evaluate_policy_vs_fl, evaluation_block
+    from .evaluate import evaluate_policy_vs_fl
 
     if not os.path.exists(policy_paths(args.policy)[0]):
         p.error(f"no saved policy at {args.policy!r}: {policy_paths(args.policy)[0]} is missing")
+    if args.write_record:
+        if args.scenario or args.max_time or args.start_state or args.seed != 0:
+            p.error("--write-record records the policy's own setting on the test seeds 0..N-1: drop --scenario, "
+                    "--max-time, --start-state and --seed")
+        from .records import write_evaluation_record
+
+        block = write_evaluation_record(args.policy, n_runs=args.n_runs)
+        print(json.dumps({k: block[k] for k in ("seeds", "policy", "fl", "ratio_rmse")}, indent=1, default=float))
+        return 0
     env = {k: v for k, v in (("scenario", args.scenario), ("max_time", args.max_time)) if v is not None}
     res = evaluate_policy_vs_fl(args.policy, n_runs=args.n_runs, seed=args.seed, start_state=args.start_state,
                                 **env)
@@ -190,6 +201,4 @@ def evaluate_main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(res, f, indent=1, default=float)
-    if args.write_evaluation:
-        write_evaluation(args.policy, evaluation_block(res))
     return 0

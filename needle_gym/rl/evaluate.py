@@ -4,6 +4,8 @@ Every controller runs on the same N envs (env i reset with seed ``seed + i``, so
 and noise draws), for one full episode each. Metrics (``x_ref`` the reference, e = x - x_ref in mm):
 
 * ``rmse_mm``: sqrt(mean over all periods of all runs of e^2) — the pooled tracking RMSE;
+* ``rmse_ci95_mm``: the half-width of its 95 % interval over runs (delta method: the runs' mean squares are
+  i.i.d., their mean has standard error sd / sqrt(N), and d sqrt(m) = dm / (2 sqrt(m)));
 * ``run_rmse_mean_mm`` and ``run_rmse_ci95_mm``: the mean over runs of each run's RMSE and its 95 % interval
   (normal approximation, 1.96 standard errors);
 * a run that terminates (|x| > x_limit or an angle beyond the limit) is charged e = x_limit for each of its
@@ -80,8 +82,11 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
             alive &= ~ended
     wall = time.perf_counter() - t0
     run_rmse = np.sqrt(sq / T)
+    rmse = math.sqrt(sq.sum() / (n * T))
     return dict(
-        n_runs=n, seed=seed, steps=T, rmse_mm=float(math.sqrt(sq.sum() / (n * T))),
+        n_runs=n, seed=seed, steps=T, rmse_mm=float(rmse),
+        rmse_ci95_mm=float(1.96 * np.std(sq / T, ddof=1) / math.sqrt(n) / (2 * rmse)) if n > 1 and rmse > 0
+        else float("nan"),
         run_rmse_mean_mm=float(run_rmse.mean()),
         run_rmse_ci95_mm=float(1.96 * run_rmse.std(ddof=1) / math.sqrt(n)) if n > 1 else float("nan"),
         terminated=int((~alive).sum()), final_abs_err_mm=float(final_abs.mean()), max_abs_u=max_u,
@@ -117,24 +122,39 @@ def evaluate_policy_vs_fl(path: str, *, n_runs: int = 1000, seed: int = 0, start
     res_f = evaluate_controller(fl_controller(kw.get("u_max", 0.5), **(fl_kwargs or {})), n_runs=n_runs, seed=seed,
                                 start_state=start_state, obs_mode=fl_mode, **fl_kw)
     return dict(policy=res_p, fl=res_f, ratio_rmse=res_p["rmse_mm"] / res_f["rmse_mm"], env_kwargs=kw,
-                fl_obs=fl_mode)
+                fl_obs=fl_mode, fl_kwargs=dict(fl_kwargs or {}))
 
 
 #: the metrics of each controller an evaluation block keeps
-_BLOCK_METRICS = ("rmse_mm", "run_rmse_mean_mm", "run_rmse_ci95_mm", "terminated", "final_abs_err_mm", "max_abs_u")
+_BLOCK_METRICS = ("rmse_mm", "rmse_ci95_mm", "run_rmse_mean_mm", "run_rmse_ci95_mm", "terminated",
+                  "final_abs_err_mm", "max_abs_u")
 
 
-def evaluation_block(result: dict) -> dict:
+def evaluation_block(result: dict, *, command: str | None = None) -> dict:
     """The ``evaluation`` block of a policy file (:mod:`controllers.policy_file`) from a result of
-    :func:`evaluate_policy_vs_fl`: the seeds, the env settings, what fed each controller, both metrics and the
-    RMSE ratio."""
+    :func:`evaluate_policy_vs_fl`: the seeds (and whether they are all test seeds, ``needle_gym.seeds``), the env
+    settings, what fed each controller, both metrics (pooled RMSE and per-run mean with 95 % intervals,
+    terminations, ...), FL's gains (its defaults unless ``fl_kwargs`` were given), the RMSE ratio, the git commit
+    of the evaluating code and ``command`` (what to run to write it again)."""
+    from controllers import FeedbackLinearization
+    from controllers.policy_file import git_commit
+
+    from ..seeds import TEST_SEEDS
+
     p, f, kw = result["policy"], result["fl"], result["env_kwargs"]
     mode = kw["obs_mode"]
     feed = mode + (f" ({kw['filter']})" if mode == "estimate" and kw.get("filter") else "")
-    return dict(seeds=f"{p['seed']}..{p['seed'] + p['n_runs'] - 1}", n_runs=p["n_runs"],
+    first, last = p["seed"], p["seed"] + p["n_runs"] - 1
+    fl = FeedbackLinearization(u_max=kw.get("u_max", 0.5), **result.get("fl_kwargs", {}))
+    poles = None if fl.requested_poles is None else [[float(z.real), float(z.imag)] for z in fl.requested_poles]
+    gains = dict(K=[float(k) for k in fl.K.ravel()], poles_re_im=poles, u_max=float(fl.u_max),
+                 default=not result.get("fl_kwargs"))
+    return dict(seeds=f"{first}..{last}", n_runs=p["n_runs"], test_seeds=first in TEST_SEEDS and last in TEST_SEEDS,
                 scenario=kw.get("scenario", "paper-table3"), env_kwargs=dict(kw), policy_obs=feed,
-                fl_obs=result["fl_obs"], policy={k: p[k] for k in _BLOCK_METRICS},
-                fl={k: f[k] for k in _BLOCK_METRICS}, ratio_rmse=result["ratio_rmse"])
+                fl_obs=result["fl_obs"], fl_gains=gains,
+                policy={k: p[k] for k in _BLOCK_METRICS}, fl={k: f[k] for k in _BLOCK_METRICS},
+                ratio_rmse=result["ratio_rmse"], git_commit=git_commit(),
+                **({"command": command} if command else {}))
 
 
 def final_evaluation(out: str, *, n_runs: int = 1000, seed: int = 0) -> dict:
@@ -149,7 +169,7 @@ def final_evaluation(out: str, *, n_runs: int = 1000, seed: int = 0) -> dict:
     for name, stem in (("final", os.path.join(out, "model")), ("best", os.path.join(out, "best", "model"))):
         if os.path.exists(policy_paths(stem)[0]):
             res[name] = evaluate_policy_vs_fl(stem, n_runs=n_runs, seed=seed)
-            write_evaluation(stem, evaluation_block(res[name]))
+            write_evaluation(stem, evaluation_block(res[name], command=f"final_evaluation({out!r})"))
     with open(os.path.join(out, "final_eval.json"), "w") as f:
         json.dump(res, f, indent=1, default=float)
     return res
