@@ -27,6 +27,7 @@ The acting settings (what :class:`~controllers.policy_file.PolicyFile` reads) ar
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shlex
@@ -167,7 +168,7 @@ def upgrade_record(path: str, *, n_runs: int = 1000, evaluate: bool = True) -> d
         unknown=["git_commit (the old record did not keep it)", "the training code's version beyond sb3/torch",
                  "config.verbose and checkpoint_freq: today's defaults (no file of the run holds them; neither "
                  "changes what is learnt)"]))
-    if PolicyFile.from_meta(new) != before:
+    if PolicyFile.from_meta(new) != dataclasses.replace(before, format=FORMAT):
         raise ValueError(f"{meta_path}: the upgrade would change the acting settings")
     _write_json(meta_path, new)
     if evaluate:
