@@ -18,6 +18,8 @@ were recorded: its ``training.hyperparams`` is the YAML entry, not what ran) int
   TensorBoard folder), the VecNormalize statistics (clip, gamma, normalised rewards) and the JSON's own
   top-level acting settings (``env_kwargs``, ``action_repeat``, history). Any mismatch raises ``ValueError``;
   what no file of the run holds is listed under ``provenance.unknown`` (the git commit: null);
+* ``provenance.yaml_entry``: the YAML entry the old record kept under ``training.hyperparams`` (the run's
+  defaults before its command line; kept so the upgrade can be checked again, :func:`downgrade_for_check`);
 * ``training.train_env_seeds``: how the old trainer seeded its envs (env i at ``seed + i``, test seeds);
 * ``evaluation``: written again by :func:`write_evaluation_record`.
 
@@ -38,7 +40,7 @@ from controllers.policy_file import FORMAT, PolicyFile, policy_paths, read_norma
 
 from ..seeds import TEST_SEEDS
 
-__all__ = ["write_evaluation_record", "recover_config", "upgrade_record", "main"]
+__all__ = ["write_evaluation_record", "recover_config", "upgrade_record", "downgrade_for_check", "main"]
 
 
 def write_evaluation_record(path: str, *, n_runs: int = 1000) -> dict:
@@ -156,7 +158,7 @@ def upgrade_record(path: str, *, n_runs: int = 1000, evaluate: bool = True) -> d
     cfg = recover_config(meta)
     checks = _checks(meta, cfg, stem)
     tr = dict(meta["training"])
-    tr.pop("hyperparams")
+    yaml_entry = tr.pop("hyperparams")
     n = cfg["n_envs"]
     tr["train_env_seeds"] = (f"env i of {n} started at seed + i = {cfg['seed']}..{cfg['seed'] + n - 1}: test seeds "
                              "(the trainer before issue 11; needle_gym.seeds.training_seed since)")
@@ -164,7 +166,7 @@ def upgrade_record(path: str, *, n_runs: int = 1000, evaluate: bool = True) -> d
     new.update(format=FORMAT, config=cfg, git_commit=None, training=tr, evaluation=None, provenance=dict(
         how="upgraded from needle-gym-policy/1 by needle_gym.rl.records.upgrade_record: config rebuilt with "
             "TrainConfig.build from training.command and the YAML entry recorded in training.hyperparams",
-        checks=checks,
+        checks=checks, yaml_entry=yaml_entry,
         unknown=["git_commit (the old record did not keep it)", "the training code's version beyond sb3/torch",
                  "config.verbose and checkpoint_freq: today's defaults (no file of the run holds them; neither "
                  "changes what is learnt)"]))
@@ -175,6 +177,18 @@ def upgrade_record(path: str, *, n_runs: int = 1000, evaluate: bool = True) -> d
         write_evaluation_record(stem, n_runs=n_runs)
     with open(meta_path) as f:
         return json.load(f)
+
+
+def downgrade_for_check(meta: dict) -> dict:
+    """The ``needle-gym-policy/1`` record an upgraded ``meta`` came from (its settings, training block and YAML
+    entry; no config, commit or evaluation): :func:`upgrade_record` of it must give ``meta``'s config again."""
+    from controllers.policy_file import READABLE_FORMATS
+
+    prov = meta["provenance"]
+    old = {k: v for k, v in meta.items() if k not in ("config", "git_commit", "provenance", "evaluation")}
+    tr = {k: v for k, v in meta["training"].items() if k != "train_env_seeds"}
+    old.update(format=READABLE_FORMATS[0], training={**tr, "hyperparams": prov["yaml_entry"]}, evaluation=None)
+    return old
 
 
 def main(argv=None) -> int:

@@ -19,7 +19,11 @@ import shutil
 import statistics
 import sys
 
-__all__ = ["read_curve", "curves", "ship"]
+__all__ = ["read_curve", "curves", "ship", "select_seed", "SELECTION_RUNS"]
+
+#: the selection seeds that choose among training seeds: the second half of needle_gym.seeds.SELECTION_SEEDS (the
+#: first half holds the eval callback's episodes, which chose each seed's checkpoint)
+SELECTION_RUNS = (100_500, 500)
 
 
 def read_curve(run: str) -> list[dict]:
@@ -113,6 +117,74 @@ def ship(stem: str, dest: str, note: str = "") -> None:
         f.write("\n".join(lines))
 
 
+def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000) -> dict:
+    """Pick one training seed of a setting by validation and evaluate every seed on the test seeds.
+
+    Each run's checkpoint is its ``best/model`` (chosen by the eval callback on its selection seeds); each is run
+    on :data:`SELECTION_RUNS` (the policy alone) and on test seeds ``0 .. n_test - 1`` with FL (default gains,
+    the same filter; FL run once for the setting); its evaluation block is written into ``best/model.json``
+    (:mod:`needle_gym.rl.records`). The seed with the lowest selection RMSE is shipped to ``dest`` (if given,
+    :func:`ship`) with a note giving every seed's figures and the mean and spread over seeds. Returns the table.
+    """
+    from controllers.policy import PolicyController
+    from controllers.policy_file import write_evaluation
+
+    from ..seeds import SELECTION_SEEDS, TEST_SEEDS
+    from .evaluate import evaluate_controller, evaluation_block, fl_controller, policy_env_kwargs
+
+    s0, n_sel = SELECTION_RUNS
+    assert s0 in SELECTION_SEEDS and s0 + n_sel - 1 in SELECTION_SEEDS and n_test <= len(TEST_SEEDS)
+    rows, fl, kw0 = [], None, None
+    for run in runs:
+        stem = os.path.join(run, "best", "model")
+        pol = PolicyController.load(stem)
+        kw = policy_env_kwargs(pol)
+        if kw0 is None:
+            kw0 = kw
+            fl_kw = {k: v for k, v in kw.items() if k != "obs_mode"}
+            fl = evaluate_controller(fl_controller(kw.get("u_max", 0.5)), n_runs=n_test, seed=TEST_SEEDS.start,
+                                     obs_mode="estimate", **fl_kw)
+        if kw != kw0:
+            raise ValueError(f"{run}: env settings {kw} differ from the first run's {kw0}")
+        sel = evaluate_controller(pol, n_runs=n_sel, seed=s0, **kw)
+        test = evaluate_controller(pol, n_runs=n_test, seed=TEST_SEEDS.start, **kw)
+        res = dict(policy=test, fl=fl, ratio_rmse=test["rmse_mm"] / fl["rmse_mm"], env_kwargs=kw,
+                   fl_obs="estimate", fl_kwargs={})
+        write_evaluation(stem, evaluation_block(res, command=f"python -m needle_gym.rl.report select {run}"))
+        with open(os.path.join(run, "train_summary.json")) as f:
+            seed = json.load(f)["seed"]
+        rows.append(dict(run=run, seed=seed, selection_rmse_mm=sel["rmse_mm"], selection_terminated=sel["terminated"],
+                         test_rmse_mm=test["rmse_mm"], test_rmse_ci95_mm=test["rmse_ci95_mm"],
+                         test_terminated=test["terminated"], ratio_to_fl=res["ratio_rmse"]))
+    best = min(rows, key=lambda r: r["selection_rmse_mm"])
+    t = [r["test_rmse_mm"] for r in rows]
+    summary = dict(rows=rows, chosen_seed=best["seed"], fl_test_rmse_mm=fl["rmse_mm"],
+                   fl_test_terminated=fl["terminated"], test_mean_mm=statistics.mean(t),
+                   test_sd_mm=statistics.stdev(t) if len(t) > 1 else 0.0, test_min_mm=min(t), test_max_mm=max(t),
+                   selection_seeds=f"{s0}..{s0 + n_sel - 1}", test_seeds=f"0..{n_test - 1}")
+    if dest:
+        lines = [f"Training seeds {', '.join(str(r['seed']) for r in rows)} (env i of seed s starts at "
+                 "`needle_gym.seeds.training_seed(s) + i`), each seed's checkpoint its `best/model` (the eval "
+                 "callback's 16 episodes, selection seeds from 100000); the seed shipped is the one with the lowest "
+                 f"RMSE on the selection seeds {summary['selection_seeds']}, not the test seeds. Written by "
+                 "`needle_gym.rl.report.select_seed`.", "",
+                 f"| seed | selection RMSE (mm), terminated | test RMSE {summary['test_seeds']} (mm, 95 % CI), "
+                 "terminated | x FL |", "|---|---|---|---|"]
+        for r in rows:
+            b = "**" if r is best else ""
+            lines.append(f"| {b}{r['seed']}{b} | {r['selection_rmse_mm']:.4f}, {r['selection_terminated']}/{n_sel} | "
+                         f"{r['test_rmse_mm']:.4f} +- {r['test_rmse_ci95_mm']:.4f}, {r['test_terminated']}/{n_test} "
+                         f"| {r['ratio_to_fl']:.3f} |")
+        lines += ["", f"Over the {len(rows)} seeds on the test seeds: mean {summary['test_mean_mm']:.4f} mm, sd "
+                  f"{summary['test_sd_mm']:.4f} mm, range {summary['test_min_mm']:.4f} .. {summary['test_max_mm']:.4f} "
+                  f"mm. FL (default gains, the same filter): {fl['rmse_mm']:.4f} mm, {fl['terminated']}/{n_test} "
+                  "terminated."]
+        ship(os.path.join(best["run"], "best", "model"), dest, note="\n".join(lines))
+        with open(dest + ".seeds.json", "w") as f:
+            json.dump(summary, f, indent=1)
+    return summary
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -124,9 +196,15 @@ def main(argv=None) -> int:
     s.add_argument("stem")
     s.add_argument("dest")
     s.add_argument("--note", default="")
+    c = sub.add_parser("select")
+    c.add_argument("runs", nargs="+")
+    c.add_argument("--ship", default=None, metavar="DEST")
+    c.add_argument("--n-test", type=int, default=1000)
     a = p.parse_args(argv)
     if a.cmd == "curves":
         print(json.dumps(curves(a.runs, a.out, a.fl_rmse), indent=1))
+    elif a.cmd == "select":
+        print(json.dumps(select_seed(a.runs, a.ship, n_test=a.n_test), indent=1))
     else:
         ship(a.stem, a.dest, a.note)
     return 0
