@@ -14,14 +14,20 @@ The JSON (``format: "needle-gym-policy/2"``, written by :func:`write_policy`)::
     obs_names                one frame's components (controllers.observation)
     normalize, training_reward
     config                   the effective training settings as run (needle_gym.rl.config.TrainConfig)
-    git_commit               ``git rev-parse HEAD`` of the code that trained it, or null
+    git_commit               ``git rev-parse HEAD`` of the code that trained it (read at the run's start), or null
     training                 decisions, env steps, wall time, library versions, command
     selection                (best-on-eval policies) the evaluation that selected it
-    evaluation               closed-loop evaluation against FL, written by code (needle_gym.rl.evaluate), or null
+    evaluation               closed-loop evaluation against FL, written by code
+                             (needle_gym.rl.evaluate.evaluation_block): test seeds, n_runs, pooled and per-run
+                             RMSE with 95 % intervals, terminations, FL's gains, the ratio, the evaluating commit
+                             and command; or null
+    provenance               (records upgraded from /1 by needle_gym.rl.records) how ``config`` was recovered,
+                             what confirmed each setting, what is unknown
 
-:func:`read_policy` also reads the older ``needle-gym-policy/1`` files (the policies shipped in ``policies/``):
-the same top-level settings, ``history_stride`` / ``history_reduce`` only when not 1 / ``"last"``, no ``config``
-or ``git_commit``. Both give the same :class:`PolicyFile` record.
+:func:`read_policy` also reads the older ``needle-gym-policy/1`` files (written before the effective settings
+were recorded; ``needle_gym.rl.records.upgrade_record`` turns them into /2): the same top-level settings,
+``history_stride`` / ``history_reduce`` only when not 1 / ``"last"``, no ``config`` or ``git_commit``. Both give
+the same :class:`PolicyFile` record.
 
 This module does not import ``needle_gym``; stable-baselines3 is imported only inside :func:`write_policy`.
 """

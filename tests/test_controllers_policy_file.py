@@ -1,6 +1,7 @@
 """The policy file format (controllers.policy_file): paths, both schemas, writing the effective settings, the
 evaluation block, and the layering (no needle_gym, no SB3 at import)."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -33,11 +34,17 @@ def test_policy_paths_from_any_file_or_the_stem():
 
 
 @pytest.mark.parametrize("stem", sorted(f[:-5] for f in os.listdir(POLICIES) if f.endswith(".json")))
-def test_every_shipped_policy_reads_with_the_old_schema(stem):
+def test_every_shipped_policy_reads_in_both_schemas(stem):
+    """The shipped records are needle-gym-policy/2 (upgraded by needle_gym.rl.records); the old /1 record they
+    came from reads as the same settings."""
+    from needle_gym.rl.records import downgrade_for_check
+
     rec = read_policy(os.path.join(POLICIES, stem + ".zip"))
     with open(os.path.join(POLICIES, stem + ".json")) as f:
         raw = json.load(f)
-    assert rec.format == raw["format"] == "needle-gym-policy/1" and rec.meta == raw
+    assert rec.format == raw["format"] == FORMAT and rec.meta == raw
+    old = PolicyFile.from_meta(downgrade_for_check(raw)) if "provenance" in raw else None
+    assert old is None or (old.format == "needle-gym-policy/1" and dataclasses.replace(old, format=FORMAT) == rec)
     assert rec.algo == raw["algo"] and rec.env_kwargs == raw["env_kwargs"]
     assert rec.action_repeat == raw["action_repeat"] and rec.history == raw["history"]
     assert rec.history_stride == raw.get("history_stride", 1)

@@ -1,0 +1,127 @@
+"""Every shipped policy's record is written by code, and the policy still tracks as its record says.
+
+Per policy in ``policies/``: the JSON is ``needle-gym-policy/2`` with the effective settings (``config``, equal
+to the settings it acts with), a git commit or an explicit "unknown", and an evaluation block on test seeds. The
+regression check runs it on the first 32 of those test seeds and asks for the per-run RMSE mean to lie inside
+the recorded interval, widened for the smaller sample: the record gives the mean m_N of N runs and the half-width
+h_N = 1.96 s / sqrt(N) of its 95 % interval, so s = h_N sqrt(N) / 1.96; the mean of n = 32 of those N runs
+(drawn without replacement) differs from m_N with standard deviation s sqrt(1/n - 1/N); the tolerance is
+3.29 of those (two-sided 99.9 %). A policy that acts otherwise than it was evaluated (another action hold, a
+lost normalisation, another observation) is far outside (the test below shows it for the action hold).
+"""
+
+import glob
+import json
+import math
+import os
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from controllers.policy import PolicyController  # noqa: E402
+from controllers.policy_file import FORMAT  # noqa: E402
+from needle_gym.rl.evaluate import evaluate_controller, policy_env_kwargs  # noqa: E402
+from needle_gym.rl.shipped import POLICIES_DIR  # noqa: E402
+from needle_gym.seeds import TEST_SEEDS  # noqa: E402
+
+STEMS = sorted(os.path.splitext(p)[0] for p in glob.glob(os.path.join(POLICIES_DIR, "*.zip")))
+N_RUNS, Z = 32, 3.29
+
+
+def _record(stem):
+    with open(stem + ".json") as f:
+        return json.load(f)
+
+
+def tolerance(block, n=N_RUNS):
+    """Half-width allowed for the mean of the first ``n`` runs around the recorded mean (module docstring)."""
+    big = block["n_runs"]
+    sd = block["policy"]["run_rmse_ci95_mm"] * math.sqrt(big) / 1.96
+    return Z * sd * math.sqrt(max(1.0 / n - 1.0 / big, 0.0))
+
+
+def test_there_are_six_shipped_policies():
+    assert len(STEMS) == 6, STEMS
+
+
+@pytest.mark.parametrize("stem", STEMS, ids=os.path.basename)
+def test_record_is_written_by_code(stem):
+    meta = _record(stem)
+    assert meta["format"] == FORMAT
+    cfg = meta["config"]
+    env = {k: v for k, v in meta["env_kwargs"].items() if k != "reference"}
+    assert cfg["env_kwargs"] == env and cfg["scenario"] == env["scenario"]
+    for k in ("action_repeat", "history", "history_stride", "history_reduce"):
+        assert cfg[k] == meta.get(k, cfg[k]), k
+    assert meta["git_commit"] or any("git_commit" in u for u in meta["provenance"]["unknown"])
+    ev = meta["evaluation"]
+    first, last = (int(s) for s in ev["seeds"].split(".."))
+    assert ev["test_seeds"] and first == TEST_SEEDS.start and last in TEST_SEEDS and ev["n_runs"] >= 1000
+    assert ev["env_kwargs"] == {k: v for k, v in env.items()} and ev["fl_gains"]["default"]
+    for who in ("policy", "fl"):
+        assert ev[who]["rmse_ci95_mm"] > 0 and ev[who]["run_rmse_ci95_mm"] > 0 and ev[who]["terminated"] >= 0
+    assert ev["ratio_rmse"] == pytest.approx(ev["policy"]["rmse_mm"] / ev["fl"]["rmse_mm"])
+
+
+def _run(stem, **env_overrides):
+    pol = PolicyController.load(stem)
+    return evaluate_controller(pol, n_runs=N_RUNS, seed=TEST_SEEDS.start, **{**policy_env_kwargs(pol),
+                                                                             **env_overrides})
+
+
+@pytest.mark.parametrize("stem", STEMS, ids=os.path.basename)
+def test_policy_tracks_as_recorded(stem):
+    block = _record(stem)["evaluation"]
+    got = _run(stem)["run_rmse_mean_mm"]
+    want, tol = block["policy"]["run_rmse_mean_mm"], tolerance(block)
+    assert abs(got - want) <= tol, f"{os.path.basename(stem)}: {got:.4f} mm, recorded {want:.4f} +- {tol:.4f} mm"
+
+
+def test_the_check_sees_a_policy_held_for_the_wrong_time(monkeypatch):
+    """The u_max 0.01 policy decides every 40 periods (2 s); held for 10 (what its old record claimed) it is far
+    outside its interval."""
+    stem = os.path.join(POLICIES_DIR, "sac_estimate_umax0.01_paper-table3")
+    block = _record(stem)["evaluation"]
+    load = PolicyController.load
+
+    def load_10(path, **kw):
+        ctrl = load(path, **kw)
+        ctrl.action_repeat = 10
+        return ctrl
+
+    monkeypatch.setattr(PolicyController, "load", staticmethod(load_10))
+    got = _run(stem)["run_rmse_mean_mm"]
+    assert abs(got - block["policy"]["run_rmse_mean_mm"]) > 3 * tolerance(block)
+
+
+def test_the_upgrade_recovers_the_effective_config_and_refuses_a_wrong_one(tmp_path):
+    """Upgrading the old record again (rebuilt from the new one) gives the same config; an old record whose
+    command does not match what the run left (its model's total timesteps, its own action hold) is refused."""
+    import shutil
+
+    from controllers.policy_file import policy_paths
+    from needle_gym.rl.records import downgrade_for_check, upgrade_record
+
+    stem = os.path.join(POLICIES_DIR, "sac_estimate_umax0.01_paper-table3")
+    meta = _record(stem)
+    assert meta["config"]["action_repeat"] == 40 and meta["config"]["n_timesteps"] == 60_000
+    old = downgrade_for_check(meta)
+    assert old["format"] == "needle-gym-policy/1" and old["training"]["hyperparams"]["n_timesteps"] == "2.0e5"
+    for name, command in (("same", None), ("budget", ("--n-timesteps 60000", "--n-timesteps 200000")),
+                          ("hold", ("--action-repeat 40 ", ""))):
+        dst = str(tmp_path / name)
+        for a, b in zip(policy_paths(stem)[:2], policy_paths(dst)[:2]):
+            shutil.copy(a, b)
+        rec = json.loads(json.dumps(old))
+        if command:
+            assert command[0] in rec["training"]["command"]
+            rec["training"]["command"] = rec["training"]["command"].replace(*command)
+        with open(dst + ".json", "w") as f:
+            json.dump(rec, f)
+        if name == "same":
+            new = upgrade_record(dst, evaluate=False)
+            assert new["config"] == meta["config"] and new["provenance"]["checks"] == meta["provenance"]["checks"]
+        else:
+            with pytest.raises(ValueError, match="n_timesteps" if name == "budget" else "action_repeat"):
+                upgrade_record(dst, evaluate=False)
