@@ -125,3 +125,19 @@ def test_the_upgrade_recovers_the_effective_config_and_refuses_a_wrong_one(tmp_p
         else:
             with pytest.raises(ValueError, match="n_timesteps" if name == "budget" else "action_repeat"):
                 upgrade_record(dst, evaluate=False)
+
+
+def test_write_record_only_for_the_policys_own_setting_on_test_seeds(tmp_path, capsys):
+    from needle_gym.rl.cli import evaluate_main
+    from needle_gym.rl.records import write_evaluation_record
+
+    path = os.path.join(POLICIES_DIR, "sac_state_paper-table3.zip")
+    before = open(path[:-4] + ".json").read()
+    for extra in (["--scenario", "wide-start"], ["--seed", "5000"], ["--max-time", "5"]):
+        with pytest.raises(SystemExit) as e:
+            evaluate_main([path, "--write-record", *extra])
+        assert e.value.code == 2 and "--write-record" in capsys.readouterr().err
+    for bad in (1, 5001, 2.0, True):
+        with pytest.raises(ValueError, match="n_runs"):
+            write_evaluation_record(path, n_runs=bad)
+    assert open(path[:-4] + ".json").read() == before
