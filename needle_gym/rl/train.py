@@ -21,6 +21,11 @@ module-level callbacks of :mod:`needle_gym.rl.callbacks`, :func:`save` writes th
 
 The command line is :func:`needle_gym.rl.cli.train_main`.
 
+Seeds (:mod:`needle_gym.seeds`, never a test seed): training env i starts at ``training_seed(config.seed) + i``
+and continues its own random stream from episode to episode; the eval env's env i is re-seeded with
+``config.eval_seed + i`` (inside ``SELECTION_SEEDS``) before every evaluation, so every evaluation plays the
+same episodes; the model's own RNGs (torch, the action space) take ``config.seed``.
+
 Observation choices (``obs``): ``"estimate"`` (a filter preset inside the env, ``filter=``), ``"measurement"``
 (raw ultrasound measurements with a short history, no filter), ``"state"`` (the true state, an oracle).
 """
