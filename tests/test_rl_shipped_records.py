@@ -7,7 +7,7 @@ the recorded interval, widened for the smaller sample: the record gives the mean
 h_N = 1.96 s / sqrt(N) of its 95 % interval, so s = h_N sqrt(N) / 1.96; the mean of n = 32 of those N runs
 (drawn without replacement) differs from m_N with standard deviation s sqrt(1/n - 1/N); the tolerance is
 3.29 of those (two-sided 99.9 %). A policy that acts otherwise than it was evaluated (another action hold, a
-lost normalisation, another observation) is far outside (the test below shows it for the action hold).
+lost normalisation, another observation) falls outside (the test below shows it for a lost normalisation).
 """
 
 import glob
@@ -78,21 +78,24 @@ def test_policy_tracks_as_recorded(stem):
     assert abs(got - want) <= tol, f"{os.path.basename(stem)}: {got:.4f} mm, recorded {want:.4f} +- {tol:.4f} mm"
 
 
-def test_the_check_sees_a_policy_held_for_the_wrong_time(monkeypatch):
-    """The u_max 0.01 policy decides every 40 periods (2 s); held for 10 (what its old record claimed) it is far
-    outside its interval."""
+def test_the_check_sees_a_policy_without_its_normalisation(monkeypatch):
+    """The u_max 0.01 policy acting on unnormalised observations (its VecNormalize statistics lost) is outside its
+    interval (by about 5 tolerances). Held for 10 periods instead of its 40 (what its old record claimed) it is
+    not: this policy acts almost the same every 0.5 s (32 runs: 1.7273 against 1.7276 mm)."""
+    import numpy as np
+
     stem = os.path.join(POLICIES_DIR, "sac_estimate_umax0.01_paper-table3")
     block = _record(stem)["evaluation"]
     load = PolicyController.load
 
-    def load_10(path, **kw):
+    def load_raw(path, **kw):
         ctrl = load(path, **kw)
-        ctrl.action_repeat = 10
+        ctrl.obs_mean, ctrl.obs_sd = np.zeros_like(ctrl.obs_mean), np.ones_like(ctrl.obs_sd)
         return ctrl
 
-    monkeypatch.setattr(PolicyController, "load", staticmethod(load_10))
+    monkeypatch.setattr(PolicyController, "load", staticmethod(load_raw))
     got = _run(stem)["run_rmse_mean_mm"]
-    assert abs(got - block["policy"]["run_rmse_mean_mm"]) > 3 * tolerance(block)
+    assert abs(got - block["policy"]["run_rmse_mean_mm"]) > tolerance(block)
 
 
 def test_the_upgrade_recovers_the_effective_config_and_refuses_a_wrong_one(tmp_path):
