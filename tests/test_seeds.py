@@ -109,3 +109,27 @@ def test_the_old_seeding_fails_the_check(tmp_path, monkeypatch):
     _tiny_run(str(tmp_path / "old"), run_seed=3)
     bad = seed_violations(log, 3)
     assert "4 envs: test seed 3" in bad and "4 envs: test seed 6" in bad
+
+
+def test_seed_selection_uses_selection_seeds_and_ships_the_winner(tmp_path, monkeypatch):
+    """``report.select_seed`` over two tiny runs: every env it builds for choosing is seeded inside
+    SELECTION_SEEDS (after the eval callback's episodes), every env for the table on test seeds; the run with the
+    lower selection RMSE is shipped, with the table and each run's evaluation block written by code."""
+    pytest.importorskip("stable_baselines3")
+    import json
+
+    from needle_gym.rl.report import SELECTION_RUNS, select_seed
+
+    runs = [str(tmp_path / f"s{s}") for s in (0, 1)]
+    for run, s in zip(runs, (0, 1)):
+        _tiny_run(run, run_seed=s)
+    log = _seeding_log(monkeypatch)
+    out = select_seed(runs, str(tmp_path / "shipped"), n_test=6, n_select=5)
+    firsts = sorted({seeds[0] for _, _, seeds in log})
+    assert firsts == [TEST_SEEDS.start, SELECTION_RUNS[0]] and SELECTION_RUNS[0] - SELECTION_SEEDS.start >= 16
+    assert all(len(seeds) in (5, 6) and (seeds[-1] in TEST_SEEDS) == (len(seeds) == 6) for _, _, seeds in log)
+    best = min(out["rows"], key=lambda r: r["selection_rmse_mm"])
+    assert out["chosen_seed"] == best["seed"]
+    shipped = json.load(open(str(tmp_path / "shipped.json")))
+    assert shipped["config"]["seed"] == best["seed"] and shipped["evaluation"]["seeds"] == "0..5"
+    assert f"| **{best['seed']}** |" in open(str(tmp_path / "shipped.md")).read()

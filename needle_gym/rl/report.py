@@ -117,14 +117,15 @@ def ship(stem: str, dest: str, note: str = "") -> None:
         f.write("\n".join(lines))
 
 
-def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000) -> dict:
+def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000, n_select: int | None = None) -> dict:
     """Pick one training seed of a setting by validation and evaluate every seed on the test seeds.
 
-    Each run's checkpoint is its ``best/model`` (chosen by the eval callback on its selection seeds); each is run
-    on :data:`SELECTION_RUNS` (the policy alone) and on test seeds ``0 .. n_test - 1`` with FL (default gains,
-    the same filter; FL run once for the setting); its evaluation block is written into ``best/model.json``
-    (:mod:`needle_gym.rl.records`). The seed with the lowest selection RMSE is shipped to ``dest`` (if given,
-    :func:`ship`) with a note giving every seed's figures and the mean and spread over seeds. Returns the table.
+    Each run's checkpoint is its ``best/model`` (chosen by the eval callback on its selection seeds). Each is run
+    on :data:`SELECTION_RUNS` (the policy alone; ``n_select``: fewer of them) and on test seeds
+    ``0 .. n_test - 1`` with FL (default gains, the same filter; FL run once for the setting); its evaluation
+    block is written into ``best/model.json`` (:mod:`needle_gym.rl.records`). The seed with the lowest
+    selection RMSE is shipped to ``dest`` (if given, :func:`ship`) with a note giving every seed's figures and
+    the mean and spread over seeds. Returns the table.
     """
     from controllers.policy import PolicyController
     from controllers.policy_file import write_evaluation
@@ -133,6 +134,7 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000)
     from .evaluate import evaluate_controller, evaluation_block, fl_controller, policy_env_kwargs
 
     s0, n_sel = SELECTION_RUNS
+    n_sel = n_sel if n_select is None else int(n_select)
     assert s0 in SELECTION_SEEDS and s0 + n_sel - 1 in SELECTION_SEEDS and n_test <= len(TEST_SEEDS)
     rows, fl, kw0 = [], None, None
     for run in runs:
