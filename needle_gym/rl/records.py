@@ -168,8 +168,10 @@ def upgrade_record(path: str, *, n_runs: int = 1000, evaluate: bool = True) -> d
             "TrainConfig.build from training.command and the YAML entry recorded in training.hyperparams",
         checks=checks, yaml_entry=yaml_entry,
         unknown=["git_commit (the old record did not keep it)", "the training code's version beyond sb3/torch",
-                 "config.verbose and checkpoint_freq: today's defaults (no file of the run holds them; neither "
-                 "changes what is learnt)"]))
+                 "eval_freq, the training reward (scale, floor), policy, train_freq: from the recorded command line "
+                 "and YAML entry only (no file of the run confirms them)",
+                 "checkpoint_freq, verbose: today's defaults (no file of the run holds them; neither changes what is "
+                 "learnt)"]))
     if PolicyFile.from_meta(new) != dataclasses.replace(before, format=FORMAT):
         raise ValueError(f"{meta_path}: the upgrade would change the acting settings")
     _write_json(meta_path, new)
