@@ -144,3 +144,22 @@ def test_write_record_only_for_the_policys_own_setting_on_test_seeds(tmp_path, c
         with pytest.raises(ValueError, match="n_runs"):
             write_evaluation_record(path, n_runs=bad)
     assert open(path[:-4] + ".json").read() == before
+
+
+def test_write_record_rewrites_the_evaluation_block_by_code(tmp_path, capsys):
+    import shutil
+
+    from controllers.policy_file import policy_paths
+    from needle_gym.rl.cli import evaluate_main
+
+    src = os.path.join(POLICIES_DIR, "sac_state_paper-table3")
+    dst = str(tmp_path / "pol")
+    for a, b in zip(policy_paths(src), policy_paths(dst)):
+        shutil.copy(a, b)
+    assert evaluate_main([dst + ".zip", "--write-record", "--n-runs", "4"]) == 0
+    ev = _record(dst)["evaluation"]
+    assert ev["seeds"] == "0..3" and ev["test_seeds"] and ev["command"].endswith(f"evaluate {dst} --n-runs 4")
+    pol = PolicyController.load(src)
+    mine = evaluate_controller(pol, n_runs=4, seed=0, **policy_env_kwargs(pol))  # the same runs, bit for bit
+    assert ev["policy"]["rmse_mm"] == mine["rmse_mm"] and ev["policy"]["terminated"] == mine["terminated"]
+    assert _record(dst)["config"] == _record(src)["config"]
