@@ -141,15 +141,24 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
         stem = os.path.join(run, "best", "model")
         pol = PolicyController.load(stem)
         kw = policy_env_kwargs(pol)
+        # the figures of a run already evaluated the same way (same runs, same model file) are read back
+        cache_path, key = os.path.join(run, "best", "select_eval.json"), [s0, n_sel, n_test, kw]
+        cache = {}
+        if os.path.exists(cache_path) and os.path.getmtime(cache_path) > os.path.getmtime(stem + ".zip"):
+            with open(cache_path) as f:
+                cache = json.load(f)
+            cache = cache if cache.get("key") == key else {}
         if kw0 is None:
             kw0 = kw
             fl_kw = {k: v for k, v in kw.items() if k != "obs_mode"}
-            fl = evaluate_controller(fl_controller(kw.get("u_max", 0.5)), n_runs=n_test, seed=TEST_SEEDS.start,
-                                     obs_mode="estimate", **fl_kw)
+            fl = cache.get("fl") or evaluate_controller(fl_controller(kw.get("u_max", 0.5)), n_runs=n_test,
+                                                        seed=TEST_SEEDS.start, obs_mode="estimate", **fl_kw)
         if kw != kw0:
             raise ValueError(f"{run}: env settings {kw} differ from the first run's {kw0}")
-        sel = evaluate_controller(pol, n_runs=n_sel, seed=s0, **kw)
-        test = evaluate_controller(pol, n_runs=n_test, seed=TEST_SEEDS.start, **kw)
+        sel = cache.get("sel") or evaluate_controller(pol, n_runs=n_sel, seed=s0, **kw)
+        test = cache.get("test") or evaluate_controller(pol, n_runs=n_test, seed=TEST_SEEDS.start, **kw)
+        with open(cache_path, "w") as f:
+            json.dump(dict(key=key, sel=sel, test=test, fl=fl), f, indent=1)
         res = dict(policy=test, fl=fl, ratio_rmse=test["rmse_mm"] / fl["rmse_mm"], env_kwargs=kw,
                    fl_obs="estimate", fl_kwargs={})
         write_evaluation(stem, evaluation_block(res, command=f"python -m needle_gym.rl.report select {run}"))
