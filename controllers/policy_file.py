@@ -21,6 +21,8 @@ The JSON (``format: "needle-gym-policy/2"``, written by :func:`write_policy`)::
                              (needle_gym.rl.evaluate.evaluation_block): test seeds, n_runs, pooled and per-run
                              RMSE with 95 % intervals, terminations, FL's gains, the ratio, the evaluating commit
                              and command; or null
+    training_seeds           (policies chosen among training seeds, needle_gym.rl.report.select_seed) every seed's
+                             selection and test figures, the mean and spread
     provenance               (records upgraded from /1 by needle_gym.rl.records) how ``config`` was recovered,
                              what confirmed each setting, what is unknown
 
@@ -204,13 +206,13 @@ def write_policy(stem: str, model, venv, *, algo: str, env_id: str, env_kwargs: 
     return meta
 
 
-def write_evaluation(path: str, evaluation: dict) -> dict:
-    """Set the ``evaluation`` block of the policy at ``path`` (a dict produced by code, e.g.
-    ``needle_gym.rl.evaluate.evaluation_block``); return the updated JSON dict."""
+def write_evaluation(path: str, evaluation: dict, *, key: str = "evaluation") -> dict:
+    """Set the ``evaluation`` block (or the block ``key``, e.g. ``training_seeds``) of the policy at ``path`` (a
+    dict produced by code, e.g. ``needle_gym.rl.evaluate.evaluation_block``); return the updated JSON dict."""
     _, _, meta_path = policy_paths(path)
     with open(meta_path) as f:
         meta = json.load(f)
     PolicyFile.from_meta(meta)  # refuses an unknown format before writing
-    meta["evaluation"] = evaluation
+    meta[key] = evaluation
     _write_json(meta_path, meta)
     return meta

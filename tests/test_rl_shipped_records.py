@@ -79,12 +79,13 @@ def test_policy_tracks_as_recorded(stem):
 
 
 def test_the_check_sees_a_policy_without_its_normalisation(monkeypatch):
-    """The u_max 0.01 policy acting on unnormalised observations (its VecNormalize statistics lost) is outside its
-    interval (by about 5 tolerances). Held for 10 periods instead of its 40 (what its old record claimed) it is
-    not: this policy acts almost the same every 0.5 s (32 runs: 1.7273 against 1.7276 mm)."""
+    """The true-state policy acting on unnormalised observations (its VecNormalize statistics lost) is far outside
+    its interval (32 runs: 14.8 mm against 1.029 mm). (The old u_max 0.01 policy held for 10 periods instead of
+    its 40, what its old record claimed, was not: it acted almost the same every 0.5 s, 1.7273 against 1.7276 mm
+    on 32 runs; nor was the new one without its normalisation, 1.886 against 1.892 mm.)"""
     import numpy as np
 
-    stem = os.path.join(POLICIES_DIR, "sac_estimate_umax0.01_paper-table3")
+    stem = os.path.join(POLICIES_DIR, "sac_state_paper-table3")
     block = _record(stem)["evaluation"]
     load = PolicyController.load
 
@@ -101,18 +102,19 @@ def test_the_check_sees_a_policy_without_its_normalisation(monkeypatch):
 def test_the_upgrade_recovers_the_effective_config_and_refuses_a_wrong_one(tmp_path):
     """Upgrading the old record again (rebuilt from the new one) gives the same config; an old record whose
     command does not match what the run left (its model's total timesteps, its own action hold) is refused."""
+    assert "provenance" in _record(os.path.join(POLICIES_DIR, "sac_estimate_paper-table3"))
     import shutil
 
     from controllers.policy_file import policy_paths
     from needle_gym.rl.records import downgrade_for_check, upgrade_record
 
-    stem = os.path.join(POLICIES_DIR, "sac_estimate_umax0.01_paper-table3")
+    stem = os.path.join(POLICIES_DIR, "sac_estimate_paper-table3")
     meta = _record(stem)
-    assert meta["config"]["action_repeat"] == 40 and meta["config"]["n_timesteps"] == 60_000
+    assert meta["config"]["action_repeat"] == 10 and meta["config"]["n_timesteps"] == 120_000
     old = downgrade_for_check(meta)
     assert old["format"] == "needle-gym-policy/1" and old["training"]["hyperparams"]["n_timesteps"] == "2.0e5"
-    for name, command in (("same", None), ("budget", ("--n-timesteps 60000", "--n-timesteps 200000")),
-                          ("hold", ("--action-repeat 40 ", ""))):
+    for name, command in (("same", None), ("budget", ("--n-timesteps 120000", "--n-timesteps 200000")),
+                          ("hold", ("--seed 2 ", "--seed 2 --action-repeat 20 "))):
         dst = str(tmp_path / name)
         for a, b in zip(policy_paths(stem)[:2], policy_paths(dst)[:2]):
             shutil.copy(a, b)

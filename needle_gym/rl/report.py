@@ -191,8 +191,7 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
                   f"mm. FL (default gains, the same filter): {fl['rmse_mm']:.4f} mm, {fl['terminated']}/{n_test} "
                   "terminated."]
         ship(os.path.join(best["run"], "best", "model"), dest, note="\n".join(lines))
-        with open(dest + ".seeds.json", "w") as f:
-            json.dump(summary, f, indent=1)
+        write_evaluation(dest, summary, key="training_seeds")
     return summary
 
 
