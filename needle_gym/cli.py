@@ -391,8 +391,8 @@ SUBCOMMANDS = {
     "baselines": (
         "default, tuned and bounded FL per comparison setting on test seeds -> results/baselines/",
         "The baselines table: per comparison setting, default FL, tuned FL, the tuned bounded FL and MPC (on the "
-        "first 200 runs), on test seeds 0 .. runs - 1, all fed the env's ASVD-UKF: tracking RMSE, per-run 95 % interval, terminations, "
-        "final |e|, into results/baselines/baselines.md and .csv.", _add_baselines, _baselines),
+        "first 200 runs), on test seeds 0 .. runs - 1, all fed the env's ASVD-UKF: tracking RMSE, per-run 95 % "
+        "interval, terminations, final |e|, into results/baselines/baselines.md and .csv.", _add_baselines, _baselines),
     "demo": (
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "

@@ -87,14 +87,15 @@ def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
     a("--action-repeat", type=int, default=None, help="control periods each action is held (default from the "
                                                       "YAML: 10)")
     a("--u-max", type=float, default=None, help="largest rotation speed, rad/s (env default 0.5)")
-    a("--seed", type=int, default=None, help="seed of the model and of the training envs (env i: seed + i; "
-                                             f"default {d('seed')})")
+    a("--seed", type=int, default=None, help="seed of the model and of the run (training env i starts at "
+                                             f"needle_gym.seeds.training_seed(seed) + i; default {d('seed')})")
     a("--n-timesteps", type=float, default=None, help="SB3 timesteps (decisions over all envs; default from the "
                                                       "YAML)")
     a("--out", default=None, help="run folder (default results/rl/runs/<algo>-<obs>-<scenario>-s<seed>)")
     a("--eval-freq", type=float, default=None, help="timesteps between evaluations (default from the YAML)")
     a("--n-eval-envs", type=int, default=None, help="episodes per evaluation, one per env (default from the YAML)")
-    a("--eval-seed", type=int, default=None, help=f"fixed seed of the evaluation env (default {d('eval_seed')})")
+    a("--eval-seed", type=int, default=None,
+      help=f"fixed seed of the evaluation env, inside needle_gym.seeds.SELECTION_SEEDS (default {d('eval_seed')})")
     a("--checkpoint-freq", type=float, default=None, help="timesteps between checkpoints (default from the YAML, "
                                                           f"else {d('checkpoint_freq')})")
     a("--init-from", default=None,
@@ -161,8 +162,10 @@ def evaluate_parser(prog: str | None = None) -> argparse.ArgumentParser:
     a("--start-state", type=float, nargs=3, default=None, metavar=("X", "BETA", "GAMMA"),
       help="start every run here ([x mm, beta rad, gamma rad]; default: the scenario's draws)")
     a("--json", default=None, metavar="PATH", help="also write the full results to PATH")
-    a("--write-evaluation", action="store_true",
-      help="store the evaluation block in the policy's JSON (controllers.policy_file)")
+    a("--write-record", "--write-evaluation", dest="write_record", action="store_true",
+      help="store the evaluation block in the policy's JSON (controllers.policy_file; needle_gym.rl.records): "
+           "only for the policy's own setting on test seeds 0..N-1 (no --scenario, --max-time, --start-state, "
+           "--seed)")
     return p
 
 
@@ -173,12 +176,21 @@ def evaluate_main(argv=None) -> int:
     if args.n_runs < 1:
         p.error(f"--n-runs must be >= 1, got {args.n_runs}")
 
-    from controllers.policy_file import policy_paths, write_evaluation
+    from controllers.policy_file import policy_paths
 
-    from .evaluate import evaluate_policy_vs_fl, evaluation_block
+    from .evaluate import evaluate_policy_vs_fl
 
     if not os.path.exists(policy_paths(args.policy)[0]):
         p.error(f"no saved policy at {args.policy!r}: {policy_paths(args.policy)[0]} is missing")
+    if args.write_record:
+        if args.scenario or args.max_time or args.start_state or args.seed != 0:
+            p.error("--write-record records the policy's own setting on the test seeds 0..N-1: drop --scenario, "
+                    "--max-time, --start-state and --seed")
+        from .records import write_evaluation_record
+
+        block = write_evaluation_record(args.policy, n_runs=args.n_runs)
+        print(json.dumps({k: block[k] for k in ("seeds", "policy", "fl", "ratio_rmse")}, indent=1, default=float))
+        return 0
     env = {k: v for k, v in (("scenario", args.scenario), ("max_time", args.max_time)) if v is not None}
     res = evaluate_policy_vs_fl(args.policy, n_runs=args.n_runs, seed=args.seed, start_state=args.start_state,
                                 **env)
@@ -192,8 +204,6 @@ def evaluate_main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(res, f, indent=1, default=float)
-    if args.write_evaluation:
-        write_evaluation(args.policy, evaluation_block(res))
     return 0
 
 

@@ -44,8 +44,11 @@ import yaml
 from controllers.history import HISTORY_REDUCE, history_window
 from controllers.observation import OBS_MODES
 
+from ..seeds import SELECTION_SEEDS, check_disjoint, training_seed
+
 __all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TRAINER_KEY", "ENV_WRAPPER", "REWARD_WRAPPER", "TrainConfig",
-           "load_hyperparams", "split_hyperparams", "parse_override", "env_settings", "history_for", "field_default"]
+           "load_hyperparams", "zoo_file_data", "split_hyperparams", "parse_override", "env_settings", "history_for",
+           "field_default"]
 
 HYPERPARAMS_DIR = os.path.join(os.path.dirname(__file__), "hyperparams")
 ENV_ID = "NeedleSteering-v0"
@@ -72,6 +75,21 @@ def _entries(path: str, key: str, value) -> list[tuple[str, dict]]:
         else:
             raise ValueError(f"{path}: {key} entries must be a class name or {{name: {{kwargs}}}}, got {item!r}")
     return out
+
+
+def zoo_file_data(flat: dict, env_id: str = ENV_ID) -> dict:
+    """The inverse of :func:`load_hyperparams`: a hyperparameter file's content (rl-zoo's format) whose entry for
+    ``env_id`` loads back as ``flat`` (the trainer's flat view, e.g. what an old policy record kept)."""
+    hp = copy.deepcopy(flat)
+    env_kwargs = dict(hp.pop("env_kwargs", None) or {})
+    wrap = {k: env_kwargs.pop(k) for k in _ENV_WRAPPER_KEYS if k in env_kwargs}
+    hp["env_kwargs"] = env_kwargs
+    if wrap:
+        hp["env_wrapper"] = [{ENV_WRAPPER: wrap}]
+    if hp.get("reward"):
+        hp["vec_env_wrapper"] = [{REWARD_WRAPPER: hp.pop("reward")}]
+    hp.pop("reward", None)
+    return {env_id: hp}
 
 
 def load_hyperparams(algo: str, scenario: str = "paper-table3", env_id: str = ENV_ID, path: str | None = None) -> dict:
@@ -223,9 +241,11 @@ class TrainConfig:
     envs; one decision is ``action_repeat`` control periods. ``env_kwargs``: the env's settings (``obs_mode``,
     ``filter``, ``scenario``, ``u_max``, ...); ``hyperparams``: the algorithm's constructor arguments as in the
     YAML (zoo strings unconverted; :meth:`algo_kwargs` converts them); ``normalize``: ``VecNormalize`` options
-    or None; ``reward``: :class:`~needle_gym.rl.wrappers.TrainingReward` options or None; ``eval_seed``: the
-    evaluation env's fixed seed; ``resume``: continue from the newest checkpoint in ``out``; ``init_from``: a
-    saved policy whose weights and observation statistics start a fresh run.
+    or None; ``reward``: :class:`~needle_gym.rl.wrappers.TrainingReward` options or None; ``seed``: the run seed
+    (the model's; training env i starts at ``needle_gym.seeds.training_seed(seed) + i``, :attr:`train_env_seed`);
+    ``eval_seed``: the evaluation env's fixed seed (its env i: ``eval_seed + i``, all inside
+    ``needle_gym.seeds.SELECTION_SEEDS``, checked); ``resume``: continue from the newest checkpoint in ``out``;
+    ``init_from``: a saved policy whose weights and observation statistics start a fresh run.
     """
 
     algo: str = "SAC"
@@ -244,7 +264,7 @@ class TrainConfig:
     reward: dict | None = None
     eval_freq: int = 20_000
     n_eval_envs: int = 16
-    eval_seed: int = 100_000
+    eval_seed: int = SELECTION_SEEDS.start
     checkpoint_freq: int = 50_000
     out: str = ""
     resume: bool = False
@@ -283,6 +303,17 @@ class TrainConfig:
             raise TypeError(f"TrainConfig.hyperparams must be a dict, got hyperparams={self.hyperparams!r}")
         if not self.out:
             raise ValueError("TrainConfig.out must be a run folder, got out=''")
+        last = self.eval_seed + self.n_eval_envs - 1
+        if self.eval_seed not in SELECTION_SEEDS or last not in SELECTION_SEEDS:
+            raise ValueError(f"TrainConfig.eval_seed: the eval env's seeds {self.eval_seed}..{last} must lie in the "
+                             f"checkpoint-selection seeds {SELECTION_SEEDS.start}..{SELECTION_SEEDS.stop - 1} "
+                             f"(needle_gym.seeds), got eval_seed={self.eval_seed}, n_eval_envs={self.n_eval_envs}")
+        check_disjoint("TrainConfig training envs", range(self.train_env_seed, self.train_env_seed + self.n_envs))
+
+    @property
+    def train_env_seed(self) -> int:
+        """The first training env's seed, ``needle_gym.seeds.training_seed(seed)`` (env i: that + i)."""
+        return training_seed(self.seed)
 
     @property
     def obs_mode(self) -> str:

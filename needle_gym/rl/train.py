@@ -21,6 +21,11 @@ module-level callbacks of :mod:`needle_gym.rl.callbacks`, :func:`save` writes th
 
 The command line is :func:`needle_gym.rl.cli.train_main`.
 
+Seeds (:mod:`needle_gym.seeds`, never a test seed): training env i starts at ``training_seed(config.seed) + i``
+and continues its own random stream from episode to episode; the eval env's env i is re-seeded with
+``config.eval_seed + i`` (inside ``SELECTION_SEEDS``) before every evaluation, so every evaluation plays the
+same episodes; the model's own RNGs (torch, the action space) take ``config.seed``.
+
 Observation choices (``obs``): ``"estimate"`` (a filter preset inside the env, ``filter=``), ``"measurement"``
 (raw ultrasound measurements with a short history, no filter), ``"state"`` (the true state, an oracle).
 """
@@ -157,7 +162,7 @@ def setup(config: TrainConfig) -> TrainingRun:
     out = c.out
     os.makedirs(out, exist_ok=True)
     ckpt_dir = os.path.join(out, "checkpoints")
-    env = make_training_env(c, n_envs=c.n_envs, seed=c.seed, training=True)
+    env = make_training_env(c, n_envs=c.n_envs, seed=c.train_env_seed, training=True)
     eval_env = make_training_env(c, n_envs=c.n_eval_envs, seed=None, training=False, track=True)
     start_steps, prior_wall = 0, 0.0
     ck = latest_checkpoint(ckpt_dir) if c.resume else None
@@ -183,6 +188,9 @@ def setup(config: TrainConfig) -> TrainingRun:
                     tensorboard_log=os.path.join(out, "tb") if c.tensorboard else None, **c.algo_kwargs())
         if c.init_from is not None:
             _warm_start(model, env, c.init_from, history=(c.history, c.history_stride, c.history_reduce))
+    # SB3's constructor seeds the env with the model's seed (set_random_seed: env i would start at test seed
+    # seed + i); the training envs take their own range (needle_gym.seeds.training_seed), also when resumed
+    env.seed(c.train_env_seed)
     t0 = time.perf_counter()
     names = env.unwrapped.venv.observation_names
     return TrainingRun(config=c, model=model, env=env, eval_env=eval_env, start_steps=start_steps,
