@@ -285,12 +285,20 @@ def _add_baselines(p: argparse.ArgumentParser) -> None:
                    help="settings (default all)")
     p.add_argument("--out", default="results/baselines", help="output folder (default results/baselines)")
     p.add_argument("--no-resume", action="store_true", help="recompute every cell")
+    p.add_argument("--no-policies", action="store_true", help="leave out the shipped RL policies")
 
 
 def _baselines(a: argparse.Namespace) -> int:
     from .studies.baselines import run_baselines
 
-    r = run_baselines(a.out, n_runs=a.runs, settings=a.settings, resume=not a.no_resume)
+    extra = {}
+    if not a.no_policies:
+        try:
+            from .rl.shipped import baseline_rows
+        except ImportError:  # no rl extra
+            baseline_rows = dict
+        extra = baseline_rows()
+    r = run_baselines(a.out, n_runs=a.runs, settings=a.settings, resume=not a.no_resume, extra_rows=extra)
     print(r["markdown"])
     print(f"baselines: {r['seconds']:.0f} s, results in {a.out}/")
     return 0
@@ -389,10 +397,12 @@ SUBCOMMANDS = {
         "estimate); writes the packaged record needle_gym/studies/tuned_gains.json and tuned_gains.md.",
         _add_tune, _tune),
     "baselines": (
-        "default, tuned and bounded FL per comparison setting on test seeds -> results/baselines/",
-        "The baselines table: per comparison setting, default FL, tuned FL, the tuned bounded FL and MPC (on the "
-        "first 200 runs), on test seeds 0 .. runs - 1, all fed the env's ASVD-UKF: tracking RMSE, per-run 95 % "
-        "interval, terminations, final |e|, into results/baselines/baselines.md and .csv.", _add_baselines, _baselines),
+        "default, tuned and bounded FL, MPC and the RL policies per comparison setting on test seeds "
+        "-> results/baselines/",
+        "The baselines table: per comparison setting, default FL, tuned FL, the tuned bounded FL, MPC (on the "
+        "first 200 runs) and the shipped RL policies of the setting's u_max, on test seeds 0 .. runs - 1, all "
+        "fed the env's ASVD-UKF: tracking RMSE, per-run 95 % interval, terminations, final |e|, into "
+        "results/baselines/baselines.md and .csv.", _add_baselines, _baselines),
     "demo": (
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "

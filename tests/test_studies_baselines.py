@@ -33,3 +33,20 @@ def test_rows_files_and_resume(tmp_path):
 def test_only_test_seeds(tmp_path, seed, n):
     with pytest.raises(ValueError, match="test seeds"):
         run_baselines(str(tmp_path), n_runs=n, seed=seed, settings=["paper-table3"])
+
+
+def test_policy_rows_apply_only_at_their_u_max(tmp_path):
+    """A shipped policy is a row only on the settings of the u_max it was trained with; the table skips it
+    elsewhere (a None from the row's callable), and on its own settings it runs like any controller."""
+    pytest.importorskip("stable_baselines3")
+    from needle_gym.rl.shipped import baseline_rows
+
+    rows = baseline_rows()
+    slow, fast = rows["RL: sac_estimate_umax0.01_paper-table3"], rows["RL: sac_estimate_paper-table3"]
+    assert slow(get_setting("paper-table3")) is None and slow(get_setting("u_max = 0.01")).u_max == 0.01
+    assert fast(get_setting("u_max = 0.01")) is None and fast(get_setting("x0 = -6 mm")).u_max == 0.5
+    r = run_baselines(str(tmp_path), n_runs=2, settings=["u_max = 0.01"], log=lambda *_: None,
+                      extra_rows={k: rows[k] for k in ("RL: sac_estimate_umax0.01_paper-table3",
+                                                       "RL: sac_estimate_paper-table3")})
+    names = [row["controller"] for row in r["rows"]]
+    assert "RL: sac_estimate_umax0.01_paper-table3" in names and "RL: sac_estimate_paper-table3" not in names

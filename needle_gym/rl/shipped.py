@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["POLICIES_DIR", "SHIPPED", "closed_loop_rows", "shipped_path"]
+__all__ = ["POLICIES_DIR", "SHIPPED", "BASELINE_POLICIES", "closed_loop_rows", "baseline_rows", "shipped_path"]
 
 POLICIES_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
                             "policies")
@@ -33,6 +33,26 @@ SHIPPED = {
     "RL (SAC) on true state": ("sac_state_paper-table3", None, True),
     "RL (SAC) on measurements": ("sac_measurement_paper-table3", None, True),
 }
+
+
+#: row name -> policy file stem of the shipped policies trained on the ASVD-UKF estimate, the baselines table's RL
+#: rows (on every comparison setting with the policy's u_max)
+BASELINE_POLICIES = {
+    "RL: sac_estimate_paper-table3": "sac_estimate_paper-table3",
+    "RL: sac_estimate_wide-start": "sac_estimate_wide-start",
+    "RL: sac_estimate_umax0.01_paper-table3": "sac_estimate_umax0.01_paper-table3",
+}
+
+
+def baseline_rows(policies_dir: str | None = None) -> dict:
+    """``{name: callable(setting) -> PolicyController or None}`` for
+    :func:`~needle_gym.studies.baselines.run_baselines`: each policy of :data:`BASELINE_POLICIES` on the settings
+    whose ``u_max`` it was trained with (None elsewhere: the row is left out there). Loads each model once."""
+    from controllers.policy import PolicyController
+
+    loaded = {name: PolicyController.load(shipped_path(stem, policies_dir), obs_mode="estimate")
+              for name, stem in BASELINE_POLICIES.items()}
+    return {name: (lambda s, p=pol: p if p.u_max == s.u_max else None) for name, pol in loaded.items()}
 
 
 def shipped_path(stem: str, policies_dir: str | None = None) -> str:

@@ -4,7 +4,8 @@ Rows per setting (:mod:`needle_gym.studies.settings`): FL at its default gains (
 and the tuned curvature-limit-aware FL (:func:`~needle_gym.studies.tuning.tuned_controller`, tuned on validation
 seeds only), then any ``extra_rows`` (``{name: callable(setting) -> controller}``, e.g. MPC or policies). Every
 row runs :func:`~needle_gym.rl.evaluate.evaluate_controller` on test seeds ``seed .. seed + n_runs - 1`` (default
-0..999), fed the setting's estimate (the env's ASVD-UKF), so every row of a setting sees the same runs.
+0..999), fed the setting's estimate (the env's ASVD-UKF), so every row of a setting sees the same runs; an extra
+row's callable may return None for a setting it does not apply to (the shipped policies of another ``u_max``).
 Columns: pooled tracking RMSE (a terminated run charged ``x_limit`` for its remaining periods), the mean per-run
 RMSE with its 95 % interval, terminations, final |e| (mean over the last 10 s). Finished cells are kept
 (:class:`~needle_gym.studies.store.CellStore`), the table is written atomically as ``baselines.md`` and ``.csv``.
@@ -64,6 +65,8 @@ def run_baselines(out_dir: str = "results/baselines", *, n_runs: int = 1000, see
         setting = get_setting(name)
         for row, make in rows_def.items():
             ctrl = make(setting)
+            if ctrl is None:  # the row does not apply to this setting (e.g. a policy of another u_max)
+                continue
             n = min(n_runs, ROW_RUNS.get(row, n_runs))
             key = dict(study="baselines", setting=name, row=row, controller=repr(ctrl), n_runs=n, seed=seed)
             r = store.get_or_compute(key, lambda c=ctrl, s=setting, n=n: _evaluate(c, s, n, seed))
