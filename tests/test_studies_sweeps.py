@@ -39,7 +39,7 @@ def test_row_turns_into_rollout_kwargs_and_validates():
     with pytest.raises(ValueError, match="filter must be None or one of"):
         Row("x", "kalman")
     with pytest.raises(ValueError, match="controller must be one of"):
-        Row("x", "ukf", controller="mpc")
+        Row("x", "ukf", controller="lqg")
     with pytest.raises(ValueError, match="curvature_feedback=True needs estimate_curvature=True"):
         Row("x", "ukf", curvature_feedback=True)
     with pytest.raises(ValueError, match="need a filter"):
