@@ -8,7 +8,11 @@ reference the demand exceeds what the needle can give, the loop drives the bevel
 guard clamps it, ``gamma`` overshoots and the run ends at the angle limit (80 deg). From ``x0 = -6 mm`` (the
 paper's start is -3 mm) FL fed the true state reaches ``gamma = 80 deg`` after 3.3 s.
 
-Three comparisons (both controllers fed the same ASVD-UKF in the env, the same seeds):
+Three comparisons against FL at its DEFAULT gains (both controllers fed the same ASVD-UKF in the env, the same
+seeds). They show where untuned FL fails, not what RL is good for: tuned FL, the curvature-limit-aware
+:class:`controllers.BoundedFeedbackLinearization` and :class:`controllers.MPC` beat every shipped policy on every
+setting (``needle-gym baselines``, :mod:`needle_gym.studies.baselines`; the README's "RL against the model-based
+baselines").
 
 * :func:`compare_start_states`: the policy trained on ``wide-start`` (the paper's Table 3 uncertainty with
   ``x0 ~ N(-3, 1.5^2) mm``) and the one trained on paper-table3 (from the paper's start only) against FL, on
