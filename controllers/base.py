@@ -155,7 +155,8 @@ def to_normalized_action(u, u_max: float = DEFAULT_U_MAX, *, dtype=np.float32) -
     u = as_real("u", u)
     if not np.all(np.isfinite(u)):
         raise ValueError(f"u must be finite, got u={u!r}")
-    return np.clip(u / u_max, -1.0, 1.0).astype(dtype)
+    with np.errstate(over="ignore"):  # |u| / a tiny u_max overflows to +-inf, which the clip takes to +-1
+        return np.clip(u / u_max, -1.0, 1.0).astype(dtype)
 
 
 def from_normalized_action(a, u_max: float = DEFAULT_U_MAX) -> np.ndarray:
