@@ -406,7 +406,7 @@ SUBCOMMANDS = {
     "demo": (
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "
-        "both with their default settings (about 3 min on 2 cores).", None, _demo),
+        "both with their default settings (about 7 min on 2 cores).", None, _demo),
     "bench": (
         "speed figures against outside references (the README's table)",
         "Speed figures of needle-gym against outside references run in the same process (medians of several "
