@@ -33,15 +33,7 @@ def vector_env_rate(num_envs: int, n: int, repeats: int, vectorization_mode: str
                     **kwargs) -> float:
     """Env-steps per second of ``make_vec`` (``n`` batched steps of ``num_envs`` envs): the native vector env, or
     with ``vectorization_mode="sync"`` Gymnasium's ``SyncVectorEnv`` of single envs."""
-    env = gym.make_vec("NeedleSteering-v0", num_envs=num_envs, vectorization_mode=vectorization_mode, **kwargs)
-    env.reset(seed=0)
-    actions = np.full((num_envs, 1), 0.1, dtype=np.float32)
-
-    def loop(k):
-        for _ in range(k):
-            env.step(actions)
-
-    return median_rate(loop, n, repeats) * num_envs
+    return median_rate(_vec_stepper(num_envs, vectorization_mode, **kwargs), n, repeats) * num_envs
 
 
 #: Batch sizes of the native-vs-SyncVectorEnv rows, and env-steps per timed run by obs_mode (full, quick).
