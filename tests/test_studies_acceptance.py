@@ -12,7 +12,7 @@ from needle_gym.studies.store import write_csv
 
 R, RK = "robust-ukf", "robust-ukf +k'"
 LOOP = ("oracle (true state) + FL", "ukf + FL", "asvd-ukf + FL", "robust-ukf + FL", "robust-ukf +k' + FL",
-        "robust-ukf +k' + CE-FL")
+        "robust-ukf +k' + CE-FL", "robust-ukf +k' + CE-BFL")
 LO, HI = (float(x) for x in chi2_band(1000, 4))
 
 
@@ -93,7 +93,8 @@ def test_failures_per_scenario_and_missing_rows(tmp_path):
     line = [c for c in crit if c.what.startswith("breathing:")][0]
     assert line.met is False and "robust-ukf +k' + CE-FL: 2 (FL on the true state: 0)" in line.what
     assert line.what.startswith("breathing: robust-ukf failures in the loop robust-ukf + FL: 0, ")
-    assert crit[-1].met is False and "failures on breathing" in crit[-1].what
+    assert crit[-2].met is False and "failures on breathing" in crit[-2].what
+    assert crit[-1].met is True and "CE-BFL" in crit[-1].what  # the bounded-FL row has its own line
     d2 = tmp_path / "partial"
     d2.mkdir()
     write_csv(str(d2 / "sweep_offline.csv"), [_off("paper-table3", "ukf")])  # no robust-ukf row, no loop file
@@ -103,6 +104,20 @@ def test_failures_per_scenario_and_missing_rows(tmp_path):
     assert crit[0].met is None and "not measured" in crit[0].line() and crit[-1].met is None
     with pytest.raises(ValueError, match="directory must hold"):
         write_acceptance(str(tmp_path / "nothing"))
+
+
+def test_the_bounded_fl_row_is_reported_beside_the_fl_rows_not_instead(tmp_path):
+    bfl = "robust-ukf +k' + CE-BFL"
+    d = _sweep(tmp_path, loop={("k'/k = 0.4", bfl): dict(failed=3, final_last10=0.5)})
+    crit = acceptance_criteria(*read_sweep(d))
+    assert [c.met for c in crit[:-1]] == [True] * (len(crit) - 1)  # it decides none of the issue's lines
+    assert crit[-1].met is False and "k'/k = 0.4: 3" in crit[-1].what and "of 8 variants" in crit[-1].what
+    assert "with CE-BFL: 0.4: 0.5 mm, 2.4: 0.03 mm" in crit[6].what
+    d2 = tmp_path / "fl_fails"
+    d2.mkdir()
+    d2 = _sweep(d2, loop={("k'/k = 0.4", "robust-ukf +k' + CE-FL"): dict(failed=1)})
+    crit = acceptance_criteria(*read_sweep(d2))
+    assert crit[-2].met is False and crit[-1].met is True  # and the FL rows' failures are not excused by it
 
 
 def test_acceptance_only_flag(tmp_path, capsys):

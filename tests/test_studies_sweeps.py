@@ -52,6 +52,21 @@ def test_rows_of_the_sweep():
     loop = loop_rows(["ukf"], True)
     assert [r.name for r in loop] == ["oracle (true state) + FL", "ukf + FL", "ukf +k' + FL", "ukf +k' + CE-FL"]
     assert loop[0].filter is None and loop[3].curvature_feedback and not loop[2].curvature_feedback
+    rec = loop_rows(["ukf", "robust-ukf"], True)  # the recommended filter also under the bounded FL (CE-BFL)
+    assert [r.name for r in rec][-1] == "robust-ukf +k' + CE-BFL" and len(rec) == 8
+    assert rec[-1].controller == "bounded-fl" and rec[-1].curvature_feedback and rec[-1].estimate_curvature
+
+
+def test_loop_cell_uses_the_controller_tuned_for_its_scenario():
+    from needle_gym.studies.tuning import tuned_controller
+
+    row = Row("robust-ukf +k' + CE-BFL", "robust-ukf", estimate_curvature=True, curvature_feedback=True,
+              controller="bounded-fl")
+    kw = dict(estimate_curvature=True, curvature_feedback=True, max_time=4.0)
+    s = loop_cell(row, "wide-start", 3, 0, max_time=4.0)
+    a, _ = closed_loop_cell(tuned_controller("wide-start", "bounded"), "wide-start", "robust-ukf", 3, 0, **kw)
+    b, _ = closed_loop_cell(tuned_controller("paper-table3", "bounded"), "wide-start", "robust-ukf", 3, 0, **kw)
+    assert s["track_rmse"] == a["track_rmse"] != b["track_rmse"]  # wide-start's gains, not paper-table3's
 
 
 @pytest.mark.parametrize("ratio", [0.4, 2.4])
@@ -149,7 +164,8 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
     from needle_gym import list_scenarios
 
     assert [r.name for r in recommended_loop_rows()] == [
-        "oracle (true state) + FL", "robust-ukf + FL", "robust-ukf +k' + FL", "robust-ukf +k' + CE-FL"]
+        "oracle (true state) + FL", "robust-ukf + FL", "robust-ukf +k' + FL", "robust-ukf +k' + CE-FL",
+        "robust-ukf +k' + CE-BFL"]
     out, lines = str(tmp_path / "rec"), []
     kw = dict(n_runs=2, ratios=(0.4,), filter_names=["ekf", "robust-ukf"], scenarios=("nominal",), max_time=1.0)
     r = run_curvature_sweep(out, log=lines.append, **kw)
@@ -157,7 +173,7 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
     assert r["recommended_scenarios"] == others and r["cut"] == []
     assert [x["variant"] for x in r["offline"]] == ["k'/k = 0.4"] * 4 + ["nominal"] * 4
     loop = [(x["variant"], x["row"]) for x in r["loop"]]
-    assert len(loop) == 2 * 7 + 4 * len(others) and ("breathing", "robust-ukf +k' + CE-FL") in loop
+    assert len(loop) == 2 * 8 + 5 * len(others) and ("breathing", "robust-ukf +k' + CE-BFL") in loop
     assert ("breathing", "ekf + FL") not in loop
     # the order of computation: the recommended filter and FL on the true state first, ekf +k' + FL last
     done = [x.split()[0:1] + [x] for x in lines if x.startswith("  ")]

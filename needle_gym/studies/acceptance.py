@@ -8,7 +8,10 @@ The failure lines give the failures of FL on the true state beside the filter's 
 region fails every row).
 "The recommended filter with curvature estimation" is the row ``robust-ukf +k'`` offline (the estimation
 study's protocol: FL on the true state drives the needle, every filter on the same measurements) and the rows
-``robust-ukf + FL``, ``robust-ukf +k' + FL``, ``robust-ukf +k' + CE-FL`` in the loop. An estimation criterion
+``robust-ukf + FL``, ``robust-ukf +k' + FL``, ``robust-ukf +k' + CE-FL`` in the loop; the issue's failure
+criteria are decided on those rows. Beside them, the row ``robust-ukf +k' + CE-BFL`` (the same filter under the
+curvature-limit-aware FL, :class:`controllers.BoundedFeedbackLinearization`) gets its own lines: where FL on the
+true state fails at its curvature limit, it tells whether the filter fails too. An estimation criterion
 ("x error ... the UKF's") is decided on the offline figure, the ratio in the loop (the row against ``ukf + FL``)
 is given beside it. NEES "inside the 95 % band" means the time-averaged N-run mean NEES lies inside the band
 ``[chi2.ppf(0.025, N n) / N, chi2.ppf(0.975, N n) / N]`` of one step's N-run mean (N the runs that did not
@@ -33,6 +36,7 @@ ROBUST = "robust-ukf"  #: the recommended preset
 REFERENCE = "ukf"  #: the filter the issue's ratios compare with
 ORACLE = "oracle (true state) + FL"
 LOOP_ROWS = (f"{ROBUST} + FL", f"{ROBUST} +k' + FL", f"{ROBUST} +k' + CE-FL")
+BFL_ROW = f"{ROBUST} +k' + CE-BFL"  # the same filter under the curvature-limit-aware FL (certainty equivalence)
 RATIO_TARGET = 1.05  # paper-table3 / nominal: within 5 % of the UKF's mean |x error|
 CURVATURE_TARGET = (0.90, 1.0, 0.03)  # k_hat within 5 % in >= 90 % of runs; |gamma err| <= 1 deg; final |e| mm
 ROBUST_TARGET = 0.7  # noise-jump, outliers-dropouts: x error <= 0.7 x the UKF's
@@ -142,6 +146,7 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     ratios = meta.get("ratios") or sorted({float(v.split("=")[1]) for v, _ in loop if v.startswith("k'/k =")})
     finals = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} +k' + CE-FL", "final_last10")) for r in ratios]
     nominal_fl = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} + FL", "final_last10")) for r in ratios]
+    bfl_finals = [(r, _get(loop, f"k'/k = {r:g}", BFL_ROW, "final_last10")) for r in ratios]
     have = [v for _, v in finals]
     met = None if not have or not all(math.isfinite(v) for v in have) else all(v <= final_t for v in have)
     cu_final = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "final_last10")
@@ -150,7 +155,8 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
                          + ", ".join(f"{r:g}: {_f(v, 3)} mm" for r, v in finals)
                          + f"; on {cu} {_f(cu_final, 3)} mm (nominal FL on {ROBUST}: "
                          + ", ".join(f"{r:g}: {_f(v, 3)}" for r, v in nominal_fl) + " mm); failed runs of the "
-                         "CE-FL row (left out of |e|): " + ", ".join(f"{r:g}: {_f(f, 4)}" for r, f in fails),
+                         "CE-FL row (left out of |e|): " + ", ".join(f"{r:g}: {_f(f, 4)}" for r, f in fails)
+                         + "; with CE-BFL: " + ", ".join(f"{r:g}: {_f(v, 3)} mm" for r, v in bfl_finals),
                          f"<= {final_t:g} mm at every k'/k", met))
     out.append(_x_ratio(offline, loop, "noise-jump", "x_err_after30", ROBUST_TARGET,
                         "mean |x err| after the jump (t >= 30 s)"))
@@ -166,6 +172,7 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     out.append(_x_ratio(offline, loop, od, "mean_abs", ROBUST_TARGET, "mean |x err|"))
     variants = list(dict.fromkeys(v for v, _ in loop))
     bad, measured = [], []
+    bfl = [(v, _get(loop, v, BFL_ROW, "failed")) for v in variants if (v, BFL_ROW) in loop]
     for v in variants:
         fl = [(r, _get(loop, v, r, "failed")) for r in LOOP_ROWS if (v, r) in loop]
         if not fl:
@@ -184,6 +191,15 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
                          f"without a failure" + (f" (failures on {', '.join(bad)})" if bad else "")
                          + (f"; not measured: {', '.join(missing)}" if missing else ""),
                          "no failure on any scenario", None if not measured else (not bad and not missing)))
+    bfl_bad = [v for v, f in bfl if f != 0]
+    bfl_missing = [s for s in expected if s not in {v for v, _ in bfl}]
+    out.append(Criterion(f"{BFL_ROW} (the recommended filter under the curvature-limit-aware FL) in the loop: "
+                         f"{len(bfl) - len(bfl_bad)} of {len(bfl)} variants without a failure"
+                         + (" (failures: " + ", ".join(f"{v}: {_f(f, 4)}" for v, f in bfl if f != 0) + ")"
+                            if bfl_bad else "")
+                         + (f"; not measured: {', '.join(bfl_missing)}" if bfl_missing else ""),
+                         "no failure on any scenario (beside the line above, not instead of it)",
+                         None if not bfl else (not bfl_bad and not bfl_missing)))
     return out
 
 

@@ -78,17 +78,24 @@ def offline_rows(filter_names, curvature: bool = True) -> list[Row]:
 
 def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
     """FL on the true state, each filter + nominal-curvature FL; with ``curvature`` also each filter
-    estimating k' with the nominal FL and with the certainty-equivalence FL (``CE-FL``)."""
+    estimating k' with the nominal FL and with the certainty-equivalence FL (``CE-FL``), and the recommended
+    filter (:data:`RECOMMENDED`, if among ``filter_names``) estimating k' with the certainty-equivalence
+    curvature-limit-aware FL (``CE-BFL``: :class:`controllers.BoundedFeedbackLinearization` with the gains tuned
+    for the row's scenario, :func:`~needle_gym.studies.tuning.setting_for_scenario`), which separates the
+    filter's failures from FL's own at its curvature limit."""
     rows = [Row("oracle (true state) + FL")] + [Row(f"{f} + FL", f) for f in filter_names]
     if curvature:
         rows += [Row(f"{f} +k' + FL", f, estimate_curvature=True) for f in filter_names]
         rows += [Row(f"{f} +k' + CE-FL", f, estimate_curvature=True, curvature_feedback=True) for f in filter_names]
+        if RECOMMENDED in filter_names:
+            rows.append(Row(f"{RECOMMENDED} +k' + CE-BFL", RECOMMENDED, estimate_curvature=True,
+                            curvature_feedback=True, controller="bounded-fl"))
     return rows
 
 
 def recommended_loop_rows(name: str = RECOMMENDED) -> list[Row]:
     """The loop rows of the recommended filter alone (on the scenarios the full rows do not cover): FL on
-    the true state, the filter + FL, with k' + FL and with k' + CE-FL."""
+    the true state, the filter + FL, with k' + FL, with k' + CE-FL and with k' + CE-BFL."""
     return [r for r in loop_rows([name]) if r.filter in (None, name)]
 
 
@@ -178,8 +185,8 @@ def loop_cell(row: Row, scenario, n_runs: int, seed: int, progress: bool = False
     ``k_hat_invalid``: the runs whose k_hat was ever not a finite number > 0 (the FL got the nominal there)."""
     kw = row.rollout_kwargs()
     filt = kw.pop("filter")
-    s, ro = closed_loop_cell(row.make_controller(), scenario, filt, n_runs, seed, progress, metrics=_loop_metrics,
-                             **kw, **env_kwargs)
+    s, ro = closed_loop_cell(row.make_controller(scenario), scenario, filt, n_runs, seed, progress,
+                             metrics=_loop_metrics, **kw, **env_kwargs)
     if row.curvature_feedback:
         s["k_hat_invalid"] = int(ro.curvature_fallback.sum())
     return s
