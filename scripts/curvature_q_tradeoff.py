@@ -1,0 +1,65 @@
+"""The process-noise trade-off of the curvature-estimating filter (MODEL.md O17): ``Q`` scaled by ``s``.
+
+Offline (FL on the true state drives the needle, the filter on the recorded frames) on ``nominal`` and
+``paper-table3``: mean |x error| and the time-averaged NEES (consistent: 4); in the loop (``robust-ukf +k'``
+with the certainty-equivalence FL) at ``k'/k`` = 0.4, 1 and 2.4: the final |e| (last 10 s) and the failures.
+Validation seeds only (``needle_gym.seeds.VALIDATION_SEEDS``), so the default ``Q`` can be chosen on it.
+
+    python scripts/curvature_q_tradeoff.py [--runs 200] [--scales 1 0.1 0.01] [--out results/curvature_q]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from needle_gym.seeds import VALIDATION_SEEDS
+from needle_gym.studies.estimation_study import oracle_rollout
+from needle_gym.studies.rows import Row
+from needle_gym.studies.store import atomic_write, markdown_table
+from needle_gym.studies.sweeps import loop_cell, mismatch_scenario, offline_cell
+
+FILTER = "robust-ukf"
+
+
+def _row(scale: float, loop: bool) -> Row:
+    opts = {} if scale == 1.0 else {"Q_scale": scale}
+    return Row(f"{FILTER} +k' Q x{scale:g}", FILTER, filter_options=opts, estimate_curvature=True,
+               curvature_feedback=loop)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=200)
+    ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 0.1, 0.01])
+    ap.add_argument("--out", default="results/curvature_q")
+    a = ap.parse_args(argv)
+    if not 1 <= a.runs <= len(VALIDATION_SEEDS):
+        ap.error(f"--runs must be in 1..{len(VALIDATION_SEEDS)} (validation seeds), got {a.runs}")
+    seed, rows = VALIDATION_SEEDS.start, []
+    for sc in ("nominal", "paper-table3"):
+        ro = oracle_rollout(sc, a.runs, seed)
+        for s in a.scales:
+            c = offline_cell(ro, _row(s, False))
+            rows.append(dict(variant=sc, Q_scale=s, mean_abs_x_mm=c["mean_abs"], nees=c["nees_mean"],
+                             nees_in_band=c["nees_in_band"], final_mm="", failed=c["failed"]))
+            print(rows[-1], flush=True)
+    for r in (0.4, 1.0, 2.4):
+        for s in a.scales:
+            c = loop_cell(_row(s, True), mismatch_scenario(r), a.runs, seed)
+            rows.append(dict(variant=f"k'/k = {r:g}, CE-FL", Q_scale=s, mean_abs_x_mm=c["est_mean_abs"], nees="",
+                             nees_in_band="", final_mm=c["final_last10"], failed=c["failed"]))
+            print(rows[-1], flush=True)
+    heads = ["variant", "Q_scale", "mean_abs_x_mm", "nees", "nees_in_band", "final_mm", "failed"]
+    table = markdown_table(rows, heads)
+    os.makedirs(a.out, exist_ok=True)
+    atomic_write(os.path.join(a.out, "q_tradeoff.md"),
+                 f"# Q of {FILTER} +k' scaled ({a.runs} runs, validation seeds {seed}..{seed + a.runs - 1})\n\n"
+                 f"Written by scripts/curvature_q_tradeoff.py. Offline rows: FL on the true state drives the needle; "
+                 f"loop rows: certainty-equivalence FL on the filter. NEES consistent: 4.\n\n{table}\n")
+    print(open(os.path.join(a.out, "q_tradeoff.md")).read())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
