@@ -11,14 +11,27 @@ formulas, so a single env is a batch of one.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.observation import BOUNDS
 
 from .backend import SCALAR
 from .draws import ResetDraws, StepDraws
 from .dynamics import full_rates, rk4, rk4_full_float
+from .inputs import real_setting
 from .scenarios import Scenario, get_scenario
 
 __all__ = ["PlantConfig", "init_episode", "advance", "score"]
+
+#: the observation space's bound on lengths, mm (controllers.observation.BOUNDS["x"])
+X_BOUND = BOUNDS["x"][1]
+#: RK4 steps per control period at most (1 is accurate to ~1e-12; more only costs time)
+MAX_SUBSTEPS = 1000
+#: control periods per episode at most (horizon / dt)
+MAX_STEPS = 10**9
 
 
 @dataclass(frozen=True)
@@ -50,23 +63,49 @@ class PlantConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "scenario", get_scenario(self.scenario))
-        checks = {
-            "dt": (self.dt, "a control period > 0 s"),
-            "u_max": (self.u_max, "a rotation speed > 0 rad/s"),
-            "x_limit": (self.x_limit, "a bound > 0 mm"),
-            "x_scale": (self.x_scale, "a length > 0 mm"),
-        }
-        for name, (value, allowed) in checks.items():
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        # the ranges keep every number the env returns finite and its observation inside observation_space:
+        # a control period moves x by at most dt mm (1 mm/s insertion), so x stays within X_BOUND mm on the step
+        # that crosses x_limit; rewards stay finite (worst_reward * max_steps <= ~1e23)
+        checks = (  # (name, what is allowed, the test of its float value), in this order (u_max's range uses dt)
+            ("dt", "a control period in (0, 1] s", lambda v: 0 < v <= 1),
+            ("u_max", "a rotation speed > 0 rad/s of at most pi/2 rad per control period (u_max * dt)",
+             lambda v: 0 < v * self.dt <= math.pi / 2),
+            ("x_limit", f"a bound in (0, {X_BOUND - 1:g}] mm (|x| <= {X_BOUND:g} mm in the observation space, "
+             "less one period's motion)", lambda v: 0 < v <= X_BOUND - 1),
+            ("x_scale", "a length >= 1e-3 mm", lambda v: v >= 1e-3),
+            ("action_cost", "a weight in [0, 1e6]", lambda v: 0 <= v <= 1e6),
+        )
+        for name, allowed, ok in checks:
+            value = getattr(self, name)
+            if not ok(real_setting(name, value, allowed)):
                 raise ValueError(f"{name} must be {allowed}, got {name}={value!r}")
-        if not (0 < self.angle_limit < math.pi / 2):
-            raise ValueError(f"angle_limit must lie in (0, pi/2) rad, got angle_limit={self.angle_limit!r}")
-        if not (math.isfinite(self.action_cost) and self.action_cost >= 0):
-            raise ValueError(f"action_cost must be >= 0, got action_cost={self.action_cost!r}")
-        if int(self.substeps) != self.substeps or self.substeps < 1:
-            raise ValueError(f"substeps must be an integer >= 1, got substeps={self.substeps!r}")
-        if self.max_time is not None and not (math.isfinite(self.max_time) and self.max_time > 0):
-            raise ValueError(f"max_time must be None or > 0 s, got max_time={self.max_time!r}")
+        allowed = "an angle in (0, pi/2) rad (the env's angle_limit_deg in (0, 90) deg)"
+        if not 0 < real_setting("angle_limit", self.angle_limit, allowed) < math.pi / 2:
+            raise ValueError(f"angle_limit must be {allowed}, got angle_limit={self.angle_limit!r}")
+        if isinstance(self.substeps, (bool, np.bool_)) or not isinstance(self.substeps, numbers.Real) \
+                or not math.isfinite(self.substeps) or int(self.substeps) != self.substeps \
+                or not 1 <= self.substeps <= MAX_SUBSTEPS:
+            raise ValueError(f"substeps must be an integer in [1, {MAX_SUBSTEPS}] (RK4 steps per control period; "
+                             f"1 is accurate to ~1e-12), got substeps={self.substeps!r}")
+        object.__setattr__(self, "substeps", int(self.substeps))
+        if self.max_time is not None:
+            v = real_setting("max_time", self.max_time, "None or an episode length > 0 s")
+            if not v > 0:
+                raise ValueError(f"max_time must be None or > 0 s, got max_time={self.max_time!r}")
+        steps = self.horizon / self.dt
+        if not 1 <= round(steps) <= MAX_STEPS:
+            raise ValueError(f"an episode must last 1 to {MAX_STEPS:.0e} control periods (horizon / dt), got "
+                             f"{steps:.6g} from horizon {self.horizon:g} s (max_time={self.max_time!r} or the "
+                             f"scenario's) and dt={self.dt!r}")
+        sc = self.scenario
+        if abs(sc.start[0]) > self.x_limit or max(abs(sc.start[1]), abs(sc.start[2])) > self.angle_limit:
+            raise ValueError(f"the scenario's start {sc.start!r} must lie in the safe region |x| <= x_limit = "
+                             f"{self.x_limit:g} mm, |beta|, |gamma| <= angle_limit = {self.angle_limit:.6g} rad")
+
+    @property
+    def limits(self) -> tuple[float, float]:
+        """``(x_limit, angle_limit)``: the safe region, where a start state must lie."""
+        return self.x_limit, self.angle_limit
 
     @property
     def horizon(self) -> float:

@@ -11,7 +11,7 @@ from .core import advance, init_episode, score
 from .draws import ScalarDraws
 from .env_setup import configure_env
 from .env_spec import complete_spec
-from .inputs import parse_action, reset_options
+from .inputs import parse_action, parse_seed, reset_options
 from .render import render_path
 
 __all__ = ["NeedleSteeringEnv", "parse_action"]  # parse_action: re-exported from needle_gym.inputs
@@ -99,7 +99,12 @@ class NeedleSteeringEnv(gym.Env):
     * ``filter``: a preset name of ``filters.list_filters()`` or a filter object (default ``"asvd-ukf"``);
       ``filter``, ``filter_options`` and ``include_cov=True`` apply to ``obs_mode="estimate"`` only (else
       ValueError);
-    * ``estimate_curvature``: the filter estimates ``k'`` too (``obs_mode="estimate"`` only, else ValueError).
+    * ``estimate_curvature``: the filter estimates ``k'`` too (``obs_mode="estimate"`` only, else ValueError);
+    * the numeric settings (``dt, substeps, u_max, x_limit, angle_limit_deg, x_scale, action_cost, max_time``) are
+      real numbers (else ``TypeError`` naming the setting) within the ranges :class:`~needle_gym.core.PlantConfig`
+      checks (else ``ValueError``), which keep every observation finite and inside ``observation_space`` and every
+      reward finite; ``reset(seed=...)`` takes None or an int >= 0 and ``options`` as :mod:`needle_gym.inputs`
+      says (a ``start_state`` inside the safe region).
 
     ``info`` holds ``state`` (true [x, beta, gamma], float64), ``full_state`` (all six), ``curvature`` (true
     k'), ``measurement`` (the latest frame y in mm, held when a frame is dropped, as in the observation),
@@ -156,8 +161,8 @@ class NeedleSteeringEnv(gym.Env):
 
     # -- the episode -------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        s0, _ = reset_options(options)
-        super().reset(seed=seed)
+        s0, _ = reset_options(options, limits=self.config.limits)
+        super().reset(seed=parse_seed(seed))
         if self._draws is None or self._draws.rng is not self.np_random:
             self._draws = ScalarDraws(self.np_random)
         cfg = self.config

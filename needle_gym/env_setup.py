@@ -12,6 +12,7 @@ from controllers.references import make_reference
 
 from .core import PlantConfig
 from .estimation import make_env_estimator
+from .inputs import real_setting
 from .observations import check_obs_mode, observation_names, observation_space
 from .scenarios import scenario_from_arg
 
@@ -73,9 +74,10 @@ def _configure(
                              f"{', '.join(_ESTIMATE_ONLY)} out or use obs_mode='estimate'")
     if not isinstance(include_cov, (bool, np.bool_)):
         raise ValueError(f"include_cov must be True or False, got include_cov={include_cov!r}")
+    angle_limit = math.radians(real_setting("angle_limit_deg", angle_limit_deg, "an angle in (0, 90) deg"))
     env.config = PlantConfig(
         scenario=scenario_from_arg(scenario), dt=dt, substeps=substeps, u_max=u_max, x_limit=x_limit,
-        angle_limit=math.radians(angle_limit_deg), x_scale=x_scale, action_cost=action_cost, max_time=max_time,
+        angle_limit=angle_limit, x_scale=x_scale, action_cost=action_cost, max_time=max_time,
     )
     env.scenario = env.config.scenario
     env.obs_mode = obs_mode

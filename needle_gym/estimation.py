@@ -30,6 +30,8 @@ runs, also for one env).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from controllers.observation import observation_bounds, observation_names
@@ -67,6 +69,9 @@ def filter_prior(config, options: dict | None = None, estimate_curvature: bool =
     4 with ``estimate_curvature`` (``x0[3] = log k``, the nominal; module docstring)."""
     from .filter_model import default_filter_setup
 
+    if options is not None and not isinstance(options, Mapping):
+        raise TypeError(f"filter_options must be None or a dict of filter options (module docstring), got "
+                        f"filter_options={options!r} (a {type(options).__name__})")
     opts = dict(options or {})
     sc = config.scenario
     if not estimate_curvature:
@@ -116,7 +121,10 @@ class EnvEstimator:
             if filter != "ekf":  # one env, one filter: the float kernel (it declines where it does not apply)
                 overrides.setdefault("single_kernel", needle_float_kernel)
             self.name = filter
-            self.filter = filters.make_filter(filter, fx, hx, x0, self.P0, Q, R, **overrides)
+            try:
+                self.filter = filters.make_filter(filter, fx, hx, x0, self.P0, Q, R, **overrides)
+            except (TypeError, ValueError) as err:  # the filters' message, with the env's argument names
+                raise type(err)(f"filter={filter!r} with filter_options={options!r}: {err}") from err
         elif callable(filter):
             self.name = getattr(filter, "__name__", repr(filter))
             self.filter = filter(fx=fx, hx=hx, x0=x0, P0=self.P0, Q=Q, R=R, **overrides)

@@ -11,17 +11,24 @@ the argument, the value and what is allowed:
   ``dtype.kind`` test.
 * ``reset(options=...)``: ``None`` or a dict with the keys :data:`RESET_OPTIONS` (``"start_state"``: the true
   start ``[x (mm), beta, gamma (rad)]``, 3 finite numbers, or ``(N, 3)`` for N envs); the vector env also takes
-  Gymnasium's ``"reset_mask"`` (a bool array ``(N,)``: reset only those envs).
+  Gymnasium's ``"reset_mask"`` (a bool array ``(N,)``: reset only those envs). A start outside the safe region
+  (``|x| > x_limit`` or an angle beyond ``angle_limit``) is a ``ValueError``: its episode would end before its first
+  step, and its observation could leave ``observation_space``.
+* a numeric constructor setting (``dt``, ``u_max``, ...: :func:`real_setting`) is a real number (``TypeError``
+  for a string, None, a bool, a complex number or a container, naming the setting), finite (``ValueError``); its
+  range is checked where it is defined (:class:`~needle_gym.core.PlantConfig`).
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["RESET_OPTIONS", "VECTOR_RESET_OPTIONS", "parse_action", "parse_actions", "reset_options"]
+__all__ = ["RESET_OPTIONS", "VECTOR_RESET_OPTIONS", "parse_action", "parse_actions", "parse_seed", "real_setting",
+           "reset_options"]
 
 #: the reset options of the single env
 RESET_OPTIONS = ("start_state",)
@@ -32,6 +39,26 @@ _REAL_KINDS = "fiu"  # numpy dtype kinds of real numbers: float, signed and unsi
 #: ``dtype.kind`` or a set of dtypes (hashed by value) cost ~250-330 ns
 _FLOAT_SCALARS = frozenset((np.float16, np.float32, np.float64))
 _ALLOWED = "a real number in [-1, 1] (float or int; values outside are clipped)"
+
+
+def real_setting(name: str, value, allowed: str) -> float:
+    """A numeric constructor setting as a float: ``TypeError`` naming ``name`` unless ``value`` is a real number
+    (``numbers.Real``: int, float, NumPy scalars; not a bool), ``ValueError`` unless it is finite."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be {allowed}, a real number, got {name}={value!r} (a {type(value).__name__})")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be {allowed}, a finite number, got {name}={value!r}")
+    return v
+
+
+def _as_array(name: str, value) -> np.ndarray:
+    """``np.asarray(value)``, with NumPy's error for a ragged nesting (``[0.1, [0.2]]``) naming ``name``."""
+    try:
+        return np.asarray(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be {_ALLOWED} or an array of them, got the ragged {name}={value!r}: "
+                         f"{err}") from None
 
 
 def _refuse_kind(name: str, value, arr: np.ndarray):
@@ -47,7 +74,7 @@ def parse_action(action) -> float:
     if type(x) in _FLOAT_SCALARS:  # the fast path: a float array (1,), as from action_space.sample()
         a = float(x)
     else:
-        arr = np.asarray(action)
+        arr = _as_array("action", action)
         if arr.dtype.kind not in _REAL_KINDS:
             _refuse_kind("action", action, arr)
         if arr.size != 1:
@@ -61,7 +88,7 @@ def parse_action(action) -> float:
 def parse_actions(actions, n: int) -> np.ndarray:
     """The actions of ``n`` envs as a new float64 array ``(n,)`` (``(n,)`` or ``(n, 1)`` accepted; errors as
     :func:`parse_action`, naming the rows that are not finite)."""
-    a = np.asarray(actions)
+    a = _as_array("actions", actions)
     if a.dtype.kind not in _REAL_KINDS:
         _refuse_kind("actions", actions, a)
     if a.shape not in ((n,), (n, 1)):
@@ -74,11 +101,34 @@ def parse_actions(actions, n: int) -> np.ndarray:
     return a
 
 
-def reset_options(options, n: int | None = None):
+def _is_seed(s) -> bool:
+    return isinstance(s, (int, np.integer)) and not isinstance(s, (bool, np.bool_)) and s >= 0
+
+
+def parse_seed(seed, n: int | None = None):
+    """``reset(seed=...)``: the single env's (``n`` None) ``None`` or an int >= 0, returned as is; the vector env's
+    ``None``, an int >= 0 (env i gets ``seed + i``) or ``n`` ints >= 0 / None (one per env), returned as a list of
+    ``n`` seeds. Anything else is a ``ValueError`` naming ``seed`` (where Gymnasium's seeding raises its own
+    ``gymnasium.error.Error``)."""
+    if seed is None or (_is_seed(seed) and n is None):
+        return seed if n is None else [None] * n
+    if _is_seed(seed):
+        return [int(seed) + i for i in range(n)]
+    if n is not None and isinstance(seed, (list, tuple, np.ndarray)):
+        seeds = list(seed)
+        if len(seeds) == n and all(s is None or _is_seed(s) for s in seeds):
+            return [None if s is None else int(s) for s in seeds]
+    allowed = "None or an int >= 0" + ("" if n is None else f" (env i gets seed + i) or {n} ints >= 0 / None "
+                                                             "(one per env)")
+    raise ValueError(f"seed must be {allowed}, got seed={seed!r}")
+
+
+def reset_options(options, n: int | None = None, limits: tuple[float, float] | None = None):
     """Check ``reset(options=...)``; return ``(start_state, reset_mask)``, each None if not given.
 
     ``n`` None: the single env (``start_state`` (3,)); else the vector env of ``n`` envs (``start_state`` (3,) or
-    ``(n, 3)``, returned as ``(n, 3)``; ``reset_mask`` a bool array ``(n,)``)."""
+    ``(n, 3)``, returned as ``(n, 3)``; ``reset_mask`` a bool array ``(n,)``). ``limits``: the env's
+    ``(x_limit, angle_limit)``, which a start state must respect."""
     if options is None:
         return None, None
     allowed = RESET_OPTIONS if n is None else VECTOR_RESET_OPTIONS
@@ -92,7 +142,7 @@ def reset_options(options, n: int | None = None):
     start = mask = None
     if options.get("start_state") is not None:
         value = options["start_state"]
-        s0 = np.asarray(value)
+        s0 = _as_array("options['start_state']", value)
         want = "3 finite numbers [x, beta, gamma]" + ("" if n is None else f", or ({n}, 3) for one start per env")
         if s0.dtype.kind not in _REAL_KINDS:
             raise TypeError(f"options['start_state'] must be {want}, got {value!r} (dtype {s0.dtype})")
@@ -101,6 +151,12 @@ def reset_options(options, n: int | None = None):
         s0 = s0.astype(np.float64)
         if not np.isfinite(s0).all():
             raise ValueError(f"options['start_state'] must be {want}, got non-finite values: {value!r}")
+        if limits is not None:
+            x_lim, a_lim = limits
+            out = (np.abs(s0[..., 0]) > x_lim) | (np.abs(s0[..., 1:]) > a_lim).any(axis=-1)
+            if np.any(out):
+                raise ValueError(f"options['start_state'] must lie in the safe region |x| <= x_limit = {x_lim:g} mm, "
+                                 f"|beta|, |gamma| <= angle_limit = {a_lim:.6g} rad, got {value!r}")
         start = s0 if n is None else np.broadcast_to(s0, (n, 3))
     if n is not None and options.get("reset_mask") is not None:
         value = options["reset_mask"]

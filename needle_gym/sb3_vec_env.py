@@ -56,7 +56,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from controllers.history import HistoryBuffer, check_history_reduce, history_window
 
-from .inputs import parse_actions, reset_options
+from .inputs import parse_actions, parse_seed, reset_options
 from .rl.vec_wrappers import VecActionRepeat, VecObservationHistory, check_int, stacked_space
 from .vector_env import NeedleSteeringVectorEnv
 
@@ -151,7 +151,7 @@ class NeedleSB3VecEnv(VecEnv):
         if all(not o for o in opts):
             return None
         for o in opts:
-            reset_options(o)  # each env's options: a dict of known keys, 3 finite start numbers
+            reset_options(o, limits=self.config.limits)  # each env's: known keys, a start in the safe region
         if any("start_state" not in o for o in opts):
             raise ValueError("set 'start_state' for all envs or none")
         return {"start_state": np.stack([np.asarray(o["start_state"], dtype=np.float64) for o in opts])}
@@ -196,8 +196,9 @@ class NeedleSB3VecEnv(VecEnv):
         self.venv.close()
 
     def seed(self, seed: int | None = None):
-        """Seed env i with ``seed + i`` at the next ``reset()`` (returns the seeds, as SB3's ``VecEnv.seed``)."""
-        return super().seed(seed)
+        """Seed env i with ``seed + i`` at the next ``reset()`` (returns the seeds, as SB3's ``VecEnv.seed``;
+        ``seed`` None or an int >= 0, else ``ValueError``)."""
+        return super().seed(parse_seed(seed))
 
     # -- per-env access (the contract of DummyVecEnv where one batch allows it) ---------------------------------
     def _indices(self, indices) -> list[int]:
@@ -265,7 +266,7 @@ class NeedleSB3VecEnv(VecEnv):
                              "call seed(s) then reset() (env i gets s + i)")
         if not self._started:
             raise RuntimeError("call reset() before env_method('reset', indices=...)")
-        start, _ = reset_options(options, self.num_envs)
+        start, _ = reset_options(options, self.num_envs, self.config.limits)
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[idx] = True
         obs, info = self.venv.reset(options={"reset_mask": mask, "start_state": start})

@@ -277,12 +277,15 @@ def scenario_from_arg(value) -> Scenario:
         if unknown:
             raise ValueError(f"scenario['noise'] has unknown field(s) {unknown}; the fields of Ultrasound are "
                              f"{_fields_of(Ultrasound)}")
-        kw["noise"] = Ultrasound(**noise)
+        try:
+            kw["noise"] = Ultrasound(**noise)
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"scenario['noise'] {noise!r} does not make an Ultrasound: {e}") from None
     for key in _TUPLE_FIELDS:
         if isinstance(kw.get(key), list):
             kw[key] = tuple(kw[key])
     try:
         out = replace(base, **kw) if base is not None else Scenario(**kw)
-    except TypeError as e:  # a field of the wrong type deep inside (e.g. a str where a number belongs)
-        raise TypeError(f"scenario dict {value!r} does not make a Scenario: {e}") from None
+    except (TypeError, ValueError) as e:  # a field of the wrong type or value (e.g. a str where a number belongs)
+        raise type(e)(f"scenario dict {value!r} does not make a Scenario: {e}") from None
     return base if out == base else out

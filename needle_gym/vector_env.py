@@ -13,7 +13,7 @@ from .core import advance, init_episode, score
 from .draws import BatchDraws, RowDraws
 from .env_setup import configure_env
 from .env_spec import complete_spec
-from .inputs import parse_actions, reset_options
+from .inputs import parse_actions, parse_seed, reset_options
 from .render import render_path
 
 __all__ = ["NeedleSteeringVectorEnv"]
@@ -21,22 +21,6 @@ __all__ = ["NeedleSteeringVectorEnv"]
 _MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED)
 _NONE = np.zeros(0, dtype=np.intp)
 _COPY_ON_RESET = ("_cs", "_phase", "_t", "_k", "_a", "_y", "_fresh", "_var", "_kappa", "_ref", "_done")
-
-
-def _check_seed(seed, n: int) -> list:
-    """``seed`` (None, an int, or one int/None per env) as a list of ``n`` seeds."""
-    if seed is None:
-        return [None] * n
-    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-        return [int(seed) + i for i in range(n)]
-    if isinstance(seed, (list, tuple, np.ndarray)):
-        seeds = list(seed)
-        ok = all(s is None or (isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s >= 0)
-                 for s in seeds)
-        if len(seeds) == n and ok:
-            return [None if s is None else int(s) for s in seeds]
-    raise ValueError(f"seed must be None, an int >= 0 (env i gets seed + i) or {n} ints >= 0 / None (one per "
-                     f"env), got seed={seed!r}")
 
 
 class NeedleSteeringVectorEnv(VectorEnv):
@@ -174,7 +158,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         how ``AutoresetMode.DISABLED`` restarts finished envs) only in the envs where ``mask`` is True, the others
         going on. ``seed``: env i gets ``seed + i`` (or ``seed[i]``), only the reset envs are reseeded."""
         n = self.num_envs
-        start, mask = reset_options(options, n)
+        start, mask = reset_options(options, n, self.config.limits)
         if mask is not None and not mask.any():
             raise ValueError(f"options['reset_mask'] must be True for at least one env (as SyncVectorEnv's), got "
                              f"{mask!r}")
@@ -182,7 +166,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
             raise RuntimeError(f"call reset() before a partial reset: the first reset() resets every env, so "
                                f"options['reset_mask'] must be all True, got {mask!r}")
         idx = np.arange(n) if mask is None else np.flatnonzero(mask)
-        seeds = _check_seed(seed, n)
+        seeds = parse_seed(seed, n)
         if seed is not None or self._draws is None:
             self._seed(seeds, idx)
         if self._q is None or mask is None:
