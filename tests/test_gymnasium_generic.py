@@ -1,12 +1,39 @@
-"""Gymnasium's generic env, registration, vector and wrapper checks, run on ``NeedleSteering-v0`` (issue 13, item 8).
+"""Gymnasium's generic env, registration, vector and wrapper tests, adapted to ``NeedleSteering-v0`` (issue 13, item 8).
 
-The installed gymnasium 1.4 wheel ships no tests, so these are written anew with Gymnasium's own checkers
-(``gymnasium.utils.env_checker.check_env``, ``gymnasium.utils.env_match``, ``gymnasium.utils.env_checker.
-data_equivalence``, ``gymnasium.vector.utils``) after the upstream files they mirror (Farama-Foundation/Gymnasium,
-``tests/``): ``envs/test_envs.py`` (check_env, ``test_env_determinism_rollout``, ``test_pickle_env``),
-``envs/registration/test_make_vec.py`` (each vectorization mode, spec kwargs), ``vector/test_vector_env.py``
-(vector env against SyncVectorEnv), ``vector/test_autoreset.py`` (next-step / same-step semantics: see
-test_vector_draws.py) and ``wrappers/vector/`` (the vector wrappers on the native env).
+Upstream: Farama-Foundation/Gymnasium at commit 95a790e199c1ea7befa2fca03ac9fc42001c908d ("Update to v1.4.0", the
+release commit of the installed gymnasium 1.4.0; the mirror has no v1.4.0 tag). The wheel ships no tests, so each
+test here is our own code after the upstream test named in its docstring, run with Gymnasium's own checkers
+(``gymnasium.utils.env_checker``, ``gymnasium.utils.env_match``, ``gymnasium.vector.utils``):
+
+=============================================  =================================================================
+ours                                           upstream (``tests/...::function``)
+=============================================  =================================================================
+test_check_env                                 envs/test_envs.py::test_all_env_api (+ utils/test_env_checker.py::
+                                               test_no_error_warnings)
+test_env_determinism_rollout                   envs/test_envs.py::test_env_determinism_rollout
+test_pickle_env                                envs/test_envs.py::test_pickle_env
+test_box_actions_out_of_bound                  envs/test_action_dim_check.py::test_box_actions_out_of_bound
+test_make_vec_modes                            envs/registration/test_make_vec.py::test_make_vec_vectorization_mode,
+                                               ::test_make_vec_num_envs
+test_vector_spaces_and_utils                   vector/test_vector_env.py::test_vector_obs_action_spaces,
+                                               vector/utils/test_space_utils.py
+test_native_equals_sync_vector_env             vector/test_vector_env.py::test_vector_env_equal
+test_vector_wrappers_run_on_the_native_env     wrappers/vector/test_vector_wrappers.py::test_vector_wrapper_equivalence
+                                               (each wrapper runs; not compared with SyncVectorEnv)
+test_autoreset_mode_is_declared_and_honoured   vector/test_autoreset_mode.py::test_autoreset_metadata,
+                                               ::test_autoreset_within_step, ::test_autoreset_disabled
+test_random_seeding_basics                     vector/test_vector_env.py::test_random_seeding_basics
+test_partial_reset                             vector/test_vector_env.py::test_partial_reset
+test_partial_reset_failure                     vector/test_vector_env.py::test_partial_reset_failure
+test_action_count_compatibility                vector/test_vector_env.py::test_action_count_compatibility
+=============================================  =================================================================
+
+Elsewhere: test_vector_draws.py (vector/test_autoreset_mode.py::test_autoreset_next_step, the draws across
+autoresets), test_vector_api.py (envs/registration/test_env_spec.py::test_env_spec_to_from_json, utils/env_match).
+Deliberate differences: ``np_random_seed`` of the native env is Gymnasium ``VectorEnv``'s one int (env 0's seed),
+where ``SyncVectorEnv`` gives a tuple of every env's; a ``reset_mask`` of the wrong dtype or shape is a
+``ValueError`` (upstream: ``TypeError`` for the dtype), and a first reset must reset every env (upstream leaves
+that check commented out).
 """
 
 import pickle
@@ -150,3 +177,70 @@ def test_autoreset_mode_is_declared_and_honoured():
         if mode is AutoresetMode.DISABLED:
             with pytest.raises(RuntimeError):
                 env.step(np.zeros((2, 1), np.float32))
+
+
+@pytest.mark.parametrize("vector", [False, True])
+def test_box_actions_out_of_bound(vector):
+    """envs/test_action_dim_check.py::test_box_actions_out_of_bound: an action beyond a bound acts as the bound."""
+    kw = dict(scenario="outliers-dropouts", obs_mode="estimate")
+    make = (lambda: gym.make_vec("NeedleSteering-v0", num_envs=2, **kw)) if vector else \
+        (lambda: gym.make("NeedleSteering-v0", disable_env_checker=True, **kw))
+    env, oob = make(), make()
+    env.reset(seed=42)
+    oob.reset(seed=42)
+    high, low = env.action_space.high, env.action_space.low
+    for bound, beyond in ((high, high + 1.0), (low, low - 1e6), (high, high + 1e30)):
+        assert data_equivalence(env.step(bound)[:4], oob.step(beyond.astype(np.float32))[:4])
+
+
+def test_random_seeding_basics():
+    """vector/test_vector_env.py::test_random_seeding_basics: reset(seed=s) seeds env i with s + i, a later reset
+    without a seed keeps the generators (continues them). The native env reports env 0's seed (VectorEnv's int)."""
+    native = gym.make_vec("NeedleSteering-v0", num_envs=3, scenario="wide-start", obs_mode="state")
+    sync = gym.make_vec("NeedleSteering-v0", num_envs=3, scenario="wide-start", obs_mode="state",
+                        vectorization_mode="sync")
+    a, b = native.reset(seed=42)[0], sync.reset(seed=42)[0]
+    assert native.np_random_seed == 42 and sync.np_random_seed == (42, 43, 44)
+    np.testing.assert_array_equal(a, b)
+    a2, b2 = native.reset(seed=None)[0], sync.reset(seed=None)[0]
+    assert native.np_random_seed == 42 and sync.np_random_seed == (42, 43, 44)
+    np.testing.assert_array_equal(a2, b2)
+    assert not np.array_equal(a, a2)  # wide-start: the continued generators draw new starts
+
+
+def test_partial_reset():
+    """vector/test_vector_env.py::test_partial_reset: with reset_mask, only the masked envs restart (reseeded from
+    their seed entry); the others keep their state."""
+    envs = gym.make_vec("NeedleSteering-v0", num_envs=3, scenario="wide-start", obs_mode="state",
+                        autoreset_mode=AutoresetMode.DISABLED)
+    reset_obs, _ = envs.reset(seed=[0, 1, 2])
+    envs.action_space.seed(123)
+    for _ in range(3):
+        step_obs, *_ = envs.step(envs.action_space.sample())
+    mask_obs, info = envs.reset(seed=[0, 1, 0], options={"reset_mask": np.array([True, True, False])})
+    np.testing.assert_array_equal(mask_obs[:2], reset_obs[:2])
+    np.testing.assert_array_equal(mask_obs[2], step_obs[2])
+    assert info["t"].tolist() == [0.0, 0.0, pytest.approx(0.15)]
+
+
+def test_partial_reset_failure():
+    """vector/test_vector_env.py::test_partial_reset_failure: a reset_mask of the wrong shape or dtype, or with no
+    True, is refused (here all ValueError, naming reset_mask)."""
+    envs = gym.make_vec("NeedleSteering-v0", num_envs=3, obs_mode="state", autoreset_mode=AutoresetMode.DISABLED)
+    envs.reset(options={"reset_mask": np.array([True, True, True])})
+    for bad in (np.array([True]), np.array([True, True, False, False]), np.array([[True, True, True]]),
+                np.array([False, False, False]), np.array([1, 1, 0]), np.array([1.0, 1.0, 0.0])):
+        with pytest.raises(ValueError, match="reset_mask"):
+            envs.reset(options={"reset_mask": bad})
+
+
+def test_action_count_compatibility():
+    """vector/test_vector_env.py::test_action_count_compatibility: one action per env, else ValueError."""
+    envs = gym.make_vec("NeedleSteering-v0", num_envs=4, obs_mode="state")
+    envs.reset()
+    act = envs.action_space.sample()
+    out = envs.step(act)
+    assert all(len(x) == 4 for x in out[:4])
+    for bad in (act[:3], np.concatenate([act, act[:1]]), np.float32(0.1)):
+        with pytest.raises(ValueError, match="actions must have shape"):
+            envs.step(bad)

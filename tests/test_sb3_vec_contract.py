@@ -1,9 +1,28 @@
 """``NeedleSB3VecEnv`` meets the VecEnv contract stable-baselines3's own tests check (issue 13, item 9).
 
-These checks mirror SB3's ``tests/test_vec_envs.py`` (DLR-RM/stable-baselines3, ``test_vecenv_custom_calls``:
-``render(mode=...)`` and its warning, ``env_method`` / ``get_attr`` / ``set_attr`` per index; plus the
-``reset_infos``, ``get_images`` and wrapper-attribute calls SB3 2.9's ``DummyVecEnv`` implements), adapted to this
-env. Every check runs on the batched adapter and, as the control, on a ``DummyVecEnv`` of single envs, and the two
+Upstream: DLR-RM/stable-baselines3, ``tests/test_vec_envs.py`` at commit e05d2dbe6eda0acd0ef2e316e3e4065677add3eb
+(the mirror's newest, version.txt 2.9.0a4; the mirror has no tag for the installed 2.9.2, whose
+``stable_baselines3/common/vec_env/`` equals this commit's but for one type annotation). Our own code after:
+
+=====================================================================  ==============================================
+ours                                                                   upstream ``tests/test_vec_envs.py::``
+=====================================================================  ==============================================
+test_render_and_images_as_sb3_expects                                  test_vecenv_custom_calls (render, its warning)
+test_env_method_reset_resets_only_those_envs                           test_vecenv_custom_calls (env_method indices)
+test_env_method_reset_through_the_history_wrapper_restarts_the_stack   (ours: the history VecEnvWrapper)
+test_reset_with_a_seed_for_some_envs_names_the_alternative             (ours: the deliberate difference below)
+test_wrapper_attr_calls_and_per_index_set_attr                         test_vecenv_custom_calls (set_wrapper_attr,
+                                                                       get_attr / set_attr per index)
+test_get_attr_gives_the_per_env_spaces                                 test_vecenv_single_space
+test_set_attr_then_get_attr_round_trips_or_says_why_not                test_vecenv_custom_calls (set_attr, get_attr)
+test_reset_infos_per_env                                               (DummyVecEnv.reset_infos, SB3 >= 2.0)
+test_set_options_apply_at_the_next_reset_only                          test_vecenv_custom_calls (set_options)
+test_terminal_observation                                              test_vecenv_terminal_obs
+test_vec_deterministic                                                 test_vec_deterministic
+test_vec_seeding                                                       test_vec_seeding
+=====================================================================  ==============================================
+
+Every check runs on the batched adapter and, as the control, on a ``DummyVecEnv`` of single envs, and the two
 must give the same answers (the same numbers, to float32 rounding). The one deliberate difference: a per-index
 ``set_attr`` of an arbitrary attribute, or ``env_method("reset", seed=...)`` on a subset, cannot change one row of
 one batch, so the adapter raises a ``ValueError`` naming the alternative where ``DummyVecEnv`` sets it.
@@ -175,3 +194,65 @@ def test_reset_infos_per_env():
             assert not np.allclose(v.reset_infos[i]["state"], first[i])  # wide-start: a new start
         res[kind] = np.array([d["state"] for d in v.reset_infos])
     np.testing.assert_allclose(res["adapter"], res["dummy"], rtol=1e-9)
+
+
+def test_set_options_apply_at_the_next_reset_only():
+    """test_vecenv_custom_calls (options): set_options acts at the next reset, then the options are cleared."""
+    start = [[1.0, 0.0, 0.1], [2.0, 0.0, 0.2], [3.0, 0.0, 0.3]]
+    for kind, v in both().items():
+        v.seed(0)
+        v.reset()
+        v.set_options([{"start_state": s} for s in start])
+        obs = v.reset()
+        np.testing.assert_allclose(obs[:, [0, 1, 2]], start, rtol=1e-6, err_msg=kind)
+        obs = v.reset()
+        assert not np.allclose(obs[:, 0], [1.0, 2.0, 3.0]), kind  # cleared: the scenario's starts again
+
+
+def test_terminal_observation():
+    """test_vecenv_terminal_obs: at done, info['terminal_observation'] is the episode's last observation and the
+    returned one the new episode's first."""
+    res = {}
+    for kind, v in both().items():
+        v.seed(2)
+        prev = v.reset()
+        for k in range(1, 11):  # 10 periods per episode
+            obs, _, dones, infos = v.step(ACTIONS)
+            assert dones.all() == (k == 10) and dones.any() == (k == 10), kind
+            if k < 10:
+                assert all("terminal_observation" not in d for d in infos)
+                prev = obs
+        term = np.array([d["terminal_observation"] for d in infos])
+        assert [d["t"] for d in infos] == pytest.approx([0.5] * N)  # the finished episode's info ...
+        assert [d["t"] for d in v.reset_infos] == [0.0] * N  # ... the new one's in reset_infos
+        assert not np.allclose(term, prev) and not np.allclose(term, obs)
+        res[kind] = term, obs
+    for a, b in zip(res["adapter"], res["dummy"]):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_vec_deterministic():
+    """test_vec_deterministic: seed(3) then reset twice gives the same observations, also through VecNormalize."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    for kind, v in both().items():
+        v.seed(3)
+        obs = v.reset()
+        v.seed(3)
+        np.testing.assert_array_equal(v.reset(), obs, err_msg=kind)
+        norm = VecNormalize(v)
+        norm.seed(3)
+        obs = v.reset()
+        norm.seed(3)
+        np.testing.assert_array_equal(v.reset(), obs, err_msg=kind)
+
+
+def test_vec_seeding():
+    """test_vec_seeding: seed() with no argument still gives every env its own draws."""
+    for kind, v in both().items():
+        v.seed()
+        obs = v.reset()
+        _, rewards, _, _ = v.step(np.zeros((N, 1), np.float32))
+        for i in range(N - 1):
+            assert not np.allclose(obs[i], obs[i + 1]), kind
+            assert not np.allclose(rewards[i], rewards[i + 1]), kind

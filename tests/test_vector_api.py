@@ -1,5 +1,13 @@
 """The native vector env as a drop-in for ``SyncVectorEnv`` (issue 13, items 2-4 and 8): what ``make_vec`` passes,
-the spec and its JSON round trip, seeds, rendering one frame per env, stepping a finished episode, equal infos."""
+the spec and its JSON round trip, seeds, rendering one frame per env, stepping a finished episode, equal infos.
+
+Partly adapted from Farama-Foundation/Gymnasium at commit 95a790e199c1ea7befa2fca03ac9fc42001c908d (v1.4.0; see
+test_gymnasium_generic.py): test_make_vec_takes_max_episode_steps_and_reports_it after
+``tests/envs/registration/test_make_vec.py::test_make_vec_with_spec``; test_spec_survives_json_and_make after
+``tests/envs/registration/test_env_spec.py::test_env_spec_to_from_json``; test_render_returns_one_frame_per_env_and_
+records_video after ``tests/wrappers/vector/test_record_video.py``; test_vector_env_without_autoreset_refuses_
+finished_envs after ``tests/vector/test_autoreset_mode.py::test_autoreset_disabled``; test_environments_match_on_
+every_scenario runs ``gymnasium.utils.env_match.check_environments_match``. The others are ours."""
 
 import json
 import os
