@@ -1,4 +1,4 @@
-"""What the envs accept at run time, checked in one place: actions and reset options.
+"""What the envs accept, checked in one place: actions, reset seeds and options, numeric settings.
 
 The single env (:class:`~needle_gym.env.NeedleSteeringEnv`), the native vector env and the SB3 adapter read their
 inputs through these functions, so that a misuse gets the same ``TypeError`` / ``ValueError`` everywhere, naming
@@ -13,7 +13,10 @@ the argument, the value and what is allowed:
   start ``[x (mm), beta, gamma (rad)]``, 3 finite numbers, or ``(N, 3)`` for N envs); the vector env also takes
   Gymnasium's ``"reset_mask"`` (a bool array ``(N,)``: reset only those envs). A start outside the safe region
   (``|x| > x_limit`` or an angle beyond ``angle_limit``) is a ``ValueError``: its episode would end before its first
-  step, and its observation could leave ``observation_space``.
+  step, and its observation could leave ``observation_space``. A ragged nesting (``[0.1, [0.2]]``) as an action
+  or start state is a ``ValueError`` naming it.
+* ``reset(seed=...)`` (:func:`parse_seed`): None or an int >= 0; the vector env also takes one int >= 0 / None per
+  env. Else ``ValueError`` (Gymnasium's own seeding would raise ``gymnasium.error.Error``).
 * a numeric constructor setting (``dt``, ``u_max``, ...: :func:`real_setting`) is a real number (``TypeError``
   for a string, None, a bool, a complex number or a container, naming the setting), finite (``ValueError``); its
   range is checked where it is defined (:class:`~needle_gym.core.PlantConfig`).

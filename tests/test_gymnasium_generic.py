@@ -26,6 +26,12 @@ test_random_seeding_basics                     vector/test_vector_env.py::test_r
 test_partial_reset                             vector/test_vector_env.py::test_partial_reset
 test_partial_reset_failure                     vector/test_vector_env.py::test_partial_reset_failure
 test_action_count_compatibility                vector/test_vector_env.py::test_action_count_compatibility
+test_vector_wrapper_equivalence                wrappers/vector/test_vector_wrappers.py::test_vector_wrapper_equivalence
+                                               (against SyncVectorEnv of single-env wrappers)
+test_autoreset_metadata_takes_the_mode_value   vector/test_autoreset_mode.py::test_autoreset_metadata,
+                                               ::test_make_vec_autoreset
+test_same_step_final_obs                       vector/test_autoreset_mode.py::test_same_step_final_obs,
+                                               vector/test_vector_env.py::test_final_obs_info
 =============================================  =================================================================
 
 Elsewhere: test_vector_draws.py (vector/test_autoreset_mode.py::test_autoreset_next_step, the draws across
@@ -244,3 +250,93 @@ def test_action_count_compatibility():
     for bad in (act[:3], np.concatenate([act, act[:1]]), np.float32(0.1)):
         with pytest.raises(ValueError, match="actions must have shape"):
             envs.step(bad)
+
+
+WRAPPERS = [  # (wrapper name, kwargs): the wrappers of upstream's list that apply to a Box observation and action
+    ("FlattenObservation", {}),
+    ("RescaleObservation", {"min_obs": np.full(6, -1.0, np.float32), "max_obs": np.full(6, 1.0, np.float32)}),
+    ("DtypeObservation", {"dtype": np.float64}),
+    ("ClipAction", {}),
+    ("RescaleAction", {"min_action": 1.0, "max_action": 2.0}),
+    ("ClipReward", {"min_reward": -0.25, "max_reward": 0.0}),
+]
+
+
+# Gymnasium's vector observation wrappers refuse SAME_STEP (upstream's test parametrizes the mode but does not pass
+# it to make_vec): they run in NEXT_STEP mode only
+WRAPPER_CASES = [(name, kw, mode) for name, kw in WRAPPERS
+                 for mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
+                 if not (name.endswith("Observation") and mode is AutoresetMode.SAME_STEP)]
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+@pytest.mark.parametrize("name, kwargs, autoreset_mode", WRAPPER_CASES,
+                         ids=[f"{c[0]}-{c[2].name}" for c in WRAPPER_CASES])
+def test_vector_wrapper_equivalence(name, kwargs, autoreset_mode, num_envs):
+    """wrappers/vector/test_vector_wrappers.py::test_vector_wrapper_equivalence: the vector wrapper on the native
+    env equals SyncVectorEnv of single envs each in the single-env wrapper (spaces and every step's output; the
+    infos on the native env's keys, SyncVectorEnv adds ``_key`` masks). RescaleObservation needs finite bounds, so
+    the state mode's observation is first clipped to [-1, 1] on both sides."""
+    from gymnasium import wrappers
+    from gymnasium.wrappers import vector as vw
+
+    kw = dict(scenario="wide-start", obs_mode="state", max_episode_steps=7)
+    pre_single, pre_vec = (lambda e: e), (lambda e: e)
+    if name == "RescaleObservation":
+        box = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
+        pre_single = lambda e: wrappers.TransformObservation(e, lambda o: np.clip(o, -1, 1), box)  # noqa: E731
+        pre_vec = lambda e: vw.TransformObservation(  # noqa: E731
+            e, lambda o: np.clip(o, -1, 1), batch_space(box, num_envs), single_observation_space=box)
+    native = getattr(vw, name)(pre_vec(gym.make_vec("NeedleSteering-v0", num_envs=num_envs,
+                                                    autoreset_mode=autoreset_mode, **kw)), **kwargs)
+    sync = gym.make_vec("NeedleSteering-v0", num_envs=num_envs, vectorization_mode="sync",
+                        vector_kwargs={"autoreset_mode": autoreset_mode},
+                        wrappers=(lambda e: getattr(wrappers, name)(pre_single(e), **kwargs),), **kw)
+    assert native.action_space == sync.action_space and native.observation_space == sync.observation_space
+    assert native.single_action_space == sync.single_action_space
+    assert native.single_observation_space == sync.single_observation_space
+    a, b = native.reset(seed=123), sync.reset(seed=123)
+    assert data_equivalence(a[0], b[0])
+    native.action_space.seed(5)
+    for _ in range(16):  # two autoresets of each env
+        act = native.action_space.sample()
+        a, b = native.step(act), sync.step(act)
+        assert data_equivalence(a[:4], b[:4])
+        assert all(data_equivalence(a[4][k], b[4][k]) for k in a[4] if k in ("t", "state", "measurement"))
+
+
+def test_autoreset_metadata_takes_the_mode_value():
+    """vector/test_autoreset_mode.py::test_autoreset_metadata, ::test_make_vec_autoreset: the mode or its string
+    value, in make_vec's kwargs (the native env) or vector_kwargs (SyncVectorEnv)."""
+    for mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED):
+        for given in (mode, mode.value):
+            assert gym.make_vec("NeedleSteering-v0", num_envs=2, autoreset_mode=given).metadata[
+                "autoreset_mode"] is mode
+            assert gym.make_vec("NeedleSteering-v0", num_envs=2, vectorization_mode="sync",
+                                vector_kwargs={"autoreset_mode": given}).metadata["autoreset_mode"] == mode
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        gym.make_vec("NeedleSteering-v0", num_envs=2, autoreset_mode="Sometimes")
+
+
+def test_same_step_final_obs():
+    """vector/test_autoreset_mode.py::test_same_step_final_obs and vector/test_vector_env.py::test_final_obs_info:
+    in SAME_STEP mode the step that ends an episode returns the reset observation and puts the last one (in the
+    single space) and its info in info['final_obs'] / ['final_info'], as SyncVectorEnv does."""
+    kw = dict(scenario="wide-start", obs_mode="measurement", max_episode_steps=3)
+    native = gym.make_vec("NeedleSteering-v0", num_envs=3, autoreset_mode=AutoresetMode.SAME_STEP, **kw)
+    sync = gym.make_vec("NeedleSteering-v0", num_envs=3, vectorization_mode="sync",
+                        vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP}, **kw)
+    reset_a, reset_b = native.reset(seed=9)[0], sync.reset(seed=9)[0]
+    np.testing.assert_array_equal(reset_a, reset_b)
+    act = np.full((3, 1), 0.4, np.float32)
+    for k in range(1, 7):
+        (oa, _, _, ta, ia), (ob, _, _, tb, ib) = native.step(act), sync.step(act)
+        np.testing.assert_array_equal(oa, ob)
+        assert ta.all() == (k % 3 == 0) and np.array_equal(ta, tb)
+        if k % 3 == 0:
+            assert ia["_final_obs"].all() and ib["_final_obs"].all()
+            for i in range(3):
+                assert ia["final_obs"][i] in native.single_observation_space
+                np.testing.assert_array_equal(ia["final_obs"][i], ib["final_obs"][i])
+                assert ia["final_info"]["t"][i] == pytest.approx(ib["final_info"]["t"][i]) == pytest.approx(0.15)
+            assert (ia["t"] == 0.0).all()  # the returned step is the reset's

@@ -1,11 +1,13 @@
 """``NeedleSB3VecEnv`` meets the VecEnv contract stable-baselines3's own tests check (issue 13, item 9).
 
-Upstream: DLR-RM/stable-baselines3, ``tests/test_vec_envs.py`` at commit e05d2dbe6eda0acd0ef2e316e3e4065677add3eb
-(the mirror's newest, version.txt 2.9.0a4; the mirror has no tag for the installed 2.9.2, whose
-``stable_baselines3/common/vec_env/`` equals this commit's but for one type annotation). Our own code after:
+Upstream: DLR-RM/stable-baselines3, ``tests/test_vec_envs.py`` (and two other files named below) at commit
+e05d2dbe6eda0acd0ef2e316e3e4065677add3eb (the mirror's newest, version.txt 2.9.0a4; the mirror has no tag for the
+installed 2.9.2, whose ``stable_baselines3/common/vec_env/`` equals this commit's but for one type annotation). Our
+own code after:
 
 =====================================================================  ==============================================
 ours                                                                   upstream ``tests/test_vec_envs.py::``
+                                                                       (or another ``tests/`` file)
 =====================================================================  ==============================================
 test_render_and_images_as_sb3_expects                                  test_vecenv_custom_calls (render, its warning)
 test_env_method_reset_resets_only_those_envs                           test_vecenv_custom_calls (env_method indices)
@@ -20,6 +22,9 @@ test_set_options_apply_at_the_next_reset_only                          test_vece
 test_terminal_observation                                              test_vecenv_terminal_obs
 test_vec_deterministic                                                 test_vec_deterministic
 test_vec_seeding                                                       test_vec_seeding
+test_check_nan                                                         test_vec_check_nan.py::test_check_nan
+test_vec_env_is_wrapped_and_vec_monitor                                test_vec_env_is_wrapped, test_vec_monitor.py::
+                                                                       test_vec_monitor
 =====================================================================  ==============================================
 
 Every check runs on the batched adapter and, as the control, on a ``DummyVecEnv`` of single envs, and the two
@@ -256,3 +261,48 @@ def test_vec_seeding():
         for i in range(N - 1):
             assert not np.allclose(obs[i], obs[i + 1]), kind
             assert not np.allclose(rewards[i], rewards[i + 1]), kind
+
+
+def test_check_nan():
+    """tests/test_vec_check_nan.py::test_check_nan: VecCheckNan(raise_exception=True) refuses non-finite actions
+    (a ValueError, before the env sees them) and never finds a non-finite observation or reward, even with
+    actions far outside [-1, 1] (clipped) over autoresets."""
+    from stable_baselines3.common.vec_env import VecCheckNan
+
+    for v in both().values():
+        checked = VecCheckNan(v, raise_exception=True)
+        checked.seed(0)
+        checked.reset()
+        for bad in (np.nan, np.inf, -np.inf):
+            with pytest.raises(ValueError):
+                checked.step(np.full((N, 1), bad, np.float32))
+        for k in range(25):  # 10 periods per episode: two autoresets
+            checked.step(np.full((N, 1), (-1) ** k * 1e30, np.float32))
+
+
+def test_vec_env_is_wrapped_and_vec_monitor():
+    """test_vec_envs.py::test_vec_env_is_wrapped and tests/test_vec_monitor.py::test_vec_monitor: no Monitor
+    inside; VecMonitor's episode return and length equal the summed rewards and the step count."""
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    res = {}
+    for kind, v in both().items():
+        assert v.env_is_wrapped(Monitor) == [False] * N, kind
+        mon = VecMonitor(v)
+        mon.seed(0)
+        mon.reset()
+        ret, length, episodes = np.zeros(N), 0, []
+        for _ in range(20):
+            _, rewards, dones, infos = mon.step(ACTIONS)
+            ret, length = ret + rewards, length + 1
+            if dones.any():
+                assert dones.all()
+                for i in range(N):
+                    assert infos[i]["episode"]["r"] == pytest.approx(ret[i], rel=1e-6)
+                    assert infos[i]["episode"]["l"] == length == 10
+                episodes.append(ret.copy())
+                ret, length = np.zeros(N), 0
+        assert len(episodes) == 2
+        res[kind] = np.array(episodes)
+    np.testing.assert_allclose(res["adapter"], res["dummy"], rtol=1e-5)

@@ -1,6 +1,8 @@
 """The native vector env draws what ``SyncVectorEnv`` and single envs seeded ``s + i`` draw, across every
 autoreset (issue 13, item 8): the episode lengths around the 256-draw block (254, 255, 256, 511) in both
-autoreset modes, compared bit for bit (observations, rewards, flags, infos)."""
+autoreset modes, compared bit for bit (observations, rewards, flags, infos). Ours; the upstream test of the
+autoreset semantics it extends is Farama-Foundation/Gymnasium ``tests/vector/test_autoreset_mode.py::
+test_autoreset_next_step`` / ``::test_autoreset_within_step`` at 95a790e199c1ea7befa2fca03ac9fc42001c908d (v1.4.0)."""
 
 import gymnasium as gym
 import numpy as np
