@@ -146,6 +146,18 @@ class NeedleSB3VecEnv(VecEnv):
         self._started = True
         return np.array(obs, dtype=np.float32)
 
+    def set_options(self, options: list[dict] | dict | None = None) -> None:
+        """SB3's ``VecEnv.set_options`` (for the next ``reset()``), checked now: None, one dict of reset options
+        for every env, or a list of ``num_envs`` of them (:func:`~needle_gym.inputs.reset_options`)."""
+        n = self.num_envs
+        if not (options is None or isinstance(options, dict) or
+                (isinstance(options, (list, tuple)) and len(options) == n)):
+            raise TypeError(f"options must be None, a dict of reset options or a list of {n} of them (one per env), "
+                            f"got options={options!r} (a {type(options).__name__})")
+        for o in [options] if options is None or isinstance(options, dict) else options:
+            reset_options(o, limits=self.config.limits)
+        super().set_options(options)
+
     def _batch_options(self):
         opts = self._options
         if all(not o for o in opts):

@@ -89,9 +89,8 @@ def test_wrong_start_state_is_named():
         with pytest.raises(ValueError, match=r"start_state.*\(3, 3\).*got shape"):
             venv.reset(options={"start_state": bad})
     sb3 = NeedleSB3VecEnv(3, **_STATE)
-    sb3.set_options({"start_state": [1.0, 0.0]})
     with pytest.raises(ValueError, match="start_state.*3 finite numbers.*got shape"):
-        sb3.reset()
+        sb3.set_options({"start_state": [1.0, 0.0]})  # checked when set (it was at the next reset)
     venv.reset(options={"start_state": np.arange(9.0).reshape(3, 3) / 10})  # one per env: allowed
     np.testing.assert_allclose(venv._info()["state"][:, 0], [0.0, 0.3, 0.6])
 

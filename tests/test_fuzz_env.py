@@ -184,6 +184,16 @@ def test_ragged_actions_are_named(kind):
         env.step([0.1, [0.2]])
 
 
+@pytest.mark.parametrize("options, exc", [(3, TypeError), ([{}], TypeError), ({"nope": 1}, ValueError),
+                                            ([{"start_state": [1e9, 0, 0]}] * N, ValueError)])
+def test_sb3_set_options_are_checked_when_set(options, exc):
+    """Found by the fuzzing: set_options(3) gave "'int' object is not iterable" at the next reset."""
+    v = NeedleSB3VecEnv(N, obs_mode="state")
+    with pytest.raises(exc, match="options"):
+        v.set_options(options)
+    v.reset()  # nothing was stored
+
+
 # -- the failing examples the fuzzing found, kept as explicit regressions ---------------------------------------
 @pytest.mark.parametrize("kw, exc, words", [
     (dict(dt=5e-324), ValueError, "dt"),  # was OverflowError: int(round(horizon / dt)) of inf
