@@ -139,3 +139,18 @@ def test_mpc_tuning_refuses_test_seeds():
             tune_mpc({"default": {}}, ["paper-table3"], n_runs=n, seed=seed)
     with pytest.raises(ValueError, match="tuning"):
         evaluate_mpc(["paper-table3"], n_runs=1, tuning="best")
+
+
+def test_evaluate_mpc_feeds_the_filter_asked_for():
+    from needle_gym.rl.evaluate import evaluate_controller
+    from needle_gym.studies.mpc_eval import evaluate_mpc
+    from needle_gym.studies.settings import Setting
+
+    st = Setting("short", "outliers-dropouts", env_kwargs={"max_time": 4.0})
+    got = {f: evaluate_mpc([st], 2, 0, with_fl=False, filter=f, n_moves=3)["short"]["mpc"]["rmse_mm"]
+           for f in ("robust-ukf", None)}
+    ref = evaluate_controller(MPC(n_moves=3), n_runs=2, seed=0, **{**st.env(), "filter": "robust-ukf"})["rmse_mm"]
+    asvd = evaluate_controller(MPC(n_moves=3), n_runs=2, seed=0, **st.env())["rmse_mm"]  # the settings' ASVD-UKF
+    assert got["robust-ukf"] == ref and got[None] == asvd and ref != asvd
+    with pytest.raises(ValueError, match="filter must be"):
+        evaluate_mpc([st], 2, 0, filter="kalman")

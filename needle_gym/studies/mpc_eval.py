@@ -41,11 +41,17 @@ def _settings(settings):
 
 
 def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bool = True, tuning=None,
-                 **mpc_kwargs) -> dict:
+                 filter: str | None = None, **mpc_kwargs) -> dict:
     """``{setting name: {"mpc": metrics, "fl": metrics}}`` of ``evaluate_controller`` (obs_mode="estimate"),
     plus ``total_wall_s`` and ``cpu_s`` (process CPU time) per controller. ``settings``: names or
     :class:`~needle_gym.studies.settings.Setting` objects, default all; ``mpc_kwargs`` go to ``MPC``, after
-    ``tuning[setting name]`` (``tuning="validated"``: :data:`SETTING_TUNING`; default None: none)."""
+    ``tuning[setting name]`` (``tuning="validated"``: :data:`SETTING_TUNING`; default None: none). ``filter``:
+    the env's filter preset instead of the settings' (:data:`~needle_gym.studies.settings.FILTER`), e.g.
+    ``"robust-ukf"`` to tell an estimate's failure from the controller's."""
+    import filters
+
+    if filter is not None and filter not in filters.list_filters():
+        raise ValueError(f"filter must be None or one of {filters.list_filters()}, got filter={filter!r}")
     if isinstance(tuning, str):
         if tuning != "validated":
             raise ValueError(f"tuning must be None, 'validated' or a dict per setting name, got tuning={tuning!r}")
@@ -60,9 +66,10 @@ def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bo
         ctrls = {"mpc": MPC(u_max=st.u_max, **{**(tuning or {}).get(st.name, {}), **mpc_kwargs})}
         if with_fl:
             ctrls["fl"] = fl_controller(st.u_max)
+        env = {**st.env(), **({"filter": filter} if filter else {})}
         for name, c in ctrls.items():
             t0, c0 = time.perf_counter(), time.process_time()
-            m = evaluate_controller(c, n_runs=n_runs, seed=seed, **st.env())
+            m = evaluate_controller(c, n_runs=n_runs, seed=seed, **env)
             m["total_wall_s"] = round(time.perf_counter() - t0, 2)
             m["cpu_s"] = round(time.process_time() - c0, 2)  # this process's CPU time: the figure on a shared machine
             row[name] = m
