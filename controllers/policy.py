@@ -302,8 +302,31 @@ class PolicyController:
         """Rotation speeds ``u`` (B,) rad/s for ``states`` (B, 3) at times ``t`` (the Controller protocol)."""
         return self.u_max * self.act(self.observation(states, t)).astype(np.float64)
 
+    def weights_digest(self) -> str | None:
+        """First 12 hex digits of the SHA-256 of the model's parameters (its torch ``state_dict``, names and
+        values) and the normalisation statistics; None for a model without a ``policy.state_dict``. Two
+        policies with the same settings but other weights (a retrained one) differ here, so the studies' cell
+        stores, which key a cell by ``repr(controller)``, do not hand a retrained policy the old one's results."""
+        if getattr(self, "_digest", False) is False:
+            import hashlib
+
+            state = getattr(getattr(self.model, "policy", None), "state_dict", None)
+            if state is None:
+                self._digest = None
+            else:
+                h = hashlib.sha256()
+                for name, value in state().items():
+                    h.update(name.encode())
+                    h.update(value.detach().cpu().numpy().tobytes())
+                for a in (self.obs_mean, self.obs_sd):
+                    h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
+                self._digest = h.hexdigest()[:12]
+        return self._digest
+
     def __repr__(self) -> str:
+        digest = self.weights_digest()
         return (f"PolicyController(algo={self.meta.get('algo')!r}, obs_mode={self.obs_mode!r}, "
                 f"u_max={self.u_max}, action_repeat={self.action_repeat}, history={self.history}"
                 + (f", history_stride={self.history_stride}" if self.history_stride > 1 else "")
-                + (f", history_reduce={self.history_reduce!r}" if self.history_reduce != "last" else "") + ")")
+                + (f", history_reduce={self.history_reduce!r}" if self.history_reduce != "last" else "")
+                + (f", weights={digest}" if digest else "") + ")")

@@ -149,3 +149,24 @@ def test_a_file_without_obs_mode_acts_on_the_envs_default(tmp_path):
     a, b = (evaluate_policy_vs_fl(p, n_runs=2, max_time=5.0) for p in (src, dst))
     assert a["fl_obs"] == b["fl_obs"] == "estimate" and b["env_kwargs"]["obs_mode"] == "estimate"
     assert a["policy"]["rmse_mm"] == b["policy"]["rmse_mm"] and a["fl"]["rmse_mm"] == b["fl"]["rmse_mm"]
+
+
+def test_a_retrained_policy_is_another_study_cell():
+    """The studies' cell stores key a cell by ``repr(controller)``: a policy with the same settings but other
+    weights (retrained) or other normalisation statistics must not get the old policy's cached results."""
+    import torch
+
+    from controllers.policy import PolicyController
+    from needle_gym.studies.store import CellStore
+
+    stem = os.path.join(POLICIES_DIR, "sac_state_paper-table3")
+    a, b = PolicyController.load(stem), PolicyController.load(stem)
+    assert repr(a) == repr(b) and "weights=" in repr(a)  # the same files: the same cell (resume works)
+    other = PolicyController.load(stem)
+    with torch.no_grad():
+        next(iter(other.model.policy.parameters())).view(-1)[0] += 1e-6
+    renorm = PolicyController.load(stem)
+    renorm.obs_mean = renorm.obs_mean + 1e-9
+    for c in (other, renorm):
+        assert repr(c) != repr(a)
+        assert CellStore.key(dict(controller=repr(c))) != CellStore.key(dict(controller=repr(a)))
