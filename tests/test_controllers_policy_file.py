@@ -33,17 +33,23 @@ def test_policy_paths_from_any_file_or_the_stem():
     assert again is policy_paths
 
 
-@pytest.mark.parametrize("stem", sorted(f[:-5] for f in os.listdir(POLICIES) if f.endswith(".json")))
+#: the policy shipped before its retraining, its record upgraded from needle-gym-policy/1 (tests/data)
+LEGACY = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "legacy_policy")
+
+
+@pytest.mark.parametrize("stem", sorted(os.path.join(d, f[:-5]) for d in (POLICIES, LEGACY) for f in os.listdir(d)
+                                        if f.endswith(".json")), ids=os.path.basename)
 def test_every_shipped_policy_reads_in_both_schemas(stem):
-    """The shipped records are needle-gym-policy/2 (upgraded by needle_gym.rl.records); the old /1 record they
-    came from reads as the same settings."""
+    """The shipped records are needle-gym-policy/2 (written by the trainer, or upgraded by
+    needle_gym.rl.records); an upgraded one's old /1 record reads as the same settings."""
     from needle_gym.rl.records import downgrade_for_check
 
-    rec = read_policy(os.path.join(POLICIES, stem + ".zip"))
-    with open(os.path.join(POLICIES, stem + ".json")) as f:
+    rec = read_policy(stem + ".zip")
+    with open(stem + ".json") as f:
         raw = json.load(f)
     assert rec.format == raw["format"] == FORMAT and rec.meta == raw
     old = PolicyFile.from_meta(downgrade_for_check(raw)) if "provenance" in raw else None
+    assert old is not None or not stem.startswith(LEGACY)  # the legacy record exercises the /1 branch
     assert old is None or (old.format == "needle-gym-policy/1" and dataclasses.replace(old, format=FORMAT) == rec)
     assert rec.algo == raw["algo"] and rec.env_kwargs == raw["env_kwargs"]
     assert rec.action_repeat == raw["action_repeat"] and rec.history == raw["history"]

@@ -99,16 +99,21 @@ def test_the_check_sees_a_policy_without_its_normalisation(monkeypatch):
     assert abs(got - block["policy"]["run_rmse_mean_mm"]) > tolerance(block)
 
 
+#: a policy trained before the effective settings were recorded, as upgraded to needle-gym-policy/2 (the
+#: sac_estimate_paper-table3 shipped until its retraining on training seeds; kept for the upgrade's test)
+LEGACY = os.path.join(os.path.dirname(__file__), "data", "legacy_policy", "sac_estimate_paper-table3")
+
+
 def test_the_upgrade_recovers_the_effective_config_and_refuses_a_wrong_one(tmp_path):
     """Upgrading the old record again (rebuilt from the new one) gives the same config; an old record whose
     command does not match what the run left (its model's total timesteps, its own action hold) is refused."""
-    assert "provenance" in _record(os.path.join(POLICIES_DIR, "sac_estimate_paper-table3"))
+    assert "provenance" in _record(LEGACY)
     import shutil
 
     from controllers.policy_file import policy_paths
     from needle_gym.rl.records import downgrade_for_check, upgrade_record
 
-    stem = os.path.join(POLICIES_DIR, "sac_estimate_paper-table3")
+    stem = LEGACY
     meta = _record(stem)
     assert meta["config"]["action_repeat"] == 10 and meta["config"]["n_timesteps"] == 120_000
     old = downgrade_for_check(meta)
