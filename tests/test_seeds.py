@@ -133,3 +133,9 @@ def test_seed_selection_uses_selection_seeds_and_ships_the_winner(tmp_path, monk
     shipped = json.load(open(str(tmp_path / "shipped.json")))
     assert shipped["config"]["seed"] == best["seed"] and shipped["evaluation"]["seeds"] == "0..5"
     assert f"| **{best['seed']}** |" in open(str(tmp_path / "shipped.md")).read()
+    # FL is fed as in every other record of the policy (the true state for a true-state policy)
+    from needle_gym.rl.evaluate import evaluate_policy_vs_fl
+
+    ref = evaluate_policy_vs_fl(str(tmp_path / "shipped"), n_runs=6)
+    assert shipped["evaluation"]["fl_obs"] == ref["fl_obs"] == "state"
+    assert shipped["evaluation"]["fl"]["rmse_mm"] == ref["fl"]["rmse_mm"]

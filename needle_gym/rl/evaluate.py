@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
-__all__ = ["evaluate_controller", "fl_controller", "compare", "evaluate_policy_vs_fl", "evaluation_block",
-           "final_evaluation"]
+__all__ = ["evaluate_controller", "fl_controller", "fl_feed", "compare", "evaluate_policy_vs_fl",
+           "evaluation_block", "final_evaluation"]
 
 
 def fl_controller(u_max: float = 0.5, **kwargs):
@@ -108,6 +108,14 @@ def policy_env_kwargs(policy) -> dict:
     return kw
 
 
+def fl_feed(kw: dict) -> tuple[str, dict]:
+    """What feeds FL in a policy's comparison, from the policy's env settings ``kw``: ``(obs_mode, env_kwargs)``:
+    the same filter in estimate mode, the true state in state mode, the env's filter (estimate mode) for a
+    measurement policy; the env settings are the policy's without ``obs_mode``."""
+    mode = kw["obs_mode"] if kw["obs_mode"] != "measurement" else "estimate"
+    return mode, {k: v for k, v in kw.items() if k != "obs_mode"}
+
+
 def evaluate_policy_vs_fl(path: str, *, n_runs: int = 1000, seed: int = 0, start_state=None,
                           fl_kwargs: dict | None = None, **env_overrides) -> dict:
     """The saved policy at ``path`` and feedback linearisation (default gains, the policy's ``u_max``, fed the
@@ -117,8 +125,7 @@ def evaluate_policy_vs_fl(path: str, *, n_runs: int = 1000, seed: int = 0, start
     pol = PolicyController.load(path)
     kw = {**policy_env_kwargs(pol), **env_overrides}
     res_p = evaluate_controller(pol, n_runs=n_runs, seed=seed, start_state=start_state, **kw)
-    fl_kw = {k: v for k, v in kw.items() if k not in ("obs_mode",)}
-    fl_mode = kw["obs_mode"] if kw["obs_mode"] != "measurement" else "estimate"
+    fl_mode, fl_kw = fl_feed(kw)
     res_f = evaluate_controller(fl_controller(kw.get("u_max", 0.5), **(fl_kwargs or {})), n_runs=n_runs, seed=seed,
                                 start_state=start_state, obs_mode=fl_mode, **fl_kw)
     return dict(policy=res_p, fl=res_f, ratio_rmse=res_p["rmse_mm"] / res_f["rmse_mm"], env_kwargs=kw,

@@ -122,7 +122,8 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
 
     Each run's checkpoint is its ``best/model`` (chosen by the eval callback on its selection seeds). Each is run
     on :data:`SELECTION_RUNS` (the policy alone; ``n_select``: fewer of them) and on test seeds
-    ``0 .. n_test - 1`` with FL (default gains, the same filter; FL run once for the setting); its evaluation
+    ``0 .. n_test - 1`` with FL (default gains, fed as :func:`~needle_gym.rl.evaluate.fl_feed` says: the same
+    filter, or the true state for a true-state policy; FL run once for the setting); its evaluation
     block is written into ``best/model.json`` (:mod:`needle_gym.rl.records`). The seed with the lowest
     selection RMSE is shipped to ``dest`` (if given, :func:`ship`) with a note giving every seed's figures and
     the mean and spread over seeds. Returns the table.
@@ -131,7 +132,7 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
     from controllers.policy_file import write_evaluation
 
     from ..seeds import SELECTION_SEEDS, TEST_SEEDS
-    from .evaluate import evaluate_controller, evaluation_block, fl_controller, policy_env_kwargs
+    from .evaluate import evaluate_controller, evaluation_block, fl_controller, fl_feed, policy_env_kwargs
 
     s0, n_sel = SELECTION_RUNS
     n_sel = n_sel if n_select is None else int(n_select)
@@ -142,7 +143,8 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
         pol = PolicyController.load(stem)
         kw = policy_env_kwargs(pol)
         # the figures of a run already evaluated the same way (same runs, same model file) are read back
-        cache_path, key = os.path.join(run, "best", "select_eval.json"), [s0, n_sel, n_test, kw]
+        cache_path, key = os.path.join(run, "best", "select_eval.json"), [s0, n_sel, n_test, kw,
+                                                                           "fl fed " + fl_feed(kw)[0]]
         cache = {}
         if os.path.exists(cache_path) and os.path.getmtime(cache_path) > os.path.getmtime(stem + ".zip"):
             with open(cache_path) as f:
@@ -150,9 +152,9 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
             cache = cache if cache.get("key") == key else {}
         if kw0 is None:
             kw0 = kw
-            fl_kw = {k: v for k, v in kw.items() if k != "obs_mode"}
+            fl_mode, fl_kw = fl_feed(kw)  # FL fed as in the policy's record (evaluate_policy_vs_fl)
             fl = cache.get("fl") or evaluate_controller(fl_controller(kw.get("u_max", 0.5)), n_runs=n_test,
-                                                        seed=TEST_SEEDS.start, obs_mode="estimate", **fl_kw)
+                                                        seed=TEST_SEEDS.start, obs_mode=fl_mode, **fl_kw)
         if kw != kw0:
             raise ValueError(f"{run}: env settings {kw} differ from the first run's {kw0}")
         sel = cache.get("sel") or evaluate_controller(pol, n_runs=n_sel, seed=s0, **kw)
@@ -160,7 +162,7 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
         with open(cache_path, "w") as f:
             json.dump(dict(key=key, sel=sel, test=test, fl=fl), f, indent=1)
         res = dict(policy=test, fl=fl, ratio_rmse=test["rmse_mm"] / fl["rmse_mm"], env_kwargs=kw,
-                   fl_obs="estimate", fl_kwargs={})
+                   fl_obs=fl_mode, fl_kwargs={})
         write_evaluation(stem, evaluation_block(res, command=f"python -m needle_gym.rl.report select {run}"))
         with open(os.path.join(run, "train_summary.json")) as f:
             seed = json.load(f)["seed"]
@@ -188,7 +190,8 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
                          f"| {r['ratio_to_fl']:.3f} |")
         lines += ["", f"Over the {len(rows)} seeds on the test seeds: mean {summary['test_mean_mm']:.4f} mm, sd "
                   f"{summary['test_sd_mm']:.4f} mm, range {summary['test_min_mm']:.4f} .. {summary['test_max_mm']:.4f} "
-                  f"mm. FL (default gains, the same filter): {fl['rmse_mm']:.4f} mm, {fl['terminated']}/{n_test} "
+                  f"mm. FL (default gains, fed {'the true state' if fl_mode == 'state' else 'the same filter'}): "
+                  f"{fl['rmse_mm']:.4f} mm, {fl['terminated']}/{n_test} "
                   "terminated."]
         ship(os.path.join(best["run"], "best", "model"), dest, note="\n".join(lines))
         write_evaluation(dest, summary, key="training_seeds")
