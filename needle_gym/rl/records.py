@@ -3,6 +3,7 @@
     python -m needle_gym.rl.records evaluate policies/sac_estimate_wide-start      # (re)write its evaluation
     python -m needle_gym.rl.records upgrade policies/sac_state_paper-table3        # needle-gym-policy/1 -> /2
     needle-gym evaluate policies/NAME.zip --write-record                          # the same as ``evaluate``
+    python -m needle_gym.rl.records table [--baselines results/baselines/baselines.csv]  # the policies' table
 
 :func:`write_evaluation_record` evaluates a policy and feedback linearisation (default gains, the policy's
 ``u_max``, fed the same filter) on the first ``n_runs`` test seeds (``needle_gym.seeds.TEST_SEEDS``, 1,000 by
@@ -40,7 +41,8 @@ from controllers.policy_file import FORMAT, PolicyFile, policy_paths, read_norma
 
 from ..seeds import TEST_SEEDS
 
-__all__ = ["write_evaluation_record", "recover_config", "upgrade_record", "downgrade_for_check", "main"]
+__all__ = ["write_evaluation_record", "recover_config", "upgrade_record", "downgrade_for_check", "policies_table",
+           "main"]
 
 
 def write_evaluation_record(path: str, *, n_runs: int = 1000) -> dict:
@@ -193,12 +195,83 @@ def downgrade_for_check(meta: dict) -> dict:
     return old
 
 
+def _observations(meta: dict) -> str:
+    kw, mode = meta["env_kwargs"], meta["env_kwargs"].get("obs_mode", "estimate")
+    what = {"state": "true state (oracle)", "estimate": f"{str(kw.get('filter', '')).upper()} estimate"}.get(
+        mode, f"raw measurements (no filter), {meta['history']} frames, stride {meta.get('history_stride', 1)}, "
+              f"{meta.get('history_reduce', 'last')}")
+    return f"{what}; action held {meta['action_repeat']} periods"
+
+
+def _best_baseline(rows: list[dict], meta: dict) -> str:
+    """The lowest-RMSE model-based row of the baselines table on the policy's own setting (its scenario, no
+    fixed start, its u_max)."""
+    from ..studies.settings import SETTINGS
+
+    kw = meta["env_kwargs"]
+    own = [s.name for s in SETTINGS.values() if s.scenario_name == kw.get("scenario", "paper-table3")
+           and s.x0 is None and s.u_max == float(kw.get("u_max", 0.5))]
+    cand = [r for r in rows if r["setting"] in own and not r["controller"].startswith("RL")]
+    if not cand:
+        return "-"
+    b = min(cand, key=lambda r: float(r["rmse_mm"]))
+    return f"{float(b['rmse_mm']):.4g}, {b['controller']}, {b['terminated']}/{b['n_runs']} terminated"
+
+
+def policies_table(policies_dir: str | None = None, baselines_csv: str | None = None) -> str:
+    """The Markdown table of the shipped policies (README.md, policies/README.md) from their records alone:
+    observations, setting, the evaluation block's test-seed RMSE (pooled, per-run mean with its 95 % interval,
+    terminations), the training seeds (``training_seeds``: each seed's test RMSE, their mean and sd, the seed
+    shipped; chosen on selection seeds), default FL in the same comparison; with ``baselines_csv`` (written by
+    ``needle-gym baselines``) also the best model-based row of the policy's own setting."""
+    import csv
+    import glob
+
+    from ..env_setup import DEFAULT_FILTER
+    from .shipped import POLICIES_DIR
+
+    rows = []
+    if baselines_csv:
+        with open(baselines_csv) as f:
+            rows = list(csv.DictReader(f))
+    heads = ["policy", "observations", "setting", "tracking RMSE (mm), test seeds", "training seeds (test RMSE)",
+             "default FL, same seeds"] + (["best model-based baseline (same seeds)"] if baselines_csv else [])
+    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+    for path in sorted(glob.glob(os.path.join(policies_dir or POLICIES_DIR, "*.json"))):
+        with open(path) as f:
+            meta = json.load(f)
+        ev, kw = meta["evaluation"], meta["env_kwargs"]
+        p, fl = ev["policy"], ev["fl"]
+        ts = meta.get("training_seeds")
+        if ts:
+            seeds = " / ".join(f"{'**' if r['seed'] == ts['chosen_seed'] else ''}{r['seed']}: {r['test_rmse_mm']:.3f}"
+                               f"{'**' if r['seed'] == ts['chosen_seed'] else ''}" for r in ts["rows"])
+            seeds += (f"; mean {ts['test_mean_mm']:.3f}, sd {ts['test_sd_mm']:.3f}" if len(ts["rows"]) > 1 else "")
+        else:
+            seeds = f"{meta['training']['seed']} (" + ("training seeds" if meta["training"].get("train_env_seeds")
+                                                         is None else "first episodes on test seeds") + ")"
+        fed = "true state" if ev["fl_obs"] == "state" else f"{kw.get('filter', DEFAULT_FILTER).upper()} estimate"
+        cells = [f"`{os.path.basename(path)[:-5]}`", _observations(meta),
+                 f"{ev['scenario']}, u_max {float(kw.get('u_max', 0.5)):g}",
+                 f"{p['rmse_mm']:.4f} (per run {p['run_rmse_mean_mm']:.4f} ± {p['run_rmse_ci95_mm']:.4f}), "
+                 f"{p['terminated']}/{ev['n_runs']} terminated, seeds {ev['seeds']}", seeds,
+                 f"{fl['rmse_mm']:.4f}, {fl['terminated']}/{ev['n_runs']} terminated (fed the {fed})"]
+        if baselines_csv:
+            cells.append(_best_baseline(rows, meta))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("cmd", choices=("evaluate", "upgrade"))
-    p.add_argument("policies", nargs="+")
+    p.add_argument("cmd", choices=("evaluate", "upgrade", "table"))
+    p.add_argument("policies", nargs="*", help="policy stems (evaluate, upgrade); table: the folder (policies/)")
     p.add_argument("--n-runs", type=int, default=1000)
+    p.add_argument("--baselines", default=None, help="table: baselines.csv of needle-gym baselines")
     a = p.parse_args(argv)
+    if a.cmd == "table":
+        print(policies_table(a.policies[0] if a.policies else None, a.baselines), end="")
+        return 0
     for pol in a.policies:
         if a.cmd == "upgrade":
             meta = upgrade_record(pol, n_runs=a.n_runs)
