@@ -160,7 +160,10 @@ def _reproduce(a: argparse.Namespace) -> int:
 
 def _add_closed_loop(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=_positive(2), default=200, help="Monte Carlo runs per row and scenario")
-    p.add_argument("--no-policies", action="store_true", help="leave out the shipped RL policies")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--no-policies", action="store_true", help="leave out the shipped RL policies")
+    which.add_argument("--only-policies", action="store_true",
+                       help="only the shipped RL policies' rows (after a retraining; use another --out)")
     _add_study_options(p, "results/closed_loop")
 
 
@@ -285,7 +288,10 @@ def _add_baselines(p: argparse.ArgumentParser) -> None:
                    help="settings (default all)")
     p.add_argument("--out", default="results/baselines", help="output folder (default results/baselines)")
     p.add_argument("--no-resume", action="store_true", help="recompute every cell")
-    p.add_argument("--no-policies", action="store_true", help="leave out the shipped RL policies")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--no-policies", action="store_true", help="leave out the shipped RL policies")
+    which.add_argument("--only-policies", action="store_true",
+                       help="only the shipped RL policies' rows (after a retraining; use another --out)")
 
 
 def _baselines(a: argparse.Namespace) -> int:
@@ -298,7 +304,8 @@ def _baselines(a: argparse.Namespace) -> int:
         except ImportError:  # no rl extra
             baseline_rows = dict
         extra = baseline_rows()
-    r = run_baselines(a.out, n_runs=a.runs, settings=a.settings, resume=not a.no_resume, extra_rows=extra)
+    r = run_baselines(a.out, n_runs=a.runs, settings=a.settings, resume=not a.no_resume, extra_rows=extra,
+                      builtin=not a.only_policies)
     print(r["markdown"])
     print(f"baselines: {r['seconds']:.0f} s, results in {a.out}/")
     return 0

@@ -24,7 +24,7 @@ OPTIONS = {
     "sweep-curvature": ["--runs", "--ratios", "--filters", "--scenarios", "--offline-only", "--loop-only", "--seed",
                         "--out", "--no-resume", "--progress", "--max-time", "--ray"],
     "tune": ["--runs", "--settings"],
-    "baselines": ["--runs", "--settings", "--out", "--no-resume", "--no-policies"],
+    "baselines": ["--runs", "--settings", "--out", "--no-resume", "--no-policies", "--only-policies"],
     "demo": [],
 }
 

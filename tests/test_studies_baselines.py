@@ -50,3 +50,9 @@ def test_policy_rows_apply_only_at_their_u_max(tmp_path):
                                                        "RL: sac_estimate_paper-table3")})
     names = [row["controller"] for row in r["rows"]]
     assert "RL: sac_estimate_umax0.01_paper-table3" in names and "RL: sac_estimate_paper-table3" not in names
+    # the policy rows alone (builtin=False, the CLI's --only-policies) are the same cells as in the full table
+    alone = run_baselines(str(tmp_path / "alone"), n_runs=2, settings=["u_max = 0.01"], log=lambda *_: None,
+                          builtin=False, extra_rows={"RL: sac_estimate_umax0.01_paper-table3": slow})
+    assert [row["controller"] for row in alone["rows"]] == ["RL: sac_estimate_umax0.01_paper-table3"]
+    full = next(row for row in r["rows"] if row["controller"] == "RL: sac_estimate_umax0.01_paper-table3")
+    assert alone["rows"][0]["rmse_mm"] == full["rmse_mm"]

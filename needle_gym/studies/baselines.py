@@ -51,13 +51,15 @@ def _evaluate(ctrl, setting, n_runs, seed):
 
 
 def run_baselines(out_dir: str = "results/baselines", *, n_runs: int = 1000, seed: int = 0, settings=None,
-                  extra_rows: dict | None = None, resume: bool = True, log=print) -> dict:
-    """Every row on every setting into ``out_dir``; returns ``{"rows", "markdown", "seconds"}``."""
+                  extra_rows: dict | None = None, resume: bool = True, builtin: bool = True, log=print) -> dict:
+    """Every row on every setting into ``out_dir``; returns ``{"rows", "markdown", "seconds"}``. ``builtin=False``:
+    only the ``extra_rows`` (e.g. the policy rows again after a retraining; the model-based rows' cells do not
+    change)."""
     if not (seed in TEST_SEEDS and seed + n_runs - 1 in TEST_SEEDS):
         raise ValueError(f"the baselines run on test seeds {TEST_SEEDS.start}..{TEST_SEEDS.stop - 1}, got seeds "
                          f"{seed}..{seed + n_runs - 1}")
     names = list(settings or list_settings())
-    rows_def = {**builtin_rows(), **(extra_rows or {})}
+    rows_def = {**(builtin_rows() if builtin else {}), **(extra_rows or {})}
     store = CellStore(out_dir, resume=resume)
     t0 = time.perf_counter()
     rows = []
