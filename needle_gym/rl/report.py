@@ -188,11 +188,11 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
             lines.append(f"| {b}{r['seed']}{b} | {r['selection_rmse_mm']:.4f}, {r['selection_terminated']}/{n_sel} | "
                          f"{r['test_rmse_mm']:.4f} +- {r['test_rmse_ci95_mm']:.4f}, {r['test_terminated']}/{n_test} "
                          f"| {r['ratio_to_fl']:.3f} |")
-        lines += ["", f"Over the {len(rows)} seeds on the test seeds: mean {summary['test_mean_mm']:.4f} mm, sd "
-                  f"{summary['test_sd_mm']:.4f} mm, range {summary['test_min_mm']:.4f} .. {summary['test_max_mm']:.4f} "
-                  f"mm. FL (default gains, fed {'the true state' if fl_mode == 'state' else 'the same filter'}): "
-                  f"{fl['rmse_mm']:.4f} mm, {fl['terminated']}/{n_test} "
-                  "terminated."]
+        spread = (f"Over the {len(rows)} seeds on the test seeds: mean {summary['test_mean_mm']:.4f} mm, sd "
+                  f"{summary['test_sd_mm']:.4f} mm, range {summary['test_min_mm']:.4f} .. "
+                  f"{summary['test_max_mm']:.4f} mm. " if len(rows) > 1 else "One training seed. ")
+        lines += ["", spread + f"FL (default gains, fed {'the true state' if fl_mode == 'state' else 'the same filter'}"
+                  f"): {fl['rmse_mm']:.4f} mm, {fl['terminated']}/{n_test} terminated."]
         ship(os.path.join(best["run"], "best", "model"), dest, note="\n".join(lines))
         write_evaluation(dest, summary, key="training_seeds")
     return summary
