@@ -1,7 +1,7 @@
 """Policy records written by code: the evaluation block of a saved policy, and the upgrade of the older records.
 
     python -m needle_gym.rl.records evaluate policies/sac_estimate_wide-start      # (re)write its evaluation
-    python -m needle_gym.rl.records upgrade policies/sac_state_paper-table3        # needle-gym-policy/1 -> /2
+    python -m needle_gym.rl.records upgrade path/to/OLD_POLICY                    # needle-gym-policy/1 -> /2
     needle-gym evaluate policies/NAME.zip --write-record                          # the same as ``evaluate``
     python -m needle_gym.rl.records table [--baselines results/baselines/baselines.csv]  # the policies' table
 
