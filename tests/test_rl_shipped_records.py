@@ -80,7 +80,7 @@ def test_policy_tracks_as_recorded(stem):
 
 def test_the_check_sees_a_policy_without_its_normalisation(monkeypatch):
     """The true-state policy acting on unnormalised observations (its VecNormalize statistics lost) is far outside
-    its interval (32 runs: 14.8 mm against 1.029 mm). (The old u_max 0.01 policy held for 10 periods instead of
+    its interval (32 runs: 14.8 mm against 0.997 mm). (The old u_max 0.01 policy held for 10 periods instead of
     its 40, what its old record claimed, was not: it acted almost the same every 0.5 s, 1.7273 against 1.7276 mm
     on 32 runs; nor was the new one without its normalisation, 1.886 against 1.892 mm.)"""
     import numpy as np
@@ -170,3 +170,33 @@ def test_write_record_rewrites_the_evaluation_block_by_code(tmp_path, capsys):
     mine = evaluate_controller(pol, n_runs=4, seed=0, **policy_env_kwargs(pol))  # the same runs, bit for bit
     assert ev["policy"]["rmse_mm"] == mine["rmse_mm"] and ev["policy"]["terminated"] == mine["terminated"]
     assert _record(dst)["config"] == _record(src)["config"]
+
+
+def test_the_policies_table_is_written_from_the_records(tmp_path):
+    """``records.policies_table`` (the table in README.md and policies/README.md, which must be its output
+    verbatim) quotes each record's evaluation block; the best-baseline column takes the lowest model-based row of
+    the policy's own setting (its scenario and u_max, no fixed start), never an RL row."""
+    import pathlib
+
+    from needle_gym.rl.records import policies_table
+
+    table = policies_table()
+    lines = {ln.split(" | ")[0][3:-1]: ln for ln in table.splitlines()[2:]}
+    assert sorted(lines) == sorted(os.path.basename(s) for s in STEMS)
+    for stem in STEMS:
+        ev = _record(stem)["evaluation"]
+        ln = lines[os.path.basename(stem)]
+        assert f" {ev['policy']['rmse_mm']:.4f} (per run {ev['policy']['run_rmse_mean_mm']:.4f} " in ln
+        assert f" {ev['fl']['rmse_mm']:.4f}, {ev['fl']['terminated']}/{ev['n_runs']} terminated" in ln
+    root = pathlib.Path(__file__).parents[1]
+    for readme in (root / "README.md", root / "policies" / "README.md"):
+        assert table in readme.read_text(), f"{readme}: the policies table is not policies_table()'s output"
+    csv_path = tmp_path / "baselines.csv"
+    csv_path.write_text("setting,controller,rmse_mm,terminated,n_runs\n"
+                        "paper-table3,FL,1.09,0,1000\npaper-table3,bounded FL,0.92,0,1000\n"
+                        "paper-table3,RL: x,0.5,0,1000\nx0 = -5 mm,MPC,0.1,0,200\nu_max = 0.01,FL,1.73,0,1000\n")
+    rows = {ln.split(" | ")[0][3:-1]: ln.split(" | ")[-1] for ln in
+            policies_table(baselines_csv=str(csv_path)).splitlines()[2:]}
+    assert rows["sac_state_paper-table3"] == "0.92, bounded FL, 0/1000 terminated |"
+    assert rows["sac_state_umax0.01_paper-table3"] == "1.73, FL, 0/1000 terminated |"
+    assert rows["sac_estimate_wide-start"] == "- |"
