@@ -160,20 +160,18 @@ def _reproduce(a: argparse.Namespace) -> int:
 
 def _add_closed_loop(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=_positive(2), default=200, help="Monte Carlo runs per row and scenario")
-    which = p.add_mutually_exclusive_group()
-    which.add_argument("--no-policies", action="store_true", help="leave out the shipped RL policies")
-    which.add_argument("--only-policies", action="store_true",
-                       help="only the shipped RL policies' rows (after a retraining; use another --out)")
+    p.add_argument("--no-policies", action="store_true", help="leave out the shipped RL policies")
     _add_study_options(p, "results/closed_loop")
 
 
-def _policy_rows() -> dict:
-    """Rows for the shipped RL policies, if they and the RL extra are there."""
+def _policy_rows(kind: str = "closed_loop_rows") -> dict:
+    """Rows for the shipped RL policies (``needle_gym.rl.shipped.closed_loop_rows`` or ``baseline_rows``), if they
+    and the RL extra are there."""
     try:
-        from .rl.shipped import closed_loop_rows
-    except ImportError:
+        from .rl import shipped
+    except ImportError:  # no rl extra
         return {}
-    return closed_loop_rows()
+    return getattr(shipped, kind)()
 
 
 def _closed_loop(a: argparse.Namespace) -> int:
@@ -297,13 +295,7 @@ def _add_baselines(p: argparse.ArgumentParser) -> None:
 def _baselines(a: argparse.Namespace) -> int:
     from .studies.baselines import run_baselines
 
-    extra = {}
-    if not a.no_policies:
-        try:
-            from .rl.shipped import baseline_rows
-        except ImportError:  # no rl extra
-            baseline_rows = dict
-        extra = baseline_rows()
+    extra = {} if a.no_policies else _policy_rows("baseline_rows")
     r = run_baselines(a.out, n_runs=a.runs, settings=a.settings, resume=not a.no_resume, extra_rows=extra,
                       builtin=not a.only_policies)
     print(r["markdown"])
