@@ -21,7 +21,7 @@ from controllers.observation import BOUNDS
 from .backend import SCALAR
 from .draws import ResetDraws, StepDraws
 from .dynamics import full_rates, rk4, rk4_full_float
-from .inputs import real_setting
+from .inputs import check_safe_start, real_setting
 from .scenarios import Scenario, get_scenario
 
 __all__ = ["PlantConfig", "init_episode", "advance", "score"]
@@ -98,9 +98,7 @@ class PlantConfig:
                              f"{steps:.6g} from horizon {self.horizon:g} s (max_time={self.max_time!r} or the "
                              f"scenario's) and dt={self.dt!r}")
         sc = self.scenario
-        if abs(sc.start[0]) > self.x_limit or max(abs(sc.start[1]), abs(sc.start[2])) > self.angle_limit:
-            raise ValueError(f"the scenario's start {sc.start!r} must lie in the safe region |x| <= x_limit = "
-                             f"{self.x_limit:g} mm, |beta|, |gamma| <= angle_limit = {self.angle_limit:.6g} rad")
+        check_safe_start("the scenario's start", sc.start, sc.start, self.limits)
 
     @property
     def limits(self) -> tuple[float, float]:

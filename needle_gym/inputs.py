@@ -30,8 +30,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["RESET_OPTIONS", "VECTOR_RESET_OPTIONS", "parse_action", "parse_actions", "parse_seed", "real_setting",
-           "reset_options"]
+__all__ = ["RESET_OPTIONS", "VECTOR_RESET_OPTIONS", "check_safe_start", "parse_action", "parse_actions", "parse_seed",
+           "real_setting", "reset_options"]
 
 #: the reset options of the single env
 RESET_OPTIONS = ("start_state",)
@@ -104,6 +104,17 @@ def parse_actions(actions, n: int) -> np.ndarray:
     return a
 
 
+def check_safe_start(name: str, s0, value, limits: tuple[float, float]) -> None:
+    """``ValueError`` naming ``name`` unless every start ``s0`` (``(3,)`` or ``(N, 3)``: ``[x, beta, gamma]``) lies in
+    the safe region ``limits = (x_limit, angle_limit)``: ``|x| <= x_limit``, ``|beta|, |gamma| <= angle_limit``
+    (``value``: what the caller gave, for the message)."""
+    x_lim, a_lim = limits
+    s0 = np.asarray(s0, dtype=np.float64)
+    if np.any((np.abs(s0[..., 0]) > x_lim) | (np.abs(s0[..., 1:]) > a_lim).any(axis=-1)):
+        raise ValueError(f"{name} must lie in the safe region |x| <= x_limit = {x_lim:g} mm, |beta|, |gamma| <= "
+                         f"angle_limit = {a_lim:.6g} rad, got {value!r}")
+
+
 def _is_seed(s) -> bool:
     return isinstance(s, (int, np.integer)) and not isinstance(s, (bool, np.bool_)) and s >= 0
 
@@ -155,11 +166,7 @@ def reset_options(options, n: int | None = None, limits: tuple[float, float] | N
         if not np.isfinite(s0).all():
             raise ValueError(f"options['start_state'] must be {want}, got non-finite values: {value!r}")
         if limits is not None:
-            x_lim, a_lim = limits
-            out = (np.abs(s0[..., 0]) > x_lim) | (np.abs(s0[..., 1:]) > a_lim).any(axis=-1)
-            if np.any(out):
-                raise ValueError(f"options['start_state'] must lie in the safe region |x| <= x_limit = {x_lim:g} mm, "
-                                 f"|beta|, |gamma| <= angle_limit = {a_lim:.6g} rad, got {value!r}")
+            check_safe_start("options['start_state']", s0, value, limits)
         start = s0 if n is None else np.broadcast_to(s0, (n, 3))
     if n is not None and options.get("reset_mask") is not None:
         value = options["reset_mask"]
