@@ -124,8 +124,10 @@ def parse_seed(seed, n: int | None = None):
     ``None``, an int >= 0 (env i gets ``seed + i``) or ``n`` ints >= 0 / None (one per env), returned as a list of
     ``n`` seeds. Anything else is a ``ValueError`` naming ``seed`` (where Gymnasium's seeding raises its own
     ``gymnasium.error.Error``)."""
-    if seed is None or (_is_seed(seed) and n is None):
-        return seed if n is None else [None] * n
+    if seed is None:
+        return None if n is None else [None] * n
+    if _is_seed(seed) and n is None:
+        return int(seed)  # a NumPy integer too: Gymnasium's seeding takes a Python int only
     if _is_seed(seed):
         return [int(seed) + i for i in range(n)]
     if n is not None and isinstance(seed, (list, tuple, np.ndarray)):

@@ -253,3 +253,18 @@ def test_bad_seeds_are_named(kind, seed):
     env = _make(kind, {"obs_mode": "state"})
     with pytest.raises(ValueError, match="seed"):
         env.seed(seed) if kind == "sb3" else env.reset(seed=seed)
+
+
+@pytest.mark.parametrize("kind", ["single", "vector", "sb3"])
+def test_a_numpy_integer_seed_is_a_seed(kind):
+    """parse_seed accepts a NumPy integer; the single env passed it on to Gymnasium's seeding, which takes a Python
+    int only ("Seed must be a python integer"): it now gets int(seed), the same draws as the int."""
+    kw = {"obs_mode": "state", "scenario": "wide-start"}  # a random start: the first observation shows the seed
+    a, b, c = (_make(kind, kw) for _ in range(3))
+    if kind == "sb3":
+        a.seed(np.int64(7)), b.seed(7), c.seed(8)
+        oa, ob, oc = a.reset(), b.reset(), c.reset()
+    else:
+        oa, ob, oc = a.reset(seed=np.int64(7))[0], b.reset(seed=7)[0], c.reset(seed=8)[0]
+    np.testing.assert_array_equal(oa, ob)
+    assert not np.array_equal(oa, oc)
