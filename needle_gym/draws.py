@@ -103,6 +103,10 @@ class BatchDraws:
         """Env ``i`` draws from ``rng`` from its next episode on."""
         self.rngs[i] = rng
 
+    def rng(self, i: int) -> np.random.Generator:
+        """Env ``i``'s generator."""
+        return self.rngs[i]
+
     def episode(self, idx) -> ResetDraws:
         """Reset draws for envs ``idx``: each field an array ``(len(idx),)``."""
         idx = np.atleast_1d(idx)
@@ -158,6 +162,10 @@ class RowDraws:
     def reseed(self, i: int, rng: np.random.Generator) -> None:
         self.rngs[i] = rng
         self._rows[i] = ScalarDraws(rng)
+
+    def rng(self, i: int) -> np.random.Generator:
+        """Env ``i``'s generator."""
+        return self.rngs[i]
 
     def episode(self, idx) -> list:
         """Reset draws for envs ``idx``: one :data:`ResetDraws` of floats each."""

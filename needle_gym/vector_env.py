@@ -14,6 +14,7 @@ from .draws import BatchDraws, RowDraws
 from .env_setup import configure_env
 from .env_spec import complete_spec
 from .inputs import parse_actions, parse_seed, reset_options
+from .lean_draws import LeanBatchDraws
 from .render import render_path
 
 __all__ = ["NeedleSteeringVectorEnv"]
@@ -31,7 +32,11 @@ class NeedleSteeringVectorEnv(VectorEnv):
     ``info["final_obs"]`` / ``info["final_info"]``; or ``DISABLED``: stepping a finished env raises, reset it
     with ``reset(options={"reset_mask": mask})``), ``max_episode_steps`` (truncate there too, as
     ``gym.make(..., max_episode_steps=...)``'s ``TimeLimit`` does, so that ``make_vec`` takes the same kwargs
-    for this env as for ``SyncVectorEnv``) and ``render_envs`` (the envs :meth:`render` draws, default all).
+    for this env as for ``SyncVectorEnv``), ``render_envs`` (the envs :meth:`render` draws, default all) and
+    ``lean_draws`` (hold the random draws as :class:`~needle_gym.lean_draws.LeanBatchDraws`: the same numbers in
+    2 KB per env instead of 15 KB, at a cost in speed; ``None``, the default, chooses it from
+    :attr:`LEAN_MIN_ENVS` envs on, so that 10^6 envs fit in 4 GB; batches of up to :attr:`SCALAR_MAX_ENVS` envs
+    step on floats either way).
 
     Equal to ``SyncVectorEnv`` of single envs: after ``reset(seed=s)`` env i draws what a single env reset
     with ``seed=s + i`` draws (``seed=[s0, s1, ...]``: env i draws with ``s_i``), also across autoresets, so it
@@ -51,10 +56,13 @@ class NeedleSteeringVectorEnv(VectorEnv):
     #: Batches up to this many envs step env by env on Python floats (see the class docstring).
     SCALAR_MAX_ENVS = 8
     #: keywords of this class besides the env's (named in the error for an unknown keyword)
-    OWN_KWARGS = ("num_envs", "autoreset_mode", "max_episode_steps", "render_envs")
+    OWN_KWARGS = ("num_envs", "autoreset_mode", "max_episode_steps", "render_envs", "lean_draws")
+    #: ``lean_draws=None`` holds the draws as :class:`~needle_gym.lean_draws.LeanBatchDraws` from this many envs on
+    LEAN_MIN_ENVS = 2**17
 
     def __init__(self, num_envs: int = 1, *, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 max_episode_steps: int | None = None, render_envs=None, **settings):
+                 max_episode_steps: int | None = None, render_envs=None, lean_draws: bool | None = None,
+                 **settings):
         if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer, float)) \
                 or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got num_envs={num_envs!r}")
@@ -84,6 +92,9 @@ class NeedleSteeringVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, n)
         self.observation_space = batch_space(self.single_observation_space, n)
         self._scalar = n <= self.SCALAR_MAX_ENVS
+        if lean_draws is not None and not isinstance(lean_draws, (bool, np.bool_)):
+            raise TypeError(f"lean_draws must be None (automatic), True or False, got lean_draws={lean_draws!r}")
+        self.lean_draws = bool(n >= self.LEAN_MIN_ENVS if lean_draws is None else lean_draws) and not self._scalar
         self._worst = self.config.worst_reward
         self._draws: BatchDraws | RowDraws | None = None
         self._q = self._rows = None
@@ -101,13 +112,13 @@ class NeedleSteeringVectorEnv(VectorEnv):
     def _seed(self, seeds: list, idx: np.ndarray) -> None:
         """New generators for envs ``idx`` from ``seeds`` (one per env; None keeps an env's generator)."""
         if self._draws is None:
-            draws = RowDraws if self._scalar else BatchDraws
+            draws = RowDraws if self._scalar else LeanBatchDraws if self.lean_draws else BatchDraws
             self._draws = draws([seeding.np_random(s)[0] for s in seeds])
         else:
             for i in idx.tolist():
                 if seeds[i] is not None:
                     self._draws.reseed(i, seeding.np_random(seeds[i])[0])
-        self._np_random = self._draws.rngs[0]
+        self._np_random = self._draws.rng(0)
         self._np_random_seed = seeds[0] if seeds[0] is not None else self._np_random_seed
 
     def _start_rows(self, idx: np.ndarray, start_state=None):

@@ -1,13 +1,17 @@
 """Soak runs and the vector env's memory per env (:mod:`needle_gym.bench.soak`): one JSON line per result.
 
 ``python scripts/soak.py`` runs 10^6 single-env steps and 10^4 autoreset episodes of a 1024-env vector env (episodes
-of ``--max-time`` s) in state and estimate mode, then memory and throughput at 4,096 and 65,536 envs. Smaller
-runs: ``--single-steps``, ``--vector-episodes``, ``--sizes``, ``--modes``.
+of ``--max-time`` s) in state and estimate mode, then memory and throughput at 4,096 and 65,536 envs (the
+throughput also over ``--block-steps`` steps with episode ends and draw refills). Smaller runs:
+``--single-steps``, ``--vector-episodes``, ``--sizes``, ``--modes``; ``--lean-draws auto on off`` measures the
+vector env with each choice of its ``lean_draws`` keyword (default: ``auto`` only).
 """
 
 import argparse
 
 from needle_gym.bench.soak import run
+
+_LEAN = {"auto": None, "on": True, "off": False}
 
 
 def main(argv=None):
@@ -18,8 +22,11 @@ def main(argv=None):
     p.add_argument("--max-time", type=float, default=5.0, help="episode length of the vector soak, s")
     p.add_argument("--sizes", type=int, nargs="*", default=[4096, 65536])
     p.add_argument("--modes", nargs="+", default=["state", "estimate"])
+    p.add_argument("--block-steps", type=int, default=256, help="steps of the throughput run with refills, 0: none")
+    p.add_argument("--lean-draws", nargs="+", choices=sorted(_LEAN), default=["auto"])
     a = p.parse_args(argv)
-    run(a.single_steps, a.vector_episodes, a.vector_envs, a.max_time, tuple(a.sizes), tuple(a.modes))
+    run(a.single_steps, a.vector_episodes, a.vector_envs, a.max_time, tuple(a.sizes), tuple(a.modes),
+        block_steps=a.block_steps, lean_draws=tuple(_LEAN[v] for v in a.lean_draws))
 
 
 if __name__ == "__main__":

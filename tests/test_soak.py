@@ -36,3 +36,18 @@ def test_tiny_soaks_count_episodes_and_see_finite_numbers():
     draws = mem["largest"][0]
     assert draws[0] == "env._draws._d" and draws[1] > 1000  # the draw blocks dominate
     assert mem["arrays_bytes_per_env"] >= draws[1]
+
+
+def test_memory_breakdown_of_lean_draws_counts_the_chunk_and_the_states():
+    from needle_gym.draws import STEP_NORMALS, STEP_UNIFORMS
+    from needle_gym.lean_draws import CHUNK
+
+    mem = soak.memory_per_env(num_envs=64, obs_mode="state", steps=2, repeats=1, block_steps=CHUNK + 1,
+                              lean_draws=True)
+    assert mem["lean_draws"] and mem["block_env_steps_per_s"] > 0
+    assert mem["peak_rss_bytes"] >= soak.rss_bytes() - 2**20 and mem["peak_bytes_per_env"] >= mem["bytes_per_env"]
+    parts = dict(mem["largest"])
+    assert parts["env._draws._d"] == (STEP_NORMALS + STEP_UNIFORMS) * (CHUNK + 1) * 8
+    states = [k for k in parts if k.startswith("env._draws._") and k.endswith("(64 x int)")]
+    assert len(states) == 4, parts  # the increments and the three PCG64 states of every env
+    assert not any("Generator" in k for k in parts)  # no generator per env

@@ -1,6 +1,7 @@
 """The native vector env draws what ``SyncVectorEnv`` and single envs seeded ``s + i`` draw, across every
 autoreset (issue 13, item 8): the episode lengths around the 256-draw block (254, 255, 256, 511) in both
-autoreset modes, compared bit for bit (observations, rewards, flags, infos). Ours; the upstream test of the
+autoreset modes, compared bit for bit (observations, rewards, flags, infos), with each of the three holders of the
+draws (floats, BatchDraws, LeanBatchDraws). Ours; the upstream test of the
 autoreset semantics it extends is Farama-Foundation/Gymnasium ``tests/vector/test_autoreset_mode.py::
 test_autoreset_next_step`` / ``::test_autoreset_within_step`` at 95a790e199c1ea7befa2fca03ac9fc42001c908d (v1.4.0)."""
 
@@ -27,11 +28,12 @@ def _compare(native, sync, where):
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 @pytest.mark.parametrize("length", [BLOCK - 2, BLOCK - 1, BLOCK, 2 * BLOCK - 1])
-@pytest.mark.parametrize("scalar", [True, False], ids=["float-path", "array-path"])
-def test_draws_equal_sync_and_single_envs_across_autoresets(mode, length, scalar):
+@pytest.mark.parametrize("path", ["float", "array", "lean-array"], ids=lambda p: f"{p}-path")
+def test_draws_equal_sync_and_single_envs_across_autoresets(mode, length, path):
     kw = dict(scenario=SCENARIO, obs_mode="measurement", max_episode_steps=length)
     native = gym.make_vec("NeedleSteering-v0", num_envs=N, autoreset_mode=mode, **kw)
-    native.unwrapped._scalar = scalar  # small batches step on floats; force the array path too
+    native.unwrapped._scalar = path == "float"  # small batches step on floats; force the array paths too
+    native.unwrapped.lean_draws = path == "lean-array"  # (LeanBatchDraws: by default only for huge batches)
     sync = gym.make_vec("NeedleSteering-v0", num_envs=N, vectorization_mode="sync",
                         vector_kwargs={"autoreset_mode": mode}, **kw)
     singles = [gym.make("NeedleSteering-v0", **kw) for _ in range(N)]

@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 
 import numpy as np
 
-__all__ = ["rss_bytes", "flatness", "soak_single", "soak_vector", "memory_per_env", "array_bytes", "in_fresh_process"]
+__all__ = ["rss_bytes", "peak_rss_bytes", "flatness", "soak_single", "soak_vector", "memory_per_env", "array_bytes",
+           "in_fresh_process"]
 
 ENV_ID = "NeedleSteering-v0"
 WARMUP = 0.1
@@ -37,6 +39,15 @@ def rss_bytes() -> int:
     """Resident set size of this process in bytes (second field of ``/proc/self/statm``, in pages)."""
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * _PAGE
+
+
+def peak_rss_bytes() -> int:
+    """The largest resident set size of this process so far (``VmHWM`` of ``/proc/self/status``), bytes."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    raise RuntimeError("no VmHWM line in /proc/self/status")
 
 
 def flatness(x, rss) -> dict:
@@ -131,6 +142,9 @@ def array_bytes(obj, prefix: str = "env", depth: int = 5, _seen=None) -> dict[st
             out[prefix] = obj.nbytes
         return out
     if isinstance(obj, (list, tuple)):
+        if obj and isinstance(obj, list) and all(type(v) is int for v in obj):  # e.g. LeanBatchDraws' states
+            out[f"{prefix} ({len(obj)} x int)"] = sum(map(sys.getsizeof, obj)) + 8 * len(obj)
+            return out
         if obj and all(isinstance(g, np.random.Generator) for g in obj):
             new = [g for g in obj if id(g) not in seen]  # (one generator held in two lists counts once)
             seen.update(id(g) for g in new)
@@ -164,18 +178,29 @@ def _generator_bytes(n: int = 2000) -> int:
     return int(size)
 
 
-def memory_per_env(num_envs: int, obs_mode: str = "estimate", steps: int = 10, repeats: int = 3, seed: int = 0) -> dict:
-    """RSS growth per env of ``make_vec`` + ``reset`` + ``repeats`` runs of ``steps`` steps, the throughput
-    (env-steps/s of the fastest run, after one warm-up step) and the bytes per env of the env's arrays by path
-    (largest first)."""
+def memory_per_env(num_envs: int, obs_mode: str = "estimate", steps: int = 10, repeats: int = 3, seed: int = 0,
+                   block_steps: int = 0, lean_draws: bool | None = None) -> dict:
+    """RSS growth per env of ``make_vec`` + ``reset`` + the runs below (at the end, ``bytes_per_env``, and at its
+    highest, ``peak_bytes_per_env``: the process's peak RSS less its RSS before ``make_vec``), the bytes per env
+    of the env's arrays by path (largest first), and two throughputs (env-steps/s):
+
+    * ``env_steps_per_s``: the fastest of ``repeats`` runs of ``steps`` steps after one warm-up step, one action
+      for all steps: the cost of a step when no env refills its draws and (so soon after the reset) none ends;
+    * ``block_env_steps_per_s`` (if ``block_steps``): one run of ``block_steps`` steps right after those, a new
+      random action each step: with the envs' episode ends, autoresets and draw refills (``BLOCK`` = 256 steps
+      holds one refill of every env; :class:`~needle_gym.lean_draws.LeanBatchDraws` refills every ``CHUNK``).
+
+    ``lean_draws``: the vector env's keyword (``None``: its automatic choice)."""
     import gymnasium as gym
 
     import needle_gym  # noqa: F401
 
     rng = np.random.default_rng(seed)
     r0 = rss_bytes()
-    env = gym.make_vec(ENV_ID, num_envs=num_envs, obs_mode=obs_mode)
+    env = gym.make_vec(ENV_ID, num_envs=num_envs, obs_mode=obs_mode, lean_draws=lean_draws)
+    t0 = time.perf_counter()
     env.reset(seed=seed)
+    reset_s = time.perf_counter() - t0
     a = _actions(rng, env.action_space.shape)
     env.step(a)
     dt = float("inf")
@@ -184,12 +209,20 @@ def memory_per_env(num_envs: int, obs_mode: str = "estimate", steps: int = 10, r
         for _ in range(steps):
             env.step(a)
         dt = min(dt, time.perf_counter() - t0)
+    out = dict(num_envs=num_envs, obs_mode=obs_mode, lean_draws=bool(env.unwrapped.lean_draws), reset_s=reset_s,
+               env_steps_per_s=steps * num_envs / dt)
+    if block_steps:
+        pool = [_actions(rng, env.action_space.shape) for _ in range(8)]
+        t0 = time.perf_counter()
+        for k in range(block_steps):
+            env.step(pool[k % 8])
+        out["block_env_steps_per_s"] = block_steps * num_envs / (time.perf_counter() - t0)
     r1 = rss_bytes()
     parts = array_bytes(env.unwrapped if hasattr(env, "unwrapped") else env)
     top = sorted(parts.items(), key=lambda kv: -kv[1])[:8]
-    return dict(num_envs=num_envs, obs_mode=obs_mode, rss_delta_bytes=r1 - r0, bytes_per_env=(r1 - r0) / num_envs,
-                env_steps_per_s=steps * num_envs / dt, arrays_bytes_per_env=sum(parts.values()) / num_envs,
-                largest=[(k, v / num_envs) for k, v in top])
+    return dict(out, rss_delta_bytes=r1 - r0, bytes_per_env=(r1 - r0) / num_envs,
+                peak_rss_bytes=peak_rss_bytes(), peak_bytes_per_env=(peak_rss_bytes() - r0) / num_envs,
+                arrays_bytes_per_env=sum(parts.values()) / num_envs, largest=[(k, v / num_envs) for k, v in top])
 
 
 def in_fresh_process(fn, **kwargs) -> dict:
@@ -199,9 +232,10 @@ def in_fresh_process(fn, **kwargs) -> dict:
 
 
 def run(single_steps: int = 10**6, vector_episodes: int = 10**4, vector_envs: int = 1024, max_time: float = 5.0,
-        sizes=(4096, 65536), modes=("state", "estimate"), out=print) -> list[dict]:
-    """Every soak run (skipped when its count is 0) and memory measurement, each in a fresh process; ``out`` gets
-    one JSON line per result."""
+        sizes=(4096, 65536), modes=("state", "estimate"), out=print, block_steps: int = 256,
+        lean_draws=(None,)) -> list[dict]:
+    """Every soak run (skipped when its count is 0) and memory measurement (for each of ``lean_draws``, the vector
+    env's keyword), each in a fresh process; ``out`` gets one JSON line per result."""
     results = []
     for mode in modes if single_steps or vector_episodes else ():
         every = max(1, single_steps // 100)
@@ -215,7 +249,9 @@ def run(single_steps: int = 10**6, vector_episodes: int = 10**4, vector_envs: in
             out(json.dumps(res))
     for n in sizes:
         for mode in modes:
-            res = in_fresh_process(memory_per_env, num_envs=n, obs_mode=mode)
-            results.append(res)
-            out(json.dumps(res))
+            for lean in lean_draws:
+                res = in_fresh_process(memory_per_env, num_envs=n, obs_mode=mode, block_steps=block_steps,
+                                       lean_draws=lean)
+                results.append(res)
+                out(json.dumps(res))
     return results
