@@ -1,4 +1,4 @@
-"""The draws of :class:`~needle_gym.draws.BatchDraws` with an eighth of its memory, for very large vector envs.
+"""The draws of :class:`~needle_gym.draws.BatchDraws` with a seventh of its memory, for very large vector envs.
 
 :class:`~needle_gym.draws.BatchDraws` holds every env's whole block of ``BLOCK`` steps (about 14 KB per env) and
 one :class:`numpy.random.Generator` per env (about 0.9 KB): 16 GB at 10^6 envs. :class:`LeanBatchDraws` makes
@@ -34,6 +34,11 @@ _FIELDS = STEP_NORMALS + STEP_UNIFORMS
 assert BLOCK % CHUNK == 0
 
 
+def _pcg64_state(state: int, inc: int) -> dict:
+    """The ``bit_generator.state`` of a PCG64 at LCG state ``state`` with increment ``inc``."""
+    return {"bit_generator": "PCG64", "state": {"state": state, "inc": inc}, "has_uint32": 0, "uinteger": 0}
+
+
 class LeanBatchDraws:
     """The numbers of :class:`~needle_gym.draws.BatchDraws` (same interface) from a chunk of ``CHUNK`` steps per
     env; ``rngs``: one PCG64 generator per env, whose states are copied (the generators are not kept)."""
@@ -54,8 +59,7 @@ class LeanBatchDraws:
 
     # -- PCG64 states ------------------------------------------------------------------------------------------
     def _load(self, state: int, inc: int) -> None:
-        self._bg.state = {"bit_generator": "PCG64", "state": {"state": state, "inc": inc}, "has_uint32": 0,
-                          "uinteger": 0}
+        self._bg.state = _pcg64_state(state, inc)
 
     def _state(self) -> int:
         return self._bg.state["state"]["state"]
@@ -73,8 +77,7 @@ class LeanBatchDraws:
     def rng(self, i: int) -> np.random.Generator:
         """A new generator in env ``i``'s state where its next episode's reset draws start (a copy)."""
         bg = np.random.PCG64(0)
-        bg.state = {"bit_generator": "PCG64", "state": {"state": self._end[i], "inc": self._inc[i]},
-                    "has_uint32": 0, "uinteger": 0}
+        bg.state = _pcg64_state(self._end[i], self._inc[i])
         return np.random.Generator(bg)
 
     # -- blocks and chunks -------------------------------------------------------------------------------------
