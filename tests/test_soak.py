@@ -51,3 +51,17 @@ def test_memory_breakdown_of_lean_draws_counts_the_chunk_and_the_states():
     states = [k for k in parts if k.startswith("env._draws._") and k.endswith("(64 x int)")]
     assert len(states) == 4, parts  # the increments and the three PCG64 states of every env
     assert not any("Generator" in k for k in parts)  # no generator per env
+
+
+def test_size_table_relates_each_rate_to_the_best_of_its_mode():
+    base = dict(lean_draws=False, bytes_per_env=15_000.0, peak_bytes_per_env=16_000.0)
+    rows = [dict(base, num_envs=4096, obs_mode="state", env_steps_per_s=2e6, block_env_steps_per_s=1.5e6),
+            dict(base, num_envs=10**6, obs_mode="state", env_steps_per_s=1e6, block_env_steps_per_s=1.6e6,
+                 lean_draws=True, bytes_per_env=2_500.0, peak_bytes_per_env=3_000.0),
+            dict(base, num_envs=4096, obs_mode="estimate", env_steps_per_s=4e5),
+            dict(kind="single", steps=10)]  # a soak result: not a row
+    lines = soak.size_table(rows).splitlines()
+    assert len(lines) == 2 + 3
+    assert lines[2] == "| 4,096 | state | blocks | 15.0 / 16.0 | 0.07 | 2.00 (1.00x) | 1.50 (0.94x) |"
+    assert lines[3] == "| 1,000,000 | state | lean | 2.5 / 3.0 | 3.00 | 1.00 (0.50x) | 1.60 (1.00x) |"
+    assert lines[4] == "| 4,096 | estimate | blocks | 15.0 / 16.0 | 0.07 | 0.40 (1.00x) | - |"

@@ -5,7 +5,8 @@
 * :func:`soak_vector`: a native vector env (``gym.make_vec``, autoreset) stepped until ``n_episodes`` episodes
   have ended, with a short ``max_time`` so that many episodes fit;
 * :func:`memory_per_env`: RSS growth of building, resetting and stepping a vector env of ``num_envs`` envs, per env,
-  its throughput, and where the bytes go (the NumPy arrays the env holds, by attribute, plus its generators).
+  its throughput, and where the bytes go (the NumPy arrays the env holds, by attribute, plus its generators);
+* :func:`size_table`: those results as a Markdown table (what the README shows).
 
 RSS is read from ``/proc/self/statm`` (Linux; no psutil needed). Each run goes into a fresh spawned process, so
 that one run's freed memory does not hide the next one's growth. Memory is called flat when the least-squares
@@ -27,7 +28,7 @@ from multiprocessing import get_context
 import numpy as np
 
 __all__ = ["rss_bytes", "peak_rss_bytes", "flatness", "soak_single", "soak_vector", "memory_per_env", "array_bytes",
-           "in_fresh_process"]
+           "size_table", "in_fresh_process"]
 
 ENV_ID = "NeedleSteering-v0"
 WARMUP = 0.1
@@ -223,6 +224,28 @@ def memory_per_env(num_envs: int, obs_mode: str = "estimate", steps: int = 10, r
     return dict(out, rss_delta_bytes=r1 - r0, bytes_per_env=(r1 - r0) / num_envs,
                 peak_rss_bytes=peak_rss_bytes(), peak_bytes_per_env=(peak_rss_bytes() - r0) / num_envs,
                 arrays_bytes_per_env=sum(parts.values()) / num_envs, largest=[(k, v / num_envs) for k, v in top])
+
+
+def size_table(results) -> str:
+    """A Markdown table of :func:`memory_per_env` results (other results are skipped), in their order: envs, obs
+    mode, draws layout, RSS per env at the end and at the peak, the total at the peak (GB = 10^9 B), and both
+    throughputs (M env-steps/s), each relative to the best of its obs mode in ``results``."""
+    rows = [r for r in results if "bytes_per_env" in r]
+    best = {}
+    for r in rows:
+        for key in ("env_steps_per_s", "block_env_steps_per_s"):
+            best[r["obs_mode"], key] = max(best.get((r["obs_mode"], key), 0.0), r.get(key, 0.0))
+    lines = ["| envs | obs_mode | draws | RSS per env, end / peak (KB) | peak RSS (GB) | steps (M/s, x best) | "
+             "256-step runs (M/s, x best) |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        rates = []
+        for key in ("env_steps_per_s", "block_env_steps_per_s"):
+            v = r.get(key)
+            rates.append("-" if v is None else f"{v / 1e6:.2f} ({v / best[r['obs_mode'], key]:.2f}x)")
+        lines.append(f"| {r['num_envs']:,} | {r['obs_mode']} | {'lean' if r['lean_draws'] else 'blocks'} | "
+                     f"{r['bytes_per_env'] / 1e3:.1f} / {r['peak_bytes_per_env'] / 1e3:.1f} | "
+                     f"{r['peak_bytes_per_env'] * r['num_envs'] / 1e9:.2f} | {rates[0]} | {rates[1]} |")
+    return "\n".join(lines)
 
 
 def in_fresh_process(fn, **kwargs) -> dict:
