@@ -1,9 +1,9 @@
-"""The draws of :class:`~needle_gym.draws.BatchDraws` with a seventh of its memory, for very large vector envs.
+"""The draws of :class:`~needle_gym.draws.BatchDraws` in a tenth of its memory, for very large vector envs.
 
 :class:`~needle_gym.draws.BatchDraws` holds every env's whole block of ``BLOCK`` steps (about 14 KB per env) and
 one :class:`numpy.random.Generator` per env (about 0.9 KB): 16 GB at 10^6 envs. :class:`LeanBatchDraws` makes
 the same numbers, bit for bit, from the same generator calls in the same order, holding only the current
-``CHUNK`` steps of each env's block (1.8 KB) and three PCG64 states per env instead of a generator.
+``CHUNK`` steps of each env's block (1 KB) and three PCG64 states per env instead of a generator.
 
 Why this works. A block is ``rng.standard_normal((BLOCK, STEP_NORMALS))`` then ``rng.random((BLOCK,
 STEP_UNIFORMS))``, and NumPy fills both row by row from the bit stream: drawing the rows ``CHUNK`` at a time gives
@@ -28,8 +28,10 @@ from .draws import BLOCK, RESET_NORMALS, RESET_UNIFORMS, STEP_NORMALS, STEP_UNIF
 
 __all__ = ["CHUNK", "LeanBatchDraws"]
 
-#: Steps of each env's block held at a time (a divisor of ``BLOCK``).
-CHUNK = 32
+#: Steps of each env's block held at a time (a divisor of ``BLOCK``). 16, not 32: with 32 a vector env of 10^6
+#: envs in estimate mode peaks at 4.3 GB (its filter step takes about 1 KB per env of temporaries); each halving
+#: of the chunk saves 0.9 KB per env and doubles the refills (``scripts/soak.py --lean-draws on``; README).
+CHUNK = 16
 _FIELDS = STEP_NORMALS + STEP_UNIFORMS
 assert BLOCK % CHUNK == 0
 

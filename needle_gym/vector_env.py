@@ -34,7 +34,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
     ``gym.make(..., max_episode_steps=...)``'s ``TimeLimit`` does, so that ``make_vec`` takes the same kwargs
     for this env as for ``SyncVectorEnv``), ``render_envs`` (the envs :meth:`render` draws, default all) and
     ``lean_draws`` (hold the random draws as :class:`~needle_gym.lean_draws.LeanBatchDraws`: the same numbers in
-    2 KB per env instead of 15 KB, at a cost in speed; ``None``, the default, chooses it from
+    1.2 KB per env instead of 15 KB, at a cost in speed; ``None``, the default, chooses it from
     :attr:`LEAN_MIN_ENVS` envs on, so that 10^6 envs fit in 4 GB; batches of up to :attr:`SCALAR_MAX_ENVS` envs
     step on floats either way).
 
@@ -82,7 +82,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
                              f"max_episode_steps={max_episode_steps!r}")
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self._limit = min(self.config.max_steps, self.max_episode_steps or self.config.max_steps)
-        envs = list(range(n)) if render_envs is None else [int(i) for i in np.atleast_1d(render_envs)]
+        envs = range(n) if render_envs is None else [int(i) for i in np.atleast_1d(render_envs)]  # (no list of 10^6)
         if any(not 0 <= i < n for i in envs):
             raise ValueError(f"render_envs must be env indices in [0, {n}), got render_envs={render_envs!r}")
         self.render_envs = envs

@@ -1,4 +1,4 @@
-"""LeanBatchDraws (the vector env's draws in a seventh of the memory, issue 13) makes the numbers of BatchDraws
+"""LeanBatchDraws (the vector env's draws in a tenth of the memory, issue 13) makes the numbers of BatchDraws
 bit for bit, on every schedule of steps, skipped steps, episode starts and reseeds, and holds a chunk per env
 instead of a block; the vector env with ``lean_draws=True`` equals the one without."""
 
