@@ -91,9 +91,12 @@ def parse_action(action) -> float:
 def parse_actions(actions, n: int) -> np.ndarray:
     """The actions of ``n`` envs as a new float64 array ``(n,)`` (``(n,)`` or ``(n, 1)`` accepted; errors as
     :func:`parse_action`, naming the rows that are not finite)."""
-    a = _as_array("actions", actions)
-    if a.dtype.kind not in _REAL_KINDS:
-        _refuse_kind("actions", actions, a)
+    if type(actions) is np.ndarray and actions.dtype.type in _FLOAT_SCALARS and actions.shape in ((n,), (n, 1)):
+        a = actions  # the fast path: a float array of the right shape (as from action_space.sample())
+    else:
+        a = _as_array("actions", actions)
+        if a.dtype.kind not in _REAL_KINDS:
+            _refuse_kind("actions", actions, a)
     if a.shape not in ((n,), (n, 1)):
         raise ValueError(f"actions must have shape ({n}, 1) or ({n},), one action per env ({_ALLOWED}), "
                          f"got shape {a.shape}")

@@ -97,7 +97,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         self.lean_draws = bool(n >= self.LEAN_MIN_ENVS if lean_draws is None else lean_draws) and not self._scalar
         self._worst = self.config.worst_reward
         self._draws: BatchDraws | RowDraws | None = None
-        self._q = self._rows = None
+        self._q = self._rows = self._full = None
 
     @property
     def spec(self):
@@ -146,7 +146,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
     def _reset_rows(self, idx: np.ndarray, start_state=None) -> None:
         """Start new episodes in envs ``idx`` (state, measurement at t = 0, filter)."""
         q, cs, ph, y, var = self._start_rows(idx, start_state)
-        self._rows = None  # the float path's copy of the state is stale
+        self._rows = self._full = None  # the float path's copies of the state are stale
         for name in _COPY_ON_RESET:  # new arrays: the infos already returned keep their values
             setattr(self, name, getattr(self, name).copy())
         self._q = tuple(comp.copy() for comp in self._q)
@@ -211,7 +211,9 @@ class NeedleSteeringVectorEnv(VectorEnv):
                 reward += worst * (n_max - ki)
             rows.append((*q, c, t, kappa, y, var, r, dr, reward, term, (ki >= n_max and not term) or ki >= limit))
         self._rows = rows
-        out = np.array(rows).T.copy()
+        rows_array = np.array(rows)
+        self._full = rows_array[:, :6].copy()  # info["full_state"] of this step (None once a reset changes it)
+        out = rows_array.T  # (16, n) views: never written in place (resets copy them first)
         return (tuple(out[:6]), out[6], out[8], out[9], out[10], out[7], out[11:13].T, out[13], out[14] != 0.0,
                 out[15] != 0.0)
 
@@ -295,15 +297,18 @@ class NeedleSteeringVectorEnv(VectorEnv):
         return out
 
     def _info(self) -> dict:
-        Q = np.array(self._q).T  # (N, 6), a new array; the others are replaced, never written, after this step
+        # Snapshots: the env never writes these arrays after this step (it replaces them, and a reset copies
+        # first), and what the caller writes into them never reaches the env: Q is new (the float path's, made
+        # this step), and the two arrays the next step reads, the held measurement and t, are copies.
+        Q = np.array(self._q).T if self._full is None else self._full
         info = {
             "state": Q[:, [0, 4, 5]],
             "full_state": Q,
             "curvature": self._kappa,
-            "measurement": self._y,
+            "measurement": self._y.copy(),
             "measurement_fresh": self._fresh,
             "noise_variance": self._var,
-            "t": self._t,
+            "t": self._t.copy(),
             "x_ref": self._ref[:, 0],
         }
         est = self.estimator

@@ -98,3 +98,38 @@ def test_vector_env_pickles_and_renders():
     np.testing.assert_array_equal(a, b)
     frames = venv.render()
     assert len(frames) == 2 and all(f.ndim == 3 and f.shape[2] == 3 for f in frames)
+
+
+@pytest.mark.parametrize("num_envs", [1, 3, 9], ids=["float-path-1", "float-path-3", "array-path"])
+def test_infos_are_snapshots_that_the_caller_may_write(num_envs):
+    """An info returned by step() keeps its values after later steps and autoresets, and writing into it changes
+    nothing in the env (the float path hands out the state it steps on as arrays: they must be copies)."""
+    kw = dict(num_envs=num_envs, scenario="outliers-dropouts", obs_mode="measurement", max_episode_steps=5)
+    env, twin = gym.make_vec("NeedleSteering-v0", **kw), gym.make_vec("NeedleSteering-v0", **kw)
+    env.reset(seed=3)
+    twin.reset(seed=3)
+    a = np.full((num_envs, 1), 0.2, dtype=np.float32)
+    held, copies = [], []
+    for k in range(12):  # across two autoresets
+        obs, _, _, _, info = env.step(a)
+        obs_twin, _, _, _, twin_info = twin.step(a)
+        np.testing.assert_array_equal(obs, obs_twin, err_msg=f"step {k}")
+        for key, value in twin_info.items():
+            np.testing.assert_array_equal(info[key], value, err_msg=f"{key} at step {k}")
+            value_copy = value.copy()
+            held.append((key, k, value))
+            copies.append(value_copy)
+        for value in info.values():  # scribble over everything the caller got from env
+            value[...] = 0
+    for (key, k, value), value_copy in zip(held, copies):  # twin's infos, untouched, kept their values
+        np.testing.assert_array_equal(value, value_copy, err_msg=f"{key} of step {k}")
+    for value in env.step(a)[4].values():
+        value[...] = 0
+    twin.step(a)
+    _, info = env.reset(options={"reset_mask": np.arange(num_envs) == 0})  # the others go on from their state
+    twin.reset(options={"reset_mask": np.arange(num_envs) == 0})
+    for value in info.values():
+        value[...] = 0
+    for k in range(3):
+        np.testing.assert_array_equal(env.step(a)[4]["full_state"], twin.step(a)[4]["full_state"],
+                                      err_msg=f"step {k} after a partial reset")
