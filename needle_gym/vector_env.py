@@ -297,9 +297,11 @@ class NeedleSteeringVectorEnv(VectorEnv):
         return out
 
     def _info(self) -> dict:
-        # Snapshots: the env never writes these arrays after this step (it replaces them, and a reset copies
-        # first), and what the caller writes into them never reaches the env: Q is new (the float path's, made
-        # this step), and the two arrays the next step reads, the held measurement and t, are copies.
+        # Snapshots: the env never writes these arrays after this step (it replaces them; a reset copies first).
+        # What the caller writes into them never reaches the simulation: Q is new (the float path's, made this
+        # step) and the two arrays a step reads again, the held frame and t, are copies. (The others are the env's
+        # until its next step: written into, they show in what a partial reset returns for the envs that go on;
+        # copying them too costs a few per cent of a 1-env step.)
         Q = np.array(self._q).T if self._full is None else self._full
         info = {
             "state": Q[:, [0, 4, 5]],
