@@ -202,20 +202,24 @@ class NeedleSteeringVectorEnv(VectorEnv):
             state = list(zip(*[c.tolist() for c in self._q], self._cs.tolist(), self._t.tolist()))
             self._phases = self._phase.tolist()
         rows = []
-        for s, ph, ai, ki, d in zip(state, self._phases, a.tolist(), k.tolist(), self._draws.step(skip=skip)):
+        for s, ph, ai, ki, d, held in zip(state, self._phases, a.tolist(), k.tolist(), self._draws.step(skip=skip),
+                                          self._y.tolist()):
             q, c, kappa, y, var = advance(cfg, s[:6], s[6], ph, s[7], ai * u_max, d, SCALAR)
             t = s[7] + dt
             r, dr = ref_at(t)
             reward, term = score(cfg, q, r, ai, SCALAR)
             if term:
                 reward += worst * (n_max - ki)
-            rows.append((*q, c, t, kappa, y, var, r, dr, reward, term, (ki >= n_max and not term) or ki >= limit))
+            fresh = y == y
+            rows.append((*q, c, t, kappa, y, var, r, dr, reward, term, (ki >= n_max and not term) or ki >= limit,
+                         fresh, y if fresh else held))
         self._rows = rows
         rows_array = np.array(rows)
         self._full = rows_array[:, :6].copy()  # info["full_state"] of this step (None once a reset changes it)
-        out = rows_array.T  # (16, n) views: never written in place (resets copy them first)
-        return (tuple(out[:6]), out[6], out[8], out[9], out[10], out[7], out[11:13].T, out[13], out[14] != 0.0,
-                out[15] != 0.0)
+        out = rows_array.T  # (18, n) views: never written in place (resets copy them first)
+        flags = out[14:17].astype(bool)  # terminated, truncated, fresh
+        return (tuple(out[:6]), out[6], out[8], out[9], out[10], out[7], out[11:13].T, out[13], flags[0], flags[1],
+                flags[2], out[17])
 
     def _advance_numpy(self, a: np.ndarray, k: np.ndarray, skip: np.ndarray):
         """One period of every env on arrays."""
@@ -229,7 +233,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
         trunc = (k >= cfg.max_steps) & ~term
         if self.max_episode_steps is not None:  # what gym.make's TimeLimit adds
             trunc |= k >= self.max_episode_steps
-        return q, cs, kappa, y, var, t, ref, reward, term, trunc
+        fresh = y == y
+        return q, cs, kappa, y, var, t, ref, reward, term, trunc, fresh, np.where(fresh, y, self._y)
 
     def step(self, actions):
         if self._q is None:
@@ -242,18 +247,18 @@ class NeedleSteeringVectorEnv(VectorEnv):
             a = np.minimum(np.maximum(a, -1.0), 1.0)
         mode = self.autoreset_mode
         redo = _NONE
-        if self._done.any():
+        if (True in self._done.tolist()) if self._scalar else self._done.any():  # (a few envs: a list is cheaper)
             redo = np.flatnonzero(self._done)
             if mode is AutoresetMode.DISABLED:
                 raise RuntimeError(f"envs {redo.tolist()} have finished their episodes (terminated or truncated) "
                                    f"and autoreset_mode is DISABLED: reset(options={{'reset_mask': mask}}) first")
         self._k = k = self._k + 1
         step = self._advance_scalar if self._scalar else self._advance_numpy
-        q, cs, kappa, y, var, t, ref, reward, terminated, truncated = step(a, k, redo)
+        # y: this period's frame (NaN if dropped); held: the last frame received (what the observation shows)
+        q, cs, kappa, y, var, t, ref, reward, terminated, truncated, fresh, held = step(a, k, redo)
         self._q, self._cs, self._t, self._ref = q, cs, t, ref
         self._a, self._kappa, self._var = a, kappa, var
-        self._fresh = fresh = y == y
-        self._y = np.where(fresh, y, self._y)
+        self._fresh, self._y = fresh, held
         if self.estimator is not None:
             if n == 1:  # floats: the single env's filter kernel
                 self.estimator.step(float(y[0]), float(a[0]) * cfg.u_max)
