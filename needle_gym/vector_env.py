@@ -35,8 +35,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
     for this env as for ``SyncVectorEnv``), ``render_envs`` (the envs :meth:`render` draws, default all) and
     ``lean_draws`` (hold the random draws as :class:`~needle_gym.lean_draws.LeanBatchDraws`: the same numbers in
     1.2 KB per env instead of 15 KB, at a cost in speed; ``None``, the default, chooses it from
-    :attr:`LEAN_MIN_ENVS` envs on, so that 10^6 envs fit in 4 GB; batches of up to :attr:`SCALAR_MAX_ENVS` envs
-    step on floats either way).
+    :attr:`LEAN_MIN_ENVS` envs on, so that 10^6 envs fit in 4 GB; its ``np_random`` is then a copy of env 0's
+    generator; batches of up to :attr:`SCALAR_MAX_ENVS` envs step on floats either way).
 
     Equal to ``SyncVectorEnv`` of single envs: after ``reset(seed=s)`` env i draws what a single env reset
     with ``seed=s + i`` draws (``seed=[s0, s1, ...]``: env i draws with ``s_i``), also across autoresets, so it

@@ -28,6 +28,8 @@ def main(argv=None):
     p.add_argument("--lean-draws", nargs="+", choices=sorted(_LEAN), default=["auto"])
     p.add_argument("--table", nargs="+", metavar="FILE", help="print the table of these JSON-line files, run nothing")
     a = p.parse_args(argv)
+    if a.block_steps < 0:
+        p.error(f"--block-steps must be >= 0 (0: no such run), got {a.block_steps}")
     if a.table:
         results = []
         for name in a.table:
