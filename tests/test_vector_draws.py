@@ -38,6 +38,8 @@ def test_draws_equal_sync_and_single_envs_across_autoresets(mode, length, path):
                         vector_kwargs={"autoreset_mode": mode}, **kw)
     singles = [gym.make("NeedleSteering-v0", **kw) for _ in range(N)]
     on, info_n = native.reset(seed=SEED)
+    holder = {"float": "RowDraws", "array": "BatchDraws", "lean-array": "LeanBatchDraws"}[path]
+    assert type(native.unwrapped._draws).__name__ == holder
     os_, info_s = sync.reset(seed=SEED)
     np.testing.assert_array_equal(on, os_)
     _compare(info_n, info_s, "at reset")
