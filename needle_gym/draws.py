@@ -29,7 +29,7 @@ import numpy as np
 from .sensor import Ultrasound
 
 __all__ = ["BLOCK", "RESET_NORMALS", "RESET_UNIFORMS", "STEP_NORMALS", "STEP_UNIFORMS", "ResetDraws", "StepDraws",
-           "ScalarDraws", "BatchDraws", "RowDraws"]
+           "ScalarDraws", "ColumnDraws", "BatchDraws", "RowDraws"]
 
 BLOCK = 256
 _RESET_NORMAL_NAMES = ("start_x", "start_beta", "start_gamma", "drift", *Ultrasound.RESET_NORMALS)
@@ -45,6 +45,7 @@ ResetDraws = namedtuple("ResetDraws", _RESET_NORMAL_NAMES + _RESET_UNIFORM_NAMES
 #: The draws of one control period, by name (the normals, then the uniforms).
 StepDraws = namedtuple("StepDraws", _STEP_NORMAL_NAMES + _STEP_UNIFORM_NAMES)
 _new_tuple = tuple.__new__
+_NO_ENVS = np.zeros(0, dtype=np.intp)
 
 
 class ScalarDraws:
@@ -77,7 +78,50 @@ class ScalarDraws:
         return _new_tuple(StepDraws, self._rows[p])  # StepDraws._make without its Python-level checks
 
 
-class BatchDraws:
+class ColumnDraws:
+    """The step of draws held as one array ``_d`` of columns, env i's from column ``_base[i]``, and ``_pos[i]``,
+    the row of env i's block its next step reads. A subclass says which envs must refill before a step reads
+    (:meth:`_due`), at which column of its own a row lies (:meth:`_row`) and how env i refills (``_refill(i)``):
+    :class:`BatchDraws` holds whole blocks, :class:`~needle_gym.lean_draws.LeanBatchDraws` a chunk of one."""
+
+    def _due(self, pos: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _row(self, pos: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _refill(self, i: int) -> None:
+        raise NotImplementedError
+
+    def step(self, idx=None, *, skip=None) -> StepDraws:
+        """Step draws for all envs (or envs ``idx``): each field an array ``(n,)``.
+
+        ``skip``: envs (indices) that take no draws this step (they start a new episode instead, next-step
+        autoreset): their block is neither advanced nor refilled, so the reset that follows draws from their
+        generator exactly where a single env's reset would; their fields hold a stale value to be discarded.
+        """
+        pos = self._pos
+        if idx is None:
+            held = None
+            if skip is not None and len(skip):
+                held = pos[skip]
+                pos[skip] = 0  # row 0, never due: read a stale draw, never refill
+            for i in self._due(pos).tolist():
+                self._refill(i)
+            flat = self._base + self._row(pos)
+            pos += 1
+            if held is not None:
+                pos[skip] = held
+        else:
+            idx = np.atleast_1d(idx)
+            for i in idx[self._due(pos[idx])].tolist():
+                self._refill(i)
+            flat = self._base[idx] + self._row(pos[idx])
+            pos[idx] += 1
+        return StepDraws(*self._d.take(flat, axis=1))
+
+
+class BatchDraws(ColumnDraws):
     """Draws of N envs as arrays; env i uses ``rngs[i]`` exactly as :class:`ScalarDraws` would.
 
     The blocks of all envs are stored in one array ``(STEP_NORMALS + STEP_UNIFORMS, N * (BLOCK + 1))``, the
@@ -92,6 +136,13 @@ class BatchDraws:
         self._d = np.zeros((STEP_NORMALS + STEP_UNIFORMS, n * (BLOCK + 1)))
         self._pos = np.full(n, BLOCK, dtype=np.intp)
         self._base = np.arange(n, dtype=np.intp) * (BLOCK + 1)
+
+    def _due(self, pos: np.ndarray) -> np.ndarray:
+        """The envs (indices into ``pos``) whose block is used up."""
+        return np.flatnonzero(pos == BLOCK) if pos.size and pos.max() == BLOCK else _NO_ENVS
+
+    def _row(self, pos: np.ndarray) -> np.ndarray:
+        return pos
 
     def _refill(self, i: int) -> None:
         cols = slice(int(self._base[i]), int(self._base[i]) + BLOCK)
@@ -117,36 +168,6 @@ class BatchDraws:
             ru[:, j] = self.rngs[i].random(RESET_UNIFORMS)
             self._refill(i)
         return ResetDraws(*rn, *ru)
-
-    def step(self, idx=None, *, skip=None) -> StepDraws:
-        """Step draws for all envs (or envs ``idx``): each field an array ``(n,)``.
-
-        ``skip``: envs (indices) that take no draws this step (they start a new episode instead, next-step
-        autoreset): their block is neither advanced nor refilled, so the reset that follows draws from their
-        generator exactly where a single env's reset would; their fields hold a stale value to be discarded.
-        """
-        if idx is None:
-            pos = self._pos
-            if skip is not None and len(skip):
-                held = pos[skip]
-                pos[skip] = 0  # read a stale draw, never refill
-            else:
-                held = None
-            if pos.max() == BLOCK:
-                for i in np.flatnonzero(pos == BLOCK).tolist():
-                    self._refill(i)
-            flat = self._base + pos
-            pos += 1
-            if held is not None:
-                pos[skip] = held
-        else:
-            idx = np.atleast_1d(idx)
-            for i in idx[self._pos[idx] == BLOCK].tolist():
-                self._refill(i)
-            flat = self._base[idx] + self._pos[idx]
-            self._pos[idx] += 1
-        return StepDraws(*self._d.take(flat, axis=1))
-
 
 class RowDraws:
     """Draws of N envs as one :class:`ScalarDraws` each: lists of float :data:`StepDraws` / :data:`ResetDraws`,

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .draws import BLOCK, RESET_NORMALS, RESET_UNIFORMS, STEP_NORMALS, STEP_UNIFORMS, ResetDraws, StepDraws
+from .draws import BLOCK, RESET_NORMALS, RESET_UNIFORMS, STEP_NORMALS, STEP_UNIFORMS, ColumnDraws, ResetDraws
 
 __all__ = ["CHUNK", "LeanBatchDraws"]
 
@@ -41,9 +41,10 @@ def _pcg64_state(state: int, inc: int) -> dict:
     return {"bit_generator": "PCG64", "state": {"state": state, "inc": inc}, "has_uint32": 0, "uinteger": 0}
 
 
-class LeanBatchDraws:
-    """The numbers of :class:`~needle_gym.draws.BatchDraws` (same interface) from a chunk of ``CHUNK`` steps per
-    env; ``rngs``: one PCG64 generator per env, whose states are copied (the generators are not kept)."""
+class LeanBatchDraws(ColumnDraws):
+    """The numbers of :class:`~needle_gym.draws.BatchDraws` (same interface, the same ``step``) from a chunk of
+    ``CHUNK`` steps per env; ``rngs``: one PCG64 generator per env, whose states are copied (the generators are not
+    kept)."""
 
     def __init__(self, rngs: list[np.random.Generator]):
         n = len(rngs)
@@ -101,7 +102,14 @@ class LeanBatchDraws:
         self._put(i, normals, uniforms)
         self._pos[i] = 0
 
-    def _next_chunk(self, i: int) -> None:
+    def _due(self, pos: np.ndarray) -> np.ndarray:
+        """The envs (indices into ``pos``) about to read the first row of a chunk not yet drawn."""
+        return np.flatnonzero((pos % CHUNK == 0) & (pos > 0))
+
+    def _row(self, pos: np.ndarray) -> np.ndarray:
+        return pos % CHUNK
+
+    def _refill(self, i: int) -> None:
         """Env ``i``'s chunk that starts at its row ``_pos[i]`` (a multiple of ``CHUNK``), or a new block."""
         if self._pos[i] == BLOCK:
             self._load(self._end[i], self._inc[i])
@@ -129,29 +137,3 @@ class LeanBatchDraws:
             ru[:, j] = g.random(RESET_UNIFORMS)
             self._start_block(i)
         return ResetDraws(*rn, *ru)
-
-    def step(self, idx=None, *, skip=None) -> StepDraws:
-        """Step draws for all envs (or envs ``idx``), as :meth:`~needle_gym.draws.BatchDraws.step` (``skip``:
-        envs that take no draw this step and get a stale value)."""
-        pos = self._pos
-        if idx is None:
-            held = None
-            if skip is not None and len(skip):
-                held = pos[skip]
-                pos[skip] = 1  # inside a chunk: read a stale draw, never refill
-            rows = pos % CHUNK
-            due = np.flatnonzero((rows == 0) & (pos > 0))
-            for i in due.tolist():
-                self._next_chunk(i)
-            flat = self._base + rows
-            pos += 1
-            if held is not None:
-                pos[skip] = held
-        else:
-            idx = np.atleast_1d(idx)
-            rows = pos[idx] % CHUNK
-            for i in idx[(rows == 0) & (pos[idx] > 0)].tolist():
-                self._next_chunk(i)
-            flat = self._base[idx] + rows
-            pos[idx] += 1
-        return StepDraws(*self._d.take(flat, axis=1))
