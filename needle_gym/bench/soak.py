@@ -218,11 +218,11 @@ def memory_per_env(num_envs: int, obs_mode: str = "estimate", steps: int = 10, r
         for k in range(block_steps):
             env.step(pool[k % 8])
         out["block_env_steps_per_s"] = block_steps * num_envs / (time.perf_counter() - t0)
-    r1 = rss_bytes()
+    r1, peak = rss_bytes(), peak_rss_bytes()
     parts = array_bytes(env.unwrapped if hasattr(env, "unwrapped") else env)
     top = sorted(parts.items(), key=lambda kv: -kv[1])[:8]
     return dict(out, rss_delta_bytes=r1 - r0, bytes_per_env=(r1 - r0) / num_envs,
-                peak_rss_bytes=peak_rss_bytes(), peak_bytes_per_env=(peak_rss_bytes() - r0) / num_envs,
+                peak_rss_bytes=peak, peak_bytes_per_env=(peak - r0) / num_envs,
                 arrays_bytes_per_env=sum(parts.values()) / num_envs, largest=[(k, v / num_envs) for k, v in top])
 
 
