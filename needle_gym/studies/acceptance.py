@@ -191,12 +191,11 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
                          f"without a failure" + (f" (failures on {', '.join(bad)})" if bad else "")
                          + (f"; not measured: {', '.join(missing)}" if missing else ""),
                          "no failure on any scenario", None if not measured else (not bad and not missing)))
-    bfl_bad = [v for v, f in bfl if f != 0]
+    bfl_bad = [(v, f) for v, f in bfl if f != 0]
     bfl_missing = [s for s in expected if s not in {v for v, _ in bfl}]
     out.append(Criterion(f"{BFL_ROW} (the recommended filter under the curvature-limit-aware FL) in the loop: "
                          f"{len(bfl) - len(bfl_bad)} of {len(bfl)} variants without a failure"
-                         + (" (failures: " + ", ".join(f"{v}: {_f(f, 4)}" for v, f in bfl if f != 0) + ")"
-                            if bfl_bad else "")
+                         + (" (failures: " + ", ".join(f"{v}: {_f(f, 4)}" for v, f in bfl_bad) + ")" if bfl_bad else "")
                          + (f"; not measured: {', '.join(bfl_missing)}" if bfl_missing else ""),
                          "no failure on any scenario (beside the line above, not instead of it)",
                          None if not bfl else (not bfl_bad and not bfl_missing)))
