@@ -198,10 +198,35 @@ def test_rollout_curvature_feedback_calls_the_controller_with_k_hat():
     assert ro.curvature_estimate.shape == (3, 41) and ro.estimate.shape == (3, 41, 3)
     assert len(calls) == 40 and all(c is not None and c.shape == (3,) for c in calls)
     np.testing.assert_array_equal(calls[5], ro.curvature_estimate[:, 5])
-    with pytest.raises(ValueError, match="curvature_feedback=True needs estimate_curvature=True"):
+    with pytest.raises(ValueError, match="curvature_feedback=True with a filter needs estimate_curvature=True"):
         rollout(FeedbackLinearization(), n_runs=2, filter="ukf", curvature_feedback=True)
     with pytest.raises(ValueError, match="needs a filter"):
         rollout(FeedbackLinearization(), n_runs=2, estimate_curvature=True)
+
+
+def test_rollout_curvature_feedback_on_the_true_state_gives_the_plants_curvature():
+    """Without a filter the controller is fed the plant's own k' of the last period (the nominal at the first
+    step), checked against the curvature the rollout recorded; with a constant k' the loop from the second step
+    on is that of FL built with the true k' (same u to rounding once both see the same state)."""
+    calls = []
+
+    class Spy(FeedbackLinearization):
+        def __call__(self, states, t, curvature=None):
+            calls.append(np.array(curvature))
+            return super().__call__(states, t, curvature=curvature)
+
+    ro = rollout(Spy(), scenario="curvature-unknown", n_runs=4, seed=3, max_time=2.0, curvature_feedback=True)
+    assert len(calls) == 40 and all(c.shape == (4,) for c in calls)
+    np.testing.assert_array_equal(calls[0], np.full(4, 1 / 122))
+    for k in range(1, 40):
+        np.testing.assert_array_equal(calls[k], ro.curvature[:, k - 1])
+    assert np.ptp(ro.curvature[:, 0]) > 0 and not np.allclose(ro.curvature[:, 0], 1 / 122)  # a k' per run
+    assert ro.curvature_fallback is None and ro.estimate is None
+    # the law it applied is FL built with each run's true k' (one controller per run, on the recorded states)
+    for i in range(4):
+        ref = FeedbackLinearization(curvature=float(ro.curvature[i, 0]))
+        u = ref(ro.state[i, 1:40], ro.t[1:40])
+        np.testing.assert_allclose(np.clip(u, -0.5, 0.5), ro.u[i, 1:40], rtol=1e-6, atol=1e-7)
 
 
 # -- the new scenarios and curvature models -------------------------------------------------------------------

@@ -30,7 +30,7 @@ def _loop(variant, row, **kw):
 
 def _sweep(tmp_path, off=None, loop=None, ratios=(0.4, 2.4)):
     """A synthetic sweep: every criterion exactly at its boundary (met) unless ``off``/``loop`` override a cell
-    ``{(variant, row): {column: value}}``."""
+    ``{(variant, row): {column: value}}`` (a loop row not in ``LOOP`` is added on those cells only)."""
     off, loop = off or {}, loop or {}
     variants = ["paper-table3", "nominal", "curvature-unknown", "noise-jump", "outliers-dropouts"]
     o = []
@@ -46,6 +46,7 @@ def _sweep(tmp_path, off=None, loop=None, ratios=(0.4, 2.4)):
     for v in [f"k'/k = {r:g}" for r in ratios] + variants + ["breathing"]:
         for row in LOOP if v != "breathing" else LOOP[:1] + LOOP[3:]:
             lp.append(_loop(v, row, **loop.get((v, row), {})))
+    lp += [_loop(v, row, **kw) for (v, row), kw in loop.items() if row not in LOOP]  # a row of its own
     d = tmp_path / "sw"
     d.mkdir()
     write_csv(str(d / "sweep_offline.csv"), o)
@@ -126,3 +127,23 @@ def test_acceptance_only_flag(tmp_path, capsys):
     assert "**met**" in capsys.readouterr().out
     assert cli.main(["sweep-curvature", "--acceptance-only", "--out", str(tmp_path / "none")]) == 2
     assert cli.main(["sweep-curvature", "--scenarios", "atlantis", "--out", d]) == 2
+
+
+def test_the_true_curvature_oracle_is_reported_beside_the_ce_fl_rows(tmp_path):
+    """The row of FL fed the true state and the true k' (what certainty equivalence reaches with perfect
+    information) shows in the CE-FL line and the failure lines, and decides none of them."""
+    oracle = "oracle (true state, true k') + CE-FL"
+    loop = {("k'/k = 0.4", oracle): dict(final_last10=0.007, failed=0),
+            ("k'/k = 2.4", oracle): dict(final_last10=0.5, failed=4),
+            ("paper-table3", oracle): dict(failed=5)}
+    (tmp_path / "new").mkdir()
+    d = _sweep(tmp_path / "new", loop=loop)
+    crit = acceptance_criteria(*read_sweep(d))
+    assert all(c.met is True for c in crit)  # 4 failures and 0.5 mm of the oracle excuse or fail nothing
+    assert "perfect information): 0.4: 0.007 mm (0 failed), 2.4: 0.5 mm (4 failed)" in crit[6].what
+    line = [c for c in crit if c.what.startswith("paper-table3: robust-ukf failures")][0]
+    assert "(FL on the true state: 0; fed the true k' too: 5)" in line.what
+    # without the row (an older sweep) the lines read as before
+    (tmp_path / "old").mkdir()
+    d0 = _sweep(tmp_path / "old")
+    assert "perfect information" not in acceptance_criteria(*read_sweep(d0))[6].what

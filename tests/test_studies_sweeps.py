@@ -40,8 +40,10 @@ def test_row_turns_into_rollout_kwargs_and_validates():
         Row("x", "kalman")
     with pytest.raises(ValueError, match="controller must be one of"):
         Row("x", "ukf", controller="lqg")
-    with pytest.raises(ValueError, match="curvature_feedback=True needs estimate_curvature=True"):
+    with pytest.raises(ValueError, match="curvature_feedback=True with a filter needs estimate_curvature=True"):
         Row("x", "ukf", curvature_feedback=True)
+    oracle = Row("o", None, curvature_feedback=True)  # without a filter: the true k'
+    assert oracle.rollout_kwargs() == {"filter": None, "curvature_feedback": True}
     with pytest.raises(ValueError, match="need a filter"):
         Row("x", None, estimate_curvature=True)
 
@@ -50,10 +52,13 @@ def test_rows_of_the_sweep():
     assert [r.name for r in offline_rows(["ukf", "ekf"], False)] == ["ukf", "ekf"]
     assert len(offline_rows(["ukf", "ekf"], True)) == 4
     loop = loop_rows(["ukf"], True)
-    assert [r.name for r in loop] == ["oracle (true state) + FL", "ukf + FL", "ukf +k' + FL", "ukf +k' + CE-FL"]
-    assert loop[0].filter is None and loop[3].curvature_feedback and not loop[2].curvature_feedback
+    assert [r.name for r in loop] == ["oracle (true state) + FL", "oracle (true state, true k') + CE-FL", "ukf + FL",
+                                      "ukf +k' + FL", "ukf +k' + CE-FL"]
+    assert loop[0].filter is None and not loop[0].curvature_feedback
+    assert loop[1].filter is None and loop[1].curvature_feedback  # the oracle fed the true k'
+    assert loop[4].curvature_feedback and not loop[3].curvature_feedback
     rec = loop_rows(["ukf", "robust-ukf"], True)  # the recommended filter also under the bounded FL (CE-BFL)
-    assert [r.name for r in rec][-1] == "robust-ukf +k' + CE-BFL" and len(rec) == 8
+    assert [r.name for r in rec][-1] == "robust-ukf +k' + CE-BFL" and len(rec) == 9
     assert rec[-1].controller == "bounded-fl" and rec[-1].curvature_feedback and rec[-1].estimate_curvature
 
 
@@ -106,7 +111,7 @@ def test_sweep_writes_its_tables_and_resumes(tmp_path):
     r = run_curvature_sweep(out, **kw)
     assert {"sweep_offline.md", "sweep_offline.csv", "sweep_loop.md", "sweep_loop.csv", "run.json"} <= set(
         os.listdir(out))
-    n_off, n_loop = 4, 7
+    n_off, n_loop = 4, 8
     assert len(r["offline"]) == 2 * n_off and len(r["loop"]) == 2 * n_loop
     assert [x["variant"] for x in r["loop"]][::n_loop] == ["k'/k = 0.4", "k'/k = 2.4"]
     again = run_curvature_sweep(out, **kw)
@@ -164,8 +169,8 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
     from needle_gym import list_scenarios
 
     assert [r.name for r in recommended_loop_rows()] == [
-        "oracle (true state) + FL", "robust-ukf + FL", "robust-ukf +k' + FL", "robust-ukf +k' + CE-FL",
-        "robust-ukf +k' + CE-BFL"]
+        "oracle (true state) + FL", "oracle (true state, true k') + CE-FL", "robust-ukf + FL", "robust-ukf +k' + FL",
+        "robust-ukf +k' + CE-FL", "robust-ukf +k' + CE-BFL"]
     out, lines = str(tmp_path / "rec"), []
     kw = dict(n_runs=2, ratios=(0.4,), filter_names=["ekf", "robust-ukf"], scenarios=("nominal",), max_time=1.0)
     r = run_curvature_sweep(out, log=lines.append, **kw)
@@ -173,7 +178,7 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
     assert r["recommended_scenarios"] == others and r["cut"] == []
     assert [x["variant"] for x in r["offline"]] == ["k'/k = 0.4"] * 4 + ["nominal"] * 4
     loop = [(x["variant"], x["row"]) for x in r["loop"]]
-    assert len(loop) == 2 * 8 + 5 * len(others) and ("breathing", "robust-ukf +k' + CE-BFL") in loop
+    assert len(loop) == 2 * 9 + 6 * len(others) and ("breathing", "robust-ukf +k' + CE-BFL") in loop
     assert ("breathing", "ekf + FL") not in loop
     # the order of computation: the recommended filter and FL on the true state first, ekf +k' + FL last
     done = [x.split()[0:1] + [x] for x in lines if x.startswith("  ")]

@@ -35,6 +35,7 @@ __all__ = ["Criterion", "acceptance_criteria", "read_sweep", "write_acceptance",
 ROBUST = "robust-ukf"  #: the recommended preset
 REFERENCE = "ukf"  #: the filter the issue's ratios compare with
 ORACLE = "oracle (true state) + FL"
+ORACLE_CE = "oracle (true state, true k') + CE-FL"  # FL fed the true state and the plant's true k'
 LOOP_ROWS = (f"{ROBUST} + FL", f"{ROBUST} +k' + FL", f"{ROBUST} +k' + CE-FL")
 BFL_ROW = f"{ROBUST} +k' + CE-BFL"  # the same filter under the curvature-limit-aware FL (certainty equivalence)
 RATIO_TARGET = 1.05  # paper-table3 / nominal: within 5 % of the UKF's mean |x error|
@@ -147,6 +148,8 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     finals = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} +k' + CE-FL", "final_last10")) for r in ratios]
     nominal_fl = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} + FL", "final_last10")) for r in ratios]
     bfl_finals = [(r, _get(loop, f"k'/k = {r:g}", BFL_ROW, "final_last10")) for r in ratios]
+    oracle_ce = [(r, _get(loop, f"k'/k = {r:g}", ORACLE_CE, "final_last10"),
+                  _get(loop, f"k'/k = {r:g}", ORACLE_CE, "failed")) for r in ratios]
     have = [v for _, v in finals]
     met = None if not have or not all(math.isfinite(v) for v in have) else all(v <= final_t for v in have)
     cu_final = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "final_last10")
@@ -156,7 +159,11 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
                          + f"; on {cu} {_f(cu_final, 3)} mm (nominal FL on {ROBUST}: "
                          + ", ".join(f"{r:g}: {_f(v, 3)}" for r, v in nominal_fl) + " mm); failed runs of the "
                          "CE-FL row (left out of |e|): " + ", ".join(f"{r:g}: {_f(f, 4)}" for r, f in fails)
-                         + "; with CE-BFL: " + ", ".join(f"{r:g}: {_f(v, 3)} mm" for r, v in bfl_finals),
+                         + "; with CE-BFL: " + ", ".join(f"{r:g}: {_f(v, 3)} mm" for r, v in bfl_finals)
+                         + ("; FL fed the true state and the true k' (what certainty equivalence reaches with "
+                            "perfect information): " + ", ".join(f"{r:g}: {_f(v, 3)} mm ({_f(f, 4)} failed)"
+                                                                 for r, v, f in oracle_ce)
+                            if any(math.isfinite(v) for _, v, _ in oracle_ce) else ""),
                          f"<= {final_t:g} mm at every k'/k", met))
     out.append(_x_ratio(offline, loop, "noise-jump", "x_err_after30", ROBUST_TARGET,
                         "mean |x err| after the jump (t >= 30 s)"))
@@ -181,9 +188,11 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
         n = sum(f for _, f in fl)
         if not n == 0:
             bad.append(v)
-        oracle = _get(loop, v, ORACLE, "failed")
+        oracles = [f"{label}: {_f(f, 4)}" for label, f in (("FL on the true state", _get(loop, v, ORACLE, "failed")),
+                                                            ("fed the true k' too", _get(loop, v, ORACLE_CE, "failed")))
+                   if math.isfinite(f)]
         out.append(Criterion(f"{v}: {ROBUST} failures in the loop " + ", ".join(f"{r}: {_f(f, 4)}" for r, f in fl)
-                             + (f" (FL on the true state: {_f(oracle, 4)})" if math.isfinite(oracle) else ""),
+                             + (f" ({'; '.join(oracles)})" if oracles else ""),
                              "0", None if not all(math.isfinite(f) for _, f in fl) else n == 0))
     expected = meta.get("scenarios", []) + meta.get("recommended_scenarios", [])
     missing = [s for s in expected if s not in measured]

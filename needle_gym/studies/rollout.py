@@ -41,8 +41,8 @@ class Rollout:
         terminated: ``(R,)`` the run left the safe region.
         curvature_estimate, curvature_estimate_sd: with ``estimate_curvature``, the filter's ``k_hat`` and its sd
             (1/mm), ``(R, T+1)`` (else None).
-        curvature_fallback: with ``curvature_feedback``, ``(R,)``: the runs whose curvature estimate was ever not a
-            finite number > 0 (a diverged filter); the controller got the scenario's nominal k there.
+        curvature_fallback: with ``curvature_feedback`` and a filter, ``(R,)``: the runs whose curvature estimate
+            was ever not a finite number > 0 (a diverged filter); the controller got the scenario's nominal k there.
         nees, nis: the in-loop filter's NEES and NIS per run and step ``(R, T+1)`` (NaN at k = 0 and where
             undefined; :mod:`~needle_gym.studies.consistency`), their dof ``nees_dof``/``nis_dof`` (None for
             true-state feedback).
@@ -116,13 +116,15 @@ def rollout(
     (``max_time``, ``u_max``, ...).
 
     ``estimate_curvature=True`` (needs a ``filter``): the filter also estimates ``k'`` (MODEL.md §3.1), recorded in
-    ``curvature_estimate``/``curvature_estimate_sd``. ``curvature_feedback=True`` (needs ``estimate_curvature``):
-    certainty equivalence, the controller is called as ``controller(states, t, curvature=k_hat)`` with the
-    filter's ``k_hat`` ``(R,)`` of that step.
+    ``curvature_estimate``/``curvature_estimate_sd``. ``curvature_feedback=True``: the controller is called as
+    ``controller(states, t, curvature=k)`` with a curvature ``(R,)`` of the same kind as its states. With a filter
+    (needs ``estimate_curvature``) it is certainty equivalence: the filter's ``k_hat`` of that step. Without
+    one it is the oracle of a known curvature: the plant's true ``k'`` of the last period (``info["curvature"]``;
+    at the first step, before the plant has drawn one, the nominal ``k``).
     """
-    if curvature_feedback and not estimate_curvature:
-        raise ValueError("curvature_feedback=True needs estimate_curvature=True (and a filter): the controller is "
-                         "given the filter's curvature estimate")
+    if curvature_feedback and filter is not None and not estimate_curvature:
+        raise ValueError("curvature_feedback=True with a filter needs estimate_curvature=True: the controller is "
+                         "given the filter's curvature estimate (without a filter: the true curvature)")
     if estimate_curvature and filter is None:
         raise ValueError("estimate_curvature=True needs a filter (filter=None is true-state feedback)")
     if curvature_feedback and getattr(controller, "uses_observations", False):
@@ -178,12 +180,14 @@ def rollout(
     for k in range(steps):
         states = info["estimate"] if in_loop else info["state"]
         k_hat = None
-        if curvature_feedback:  # a diverged row's k_hat may be NaN or 0: the controller gets the nominal there
+        if curvature_feedback and in_loop:  # a diverged row's k_hat may be NaN or 0: the controller gets the nominal
             k_hat = info["curvature_estimate"]
             bad = ~(np.isfinite(k_hat) & (k_hat > 0))
             if bad.any():
                 fallback |= bad
                 k_hat = np.where(bad, cfg.scenario.kappa, k_hat)
+        elif curvature_feedback:  # the oracle: the true k' of the last period (a copy: the env's array)
+            k_hat = np.array(info["curvature"], dtype=np.float64)
         a = _policy_action(controller, obs, states, info["t"], cfg.u_max, k_hat).astype(np.float32)
         obs, _, term, trunc, info = env.step(a[:, None])
         rec["u"][:, k] = a.astype(np.float64) * cfg.u_max  # exactly what the env applied
@@ -197,7 +201,7 @@ def rollout(
             bar.update(1)
     if bar is not None:
         bar.close()
-    if curvature_feedback:
+    if curvature_feedback and in_loop:
         rec["curvature_fallback"] = fallback
     if cons is not None:
         rec.update(nees=cons.nees, nis=cons.nis, nees_dof=cons.dim_x, nis_dof=cons.dim_z)

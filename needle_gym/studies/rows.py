@@ -27,8 +27,9 @@ class Row:
             (a dict is accepted and frozen).
         estimate_curvature: the filter estimates k' (the augmented model).
         controller: one of :data:`CONTROLLERS`.
-        curvature_feedback: the controller gets the estimated curvature (certainty equivalence); needs
-            ``estimate_curvature``.
+        curvature_feedback: the controller gets a curvature at call time: with a filter the estimated one
+            (certainty equivalence; needs ``estimate_curvature``), without one the plant's true k' (the oracle
+            of a known curvature, :func:`~needle_gym.studies.rollout.rollout`).
     """
 
     name: str
@@ -50,8 +51,8 @@ class Row:
         if self.filter is None and (self.estimate_curvature or self.filter_options):
             raise ValueError(f"row {self.name!r}: estimate_curvature and filter_options need a filter, got "
                              f"filter=None")
-        if self.curvature_feedback and not self.estimate_curvature:
-            raise ValueError(f"row {self.name!r}: curvature_feedback=True needs estimate_curvature=True")
+        if self.curvature_feedback and self.filter is not None and not self.estimate_curvature:
+            raise ValueError(f"row {self.name!r}: curvature_feedback=True with a filter needs estimate_curvature=True")
 
     @property
     def options(self) -> dict | None:

@@ -37,7 +37,7 @@ from .executor import Cell, Executor, Job, resolve_executor, run_cells
 from .rows import CONTROLLERS, Row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
-__all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED",
+__all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE_CE",
            "offline_rows", "recommended_loop_rows", "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
 
 #: k'/k of the sweep (issue 10): radius of curvature 50-300 mm against the nominal 122 mm.
@@ -46,6 +46,8 @@ RATIOS = (0.4, 0.7, 1.0, 1.5, 2.4)
 EXTRA_SCENARIOS = ("paper-table3", "nominal", "curvature-unknown", "noise-jump", "outliers-dropouts")
 #: the recommended preset: in the loop on every scenario of :func:`needle_gym.list_scenarios` as well.
 RECOMMENDED = "robust-ukf"
+#: the loop row of FL on the true state fed the plant's true k' (the oracle of the certainty-equivalence rows)
+ORACLE_CE = "oracle (true state, true k') + CE-FL"
 FINAL_WINDOW = 10.0  # s: the final tracking error is the mean |x - x_ref| over the last 10 s
 GAMMA_WINDOW = 50.0  # s: mean |gamma error| over the last 50 s
 CURVATURE_CHECK = (60.0, 0.05)  # the curvature estimate within 5 % of k' at t = 60 s
@@ -77,13 +79,15 @@ def offline_rows(filter_names, curvature: bool = True) -> list[Row]:
 
 
 def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
-    """FL on the true state, each filter + nominal-curvature FL; with ``curvature`` also each filter
+    """FL on the true state, FL on the true state fed the true k' (:data:`ORACLE_CE`: what certainty equivalence
+    would reach with perfect information), each filter + nominal-curvature FL; with ``curvature`` also each filter
     estimating k' with the nominal FL and with the certainty-equivalence FL (``CE-FL``), and the recommended
     filter (:data:`RECOMMENDED`, if among ``filter_names``) estimating k' with the certainty-equivalence
     curvature-limit-aware FL (``CE-BFL``: :class:`controllers.BoundedFeedbackLinearization` with the gains tuned
     for the row's scenario, :func:`~needle_gym.studies.tuning.setting_for_scenario`), which separates the
     filter's failures from FL's own at its curvature limit."""
-    rows = [Row("oracle (true state) + FL")] + [Row(f"{f} + FL", f) for f in filter_names]
+    rows = [Row("oracle (true state) + FL"), Row(ORACLE_CE, curvature_feedback=True)]
+    rows += [Row(f"{f} + FL", f) for f in filter_names]
     if curvature:
         rows += [Row(f"{f} +k' + FL", f, estimate_curvature=True) for f in filter_names]
         rows += [Row(f"{f} +k' + CE-FL", f, estimate_curvature=True, curvature_feedback=True) for f in filter_names]
@@ -95,7 +99,8 @@ def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
 
 def recommended_loop_rows(name: str = RECOMMENDED) -> list[Row]:
     """The loop rows of the recommended filter alone (on the scenarios the full rows do not cover): FL on
-    the true state, the filter + FL, with k' + FL, with k' + CE-FL and with k' + CE-BFL."""
+    the true state (with the nominal and with the true k'), the filter + FL, with k' + FL, with k' + CE-FL and
+    with k' + CE-BFL."""
     return [r for r in loop_rows([name]) if r.filter in (None, name)]
 
 
@@ -187,7 +192,7 @@ def loop_cell(row: Row, scenario, n_runs: int, seed: int, progress: bool = False
     filt = kw.pop("filter")
     s, ro = closed_loop_cell(row.make_controller(scenario), scenario, filt, n_runs, seed, progress,
                              metrics=_loop_metrics, **kw, **env_kwargs)
-    if row.curvature_feedback:
+    if row.curvature_feedback and row.filter is not None:
         s["k_hat_invalid"] = int(ro.curvature_fallback.sum())
     return s
 
