@@ -114,6 +114,13 @@ def test_the_bounded_fl_row_is_reported_beside_the_fl_rows_not_instead(tmp_path)
     assert [c.met for c in crit[:-1]] == [True] * (len(crit) - 1)  # it decides none of the issue's lines
     assert crit[-1].met is False and "k'/k = 0.4: 3" in crit[-1].what and "of 8 variants" in crit[-1].what
     assert "with CE-BFL: 0.4: 0.5 mm, 2.4: 0.03 mm" in crit[6].what
+    assert "in the loop with CE-FL 90 %; with CE-BFL 90 %)" in crit[4].what and "with CE-BFL 0.5 deg)" in crit[5].what
+    d3 = tmp_path / "bfl_learns"
+    d3.mkdir()
+    d3 = _sweep(d3, off={("curvature-unknown", RK): dict(curvature_within_5pct=0.5)},
+                loop={("curvature-unknown", bfl): dict(curvature_within_5pct=0.99)})
+    crit = acceptance_criteria(*read_sweep(d3))
+    assert crit[4].met is False and "with CE-BFL 99 %" in crit[4].what  # decided offline, the loop's beside
     d2 = tmp_path / "fl_fails"
     d2.mkdir()
     d2 = _sweep(d2, loop={("k'/k = 0.4", "robust-ukf +k' + CE-FL"): dict(failed=1)})

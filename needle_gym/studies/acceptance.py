@@ -138,12 +138,17 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     frac, gamma, final_t = CURVATURE_TARGET
     k = _get(offline, cu, row, "curvature_within_5pct")
     kl = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "curvature_within_5pct")
+    kb = _get(loop, cu, BFL_ROW, "curvature_within_5pct")
+    bfl_k = f"; with CE-BFL {_f(100 * kb)} %" if math.isfinite(kb) else ""
     out.append(Criterion(f"{cu}: k_hat of {row} within 5 % of k' at t = 60 s in {_f(100 * k)} % of runs (offline; "
-                         f"in the loop with CE-FL {_f(100 * kl)} %)", f">= {100 * frac:g} %", _ok(k, frac, le=False)))
+                         f"in the loop with CE-FL {_f(100 * kl)} %{bfl_k})", f">= {100 * frac:g} %",
+                         _ok(k, frac, le=False)))
     g = _get(offline, cu, row, "gamma_abs_deg")
     gl = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "gamma_abs_deg")
+    gb = _get(loop, cu, BFL_ROW, "gamma_abs_deg")
+    bfl_g = f"; with CE-BFL {_f(gb)} deg" if math.isfinite(gb) else ""
     out.append(Criterion(f"{cu}: mean |gamma err| of {row} over the last 50 s = {_f(g)} deg (offline; in the loop "
-                         f"with CE-FL {_f(gl)} deg)", f"<= {gamma:g} deg", _ok(g, gamma)))
+                         f"with CE-FL {_f(gl)} deg{bfl_g})", f"<= {gamma:g} deg", _ok(g, gamma)))
     ratios = meta.get("ratios") or sorted({float(v.split("=")[1]) for v, _ in loop if v.startswith("k'/k =")})
     finals = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} +k' + CE-FL", "final_last10")) for r in ratios]
     nominal_fl = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} + FL", "final_last10")) for r in ratios]
