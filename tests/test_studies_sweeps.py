@@ -58,8 +58,11 @@ def test_rows_of_the_sweep():
     assert loop[1].filter is None and loop[1].curvature_feedback  # the oracle fed the true k'
     assert loop[4].curvature_feedback and not loop[3].curvature_feedback
     rec = loop_rows(["ukf", "robust-ukf"], True)  # the recommended filter also under the bounded FL (CE-BFL)
-    assert [r.name for r in rec][-1] == "robust-ukf +k' + CE-BFL" and len(rec) == 9
-    assert rec[-1].controller == "bounded-fl" and rec[-1].curvature_feedback and rec[-1].estimate_curvature
+    assert [r.name for r in rec][-2:] == ["robust-ukf +k' + CE-BFL", "robust-ukf +k' Q x 0.01 + CE-BFL"]
+    assert len(rec) == 10 and rec[-1].options == {"Q_scale": 0.01} and rec[-2].options is None
+    assert all(r.controller == "bounded-fl" and r.curvature_feedback and r.estimate_curvature for r in rec[-2:])
+    off = offline_rows(["ukf", "robust-ukf"], True)  # and its consistent curvature state offline
+    assert [r.name for r in off][-1] == "robust-ukf +k' Q x 0.01" and off[-1].options == {"Q_scale": 0.01}
 
 
 def test_loop_cell_uses_the_controller_tuned_for_its_scenario():
@@ -170,15 +173,15 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
 
     assert [r.name for r in recommended_loop_rows()] == [
         "oracle (true state) + FL", "oracle (true state, true k') + CE-FL", "robust-ukf + FL", "robust-ukf +k' + FL",
-        "robust-ukf +k' + CE-FL", "robust-ukf +k' + CE-BFL"]
+        "robust-ukf +k' + CE-FL", "robust-ukf +k' + CE-BFL", "robust-ukf +k' Q x 0.01 + CE-BFL"]
     out, lines = str(tmp_path / "rec"), []
     kw = dict(n_runs=2, ratios=(0.4,), filter_names=["ekf", "robust-ukf"], scenarios=("nominal",), max_time=1.0)
     r = run_curvature_sweep(out, log=lines.append, **kw)
     others = [s for s in list_scenarios() if s != "nominal"]
     assert r["recommended_scenarios"] == others and r["cut"] == []
-    assert [x["variant"] for x in r["offline"]] == ["k'/k = 0.4"] * 4 + ["nominal"] * 4
+    assert [x["variant"] for x in r["offline"]] == ["k'/k = 0.4"] * 5 + ["nominal"] * 5
     loop = [(x["variant"], x["row"]) for x in r["loop"]]
-    assert len(loop) == 2 * 9 + 6 * len(others) and ("breathing", "robust-ukf +k' + CE-BFL") in loop
+    assert len(loop) == 2 * 10 + 7 * len(others) and ("breathing", "robust-ukf +k' + CE-BFL") in loop
     assert ("breathing", "ekf + FL") not in loop
     # the order of computation: the recommended filter and FL on the true state first, ekf +k' + FL last
     done = [x.split()[0:1] + [x] for x in lines if x.startswith("  ")]

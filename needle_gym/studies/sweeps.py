@@ -38,7 +38,8 @@ from .rows import CONTROLLERS, Row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
 __all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE_CE",
-           "offline_rows", "recommended_loop_rows", "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
+           "CONSISTENT", "CONSISTENT_OPTIONS", "offline_rows", "recommended_loop_rows", "loop_rows", "offline_cell",
+           "loop_cell", "run_curvature_sweep"]
 
 #: k'/k of the sweep (issue 10): radius of curvature 50-300 mm against the nominal 122 mm.
 RATIOS = (0.4, 0.7, 1.0, 1.5, 2.4)
@@ -48,6 +49,11 @@ EXTRA_SCENARIOS = ("paper-table3", "nominal", "curvature-unknown", "noise-jump",
 RECOMMENDED = "robust-ukf"
 #: the loop row of FL on the true state fed the plant's true k' (the oracle of the certainty-equivalence rows)
 ORACLE_CE = "oracle (true state, true k') + CE-FL"
+#: the recommended filter's curvature state made consistent: all of Q x 0.01 (MODEL.md O17, chosen on validation
+#: seeds by ``scripts/curvature_q_tradeoff.py``); its rows are ``"<RECOMMENDED> +k' Q x 0.01"`` offline and with
+#: ``+ CE-BFL`` in the loop (with CE-FL it fails at k'/k = 0.4, O17)
+CONSISTENT_OPTIONS = (("Q_scale", 0.01),)
+CONSISTENT = f"{RECOMMENDED} +k' Q x 0.01"
 FINAL_WINDOW = 10.0  # s: the final tracking error is the mean |x - x_ref| over the last 10 s
 GAMMA_WINDOW = 50.0  # s: mean |gamma error| over the last 50 s
 CURVATURE_CHECK = (60.0, 0.05)  # the curvature estimate within 5 % of k' at t = 60 s
@@ -71,10 +77,13 @@ def mismatch_scenario(ratio: float, base: str = "paper-table3"):
 
 
 def offline_rows(filter_names, curvature: bool = True) -> list[Row]:
-    """Each filter; with ``curvature`` also each filter estimating k'."""
+    """Each filter; with ``curvature`` also each filter estimating k', and the recommended filter (if among
+    ``filter_names``) with its curvature state made consistent (:data:`CONSISTENT`)."""
     rows = [Row(f, f) for f in filter_names]
     if curvature:
         rows += [Row(f"{f} +k'", f, estimate_curvature=True) for f in filter_names]
+        if RECOMMENDED in filter_names:
+            rows.append(Row(CONSISTENT, RECOMMENDED, filter_options=CONSISTENT_OPTIONS, estimate_curvature=True))
     return rows
 
 
@@ -83,9 +92,10 @@ def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
     would reach with perfect information), each filter + nominal-curvature FL; with ``curvature`` also each filter
     estimating k' with the nominal FL and with the certainty-equivalence FL (``CE-FL``), and the recommended
     filter (:data:`RECOMMENDED`, if among ``filter_names``) estimating k' with the certainty-equivalence
-    curvature-limit-aware FL (``CE-BFL``: :class:`controllers.BoundedFeedbackLinearization` with the gains tuned
-    for the row's scenario, :func:`~needle_gym.studies.tuning.setting_for_scenario`), which separates the
-    filter's failures from FL's own at its curvature limit."""
+    curvature-limit-aware FL, with the default Q and with :data:`CONSISTENT`'s (``CE-BFL``:
+    :class:`controllers.BoundedFeedbackLinearization` with the gains tuned for the row's scenario,
+    :func:`~needle_gym.studies.tuning.setting_for_scenario`), which separates the filter's failures from FL's own
+    at its curvature limit."""
     rows = [Row("oracle (true state) + FL"), Row(ORACLE_CE, curvature_feedback=True)]
     rows += [Row(f"{f} + FL", f) for f in filter_names]
     if curvature:
@@ -94,13 +104,15 @@ def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
         if RECOMMENDED in filter_names:
             rows.append(Row(f"{RECOMMENDED} +k' + CE-BFL", RECOMMENDED, estimate_curvature=True,
                             curvature_feedback=True, controller="bounded-fl"))
+            rows.append(Row(f"{CONSISTENT} + CE-BFL", RECOMMENDED, filter_options=CONSISTENT_OPTIONS,
+                            estimate_curvature=True, curvature_feedback=True, controller="bounded-fl"))
     return rows
 
 
 def recommended_loop_rows(name: str = RECOMMENDED) -> list[Row]:
     """The loop rows of the recommended filter alone (on the scenarios the full rows do not cover): FL on
     the true state (with the nominal and with the true k'), the filter + FL, with k' + FL, with k' + CE-FL and
-    with k' + CE-BFL."""
+    with k' + CE-BFL (default Q and :data:`CONSISTENT`'s)."""
     return [r for r in loop_rows([name]) if r.filter in (None, name)]
 
 
