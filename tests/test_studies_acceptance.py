@@ -42,6 +42,7 @@ def _sweep(tmp_path, off=None, loop=None, ratios=(0.4, 2.4)):
             if v == "curvature-unknown" and row == RK:
                 kw.update(curvature_within_5pct=0.9, gamma_abs_deg=1.0)
             o.append(_off(v, row, **dict(kw, **off.get((v, row), {}))))
+    o += [_off(v, row, **kw) for (v, row), kw in off.items() if row not in ("ukf", R, RK)]  # a row of its own
     lp = []
     for v in [f"k'/k = {r:g}" for r in ratios] + variants + ["breathing"]:
         for row in LOOP if v != "breathing" else LOOP[:1] + LOOP[3:]:
@@ -154,3 +155,17 @@ def test_the_true_curvature_oracle_is_reported_beside_the_ce_fl_rows(tmp_path):
     (tmp_path / "old").mkdir()
     d0 = _sweep(tmp_path / "old")
     assert "perfect information" not in acceptance_criteria(*read_sweep(d0))[6].what
+
+
+def test_the_consistent_curvature_state_is_reported_beside(tmp_path):
+    """The rows of the recommended filter with Q x 0.01 (its curvature state made consistent) add figures to the
+    NEES and k_hat lines and a failure line of their own, and decide none of the issue's lines."""
+    c, cb = "robust-ukf +k' Q x 0.01", "robust-ukf +k' Q x 0.01 + CE-BFL"
+    off = {("nominal", c): dict(nees_mean=4.0, nees_in_band=0.94), ("paper-table3", c): dict(nees_mean=9.0)}
+    loop = {("curvature-unknown", cb): dict(curvature_within_5pct=0.93), ("k'/k = 0.4", cb): dict(failed=2)}
+    crit = acceptance_criteria(*read_sweep(_sweep(tmp_path, off, loop)))
+    assert [c_.met for c_ in crit[:-1]] == [True] * (len(crit) - 1)
+    assert "; robust-ukf +k' Q x 0.01: 4, inside, fraction 0.94" in crit[3].what
+    assert "; robust-ukf +k' Q x 0.01: 9, outside" in crit[1].what
+    assert "with Q x 0.01 and CE-BFL 93 %)" in crit[4].what
+    assert crit[-1].what.startswith(cb) and crit[-1].met is False and "k'/k = 0.4: 2" in crit[-1].what

@@ -11,7 +11,9 @@ study's protocol: FL on the true state drives the needle, every filter on the sa
 ``robust-ukf + FL``, ``robust-ukf +k' + FL``, ``robust-ukf +k' + CE-FL`` in the loop; the issue's failure
 criteria are decided on those rows. Beside them, the row ``robust-ukf +k' + CE-BFL`` (the same filter under the
 curvature-limit-aware FL, :class:`controllers.BoundedFeedbackLinearization`) gets its own lines: where FL on the
-true state fails at its curvature limit, it tells whether the filter fails too. An estimation criterion
+true state fails at its curvature limit, it tells whether the filter fails too. So do the rows of the same filter
+with its curvature state made consistent (``robust-ukf +k' Q x 0.01`` offline and ``+ CE-BFL`` in the loop, MODEL.md
+O17): their NEES, k_hat and failures are given beside, never deciding a line. An estimation criterion
 ("x error ... the UKF's") is decided on the offline figure, the ratio in the loop (the row against ``ukf + FL``)
 is given beside it. NEES "inside the 95 % band" means the time-averaged N-run mean NEES lies inside the band
 ``[chi2.ppf(0.025, N n) / N, chi2.ppf(0.975, N n) / N]`` of one step's N-run mean (N the runs that did not
@@ -38,6 +40,8 @@ ORACLE = "oracle (true state) + FL"
 ORACLE_CE = "oracle (true state, true k') + CE-FL"  # FL fed the true state and the plant's true k'
 LOOP_ROWS = (f"{ROBUST} + FL", f"{ROBUST} +k' + FL", f"{ROBUST} +k' + CE-FL")
 BFL_ROW = f"{ROBUST} +k' + CE-BFL"  # the same filter under the curvature-limit-aware FL (certainty equivalence)
+CONSISTENT = f"{ROBUST} +k' Q x 0.01"  # its curvature state made consistent (needle_gym.studies.sweeps.CONSISTENT)
+CONSISTENT_BFL_ROW = f"{CONSISTENT} + CE-BFL"
 RATIO_TARGET = 1.05  # paper-table3 / nominal: within 5 % of the UKF's mean |x error|
 CURVATURE_TARGET = (0.90, 1.0, 0.03)  # k_hat within 5 % in >= 90 % of runs; |gamma err| <= 1 deg; final |e| mm
 ROBUST_TARGET = 0.7  # noise-jump, outliers-dropouts: x error <= 0.7 x the UKF's
@@ -114,17 +118,40 @@ def _x_ratio(off, loop, variant, key, target, what) -> Criterion:
                      f"<= {target:g}", _ok(r, target))
 
 
-def _nees(off, variant) -> Criterion:
-    c = off.get((variant, f"{ROBUST} +k'"), {})
+def _nees_of(off, variant, row):
+    """``(mean, fraction of steps in band, lo, hi, runs)`` of a row's time-averaged NEES, or None."""
+    c = off.get((variant, row), {})
     m, frac = _num(c.get("nees_mean")), _num(c.get("nees_in_band"))
     n_ok = _num(c.get("runs")) - _num(c.get("failed"))
     if not (math.isfinite(m) and n_ok > 0):
-        return Criterion(f"{variant}: NEES of {ROBUST} +k' inside the 95 % band", "mean NEES in band", None)
+        return None
     lo, hi = (float(x) for x in chi2_band(int(n_ok), 4))
+    return m, frac, lo, hi, int(n_ok)
+
+
+def _nees(off, variant) -> Criterion:
+    got = _nees_of(off, variant, f"{ROBUST} +k'")
+    if got is None:
+        return Criterion(f"{variant}: NEES of {ROBUST} +k' inside the 95 % band", "mean NEES in band", None)
+    m, frac, lo, hi, n_ok = got
     inside = lo <= m <= hi
+    alt = _nees_of(off, variant, CONSISTENT)
+    beside = "" if alt is None else (f"; {CONSISTENT}: {_f(alt[0], 4)}, "
+                                     f"{'inside' if alt[2] <= alt[0] <= alt[3] else 'outside'}, fraction {_f(alt[1])}")
     return Criterion(f"{variant}: NEES of {ROBUST} +k' (offline, n = 4): time-averaged mean {_f(m, 4)}, 95 % band "
-                     f"[{lo:.3f}, {hi:.3f}] ({int(n_ok)} runs): {'inside' if inside else 'outside'}; fraction of "
-                     f"steps in band {_f(frac)} (consistent: about 0.95)", "mean NEES inside the band", inside)
+                     f"[{lo:.3f}, {hi:.3f}] ({n_ok} runs): {'inside' if inside else 'outside'}; fraction of "
+                     f"steps in band {_f(frac)} (consistent: about 0.95){beside}", "mean NEES inside the band", inside)
+
+
+def _never_fails_beside(fails, row, what, expected) -> Criterion:
+    """A row's failures on every variant, on its own line beside the issue's (it decides none of them)."""
+    bad = [(v, f) for v, f in fails if f != 0]
+    missing = [s for s in expected if s not in {v for v, _ in fails}]
+    return Criterion(f"{row} ({what}) in the loop: {len(fails) - len(bad)} of {len(fails)} variants without a failure"
+                     + (" (failures: " + ", ".join(f"{v}: {_f(f, 4)}" for v, f in bad) + ")" if bad else "")
+                     + (f"; not measured: {', '.join(missing)}" if missing else ""),
+                     "no failure on any scenario (beside the line above, not instead of it)",
+                     None if not fails else (not bad and not missing))
 
 
 def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> list[Criterion]:
@@ -139,7 +166,9 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     k = _get(offline, cu, row, "curvature_within_5pct")
     kl = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "curvature_within_5pct")
     kb = _get(loop, cu, BFL_ROW, "curvature_within_5pct")
-    bfl_k = f"; with CE-BFL {_f(100 * kb)} %" if math.isfinite(kb) else ""
+    kc = _get(loop, cu, CONSISTENT_BFL_ROW, "curvature_within_5pct")
+    bfl_k = (f"; with CE-BFL {_f(100 * kb)} %" if math.isfinite(kb) else "") + (
+        f"; with Q x 0.01 and CE-BFL {_f(100 * kc)} %" if math.isfinite(kc) else "")
     out.append(Criterion(f"{cu}: k_hat of {row} within 5 % of k' at t = 60 s in {_f(100 * k)} % of runs (offline; "
                          f"in the loop with CE-FL {_f(100 * kl)} %{bfl_k})", f">= {100 * frac:g} %",
                          _ok(k, frac, le=False)))
@@ -205,14 +234,12 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
                          f"without a failure" + (f" (failures on {', '.join(bad)})" if bad else "")
                          + (f"; not measured: {', '.join(missing)}" if missing else ""),
                          "no failure on any scenario", None if not measured else (not bad and not missing)))
-    bfl_bad = [(v, f) for v, f in bfl if f != 0]
-    bfl_missing = [s for s in expected if s not in {v for v, _ in bfl}]
-    out.append(Criterion(f"{BFL_ROW} (the recommended filter under the curvature-limit-aware FL) in the loop: "
-                         f"{len(bfl) - len(bfl_bad)} of {len(bfl)} variants without a failure"
-                         + (" (failures: " + ", ".join(f"{v}: {_f(f, 4)}" for v, f in bfl_bad) + ")" if bfl_bad else "")
-                         + (f"; not measured: {', '.join(bfl_missing)}" if bfl_missing else ""),
-                         "no failure on any scenario (beside the line above, not instead of it)",
-                         None if not bfl else (not bfl_bad and not bfl_missing)))
+    out.append(_never_fails_beside(bfl, BFL_ROW, "the recommended filter under the curvature-limit-aware FL",
+                                   expected))
+    consistent = [(v, _get(loop, v, CONSISTENT_BFL_ROW, "failed")) for v in variants if (v, CONSISTENT_BFL_ROW) in loop]
+    if consistent:
+        out.append(_never_fails_beside(consistent, CONSISTENT_BFL_ROW, "its curvature state made consistent",
+                                       expected))
     return out
 
 
