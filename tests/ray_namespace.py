@@ -24,7 +24,8 @@ import subprocess
 import sys
 import tempfile
 
-__all__ = ["PORT", "ADDRESS", "OBJECT_STORE_BYTES", "SKIP_REASON", "namespace_skip_reason", "run_in_cluster"]
+__all__ = ["PORT", "ADDRESS", "OBJECT_STORE_BYTES", "SKIP_REASON", "namespace_skip_reason", "run_in_cluster",
+           "run_all_in_cluster", "register_driver", "run_registered"]
 
 PORT = 6379  # the namespace is fresh: nothing else listens in it
 ADDRESS = f"127.0.0.1:{PORT}"
@@ -67,16 +68,27 @@ def run_in_cluster(script: str, *, nodes: int = 2, cpus_per_node: int = 1, timeo
     ``env``: extra environment variables (of the nodes, hence of the workers, and of the driver); the repository
     root is put first on ``PYTHONPATH`` so that the workers import this checkout. On ``timeout`` (s) the
     namespace is ended and :class:`subprocess.TimeoutExpired` raised."""
+    return run_all_in_cluster([(script, env or {})], nodes=nodes, cpus_per_node=cpus_per_node, timeout=timeout)[0]
+
+
+def run_all_in_cluster(drivers, *, nodes: int = 2, cpus_per_node: int = 1,
+                       timeout: float = 180) -> list[subprocess.CompletedProcess]:
+    """:func:`run_in_cluster` for several drivers ``[(script, env), ...]`` one after the other on ONE cluster
+    (starting Ray costs ~15 s); each gets its own completed process. The nodes get every driver's ``env`` (their
+    ``PYTHONPATH`` entries joined), each driver its own."""
     if int(nodes) < 1 or int(cpus_per_node) < 1:
         raise ValueError(f"nodes and cpus_per_node must be >= 1, got nodes={nodes!r}, cpus_per_node={cpus_per_node!r}")
     tmp = tempfile.mkdtemp(prefix="rayns.", dir="/tmp")  # short: Ray's unix sockets live under it
     try:
-        driver = os.path.join(tmp, "driver.py")
-        with open(driver, "w") as f:
-            f.write(script)
+        def path_of(extra):
+            return [str(ROOT), *filter(None, [extra.get("PYTHONPATH"), os.environ.get("PYTHONPATH")])]
+
         full_env = dict(os.environ)
-        full_env.update(env or {})
-        full_env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [full_env.get("PYTHONPATH")])])
+        paths = [str(ROOT)]
+        for _, extra in drivers:
+            full_env.update({k: v for k, v in extra.items() if k != "PYTHONPATH"})
+            paths += [p for p in path_of(extra) if p not in paths]
+        full_env["PYTHONPATH"] = os.pathsep.join(paths)
         full_env.update(HOME=tmp, RAY_USAGE_STATS_ENABLED="0")
         full_env.pop("RAY_ADDRESS", None)
         q = shlex.quote
@@ -90,13 +102,51 @@ def run_in_cluster(script: str, *, nodes: int = 2, cpus_per_node: int = 1, timeo
         for i in range(1, int(nodes)):
             lines.append(f"{q(_RAY)} start --address={ADDRESS} {common} --disable-usage-stats > {q(tmp)}/node{i}.log "
                          f"2>&1 || {{ cat {q(tmp)}/node{i}.log >&2; {q(_RAY)} stop > /dev/null 2>&1; exit 97; }}")
-        lines += [
-            f"RAY_ADDRESS={ADDRESS} {q(sys.executable)} {q(driver)}",
-            "rc=$?",
-            f"{q(_RAY)} stop > /dev/null 2>&1",
-            "exit $rc",
-        ]
-        return subprocess.run([*_UNSHARE, "bash", "-c", "\n".join(lines)], capture_output=True, text=True,
-                              timeout=timeout, env=full_env, cwd=str(ROOT))
+        for i, (script, extra) in enumerate(drivers):
+            driver = os.path.join(tmp, f"driver{i}.py")
+            with open(driver, "w") as f:
+                f.write(script)
+            assign = " ".join(f"{k}={q(v)}" for k, v in {**extra, "PYTHONPATH": os.pathsep.join(path_of(extra)),
+                                                          "RAY_ADDRESS": ADDRESS}.items())
+            lines.append(f"env {assign} {q(sys.executable)} {q(driver)} > {q(tmp)}/out{i} 2> {q(tmp)}/err{i}; "
+                         f"echo $? > {q(tmp)}/rc{i}")
+        lines += [f"{q(_RAY)} stop > /dev/null 2>&1", "exit 0"]
+        cluster = subprocess.run([*_UNSHARE, "bash", "-c", "\n".join(lines)], capture_output=True, text=True,
+                                 timeout=timeout, env=full_env, cwd=str(ROOT))
+        out = []
+        for i, (script, _) in enumerate(drivers):
+            rc_file = os.path.join(tmp, f"rc{i}")
+            if not os.path.exists(rc_file):  # a node did not start (97): no driver ran
+                out.append(subprocess.CompletedProcess(script, cluster.returncode, cluster.stdout, cluster.stderr))
+                continue
+            with open(rc_file) as f, open(os.path.join(tmp, f"out{i}")) as fo, open(os.path.join(tmp, f"err{i}")) as fe:
+                out.append(subprocess.CompletedProcess(script, int(f.read()), fo.read(), fe.read()))
+        return out
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+#: the drivers of the suite's one shared cluster, by name: ``(script, env_for, timeout)`` (:func:`register_driver`)
+_DRIVERS: dict = {}
+
+
+def register_driver(name: str, script: str, env_for, timeout: float) -> None:
+    """Declare a driver of the suite's shared cluster (a test module does so when it is imported, i.e. collected):
+    ``env_for(folder) -> env`` gives its environment variables for its own empty ``folder``; ``timeout`` (s) is its
+    share of the cluster's. The fixture ``ray_cluster`` (tests/conftest.py) runs every declared driver once, in one
+    cluster, at its first use."""
+    _DRIVERS[name] = (script, env_for, float(timeout))
+
+
+def run_registered(root) -> dict:
+    """Run the declared drivers one after the other on one two-node cluster (1 CPU each); ``{name: (completed
+    process, its folder under root)}``."""
+    import pathlib
+
+    folders = {name: pathlib.Path(root) / name for name in _DRIVERS}
+    for f in folders.values():
+        f.mkdir(parents=True, exist_ok=True)
+    names = list(_DRIVERS)
+    drivers = [(_DRIVERS[n][0], _DRIVERS[n][1](folders[n])) for n in names]
+    procs = run_all_in_cluster(drivers, nodes=2, cpus_per_node=1, timeout=sum(_DRIVERS[n][2] for n in names) + 60)
+    return {n: (p, folders[n]) for n, p in zip(names, procs)}

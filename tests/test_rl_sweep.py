@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 import pytest
-from ray_namespace import SKIP_REASON, run_in_cluster
+from ray_namespace import SKIP_REASON, register_driver
 
 from needle_gym.rl.sweep import leaderboard
 from needle_gym.rl.sweep_spec import EXAMPLE, load_sweep
@@ -87,6 +87,13 @@ print("TIME resume %.1f" % (time.monotonic() - T0), flush=True)
 '''
 
 
+def _env(folder) -> dict:
+    return {"PYTHONPATH": ROOT, "SWEEP_SPEC": json.dumps(TINY), "SWEEP_OUT": str(folder)}
+
+
+register_driver("rl-sweep", DRIVER, _env, timeout=420)  # run on the suite's shared cluster (fixture ray_cluster)
+
+
 def _results(stdout: str) -> dict:
     out = {}
     for line in stdout.splitlines():
@@ -129,10 +136,8 @@ def _check_sweep(res: dict, resumed=()) -> None:
 
 @pytest.mark.ray
 @pytest.mark.skipif(SKIP_REASON is not None, reason=SKIP_REASON or "")
-def test_sweep_on_two_node_cluster_finishes_and_resumes(tmp_path):
-    env = {"PYTHONPATH": os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p),
-           "SWEEP_SPEC": json.dumps(TINY), "SWEEP_OUT": str(tmp_path)}
-    proc = run_in_cluster(DRIVER, nodes=2, cpus_per_node=1, timeout=420, env=env)
+def test_sweep_on_two_node_cluster_finishes_and_resumes(ray_cluster):
+    proc, _ = ray_cluster["rl-sweep"]
     got = _results(proc.stdout)
     assert proc.returncode == 0 and "RESULT resume" in got, proc.stdout[-3000:] + proc.stderr[-5000:]
     two = got["RESULT two"]

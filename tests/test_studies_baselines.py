@@ -10,7 +10,15 @@ from needle_gym.studies.baselines import run_baselines
 from needle_gym.studies.settings import get_setting
 
 
-def test_rows_files_and_resume(tmp_path):
+@pytest.fixture(scope="module")
+def table_dir(tmp_path_factory):
+    """One store for the tables of this module on ``u_max = 0.01`` (3 runs): a table that another test already
+    computed the built-in rows of takes them from the store (the MPC row costs seconds)."""
+    return tmp_path_factory.mktemp("baselines")
+
+
+def test_rows_files_and_resume(table_dir):
+    tmp_path = table_dir
     extra = {"open loop": lambda s: OpenLoop()}
     r = run_baselines(str(tmp_path), n_runs=3, settings=["u_max = 0.01"], extra_rows=extra, log=lambda *_: None)
     names = [row["controller"] for row in r["rows"]]
@@ -35,7 +43,7 @@ def test_only_test_seeds(tmp_path, seed, n):
         run_baselines(str(tmp_path), n_runs=n, seed=seed, settings=["paper-table3"])
 
 
-def test_policy_rows_apply_only_at_their_u_max(tmp_path):
+def test_policy_rows_apply_only_at_their_u_max(tmp_path, table_dir):
     """A shipped policy is a row only on the settings of the u_max it was trained with; the table skips it
     elsewhere (a None from the row's callable), and on its own settings it runs like any controller."""
     pytest.importorskip("stable_baselines3")
@@ -45,13 +53,13 @@ def test_policy_rows_apply_only_at_their_u_max(tmp_path):
     slow, fast = rows["RL: sac_estimate_umax0.01_paper-table3"], rows["RL: sac_estimate_paper-table3"]
     assert slow(get_setting("paper-table3")) is None and slow(get_setting("u_max = 0.01")).u_max == 0.01
     assert fast(get_setting("u_max = 0.01")) is None and fast(get_setting("x0 = -6 mm")).u_max == 0.5
-    r = run_baselines(str(tmp_path), n_runs=2, settings=["u_max = 0.01"], log=lambda *_: None,
+    r = run_baselines(str(table_dir), n_runs=3, settings=["u_max = 0.01"], log=lambda *_: None,
                       extra_rows={k: rows[k] for k in ("RL: sac_estimate_umax0.01_paper-table3",
                                                        "RL: sac_estimate_paper-table3")})
     names = [row["controller"] for row in r["rows"]]
     assert "RL: sac_estimate_umax0.01_paper-table3" in names and "RL: sac_estimate_paper-table3" not in names
     # the policy rows alone (builtin=False, the CLI's --only-policies) are the same cells as in the full table
-    alone = run_baselines(str(tmp_path / "alone"), n_runs=2, settings=["u_max = 0.01"], log=lambda *_: None,
+    alone = run_baselines(str(tmp_path / "alone"), n_runs=3, settings=["u_max = 0.01"], log=lambda *_: None,
                           builtin=False, extra_rows={"RL: sac_estimate_umax0.01_paper-table3": slow})
     assert [row["controller"] for row in alone["rows"]] == ["RL: sac_estimate_umax0.01_paper-table3"]
     full = next(row for row in r["rows"] if row["controller"] == "RL: sac_estimate_umax0.01_paper-table3")

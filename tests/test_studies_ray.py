@@ -4,14 +4,14 @@ HEAD:PORT`` writes the same files (tables, CSV, cells, figures) as the serial AP
 cells ran on both nodes; a closed-loop study whose cell SIGKILLs its own worker the first time completes with
 the serial run's files; a cell that always fails is retried (``max_retries``), then reported with its
 settings and error, and the cells that finished are saved whole, no tables written, no temporary file left.
-One cluster serves the three tests (a module fixture: starting Ray costs ~15 s)."""
+One cluster serves the three tests and the RL sweep's (the fixture ``ray_cluster``: starting Ray costs ~15 s)."""
 
 import json
 import pathlib
 
 import pytest
 from ray_controllers import KillOnce
-from ray_namespace import ADDRESS, SKIP_REASON, run_in_cluster
+from ray_namespace import ADDRESS, SKIP_REASON, register_driver
 
 from needle_gym.studies.closed_loop import run_closed_loop_study
 from needle_gym.studies.paper import run_paper_study
@@ -60,13 +60,19 @@ json.dump(out, open(d + "/out.json", "w"), default=repr)
 """
 
 
-@pytest.fixture(scope="module")
-def cluster_run(tmp_path_factory):
-    """Run the driver on the cluster once; returns (its output dict, its folder, the completed process)."""
-    d = tmp_path_factory.mktemp("ray_cluster")
+def _env(d) -> dict:
     cfg = dict(dir=str(d), address=ADDRESS, paper=PAPER, loop=LOOP, retries=RETRIES)
-    proc = run_in_cluster(DRIVER, nodes=2, cpus_per_node=1, timeout=240,
-                          env={"NG_RAY_TEST": json.dumps(cfg), "PYTHONPATH": str(TESTS)})
+    return {"NG_RAY_TEST": json.dumps(cfg), "PYTHONPATH": str(TESTS)}
+
+
+register_driver("studies", DRIVER, _env, timeout=240)
+
+
+@pytest.fixture(scope="module")
+def cluster_run(ray_cluster):
+    """The driver's run on the suite's shared cluster; returns (its output dict, its folder, the completed
+    process)."""
+    proc, d = ray_cluster["studies"]
     out_file = d / "out.json"
     assert proc.returncode == 0 and out_file.exists(), f"driver failed ({proc.returncode}):\n{proc.stderr[-4000:]}"
     return json.loads(out_file.read_text()), d, proc
