@@ -31,17 +31,15 @@ from dataclasses import dataclass
 
 from .consistency import chi2_band
 from .store import atomic_write
+from .sweeps import BFL, CONSISTENT, ORACLE, ORACLE_CE, RECOMMENDED
 
 __all__ = ["Criterion", "acceptance_criteria", "read_sweep", "write_acceptance", "ROBUST", "REFERENCE"]
 
-ROBUST = "robust-ukf"  #: the recommended preset
+ROBUST = RECOMMENDED  #: the recommended preset
 REFERENCE = "ukf"  #: the filter the issue's ratios compare with
-ORACLE = "oracle (true state) + FL"
-ORACLE_CE = "oracle (true state, true k') + CE-FL"  # FL fed the true state and the plant's true k'
 LOOP_ROWS = (f"{ROBUST} + FL", f"{ROBUST} +k' + FL", f"{ROBUST} +k' + CE-FL")
-BFL_ROW = f"{ROBUST} +k' + CE-BFL"  # the same filter under the curvature-limit-aware FL (certainty equivalence)
-CONSISTENT = f"{ROBUST} +k' Q x 0.01"  # its curvature state made consistent (needle_gym.studies.sweeps.CONSISTENT)
-CONSISTENT_BFL_ROW = f"{CONSISTENT} + CE-BFL"
+BFL_ROW = BFL  # the same filter under the curvature-limit-aware FL (certainty equivalence)
+CONSISTENT_BFL_ROW = f"{CONSISTENT} + CE-BFL"  # its curvature state made consistent, under that FL
 RATIO_TARGET = 1.05  # paper-table3 / nominal: within 5 % of the UKF's mean |x error|
 CURVATURE_TARGET = (0.90, 1.0, 0.03)  # k_hat within 5 % in >= 90 % of runs; |gamma err| <= 1 deg; final |e| mm
 ROBUST_TARGET = 0.7  # noise-jump, outliers-dropouts: x error <= 0.7 x the UKF's

@@ -9,10 +9,12 @@ filter's Gaussian prior ``N(theta_hat_0, P0)`` on ``theta``, the information abo
 
     J_k = P0^{-1} + sum_{j <= k} H_j^T R^{-1} H_j,     H_j = d x_j / d theta (at the true theta),
 
-and ``[J_k^{-1}]_{log k', log k'}`` bounds the variance of any unbiased estimate of ``log k'`` that uses the
-prior and those frames (the Bayesian bound with the prior's information, e.g. Van Trees, *Detection, Estimation
-and Modulation Theory I*, 1968, §2.4; with ``Q = 0`` it is the posterior CRB of Tichavsky, Muravchik & Nehorai,
-IEEE TSP 46(5), 1998, evaluated on one trajectory). Its recursion is that of the extended Kalman filter run with
+and ``[J_k^{-1}]_{log k', log k'}`` is the Cramér-Rao bound of ``log k'`` with the prior's information added (the
+Bayesian information of Van Trees, *Detection, Estimation and Modulation Theory I*, 1968, §2.4, evaluated at the
+true ``theta``; with ``Q = 0`` the posterior CRB of Tichavsky, Muravchik & Nehorai, IEEE TSP 46(5), 1998, on one
+trajectory): the variance that an efficient estimate reaches. It bounds an estimator's mean squared error only
+averaged over the prior: for one true value near the prior's mean an estimate that leans on the prior can do
+better. Its recursion is that of the extended Kalman filter run with
 ``Q = 0`` on the noiseless frames from the true ``theta`` (the estimate then stays on the true trajectory, where
 the Jacobians are taken), so :func:`curvature_crb` is :class:`filters.ExtendedKalmanFilter` doing exactly that,
 with its central-difference Jacobians. The inputs are taken as given (the bound conditional on the recorded

@@ -37,9 +37,9 @@ from .executor import Cell, Executor, Job, resolve_executor, run_cells
 from .rows import CONTROLLERS, Row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
-__all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE_CE",
-           "CONSISTENT", "CONSISTENT_OPTIONS", "offline_rows", "recommended_loop_rows", "loop_rows", "offline_cell",
-           "loop_cell", "run_curvature_sweep"]
+__all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE",
+           "ORACLE_CE", "BFL", "CONSISTENT", "CONSISTENT_OPTIONS", "offline_rows", "recommended_loop_rows",
+           "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
 
 #: k'/k of the sweep (issue 10): radius of curvature 50-300 mm against the nominal 122 mm.
 RATIOS = (0.4, 0.7, 1.0, 1.5, 2.4)
@@ -47,8 +47,12 @@ RATIOS = (0.4, 0.7, 1.0, 1.5, 2.4)
 EXTRA_SCENARIOS = ("paper-table3", "nominal", "curvature-unknown", "noise-jump", "outliers-dropouts")
 #: the recommended preset: in the loop on every scenario of :func:`needle_gym.list_scenarios` as well.
 RECOMMENDED = "robust-ukf"
-#: the loop row of FL on the true state fed the plant's true k' (the oracle of the certainty-equivalence rows)
+#: the loop rows of FL on the true state (the oracle of every loop row) and of FL on the true state fed the plant's
+#: true k' (the oracle of the certainty-equivalence rows)
+ORACLE = "oracle (true state) + FL"
 ORACLE_CE = "oracle (true state, true k') + CE-FL"
+#: the loop row of the recommended filter estimating k' under the certainty-equivalence curvature-limit-aware FL
+BFL = f"{RECOMMENDED} +k' + CE-BFL"
 #: the recommended filter's curvature state made consistent: all of Q x 0.01 (MODEL.md O17, chosen on validation
 #: seeds by ``scripts/curvature_q_tradeoff.py``); its rows are ``"<RECOMMENDED> +k' Q x 0.01"`` offline and with
 #: ``+ CE-BFL`` in the loop (with CE-FL it fails at k'/k = 0.4, O17)
@@ -96,14 +100,14 @@ def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
     :class:`controllers.BoundedFeedbackLinearization` with the gains tuned for the row's scenario,
     :func:`~needle_gym.studies.tuning.setting_for_scenario`), which separates the filter's failures from FL's own
     at its curvature limit."""
-    rows = [Row("oracle (true state) + FL"), Row(ORACLE_CE, curvature_feedback=True)]
+    rows = [Row(ORACLE), Row(ORACLE_CE, curvature_feedback=True)]
     rows += [Row(f"{f} + FL", f) for f in filter_names]
     if curvature:
         rows += [Row(f"{f} +k' + FL", f, estimate_curvature=True) for f in filter_names]
         rows += [Row(f"{f} +k' + CE-FL", f, estimate_curvature=True, curvature_feedback=True) for f in filter_names]
         if RECOMMENDED in filter_names:
-            rows.append(Row(f"{RECOMMENDED} +k' + CE-BFL", RECOMMENDED, estimate_curvature=True,
-                            curvature_feedback=True, controller="bounded-fl"))
+            rows.append(Row(BFL, RECOMMENDED, estimate_curvature=True, curvature_feedback=True,
+                            controller="bounded-fl"))
             rows.append(Row(f"{CONSISTENT} + CE-BFL", RECOMMENDED, filter_options=CONSISTENT_OPTIONS,
                             estimate_curvature=True, curvature_feedback=True, controller="bounded-fl"))
     return rows
