@@ -143,12 +143,14 @@ def test_the_true_curvature_oracle_is_reported_beside_the_ce_fl_rows(tmp_path):
     oracle = "oracle (true state, true k') + CE-FL"
     loop = {("k'/k = 0.4", oracle): dict(final_last10=0.007, failed=0),
             ("k'/k = 2.4", oracle): dict(final_last10=0.5, failed=4),
-            ("paper-table3", oracle): dict(failed=5)}
+            ("paper-table3", oracle): dict(failed=5),
+            ("k'/k = 0.4", "oracle (true state, true k') + CE-BFL"): dict(final_last10=0.1)}
     (tmp_path / "new").mkdir()
     d = _sweep(tmp_path / "new", loop=loop)
     crit = acceptance_criteria(*read_sweep(d))
     assert all(c.met is True for c in crit)  # 4 failures and 0.5 mm of the oracle excuse or fail nothing
     assert "perfect information): 0.4: 0.007 mm (0 failed), 2.4: 0.5 mm (4 failed)" in crit[6].what
+    assert "; CE-BFL fed them: 0.4: 0.1 mm, 2.4: nan mm" in crit[6].what
     line = [c for c in crit if c.what.startswith("paper-table3: robust-ukf failures")][0]
     assert "(FL on the true state: 0; fed the true k' too: 5)" in line.what
     # without the row (an older sweep) the lines read as before

@@ -52,14 +52,16 @@ def test_rows_of_the_sweep():
     assert [r.name for r in offline_rows(["ukf", "ekf"], False)] == ["ukf", "ekf"]
     assert len(offline_rows(["ukf", "ekf"], True)) == 4
     loop = loop_rows(["ukf"], True)
-    assert [r.name for r in loop] == ["oracle (true state) + FL", "oracle (true state, true k') + CE-FL", "ukf + FL",
-                                      "ukf +k' + FL", "ukf +k' + CE-FL"]
+    assert [r.name for r in loop] == ["oracle (true state) + FL", "oracle (true state, true k') + CE-FL",
+                                      "oracle (true state, true k') + CE-BFL", "ukf + FL", "ukf +k' + FL",
+                                      "ukf +k' + CE-FL"]
     assert loop[0].filter is None and not loop[0].curvature_feedback
     assert loop[1].filter is None and loop[1].curvature_feedback  # the oracle fed the true k'
-    assert loop[4].curvature_feedback and not loop[3].curvature_feedback
+    assert loop[2].filter is None and loop[2].curvature_feedback and loop[2].controller == "bounded-fl"
+    assert loop[5].curvature_feedback and not loop[4].curvature_feedback
     rec = loop_rows(["ukf", "robust-ukf"], True)  # the recommended filter also under the bounded FL (CE-BFL)
     assert [r.name for r in rec][-2:] == ["robust-ukf +k' + CE-BFL", "robust-ukf +k' Q x 0.01 + CE-BFL"]
-    assert len(rec) == 10 and rec[-1].options == {"Q_scale": 0.01} and rec[-2].options is None
+    assert len(rec) == 11 and rec[-1].options == {"Q_scale": 0.01} and rec[-2].options is None
     assert all(r.controller == "bounded-fl" and r.curvature_feedback and r.estimate_curvature for r in rec[-2:])
     off = offline_rows(["ukf", "robust-ukf"], True)  # and its consistent curvature state offline
     assert [r.name for r in off][-1] == "robust-ukf +k' Q x 0.01" and off[-1].options == {"Q_scale": 0.01}
@@ -114,7 +116,7 @@ def test_sweep_writes_its_tables_and_resumes(tmp_path):
     r = run_curvature_sweep(out, **kw)
     assert {"sweep_offline.md", "sweep_offline.csv", "sweep_loop.md", "sweep_loop.csv", "run.json"} <= set(
         os.listdir(out))
-    n_off, n_loop = 4, 8
+    n_off, n_loop = 4, 9
     assert len(r["offline"]) == 2 * n_off and len(r["loop"]) == 2 * n_loop
     assert [x["variant"] for x in r["loop"]][::n_loop] == ["k'/k = 0.4", "k'/k = 2.4"]
     again = run_curvature_sweep(out, **kw)
@@ -172,8 +174,9 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
     from needle_gym import list_scenarios
 
     assert [r.name for r in recommended_loop_rows()] == [
-        "oracle (true state) + FL", "oracle (true state, true k') + CE-FL", "robust-ukf + FL", "robust-ukf +k' + FL",
-        "robust-ukf +k' + CE-FL", "robust-ukf +k' + CE-BFL", "robust-ukf +k' Q x 0.01 + CE-BFL"]
+        "oracle (true state) + FL", "oracle (true state, true k') + CE-FL", "oracle (true state, true k') + CE-BFL",
+        "robust-ukf + FL", "robust-ukf +k' + FL", "robust-ukf +k' + CE-FL", "robust-ukf +k' + CE-BFL",
+        "robust-ukf +k' Q x 0.01 + CE-BFL"]
     out, lines = str(tmp_path / "rec"), []
     kw = dict(n_runs=2, ratios=(0.4,), filter_names=["ekf", "robust-ukf"], scenarios=("nominal",), max_time=1.0)
     r = run_curvature_sweep(out, log=lines.append, **kw)
@@ -181,7 +184,7 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
     assert r["recommended_scenarios"] == others and r["cut"] == []
     assert [x["variant"] for x in r["offline"]] == ["k'/k = 0.4"] * 5 + ["nominal"] * 5
     loop = [(x["variant"], x["row"]) for x in r["loop"]]
-    assert len(loop) == 2 * 10 + 7 * len(others) and ("breathing", "robust-ukf +k' + CE-BFL") in loop
+    assert len(loop) == 2 * 11 + 8 * len(others) and ("breathing", "robust-ukf +k' + CE-BFL") in loop
     assert ("breathing", "ekf + FL") not in loop
     # the order of computation: the recommended filter and FL on the true state first, ekf +k' + FL last
     done = [x.split()[0:1] + [x] for x in lines if x.startswith("  ")]

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 from .consistency import chi2_band
 from .store import atomic_write
-from .sweeps import BFL, CONSISTENT, ORACLE, ORACLE_CE, RECOMMENDED
+from .sweeps import BFL, CONSISTENT, ORACLE, ORACLE_BFL, ORACLE_CE, RECOMMENDED
 
 __all__ = ["Criterion", "acceptance_criteria", "read_sweep", "write_acceptance", "ROBUST", "REFERENCE"]
 
@@ -182,6 +182,7 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     bfl_finals = [(r, _get(loop, f"k'/k = {r:g}", BFL_ROW, "final_last10")) for r in ratios]
     oracle_ce = [(r, _get(loop, f"k'/k = {r:g}", ORACLE_CE, "final_last10"),
                   _get(loop, f"k'/k = {r:g}", ORACLE_CE, "failed")) for r in ratios]
+    oracle_bfl = [(r, _get(loop, f"k'/k = {r:g}", ORACLE_BFL, "final_last10")) for r in ratios]
     have = [v for _, v in finals]
     met = None if not have or not all(math.isfinite(v) for v in have) else all(v <= final_t for v in have)
     cu_final = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "final_last10")
@@ -195,7 +196,9 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
                          + ("; FL fed the true state and the true k' (what certainty equivalence reaches with "
                             "perfect information): " + ", ".join(f"{r:g}: {_f(v, 3)} mm ({_f(f, 4)} failed)"
                                                                  for r, v, f in oracle_ce)
-                            if any(math.isfinite(v) for _, v, _ in oracle_ce) else ""),
+                            if any(math.isfinite(v) for _, v, _ in oracle_ce) else "")
+                         + ("; CE-BFL fed them: " + ", ".join(f"{r:g}: {_f(v, 3)} mm" for r, v in oracle_bfl)
+                            if any(math.isfinite(v) for _, v in oracle_bfl) else ""),
                          f"<= {final_t:g} mm at every k'/k", met))
     out.append(_x_ratio(offline, loop, "noise-jump", "x_err_after30", ROBUST_TARGET,
                         "mean |x err| after the jump (t >= 30 s)"))

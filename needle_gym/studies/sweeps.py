@@ -38,8 +38,8 @@ from .rows import CONTROLLERS, Row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
 __all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE",
-           "ORACLE_CE", "BFL", "CONSISTENT", "CONSISTENT_OPTIONS", "offline_rows", "recommended_loop_rows",
-           "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
+           "ORACLE_CE", "ORACLE_BFL", "BFL", "CONSISTENT", "CONSISTENT_OPTIONS", "offline_rows",
+           "recommended_loop_rows", "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
 
 #: k'/k of the sweep (issue 10): radius of curvature 50-300 mm against the nominal 122 mm.
 RATIOS = (0.4, 0.7, 1.0, 1.5, 2.4)
@@ -51,6 +51,7 @@ RECOMMENDED = "robust-ukf"
 #: true k' (the oracle of the certainty-equivalence rows)
 ORACLE = "oracle (true state) + FL"
 ORACLE_CE = "oracle (true state, true k') + CE-FL"
+ORACLE_BFL = "oracle (true state, true k') + CE-BFL"  # the same for the curvature-limit-aware FL (tuned gains)
 #: the loop row of the recommended filter estimating k' under the certainty-equivalence curvature-limit-aware FL
 BFL = f"{RECOMMENDED} +k' + CE-BFL"
 #: the recommended filter's curvature state made consistent: all of Q x 0.01 (MODEL.md O17, chosen on validation
@@ -92,15 +93,17 @@ def offline_rows(filter_names, curvature: bool = True) -> list[Row]:
 
 
 def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
-    """FL on the true state, FL on the true state fed the true k' (:data:`ORACLE_CE`: what certainty equivalence
-    would reach with perfect information), each filter + nominal-curvature FL; with ``curvature`` also each filter
-    estimating k' with the nominal FL and with the certainty-equivalence FL (``CE-FL``), and the recommended
-    filter (:data:`RECOMMENDED`, if among ``filter_names``) estimating k' with the certainty-equivalence
+    """FL on the true state, FL and the curvature-limit-aware FL on the true state fed the true k'
+    (:data:`ORACLE_CE`, :data:`ORACLE_BFL`: what certainty equivalence would reach with perfect information), each
+    filter + nominal-curvature FL; with ``curvature`` also each filter estimating k' with the nominal FL and with
+    the certainty-equivalence FL (``CE-FL``), and the recommended filter (:data:`RECOMMENDED`, if among
+    ``filter_names``) estimating k' with the certainty-equivalence
     curvature-limit-aware FL, with the default Q and with :data:`CONSISTENT`'s (``CE-BFL``:
     :class:`controllers.BoundedFeedbackLinearization` with the gains tuned for the row's scenario,
     :func:`~needle_gym.studies.tuning.setting_for_scenario`), which separates the filter's failures from FL's own
     at its curvature limit."""
-    rows = [Row(ORACLE), Row(ORACLE_CE, curvature_feedback=True)]
+    rows = [Row(ORACLE), Row(ORACLE_CE, curvature_feedback=True),
+            Row(ORACLE_BFL, curvature_feedback=True, controller="bounded-fl")]
     rows += [Row(f"{f} + FL", f) for f in filter_names]
     if curvature:
         rows += [Row(f"{f} +k' + FL", f, estimate_curvature=True) for f in filter_names]
@@ -115,8 +118,8 @@ def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
 
 def recommended_loop_rows(name: str = RECOMMENDED) -> list[Row]:
     """The loop rows of the recommended filter alone (on the scenarios the full rows do not cover): FL on
-    the true state (with the nominal and with the true k'), the filter + FL, with k' + FL, with k' + CE-FL and
-    with k' + CE-BFL (default Q and :data:`CONSISTENT`'s)."""
+    the true state (with the nominal and with the true k', the latter also under CE-BFL), the filter + FL, with
+    k' + FL, with k' + CE-FL and with k' + CE-BFL (default Q and :data:`CONSISTENT`'s)."""
     return [r for r in loop_rows([name]) if r.filter in (None, name)]
 
 
