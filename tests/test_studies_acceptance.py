@@ -150,7 +150,7 @@ def test_the_true_curvature_oracle_is_reported_beside_the_ce_fl_rows(tmp_path):
     crit = acceptance_criteria(*read_sweep(d))
     assert all(c.met is True for c in crit)  # 4 failures and 0.5 mm of the oracle excuse or fail nothing
     assert "perfect information): 0.4: 0.007 mm (0 failed), 2.4: 0.5 mm (4 failed)" in crit[6].what
-    assert "; CE-BFL fed them: 0.4: 0.1 mm, 2.4: nan mm" in crit[6].what
+    assert "; CE-BFL fed them: 0.4: 0.1 mm, 2.4: - mm" in crit[6].what  # (a missing cell: -)
     line = [c for c in crit if c.what.startswith("paper-table3: robust-ukf failures")][0]
     assert "(FL on the true state: 0; fed the true k' too: 5)" in line.what
     # without the row (an older sweep) the lines read as before
