@@ -171,3 +171,18 @@ def test_the_consistent_curvature_state_is_reported_beside(tmp_path):
     assert "; robust-ukf +k' Q x 0.01: 9, outside" in crit[1].what
     assert "with Q x 0.01 and CE-BFL 93 %)" in crit[4].what
     assert crit[-1].what.startswith(cb) and crit[-1].met is False and "k'/k = 0.4: 2" in crit[-1].what
+
+
+def test_the_readme_table_is_written_from_the_same_cells(tmp_path):
+    """summary.md (needle_gym.studies.sweep_summary): each situation's row from its cells, the noise jump's x error
+    after 30 s, failures counted beside the error, '-' where the sweep has no cell."""
+    off = {("noise-jump", "ukf"): dict(x_err_after30=0.123, mean_abs=0.999)}
+    loop = {("k'/k = 0.4", "ukf + FL"): dict(final_last10=0.35, failed=3),
+            ("paper-table3", "oracle (true state) + FL"): dict(failed=34)}
+    d = _sweep(tmp_path, off, loop)
+    write_acceptance(d)
+    rows = {r.split(" | ")[0][2:]: r for r in open(f"{d}/summary.md").read().splitlines() if r.startswith("| ")}
+    assert rows["noise-jump (x error after 30 s)"].split(" | ")[1] == "0.123 / - / 1 / 0.7"
+    assert rows["true k' = 0.4 k (radius 305 mm)"].split(" | ")[2] == "0.35 (3 failed) / 0.03 / 0.03 / 0.03"
+    assert rows["paper-table3 (curvature ±5 %)"].endswith("| 34 |")
+    assert rows["wide-start (x0 ~ N(-3, 1.5²) mm)"].split(" | ")[1:] == ["- / - / - / -"] * 2 + ["-"] * 2 + ["- |"]

@@ -245,7 +245,10 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
 
 
 def write_acceptance(directory: str = "results/curvature_sweep") -> str:
-    """Read the sweep's result files in ``directory`` and write ``directory/acceptance.md``; returns its text."""
+    """Read the sweep's result files in ``directory`` and write ``directory/acceptance.md`` and the README's table
+    ``directory/summary.md`` (:mod:`~needle_gym.studies.sweep_summary`); returns the text of acceptance.md."""
+    from .sweep_summary import summary_table
+
     offline, loop, meta = read_sweep(directory)
     if not offline and not loop:
         raise ValueError(f"directory must hold the sweep's sweep_offline.csv / sweep_loop.csv, got {directory!r}")
@@ -260,5 +263,9 @@ def write_acceptance(directory: str = "results/curvature_sweep") -> str:
             f"of one step's N-run mean.\n\n" + "\n".join(c.line() for c in crit) + "\n")
     if meta.get("cut"):
         text += f"\nCells cut by the sweep's time budget ({len(meta['cut'])}): " + "; ".join(meta["cut"]) + "\n"
+    summary = (f"# The curvature sweep, summarised ({runs} runs per cell)\n\nWritten by "
+               f"`needle_gym.studies.sweep_summary` from the files `acceptance.md` is written from.\n\n"
+               + summary_table(offline, loop))
     atomic_write(os.path.join(directory, "acceptance.md"), text)
+    atomic_write(os.path.join(directory, "summary.md"), summary)
     return text
