@@ -178,11 +178,12 @@ def test_the_readme_table_is_written_from_the_same_cells(tmp_path):
     after 30 s, failures counted beside the error, '-' where the sweep has no cell."""
     off = {("noise-jump", "ukf"): dict(x_err_after30=0.123, mean_abs=0.999)}
     loop = {("k'/k = 0.4", "ukf + FL"): dict(final_last10=0.35, failed=3),
+            ("k'/k = 0.4", "asvd-ukf + FL"): dict(failed=1),
             ("paper-table3", "oracle (true state) + FL"): dict(failed=34)}
     d = _sweep(tmp_path, off, loop)
     write_acceptance(d)
     rows = {r.split(" | ")[0][2:]: r for r in open(f"{d}/summary.md").read().splitlines() if r.startswith("| ")}
     assert rows["noise-jump (x error after 30 s)"].split(" | ")[1] == "0.123 / - / 1 / 0.7"
-    assert rows["true k' = 0.4 k (radius 305 mm)"].split(" | ")[2] == "0.35 (3 failed) / 0.03 / 0.03 / 0.03"
+    assert rows["true k' = 0.4 k (radius 305 mm)"].split(" | ")[2] == "0.35 (3 failed) / 0.03 (1 failed) / 0.03 / 0.03"
     assert rows["paper-table3 (curvature ±5 %)"].endswith("| 34 |")
     assert rows["wide-start (x0 ~ N(-3, 1.5²) mm)"].split(" | ")[1:] == ["- / - / - / -"] * 2 + ["-"] * 2 + ["- |"]
