@@ -10,4 +10,4 @@ def test_readme_quick_example_runs():
     scope: dict = {}
     exec(compile(block, "README.md", "exec"), scope)
     assert scope["info"]["state"].shape == (1024, 3)
-    assert scope["done"]
+    assert scope["done"] and scope["bfl"].u_max == 0.5
