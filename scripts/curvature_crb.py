@@ -78,7 +78,6 @@ def main(argv=None) -> int:
     md = (f"# The Cramér-Rao bound of log k' at t = {t_check:g} s along each drive's trajectories\n\n"
           f"{a.seeds} seeds {seeds.start}..{seeds.start + a.runs - 1}; runs alive at {t_check:g} s; "
           f"`needle_gym.studies.identifiability.curvature_crb`.\n\n" + markdown_table(rows, cols, heads) + "\n")
-    os.makedirs(a.out, exist_ok=True)
     atomic_write(os.path.join(a.out, "crb.md"), md)
     print(md)
     return 0

@@ -72,7 +72,6 @@ def main(argv=None) -> int:
             print(rows[-1], flush=True)
     heads = ["variant", "Q", "mean_abs_x_mm", "nees", "nees_in_band", "final_mm", "failed"]
     table = markdown_table(rows, heads)
-    os.makedirs(a.out, exist_ok=True)
     atomic_write(os.path.join(a.out, "q_tradeoff.md"),
                  f"# Q of {FILTER} +k' scaled ({a.runs} runs, validation seeds {seed}..{seed + a.runs - 1})\n\n"
                  f"Written by scripts/curvature_q_tradeoff.py. Offline rows: FL on the true state drives the needle; "

@@ -87,7 +87,6 @@ def main(argv=None) -> int:
           f"Offline, FL on the true state drives the needle; validation seeds {VALIDATION_SEEDS.start}.."
           f"{VALIDATION_SEEDS.start + a.runs - 1}; 'told the true variance': R x {jump[1]:g} from t = {jump[0]:g} s."
           f"\n\n" + markdown_table(rows, list(rows[0]), list(rows[0])) + "\n")
-    os.makedirs(a.out, exist_ok=True)
     atomic_write(os.path.join(a.out, "bound.md"), md)
     print(md)
     return 0
