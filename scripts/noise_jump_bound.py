@@ -16,10 +16,10 @@ import os
 
 import numpy as np
 
-from needle_gym.estimation import make_env_estimator
 from needle_gym.scenarios import get_scenario
 from needle_gym.seeds import VALIDATION_SEEDS
 from needle_gym.studies.estimation_study import oracle_rollout
+from needle_gym.studies.rollout import filter_offline
 from needle_gym.studies.store import atomic_write, markdown_table
 
 WINDOWS = ((30.0, 32.0), (32.0, 35.0), (35.0, 40.0), (40.0, 50.0), (50.0, None))
@@ -30,20 +30,16 @@ def x_errors(ro, name: str, options=None, curvature: bool = False, told_jump=Non
     (:func:`needle_gym.studies.rollout.filter_offline`); ``told_jump = (t0, factor)``: the filter's ``R`` is
     multiplied by ``factor`` before the update with the first frame at ``t >= t0`` (the plain filters only: an
     adaptive noise estimate would overwrite it)."""
-    R, T1 = ro.measurement.shape
-    est = make_env_estimator(name, ro.config, R, options, estimate_curvature=curvature)
-    est.reset_rows(np.arange(R))
-    x = np.empty((R, T1))
-    x[:, 0] = est.x[:, 0]
     switch = None if told_jump is None else int(np.ceil(told_jump[0] / ro.dt - 1e-9))
-    for k in range(T1 - 1):
-        if k + 1 == switch:
+
+    def tell(k, est):
+        if k == switch:
             est.filter.R = est.filter.R * told_jump[1]
-        est.step(ro.measurement[:, k + 1], ro.u[:, k])
-        x[:, k + 1] = est.x[:, 0]
-    if not np.isfinite(x).all():
+
+    out = filter_offline(ro, name, options, estimate_curvature=curvature, before_step=tell)
+    if out[2].any():
         raise RuntimeError(f"{name}: a filter diverged on the validation seeds; the windows would hide it")
-    return np.abs(x - ro.state[:, :, 0])
+    return np.abs(out[0][:, :, 0] - ro.state[:, :, 0])
 
 
 def main(argv=None) -> int:

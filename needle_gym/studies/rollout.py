@@ -210,7 +210,7 @@ def rollout(
 
 
 def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, estimate_curvature: bool = False,
-                   recorder: ConsistencyRecorder | None = None):
+                   recorder: ConsistencyRecorder | None = None, before_step=None):
     """Run a filter preset/object over the recorded measurements and inputs of ``ro``.
 
     Exactly what the env does in ``obs_mode="estimate"``: the filter starts from the scenario's nominal prior,
@@ -219,7 +219,9 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, e
     ``(estimate, estimate_var, diverged)`` with shapes ``(R, T+1, 3)``, ``(R, T+1, 3)``, ``(R,)``; with
     ``estimate_curvature=True`` (the filter also estimates ``k'``, MODEL.md §3.1) also ``curvature_estimate`` and
     ``curvature_estimate_sd`` (1/mm), ``(R, T+1)`` each: a 5-tuple.
-    A ``recorder`` (``ConsistencyRecorder(R, T+1)``) gets the NEES and NIS of every step.
+    A ``recorder`` (``ConsistencyRecorder(R, T+1)``) gets the NEES and NIS of every step. ``before_step(k, est)``,
+    if given, is called before the step that takes the frame ``k`` (``k = 1 .. T``) with the env estimator ``est``
+    (e.g. to tell its filter another ``R`` from some frame on: ``scripts/noise_jump_bound.py``).
     """
     R, T1 = ro.measurement.shape
     est = make_env_estimator(filter, ro.config, R, filter_options, estimate_curvature=estimate_curvature)
@@ -231,6 +233,8 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, e
     if kc is not None:
         kc[:, :, 0] = est.curvature_estimate, est.curvature_estimate_sd
     for k in range(T1 - 1):
+        if before_step is not None:
+            before_step(k + 1, est)
         est.step(ro.measurement[:, k + 1], ro.u[:, k])
         x[:, k + 1], var[:, k + 1] = est.x, np.diagonal(est.P, axis1=1, axis2=2)
         if kc is not None:
