@@ -31,15 +31,13 @@ from dataclasses import dataclass
 
 from .consistency import chi2_band
 from .store import atomic_write
-from .sweeps import BFL, CONSISTENT, ORACLE, ORACLE_BFL, ORACLE_CE, RECOMMENDED
+from .sweeps import BFL, CONSISTENT, CONSISTENT_BFL, ORACLE, ORACLE_BFL, ORACLE_CE, RECOMMENDED
 
 __all__ = ["Criterion", "acceptance_criteria", "read_sweep", "write_acceptance", "ROBUST", "REFERENCE"]
 
 ROBUST = RECOMMENDED  #: the recommended preset
 REFERENCE = "ukf"  #: the filter the issue's ratios compare with
 LOOP_ROWS = (f"{ROBUST} + FL", f"{ROBUST} +k' + FL", f"{ROBUST} +k' + CE-FL")
-BFL_ROW = BFL  # the same filter under the curvature-limit-aware FL (certainty equivalence)
-CONSISTENT_BFL_ROW = f"{CONSISTENT} + CE-BFL"  # its curvature state made consistent, under that FL
 RATIO_TARGET = 1.05  # paper-table3 / nominal: within 5 % of the UKF's mean |x error|
 CURVATURE_TARGET = (0.90, 1.0, 0.03)  # k_hat within 5 % in >= 90 % of runs; |gamma err| <= 1 deg; final |e| mm
 ROBUST_TARGET = 0.7  # noise-jump, outliers-dropouts: x error <= 0.7 x the UKF's
@@ -163,8 +161,8 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     frac, gamma, final_t = CURVATURE_TARGET
     k = _get(offline, cu, row, "curvature_within_5pct")
     kl = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "curvature_within_5pct")
-    kb = _get(loop, cu, BFL_ROW, "curvature_within_5pct")
-    kc = _get(loop, cu, CONSISTENT_BFL_ROW, "curvature_within_5pct")
+    kb = _get(loop, cu, BFL, "curvature_within_5pct")
+    kc = _get(loop, cu, CONSISTENT_BFL, "curvature_within_5pct")
     bfl_k = (f"; with CE-BFL {_f(100 * kb)} %" if math.isfinite(kb) else "") + (
         f"; with Q x 0.01 and CE-BFL {_f(100 * kc)} %" if math.isfinite(kc) else "")
     out.append(Criterion(f"{cu}: k_hat of {row} within 5 % of k' at t = 60 s in {_f(100 * k)} % of runs (offline; "
@@ -172,14 +170,14 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
                          _ok(k, frac, le=False)))
     g = _get(offline, cu, row, "gamma_abs_deg")
     gl = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "gamma_abs_deg")
-    gb = _get(loop, cu, BFL_ROW, "gamma_abs_deg")
+    gb = _get(loop, cu, BFL, "gamma_abs_deg")
     bfl_g = f"; with CE-BFL {_f(gb)} deg" if math.isfinite(gb) else ""
     out.append(Criterion(f"{cu}: mean |gamma err| of {row} over the last 50 s = {_f(g)} deg (offline; in the loop "
                          f"with CE-FL {_f(gl)} deg{bfl_g})", f"<= {gamma:g} deg", _ok(g, gamma)))
     ratios = meta.get("ratios") or sorted({float(v.split("=")[1]) for v, _ in loop if v.startswith("k'/k =")})
     finals = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} +k' + CE-FL", "final_last10")) for r in ratios]
     nominal_fl = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} + FL", "final_last10")) for r in ratios]
-    bfl_finals = [(r, _get(loop, f"k'/k = {r:g}", BFL_ROW, "final_last10")) for r in ratios]
+    bfl_finals = [(r, _get(loop, f"k'/k = {r:g}", BFL, "final_last10")) for r in ratios]
     oracle_ce = [(r, _get(loop, f"k'/k = {r:g}", ORACLE_CE, "final_last10"),
                   _get(loop, f"k'/k = {r:g}", ORACLE_CE, "failed")) for r in ratios]
     oracle_bfl = [(r, _get(loop, f"k'/k = {r:g}", ORACLE_BFL, "final_last10")) for r in ratios]
@@ -214,7 +212,7 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     out.append(_x_ratio(offline, loop, od, "mean_abs", ROBUST_TARGET, "mean |x err|"))
     variants = list(dict.fromkeys(v for v, _ in loop))
     bad, measured = [], []
-    bfl = [(v, _get(loop, v, BFL_ROW, "failed")) for v in variants if (v, BFL_ROW) in loop]
+    bfl = [(v, _get(loop, v, BFL, "failed")) for v in variants if (v, BFL) in loop]
     for v in variants:
         fl = [(r, _get(loop, v, r, "failed")) for r in LOOP_ROWS if (v, r) in loop]
         if not fl:
@@ -235,11 +233,11 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
                          f"without a failure" + (f" (failures on {', '.join(bad)})" if bad else "")
                          + (f"; not measured: {', '.join(missing)}" if missing else ""),
                          "no failure on any scenario", None if not measured else (not bad and not missing)))
-    out.append(_never_fails_beside(bfl, BFL_ROW, "the recommended filter under the curvature-limit-aware FL",
+    out.append(_never_fails_beside(bfl, BFL, "the recommended filter under the curvature-limit-aware FL",
                                    expected))
-    consistent = [(v, _get(loop, v, CONSISTENT_BFL_ROW, "failed")) for v in variants if (v, CONSISTENT_BFL_ROW) in loop]
+    consistent = [(v, _get(loop, v, CONSISTENT_BFL, "failed")) for v in variants if (v, CONSISTENT_BFL) in loop]
     if consistent:
-        out.append(_never_fails_beside(consistent, CONSISTENT_BFL_ROW, "its curvature state made consistent",
+        out.append(_never_fails_beside(consistent, CONSISTENT_BFL, "its curvature state made consistent",
                                        expected))
     return out
 

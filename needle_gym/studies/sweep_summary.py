@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import math
 
-from .sweeps import BFL, CONSISTENT, ORACLE, RECOMMENDED
+from .acceptance import _f, _get  # the acceptance summary's readers of a cell and its number format
+from .sweeps import BFL, CONSISTENT_BFL, ORACLE, RECOMMENDED
 
 __all__ = ["SITUATIONS", "summary_table"]
 
@@ -28,21 +29,9 @@ OFFLINE = ("ukf", "asvd-ukf", RECOMMENDED, f"{RECOMMENDED} +k'")
 LOOP = ("ukf + FL", "asvd-ukf + FL", f"{RECOMMENDED} + FL", f"{RECOMMENDED} +k' + CE-FL")
 
 
-def _num(cells, variant, row, key) -> float:
-    v = cells.get((variant, row), {}).get(key)
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def _fig(v: float) -> str:
-    return "-" if not math.isfinite(v) else f"{v:.3g}"
-
-
 def _loop(cells, variant, row) -> str:
-    v, failed = _num(cells, variant, row, "final_last10"), _num(cells, variant, row, "failed")
-    return _fig(v) + (f" ({failed:.0f} failed)" if math.isfinite(failed) and failed > 0 else "")
+    v, failed = _get(cells, variant, row, "final_last10"), _get(cells, variant, row, "failed")
+    return _f(v) + (f" ({failed:.0f} failed)" if math.isfinite(failed) and failed > 0 else "")
 
 
 def summary_table(offline: dict, loop: dict) -> str:
@@ -50,13 +39,13 @@ def summary_table(offline: dict, loop: dict) -> str:
     :func:`~needle_gym.studies.acceptance.read_sweep`."""
     head = ("| situation | offline mean abs x error (mm): " + " / ".join(OFFLINE)
             + " | in the loop, final abs e over the last 10 s (mm, failed runs): " + " / ".join(LOOP)
-            + f" | {BFL} | {CONSISTENT} + CE-BFL | {ORACLE}: failed runs |")
+            + f" | {BFL} | {CONSISTENT_BFL} | {ORACLE}: failed runs |")
     lines = [head, "|---|---|---|---|---|---|"]
     for variant, label in SITUATIONS:
         key = "x_err_after30" if variant == "noise-jump" else "mean_abs"
-        off = " / ".join(_fig(_num(offline, variant, r, key)) for r in OFFLINE)
+        off = " / ".join(_f(_get(offline, variant, r, key)) for r in OFFLINE)
         lp = " / ".join(_loop(loop, variant, r) for r in LOOP)
-        oracle = _num(loop, variant, ORACLE, "failed")
+        oracle = _get(loop, variant, ORACLE, "failed")
         lines.append(f"| {label} | {off} | {lp} | {_loop(loop, variant, BFL)} | "
-                     f"{_loop(loop, variant, f'{CONSISTENT} + CE-BFL')} | {_fig(oracle)} |")
+                     f"{_loop(loop, variant, CONSISTENT_BFL)} | {_f(oracle)} |")
     return "\n".join(lines) + "\n"

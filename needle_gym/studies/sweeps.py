@@ -38,7 +38,8 @@ from .rows import CONTROLLERS, Row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
 __all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE",
-           "ORACLE_CE", "ORACLE_BFL", "BFL", "CONSISTENT", "CONSISTENT_OPTIONS", "offline_rows",
+           "ORACLE_CE", "ORACLE_BFL", "BFL", "CONSISTENT", "CONSISTENT_BFL", "CONSISTENT_OPTIONS",
+           "offline_rows",
            "recommended_loop_rows", "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
 
 #: k'/k of the sweep (issue 10): radius of curvature 50-300 mm against the nominal 122 mm.
@@ -59,6 +60,7 @@ BFL = f"{RECOMMENDED} +k' + CE-BFL"
 #: ``+ CE-BFL`` in the loop (with CE-FL it fails at k'/k = 0.4, O17)
 CONSISTENT_OPTIONS = (("Q_scale", 0.01),)
 CONSISTENT = f"{RECOMMENDED} +k' Q x 0.01"
+CONSISTENT_BFL = f"{CONSISTENT} + CE-BFL"
 FINAL_WINDOW = 10.0  # s: the final tracking error is the mean |x - x_ref| over the last 10 s
 GAMMA_WINDOW = 50.0  # s: mean |gamma error| over the last 50 s
 CURVATURE_CHECK = (60.0, 0.05)  # the curvature estimate within 5 % of k' at t = 60 s
@@ -111,7 +113,7 @@ def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
         if RECOMMENDED in filter_names:
             rows.append(Row(BFL, RECOMMENDED, estimate_curvature=True, curvature_feedback=True,
                             controller="bounded-fl"))
-            rows.append(Row(f"{CONSISTENT} + CE-BFL", RECOMMENDED, filter_options=CONSISTENT_OPTIONS,
+            rows.append(Row(CONSISTENT_BFL, RECOMMENDED, filter_options=CONSISTENT_OPTIONS,
                             estimate_curvature=True, curvature_feedback=True, controller="bounded-fl"))
     return rows
 
