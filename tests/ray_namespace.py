@@ -1,11 +1,12 @@
 """A real Ray cluster for the tests, inside a network namespace of its own with only loopback (issue 12).
 
-:func:`run_in_cluster` runs, in a fresh ``unshare --net --pid --fork --mount-proc --kill-child`` namespace with
+:func:`run_all_in_cluster` runs, in a fresh ``unshare --net --pid --fork --mount-proc --kill-child`` namespace with
 ``ip link set lo up`` (so that Ray can neither listen on nor probe any address but 127.0.0.1):
 
 1. ``ray start --head --node-ip-address=127.0.0.1 --port=PORT --num-cpus=C --include-dashboard=false``,
 2. ``ray start --address=127.0.0.1:PORT --num-cpus=C`` for each further node,
-3. the Python driver ``script`` (it connects with ``ray.init(address=ADDRESS)``; ``RAY_ADDRESS`` is set too),
+3. the Python drivers, one after the other (each connects with ``ray.init(address=ADDRESS)``; ``RAY_ADDRESS`` is
+   set too),
 4. ``ray stop``; then the namespace ends (its pid 1 exits, the kernel ends whatever is left in it).
 
 Every node has its own ``HOME`` and ``--temp-dir`` under one temporary folder (removed afterwards), so that
@@ -24,7 +25,7 @@ import subprocess
 import sys
 import tempfile
 
-__all__ = ["PORT", "ADDRESS", "OBJECT_STORE_BYTES", "SKIP_REASON", "namespace_skip_reason", "run_in_cluster",
+__all__ = ["PORT", "ADDRESS", "OBJECT_STORE_BYTES", "SKIP_REASON", "namespace_skip_reason",
            "run_all_in_cluster", "register_driver", "run_registered"]
 
 PORT = 6379  # the namespace is fresh: nothing else listens in it
@@ -59,23 +60,17 @@ def namespace_skip_reason() -> str | None:
 SKIP_REASON = namespace_skip_reason()
 
 
-def run_in_cluster(script: str, *, nodes: int = 2, cpus_per_node: int = 1, timeout: float = 180,
-                   env: dict | None = None) -> subprocess.CompletedProcess:
-    """Run the Python ``script`` as the driver of a fresh ``nodes``-node Ray cluster (``cpus_per_node`` CPUs each)
-    inside its own loopback-only namespace; returns the driver's completed process (``stdout``, ``stderr`` as
-    text; ``returncode`` is the driver's, or 97 if a node did not start: its log is in ``stderr``).
-
-    ``env``: extra environment variables (of the nodes, hence of the workers, and of the driver); the repository
-    root is put first on ``PYTHONPATH`` so that the workers import this checkout. On ``timeout`` (s) the
-    namespace is ended and :class:`subprocess.TimeoutExpired` raised."""
-    return run_all_in_cluster([(script, env or {})], nodes=nodes, cpus_per_node=cpus_per_node, timeout=timeout)[0]
-
-
 def run_all_in_cluster(drivers, *, nodes: int = 2, cpus_per_node: int = 1,
                        timeout: float = 180) -> list[subprocess.CompletedProcess]:
-    """:func:`run_in_cluster` for several drivers ``[(script, env), ...]`` one after the other on ONE cluster
-    (starting Ray costs ~15 s); each gets its own completed process. The nodes get every driver's ``env`` (their
-    ``PYTHONPATH`` entries joined), each driver its own."""
+    """Run the Python drivers ``[(script, env), ...]`` one after the other on ONE fresh ``nodes``-node Ray cluster
+    (``cpus_per_node`` CPUs each; starting Ray costs ~15 s) inside its own loopback-only namespace; returns each
+    driver's completed process (``stdout``, ``stderr`` as text; ``returncode`` is the driver's, or 97 if a node did
+    not start: its log is in ``stderr``).
+
+    ``env``: a driver's extra environment variables. The nodes, hence the workers, get every driver's (their
+    ``PYTHONPATH`` entries joined), each driver its own; the repository root is put first on ``PYTHONPATH`` so that
+    the workers import this checkout. On ``timeout`` (s) the namespace is ended and
+    :class:`subprocess.TimeoutExpired` raised."""
     if int(nodes) < 1 or int(cpus_per_node) < 1:
         raise ValueError(f"nodes and cpus_per_node must be >= 1, got nodes={nodes!r}, cpus_per_node={cpus_per_node!r}")
     tmp = tempfile.mkdtemp(prefix="rayns.", dir="/tmp")  # short: Ray's unix sockets live under it
