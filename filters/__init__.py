@@ -3,7 +3,8 @@
 One :class:`SigmaPointFilter` covers the UKF, the SVD-UKF, the AUKF (Sage-Husa) and the adaptive SVD-UKF of
 Lou, Zhang & Liang (2022) through independent options (square root, adaptive factor, noise estimator: Sage-Husa
 or variational Bayes, and the outlier-robust update of :mod:`filters.robust`: NIS gate, Huber / Student-t weights);
-:class:`ExtendedKalmanFilter` is the baseline. Both run ``B`` filters at once on stacked arrays
+:class:`ExtendedKalmanFilter` is the baseline; :class:`MultipleModelEstimator` weighs a bank of them by their
+likelihoods (a parameter known to lie on a grid). Both run ``B`` filters at once on stacked arrays
 (``x (B, n)``, ``P (B, n, n)``) with batched model callables ``fx(X (B, k, n), u (B, 1, m)) -> (B, k, n)``
 and ``hx(X (B, k, n)) -> (B, k, p)``; their common state and methods are :class:`BatchFilter`'s, the quantities of
 the last update one :class:`Diagnostics`. :func:`make_filter` builds the named presets; :mod:`filters.kernel` is
@@ -16,6 +17,7 @@ from .base import BatchFilter, Diagnostics
 from .config import SigmaPointConfig
 from .ekf import ExtendedKalmanFilter, central_difference_jacobian
 from .errors import CholeskyError, FilterDivergedError, NonFiniteError
+from .multiple_model import MultipleModelEstimator
 from .presets import PAPER_DEFAULTS, list_filters, make_filter
 from .robust import gate_threshold, robust_weight
 from .sage_husa import fading_weight, sage_husa_update
@@ -27,6 +29,7 @@ __all__ = [
     "SigmaPointFilter",
     "SigmaPointConfig",
     "ExtendedKalmanFilter",
+    "MultipleModelEstimator",
     "BatchFilter",
     "Diagnostics",
     "make_filter",
