@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .validation import as_input, as_measurement, as_real
+from .validation import as_input, as_measurement, as_real, as_rows
 
 __all__ = ["MultipleModelEstimator"]
 
@@ -96,6 +96,20 @@ class MultipleModelEstimator:
         with np.errstate(invalid="ignore", divide="ignore"):
             lw = lw - (top + np.log(np.sum(np.exp(lw - top), axis=1, keepdims=True)))
         return np.where(np.isnan(lw).any(axis=1, keepdims=True) | np.isneginf(top), np.nan, lw)
+
+    def reset_runs(self, runs, x0, P0, log_prior) -> None:
+        """Restart ``runs`` (ints or a boolean mask over the ``B`` runs): their hypotheses' filters from ``x0``
+        ``(r * M, n)`` and ``P0`` ``(r * M, n, n)`` (run-major, as the filter's rows) and their weights from
+        ``log_prior`` ``(r, M)`` or ``(M,)`` (normalised here)."""
+        runs = as_rows(runs, self._B)
+        lp = as_real("log_prior", log_prior)
+        if lp.shape not in ((self._M,), (runs.size, self._M)):
+            raise ValueError(f"log_prior must have shape ({self._M},) or ({runs.size}, {self._M}), got {lp.shape}")
+        rows = (runs[:, None] * self._M + np.arange(self._M)).ravel()
+        self.filter.reset_rows(rows, x0, P0)
+        lw = np.array(self.log_weights)
+        lw[runs] = self._normalise(np.broadcast_to(lp, (runs.size, self._M)))
+        self.log_weights = lw
 
     def _rows(self, a: np.ndarray) -> np.ndarray:
         return np.repeat(a, self._M, axis=0)
