@@ -58,18 +58,17 @@ class MultipleModelEstimator:
         self.filter = filter
         self._M = int(n_models)
         self._B = int(total) // self._M
-        if log_prior is None:
-            lp = np.zeros((self._B, self._M))
-        else:
-            lp = as_real("log_prior", log_prior, copy=True)
-            if lp.shape not in ((self._M,), (self._B, self._M)):
-                raise ValueError(f"log_prior must have shape ({self._M},) or ({self._B}, {self._M}), got shape "
-                                 f"{lp.shape}")
-            if np.isnan(lp).any() or (lp == np.inf).any() or not (lp > -np.inf).any(axis=-1).all():
-                raise ValueError("log_prior must hold numbers < inf (-inf: a hypothesis ruled out), not NaN, with "
-                                 f"at least one finite entry per run; got log_prior={log_prior!r:.200}")
-            lp = np.broadcast_to(lp, (self._B, self._M)).copy()
-        self.log_weights = self._normalise(lp)
+        self.log_weights = self._log_prior(np.zeros(self._M) if log_prior is None else log_prior, self._B)
+
+    def _log_prior(self, log_prior, runs: int) -> np.ndarray:
+        """``log_prior`` ``(M,)`` or ``(runs, M)`` checked and normalised, as ``(runs, M)``."""
+        lp = as_real("log_prior", log_prior)
+        if lp.shape not in ((self._M,), (runs, self._M)):
+            raise ValueError(f"log_prior must have shape ({self._M},) or ({runs}, {self._M}), got shape {lp.shape}")
+        if np.isnan(lp).any() or (lp == np.inf).any() or not (lp > -np.inf).any(axis=-1).all():
+            raise ValueError("log_prior must hold numbers < inf (-inf: a hypothesis ruled out), not NaN, with at "
+                             f"least one finite entry per run; got log_prior={log_prior!r:.200}")
+        return self._normalise(np.broadcast_to(lp, (runs, self._M)))
 
     @property
     def batch_size(self) -> int:
@@ -102,13 +101,11 @@ class MultipleModelEstimator:
         ``(r * M, n)`` and ``P0`` ``(r * M, n, n)`` (run-major, as the filter's rows) and their weights from
         ``log_prior`` ``(r, M)`` or ``(M,)`` (normalised here)."""
         runs = as_rows(runs, self._B)
-        lp = as_real("log_prior", log_prior)
-        if lp.shape not in ((self._M,), (runs.size, self._M)):
-            raise ValueError(f"log_prior must have shape ({self._M},) or ({runs.size}, {self._M}), got {lp.shape}")
+        lp = self._log_prior(log_prior, runs.size)
         rows = (runs[:, None] * self._M + np.arange(self._M)).ravel()
         self.filter.reset_rows(rows, x0, P0)
         lw = np.array(self.log_weights)
-        lw[runs] = self._normalise(np.broadcast_to(lp, (runs.size, self._M)))
+        lw[runs] = lp
         self.log_weights = lw
 
     def _rows(self, a: np.ndarray) -> np.ndarray:
@@ -123,10 +120,11 @@ class MultipleModelEstimator:
         y, skip = as_measurement(y, self._B, self.filter.dim_z)
         self.filter.update(self._rows(y))
         ll = np.asarray(self.filter.diagnostics.log_likelihood, dtype=np.float64).reshape(self._B, self._M)
-        dead = np.isnan(ll) | np.asarray(self.filter.diverged).reshape(self._B, self._M)
-        if skip is not None:
+        dead = np.isnan(ll)
+        if skip is not None:  # no measurement: no likelihood, and nothing learnt
             ll = np.where(skip[:, None], 0.0, ll)
             dead &= ~skip[:, None]
+        dead |= np.asarray(self.filter.diverged).reshape(self._B, self._M)  # a failed member, measured or not
         self.log_weights = self._normalise(np.where(dead, -np.inf, self.log_weights + ll))
 
     def step(self, y, u=None) -> None:

@@ -125,12 +125,15 @@ def test_a_diverged_hypothesis_gets_weight_zero_and_a_run_without_any_is_diverge
     Y = simulate(rng, B, 1)
     est, Fs = bank(B, on_failure="mark")
     ok, _ = bank(1)
+    Y[0, 10] = np.nan  # the failure comes on a frame without a measurement
     for k in range(T):
         if k == 10:
             Fs[2] = np.nan  # run 0, hypothesis 2 diverges from here
             Fs[M:] = np.nan  # every hypothesis of run 1
         est.step(Y[:, k])
         ok.step(Y[:1, k])
+        if k == 10:  # at once out of the mixture, measured or not
+            assert est.weights[0, 2] == 0.0 and np.isfinite(est.x[0]).all()
     assert est.weights[0, 2] == 0.0
     assert np.isfinite(est.x[0]).all() and np.isfinite(est.P[0]).all()
     np.testing.assert_allclose(est.weights[0].sum(), 1.0)
@@ -155,6 +158,10 @@ def test_bad_arguments_are_refused_with_their_name():
         MultipleModelEstimator(f, 3, [0.0, np.nan, 0.0])
     with pytest.raises(ValueError, match="log_prior"):
         MultipleModelEstimator(f, 3, [-np.inf] * 3)
+    with pytest.raises(ValueError, match="log_prior"):
+        est.reset_runs([0], np.zeros((3, 2)), np.eye(2), [np.nan, 0.0, 0.0])
+    with pytest.raises(ValueError, match="rows"):
+        est.reset_runs([5], np.zeros((3, 2)), np.eye(2), np.zeros(3))
     with pytest.raises(ValueError, match="y must have shape"):
         est.update(np.zeros(6))
     with pytest.raises(ValueError, match="values"):
@@ -162,3 +169,20 @@ def test_bad_arguments_are_refused_with_their_name():
     gated, _ = bank_filter(2, gate=0.999)
     with pytest.raises(ValueError, match="gate"):
         MultipleModelEstimator(gated, 3)
+
+
+def test_reset_runs_restarts_only_those_runs_from_the_given_start():
+    rng = np.random.default_rng(11)
+    Y = simulate(rng, 3, 0)
+    est, _ = bank(3)
+    fresh, _ = bank(1, [0.0, -1.0, -2.0])
+    for k in range(10):
+        est.step(Y[:, k])
+    others = est.weights[[0, 2]].copy()
+    est.reset_runs([1], np.tile(X0, (len(A), 1)), np.tile(P0, (len(A), 1, 1)), [0.0, -1.0, -2.0])
+    np.testing.assert_array_equal(est.weights[[0, 2]], others)
+    for k in range(10, T):  # run 1 from here on is a new bank on the frames from here on
+        est.step(Y[:, k])
+        fresh.step(Y[1:2, k])
+    np.testing.assert_allclose(est.weights[1], fresh.weights[0], rtol=1e-12)
+    np.testing.assert_allclose(est.x[1], fresh.x[0], rtol=1e-12)
