@@ -36,7 +36,7 @@ class MultipleModelEstimator:
 
     Parameters
     ----------
-    filter : a batched filter of the package (or any object with ``batch_size``, ``dim_x``, ``x``, ``P``,
+    filter : a batched filter of the package (or any object with ``batch_size``, ``dim_x``, ``dim_z``, ``x``, ``P``,
         ``diverged``, ``predict(u)``, ``update(y)`` and ``diagnostics.log_likelihood``) with
         ``batch_size = B * n_models`` rows, run-major.
     n_models : ``M >= 1``, the hypotheses per run.

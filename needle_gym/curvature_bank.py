@@ -28,7 +28,8 @@ __all__ = ["curvature_bank"]
 def _check(n_models, half_width, filter):
     if isinstance(n_models, bool) or not isinstance(n_models, (int, np.integer)) or n_models < 2:
         raise ValueError(f"n_models must be an int >= 2 (grid points), got n_models={n_models!r}")
-    if not (isinstance(half_width, (int, float)) and np.isfinite(half_width) and half_width > 0):
+    number = isinstance(half_width, (int, float)) and not isinstance(half_width, bool)
+    if not (number and np.isfinite(half_width) and half_width > 0):
         raise ValueError(f"half_width must be a finite number > 0 (prior sd), got half_width={half_width!r}")
     if filter not in list_filters() or filter == "ekf":
         allowed = [f for f in list_filters() if f != "ekf"]

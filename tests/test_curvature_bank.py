@@ -91,6 +91,8 @@ def test_bad_arguments_name_themselves():
         curvature_bank(1)
     with pytest.raises(ValueError, match="half_width"):
         curvature_bank(5, 0.0)
+    with pytest.raises(ValueError, match="half_width"):
+        curvature_bank(5, True)
     with pytest.raises(ValueError, match="filter must be a sigma-point preset"):
         curvature_bank(5, 2.0, "ekf")
     with pytest.raises(ValueError, match="gate"):  # robust-ukf gates: a gated update has no likelihood
