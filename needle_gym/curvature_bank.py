@@ -12,7 +12,8 @@ covariance.
 For a linear-Gaussian model such a bank is the exact posterior over the grid; here each member is a sigma-point
 filter of a model whose only strongly nonlinear parameter is held fixed, so the bank takes the one approximation
 the augmented UKF makes in ``log k'`` out (the rest of the state is as nonlinear as before). It is a yardstick
-for the augmented filter, not a preset: it costs ``n_models`` filters per run.
+for the augmented filter, not a preset: it costs ``n_models`` filters per run. Like any factory that is a closure,
+it runs in-process (single env, the native vector env, the studies), not in the subprocesses of an async vector env.
 """
 
 from __future__ import annotations
