@@ -99,6 +99,13 @@ def filter_prior(config, options: dict | None = None, estimate_curvature: bool =
     return mean + np.append(off, 0.0)[:4], P0, Q, sc.noise.R, opts
 
 
+def _kappa(log_kappa: np.ndarray) -> np.ndarray:
+    """``exp(log k')``; ``inf`` without a warning where a diverged curvature state has run past exp's range (the
+    value the studies count as an invalid ``k_hat``: ``Rollout.curvature_fallback``, the sweep's ``k_hat_invalid``)."""
+    with np.errstate(over="ignore"):
+        return np.exp(log_kappa)
+
+
 class EnvEstimator:
     """``batch_size`` filters of one kind for the envs of a (vector) env, with per-env resets."""
 
@@ -164,13 +171,15 @@ class EnvEstimator:
 
     @property
     def curvature_estimate(self) -> np.ndarray:
-        """``(B,)`` ``k_hat = exp(log k')`` in 1/mm (``estimate_curvature`` only)."""
-        return np.exp(self.filter.x[:, 3])
+        """``(B,)`` ``k_hat = exp(log k')`` in 1/mm (``estimate_curvature`` only; inf for a curvature state that
+        has run off, :func:`_kappa`)."""
+        return _kappa(self.filter.x[:, 3])
 
     @property
     def curvature_estimate_sd(self) -> np.ndarray:
         """``(B,)`` sd of ``k_hat`` in 1/mm, to first order ``k_hat sqrt(P[3, 3])`` (``estimate_curvature`` only)."""
-        return np.exp(self.filter.x[:, 3]) * np.sqrt(np.maximum(self.filter.P[:, 3, 3], 0.0))
+        with np.errstate(invalid="ignore"):  # (inf * 0: NaN, as undefined as it is)
+            return _kappa(self.filter.x[:, 3]) * np.sqrt(np.maximum(self.filter.P[:, 3, 3], 0.0))
 
     @property
     def diverged(self) -> np.ndarray:
@@ -196,7 +205,7 @@ class EnvEstimator:
         ``sd_gamma``), the layout of :func:`controllers.observation.observation_names`."""
         x = self.filter.x
         if self.estimate_curvature:
-            k = np.exp(x[:, 3:])
+            k = _kappa(x[:, 3:])
             out = np.concatenate([x[:, :3], k], axis=1)
             if include_cov:
                 sd = np.sqrt(np.maximum(np.diagonal(self.filter.P, axis1=1, axis2=2), 0.0))

@@ -358,3 +358,20 @@ def test_rollout_gives_the_controller_the_nominal_where_the_curvature_estimate_i
     np.testing.assert_array_equal(ro.curvature_fallback, [False, True, True])
     assert all(np.all(c[1:] == ro.config.scenario.kappa) for c in seen)
     np.testing.assert_array_equal(ro.state[0], ref.state[0])
+
+
+def test_a_curvature_state_that_has_run_off_reads_as_an_infinite_curvature_without_a_warning():
+    # the paper's adaptive factor can drive log k' far out (MODEL.md O17); the env then reports k_hat = inf, the
+    # value rollout's curvature_fallback and the sweep's k_hat_invalid count (the package's RuntimeWarnings are
+    # errors in this suite)
+    from needle_gym.estimation import make_env_estimator
+
+    est = make_env_estimator("ukf", NeedleSteeringVectorEnv(2).config, 2, estimate_curvature=True)
+    x = np.array(est.filter.x)
+    x[1, 3] = 1000.0
+    est.filter.x = x
+    k = est.curvature_estimate
+    assert k[0] == pytest.approx(K_NOMINAL) and k[1] == np.inf
+    assert not np.isfinite(est.curvature_estimate_sd[1])
+    obs = est.observation(False)
+    assert obs[0, 3] == pytest.approx(K_NOMINAL) and np.isfinite(obs[1, 3])  # clipped to the observation bound
