@@ -17,7 +17,6 @@ The metrics are the sweep's (:mod:`needle_gym.studies.sweeps`); validation seeds
 
 from __future__ import annotations
 
-import argparse
 import os
 
 import numpy as np
@@ -25,9 +24,10 @@ import numpy as np
 from controllers import FeedbackLinearization
 from needle_gym.curvature_bank import curvature_bank
 from needle_gym.scenarios import get_scenario
-from needle_gym.seeds import TEST_SEEDS, VALIDATION_SEEDS
-from needle_gym.studies.metrics import summarize_runs
-from needle_gym.studies.rollout import filter_offline, rollout
+from needle_gym.studies.closed_loop import closed_loop_cell
+from needle_gym.studies.estimation_study import estimation_cell
+from needle_gym.studies.rollout import rollout
+from needle_gym.studies.script_args import parse_seeded_args
 from needle_gym.studies.store import atomic_write, markdown_table
 from needle_gym.studies.sweeps import _estimate_metrics, _loop_metrics, mismatch_scenario
 
@@ -38,41 +38,31 @@ def _filter(spec):
     return curvature_bank() if spec is None else spec
 
 
-def _row(mode, scenario, name, per_run, extra, failed):
-    s = summarize_runs(per_run, failed)
+def _row(mode, scenario, name, s):
     return {"mode": mode, "scenario": scenario, "filter": name, "runs": s["runs"], "failed": s["failed"],
-            "final": s.get("final_last10", np.nan), "within": extra.get("curvature_within_5pct", np.nan),
+            "final": s.get("final_last10", np.nan), "within": s.get("curvature_within_5pct", np.nan),
             "gamma": s["gamma_abs_deg"]}
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=200)
-    ap.add_argument("--ratios", type=float, nargs="*", default=[0.4, 1.0, 2.4])
-    ap.add_argument("--seeds", choices=("validation", "test"), default="validation")
-    ap.add_argument("--out", default="results/curvature_bank")
-    a = ap.parse_args(argv)
-    seeds = VALIDATION_SEEDS if a.seeds == "validation" else TEST_SEEDS
-    if not 1 <= a.runs <= len(seeds):
-        ap.error(f"--runs must be in 1..{len(seeds)} ({a.seeds} seeds), got {a.runs}")
-    bad = [r for r in a.ratios if not (np.isfinite(r) and r > 0)]
-    if bad:
-        ap.error(f"--ratios must be finite k'/k > 0, got {bad}")
+    a, seeds = parse_seeded_args(argv, description=__doc__.splitlines()[0], out="results/curvature_bank",
+                                 ratios=(0.4, 1.0, 2.4))
     unknown = get_scenario("curvature-unknown")
     rows = []
     drive = rollout(FeedbackLinearization(), scenario=unknown, n_runs=a.runs, seed=seeds.start)
+
+    def metrics(est, failed, k_hat):  # the sweep's estimation metrics (k_hat at 60 s, gamma error) on this drive
+        return _estimate_metrics(est, drive, failed, k_hat)
+
     for name, spec in FILTERS.items():
-        est, _, diverged, k_hat, _ = filter_offline(drive, _filter(spec), estimate_curvature=True)
-        per_run, extra = _estimate_metrics(est, drive, diverged, k_hat)
-        rows.append(_row("offline", unknown.name, name, per_run, extra, diverged))
+        s, _ = estimation_cell(drive, _filter(spec), metrics=metrics, estimate_curvature=True)
+        rows.append(_row("offline", unknown.name, name, s))
         print(rows[-1], flush=True)
     for sc in [mismatch_scenario(r) for r in a.ratios] + [unknown]:
         for name, spec in FILTERS.items():
-            ro = rollout(FeedbackLinearization(), scenario=sc, n_runs=a.runs, seed=seeds.start, filter=_filter(spec),
-                         estimate_curvature=True, curvature_feedback=True)
-            failed = ro.terminated | ~np.isfinite(ro.estimate).all(axis=(1, 2))
-            per_run, extra = _loop_metrics(ro, failed)
-            rows.append(_row("CE-FL", sc.name, name, per_run, extra, failed))
+            s, _ = closed_loop_cell(FeedbackLinearization(), sc, _filter(spec), a.runs, seeds.start,
+                                    metrics=_loop_metrics, estimate_curvature=True, curvature_feedback=True)
+            rows.append(_row("CE-FL", sc.name, name, s))
             print(rows[-1], flush=True)
     cols = ["mode", "scenario", "filter", "runs", "failed", "final", "within", "gamma"]
     heads = ["mode", "scenario", "filter", "runs", "failed", "final abs err, last 10 s (mm)",

@@ -13,17 +13,16 @@ has (offline on the frames of FL on the true state for the first row).
 
 from __future__ import annotations
 
-import argparse
 import os
 
 import numpy as np
 from scipy.stats import norm
 
 from needle_gym.scenarios import get_scenario
-from needle_gym.seeds import TEST_SEEDS, VALIDATION_SEEDS
 from needle_gym.studies.identifiability import curvature_crb
 from needle_gym.studies.rollout import filter_offline, rollout
 from needle_gym.studies.rows import Row
+from needle_gym.studies.script_args import parse_seeded_args
 from needle_gym.studies.store import atomic_write, markdown_table
 from needle_gym.studies.sweeps import CURVATURE_CHECK, mismatch_scenario
 
@@ -39,18 +38,7 @@ def _within(k_hat, k_true, tol):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=200)
-    ap.add_argument("--ratios", type=float, nargs="*", default=[])
-    ap.add_argument("--seeds", choices=("validation", "test"), default="validation")
-    ap.add_argument("--out", default="results/curvature_crb")
-    a = ap.parse_args(argv)
-    seeds = VALIDATION_SEEDS if a.seeds == "validation" else TEST_SEEDS
-    if not 1 <= a.runs <= len(seeds):
-        ap.error(f"--runs must be in 1..{len(seeds)} ({a.seeds} seeds), got {a.runs}")
-    bad = [r for r in a.ratios if not (np.isfinite(r) and r > 0)]
-    if bad:
-        ap.error(f"--ratios must be finite k'/k > 0, got {bad}")
+    a, seeds = parse_seeded_args(argv, description=__doc__.splitlines()[0], out="results/curvature_crb")
     t_check, tol = CURVATURE_CHECK
     scenarios = [get_scenario("curvature-unknown")] + [mismatch_scenario(r) for r in a.ratios]
     rows = []
