@@ -178,8 +178,7 @@ class EnvEstimator:
     @property
     def curvature_estimate_sd(self) -> np.ndarray:
         """``(B,)`` sd of ``k_hat`` in 1/mm, to first order ``k_hat sqrt(P[3, 3])`` (``estimate_curvature`` only)."""
-        with np.errstate(invalid="ignore"):  # (inf * 0: NaN, as undefined as it is)
-            return _kappa(self.filter.x[:, 3]) * np.sqrt(np.maximum(self.filter.P[:, 3, 3], 0.0))
+        return _kappa(self.filter.x[:, 3]) * np.sqrt(np.maximum(self.filter.P[:, 3, 3], 0.0))
 
     @property
     def diverged(self) -> np.ndarray:
