@@ -358,6 +358,9 @@ def test_rollout_gives_the_controller_the_nominal_where_the_curvature_estimate_i
     np.testing.assert_array_equal(ro.curvature_fallback, [False, True, True])
     assert all(np.all(c[1:] == ro.config.scenario.kappa) for c in seen)
     np.testing.assert_array_equal(ro.state[0], ref.state[0])
+    # the studies count those runs as failed (their estimates stay finite), as filter_offline does offline
+    np.testing.assert_array_equal(ro.filter_failed, [False, True, True])
+    assert np.all(np.isfinite(ro.estimate)) and not ro.terminated.any()
 
 
 def test_a_curvature_state_that_has_run_off_reads_as_an_infinite_curvature_without_a_warning():

@@ -68,6 +68,28 @@ def test_closed_loop_cell_counts_failures():
     assert abs(s["track_rmse"] / oracle["track_rmse"] - 1.0) < 0.01 and s["track_final"] < 0.2
 
 
+def test_a_run_whose_filter_failed_in_the_loop_counts_as_failed():
+    """A filter row that fails is marked diverged and frozen: its estimate stays finite and the controller goes on
+    with it. The study counts such a run as failed, as offline (MODEL.md O16), and leaves it out of the errors."""
+    import filters
+
+    def breaks_past(limit):  # a user's filter whose measurement model is NaN for x > limit: its update fails there
+        def factory(fx, hx, x0, P0, Q, R, **opts):
+            def hx_bad(x):
+                z = hx(x)
+                return np.where(x[..., :1] > limit, np.nan, z)
+            return filters.make_filter("ukf", fx, hx_bad, x0, P0, Q, R, on_failure="mark", **opts)
+        return factory
+
+    kw = dict(max_time=20.0)
+    ok, _ = closed_loop_cell(FeedbackLinearization(), "nominal", breaks_past(np.inf), 3, 0, **kw)
+    s, ro = closed_loop_cell(FeedbackLinearization(), "nominal", breaks_past(-2.0), 3, 0, **kw)
+    assert ok["failed"] == 0 and not ro.terminated.any() and np.all(np.isfinite(ro.estimate))  # x starts at -3
+    assert np.ptp(ro.estimate[:, -20:, 0], axis=1).max() == 0.0  # frozen where it reached -2 mm
+    assert s["failed"] == s["diverged"] == 3 and s["terminated"] == 0
+    assert ro.filter_failed.all() and np.isnan(s["est_mean_abs"])  # no run left to score
+
+
 def test_paper_study_writes_every_table_and_figure_and_resumes(tmp_path):
     from needle_gym.studies.paper import run_paper_study
 

@@ -39,7 +39,7 @@ TUNED_ROWS = {name: _Row(name, "asvd-ukf", controller=kind)
                                  ("asvd-ukf + MPC", "mpc"))}
 CONSISTENCY_SCENARIO = "paper-table3"  # the scenario of consistency.png
 SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
-_SETTINGS_VERSION = 2  # 2: the cells hold the consistency figures (NEES, NIS)
+_SETTINGS_VERSION = 3  # 2: the cells hold the consistency figures (NEES, NIS); 3: a filter that failed fails the run
 
 
 def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *, metrics=None, **env_kwargs):
@@ -97,10 +97,11 @@ def _row_def(row, scenario=None) -> tuple:
 
 
 def _diverged(ro) -> np.ndarray:
-    """``(R,)``: the in-loop filter's estimate became non-finite (all False for true-state feedback)."""
-    if ro.estimate is None:
+    """``(R,)``: the in-loop filter failed (``Rollout.filter_failed``: a row it marked diverged, an estimate that
+    is not finite, an invalid ``k_hat``); all False for true-state feedback."""
+    if ro.filter_failed is None:
         return np.zeros(ro.state.shape[0], dtype=bool)
-    return ~np.all(np.isfinite(ro.estimate), axis=(1, 2))
+    return ro.filter_failed
 
 
 def _cell_job(ctrl, scenario, filt, n_runs, seed, kw, figures):
@@ -116,9 +117,9 @@ def _figure_job(ctrl, scenario, filt, n_runs, seed, kw):
 
 def _figure_data(ro) -> dict:
     """What the figures draw of a row's rollout: the RMS tracking error against depth, run 0's path, the NEES."""
-    ok = ~ro.terminated
+    ok = ~(ro.terminated | _diverged(ro))  # the runs the tables keep
     e = ro.state[ok, :, 0] - ro.x_ref[ok, :]
-    nees = None if ro.nees is None else (ro.nees[ok & ~_diverged(ro)], ro.nees_dof)
+    nees = None if ro.nees is None else (ro.nees[ok], ro.nees_dof)
     return dict(curve=(ro.depth[ok].mean(axis=0), np.sqrt(np.mean(e**2, axis=0))),
                 path=(ro.state[0, :, 0], ro.lateral[0], ro.depth[0]), nees=nees, t=ro.t)
 

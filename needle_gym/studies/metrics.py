@@ -8,8 +8,9 @@ Definitions (every table of the project uses these; ``e_k`` is the error at cont
 * tracking error: ``e_k = x_k - x_ref_k`` over ``k = 1 .. T``; per run: **RMSE**, **final** ``|e_T|``,
   **settling time** — the first time after which ``|e_k|`` stays within ``band`` mm (``inf`` if never);
 * control effort: per run the RMS rotation speed ``sqrt(mean u_k^2)`` (rad/s);
-* failure: a run fails if it leaves the safe region (terminated) or its filter diverged (non-finite or
-  Cholesky failure); the **failure rate** is the fraction of runs that fail.
+* failure: a run fails if it leaves the safe region (terminated) or its filter failed at some step (a row it
+  marked diverged, e.g. on a Cholesky failure, an estimate that is not finite, or a curvature estimate that is
+  not a finite number > 0); the **failure rate** is the fraction of runs that fail.
 
 Over runs: the mean of the per-run values with a Student-t 95 % interval (``mean +/- t_{0.975, n-1} s/sqrt(n)``);
 rates with a Wilson 95 % interval. A settling time of ``inf`` makes the mean ``inf``; the median is also given.

@@ -20,7 +20,13 @@ from ..estimation import make_env_estimator
 from ..vector_env import NeedleSteeringVectorEnv
 from .consistency import ConsistencyRecorder
 
-__all__ = ["Rollout", "rollout", "filter_offline"]
+__all__ = ["Rollout", "rollout", "filter_offline", "curvature_invalid"]
+
+
+def curvature_invalid(k_hat) -> np.ndarray:
+    """Where a curvature estimate is not a finite number > 0 (a curvature state that diverged or ran off): the
+    runs a study counts as failed, and where certainty equivalence gives the controller the nominal k."""
+    return ~(np.isfinite(k_hat) & (k_hat > 0))
 
 
 @dataclass
@@ -43,6 +49,10 @@ class Rollout:
             (1/mm), ``(R, T+1)`` (else None).
         curvature_fallback: with ``curvature_feedback`` and a filter, ``(R,)``: the runs whose curvature estimate
             was ever not a finite number > 0 (a diverged filter); the controller got the scenario's nominal k there.
+        filter_failed: with a filter in the loop, ``(R,)``: the runs whose filter failed at some step — a row it
+            marked ``diverged`` (and froze: its estimate stays finite), an estimate that is not finite or, with
+            ``estimate_curvature``, a ``k_hat`` that is not a finite number > 0 (:func:`curvature_invalid`); the
+            rule :func:`filter_offline` applies to its ``diverged`` (None for true-state feedback).
         nees, nis: the in-loop filter's NEES and NIS per run and step ``(R, T+1)`` (NaN at k = 0 and where
             undefined; :mod:`~needle_gym.studies.consistency`), their dof ``nees_dof``/``nis_dof`` (None for
             true-state feedback).
@@ -68,6 +78,7 @@ class Rollout:
     nis: np.ndarray | None = None
     nees_dof: int | None = None
     nis_dof: int | None = None
+    filter_failed: np.ndarray | None = None
 
     @property
     def dt(self) -> float:
@@ -176,13 +187,14 @@ def rollout(
 
     record(0, info)
     fallback = np.zeros(R, dtype=bool)
+    failed = np.zeros(R, dtype=bool) if in_loop else None
     bar = _progress(steps, progress, f"rollout {cfg.scenario.name} x{R}")
     for k in range(steps):
         states = info["estimate"] if in_loop else info["state"]
         k_hat = None
         if curvature_feedback and in_loop:  # a diverged row's k_hat may be NaN or 0: the controller gets the nominal
             k_hat = info["curvature_estimate"]
-            bad = ~(np.isfinite(k_hat) & (k_hat > 0))
+            bad = curvature_invalid(k_hat)
             if bad.any():
                 fallback |= bad
                 k_hat = np.where(bad, cfg.scenario.kappa, k_hat)
@@ -195,6 +207,8 @@ def rollout(
         record(k + 1, info)
         if cons is not None:
             cons.record_estimator(k + 1, info["state"], info["curvature"], env.estimator)
+        if in_loop:  # before an autoreset clears the row's mark (a run that terminates has failed anyway)
+            failed |= env.estimator.diverged
         alive[:, k + 1] = alive[:, k] & ~terminated
         terminated |= term
         if bar is not None:
@@ -205,6 +219,11 @@ def rollout(
         rec["curvature_fallback"] = fallback
     if cons is not None:
         rec.update(nees=cons.nees, nis=cons.nis, nees_dof=cons.dim_x, nis_dof=cons.dim_z)
+    if in_loop:
+        failed |= ~np.all(np.isfinite(rec["estimate"]), axis=(1, 2))
+        if estimate_curvature:
+            failed |= curvature_invalid(rec["curvature_estimate"]).any(axis=1)
+        rec["filter_failed"] = failed
     return Rollout(config=cfg, seed=seed, estimate=rec.pop("estimate", None),
                    estimate_var=rec.pop("estimate_var", None), alive=alive, terminated=terminated, **rec)
 
@@ -243,7 +262,7 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, e
             recorder.record_estimator(k + 1, ro.state[:, k + 1], ro.curvature[:, k], est)
     diverged = ~np.all(np.isfinite(x), axis=(1, 2)) | est.diverged
     if kc is not None:
-        return x, var, diverged | ~np.all(np.isfinite(kc[0]), axis=1), kc[0], kc[1]
+        return x, var, diverged | curvature_invalid(kc[0]).any(axis=1), kc[0], kc[1]
     return x, var, diverged
 
 
