@@ -18,8 +18,12 @@ Guards (``R`` must stay positive definite):
     clamp ``R_k`` to ``[R_min, R_max]`` (defaults ``0.01 R_0`` and ``100 R_0``); for ``p > 1`` the
     eigenvalues of ``R_k`` are clamped to ``[min eig R_min, max eig R_max]``.
 ``guard="fallback"``
-    ``R_k = (1 - d_k) R_(k-1)`` where the bracket ``e e^T - P_zz`` is negative (``p > 1``: has a negative
-    eigenvalue); then floored at ``R_min`` (the fallback alone gives ``R_0 = 0`` at ``k = 0``).
+    ``R_k = (1 - d_k) R_(k-1)`` where the bracket ``e e^T - P_zz`` is negative, i.e. the data term is kept only
+    where it is positive: ``R_k = (1 - d_k) R_(k-1) + d_k [e e^T - P_zz]_+``; then floored at ``R_min`` (the
+    fallback alone gives ``R_0 = 0`` at ``k = 0``). For ``p > 1``, ``[M]_+`` is the positive semidefinite part
+    of ``M`` (its negative eigenvalues set to 0), which is the scalar rule for ``p = 1``. Dropping the whole
+    bracket whenever it has a negative eigenvalue would drop it always: ``e e^T`` has rank one, so ``e e^T -
+    P_zz`` has ``p - 1`` negative eigenvalues for every residual, and ``R`` would decay to the floor.
 
 Estimating the mean ``r`` is nearly unobservable here (``y = x + r``: a constant ``r`` looks like an offset
 in ``x``), so it is off by default (``estimate_mean=False``, ``r = 0``).
@@ -47,11 +51,13 @@ def _eig_clip(R: np.ndarray, lo: np.ndarray | None, hi: np.ndarray | None) -> np
     return (V * w[:, None, :]) @ V.swapaxes(-1, -2)
 
 
-def _negative_definite_part(M: np.ndarray) -> np.ndarray:
-    """``(B,)``: the symmetric ``M`` has an eigenvalue < 0 (False for rows with NaN/inf, left to the caller)."""
+def _psd_part(M: np.ndarray) -> np.ndarray:
+    """The positive semidefinite part of the symmetric ``(B, p, p)`` ``M`` (its negative eigenvalues set to 0);
+    rows with NaN/inf stay as they are, for the caller to report."""
     ok = np.isfinite(M).all(axis=(1, 2))
-    out = np.zeros(M.shape[0], dtype=bool)
-    out[ok] = (np.linalg.eigvalsh(M[ok]) < 0.0).any(axis=-1)
+    out = M.copy()
+    lo = np.zeros((int(ok.sum()),))
+    out[ok] = _eig_clip(0.5 * (M[ok] + M[ok].swapaxes(-1, -2)), lo, None)
     return out
 
 
@@ -103,9 +109,10 @@ def sage_husa_update(
         if one:
             neg = bracket < 0.0
             step = 0.0 if neg else step
+        elif scalar:
+            step = np.where(bracket < 0.0, 0.0, step)
         else:
-            neg = bracket < 0.0 if scalar else _negative_definite_part(bracket)[:, None, None]
-            step = np.where(neg, 0.0, step)
+            step = d3 * _psd_part(bracket)
     Rn = R * (1.0 - d3) + step
     hi = R_hi if guard == "clamp" else None
     if scalar:

@@ -195,3 +195,38 @@ def test_sage_husa_update_matrix_form():
         np.testing.assert_allclose(Rn, expect, rtol=1e-12)
     assert np.all(np.linalg.eigvalsh(Rn) >= 0.005 - 1e-15)
     assert r is None and np.array_equal(e, resid)
+
+
+@pytest.mark.parametrize("guard", ["clamp", "fallback"])
+def test_sage_husa_with_two_measurements_converges_to_the_true_R(guard):
+    # p = 2 on a linear model with a known R (4 x R0): e e^T - P_zz has rank-one data and so a negative eigenvalue
+    # at every step; a fallback that dropped the bracket for it would decay R to its floor 0.01 R0
+    rng = np.random.default_rng(0)
+    B, T, n = 200, 300, 2
+    R0, R_true = 0.25 * np.eye(n), np.eye(n)
+    f = make_filter("aukf", lambda X, u: 0.95 * X, lambda X: X, np.zeros((B, n)), np.eye(n), 0.01 * np.eye(n), R0,
+                    guard=guard)
+    x = np.zeros((B, n))
+    for _ in range(T):
+        x = 0.95 * x + rng.normal(size=(B, n)) * 0.1
+        f.step(x + rng.normal(size=(B, n)) @ np.linalg.cholesky(R_true).T)
+    R = f.R.mean(axis=0)
+    assert np.all(np.abs(np.diag(R) - 1.0) < 0.1) and abs(R[0, 1]) < 0.05
+
+
+def test_sage_husa_fallback_keeps_the_positive_part_of_the_bracket():
+    # the fallback's step for p > 1 is d [e e^T - P_zz]_+, built here from its eigen-decomposition by hand
+    rng = np.random.default_rng(1)
+    B, p = 6, 3
+    R = np.broadcast_to(np.eye(p) * 0.5, (B, p, p)).copy()
+    resid = rng.normal(size=(B, p))
+    A = rng.normal(size=(B, p, p))
+    Pzz = A @ A.swapaxes(1, 2) * 0.1 + 0.01 * np.eye(p)
+    d = np.full(B, 0.2)
+    Rn, _, _ = sage_husa_update(R, None, resid, Pzz, d, guard="fallback", R_lo=np.eye(p) * 1e-9, R_hi=None,
+                                R_lo_eig=np.full(B, 1e-9))
+    for i in range(B):
+        w, V = np.linalg.eigh(np.outer(resid[i], resid[i]) - Pzz[i])
+        assert (w < 0).sum() >= p - 1
+        expect = 0.8 * R[i] + 0.2 * (V * np.maximum(w, 0.0)) @ V.T
+        np.testing.assert_allclose(Rn[i], expect, rtol=1e-12, atol=1e-14)
