@@ -150,7 +150,8 @@ def as_measurement(y, B: int, p: int) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def as_rows(idx, B: int) -> np.ndarray:
-    """Batch rows as an int array: an int, a sequence of ints in ``[-B, B)``, or a boolean mask of length B."""
+    """Batch rows as an int array in ``[0, B)``: an int, a sequence of distinct ints in ``[-B, B)`` (kept in the
+    order given, so per-row values given with them go to the rows named), or a boolean mask of length B."""
     try:
         a = np.asarray(idx)
     except (TypeError, ValueError):
@@ -164,7 +165,10 @@ def as_rows(idx, B: int) -> np.ndarray:
     a = a.reshape(-1).astype(np.int64)
     if a.size and (a.min() < -B or a.max() >= B):
         raise ValueError(f"rows must lie in [-{B}, {B}), got {idx!r}")
-    return np.unique(a % B)
+    a = a % B
+    if np.unique(a).size != a.size:
+        raise ValueError(f"rows must not name a row twice, got {idx!r}")
+    return a
 
 
 def reset_values(rows: np.ndarray, x0, P0, n: int) -> tuple[np.ndarray, np.ndarray]:

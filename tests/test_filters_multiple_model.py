@@ -186,3 +186,11 @@ def test_reset_runs_restarts_only_those_runs_from_the_given_start():
         fresh.step(Y[1:2, k])
     np.testing.assert_allclose(est.weights[1], fresh.weights[0], rtol=1e-12)
     np.testing.assert_allclose(est.x[1], fresh.x[0], rtol=1e-12)
+
+
+def test_reset_runs_gives_each_named_run_its_own_prior():
+    est, _ = bank(3)
+    lp = np.log([[0.7, 0.2, 0.1], [0.1, 0.3, 0.6]])
+    M = len(A)
+    est.reset_runs([2, 0], np.tile(X0, (2 * M, 1)), np.tile(P0, (2 * M, 1, 1)), lp)
+    np.testing.assert_allclose(est.weights[[2, 0]], np.exp(lp), rtol=1e-12)

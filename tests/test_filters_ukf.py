@@ -323,6 +323,22 @@ def test_reset_rows_restarts_only_those_rows(name, B):
         f.reset_rows(rows, np.zeros(2), P0)
 
 
+@pytest.mark.parametrize("rows", [[3, 1], [-1, 1], np.array([2, 0, 3])])
+def test_reset_rows_gives_each_named_row_its_own_values(rows):
+    # per-row x0/P0 go to the rows in the order the caller names them (negative rows counted from the end)
+    fx, hx, x0, P0, Q, R = needle_setup()
+    B = 4
+    f = make_filter("ukf", fx, hx, np.tile(x0, (B, 1)), P0, Q, R)
+    idx = [r % B for r in rows]
+    x_new = np.array([x0 + 0.01 * (i + 1) for i in range(len(idx))])
+    P_new = np.array([P0 * (i + 2) for i in range(len(idx))])
+    f.reset_rows(rows, x_new, P_new)
+    np.testing.assert_array_equal(f.x[idx], x_new)
+    np.testing.assert_array_equal(f.P[idx], P_new)
+    with pytest.raises(ValueError, match="rows must not name a row twice"):
+        f.reset_rows([1, 1 - B], x_new[:2], P_new[:2])
+
+
 def test_reset_rows_clears_diverged():
     fx, hx, x0, P0, Q, R = needle_setup()
     bad = P0.copy()
