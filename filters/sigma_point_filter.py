@@ -374,6 +374,9 @@ class SigmaPointFilter(BatchFilter):
             af = self._factor_of(dv)
             if skip is not None:
                 af = np.where(skip, 1.0, af)
+            gate = None if self._robust is None else self._robust.would_gate(V, Pzz, self.R)
+            if gate is not None:  # a frame the gate rejects leaves the row at its prior: no inflation either
+                af = np.where(gate, 1.0, af)
             if (af < 1.0).any():
                 skip = self._inflate_and_redraw(af, skip)
                 y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)

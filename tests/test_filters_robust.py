@@ -311,3 +311,21 @@ def test_every_preset_takes_the_gate_and_a_gated_row_keeps_its_noise_state(name)
     np.testing.assert_array_equal(np.broadcast_to(f.R, (B, 1, 1))[0], R_before[0])
     if b_pow is not None:  # the Sage-Husa counter of the gated row did not advance
         assert f._b_pow[0] == b_pow[0] and f._b_pow[1] != b_pow[1]
+
+
+@pytest.mark.parametrize("timing", ["paper", "yang"])
+def test_a_gated_frame_inflates_nothing_under_either_timing_of_the_adaptive_factor(timing):
+    # Yang's timing inflates P- before the update; a frame the gate rejects must leave the row at P- with factor 1
+    # (as the paper's timing does) and its NIS taken against the uninflated S0 = P_zz + R
+    F, H, Q, R, fx, hx = linear_model()
+    B = 2
+    f = filters.make_filter("asvd-ukf", fx, hx, np.zeros((B, 2)), np.eye(2), Q, R, gate=0.999, noise=None,
+                            timing=timing)
+    f.predict()
+    x_prior, P_prior = f.x.copy(), f.P.copy()
+    f.update(np.array([[40.0], [0.05]]))
+    assert f.diagnostics.gated.tolist() == [True, False]
+    np.testing.assert_array_equal(f.x[0], x_prior[0])
+    np.testing.assert_array_equal(f.P[0], P_prior[0])
+    assert f.adaptive_factor[0] == 1.0
+    assert f.nis[0] == pytest.approx(40.0**2 / (H @ P_prior[0] @ H.T + R)[0, 0], rel=1e-9)
