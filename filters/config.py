@@ -72,10 +72,11 @@ class SigmaPointConfig:
     inflation : ``"yang"`` (spread / alpha) | ``"paper"`` (spread / sqrt(alpha), eqs. 31-33).
     noise : ``None`` | ``"sage-husa"`` | ``"vb"``.
     b : Sage-Husa fading factor, ``0 < b < 1`` (paper's range 0.95-0.99; default 0.97).
-    estimate_mean : also estimate the measurement-noise mean ``r`` (default False).
+    estimate_mean : also estimate the measurement-noise mean ``r`` (default False; Sage-Husa only).
     guard : ``"clamp"`` | ``"fallback"`` (keeps R positive, :mod:`filters.sage_husa`).
     R_min, R_max : bounds for the guard: ``None`` (``0.01 R0`` / ``100 R0``), a variance (times identity),
-        or an array ``(p, p)`` / ``(B, p, p)``.
+        or an array ``(p, p)`` / ``(B, p, p)``; ``R_min <= R_max`` (Sage-Husa only: ``estimate_mean``, ``R_min``
+        or ``R_max`` with another ``noise`` is an error, as it would change nothing).
     gate : ``None`` (off) or a probability in (0, 1): rows with ``NIS > chi2.ppf(gate, p)`` are not updated.
     weighting : ``None`` | ``"huber"`` | ``"student-t"``: robust weight ``w`` per row, the update uses ``R / w``.
     huber_k : Huber threshold on ``sqrt(NIS)`` (default 2.0). dof : Student-t degrees of freedom (default 4.0).
@@ -142,6 +143,11 @@ class SigmaPointConfig:
             object.__setattr__(self, "estimate_mean", bool(self.estimate_mean))
         if not isinstance(self.estimate_mean, bool):
             raise ValueError(f"estimate_mean must be True or False, got estimate_mean={self.estimate_mean!r}")
+        # options of the Sage-Husa estimator only: given without it, they would change nothing
+        given = {"estimate_mean": self.estimate_mean, "R_min": self.R_min is not None, "R_max": self.R_max is not None}
+        unused = [k for k, v in given.items() if v] if self.noise != "sage-husa" else []
+        if unused:
+            raise ValueError(f"option(s) {unused} apply only with noise='sage-husa', got noise={self.noise!r}")
 
 
 def config_field_names() -> tuple[str, ...]:

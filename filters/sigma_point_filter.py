@@ -140,6 +140,11 @@ class SigmaPointFilter(BatchFilter):
             R0 = self._R0 = self.R.copy()
             self._R_lo = as_bound("R_min", cfg.R_min, 0.01 * R0, B, p)
             self._R_hi = as_bound("R_max", cfg.R_max, 100.0 * R0, B, p)
+            lo_max = np.linalg.eigvalsh(np.broadcast_to(self._R_lo, (B, p, p))).max(axis=-1)
+            hi_min = np.linalg.eigvalsh(np.broadcast_to(self._R_hi, (B, p, p))).min(axis=-1)
+            if (lo_max > hi_min).any():
+                raise ValueError(f"R_min must not exceed R_max, got R_min={cfg.R_min!r:.200}, R_max={cfg.R_max!r:.200} "
+                                 f"(defaults 0.01 R0 and 100 R0)")
             if p > 1:
                 self._R_lo_eig = np.linalg.eigvalsh(np.broadcast_to(self._R_lo, (B, p, p))).min(axis=-1)
                 self._R_hi_eig = np.linalg.eigvalsh(np.broadcast_to(self._R_hi, (B, p, p))).max(axis=-1)

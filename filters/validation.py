@@ -70,8 +70,8 @@ def as_covariance(
     name: str, M, B: int, n: int, *, strict_diag: bool = False, batch: str = "keep", symmetric: bool = True
 ) -> np.ndarray:
     """Check a covariance argument: ``(n, n)`` (shared by the batch) or ``(B, n, n)``; finite, symmetric,
-    diagonal ``>= 0`` (``> 0`` with ``strict_diag``). ``batch="expand"`` returns a ``(B, n, n)`` copy,
-    ``"keep"`` a float64 copy of the shape given.
+    diagonal ``>= 0`` (with ``strict_diag``: diagonal ``> 0`` and positive definite). ``batch="expand"``
+    returns a ``(B, n, n)`` copy, ``"keep"`` a float64 copy of the shape given.
     """
     A = as_real(name, M, copy=True)
     if A.ndim == 0 and n == 1:
@@ -90,6 +90,10 @@ def as_covariance(
         asym = np.abs(A - np.swapaxes(A, -1, -2)).max()
         if asym > _SYM_RTOL * max(np.abs(A).max(), np.finfo(float).tiny):
             raise ValueError(f"{name} must be symmetric; got max |{name} - {name}^T| = {asym!r}")
+    if strict_diag and n > 1:  # a noise covariance: positive definite, not only its diagonal
+        w = float(np.linalg.eigvalsh(0.5 * (A + np.swapaxes(A, -1, -2))).min())
+        if not w > 0:
+            raise ValueError(f"{name} must be positive definite; got its smallest eigenvalue {w!r}")
     if batch == "expand" and A.ndim == 2:
         A = np.broadcast_to(A, (B, n, n)).copy()
     return A

@@ -169,8 +169,9 @@ def test_ekf_innovation_covariance_not_invertible_raises_or_marks():
 
     R_bad = np.array([[0.02, 0.05], [0.05, 0.02]])  # indefinite: S = H P H^T + R is not positive definite
     R_good = 0.1 * np.eye(2)
-    Rs = np.stack([R_good, R_bad, R_good])
-    f = _ekf_linear(Rs, 3, "raise")
+    Rs = np.stack([R_good, R_bad, R_good])  # set after construction, which refuses an indefinite R
+    f = _ekf_linear(np.stack([R_good] * 3), 3, "raise")
+    f.R = Rs
     f.predict(np.zeros(3))
     x_prior = f.x.copy()
     # make row 1's S indefinite for sure: shrink its prior covariance
@@ -180,7 +181,8 @@ def test_ekf_innovation_covariance_not_invertible_raises_or_marks():
     assert info.value.rows == (1,) and info.value.step == "update"
     np.testing.assert_array_equal(f.x, x_prior)  # nothing changed
 
-    g = _ekf_linear(Rs, 3, "mark")
+    g = _ekf_linear(np.stack([R_good] * 3), 3, "mark")
+    g.R = Rs
     ref = _ekf_linear(np.stack([R_good, R_good]), 2, "raise")
     rng = np.random.default_rng(0)
     for t in range(20):

@@ -40,11 +40,23 @@ def mk(name="ukf", x0=None, P0=None, Q=None, R=None, **kw):
         ({"bogus": 1}, r"unknown option\(s\) \['bogus'\]"),
         ({"adaptive": "three-segment", "c1": 1.0}, r"c1 must exceed c"),
         ({"kernel": "gpu"}, r"method must be one of"),
+        ({"estimate_mean": True}, r"\['estimate_mean'\] apply only with noise='sage-husa', got noise=None"),
+        ({"noise": "vb", "R_min": 1e-4}, r"\['R_min'\] apply only with noise='sage-husa', got noise='vb'"),
+        ({"noise": "sage-husa", "R_min": 5.0, "R_max": 0.1}, r"R_min must not exceed R_max, got R_min=5.0"),
     ],
 )
 def test_bad_constructor_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         mk(**kwargs)
+
+
+@pytest.mark.parametrize("name", ["ukf", "svd-ukf", "ekf"])
+def test_an_indefinite_measurement_noise_is_refused(name):
+    # a positive diagonal is not enough for p > 1: [[1, 2], [2, 1]] has the eigenvalue -1
+    hx = lambda x: x[..., :2]  # noqa: E731
+    with pytest.raises(ValueError, match="R must be positive definite; got its smallest eigenvalue -1"):
+        make_filter(name, FX, hx, X0, D["P0"], D["Q"], np.array([[1.0, 2.0], [2.0, 1.0]]))
+    make_filter(name, FX, hx, X0, D["P0"], D["Q"], np.array([[1.0, 0.5], [0.5, 1.0]]))  # definite: accepted
 
 
 def test_unknown_preset_lists_names():
@@ -109,15 +121,18 @@ def test_cholesky_failure_single_filter_and_update_step():
     P0[1, 2] = P0[2, 1] = 0.01
     with pytest.raises(CholeskyError, match=r"rows \[0\]"):
         mk(P0=P0).predict(0.0)
-    # innovation covariance not positive definite (p = 2, indefinite R): fails in update
+    # innovation covariance not positive definite (p = 2, an R that became indefinite after construction, which
+    # refuses it): fails in update
     R = np.array([[0.02, 0.05], [0.05, 0.02]])
-    f = make_filter("ukf", FX, lambda X: X[..., :2], X0, D["P0"], D["Q"], R)
+    f = make_filter("ukf", FX, lambda X: X[..., :2], X0, D["P0"], D["Q"], 0.02 * np.eye(2))
+    f.R = R[None]
     f.predict(0.0)
     with pytest.raises(CholeskyError, match=r"innovation covariance.*failed in update") as info:
         f.update(np.array([[-3.0, 0.07]]))
     assert info.value.step == "update"
-    g = make_filter("ukf", FX, lambda X: X[..., :2], np.tile(X0, (2, 1)), D["P0"], D["Q"],
-                    np.stack([R, 0.02 * np.eye(2)]), on_failure="mark")
+    g = make_filter("ukf", FX, lambda X: X[..., :2], np.tile(X0, (2, 1)), D["P0"], D["Q"], 0.02 * np.eye(2),
+                    on_failure="mark")
+    g.R = np.stack([R, 0.02 * np.eye(2)])
     g.predict(np.zeros(2))
     g.update(np.array([[-3.0, 0.07], [-3.0, 0.07]]))
     np.testing.assert_array_equal(g.diverged, [True, False])
