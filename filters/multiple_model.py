@@ -15,8 +15,11 @@ against the stacked Gaussian of all measurements). The ``M`` filters of ``B`` ru
 those rows apart (a per-row ``Q`` or ``R``, or a parameter held in the state with zero variance). Nothing here
 knows what the hypotheses mean.
 
-The weights use the filter's own ``log_likelihood`` of each update, so the filter must update on every
-measurement it is given: a filter with an NIS gate (whose gated rows have no likelihood) is refused. A row
+The weights use the filter's own ``log_likelihood`` of each update, ``log N(e; 0, S)``, which is the
+predictive density of the measurement only if ``S`` was fixed before the measurement came. A filter whose update
+depends on this frame's residual is therefore refused: an NIS gate (a gated row has no likelihood), robust weights
+(``S`` holds ``R / w``), an estimate of ``R`` (Sage-Husa or VB: ``S`` holds the ``R`` updated with this residual)
+and an adaptive factor (it inflates ``P`` on the residual). A row
 without a measurement (NaN) leaves the weights as they are; a hypothesis whose filter diverged (marked in
 ``diverged``, or a likelihood that is not a number) gets weight 0, and a run all of whose hypotheses diverged is
 ``diverged`` (its ``x`` and ``P`` NaN).
@@ -55,6 +58,16 @@ class MultipleModelEstimator:
         if robust is not None and robust.threshold is not None:
             raise ValueError("filter must not gate (gate=None): a gated update has no likelihood to weigh the "
                              f"hypotheses by; got a gate at NIS > {robust.threshold:.4g}")
+        cfg = getattr(filter, "config", None)
+        adapts = {"weighting": getattr(robust, "weighting", None), "noise": getattr(cfg, "noise", None),
+                  "adaptive": getattr(cfg, "adaptive", None)}
+        if robust is not None and robust.vb:
+            adapts["noise"] = "vb"
+        adapts = {k: v for k, v in adapts.items() if v is not None}
+        if adapts:
+            raise ValueError(f"filter must have a fixed R and no adaptation (weighting=None, noise=None, "
+                             f"adaptive=None): its likelihood must be the predictive density of the measurement, "
+                             f"which {adapts} make depend on the measurement itself")
         self.filter = filter
         self._M = int(n_models)
         self._B = int(total) // self._M

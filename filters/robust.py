@@ -173,6 +173,11 @@ class RobustUpdate:
             self.alpha, self.beta = self._a0.copy(), self._b0.copy()
 
     @property
+    def weighting(self) -> str | None:
+        """The robust weighting (``"huber"``, ``"student-t"``) or None."""
+        return self._weighting
+
+    @property
     def R(self) -> np.ndarray:
         """The VB estimate ``R_hat = diag(beta / alpha)`` ``(B, p, p)``."""
         return (self.beta / self.alpha)[:, :, None] * np.eye(self._p)

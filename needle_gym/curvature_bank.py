@@ -23,7 +23,10 @@ import numpy as np
 from filters import MultipleModelEstimator, list_filters, make_filter
 from filters.validation import as_rows
 
-__all__ = ["curvature_bank"]
+__all__ = ["curvature_bank", "MEMBERS"]
+
+#: the presets a bank can be made of: sigma-point filters whose likelihood is the predictive density
+MEMBERS = tuple(f for f in ("ukf", "svd-ukf") if f in list_filters())
 
 
 def _check(n_models, half_width, filter):
@@ -32,17 +35,18 @@ def _check(n_models, half_width, filter):
     number = isinstance(half_width, (int, float)) and not isinstance(half_width, bool)
     if not (number and np.isfinite(half_width) and half_width > 0):
         raise ValueError(f"half_width must be a finite number > 0 (prior sd), got half_width={half_width!r}")
-    if filter not in list_filters() or filter == "ekf":
-        allowed = [f for f in list_filters() if f != "ekf"]
-        raise ValueError(f"filter must be a sigma-point preset in {allowed}, got filter={filter!r}")
+    if filter not in MEMBERS:
+        raise ValueError(f"filter must be a sigma-point preset with a fixed R and no adaptation, one of {MEMBERS} "
+                         f"(filters.MultipleModelEstimator weighs by the predictive likelihood), got filter={filter!r}")
 
 
 def curvature_bank(n_models: int = 41, half_width: float = 3.0, filter: str = "svd-ukf"):
     """The factory ``(fx, hx, x0, P0, Q, R, **options) -> bank`` (module docstring) for ``estimate_curvature``.
 
     ``n_models`` grid points over ``+/- half_width`` prior sd of ``log k'``; each member is the preset
-    ``filter`` (default ``"svd-ukf"``: its eigen square root takes the zero variance of the held ``log k'``;
-    a preset with an NIS gate is refused, a gated update has no likelihood). ``options`` go to every member
+    ``filter`` (:data:`MEMBERS`; default ``"svd-ukf"``: its eigen square root takes the zero variance of the held
+    ``log k'``; the presets with a gate, robust weights, an estimated R or an adaptive factor are refused, their
+    likelihood is not the predictive density). ``options`` go to every member
     (default ``on_failure="mark"``: a member that fails gets weight 0).
     """
     _check(n_models, half_width, filter)

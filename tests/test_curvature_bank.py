@@ -93,10 +93,11 @@ def test_bad_arguments_name_themselves():
         curvature_bank(5, 0.0)
     with pytest.raises(ValueError, match="half_width"):
         curvature_bank(5, True)
-    with pytest.raises(ValueError, match="filter must be a sigma-point preset"):
-        curvature_bank(5, 2.0, "ekf")
-    with pytest.raises(ValueError, match="gate"):  # robust-ukf gates: a gated update has no likelihood
-        rollout(FeedbackLinearization(), n_runs=2, filter=curvature_bank(5, 2.0, "robust-ukf"), estimate_curvature=True,
-                max_time=1.0)
+    for name in ("ekf", "aukf", "asvd-ukf", "robust-ukf"):
+        with pytest.raises(ValueError, match=f"filter must be a sigma-point preset with a fixed R.*filter='{name}'"):
+            curvature_bank(5, 2.0, name)
+    with pytest.raises(ValueError, match="noise"):  # an option that adapts R, given to the members, is refused too
+        rollout(FeedbackLinearization(), n_runs=2, filter=curvature_bank(5, 2.0), estimate_curvature=True,
+                filter_options={"noise": "vb"}, max_time=1.0)
     with pytest.raises(ValueError, match="estimate_curvature=True"):
         rollout(FeedbackLinearization(), n_runs=2, filter=curvature_bank(), max_time=1.0)

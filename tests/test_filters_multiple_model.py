@@ -169,6 +169,12 @@ def test_bad_arguments_are_refused_with_their_name():
     gated, _ = bank_filter(2, gate=0.999)
     with pytest.raises(ValueError, match="gate"):
         MultipleModelEstimator(gated, 3)
+    # a filter whose S depends on this frame's residual has no predictive likelihood to weigh by
+    for opts, key in (({"weighting": "huber"}, "weighting"), ({"noise": "vb"}, "noise"),
+                      ({"noise": "sage-husa"}, "noise"), ({"adaptive": "two-segment"}, "adaptive")):
+        adapting, _ = bank_filter(2, **opts)
+        with pytest.raises(ValueError, match=f"fixed R and no adaptation.*'{key}'"):
+            MultipleModelEstimator(adapting, 3)
 
 
 def test_reset_runs_restarts_only_those_runs_from_the_given_start():
