@@ -18,8 +18,13 @@ equal the exact Kalman filter).
    ``gated`` says which rows were rejected; an ordinary residual is gated with probability ``1 - P``.
 
 2. Robust weighting (``weighting``): a weight ``w in (0, 1]`` per row from the same NIS; the update then uses
-   ``R / w`` in place of ``R`` (``S = P_zz + R / w``). ``w = 1`` exactly for an ordinary residual, so that an
-   update without outliers is the plain update bit for bit.
+   ``R / w`` in place of ``R`` (``S = P_zz + R / w``). ``w = 1`` exactly below a threshold of the NIS, so that an
+   update whose residuals all lie below it is the plain update bit for bit. Above it lies a share of ordinary
+   residuals too (NIS chi-square with p degrees of freedom): ``P(chi2_p > huber_k^2)`` for Huber (p = 1: 4.6 % at
+   ``huber_k = 2``, 0.27 % at 3, the preset's), ``P(chi2_p > p)`` for Student-t (p = 1: 32 %, with weights near
+   1 there). The Huber threshold is on the Mahalanobis norm ``sqrt(NIS)``, whose ordinary size grows as
+   ``sqrt(p)``: for ``p > 1`` choose it from the chi-square law, e.g. ``sqrt(chi2.ppf(0.9973, p))`` for the
+   share of ``huber_k = 3`` at p = 1 (3.44 at p = 2, 4.03 at p = 4).
 
    * ``"huber"`` (Huber, "Robust estimation of a location parameter", Ann. Math. Statist. 35(1), 1964; on the
      normalised innovation as in Karlgaard & Schaub, "Huber-based divided difference filtering", J. Guidance,
@@ -110,7 +115,7 @@ def gate_threshold(gate: float, p: int) -> float:
 
 
 def robust_weight(nis: np.ndarray, p: int, weighting: str | None, huber_k: float, dof: float) -> np.ndarray:
-    """The weight ``w (B,)`` in (0, 1] for ``nis (B,)`` (module docstring, item 2); 1 exactly when ordinary."""
+    """The weight ``w (B,)`` in (0, 1] for ``nis (B,)`` (module docstring, item 2); 1 exactly below the threshold."""
     if weighting is None:
         return np.ones_like(nis)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -114,6 +114,16 @@ def test_robust_weight_values():
     np.testing.assert_array_equal(robust_weight(nis, 1, None, 2.0, 4.0), 1.0)
 
 
+@pytest.mark.parametrize("p", [1, 2, 4])
+def test_the_huber_threshold_weighs_the_stated_share_of_ordinary_residuals(p):
+    # filters.robust: with huber_k = sqrt(chi2.ppf(q, p)) a share 1 - q of chi-square(p) NIS values is weighted
+    k = math.sqrt(chi2.ppf(0.9973, p))
+    nis = np.random.default_rng(p).chisquare(p, 400_000)
+    share = np.mean(robust_weight(nis, p, "huber", k, 4.0) < 1.0)
+    assert abs(share - 0.0027) < 0.0004  # binomial sd 8e-5
+    assert abs(np.mean(robust_weight(nis, p, "huber", 2.0, 4.0) < 1.0) - chi2.sf(4.0, p)) < 0.003
+
+
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("weighting", ["huber"])
 def test_weighting_without_outliers_is_the_plain_update_bit_for_bit(kind, weighting):

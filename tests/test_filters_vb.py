@@ -136,7 +136,11 @@ def test_a_down_weighted_outlier_hardly_moves_the_vb_R(weighting):
     inflation_rob = rob.R[0, 0, 0] / R_rob
     assert inflation_plain > 20.0  # the plain VB is ruined by one outlier
     assert inflation_rob < 1.5  # the weighted one is not
-    assert rob.diagnostics.weight[0] < 0.1 and rob.diagnostics.weight[1] == 1.0 or weighting == "student-t"
+    w, nis = rob.diagnostics.weight, rob.diagnostics.nis
+    assert w[0] < 0.1  # the outlier's row
+    # the ordinary row: Huber leaves it at 1 (sqrt(NIS) <= 2 here), Student-t weighs it (dof + p) / (dof + NIS)
+    assert w[1] == (1.0 if weighting == "huber" else min(1.0, 5.0 / (4.0 + nis[1])))
+    assert weighting == "student-t" or nis[1] <= 4.0
 
 
 @pytest.mark.parametrize("kind", ["ukf", "ekf"])
