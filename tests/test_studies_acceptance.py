@@ -89,6 +89,23 @@ def test_a_figure_just_past_its_target_is_not_met(tmp_path, off, loop, index):
     assert v[index] is False and all(x is True for i, x in enumerate(v) if i != index and i < 10)
 
 
+NAN = float("nan")
+
+
+@pytest.mark.parametrize("off, loop, index", [
+    ({("paper-table3", RK): dict(failed=1000, mean_abs=NAN, nees_mean=NAN)}, {}, 0),
+    ({("paper-table3", RK): dict(failed=1000, mean_abs=NAN, nees_mean=NAN)}, {}, 1),
+    ({("curvature-unknown", RK): dict(failed=1000, curvature_within_5pct=NAN, gamma_abs_deg=NAN)}, {}, 4),
+    ({("curvature-unknown", RK): dict(failed=1000, curvature_within_5pct=NAN, gamma_abs_deg=NAN)}, {}, 5),
+    ({}, {("k'/k = 0.4", "robust-ukf +k' + CE-FL"): dict(failed=1000, final_last10=NAN)}, 6),
+    ({("noise-jump", RK): dict(failed=1000, x_err_after30=NAN)}, {}, 7),
+])
+def test_a_row_whose_runs_all_failed_is_not_met_rather_than_not_measured(tmp_path, off, loop, index):
+    # every run failed: its error metrics are NaN (no run to score), and the cell was measured
+    c = acceptance_criteria(*read_sweep(_sweep(tmp_path, off, loop)))[index]
+    assert c.met is False and "not met" in c.line(), c.line()
+
+
 def test_failures_per_scenario_and_missing_rows(tmp_path):
     d = _sweep(tmp_path, loop={("breathing", "robust-ukf +k' + CE-FL"): dict(failed=2)})
     crit = acceptance_criteria(*read_sweep(d))

@@ -99,6 +99,21 @@ def _ok(value, target, le=True):
     return value <= target if le else value >= target
 
 
+def _all_failed(cells, variant, row) -> bool:
+    """The cell was measured and every one of its runs failed: its error metrics are NaN (no run to score), and
+    a target on them is not met (not 'not measured')."""
+    c = cells.get((variant, row))
+    if c is None:
+        return False
+    runs, failed = _num(c.get("runs")), _num(c.get("failed"))
+    return runs > 0 and failed == runs
+
+
+def _decide(cells, variant, row, value, target, le=True):
+    """:func:`_ok` of a row's metric, False where the row's cell had no run left to score."""
+    return False if _all_failed(cells, variant, row) else _ok(value, target, le)
+
+
 def _f(v, digits=3):
     return "-" if not math.isfinite(v) else f"{v:.{digits}g}"
 
@@ -111,7 +126,7 @@ def _x_ratio(off, loop, variant, key, target, what) -> Criterion:
     rp, _, _ = _ratio(off, variant, ROBUST, REFERENCE, key)
     return Criterion(f"{variant}: {ROBUST} +k' {what} / UKF's = {_f(r)} ({_f(a, 4)} / {_f(b, 4)} mm; offline); "
                      f"without the curvature state {_f(rp)}; in the loop ({ROBUST} +k' + CE-FL vs ukf + FL) {_f(rl)}",
-                     f"<= {target:g}", _ok(r, target))
+                     f"<= {target:g}", _decide(off, variant, f"{ROBUST} +k'", r, target))
 
 
 def _nees_of(off, variant, row):
@@ -128,7 +143,10 @@ def _nees_of(off, variant, row):
 def _nees(off, variant) -> Criterion:
     got = _nees_of(off, variant, f"{ROBUST} +k'")
     if got is None:
-        return Criterion(f"{variant}: NEES of {ROBUST} +k' inside the 95 % band", "mean NEES in band", None)
+        failed = _all_failed(off, variant, f"{ROBUST} +k'")
+        return Criterion(f"{variant}: NEES of {ROBUST} +k' inside the 95 % band" + (" (every run failed)" if failed
+                                                                                   else ""),
+                         "mean NEES in band", False if failed else None)
     m, frac, lo, hi, n_ok = got
     inside = lo <= m <= hi
     alt = _nees_of(off, variant, CONSISTENT)
@@ -167,13 +185,14 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
         f"; with Q x 0.01 and CE-BFL {_f(100 * kc)} %" if math.isfinite(kc) else "")
     out.append(Criterion(f"{cu}: k_hat of {row} within 5 % of k' at t = 60 s in {_f(100 * k)} % of runs (offline; "
                          f"in the loop with CE-FL {_f(100 * kl)} %{bfl_k})", f">= {100 * frac:g} %",
-                         _ok(k, frac, le=False)))
+                         _decide(offline, cu, row, k, frac, le=False)))
     g = _get(offline, cu, row, "gamma_abs_deg")
     gl = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "gamma_abs_deg")
     gb = _get(loop, cu, BFL, "gamma_abs_deg")
     bfl_g = f"; with CE-BFL {_f(gb)} deg" if math.isfinite(gb) else ""
     out.append(Criterion(f"{cu}: mean |gamma err| of {row} over the last 50 s = {_f(g)} deg (offline; in the loop "
-                         f"with CE-FL {_f(gl)} deg{bfl_g})", f"<= {gamma:g} deg", _ok(g, gamma)))
+                         f"with CE-FL {_f(gl)} deg{bfl_g})", f"<= {gamma:g} deg",
+                         _decide(offline, cu, row, g, gamma)))
     ratios = meta.get("ratios") or sorted({float(v.split("=")[1]) for v, _ in loop if v.startswith("k'/k =")})
     finals = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} +k' + CE-FL", "final_last10")) for r in ratios]
     nominal_fl = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} + FL", "final_last10")) for r in ratios]
@@ -183,6 +202,8 @@ def acceptance_criteria(offline: dict, loop: dict, meta: dict | None = None) -> 
     oracle_bfl = [(r, _get(loop, f"k'/k = {r:g}", ORACLE_BFL, "final_last10")) for r in ratios]
     have = [v for _, v in finals]
     met = None if not have or not all(math.isfinite(v) for v in have) else all(v <= final_t for v in have)
+    if any(_all_failed(loop, f"k'/k = {r:g}", f"{ROBUST} +k' + CE-FL") for r in ratios):
+        met = False  # a ratio with no run left to score
     cu_final = _get(loop, cu, f"{ROBUST} +k' + CE-FL", "final_last10")
     fails = [(r, _get(loop, f"k'/k = {r:g}", f"{ROBUST} +k' + CE-FL", "failed")) for r in ratios]
     out.append(Criterion(f"{ROBUST} +k' + CE-FL in the loop, final |e| (last 10 s) at k'/k = "
