@@ -134,3 +134,20 @@ def test_rollout_records_nan_for_dropped_frames():
     assert 0 < (~fresh).sum() < 20
     np.testing.assert_array_equal(np.isnan(ro.measurement[1]), ~fresh)
     np.testing.assert_array_equal(ro.measurement[1][fresh], np.array(ys)[fresh])
+
+
+def test_a_cut_episode_is_refused_and_a_short_one_is_scored_over_its_length():
+    # rollout and evaluate_controller record one whole episode per run: max_episode_steps would autoreset and
+    # splice a second episode into the record
+    from controllers import OpenLoop
+    from needle_gym.rl.evaluate import evaluate_controller
+
+    for run in (lambda **kw: rollout(OpenLoop(0.0), n_runs=2, **kw),
+                lambda **kw: evaluate_controller(OpenLoop(0.0), n_runs=2, **kw)):
+        with pytest.raises(ValueError, match="max_episode_steps would cut it.*max_time.*max_episode_steps=50"):
+            run(max_episode_steps=50)
+    # an episode shorter than the 10 s window: the final error is the mean |e| over all of it
+    ro = rollout(OpenLoop(0.0), scenario="nominal", n_runs=3, seed=4, max_time=1.0)
+    ev = evaluate_controller(OpenLoop(0.0), scenario="nominal", n_runs=3, seed=4, max_time=1.0, obs_mode="state")
+    e = ro.state[:, 1:, 0] - ro.x_ref[:, 1:]
+    assert ev["steps"] == 20 and ev["final_abs_err_mm"] == pytest.approx(np.mean(np.abs(e)), rel=1e-12)

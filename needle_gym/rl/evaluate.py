@@ -10,7 +10,8 @@ and noise draws), for one full episode each. Metrics (``x_ref`` the reference, e
   (normal approximation, 1.96 standard errors);
 * a run that terminates (|x| > x_limit or an angle beyond the limit) is charged e = x_limit for each of its
   remaining periods (the env's convention for the reward); ``terminated`` counts such runs;
-* ``final_abs_err_mm``: mean |e| over the last 10 s, ``max_abs_u``: the largest |u| applied (rad/s).
+* ``final_abs_err_mm``: mean |e| over the last 10 s (the whole episode if shorter), ``max_abs_u``: the
+  largest |u| applied (rad/s).
 
 A controller is either a :class:`controllers.Controller` (``u = controller(states, t)`` in rad/s; it is fed
 ``info[feed]``: ``"estimate"`` — the env's own filter, the same filter for every controller — or ``"state"``)
@@ -45,8 +46,10 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
     """
     from controllers import reset_controller
 
+    from ..studies.rollout import refuse_episode_cut
     from ..vector_env import NeedleSteeringVectorEnv
 
+    refuse_episode_cut("evaluate_controller", env_kwargs)
     env = NeedleSteeringVectorEnv(n_runs, **env_kwargs)
     cfg = env.config
     feed = feed or ("estimate" if env.obs_mode == "estimate" else "state")
@@ -57,7 +60,7 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
     n, T = n_runs, cfg.max_steps
     sq = np.zeros(n)
     alive = np.ones(n, dtype=bool)
-    last_window = int(round(10.0 / cfg.dt))
+    last_window = min(int(round(10.0 / cfg.dt)), T)  # the last 10 s, or the whole of a shorter episode
     final_abs = np.zeros(n)
     max_u = 0.0
     t0 = time.perf_counter()

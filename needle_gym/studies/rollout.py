@@ -20,7 +20,16 @@ from ..estimation import make_env_estimator
 from ..vector_env import NeedleSteeringVectorEnv
 from .consistency import ConsistencyRecorder
 
-__all__ = ["Rollout", "rollout", "filter_offline", "curvature_invalid"]
+__all__ = ["Rollout", "rollout", "filter_offline", "curvature_invalid", "refuse_episode_cut"]
+
+
+def refuse_episode_cut(who: str, env_kwargs: dict) -> None:
+    """``ValueError`` for ``max_episode_steps`` in ``env_kwargs``: ``who`` records one whole episode per run, and
+    an episode cut short would autoreset and carry on in the same record (the horizon is ``max_time``)."""
+    if env_kwargs.get("max_episode_steps") is not None:
+        raise ValueError(f"{who} runs one whole episode per run: max_episode_steps would cut it and start another "
+                         f"in the same record; set the horizon with max_time (s), got "
+                         f"max_episode_steps={env_kwargs['max_episode_steps']!r}")
 
 
 def curvature_invalid(k_hat) -> np.ndarray:
@@ -143,6 +152,7 @@ def rollout(
                          "acts on observations (with estimate_curvature they hold kappa_hat)")
     kwargs = dict(getattr(controller, "env_kwargs", {}) or {})
     kwargs.update(env_kwargs)
+    refuse_episode_cut("rollout", kwargs)
     if estimate_curvature:
         kwargs["estimate_curvature"] = True
     if filter is not None:
