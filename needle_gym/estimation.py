@@ -64,6 +64,17 @@ def _complete(M: np.ndarray, full: np.ndarray, name: str) -> np.ndarray:
     return M
 
 
+def _scale(opts: dict, name: str, zero_ok: bool) -> float:
+    """The option ``name`` popped from ``opts`` (default 1): a finite real number, >= 0 (``Q_scale``: a zero ``Q``
+    is a model) or > 0 (``P0_scale``: a zero ``P0`` cannot be factored); ``ValueError`` naming it otherwise."""
+    v = opts.pop(name, 1.0)
+    real = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+    if not (real and np.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
+        raise ValueError(f"filter option {name} must be a finite number {'>= 0' if zero_ok else '> 0'}, got "
+                         f"{name}={v!r}")
+    return float(v)
+
+
 def filter_prior(config, options: dict | None = None, estimate_curvature: bool = False):
     """``(x0 (n,), P0 (n, n), Q (n, n), R (1, 1), overrides)`` of the env's filter for ``config``; ``n = 3``, or
     4 with ``estimate_curvature`` (``x0[3] = log k``, the nominal; module docstring)."""
@@ -79,9 +90,9 @@ def filter_prior(config, options: dict | None = None, estimate_curvature: bool =
         if bad:
             raise ValueError(f"filter options {bad} apply only with estimate_curvature=True")
         setup = default_filter_setup(sc.noise.variance)
-        Q = np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64) * float(opts.pop("Q_scale", 1.0))
+        Q = np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64) * _scale(opts, "Q_scale", True)
         P0 = np.asarray(opts.pop("P0", setup["P0"] + np.diag(np.square(sc.start_std))), dtype=np.float64)
-        P0 = P0 * float(opts.pop("P0_scale", 1.0))
+        P0 = P0 * _scale(opts, "P0_scale", False)
         x0 = np.asarray(sc.start, dtype=np.float64) + np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
         if x0.shape != (3,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"x0_offset must be 3 finite numbers [x, beta, gamma], got {x0 - np.asarray(sc.start)!r}")
@@ -89,9 +100,9 @@ def filter_prior(config, options: dict | None = None, estimate_curvature: bool =
     aug = {k: float(opts.pop(k)) for k in _AUG_KEYS if k in opts}
     setup = default_filter_setup(sc.noise.variance, estimate_curvature=True, **aug)
     Q = _complete(np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64), setup["Q"], "Q")
-    Q = Q * float(opts.pop("Q_scale", 1.0))
+    Q = Q * _scale(opts, "Q_scale", True)
     P0 = setup["P0"] + np.diag(np.append(np.square(sc.start_std), 0.0))
-    P0 = _complete(np.asarray(opts.pop("P0", P0), dtype=np.float64), P0, "P0") * float(opts.pop("P0_scale", 1.0))
+    P0 = _complete(np.asarray(opts.pop("P0", P0), dtype=np.float64), P0, "P0") * _scale(opts, "P0_scale", False)
     off = np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
     mean = np.append(np.asarray(sc.start, dtype=np.float64), np.log(sc.kappa))
     if off.shape not in ((3,), (4,)) or not np.all(np.isfinite(off)):

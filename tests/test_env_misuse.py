@@ -203,6 +203,18 @@ def test_filter_settings_without_the_filter_are_refused(kwargs, words):
     gym.make("NeedleSteering-v0", obs_mode="state", include_cov=False)  # the default, said out loud: fine
 
 
+@pytest.mark.parametrize("curv", [False, True])
+@pytest.mark.parametrize("name, value, what", [
+    ("P0_scale", 0.0, "> 0"), ("P0_scale", -1.0, "> 0"), ("P0_scale", True, "> 0"), ("Q_scale", "x", ">= 0"),
+    ("Q_scale", True, ">= 0"), ("Q_scale", np.nan, ">= 0"), ("Q_scale", -0.5, ">= 0"),
+])
+def test_the_filter_scales_are_checked_by_name(name, value, what, curv):
+    # a zero P0 cannot be factored (the filter would freeze at its prior for the whole episode); a bool is no scale
+    with pytest.raises(ValueError, match=f"filter option {name} must be a finite number {what}, got {name}="):
+        gym.make("NeedleSteering-v0", filter="ukf", filter_options={name: value}, estimate_curvature=curv)
+    gym.make("NeedleSteering-v0", filter="ukf", filter_options={"Q_scale": 0, "P0_scale": 2}, estimate_curvature=curv)
+
+
 @pytest.mark.parametrize("n", [True, False, "2", 2.5, 0])
 def test_num_envs_must_be_a_positive_integer(n):
     with pytest.raises(ValueError, match=f"num_envs must be an integer >= 1, got num_envs={n!r}"):
