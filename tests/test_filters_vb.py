@@ -20,7 +20,9 @@ def exact_kf(x, P, y, F, H, Q, R):
 
 
 def vb_kf_reference(x, P, a, b, y, F, H, Q, rho, iters):
-    """One step of the VB-AKF (Särkkä & Nummenmaa 2009, diagonal R) for one row, written out."""
+    """One step of the VB-AKF (Särkkä & Nummenmaa 2009, diagonal R) for one row, written out in the package's
+    ordering (filters.robust): ``iters`` updates of beta, then the state from the last beta. The paper's own
+    ordering (:func:`vb_akf_paper`) returns the state of the last iteration, before its beta update."""
     x = F @ x
     P = F @ P @ F.T + Q
     if np.isnan(y).any():
@@ -39,6 +41,44 @@ def vb_kf_reference(x, P, a, b, y, F, H, Q, rho, iters):
     S = H @ P @ H.T + Rk
     K = P @ H.T @ np.linalg.inv(S)
     return x + K @ (y - H @ x), P - K @ S @ K.T, a, b
+
+
+def vb_akf_paper(x, P, a, b, y, F, H, Q, rho, iters):
+    """One step of Särkkä & Nummenmaa's Algorithm (VB-AKF) as printed: each iteration forms Sigma from the last
+    beta, updates m and P, then beta from them; it returns m, P of the last iteration."""
+    x, P = F @ x, F @ P @ F.T + Q
+    if np.isnan(y).any():
+        return x, P, a, b
+    b_pred = rho * b
+    a = rho * a + 0.5
+    b = b_pred
+    for _ in range(iters):
+        S = H @ P @ H.T + np.diag(b / a)
+        K = P @ H.T @ np.linalg.inv(S)
+        m, Pn = x + K @ (y - H @ x), P - K @ S @ K.T
+        b = b_pred + 0.5 * ((y - H @ m) ** 2 + np.diag(H @ Pn @ H.T))
+    return m, Pn, a, b
+
+
+@pytest.mark.parametrize("kind", ["ukf", "ekf"])
+def test_at_convergence_the_vb_update_is_the_papers_fixed_point(kind):
+    # the package orders the last half-iteration differently from the print (vb_kf_reference); iterated to its
+    # fixed point, the two must agree
+    F, H, Q, R, fx, hx = linear_model(p=2)
+    B, T, rho, iters = 2, 60, 0.97, 60
+    _, ys = simulate(F, H, Q, 3.0 * R, B, T, seed=8)
+    f = build(kind, fx, hx, np.zeros((B, 2)), np.eye(2), Q, R, noise="vb", vb_forgetting=rho, vb_iterations=iters,
+              **kind_opts(kind))
+    a0 = 1.0 / (2.0 * (1.0 - rho))
+    xr, Pr = np.zeros((B, 2)), np.tile(np.eye(2), (B, 1, 1))
+    ar, br = np.full((B, 2), a0), np.tile(a0 * np.diag(R), (B, 1))
+    for t in range(T):
+        f.step(ys[t])
+        for i in range(B):
+            xr[i], Pr[i], ar[i], br[i] = vb_akf_paper(xr[i], Pr[i], ar[i], br[i], ys[t, i], F, H, Q, rho, iters)
+    np.testing.assert_allclose(f.x, xr, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(f.P, Pr, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.diagonal(f.R, axis1=1, axis2=2), br / ar, rtol=1e-9)
 
 
 @pytest.mark.parametrize("p", [1, 2])
