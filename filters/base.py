@@ -53,9 +53,13 @@ class Diagnostics:
     residual_statistic : the last ``dV`` ``(B,)`` (eq. 48; 0 when not computed).
     S_inv : the inverse of ``S`` used for the gain ``(B, p, p)``, or None before the first update.
     log_likelihood : ``log N(y; 0, S)`` ``(B,)`` (computed when first read).
-    nis : normalised innovation squared ``e^T S^-1 e`` ``(B,)`` (NaN for rows without a measurement). With the
-        robust update (:mod:`filters.robust`) it is the NIS against ``S0 = P_zz + R`` (before any weighting),
-        given for the gated rows too; otherwise computed from ``y`` and ``S_inv`` when first read.
+    nis : the predictive normalised innovation squared ``(B,)``: the innovation against the covariance predicted
+        before the measurement, ``S0 = P_zz + R`` with the ``R`` going into the update and the ``P_zz`` of the
+        prior as predicted (NaN for rows without a measurement), the statistic of the NIS test. Where ``S`` does
+        not depend on the update's own residual it is ``e^T S^-1 e``, computed from ``y`` and ``S_inv`` when first
+        read; with the robust update (:mod:`filters.robust`: before any weighting or VB step, given for the gated
+        rows too), Sage-Husa (``S`` holds the ``R_k`` of this residual) or Yang's timing of the adaptive factor
+        (before the inflation) it is given, and differs from ``e^T S^-1 e``.
     gated : ``(B,)`` bool, rows rejected by the NIS gate (None: no gate). weight : robust weight ``w`` ``(B,)``
         (None: no weighting).
     """
@@ -83,13 +87,15 @@ class Diagnostics:
         return np.einsum("bi,bij,bj->b", self.y, self.S_inv, self.y)
 
     @classmethod
-    def of_one(cls, K, e: float, S: float, S_inv: float, factor, stat, *, previous: Diagnostics) -> Diagnostics:
+    def of_one(cls, K, e: float, S: float, S_inv: float, factor, stat, nis=None, *,
+               previous: Diagnostics) -> Diagnostics:
         """One filter with a scalar measurement, from floats (``K``: ``n`` of them; ``factor``/``stat`` None:
-        not computed, the previous ones are kept)."""
+        not computed, the previous ones are kept; ``nis``: the predictive NIS where it differs from ``e^2 / S``)."""
         return cls(K=np.array(K, dtype=np.float64).reshape(1, -1, 1), y=np.array(e).reshape(1, 1),
                    S=np.array(S).reshape(1, 1, 1), S_inv=np.array(S_inv).reshape(1, 1, 1),
                    adaptive_factor=previous.adaptive_factor if factor is None else np.array([factor]),
-                   residual_statistic=previous.residual_statistic if factor is None else np.array([stat]))
+                   residual_statistic=previous.residual_statistic if factor is None else np.array([stat]),
+                   nis_given=None if nis is None else np.array([nis]))
 
     @classmethod
     def initial(cls, B: int, n: int, p: int) -> Diagnostics:

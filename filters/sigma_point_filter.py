@@ -58,7 +58,7 @@ from .adaptive import adaptive_factor, inflation_scale, residual_statistic
 from .base import BatchFilter, Diagnostics
 from .config import SigmaPointConfig, make_config
 from .errors import CholeskyError, NonFiniteError
-from .robust import from_options
+from .robust import _nis, from_options
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
 from .unscented import BATCH_LAST_MIN, expand_weights, gain_update, measurement_moments, moments
@@ -373,6 +373,11 @@ class SigmaPointFilter(BatchFilter):
         resid = y - y_pred
         d = self.diagnostics
         af, dv = d.adaptive_factor, d.residual_statistic
+        nis0 = None  # the predictive NIS where S of this update depends on its own residual (Diagnostics.nis)
+        if self._sage or self._yang_timing:
+            nis0 = _nis(resid if not self._estimate_mean else resid - self.r, Pzz + self.R)
+            if skip is not None:
+                nis0 = np.where(skip, np.nan, nis0)
         if self._yang_timing:  # eqs. 47-49 on the uninflated prior, then inflate and redraw
             V = resid if not self._estimate_mean else resid - self.r
             dv = residual_statistic(V, Pzz + self.R)
@@ -426,8 +431,11 @@ class SigmaPointFilter(BatchFilter):
         if rob is not None and rob.vb:
             self.R = rob.finish(skip)
         self._pending = None
+        extras = {} if rob is None else dict(rob.extras)
+        if nis0 is not None:
+            extras["nis_given"] = nis0
         self._set_diagnostics(Diagnostics(K=K, y=e, S=Pyy, adaptive_factor=af, residual_statistic=dv, S_inv=Sinv,
-                                          **({} if rob is None else rob.extras)))
+                                          **extras))
         self.x = self.x_post = x
         self.P = self.P_post = P
 
@@ -436,6 +444,10 @@ class SigmaPointFilter(BatchFilter):
         step and the adaptive factor on Python floats (the same functions as the batched code)."""
         kern = self._single
         y_pred, pzz, Pxy = kern.measure(self.hx, prior)
+        nis0 = None
+        if self._sage:  # the predictive NIS (Diagnostics.nis): against R before this update
+            v0 = yv - y_pred if not self._estimate_mean else yv - y_pred - self.r.item()
+            nis0 = v0 * v0 / (pzz + self.R.item())
         R, r, e = self._noise(yv - y_pred, pzz, True)
         pyy = pzz + R  # eq. 41
         sinv = 1.0 / pyy
@@ -450,7 +462,7 @@ class SigmaPointFilter(BatchFilter):
             self._b_pow[0] *= self._b  # (an array of this filter's own: reset_rows and the batched code copy)
             if r is not None:
                 self.r = np.array(r).reshape(1, 1)
-        self._pending = (K, e, pyy, sinv, f, dV)
+        self._pending = (K, e, pyy, sinv, f, dV, nis0)
         self.x = self.x_post = x
         self.P = self.P_post = P
 

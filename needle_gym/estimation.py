@@ -240,8 +240,8 @@ class EnvEstimator:
 
 
 class _StackedFilter:
-    """The rows' filters read as one: ``x``, ``P`` and ``diagnostics.y`` / ``.S`` stacked; the model and the
-    settings (``fx, hx, Q, R, ...``, the same in every row) from the first."""
+    """The rows' filters read as one: ``x``, ``P`` and ``diagnostics.y`` / ``.S`` / ``.nis`` stacked; the model and
+    the settings (``fx, hx, Q, R, ...``, the same in every row) from the first."""
 
     def __init__(self, filters):
         from types import SimpleNamespace
@@ -250,7 +250,8 @@ class _StackedFilter:
         self.x = np.concatenate([f.x for f in filters])
         self.P = np.concatenate([f.P for f in filters])
         d = [f.diagnostics for f in filters]
-        self.diagnostics = SimpleNamespace(y=np.concatenate([e.y for e in d]), S=np.concatenate([e.S for e in d]))
+        self.diagnostics = SimpleNamespace(y=np.concatenate([e.y for e in d]), S=np.concatenate([e.S for e in d]),
+                                           nis=np.concatenate([e.nis for e in d]))
 
     def __getattr__(self, name):
         return getattr(self._filters[0], name)
@@ -261,7 +262,7 @@ class EnvEstimatorRows:
 
     For a small vector env whose filter has a float kernel: B float kernels beat one batched filter on arrays
     of a few rows (NumPy's cost per call dominates there), and each row computes exactly what a single env's
-    filter computes. :attr:`filter` stacks the rows' ``x``, ``P`` and last ``diagnostics.y`` / ``.S`` (what
+    filter computes. :attr:`filter` stacks the rows' ``x``, ``P`` and last ``diagnostics.y`` / ``.S`` / ``.nis`` (what
     :class:`~needle_gym.studies.consistency.ConsistencyRecorder` reads).
     """
 

@@ -230,3 +230,48 @@ def test_sage_husa_fallback_keeps_the_positive_part_of_the_bracket():
         assert (w < 0).sum() >= p - 1
         expect = 0.8 * R[i] + 0.2 * (V * np.maximum(w, 0.0)) @ V.T
         np.testing.assert_allclose(Rn[i], expect, rtol=1e-12, atol=1e-14)
+
+
+def test_the_nis_of_an_adapting_filter_is_against_the_covariance_predicted_before_the_frame():
+    # Sage-Husa puts this frame's residual into R_k and so into S = P_zz + R_k; the NIS test needs the S predicted
+    # before the frame, P_zz + R_(k-1) (filters.base.Diagnostics.nis). Checked by hand at every step, batched and
+    # on the single kernel, and at the first frame against the plain UKF from the same prior (R_(k-1) = R0)
+    from needle_gym.filter_kernel import needle_float_kernel
+
+    fx, hx = needle_models()
+    d = default_filter_setup(R0=0.02)
+    B, T = 6, 60
+    us, ys, _ = needle_run(B, T, 0.02 * 9.0, seed=7)  # the filter told a variance 9 times too small
+    bat = make_filter("aukf", fx, hx, np.tile(S0, (B, 1)), d["P0"], d["Q"], d["R"])
+    one = make_filter("aukf", fx, hx, S0, d["P0"], d["Q"], d["R"], single_kernel=needle_float_kernel)
+    plain = make_filter("ukf", fx, hx, np.tile(S0, (B, 1)), d["P0"], d["Q"], d["R"])
+    assert one._single is not None
+    differs = 0
+    for t in range(T):
+        R_prev = bat.R.copy()
+        bat.step(ys[t], us[t])
+        one.step(float(ys[t, 0]), float(us[t, 0]))
+        g = bat.diagnostics
+        Pzz = g.S[:, 0, 0] - bat.R[:, 0, 0]
+        expect = g.y[:, 0] ** 2 / (Pzz + R_prev[:, 0, 0])
+        np.testing.assert_allclose(g.nis, expect, rtol=1e-12)
+        np.testing.assert_allclose(one.diagnostics.nis, g.nis[:1], rtol=1e-12)
+        differs += int(np.any(np.abs(g.nis / (g.y[:, 0] ** 2 / g.S[:, 0, 0]) - 1.0) > 1e-6))
+        if t == 0:
+            plain.step(ys[t], us[t])
+            np.testing.assert_allclose(g.nis, plain.diagnostics.nis, rtol=1e-12)
+    assert differs > T // 2  # the posterior S would have given other numbers
+
+
+def test_with_yangs_timing_the_nis_is_taken_before_the_inflation():
+    # the first update from the same prior: the adaptive filter's predictive NIS is the plain filter's
+    fx, hx = needle_models()
+    d = default_filter_setup(R0=0.02)
+    B = 8
+    us, ys, _ = needle_run(B, 1, 0.02 * 25.0, seed=9)
+    ada = make_filter("asvd-ukf", fx, hx, np.tile(S0, (B, 1)), d["P0"], d["Q"], d["R"], noise=None, timing="yang")
+    plain = make_filter("svd-ukf", fx, hx, np.tile(S0, (B, 1)), d["P0"], d["Q"], d["R"])
+    ada.step(ys[0], us[0])
+    plain.step(ys[0], us[0])
+    assert (ada.adaptive_factor < 1.0).any()  # some rows were inflated
+    np.testing.assert_allclose(ada.diagnostics.nis, plain.diagnostics.nis, rtol=1e-10)

@@ -131,3 +131,21 @@ def test_estimation_cell_reports_the_consistency_columns():
     s, _ = estimation_cell(oracle_rollout("nominal", 4, 0, max_time=8.0), "ukf")
     assert 0 < s["nees_mean"] < 30 and 0 < s["nis_mean"] < 10
     assert 0 <= s["nees_in_band"] <= 1 and 0 <= s["nis_in_band"] <= 1
+
+
+def test_every_measured_frame_has_a_nis_gated_or_not():
+    # the NIS test scores every filter on the same frames: robust-ukf's gated outliers count (against S0), only
+    # dropped frames (and t = 0) have none
+    ro = rollout(FeedbackLinearization(), scenario="outliers-dropouts", n_runs=6, seed=1, max_time=20.0)
+    rec = ConsistencyRecorder(6, ro.measurement.shape[1])
+    gated = []
+
+    def spy(k, est):
+        if k > 1:
+            gated.append(np.asarray(est.filter.diagnostics.gated))
+
+    filter_offline(ro, "robust-ukf", recorder=rec, before_step=spy)
+    measured = np.isfinite(ro.measurement)
+    measured[:, 0] = False
+    assert np.array_equal(np.isfinite(rec.nis), measured)
+    assert np.concatenate(gated).any()  # some frames were gated, and have their NIS

@@ -39,7 +39,8 @@ TUNED_ROWS = {name: _Row(name, "asvd-ukf", controller=kind)
                                  ("asvd-ukf + MPC", "mpc"))}
 CONSISTENCY_SCENARIO = "paper-table3"  # the scenario of consistency.png
 SETTLE_BAND = 0.2  # mm: |x - x_ref| band of the settling time
-_SETTINGS_VERSION = 3  # 2: the cells hold the consistency figures (NEES, NIS); 3: a filter that failed fails the run
+#: 2: the cells hold the consistency figures (NEES, NIS); 3: a filter that failed fails the run; 4: the predictive NIS
+_SETTINGS_VERSION = 4
 
 
 def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *, metrics=None, **env_kwargs):

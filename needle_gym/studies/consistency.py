@@ -6,8 +6,11 @@ Per run i and control step k (the filter's posterior after the update at step k)
 * NEES ``eps_k = e_k^T P_k^-1 e_k`` with ``e_k = s_k - x_hat_k`` the error of the filter state (``n`` dof: the
   reduced state ``[x, beta, gamma]``, n = 3; a filter with a curvature state ``[x, beta, gamma, log k']``,
   n = 4, is compared with the log of the plant's true curvature over the step that led to k);
-* NIS ``nu_k = y_k^T S_k^-1 y_k`` with the innovation ``y_k`` and its covariance ``S_k`` of that update
-  (``p = 1`` dof; NaN on a dropped frame: no update, no NIS).
+* NIS ``nu_k = y_k^T S_k^-1 y_k`` with the innovation ``y_k`` and its covariance ``S_k`` as predicted before the
+  frame (``p = 1`` dof; NaN on a dropped frame: no update, no NIS): the filter's ``Diagnostics.nis``. Where the
+  filter adapts ``S`` to the frame itself (Sage-Husa's ``R_k``, VB, robust weights, Yang's timing of the adaptive
+  factor) that is the covariance before the adaptation, and a frame the NIS gate rejects counts too: every
+  filter is scored on the same frames.
 
 If the filter is consistent, ``N * mean_i eps_k`` over N runs is chi-square with ``N n`` dof, so the N-run
 average lies in ``[chi2.ppf(0.025, N n) / N, chi2.ppf(0.975, N n) / N]`` at 95 % of the steps (the two-sided
@@ -42,7 +45,8 @@ CONSISTENCY_HEADS = ["NEES", "NEES in 95% band", "NIS", "NIS in 95% band"]
 CONSISTENCY_NOTE = (f"NEES / NIS: the time average over t >= {BURN_IN:g} s (burn-in) of the N-run mean "
                     "(consistent: the filter's state dimension n, 3, or 4 with a curvature state; NIS 1); "
                     "'in 95% band': the fraction of those steps whose N-run mean lies inside its chi-square 95 % "
-                    "band (consistent: about 0.95; needle_gym.studies.consistency).")
+                    "band (consistent: about 0.95); NIS against the innovation covariance predicted before the "
+                    "frame, gated frames included (needle_gym.studies.consistency).")
 
 
 def mahalanobis(e: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -110,12 +114,16 @@ class ConsistencyRecorder:
     def nis(self) -> np.ndarray:
         return self._nis.T
 
-    def record(self, k: int, truth: np.ndarray, x: np.ndarray, P: np.ndarray, y=None, S=None) -> None:
+    def record(self, k: int, truth: np.ndarray, x: np.ndarray, P: np.ndarray, y=None, S=None, nis=None) -> None:
         """Step ``k``: truth and estimate ``(B, n)``, ``P (B, n, n)``, innovation ``y (B, p)`` and ``S (B, p, p)``
-        (None: no NIS)."""
+        (None: no NIS); ``nis (B,)``, if given, is the NIS itself (the filter's predictive NIS, which differs
+        from ``y^T S^-1 y`` where ``S`` adapted to this very innovation; ``y`` then gives only its dof)."""
         self.dim_x = x.shape[1]
         self._nees[k] = mahalanobis(truth - x, P)
-        if y is not None and S is not None:
+        if nis is not None and y is not None:
+            self.dim_z = np.shape(y)[1]
+            self._nis[k] = nis
+        elif y is not None and S is not None:
             y = np.asarray(y, dtype=np.float64)
             self.dim_z = y.shape[1]
             if self.dim_z == 1:
@@ -133,7 +141,8 @@ class ConsistencyRecorder:
         x, P = f.x, f.P
         d = getattr(f, "diagnostics", None)
         y, S = (d.y, d.S) if d is not None else (None, None)
-        self.record(k, filter_truth(state, curvature, x.shape[1]), x, P, y, S)
+        nis = getattr(d, "nis", None)  # the predictive NIS (filters.base.Diagnostics), where the filter has it
+        self.record(k, filter_truth(state, curvature, x.shape[1]), x, P, y, S, nis)
 
 
 def chi2_band(n_runs, dof: int, level: float = 0.95):

@@ -65,7 +65,7 @@ SENSITIVITY = [
     ("Sage-Husa b = 0.99", None, {"b": 0.99}),
 ]
 
-_SETTINGS_VERSION = 2  # 2: the cells hold the consistency figures (NEES, NIS)
+_SETTINGS_VERSION = 3  # 2: the cells hold the consistency figures (NEES, NIS); 3: the predictive NIS
 #: The paper's literal reading of eq. 25 (MODEL.md C6): rho = 1.22 in place of sqrt(n + lambda).
 LITERAL_RHO = {"spread": "literal", "rho": 1.22}
 

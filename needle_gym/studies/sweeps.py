@@ -65,7 +65,8 @@ FINAL_WINDOW = 10.0  # s: the final tracking error is the mean |x - x_ref| over 
 GAMMA_WINDOW = 50.0  # s: mean |gamma error| over the last 50 s
 CURVATURE_CHECK = (60.0, 0.05)  # the curvature estimate within 5 % of k' at t = 60 s
 AFTER_TIME = 30.0  # s: x error from t = 30 s on (noise-jump: the variance x25 from t = 30 s)
-_SETTINGS_VERSION = 3  # 2: the cells hold x_err_after30; 3: a filter that failed in the loop fails the run
+#: 2: the cells hold x_err_after30; 3: a filter that failed in the loop fails the run; 4: the predictive NIS
+_SETTINGS_VERSION = 4
 
 
 def mismatch_scenario(ratio: float, base: str = "paper-table3"):
