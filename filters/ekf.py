@@ -237,7 +237,11 @@ class ExtendedKalmanFilter(BatchFilter):
                     self._failed(bad, "update", "innovation covariance S = H P- H^T + R", cholesky=True)
                     S_ok = np.where(bad[:, None, None], np.eye(p), S_ok)
                     skip = bad if skip is None else (skip | bad)
-                Sinv = np.linalg.inv(S_ok)
+                Sinv, bad = linalg.inverse(S_ok)
+                if bad is not None:  # factorised, yet an exact zero pivot (entries near the float minimum)
+                    self._failed(bad, "update", "innovation covariance S = H P- H^T + R (singular)", cholesky=True)
+                    Sinv = np.where(bad[:, None, None], np.eye(p), Sinv)
+                    skip = bad if skip is None else (skip | bad)
             K = PHt @ Sinv
             xn = x + (K @ e[:, :, None])[:, :, 0]
             Pn = linalg.symmetrize(P - K @ S @ K.swapaxes(-1, -2))

@@ -58,6 +58,7 @@ __all__ = [
     "svd_sqrt_jacobi",
     "uses_vectorized",
     "sym_pinv",
+    "inverse",
     "check_method",
 ]
 
@@ -285,3 +286,20 @@ def sym_pinv(S: np.ndarray, method: str = "auto", rtol: float | None = None) -> 
     winv = np.zeros_like(w)
     np.divide(1.0, w, out=winv, where=keep)
     return (V * winv[:, None, :]) @ V.swapaxes(-1, -2)
+
+
+def inverse(S: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(S^-1, bad)`` of a stack ``(B, p, p)``: LAPACK's inverse, and ``bad (B,)`` the rows it cannot invert (an
+    exact zero pivot, e.g. of entries near the float minimum, which a Cholesky factorisation may still pass),
+    NaN there (None: every row inverted)."""
+    try:
+        return np.linalg.inv(S), None
+    except np.linalg.LinAlgError:  # (rare) row by row
+        out = np.full_like(S, np.nan)
+        bad = np.zeros(S.shape[0], dtype=bool)
+        for i in range(S.shape[0]):
+            try:
+                out[i] = np.linalg.inv(S[i])
+            except np.linalg.LinAlgError:
+                bad[i] = True
+        return out, bad

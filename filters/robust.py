@@ -76,6 +76,8 @@ import math
 
 import numpy as np
 
+from . import linalg
+
 __all__ = ["WEIGHTINGS", "RobustUpdate", "check_robust_options", "from_options", "gate_threshold", "robust_weight"]
 
 WEIGHTINGS = (None, "huber", "student-t")
@@ -126,14 +128,12 @@ def robust_weight(nis: np.ndarray, p: int, weighting: str | None, huber_k: float
     return np.where(w < 1.0, w, 1.0)  # (NaN -> 1: rows without a measurement)
 
 
-def _inv(S: np.ndarray) -> np.ndarray:
-    return 1.0 / S if S.shape[-1] == 1 else np.linalg.inv(S)
-
-
 def _nis(e: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """``e^T S^-1 e`` per row; NaN for a row whose ``S`` is singular or not finite (the filter reports that row
+    through its own check of the innovation covariance)."""
     if e.shape[-1] == 1:
         return e[:, 0] * e[:, 0] / S[:, 0, 0]
-    return np.einsum("bi,bij,bj->b", e, np.linalg.inv(S), e)
+    return np.einsum("bi,bij,bj->b", e, linalg.inverse(S)[0], e)
 
 
 def from_options(opts, R: np.ndarray, B: int) -> RobustUpdate | None:
@@ -236,7 +236,7 @@ class RobustUpdate:
                 d = (Rd[:, 0] * e[:, 0] / s) ** 2 + Pzz[:, 0, 0] - Pzz[:, 0, 0] ** 2 / s
                 D = d[:, None]
             else:
-                Sinv = np.linalg.inv(Pzz + Rd[:, :, None] * eye)
+                Sinv = linalg.inverse(Pzz + Rd[:, :, None] * eye)[0]  # (NaN rows: the filter marks them)
                 v = Rd * np.einsum("bij,bj->bi", Sinv, e)  # R S^-1 e
                 D = v * v + np.diagonal(Pzz, axis1=1, axis2=2) - np.einsum("bij,bjk,bki->bi", Pzz, Sinv, Pzz)
             beta = b_pred + 0.5 * c2 * D

@@ -317,7 +317,11 @@ class SigmaPointFilter(BatchFilter):
         if bad is not None:
             self._failed(bad, "update", "innovation covariance S = P_yy", Pyy)
             Pyy = np.where(bad[:, None, None], np.eye(self._p), Pyy)
-        return np.linalg.inv(Pyy)
+        Sinv, bad = linalg.inverse(Pyy)
+        if bad is not None:  # factorised, yet an exact zero pivot (entries near the float minimum)
+            self._failed(bad, "update", "innovation covariance S = P_yy (singular)", Pyy)
+            Sinv = np.where(bad[:, None, None], np.eye(self._p), Sinv)
+        return Sinv
 
     def _inflate_and_redraw(self, f: np.ndarray, skip: np.ndarray | None):
         """Yang timing: ``P- = spread / alpha + Q`` (or ``/ sqrt(alpha)``), points redrawn (eqs. 31-35)."""

@@ -183,3 +183,24 @@ def test_config_object_and_overrides():
     assert f.config.sqrt == "svd" and f.config.b == 0.96 and cfg.b == 0.97
     with pytest.raises(TypeError):
         filters.SigmaPointFilter(FX, HX, X0, D["P0"], D["Q"], D["R"])  # keyword-only
+
+
+@pytest.mark.parametrize("name", ["ukf", "svd-ukf", "aukf", "asvd-ukf", "robust-ukf", "ekf"])
+def test_a_numerically_singular_innovation_covariance_is_a_documented_failure(name):
+    # rank-one H P H^T plus R at the float minimum: Cholesky may pass, LAPACK's inverse then hits an exact zero
+    # pivot; the filter raises its own error naming the step, or marks the rows and keeps their state finite
+    F = np.eye(3) * 0.97
+    fx, hx = (lambda X, u: X @ F.T), (lambda X: X @ np.ones((2, 3)).T)
+    for mode in ("mark", "raise"):
+        f = make_filter(name, fx, hx, np.zeros((2, 3)), np.eye(3), 1e-3 * np.eye(3), 1e-300 * np.eye(2),
+                        on_failure=mode)
+        with np.errstate(all="ignore"):
+            try:
+                for _ in range(3):
+                    f.predict(np.zeros((2, 1)))
+                    f.update(np.ones((2, 2)))
+            except (CholeskyError, NonFiniteError) as exc:
+                assert mode == "raise" and exc.step == "update"
+                continue
+        assert np.isfinite(f.x).all() and np.isfinite(f.P).all()
+        assert f.diverged.all() or name in ("svd-ukf", "asvd-ukf")  # the SVD root: a pseudo-inverse takes it
