@@ -187,14 +187,6 @@ class RobustUpdate:
         """The VB estimate ``R_hat = diag(beta / alpha)`` ``(B, p, p)``."""
         return (self.beta / self.alpha)[:, :, None] * np.eye(self._p)
 
-    def would_gate(self, e: np.ndarray, Pzz: np.ndarray, R: np.ndarray) -> np.ndarray | None:
-        """``(B,)``: the rows the gate rejects against ``S0 = P_zz + R`` (None without a gate); what
-        :meth:`screen` decides, for a caller that must know it before (Yang's adaptive factor: a frame the gate
-        rejects inflates nothing)."""
-        if self.threshold is None:
-            return None
-        return _nis(e, Pzz + R) > self.threshold
-
     def screen(self, e: np.ndarray, Pzz: np.ndarray, R: np.ndarray, skip: np.ndarray | None):
         """NIS of ``e`` against ``S0 = P_zz + R``, the gate and the weights. Returns ``skip`` with the gated rows
         added; ``nis (B,)`` (NaN for rows in the given ``skip``), ``gated (B,)`` bool and ``w (B,)`` (1 for

@@ -140,14 +140,13 @@ class SigmaPointFilter(BatchFilter):
             R0 = self._R0 = self.R.copy()
             self._R_lo = as_bound("R_min", cfg.R_min, 0.01 * R0, B, p)
             self._R_hi = as_bound("R_max", cfg.R_max, 100.0 * R0, B, p)
-            lo_max = np.linalg.eigvalsh(np.broadcast_to(self._R_lo, (B, p, p))).max(axis=-1)
-            hi_min = np.linalg.eigvalsh(np.broadcast_to(self._R_hi, (B, p, p))).min(axis=-1)
-            if (lo_max > hi_min).any():
+            w_lo = np.linalg.eigvalsh(np.broadcast_to(self._R_lo, (B, p, p)))
+            w_hi = np.linalg.eigvalsh(np.broadcast_to(self._R_hi, (B, p, p)))
+            if (w_lo.max(axis=-1) > w_hi.min(axis=-1)).any():
                 raise ValueError(f"R_min must not exceed R_max, got R_min={cfg.R_min!r:.200}, R_max={cfg.R_max!r:.200} "
                                  f"(defaults 0.01 R0 and 100 R0)")
             if p > 1:
-                self._R_lo_eig = np.linalg.eigvalsh(np.broadcast_to(self._R_lo, (B, p, p))).min(axis=-1)
-                self._R_hi_eig = np.linalg.eigvalsh(np.broadcast_to(self._R_hi, (B, p, p))).max(axis=-1)
+                self._R_lo_eig, self._R_hi_eig = w_lo.min(axis=-1), w_hi.max(axis=-1)
             else:
                 self._R_lo_eig = self._R_hi_eig = None
             self._b_pow = np.full(B, cfg.b)
@@ -375,31 +374,32 @@ class SigmaPointFilter(BatchFilter):
         if skip is not None:
             y = np.where(skip[:, None], y_pred, y)  # skipped rows: zero residual, results discarded below
         resid = y - y_pred
+        V = resid if not self._estimate_mean else resid - self.r  # less the noise mean going into the update
         d = self.diagnostics
         af, dv = d.adaptive_factor, d.residual_statistic
+        rob = self._robust
         nis0 = None  # the predictive NIS where S of this update depends on its own residual (Diagnostics.nis)
         if self._sage or self._yang_timing:
-            nis0 = _nis(resid if not self._estimate_mean else resid - self.r, Pzz + self.R)
+            nis0 = _nis(V, Pzz + self.R)
             if skip is not None:
                 nis0 = np.where(skip, np.nan, nis0)
         if self._yang_timing:  # eqs. 47-49 on the uninflated prior, then inflate and redraw
-            V = resid if not self._estimate_mean else resid - self.r
             dv = residual_statistic(V, Pzz + self.R)
             af = self._factor_of(dv)
             if skip is not None:
                 af = np.where(skip, 1.0, af)
-            gate = None if self._robust is None else self._robust.would_gate(V, Pzz, self.R)
-            if gate is not None:  # a frame the gate rejects leaves the row at its prior: no inflation either
-                af = np.where(gate, 1.0, af)
+            if rob is not None and rob.threshold is not None:  # a frame the gate will reject: no inflation
+                af = np.where(nis0 > rob.threshold, 1.0, af)  # (the gate's test, filters.robust; NaN: False)
             if (af < 1.0).any():
                 skip = self._inflate_and_redraw(af, skip)
                 y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
                 if skip is not None:
                     y = np.where(skip[:, None], y_pred, y)
                 resid = y - y_pred
-        x_prior, P_prior, rob = self.x_prior, self.P_prior, self._robust
+                V = resid if not self._estimate_mean else resid - self.r
+        x_prior, P_prior = self.x_prior, self.P_prior
         if rob is not None:  # NIS gate and robust weights from S0 = P_zz + R (filters.robust)
-            skip = rob.screen(resid if not self._estimate_mean else resid - self.r, Pzz, self.R, skip)
+            skip = rob.screen(V, Pzz, self.R, skip)
         R, r, e = self._noise(resid, Pzz, False)  # eqs. 38-40: R_k from this step's residual and P_zz
         if rob is not None:
             R = rob.noise(e, Pzz, R, skip)  # R_hat / w (VB statistics updated where not skipped)
