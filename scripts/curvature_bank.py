@@ -17,8 +17,6 @@ The metrics are the sweep's (:mod:`needle_gym.studies.sweeps`); validation seeds
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 from controllers import FeedbackLinearization
@@ -27,8 +25,7 @@ from needle_gym.scenarios import get_scenario
 from needle_gym.studies.closed_loop import closed_loop_cell
 from needle_gym.studies.estimation_study import estimation_cell
 from needle_gym.studies.rollout import rollout
-from needle_gym.studies.script_args import parse_seeded_args
-from needle_gym.studies.store import atomic_write, markdown_table
+from needle_gym.studies.script_args import parse_seeded_args, write_report
 from needle_gym.studies.sweeps import _estimate_metrics, _loop_metrics, mismatch_scenario
 
 FILTERS = {"svd-ukf +k'": "svd-ukf", "robust-ukf +k'": "robust-ukf", "bank of 41 svd-ukf over log k'": None}
@@ -67,11 +64,10 @@ def main(argv=None) -> int:
     cols = ["mode", "scenario", "filter", "runs", "failed", "final", "within", "gamma"]
     heads = ["mode", "scenario", "filter", "runs", "failed", "final abs err, last 10 s (mm)",
              "k_hat within 5 % at 60 s", "mean abs gamma err, last 50 s (deg)"]
-    md = (f"# The augmented filters' k' against a bank over a curvature grid\n\n{a.seeds} seeds {seeds.start}.."
-          f"{seeds.start + a.runs - 1}; `python scripts/curvature_bank.py --runs {a.runs} --ratios "
-          f"{' '.join(f'{r:g}' for r in a.ratios)} --seeds {a.seeds}`.\n\n" + markdown_table(rows, cols, heads) + "\n")
-    atomic_write(os.path.join(a.out, "bank.md"), md)
-    print(md)
+    write_report(a.out, "bank.md", "The augmented filters' k' against a bank over a curvature grid",
+                 f"{a.seeds} seeds {seeds.start}..{seeds.start + a.runs - 1}; `python scripts/curvature_bank.py "
+                 f"--runs {a.runs} --ratios {' '.join(f'{r:g}' for r in a.ratios)} --seeds {a.seeds}`.",
+                 rows, cols, heads)
     return 0
 
 

@@ -13,8 +13,6 @@ has (offline on the frames of FL on the true state for the first row).
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 from scipy.stats import norm
 
@@ -22,8 +20,7 @@ from needle_gym.scenarios import get_scenario
 from needle_gym.studies.identifiability import curvature_crb
 from needle_gym.studies.rollout import filter_offline, rollout
 from needle_gym.studies.rows import Row
-from needle_gym.studies.script_args import parse_seeded_args
-from needle_gym.studies.store import atomic_write, markdown_table
+from needle_gym.studies.script_args import parse_seeded_args, write_report
 from needle_gym.studies.sweeps import CURVATURE_CHECK, mismatch_scenario
 
 FILTER = "robust-ukf"
@@ -63,11 +60,10 @@ def main(argv=None) -> int:
     cols = ["scenario", "drive", "runs", "sd_median", "sd_q10", "sd_q90", "efficient", "filter"]
     heads = ["scenario", "drive", "runs", f"CRB sd of log k' at {t_check:g} s: median", "q10", "q90",
              f"within {100 * tol:g} % if efficient", f"within {100 * tol:g} %: {FILTER} +k'"]
-    md = (f"# The Cramér-Rao bound of log k' at t = {t_check:g} s along each drive's trajectories\n\n"
-          f"{a.seeds} seeds {seeds.start}..{seeds.start + a.runs - 1}; runs alive at {t_check:g} s; "
-          f"`needle_gym.studies.identifiability.curvature_crb`.\n\n" + markdown_table(rows, cols, heads) + "\n")
-    atomic_write(os.path.join(a.out, "crb.md"), md)
-    print(md)
+    write_report(a.out, "crb.md",
+                 f"The Cramér-Rao bound of log k' at t = {t_check:g} s along each drive's trajectories",
+                 f"{a.seeds} seeds {seeds.start}..{seeds.start + a.runs - 1}; runs alive at {t_check:g} s; "
+                 f"`needle_gym.studies.identifiability.curvature_crb`.", rows, cols, heads)
     return 0
 
 

@@ -11,13 +11,12 @@ Validation seeds only (``needle_gym.seeds.VALIDATION_SEEDS``), so the default ``
 from __future__ import annotations
 
 import argparse
-import os
 
 from needle_gym.filter_model import default_filter_setup
 from needle_gym.seeds import VALIDATION_SEEDS
 from needle_gym.studies.estimation_study import oracle_rollout
 from needle_gym.studies.rows import Row
-from needle_gym.studies.store import atomic_write, markdown_table
+from needle_gym.studies.script_args import write_report
 from needle_gym.studies.sweeps import loop_cell, mismatch_scenario, offline_cell
 
 FILTER = "robust-ukf"
@@ -71,12 +70,10 @@ def main(argv=None) -> int:
                              nees_in_band="", final_mm=c["final_last10"], failed=c["failed"]))
             print(rows[-1], flush=True)
     heads = ["variant", "Q", "mean_abs_x_mm", "nees", "nees_in_band", "final_mm", "failed"]
-    table = markdown_table(rows, heads)
-    atomic_write(os.path.join(a.out, "q_tradeoff.md"),
-                 f"# Q of {FILTER} +k' scaled ({a.runs} runs, validation seeds {seed}..{seed + a.runs - 1})\n\n"
-                 f"Written by scripts/curvature_q_tradeoff.py. Offline rows: FL on the true state drives the needle; "
-                 f"loop rows: certainty-equivalence FL on the filter. NEES consistent: 4.\n\n{table}\n")
-    print(open(os.path.join(a.out, "q_tradeoff.md")).read())
+    write_report(a.out, "q_tradeoff.md", f"Q of {FILTER} +k' scaled ({a.runs} runs, validation seeds {seed}.."
+                 f"{seed + a.runs - 1})", "Written by scripts/curvature_q_tradeoff.py. Offline rows: FL on the true "
+                 "state drives the needle; loop rows: certainty-equivalence FL on the filter. NEES consistent: 4.",
+                 rows, heads)
     return 0
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 
 import numpy as np
 
@@ -20,7 +19,7 @@ from needle_gym.scenarios import get_scenario
 from needle_gym.seeds import VALIDATION_SEEDS
 from needle_gym.studies.estimation_study import oracle_rollout
 from needle_gym.studies.rollout import filter_offline
-from needle_gym.studies.store import atomic_write, markdown_table
+from needle_gym.studies.script_args import write_report
 
 WINDOWS = ((30.0, 32.0), (32.0, 35.0), (35.0, 40.0), (40.0, 50.0), (50.0, None))
 
@@ -79,12 +78,10 @@ def main(argv=None) -> int:
         ref = ref or means
         rows.append({"filter": label, **{w: f"{v:.4f} ({v / r:.3f}x)" for (w, _), v, r in zip(masks, means, ref)}})
         print(label, " ".join(f"{v:.4f}" for v in means), flush=True)
-    md = (f"# noise-jump: mean |x error| (mm) after the jump, and its ratio to the UKF told the nominal\n\n"
-          f"Offline, FL on the true state drives the needle; validation seeds {VALIDATION_SEEDS.start}.."
-          f"{VALIDATION_SEEDS.start + a.runs - 1}; 'told the true variance': R x {jump[1]:g} from t = {jump[0]:g} s."
-          f"\n\n" + markdown_table(rows, list(rows[0]), list(rows[0])) + "\n")
-    atomic_write(os.path.join(a.out, "bound.md"), md)
-    print(md)
+    write_report(a.out, "bound.md", "noise-jump: mean |x error| (mm) after the jump, and its ratio to the UKF told the "
+                 "nominal", f"Offline, FL on the true state drives the needle; validation seeds "
+                 f"{VALIDATION_SEEDS.start}..{VALIDATION_SEEDS.start + a.runs - 1}; 'told the true variance': "
+                 f"R x {jump[1]:g} from t = {jump[0]:g} s.", rows, list(rows[0]))
     return 0
 
 

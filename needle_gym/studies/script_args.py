@@ -1,15 +1,18 @@
-"""The command line the measurement scripts of MODEL.md O17 share (``scripts/curvature_crb.py``,
-``scripts/curvature_bank.py``): ``--runs``, ``--ratios``, ``--seeds validation|test``, ``--out``."""
+"""What the measurement scripts of MODEL.md O17 share: the command line of ``scripts/curvature_crb.py`` and
+``scripts/curvature_bank.py`` (``--runs``, ``--ratios``, ``--seeds validation|test``, ``--out``) and, for every
+script under ``scripts/``, the report file: a title, a paragraph, a table (:func:`write_report`)."""
 
 from __future__ import annotations
 
 import argparse
+import os
 
 import numpy as np
 
 from ..seeds import TEST_SEEDS, VALIDATION_SEEDS
+from .store import atomic_write, markdown_table
 
-__all__ = ["parse_seeded_args"]
+__all__ = ["parse_seeded_args", "write_report"]
 
 
 def parse_seeded_args(argv, *, description: str, out: str, ratios=(), runs: int = 200):
@@ -28,3 +31,12 @@ def parse_seeded_args(argv, *, description: str, out: str, ratios=(), runs: int 
     if bad:
         ap.error(f"--ratios must be finite k'/k > 0, got {bad}")
     return a, seeds
+
+
+def write_report(out_dir: str, name: str, title: str, intro: str, rows: list[dict], cols, heads=None) -> str:
+    """Write ``out_dir/name`` (whole or not at all): ``# title``, the paragraph ``intro`` and the Markdown table of
+    ``rows`` (:func:`~needle_gym.studies.store.markdown_table`); print it and return its text."""
+    md = f"# {title}\n\n{intro}\n\n" + markdown_table(rows, cols, heads) + "\n"
+    atomic_write(os.path.join(out_dir, name), md)
+    print(md)
+    return md
