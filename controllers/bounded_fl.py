@@ -26,6 +26,16 @@ law is not enough in general, Teel nests one saturation per integrator. Here the
 first-order lag; its global stability is not proven here, it is checked numerically (from x0 = -6 mm on the
 true state no run terminates; ``tests/test_controllers_bounded_fl.py``).
 
+Gain scheduling on the curvature (``schedule = a > 0``). A needle of curvature ``k`` turns ``k / k_design`` times
+as fast as the design's, so its outer loop is slowed (or sped up) with it: at call-time curvature ``k`` every
+closed-loop pole is multiplied by ``c = (k / k_design)^a``, ``k_design`` the controller's ``curvature``. For the
+triple integrator of eq. 14 that is a time scaling, exact for any design: the characteristic polynomial
+``s^3 + k2 s^2 + k1 s + k0`` with poles ``c p_i`` has coefficients ``c k2, c^2 k1, c^3 k0``, so
+
+    K(k) = [c^3 k0, c^2 k1, c k2],   c = (k / k_design)^a                 (:meth:`gain`; tested against acker)
+
+``a = 0`` (the default) is the fixed design. ``a = 1/2`` scales the poles with ``sqrt(k)``.
+
 Reference: A. R. Teel, "Global stabilization and restricted tracking for multiple integrators with bounded
 controls", Systems & Control Letters 18 (1992) 165-171.
 
@@ -40,11 +50,13 @@ import numpy as np
 from .base import check_positive
 from .feedback_linearization import _BIG, FeedbackLinearization
 
-__all__ = ["BoundedFeedbackLinearization", "DEFAULT_RHO"]
+__all__ = ["BoundedFeedbackLinearization", "DEFAULT_RHO", "MAX_SCHEDULE"]
 
 #: Default bound of the z3 demand as a fraction of the curvature limit ``k cos(beta)``: ``|sin(gamma)|`` is asked
 #: for up to 0.5 (gamma up to 30 deg at beta = 0), half the turning the needle can give.
 DEFAULT_RHO = 0.5
+#: the largest schedule exponent accepted (poles scaled by (k / k_design)^2: four times as fast at twice the curvature)
+MAX_SCHEDULE = 2.0
 
 
 class BoundedFeedbackLinearization(FeedbackLinearization):
@@ -57,6 +69,11 @@ class BoundedFeedbackLinearization(FeedbackLinearization):
 
         rho: the bound of the demanded ``z3`` as a fraction of the curvature limit ``k cos(beta)``, in (0, 1).
             Default :data:`DEFAULT_RHO`.
+        schedule: the exponent ``a`` of the gain schedule on the call-time curvature (module docstring), a finite
+            number in [0, 2]; 0 (the default): the fixed design.
+        uses_curvature: True tells a loop that runs this controller (the package's ``rollout`` and
+            ``evaluate_controller``) to call it with ``curvature=`` an estimate of ``k'`` at every step (certainty
+            equivalence); the attribute of the same name. Default False.
 
     A subclass rather than an option of FL: it reuses FL's design, validation, guard, saturation, reference
     feed-forward and call-time ``curvature=`` unchanged, and only replaces the outer loop; FL keeps its
@@ -64,17 +81,35 @@ class BoundedFeedbackLinearization(FeedbackLinearization):
     ``L = rho k_hat cos(beta)``.
     """
 
-    def __init__(self, *, rho: float = DEFAULT_RHO, **kwargs):
+    def __init__(self, *, rho: float = DEFAULT_RHO, schedule: float = 0.0, uses_curvature: bool = False, **kwargs):
         rho = check_positive("rho", rho, "a fraction of the curvature limit in (0, 1)")
         if rho >= 1.0:
             raise ValueError(f"rho must be a fraction of the curvature limit in (0, 1), got rho={rho!r}")
+        real = isinstance(schedule, (int, float, np.integer, np.floating)) and not isinstance(schedule, (bool,
+                                                                                                      np.bool_))
+        if not (real and 0.0 <= schedule <= MAX_SCHEDULE):
+            raise ValueError(f"schedule must be a finite exponent in [0, {MAX_SCHEDULE:g}], got schedule={schedule!r}")
+        if not isinstance(uses_curvature, (bool, np.bool_)):
+            raise ValueError(f"uses_curvature must be True or False, got uses_curvature={uses_curvature!r}")
         super().__init__(**kwargs)
         self.rho = rho
+        self.schedule = float(schedule)
+        self.uses_curvature = bool(uses_curvature)
         if not self.K[0, 2] > 0.0:  # every stable design on eq. 14 has k2 > 0 (Routh-Hurwitz); guard anyway
             raise ValueError(f"the outer-loop gain must have K[2] > 0 to factor the loop, got K={self.K.tolist()}")
 
+    def gain(self, k) -> np.ndarray:
+        """``K(k) = [c^3 k0, c^2 k1, c k2]``, ``c = (k / curvature)^schedule`` (module docstring): ``(1, 3)`` for a
+        scalar ``k``, ``(B, 3)`` for ``(B,)``; exactly ``K`` when ``schedule == 0``."""
+        if self.schedule == 0.0:
+            return self.K
+        with np.errstate(over="ignore", under="ignore"):
+            c = np.power(np.asarray(k, dtype=np.float64) / self.curvature, self.schedule).reshape(-1, 1)
+            return np.minimum(self.K * c ** np.array([3.0, 2.0, 1.0]), _BIG)
+
     def _outer_loop(self, err: np.ndarray, r: np.ndarray, states: np.ndarray, k) -> np.ndarray:
-        k0, k1, k2 = self.K[0]
+        K = self.gain(k)
+        k0, k1, k2 = K[:, 0], K[:, 1], K[:, 2]
         w_lin = -np.nan_to_num(k0 * err[:, 0] + k1 * err[:, 1], nan=0.0, posinf=_BIG, neginf=-_BIG) / k2
         limit = np.abs(self.rho * k * np.cos(states[:, 1]))
         demand = np.clip(r[:, 2] + w_lin, -_BIG, _BIG)
@@ -85,4 +120,6 @@ class BoundedFeedbackLinearization(FeedbackLinearization):
         return np.where(inside, super()._outer_loop(err, r, states, k), v)
 
     def __repr__(self) -> str:
-        return f"Bounded{super().__repr__()[:-1]}, rho={self.rho!r})"
+        sched = (f", schedule={self.schedule!r}" if self.schedule else "") + (", uses_curvature=True"
+                                                                              if self.uses_curvature else "")
+        return f"Bounded{super().__repr__()[:-1]}, rho={self.rho!r}{sched})"

@@ -292,8 +292,14 @@ class FeedbackLinearization:
     def _outer_loop(self, err: np.ndarray, r: np.ndarray, states: np.ndarray, k) -> np.ndarray:
         """The outer loop ``v = r3 - K err`` (``err = z - [r, r', r'']`` (B, 3); ``r`` (B, 4) the reference and its
         derivatives, ``r3`` its third), each term bounded by ``_BIG`` so it stays finite."""
-        terms = np.nan_to_num(err * self.K, nan=0.0, posinf=_BIG, neginf=-_BIG)
+        terms = np.nan_to_num(err * self.gain(k), nan=0.0, posinf=_BIG, neginf=-_BIG)
         return np.clip(r[:, 3], -_BIG, _BIG) - np.clip(terms, -_BIG, _BIG).sum(axis=1)
+
+    def gain(self, k) -> np.ndarray:
+        """The outer-loop gain the law uses at curvature ``k`` (scalar or ``(B,)``): ``K`` (1, 3), whatever ``k``
+        (designed on eq. 14, which has no ``k``); :class:`~controllers.BoundedFeedbackLinearization` may
+        schedule it."""
+        return self.K
 
     def __call__(self, states: np.ndarray, t: float | np.ndarray = 0.0, curvature=None) -> np.ndarray:
         """Rotation speeds ``u`` (B,) in rad/s for ``states`` (B, 3) at times ``t``; ``curvature`` as in

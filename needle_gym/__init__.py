@@ -10,6 +10,7 @@ from gymnasium.envs.registration import register
 from .dynamics import K_NOMINAL, from_z, step_full, step_reduced, to_z
 from .env import NeedleSteeringEnv
 from .scenarios import SCENARIOS, Scenario, get_scenario, list_scenarios, scenario_to_dict
+from .stack import recommended
 from .vector_env import NeedleSteeringVectorEnv
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
     "from_z",
     "get_scenario",
     "list_scenarios",
+    "recommended",
     "scenario_to_dict",
     "step_full",
     "step_reduced",

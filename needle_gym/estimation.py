@@ -8,7 +8,8 @@ true curvature or the true noise. At each env step it predicts with the applied 
 the new frame (no update on a dropped frame). A new episode resets the rows of its envs to the prior.
 
 ``filter_options`` (all optional): ``Q``, ``P0`` (override the defaults), ``Q_scale``, ``P0_scale`` (multiply
-them), ``x0_offset`` (added to the prior mean: a biased initial estimate), and any keyword option of
+them), ``x0_offset`` (added to the prior mean: a biased initial estimate), ``start_prior`` (the start block of
+``P0``, :func:`start_covariance`: ``"design"``, the default, or ``"scenario"``), and any keyword option of
 :func:`filters.make_filter` (``rho``, ``spread``, ``timing``, ``b``, ...). Filter rows that fail (a Cholesky
 failure, a non-finite estimate) are marked diverged and frozen (``on_failure="mark"``), never raised, so one bad
 episode cannot stop a batch; ``diverged`` tells which.
@@ -36,9 +37,15 @@ import numpy as np
 
 from controllers.observation import observation_bounds, observation_names
 
-__all__ = ["EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior"]
+__all__ = ["EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior", "start_covariance",
+           "START_PRIORS", "START_SD_FLOOR"]
 
-_OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset", "log_kappa_sd0", "log_kappa_q")
+_OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset", "start_prior", "log_kappa_sd0", "log_kappa_q")
+#: ``start_prior`` values (:func:`start_covariance`)
+START_PRIORS = ("design", "scenario")
+#: sds (x mm, beta rad, gamma rad) below which ``start_prior="scenario"`` does not shrink a start component: a start
+#: the scenario fixes (sd 0) is known to the insertion guide's setting, assumed 0.01 mm / 0.1 deg / 0.2 deg
+START_SD_FLOOR = (0.01, float(np.radians(0.1)), float(np.radians(0.2)))
 _AUG_KEYS = ("log_kappa_sd0", "log_kappa_q")
 
 
@@ -75,6 +82,24 @@ def _scale(opts: dict, name: str, zero_ok: bool) -> float:
     return float(v)
 
 
+def start_covariance(scenario, design_P0: np.ndarray, start_prior="design") -> np.ndarray:
+    """The ``(3, 3)`` prior covariance of the start ``[x, beta, gamma]`` that the env's filter is given.
+
+    ``"design"`` (the default; the paper's tables): the design prior ``design_P0`` (``diag(R0, (2 deg)^2,
+    (5 deg)^2)``, :func:`~needle_gym.filter_model.default_filter_setup`) plus the scenario's start spread
+    ``diag(start_std^2)``. ``"scenario"``: what the scenario says about the start and nothing else,
+    ``diag(max(start_std, START_SD_FLOOR)^2)``: the paper's scenarios start at the known ``s0`` (sd 0, so the
+    floor :data:`START_SD_FLOOR`), ``wide-start`` draws ``x0 ~ N(-3, 1.5^2)`` mm. Either is fixed by the
+    scenario before any run: never from a run's own draw.
+    """
+    if not isinstance(start_prior, str) or start_prior not in START_PRIORS:
+        raise ValueError(f"filter option start_prior must be one of {START_PRIORS}, got start_prior={start_prior!r}")
+    std = np.asarray(scenario.start_std, dtype=np.float64)
+    if start_prior == "design":
+        return np.asarray(design_P0, dtype=np.float64)[:3, :3] + np.diag(np.square(std))
+    return np.diag(np.square(np.maximum(std, START_SD_FLOOR)))
+
+
 def filter_prior(config, options: dict | None = None, estimate_curvature: bool = False):
     """``(x0 (n,), P0 (n, n), Q (n, n), R (1, 1), overrides)`` of the env's filter for ``config``; ``n = 3``, or
     4 with ``estimate_curvature`` (``x0[3] = log k``, the nominal; module docstring)."""
@@ -90,8 +115,9 @@ def filter_prior(config, options: dict | None = None, estimate_curvature: bool =
         if bad:
             raise ValueError(f"filter options {bad} apply only with estimate_curvature=True")
         setup = default_filter_setup(sc.noise.variance)
+        start_P0 = start_covariance(sc, setup["P0"], opts.pop("start_prior", "design"))
         Q = np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64) * _scale(opts, "Q_scale", True)
-        P0 = np.asarray(opts.pop("P0", setup["P0"] + np.diag(np.square(sc.start_std))), dtype=np.float64)
+        P0 = np.asarray(opts.pop("P0", start_P0), dtype=np.float64)
         P0 = P0 * _scale(opts, "P0_scale", False)
         x0 = np.asarray(sc.start, dtype=np.float64) + np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
         if x0.shape != (3,) or not np.all(np.isfinite(x0)):
@@ -101,7 +127,8 @@ def filter_prior(config, options: dict | None = None, estimate_curvature: bool =
     setup = default_filter_setup(sc.noise.variance, estimate_curvature=True, **aug)
     Q = _complete(np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64), setup["Q"], "Q")
     Q = Q * _scale(opts, "Q_scale", True)
-    P0 = setup["P0"] + np.diag(np.append(np.square(sc.start_std), 0.0))
+    P0 = setup["P0"].copy()
+    P0[:3, :3] = start_covariance(sc, setup["P0"], opts.pop("start_prior", "design"))
     P0 = _complete(np.asarray(opts.pop("P0", P0), dtype=np.float64), P0, "P0") * _scale(opts, "P0_scale", False)
     off = np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
     mean = np.append(np.asarray(sc.start, dtype=np.float64), np.log(sc.kappa))

@@ -42,11 +42,13 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
 
     ``env_kwargs`` go to :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv` (``scenario``, ``obs_mode``,
     ``filter``, ``u_max``, ...). ``feed`` defaults to ``"estimate"`` in estimate mode, else ``"state"``.
-    ``start_state``: [x, beta, gamma] (or (n_runs, 3)) for every run, the reset option.
+    ``start_state``: [x, beta, gamma] (or (n_runs, 3)) for every run, the reset option. A controller with
+    ``uses_curvature = True`` is called with ``curvature=`` the env filter's ``k_hat`` (its nominal ``k`` where
+    ``k_hat`` is not a finite number > 0), which needs ``estimate_curvature=True``.
     """
     from controllers import reset_controller
 
-    from ..studies.rollout import refuse_episode_cut
+    from ..studies.rollout import curvature_invalid, refuse_episode_cut
     from ..vector_env import NeedleSteeringVectorEnv
 
     refuse_episode_cut("evaluate_controller", env_kwargs)
@@ -57,6 +59,10 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
     obs, info = env.reset(seed=seed, options=opts)
     reset_controller(controller, n_runs)
     uses_obs = bool(getattr(controller, "uses_observations", False))
+    uses_k = bool(getattr(controller, "uses_curvature", False)) and not uses_obs
+    if uses_k and not (env.obs_mode == "estimate" and env.estimator.estimate_curvature):
+        raise ValueError("a controller with uses_curvature=True needs the env's filter to estimate the curvature: "
+                         "obs_mode='estimate' with estimate_curvature=True")
     n, T = n_runs, cfg.max_steps
     sq = np.zeros(n)
     alive = np.ones(n, dtype=bool)
@@ -68,7 +74,12 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
         if uses_obs:
             a = np.asarray(controller.act(obs), dtype=np.float64).reshape(n)
         else:
-            u = np.asarray(controller(info[feed], info["t"]), dtype=np.float64).reshape(n)
+            if uses_k:  # certainty equivalence; a k_hat that is not a finite number > 0: the nominal k
+                k_hat = info["curvature_estimate"]
+                k_hat = np.where(curvature_invalid(k_hat), cfg.scenario.kappa, k_hat)
+                u = np.asarray(controller(info[feed], info["t"], curvature=k_hat), dtype=np.float64).reshape(n)
+            else:
+                u = np.asarray(controller(info[feed], info["t"]), dtype=np.float64).reshape(n)
             a = u / env.u_max
         a = np.clip(np.nan_to_num(a, nan=0.0), -1.0, 1.0)
         max_u = max(max_u, float(np.max(np.abs(a[alive]))) * env.u_max if alive.any() else 0.0)

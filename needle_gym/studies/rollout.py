@@ -140,8 +140,11 @@ def rollout(
     ``controller(states, t, curvature=k)`` with a curvature ``(R,)`` of the same kind as its states. With a filter
     (needs ``estimate_curvature``) it is certainty equivalence: the filter's ``k_hat`` of that step. Without
     one it is the oracle of a known curvature: the plant's true ``k'`` of the last period (``info["curvature"]``;
-    at the first step, before the plant has drawn one, the nominal ``k``).
+    at the first step, before the plant has drawn one, the nominal ``k``). A controller whose attribute
+    ``uses_curvature`` is True (e.g. the stack of :func:`needle_gym.recommended`) gets it as if
+    ``curvature_feedback=True`` had been passed.
     """
+    curvature_feedback = bool(curvature_feedback or getattr(controller, "uses_curvature", False))
     if curvature_feedback and filter is not None and not estimate_curvature:
         raise ValueError("curvature_feedback=True with a filter needs estimate_curvature=True: the controller is "
                          "given the filter's curvature estimate (without a filter: the true curvature)")
