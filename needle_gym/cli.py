@@ -8,6 +8,8 @@
     (reproduce, closed-loop and sweep-curvature take ``--ray [ADDRESS]``: the cells as Ray tasks, same results)
     needle-gym tune         tune FL's gains per comparison setting (validation seeds) -> tuned_gains.json
     needle-gym baselines    default / tuned / bounded FL per setting on test seeds -> results/baselines/
+    needle-gym tune-stack   the recommended stack's one gain set, tuned over every condition -> recommended_gains.json
+    needle-gym stack        the recommended stack beside the best row of every cell -> results/stack/
     needle-gym demo         ``make demo``: reproduce, then closed-loop, both with their defaults
     needle-gym train        train an SB3 policy (needs the ``rl`` extra; options: ``needle-gym train --help``)
     needle-gym evaluate     evaluate a saved policy (needs the ``rl`` extra)
@@ -209,10 +211,10 @@ def _add_sweep_curvature(p: argparse.ArgumentParser) -> None:
     mode.add_argument("--loop-only", action="store_true", help="only the closed-loop rows")
     p.add_argument("--named-only", action="store_true",
                    help="not the recommended filter in the loop on every other scenario of list_scenarios()")
-    p.add_argument("--acceptance-only", action="store_true",
-                   help="only write OUT/acceptance.md (issue 10's criteria, met / not met) from the result files")
+    p.add_argument("--summary-only", action="store_true",
+                   help="only write OUT/summary.md (the sweep summarised) from the result files")
     p.add_argument("--budget", type=_positive_number("a wall time in seconds > 0", "a finite time > 0"), default=None,
-                   help="no new cell starts after this many seconds (the acceptance cells run first; the rest is cut)")
+                   help="no new cell starts after this many seconds (the recommended filter's first; the rest is cut)")
     _add_study_options(p, "results/curvature_sweep", figures=False)
 
 
@@ -226,15 +228,15 @@ def _sweep_curvature(a: argparse.Namespace) -> int:
         print(f"{PROG} sweep-curvature: --filters must be among {filters.list_filters()}, got {bad}", file=sys.stderr)
         return 2
     from . import list_scenarios
-    from .studies.acceptance import write_acceptance
+    from .studies.sweep_summary import write_summary
 
     bad = [s for s in a.scenarios if s not in list_scenarios()]
     if bad:
         print(f"{PROG} sweep-curvature: --scenarios must be among {list_scenarios()}, got {bad}", file=sys.stderr)
         return 2
-    if a.acceptance_only:
+    if a.summary_only:
         try:
-            print(write_acceptance(a.out))
+            print(write_summary(a.out))
         except ValueError as exc:
             print(f"{PROG} sweep-curvature: {exc}", file=sys.stderr)
             return 2
@@ -248,8 +250,8 @@ def _sweep_curvature(a: argparse.Namespace) -> int:
     print(f"curvature sweep: {r['seconds']:.1f} s ({r['cells_computed']} cells computed, {r['cells_reused']} "
           f"reused), results in {a.out}/: {', '.join(r['files'])}")
     if r["files"]:
-        write_acceptance(a.out)
-        print(f"acceptance summary: {a.out}/acceptance.md")
+        write_summary(a.out)
+        print(f"summary: {a.out}/summary.md")
     return 0
 
 
@@ -300,6 +302,50 @@ def _baselines(a: argparse.Namespace) -> int:
                       builtin=not a.only_policies)
     print(r["markdown"])
     print(f"baselines: {r['seconds']:.0f} s, results in {a.out}/")
+    return 0
+
+
+def _add_tune_stack(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--runs", type=_positive(2), default=100, help="validation runs per cell for the grid")
+    p.add_argument("--refine-runs", type=_positive(2), default=300, help="validation runs per cell to refine")
+    p.add_argument("--u-max", type=float, default=0.5, choices=(0.5, 0.01), help="the gain set to tune (rad/s)")
+    p.add_argument("--workers", type=_positive(1), default=2, help="processes evaluating the cells")
+
+
+def _tune_stack(a: argparse.Namespace) -> int:
+    from .studies.stack_tuning import RECORD, TABLE, run_stack_tuning, stack_tuning_table
+
+    try:
+        rec = run_stack_tuning(a.runs, a.refine_runs, u_max=a.u_max, workers=a.workers)
+    except ValueError as exc:
+        print(f"{PROG} tune-stack: {exc}", file=sys.stderr)
+        return 2
+    print(stack_tuning_table(rec))
+    print(f"record {RECORD}, table {TABLE}")
+    return 0
+
+
+def _add_stack(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--runs", type=_positive(2), default=1000, help="test runs per cell (seeds seed .. seed + runs - 1)")
+    p.add_argument("--sweep-dir", default="results/curvature_sweep", help="the curvature sweep's results")
+    p.add_argument("--baselines-dir", default="results/baselines", help="the baselines table's results")
+    _add_study_options(p, "results/stack", figures=False)
+
+
+def _stack(a: argparse.Namespace) -> int:
+    from .studies.stack_table import run_stack_table
+
+    try:
+        r, rc = _run_study("stack", a, lambda ex: run_stack_table(
+            a.out, n_runs=a.runs, seed=a.seed, sweep_dir=a.sweep_dir, baselines_dir=a.baselines_dir,
+            resume=not a.no_resume, progress=a.progress, max_time=a.max_time, executor=ex))
+    except ValueError as exc:
+        print(f"{PROG} stack: {exc}", file=sys.stderr)
+        return 2
+    if r is None:
+        return rc
+    print(r["markdown"])
+    print(f"stack: {r['seconds']:.0f} s, results in {a.out}/")
     return 0
 
 
@@ -402,6 +448,19 @@ SUBCOMMANDS = {
         "first 200 runs) and the shipped RL policies of the setting's u_max, on test seeds 0 .. runs - 1, all "
         "fed the env's ASVD-UKF: tracking RMSE, per-run 95 % interval, terminations, final |e|, into "
         "results/baselines/baselines.md and .csv.", _add_baselines, _baselines),
+    "tune-stack": (
+        "tune the recommended stack's one gain set over every condition (validation seeds) "
+        "-> needle_gym/recommended_gains.json",
+        "Tune the recommended stack (needle_gym.recommended: robust-ukf with the curvature state, the scheduled "
+        "curvature-limit-aware FL) jointly over every scenario and curvature ratio on validation seeds 5000.. "
+        "(objective: the worst cell's final error over its target, RMSE over 1.1x the tuned baselines', plus one "
+        "per failed run); writes the packaged record needle_gym/recommended_gains.json and its table.",
+        _add_tune_stack, _tune_stack),
+    "stack": (
+        "the recommended stack beside the best row of every cell on test seeds -> results/stack/",
+        "The recommended stack on every condition (1,000 test runs per cell) beside the best row of the same cell "
+        "in the curvature sweep and the best tuned baseline of the baselines table, with each target met or not, "
+        "into results/stack/stack.md and .csv.", _add_stack, _stack),
     "demo": (
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "

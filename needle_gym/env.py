@@ -238,6 +238,7 @@ class NeedleSteeringEnv(gym.Env):
         if est is not None:
             info["estimate"] = est.x[0].copy()
             info["estimate_cov"] = est.P[0].copy()
+            info["filter_diverged"] = bool(est.diverged[0])
             if self.estimate_curvature:
                 info["curvature_estimate"] = float(est.curvature_estimate[0])
                 info["curvature_estimate_sd"] = float(est.curvature_estimate_sd[0])

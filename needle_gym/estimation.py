@@ -12,7 +12,9 @@ them), ``x0_offset`` (added to the prior mean: a biased initial estimate), ``sta
 ``P0``, :func:`start_covariance`: ``"design"``, the default, or ``"scenario"``), and any keyword option of
 :func:`filters.make_filter` (``rho``, ``spread``, ``timing``, ``b``, ...). Filter rows that fail (a Cholesky
 failure, a non-finite estimate) are marked diverged and frozen (``on_failure="mark"``), never raised, so one bad
-episode cannot stop a batch; ``diverged`` tells which.
+episode cannot stop a batch; ``diverged`` tells which, the envs report it as ``info["filter_diverged"]`` and the
+first divergence warns (:class:`FilterDivergedWarning`). The observation then holds the row's last estimate before
+it diverged (the filter keeps the frozen state) until that env resets, when the row starts again from the prior.
 
 A sigma-point preset gets ``single_kernel=`` :func:`needle_gym.filter_kernel.needle_float_kernel`, which a single
 env's filter (``B = 1``) runs on (Python floats, same equations); a batch declines it and runs the batched code.
@@ -31,13 +33,15 @@ runs, also for one env).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 
 import numpy as np
 
 from controllers.observation import observation_bounds, observation_names
 
-__all__ = ["EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior", "start_covariance",
+__all__ = ["FilterDivergedWarning", "EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior",
+           "start_covariance",
            "START_PRIORS", "START_SD_FLOOR"]
 
 _OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset", "start_prior", "log_kappa_sd0", "log_kappa_q")
@@ -144,8 +148,24 @@ def _kappa(log_kappa: np.ndarray) -> np.ndarray:
         return np.exp(log_kappa)
 
 
+class FilterDivergedWarning(UserWarning):
+    """The env's filter marked a row diverged: that env's estimate is frozen until it resets."""
+
+
+def _warn_diverged(est) -> None:
+    """Warn once per estimator, the first time one of its rows is marked diverged."""
+    d = est.diverged
+    if d.any():
+        est._warned = True
+        warnings.warn(f"the env's filter {est.name!r} diverged in env(s) {np.flatnonzero(d).tolist()[:10]}: frozen "
+                      "at its last estimate until the env resets (info['filter_diverged'])", FilterDivergedWarning,
+                      stacklevel=4)
+
+
 class EnvEstimator:
     """``batch_size`` filters of one kind for the envs of a (vector) env, with per-env resets."""
+
+    _warned = False  # a diverged row has been warned of (the instance sets it)
 
     def __init__(self, filter, config, batch_size: int, options: dict | None = None, *,
                  estimate_curvature: bool = False):
@@ -179,23 +199,28 @@ class EnvEstimator:
                 f"(fx, hx, x0, P0, Q, R, **options) -> filter, got filter={filter!r}"
             )
         self.batch_size = batch_size
+        # the filter runs the package's needle model (not one a factory brought): copies rebuild it
+        self._package_model = getattr(self.filter, "fx", None) is fx and getattr(self.filter, "hx", None) is hx
 
-    # the model callables are closures: pickle without them and rebuild them (subprocess vector envs)
+    # The package's model callables are closures: pickle without them and rebuild them (subprocess vector envs). A
+    # model a user's factory brought stays the filter's own (a copy keeps it; pickling needs it to pickle).
     def __getstate__(self):
         import copy
 
         state = dict(self.__dict__)
-        f = copy.copy(self.filter)
-        f.fx = f.hx = None
-        state["filter"] = f
+        if self._package_model:
+            f = copy.copy(self.filter)
+            f.fx = f.hx = None
+            state["filter"] = f
         return state
 
     def __setstate__(self, state):
         from .filter_model import needle_models
 
         self.__dict__.update(state)
-        self.filter.fx, self.filter.hx = needle_models(dt=self.config.dt, kappa=self.config.scenario.kappa,
-                                                       estimate_curvature=self.estimate_curvature)
+        if self.__dict__.get("_package_model", True):
+            self.filter.fx, self.filter.hx = needle_models(dt=self.config.dt, kappa=self.config.scenario.kappa,
+                                                           estimate_curvature=self.estimate_curvature)
 
     @property
     def x(self) -> np.ndarray:
@@ -230,11 +255,14 @@ class EnvEstimator:
     def step(self, y, u) -> None:
         """Predict with rotation speeds ``u`` (B,) rad/s, update with frames ``y`` (B,) mm (NaN: no update).
 
-        A single env passes Python floats, which its filter's single kernel takes without making arrays."""
+        A single env passes Python floats, which its filter's single kernel takes without making arrays. The first
+        step at which a row is marked diverged warns (once per estimator, :class:`FilterDivergedWarning`)."""
         if self.batch_size == 1 and isinstance(y, float):
             self.filter.step(y, u)
         else:
             self.filter.step(np.reshape(y, (self.batch_size, 1)), np.reshape(u, (self.batch_size, 1)))
+        if not self._warned:
+            _warn_diverged(self)
 
     def observation(self, include_cov: bool) -> np.ndarray:
         """``(B, 3)`` estimates, or ``(B, 6)`` with the standard deviations, clipped to the observation bounds;
@@ -293,8 +321,12 @@ class EnvEstimatorRows:
     :class:`~needle_gym.studies.consistency.ConsistencyRecorder` reads).
     """
 
+    _warned = False  # as EnvEstimator's; its rows never warn themselves
+
     def __init__(self, rows: list[EnvEstimator]):
         self.rows = list(rows)
+        for r in self.rows:
+            r._warned = True
         self.batch_size = len(self.rows)
         self.name, self.estimate_curvature = self.rows[0].name, self.rows[0].estimate_curvature
         self.x0, self.P0, self.config = self.rows[0].x0, self.rows[0].P0, self.rows[0].config
@@ -319,6 +351,8 @@ class EnvEstimatorRows:
     def step(self, y, u) -> None:
         for r, yi, ui in zip(self.rows, np.asarray(y).tolist(), np.asarray(u).tolist()):
             r.step(yi, ui)
+        if not self._warned:
+            _warn_diverged(self)
 
     def observation(self, include_cov: bool) -> np.ndarray:
         if include_cov or self.estimate_curvature:

@@ -322,6 +322,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
         if est is not None:
             info["estimate"] = est.x.copy()
             info["estimate_cov"] = est.P.copy()
+            info["filter_diverged"] = np.array(est.diverged, dtype=bool)
             if self.estimate_curvature:
                 info["curvature_estimate"] = est.curvature_estimate
                 info["curvature_estimate_sd"] = est.curvature_estimate_sd

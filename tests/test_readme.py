@@ -10,4 +10,5 @@ def test_readme_quick_example_runs():
     scope: dict = {}
     exec(compile(block, "README.md", "exec"), scope)
     assert scope["info"]["state"].shape == (1024, 3)
-    assert scope["done"] and scope["bfl"].u_max == 0.5
+    assert scope["done"] and scope["controller"].u_max == 0.5 and scope["controller"].uses_curvature
+    assert scope["env_kwargs"]["estimate_curvature"] and scope["info"]["curvature_estimate"].shape == (1024,)

@@ -95,11 +95,13 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
         vest = vector_env_rate(1024, nv // 3, repeats, obs_mode="estimate")
         rows.append(dict(name="vector env, 1024 envs, obs_mode=estimate (asvd-ukf)", value=vest,
                          unit="env-steps/s", target=">= 500,000", ok=vest >= 5e5))
-        # issue 10: the recommended filter with the curvature state; the ratio to the ASVD-UKF's row is informative
-        vrob = vector_env_rate(1024, nv // 3, repeats, obs_mode="estimate", filter="robust-ukf",
-                               estimate_curvature=True)
-        rows.append(dict(name="vector env, 1024 envs, obs_mode=estimate (robust-ukf + curvature state)", value=vrob,
-                         unit="env-steps/s", target=">= 250,000", ratio=vrob / vest, ok=vrob >= 2.5e5))
+        # the recommended stack's env (robust-ukf with the curvature state and its options) against the ASVD-UKF's
+        from ..stack import recommended
+
+        vrob = vector_env_rate(1024, nv // 3, repeats, **recommended()[0])
+        rows.append(dict(name="vector env, 1024 envs, the recommended stack's env (robust-ukf + curvature state)",
+                         value=vrob, unit="env-steps/s", target=">= 0.5 x the asvd-ukf row", ratio=vrob / vest,
+                         ok=vrob >= 0.5 * vest))
     except NotImplementedError:
         pass
     rows += native_vs_sync_rows(repeats, quick)

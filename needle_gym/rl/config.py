@@ -45,6 +45,7 @@ from controllers.history import HISTORY_REDUCE, history_window
 from controllers.observation import OBS_MODES
 
 from ..seeds import SELECTION_SEEDS, check_disjoint, training_seed
+from .policy_kwargs import parse_policy_kwargs
 
 __all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TRAINER_KEY", "ENV_WRAPPER", "REWARD_WRAPPER", "TrainConfig",
            "load_hyperparams", "zoo_file_data", "split_hyperparams", "parse_override", "env_settings", "history_for",
@@ -175,18 +176,12 @@ def _linear(initial: float):
 
 def split_hyperparams(hp: dict) -> tuple[dict, dict]:
     """``(setup, algo_kwargs)``: the setup keys (:data:`SETUP_KEYS`) and the constructor arguments, with
-    zoo-style strings (``policy_kwargs`` as a Python expression, ``lin_<x>`` schedules) converted."""
+    zoo-style strings converted: ``policy_kwargs`` parsed as data, never evaluated
+    (:func:`~needle_gym.rl.policy_kwargs.parse_policy_kwargs`), ``lin_<x>`` schedules."""
     setup = {k: copy.deepcopy(hp[k]) for k in SETUP_KEYS if k in hp}
     algo = {k: copy.deepcopy(v) for k, v in hp.items() if k not in SETUP_KEYS}
-    pk = algo.get("policy_kwargs")
-    if isinstance(pk, str):
-        import torch  # noqa: F401  (zoo strings may name torch.nn activations)
-
-        algo["policy_kwargs"] = eval(pk, {"dict": dict, "nn": torch.nn, "torch": torch})  # noqa: S307 (zoo convention)
-    elif isinstance(pk, dict) and isinstance(pk.get("activation_fn"), str):
-        import torch
-
-        algo["policy_kwargs"]["activation_fn"] = getattr(torch.nn, pk["activation_fn"])
+    if "policy_kwargs" in algo:  # read as data, never evaluated (needle_gym.rl.policy_kwargs)
+        algo["policy_kwargs"] = parse_policy_kwargs(algo["policy_kwargs"])
     for key in ("learning_rate", "clip_range"):
         v = algo.get(key)
         if isinstance(v, str) and v.startswith("lin_"):
@@ -301,6 +296,8 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name}: unknown keys {sorted(set(v) - set(keys))}; allowed: {keys}")
         if not isinstance(self.hyperparams, dict):
             raise TypeError(f"TrainConfig.hyperparams must be a dict, got hyperparams={self.hyperparams!r}")
+        if "policy_kwargs" in self.hyperparams:  # refused now, not at training time (data only, never code)
+            parse_policy_kwargs(self.hyperparams["policy_kwargs"])
         if not self.out:
             raise ValueError("TrainConfig.out must be a run folder, got out=''")
         last = self.eval_seed + self.n_eval_envs - 1

@@ -1,11 +1,13 @@
 """The baselines table (``needle-gym baselines``): per comparison setting, the model-based controllers on test seeds.
 
-Rows per setting (:mod:`needle_gym.studies.settings`): FL at its default gains (triple pole -0.1), the tuned FL
-and the tuned curvature-limit-aware FL (:func:`~needle_gym.studies.tuning.tuned_controller`, tuned on validation
-seeds only), then any ``extra_rows`` (``{name: callable(setting) -> controller}``, e.g. MPC or policies). Every
-row runs :func:`~needle_gym.rl.evaluate.evaluate_controller` on test seeds ``seed .. seed + n_runs - 1`` (default
-0..999), fed the setting's estimate (the env's ASVD-UKF), so every row of a setting sees the same runs; an extra
-row's callable may return None for a setting it does not apply to (the shipped policies of another ``u_max``).
+Rows per setting (:mod:`needle_gym.studies.settings`): the recommended stack (:func:`needle_gym.recommended`, its
+own filter and one gain set for every setting, at the setting's ``u_max``), FL at its default gains (triple pole
+-0.1), the tuned FL and the tuned curvature-limit-aware FL (:func:`~needle_gym.studies.tuning.tuned_controller`,
+tuned on validation seeds only), then any ``extra_rows`` (``{name: callable(setting) -> controller}``, e.g. MPC or
+policies). Every row runs :func:`~needle_gym.rl.evaluate.evaluate_controller` on test seeds ``seed .. seed +
+n_runs - 1`` (default 0..999), fed the setting's estimate (the env's ASVD-UKF; the stack its own), so every row of
+a setting sees the same runs; an extra row's callable may return None for a setting it does not apply to (the
+shipped policies of another ``u_max``).
 Columns: pooled tracking RMSE (a terminated run charged ``x_limit`` for its remaining periods), the mean per-run
 RMSE with its 95 % interval, terminations, final |e| (mean over the last 10 s). Finished cells are kept
 (:class:`~needle_gym.studies.store.CellStore`), the table is written atomically as ``baselines.md`` and ``.csv``.
@@ -18,6 +20,7 @@ import os
 import time
 
 from ..seeds import TEST_SEEDS
+from .rows import STACK_ROW
 from .settings import FILTER, get_setting, list_settings
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
@@ -31,12 +34,14 @@ ROW_RUNS = {"MPC": 200}
 
 
 def builtin_rows() -> dict:
-    """``{name: callable(setting) -> controller}``: default FL, tuned FL, tuned bounded FL, MPC."""
+    """``{name: callable(setting) -> controller or (controller, env_kwargs)}``: the recommended stack (with its
+    own filter: env kwargs over the setting's), default FL, tuned FL, tuned bounded FL, MPC."""
     from ..rl.evaluate import fl_controller
     from .mpc_eval import mpc_for_setting
     from .tuning import tuned_controller
 
     return {
+        STACK_ROW: _stack,
         "FL, default (-0.1 x3)": lambda s: fl_controller(s.u_max),
         "FL, tuned": lambda s: tuned_controller(s.name, "fl"),
         "bounded FL, tuned": lambda s: tuned_controller(s.name, "bounded"),
@@ -44,10 +49,18 @@ def builtin_rows() -> dict:
     }
 
 
-def _evaluate(ctrl, setting, n_runs, seed):
+def _stack(setting):
+    """The recommended stack on ``setting``: its controller and its own filter (not the setting's)."""
+    from ..stack import recommended
+
+    env_kwargs, ctrl = recommended(setting.u_max)
+    return ctrl, env_kwargs
+
+
+def _evaluate(ctrl, setting, n_runs, seed, env=None):
     from ..rl.evaluate import evaluate_controller
 
-    return evaluate_controller(ctrl, n_runs=n_runs, seed=seed, **setting.env())
+    return evaluate_controller(ctrl, n_runs=n_runs, seed=seed, **{**setting.env(), **(env or {})})
 
 
 def run_baselines(out_dir: str = "results/baselines", *, n_runs: int = 1000, seed: int = 0, settings=None,
@@ -69,9 +82,12 @@ def run_baselines(out_dir: str = "results/baselines", *, n_runs: int = 1000, see
             ctrl = make(setting)
             if ctrl is None:  # the row does not apply to this setting (e.g. a policy of another u_max)
                 continue
+            ctrl, env = ctrl if isinstance(ctrl, tuple) else (ctrl, None)
             n = min(n_runs, ROW_RUNS.get(row, n_runs))
             key = dict(study="baselines", setting=name, row=row, controller=repr(ctrl), n_runs=n, seed=seed)
-            r = store.get_or_compute(key, lambda c=ctrl, s=setting, n=n: _evaluate(c, s, n, seed))
+            if env:
+                key["env"] = env
+            r = store.get_or_compute(key, lambda c=ctrl, s=setting, n=n, e=env: _evaluate(c, s, n, seed, e))
             rows.append(dict(setting=name, controller=row, **{k: r[k] for k in _METRICS},
                              wall_s=r.get("wall_s", float("nan")), design=repr(ctrl)))
             log(f"  {name:18s} {row:26s} RMSE {r['rmse_mm']:.4f} mm, terminated {r['terminated']}/{n}")
@@ -82,7 +98,7 @@ def run_baselines(out_dir: str = "results/baselines", *, n_runs: int = 1000, see
     heads = ["setting", "controller", "tracking RMSE (mm)", "per-run RMSE (mm, 95 % CI)", "terminated",
              "final |e| (mm)"]
     md = (f"Baselines on test seeds {seed}..{seed + n_runs - 1} (rows with fewer runs: the first ones, "
-          f"{ROW_RUNS}), every controller fed the env's {FILTER} "
+          f"{ROW_RUNS}), every controller fed the env's {FILTER} but `{STACK_ROW}` (its own filter) "
           "(a terminated run is charged x_limit for its remaining periods); written by `needle-gym baselines`.\n\n"
           + markdown_table(rows, cols, heads))
     atomic_write(os.path.join(out_dir, "baselines.md"), md)

@@ -2,7 +2,8 @@
 
 Rows: true-state feedback (the oracle) and each filter preset in the loop of the feedback-linearising
 controller, the tuned FL and the tuned curvature-limit-aware FL on the ASVD-UKF (:data:`TUNED_ROWS`; gains of the
-comparison setting that is the scenario, else paper-table3's), plus any extra rows (e.g. trained policies);
+comparison setting that is the scenario, else paper-table3's), the recommended stack (``"recommended"``,
+:func:`needle_gym.recommended`: one gain set for every scenario), plus any extra rows (e.g. trained policies);
 columns: x-estimation error, tracking error, effort
 and failure rate; one table per scenario. Every row of a scenario runs on the same seeds.
 """
@@ -20,6 +21,7 @@ from .executor import Cell, CellsFailed, Executor, Job, JobFailed, resolve_execu
 from .figures import consistency_figure, path_3d_figure, tracking_vs_depth_figure
 from .metrics import per_run_errors, settling_time, summarize_runs
 from .rollout import rollout
+from .rows import STACK_ROW, stack_row
 from .rows import Row as _Row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
@@ -158,6 +160,7 @@ def _closed_loop_study(out_dir, n_runs, seed, scenarios, extra_rows, resume, pro
         rows_def[f"{f} + FL"] = (FeedbackLinearization(), f, {})
     rows_def.update(curvature_rows())
     rows_def.update(TUNED_ROWS)
+    rows_def[STACK_ROW] = stack_row()
     rows_def.update(extra_rows or {})
     cells, args = [], []
     for scenario in scenarios:

@@ -6,14 +6,17 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-__all__ = ["CONTROLLERS", "Row"]
+__all__ = ["CONTROLLERS", "Row", "STACK_ROW", "stack_row"]
 
 #: controller kinds of a :class:`Row`: ``"fl"`` is feedback linearisation at its default gains; ``"tuned-fl"`` and
 #: ``"bounded-fl"`` the tuned FL and the tuned curvature-limit-aware FL of :mod:`needle_gym.studies.tuning`, with
 #: the gains of the comparison setting that is the row's scenario, else paper-table3's
 #: (:func:`~needle_gym.studies.tuning.setting_for_scenario`); ``"mpc"`` :class:`controllers.MPC` with that
-#: setting's validated departures (:func:`~needle_gym.studies.mpc_eval.mpc_for_setting`).
-CONTROLLERS = ("fl", "tuned-fl", "bounded-fl", "mpc")
+#: setting's validated departures (:func:`~needle_gym.studies.mpc_eval.mpc_for_setting`); ``"recommended"`` the
+#: controller of :func:`needle_gym.recommended` (one gain set for every scenario), see :func:`stack_row`.
+CONTROLLERS = ("fl", "tuned-fl", "bounded-fl", "mpc", "recommended")
+#: the name of the recommended stack's row in every table
+STACK_ROW = "recommended"
 
 
 @dataclass(frozen=True)
@@ -58,12 +61,17 @@ class Row:
     def options(self) -> dict | None:
         return dict(self.filter_options) or None
 
-    def make_controller(self, scenario=None):
-        """The row's controller; the tuned kinds take the gains tuned for ``scenario`` (a name or a Scenario)."""
-        from controllers import FeedbackLinearization
+    def make_controller(self, scenario=None, u_max: float | None = None):
+        """The row's controller; the tuned kinds take the gains tuned for ``scenario`` (a name or a Scenario);
+        ``"recommended"`` the stack's for ``u_max`` (default the env's default), the same for every scenario."""
+        from controllers import DEFAULT_U_MAX, FeedbackLinearization
 
         if self.controller == "fl":
             return FeedbackLinearization()
+        if self.controller == "recommended":
+            from ..stack import recommended
+
+            return recommended(DEFAULT_U_MAX if u_max is None else u_max)[1]
         from .tuning import setting_for_scenario, tuned_controller
 
         if self.controller == "mpc":
@@ -89,5 +97,21 @@ class Row:
         return kw
 
     def settings(self) -> dict:
-        return asdict(self)
+        """The row as the key of its cells; the recommended kind adds its controller (the gains of the record)."""
+        d = asdict(self)
+        if self.controller == "recommended":
+            d["design"] = repr(self.make_controller())
+        return d
 
+
+
+def stack_row(u_max: float | None = None) -> Row:
+    """The recommended stack (:func:`needle_gym.recommended`) as a :class:`Row` named :data:`STACK_ROW`: its filter
+    and filter options, the curvature state, its controller fed ``k_hat``."""
+    from controllers import DEFAULT_U_MAX
+
+    from ..stack import recommended
+
+    kw = recommended(DEFAULT_U_MAX if u_max is None else u_max)[0]
+    return Row(STACK_ROW, kw["filter"], filter_options=kw["filter_options"], estimate_curvature=True,
+               controller="recommended", curvature_feedback=True)

@@ -53,8 +53,10 @@ RMSE_FACTOR = 1.1
 
 @dataclass(frozen=True)
 class StackCell:
-    """A condition of the stack's tables: ``name``, the scenario (a name, or built by ``build``), the final-error
-    ``target`` (mm; None: reported only), env kwargs (``u_max``) and the baseline setting it is (or None)."""
+    """A condition of the stack's tables: ``name``; ``scenario`` a scenario name, ``("ratio", r)`` (paper-table3
+    at ``k' = r k``, :func:`~needle_gym.studies.sweeps.mismatch_scenario`) or ``("setting", name)`` (a baseline
+    setting's scenario); the final-error ``target`` (mm; None: reported only); env kwargs (``u_max``); the
+    baseline setting it is (or None)."""
 
     name: str
     scenario: object
@@ -63,23 +65,16 @@ class StackCell:
     setting: str | None = None
 
     def build(self):
-        return self.scenario() if callable(self.scenario) else self.scenario
+        if isinstance(self.scenario, str):
+            return self.scenario
+        kind, arg = self.scenario
+        if kind == "ratio":
+            from .sweeps import mismatch_scenario
 
-
-def _ratio(r):
-    def build():
-        from .sweeps import mismatch_scenario
-
-        return mismatch_scenario(r)
-    return build
-
-
-def _setting(name):
-    def build():
+            return mismatch_scenario(arg)
         from .settings import get_setting
 
-        return get_setting(name).scenario()
-    return build
+        return get_setting(arg).scenario()
 
 
 def stack_cells() -> list[StackCell]:
@@ -87,11 +82,11 @@ def stack_cells() -> list[StackCell]:
 
     cells = [StackCell("nominal", "nominal", TARGET_PAPER),
              StackCell("paper-table3", "paper-table3", TARGET_PAPER, setting="paper-table3")]
-    cells += [StackCell(f"k'/k = {r:g}", _ratio(r), TARGET_PAPER) for r in RATIOS]
+    cells += [StackCell(f"k'/k = {r:g}", ("ratio", r), TARGET_PAPER) for r in RATIOS]
     cells += [StackCell("curvature-unknown", "curvature-unknown", TARGET_PAPER),
               StackCell("wide-start", "wide-start", TARGET_PAPER, setting="wide-start"),
-              StackCell("x0 = -5 mm", _setting("x0 = -5 mm"), TARGET_PAPER, setting="x0 = -5 mm"),
-              StackCell("x0 = -6 mm", _setting("x0 = -6 mm"), TARGET_PAPER, setting="x0 = -6 mm")]
+              StackCell("x0 = -5 mm", ("setting", "x0 = -5 mm"), TARGET_PAPER, setting="x0 = -5 mm"),
+              StackCell("x0 = -6 mm", ("setting", "x0 = -6 mm"), TARGET_PAPER, setting="x0 = -6 mm")]
     cells += [StackCell(s, s, TARGET_DEGRADED, setting=s if s == "outliers-dropouts" else None)
               for s in ("noise-jump", "outliers-dropouts", "breathing", "tissue-layers")]
     cells.append(StackCell("u_max = 0.01", "paper-table3", None, {"u_max": 0.01}, setting="u_max = 0.01"))
@@ -109,9 +104,11 @@ def _pooled_rmse(ro) -> float:
     return float(math.sqrt(np.mean(e * e)))
 
 
-def evaluate_candidate(gains: dict, cell: StackCell, n_runs: int, seed: int) -> dict:
+def evaluate_candidate(gains: dict, cell: StackCell, n_runs: int, seed: int, filter_options: dict | None = None
+                       ) -> dict:
     """The stack with ``gains`` on ``cell``: the sweep's loop metrics (final error over the last 10 s, failures,
-    k_hat within 5 % at 60 s, NEES) and the pooled RMSE."""
+    k_hat within 5 % at 60 s, NEES) and the pooled RMSE; ``filter_options`` added to the stack's (e.g. another
+    ``log_kappa_q``: ``scripts/stack_nees_tradeoff.py``)."""
     from .closed_loop import closed_loop_cell
     from .sweeps import _loop_metrics
 
@@ -119,6 +116,9 @@ def evaluate_candidate(gains: dict, cell: StackCell, n_runs: int, seed: int) -> 
     kw = stack_env_kwargs(gains["Q_scale"], u_max)
     kw.pop("obs_mode")
     filt = kw.pop("filter")
+    kw["filter_options"] = {**kw["filter_options"], **(filter_options or {})}
+    if "max_time" in cell.env_kwargs:
+        kw["max_time"] = cell.env_kwargs["max_time"]
     s, ro = closed_loop_cell(stack_controller(gains, u_max), cell.build(), filt, n_runs, seed,
                              metrics=_loop_metrics, **kw)
     return dict(cell=cell.name, final=float(s["final_last10"]), failed=int(s["failed"]), rmse=_pooled_rmse(ro),
@@ -182,9 +182,10 @@ def _at_u_max(cells: list[StackCell], u_max: float) -> list[StackCell]:
 
 
 def run_stack_tuning(n_runs: int = 100, refine_runs: int = 300, *, u_max: float = 0.5, workers: int = 2,
-                     record: str = RECORD, table: str = TABLE, log=print) -> dict:
+                     record: str = RECORD, table: str = TABLE, max_time: float | None = None, log=print) -> dict:
     """The search of the module docstring at ``u_max`` (a key of :data:`U_MAX_GRIDS`); writes its gain set into
-    ``record`` (the other sets are kept) and rewrites ``table``; returns the record."""
+    ``record`` (the other sets are kept) and rewrites ``table``; returns the record. ``max_time`` (s) shortens the
+    episodes (smoke runs; the record says so)."""
     from .tuning import _git_commit, validation_seeds
 
     if u_max not in U_MAX_GRIDS:
@@ -196,6 +197,10 @@ def run_stack_tuning(n_runs: int = 100, refine_runs: int = 300, *, u_max: float 
     seeds = validation_seeds(max(n_runs, refine_runs, 2))
     t0 = time.perf_counter()
     cells = _at_u_max([c for c in stack_cells() if c.target is not None], u_max)
+    if max_time is not None:
+        from dataclasses import replace
+
+        cells = [replace(c, env_kwargs={**c.env_kwargs, "max_time": max_time}) for c in cells]
     refs = _references()
     grid_spec = U_MAX_GRIDS[u_max]
     cands = [dict(zip(grid_spec, v)) for v in itertools.product(*grid_spec.values())]
@@ -216,7 +221,7 @@ def run_stack_tuning(n_runs: int = 100, refine_runs: int = 300, *, u_max: float 
              "seeds": f"validation seeds {seeds.start}..: {n_runs} per cell for the grid, {refine_runs} to refine",
              "cells": [c.name for c in cells], "references_rmse_mm": refs, "grid": grid, "refined": refined,
              "chosen": chosen["gains"], "chosen_objective": chosen["objective"], "git_commit": _git_commit(),
-             "seconds": round(time.perf_counter() - t0, 1)}
+             "seconds": round(time.perf_counter() - t0, 1), "max_time": max_time}
     sets = [e for e in (_read(record).get("sets", []) if os.path.exists(record) else []) if e["u_max"] != u_max]
     rec = {"sets": sorted(sets + [entry], key=lambda e: -e["u_max"])}
     atomic_write(record, json.dumps(rec, indent=1) + "\n")

@@ -3,7 +3,9 @@
 A study is a grid of cells (filter x controller x scenario x seeds). Each finished cell is saved at once as
 ``<dir>/cells/<key>.json`` (written to a temporary file, then renamed), so an interrupted study loses at most
 the cell it was computing, and a rerun with the same settings skips the cells it already has (``resume``).
-The key holds every setting of the cell, so changed settings never reuse stale results.
+The key holds every setting of the cell, so changed settings never reuse stale results. A cell file that cannot
+be read (truncated, empty) is named in a warning, moved aside (``.corrupt``) and computed again; temporary files
+left by a killed writer are removed when the next store opens the folder.
 """
 
 from __future__ import annotations
@@ -14,9 +16,10 @@ import io
 import json
 import math
 import os
+import warnings
 from collections.abc import Callable
 
-__all__ = ["atomic_write", "CellStore", "markdown_table", "write_csv"]
+__all__ = ["atomic_write", "CellStore", "markdown_table", "write_csv", "remove_stale_tmp"]
 
 
 def atomic_write(path: str, data: str | bytes) -> None:
@@ -31,6 +34,34 @@ def atomic_write(path: str, data: str | bytes) -> None:
     os.replace(tmp, path)
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_tmp(directory: str) -> list[str]:
+    """Remove the temporary files :func:`atomic_write` left in ``directory`` (``<name>.tmp<pid>``) whose writer is
+    no longer running (a kill or a full disk); returns their paths."""
+    if not os.path.isdir(directory):
+        return []
+    gone = []
+    for name in os.listdir(directory):
+        stem, sep, pid = name.rpartition(".tmp")
+        if sep and stem and pid.isdigit() and (int(pid) == os.getpid() or not _pid_alive(int(pid))):
+            path = os.path.join(directory, name)
+            try:
+                os.remove(path)
+                gone.append(path)
+            except OSError:
+                pass
+    return gone
+
+
 class CellStore:
     """Finished cells of a study under ``directory/cells``; ``get_or_compute`` resumes."""
 
@@ -39,6 +70,8 @@ class CellStore:
         self.resume = resume
         self.computed = 0
         self.reused = 0
+        self.set_aside: list[str] = []  # cells that could not be read, moved aside to recompute
+        self.removed_tmp = remove_stale_tmp(os.path.join(directory, "cells"))
 
     @staticmethod
     def key(settings: dict) -> str:
@@ -53,8 +86,18 @@ class CellStore:
         path = self.path(settings)
         if not (self.resume and os.path.exists(path)):
             return None
-        with open(path) as f:
-            saved = json.load(f)
+        try:
+            with open(path) as f:
+                saved = json.load(f)
+            if not isinstance(saved, dict) or not isinstance(saved.get("result"), dict):
+                raise ValueError("not a cell (a JSON object with 'settings' and 'result')")
+        except (OSError, UnicodeDecodeError, ValueError) as err:  # truncated, empty or foreign: named, set aside
+            aside = f"{path}.corrupt"
+            os.replace(path, aside)
+            self.set_aside.append(aside)
+            warnings.warn(f"cell file {path} could not be read ({err}); moved to {aside} and computed again",
+                          stacklevel=2)
+            return None
         if saved.get("settings") != json.loads(json.dumps(settings, sort_keys=True, default=repr)):
             return None
         self.reused += 1

@@ -34,7 +34,7 @@ from .closed_loop import closed_loop_cell
 from .consistency import CONSISTENCY_KEYS, CONSISTENCY_NOTE
 from .estimation_study import estimation_cell, oracle_rollout
 from .executor import Cell, Executor, Job, resolve_executor, run_cells
-from .rows import CONTROLLERS, Row
+from .rows import CONTROLLERS, STACK_ROW, Row, stack_row
 from .store import CellStore, atomic_write, markdown_table, write_csv
 
 __all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE",
@@ -44,7 +44,7 @@ __all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario
 
 #: k'/k of the sweep (issue 10): radius of curvature 50-300 mm against the nominal 122 mm.
 RATIOS = (0.4, 0.7, 1.0, 1.5, 2.4)
-#: named scenarios swept as well (every row, offline and in the loop): those issue 10's acceptance names.
+#: named scenarios swept as well (every row, offline and in the loop).
 EXTRA_SCENARIOS = ("paper-table3", "nominal", "curvature-unknown", "noise-jump", "outliers-dropouts")
 #: the recommended preset: in the loop on every scenario of :func:`needle_gym.list_scenarios` as well.
 RECOMMENDED = "robust-ukf"
@@ -96,7 +96,8 @@ def offline_rows(filter_names, curvature: bool = True) -> list[Row]:
 
 
 def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
-    """FL on the true state, FL and the curvature-limit-aware FL on the true state fed the true k'
+    """The recommended stack (:func:`~needle_gym.studies.rows.stack_row`, whatever ``filter_names``), FL on the
+    true state, FL and the curvature-limit-aware FL on the true state fed the true k'
     (:data:`ORACLE_CE`, :data:`ORACLE_BFL`: what certainty equivalence would reach with perfect information), each
     filter + nominal-curvature FL; with ``curvature`` also each filter estimating k' with the nominal FL and with
     the certainty-equivalence FL (``CE-FL``), and the recommended filter (:data:`RECOMMENDED`, if among
@@ -106,7 +107,7 @@ def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
     :func:`~needle_gym.studies.tuning.setting_for_scenario`), which separates the filter's failures from FL's own
     at its curvature limit."""
     rows = [Row(ORACLE), Row(ORACLE_CE, curvature_feedback=True),
-            Row(ORACLE_BFL, curvature_feedback=True, controller="bounded-fl")]
+            Row(ORACLE_BFL, curvature_feedback=True, controller="bounded-fl"), stack_row()]
     rows += [Row(f"{f} + FL", f) for f in filter_names]
     if curvature:
         rows += [Row(f"{f} +k' + FL", f, estimate_curvature=True) for f in filter_names]
@@ -120,10 +121,11 @@ def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
 
 
 def recommended_loop_rows(name: str = RECOMMENDED) -> list[Row]:
-    """The loop rows of the recommended filter alone (on the scenarios the full rows do not cover): FL on
+    """The loop rows of the recommended filter alone (on the scenarios the full rows do not cover), with the
+    recommended stack: FL on
     the true state (with the nominal and with the true k', the latter also under CE-BFL), the filter + FL, with
     k' + FL, with k' + CE-FL and with k' + CE-BFL (default Q and :data:`CONSISTENT`'s)."""
-    return [r for r in loop_rows([name]) if r.filter in (None, name)]
+    return [r for r in loop_rows([name]) if r.filter in (None, name) or r.name == STACK_ROW]
 
 
 def _priority(row: Row, mode: str) -> int:
@@ -238,7 +240,7 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
     and row), ``run.json``. ``filter_names``: default every preset of :func:`filters.list_filters`.
     ``scenarios``: named scenarios (every row); ``all_scenarios``: also :func:`recommended_loop_rows` in the
     loop on every other scenario of :func:`needle_gym.list_scenarios` (when the recommended filter is among
-    ``filter_names``). The cells run in the order of :func:`_priority` (the acceptance figures first); with
+    ``filter_names``). The cells run in the order of :func:`_priority` (the recommended filter's first); with
     ``budget`` (s) no new cell starts after that wall time: the rest is cut (listed in ``run.json``) and the
     tables hold the cells computed (cells already in the store are never cut). The cells run on ``executor``
     (:mod:`~needle_gym.studies.executor`; default in this process) or, with ``ray_address``, as Ray tasks on
