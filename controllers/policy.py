@@ -51,6 +51,7 @@ import numpy as np
 from .base import check_states, check_time
 from .history import HistoryBuffer, check_history_reduce, history_window
 from .observation import check_obs_mode, observation_bounds, observation_names
+from .policy_data import load_network, network_path
 from .policy_file import FORMAT, Normalization, PolicyFile, policy_paths, read_normalization, read_policy
 from .references import evaluate_reference
 
@@ -195,11 +196,18 @@ class PolicyController:
 
     @classmethod
     def load(cls, path: str, *, obs_mode: str | None = None, obs_dim: int | None = None, reference=None,
-             device: str = "cpu") -> PolicyController:
+             device: str = "cpu", trusted: bool = False) -> PolicyController:
         """Load ``path`` (the model's .zip, .json or stem). ``obs_mode`` / ``obs_dim`` (per frame): refuse a policy
         trained on other observations with a ``ValueError``. ``reference``: the x-reference the policy is to track
-        (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it was trained on)."""
-        zip_path, _, json_path = policy_paths(path)
+        (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it was trained on).
+
+        By default only data is read: the record's ``network`` and ``<stem>.weights.npz``
+        (:mod:`controllers.policy_data`); nothing in the files runs. ``trusted=True`` reads SB3's ``.zip`` and the
+        ``.vecnormalize.pkl`` instead, which RUN CODE when unpickled: only for files you made or trust. A record
+        that says its observations were normalised refuses to load without its statistics."""
+        if not isinstance(trusted, bool):
+            raise ValueError(f"trusted must be True or False, got trusted={trusted!r}")
+        zip_path, norm_path, json_path = policy_paths(path)
         if os.path.exists(zip_path) and not os.path.exists(json_path):
             raise ValueError(f"{json_path} is missing: load() reads a policy the project's trainer saved (model, "
                              f"its .json settings, its VecNormalize statistics). For a model trained elsewhere "
@@ -221,8 +229,25 @@ class PolicyController:
         ref_name = kw.get("reference", "regulate")
         if reference is None and ref_name not in (None, "regulate"):
             raise ValueError(f"{zip_path} was trained on reference={ref_name!r}: pass reference=<callable>")
+        normalized = bool((rec.meta.get("normalize") or {}).get("norm_obs", False))
+        if not trusted:
+            network = rec.meta.get("network")
+            if network is None:
+                raise ValueError(f"{json_path} names no data-only weights ('network', <stem>.weights.npz): this "
+                                 "policy exists only as SB3's .zip / .vecnormalize.pkl, which run code when loaded; "
+                                 "convert it (controllers.policy_file.convert_policy) or pass trusted=True for a file "
+                                 "you trust")
+            stem = json_path[: -len(".json")]
+            model, norm = load_network(stem, rec.algo, network)
+            if normalized and (norm is None or norm[0] is None):
+                raise ValueError(f"{json_path} says its observations were normalised (normalize.norm_obs) but "
+                                 f"{network_path(stem)} holds no statistics")
+            mean, var, clip, eps = norm if norm is not None else (None, None, 10.0, 1e-8)
+            return cls(model, rec, mean, var, clip, eps, reference=reference)
         import stable_baselines3 as sb3
 
+        if not os.path.exists(zip_path):
+            raise ValueError(f"no saved policy at {path!r}: {zip_path} is missing")
         algo = getattr(sb3, rec.algo, None)
         if algo is None:
             import sb3_contrib  # pragma: no cover - optional
@@ -232,6 +257,9 @@ class PolicyController:
         mean = var = None
         clip, eps = 10.0, 1e-8
         norm = read_normalization(path)
+        if norm is None and normalized:
+            raise ValueError(f"{json_path} says its observations were normalised (normalize.norm_obs) but "
+                             f"{norm_path} is missing")
         if norm is not None:
             if norm.norm_obs:
                 mean, var = norm.obs_rms.mean, norm.obs_rms.var

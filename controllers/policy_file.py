@@ -48,7 +48,8 @@ from .history import check_history_reduce
 from .observation import check_obs_mode
 
 __all__ = ["FORMAT", "READABLE_FORMATS", "SUFFIXES", "DEFAULT_OBS_MODE", "PolicyFile", "Normalization",
-           "policy_paths", "read_policy", "read_normalization", "write_policy", "write_evaluation", "git_commit"]
+           "policy_paths", "read_policy", "read_normalization", "write_policy", "write_evaluation", "git_commit",
+           "convert_policy"]
 
 FORMAT = "needle-gym-policy/2"
 READABLE_FORMATS = ("needle-gym-policy/1", FORMAT)
@@ -100,25 +101,46 @@ class PolicyFile:
     @classmethod
     def from_meta(cls, meta: dict) -> PolicyFile:
         """The record of a JSON dict of either readable format (``ValueError`` for an unknown one)."""
+        if not isinstance(meta, dict):
+            raise ValueError(f"a policy record must be a JSON object, got {type(meta).__name__}")
         fmt = meta.get("format", "needle-gym-policy/1")
         if fmt not in READABLE_FORMATS:
             raise ValueError(f"policy format {fmt!r} is not readable here; readable: {READABLE_FORMATS}")
-        return cls(algo=str(meta.get("algo", "PPO")), env_kwargs=dict(meta.get("env_kwargs", {})),
-                   action_repeat=int(meta.get("action_repeat", 1)), history=int(meta.get("history", 1)),
-                   history_stride=int(meta.get("history_stride", 1)),
+        env_kwargs = meta.get("env_kwargs", {})
+        if not isinstance(env_kwargs, dict):
+            raise ValueError(f"policy record: env_kwargs must be a mapping, got env_kwargs={env_kwargs!r}")
+        u_max = env_kwargs.get("u_max", 0.5)
+        if isinstance(u_max, bool) or not isinstance(u_max, (int, float)) or not (0 < u_max < float("inf")):
+            raise ValueError(f"policy record: env_kwargs u_max must be a finite rotation speed > 0 rad/s, got "
+                             f"u_max={u_max!r}")
+        counts = {name: _count(meta, name) for name in ("action_repeat", "history", "history_stride")}
+        return cls(algo=str(meta.get("algo", "PPO")), env_kwargs=dict(env_kwargs), **counts,
                    history_reduce=check_history_reduce(meta.get("history_reduce", "last")),
                    obs_names=tuple(meta.get("obs_names", ())), format=fmt, meta=meta)
 
 
+#: the largest count a record may hold (decisions held, frames stacked, their stride)
+MAX_COUNT = 10_000
+
+
+def _count(meta: dict, name: str) -> int:
+    v = meta.get(name, 1)
+    if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_COUNT:
+        raise ValueError(f"policy record: {name} must be an integer in 1..{MAX_COUNT}, got {name}={v!r}")
+    return v
+
+
 def read_policy(path: str) -> PolicyFile:
-    """The :class:`PolicyFile` of the policy at ``path`` (its .zip, .json or stem); ``ValueError`` if the model
-    or its JSON is missing."""
-    zip_path, _, meta_path = policy_paths(path)
-    for p in (zip_path, meta_path):
-        if not os.path.exists(p):
-            raise ValueError(f"no saved policy at {path!r}: {p} is missing")
-    with open(meta_path) as f:
-        return PolicyFile.from_meta(json.load(f))
+    """The :class:`PolicyFile` of the policy at ``path`` (its .zip, .json or stem); ``ValueError`` naming the file
+    if its JSON is missing, unreadable or holds an invalid setting."""
+    _, _, meta_path = policy_paths(path)
+    if not os.path.exists(meta_path):
+        raise ValueError(f"no saved policy at {path!r}: {meta_path} is missing")
+    try:
+        with open(meta_path) as f:
+            return PolicyFile.from_meta(json.load(f))
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ValueError(f"{meta_path}: {err}") from err
 
 
 @dataclass(frozen=True)
@@ -141,8 +163,11 @@ def read_normalization(path: str) -> Normalization | None:
     _, norm_path, _ = policy_paths(path)
     if not os.path.exists(norm_path):
         return None
-    with open(norm_path, "rb") as f:
-        vn = pickle.load(f)  # noqa: S301 (our own VecNormalize.save)
+    try:
+        with open(norm_path, "rb") as f:
+            vn = pickle.load(f)  # noqa: S301 (runs code: only PolicyController.load(trusted=True) comes here)
+    except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError) as err:
+        raise ValueError(f"cannot read the VecNormalize statistics {norm_path}: {err!r}") from err
     return Normalization(obs_rms=vn.obs_rms, norm_obs=bool(getattr(vn, "norm_obs", False)),
                          clip_obs=float(vn.clip_obs), epsilon=float(vn.epsilon))
 
@@ -187,21 +212,44 @@ def write_policy(stem: str, model, venv, *, algo: str, env_id: str, env_kwargs: 
                  config: dict, training: dict, selection: dict | None = None, evaluation: dict | None = None,
                  commit: str | None = None) -> dict:
     """Write ``stem.zip`` (``model``, without replay buffer), ``stem.vecnormalize.pkl`` (if ``venv`` is a
-    ``VecNormalize``) and ``stem.json`` (the settings above; ``commit``: default :func:`git_commit`); return the
-    JSON dict. ``config``: the effective training settings as a plain dict."""
+    ``VecNormalize``), the data-only ``stem.weights.npz`` (:mod:`controllers.policy_data`) and ``stem.json`` (the
+    settings above and its ``network`` entry; ``commit``: default :func:`git_commit`); return the JSON dict.
+    ``config``: the effective training settings as a plain dict."""
     from stable_baselines3.common.vec_env import VecNormalize
+
+    from .policy_data import save_network
 
     os.makedirs(os.path.dirname(os.path.abspath(stem)) or ".", exist_ok=True)
     zip_path, norm_path, meta_path = policy_paths(stem)
     model.save(zip_path, exclude=["replay_buffer", "ep_info_buffer", "ep_success_buffer"])
     if isinstance(venv, VecNormalize):
         venv.save(norm_path)
-    meta = dict(format=FORMAT, algo=str(algo), env_id=env_id, env_kwargs=dict(env_kwargs),
+    stats = Normalization(obs_rms=venv.obs_rms, norm_obs=bool(venv.norm_obs), clip_obs=float(venv.clip_obs),
+                          epsilon=float(venv.epsilon)) if isinstance(venv, VecNormalize) else None
+    network = save_network(meta_path[: -len(".json")], model, stats)  # the data-only copy the package loads
+    meta = dict(format=FORMAT, algo=str(algo), env_id=env_id, env_kwargs=dict(env_kwargs), network=network,
                 action_repeat=int(action_repeat), history=int(history), history_stride=int(history_stride),
                 history_reduce=check_history_reduce(history_reduce), obs_names=list(obs_names),
                 normalize=normalize, training_reward=training_reward, config=config,
                 git_commit=git_commit() if commit is None else commit, training=training,
                 **({"selection": selection} if selection is not None else {}), evaluation=evaluation)
+    _write_json(meta_path, meta)
+    return meta
+
+
+def convert_policy(path: str) -> dict:
+    """Give the policy at ``path`` (trusted: its SB3 ``.zip`` and ``.vecnormalize.pkl`` are unpickled) its data-only
+    copy: ``<stem>.weights.npz`` and the ``network`` entry of its JSON; returns the updated JSON dict."""
+    import stable_baselines3 as sb3
+
+    from .policy_data import save_network
+
+    zip_path, _, meta_path = policy_paths(path)
+    rec = read_policy(path)
+    model = getattr(sb3, rec.algo).load(zip_path, device="cpu")
+    network = save_network(meta_path[: -len(".json")], model, read_normalization(path))
+    meta = dict(rec.meta)
+    meta["network"] = network
     _write_json(meta_path, meta)
     return meta
 

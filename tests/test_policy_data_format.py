@@ -1,0 +1,116 @@
+"""Policies load without pickle (controllers.policy_data): every shipped policy's data-only copy acts bit for bit
+as its SB3 .zip on 32 test seeds; the pickle formats need trusted=True; a crafted pickle runs nothing on the
+default load; records are checked on load; a record that names normalisation refuses to load without it."""
+
+import glob
+import json
+import os
+import pickle
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from controllers.policy import PolicyController  # noqa: E402
+from needle_gym.rl.evaluate import evaluate_controller  # noqa: E402
+from needle_gym.rl.shipped import POLICIES_DIR  # noqa: E402
+from needle_gym.studies.rollout import rollout  # noqa: E402
+
+SHIPPED = sorted(os.path.splitext(p)[0] for p in glob.glob(os.path.join(POLICIES_DIR, "*.json")))
+
+
+def _copy(stem, tmp_path, with_zip=True):
+    dst = str(tmp_path / os.path.basename(stem))
+    for ext in (".json", ".weights.npz") + ((".zip", ".vecnormalize.pkl") if with_zip else ()):
+        shutil.copy(stem + ext, dst + ext)
+    return dst
+
+
+@pytest.mark.parametrize("stem", SHIPPED, ids=os.path.basename)
+def test_the_data_copy_acts_bit_for_bit_as_the_zip_on_32_test_seeds(stem):
+    data, zipped = PolicyController.load(stem), PolicyController.load(stem, trusted=True)
+    assert repr(data) == repr(zipped)  # the same weights digest: the same study cells
+    env = {k: v for k, v in data.env_kwargs.items()}
+    feed = {} if data.uses_observations else {"filter": "asvd-ukf"} if data.obs_mode == "estimate" else {}
+    a = rollout(data, scenario="paper-table3", n_runs=32, seed=0, max_time=20.0, **feed, **env)
+    b = rollout(zipped, scenario="paper-table3", n_runs=32, seed=0, max_time=20.0, **feed, **env)
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.state, b.state)
+
+
+class _Payload:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_a_crafted_pickle_runs_nothing_on_the_default_load(tmp_path):
+    stem = _copy(SHIPPED[0], tmp_path)
+    marker = tmp_path / "marker"
+    with open(stem + ".vecnormalize.pkl", "wb") as f:
+        pickle.dump(_Payload(str(marker)), f)
+    ctrl = PolicyController.load(stem)
+    assert not marker.exists() and ctrl.obs_mean is not None
+    with pytest.raises((AttributeError, ValueError)):  # the explicit opt-in does run it (documented), then fails
+        PolicyController.load(stem, trusted=True)
+    assert marker.exists()
+
+
+def test_without_its_data_copy_a_policy_needs_trusted(tmp_path):
+    stem = _copy(SHIPPED[0], tmp_path)
+    meta = json.load(open(stem + ".json"))
+    del meta["network"]
+    json.dump(meta, open(stem + ".json", "w"))
+    with pytest.raises(ValueError, match="trusted=True"):
+        PolicyController.load(stem)
+    assert PolicyController.load(stem, trusted=True).obs_mean is not None
+    with pytest.raises(ValueError, match="trusted"):
+        PolicyController.load(stem, trusted="yes")
+
+
+def test_a_missing_normalisation_the_record_names_is_an_error(tmp_path):
+    stem = _copy(SHIPPED[0], tmp_path)
+    os.remove(stem + ".vecnormalize.pkl")
+    with pytest.raises(ValueError, match="vecnormalize.pkl is missing"):
+        PolicyController.load(stem, trusted=True)
+    z = dict(np.load(stem + ".weights.npz"))
+    del z["obs_mean"], z["obs_var"]
+    np.savez(stem + ".weights.npz", **z)
+    with pytest.raises(ValueError, match="obs_mean"):
+        PolicyController.load(stem)
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("action_repeat", 0, "action_repeat must be an integer in 1.."), ("action_repeat", True, "action_repeat"),
+    ("action_repeat", 10**9, "action_repeat"), ("history", 2.5, "history"), ("history_stride", -1, "stride"),
+    ("env_kwargs", {"obs_mode": "estimate", "u_max": -0.5}, "u_max"), ("env_kwargs", [1], "env_kwargs"),
+])
+def test_a_bad_record_is_refused_on_load(tmp_path, key, value, match):
+    stem = _copy(SHIPPED[0], tmp_path, with_zip=False)
+    meta = json.load(open(stem + ".json"))
+    meta[key] = value
+    json.dump(meta, open(stem + ".json", "w"))
+    with pytest.raises(ValueError, match=match):
+        PolicyController.load(stem)
+
+
+def test_a_truncated_record_or_weights_file_is_named(tmp_path):
+    stem = _copy(SHIPPED[0], tmp_path, with_zip=False)
+    open(stem + ".weights.npz", "wb").write(b"PK\x03\x04")
+    with pytest.raises(ValueError, match="weights.npz"):
+        PolicyController.load(stem)
+    open(stem + ".json", "w").write('{"format": ')
+    with pytest.raises(ValueError, match=r"\.json"):
+        PolicyController.load(stem)
+
+
+def test_evaluate_controller_figures_equal_on_32_test_seeds():
+    stem = [s for s in SHIPPED if s.endswith("sac_estimate_paper-table3")][0]
+    kw = dict(n_runs=32, seed=0, scenario="paper-table3", obs_mode="estimate", filter="asvd-ukf")
+    a = evaluate_controller(PolicyController.load(stem), **kw)
+    b = evaluate_controller(PolicyController.load(stem, trusted=True), **kw)
+    assert {k: v for k, v in a.items() if k != "wall_s"} == {k: v for k, v in b.items() if k != "wall_s"}
