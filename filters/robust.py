@@ -80,6 +80,9 @@ from . import linalg
 
 __all__ = ["WEIGHTINGS", "RobustUpdate", "check_robust_options", "from_options", "gate_threshold", "robust_weight"]
 
+#: the most fixed-point iterations of the VB noise estimate per update (the fixed point is reached in tens)
+MAX_VB_ITERATIONS = 1000
+
 WEIGHTINGS = (None, "huber", "student-t")
 
 
@@ -101,8 +104,9 @@ def check_robust_options(*, gate, weighting, huber_k, dof, vb_forgetting, vb_ite
     _number("huber_k", huber_k, lambda v: v > 0, "> 0")
     _number("dof", dof, lambda v: v > 0, "> 0")
     _number("vb_forgetting", vb_forgetting, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
-    if isinstance(vb_iterations, bool) or not isinstance(vb_iterations, (int, np.integer)) or vb_iterations < 1:
-        raise ValueError(f"vb_iterations must be an int >= 1, got vb_iterations={vb_iterations!r}")
+    if isinstance(vb_iterations, bool) or not isinstance(vb_iterations, (int, np.integer)) \
+            or not 1 <= vb_iterations <= MAX_VB_ITERATIONS:
+        raise ValueError(f"vb_iterations must be an int in 1..{MAX_VB_ITERATIONS}, got vb_iterations={vb_iterations!r}")
     if vb_strength is not None:
         _number("vb_strength", vb_strength, lambda v: v > 0, "> 0 or None")
     elif vb_forgetting == 1.0:

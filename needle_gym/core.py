@@ -32,6 +32,9 @@ X_BOUND = BOUNDS["x"][1]
 MAX_SUBSTEPS = 1000
 #: control periods per episode at most (horizon / dt)
 MAX_STEPS = 10**9
+#: the start draws ``start + start_std * N(0, 1)`` must stay in the safe region out to this many sds (a draw beyond
+#: has probability below 2e-9 per component): a wider ``start_std`` is refused
+START_SD_REACH = 6.0
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,9 @@ class PlantConfig:
                              f"scenario's) and dt={self.dt!r}")
         sc = self.scenario
         check_safe_start("the scenario's start", sc.start, sc.start, self.limits)
+        reach = np.abs(np.asarray(sc.start)) + START_SD_REACH * np.asarray(sc.start_std)  # the draws stay inside
+        check_safe_start(f"the scenario's start +/- {START_SD_REACH:g} start_std", reach,
+                         f"start={sc.start!r}, start_std={sc.start_std!r}", self.limits)
 
     @property
     def limits(self) -> tuple[float, float]:

@@ -75,6 +75,17 @@ def _complete(M: np.ndarray, full: np.ndarray, name: str) -> np.ndarray:
     return M
 
 
+def _matrix(value, name: str) -> np.ndarray:
+    """The filter option ``name`` as a float array; ``ValueError`` naming it for a string, a ragged nesting or
+    anything else NumPy cannot make a float array of."""
+    try:
+        if isinstance(value, (str, bytes)):
+            raise TypeError("a string")
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"filter option {name} must be an array of numbers, got {name}={value!r} ({err})") from None
+
+
 def _scale(opts: dict, name: str, zero_ok: bool) -> float:
     """The option ``name`` popped from ``opts`` (default 1): a finite real number, >= 0 (``Q_scale``: a zero ``Q``
     is a model) or > 0 (``P0_scale``: a zero ``P0`` cannot be factored); ``ValueError`` naming it otherwise."""
@@ -120,21 +131,21 @@ def filter_prior(config, options: dict | None = None, estimate_curvature: bool =
             raise ValueError(f"filter options {bad} apply only with estimate_curvature=True")
         setup = default_filter_setup(sc.noise.variance)
         start_P0 = start_covariance(sc, setup["P0"], opts.pop("start_prior", "design"))
-        Q = np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64) * _scale(opts, "Q_scale", True)
-        P0 = np.asarray(opts.pop("P0", start_P0), dtype=np.float64)
+        Q = _matrix(opts.pop("Q", setup["Q"]), "Q") * _scale(opts, "Q_scale", True)
+        P0 = _matrix(opts.pop("P0", start_P0), "P0")
         P0 = P0 * _scale(opts, "P0_scale", False)
-        x0 = np.asarray(sc.start, dtype=np.float64) + np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
+        x0 = np.asarray(sc.start, dtype=np.float64) + _matrix(opts.pop("x0_offset", (0.0, 0.0, 0.0)), "x0_offset")
         if x0.shape != (3,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"x0_offset must be 3 finite numbers [x, beta, gamma], got {x0 - np.asarray(sc.start)!r}")
         return x0, P0, Q, sc.noise.R, opts  # R: the sensor's nominal covariance (needle_gym.sensor)
     aug = {k: float(opts.pop(k)) for k in _AUG_KEYS if k in opts}
     setup = default_filter_setup(sc.noise.variance, estimate_curvature=True, **aug)
-    Q = _complete(np.asarray(opts.pop("Q", setup["Q"]), dtype=np.float64), setup["Q"], "Q")
+    Q = _complete(_matrix(opts.pop("Q", setup["Q"]), "Q"), setup["Q"], "Q")
     Q = Q * _scale(opts, "Q_scale", True)
     P0 = setup["P0"].copy()
     P0[:3, :3] = start_covariance(sc, setup["P0"], opts.pop("start_prior", "design"))
-    P0 = _complete(np.asarray(opts.pop("P0", P0), dtype=np.float64), P0, "P0") * _scale(opts, "P0_scale", False)
-    off = np.asarray(opts.pop("x0_offset", (0.0, 0.0, 0.0)), dtype=float)
+    P0 = _complete(_matrix(opts.pop("P0", P0), "P0"), P0, "P0") * _scale(opts, "P0_scale", False)
+    off = _matrix(opts.pop("x0_offset", (0.0, 0.0, 0.0)), "x0_offset")
     mean = np.append(np.asarray(sc.start, dtype=np.float64), np.log(sc.kappa))
     if off.shape not in ((3,), (4,)) or not np.all(np.isfinite(off)):
         raise ValueError(f"x0_offset must be 3 or 4 finite numbers [x, beta, gamma(, log k')], got {off!r}")

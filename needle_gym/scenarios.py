@@ -15,8 +15,11 @@ ranges in MODEL.md "Scenarios": ultrasound noise sd 0.4 mm (R = 0.16 mm^2), laye
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
+
+import numpy as np
 
 from .dynamics import K_NOMINAL
 from .sensor import Ultrasound
@@ -25,6 +28,8 @@ from .uncertainty import ConstantOffset, Drift, LogUniformRadius, Nominal, PerSt
 __all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "scenario_from_arg", "scenario_to_dict",
            "PAPER_START"]
 
+#: the longest episode a scenario may set, s (an hour of insertion at 1 mm/s)
+MAX_HORIZON = 3600.0
 #: The paper's start state [x (mm), beta (rad), gamma (rad)] (sec. 4).
 PAPER_START = (-3.0, math.radians(4.0), math.radians(15.0))
 
@@ -57,14 +62,20 @@ class Scenario:
     assumed: tuple[str, ...] = ("horizon",)
 
     def __post_init__(self):
-        if not (math.isfinite(self.kappa) and self.kappa > 0):
-            raise ValueError(f"kappa must be a finite curvature > 0 (1/mm), got kappa={self.kappa!r}")
-        if not (math.isfinite(self.horizon) and self.horizon > 0):
-            raise ValueError(f"horizon must be > 0 s, got horizon={self.horizon!r}")
-        if len(self.start) != 3 or not all(math.isfinite(v) for v in self.start):
-            raise ValueError(f"start must be 3 finite numbers [x, beta, gamma], got start={self.start!r}")
-        if len(self.start_std) != 3 or not all(math.isfinite(v) and v >= 0 for v in self.start_std):
-            raise ValueError(f"start_std must be 3 finite numbers >= 0, got start_std={self.start_std!r}")
+        def real(v) -> bool:  # a real number, not a bool (True would run at a curvature of 1/mm)
+            return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) and math.isfinite(v)
+
+        if not (real(self.kappa) and 0 < self.kappa <= 1.0):
+            raise ValueError(f"kappa must be a finite curvature in (0, 1] 1/mm (a radius of curvature >= 1 mm), got "
+                             f"kappa={self.kappa!r}")
+        if not (real(self.horizon) and 0 < self.horizon <= MAX_HORIZON):
+            raise ValueError(f"horizon must be a time in (0, {MAX_HORIZON:g}] s, got horizon={self.horizon!r}")
+        for name in ("start", "start_std"):
+            v = getattr(self, name)
+            if not (isinstance(v, (tuple, list)) and len(v) == 3 and all(real(x) for x in v)) \
+                    or (name == "start_std" and min(v) < 0):
+                what = "3 finite numbers [x, beta, gamma]" + (" >= 0" if name == "start_std" else "")
+                raise ValueError(f"{name} must be {what}, got {name}={v!r}")
 
     def with_(self, **changes) -> Scenario:
         """A copy with some fields changed (e.g. ``get_scenario('nominal').with_(horizon=60.0)``)."""

@@ -20,10 +20,14 @@ A different measurement model is a change of this file only. Its formulas are wr
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
+
+#: the largest constant bias of the ultrasound a scenario may set, mm (beyond the observation space's bounds)
+MAX_BIAS = 100.0
 
 __all__ = ["Ultrasound"]
 
@@ -75,6 +79,13 @@ class Ultrasound:
     hx: ClassVar = staticmethod(_hx)
 
     def __post_init__(self):
+        bad = [n for n in ("variance", "variance_deviation", "breathing_amplitude", "breathing_period", "outlier_prob",
+                           "outlier_magnitude", "dropout_prob", "bias", "variance_jump_time", "variance_jump_factor")
+               if isinstance(getattr(self, n), (bool, np.bool_)) or not isinstance(getattr(self, n), numbers.Real)]
+        if bad:
+            raise ValueError(f"{bad[0]} must be a real number (not a bool), got {bad[0]}={getattr(self, bad[0])!r}")
+        if not abs(self.bias) <= MAX_BIAS:
+            raise ValueError(f"bias must be a finite offset within +/-{MAX_BIAS:g} mm, got bias={self.bias!r}")
         if not (math.isfinite(self.variance) and self.variance > 0):
             raise ValueError(
                 f"variance must be a finite measurement-noise variance > 0 mm^2, got variance={self.variance!r}"

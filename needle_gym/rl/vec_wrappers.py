@@ -36,11 +36,15 @@ from controllers.history import HistoryBuffer, check_history_reduce, history_win
 __all__ = ["VecActionRepeat", "VecObservationHistory", "stacked_space", "check_int"]
 
 
-def check_int(name: str, value, low: int = 1) -> int:
-    """``value`` as an int >= ``low`` (``ValueError`` naming ``name`` otherwise)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)) or int(value) != value \
-            or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {name}={value!r}")
+#: the largest count a wrapper takes (action repeat, history, its stride, envs): beyond it a step would not return
+MAX_COUNT = 100_000
+
+
+def check_int(name: str, value, low: int = 1, high: int = MAX_COUNT) -> int:
+    """``value`` as an int in ``low..high`` (``ValueError`` naming ``name`` otherwise)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)) or not np.isfinite(value) \
+            or int(value) != value or not low <= value <= high:
+        raise ValueError(f"{name} must be an integer in {low}..{high}, got {name}={value!r}")
     return int(value)
 
 
