@@ -20,6 +20,8 @@ __all__ = [
 ]
 
 _SYM_RTOL = 1e-9
+#: relative tolerance of the positive-semidefinite check: eigenvalues down to -_PSD_RTOL max|A| are rounding
+_PSD_RTOL = 1e-10
 
 
 def all_finite(a: np.ndarray) -> bool:
@@ -70,8 +72,8 @@ def as_covariance(
     name: str, M, B: int, n: int, *, strict_diag: bool = False, batch: str = "keep", symmetric: bool = True
 ) -> np.ndarray:
     """Check a covariance argument: ``(n, n)`` (shared by the batch) or ``(B, n, n)``; finite, symmetric,
-    diagonal ``>= 0`` (with ``strict_diag``: diagonal ``> 0`` and positive definite). ``batch="expand"``
-    returns a ``(B, n, n)`` copy, ``"keep"`` a float64 copy of the shape given.
+    diagonal ``>= 0`` and positive semidefinite (with ``strict_diag``: diagonal ``> 0`` and positive definite).
+    ``batch="expand"`` returns a ``(B, n, n)`` copy, ``"keep"`` a float64 copy of the shape given.
     """
     A = as_real(name, M, copy=True)
     if A.ndim == 0 and n == 1:
@@ -90,10 +92,13 @@ def as_covariance(
         asym = np.abs(A - np.swapaxes(A, -1, -2)).max()
         if asym > _SYM_RTOL * max(np.abs(A).max(), np.finfo(float).tiny):
             raise ValueError(f"{name} must be symmetric; got max |{name} - {name}^T| = {asym!r}")
-    if strict_diag and n > 1:  # a noise covariance: positive definite, not only its diagonal
+    if n > 1:  # not only its diagonal: a covariance is positive semidefinite (a noise covariance: definite)
         w = float(np.linalg.eigvalsh(0.5 * (A + np.swapaxes(A, -1, -2))).min())
-        if not w > 0:
+        if strict_diag and not w > 0:
             raise ValueError(f"{name} must be positive definite; got its smallest eigenvalue {w!r}")
+        if w < -_PSD_RTOL * float(np.abs(A).max()):  # the SVD presets would run on it without a complaint
+            raise ValueError(f"{name} must be positive semidefinite (a covariance); got its smallest eigenvalue "
+                             f"{w!r}")
     if batch == "expand" and A.ndim == 2:
         A = np.broadcast_to(A, (B, n, n)).copy()
     return A

@@ -28,7 +28,12 @@ __all__ = [
     "step_reduced",
     "to_z",
 ]
-__version__ = "0.1.0"
+try:  # one home for the version: pyproject.toml, read from the installed distribution's metadata
+    from importlib.metadata import PackageNotFoundError, version
+
+    __version__ = version("needle-gym")
+except PackageNotFoundError:  # pragma: no cover - run from a folder that was never installed
+    __version__ = "unknown"
 
 register(
     id="NeedleSteering-v0",

@@ -47,3 +47,19 @@ def test_filter_option_arrays_are_named(opts, name):
     for aug in (False, True):
         with pytest.raises(ValueError, match=f"filter option {name} must be an array of numbers"):
             gym.make("NeedleSteering-v0", filter="ukf", filter_options=opts, estimate_curvature=aug)
+
+
+@pytest.mark.parametrize("preset", ["ukf", "svd-ukf", "asvd-ukf"])
+@pytest.mark.parametrize("which", ["P0", "Q"])
+def test_an_indefinite_covariance_is_refused_by_every_preset(preset, which):
+    import numpy as np
+
+    import filters
+    from needle_gym.filter_model import needle_models
+
+    fx, hx = needle_models()
+    bad = np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # diagonal > 0, eigenvalue -1
+    args = {"P0": np.eye(3), "Q": 1e-6 * np.eye(3)}
+    args[which] = bad * (1e-6 if which == "Q" else 1.0)
+    with pytest.raises(ValueError, match=f"{which} must be positive semidefinite"):
+        filters.make_filter(preset, fx, hx, np.zeros((1, 3)), args["P0"], args["Q"], 0.02 * np.eye(1))
