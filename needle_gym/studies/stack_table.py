@@ -161,6 +161,17 @@ def run_stack_table(out_dir: str = "results/stack", *, n_runs: int = 1000, seed:
     return dict(rows=rows, markdown=md, seconds=seconds)
 
 
+def _header() -> str:
+    """The page's provenance: commit, machine, date."""
+    import datetime
+    import platform
+
+    from .tuning import _git_commit
+
+    return (f"Commit {_git_commit()}, {platform.machine()} {platform.processor() or ''} with {os.cpu_count()} cores, "
+            f"Python {platform.python_version()}, {datetime.date.today().isoformat()}.\n\n")
+
+
 def _markdown(rows, n_runs, seed) -> str:
     def mark(v):
         return "-" if v is None else ("yes" if v else "**no**")
@@ -179,7 +190,8 @@ def _markdown(rows, n_runs, seed) -> str:
              "k_hat within 5 % at 60 s", "NEES [95 % band]", "best sweep row", "its final (mm)", "its failed",
              "its k_hat within 5 %", "its NEES", "best tuned baseline", "its RMSE (mm)", "stack RMSE / it",
              "0 failed", "final <= target", "RMSE <= 1.1x", "k_hat >= 90 %", "NEES ok"]
-    return (f"### The recommended stack beside the best row of every cell\n\n{n_runs} test runs per cell (seeds "
+    return (f"### The recommended stack beside the best row of every cell\n\n{_header()}{n_runs} test runs per cell "
+            f"(seeds "
             f"{seed}..{seed + n_runs - 1}, the same in every row); written by `needle-gym stack`. Targets: final "
             "|e| <= 0.03 mm with the paper's ultrasound, <= 0.05 mm with degraded ultrasound (noise-jump, "
             "outliers-dropouts, breathing, tissue-layers; u_max = 0.01 reported); RMSE <= 1.1x the best tuned "

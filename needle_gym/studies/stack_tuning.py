@@ -19,7 +19,8 @@ plus one for every failed run (a run that left the safe region or whose filter f
 precision. NEES is reported, not optimised (never failing outranks consistency).
 
 Search: the grid :data:`GRID` (pole magnitude x ``rho`` x ``schedule`` x ``Q_scale``) on ``n_runs`` validation
-seeds, then the :data:`REFINE` best on ``refine_runs`` seeds; the best of those is chosen. Every candidate's
+seeds, then the :data:`REFINE` best on ``refine_runs`` seeds; the best of those is chosen (:func:`choose`: ties
+broken by the mean of final error over target). Every candidate's
 figures and the choice are written to :data:`needle_gym.stack.RECORD` and its Markdown table.
 """
 
@@ -37,7 +38,7 @@ import numpy as np
 from ..stack import RECORD, stack_controller, stack_env_kwargs
 from .store import atomic_write, markdown_table
 
-__all__ = ["StackCell", "STACK_CELLS", "GRID", "REFINE", "stack_cells", "evaluate_candidate", "objective",
+__all__ = ["StackCell", "STACK_CELLS", "GRID", "REFINE", "stack_cells", "evaluate_candidate", "objective", "choose",
            "run_stack_tuning", "TABLE"]
 
 TABLE = os.path.splitext(RECORD)[0] + ".md"
@@ -146,6 +147,17 @@ def objective(results: list[dict], cells: list[StackCell], refs: dict) -> float:
     return max(terms) + sum(r["failed"] for r in results if by[r["cell"]].target is not None)
 
 
+def choose(entries: list[dict], cells: list[StackCell]) -> dict:
+    """The entry of least objective; among equal objectives (a cell that no candidate can bring to its target
+    sets the maximum for all: u_max = 0.01) the least mean of final error / target over the cells, then the first."""
+    by = {c.name: c for c in cells}
+
+    def mean_term(e):
+        return float(np.mean([r["final"] / by[r["cell"]].target for r in e["cells"] if by[r["cell"]].target]))
+
+    return min(entries, key=lambda e: (e["objective"], mean_term(e)))
+
+
 def _run(args):
     gains, cell, n_runs, seed = args
     return evaluate_candidate(gains, cell, n_runs, seed)
@@ -214,7 +226,7 @@ def run_stack_tuning(n_runs: int = 100, refine_runs: int = 300, *, u_max: float 
     for e, res in zip(best, _evaluate_all([e["gains"] for e in best], cells, refine_runs, seeds.start, workers)):
         refined.append(dict(gains=e["gains"], objective=objective(res, cells, refs), cells=res))
         log(f"  refine {e['gains']}: objective {refined[-1]['objective']:.4f} on {refine_runs} runs")
-    chosen = min(refined, key=lambda e: e["objective"])
+    chosen = choose(refined, cells)
     entry = {"u_max": u_max,
              "objective": "max over cells of final error / target and of RMSE / (1.1 x best tuned controller's), "
                           "plus 1 per failed run (needle_gym.studies.stack_tuning)",
