@@ -22,9 +22,11 @@ OPTIONS = {
                     "--max-time", "--ray", "--ray-cpus"],
     "bench": ["--repeats", "--quick", "--json"],
     "sweep-curvature": ["--runs", "--ratios", "--filters", "--scenarios", "--offline-only", "--loop-only", "--seed",
-                        "--out", "--no-resume", "--progress", "--max-time", "--ray"],
+                        "--out", "--no-resume", "--progress", "--max-time", "--ray", "--summary-only"],
     "tune": ["--runs", "--settings"],
     "baselines": ["--runs", "--settings", "--out", "--no-resume", "--no-policies", "--only-policies"],
+    "tune-stack": ["--runs", "--refine-runs", "--u-max", "--workers"],
+    "stack": ["--runs", "--sweep-dir", "--baselines-dir", "--seed", "--out", "--no-resume", "--max-time", "--ray"],
     "demo": [],
 }
 
@@ -122,3 +124,12 @@ def test_no_sys_path_manipulation_anywhere():
         if _SYS_PATH_EDIT.search(path.read_text(encoding="utf-8")):
             offenders.append(rel)
     assert not offenders, f"these files put directories on sys.path by hand: {offenders}"
+
+
+def test_the_stack_command_refuses_validation_seeds_and_runs_a_short_table(tmp_path, capsys):
+    assert cli.main(["stack", "--seed", "5000", "--runs", "2", "--out", str(tmp_path)]) == 2
+    assert "test seeds" in capsys.readouterr().err
+    assert cli.main(["stack", "--runs", "2", "--max-time", "1", "--out", str(tmp_path / "s"),
+                     "--sweep-dir", str(tmp_path / "none"), "--baselines-dir", str(tmp_path / "none")]) == 0
+    text = (tmp_path / "s" / "stack.md").read_text()
+    assert "not measured" in text and "| u_max = 0.01 |" in text and text.count("\n| ") == 17

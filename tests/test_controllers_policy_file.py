@@ -63,6 +63,16 @@ def test_the_measurement_policy_keeps_its_frames():
     assert (rec.history, rec.history_stride, rec.history_reduce) == (8, 10, "geometric")
 
 
+@pytest.fixture(autouse=True)
+def _no_network(monkeypatch):
+    """The fake model below has no network: the record's ``network`` entry is stubbed (the data format itself is
+    tested on real models in test_policy_data_format.py)."""
+    import controllers.policy_data as pd
+
+    monkeypatch.setattr(pd, "save_network", lambda stem, model, stats: {"file": "stub", "policy": "MlpPolicy",
+                                                                         "policy_kwargs": {}, "normalization": None})
+
+
 class _FakeModel:
     def __init__(self):
         self.saved = []

@@ -17,6 +17,14 @@ def mk(name="ukf", x0=None, P0=None, Q=None, R=None, **kw):
                        D["Q"] if Q is None else Q, D["R"] if R is None else R, **kw)
 
 
+def mk_indefinite(name="ukf", x0=None, P0=None, **kw):
+    """A filter whose P is ``P0`` though it is not positive definite: set after construction (the constructor
+    refuses an indefinite P0), as a covariance that rounding made indefinite would be."""
+    f = mk(name, x0=x0, **kw)
+    f.P = np.array(np.broadcast_to(P0, f.P.shape))
+    return f
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
@@ -104,14 +112,14 @@ def indefinite_batch():
 
 def test_cholesky_failure_raises_linalgerror_naming_rows():
     x0, P0 = indefinite_batch()
-    f = mk(x0=x0, P0=P0)
+    f = mk_indefinite(x0=x0, P0=P0)
     with pytest.raises(CholeskyError, match=r"predict.*rows \[2, 4\]") as info:
         f.predict(np.zeros(5))
     assert isinstance(info.value, np.linalg.LinAlgError)
     assert info.value.rows == (2, 4) and info.value.step == "predict"
     np.testing.assert_array_equal(f.P, P0)  # nothing changed
     # the SVD variant carries on
-    g = mk("svd-ukf", x0=x0, P0=P0)
+    g = mk_indefinite("svd-ukf", x0=x0, P0=P0)
     g.step(np.full(5, -3.0), np.zeros(5))
     assert np.all(np.isfinite(g.x)) and np.all(np.isfinite(g.P))
 
@@ -120,7 +128,9 @@ def test_cholesky_failure_single_filter_and_update_step():
     P0 = D["P0"].copy()
     P0[1, 2] = P0[2, 1] = 0.01
     with pytest.raises(CholeskyError, match=r"rows \[0\]"):
-        mk(P0=P0).predict(0.0)
+        mk_indefinite(P0=P0).predict(0.0)
+    with pytest.raises(ValueError, match="P0 must be positive semidefinite"):
+        mk(P0=P0)
     # innovation covariance not positive definite (p = 2, an R that became indefinite after construction, which
     # refuses it): fails in update
     R = np.array([[0.02, 0.05], [0.05, 0.02]])
@@ -142,7 +152,7 @@ def test_cholesky_failure_single_filter_and_update_step():
 
 def test_on_failure_mark_marks_only_those_rows():
     x0, P0 = indefinite_batch()
-    f = mk(x0=x0, P0=P0, on_failure="mark")
+    f = mk_indefinite(x0=x0, P0=P0, on_failure="mark")
     ok = [0, 1, 3]
     g = mk(x0=x0[ok], P0=P0[ok])
     rng = np.random.default_rng(0)

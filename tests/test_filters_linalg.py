@@ -146,7 +146,8 @@ def test_svd_filter_never_raises_on_indefinite_or_singular_P(case, timing):
         return X[..., :1]
 
     x0 = np.zeros((B, n))
-    f = make_filter("asvd-ukf", fx, hx, x0, P, np.zeros((n, n)), np.array([[0.5]]), timing=timing)
+    f = make_filter("asvd-ukf", fx, hx, x0, np.eye(n), np.zeros((n, n)), np.array([[0.5]]), timing=timing)
+    f.P = P.copy()  # indefinite or singular after construction (the constructor refuses an indefinite P0)
     for _ in range(3):
         f.step(np.ones(B), None)
     assert np.all(np.isfinite(f.x)) and np.all(np.isfinite(f.P)) and not f.diverged.any()

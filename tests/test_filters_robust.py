@@ -279,7 +279,7 @@ def test_plain_filters_have_no_robust_diagnostics():
         ({"dof": 0.0}, r"dof must be .*dof=0.0"),
         ({"noise": "vb", "vb_forgetting": 0.0}, r"vb_forgetting must be .*\(0, 1\].*vb_forgetting=0.0"),
         ({"noise": "vb", "vb_forgetting": 1.5}, r"vb_forgetting=1.5"),
-        ({"noise": "vb", "vb_iterations": 0}, r"vb_iterations must be an int >= 1, got vb_iterations=0"),
+        ({"noise": "vb", "vb_iterations": 0}, r"vb_iterations must be an int in 1..1000, got vb_iterations=0"),
         ({"noise": "vb", "vb_iterations": 2.5}, r"vb_iterations=2.5"),
         ({"noise": "vb", "vb_strength": -2.0}, r"vb_strength must be .*vb_strength=-2.0"),
         ({"noise": "vb", "vb_forgetting": 1.0}, r"vb_strength must be given .* vb_forgetting=1.0"),

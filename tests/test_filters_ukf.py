@@ -343,7 +343,8 @@ def test_reset_rows_clears_diverged():
     fx, hx, x0, P0, Q, R = needle_setup()
     bad = P0.copy()
     bad[1, 2] = bad[2, 1] = 0.01
-    f = make_filter("ukf", fx, hx, np.tile(x0, (2, 1)), np.stack([P0, bad]), Q, R, on_failure="mark")
+    f = make_filter("ukf", fx, hx, np.tile(x0, (2, 1)), P0, Q, R, on_failure="mark")
+    f.P = np.stack([P0, bad])  # indefinite after construction (the constructor refuses an indefinite P0)
     f.step(np.array([-3.0, -3.0]), np.zeros(2))
     np.testing.assert_array_equal(f.diverged, [False, True])
     f.reset_rows(1, x0, P0)
@@ -424,11 +425,13 @@ def test_single_filter_float_path_input_forms_and_failure():
     # a factorisation failure falls back to the general path, which raises / marks
     bad = P0.copy()
     bad[1, 2] = bad[2, 1] = 0.01  # not positive definite
-    f = make_filter("ukf", fx, hx, x0, bad, Q, R, single_kernel=needle_float_kernel)
+    f = make_filter("ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
+    f.P = bad[None].copy()  # indefinite after construction (the constructor refuses an indefinite P0)
     assert f.single_kernel is not None
     with pytest.raises(filters.CholeskyError):
         f.predict(0.0)
-    g = make_filter("ukf", fx, hx, x0, bad, Q, R, on_failure="mark", single_kernel=needle_float_kernel)
+    g = make_filter("ukf", fx, hx, x0, P0, Q, R, on_failure="mark", single_kernel=needle_float_kernel)
+    g.P = bad[None].copy()
     g.step(-3.0, 0.0)
     assert g.diverged[0] and np.all(np.isfinite(g.x))
 

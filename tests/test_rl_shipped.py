@@ -139,6 +139,7 @@ def test_a_file_without_obs_mode_acts_on_the_envs_default(tmp_path):
     dst = str(tmp_path / "old")
     for a, b in zip(policy_paths(src), policy_paths(dst)):
         shutil.copy(a, b)
+    shutil.copy(src + ".weights.npz", dst + ".weights.npz")
     with open(dst + ".json") as f:
         meta = json.load(f)
     assert meta["env_kwargs"].pop("obs_mode") == "estimate" == NeedleSteeringEnv().obs_mode

@@ -163,6 +163,7 @@ def test_write_record_rewrites_the_evaluation_block_by_code(tmp_path, capsys):
     dst = str(tmp_path / "pol")
     for a, b in zip(policy_paths(src), policy_paths(dst)):
         shutil.copy(a, b)
+    shutil.copy(src + ".weights.npz", dst + ".weights.npz")
     assert evaluate_main([dst + ".zip", "--write-record", "--n-runs", "4"]) == 0
     ev = _record(dst)["evaluation"]
     assert ev["seeds"] == "0..3" and ev["test_seeds"] and ev["command"].endswith(f"evaluate {dst} --n-runs 4")

@@ -71,7 +71,7 @@ def test_wrong_observation_mode_is_refused(run_dir, tmp_path):
         PolicyController.load(os.path.join(run_dir, "model.zip"), obs_dim=5)
     # settings that do not match the saved network (a state model relabelled as a measurement model)
     bad = tmp_path / "bad"
-    for ext in (".zip", ".vecnormalize.pkl", ".json"):
+    for ext in (".zip", ".vecnormalize.pkl", ".json", ".weights.npz"):
         shutil.copy(os.path.join(run_dir, "model" + ext), str(bad) + ext)
     meta = json.loads(open(str(bad) + ".json").read())
     meta["env_kwargs"]["obs_mode"] = "measurement"

@@ -22,17 +22,23 @@ def test_rows_files_and_resume(table_dir):
     extra = {"open loop": lambda s: OpenLoop()}
     r = run_baselines(str(tmp_path), n_runs=3, settings=["u_max = 0.01"], extra_rows=extra, log=lambda *_: None)
     names = [row["controller"] for row in r["rows"]]
-    assert names == ["FL, default (-0.1 x3)", "FL, tuned", "bounded FL, tuned", "MPC", "open loop"]
+    assert names == ["recommended", "FL, default (-0.1 x3)", "FL, tuned", "bounded FL, tuned", "MPC", "open loop"]
     # an independent evaluation of the extra row on test seeds 0..2 gives the table's number: same seeds, same feed
     s = get_setting("u_max = 0.01")
     ref = evaluate_controller(OpenLoop(), n_runs=3, seed=0, **s.env())
-    assert r["rows"][4]["rmse_mm"] == ref["rmse_mm"] and r["rows"][4]["terminated"] == ref["terminated"]
-    assert "n_moves=60" in r["rows"][3]["design"]  # MPC with the setting's validated horizon
-    assert r["rows"][0]["design"].startswith("FeedbackLinearization(") and "u_max=0.01" in r["rows"][0]["design"]
+    assert r["rows"][5]["rmse_mm"] == ref["rmse_mm"] and r["rows"][5]["terminated"] == ref["terminated"]
+    assert "n_moves=60" in r["rows"][4]["design"]  # MPC with the setting's validated horizon
+    assert r["rows"][1]["design"].startswith("FeedbackLinearization(") and "u_max=0.01" in r["rows"][1]["design"]
+    # the stack runs its own filter at the setting's u_max, with the gain set tuned there
+    from needle_gym.stack import recommended
+
+    env_kwargs, ctrl = recommended(0.01)
+    own = evaluate_controller(ctrl, n_runs=3, seed=0, **{**s.env(), **env_kwargs})
+    assert r["rows"][0]["rmse_mm"] == own["rmse_mm"] and "uses_curvature=True" in r["rows"][0]["design"]
     md = (tmp_path / "baselines.md").read_text()
     assert "test seeds 0..2" in md and "open loop" in md
     with open(tmp_path / "baselines.csv") as f:
-        assert len(list(csv.DictReader(f))) == 5
+        assert len(list(csv.DictReader(f))) == 6
     again = run_baselines(str(tmp_path), n_runs=3, settings=["u_max = 0.01"], extra_rows=extra, log=lambda *_: None)
     assert [x["rmse_mm"] for x in again["rows"]] == [x["rmse_mm"] for x in r["rows"]]
 

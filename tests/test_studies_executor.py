@@ -14,10 +14,10 @@ LOOP = dict(n_runs=2, max_time=0.5, scenarios=("paper-table3",), figures=False)
 
 
 def _n_builtin() -> int:
-    """The closed-loop study's built-in rows: the oracle, each filter + FL, the CE rows, the tuned rows."""
+    """The closed-loop study's built-in rows: the oracle, each filter + FL, the CE rows, the tuned rows, the stack."""
     from needle_gym.studies.closed_loop import FILTER_ROWS, TUNED_ROWS, curvature_rows
 
-    return 1 + len(FILTER_ROWS) + len(curvature_rows()) + len(TUNED_ROWS)
+    return 1 + len(FILTER_ROWS) + len(curvature_rows()) + len(TUNED_ROWS) + 1
 
 
 def test_serial_failing_cell_is_reported_and_the_others_saved(tmp_path):

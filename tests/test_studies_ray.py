@@ -126,7 +126,7 @@ def test_a_failing_cell_is_retried_then_reported_and_nothing_half_written(cluste
     cells = [json.loads(p.read_text()) for p in (failed / "cells").iterdir()]
     from needle_gym.studies.closed_loop import FILTER_ROWS, TUNED_ROWS, curvature_rows
 
-    n_builtin = 1 + len(FILTER_ROWS) + len(curvature_rows()) + len(TUNED_ROWS)
+    n_builtin = 1 + len(FILTER_ROWS) + len(curvature_rows()) + len(TUNED_ROWS) + 1  # and the stack
     assert len(cells) == len(names) == n_builtin  # the built-in rows, whole; not the failed one, no tables
     assert all(set(c) == {"settings", "result"} and c["settings"]["row"] != "fails" for c in cells)
 

@@ -115,7 +115,7 @@ def test_closed_loop_study_writes_its_tables_and_figures(tmp_path):
     from needle_gym.studies.closed_loop import TUNED_ROWS, curvature_rows
 
     # oracle, 5 filters (+ the certainty-equivalence rows, + the tuned FL and bounded FL on the ASVD-UKF)
-    assert len(r["rows"]) == 2 * (6 + len(curvature_rows()) + len(TUNED_ROWS))
+    assert len(r["rows"]) == 2 * (6 + len(curvature_rows()) + len(TUNED_ROWS) + 1)  # + the stack
 
 
 def test_rollout_records_nan_for_dropped_frames():

@@ -53,15 +53,17 @@ def test_rows_of_the_sweep():
     assert len(offline_rows(["ukf", "ekf"], True)) == 4
     loop = loop_rows(["ukf"], True)
     assert [r.name for r in loop] == ["oracle (true state) + FL", "oracle (true state, true k') + CE-FL",
-                                      "oracle (true state, true k') + CE-BFL", "ukf + FL", "ukf +k' + FL",
-                                      "ukf +k' + CE-FL"]
+                                      "oracle (true state, true k') + CE-BFL", "recommended", "ukf + FL",
+                                      "ukf +k' + FL", "ukf +k' + CE-FL"]
     assert loop[0].filter is None and not loop[0].curvature_feedback
     assert loop[1].filter is None and loop[1].curvature_feedback  # the oracle fed the true k'
     assert loop[2].filter is None and loop[2].curvature_feedback and loop[2].controller == "bounded-fl"
-    assert loop[5].curvature_feedback and not loop[4].curvature_feedback
+    assert loop[3].controller == "recommended" and loop[3].curvature_feedback and loop[3].estimate_curvature
+    assert loop[3].options == {"Q_scale": 0.1, "start_prior": "scenario"}  # the stack, whatever the filters
+    assert loop[6].curvature_feedback and not loop[5].curvature_feedback
     rec = loop_rows(["ukf", "robust-ukf"], True)  # the recommended filter also under the bounded FL (CE-BFL)
     assert [r.name for r in rec][-2:] == ["robust-ukf +k' + CE-BFL", "robust-ukf +k' Q x 0.01 + CE-BFL"]
-    assert len(rec) == 11 and rec[-1].options == {"Q_scale": 0.01} and rec[-2].options is None
+    assert len(rec) == 12 and rec[-1].options == {"Q_scale": 0.01} and rec[-2].options is None
     assert all(r.controller == "bounded-fl" and r.curvature_feedback and r.estimate_curvature for r in rec[-2:])
     off = offline_rows(["ukf", "robust-ukf"], True)  # and its consistent curvature state offline
     assert [r.name for r in off][-1] == "robust-ukf +k' Q x 0.01" and off[-1].options == {"Q_scale": 0.01}
@@ -116,7 +118,7 @@ def test_sweep_writes_its_tables_and_resumes(tmp_path):
     r = run_curvature_sweep(out, **kw)
     assert {"sweep_offline.md", "sweep_offline.csv", "sweep_loop.md", "sweep_loop.csv", "run.json"} <= set(
         os.listdir(out))
-    n_off, n_loop = 4, 9
+    n_off, n_loop = 4, 10  # loop: the three oracles, the stack, 2 filters x (FL, +k' FL, +k' CE-FL)
     assert len(r["offline"]) == 2 * n_off and len(r["loop"]) == 2 * n_loop
     assert [x["variant"] for x in r["loop"]][::n_loop] == ["k'/k = 0.4", "k'/k = 2.4"]
     again = run_curvature_sweep(out, **kw)
@@ -175,7 +177,7 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
 
     assert [r.name for r in recommended_loop_rows()] == [
         "oracle (true state) + FL", "oracle (true state, true k') + CE-FL", "oracle (true state, true k') + CE-BFL",
-        "robust-ukf + FL", "robust-ukf +k' + FL", "robust-ukf +k' + CE-FL", "robust-ukf +k' + CE-BFL",
+        "recommended", "robust-ukf + FL", "robust-ukf +k' + FL", "robust-ukf +k' + CE-FL", "robust-ukf +k' + CE-BFL",
         "robust-ukf +k' Q x 0.01 + CE-BFL"]
     out, lines = str(tmp_path / "rec"), []
     kw = dict(n_runs=2, ratios=(0.4,), filter_names=["ekf", "robust-ukf"], scenarios=("nominal",), max_time=1.0)
@@ -184,12 +186,14 @@ def test_recommended_filter_on_every_scenario_first_and_the_budget(tmp_path):
     assert r["recommended_scenarios"] == others and r["cut"] == []
     assert [x["variant"] for x in r["offline"]] == ["k'/k = 0.4"] * 5 + ["nominal"] * 5
     loop = [(x["variant"], x["row"]) for x in r["loop"]]
-    assert len(loop) == 2 * 11 + 8 * len(others) and ("breathing", "robust-ukf +k' + CE-BFL") in loop
+    assert len(loop) == 2 * 12 + 9 * len(others) and ("breathing", "robust-ukf +k' + CE-BFL") in loop
+    assert ("breathing", "recommended") in loop
     assert ("breathing", "ekf + FL") not in loop
     # the order of computation: the recommended filter and FL on the true state first, ekf +k' + FL last
     done = [x.split()[0:1] + [x] for x in lines if x.startswith("  ")]
     first_ekf = min(i for i, (_, x) in enumerate(done) if "ekf" in x.replace("ukf", ""))
-    assert first_ekf > 0 and all("robust-ukf" in x or "oracle" in x for _, x in done[:first_ekf])
+    first_rows = ("robust-ukf", "oracle", "recommended")
+    assert first_ekf > 0 and all(any(w in x for w in first_rows) for _, x in done[:first_ekf])
     assert "ekf +k' + FL" in done[-1][1]
     # a budget cuts the cells not computed yet, never the computed ones
     cut = run_curvature_sweep(str(tmp_path / "cut"), budget=1e-9, log=lambda *a: None, **kw)

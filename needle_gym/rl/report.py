@@ -85,15 +85,21 @@ def curves(runs: list[str], out: str, fl_rmse: float | None = None) -> dict:
 
 
 def ship(stem: str, dest: str, note: str = "") -> None:
-    """Copy ``stem.{zip,vecnormalize.pkl,json}`` to ``dest.*`` and write ``dest.md`` describing its training."""
+    """Copy ``stem.{zip,vecnormalize.pkl,json,weights.npz}`` to ``dest.*`` (the record's ``network.file`` renamed
+    with it) and write ``dest.md`` describing its training."""
+    from controllers.policy_data import network_path
     from controllers.policy_file import policy_paths, read_policy
 
     os.makedirs(os.path.dirname(os.path.abspath(dest)), exist_ok=True)
     rec = read_policy(stem)
     meta = rec.meta
-    for src, dst in zip(policy_paths(stem), policy_paths(dest)):
+    for src, dst in zip(policy_paths(stem) + (network_path(stem),), policy_paths(dest) + (network_path(dest),)):
         if os.path.exists(src):
             shutil.copy(src, dst)
+    if meta.get("network"):
+        meta = dict(meta, network=dict(meta["network"], file=os.path.basename(network_path(dest))))
+        with open(dest + ".json", "w") as f:
+            json.dump(meta, f, indent=1)
     tr = meta["training"]
     sel = meta.get("selection")
     lines = [
