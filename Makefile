@@ -7,7 +7,7 @@ BIN     := $(VENV)/bin
 PIP     := $(BIN)/pip install -q -c constraints.txt
 STAMP   := $(VENV)/.installed
 
-.PHONY: demo test lint bench venv clean
+.PHONY: demo test lint bench venv clean mutation docs
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
@@ -29,6 +29,14 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/needle-gym bench
+
+# Mutation testing (long, outside make test): run in a copy of the tree, since it rewrites the modules it mutates
+MUTATE ?= controllers/bounded_fl.py:tests/test_controllers_bounded_fl.py
+mutation: $(STAMP)
+	rm -rf /tmp/needle-gym-mutation && git clone -q . /tmp/needle-gym-mutation
+	cd /tmp/needle-gym-mutation && for pair in $(MUTATE); do \
+	  $(CURDIR)/$(BIN)/python scripts/mutation.py $${pair%%:*} --tests $$(echo $${pair#*:} | tr ',' ' ') \
+	    --out $(CURDIR)/results/mutation || exit 1; done
 
 clean:
 	rm -rf $(VENV)
