@@ -252,7 +252,8 @@ class EnvEstimator:
     @property
     def curvature_estimate_sd(self) -> np.ndarray:
         """``(B,)`` sd of ``k_hat`` in 1/mm, to first order ``k_hat sqrt(P[3, 3])`` (``estimate_curvature`` only)."""
-        return _kappa(self.filter.x[:, 3]) * np.sqrt(np.maximum(self.filter.P[:, 3, 3], 0.0))
+        with np.errstate(over="ignore"):  # inf for a curvature state that ran off, as k_hat (no warning)
+            return _kappa(self.filter.x[:, 3]) * np.sqrt(np.maximum(self.filter.P[:, 3, 3], 0.0))
 
     @property
     def diverged(self) -> np.ndarray:

@@ -8,7 +8,11 @@ FL (CE-BFL, the gains tuned for the scenario). "efficient": the fraction of runs
 bound would have within 5 % (``log k_hat - log k' ~ N(0, sd^2)``); "filter": the fraction ``robust-ukf +k'``
 has (offline on the frames of FL on the true state for the first row).
 
-    python scripts/curvature_crb.py [--runs 200] [--ratios 0.4 2.4] [--seeds validation|test] [--out ...]
+With ``--start-prior scenario`` the bound and the filter are told the scenario's start distribution (the filter
+option ``start_prior``), the filter runs with the recommended stack's options and the loop row is the stack's.
+
+    python scripts/curvature_crb.py [--runs 200] [--ratios 0.4 2.4] [--seeds validation|test]
+                                    [--start-prior design|scenario] [--out ...]
 """
 
 from __future__ import annotations
@@ -16,10 +20,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import norm
 
+from needle_gym.estimation import filter_prior
 from needle_gym.scenarios import get_scenario
+from needle_gym.stack import recommended
 from needle_gym.studies.identifiability import curvature_crb
 from needle_gym.studies.rollout import filter_offline, rollout
-from needle_gym.studies.rows import Row
+from needle_gym.studies.rows import Row, stack_row
 from needle_gym.studies.script_args import parse_seeded_args, write_report
 from needle_gym.studies.sweeps import CURVATURE_CHECK, mismatch_scenario
 
@@ -35,22 +41,27 @@ def _within(k_hat, k_true, tol):
 
 
 def main(argv=None) -> int:
-    a, seeds = parse_seeded_args(argv, description=__doc__.splitlines()[0], out="results/curvature_crb")
+    a, seeds = parse_seeded_args(argv, description=__doc__.splitlines()[0], out="results/curvature_crb",
+                                 start_prior=True)
     t_check, tol = CURVATURE_CHECK
     scenarios = [get_scenario("curvature-unknown")] + [mismatch_scenario(r) for r in a.ratios]
+    stack = a.start_prior == "scenario"  # the recommended stack's filter (its options) and its own loop
+    offline_opts = recommended()[0]["filter_options"] if stack else None
+    rows_def = (ROWS[0], stack_row()) if stack else ROWS
     rows = []
     for sc in scenarios:
-        for row in ROWS:
+        for row in rows_def:
             kw = row.rollout_kwargs()
             ro = rollout(row.make_controller(sc), scenario=sc, n_runs=a.runs, seed=seeds.start, filter=kw.pop("filter"),
                          **kw)
             j = int(round(t_check / ro.dt))
             if ro.curvature_estimate is None:  # the offline protocol: the filter on the frames of this rollout
-                k_hat = filter_offline(ro, FILTER, estimate_curvature=True)[3]
+                k_hat = filter_offline(ro, FILTER, offline_opts, estimate_curvature=True)[3]
             else:
                 k_hat = ro.curvature_estimate
             alive = ro.alive[:, j]
-            sd = curvature_crb(ro)[alive, j]
+            P0 = filter_prior(ro.config, {"start_prior": a.start_prior}, estimate_curvature=True)[1]
+            sd = curvature_crb(ro, P0=P0)[alive, j]
             eff = norm.cdf(np.log(1 + tol) / sd) - norm.cdf(np.log(1 - tol) / sd)
             rows.append({"scenario": sc.name, "drive": row.name, "runs": int(alive.sum()),
                          "sd_median": float(np.median(sd)), "sd_q10": float(np.quantile(sd, 0.1)),
@@ -63,7 +74,9 @@ def main(argv=None) -> int:
     write_report(a.out, "crb.md",
                  f"The Cramér-Rao bound of log k' at t = {t_check:g} s along each drive's trajectories",
                  f"{a.seeds} seeds {seeds.start}..{seeds.start + a.runs - 1}; runs alive at {t_check:g} s; "
-                 f"`needle_gym.studies.identifiability.curvature_crb`.", rows, cols, heads)
+                 f"`needle_gym.studies.identifiability.curvature_crb` with the start prior {a.start_prior!r}"
+                 + (" and the recommended stack's filter (offline) and loop" if stack else "") + ".",
+                 rows, cols, heads)
     return 0
 
 

@@ -30,7 +30,7 @@ import time
 
 from ..seeds import TEST_SEEDS
 from .executor import Cell, Job, resolve_executor, run_cells
-from .store import CellStore, atomic_write, markdown_table, write_csv
+from .store import CellStore, atomic_write, markdown_table, provenance, write_csv
 
 __all__ = ["run_stack_table", "stack_cell", "best_sweep_row", "best_baseline_row", "TUNED_BASELINES"]
 
@@ -161,17 +161,6 @@ def run_stack_table(out_dir: str = "results/stack", *, n_runs: int = 1000, seed:
     return dict(rows=rows, markdown=md, seconds=seconds)
 
 
-def _header() -> str:
-    """The page's provenance: commit, machine, date."""
-    import datetime
-    import platform
-
-    from .tuning import _git_commit
-
-    return (f"Commit {_git_commit()}, {platform.machine()} {platform.processor() or ''} with {os.cpu_count()} cores, "
-            f"Python {platform.python_version()}, {datetime.date.today().isoformat()}.\n\n")
-
-
 def _markdown(rows, n_runs, seed) -> str:
     def mark(v):
         return "-" if v is None else ("yes" if v else "**no**")
@@ -190,7 +179,7 @@ def _markdown(rows, n_runs, seed) -> str:
              "k_hat within 5 % at 60 s", "NEES [95 % band]", "best sweep row", "its final (mm)", "its failed",
              "its k_hat within 5 %", "its NEES", "best tuned baseline", "its RMSE (mm)", "stack RMSE / it",
              "0 failed", "final <= target", "RMSE <= 1.1x", "k_hat >= 90 %", "NEES ok"]
-    return (f"### The recommended stack beside the best row of every cell\n\n{_header()}{n_runs} test runs per cell "
+    return (f"### The recommended stack beside the best row of every cell\n\n{provenance()}{n_runs} test runs per cell "
             f"(seeds "
             f"{seed}..{seed + n_runs - 1}, the same in every row); written by `needle-gym stack`. Targets: final "
             "|e| <= 0.03 mm with the paper's ultrasound, <= 0.05 mm with degraded ultrasound (noise-jump, "

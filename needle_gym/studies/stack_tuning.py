@@ -198,7 +198,8 @@ def run_stack_tuning(n_runs: int = 100, refine_runs: int = 300, *, u_max: float 
     """The search of the module docstring at ``u_max`` (a key of :data:`U_MAX_GRIDS`); writes its gain set into
     ``record`` (the other sets are kept) and rewrites ``table``; returns the record. ``max_time`` (s) shortens the
     episodes (smoke runs; the record says so)."""
-    from .tuning import _git_commit, validation_seeds
+    from .store import git_commit
+    from .tuning import validation_seeds
 
     if u_max not in U_MAX_GRIDS:
         raise ValueError(f"u_max must be one of {list(U_MAX_GRIDS)} (the gain sets tuned), got u_max={u_max!r}")
@@ -232,7 +233,7 @@ def run_stack_tuning(n_runs: int = 100, refine_runs: int = 300, *, u_max: float 
                           "plus 1 per failed run (needle_gym.studies.stack_tuning)",
              "seeds": f"validation seeds {seeds.start}..: {n_runs} per cell for the grid, {refine_runs} to refine",
              "cells": [c.name for c in cells], "references_rmse_mm": refs, "grid": grid, "refined": refined,
-             "chosen": chosen["gains"], "chosen_objective": chosen["objective"], "git_commit": _git_commit(),
+             "chosen": chosen["gains"], "chosen_objective": chosen["objective"], "git_commit": git_commit(),
              "seconds": round(time.perf_counter() - t0, 1), "max_time": max_time}
     sets = [e for e in (_read(record).get("sets", []) if os.path.exists(record) else []) if e["u_max"] != u_max]
     rec = {"sets": sorted(sets + [entry], key=lambda e: -e["u_max"])}

@@ -19,7 +19,7 @@ import os
 import warnings
 from collections.abc import Callable
 
-__all__ = ["atomic_write", "CellStore", "markdown_table", "write_csv", "remove_stale_tmp"]
+__all__ = ["atomic_write", "CellStore", "markdown_table", "write_csv", "remove_stale_tmp", "provenance", "git_commit"]
 
 
 def atomic_write(path: str, data: str | bytes) -> None:
@@ -151,3 +151,28 @@ def write_csv(path: str, rows: list[dict]) -> None:
     for r in rows:
         w.writerow(r)
     atomic_write(path, buf.getvalue())
+
+
+def provenance() -> str:
+    """The line that heads a results page: the commit, the machine and the date."""
+    import datetime
+    import platform
+
+    return (f"Commit {git_commit()}, {platform.machine()} {platform.processor() or ''} with {os.cpu_count()} cores, "
+            f"Python {platform.python_version()}, {datetime.date.today().isoformat()}.\n\n")
+
+
+def git_commit() -> str:
+    """``git rev-parse HEAD`` of the package's folder (``+dirty`` with uncommitted changes), or ``"unknown"``
+    outside a repository (an installed wheel)."""
+    import subprocess
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return sha + ("+dirty" if dirty else "")

@@ -26,7 +26,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import subprocess
 import time
 
 import numpy as np
@@ -34,7 +33,7 @@ import numpy as np
 from ..rl.evaluate import evaluate_controller
 from ..seeds import TEST_SEEDS, VALIDATION_SEEDS, check_disjoint
 from .settings import FILTER, get_setting, list_settings
-from .store import atomic_write, markdown_table
+from .store import atomic_write, git_commit, markdown_table
 
 __all__ = ["RECORD", "TABLE", "POLE_BOUNDS", "RHO_GRID", "validation_seeds", "search_pole", "search_poles",
            "tune_setting", "run_tuning", "load_record", "tuned_controller", "setting_for_scenario",
@@ -157,17 +156,6 @@ def tune_setting(name: str, n_runs: int = 200, log=print) -> dict:
     return out
 
 
-def _git_commit() -> str:
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=_HERE, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=_HERE,
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return sha + ("+dirty" if dirty else "")
-
-
 def load_record(path: str = RECORD) -> dict:
     with open(path) as f:
         return json.load(f)
@@ -184,7 +172,7 @@ def run_tuning(n_runs: int = 200, settings=None, record: str = RECORD, table: st
     entries = dict(old.get("settings", {}))
     for n in names:
         entries[n] = tune_setting(n, n_runs, log=log)
-        entries[n]["git_commit"] = _git_commit()
+        entries[n]["git_commit"] = git_commit()
     rec = {"objective": "pooled tracking RMSE (mm), evaluate_controller, terminated runs charged x_limit",
            "filter": FILTER, "seeds": f"validation seeds {VALIDATION_SEEDS.start}.. (first n_runs of each setting)",
            "settings": {n: entries[n] for n in list_settings() if n in entries}}
