@@ -158,8 +158,9 @@ def provenance() -> str:
     import datetime
     import platform
 
-    return (f"Commit {git_commit()}, {platform.machine()} {platform.processor() or ''} with {os.cpu_count()} cores, "
-            f"Python {platform.python_version()}, {datetime.date.today().isoformat()}.\n\n")
+    machine = " ".join(x for x in (platform.machine(), platform.processor()) if x)
+    return (f"Commit {git_commit()}, {machine} with {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"{datetime.date.today().isoformat()}.\n\n")
 
 
 def git_commit() -> str:

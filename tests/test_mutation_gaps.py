@@ -1,0 +1,71 @@
+"""Tests for what a mutation run found unguarded (scripts/mutation.py): the curvature-limit-aware FL's saturated
+branch against a moving reference, the consistency recorder's NIS for p > 1, the chi-square band of one run and the
+run average of one run. Each compares with an independent computation written out here."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from controllers import K_NOMINAL, BoundedFeedbackLinearization, SinusoidReference
+from controllers.references import evaluate_reference
+from needle_gym.studies.consistency import ConsistencyRecorder, chi2_band, run_average
+
+
+def _bounded_law(ctrl, s, t, k):
+    """The cascaded saturated law of controllers/bounded_fl.py written out for one state."""
+    x, beta, gamma = s
+    r = evaluate_reference(ctrl.reference, np.atleast_1d(t))[0]  # [r, r', r'', r''']
+    z = np.array([x, np.sin(beta), k * np.cos(beta) * np.sin(gamma)])
+    e = z - r[:3]
+    k0, k1, k2 = ctrl.K[0]
+    w_lin = -(k0 * e[0] + k1 * e[1]) / k2
+    L = ctrl.rho * k * np.cos(beta)
+    z3_star = np.clip(r[2] + w_lin, -L, L)
+    v = r[3] - k2 * (z[2] - z3_star)
+    u = (k * k * np.sin(beta) + v) / (k * np.cos(beta) * np.cos(gamma))
+    return float(np.clip(u, -ctrl.u_max, ctrl.u_max)), abs(r[2] + w_lin) > L
+
+
+def test_the_saturated_branch_follows_a_moving_reference_as_written():
+    ref = SinusoidReference(amplitude=1.5, period=40.0)
+    ctrl = BoundedFeedbackLinearization(poles=(-0.3,) * 3, rho=0.6, reference=ref, u_max=5.0)
+    rng = np.random.default_rng(3)
+    saturated = 0
+    for _ in range(60):
+        s = np.array([rng.uniform(-8, 8), rng.uniform(-0.4, 0.4), rng.uniform(-0.6, 0.6)])
+        t = rng.uniform(0, 80)
+        u_ref, sat = _bounded_law(ctrl, s, t, K_NOMINAL)
+        saturated += sat
+        assert ctrl(s[None], t)[0] == pytest.approx(u_ref, rel=1e-10, abs=1e-12)
+    assert saturated > 20  # most draws are in the saturated branch, where r'' and r''' enter through z3*
+
+
+def test_the_recorder_computes_the_nis_for_two_measurements():
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=(5, 2))
+    A = rng.normal(size=(5, 2, 2))
+    S = A @ A.transpose(0, 2, 1) + 0.5 * np.eye(2)
+    rec = ConsistencyRecorder(5, 2)
+    truth = rng.normal(size=(5, 3))
+    rec.record(1, truth, truth + 0.1, np.broadcast_to(np.eye(3), (5, 3, 3)), y, S)
+    ref = np.array([yi @ np.linalg.solve(Si, yi) for yi, Si in zip(y, S)])
+    np.testing.assert_allclose(rec.nis[:, 1], ref, rtol=1e-12)
+    assert rec.dim_z == 2 and rec.dim_x == 3
+    np.testing.assert_allclose(rec.nees[:, 1], np.full(5, 0.03), rtol=1e-12)
+
+
+def test_the_band_of_one_run_is_the_chi_square_quantiles():
+    lo, hi = chi2_band(1, 4)
+    assert lo == pytest.approx(stats.chi2.ppf(0.025, 4)) and hi == pytest.approx(stats.chi2.ppf(0.975, 4))
+    lo0, hi0 = chi2_band(np.array([0, 2]), 1)
+    assert np.isnan(lo0[0]) and np.isnan(hi0[0]) and lo0[1] == pytest.approx(stats.chi2.ppf(0.025, 2) / 2)
+
+
+def test_the_run_average_of_one_run_is_that_run():
+    v = np.array([[1.0, np.nan, 3.0]])
+    mean, count = run_average(v)
+    np.testing.assert_array_equal(count, [1, 0, 1])
+    assert mean[0] == 1.0 and np.isnan(mean[1]) and mean[2] == 3.0
+    mean2, count2 = run_average(np.array([[1.0, 2.0], [3.0, np.nan]]), ok=np.array([False, True]))
+    np.testing.assert_array_equal(count2, [1, 0])
+    assert mean2[0] == 3.0 and np.isnan(mean2[1])
