@@ -22,7 +22,7 @@ import time
 from ..seeds import TEST_SEEDS
 from .rows import STACK_ROW
 from .settings import FILTER, get_setting, list_settings
-from .store import CellStore, atomic_write, markdown_table, write_csv
+from .store import CellStore, atomic_write, markdown_table, provenance, write_csv
 
 __all__ = ["ROW_RUNS", "builtin_rows", "run_baselines"]
 
@@ -97,7 +97,7 @@ def run_baselines(out_dir: str = "results/baselines", *, n_runs: int = 1000, see
     cols = ["setting", "controller", "rmse_mm", "ci", "term", "final_abs_err_mm"]
     heads = ["setting", "controller", "tracking RMSE (mm)", "per-run RMSE (mm, 95 % CI)", "terminated",
              "final |e| (mm)"]
-    md = (f"Baselines on test seeds {seed}..{seed + n_runs - 1} (rows with fewer runs: the first ones, "
+    md = (provenance() + f"Baselines on test seeds {seed}..{seed + n_runs - 1} (rows with fewer runs: the first ones, "
           f"{ROW_RUNS}), every controller fed the env's {FILTER} but `{STACK_ROW}` (its own filter) "
           "(a terminated run is charged x_limit for its remaining periods); written by `needle-gym baselines`.\n\n"
           + markdown_table(rows, cols, heads))

@@ -16,7 +16,7 @@ import math
 import os
 
 from .rows import STACK_ROW
-from .store import atomic_write
+from .store import atomic_write, provenance
 from .sweeps import BFL, CONSISTENT_BFL, ORACLE, RECOMMENDED
 
 __all__ = ["SITUATIONS", "summary_table", "read_sweep", "write_summary"]
@@ -99,7 +99,7 @@ def write_summary(directory: str = "results/curvature_sweep") -> str:
     if not offline and not loop:
         raise ValueError(f"directory must hold the sweep's sweep_offline.csv / sweep_loop.csv, got {directory!r}")
     runs = meta.get("n_runs", "?")
-    text = (f"# The curvature sweep, summarised ({runs} runs per cell)\n\nWritten by "
+    text = (f"# The curvature sweep, summarised ({runs} runs per cell)\n\n{provenance()}Written by "
             f"`needle_gym.studies.sweep_summary` from `sweep_offline.csv` and `sweep_loop.csv`.\n\n"
             + summary_table(offline, loop))
     if meta.get("cut"):
