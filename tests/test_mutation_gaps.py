@@ -69,3 +69,31 @@ def test_the_run_average_of_one_run_is_that_run():
     mean2, count2 = run_average(np.array([[1.0, 2.0], [3.0, np.nan]]), ok=np.array([False, True]))
     np.testing.assert_array_equal(count2, [1, 0])
     assert mean2[0] == 3.0 and np.isnan(mean2[1])
+
+
+@pytest.mark.parametrize("kind", ["ukf", "ekf"])
+def test_a_skipped_row_away_from_the_prior_leaks_nothing_into_the_others(kind):
+    """VB statistics moved away from the stationary prior (100 frames), then row 1 has no frame for 20 steps: the
+    batch's other rows equal filters run alone on their own frames, and row 1's statistics do not move."""
+    from test_filters_robust import build, kind_opts, linear_model, simulate
+
+    F, H, Q, R, fx, hx = linear_model()
+    B, T = 3, 120
+    _, ys = simulate(F, H, Q, R * 4.0, B, T, seed=21)  # the true R is 4x the told one: VB moves
+    ys[100:, 1] = np.nan
+    opts = dict(noise="vb", **kind_opts(kind))
+    f = build(kind, fx, hx, np.zeros((B, 2)), np.eye(2), Q, R, **opts)
+    alone = [build(kind, fx, hx, np.zeros((1, 2)), np.eye(2), Q, R, **opts) for _ in range(B)]
+    for t in range(T):
+        if t == 100:
+            a1, b1 = f.robust.alpha[1].copy(), f.robust.beta[1].copy()
+            assert not np.allclose(f.R[1], R)  # away from the prior
+        f.step(ys[t])
+        for i in range(B):
+            alone[i].step(ys[t, i:i + 1])
+    for i in (0, 2):
+        np.testing.assert_allclose(f.x[i], alone[i].x[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f.P[i], alone[i].P[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f.R[i], alone[i].R[0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(f.robust.alpha[1], a1)
+    np.testing.assert_array_equal(f.robust.beta[1], b1)
