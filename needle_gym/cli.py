@@ -269,14 +269,19 @@ def _add_tune(p: argparse.ArgumentParser) -> None:
 def _tune(a: argparse.Namespace) -> int:
     from .studies.tuning import RECORD, TABLE, run_tuning, tuned_table
 
+    return _tuning_command("tune", lambda: run_tuning(a.runs, a.settings), tuned_table, RECORD, TABLE)
+
+
+def _tuning_command(name: str, run, table, record: str, table_path: str) -> int:
+    """Run a tuning (``run() -> record``), print its table; a ``ValueError`` is the command's error (exit 2)."""
     t0 = time.perf_counter()
     try:
-        rec = run_tuning(a.runs, a.settings)
+        rec = run()
     except ValueError as exc:
-        print(f"{PROG} tune: {exc}", file=sys.stderr)
+        print(f"{PROG} {name}: {exc}", file=sys.stderr)
         return 2
-    print(tuned_table(rec))
-    print(f"tuning: {time.perf_counter() - t0:.0f} s; record {RECORD}, table {TABLE}")
+    print(table(rec))
+    print(f"{name}: {time.perf_counter() - t0:.0f} s; record {record}, table {table_path}")
     return 0
 
 
@@ -315,14 +320,9 @@ def _add_tune_stack(p: argparse.ArgumentParser) -> None:
 def _tune_stack(a: argparse.Namespace) -> int:
     from .studies.stack_tuning import RECORD, TABLE, run_stack_tuning, stack_tuning_table
 
-    try:
-        rec = run_stack_tuning(a.runs, a.refine_runs, u_max=a.u_max, workers=a.workers)
-    except ValueError as exc:
-        print(f"{PROG} tune-stack: {exc}", file=sys.stderr)
-        return 2
-    print(stack_tuning_table(rec))
-    print(f"record {RECORD}, table {TABLE}")
-    return 0
+    return _tuning_command("tune-stack", lambda: run_stack_tuning(a.runs, a.refine_runs, u_max=a.u_max,
+                                                                  workers=a.workers),
+                           stack_tuning_table, RECORD, TABLE)
 
 
 def _add_stack(p: argparse.ArgumentParser) -> None:
