@@ -41,8 +41,7 @@ import numpy as np
 from controllers.observation import observation_bounds, observation_names
 
 __all__ = ["FilterDivergedWarning", "EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior",
-           "start_covariance",
-           "START_PRIORS", "START_SD_FLOOR"]
+           "start_covariance", "START_PRIORS", "START_SD_FLOOR"]
 
 _OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset", "start_prior", "log_kappa_sd0", "log_kappa_q")
 #: ``start_prior`` values (:func:`start_covariance`)
