@@ -97,3 +97,37 @@ def test_a_skipped_row_away_from_the_prior_leaks_nothing_into_the_others(kind):
         np.testing.assert_allclose(f.R[i], alone[i].R[0], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(f.robust.alpha[1], a1)
     np.testing.assert_array_equal(f.robust.beta[1], b1)
+
+
+@pytest.mark.parametrize("bad", ["yes", 1, None])
+def test_uses_curvature_must_be_a_bool(bad):
+    with pytest.raises(ValueError, match="uses_curvature must be True or False"):
+        BoundedFeedbackLinearization(uses_curvature=bad)
+    assert BoundedFeedbackLinearization(uses_curvature=np.bool_(True)).uses_curvature is True
+
+
+def test_mahalanobis_takes_nested_lists_as_arrays():
+    from needle_gym.studies.consistency import mahalanobis
+
+    e = [[1.0, 2.0]]
+    P = [[[2.0, 0.5], [0.5, 1.0]]]
+    assert mahalanobis(e, P)[0] == pytest.approx(float(np.array(e[0]) @ np.linalg.solve(P[0], e[0])), rel=1e-12)
+
+
+def test_a_recorder_without_innovations_has_no_nis_dof_and_no_nis():
+    rec = ConsistencyRecorder(2, 3)
+    assert rec.dim_z is None and rec.dim_x is None
+    x = np.zeros((2, 3))
+    rec.record(1, x, x, np.broadcast_to(np.eye(3), (2, 3, 3)), y=np.zeros((2, 1)))  # y without S or nis
+    assert rec.dim_z is None and np.isnan(rec.nis).all() and rec.dim_x == 3
+
+
+def test_a_step_without_any_run_is_left_out_of_the_summary():
+    from needle_gym.studies.consistency import consistency_summary
+
+    nees = np.array([[np.nan, 3.0, np.nan, 3.0], [np.nan, 3.0, np.nan, 3.0]])
+    s = consistency_summary(nees, nees, dim_x=3, dim_z=1, ok=np.array([True, True]), dt=1.0, burn_in=0.0)
+    assert s["nees_mean"] == pytest.approx(3.0) and s["nees_in_band"] == 1.0  # steps 1 and 3; step 2 has no run
+    first = np.array([[np.nan, 30.0, 3.0], [np.nan, 30.0, 3.0]])
+    s = consistency_summary(first, first, dim_x=3, dim_z=1, ok=np.array([True, True]), dt=1.0, burn_in=0.0)
+    assert s["nees_mean"] == pytest.approx(16.5)  # without burn-in, step 1 counts too
