@@ -26,7 +26,7 @@ from needle_gym.studies.closed_loop import closed_loop_cell
 from needle_gym.studies.estimation_study import estimation_cell
 from needle_gym.studies.rollout import rollout
 from needle_gym.studies.script_args import parse_seeded_args, write_report
-from needle_gym.studies.sweeps import _estimate_metrics, _loop_metrics, mismatch_scenario
+from needle_gym.studies.sweeps import _estimate_metrics, loop_metrics, mismatch_scenario
 
 FILTERS = {"svd-ukf +k'": "svd-ukf", "robust-ukf +k'": "robust-ukf", "bank of 41 svd-ukf over log k'": None}
 
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     for sc in [mismatch_scenario(r) for r in a.ratios] + [unknown]:
         for name, spec in FILTERS.items():
             s, _ = closed_loop_cell(FeedbackLinearization(), sc, _filter(spec), a.runs, seeds.start,
-                                    metrics=_loop_metrics, estimate_curvature=True, curvature_feedback=True)
+                                    metrics=loop_metrics, estimate_curvature=True, curvature_feedback=True)
             rows.append(_row("CE-FL", sc.name, name, s))
             print(rows[-1], flush=True)
     cols = ["mode", "scenario", "filter", "runs", "failed", "final", "within", "gamma"]

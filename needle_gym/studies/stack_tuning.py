@@ -111,7 +111,7 @@ def evaluate_candidate(gains: dict, cell: StackCell, n_runs: int, seed: int, fil
     k_hat within 5 % at 60 s, NEES) and the pooled RMSE; ``filter_options`` added to the stack's (e.g. another
     ``log_kappa_q``: ``scripts/stack_nees_tradeoff.py``)."""
     from .closed_loop import closed_loop_cell
-    from .sweeps import _loop_metrics
+    from .sweeps import loop_metrics
 
     u_max = cell.env_kwargs.get("u_max", 0.5)
     kw = stack_env_kwargs(gains["Q_scale"], u_max)
@@ -121,7 +121,7 @@ def evaluate_candidate(gains: dict, cell: StackCell, n_runs: int, seed: int, fil
     if "max_time" in cell.env_kwargs:
         kw["max_time"] = cell.env_kwargs["max_time"]
     s, ro = closed_loop_cell(stack_controller(gains, u_max), cell.build(), filt, n_runs, seed,
-                             metrics=_loop_metrics, **kw)
+                             metrics=loop_metrics, **kw)
     return dict(cell=cell.name, final=float(s["final_last10"]), failed=int(s["failed"]), rmse=_pooled_rmse(ro),
                 k5=s.get("curvature_within_5pct"), nees=float(s["nees_mean"]))
 

@@ -40,7 +40,7 @@ from .store import CellStore, atomic_write, markdown_table, write_csv
 __all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE",
            "ORACLE_CE", "ORACLE_BFL", "BFL", "CONSISTENT", "CONSISTENT_BFL", "CONSISTENT_OPTIONS",
            "offline_rows",
-           "recommended_loop_rows", "loop_rows", "offline_cell", "loop_cell", "run_curvature_sweep"]
+           "recommended_loop_rows", "loop_rows", "offline_cell", "loop_cell", "loop_metrics", "run_curvature_sweep"]
 
 #: k'/k of the sweep (issue 10): radius of curvature 50-300 mm against the nominal 122 mm.
 RATIOS = (0.4, 0.7, 1.0, 1.5, 2.4)
@@ -198,7 +198,9 @@ def offline_cell(ro, row: Row) -> dict:
     return estimation_cell(ro, row.filter, row.options, metrics=metrics, **row.offline_kwargs())[0]
 
 
-def _loop_metrics(ro, failed):
+def loop_metrics(ro, failed):
+    """The loop cells' per-run metrics of a rollout (``closed_loop_cell``'s ``metrics``): the final |x - x_ref|
+    over the last 10 s and, with a filter in the loop, the estimation metrics of :func:`offline_cell`'s."""
     w = _window(ro.state.shape[1], ro.dt, FINAL_WINDOW)
     e = np.where(failed[:, None], 0.0, ro.state[:, w, 0] - ro.x_ref[:, w])
     per_run, extra = {"final_last10": np.mean(np.abs(e), axis=1)}, {}
@@ -215,7 +217,7 @@ def loop_cell(row: Row, scenario, n_runs: int, seed: int, progress: bool = False
     kw = row.rollout_kwargs()
     filt = kw.pop("filter")
     s, ro = closed_loop_cell(row.make_controller(scenario), scenario, filt, n_runs, seed, progress,
-                             metrics=_loop_metrics, **kw, **env_kwargs)
+                             metrics=loop_metrics, **kw, **env_kwargs)
     if row.curvature_feedback and row.filter is not None:
         s["k_hat_invalid"] = int(ro.curvature_fallback.sum())
     return s
