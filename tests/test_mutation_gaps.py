@@ -131,3 +131,36 @@ def test_a_step_without_any_run_is_left_out_of_the_summary():
     first = np.array([[np.nan, 30.0, 3.0], [np.nan, 30.0, 3.0]])
     s = consistency_summary(first, first, dim_x=3, dim_z=1, ok=np.array([True, True]), dt=1.0, burn_in=0.0)
     assert s["nees_mean"] == pytest.approx(16.5)  # without burn-in, step 1 counts too
+
+
+@pytest.mark.parametrize("kind", ["ukf", "ekf"])
+def test_a_down_weighted_frame_is_updated_with_the_vb_noise_over_its_weight(kind):
+    """With Huber weights and VB noise together (the robust-ukf preset), the frame's innovation covariance is
+    ``P_zz + R_hat / w`` (filters.robust): P_zz of the linear model is H P- H^T, exact for both filters."""
+    from test_filters_robust import build, linear_model
+
+    F, H, Q, R, fx, hx = linear_model()
+    f = build(kind, fx, hx, np.zeros((2, 2)), np.eye(2), Q, R, weighting="huber", huber_k=1.0, noise="vb")
+    f.predict()
+    P_prior = f.P.copy()
+    f.update(np.array([[8.0], [0.1]]))  # row 0: a large residual (w < 1); row 1: an ordinary one
+    d = f.diagnostics
+    assert d.weight[0] < 0.5 and d.weight[1] == 1.0
+    Pzz = np.einsum("ij,bjk,lk->bil", H, P_prior, H)
+    np.testing.assert_allclose(d.S, Pzz + f.R / d.weight[:, None, None], rtol=1e-10)
+
+
+def test_a_row_that_fails_after_the_vb_step_gets_its_vb_statistics_back():
+    from test_filters_robust import build, linear_model
+
+    F, H, Q, R, fx, hx = linear_model()
+    f = build("ukf", fx, hx, np.zeros((2, 2)), np.eye(2), Q, R, noise="vb", on_failure="mark")
+    for _ in range(5):
+        f.step(np.array([[0.1], [0.2]]))
+    a, b = f.robust.alpha.copy(), f.robust.beta.copy()
+    with np.errstate(over="ignore", invalid="ignore"):
+        f.step(np.array([[0.1], [1e300]]))  # row 1: its update overflows after the VB step
+    assert f.diverged.tolist() == [False, True]
+    np.testing.assert_array_equal(f.robust.alpha[1], a[1])
+    np.testing.assert_array_equal(f.robust.beta[1], b[1])
+    assert not np.array_equal(f.robust.beta[0], b[0])
