@@ -1,12 +1,13 @@
 """A trained RL policy as one more controller: an SB3 model, its ``VecNormalize`` statistics and its settings.
 
-A saved policy is three files side by side (written by ``needle_gym.rl.train``; the format, its suffixes and its
+A saved policy is four files side by side (written by ``needle_gym.rl.train``; the format, its suffixes and its
 JSON schema: :mod:`controllers.policy_file`, which reads the shipped older files too)::
 
-    model.zip                # the SB3 model
-    model.vecnormalize.pkl   # its VecNormalize statistics (observation mean/variance, clip)
     model.json               # the settings it was trained with: algo, env_kwargs (obs_mode, u_max, filter,
-                             # scenario, ...), action_repeat, history, obs_names; and how it was trained
+                             # scenario, ...), action_repeat, history, obs_names; how it was trained; "network"
+    model.weights.npz        # the network and the normalisation statistics as arrays (controllers.policy_data)
+    model.zip                # the SB3 model (pickled: read only with trusted=True)
+    model.vecnormalize.pkl   # its VecNormalize statistics (pickled: read only with trusted=True)
 
 A model trained elsewhere (rl-baselines3-zoo, a user's script) has no ``.json``: :meth:`PolicyController.load`
 refuses it naming the missing file, and :meth:`PolicyController.from_sb3` takes the model object with the
