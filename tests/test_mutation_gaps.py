@@ -206,3 +206,17 @@ def test_sage_husa_refuses_an_unknown_guard_and_keeps_good_rows_beside_a_bad_one
     mixed, _, _ = sage_husa_update(R, None, resid, Pzz, np.full(3, 0.2), **kw)
     np.testing.assert_allclose(mixed[[0, 2]], good[[0, 2]], rtol=1e-12)
     assert np.isnan(mixed[1]).all()
+
+
+def test_fl_names_its_design_and_refuses_ragged_poles():
+    from controllers import FeedbackLinearization
+
+    with pytest.raises(ValueError, match="poles must be 3 numbers"):
+        FeedbackLinearization(poles=[-0.1, [-0.2, -0.3]])
+    placed = FeedbackLinearization(poles=(-0.1, -0.2, -0.3))
+    np.testing.assert_allclose(placed.requested_poles, [-0.1, -0.2, -0.3])
+    assert placed.Q is None and "poles=(" in repr(placed) and "Q=" not in repr(placed)
+    lqr = FeedbackLinearization(Q=np.diag([1.0, 0.0, 0.0]))
+    assert lqr.requested_poles is None and lqr.R == 1.0
+    np.testing.assert_array_equal(lqr.Q, np.diag([1.0, 0.0, 0.0]))
+    assert "Q=[[1.0, 0.0, 0.0]" in repr(lqr) and lqr.design_method == "lqr"
