@@ -220,3 +220,12 @@ def test_fl_names_its_design_and_refuses_ragged_poles():
     assert lqr.requested_poles is None and lqr.R == 1.0
     np.testing.assert_array_equal(lqr.Q, np.diag([1.0, 0.0, 0.0]))
     assert "Q=[[1.0, 0.0, 0.0]" in repr(lqr) and lqr.design_method == "lqr"
+
+
+def test_fl_compute_defaults_to_t_zero():
+    from controllers import FeedbackLinearization
+
+    ctrl = FeedbackLinearization(reference=SinusoidReference(amplitude=1.0, period=40.0))
+    s = np.array([[-1.0, 0.05, 0.1]])
+    np.testing.assert_array_equal(ctrl.compute(s).u, ctrl.compute(s, 0.0).u)
+    assert not np.array_equal(ctrl.compute(s).u, ctrl.compute(s, 10.0).u)
