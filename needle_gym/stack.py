@@ -13,10 +13,9 @@ setup that was tuned for not knowing either:
 
 The four numbers (pole, ``rho``, ``schedule``, ``Q_scale``) are one set for every scenario and curvature ratio,
 tuned jointly on validation seeds by ``needle-gym tune-stack`` (:mod:`needle_gym.studies.stack_tuning`), which writes
-:data:`RECORD` (installed with the package). The same gains serve every ``u_max``: the controller saturates at the
-``u_max`` asked for, and the env is built with it; the gains are those of the record's set tuned at the
-``u_max`` nearest in log scale (sets at 0.5 rad/s, the default, and at 0.01 rad/s: a bevel turned 50x slower
-needs slower poles).
+:data:`RECORD` (installed with the package). The controller saturates at the ``u_max`` asked for and the env
+is built with it; the gains are those of the record's set tuned at the ``u_max`` nearest in log scale (sets at
+0.5 rad/s, the default, and at 0.01 rad/s: a bevel turned 50x slower needs slower poles).
 """
 
 from __future__ import annotations

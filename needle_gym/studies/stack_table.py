@@ -30,13 +30,17 @@ import time
 
 from ..seeds import TEST_SEEDS
 from .executor import Cell, Job, resolve_executor, run_cells
-from .store import CellStore, atomic_write, markdown_table, provenance, write_csv
+from .rows import STACK_ROW
+from .stack_tuning import RMSE_FACTOR
+from .store import CellStore, as_number, atomic_write, markdown_table, provenance, write_csv
 
 __all__ = ["run_stack_table", "stack_cell", "best_sweep_row", "best_baseline_row", "TUNED_BASELINES"]
 
 #: the rows of the baselines table that are tuned per setting (the stack's RMSE reference)
 TUNED_BASELINES = ("FL, tuned", "bounded FL, tuned", "MPC")
 _VERSION = 1
+#: the stack filter's state dimension ([x, beta, gamma, log k']): the NEES's dof
+STACK_DIM = 4
 
 
 def stack_cell(name: str, n_runs: int, seed: int, max_time=None) -> dict:
@@ -51,7 +55,7 @@ def stack_cell(name: str, n_runs: int, seed: int, max_time=None) -> dict:
     if max_time is not None:
         cell = replace(cell, env_kwargs={**cell.env_kwargs, "max_time": max_time})
     r = evaluate_candidate(load_gains(cell.env_kwargs.get("u_max", 0.5)), cell, n_runs, seed)
-    lo, hi = chi2_band(n_runs - r["failed"], 4)
+    lo, hi = chi2_band(n_runs - r["failed"], STACK_DIM)
     return dict(r, nees_lo=float(lo), nees_hi=float(hi), runs=n_runs)
 
 
@@ -62,22 +66,15 @@ def _read_csv(path: str) -> list[dict] | None:
         return list(csv.DictReader(f))
 
 
-def _num(v) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
 def best_sweep_row(rows: list[dict] | None, variant: str, exclude: str) -> dict | None:
     """The best non-oracle loop row of ``variant`` in the sweep's rows (fewest failed, then lowest final |e|)."""
     if rows is None:
         return None
     cand = [r for r in rows if r["variant"] == variant and r["row"] != exclude and not r["row"].startswith("oracle")
-            and math.isfinite(_num(r["final_last10"]))]
+            and math.isfinite(as_number(r["final_last10"]))]
     if not cand:
         return None
-    return min(cand, key=lambda r: (_num(r["failed"]), _num(r["final_last10"])))
+    return min(cand, key=lambda r: (as_number(r["failed"]), as_number(r["final_last10"])))
 
 
 def best_baseline_row(rows: list[dict] | None, setting: str) -> dict | None:
@@ -85,19 +82,19 @@ def best_baseline_row(rows: list[dict] | None, setting: str) -> dict | None:
     if rows is None:
         return None
     cand = [r for r in rows if r["setting"] == setting and r["controller"] in TUNED_BASELINES]
-    return min(cand, key=lambda r: _num(r["rmse_mm"])) if cand else None
+    return min(cand, key=lambda r: as_number(r["rmse_mm"])) if cand else None
 
 
 def _verdicts(cell, s: dict, base: dict | None) -> dict:
     """The targets of the module docstring for one cell (True/False; None where a target does not apply)."""
     out = {"no_failure": s["failed"] == 0,
            "final_ok": None if cell.target is None else s["final"] <= cell.target}
-    out["rmse_ok"] = None if base is None else s["rmse"] <= 1.1 * _num(base["rmse_mm"])
+    out["rmse_ok"] = None if base is None else s["rmse"] <= RMSE_FACTOR * as_number(base["rmse_mm"])
     out["k5_ok"] = (s["k5"] >= 0.9) if cell.name == "curvature-unknown" else None
     if cell.name in ("nominal", "paper-table3"):
         out["nees_ok"] = s["nees_lo"] <= s["nees"] <= s["nees_hi"]
     else:
-        out["nees_ok"] = s["nees"] <= 8.0
+        out["nees_ok"] = s["nees"] <= 2 * STACK_DIM
     return out
 
 
@@ -132,20 +129,18 @@ def run_stack_table(out_dir: str = "results/stack", *, n_runs: int = 1000, seed:
     baselines = _read_csv(os.path.join(baselines_dir, "baselines.csv"))
     rows = []
     for c, s in zip(cells, results):
-        from .rows import STACK_ROW
-
         best = best_sweep_row(sweep, c.name, STACK_ROW)
         base = best_baseline_row(baselines, c.setting) if c.setting else None
         row = dict(cell=c.name, target=c.target, **{k: s[k] for k in ("runs", "final", "rmse", "failed", "k5",
                                                                           "nees", "nees_lo", "nees_hi")})
         row["best_row"] = best["row"] if best else ("not measured" if sweep is None else "-")
-        row["best_final"] = _num(best["final_last10"]) if best else math.nan
-        row["best_failed"] = _num(best["failed"]) if best else math.nan
-        row["best_k5"] = _num(best.get("curvature_within_5pct")) if best else math.nan
-        row["best_nees"] = _num(best.get("nees_mean")) if best else math.nan
+        row["best_final"] = as_number(best["final_last10"]) if best else math.nan
+        row["best_failed"] = as_number(best["failed"]) if best else math.nan
+        row["best_k5"] = as_number(best.get("curvature_within_5pct")) if best else math.nan
+        row["best_nees"] = as_number(best.get("nees_mean")) if best else math.nan
         row["base_row"] = base["controller"] if base else ("not measured" if c.setting and baselines is None
                                                            else "-")
-        row["base_rmse"] = _num(base["rmse_mm"]) if base else math.nan
+        row["base_rmse"] = as_number(base["rmse_mm"]) if base else math.nan
         row["rmse_ratio"] = s["rmse"] / row["base_rmse"] if base else math.nan
         row.update(_verdicts(c, s, base))
         rows.append(row)

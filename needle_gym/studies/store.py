@@ -19,7 +19,8 @@ import os
 import warnings
 from collections.abc import Callable
 
-__all__ = ["atomic_write", "CellStore", "markdown_table", "write_csv", "remove_stale_tmp", "provenance", "git_commit"]
+__all__ = ["atomic_write", "CellStore", "markdown_table", "write_csv", "remove_stale_tmp", "provenance", "git_commit",
+           "as_number"]
 
 
 def atomic_write(path: str, data: str | bytes) -> None:
@@ -177,3 +178,11 @@ def git_commit() -> str:
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return sha + ("+dirty" if dirty else "")
+
+
+def as_number(v) -> float:
+    """A cell of a CSV table as a float (NaN for an empty or non-numeric cell)."""
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan

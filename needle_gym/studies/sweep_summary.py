@@ -16,7 +16,7 @@ import math
 import os
 
 from .rows import STACK_ROW
-from .store import atomic_write, provenance
+from .store import as_number, atomic_write, provenance
 from .sweeps import BFL, CONSISTENT_BFL, ORACLE, RECOMMENDED
 
 __all__ = ["SITUATIONS", "summary_table", "read_sweep", "write_summary"]
@@ -33,13 +33,6 @@ OFFLINE = ("ukf", "asvd-ukf", RECOMMENDED, f"{RECOMMENDED} +k'")
 LOOP = ("ukf + FL", "asvd-ukf + FL", f"{RECOMMENDED} + FL", f"{RECOMMENDED} +k' + CE-FL")
 
 
-def _num(v) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
 def read_sweep(directory: str) -> tuple[dict, dict, dict]:
     """``(offline, loop, meta)``: ``{(variant, row): {column: value}}`` of ``sweep_offline.csv`` and
     ``sweep_loop.csv`` (numbers as floats; an absent file gives ``{}``) and ``run.json`` (``{}`` if absent)."""
@@ -50,7 +43,7 @@ def read_sweep(directory: str) -> tuple[dict, dict, dict]:
         if os.path.exists(path):
             with open(path, newline="") as f:
                 for r in csv.DictReader(f):
-                    cells[(r["variant"], r["row"])] = {k: (v if k in ("variant", "row") else _num(v))
+                    cells[(r["variant"], r["row"])] = {k: (v if k in ("variant", "row") else as_number(v))
                                                        for k, v in r.items()}
         out.append(cells)
     path = os.path.join(directory, "run.json")
@@ -63,7 +56,7 @@ def read_sweep(directory: str) -> tuple[dict, dict, dict]:
 
 def _get(cells, variant, row, key) -> float:
     v = cells.get((variant, row), {}).get(key, math.nan)
-    return v if isinstance(v, float) else _num(v)
+    return v if isinstance(v, float) else as_number(v)
 
 
 def _f(v, digits=3) -> str:
