@@ -30,13 +30,18 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/needle-gym bench
 
-# Mutation testing (long, outside make test): run in a copy of the tree, since it rewrites the modules it mutates
-MUTATE ?= controllers/bounded_fl.py:tests/test_controllers_bounded_fl.py
+# Mutation testing (hours, outside make test): in a clone with its own .venv, so the tree under test stays fixed
+# while you work; results/mutation/*.jsonl resume an interrupted run. `make mutation JOBS=2 FRACTION=0.3`
+JOBS ?= 1
+FRACTION ?= 1.0
+MUT := /tmp/needle-gym-mutation
 mutation: $(STAMP)
-	rm -rf /tmp/needle-gym-mutation && git clone -q . /tmp/needle-gym-mutation
-	cd /tmp/needle-gym-mutation && for pair in $(MUTATE); do \
-	  $(CURDIR)/$(BIN)/python scripts/mutation.py $${pair%%:*} --tests $$(echo $${pair#*:} | tr ',' ' ') \
-	    --out $(CURDIR)/results/mutation || exit 1; done
+	rm -rf $(MUT) && git clone -q . $(MUT) && $(MAKE) -C $(MUT) venv
+	mkdir -p results/mutation
+	cd $(MUT) && .venv/bin/python scripts/mutation.py map --out $(CURDIR)/results/mutation/coverage.json
+	cd $(MUT) && .venv/bin/python scripts/mutation.py run --map $(CURDIR)/results/mutation/coverage.json \
+	  --out $(CURDIR)/results/mutation --jobs $(JOBS) --fraction $(FRACTION)
+	$(BIN)/python scripts/mutation.py report --out results/mutation
 
 clean:
 	rm -rf $(VENV)
