@@ -35,7 +35,7 @@ __all__ = [
 
 #: Default saturation of the rotation speed, rad/s. It equals the environment's default ``u_max`` (its action
 #: ``a`` in [-1, 1] is applied as ``u = u_max * a``), so a controller built with defaults never asks for more
-#: than the environment can give. See :class:`controllers.FeedbackLinearization` for why 0.5 rad/s suits the
+#: than the environment can give. See :class:`needle_gym.controllers.FeedbackLinearization` for why 0.5 rad/s suits the
 #: default design.
 DEFAULT_U_MAX = 0.5
 

@@ -1,4 +1,4 @@
-"""Plain baselines with the same interface as :class:`controllers.FeedbackLinearization`.
+"""Plain baselines with the same interface as :class:`needle_gym.controllers.FeedbackLinearization`.
 
 - :class:`PDController`: a PD law on the tip position x with an orientation-damping term, no model inversion.
 - :class:`OpenLoop`: a constant or time-scheduled rotation speed (zero by default: the needle keeps its bevel

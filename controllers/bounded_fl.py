@@ -40,7 +40,8 @@ Reference: A. R. Teel, "Global stabilization and restricted tracking for multipl
 controls", Systems & Control Letters 18 (1992) 165-171.
 
 Own code rather than a library: python-control has no saturated-cascade design; the gain ``K`` is still
-designed by python-control (``acker``/``place``/``lqr``, :func:`~controllers.feedback_linearization.outer_loop_gain`).
+designed by python-control (``acker``/``place``/``lqr``,
+:func:`~needle_gym.controllers.feedback_linearization.outer_loop_gain`).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import check_positive
-from .feedback_linearization import _BIG, FeedbackLinearization
+from .feedback_linearization import BIG, FeedbackLinearization
 
 __all__ = ["BoundedFeedbackLinearization", "DEFAULT_RHO", "MAX_SCHEDULE"]
 
@@ -105,17 +106,17 @@ class BoundedFeedbackLinearization(FeedbackLinearization):
             return self.K
         with np.errstate(over="ignore", under="ignore"):
             c = np.power(np.asarray(k, dtype=np.float64) / self.curvature, self.schedule).reshape(-1, 1)
-            return np.minimum(self.K * c ** np.array([3.0, 2.0, 1.0]), _BIG)
+            return np.minimum(self.K * c ** np.array([3.0, 2.0, 1.0]), BIG)
 
     def _outer_loop(self, err: np.ndarray, r: np.ndarray, states: np.ndarray, k) -> np.ndarray:
         K = self.gain(k)
         k0, k1, k2 = K[:, 0], K[:, 1], K[:, 2]
-        w_lin = -np.nan_to_num(k0 * err[:, 0] + k1 * err[:, 1], nan=0.0, posinf=_BIG, neginf=-_BIG) / k2
+        w_lin = -np.nan_to_num(k0 * err[:, 0] + k1 * err[:, 1], nan=0.0, posinf=BIG, neginf=-BIG) / k2
         limit = np.abs(self.rho * k * np.cos(states[:, 1]))
-        demand = np.clip(r[:, 2] + w_lin, -_BIG, _BIG)
+        demand = np.clip(r[:, 2] + w_lin, -BIG, BIG)
         inside = np.abs(demand) <= limit
         w = np.clip(demand, -limit, limit) - r[:, 2]
-        v = np.clip(r[:, 3], -_BIG, _BIG) - k2 * np.clip(np.nan_to_num(err[:, 2] - w, nan=0.0), -_BIG, _BIG)
+        v = np.clip(r[:, 3], -BIG, BIG) - k2 * np.clip(np.nan_to_num(err[:, 2] - w, nan=0.0), -BIG, BIG)
         # inside the bound v = r''' - k2 (e3 - w_lin) = r''' - K e: FL's law, evaluated as FL evaluates it
         return np.where(inside, super()._outer_loop(err, r, states, k), v)
 

@@ -34,6 +34,7 @@ from .needle import to_z
 from .references import evaluate_reference
 
 __all__ = [
+    "BIG",
     "DEFAULT_POLES",
     "FeedbackLinearization",
     "FLOutput",
@@ -50,10 +51,11 @@ DEFAULT_POLES = (-0.1, -0.1, -0.1)
 _A = np.diag([1.0, 1.0], k=1)  # eq. 14: triple integrator
 _B = np.array([[0.0], [0.0], [1.0]])
 _C = np.array([[1.0, 0.0, 0.0]])
-_BIG = 1e100  # bound on each outer-loop term; far beyond anything that does not saturate u anyway
+BIG = 1e100  # bound on each outer-loop term; far beyond anything that does not saturate u anyway
 
 
-#: The coordinates of eq. 10 (corrected): :func:`controllers.needle.to_z` under the name this module has always used.
+#: The coordinates of eq. 10 (corrected): :func:`needle_gym.controllers.needle.to_z` under the name this module has
+# always used.
 z_coordinates = to_z
 
 
@@ -172,7 +174,7 @@ class FeedbackLinearization:
         Q, R: LQR weights on z (3, 3) and v (scalar), instead of poles (``control.lqr``; R defaults to 1).
         u_max: saturation of |u| in rad/s, > 0. Default 0.5 rad/s, the environment's default ``u_max``.
         reference: callable ``reference(t) -> (..., 4)`` giving ``[r, r', r'', r''']`` of the x-reference
-            (mm, mm/s, mm/s^2, mm/s^3), see :mod:`controllers.references`; ``None`` regulates to z = 0.
+            (mm, mm/s, mm/s^2, mm/s^3), see :mod:`needle_gym.controllers.references`; ``None`` regulates to z = 0.
         denominator_floor: floor on ``|cos(beta) cos(gamma)|``, in (0, 1). Default 1e-2.
 
     Singularities and the guard: the law divides by ``c = cos(beta) cos(gamma)``, which vanishes at
@@ -291,13 +293,13 @@ class FeedbackLinearization:
 
     def _outer_loop(self, err: np.ndarray, r: np.ndarray, states: np.ndarray, k) -> np.ndarray:
         """The outer loop ``v = r3 - K err`` (``err = z - [r, r', r'']`` (B, 3); ``r`` (B, 4) the reference and its
-        derivatives, ``r3`` its third), each term bounded by ``_BIG`` so it stays finite."""
-        terms = np.nan_to_num(err * self.gain(k), nan=0.0, posinf=_BIG, neginf=-_BIG)
-        return np.clip(r[:, 3], -_BIG, _BIG) - np.clip(terms, -_BIG, _BIG).sum(axis=1)
+        derivatives, ``r3`` its third), each term bounded by ``BIG`` so it stays finite."""
+        terms = np.nan_to_num(err * self.gain(k), nan=0.0, posinf=BIG, neginf=-BIG)
+        return np.clip(r[:, 3], -BIG, BIG) - np.clip(terms, -BIG, BIG).sum(axis=1)
 
     def gain(self, k) -> np.ndarray:
         """The outer-loop gain the law uses at curvature ``k`` (scalar or ``(B,)``): ``K`` (1, 3), whatever ``k``
-        (designed on eq. 14, which has no ``k``); :class:`~controllers.BoundedFeedbackLinearization` may
+        (designed on eq. 14, which has no ``k``); :class:`~needle_gym.controllers.BoundedFeedbackLinearization` may
         schedule it."""
         return self.K
 

@@ -1,5 +1,5 @@
 """Stacked observation histories: one rule for the training wrapper
-(``needle_gym.rl.vec_wrappers.VecObservationHistory``), its single-env twin and the policy adapter.
+(``needle_gym.rl.vec_env.VecObservationHistory``), its single-env twin and the policy adapter.
 
 ``history=h`` frames, ``stride=s`` control periods apart, oldest first, ending at the current period:
 

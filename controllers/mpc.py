@@ -15,7 +15,7 @@ from its current state (estimate) ``s0`` at time ``t``::
 with ``u = u_max a`` piecewise constant over N = ``n_moves`` moves of ``period`` s (horizon N period), the model
 stepped by explicit Euler with h = period / ``substeps`` (M = N substeps steps), and applies the first move
 ``u_max a_0`` until its next decision (zero-order hold). ``r, r'`` are the reference and its slope at the
-predicted times (``reference(t) -> [r, r', r'', r''']``, :mod:`controllers.references`; None regulates to 0).
+predicted times (``reference(t) -> [r, r', r'', r''']``, :mod:`needle_gym.controllers.references`; None regulates to 0).
 
 Constraints: the input bound ``|u| <= u_max`` is a box on the moves (exact, L-BFGS-B bounds). The curvature
 limit: the feedback-linearising coordinate ``z3 = k cos(beta) sin(gamma)`` (eq. 10) can never exceed
@@ -54,7 +54,7 @@ plan (warm start), the held move and the decision time: ``reset(n)`` forgets the
 with a batch size other than the stored one resets too.
 
 Certainty equivalence: ``ctrl(states, t, curvature=k_hat)`` plans with ``k = k_hat`` (scalar or (B,)) like
-:class:`controllers.FeedbackLinearization`.
+:class:`needle_gym.controllers.FeedbackLinearization`.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """The needle facts that both the controllers and the simulator use, in one place.
 
-``controllers`` designs on the reduced model (MODEL.md, eq. 9) and ``needle_gym`` simulates it; both need the
+``needle_gym.controllers`` designs on the reduced model (MODEL.md, eq. 9) and ``needle_gym`` simulates it; both need the
 nominal curvature and the feedback-linearising coordinates. They live here because ``needle_gym`` already
-depends on ``controllers`` (never the other way round), so each fact has one home and no import cycle.
+depends on ``needle_gym.controllers`` (never the other way round), so each fact has one home and no import cycle.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The env's observation layout: component names per mode and their bounds (one home for the env and policies).
 
 ``needle_gym`` builds its observation spaces and clips its estimates from these tables, and
-:class:`controllers.policy.PolicyController` rebuilds the same observation from a caller's state, so the two
+:class:`needle_gym.controllers.policy.PolicyController` rebuilds the same observation from a caller's state, so the two
 cannot drift apart.
 
 ``measurement``: the latest ultrasound x (held over dropped frames), whether this frame arrived, the reference

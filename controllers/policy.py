@@ -1,11 +1,11 @@
 """A trained RL policy as one more controller: an SB3 model, its ``VecNormalize`` statistics and its settings.
 
 A saved policy is four files side by side (written by ``needle_gym.rl.train``; the format, its suffixes and its
-JSON schema: :mod:`controllers.policy_file`, which reads the shipped older files too)::
+JSON schema: :mod:`needle_gym.controllers.policy_file`, which reads the shipped older files too)::
 
     model.json               # the settings it was trained with: algo, env_kwargs (obs_mode, u_max, filter,
                              # scenario, ...), action_repeat, history, obs_names; how it was trained; "network"
-    model.weights.npz        # the network and the normalisation statistics as arrays (controllers.policy_data)
+    model.weights.npz        # the network and the normalisation statistics as arrays (policy_data.py)
     model.zip                # the SB3 model (pickled: read only with trusted=True)
     model.vecnormalize.pkl   # its VecNormalize statistics (pickled: read only with trusted=True)
 
@@ -15,7 +15,7 @@ settings said out loud (``obs_mode``, ``u_max``, ``action_repeat``, ``vecnormali
 
 Two ways to use it (:meth:`PolicyController.load` picks nothing for you; both are always there):
 
-* the :class:`~controllers.Controller` protocol, for policies on ``"state"`` or ``"estimate"`` observations
+* the :class:`~needle_gym.controllers.Controller` protocol, for policies on ``"state"`` or ``"estimate"`` observations
   (without covariance)::
 
       ctrl = PolicyController.load("policies/sac_estimate_paper-table3.zip")
@@ -39,7 +39,8 @@ before each batch of episodes and call it once per control period.
 
 Loading refuses, with a ``ValueError`` naming both sides, a model whose observation shape does not match its
 settings, or settings that disagree with what the caller expects (``obs_mode=``, ``obs_dim=``). This module does
-not import ``needle_gym`` or ``filters``; stable-baselines3 is imported only when a model is loaded.
+not import the env or the filters (nothing of ``needle_gym`` outside ``needle_gym.controllers``);
+stable-baselines3 is imported only when a model is loaded.
 """
 
 from __future__ import annotations
@@ -67,7 +68,8 @@ _STATE_LOW, _STATE_HIGH = observation_bounds(("x", "beta", "gamma"))
 
 
 def _normalization(vecnormalize) -> Normalization:
-    """The :class:`~controllers.policy_file.Normalization` of a ``VecNormalize`` (or anything with ``obs_rms``,
+    """The :class:`~needle_gym.controllers.policy_file.Normalization` of a ``VecNormalize`` (or anything with
+    ``obs_rms``,
     ``clip_obs``, ``epsilon``) or of the path of its pickle."""
     vn = vecnormalize
     if isinstance(vn, (str, os.PathLike)):
@@ -85,14 +87,15 @@ class PolicyController:
     """A trained policy (see the module docstring). Build it with :meth:`load`, or :meth:`from_sb3` for a model
     trained elsewhere.
 
-    Arguments: ``model`` and ``meta`` (the JSON dict or its :class:`~controllers.policy_file.PolicyFile` record).
+    Arguments: ``model`` and ``meta`` (the JSON dict or its :class:`~needle_gym.controllers.policy_file.PolicyFile`
+    record).
 
     Attributes: ``model`` (the SB3 model), ``meta`` (the JSON settings), ``trained_env_kwargs`` (all the env
     settings it was trained with, scenario included), ``env_kwargs`` (those a caller must build its env with:
     ``u_max`` and the like, plus ``obs_mode`` / ``filter`` for observation policies; never ``scenario`` or
     ``reference``), ``obs_mode``, ``u_max`` (rad/s), ``action_repeat``, ``history``,
     ``history_stride`` (frames every that many control periods), ``history_reduce`` (``"last"``, ``"mean"`` or
-    ``"geometric"``, :mod:`controllers.history`), ``obs_dim`` (one frame),
+    ``"geometric"``, :mod:`needle_gym.controllers.history`), ``obs_dim`` (one frame),
     ``uses_observations``.
     """
 
@@ -121,7 +124,7 @@ class PolicyController:
         self.history = rec.history
         self.history_stride = rec.history_stride
         self.history_reduce = rec.history_reduce
-        # control periods the stacked frames span (controllers.history)
+        # control periods the stacked frames span (needle_gym.controllers.history)
         self._window = history_window(self.history, self.history_stride, self.history_reduce)
         want = (self.history * self.obs_dim,)
         shape = tuple(model.observation_space.shape)
@@ -151,7 +154,7 @@ class PolicyController:
         ``model``: the SB3 model object (e.g. ``SAC.load("logs/sac/NeedleSteering-v0_1/best_model.zip")``);
         ``obs_mode``, ``u_max`` (rad/s), ``include_cov``: the env settings it was trained with (the zoo's default
         env: ``obs_mode="estimate"``, ``u_max=0.5``); ``action_repeat``, ``history``, ``history_stride``,
-        ``history_reduce``: the decisions and frames it acts on, as :mod:`controllers.history` stacks them
+        ``history_reduce``: the decisions and frames it acts on, as :mod:`needle_gym.controllers.history` stacks them
         (``VecObservationHistory``; SB3's ``VecFrameStack`` pads an episode start with zeros instead, so a
         frame-stacked model sees other first frames); ``vecnormalize``: its observation statistics, a
         ``VecNormalize`` or the path of its ``.pkl`` (``vecnormalize.pkl`` in a zoo run's folder), or None;
@@ -203,7 +206,8 @@ class PolicyController:
         (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it was trained on).
 
         By default only data is read: the record's ``network`` and ``<stem>.weights.npz``
-        (:mod:`controllers.policy_data`); nothing in the files runs. ``trusted=True`` reads SB3's ``.zip`` and the
+        (:mod:`needle_gym.controllers.policy_data`); nothing in the files runs. ``trusted=True`` reads SB3's ``.zip``
+        and the
         ``.vecnormalize.pkl`` instead, which RUN CODE when unpickled: only for files you made or trust. A record
         that says its observations were normalised refuses to load without its statistics."""
         if not isinstance(trusted, bool):
@@ -236,8 +240,8 @@ class PolicyController:
             if network is None:
                 raise ValueError(f"{json_path} names no data-only weights ('network', <stem>.weights.npz): this "
                                  "policy exists only as SB3's .zip / .vecnormalize.pkl, which run code when loaded; "
-                                 "convert it (controllers.policy_file.convert_policy) or pass trusted=True for a file "
-                                 "you trust")
+                                 "convert it (needle_gym.controllers.policy_file.convert_policy) or pass "
+                                 "trusted=True for a file you trust")
             stem = json_path[: -len(".json")]
             model, norm = load_network(stem, rec.algo, network)
             if normalized and (norm is None or norm[0] is None):

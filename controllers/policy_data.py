@@ -7,7 +7,7 @@ executes:
 * ``<stem>.weights.npz`` (NumPy arrays, read with ``allow_pickle=False``): ``param/<name>`` for every tensor of
   the SB3 policy's ``state_dict``, ``obs_low``/``obs_high``/``act_low``/``act_high`` of its spaces and, if the
   observations were normalised, ``obs_mean``/``obs_var``;
-* the policy's ``.json`` (:mod:`controllers.policy_file`) under ``"network"``: ``{"file", "policy",
+* the policy's ``.json`` (:mod:`needle_gym.controllers.policy_file`) under ``"network"``: ``{"file", "policy",
   "policy_kwargs", "normalization": {"norm_obs", "clip_obs", "epsilon"} or null}``, every value JSON data
   (``activation_fn`` by name, :data:`ACTIVATIONS`).
 

@@ -1,4 +1,5 @@
-"""The policy file format: one home for what training writes and :class:`~controllers.policy.PolicyController` reads.
+"""The policy file format: one home for what training writes and
+:class:`~needle_gym.controllers.policy.PolicyController` reads.
 
 A saved policy is three files side by side, named from one stem::
 
@@ -11,7 +12,7 @@ The JSON (``format: "needle-gym-policy/2"``, written by :func:`write_policy`)::
     format, algo, env_id
     env_kwargs               the env settings it was trained with (obs_mode, filter, u_max, scenario, reference, ...)
     action_repeat, history, history_stride, history_reduce     the decisions and frames it acts on
-    obs_names                one frame's components (controllers.observation)
+    obs_names                one frame's components (needle_gym.controllers.observation)
     normalize, training_reward
     config                   the effective training settings as run (needle_gym.rl.config.TrainConfig)
     git_commit               ``git rev-parse HEAD`` of the code that trained it (read at the run's start), or null
@@ -49,7 +50,7 @@ from .observation import check_obs_mode
 
 __all__ = ["FORMAT", "READABLE_FORMATS", "SUFFIXES", "DEFAULT_OBS_MODE", "PolicyFile", "Normalization",
            "policy_paths", "read_policy", "read_normalization", "write_policy", "write_evaluation", "git_commit",
-           "convert_policy"]
+           "convert_policy", "write_json"]
 
 FORMAT = "needle-gym-policy/2"
 READABLE_FORMATS = ("needle-gym-policy/1", FORMAT)
@@ -199,7 +200,9 @@ def _jsonable(v, key: str = "?"):
                     "allowed: None, bool, int, float, str, numpy scalars and arrays, dicts and lists of them")
 
 
-def _write_json(path: str, meta: dict) -> None:
+def write_json(path: str, meta: dict) -> None:
+    """Write a policy record ``meta`` to ``path`` as JSON, atomically (a temporary file, then a rename), with every
+    value checked to be data (``TypeError`` naming the key otherwise)."""
     meta = {k: _jsonable(v, k) for k, v in meta.items()}
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
@@ -212,7 +215,8 @@ def write_policy(stem: str, model, venv, *, algo: str, env_id: str, env_kwargs: 
                  config: dict, training: dict, selection: dict | None = None, evaluation: dict | None = None,
                  commit: str | None = None) -> dict:
     """Write ``stem.zip`` (``model``, without replay buffer), ``stem.vecnormalize.pkl`` (if ``venv`` is a
-    ``VecNormalize``), the data-only ``stem.weights.npz`` (:mod:`controllers.policy_data`) and ``stem.json`` (the
+    ``VecNormalize``), the data-only ``stem.weights.npz`` (:mod:`needle_gym.controllers.policy_data`) and ``stem.json``
+    (the
     settings above and its ``network`` entry; ``commit``: default :func:`git_commit`); return the JSON dict.
     ``config``: the effective training settings as a plain dict."""
     from stable_baselines3.common.vec_env import VecNormalize
@@ -233,7 +237,7 @@ def write_policy(stem: str, model, venv, *, algo: str, env_id: str, env_kwargs: 
                 normalize=normalize, training_reward=training_reward, config=config,
                 git_commit=git_commit() if commit is None else commit, training=training,
                 **({"selection": selection} if selection is not None else {}), evaluation=evaluation)
-    _write_json(meta_path, meta)
+    write_json(meta_path, meta)
     return meta
 
 
@@ -250,7 +254,7 @@ def convert_policy(path: str) -> dict:
     network = save_network(meta_path[: -len(".json")], model, read_normalization(path))
     meta = dict(rec.meta)
     meta["network"] = network
-    _write_json(meta_path, meta)
+    write_json(meta_path, meta)
     return meta
 
 
@@ -262,5 +266,5 @@ def write_evaluation(path: str, evaluation: dict, *, key: str = "evaluation") ->
         meta = json.load(f)
     PolicyFile.from_meta(meta)  # refuses an unknown format before writing
     meta[key] = evaluation
-    _write_json(meta_path, meta)
+    write_json(meta_path, meta)
     return meta

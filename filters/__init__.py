@@ -2,12 +2,14 @@
 
 One :class:`SigmaPointFilter` covers the UKF, the SVD-UKF, the AUKF (Sage-Husa) and the adaptive SVD-UKF of
 Lou, Zhang & Liang (2022) through independent options (square root, adaptive factor, noise estimator: Sage-Husa
-or variational Bayes, and the outlier-robust update of :mod:`filters.robust`: NIS gate, Huber / Student-t weights);
+or variational Bayes, and the outlier-robust update of :mod:`needle_gym.filters.robust`: NIS gate, Huber / Student-t
+weights);
 :class:`ExtendedKalmanFilter` is the baseline; :class:`MultipleModelEstimator` weighs a bank of them by their
 likelihoods (a parameter known to lie on a grid). Both run ``B`` filters at once on stacked arrays
 (``x (B, n)``, ``P (B, n, n)``) with batched model callables ``fx(X (B, k, n), u (B, 1, m)) -> (B, k, n)``
 and ``hx(X (B, k, n)) -> (B, k, p)``; their common state and methods are :class:`BatchFilter`'s, the quantities of
-the last update one :class:`Diagnostics`. :func:`make_filter` builds the named presets; :mod:`filters.kernel` is
+the last update one :class:`Diagnostics`. :func:`make_filter` builds the named presets; :mod:`needle_gym.filters.kernel`
+is
 the hook for a specialised single-filter kernel (``single_kernel=``).
 """
 

@@ -57,7 +57,8 @@ class Diagnostics:
         before the measurement, ``S0 = P_zz + R`` with the ``R`` going into the update and the ``P_zz`` of the
         prior as predicted (NaN for rows without a measurement), the statistic of the NIS test. Where ``S`` does
         not depend on the update's own residual it is ``e^T S^-1 e``, computed from ``y`` and ``S_inv`` when first
-        read; with the robust update (:mod:`filters.robust`: before any weighting or VB step, given for the gated
+        read; with the robust update (:mod:`needle_gym.filters.robust`: before any weighting or VB step, given for the
+        gated
         rows too), Sage-Husa (``S`` holds the ``R_k`` of this residual) or Yang's timing of the adaptive factor
         (before the inflation) it is given, and differs from ``e^T S^-1 e``.
     gated : ``(B,)`` bool, rows rejected by the NIS gate (None: no gate). weight : robust weight ``w`` ``(B,)``
@@ -266,7 +267,7 @@ class BatchFilter:
         """The :class:`Diagnostics` of the last update."""
         return self._diagnostics
 
-    robust = property(lambda self: getattr(self, "_robust", None), doc="The :class:`filters.robust.RobustUpdate` "
+    robust = property(lambda self: getattr(self, "_robust", None), doc="The :class:`~.robust.RobustUpdate` "
                       "of the filter (its VB statistics ``alpha, beta`` ``(B, p)``, the gate ``threshold``), or None.")
 
     K = _field("K", "Kalman gain of the last update ``(B, n, p)``.")

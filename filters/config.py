@@ -6,12 +6,13 @@ Every choice is independent of the others:
   sec. 3.1: eigen-decomposition of the symmetric covariance with ``|eigenvalues|``; the gain then uses the
   eigen pseudo-inverse of ``P_yy``, MODEL.md C16);
 * ``adaptive``: ``None`` (off), ``"two-segment"`` (eqs. 17-19 / 47-49) or ``"three-segment"`` (MODEL.md §5.5), with
-  ``timing`` ``"paper"``/``"yang"`` and ``inflation`` ``"yang"``/``"paper"`` (see :mod:`filters.adaptive`);
-* ``noise``: ``None`` (R fixed), ``"sage-husa"`` (eqs. 20-21 / 38-41 corrected, :mod:`filters.sage_husa`) or
-  ``"vb"`` (variational Bayes, Särkkä & Nummenmaa 2009, :mod:`filters.robust`);
-* ``gate``, ``weighting``: the outlier-robust update (NIS gate, Huber / Student-t weights, :mod:`filters.robust`).
+  ``timing`` ``"paper"``/``"yang"`` and ``inflation`` ``"yang"``/``"paper"`` (see :mod:`needle_gym.filters.adaptive`);
+* ``noise``: ``None`` (R fixed), ``"sage-husa"`` (eqs. 20-21 / 38-41 corrected, :mod:`needle_gym.filters.sage_husa`) or
+  ``"vb"`` (variational Bayes, Särkkä & Nummenmaa 2009, :mod:`needle_gym.filters.robust`);
+* ``gate``, ``weighting``: the outlier-robust update (NIS gate, Huber / Student-t weights,
+  :mod:`needle_gym.filters.robust`).
 
-Sigma-point parameters (:mod:`filters.sigma_points`): ``alpha``, ``beta``, ``kappa`` (the paper's eta),
+Sigma-point parameters (:mod:`needle_gym.filters.sigma_points`): ``alpha``, ``beta``, ``kappa`` (the paper's eta),
 ``rho``, ``spread``. Defaults are the paper's: ``alpha = 1, beta = 1, kappa = 0`` (so ``lambda = 0``,
 ``Wm_0 = 0``, ``Wc_0 = beta``), ``c = 2``; ``b = 0.97`` (inside the paper's range, MODEL.md C15).
 """
@@ -55,7 +56,7 @@ def _finite(name, value, cond=None, what=""):
 
 @dataclass(frozen=True, eq=False)
 class SigmaPointConfig:
-    """Options of :class:`filters.SigmaPointFilter` (all keyword overrides of the constructor).
+    """Options of :class:`needle_gym.filters.SigmaPointFilter` (all keyword overrides of the constructor).
 
     Attributes
     ----------
@@ -73,7 +74,7 @@ class SigmaPointConfig:
     noise : ``None`` | ``"sage-husa"`` | ``"vb"``.
     b : Sage-Husa fading factor, ``0 < b < 1`` (paper's range 0.95-0.99; default 0.97).
     estimate_mean : also estimate the measurement-noise mean ``r`` (default False; Sage-Husa only).
-    guard : ``"clamp"`` | ``"fallback"`` (keeps R positive, :mod:`filters.sage_husa`).
+    guard : ``"clamp"`` | ``"fallback"`` (keeps R positive, :mod:`needle_gym.filters.sage_husa`).
     R_min, R_max : bounds for the guard: ``None`` (``0.01 R0`` / ``100 R0``), a variance (times identity),
         or an array ``(p, p)`` / ``(B, p, p)``; ``R_min <= R_max`` (Sage-Husa only: ``estimate_mean``, ``R_min``
         or ``R_max`` with another ``noise`` is an error, as it would change nothing).
@@ -82,9 +83,11 @@ class SigmaPointConfig:
     huber_k : Huber threshold on ``sqrt(NIS)`` (default 2.0). dof : Student-t degrees of freedom (default 4.0).
     vb_forgetting : VB forgetting factor ``rho`` in (0, 1] (default 0.98). vb_iterations : fixed-point iterations
         per update (default 3). vb_strength : prior ``alpha_0`` (default None: ``1 / (2 (1 - rho))``).
-    on_failure : ``"raise"`` (raise :class:`filters.CholeskyError` / :class:`filters.NonFiniteError`) or
+    on_failure : ``"raise"`` (raise :class:`needle_gym.filters.CholeskyError` /
+    :class:`needle_gym.filters.NonFiniteError`) or
         ``"mark"`` (set ``diverged`` for those rows, freeze their state, carry on with the others).
-    kernel : ``"auto"`` | ``"lapack"`` | ``"vectorized"`` - the small-matrix kernels of :mod:`filters.linalg`.
+    kernel : ``"auto"`` | ``"lapack"`` | ``"vectorized"`` - the small-matrix kernels of
+    :mod:`needle_gym.filters.linalg`.
     """
 
     sqrt: str = "cholesky"

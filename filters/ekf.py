@@ -1,6 +1,6 @@
 """Batched extended Kalman filter: the baseline, with the interface and batching of the sigma-point filter.
 
-Same callables as :class:`filters.SigmaPointFilter`: ``fx(X, u)`` with ``X (B, k, n)``, ``u (B, 1, m)`` or
+Same callables as :class:`needle_gym.filters.SigmaPointFilter`: ``fx(X, u)`` with ``X (B, k, n)``, ``u (B, 1, m)`` or
 None, and ``hx(X) -> (B, k, p)``. The EKF calls them with ``k = 1`` (the mean) or, for the finite-difference
 Jacobians, with ``k = 2n + 1`` points ``[x, x + h_i e_i, x - h_i e_i]`` in one call, so the mean propagation
 and the Jacobian cost one model call::
@@ -14,14 +14,15 @@ Equations: ``x- = f(x, u)``, ``P- = F P F^T + Q``; ``e = y - h(x-)``, ``S = H P-
 ``K = P- H^T S^-1``, ``x = x- + K e``, ``P = P- - K S K^T`` symmetrised. NaN measurement rows are skipped.
 
 The outlier-robust update and the VB noise estimate are those of the sigma-point filter, one implementation in
-:mod:`filters.robust` on ``(e, H P- H^T, R)``: options ``gate``, ``weighting``, ``huber_k``, ``dof``,
+:mod:`needle_gym.filters.robust` on ``(e, H P- H^T, R)``: options ``gate``, ``weighting``, ``huber_k``, ``dof``,
 ``noise`` (``None`` | ``"vb"``), ``vb_forgetting``, ``vb_iterations``, ``vb_strength`` (defaults as in
-:class:`filters.SigmaPointConfig`; all off by default).
+:class:`needle_gym.filters.SigmaPointConfig`; all off by default).
 
-Failures (``on_failure``, as :class:`filters.SigmaPointFilter`): a row whose innovation covariance ``S`` cannot
+Failures (``on_failure``, as :class:`needle_gym.filters.SigmaPointFilter`): a row whose innovation covariance ``S``
+cannot
 be inverted (not positive definite, or not finite) or whose predicted or updated state/covariance is not
-finite (the model returned NaN/inf, or the covariance overflowed) raises :class:`filters.CholeskyError` /
-:class:`filters.NonFiniteError` naming the step and rows (``"raise"``, the default; the filter is left as it
+finite (the model returned NaN/inf, or the covariance overflowed) raises :class:`needle_gym.filters.CholeskyError` /
+:class:`needle_gym.filters.NonFiniteError` naming the step and rows (``"raise"``, the default; the filter is left as it
 was before the call), or is marked in ``diverged`` and frozen at its last good estimate (``"mark"``: its
 innovation and log-likelihood are NaN, the other rows carry on) until :meth:`ExtendedKalmanFilter.reset_rows`.
 """
@@ -81,17 +82,18 @@ class ExtendedKalmanFilter(BatchFilter):
 
     Parameters
     ----------
-    fx, hx, x0, P0, Q, R : as for :class:`filters.SigmaPointFilter` (``P0`` must be positive semidefinite).
+    fx, hx, x0, P0, Q, R : as for :class:`needle_gym.filters.SigmaPointFilter` (``P0`` must be positive semidefinite).
     F_jacobian, H_jacobian : analytic Jacobians, or None for batched central differences.
     fd_step : relative finite-difference step (default ``eps^(1/3)``).
     on_failure : ``"raise"`` (default) or ``"mark"``, see the module docstring.
     gate, weighting, huber_k, dof, noise, vb_forgetting, vb_iterations, vb_strength : the robust update and the
-        VB noise estimate (:mod:`filters.robust`; ``noise`` is ``None`` or ``"vb"``); ``R`` is then the current
+        VB noise estimate (:mod:`needle_gym.filters.robust`; ``noise`` is ``None`` or ``"vb"``); ``R`` is then the
+        current
         estimate ``(B, p, p)``, and :meth:`reset_rows` restarts the VB statistics of its rows.
 
     Attributes: ``x, P, x_prior, P_prior, x_post, P_post, Q, R, F, H, diverged`` (``(B,)`` bool: rows marked
-    with ``on_failure="mark"``) and the :class:`filters.base.Diagnostics` of the last update (``K, y, S,
-    log_likelihood``; see :class:`filters.base.BatchFilter`).
+    with ``on_failure="mark"``) and the :class:`needle_gym.filters.base.Diagnostics` of the last update (``K, y, S,
+    log_likelihood``; see :class:`needle_gym.filters.base.BatchFilter`).
     """
 
     def __init__(
@@ -212,7 +214,7 @@ class ExtendedKalmanFilter(BatchFilter):
             PHt = P @ H.swapaxes(-1, -2)
             if rob is None:
                 S = H @ PHt + R
-            else:  # gate, weights and VB R from (e, H P- H^T, R), filters.robust
+            else:  # gate, weights and VB R from (e, H P- H^T, R), needle_gym.filters.robust
                 Pzz = H @ PHt
                 skip = rob.screen(e, Pzz, R, skip)
                 R = rob.noise(e, Pzz, R, skip)

@@ -1,5 +1,5 @@
 """The cyclic Jacobi eigenvalue algorithm vectorised over a batch of small symmetric matrices (see
-:mod:`filters.linalg`, which dispatches to it for large batches)."""
+:mod:`needle_gym.filters.linalg`, which dispatches to it for large batches)."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def jacobi_eigh(
     on, a rotation is skipped when ``a_pq^2 <= (eps ||A||_F)^2 / (n (n - 1) / 2)`` in every matrix (threshold
     Jacobi: it could not take the result past the stopping rule). Eigenvalues are NOT sorted; ``V`` is
     orthogonal to rounding. Works for indefinite and singular ``P``. ``w`` and ``V`` are batch-last views (see
-    :mod:`filters.unscented`).
+    :mod:`needle_gym.filters.unscented`).
 
     ``V0 (B, n, n)``: optional warm start, an orthogonal basis per matrix (e.g. the eigenvectors of a nearby
     matrix): the rotations then start from ``V0^T P V0`` and accumulate onto ``V0`` (``V = V0 J_1 J_2 ...``), the

@@ -1,4 +1,4 @@
-"""The hook for a specialised single-filter kernel of :class:`filters.SigmaPointFilter` (``single_kernel=``).
+"""The hook for a specialised single-filter kernel of :class:`needle_gym.filters.SigmaPointFilter` (``single_kernel=``).
 
 For one filter (``B = 1``) with a scalar measurement NumPy's cost per call on tiny arrays outweighs the arithmetic;
 an application may then supply a kernel that computes the same equations its own way (e.g. in Python floats for its

@@ -106,7 +106,7 @@ def cholesky_batched(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns ``(L, failed)``: ``failed (B,)`` is True where a pivot was not positive (or not finite), i.e.
     where ``P`` is not numerically positive definite - the same criterion as LAPACK's ``potrf``. Failed rows
     of ``L`` are set to zero. ``L`` is a batch-last view (``L.T`` is C-contiguous, see
-    :mod:`filters.unscented`).
+    :mod:`needle_gym.filters.unscented`).
     """
     P = np.asarray(P, dtype=np.float64)
     B, n = P.shape[0], P.shape[-1]
@@ -142,7 +142,7 @@ def cholesky_lower(P: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.
 
     Returns ``(L, failed)`` where ``failed`` is ``None`` when every matrix was positive definite, else a
     boolean ``(B,)`` array marking the rows that were not (their ``L`` is zero). Never raises for a failed
-    factorisation: the caller decides (see :class:`filters.errors.CholeskyError`). A NaN anywhere in the
+    factorisation: the caller decides (see :class:`needle_gym.filters.errors.CholeskyError`). A NaN anywhere in the
     lower triangle of ``P`` also marks its row as failed.
     """
     B, n = P.shape[0], P.shape[-1]

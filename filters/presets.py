@@ -7,7 +7,7 @@
 ``"asvd-ukf"`` the paper's filter: SVD square root + two-segment adaptive factor (c = 2, paper timing,
                Yang's inflation by default) + Sage-Husa estimate of R.
 ``"robust-ukf"`` the recommended filter: SVD square root + NIS gate + robust weights + VB estimate of R
-               (:mod:`filters.robust`; settings ``ROBUST_UKF`` below, chosen by measurements on needle data).
+               (:mod:`needle_gym.filters.robust`; settings ``ROBUST_UKF`` below, chosen by measurements on needle data).
 ``"ekf"``      extended Kalman filter (central-difference Jacobians unless ``F_jacobian``/``H_jacobian``;
                ``on_failure`` as for the sigma-point filters).
 =============  ==============================================================================================
@@ -17,11 +17,12 @@ Sigma-point defaults are the paper's: ``alpha = 1, beta = 1, kappa (eta) = 0`` (
 values for the rest; chosen here: Sage-Husa fading factor ``b = 0.97`` (inside the paper's range
 0.95 < b < 0.99; its "b = 2" is a misprint), guard ``"clamp"`` to ``[0.01 R0, 100 R0]``, mean ``r`` not
 estimated. ``Q``, ``R``, ``x0`` and ``P0`` are always the caller's (the needle defaults are in
-:func:`needle_gym.filter_model.default_filter_setup`). Every option can be overridden by keyword, e.g.
+:func:`needle_gym.estimation.model.default_filter_setup`). Every option can be overridden by keyword, e.g.
 ``make_filter("asvd-ukf", ..., timing="yang", adaptive="three-segment")``; switching a preset's extra
 features off (``noise=None``, ``adaptive=None``, ``sqrt="cholesky"``) gives the plain UKF.
 
-``"robust-ukf"`` (:mod:`filters.robust`; any state dimension ``n``): SVD square root, no adaptive factor, NIS gate
+``"robust-ukf"`` (:mod:`needle_gym.filters.robust`; any state dimension ``n``): SVD square root, no adaptive factor, NIS
+gate
 ``gate = 0.9999`` (NIS > 15.1 for p = 1, i.e. 3.9 sd), Huber weights ``huber_k = 3``, VB noise with
 ``vb_forgetting = 0.97`` (memory ~ 1 / (1 - rho) = 33 updates) and ``vb_iterations = 2``, prior strength the
 stationary ``alpha_0 = 1 / (2 (1 - rho))``. Chosen offline on simulated needle data (the needle driven by
@@ -80,7 +81,8 @@ def list_filters() -> list[str]:
 def make_filter(name: str, fx, hx, x0, P0, Q, R, **overrides):
     """Build the named filter (see the module docstring); ``overrides`` are keyword options of the class.
 
-    Returns a :class:`filters.SigmaPointFilter` or, for ``"ekf"``, a :class:`filters.ExtendedKalmanFilter`.
+    Returns a :class:`needle_gym.filters.SigmaPointFilter` or, for ``"ekf"``, a
+    :class:`needle_gym.filters.ExtendedKalmanFilter`.
     """
     if name not in PRESETS:
         raise ValueError(f"unknown filter name {name!r}; allowed names: {list_filters()}")

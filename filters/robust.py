@@ -1,5 +1,5 @@
 """Outlier-robust measurement update and the variational-Bayes (VB) noise estimator, shared by
-:class:`filters.SigmaPointFilter` and :class:`filters.ExtendedKalmanFilter`.
+:class:`needle_gym.filters.SigmaPointFilter` and :class:`needle_gym.filters.ExtendedKalmanFilter`.
 
 Both filters hand over the same three quantities of a measurement update: the innovation ``e (B, p)``, the
 spread of the predicted measurement without noise ``P_zz (B, p, p)`` (the EKF's ``H P- H^T``; the sigma-point
@@ -78,7 +78,8 @@ import numpy as np
 
 from . import linalg
 
-__all__ = ["WEIGHTINGS", "RobustUpdate", "check_robust_options", "from_options", "gate_threshold", "robust_weight"]
+__all__ = ["WEIGHTINGS", "RobustUpdate", "check_robust_options", "from_options", "gate_threshold", "nis_of",
+           "robust_weight"]
 
 #: the most fixed-point iterations of the VB noise estimate per update (the fixed point is reached in tens)
 MAX_VB_ITERATIONS = 1000
@@ -132,7 +133,7 @@ def robust_weight(nis: np.ndarray, p: int, weighting: str | None, huber_k: float
     return np.where(w < 1.0, w, 1.0)  # (NaN -> 1: rows without a measurement)
 
 
-def _nis(e: np.ndarray, S: np.ndarray) -> np.ndarray:
+def nis_of(e: np.ndarray, S: np.ndarray) -> np.ndarray:
     """``e^T S^-1 e`` per row; NaN for a row whose ``S`` is singular or not finite (the filter reports that row
     through its own check of the innovation covariance)."""
     if e.shape[-1] == 1:
@@ -142,7 +143,8 @@ def _nis(e: np.ndarray, S: np.ndarray) -> np.ndarray:
 
 def from_options(opts, R: np.ndarray, B: int) -> RobustUpdate | None:
     """A :class:`RobustUpdate` for the options ``opts`` (an object with the attributes ``gate, weighting,
-    huber_k, dof, noise, vb_forgetting, vb_iterations, vb_strength``, e.g. a :class:`filters.SigmaPointConfig`),
+    huber_k, dof, noise, vb_forgetting, vb_iterations, vb_strength``, e.g. a
+    :class:`needle_gym.filters.SigmaPointConfig`),
     or None when gating, weighting and VB are all off (the filter then runs its plain update)."""
     vb = opts.noise == "vb"
     if opts.gate is None and opts.weighting is None and not vb:
@@ -195,8 +197,8 @@ class RobustUpdate:
         """NIS of ``e`` against ``S0 = P_zz + R``, the gate and the weights. Returns ``skip`` with the gated rows
         added; ``nis (B,)`` (NaN for rows in the given ``skip``), ``gated (B,)`` bool and ``w (B,)`` (1 for
         skipped rows) are kept in ``extras`` (keyword arguments ``nis_given, gated, weight`` of
-        :class:`filters.base.Diagnostics`; None for an option that is off)."""
-        nis = _nis(e, Pzz + R)
+        :class:`needle_gym.filters.base.Diagnostics`; None for an option that is off)."""
+        nis = nis_of(e, Pzz + R)
         if skip is not None:
             nis = np.where(skip, np.nan, nis)
         if self.threshold is None:

@@ -10,13 +10,13 @@ Calling convention (``B`` filters at once, state dimension ``n``, measurement ``
 Both must be float64, must not modify ``X``, and must be elementwise over the leading axes (point ``j`` of
 filter ``i`` depends only on ``X[i, j]`` and ``u[i, 0]``). ``X`` is not always C-contiguous: for large
 batches (``B >= 48``) it is a transposed view of a ``(n, k, B)`` buffer (batch-last memory, see
-:mod:`filters.unscented`); index it by shape (``X[..., i]``), and return any layout of the right shape.
+:mod:`needle_gym.filters.unscented`); index it by shape (``X[..., i]``), and return any layout of the right shape.
 For one filter ``u`` is ``(1, 1, m)``; ``predict`` also accepts a Python float for ``B = m = 1``.
 
 The code below is the one implementation for every batch size. A specialised kernel for a single small filter,
 where NumPy's cost per call outweighs the arithmetic, can be plugged in with ``single_kernel=`` (an application
-supplies it for its model; the interface: :mod:`filters.kernel`); it is not used with the robust update or VB
-noise (``gate``, ``weighting``, ``noise="vb"``, :mod:`filters.robust`): then the batched code runs.
+supplies it for its model; the interface: :mod:`needle_gym.filters.kernel`); it is not used with the robust update or VB
+noise (``gate``, ``weighting``, ``noise="vb"``, :mod:`needle_gym.filters.robust`): then the batched code runs.
 
 One step (paper sec. 3.4, MODEL.md §5.2-5.5; the names are FilterPy's):
 
@@ -25,7 +25,7 @@ One step (paper sec. 3.4, MODEL.md §5.2-5.5; the names are FilterPy's):
        points ``X = [x, x + scale A_i, x - scale A_i]`` (eq. 25; weights eqs. 27-28 as corrected, MODEL.md C6-C7);
     2. ``X_f = fx(X, u)`` (eq. 29); ``x- = sum Wm_i X_f,i`` (eq. 30 corrected: the weighted mean);
        ``P- = inflate(sum_i Wc_i (X_f,i - x-)(X_f,i - x-)^T) + Q`` (eqs. 31-35; the sum includes i = 0,
-       MODEL.md C8-C10; inflation by the adaptive factor, :mod:`filters.adaptive`, else none);
+       MODEL.md C8-C10; inflation by the adaptive factor, :mod:`needle_gym.filters.adaptive`, else none);
     3. sigma points redrawn from ``(x-, P-)`` (as FilterPy does) for the update: ``sigmas_f``.
 ``update(y)``
     4. ``Y = hx(sigmas_f)`` (eq. 36), ``y- = sum Wm_i Y_i`` (eq. 37), ``P_zz = sum Wc_i dY_i dY_i^T``,
@@ -39,11 +39,11 @@ One step (paper sec. 3.4, MODEL.md §5.2-5.5; the names are FilterPy's):
 A measurement row containing NaN means "no measurement": that row is not updated (``x = x-``, ``P = P-``,
 its R estimate and counter unchanged; its innovation and log-likelihood are NaN).
 
-Diagnostics after ``update`` (one :class:`filters.base.Diagnostics`, ``filter.diagnostics``, also read as
+Diagnostics after ``update`` (one :class:`needle_gym.filters.base.Diagnostics`, ``filter.diagnostics``, also read as
 attributes): ``y`` (innovation ``e = y - y- - r``, ``(B, p)``), ``S`` (``P_yy``), ``K``, ``log_likelihood``, ``nis``
 (per row, ``(B,)``), ``adaptive_factor``, ``residual_statistic`` (``dV``), ``gated``, ``weight``; further ``R``
 (current estimate, ``(B, p, p)`` with Sage-Husa or VB) and ``diverged``. Step 5 with the robust update: gate and
-weights from the NIS, ``R_k`` by VB, ``P_yy = P_zz + R_k / w`` (:mod:`filters.robust`).
+weights from the NIS, ``R_k`` by VB, ``P_yy = P_zz + R_k / w`` (:mod:`needle_gym.filters.robust`).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ from .adaptive import adaptive_factor, inflation_scale, residual_statistic
 from .base import BatchFilter, Diagnostics
 from .config import SigmaPointConfig, make_config
 from .errors import CholeskyError, NonFiniteError
-from .robust import _nis, from_options
+from .robust import from_options, nis_of
 from .sage_husa import fading_weight, sage_husa_update
 from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
 from .unscented import BATCH_LAST_MIN, expand_weights, gain_update, measurement_moments, moments
@@ -83,7 +83,7 @@ class SigmaPointFilter(BatchFilter):
         ``adaptive``, ``noise``, ``gate``, ``weighting``, ``on_failure``, ``kernel``, ...; see its docstring).
     single_kernel : ``None`` (default: the batched code at every step) or a factory ``make(filter) -> kernel
         | None`` of a specialised kernel for one filter, called once here (the interface:
-        :mod:`filters.kernel`).
+        :mod:`needle_gym.filters.kernel`).
 
     Attributes
     ----------
@@ -91,7 +91,7 @@ class SigmaPointFilter(BatchFilter):
     x_prior, P_prior, x_post, P_post : the last prior / posterior.
     Q, R : noise covariances (``R`` is the current estimate with Sage-Husa or VB, ``(B, p, p)``).
     r : estimated measurement-noise mean ``(B, p)`` (zeros unless ``estimate_mean``).
-    diagnostics : :class:`filters.base.Diagnostics` of the last update; its fields ``K, y, S, log_likelihood,
+    diagnostics : :class:`needle_gym.filters.base.Diagnostics` of the last update; its fields ``K, y, S, log_likelihood,
         adaptive_factor, residual_statistic`` are also attributes of the filter.
     Wm, Wc : sigma-point weights (``weights``: all of them); ``sigmas_f``: the redrawn prior sigma points
         ``(B, k, n)``.
@@ -160,7 +160,7 @@ class SigmaPointFilter(BatchFilter):
         self._robust = from_options(cfg, self.R, B)  # gate, weights, VB noise (None: all off)
         if self._robust is not None and self._robust.vb:
             self.R = self._robust.R
-        usable = B == p == 1 and not self._yang_timing and self._robust is None and self._wc_nonneg  # filters.kernel
+        usable = B == p == 1 and not self._yang_timing and self._robust is None and self._wc_nonneg  # kernel.py
         self._single = single_kernel(self) if single_kernel and usable and cfg.kernel != "vectorized" else None
 
     @property
@@ -342,7 +342,7 @@ class SigmaPointFilter(BatchFilter):
         return adaptive_factor(dV, *self._factor_args)
 
     def _noise(self, resid, Pzz, one: bool):
-        """``(R_k, r_k, e_k)`` of this update (eqs. 38-40, :func:`filters.sage_husa.sage_husa_update` when it
+        """``(R_k, r_k, e_k)`` of this update (eqs. 38-40, :func:`needle_gym.filters.sage_husa.sage_husa_update` when it
         is on); ``one``: the scalars of a single filter as Python floats."""
         r_prev = None if not self._estimate_mean else (self.r.item() if one else self.r)
         if not self._sage:
@@ -380,7 +380,7 @@ class SigmaPointFilter(BatchFilter):
         rob = self._robust
         nis0 = None  # the predictive NIS where S of this update depends on its own residual (Diagnostics.nis)
         if self._sage or self._yang_timing:
-            nis0 = _nis(V, Pzz + self.R)
+            nis0 = nis_of(V, Pzz + self.R)
             if skip is not None:
                 nis0 = np.where(skip, np.nan, nis0)
         if self._yang_timing:  # eqs. 47-49 on the uninflated prior, then inflate and redraw
@@ -389,7 +389,7 @@ class SigmaPointFilter(BatchFilter):
             if skip is not None:
                 af = np.where(skip, 1.0, af)
             if rob is not None and rob.threshold is not None:  # a frame the gate will reject: no inflation
-                af = np.where(nis0 > rob.threshold, 1.0, af)  # (the gate's test, filters.robust; NaN: False)
+                af = np.where(nis0 > rob.threshold, 1.0, af)  # (the gate's test, needle_gym.filters.robust; NaN: False)
             if (af < 1.0).any():
                 skip = self._inflate_and_redraw(af, skip)
                 y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
@@ -398,7 +398,7 @@ class SigmaPointFilter(BatchFilter):
                 resid = y - y_pred
                 V = resid if not self._estimate_mean else resid - self.r
         x_prior, P_prior = self.x_prior, self.P_prior
-        if rob is not None:  # NIS gate and robust weights from S0 = P_zz + R (filters.robust)
+        if rob is not None:  # NIS gate and robust weights from S0 = P_zz + R (needle_gym.filters.robust)
             skip = rob.screen(V, Pzz, self.R, skip)
         R, r, e = self._noise(resid, Pzz, False)  # eqs. 38-40: R_k from this step's residual and P_zz
         if rob is not None:
@@ -492,7 +492,7 @@ class SigmaPointFilter(BatchFilter):
 
     @property
     def diagnostics(self) -> Diagnostics:
-        """The :class:`filters.base.Diagnostics` of the last update."""
+        """The :class:`needle_gym.filters.base.Diagnostics` of the last update."""
         if self._pending is not None:  # the single kernel's floats, as arrays
             self._diagnostics = Diagnostics.of_one(*self._pending, previous=self._diagnostics)
             self._pending = None

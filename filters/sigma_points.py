@@ -107,7 +107,7 @@ def offset_matrix(n: int, scale: float) -> np.ndarray:
     return E
 
 
-#: Batches at least this large build the points in batch-last memory (see :mod:`filters.unscented`).
+#: Batches at least this large build the points in batch-last memory (see :mod:`needle_gym.filters.unscented`).
 FILL_MIN_BATCH = 48
 
 
@@ -122,7 +122,7 @@ def sigma_points(x: np.ndarray, A: np.ndarray, scale: float, E: np.ndarray | Non
         if E is None:
             E = offset_matrix(n, scale)
         return x[:, None, :] + E @ A.swapaxes(-1, -2)
-    # large batch: batch-last memory, X.T[:, j] = x.T +/- scale A[:, :, j-1].T  (see filters.unscented)
+    # large batch: batch-last memory, X.T[:, j] = x.T +/- scale A[:, :, j-1].T  (see needle_gym.filters.unscented)
     xt = x.T
     sAt = A.T * scale  # (n, n, B): sAt[i, c] = scale * A[:, c, i] = direction i
     Xt = np.empty((n, 2 * n + 1, B))

@@ -7,27 +7,36 @@ by default). The registration sets no ``max_episode_steps`` (so no ``TimeLimit``
 
 from gymnasium.envs.registration import register
 
-from .dynamics import K_NOMINAL, from_z, step_full, step_reduced, to_z
-from .env import NeedleSteeringEnv
-from .scenarios import SCENARIOS, Scenario, get_scenario, list_scenarios, scenario_to_dict
-from .stack import recommended
-from .vector_env import NeedleSteeringVectorEnv
+#: the public names, each read from its home on first use (PEP 562), so that importing a subpackage such as
+#: needle_gym.filters or needle_gym.controllers does not import the envs
+_HOMES = {
+    "K_NOMINAL": "needle_gym.plant.kinematics", "from_z": "needle_gym.plant.kinematics",
+    "step_full": "needle_gym.plant.kinematics", "step_reduced": "needle_gym.plant.kinematics",
+    "to_z": "needle_gym.plant.kinematics",
+    "NeedleSteeringEnv": "needle_gym.envs.single", "NeedleSteeringVectorEnv": "needle_gym.envs.vector",
+    "SCENARIOS": "needle_gym.plant.scenarios", "Scenario": "needle_gym.plant.scenarios",
+    "get_scenario": "needle_gym.plant.scenarios", "list_scenarios": "needle_gym.plant.scenarios",
+    "scenario_to_dict": "needle_gym.plant.scenarios",
+    "recommended": "needle_gym.stack",
+}
+__all__ = sorted(_HOMES)
 
-__all__ = [
-    "K_NOMINAL",
-    "NeedleSteeringEnv",
-    "NeedleSteeringVectorEnv",
-    "SCENARIOS",
-    "Scenario",
-    "from_z",
-    "get_scenario",
-    "list_scenarios",
-    "recommended",
-    "scenario_to_dict",
-    "step_full",
-    "step_reduced",
-    "to_z",
-]
+
+def __getattr__(name: str):
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'needle_gym' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(home), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_HOMES))
+
+
 try:  # one home for the version: pyproject.toml, read from the installed distribution's metadata
     from importlib.metadata import PackageNotFoundError, version
 
@@ -37,6 +46,6 @@ except PackageNotFoundError:  # pragma: no cover - run from a folder that was ne
 
 register(
     id="NeedleSteering-v0",
-    entry_point="needle_gym.env:NeedleSteeringEnv",
-    vector_entry_point="needle_gym.vector_env:NeedleSteeringVectorEnv",
+    entry_point="needle_gym.envs.single:NeedleSteeringEnv",
+    vector_entry_point="needle_gym.envs.vector:NeedleSteeringVectorEnv",
 )

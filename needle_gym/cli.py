@@ -107,7 +107,7 @@ def _executor(a: argparse.Namespace):
     if a.ray and a.ray_cpus is not None:
         return None, "--ray-cpus is for a local Ray (--ray without ADDRESS); a cluster has its own CPUs"
     try:
-        from .studies.executor import RayExecutor
+        from needle_gym.studies.executor import RayExecutor
 
         return RayExecutor(address=a.ray or None, num_cpus=a.ray_cpus), None
     except ImportError as err:
@@ -116,7 +116,7 @@ def _executor(a: argparse.Namespace):
 
 def _run_study(name: str, a: argparse.Namespace, run):
     """``run(executor)`` on the executor of ``--ray``; a failed cell is reported, exit code 1."""
-    from .studies.executor import CellsFailed
+    from needle_gym.studies.executor import CellsFailed
 
     executor, error = _executor(a)
     if error:
@@ -142,7 +142,7 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
 
 
 def _reproduce(a: argparse.Namespace) -> int:
-    from .studies.paper import run_paper_study
+    from needle_gym.studies.paper import run_paper_study
 
     r, rc = _run_study("reproduce", a, lambda ex: run_paper_study(
         a.out, n_runs=a.runs, seed=a.seed, sweep_runs=a.sweep_runs, resume=not a.no_resume, progress=a.progress,
@@ -170,14 +170,14 @@ def _policy_rows(kind: str = "closed_loop_rows") -> dict:
     """Rows for the shipped RL policies (``needle_gym.rl.shipped.closed_loop_rows`` or ``baseline_rows``), if they
     and the RL extra are there."""
     try:
-        from .rl import shipped
+        from needle_gym.rl import shipped
     except ImportError:  # no rl extra
         return {}
     return getattr(shipped, kind)()
 
 
 def _closed_loop(a: argparse.Namespace) -> int:
-    from .studies.closed_loop import run_closed_loop_study
+    from needle_gym.studies.closed_loop import run_closed_loop_study
 
     extra = {} if a.no_policies else _policy_rows()
     r, rc = _run_study("closed-loop", a, lambda ex: run_closed_loop_study(
@@ -198,12 +198,13 @@ _ratio = _positive_number("a curvature ratio k'/k > 0", "a finite ratio k'/k > 0
 
 
 def _add_sweep_curvature(p: argparse.ArgumentParser) -> None:
-    from .studies.sweeps import EXTRA_SCENARIOS, RATIOS
+    from needle_gym.studies.sweeps import EXTRA_SCENARIOS, RATIOS
 
     p.add_argument("--runs", type=_positive(2), default=200, help="Monte Carlo runs per cell")
     p.add_argument("--ratios", type=_ratio, nargs="+", default=list(RATIOS),
                    help=f"true/nominal curvature ratios k'/k (default {' '.join(f'{r:g}' for r in RATIOS)})")
-    p.add_argument("--filters", nargs="+", default=None, help="filter presets (default: filters.list_filters())")
+    p.add_argument("--filters", nargs="+", default=None,
+                   help="filter presets (default: needle_gym.filters.list_filters())")
     p.add_argument("--scenarios", nargs="*", default=list(EXTRA_SCENARIOS),
                    help=f"named scenarios swept as well, every row (default {' '.join(EXTRA_SCENARIOS)})")
     mode = p.add_mutually_exclusive_group()
@@ -219,16 +220,15 @@ def _add_sweep_curvature(p: argparse.ArgumentParser) -> None:
 
 
 def _sweep_curvature(a: argparse.Namespace) -> int:
-    import filters
-
-    from .studies.sweeps import run_curvature_sweep
+    from needle_gym import filters
+    from needle_gym.studies.sweeps import run_curvature_sweep
 
     bad = [f for f in (a.filters or []) if f not in filters.list_filters()]
     if bad:
         print(f"{PROG} sweep-curvature: --filters must be among {filters.list_filters()}, got {bad}", file=sys.stderr)
         return 2
-    from . import list_scenarios
-    from .studies.sweep_summary import write_summary
+    from needle_gym import list_scenarios
+    from needle_gym.studies.sweep_summary import write_summary
 
     bad = [s for s in a.scenarios if s not in list_scenarios()]
     if bad:
@@ -259,7 +259,7 @@ def _sweep_curvature(a: argparse.Namespace) -> int:
 
 
 def _add_tune(p: argparse.ArgumentParser) -> None:
-    from .studies.settings import list_settings
+    from needle_gym.studies.settings import list_settings
 
     p.add_argument("--runs", type=_positive(2), default=200, help="validation runs per evaluation (at most 500)")
     p.add_argument("--settings", nargs="+", default=None, choices=list_settings(), metavar="SETTING",
@@ -267,7 +267,7 @@ def _add_tune(p: argparse.ArgumentParser) -> None:
 
 
 def _tune(a: argparse.Namespace) -> int:
-    from .studies.tuning import RECORD, TABLE, run_tuning, tuned_table
+    from needle_gym.studies.tuning import RECORD, TABLE, run_tuning, tuned_table
 
     return _tuning_command("tune", lambda: run_tuning(a.runs, a.settings), tuned_table, RECORD, TABLE)
 
@@ -286,7 +286,7 @@ def _tuning_command(name: str, run, table, record: str, table_path: str) -> int:
 
 
 def _add_baselines(p: argparse.ArgumentParser) -> None:
-    from .studies.settings import list_settings
+    from needle_gym.studies.settings import list_settings
 
     p.add_argument("--runs", type=_positive(2), default=1000, help="test runs per row (seeds 0 .. runs - 1)")
     p.add_argument("--settings", nargs="+", default=None, choices=list_settings(), metavar="SETTING",
@@ -300,7 +300,7 @@ def _add_baselines(p: argparse.ArgumentParser) -> None:
 
 
 def _baselines(a: argparse.Namespace) -> int:
-    from .studies.baselines import run_baselines
+    from needle_gym.studies.baselines import run_baselines
 
     extra = {} if a.no_policies else _policy_rows("baseline_rows")
     r = run_baselines(a.out, n_runs=a.runs, settings=a.settings, resume=not a.no_resume, extra_rows=extra,
@@ -318,7 +318,7 @@ def _add_tune_stack(p: argparse.ArgumentParser) -> None:
 
 
 def _tune_stack(a: argparse.Namespace) -> int:
-    from .studies.stack_tuning import RECORD, TABLE, run_stack_tuning, stack_tuning_table
+    from needle_gym.studies.stack_tuning import RECORD, TABLE, run_stack_tuning, stack_tuning_table
 
     return _tuning_command("tune-stack", lambda: run_stack_tuning(a.runs, a.refine_runs, u_max=a.u_max,
                                                                   workers=a.workers),
@@ -333,7 +333,7 @@ def _add_stack(p: argparse.ArgumentParser) -> None:
 
 
 def _stack(a: argparse.Namespace) -> int:
-    from .studies.stack_table import run_stack_table
+    from needle_gym.studies.stack_table import run_stack_table
 
     try:
         r, rc = _run_study("stack", a, lambda ex: run_stack_table(
@@ -372,15 +372,15 @@ def _add_bench(p: argparse.ArgumentParser) -> None:
 
 
 def _bench_sections():
-    from .bench import env as env_bench
-    from .bench import filters as filter_bench
-    from .bench import studies as study_bench
+    from needle_gym.bench import env as env_bench
+    from needle_gym.bench import filters as filter_bench
+    from needle_gym.bench import studies as study_bench
 
     yield "environment", env_bench.run
     yield "filters", filter_bench.run
     yield "studies", study_bench.run  # Ray inside a loopback-only namespace; its rows say so if skipped
     try:  # the RL extra (stable-baselines3, torch)
-        from .rl import bench as rl_bench
+        from needle_gym.bench import sb3_vec_env as rl_bench
     except ImportError as err:
         print(f"(rl section skipped: {err})")
         return
@@ -475,7 +475,7 @@ SUBCOMMANDS = {
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand (``train`` and ``evaluate`` are listed, parsed elsewhere)."""
-    from . import __version__
+    from needle_gym import __version__
 
     parser = argparse.ArgumentParser(
         prog=PROG,
@@ -499,7 +499,7 @@ def _passthrough(name: str, argv: list[str]) -> int:
     """``needle-gym train|evaluate|sweep ARGS``: ``needle_gym.rl.cli.<name>_main(ARGS)``, imported only now."""
     func_name = _PASSTHROUGH[name][0]
     try:
-        from .rl import cli as rl_cli
+        from needle_gym.rl import cli as rl_cli
     except ImportError as err:
         print(f"{PROG} {name}: cannot import needle_gym.rl.cli ({err}); it needs the RL extra, "
               "pip install -e '.[rl]'", file=sys.stderr)

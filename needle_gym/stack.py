@@ -3,11 +3,13 @@
 A user rarely knows the tissue's curvature or how good today's ultrasound is. :func:`recommended` hands them one
 setup that was tuned for not knowing either:
 
-* the filter: ``robust-ukf`` (NIS gate, Huber weights, variational-Bayes measurement noise; :mod:`filters.presets`)
+* the filter: ``robust-ukf`` (NIS gate, Huber weights, variational-Bayes measurement noise;
+  :mod:`needle_gym.filters.presets`)
   estimating the curvature as a state (``estimate_curvature=True``, state ``[x, beta, gamma, log k']``), told what
-  the scenario says about the start (``start_prior="scenario"``, :func:`needle_gym.estimation.start_covariance`)
+  the scenario says about the start (``start_prior="scenario"``,
+  :func:`needle_gym.estimation.estimator.start_covariance`)
   with its process noise ``Q`` scaled by the record's ``Q_scale``;
-* the controller: :class:`controllers.BoundedFeedbackLinearization` fed the filter's ``k_hat`` (certainty
+* the controller: :class:`needle_gym.controllers.BoundedFeedbackLinearization` fed the filter's ``k_hat`` (certainty
   equivalence), a triple pole scheduled on ``k_hat`` (``schedule``: the poles scale with ``(k_hat / k)^a``) and the
   curvature-limit bound ``rho``.
 
@@ -72,7 +74,7 @@ def stack_env_kwargs(Q_scale: float, u_max: float = 0.5) -> dict:
 def stack_controller(gains: dict, u_max: float = 0.5):
     """The stack's controller for ``gains`` (``pole`` the magnitude of the triple pole at the nominal curvature,
     ``rho``, ``schedule``), saturated at ``u_max``, with ``uses_curvature=True``."""
-    from controllers import BoundedFeedbackLinearization
+    from needle_gym.controllers import BoundedFeedbackLinearization
 
     p = float(gains["pole"])
     return BoundedFeedbackLinearization(poles=(-p, -p, -p), rho=float(gains["rho"]),
@@ -84,7 +86,7 @@ def recommended(u_max: float = 0.5, *, record: str = RECORD) -> tuple[dict, obje
     """The recommended stack: ``(env_kwargs, controller)``.
 
     ``env_kwargs`` go as they are to ``gym.make("NeedleSteering-v0", scenario=..., **env_kwargs)``, to
-    ``gym.make_vec``, to :func:`needle_gym.sb3_vec_env.make_sb3_vec_env` and to
+    ``gym.make_vec``, to :func:`needle_gym.rl.vec_env.make_sb3_vec_env` and to
     :func:`needle_gym.studies.rollout.rollout`; ``controller(states (B, 3), t, curvature=k_hat)`` returns the
     rotation speed in rad/s (``info["estimate"]`` and ``info["curvature_estimate"]`` of the env), saturated at
     ``u_max`` (rad/s, the env's too). Its ``uses_curvature`` attribute makes ``rollout`` and

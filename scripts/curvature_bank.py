@@ -1,7 +1,8 @@
 """The augmented filter's estimate of k' against a bank of filters over a curvature grid (MODEL.md O17).
 
 Does a better approximation of the posterior of ``k'`` than the augmented UKF's Gaussian one close issue 10's
-curvature gaps? The bank (:func:`needle_gym.curvature_bank.curvature_bank`: 41 ``svd-ukf`` members with ``log k'``
+curvature gaps? The bank (:func:`needle_gym.estimation.curvature_bank.curvature_bank`: 41 ``svd-ukf`` members with ``log
+k'``
 held on a grid of +/-3 prior sd, weighted by their likelihoods) is near-exact in ``log k'``; ``svd-ukf +k'`` is the
 same member filter with ``log k'`` as a Gaussian state, ``robust-ukf +k'`` the recommended preset. Rows:
 
@@ -19,9 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers import FeedbackLinearization
-from needle_gym.curvature_bank import curvature_bank
-from needle_gym.scenarios import get_scenario
+from needle_gym.controllers import FeedbackLinearization
+from needle_gym.estimation.curvature_bank import curvature_bank
+from needle_gym.plant.scenarios import get_scenario
 from needle_gym.studies.closed_loop import closed_loop_cell
 from needle_gym.studies.estimation_study import estimation_cell
 from needle_gym.studies.rollout import rollout

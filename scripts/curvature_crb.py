@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import norm
 
-from needle_gym.estimation import filter_prior
-from needle_gym.scenarios import get_scenario
+from needle_gym.estimation.estimator import filter_prior
+from needle_gym.plant.scenarios import get_scenario
 from needle_gym.stack import recommended
 from needle_gym.studies.identifiability import curvature_crb
 from needle_gym.studies.rollout import filter_offline, rollout

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from needle_gym.filter_model import default_filter_setup
+from needle_gym.estimation.model import default_filter_setup
 from needle_gym.seeds import VALIDATION_SEEDS
 from needle_gym.studies.estimation_study import oracle_rollout
 from needle_gym.studies.rows import Row
@@ -27,7 +27,7 @@ _BLOCKS = {"x": 0, "beta": 1, "gamma": 2, "logk": 3}
 
 def _options(spec: str) -> dict:
     """``"0.1"``: all of Q x 0.1 (``Q_scale``); ``"x,beta*0.01"``: those diagonal entries of the default Q
-    (:func:`needle_gym.filter_model.default_filter_setup`) x 0.01."""
+    (:func:`needle_gym.estimation.model.default_filter_setup`) x 0.01."""
     if "*" not in spec:
         s = float(spec)
         return {} if s == 1.0 else {"Q_scale": s}

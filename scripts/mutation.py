@@ -163,6 +163,7 @@ def coverage_map(out: str, pytest_args: list[str]) -> int:
 
     cov = coverage.Coverage(data_file=None, source=[os.path.join(ROOT, p) for p in PACKAGES], branch=False)
     durations: dict[str, float] = {}
+    failed: set[str] = set()
 
     class Contexts:
         @pytest.hookimpl(hookwrapper=True)
@@ -172,18 +173,25 @@ def coverage_map(out: str, pytest_args: list[str]) -> int:
             yield
             durations[item.nodeid] = round(time.perf_counter() - t0, 4)
 
+        def pytest_runtest_logreport(self, report):
+            if report.failed:
+                failed.add(report.nodeid)
+
     cov.start()
-    code = pytest.main(["-q", "-p", "no:cacheprovider", "-m", "not ray", *pytest_args], plugins=[Contexts()])
+    pytest.main(["-q", "-p", "no:cacheprovider", "-m", "not ray", *pytest_args], plugins=[Contexts()])
     cov.stop()
     data = cov.get_data()
     lines = {}
     for f in data.measured_files():
         rel = os.path.relpath(f, ROOT)
         by_line = data.contexts_by_lineno(f)
-        lines[rel] = {str(n): sorted(c if c else IMPORT_TIME for c in ctx) for n, ctx in by_line.items()}
-    _write_json(out, dict(durations=durations, lines=lines, pytest_exit=int(code)))
+        lines[rel] = {str(n): sorted(c if c else IMPORT_TIME for c in ctx if c not in failed)
+                      for n, ctx in by_line.items()}
+    _write_json(out, dict(durations=durations, lines=lines, failed=sorted(failed)))
     print(f"coverage map of {len(durations)} tests over {len(lines)} files: {out}")
-    return 0 if int(code) == 0 else 1
+    if failed:  # a test that fails unmutated would "kill" every mutant: left out of the map, and said
+        print(f"left out of the map, failing without a mutant: {sorted(failed)}", file=sys.stderr)
+    return 0
 
 
 # --- phase 2: run the mutants -----------------------------------------------------------------------------------
@@ -402,7 +410,6 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="results/mutation")
     p.add_argument("--page", default=None, help="also write it as a results page")
     a = ap.parse_args(argv)
-    sys.path.insert(0, ROOT)  # the tree this script is in, whatever else is installed
     if a.phase == "map":
         return coverage_map(a.out, a.pytest_args)
     if a.phase == "report":

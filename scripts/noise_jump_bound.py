@@ -15,7 +15,7 @@ import json
 
 import numpy as np
 
-from needle_gym.scenarios import get_scenario
+from needle_gym.plant.scenarios import get_scenario
 from needle_gym.seeds import VALIDATION_SEEDS
 from needle_gym.studies.estimation_study import oracle_rollout
 from needle_gym.studies.rollout import filter_offline

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import signal
 
-from controllers import FeedbackLinearization
+from needle_gym.controllers import FeedbackLinearization
 
 __all__ = ["KillOnce", "AlwaysFails"]
 

@@ -5,7 +5,7 @@ import gymnasium as gym
 import pytest
 
 import needle_gym  # noqa: F401
-from needle_gym.scenarios import get_scenario, scenario_from_arg
+from needle_gym.plant.scenarios import get_scenario, scenario_from_arg
 
 
 @pytest.mark.parametrize("d, match", [
@@ -32,7 +32,7 @@ def test_a_start_spread_whose_draws_can_leave_the_safe_region_is_refused(std):
 
 
 def test_counts_are_bounded_so_that_every_call_returns():
-    from needle_gym.sb3_vec_env import make_sb3_vec_env
+    from needle_gym.rl.vec_env import make_sb3_vec_env
 
     with pytest.raises(ValueError, match="vb_iterations must be an int in 1..1000"):
         gym.make("NeedleSteering-v0", filter="robust-ukf", filter_options={"vb_iterations": 10**9})
@@ -54,12 +54,11 @@ def test_filter_option_arrays_are_named(opts, name):
 def test_an_indefinite_covariance_is_refused_by_every_preset(preset, which):
     import numpy as np
 
-    import filters
-    from needle_gym.filter_model import needle_models
+    from needle_gym.estimation.model import needle_models
 
     fx, hx = needle_models()
     bad = np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # diagonal > 0, eigenvalue -1
     args = {"P0": np.eye(3), "Q": 1e-6 * np.eye(3)}
     args[which] = bad * (1e-6 if which == "Q" else 1.0)
     with pytest.raises(ValueError, match=f"{which} must be positive semidefinite"):
-        filters.make_filter(preset, fx, hx, np.zeros((1, 3)), args["P0"], args["Q"], 0.02 * np.eye(1))
+        needle_gym.filters.make_filter(preset, fx, hx, np.zeros((1, 3)), args["P0"], args["Q"], 0.02 * np.eye(1))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from controllers import (
+from needle_gym.controllers import (
     DEFAULT_PD_GAINS,
     ConstantReference,
     Controller,
@@ -16,7 +16,7 @@ from controllers import (
     reset_controller,
     to_normalized_action,
 )
-from needle_gym import dynamics
+from needle_gym.plant import kinematics as dynamics
 
 S0 = np.array([-3.0, np.deg2rad(4.0), np.deg2rad(15.0)])
 
@@ -135,7 +135,7 @@ def test_sinusoid_reference_derivatives():
 
 
 def test_step_reference_and_make_reference():
-    from controllers.references import REFERENCES, StepReference, make_reference
+    from needle_gym.controllers.references import REFERENCES, StepReference, make_reference
 
     ref = StepReference(before=-1.0, after=2.5, t_step=10.0)
     np.testing.assert_array_equal(ref(np.array([0.0, 9.99, 10.0, 50.0])),

@@ -5,12 +5,12 @@ input validation."""
 import numpy as np
 import pytest
 
-from controllers import K_NOMINAL, BoundedFeedbackLinearization, FeedbackLinearization, SinusoidReference
-from controllers.needle import to_z
+from needle_gym.controllers import K_NOMINAL, BoundedFeedbackLinearization, FeedbackLinearization, SinusoidReference
+from needle_gym.controllers.needle import to_z
 
 
 def _terminations(ctrl, n_runs=200):
-    from needle_gym.rl.evaluate import evaluate_controller
+    from needle_gym.studies.evaluate import evaluate_controller
     from needle_gym.studies.settings import get_setting
 
     s = get_setting("x0 = -6 mm")

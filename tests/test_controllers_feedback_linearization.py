@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from controllers import (
+from needle_gym.controllers import (
     DEFAULT_POLES,
     K_NOMINAL,
     FeedbackLinearization,
@@ -14,7 +14,7 @@ from controllers import (
     outer_loop_gain,
     z_coordinates,
 )
-from needle_gym import dynamics
+from needle_gym.plant import kinematics as dynamics
 
 S0 = np.array([-3.0, np.deg2rad(4.0), np.deg2rad(15.0)])  # the paper's start state
 A = np.diag([1.0, 1.0], k=1)

@@ -1,12 +1,13 @@
-"""controllers.MPC: adjoint gradient vs finite differences, closed loops on the true state (regulation from the
+"""needle_gym.controllers.MPC: adjoint gradient vs finite differences, closed loops on the true state (regulation from
+the
 paper's start, no termination from x0 = -6 mm), the input bound, batch = rows, the decision schedule, errors."""
 
 import numpy as np
 import pytest
 
-from controllers import K_NOMINAL, MPC, SinusoidReference, reset_controller
-from controllers.mpc import shooting_cost
-from needle_gym import dynamics
+from needle_gym.controllers import K_NOMINAL, MPC, SinusoidReference, reset_controller
+from needle_gym.controllers.mpc import shooting_cost
+from needle_gym.plant import kinematics as dynamics
 
 DEG = np.pi / 180.0
 PAPER_START = [-3.0, 4 * DEG, 15 * DEG]
@@ -142,7 +143,7 @@ def test_mpc_tuning_refuses_test_seeds():
 
 
 def test_evaluate_mpc_feeds_the_filter_asked_for():
-    from needle_gym.rl.evaluate import evaluate_controller
+    from needle_gym.studies.evaluate import evaluate_controller
     from needle_gym.studies.mpc_eval import evaluate_mpc
     from needle_gym.studies.settings import Setting
 

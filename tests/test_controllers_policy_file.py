@@ -1,4 +1,4 @@
-"""The policy file format (controllers.policy_file): paths, both schemas, writing the effective settings, the
+"""The policy file format (needle_gym.controllers.policy_file): paths, both schemas, writing the effective settings, the
 evaluation block, and the layering (no needle_gym, no SB3 at import)."""
 
 import dataclasses
@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from controllers.policy_file import (
+from needle_gym.controllers.policy_file import (
     FORMAT,
     SUFFIXES,
     PolicyFile,
@@ -28,7 +28,7 @@ def test_policy_paths_from_any_file_or_the_stem():
     assert SUFFIXES == (".zip", ".vecnormalize.pkl", ".json")
     for p in ("a/model", "a/model.zip", "a/model.json", "a/model.vecnormalize.pkl"):
         assert policy_paths(p) == want
-    from controllers.policy import policy_paths as again  # the controller's name is the same function
+    from needle_gym.controllers.policy import policy_paths as again  # the controller's name is the same function
 
     assert again is policy_paths
 
@@ -67,7 +67,7 @@ def test_the_measurement_policy_keeps_its_frames():
 def _no_network(monkeypatch):
     """The fake model below has no network: the record's ``network`` entry is stubbed (the data format itself is
     tested on real models in test_policy_data_format.py)."""
-    import controllers.policy_data as pd
+    import needle_gym.controllers.policy_data as pd
 
     monkeypatch.setattr(pd, "save_network", lambda stem, model, stats: {"file": "stub", "policy": "MlpPolicy",
                                                                          "policy_kwargs": {}, "normalization": None})
@@ -135,10 +135,10 @@ def test_evaluation_block_and_unknown_formats(tmp_path):
         PolicyFile.from_meta({"history_reduce": "max"})
 
 
-def test_importing_it_imports_neither_needle_gym_nor_sb3():
-    code = ("import sys, controllers.policy_file, controllers.policy; "
-            "bad = [m for m in ('needle_gym', 'stable_baselines3', 'torch') if m in sys.modules]; "
-            "sys.exit(str(bad) if bad else 0)")
+def test_importing_it_imports_nothing_of_needle_gym_outside_controllers_nor_sb3():
+    code = ("import sys, needle_gym.controllers.policy_file, needle_gym.controllers.policy; "
+            "bad = [m for m in sys.modules if m in ('stable_baselines3', 'torch') or m.startswith('needle_gym.') "
+            "and not m.startswith('needle_gym.controllers')]; sys.exit(str(bad) if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": os.path.dirname(POLICIES)})
     assert out.returncode == 0, out.stdout + out.stderr
@@ -158,7 +158,7 @@ def test_objects_json_cannot_hold_are_refused_by_key(tmp_path):
 
 
 def test_obs_mode_is_the_files_or_the_envs_default():
-    from controllers.policy_file import DEFAULT_OBS_MODE
+    from needle_gym.controllers.policy_file import DEFAULT_OBS_MODE
 
     assert DEFAULT_OBS_MODE == "estimate"
     assert PolicyFile.from_meta({"env_kwargs": {}}).obs_mode == DEFAULT_OBS_MODE

@@ -12,7 +12,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 import needle_gym  # noqa: F401  (registers the env)
-from controllers.policy import PolicyController
+from needle_gym.controllers.policy import PolicyController
 
 KW = dict(scenario="paper-table3", obs_mode="state", u_max=0.3, max_time=3.0)
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controllers import (
+from needle_gym.controllers import (
     ConstantReference,
     FeedbackLinearization,
     OpenLoop,

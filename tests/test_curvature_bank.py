@@ -1,4 +1,5 @@
-"""The curvature bank (needle_gym.curvature_bank) against its members run one by one through the env's estimator.
+"""The curvature bank (needle_gym.estimation.curvature_bank) against its members run one by one through the env's
+estimator.
 
 Each member is built here the way a user would: the env's ``svd-ukf`` with the curvature state, its ``log k'``
 moved to one grid point by ``x0_offset`` and held there by a zero variance in ``P0`` and ``Q``; its likelihoods are
@@ -10,9 +11,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from controllers import FeedbackLinearization
-from needle_gym.curvature_bank import curvature_bank
-from needle_gym.estimation import filter_prior, make_env_estimator
+from needle_gym.controllers import FeedbackLinearization
+from needle_gym.estimation.curvature_bank import curvature_bank
+from needle_gym.estimation.estimator import filter_prior, make_env_estimator
 from needle_gym.studies.rollout import filter_offline, rollout
 
 M, HALF = 5, 2.0

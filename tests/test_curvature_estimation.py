@@ -7,18 +7,17 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import filters
 import needle_gym  # noqa: F401  (registers the env)
-from controllers import FeedbackLinearization
-from controllers.observation import observation_names
 from needle_gym import get_scenario
-from needle_gym.dynamics import K_NOMINAL, step_reduced
-from needle_gym.filter_model import DEFAULT_LOG_KAPPA_SD0, default_filter_setup, needle_models
-from needle_gym.sb3_vec_env import NeedleSB3VecEnv
-from needle_gym.sensor import Ultrasound
+from needle_gym.controllers import FeedbackLinearization
+from needle_gym.controllers.observation import observation_names
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
+from needle_gym.estimation.model import DEFAULT_LOG_KAPPA_SD0, default_filter_setup, needle_models
+from needle_gym.plant.curvature import LogUniformRadius, Scaled
+from needle_gym.plant.kinematics import K_NOMINAL, step_reduced
+from needle_gym.plant.ultrasound import Ultrasound
+from needle_gym.rl.vec_env import NeedleSB3VecEnv
 from needle_gym.studies.rollout import filter_offline, rollout
-from needle_gym.uncertainty import LogUniformRadius, Scaled
-from needle_gym.vector_env import NeedleSteeringVectorEnv
 
 
 def _aug_points(rng, shape):
@@ -94,7 +93,7 @@ def test_prior_covers_radius_50_to_300_mm():
 
 
 # -- the filter learns k' -----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", filters.list_filters())
+@pytest.mark.parametrize("name", needle_gym.filters.list_filters())
 @pytest.mark.parametrize("ratio", [0.5, 2.0])
 def test_every_preset_learns_a_constant_curvature_offline(name, ratio):
     """Feedback linearisation on the true state at k'/k = 0.5 and 2 (the prior says k'/k = 1). With the start
@@ -337,8 +336,8 @@ def test_rollout_gives_the_controller_the_nominal_where_the_curvature_estimate_i
     """A diverged filter's k_hat may be NaN or 0 (exp of an underflowed log k'): the rollout hands the
     certainty-equivalence controller the nominal k in those rows (they are marked in curvature_fallback) instead of
     crashing on the controller's input check, and the other rows are untouched."""
-    from controllers import FeedbackLinearization
-    from needle_gym.estimation import EnvEstimator
+    from needle_gym.controllers import FeedbackLinearization
+    from needle_gym.estimation.estimator import EnvEstimator
     from needle_gym.studies.rollout import rollout
 
     kw = dict(scenario="paper-table3", n_runs=3, seed=0, filter="ukf", estimate_curvature=True,
@@ -367,7 +366,7 @@ def test_a_curvature_state_that_has_run_off_reads_as_an_infinite_curvature_witho
     # the paper's adaptive factor can drive log k' far out (MODEL.md O17); the env then reports k_hat = inf, the
     # value rollout's curvature_fallback and the sweep's k_hat_invalid count (the package's RuntimeWarnings are
     # errors in this suite)
-    from needle_gym.estimation import make_env_estimator
+    from needle_gym.estimation.estimator import make_env_estimator
 
     est = make_env_estimator("ukf", NeedleSteeringVectorEnv(2).config, 2, estimate_curvature=True)
     x = np.array(est.filter.x)

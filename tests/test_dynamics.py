@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from needle_gym.backend import NUMPY, SCALAR
-from needle_gym.dynamics import (
+from needle_gym.plant.backend import NUMPY, SCALAR
+from needle_gym.plant.kinematics import (
     K_NOMINAL,
     REDUCED_INDEX,
     from_z,

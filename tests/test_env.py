@@ -11,9 +11,9 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import needle_gym
-import needle_gym.env
-from needle_gym.sensor import Ultrasound
-from needle_gym.uncertainty import TissueLayers
+import needle_gym.envs.single
+from needle_gym.plant.curvature import TissueLayers
+from needle_gym.plant.ultrasound import Ultrasound
 
 OBS_MODES = ["estimate", "measurement", "state"]
 
@@ -59,7 +59,7 @@ def test_info_contents_and_units():
     for key in ["state", "full_state", "curvature", "measurement", "noise_variance", "t", "x_ref"]:
         assert key in info
     assert info["state"].dtype == np.float64 and info["state"].shape == (3,)
-    np.testing.assert_allclose(info["state"], needle_gym.scenarios.PAPER_START)
+    np.testing.assert_allclose(info["state"], needle_gym.plant.scenarios.PAPER_START)
     k = info["curvature"]
     obs, r, *_, info = env.step(np.zeros(1, np.float32))
     assert abs(info["curvature"] / needle_gym.K_NOMINAL - 1) <= 0.05 and info["curvature"] != k
@@ -219,11 +219,11 @@ def test_async_vector_env_of_single_envs_runs():
 
 
 def test_docstring_sections_and_example():
-    doc = needle_gym.env.NeedleSteeringEnv.__doc__
+    doc = needle_gym.envs.single.NeedleSteeringEnv.__doc__
     for section in ["## Description", "## Action Space", "## Observation Space", "## Rewards", "## Starting State",
                     "## Episode End", "## Arguments", "## Vectorized environment", "## Version History"]:
         assert section in doc
-    result = doctest.testmod(needle_gym.env, verbose=False)
+    result = doctest.testmod(needle_gym.envs.single, verbose=False)
     assert result.attempted >= 4 and result.failed == 0
 
 
@@ -238,11 +238,9 @@ def test_list_scenarios_and_describe():
 
 @pytest.mark.parametrize("name", ["regulate", "step", "sinusoid"])
 def test_reference_fast_path_matches_array_path(name):
-    from controllers.references import make_reference
-    from needle_gym import references
+    from needle_gym.controllers.references import make_reference
 
     ref = make_reference(name)
-    assert references.make_reference is make_reference  # needle_gym.references only re-exports the one home
     for t in [0.0, 3.3, 39.99, 40.0, 77.7, 1e6]:
         full = ref(np.array([t]))[0]
         np.testing.assert_allclose(ref.at(t), full[:2], atol=1e-9)
@@ -286,8 +284,8 @@ def test_estimate_mode_with_every_preset_and_cov(filter_name):
 def test_filter_is_told_only_nominal_curvature_and_variance():
     """Two scenarios that differ only in the TRUE curvature and noise give the same filter: fed the same
     frames and inputs, their estimates agree exactly."""
-    from needle_gym.core import PlantConfig
-    from needle_gym.estimation import make_env_estimator
+    from needle_gym.estimation.estimator import make_env_estimator
+    from needle_gym.plant.step import PlantConfig
 
     a = make_env_estimator("asvd-ukf", PlantConfig(scenario="paper-table3"), 4)
     b = make_env_estimator("asvd-ukf", PlantConfig(scenario="nominal"), 4)

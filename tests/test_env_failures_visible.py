@@ -9,11 +9,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import filters
 import needle_gym  # noqa: F401
-from needle_gym.estimation import FilterDivergedWarning
-from needle_gym.filter_model import needle_models
-from needle_gym.vector_env import NeedleSteeringVectorEnv
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
+from needle_gym.estimation.estimator import FilterDivergedWarning
+from needle_gym.estimation.model import needle_models
 
 BAD = dict(obs_mode="estimate", filter="ukf", filter_options={"Q_scale": 1e300})
 
@@ -63,7 +62,7 @@ class _OwnModel:
     """A user's filter factory that brings its own model."""
 
     def __call__(self, *, fx, hx, x0, P0, Q, R, **options):
-        return filters.make_filter("ukf", _fx2, _hx2, x0, P0, Q, R, **options)
+        return needle_gym.filters.make_filter("ukf", _fx2, _hx2, x0, P0, Q, R, **options)
 
 
 @pytest.mark.parametrize("how", ["deepcopy", "pickle"])

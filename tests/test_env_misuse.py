@@ -14,8 +14,9 @@ import pytest
 from gymnasium.envs.registration import EnvSpec
 
 import needle_gym
-from needle_gym import NeedleSteeringEnv, NeedleSteeringVectorEnv, get_scenario, scenarios
-from needle_gym.sb3_vec_env import NeedleSB3VecEnv
+from needle_gym import NeedleSteeringEnv, NeedleSteeringVectorEnv, get_scenario
+from needle_gym.plant import scenarios
+from needle_gym.rl.vec_env import NeedleSB3VecEnv
 
 _STATE = dict(scenario="nominal", obs_mode="state", max_time=1.0)
 
@@ -80,7 +81,7 @@ def test_bad_scenario_values_are_named(bad, exc, words):
 def test_a_scenario_dict_may_name_its_curvature_model():
     s = scenarios.scenario_from_arg({"name": "mine", "description": "per-step 3 %", "curvature": {"type": "PerStep",
                                                                                        "percent": 3.0}})
-    assert s.curvature == needle_gym.uncertainty.PerStep(3.0) and s.noise == get_scenario("nominal").noise
+    assert s.curvature == needle_gym.plant.curvature.PerStep(3.0) and s.noise == get_scenario("nominal").noise
 
 
 def test_wrong_start_state_is_named():

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from filters import (
+from needle_gym.estimation.model import default_filter_setup, needle_models
+from needle_gym.filters import (
     fading_weight,
     make_filter,
     residual_statistic,
@@ -11,8 +12,7 @@ from filters import (
     three_segment_factor,
     two_segment_factor,
 )
-from needle_gym.dynamics import step_reduced
-from needle_gym.filter_model import default_filter_setup, needle_models
+from needle_gym.plant.kinematics import step_reduced
 
 S0 = np.array([-3.0, np.deg2rad(4.0), np.deg2rad(15.0)])
 
@@ -234,9 +234,10 @@ def test_sage_husa_fallback_keeps_the_positive_part_of_the_bracket():
 
 def test_the_nis_of_an_adapting_filter_is_against_the_covariance_predicted_before_the_frame():
     # Sage-Husa puts this frame's residual into R_k and so into S = P_zz + R_k; the NIS test needs the S predicted
-    # before the frame, P_zz + R_(k-1) (filters.base.Diagnostics.nis). Checked by hand at every step, batched and
+    # before the frame, P_zz + R_(k-1) (needle_gym.filters.base.Diagnostics.nis). Checked by hand at every step, batched
+    # and
     # on the single kernel, and at the first frame against the plain UKF from the same prior (R_(k-1) = R0)
-    from needle_gym.filter_kernel import needle_float_kernel
+    from needle_gym.estimation.float_kernel import needle_float_kernel
 
     fx, hx = needle_models()
     d = default_filter_setup(R0=0.02)

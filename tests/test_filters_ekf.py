@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from filters import ExtendedKalmanFilter, central_difference_jacobian, make_filter
-from needle_gym.dynamics import K_NOMINAL, reduced_rates
-from needle_gym.filter_model import default_filter_setup, needle_models
+from needle_gym.estimation.model import default_filter_setup, needle_models
+from needle_gym.filters import ExtendedKalmanFilter, central_difference_jacobian, make_filter
+from needle_gym.plant.kinematics import K_NOMINAL, reduced_rates
 
 
 def linear(seed=0, n=3, p=2):
@@ -165,7 +165,7 @@ def _ekf_linear(R, B, on_failure, fx=None):
 
 
 def test_ekf_innovation_covariance_not_invertible_raises_or_marks():
-    from filters import CholeskyError
+    from needle_gym.filters import CholeskyError
 
     R_bad = np.array([[0.02, 0.05], [0.05, 0.02]])  # indefinite: S = H P H^T + R is not positive definite
     R_good = 0.1 * np.eye(2)
@@ -208,7 +208,7 @@ def test_ekf_innovation_covariance_not_invertible_raises_or_marks():
 
 @pytest.mark.parametrize("analytic", [False, True])
 def test_ekf_non_finite_state_raises_or_marks(analytic):
-    from filters import NonFiniteError
+    from needle_gym.filters import NonFiniteError
 
     fx0, hx = needle_models()
     d = default_filter_setup()
@@ -239,8 +239,8 @@ def test_ekf_non_finite_state_raises_or_marks(analytic):
 
 
 def test_ekf_on_failure_option_and_env_estimator():
-    from needle_gym.core import PlantConfig
-    from needle_gym.estimation import make_env_estimator
+    from needle_gym.estimation.estimator import make_env_estimator
+    from needle_gym.plant.step import PlantConfig
 
     fx, hx = needle_models()
     d = default_filter_setup()

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-import filters
-from filters import CholeskyError, NonFiniteError, SigmaPointConfig, make_filter
-from needle_gym.filter_model import default_filter_setup, needle_models
+from needle_gym import filters
+from needle_gym.estimation.model import default_filter_setup, needle_models
+from needle_gym.filters import CholeskyError, NonFiniteError, SigmaPointConfig, make_filter
 
 FX, HX = needle_models()
 D = default_filter_setup()

@@ -1,11 +1,11 @@
-"""Small-matrix kernels of filters.linalg and the sigma points built on them."""
+"""Small-matrix kernels of needle_gym.filters.linalg and the sigma points built on them."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from filters import linalg, merwe_weights, sigma_points
+from needle_gym.filters import linalg, merwe_weights, sigma_points
 
 
 def _spd(rng, B, n, cond=1e6):
@@ -131,7 +131,7 @@ def test_svd_sigma_points_never_fail_and_reproduce_P(case):
 @settings(max_examples=40, deadline=None)
 @given(symmetric_matrices(), st.sampled_from(["paper", "yang"]))
 def test_svd_filter_never_raises_on_indefinite_or_singular_P(case, timing):
-    from filters import make_filter
+    from needle_gym.filters import make_filter
 
     P, _ = case
     B, n = P.shape[0], P.shape[-1]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from filters import MultipleModelEstimator, make_filter
+from needle_gym.filters import MultipleModelEstimator, make_filter
 
 N_STATE, T = 2, 25
 H = np.array([[1.0, 0.0]])

@@ -1,11 +1,11 @@
-"""needle_gym.filter_model: the batched needle callables for the filters."""
+"""needle_gym.estimation.model: the batched needle callables for the filters."""
 
 import numpy as np
 import pytest
 
-from needle_gym.dynamics import K_NOMINAL, step_reduced
-from needle_gym.filter_model import default_filter_setup, needle_models
-from needle_gym.sensor import Ultrasound
+from needle_gym.estimation.model import default_filter_setup, needle_models
+from needle_gym.plant.kinematics import K_NOMINAL, step_reduced
+from needle_gym.plant.ultrasound import Ultrasound
 
 
 def reference_fx(x, u, substeps=1):

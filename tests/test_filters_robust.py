@@ -1,4 +1,4 @@
-"""The outlier-robust update (filters.robust): NIS gate, Huber / Student-t weights, on both filters."""
+"""The outlier-robust update (needle_gym.filters.robust): NIS gate, Huber / Student-t weights, on both filters."""
 
 import math
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-import filters
-from filters import ExtendedKalmanFilter, SigmaPointFilter
-from filters.robust import robust_weight
+from needle_gym import filters
+from needle_gym.filters import ExtendedKalmanFilter, SigmaPointFilter
+from needle_gym.filters.robust import robust_weight
 
 
 def linear_model(seed=0, n=2, p=1):
@@ -116,7 +116,8 @@ def test_robust_weight_values():
 
 @pytest.mark.parametrize("p", [1, 2, 4])
 def test_the_huber_threshold_weighs_the_stated_share_of_ordinary_residuals(p):
-    # filters.robust: with huber_k = sqrt(chi2.ppf(q, p)) a share 1 - q of chi-square(p) NIS values is weighted
+    # needle_gym.filters.robust: with huber_k = sqrt(chi2.ppf(q, p)) a share 1 - q of chi-square(p) NIS values is
+    # weighted
     k = math.sqrt(chi2.ppf(0.9973, p))
     nis = np.random.default_rng(p).chisquare(p, 400_000)
     share = np.mean(robust_weight(nis, p, "huber", k, 4.0) < 1.0)

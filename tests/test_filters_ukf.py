@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-import filters
-from filters import SigmaPointFilter, make_filter
-from needle_gym.filter_kernel import needle_float_kernel
-from needle_gym.filter_model import default_filter_setup, needle_models
+from needle_gym import filters
+from needle_gym.estimation.float_kernel import needle_float_kernel
+from needle_gym.estimation.model import default_filter_setup, needle_models
+from needle_gym.filters import SigmaPointFilter, make_filter
 
 SIGMA_PRESETS = ["ukf", "svd-ukf", "aukf", "asvd-ukf"]
 
@@ -85,7 +85,7 @@ def needle_setup():
 
 def needle_data(T, B=1, seed=0):
     rng = np.random.default_rng(seed)
-    from needle_gym.dynamics import step_reduced
+    from needle_gym.plant.kinematics import step_reduced
 
     s = np.broadcast_to(np.array([-3.0, np.deg2rad(4.0), np.deg2rad(15.0)]), (B, 3)).copy()
     s[:, 0] += rng.normal(scale=0.1, size=B)
@@ -513,10 +513,11 @@ def test_diagnostics_dataclass_backs_the_filterpy_attributes():
 
 @pytest.mark.parametrize("opts", [{"timing": "yang"}, {"gate": 0.999}, {"noise": "vb"}, {"kernel": "vectorized"}])
 def test_filter_does_not_hand_a_step_it_needs_to_a_kernel_that_would_take_it(opts):
-    """The filter, not the factory, guards the single-kernel preconditions (filters.kernel): a factory that never
+    """The filter, not the factory, guards the single-kernel preconditions (needle_gym.filters.kernel): a factory that
+    never
     declines is not asked for Yang timing, the robust update, VB noise or kernel='vectorized', and the filter
     gives the batched code's numbers bit for bit (with Yang timing a kernel would skip the adaptive factor)."""
-    from needle_gym.filter_kernel import NeedleFloatKernel
+    from needle_gym.estimation.float_kernel import NeedleFloatKernel
 
     fx, hx, x0, P0, Q, R = needle_setup()
     asked = []

@@ -1,4 +1,4 @@
-"""The variational-Bayes noise estimator (noise="vb", filters.robust) on both filters."""
+"""The variational-Bayes noise estimator (noise="vb", needle_gym.filters.robust) on both filters."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from test_filters_robust import KINDS, build, kind_opts, linear_model, simulate
 
-import filters
+from needle_gym import filters
 
 
 def exact_kf(x, P, y, F, H, Q, R):
@@ -21,7 +21,7 @@ def exact_kf(x, P, y, F, H, Q, R):
 
 def vb_kf_reference(x, P, a, b, y, F, H, Q, rho, iters):
     """One step of the VB-AKF (Särkkä & Nummenmaa 2009, diagonal R) for one row, written out in the package's
-    ordering (filters.robust): ``iters`` updates of beta, then the state from the last beta. The paper's own
+    ordering (needle_gym.filters.robust): ``iters`` updates of beta, then the state from the last beta. The paper's own
     ordering (:func:`vb_akf_paper`) returns the state of the last iteration, before its beta update."""
     x = F @ x
     P = F @ P @ F.T + Q

@@ -4,7 +4,7 @@
 make_vec's default mode) and ``NeedleSB3VecEnv(2, **kwargs)`` get constructor kwargs drawn from valid and invalid
 values of every real kwarg (wrong types, NaN/inf, huge and tiny numbers, unknown keys), then reset seeds and options
 and actions of every shape and dtype (str, complex, bool, object, NaN/inf, 1e300). The property
-(:mod:`needle_gym.inputs`, the env docstring's Arguments and Episode End): each call either raises ``TypeError`` /
+(:mod:`needle_gym.envs.inputs`, the env docstring's Arguments and Episode End): each call either raises ``TypeError`` /
 ``ValueError`` whose message names the argument (or ``RuntimeError`` for a step of a finished episode), or succeeds
 and returns finite observations inside ``observation_space`` and finite rewards.
 
@@ -25,8 +25,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import needle_gym
-from needle_gym.env import NeedleSteeringEnv
-from needle_gym.sb3_vec_env import NeedleSB3VecEnv
+from needle_gym.envs.single import NeedleSteeringEnv
+from needle_gym.rl.vec_env import NeedleSB3VecEnv
 
 FUZZ = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 N = 2

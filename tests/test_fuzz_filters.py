@@ -1,10 +1,11 @@
-"""Hypothesis fuzzing of the ``filters`` package's public API (issue 13, "Fuzzing and soak").
+"""Hypothesis fuzzing of the ``needle_gym.filters`` package's public API (issue 13, "Fuzzing and soak").
 
 Constructor arguments (``x0, P0, Q, R``, the model callables, the options of every preset of
-:func:`filters.make_filter`) and ``predict`` / ``update`` inputs of every shape, dtype (object, str, complex, bool),
+:func:`needle_gym.filters.make_filter`) and ``predict`` / ``update`` inputs of every shape, dtype (object, str, complex,
+bool),
 NaN/inf and 1e300 values, at batch sizes 1..5. The property (filters/errors.py, filters/validation.py): a call
 either raises ``ValueError`` / ``TypeError`` naming the argument, or one of the package's
-:class:`filters.FilterDivergedError` s naming the step, or it returns, and then every number the filter holds
+:class:`needle_gym.filters.FilterDivergedError` s naming the step, or it returns, and then every number the filter holds
 (``x``, ``P``) is finite, except rows marked in ``diverged`` with ``on_failure="mark"``, which keep their last
 finite estimate. A NaN in a measurement row means "no measurement for that row" (``x = x-``, ``P = P-``).
 """
@@ -18,8 +19,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import filters
-from filters import FilterDivergedError, make_filter
+from needle_gym import filters
+from needle_gym.filters import FilterDivergedError, make_filter
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

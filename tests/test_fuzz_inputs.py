@@ -119,7 +119,7 @@ def shipped_stem():
 @given(changes=st.dictionaries(st.sampled_from(list(RECORD_KEYS)), st.none(), min_size=1, max_size=2).flatmap(
     lambda keys: st.fixed_dictionaries({k: RECORD_KEYS[k] for k in keys})))
 def test_policy_records_are_refused_by_name_or_load(shipped_stem, tmp_path_factory, changes):
-    from controllers.policy import PolicyController
+    from needle_gym.controllers.policy import PolicyController
 
     d = tmp_path_factory.mktemp("p")
     stem = str(d / "p")

@@ -53,7 +53,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
 
 import needle_gym  # noqa: F401
-from needle_gym.vector_env import NeedleSteeringVectorEnv
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
 
 MODES = ["estimate", "measurement", "state"]
 

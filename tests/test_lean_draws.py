@@ -11,9 +11,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 
 import needle_gym
-from needle_gym.draws import BLOCK, STEP_NORMALS, STEP_UNIFORMS, BatchDraws
-from needle_gym.lean_draws import CHUNK, LeanBatchDraws
-from needle_gym.vector_env import NeedleSteeringVectorEnv
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
+from needle_gym.plant.draws import BLOCK, STEP_NORMALS, STEP_UNIFORMS, BatchDraws
+from needle_gym.plant.lean_draws import CHUNK, LeanBatchDraws
 
 
 def _pair(seeds):

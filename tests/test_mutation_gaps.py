@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from controllers import K_NOMINAL, BoundedFeedbackLinearization, SinusoidReference
-from controllers.references import evaluate_reference
+from needle_gym.controllers import K_NOMINAL, BoundedFeedbackLinearization, SinusoidReference
+from needle_gym.controllers.references import evaluate_reference
 from needle_gym.studies.consistency import ConsistencyRecorder, chi2_band, run_average
 
 
@@ -136,7 +136,7 @@ def test_a_step_without_any_run_is_left_out_of_the_summary():
 @pytest.mark.parametrize("kind", ["ukf", "ekf"])
 def test_a_down_weighted_frame_is_updated_with_the_vb_noise_over_its_weight(kind):
     """With Huber weights and VB noise together (the robust-ukf preset), the frame's innovation covariance is
-    ``P_zz + R_hat / w`` (filters.robust): P_zz of the linear model is H P- H^T, exact for both filters."""
+    ``P_zz + R_hat / w`` (needle_gym.filters.robust): P_zz of the linear model is H P- H^T, exact for both filters."""
     from test_filters_robust import build, linear_model
 
     F, H, Q, R, fx, hx = linear_model()
@@ -176,7 +176,7 @@ _SH_CASES = [(0.3, 0.05, 0.02, 0.1), (0.01, 0.05, 0.02, 0.1), (5.0, 0.05, 0.02, 
 def test_the_float_path_of_sage_husa_equals_the_array_path_and_the_formula(guard, case):
     """One filter with a scalar measurement runs sage_husa_update on Python floats: the same numbers as on
     (1, 1, 1) arrays, and both as written out (eqs. 38-41 with the guard and the clamp)."""
-    from filters.sage_husa import sage_husa_update
+    from needle_gym.filters.sage_husa import sage_husa_update
 
     resid, Pzz, R, d = case
     lo, hi = 2e-4, 2.0
@@ -192,7 +192,7 @@ def test_the_float_path_of_sage_husa_equals_the_array_path_and_the_formula(guard
 
 
 def test_sage_husa_refuses_an_unknown_guard_and_keeps_good_rows_beside_a_bad_one():
-    from filters.sage_husa import sage_husa_update
+    from needle_gym.filters.sage_husa import sage_husa_update
 
     with pytest.raises(ValueError, match="guard must be one of"):
         sage_husa_update(0.02, None, 0.1, 0.05, 0.1, guard="none", R_lo=1e-4, R_hi=1.0)
@@ -209,7 +209,7 @@ def test_sage_husa_refuses_an_unknown_guard_and_keeps_good_rows_beside_a_bad_one
 
 
 def test_fl_names_its_design_and_refuses_ragged_poles():
-    from controllers import FeedbackLinearization
+    from needle_gym.controllers import FeedbackLinearization
 
     with pytest.raises(ValueError, match="poles must be 3 numbers"):
         FeedbackLinearization(poles=[-0.1, [-0.2, -0.3]])
@@ -223,7 +223,7 @@ def test_fl_names_its_design_and_refuses_ragged_poles():
 
 
 def test_fl_compute_defaults_to_t_zero():
-    from controllers import FeedbackLinearization
+    from needle_gym.controllers import FeedbackLinearization
 
     ctrl = FeedbackLinearization(reference=SinusoidReference(amplitude=1.0, period=40.0))
     s = np.array([[-1.0, 0.05, 0.1]])

@@ -1,4 +1,5 @@
-"""Policies load without pickle (controllers.policy_data): every shipped policy's data-only copy acts bit for bit
+"""Policies load without pickle (needle_gym.controllers.policy_data): every shipped policy's data-only copy acts bit for
+bit
 as its SB3 .zip on 32 test seeds; the pickle formats need trusted=True; a crafted pickle runs nothing on the
 default load; records are checked on load; a record that names normalisation refuses to load without it."""
 
@@ -13,9 +14,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from controllers.policy import PolicyController  # noqa: E402
-from needle_gym.rl.evaluate import evaluate_controller  # noqa: E402
+from needle_gym.controllers.policy import PolicyController  # noqa: E402
 from needle_gym.rl.shipped import POLICIES_DIR  # noqa: E402
+from needle_gym.studies.evaluate import evaluate_controller  # noqa: E402
 from needle_gym.studies.rollout import rollout  # noqa: E402
 
 SHIPPED = sorted(os.path.splitext(p)[0] for p in glob.glob(os.path.join(POLICIES_DIR, "*.json")))

@@ -117,8 +117,8 @@ def test_eval_tracking_charges_terminations_like_the_closed_loop_evaluation():
     import numpy as np
 
     from needle_gym.rl.callbacks import EvalTracking
-    from needle_gym.rl.evaluate import evaluate_controller
-    from needle_gym.sb3_vec_env import make_sb3_vec_env
+    from needle_gym.rl.vec_env import make_sb3_vec_env
+    from needle_gym.studies.evaluate import evaluate_controller
 
     acts = np.array([1.0, 0.05, -1.0], np.float32)
 
@@ -182,8 +182,8 @@ def test_defaults_of_build_and_of_the_command_line_are_the_fields(tmp_path, monk
     import dataclasses
 
     from needle_gym.rl import config as config_module
-    from needle_gym.rl.cli import train_parser
     from needle_gym.rl.config import field_default
+    from needle_gym.rl.parsers import train_parser
 
     fields = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}
     names = ("n_envs", "n_timesteps", "eval_freq", "n_eval_envs", "checkpoint_freq", "policy", "seed",
@@ -203,8 +203,8 @@ def test_defaults_of_build_and_of_the_command_line_are_the_fields(tmp_path, monk
 
 
 def test_observation_choices_are_the_observation_modules():
-    from controllers.observation import OBS_MODES
-    from needle_gym.rl.cli import train_parser
+    from needle_gym.controllers.observation import OBS_MODES
+    from needle_gym.rl.parsers import train_parser
 
     obs = next(a for a in train_parser()._actions if a.dest == "obs")
     assert tuple(obs.choices) == OBS_MODES

@@ -55,7 +55,7 @@ def test_rollout_acts_like_the_training_env(rows, name):
     """The study's rollout with the adapter = the model acting in its own training env (NeedleSB3VecEnv with
     action repeat 10, history / stride, the filter's or the raw observations, the saved normalisation) on the
     same seeds."""
-    from needle_gym.sb3_vec_env import make_sb3_vec_env
+    from needle_gym.rl.vec_env import make_sb3_vec_env
 
     ctrl, filt, _ = rows[name]
     n = 4
@@ -111,8 +111,8 @@ def test_umax_policy_trained_on_the_estimate_beats_saturated_fl():
 def test_saved_statistics_are_read_once_for_every_reader():
     import pickle
 
-    from controllers.policy import PolicyController
-    from controllers.policy_file import policy_paths, read_normalization
+    from needle_gym.controllers.policy import PolicyController
+    from needle_gym.controllers.policy_file import policy_paths, read_normalization
 
     stem = os.path.join(POLICIES_DIR, "sac_measurement_paper-table3")
     with open(policy_paths(stem)[1], "rb") as f:
@@ -130,9 +130,9 @@ def test_a_file_without_obs_mode_acts_on_the_envs_default(tmp_path):
     import json
     import shutil
 
-    from controllers.policy import PolicyController
-    from controllers.policy_file import policy_paths
-    from needle_gym.env import NeedleSteeringEnv
+    from needle_gym.controllers.policy import PolicyController
+    from needle_gym.controllers.policy_file import policy_paths
+    from needle_gym.envs.single import NeedleSteeringEnv
     from needle_gym.rl.evaluate import evaluate_policy_vs_fl
 
     src = os.path.join(POLICIES_DIR, "sac_estimate_paper-table3")
@@ -157,7 +157,7 @@ def test_a_retrained_policy_is_another_study_cell():
     weights (retrained) or other normalisation statistics must not get the old policy's cached results."""
     import torch
 
-    from controllers.policy import PolicyController
+    from needle_gym.controllers.policy import PolicyController
     from needle_gym.studies.store import CellStore
 
     stem = os.path.join(POLICIES_DIR, "sac_state_paper-table3")

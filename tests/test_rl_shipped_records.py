@@ -19,11 +19,12 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from controllers.policy import PolicyController  # noqa: E402
-from controllers.policy_file import FORMAT  # noqa: E402
-from needle_gym.rl.evaluate import evaluate_controller, policy_env_kwargs  # noqa: E402
+from needle_gym.controllers.policy import PolicyController  # noqa: E402
+from needle_gym.controllers.policy_file import FORMAT  # noqa: E402
+from needle_gym.rl.evaluate import policy_env_kwargs  # noqa: E402
 from needle_gym.rl.shipped import POLICIES_DIR  # noqa: E402
 from needle_gym.seeds import TEST_SEEDS  # noqa: E402
+from needle_gym.studies.evaluate import evaluate_controller  # noqa: E402
 
 STEMS = sorted(os.path.splitext(p)[0] for p in glob.glob(os.path.join(POLICIES_DIR, "*.zip")))
 N_RUNS, Z = 32, 3.29
@@ -110,7 +111,7 @@ def test_the_upgrade_recovers_the_effective_config_and_refuses_a_wrong_one(tmp_p
     assert "provenance" in _record(LEGACY)
     import shutil
 
-    from controllers.policy_file import policy_paths
+    from needle_gym.controllers.policy_file import policy_paths
     from needle_gym.rl.records import downgrade_for_check, upgrade_record
 
     stem = LEGACY
@@ -156,7 +157,7 @@ def test_write_record_only_for_the_policys_own_setting_on_test_seeds(tmp_path, c
 def test_write_record_rewrites_the_evaluation_block_by_code(tmp_path, capsys):
     import shutil
 
-    from controllers.policy_file import policy_paths
+    from needle_gym.controllers.policy_file import policy_paths
     from needle_gym.rl.cli import evaluate_main
 
     src = os.path.join(POLICIES_DIR, "sac_state_paper-table3")

@@ -108,7 +108,7 @@ def _results(stdout: str) -> dict:
 def _check_sweep(res: dict, resumed=()) -> None:
     """Two finished trials (seeds 0, 1) with a policy file each whose selection is the trial's best score, and
     a leaderboard of one configuration whose mean and spread are those of the two scores."""
-    from controllers.policy_file import policy_paths, read_policy
+    from needle_gym.controllers.policy_file import policy_paths, read_policy
 
     trials = res["trials"]
     assert [t["status"] for t in trials] == ["done", "done"], [t["error"] for t in trials]

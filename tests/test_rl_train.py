@@ -10,12 +10,12 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from controllers import Controller  # noqa: E402
-from controllers.policy import PolicyController  # noqa: E402
+from needle_gym.controllers import Controller  # noqa: E402
+from needle_gym.controllers.policy import PolicyController  # noqa: E402
+from needle_gym.envs.vector import NeedleSteeringVectorEnv  # noqa: E402
 from needle_gym.rl.config import TrainConfig, load_hyperparams, parse_override, split_hyperparams  # noqa: E402
-from needle_gym.rl.evaluate import evaluate_controller  # noqa: E402
 from needle_gym.rl.train import latest_checkpoint, train  # noqa: E402
-from needle_gym.vector_env import NeedleSteeringVectorEnv  # noqa: E402
+from needle_gym.studies.evaluate import evaluate_controller  # noqa: E402
 
 
 @pytest.fixture(scope="module")

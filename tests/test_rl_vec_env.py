@@ -18,7 +18,8 @@ from stable_baselines3.common.env_checker import check_env  # noqa: E402
 from stable_baselines3.common.utils import check_for_correct_spaces  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecNormalize  # noqa: E402
 
-from needle_gym.sb3_vec_env import ActionRepeat, NeedleSB3VecEnv, make_sb3_vec_env, make_single_env  # noqa: E402
+from needle_gym.rl.env_wrappers import ActionRepeat, make_single_env  # noqa: E402
+from needle_gym.rl.vec_env import NeedleSB3VecEnv, make_sb3_vec_env  # noqa: E402
 
 
 def _single(**kw):
@@ -226,11 +227,12 @@ def test_sb3_checks_and_api():
 
 
 def test_observation_layout_names_what_the_env_observes():
-    """The one layout (controllers.observation) names the env's components in order: state mode observes the true
+    """The one layout (needle_gym.controllers.observation) names the env's components in order: state mode observes the
+    true
     state, then the reference, its rate and the last action; estimate mode the filter's x and the sd's."""
     import gymnasium as gym
 
-    from controllers.observation import observation_names
+    from needle_gym.controllers.observation import observation_names
 
     env = gym.make("NeedleSteering-v0", obs_mode="state")
     names = observation_names("state")
@@ -272,7 +274,7 @@ def test_history_mean_chain_equals_single_envs_and_averages_each_stride(referenc
 
 
 def test_stack_history_rule():
-    from controllers.history import history_window, stack_history
+    from needle_gym.controllers.history import history_window, stack_history
 
     buf = np.arange(2 * 6 * 1, dtype=np.float32).reshape(2, 6, 1)
     assert history_window(3, 2, "mean") == 6 and history_window(3, 2, "last") == 5
@@ -320,7 +322,7 @@ def test_geometric_history_chain_equals_single_envs(reference):
 
 def test_policy_adapter_history_stride_and_action_repeat():
     """PolicyController stacks the same strided frames and decides every action_repeat calls."""
-    from controllers.policy import PolicyController
+    from needle_gym.controllers.policy import PolicyController
 
     fake = _fake_model(15, 0.25)
 
@@ -345,7 +347,7 @@ def test_policy_adapter_history_stride_and_action_repeat():
 
 
 def test_policy_adapter_geometric_history():
-    from controllers.policy import PolicyController
+    from needle_gym.controllers.policy import PolicyController
 
     fake = _fake_model(10)
 
@@ -362,7 +364,7 @@ def test_policy_adapter_geometric_history():
 
 
 def test_history_ring_buffer_equals_a_shifted_window():
-    from controllers.history import HistoryBuffer
+    from needle_gym.controllers.history import HistoryBuffer
 
     rng = np.random.default_rng(0)
     ring, shifted = HistoryBuffer(3, 7, 2), np.zeros((3, 7, 2), np.float32)
@@ -385,7 +387,7 @@ def test_action_repeat_wrapper_follows_its_documented_convention_period_by_perio
     """VecActionRepeat against the plain adapter stepped by hand: the reward and sq_err of a decision are the
     float64 sums of its own periods (cast to float32 once), an env that ends inside the decision ends it there
     (its info is that period's) and plays a = 0 for the rest; the observation is the last period's."""
-    from needle_gym.rl.vec_wrappers import VecActionRepeat
+    from needle_gym.rl.vec_env import VecActionRepeat
 
     k = 10
     wrapped = VecActionRepeat(NeedleSB3VecEnv(3, obs_mode="state", max_time=20.0), k)
@@ -428,7 +430,7 @@ def test_history_wrapper_equals_the_single_env_twin(hist):
     """VecObservationHistory on the adapter = DummyVecEnv of single envs each in the Gymnasium twin
     ObservationHistory (an independent ring per env), across terminations and truncations, terminal frames
     included."""
-    from needle_gym.rl.vec_wrappers import VecActionRepeat
+    from needle_gym.rl.vec_env import VecActionRepeat
 
     ours = make_sb3_vec_env(3, action_repeat=4, obs_mode="state", max_time=2.0, **hist)
     ref = VecActionRepeat(DummyVecEnv([lambda: _single(obs_mode="state", max_time=2.0, **hist) for _ in range(3)]),

@@ -66,7 +66,7 @@ def test_the_yaml_env_kwargs_are_the_env_defaults_that_the_zoo_eval_env_gets():
 
     from rl_zoo3.exp_manager import ExperimentManager
 
-    from needle_gym.env_setup import DEFAULT_FILTER, ENV_KWARGS, _configure
+    from needle_gym.envs.settings import DEFAULT_FILTER, ENV_KWARGS, _configure
 
     src = inspect.getsource(ExperimentManager.__init__)
     assert "self.eval_env_kwargs: dict[str, Any] = eval_env_kwargs or self.env_kwargs" in src  # the zoo's rule

@@ -42,7 +42,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from stable_baselines3.common.vec_env.base_vec_env import tile_images
 
 import needle_gym  # noqa: F401  (registers the env)
-from needle_gym.sb3_vec_env import NeedleSB3VecEnv, make_sb3_vec_env
+from needle_gym.rl.vec_env import NeedleSB3VecEnv, make_sb3_vec_env
 
 N = 3
 KW = dict(scenario="wide-start", obs_mode="state", render_mode="rgb_array", max_time=0.5)  # 10 periods per episode

@@ -7,7 +7,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from needle_gym.scenarios import get_scenario
+from needle_gym.plant.scenarios import get_scenario
 from needle_gym.studies.estimation_study import oracle_rollout
 
 SCRIPTS = pathlib.Path(__file__).resolve().parents[1] / "scripts"

@@ -48,7 +48,7 @@ def test_config_refuses_eval_seeds_outside_selection():
 
 def _seeding_log(monkeypatch):
     """Record ``(env id, num_envs, seeds or None)`` of every seeding of a native env."""
-    from needle_gym.vector_env import NeedleSteeringVectorEnv
+    from needle_gym.envs.vector import NeedleSteeringVectorEnv
 
     log, orig = [], NeedleSteeringVectorEnv._seed
 

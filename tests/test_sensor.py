@@ -1,4 +1,4 @@
-"""needle_gym.sensor: the ultrasound sensor owns the measurement, its draws, and the filter's hx and R."""
+"""needle_gym.plant.ultrasound: the ultrasound sensor owns the measurement, its draws, and the filter's hx and R."""
 
 import math
 
@@ -8,10 +8,10 @@ import pytest
 from gymnasium.utils import seeding
 
 import needle_gym
-from needle_gym.backend import NUMPY, SCALAR
-from needle_gym.draws import BatchDraws, ScalarDraws, StepDraws
-from needle_gym.sensor import Ultrasound
-from needle_gym.vector_env import NeedleSteeringVectorEnv
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
+from needle_gym.plant.backend import NUMPY, SCALAR
+from needle_gym.plant.draws import BatchDraws, ScalarDraws, StepDraws
+from needle_gym.plant.ultrasound import Ultrasound
 
 EVERYTHING = Ultrasound(0.05, variance_deviation=0.3, breathing_amplitude=0.6, breathing_period=3.0,
                         outlier_prob=0.2, outlier_magnitude=2.0, dropout_prob=0.25, bias=0.4)

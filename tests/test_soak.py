@@ -39,8 +39,8 @@ def test_tiny_soaks_count_episodes_and_see_finite_numbers():
 
 
 def test_memory_breakdown_of_lean_draws_counts_the_chunk_and_the_states():
-    from needle_gym.draws import STEP_NORMALS, STEP_UNIFORMS
-    from needle_gym.lean_draws import CHUNK
+    from needle_gym.plant.draws import STEP_NORMALS, STEP_UNIFORMS
+    from needle_gym.plant.lean_draws import CHUNK
 
     mem = soak.memory_per_env(num_envs=64, obs_mode="state", steps=2, repeats=1, block_steps=CHUNK + 1,
                               lean_draws=True)

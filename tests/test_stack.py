@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import needle_gym
-from controllers import K_NOMINAL, BoundedFeedbackLinearization, FeedbackLinearization, to_normalized_action
-from needle_gym.estimation import START_SD_FLOOR, filter_prior
+from needle_gym.controllers import K_NOMINAL, BoundedFeedbackLinearization, FeedbackLinearization, to_normalized_action
+from needle_gym.estimation.estimator import START_SD_FLOOR, filter_prior
 from needle_gym.stack import load_gains, recommended, stack_controller
 
 _A = np.diag([1.0, 1.0], k=1)
@@ -100,7 +100,7 @@ def test_recommended_takes_the_gain_set_tuned_nearest_in_log_u_max():
 
 
 def test_the_stack_env_kwargs_build_the_single_env_the_vector_env_and_the_sb3_adapter():
-    from needle_gym.sb3_vec_env import make_sb3_vec_env
+    from needle_gym.rl.vec_env import make_sb3_vec_env
 
     env_kwargs, ctrl = recommended()
     env = gym.make("NeedleSteering-v0", scenario="curvature-unknown", max_time=2.0, **env_kwargs)
@@ -123,7 +123,7 @@ def test_the_stack_env_kwargs_build_the_single_env_the_vector_env_and_the_sb3_ad
 def test_the_loops_feed_the_stack_its_curvature_estimate():
     """rollout without curvature_feedback gives the stack k_hat because it says uses_curvature; a stack told
     nothing of it (the same gains, uses_curvature False) gets the nominal k and steers otherwise."""
-    from needle_gym.rl.evaluate import evaluate_controller
+    from needle_gym.studies.evaluate import evaluate_controller
     from needle_gym.studies.rollout import rollout
 
     env_kwargs, ctrl = recommended()

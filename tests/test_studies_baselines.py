@@ -4,9 +4,9 @@ import csv
 
 import pytest
 
-from controllers import OpenLoop
-from needle_gym.rl.evaluate import evaluate_controller
+from needle_gym.controllers import OpenLoop
 from needle_gym.studies.baselines import run_baselines
+from needle_gym.studies.evaluate import evaluate_controller
 from needle_gym.studies.settings import get_setting
 
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-import filters
-from controllers import FeedbackLinearization
+from needle_gym import filters
+from needle_gym.controllers import FeedbackLinearization
 from needle_gym.studies.consistency import (
     ConsistencyRecorder,
     chi2_band,
@@ -104,7 +104,7 @@ def test_summary_leaves_out_failed_runs_and_the_burn_in():
 
 def test_recorder_reads_the_env_filter_like_a_direct_computation():
     ro = rollout(FeedbackLinearization(), scenario="outliers-dropouts", n_runs=4, seed=0, filter="ukf", max_time=3.0)
-    from needle_gym.estimation import make_env_estimator
+    from needle_gym.estimation.estimator import make_env_estimator
 
     est = make_env_estimator("ukf", ro.config, 4)
     est.reset_rows(np.arange(4))

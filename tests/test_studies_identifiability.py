@@ -1,11 +1,11 @@
 """The Cramér-Rao bound of log k' along a trajectory (needle_gym.studies.identifiability): against the Fisher
-information built by brute force from the plant's own kinematics (eq. 6, needle_gym.dynamics.step_full),
+information built by brute force from the plant's own kinematics (eq. 6, needle_gym.plant.kinematics.step_full),
 replayed with the recorded inputs and differentiated by central differences."""
 
 import numpy as np
 import pytest
 
-from controllers import FeedbackLinearization
+from needle_gym.controllers import FeedbackLinearization
 from needle_gym.studies.identifiability import curvature_crb
 from needle_gym.studies.rollout import rollout
 from needle_gym.studies.sweeps import mismatch_scenario
@@ -16,7 +16,7 @@ def _replay_x(theta, u, dt):
     q = np.array([theta[0], 0.0, 0.0, 0.0, theta[1], theta[2]])
     k = float(np.exp(theta[3]))
     xs = [q[0]]
-    from needle_gym.dynamics import step_full
+    from needle_gym.plant.kinematics import step_full
 
     for uk in u:
         q = step_full(q, k, float(uk), dt)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import needle_gym  # noqa: F401
-from controllers import FeedbackLinearization
+from needle_gym.controllers import FeedbackLinearization
 from needle_gym.studies.closed_loop import closed_loop_cell
 from needle_gym.studies.estimation_study import estimation_cell, oracle_rollout
 from needle_gym.studies.rollout import filter_offline, rollout
@@ -55,7 +55,7 @@ def test_estimation_cell_metrics_match_a_direct_computation():
 
 
 def test_closed_loop_cell_counts_failures():
-    from controllers import OpenLoop
+    from needle_gym.controllers import OpenLoop
 
     s, ro = closed_loop_cell(OpenLoop(0.5), "nominal", None, 3, 0, max_time=10.0)
     assert s["failure_rate"] == 1.0 and s["terminated"] == 3  # spinning the bevel drives gamma past 80 deg
@@ -71,14 +71,13 @@ def test_closed_loop_cell_counts_failures():
 def test_a_run_whose_filter_failed_in_the_loop_counts_as_failed():
     """A filter row that fails is marked diverged and frozen: its estimate stays finite and the controller goes on
     with it. The study counts such a run as failed, as offline (MODEL.md O16), and leaves it out of the errors."""
-    import filters
 
     def breaks_past(limit):  # a user's filter whose measurement model is NaN for x > limit: its update fails there
         def factory(fx, hx, x0, P0, Q, R, **opts):
             def hx_bad(x):
                 z = hx(x)
                 return np.where(x[..., :1] > limit, np.nan, z)
-            return filters.make_filter("ukf", fx, hx_bad, x0, P0, Q, R, on_failure="mark", **opts)
+            return needle_gym.filters.make_filter("ukf", fx, hx_bad, x0, P0, Q, R, on_failure="mark", **opts)
         return factory
 
     kw = dict(max_time=20.0)
@@ -139,8 +138,8 @@ def test_rollout_records_nan_for_dropped_frames():
 def test_a_cut_episode_is_refused_and_a_short_one_is_scored_over_its_length():
     # rollout and evaluate_controller record one whole episode per run: max_episode_steps would autoreset and
     # splice a second episode into the record
-    from controllers import OpenLoop
-    from needle_gym.rl.evaluate import evaluate_controller
+    from needle_gym.controllers import OpenLoop
+    from needle_gym.studies.evaluate import evaluate_controller
 
     for run in (lambda **kw: rollout(OpenLoop(0.0), n_runs=2, **kw),
                 lambda **kw: evaluate_controller(OpenLoop(0.0), n_runs=2, **kw)):

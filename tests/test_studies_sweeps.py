@@ -7,9 +7,9 @@ import os
 import numpy as np
 import pytest
 
-from controllers import FeedbackLinearization
 from needle_gym import cli
-from needle_gym.scenarios import get_scenario
+from needle_gym.controllers import FeedbackLinearization
+from needle_gym.plant.scenarios import get_scenario
 from needle_gym.studies.closed_loop import closed_loop_cell
 from needle_gym.studies.estimation_study import estimation_cell, oracle_rollout
 from needle_gym.studies.sweeps import (

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from controllers import BoundedFeedbackLinearization, FeedbackLinearization
+from needle_gym.controllers import BoundedFeedbackLinearization, FeedbackLinearization
 from needle_gym.seeds import TEST_SEEDS, VALIDATION_SEEDS, check_disjoint
 from needle_gym.studies import tuning
 

@@ -20,8 +20,8 @@ from gymnasium.utils.env_match import check_environments_match
 from gymnasium.vector import AutoresetMode
 
 import needle_gym
-from needle_gym.uncertainty import ConstantOffset
-from needle_gym.vector_env import NeedleSteeringVectorEnv
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
+from needle_gym.plant.curvature import ConstantOffset
 
 ZERO2 = np.zeros((2, 1), np.float32)
 
@@ -74,7 +74,7 @@ def test_spec_survives_json_and_make(vector):
 
 
 def test_scenario_dicts_are_checked():
-    d = needle_gym.scenarios.scenario_to_dict(needle_gym.get_scenario("paper-table3"))
+    d = needle_gym.plant.scenarios.scenario_to_dict(needle_gym.get_scenario("paper-table3"))
     with pytest.raises(ValueError, match="unknown keys"):
         needle_gym.get_scenario({**d, "colour": 1})
     assert d["curvature"] == {"type": "ConstantOffset", "percent": 5.0}

@@ -11,7 +11,7 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import needle_gym
-from needle_gym.draws import BLOCK
+from needle_gym.plant.draws import BLOCK
 
 # every draw is used (outliers, dropped frames, per-step curvature); from x = beta = gamma = 0 with small actions the
 # needle stays near the target plane, so the episodes end by truncation at max_episode_steps, never earlier

@@ -8,7 +8,7 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import needle_gym
-from needle_gym.vector_env import NeedleSteeringVectorEnv
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
 
 
 def make_vec(n, **kw):
@@ -61,7 +61,7 @@ def test_same_step_autoreset_reports_final_observation():
     assert trunc.all()
     assert info["_final_obs"].all()
     assert info["final_obs"][0][2] != obs[0][2]  # final gamma moved from the start value
-    np.testing.assert_allclose(obs[:, :3], np.tile(needle_gym.scenarios.PAPER_START, (2, 1)), rtol=1e-6)
+    np.testing.assert_allclose(obs[:, :3], np.tile(needle_gym.plant.scenarios.PAPER_START, (2, 1)), rtol=1e-6)
 
 
 def test_vector_reproducible_bit_for_bit():

@@ -9,7 +9,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from .timing import median_rate, median_rates_in_turn
+from needle_gym.bench.timing import median_rate, median_rates_in_turn
 
 __all__ = ["median_rate", "single_env_rate", "vector_env_rate", "native_vs_sync_rows", "run"]
 
@@ -96,7 +96,7 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
         rows.append(dict(name="vector env, 1024 envs, obs_mode=estimate (asvd-ukf)", value=vest,
                          unit="env-steps/s", target=">= 500,000", ok=vest >= 5e5))
         # the recommended stack's env (robust-ukf with the curvature state and its options) against the ASVD-UKF's
-        from ..stack import recommended
+        from needle_gym.stack import recommended
 
         vrob = vector_env_rate(1024, nv // 3, repeats, **recommended()[0])
         rows.append(dict(name="vector env, 1024 envs, the recommended stack's env (robust-ukf + curvature state)",

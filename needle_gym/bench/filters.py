@@ -5,11 +5,11 @@
 * ``value``: median over ``repeats`` runs of the time per *filter-step* (one predict + update of one
   filter; for a batch, the batch-step time divided by ``B``), in microseconds. One filter (``B = 1``) runs as
   in an env: Python floats in, the sigma-point filters on the float kernel
-  :func:`needle_gym.filter_kernel.needle_float_kernel` (``single_kernel=``); one more row times the ASVD-UKF
+  :func:`needle_gym.estimation.float_kernel.needle_float_kernel` (``single_kernel=``); one more row times the ASVD-UKF
   at ``B = 1`` on the batched code alone (no kernel);
 * ``reference``: the same median for FilterPy's ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints`` with the
   paper's alpha = 1, beta = 1, kappa = 0), one filter, on the same model callables - FilterPy calls ``fx`` once
-  per sigma point on a ``(3,)`` state, which :func:`needle_gym.filter_model.needle_models` serves in Python
+  per sigma point on a ``(3,)`` state, which :func:`needle_gym.estimation.model.needle_models` serves in Python
   floats (the fastest form for one point);
 * ``ratio = value / reference`` and ``limit``: the largest acceptable ratio (issue 3: batch of one
   ASVD-UKF at least 2x faster than FilterPy, 10 000 filters: UKF <= 1/100, ASVD-UKF <= 1/50; ``None`` for
@@ -31,8 +31,8 @@ import time
 
 import numpy as np
 
-from ..filter_model import default_filter_setup, needle_models
-from .timing import median_run
+from needle_gym.bench.timing import median_run
+from needle_gym.estimation.model import default_filter_setup, needle_models
 
 __all__ = ["run", "main"]
 
@@ -70,10 +70,9 @@ def _time_filterpy(steps: int, repeats: int) -> float:
 
 def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, kernel: bool = False,
                estimate_curvature: bool = False) -> float:
-    import filters
-
-    from ..dynamics import K_NOMINAL
-    from ..filter_kernel import needle_float_kernel
+    from needle_gym import filters
+    from needle_gym.estimation.float_kernel import needle_float_kernel
+    from needle_gym.plant.kinematics import K_NOMINAL
 
     fx, hx = needle_models(estimate_curvature=estimate_curvature)
     d = default_filter_setup(estimate_curvature=estimate_curvature)

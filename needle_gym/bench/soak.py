@@ -131,7 +131,8 @@ def soak_vector(num_envs: int = 1024, n_episodes: int = 10**4, obs_mode: str = "
 
 def array_bytes(obj, prefix: str = "env", depth: int = 5, _seen=None) -> dict[str, int]:
     """Bytes of the NumPy arrays reachable from ``obj`` through attributes, dicts, lists and tuples of the
-    project's objects (``needle_gym``, ``filters``, ``controllers``), by path; a list of generators counts as
+    project's objects (``needle_gym``, ``needle_gym.filters``, ``needle_gym.controllers``), by path; a list of
+    generators counts as
     ``<path> (N x Generator)`` with the size of a new generator measured by tracemalloc."""
     seen = set() if _seen is None else _seen
     out: dict[str, int] = {}
@@ -189,7 +190,7 @@ def memory_per_env(num_envs: int, obs_mode: str = "estimate", steps: int = 10, r
       for all steps: the cost of a step when no env refills its draws and (so soon after the reset) none ends;
     * ``block_env_steps_per_s`` (if ``block_steps``): one run of ``block_steps`` steps right after those, a new
       random action each step: with the envs' episode ends, autoresets and draw refills (``BLOCK`` = 256 steps
-      holds one refill of every env; :class:`~needle_gym.lean_draws.LeanBatchDraws` refills every ``CHUNK``).
+      holds one refill of every env; :class:`~needle_gym.plant.lean_draws.LeanBatchDraws` refills every ``CHUNK``).
 
     ``lean_draws``: the vector env's keyword (``None``: its automatic choice)."""
     import gymnasium as gym

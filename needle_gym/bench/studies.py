@@ -40,8 +40,8 @@ def measure(n_runs: int, sweep_runs: int, tmp: str) -> dict:
     """Serial, then Ray (start-up timed apart); in THIS process: call it inside the namespace."""
     import ray
 
-    from ..studies.executor import RayExecutor
-    from ..studies.paper import run_paper_study
+    from needle_gym.studies.executor import RayExecutor
+    from needle_gym.studies.paper import run_paper_study
 
     def quiet(*a):
         return None

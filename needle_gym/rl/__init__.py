@@ -5,18 +5,18 @@
   same files) and overrides, checked.
 * :func:`needle_gym.rl.train.train` — train any SB3 algorithm in parts (setup, learn, save): ``VecNormalize``
   saved with the model, an ``EvalCallback`` on a separate env with fixed seeds (:mod:`needle_gym.rl.callbacks`),
-  checkpoints, ``resume``, TensorBoard; the policy written through :mod:`controllers.policy_file`.
-* :mod:`needle_gym.rl.vec_wrappers` — action repeat and observation history as SB3 ``VecEnvWrapper`` s on any
+  checkpoints, ``resume``, TensorBoard; the policy written through :mod:`needle_gym.controllers.policy_file`.
+* :mod:`needle_gym.rl.vec_env` — action repeat and observation history as SB3 ``VecEnvWrapper`` s on any
   VecEnv.
 * :mod:`needle_gym.rl.cli` — the ``train``, ``evaluate`` and ``sweep`` command lines (``train_main``,
   ``evaluate_main``, ``sweep_main``).
 * :func:`needle_gym.rl.sweep.run_sweep` — seeds and hyperparameter searches on Ray Tune from a YAML sweep file
   (:mod:`needle_gym.rl.sweep_spec`), each trial reporting its evaluation tracking RMSE with a policy checkpoint,
   a leaderboard over seeds, resume (``Tuner.restore``); Ray imported only there.
-* :func:`needle_gym.rl.evaluate.evaluate_controller` — closed-loop tracking RMSE of any controller (a
-  trained policy through :class:`controllers.policy.PolicyController`, feedback linearisation, ...) over N
+* :func:`needle_gym.studies.evaluate.evaluate_controller` — closed-loop tracking RMSE of any controller (a
+  trained policy through :class:`needle_gym.controllers.policy.PolicyController`, feedback linearisation, ...) over N
   seeded runs of the native vector env.
-* :mod:`needle_gym.rl.bench` — throughput of the SB3 adapter against ``make_vec_env`` + ``DummyVecEnv``.
+* :mod:`needle_gym.bench.sb3_vec_env` — throughput of the SB3 adapter against ``make_vec_env`` + ``DummyVecEnv``.
 
 Importing this package does not import torch or stable-baselines3; its modules do.
 """

@@ -4,13 +4,14 @@
   that adds up, over the first episode of every env after each ``reset()`` (``evaluate_policy`` with one
   episode per eval env), the squared tracking error ``sq_err`` and the ``periods`` it covers, and charges a
   terminated episode ``x_limit`` for every remaining period (the convention of
-  :func:`needle_gym.rl.evaluate.evaluate_controller`).
+  :func:`needle_gym.studies.evaluate.evaluate_controller`).
 * :class:`TrackingEvalCallback` — SB3's ``EvalCallback`` that re-seeds its env before every evaluation (the same
   episodes every time), reads the tracking RMSE from the eval env's :class:`EvalTracking`, logs it
   (``eval/tracking_rmse_mm``), writes a CSV row per evaluation and saves the policy with the lowest RMSE.
 * :class:`TrainStateCallback` — writes ``train_state.json`` (wall time so far, timesteps) every ``every`` calls,
   so a resumed run reports its whole wall time.
-* :class:`PolicyWriter` — writes a policy of the run through :func:`controllers.policy_file.write_policy` with
+* :class:`PolicyWriter` — writes a policy of the run through :func:`needle_gym.controllers.policy_file.write_policy`
+  with
   the run's effective settings (the :class:`~needle_gym.rl.config.TrainConfig`).
 """
 
@@ -25,9 +26,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from controllers.policy_file import git_commit, write_policy
-
-from .config import ENV_ID, TrainConfig
+from needle_gym.controllers.policy_file import git_commit, write_policy
+from needle_gym.rl.config import ENV_ID, TrainConfig
 
 __all__ = ["EvalTracking", "TrackingEvalCallback", "TrainStateCallback", "PolicyWriter", "find_wrapper"]
 
@@ -153,7 +153,7 @@ class TrainStateCallback(BaseCallback):
 
 
 class PolicyWriter:
-    """Saves the run's policies (:func:`controllers.policy_file.write_policy`): the effective settings
+    """Saves the run's policies (:func:`needle_gym.controllers.policy_file.write_policy`): the effective settings
     (``config``), the observation names of one frame, the git commit of the code at the run's start (read once
     here, so a commit made while the run trains is not recorded as its code) and a training block with the wall
     time since ``t0``."""

@@ -27,7 +27,7 @@ callback the trainer cannot apply. As in the zoo, ``policy_kwargs`` may also be 
 applies ``--hp KEY=VALUE`` overrides (keys of the trainer's view) and the command-line choices (observation,
 filter, history, action repeat, ``u_max``, scenario, timesteps, ...), and validates the result;
 ``needle_gym.rl.train.train(config)`` runs it and the saved policy's JSON records it
-(:mod:`controllers.policy_file`).
+(:mod:`needle_gym.controllers.policy_file`).
 """
 
 from __future__ import annotations
@@ -41,11 +41,10 @@ from dataclasses import dataclass, field
 
 import yaml
 
-from controllers.history import HISTORY_REDUCE, history_window
-from controllers.observation import OBS_MODES
-
-from ..seeds import SELECTION_SEEDS, check_disjoint, training_seed
-from .policy_kwargs import parse_policy_kwargs
+from needle_gym.controllers.history import HISTORY_REDUCE, history_window
+from needle_gym.controllers.observation import OBS_MODES
+from needle_gym.rl.policy_kwargs import parse_policy_kwargs
+from needle_gym.seeds import SELECTION_SEEDS, check_disjoint, training_seed
 
 __all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TRAINER_KEY", "ENV_WRAPPER", "REWARD_WRAPPER", "TrainConfig",
            "load_hyperparams", "zoo_file_data", "split_hyperparams", "parse_override", "env_settings", "history_for",

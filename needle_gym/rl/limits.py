@@ -10,7 +10,8 @@ paper's start is -3 mm) FL fed the true state reaches ``gamma = 80 deg`` after 3
 
 Three comparisons against FL at its DEFAULT gains (both controllers fed the same ASVD-UKF in the env, the same
 seeds). They show where untuned FL fails, not what RL is good for: tuned FL, the curvature-limit-aware
-:class:`controllers.BoundedFeedbackLinearization` and :class:`controllers.MPC` beat every shipped policy on every
+:class:`needle_gym.controllers.BoundedFeedbackLinearization` and :class:`needle_gym.controllers.MPC` beat every shipped
+policy on every
 setting but one, wide-start, where the shipped wide-start policy (one training seed of three; the three on
 average do not) beats the tuned FL (``needle-gym baselines``, :mod:`needle_gym.studies.baselines`; the README's
 "RL against the model-based baselines").
@@ -42,10 +43,9 @@ UMAX_POLICY = "sac_estimate_umax0.01_paper-table3"
 def _controllers(policy_stem: str, label: str = "RL (SAC) + asvd-ukf", also: tuple = ()) -> tuple[list, float]:
     """``([(name, controller), ...], u_max)``: FL at the policy's ``u_max``, the policy, then the policies ``also``
     (``(label, stem)`` pairs, which must share that ``u_max``), each loaded once."""
-    from controllers.policy import PolicyController
-
-    from .evaluate import fl_controller
-    from .shipped import shipped_path
+    from needle_gym.controllers.policy import PolicyController
+    from needle_gym.rl.shipped import shipped_path
+    from needle_gym.studies.evaluate import fl_controller
 
     pol = PolicyController.load(shipped_path(policy_stem), obs_mode="estimate")
     ctrls = [("FL + asvd-ukf", fl_controller(pol.u_max)), (label, pol)]
@@ -59,9 +59,9 @@ def _controllers(policy_stem: str, label: str = "RL (SAC) + asvd-ukf", also: tup
 
 
 def _evaluate(ctrls: list, u_max: float, scenario, n_runs: int, seed: int) -> list[dict]:
-    """:func:`~needle_gym.rl.evaluate.evaluate_controller` of each controller, all fed the env's ASVD-UKF, on the
+    """:func:`~needle_gym.studies.evaluate.evaluate_controller` of each controller, all fed the env's ASVD-UKF, on the
     same seeds."""
-    from .evaluate import evaluate_controller
+    from needle_gym.studies.evaluate import evaluate_controller
 
     rows = []
     for name, ctrl in ctrls:
@@ -80,9 +80,9 @@ def compare_start_states(n_runs: int = 1000, starts_mm=(-3.0, -4.0, -5.0, -6.0),
     only) on the ``wide-start`` scenario, then from each fixed start ``x0`` in
     ``starts_mm`` (the paper's angles; the scenario's start moved there, so the filter's prior mean is the true
     start, as on the paper's scenario), over ``n_runs`` seeds. Metrics of
-    :func:`~needle_gym.rl.evaluate.evaluate_controller`: a terminated run is charged ``x_limit`` = 15 mm for
+    :func:`~needle_gym.studies.evaluate.evaluate_controller`: a terminated run is charged ``x_limit`` = 15 mm for
     its remaining periods."""
-    from ..scenarios import get_scenario
+    from needle_gym.plant.scenarios import get_scenario
 
     wide = get_scenario("wide-start")
     cases = [("wide-start (x0 ~ N(-3, 1.5^2) mm)", wide)]
@@ -104,7 +104,7 @@ def compare_saturation(n_runs: int = 1000, seed: int = 0, policy_stem: str = UMA
 def compare_near_singularity(n_runs: int = 100, gammas_deg=(15.0, 60.0, 75.0), seed: int = 0,
                              policy_stem: str = "sac_estimate_paper-table3") -> list[dict]:
     """FL and the paper-table3 estimate policy from ``[-3 mm, 4 deg, gamma0]`` on paper-table3."""
-    from ..scenarios import get_scenario
+    from needle_gym.plant.scenarios import get_scenario
 
     base = get_scenario("paper-table3")
     ctrls, u_max = _controllers(policy_stem)

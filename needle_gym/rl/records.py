@@ -24,7 +24,7 @@ were recorded: its ``training.hyperparams`` is the YAML entry, not what ran) int
 * ``training.train_env_seeds``: how the old trainer seeded its envs (env i at ``seed + i``, test seeds);
 * ``evaluation``: written again by :func:`write_evaluation_record`.
 
-The acting settings (what :class:`~controllers.policy_file.PolicyFile` reads) are not changed.
+The acting settings (what :class:`~needle_gym.controllers.policy_file.PolicyFile` reads) are not changed.
 """
 
 from __future__ import annotations
@@ -37,9 +37,8 @@ import shlex
 import sys
 import tempfile
 
-from controllers.policy_file import FORMAT, PolicyFile, policy_paths, read_normalization, write_evaluation
-
-from ..seeds import TEST_SEEDS
+from needle_gym.controllers.policy_file import FORMAT, PolicyFile, policy_paths, read_normalization, write_evaluation
+from needle_gym.seeds import TEST_SEEDS
 
 __all__ = ["write_evaluation_record", "recover_config", "upgrade_record", "downgrade_for_check", "policies_table",
            "main"]
@@ -48,7 +47,7 @@ __all__ = ["write_evaluation_record", "recover_config", "upgrade_record", "downg
 def write_evaluation_record(path: str, *, n_runs: int = 1000) -> dict:
     """Evaluate the policy at ``path`` and FL on test seeds ``0 .. n_runs - 1`` in its own setting; write the
     ``evaluation`` block into its JSON; return the block."""
-    from .evaluate import evaluate_policy_vs_fl, evaluation_block
+    from needle_gym.rl.evaluate import evaluate_policy_vs_fl, evaluation_block
 
     if isinstance(n_runs, bool) or not isinstance(n_runs, int) or not 2 <= n_runs <= len(TEST_SEEDS):
         raise ValueError(f"n_runs must be an int in 2..{len(TEST_SEEDS)} (test seeds), got n_runs={n_runs!r}")
@@ -74,8 +73,8 @@ def recover_config(meta: dict) -> dict:
     ``TrainConfig.build`` (as training does)."""
     import yaml
 
-    from .cli import train_parser
-    from .config import ENV_ID, TrainConfig, parse_override, zoo_file_data
+    from needle_gym.rl.config import ENV_ID, TrainConfig, parse_override, zoo_file_data
+    from needle_gym.rl.parsers import train_parser
 
     tr = meta["training"]
     args = train_parser().parse_args(_recorded_argv(tr["command"]))
@@ -148,7 +147,7 @@ def _checks(meta: dict, cfg: dict, stem: str) -> dict:
 def upgrade_record(path: str, *, n_runs: int = 1000, evaluate: bool = True) -> dict:
     """Rewrite the ``needle-gym-policy/1`` JSON of the policy at ``path`` as ``needle-gym-policy/2`` (see the
     module docstring); with ``evaluate`` also write its evaluation block. Return the new JSON dict."""
-    from controllers.policy_file import _write_json
+    from needle_gym.controllers.policy_file import write_json
 
     stem = policy_paths(path)[0][: -len(".zip")]
     meta_path = policy_paths(path)[2]
@@ -176,7 +175,7 @@ def upgrade_record(path: str, *, n_runs: int = 1000, evaluate: bool = True) -> d
                  "learnt)"]))
     if PolicyFile.from_meta(new) != dataclasses.replace(before, format=FORMAT):
         raise ValueError(f"{meta_path}: the upgrade would change the acting settings")
-    _write_json(meta_path, new)
+    write_json(meta_path, new)
     if evaluate:
         write_evaluation_record(stem, n_runs=n_runs)
     with open(meta_path) as f:
@@ -186,7 +185,7 @@ def upgrade_record(path: str, *, n_runs: int = 1000, evaluate: bool = True) -> d
 def downgrade_for_check(meta: dict) -> dict:
     """The ``needle-gym-policy/1`` record an upgraded ``meta`` came from (its settings, training block and YAML
     entry; no config, commit or evaluation): :func:`upgrade_record` of it must give ``meta``'s config again."""
-    from controllers.policy_file import READABLE_FORMATS
+    from needle_gym.controllers.policy_file import READABLE_FORMATS
 
     prov = meta["provenance"]
     old = {k: v for k, v in meta.items() if k not in ("config", "git_commit", "provenance", "evaluation")}
@@ -206,7 +205,7 @@ def _observations(meta: dict) -> str:
 def _best_baseline(rows: list[dict], meta: dict) -> str:
     """The lowest-RMSE model-based row of the baselines table on the policy's own setting (its scenario, no
     fixed start, its u_max)."""
-    from ..studies.settings import SETTINGS
+    from needle_gym.studies.settings import SETTINGS
 
     kw = meta["env_kwargs"]
     own = [s.name for s in SETTINGS.values() if s.scenario_name == kw.get("scenario", "paper-table3")
@@ -227,8 +226,8 @@ def policies_table(policies_dir: str | None = None, baselines_csv: str | None = 
     import csv
     import glob
 
-    from ..env_setup import DEFAULT_FILTER
-    from .shipped import POLICIES_DIR
+    from needle_gym.envs.settings import DEFAULT_FILTER
+    from needle_gym.rl.shipped import POLICIES_DIR
 
     rows = []
     if baselines_csv:

@@ -87,8 +87,8 @@ def curves(runs: list[str], out: str, fl_rmse: float | None = None) -> dict:
 def ship(stem: str, dest: str, note: str = "") -> None:
     """Copy ``stem.{zip,vecnormalize.pkl,json,weights.npz}`` to ``dest.*`` (the record's ``network.file`` renamed
     with it) and write ``dest.md`` describing its training."""
-    from controllers.policy_data import network_path
-    from controllers.policy_file import policy_paths, read_policy
+    from needle_gym.controllers.policy_data import network_path
+    from needle_gym.controllers.policy_file import policy_paths, read_policy
 
     os.makedirs(os.path.dirname(os.path.abspath(dest)), exist_ok=True)
     rec = read_policy(stem)
@@ -118,7 +118,8 @@ def ship(stem: str, dest: str, note: str = "") -> None:
                      f"(seed {sel['eval_seed']}, disjoint from the 1,000 test seeds 0..999)")
     if note:
         lines += ["", note]
-    lines += ["", "Load: `controllers.policy.PolicyController.load(\"" + os.path.relpath(dest) + ".zip\")`.", ""]
+    lines += ["", "Load: `needle_gym.controllers.policy.PolicyController.load(\"" + os.path.relpath(dest) + ".zip\")`.",
+              ""]
     with open(dest + ".md", "w") as f:
         f.write("\n".join(lines))
 
@@ -134,11 +135,11 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
     selection RMSE is shipped to ``dest`` (if given, :func:`ship`) with a note giving every seed's figures and
     the mean and spread over seeds. Returns the table.
     """
-    from controllers.policy import PolicyController
-    from controllers.policy_file import write_evaluation
-
-    from ..seeds import SELECTION_SEEDS, TEST_SEEDS
-    from .evaluate import evaluate_controller, evaluation_block, fl_controller, fl_feed, policy_env_kwargs
+    from needle_gym.controllers.policy import PolicyController
+    from needle_gym.controllers.policy_file import write_evaluation
+    from needle_gym.rl.evaluate import evaluation_block, fl_feed, policy_env_kwargs
+    from needle_gym.seeds import SELECTION_SEEDS, TEST_SEEDS
+    from needle_gym.studies.evaluate import evaluate_controller, fl_controller
 
     s0, n_sel = SELECTION_RUNS
     n_sel = n_sel if n_select is None else int(n_select)

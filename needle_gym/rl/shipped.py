@@ -5,7 +5,8 @@
     run_closed_loop_study(extra_rows=closed_loop_rows())
 
 Each row is ``name: (controller, filter or None, env_kwargs)``. The controller is a
-:class:`controllers.policy.PolicyController`; the study's rollout calls ``controller.reset(n_runs)``, then once
+:class:`needle_gym.controllers.policy.PolicyController`; the study's rollout calls ``controller.reset(n_runs)``, then
+once
 per control period ``controller(states, t)`` with the row filter's estimate (or the true state when the filter is
 None), or ``controller.act(obs)`` for a measurement policy (``uses_observations``), and builds its env from
 ``controller.env_kwargs`` (``u_max`` and the like; never the scenario) merged with the row's ``env_kwargs``.
@@ -48,7 +49,7 @@ def baseline_rows(policies_dir: str | None = None) -> dict:
     """``{name: callable(setting) -> PolicyController or None}`` for
     :func:`~needle_gym.studies.baselines.run_baselines`: each policy of :data:`BASELINE_POLICIES` on the settings
     whose ``u_max`` it was trained with (None elsewhere: the row is left out there). Loads each model once."""
-    from controllers.policy import PolicyController
+    from needle_gym.controllers.policy import PolicyController
 
     loaded = {name: PolicyController.load(shipped_path(stem, policies_dir), obs_mode="estimate")
               for name, stem in BASELINE_POLICIES.items()}
@@ -56,8 +57,8 @@ def baseline_rows(policies_dir: str | None = None) -> dict:
 
 
 def shipped_path(stem: str, policies_dir: str | None = None) -> str:
-    """``policies/<stem>.zip`` (the model file, :func:`controllers.policy_file.policy_paths`)."""
-    from controllers.policy_file import policy_paths
+    """``policies/<stem>.zip`` (the model file, :func:`needle_gym.controllers.policy_file.policy_paths`)."""
+    from needle_gym.controllers.policy_file import policy_paths
 
     return policy_paths(os.path.join(policies_dir or POLICIES_DIR, stem))[0]
 
@@ -67,7 +68,7 @@ def closed_loop_rows(policies_dir: str | None = None) -> dict:
 
     Every policy of :data:`SHIPPED` marked required must be there (``ValueError`` otherwise; all are).
     """
-    from controllers.policy import PolicyController
+    from needle_gym.controllers.policy import PolicyController
 
     rows = {}
     for name, (stem, filt, required) in SHIPPED.items():

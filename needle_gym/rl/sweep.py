@@ -7,7 +7,7 @@ trainer's own parts (:func:`needle_gym.rl.train.setup`, :func:`~needle_gym.rl.tr
 live in :mod:`needle_gym.seeds`). At every evaluation of
 :class:`~needle_gym.rl.callbacks.TrackingEvalCallback` a trial calls ``tune.report`` with ``eval_rmse`` (the
 tracking RMSE on the selection seeds, mm), ``best_eval_rmse``, ``mean_reward``, ``timesteps`` and a Tune
-``Checkpoint`` holding the policy as it is then (model, VecNormalize, JSON: :mod:`controllers.policy_file`);
+``Checkpoint`` holding the policy as it is then (model, VecNormalize, JSON: :mod:`needle_gym.controllers.policy_file`);
 Tune keeps each trial's best one (``CheckpointConfig(num_to_keep=1)`` scored on the metric).
 
 What a sweep writes under ``<out>/<name>/`` (``out`` default ``results/rl/sweeps``)::
@@ -39,7 +39,7 @@ import tempfile
 
 import numpy as np
 
-from .sweep_spec import SweepSpec, load_sweep
+from needle_gym.rl.sweep_spec import SweepSpec, load_sweep
 
 __all__ = ["run_sweep", "trial_params", "leaderboard", "format_leaderboard", "DEFAULT_OUT"]
 
@@ -61,7 +61,7 @@ def _trainable(config: dict, *, spec_dict: dict, sweep_dir: str) -> None:
     """One trial (a Tune function trainable): train, reporting at every evaluation (module docstring)."""
     from ray import tune
 
-    from .train import latest_checkpoint, learn, save, setup
+    from needle_gym.rl.train import latest_checkpoint, learn, save, setup
 
     spec = load_sweep(spec_dict)
     params, seed = trial_params(spec, config)
@@ -127,7 +127,7 @@ def _param_space(spec: SweepSpec) -> dict:
 
 
 def _copy_policy(src_dir: str, stem: str) -> str:
-    from controllers.policy_file import policy_paths
+    from needle_gym.controllers.policy_file import policy_paths
 
     os.makedirs(os.path.dirname(stem), exist_ok=True)
     for a, b in zip(policy_paths(os.path.join(src_dir, "model")), policy_paths(stem)):

@@ -118,7 +118,7 @@ class SweepSpec:
     def train_config(self, params: dict, *, out: str, command: str = "needle-gym sweep"):
         """The :class:`~needle_gym.rl.config.TrainConfig` of one trial: ``base`` with the sampled ``params``
         (keys of ``space``) written in, run in the folder ``out``."""
-        from .config import TrainConfig
+        from needle_gym.rl.config import TrainConfig
 
         b = copy.deepcopy(self.base)
         hp, env_extra = b.pop("hp", None) or {}, b.pop("env_kwargs", None) or {}
@@ -137,7 +137,7 @@ def _algo_keys(algo: str) -> set:
     """Hyperparameter keys an algorithm takes: its constructor's arguments and the YAML's setup keys."""
     import stable_baselines3 as sb3
 
-    from .config import SETUP_KEYS
+    from needle_gym.rl.config import SETUP_KEYS
 
     cls = getattr(sb3, str(algo).upper(), None)
     if cls is None:

@@ -1,8 +1,9 @@
-"""Train an SB3 algorithm on ``NeedleSteering-v0`` through :class:`~needle_gym.sb3_vec_env.NeedleSB3VecEnv`.
+"""Train an SB3 algorithm on ``NeedleSteering-v0`` through
+:class:`~needle_gym.rl.vec_env.NeedleSB3VecEnv`.
 
 What one run writes under ``out`` (default ``results/rl/runs/<algo>-<obs>-<scenario>-s<seed>``)::
 
-    model.zip, model.vecnormalize.pkl, model.json     the final policy (load with controllers.policy)
+    model.zip, model.vecnormalize.pkl, model.json     the final policy (load with needle_gym.controllers.policy)
     best/model.{zip,vecnormalize.pkl,json}            the policy with the lowest eval tracking RMSE so far
     checkpoints/                                      CheckpointCallback (model, VecNormalize, replay buffer)
     eval_curve.csv, evaluations.npz                   every evaluation (EvalCallback on fixed seeds)
@@ -13,7 +14,7 @@ In parts, as rl-baselines3-zoo's ``ExperimentManager``: the settings are a
 :class:`~needle_gym.rl.config.TrainConfig` (``TrainConfig.build``: the YAML + overrides, checked); :func:`setup`
 builds the envs and the model (fresh, resumed or warm-started), :func:`learn` runs SB3's ``learn`` with the
 module-level callbacks of :mod:`needle_gym.rl.callbacks`, :func:`save` writes the final policy (through
-:mod:`controllers.policy_file`) and the summary; :func:`train` does all three::
+:mod:`needle_gym.controllers.policy_file`) and the summary; :func:`train` does all three::
 
     from needle_gym.rl.config import TrainConfig
     from needle_gym.rl.train import train
@@ -39,9 +40,8 @@ import re
 import time
 from dataclasses import dataclass
 
-from controllers.policy_file import policy_paths, read_normalization, read_policy
-
-from .config import TrainConfig
+from needle_gym.controllers.policy_file import policy_paths, read_normalization, read_policy
+from needle_gym.rl.config import TrainConfig
 
 __all__ = ["train", "setup", "learn", "save", "TrainingRun", "make_training_env", "latest_checkpoint"]
 
@@ -52,12 +52,12 @@ def make_training_env(config: TrainConfig, *, n_envs: int, seed: int | None, tra
     VecNormalize when ``config.normalize`` is None; :class:`~needle_gym.rl.wrappers.TrainingReward` when
     ``config.reward`` is set (VecMonitor sits inside it, so logged episode returns and the eval ``mean_reward``
     stay in the env's own reward); :class:`~needle_gym.rl.callbacks.EvalTracking` when ``track`` (the eval env).
-    The adapter chain: :func:`needle_gym.sb3_vec_env.make_sb3_vec_env` (action repeat, history)."""
+    The adapter chain: :func:`needle_gym.rl.vec_env.make_sb3_vec_env` (action repeat, history)."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from ..sb3_vec_env import make_sb3_vec_env
-    from .callbacks import EvalTracking
-    from .wrappers import TrainingReward
+    from needle_gym.rl.callbacks import EvalTracking
+    from needle_gym.rl.vec_env import make_sb3_vec_env
+    from needle_gym.rl.wrappers import TrainingReward
 
     venv = make_sb3_vec_env(n_envs, action_repeat=config.action_repeat, history=config.history,
                             history_stride=config.history_stride, history_reduce=config.history_reduce,
@@ -152,7 +152,7 @@ def setup(config: TrainConfig) -> TrainingRun:
     import torch
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from .callbacks import PolicyWriter
+    from needle_gym.rl.callbacks import PolicyWriter
 
     if not isinstance(config, TrainConfig):
         raise TypeError(f"train/setup take a TrainConfig (TrainConfig.build(...)), got {type(config).__name__}")
@@ -204,7 +204,7 @@ def learn(run: TrainingRun, *, on_evaluation=None):
     :class:`~needle_gym.rl.callbacks.TrackingEvalCallback` (its ``rows`` and ``best_rmse``)."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
-    from .callbacks import TrackingEvalCallback, TrainStateCallback
+    from needle_gym.rl.callbacks import TrackingEvalCallback, TrainStateCallback
 
     c, model = run.config, run.model
     every = max(c.checkpoint_freq // c.n_envs, 1)

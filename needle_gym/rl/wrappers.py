@@ -3,8 +3,8 @@ them as ``env_wrapper`` / ``vec_env_wrapper`` entries; the project's trainer bui
 adapter, :func:`needle_gym.rl.train.make_training_env`).
 
 * :func:`repeat_and_history` — the zoo's ``env_wrapper``: a single env's decisions (action repeat) and
-  observation history (the single-env twins :class:`~needle_gym.sb3_vec_env.ActionRepeat` and
-  :class:`~needle_gym.sb3_vec_env.ObservationHistory`), put *inside* the zoo's ``Monitor``.
+  observation history (the single-env twins :class:`~needle_gym.rl.env_wrappers.ActionRepeat` and
+  :class:`~needle_gym.rl.env_wrappers.ObservationHistory`), put *inside* the zoo's ``Monitor``.
 * :class:`TrainingReward` — the zoo's ``vec_env_wrapper``: training-only reward shaping (the env's own reward is
   untouched; evaluation uses the env's reward).
 
@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from .config import history_for
+from needle_gym.rl.config import history_for
 
 __all__ = ["TrainingReward", "repeat_and_history"]
 
@@ -51,7 +51,8 @@ class TrainingReward(VecEnvWrapper):
 def repeat_and_history(env, action_repeat: int = 1, history: int | None = None, measurement_history: int = 10,
                        history_stride: int = 1, history_reduce: str = "last"):
     """``ActionRepeat(ObservationHistory(env, h, history_stride, history_reduce), action_repeat)`` (each only
-    where it does something, as :func:`~needle_gym.sb3_vec_env.make_single_env`), with ``h`` by the rule of
+    where it does something, as :func:`~needle_gym.rl.env_wrappers.make_single_env`), with ``h`` by the rule
+    of
     :func:`~needle_gym.rl.config.history_for` from the env's ``obs_mode`` (``measurement_history`` frames of raw
     measurements, else ``history`` or 1).
 
@@ -64,10 +65,9 @@ def repeat_and_history(env, action_repeat: int = 1, history: int | None = None, 
     """
     from stable_baselines3.common.monitor import Monitor
 
-    from controllers.history import history_window
-
-    from ..sb3_vec_env import ActionRepeat, ObservationHistory
-    from .vec_wrappers import check_int
+    from needle_gym.controllers.history import history_window
+    from needle_gym.rl.env_wrappers import ActionRepeat, ObservationHistory
+    from needle_gym.rl.vec_env.base import check_int
 
     action_repeat = check_int("action_repeat", action_repeat)
     monitor = env if isinstance(env, Monitor) else None

@@ -4,7 +4,7 @@ Rows per setting (:mod:`needle_gym.studies.settings`): the recommended stack (:f
 own filter and one gain set for every setting, at the setting's ``u_max``), FL at its default gains (triple pole
 -0.1), the tuned FL and the tuned curvature-limit-aware FL (:func:`~needle_gym.studies.tuning.tuned_controller`,
 tuned on validation seeds only), then any ``extra_rows`` (``{name: callable(setting) -> controller}``, e.g. MPC or
-policies). Every row runs :func:`~needle_gym.rl.evaluate.evaluate_controller` on test seeds ``seed .. seed +
+policies). Every row runs :func:`~needle_gym.studies.evaluate.evaluate_controller` on test seeds ``seed .. seed +
 n_runs - 1`` (default 0..999), fed the setting's estimate (the env's ASVD-UKF; the stack its own), so every row of
 a setting sees the same runs; an extra row's callable may return None for a setting it does not apply to (the
 shipped policies of another ``u_max``).
@@ -19,10 +19,10 @@ import json
 import os
 import time
 
-from ..seeds import TEST_SEEDS
-from .rows import STACK_ROW
-from .settings import FILTER, get_setting, list_settings
-from .store import CellStore, atomic_write, markdown_table, provenance, write_csv
+from needle_gym.seeds import TEST_SEEDS
+from needle_gym.studies.rows import STACK_ROW
+from needle_gym.studies.settings import FILTER, get_setting, list_settings
+from needle_gym.studies.store import CellStore, atomic_write, markdown_table, provenance, write_csv
 
 __all__ = ["ROW_RUNS", "builtin_rows", "run_baselines"]
 
@@ -36,9 +36,9 @@ ROW_RUNS = {"MPC": 200}
 def builtin_rows() -> dict:
     """``{name: callable(setting) -> controller or (controller, env_kwargs)}``: the recommended stack (with its
     own filter: env kwargs over the setting's), default FL, tuned FL, tuned bounded FL, MPC."""
-    from ..rl.evaluate import fl_controller
-    from .mpc_eval import mpc_for_setting
-    from .tuning import tuned_controller
+    from needle_gym.studies.evaluate import fl_controller
+    from needle_gym.studies.mpc_eval import mpc_for_setting
+    from needle_gym.studies.tuning import tuned_controller
 
     return {
         STACK_ROW: _stack,
@@ -51,14 +51,14 @@ def builtin_rows() -> dict:
 
 def _stack(setting):
     """The recommended stack on ``setting``: its controller and its own filter (not the setting's)."""
-    from ..stack import recommended
+    from needle_gym.stack import recommended
 
     env_kwargs, ctrl = recommended(setting.u_max)
     return ctrl, env_kwargs
 
 
 def _evaluate(ctrl, setting, n_runs, seed, env=None):
-    from ..rl.evaluate import evaluate_controller
+    from needle_gym.studies.evaluate import evaluate_controller
 
     return evaluate_controller(ctrl, n_runs=n_runs, seed=seed, **{**setting.env(), **(env or {})})
 

@@ -16,14 +16,14 @@ import time
 
 import numpy as np
 
-from .consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE, consistency_summary
-from .executor import Cell, CellsFailed, Executor, Job, JobFailed, resolve_executor, run_cells
-from .figures import consistency_figure, path_3d_figure, tracking_vs_depth_figure
-from .metrics import per_run_errors, settling_time, summarize_runs
-from .rollout import rollout
-from .rows import STACK_ROW, stack_row
-from .rows import Row as _Row
-from .store import CellStore, atomic_write, markdown_table, write_csv
+from needle_gym.studies.consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE, consistency_summary
+from needle_gym.studies.executor import Cell, CellsFailed, Executor, Job, JobFailed, resolve_executor, run_cells
+from needle_gym.studies.figures import consistency_figure, path_3d_figure, tracking_vs_depth_figure
+from needle_gym.studies.metrics import per_run_errors, settling_time, summarize_runs
+from needle_gym.studies.rollout import rollout
+from needle_gym.studies.rows import STACK_ROW, stack_row
+from needle_gym.studies.rows import Row as _Row
+from needle_gym.studies.store import CellStore, atomic_write, markdown_table, write_csv
 
 __all__ = ["SCENARIOS", "FILTER_ROWS", "TUNED_ROWS", "CURVATURE_ROWS", "curvature_rows", "run_closed_loop_study",
            "closed_loop_cell"]
@@ -80,9 +80,8 @@ def closed_loop_cell(controller, scenario, filt, n_runs, seed, progress=False, *
 
 def curvature_rows() -> dict:
     """``{name: Row}`` of the certainty-equivalence rows the study adds."""
-    import filters
-
-    from .rows import Row
+    from needle_gym import filters
+    from needle_gym.studies.rows import Row
 
     return {f"{f} +k' + CE-FL": Row(f"{f} +k' + CE-FL", f, estimate_curvature=True, curvature_feedback=True)
             for f in CURVATURE_ROWS if f in filters.list_filters()}
@@ -91,7 +90,7 @@ def curvature_rows() -> dict:
 def _row_def(row, scenario=None) -> tuple:
     """A :class:`~needle_gym.studies.rows.Row` as ``(controller, filter, rollout kwargs)`` on ``scenario`` (the
     tuned rows take that scenario's gains); tuples pass."""
-    from .rows import Row
+    from needle_gym.studies.rows import Row
 
     if not isinstance(row, Row):
         return row
@@ -151,7 +150,7 @@ def run_closed_loop_study(out_dir: str = "results/closed_loop", *, n_runs: int =
 
 def _closed_loop_study(out_dir, n_runs, seed, scenarios, extra_rows, resume, progress, figures, max_time, ex,
                        log) -> dict:
-    from controllers import FeedbackLinearization
+    from needle_gym.controllers import FeedbackLinearization
 
     t0 = time.perf_counter()
     store = CellStore(out_dir, resume=resume)

@@ -134,14 +134,14 @@ class ConsistencyRecorder:
                 self._nis[k] = mahalanobis(y, S)
 
     def record_estimator(self, k: int, state: np.ndarray, curvature: np.ndarray, estimator) -> None:
-        """Step ``k`` of an :class:`~needle_gym.estimation.EnvEstimator`: its filter's full state ``x``, ``P``
+        """Step ``k`` of an :class:`~needle_gym.estimation.estimator.EnvEstimator`: its filter's full state ``x``, ``P``
         (with a curvature state all 4 dof, not the reduced view) and ``diagnostics.y``/``.S`` of the last update,
         against the plant's ``state (B, 3)`` and true ``curvature (B,)``."""
         f = estimator.filter
         x, P = f.x, f.P
         d = getattr(f, "diagnostics", None)
         y, S = (d.y, d.S) if d is not None else (None, None)
-        nis = getattr(d, "nis", None)  # the predictive NIS (filters.base.Diagnostics), where the filter has it
+        nis = getattr(d, "nis", None)  # the predictive NIS (filters' Diagnostics), where the filter has it
         self.record(k, filter_truth(state, curvature, x.shape[1]), x, P, y, S, nis)
 
 

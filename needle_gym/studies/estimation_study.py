@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .consistency import ConsistencyRecorder, consistency_summary
-from .metrics import per_run_errors, summarize_runs
-from .rollout import Rollout, filter_offline, rollout
+from needle_gym.studies.consistency import ConsistencyRecorder, consistency_summary
+from needle_gym.studies.metrics import per_run_errors, summarize_runs
+from needle_gym.studies.rollout import Rollout, filter_offline, rollout
 
 __all__ = ["oracle_rollout", "estimation_cell"]
 
@@ -21,7 +21,7 @@ def oracle_rollout(scenario, n_runs: int, seed: int, progress: bool = False, dri
                    **env_kwargs) -> Rollout:
     """The scenario under true-state feedback linearisation (default gains; ``drive="open-loop"``: u = 0),
     ``n_runs`` seeds from ``seed``."""
-    from controllers import FeedbackLinearization, OpenLoop
+    from needle_gym.controllers import FeedbackLinearization, OpenLoop
 
     if drive not in ("fl", "open-loop"):
         raise ValueError(f"drive must be 'fl' or 'open-loop', got drive={drive!r}")

@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 
-from .store import atomic_write
+from needle_gym.studies.store import atomic_write
 
 __all__ = ["estimate_figure", "error_figure", "states_figure", "tracking_vs_depth_figure", "path_3d_figure",
            "consistency_figure"]
@@ -105,7 +105,7 @@ def consistency_figure(path, t, nees: dict, title: str) -> str:
     """The N-run average NEES against time, ``nees = {name: (per-run NEES (N, T+1), dof n)}``, each with its
     chi-square 95 % band (:func:`~needle_gym.studies.consistency.chi2_band`, dashed) and the consistent
     value n (dotted)."""
-    from .consistency import BURN_IN, chi2_band, run_average
+    from needle_gym.studies.consistency import BURN_IN, chi2_band, run_average
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4))

@@ -1,7 +1,7 @@
 """How well the curvature CAN be known along a given trajectory: the Cramér-Rao bound of ``log k'`` (MODEL.md
 §3.1, O17).
 
-The reduced needle model with the curvature as a state (:func:`needle_gym.filter_model.needle_models`,
+The reduced needle model with the curvature as a state (:func:`needle_gym.estimation.model.needle_models`,
 ``estimate_curvature=True``) is deterministic when the curvature is constant and the plant has no process noise
 (the ``curvature-unknown`` and ``k'/k`` scenarios). The frames of one run are then ``y_k = x_k(theta) + v_k``,
 ``theta = [x_0, beta_0, gamma_0, log k']``, ``v_k ~ N(0, R)``, with the inputs ``u_k`` the run applied. With the
@@ -16,7 +16,8 @@ trajectory): the variance that an efficient estimate reaches. It bounds an estim
 averaged over the prior: for one true value near the prior's mean an estimate that leans on the prior can do
 better. Its recursion is that of the extended Kalman filter run with
 ``Q = 0`` on the noiseless frames from the true ``theta`` (the estimate then stays on the true trajectory, where
-the Jacobians are taken), so :func:`curvature_crb` is :class:`filters.ExtendedKalmanFilter` doing exactly that,
+the Jacobians are taken), so :func:`curvature_crb` is :class:`needle_gym.filters.ExtendedKalmanFilter` doing exactly
+that,
 with its central-difference Jacobians. The inputs are taken as given (the bound conditional on the recorded
 ``u``): a controller that turns the needle more makes ``k'`` easier to know, which is the point of computing the
 bound per trajectory.
@@ -34,14 +35,14 @@ def curvature_crb(ro, *, P0: np.ndarray | None = None, variance: float | None = 
     the rollout ``ro`` (:class:`~needle_gym.studies.rollout.Rollout` of a scenario with a constant true curvature
     per run): the true start ``ro.state[:, 0]`` and curvature ``ro.curvature[:, 0]``, the applied ``ro.u``, the
     prior ``P0 (4, 4)`` of ``[x, beta, gamma, log k']`` (default: the env filter's,
-    :func:`needle_gym.estimation.filter_prior`) and the measurement variance ``variance`` (default: the one the
+    :func:`needle_gym.estimation.estimator.filter_prior`) and the measurement variance ``variance`` (default: the one
+    the
     filter is told). Entry ``[:, 0]`` is the prior's sd. Runs that ended early (left the safe region) are NaN
     from their end on; a curvature that varies within a run raises ``ValueError`` (the bound here is for a
     constant one)."""
-    from filters import ExtendedKalmanFilter
-
-    from ..estimation import filter_prior
-    from ..filter_model import needle_models
+    from needle_gym.estimation.estimator import filter_prior
+    from needle_gym.estimation.model import needle_models
+    from needle_gym.filters import ExtendedKalmanFilter
 
     R, T1 = ro.measurement.shape
     k_true = np.asarray(ro.curvature, dtype=np.float64)

@@ -1,6 +1,7 @@
 """MPC on the comparison settings: evaluation beside default FL, tuning on validation seeds, solver timing.
 
-* :func:`evaluate_mpc` runs :class:`controllers.MPC` (fed the env's ASVD-UKF estimate, ``u_max`` of the setting)
+* :func:`evaluate_mpc` runs :class:`needle_gym.controllers.MPC` (fed the env's ASVD-UKF estimate, ``u_max`` of the
+  setting)
   and default FL on the same seeds of each setting (:mod:`needle_gym.studies.settings`), timing each.
 * :func:`tune_mpc` scores candidate weights on validation seeds (:data:`needle_gym.seeds.VALIDATION`) only.
 * :func:`time_solvers` times one solve of python-control's ``control.optimal.solve_ocp`` and of the MPC's
@@ -15,25 +16,25 @@ import numpy as np
 
 __all__ = ["SETTING_TUNING", "mpc_for_setting", "evaluate_mpc", "tune_mpc", "time_solvers"]
 
-#: Per-setting departures from ``controllers.MPC_DEFAULTS``, chosen with :func:`tune_mpc` on validation seeds
+#: Per-setting departures from ``needle_gym.controllers.MPC_DEFAULTS``, chosen with :func:`tune_mpc` on validation seeds
 #: 5000..5029 (30 runs): at u_max = 0.01 rad/s gamma turns at most 0.3 rad in the default 30 s horizon; of the
 #: default, 30 moves of 2 s and 60 moves of 1 s (both a 60 s horizon), the last had the lowest validation RMSE.
 SETTING_TUNING = {"u_max = 0.01": dict(n_moves=60)}
 
 
 def mpc_for_setting(setting_name: str, u_max: float | None = None):
-    """``controllers.MPC`` with :data:`SETTING_TUNING` of ``setting_name`` (a comparison setting) at ``u_max``
+    """``needle_gym.controllers.MPC`` with :data:`SETTING_TUNING` of ``setting_name`` (a comparison setting) at
+    ``u_max``
     (default: the setting's)."""
-    from controllers import MPC
-
-    from .settings import get_setting
+    from needle_gym.controllers import MPC
+    from needle_gym.studies.settings import get_setting
 
     st = get_setting(setting_name)
     return MPC(u_max=st.u_max if u_max is None else u_max, **SETTING_TUNING.get(st.name, {}))
 
 
 def _settings(settings):
-    from .settings import SETTINGS, get_setting
+    from needle_gym.studies.settings import SETTINGS, get_setting
 
     if settings is None:
         return list(SETTINGS.values())
@@ -48,7 +49,7 @@ def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bo
     ``tuning[setting name]`` (``tuning="validated"``: :data:`SETTING_TUNING`; default None: none). ``filter``:
     the env's filter preset instead of the settings' (:data:`~needle_gym.studies.settings.FILTER`), e.g.
     ``"robust-ukf"`` to tell an estimate's failure from the controller's."""
-    import filters
+    from needle_gym import filters
 
     if filter is not None and filter not in filters.list_filters():
         raise ValueError(f"filter must be None or one of {filters.list_filters()}, got filter={filter!r}")
@@ -56,9 +57,8 @@ def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bo
         if tuning != "validated":
             raise ValueError(f"tuning must be None, 'validated' or a dict per setting name, got tuning={tuning!r}")
         tuning = SETTING_TUNING
-    from controllers import MPC
-
-    from ..rl.evaluate import evaluate_controller, fl_controller
+    from needle_gym.controllers import MPC
+    from needle_gym.studies.evaluate import evaluate_controller, fl_controller
 
     out = {}
     for st in _settings(settings):
@@ -79,7 +79,7 @@ def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bo
 
 def tune_mpc(candidates: dict, settings=None, n_runs: int = 50, seed: int | None = None) -> dict:
     """Score each ``{label: mpc_kwargs}`` on validation seeds (default: the first of the validation range)."""
-    from ..seeds import VALIDATION_SEEDS
+    from needle_gym.seeds import VALIDATION_SEEDS
 
     seed = VALIDATION_SEEDS.start if seed is None else seed
     if seed not in VALIDATION_SEEDS or seed + n_runs - 1 not in VALIDATION_SEEDS:
@@ -95,7 +95,7 @@ def time_solvers(x0=(-3.0, 0.0698131700797732, 0.2617993877991494), rows: int = 
     import control
     import control.optimal as opt
 
-    from controllers import MPC
+    from needle_gym.controllers import MPC
 
     mpc = MPC()
     k, umax, gmax = mpc.curvature, mpc.u_max, mpc.gamma_max

@@ -12,11 +12,11 @@ import json
 import os
 import time
 
-from .consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE
-from .estimation_study import estimation_cell, oracle_rollout
-from .executor import Cell, CellsFailed, Executor, Job, JobFailed, resolve_executor, run_cells
-from .figures import error_figure, estimate_figure, states_figure
-from .store import CellStore, atomic_write, markdown_table, write_csv
+from needle_gym.studies.consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, CONSISTENCY_NOTE
+from needle_gym.studies.estimation_study import estimation_cell, oracle_rollout
+from needle_gym.studies.executor import Cell, CellsFailed, Executor, Job, JobFailed, resolve_executor, run_cells
+from needle_gym.studies.figures import error_figure, estimate_figure, states_figure
+from needle_gym.studies.store import CellStore, atomic_write, markdown_table, write_csv
 
 __all__ = ["TABLES", "SENSITIVITY", "FIGURE_ESTIMATES", "run_paper_study"]
 
@@ -71,8 +71,8 @@ LITERAL_RHO = {"spread": "literal", "rho": 1.22}
 
 
 def _scenario_variant(name: str, change):
-    from .. import uncertainty
-    from ..scenarios import get_scenario
+    from needle_gym.plant import curvature as uncertainty
+    from needle_gym.plant.scenarios import get_scenario
 
     sc = get_scenario(name)
     if not change or "curvature" not in change:

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import PlantConfig
-from ..estimation import make_env_estimator
-from ..vector_env import NeedleSteeringVectorEnv
-from .consistency import ConsistencyRecorder
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
+from needle_gym.estimation.estimator import make_env_estimator
+from needle_gym.plant.step import PlantConfig
+from needle_gym.studies.consistency import ConsistencyRecorder
 
 __all__ = ["Rollout", "rollout", "filter_offline", "curvature_invalid", "refuse_episode_cut"]
 

@@ -11,7 +11,7 @@ __all__ = ["CONTROLLERS", "Row", "STACK_ROW", "stack_row"]
 #: controller kinds of a :class:`Row`: ``"fl"`` is feedback linearisation at its default gains; ``"tuned-fl"`` and
 #: ``"bounded-fl"`` the tuned FL and the tuned curvature-limit-aware FL of :mod:`needle_gym.studies.tuning`, with
 #: the gains of the comparison setting that is the row's scenario, else paper-table3's
-#: (:func:`~needle_gym.studies.tuning.setting_for_scenario`); ``"mpc"`` :class:`controllers.MPC` with that
+#: (:func:`~needle_gym.studies.tuning.setting_for_scenario`); ``"mpc"`` :class:`needle_gym.controllers.MPC` with that
 #: setting's validated departures (:func:`~needle_gym.studies.mpc_eval.mpc_for_setting`); ``"recommended"`` the
 #: controller of :func:`needle_gym.recommended` (one gain set for every scenario), see :func:`stack_row`.
 CONTROLLERS = ("fl", "tuned-fl", "bounded-fl", "mpc", "recommended")
@@ -25,8 +25,8 @@ class Row:
 
     Attributes:
         name: the label in the tables.
-        filter: a preset of :func:`filters.list_filters`, or None (the controller gets the true state).
-        filter_options: options of the env's filter (:mod:`needle_gym.estimation`) as ``(key, value)`` pairs
+        filter: a preset of :func:`needle_gym.filters.list_filters`, or None (the controller gets the true state).
+        filter_options: options of the env's filter (:mod:`needle_gym.estimation.estimator`) as ``(key, value)`` pairs
             (a dict is accepted and frozen).
         estimate_curvature: the filter estimates k' (the augmented model).
         controller: one of :data:`CONTROLLERS`.
@@ -43,7 +43,7 @@ class Row:
     curvature_feedback: bool = False
 
     def __post_init__(self):
-        import filters
+        from needle_gym import filters
 
         if isinstance(self.filter_options, dict):
             object.__setattr__(self, "filter_options", tuple(sorted(self.filter_options.items())))
@@ -64,18 +64,18 @@ class Row:
     def make_controller(self, scenario=None, u_max: float | None = None):
         """The row's controller; the tuned kinds take the gains tuned for ``scenario`` (a name or a Scenario);
         ``"recommended"`` the stack's for ``u_max`` (default the env's default), the same for every scenario."""
-        from controllers import DEFAULT_U_MAX, FeedbackLinearization
+        from needle_gym.controllers import DEFAULT_U_MAX, FeedbackLinearization
 
         if self.controller == "fl":
             return FeedbackLinearization()
         if self.controller == "recommended":
-            from ..stack import recommended
+            from needle_gym.stack import recommended
 
             return recommended(DEFAULT_U_MAX if u_max is None else u_max)[1]
-        from .tuning import setting_for_scenario, tuned_controller
+        from needle_gym.studies.tuning import setting_for_scenario, tuned_controller
 
         if self.controller == "mpc":
-            from .mpc_eval import mpc_for_setting
+            from needle_gym.studies.mpc_eval import mpc_for_setting
 
             return mpc_for_setting(setting_for_scenario(scenario))
         kind = "fl" if self.controller == "tuned-fl" else "bounded"
@@ -108,9 +108,8 @@ class Row:
 def stack_row(u_max: float | None = None) -> Row:
     """The recommended stack (:func:`needle_gym.recommended`) as a :class:`Row` named :data:`STACK_ROW`: its filter
     and filter options, the curvature state, its controller fed ``k_hat``."""
-    from controllers import DEFAULT_U_MAX
-
-    from ..stack import recommended
+    from needle_gym.controllers import DEFAULT_U_MAX
+    from needle_gym.stack import recommended
 
     kw = recommended(DEFAULT_U_MAX if u_max is None else u_max)[0]
     return Row(STACK_ROW, kw["filter"], filter_options=kw["filter_options"], estimate_curvature=True,

@@ -9,8 +9,8 @@ import os
 
 import numpy as np
 
-from ..seeds import TEST_SEEDS, VALIDATION_SEEDS
-from .store import atomic_write, markdown_table, provenance
+from needle_gym.seeds import TEST_SEEDS, VALIDATION_SEEDS
+from needle_gym.studies.store import atomic_write, markdown_table, provenance
 
 __all__ = ["parse_seeded_args", "write_report"]
 

@@ -17,7 +17,7 @@ FILTER = "asvd-ukf"
 
 @dataclass(frozen=True)
 class Setting:
-    """A comparison setting: ``scenario()`` the :class:`~needle_gym.scenarios.Scenario`, ``env_kwargs`` the rest
+    """A comparison setting: ``scenario()`` the :class:`~needle_gym.plant.scenarios.Scenario`, ``env_kwargs`` the rest
     (e.g. ``u_max``) of the env's keyword arguments."""
 
     name: str
@@ -26,7 +26,7 @@ class Setting:
     env_kwargs: dict = field(default_factory=dict)
 
     def scenario(self):
-        from ..scenarios import get_scenario
+        from needle_gym.plant.scenarios import get_scenario
 
         sc = get_scenario(self.scenario_name)
         if self.x0 is None:
@@ -36,7 +36,7 @@ class Setting:
 
     @property
     def u_max(self) -> float:
-        from controllers import DEFAULT_U_MAX
+        from needle_gym.controllers import DEFAULT_U_MAX
 
         return float(self.env_kwargs.get("u_max", DEFAULT_U_MAX))
 

@@ -28,11 +28,11 @@ import math
 import os
 import time
 
-from ..seeds import TEST_SEEDS
-from .executor import Cell, Job, resolve_executor, run_cells
-from .rows import STACK_ROW
-from .stack_tuning import RMSE_FACTOR
-from .store import CellStore, as_number, atomic_write, markdown_table, provenance, write_csv
+from needle_gym.seeds import TEST_SEEDS
+from needle_gym.studies.executor import Cell, Job, resolve_executor, run_cells
+from needle_gym.studies.rows import STACK_ROW
+from needle_gym.studies.stack_tuning import RMSE_FACTOR
+from needle_gym.studies.store import CellStore, as_number, atomic_write, markdown_table, provenance, write_csv
 
 __all__ = ["run_stack_table", "stack_cell", "best_sweep_row", "best_baseline_row", "TUNED_BASELINES"]
 
@@ -47,9 +47,9 @@ def stack_cell(name: str, n_runs: int, seed: int, max_time=None) -> dict:
     """The stack on the cell ``name`` of :func:`~needle_gym.studies.stack_tuning.stack_cells`."""
     from dataclasses import replace
 
-    from ..stack import load_gains
-    from .consistency import chi2_band
-    from .stack_tuning import evaluate_candidate, stack_cells
+    from needle_gym.stack import load_gains
+    from needle_gym.studies.consistency import chi2_band
+    from needle_gym.studies.stack_tuning import evaluate_candidate, stack_cells
 
     cell = next(c for c in stack_cells() if c.name == name)
     if max_time is not None:
@@ -103,7 +103,7 @@ def run_stack_table(out_dir: str = "results/stack", *, n_runs: int = 1000, seed:
                     resume: bool = True, progress: bool = False, max_time: float | None = None,
                     executor=None, ray_address: str | None = None, log=print) -> dict:
     """The table of the module docstring into ``out_dir``; returns ``{"rows", "markdown", "seconds"}``."""
-    from .stack_tuning import stack_cells
+    from needle_gym.studies.stack_tuning import stack_cells
 
     if isinstance(n_runs, bool) or not isinstance(n_runs, int) or n_runs < 2:
         raise ValueError(f"n_runs must be an int >= 2, got n_runs={n_runs!r}")
@@ -111,7 +111,7 @@ def run_stack_table(out_dir: str = "results/stack", *, n_runs: int = 1000, seed:
         raise ValueError(f"the stack's table runs on test seeds {TEST_SEEDS.start}..{TEST_SEEDS.stop - 1}, got seeds "
                          f"{seed}..{seed + n_runs - 1}")
     t0 = time.perf_counter()
-    from ..stack import RECORD
+    from needle_gym.stack import RECORD
 
     with open(RECORD) as f:
         record = f.read()

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..stack import RECORD, stack_controller, stack_env_kwargs
-from .store import atomic_write, markdown_table
+from needle_gym.stack import RECORD, stack_controller, stack_env_kwargs
+from needle_gym.studies.store import atomic_write, markdown_table
 
 __all__ = ["StackCell", "STACK_CELLS", "GRID", "REFINE", "stack_cells", "evaluate_candidate", "objective", "choose",
            "run_stack_tuning", "TABLE"]
@@ -70,16 +70,16 @@ class StackCell:
             return self.scenario
         kind, arg = self.scenario
         if kind == "ratio":
-            from .sweeps import mismatch_scenario
+            from needle_gym.studies.sweeps import mismatch_scenario
 
             return mismatch_scenario(arg)
-        from .settings import get_setting
+        from needle_gym.studies.settings import get_setting
 
         return get_setting(arg).scenario()
 
 
 def stack_cells() -> list[StackCell]:
-    from .sweeps import RATIOS
+    from needle_gym.studies.sweeps import RATIOS
 
     cells = [StackCell("nominal", "nominal", TARGET_PAPER),
              StackCell("paper-table3", "paper-table3", TARGET_PAPER, setting="paper-table3")]
@@ -110,8 +110,8 @@ def evaluate_candidate(gains: dict, cell: StackCell, n_runs: int, seed: int, fil
     """The stack with ``gains`` on ``cell``: the sweep's loop metrics (final error over the last 10 s, failures,
     k_hat within 5 % at 60 s, NEES) and the pooled RMSE; ``filter_options`` added to the stack's (e.g. another
     ``log_kappa_q``: ``scripts/stack_nees_tradeoff.py``)."""
-    from .closed_loop import closed_loop_cell
-    from .sweeps import loop_metrics
+    from needle_gym.studies.closed_loop import closed_loop_cell
+    from needle_gym.studies.sweeps import loop_metrics
 
     u_max = cell.env_kwargs.get("u_max", 0.5)
     kw = stack_env_kwargs(gains["Q_scale"], u_max)
@@ -128,7 +128,7 @@ def evaluate_candidate(gains: dict, cell: StackCell, n_runs: int, seed: int, fil
 
 def _references() -> dict:
     """Validation RMSE (mm) of the best tuned model-based controller per baseline setting (tuned FL or bounded FL)."""
-    from .tuning import load_record
+    from needle_gym.studies.tuning import load_record
 
     rec = load_record()["settings"]
     return {n: min(e["fl"]["rmse_mm"], e["bounded"]["rmse_mm"]) for n, e in rec.items()}
@@ -198,8 +198,8 @@ def run_stack_tuning(n_runs: int = 100, refine_runs: int = 300, *, u_max: float 
     """The search of the module docstring at ``u_max`` (a key of :data:`U_MAX_GRIDS`); writes its gain set into
     ``record`` (the other sets are kept) and rewrites ``table``; returns the record. ``max_time`` (s) shortens the
     episodes (smoke runs; the record says so)."""
-    from .store import git_commit
-    from .tuning import validation_seeds
+    from needle_gym.studies.store import git_commit
+    from needle_gym.studies.tuning import validation_seeds
 
     if u_max not in U_MAX_GRIDS:
         raise ValueError(f"u_max must be one of {list(U_MAX_GRIDS)} (the gain sets tuned), got u_max={u_max!r}")

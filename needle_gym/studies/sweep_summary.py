@@ -15,9 +15,9 @@ import json
 import math
 import os
 
-from .rows import STACK_ROW
-from .store import as_number, atomic_write, provenance
-from .sweeps import BFL, CONSISTENT_BFL, ORACLE, RECOMMENDED
+from needle_gym.studies.rows import STACK_ROW
+from needle_gym.studies.store import as_number, atomic_write, provenance
+from needle_gym.studies.sweeps import BFL, CONSISTENT_BFL, ORACLE, RECOMMENDED
 
 __all__ = ["SITUATIONS", "summary_table", "read_sweep", "write_summary"]
 

@@ -30,12 +30,12 @@ import time
 
 import numpy as np
 
-from .closed_loop import closed_loop_cell
-from .consistency import CONSISTENCY_KEYS, CONSISTENCY_NOTE
-from .estimation_study import estimation_cell, oracle_rollout
-from .executor import Cell, Executor, Job, resolve_executor, run_cells
-from .rows import CONTROLLERS, STACK_ROW, Row, stack_row
-from .store import CellStore, atomic_write, markdown_table, write_csv
+from needle_gym.studies.closed_loop import closed_loop_cell
+from needle_gym.studies.consistency import CONSISTENCY_KEYS, CONSISTENCY_NOTE
+from needle_gym.studies.estimation_study import estimation_cell, oracle_rollout
+from needle_gym.studies.executor import Cell, Executor, Job, resolve_executor, run_cells
+from needle_gym.studies.rows import CONTROLLERS, STACK_ROW, Row, stack_row
+from needle_gym.studies.store import CellStore, atomic_write, markdown_table, write_csv
 
 __all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE",
            "ORACLE_CE", "ORACLE_BFL", "BFL", "CONSISTENT", "CONSISTENT_BFL", "CONSISTENT_OPTIONS",
@@ -72,8 +72,8 @@ _SETTINGS_VERSION = 4
 def mismatch_scenario(ratio: float, base: str = "paper-table3"):
     """``base`` with the true curvature ``k' = ratio * k`` at every step (the filter and the controller are
     still told k): ``uncertainty.Scaled(ratio)``."""
-    from .. import uncertainty
-    from ..scenarios import get_scenario
+    from needle_gym.plant import curvature as uncertainty
+    from needle_gym.plant.scenarios import get_scenario
 
     r = float(ratio)
     if not (math.isfinite(r) and r > 0):
@@ -103,7 +103,7 @@ def loop_rows(filter_names, curvature: bool = True) -> list[Row]:
     the certainty-equivalence FL (``CE-FL``), and the recommended filter (:data:`RECOMMENDED`, if among
     ``filter_names``) estimating k' with the certainty-equivalence
     curvature-limit-aware FL, with the default Q and with :data:`CONSISTENT`'s (``CE-BFL``:
-    :class:`controllers.BoundedFeedbackLinearization` with the gains tuned for the row's scenario,
+    :class:`needle_gym.controllers.BoundedFeedbackLinearization` with the gains tuned for the row's scenario,
     :func:`~needle_gym.studies.tuning.setting_for_scenario`), which separates the filter's failures from FL's own
     at its curvature limit."""
     rows = [Row(ORACLE), Row(ORACLE_CE, curvature_feedback=True),
@@ -224,7 +224,7 @@ def loop_cell(row: Row, scenario, n_runs: int, seed: int, progress: bool = False
 
 
 def _variants(ratios, scenarios, base):
-    from ..scenarios import list_scenarios
+    from needle_gym.plant.scenarios import list_scenarios
 
     missing = [s for s in scenarios if s not in list_scenarios()]
     if missing:
@@ -239,7 +239,7 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
                         budget: float | None = None, executor: Executor | None = None,
                         ray_address: str | None = None, log=print) -> dict:
     """The sweep into ``out_dir``: ``sweep_offline.md/.csv`` and ``sweep_loop.md/.csv`` (one row per variant
-    and row), ``run.json``. ``filter_names``: default every preset of :func:`filters.list_filters`.
+    and row), ``run.json``. ``filter_names``: default every preset of :func:`needle_gym.filters.list_filters`.
     ``scenarios``: named scenarios (every row); ``all_scenarios``: also :func:`recommended_loop_rows` in the
     loop on every other scenario of :func:`needle_gym.list_scenarios` (when the recommended filter is among
     ``filter_names``). The cells run in the order of :func:`_priority` (the recommended filter's first); with
@@ -247,9 +247,8 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
     tables hold the cells computed (cells already in the store are never cut). The cells run on ``executor``
     (:mod:`~needle_gym.studies.executor`; default in this process) or, with ``ray_address``, as Ray tasks on
     that cluster; the results are the same bit for bit."""
-    import filters
-
-    from ..scenarios import list_scenarios
+    from needle_gym import filters
+    from needle_gym.plant.scenarios import list_scenarios
 
     t0 = time.perf_counter()
     names = list(filters.list_filters() if filter_names is None else filter_names)

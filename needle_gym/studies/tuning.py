@@ -1,19 +1,19 @@
 """Tuning of feedback linearisation's gains per comparison setting, on validation seeds only (``needle-gym tune``).
 
-Objective: the pooled tracking RMSE (mm) of :func:`~needle_gym.rl.evaluate.evaluate_controller` (a terminated run
+Objective: the pooled tracking RMSE (mm) of :func:`~needle_gym.studies.evaluate.evaluate_controller` (a terminated run
 is charged ``x_limit`` for its remaining periods) over the first ``n_runs`` of
 :data:`~needle_gym.seeds.VALIDATION_SEEDS` (5000..), every controller fed the setting's estimate (the env's
 ASVD-UKF, :mod:`needle_gym.studies.settings`). The same seeds for every candidate (common random numbers), so
 the objective is a deterministic function of the gains. No test seed is ever evaluated here (checked before
 each evaluation, :func:`validation_seeds`).
 
-Families searched per setting (gains of the outer loop on eq. 14, :func:`controllers.outer_loop_gain`):
+Families searched per setting (gains of the outer loop on eq. 14, :func:`needle_gym.controllers.outer_loop_gain`):
 
 * ``triple_pole``: ``(p, p, p)``, ``p`` in :data:`POLE_BOUNDS` (``control.acker``): a log grid, then
   ``scipy.optimize.minimize_scalar`` (bounded) between the grid neighbours of the best point;
 * ``distinct_poles``: three real poles (``control.place``), Nelder-Mead (scipy) on ``log|p_i|`` from the
   triple-pole optimum spread by x0.8 / x1.25, at most :data:`NM_MAXFEV` evaluations;
-* ``bounded``: :class:`controllers.BoundedFeedbackLinearization` with a triple pole: ``rho`` on
+* ``bounded``: :class:`needle_gym.controllers.BoundedFeedbackLinearization` with a triple pole: ``rho`` on
   :data:`RHO_GRID` at the tuned triple pole, then the pole by the bounded 1-D search at the best ``rho``.
 
 The tuned FL (``kind="fl"``) is the better of the two FL families on the objective. The record
@@ -30,10 +30,10 @@ import time
 
 import numpy as np
 
-from ..rl.evaluate import evaluate_controller
-from ..seeds import TEST_SEEDS, VALIDATION_SEEDS, check_disjoint
-from .settings import FILTER, get_setting, list_settings
-from .store import atomic_write, git_commit, markdown_table
+from needle_gym.seeds import TEST_SEEDS, VALIDATION_SEEDS, check_disjoint
+from needle_gym.studies.evaluate import evaluate_controller
+from needle_gym.studies.settings import FILTER, get_setting, list_settings
+from needle_gym.studies.store import atomic_write, git_commit, markdown_table
 
 __all__ = ["RECORD", "TABLE", "POLE_BOUNDS", "RHO_GRID", "validation_seeds", "search_pole", "search_poles",
            "tune_setting", "run_tuning", "load_record", "tuned_controller", "setting_for_scenario",
@@ -119,7 +119,7 @@ def search_poles(f, start, maxfev: int = NM_MAXFEV) -> dict:
 
 def tune_setting(name: str, n_runs: int = 200, log=print) -> dict:
     """Tune every family on the setting ``name``; the record entry of that setting."""
-    from controllers import BoundedFeedbackLinearization, FeedbackLinearization
+    from needle_gym.controllers import BoundedFeedbackLinearization, FeedbackLinearization
 
     setting = get_setting(name)
     t0 = time.perf_counter()
@@ -218,7 +218,7 @@ def tuned_table(rec: dict) -> str:
 def setting_for_scenario(scenario) -> str:
     """The comparison setting whose tuned gains a study row on ``scenario`` (a name, a Scenario or None) uses:
     the setting that is that scenario unchanged (paper-table3, wide-start, outliers-dropouts), else paper-table3."""
-    from .settings import SETTINGS
+    from needle_gym.studies.settings import SETTINGS
 
     name = getattr(scenario, "name", scenario)
     s = SETTINGS.get(name)
@@ -228,8 +228,9 @@ def setting_for_scenario(scenario) -> str:
 
 def tuned_controller(setting_name: str, kind: str = "fl", record: str = RECORD):
     """The controller tuned for ``setting_name`` (``kind`` ``"fl"``: the tuned FL; ``"bounded"``: the tuned
-    :class:`~controllers.BoundedFeedbackLinearization`), saturated at the setting's ``u_max``, from the record."""
-    from controllers import BoundedFeedbackLinearization, FeedbackLinearization
+    :class:`~needle_gym.controllers.BoundedFeedbackLinearization`), saturated at the setting's ``u_max``, from the
+    record."""
+    from needle_gym.controllers import BoundedFeedbackLinearization, FeedbackLinearization
 
     if kind not in ("fl", "bounded"):
         raise ValueError(f"kind must be 'fl' or 'bounded', got kind={kind!r}")

@@ -8,24 +8,24 @@ import math
 
 import numpy as np
 
-from controllers.references import make_reference
-
-from .core import PlantConfig
-from .estimation import make_env_estimator
-from .inputs import real_setting
-from .observations import check_obs_mode, observation_names, observation_space
-from .scenarios import scenario_from_arg
+from needle_gym.controllers.references import make_reference
+from needle_gym.envs.spaces import check_obs_mode, observation_names, observation_space
+from needle_gym.estimation.estimator import make_env_estimator
+from needle_gym.plant.checks import real_setting
+from needle_gym.plant.scenarios import scenario_from_arg
+from needle_gym.plant.step import PlantConfig
 
 __all__ = ["configure_env", "ENV_KWARGS", "DEFAULT_FILTER"]
 
-#: the in-env filter of ``obs_mode="estimate"`` when ``filter=`` is not given (a preset of ``filters.list_filters()``)
+#: the in-env filter of ``obs_mode="estimate"`` when ``filter=`` is not given (a preset of
+# ``needle_gym.filters.list_filters()``)
 DEFAULT_FILTER = "asvd-ukf"
 #: the filter settings, which only ``obs_mode="estimate"`` uses (given with another mode: ValueError)
 _ESTIMATE_ONLY = ("filter", "filter_options", "include_cov")
 
 
 def configure_env(env, batch_size: int, **settings):
-    """Check the env's keyword arguments (see :class:`~needle_gym.env.NeedleSteeringEnv`, section Arguments) and
+    """Check the env's keyword arguments (see :class:`~needle_gym.envs.single.NeedleSteeringEnv`, section Arguments) and
     set ``config, scenario, obs_mode, include_cov, estimate_curvature, reference, render_mode, u_max,
     observation_names`` and the in-env filter ``estimator`` (for ``batch_size`` envs) on ``env``; return the
     single observation space.

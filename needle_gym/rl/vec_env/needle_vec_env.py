@@ -6,12 +6,12 @@ resets an env as soon as its episode ends and returns the new episode's first ob
 ``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]`` set when the episode was cut by the
 time limit; ``seed(s)`` seeds env i with ``s + i`` at the next ``reset()`` (the same draws as a single env reset
 with seed ``s + i``); ``set_options({"start_state": ...})`` passes reset options. Rewards are the native env's
-float64 (SB3's buffers store them as float32; :class:`~needle_gym.rl.vec_wrappers.VecActionRepeat` sums them
+float64 (SB3's buffers store them as float32; :class:`~needle_gym.rl.vec_env.VecActionRepeat` sums them
 in float64 first).
 
 Action repeat and observation history are SB3 ``VecEnvWrapper`` s that wrap this adapter or any other VecEnv
-(:mod:`needle_gym.rl.vec_wrappers`: :class:`~needle_gym.rl.vec_wrappers.VecActionRepeat`,
-:class:`~needle_gym.rl.vec_wrappers.VecObservationHistory`, their conventions there, including an episode that
+(:mod:`needle_gym.rl.vec_env`: :class:`~needle_gym.rl.vec_env.VecActionRepeat`,
+:class:`~needle_gym.rl.vec_env.VecObservationHistory`, their conventions there, including an episode that
 ends inside a held action); :func:`make_sb3_vec_env` composes adapter and wrappers with the keywords
 ``action_repeat``, ``history``, ``history_stride`` and ``history_reduce`` (all default off, so the defaults equal
 ``DummyVecEnv``):
@@ -28,7 +28,7 @@ ends inside a held action); :func:`make_sb3_vec_env` composes adapter and wrappe
 * ``history_reduce="mean"`` (with a stride s > 1): each frame is instead the mean of its s periods' observations
   (a window of h s periods; the noise of raw measurements averaged rather than skipped); ``"geometric"``: means
   over blocks of s, 2 s, 4 s, ... periods towards the past (a window of s (2^h - 1) periods); see
-  :mod:`controllers.history`. Default ``"last"``.
+  :mod:`needle_gym.controllers.history`. Default ``"last"``.
 
 ``infos[i]`` holds ``t`` (s), ``state`` (true [x, beta, gamma]), ``x_ref``, ``sq_err`` ((x - x_ref)^2 of the
 period, mm^2; summed over a decision by ``VecActionRepeat``, which adds ``periods``, how many periods the sum
@@ -36,7 +36,7 @@ covers), in estimate mode ``estimate``, and with ``estimate_curvature=True`` ``c
 ``curvature_estimate_sd`` (floats, 1/mm); the full batched info of the native env is in
 :attr:`NeedleSB3VecEnv.last_info`.
 
->>> from needle_gym.sb3_vec_env import make_sb3_vec_env
+>>> from needle_gym.rl.vec_env import make_sb3_vec_env
 >>> venv = make_sb3_vec_env(4, obs_mode="state", action_repeat=10, history=2)
 >>> venv.seed(0)
 [0, 1, 2, 3]
@@ -49,21 +49,15 @@ from __future__ import annotations
 import warnings
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from controllers.history import HistoryBuffer, check_history_reduce, history_window
+from needle_gym.envs.inputs import parse_actions, parse_seed, reset_options
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
+from needle_gym.rl.vec_env.base import check_int
 
-from .inputs import parse_actions, parse_seed, reset_options
-from .rl.vec_wrappers import VecActionRepeat, VecObservationHistory, check_int, stacked_space
-from .vector_env import NeedleSteeringVectorEnv
-
-__all__ = ["NeedleSB3VecEnv", "make_sb3_vec_env", "ActionRepeat", "ObservationHistory", "make_single_env",
-           "stacked_space"]
-
-_check_int = check_int
+__all__ = ["NeedleSB3VecEnv"]
 
 
 #: attributes fixed when the batch is built: ``set_attr`` of one is a ``ValueError`` naming the constructor
@@ -81,7 +75,7 @@ class NeedleSB3VecEnv(VecEnv):
     Arguments: ``num_envs``; ``info_keys`` (which of the native env's per-env info arrays to copy into each
     ``infos[i]`` and ``reset_infos[i]``; default ``("t", "state", "x_ref")`` plus ``"estimate"`` in estimate
     mode, plus ``"curvature_estimate", "curvature_estimate_sd"`` with ``estimate_curvature=True``); every other
-    keyword goes to :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv` (``scenario``, ``obs_mode``,
+    keyword goes to :class:`~needle_gym.envs.vector.NeedleSteeringVectorEnv` (``scenario``, ``obs_mode``,
     ``u_max``, ``filter``, ``reference``, ``render_mode``, ...). Action repeat and history:
     :func:`make_sb3_vec_env`.
 
@@ -100,11 +94,11 @@ class NeedleSB3VecEnv(VecEnv):
     """
 
     def __init__(self, num_envs: int = 8, *, info_keys=None, **env_kwargs):
-        n = _check_int("num_envs", num_envs)
+        n = check_int("num_envs", num_envs)
         for key in _WRAPPER_SETTINGS:
             if key in env_kwargs:
                 raise TypeError(f"NeedleSB3VecEnv is only the batched env; {key}= is a VecEnvWrapper now: use "
-                                f"make_sb3_vec_env(num_envs, {key}=...) (needle_gym.rl.vec_wrappers)")
+                                f"make_sb3_vec_env(num_envs, {key}=...) (needle_gym.rl.vec_env)")
         if "render_envs" in env_kwargs:
             raise TypeError("NeedleSB3VecEnv draws every env (get_images(), env_method('render', indices=...)): "
                             f"leave render_envs={env_kwargs['render_envs']!r} out")
@@ -148,7 +142,7 @@ class NeedleSB3VecEnv(VecEnv):
 
     def set_options(self, options: list[dict] | dict | None = None) -> None:
         """SB3's ``VecEnv.set_options`` (for the next ``reset()``), checked now: None, one dict of reset options
-        for every env, or a list of ``num_envs`` of them (:func:`~needle_gym.inputs.reset_options`)."""
+        for every env, or a list of ``num_envs`` of them (:func:`~needle_gym.envs.inputs.reset_options`)."""
         n = self.num_envs
         if not (options is None or isinstance(options, dict) or
                 (isinstance(options, (list, tuple)) and len(options) == n)):
@@ -312,99 +306,9 @@ class NeedleSB3VecEnv(VecEnv):
         warns and returns None, as for ``DummyVecEnv``)."""
         return super().render(mode=mode)
 
-def make_sb3_vec_env(num_envs: int = 8, *, action_repeat: int = 1, history: int = 1, history_stride: int = 1,
-                     history_reduce: str = "last", venv=None, **env_kwargs):
-    """``VecActionRepeat(VecObservationHistory(NeedleSB3VecEnv(num_envs, **env_kwargs)))``: the batched adapter
-    with action repeat and history (the history wrapper only when its window is longer than one period).
-
-    ``venv``: wrap this VecEnv instead of a new adapter (e.g. a ``DummyVecEnv`` or ``SubprocVecEnv`` of single
-    envs; ``num_envs`` and ``env_kwargs`` are then unused). The action-repeat wrapper is always there (k = 1 only
-    casts the float64 rewards to float32), so the chain's rewards are float32 like ``DummyVecEnv``'s.
-    """
-    k = _check_int("action_repeat", action_repeat)
-    h = _check_int("history", history)
-    s = _check_int("history_stride", history_stride)
-    window = history_window(h, s, check_history_reduce(history_reduce))
-    if venv is None:
-        venv = NeedleSB3VecEnv(num_envs, **env_kwargs)
-    elif env_kwargs:
-        raise TypeError(f"make_sb3_vec_env(venv=...) wraps the given VecEnv; env keywords {sorted(env_kwargs)} "
-                        "cannot apply")
-    if window > 1:  # also one frame averaged over a stride
-        venv = VecObservationHistory(venv, h, stride=s, reduce=history_reduce)
-    return VecActionRepeat(venv, k)
-
 
 def _item(arr, i):
     v = arr[i]
     return v.copy() if isinstance(v, np.ndarray) else v.item() if hasattr(v, "item") else v
 
 
-# -- single-env twins: Gymnasium wrappers for one env (check_env, gym users, make_vec_env references) ----------
-class ActionRepeat(gym.Wrapper):
-    """Hold each action for ``k`` control periods; the reward is their sum; the episode ends where it ends (a
-    single env has no other rows to keep stepping, unlike :class:`~needle_gym.rl.vec_wrappers.VecActionRepeat`).
-
-    Adds ``sq_err`` (summed over the periods) and ``periods`` to ``info``, as the adapter chain does
-    (k = 1: each period's own ``sq_err``).
-    """
-
-    def __init__(self, env: gym.Env, k: int):
-        super().__init__(env)
-        self.k = _check_int("k", k)
-
-    def step(self, action):
-        total, sq, p = 0.0, 0.0, 0
-        for _ in range(self.k):
-            obs, r, te, tr, info = self.env.step(action)
-            total += r
-            sq += (info["state"][0] - info["x_ref"]) ** 2
-            p += 1
-            if te or tr:
-                break
-        info["sq_err"], info["periods"] = sq, p
-        return obs, total, te, tr, info
-
-
-class ObservationHistory(gym.Wrapper):
-    """Stack the last ``h`` control-period observations (oldest first; the rule and ring of
-    :mod:`controllers.history`, as :class:`~needle_gym.rl.vec_wrappers.VecObservationHistory`); put it inside
-    :class:`ActionRepeat`, i.e. ``ActionRepeat(ObservationHistory(env, h), k)``, so every period enters the
-    history."""
-
-    def __init__(self, env: gym.Env, h: int, stride: int = 1, reduce: str = "last"):
-        super().__init__(env)
-        self.h = _check_int("h", h)
-        self.stride = _check_int("stride", stride)
-        self.reduce = check_history_reduce(reduce)
-        self.observation_space = stacked_space(env.observation_space, self.h)
-        self._buf: HistoryBuffer | None = None
-
-    def _out(self):
-        return self._buf.stack(self.h, self.stride, self.reduce)[0]
-
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        self._buf = HistoryBuffer(1, history_window(self.h, self.stride, self.reduce), obs.shape[-1])
-        self._buf.fill(slice(None), obs[None])
-        return self._out(), info
-
-    def step(self, action):
-        obs, r, te, tr, info = self.env.step(action)
-        self._buf.push(obs[None])
-        return self._out(), r, te, tr, info
-
-
-def make_single_env(*, action_repeat: int = 1, history: int = 1, history_stride: int = 1, history_reduce: str = "last",
-                    **env_kwargs) -> gym.Env:
-    """``gym.make("NeedleSteering-v0", **env_kwargs)`` with the same history / action-repeat options, as one env
-    (the twins above; for a VecEnv of such envs with the adapter's conventions, wrap a ``DummyVecEnv`` of plain
-    single envs with :func:`make_sb3_vec_env` ``(venv=...)``)."""
-    import needle_gym  # noqa: F401  (registers the env)
-
-    env = gym.make("NeedleSteering-v0", **env_kwargs)
-    if history_window(history, history_stride, history_reduce) > 1:  # also one frame averaged over a stride
-        env = ObservationHistory(env, history, history_stride, history_reduce)
-    if action_repeat > 1:
-        env = ActionRepeat(env, action_repeat)
-    return env

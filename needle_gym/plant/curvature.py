@@ -1,9 +1,9 @@
 """Uncertainty of the needle plant: how the true curvature and the ultrasound measurement deviate from nominal.
 
 Every model is a small frozen object whose formulas are written against a namespace ``xp``
-(:mod:`needle_gym.backend`) so they run on Python floats (one env) and on arrays (a batch). Models never draw
+(:mod:`needle_gym.plant.backend`) so they run on Python floats (one env) and on arrays (a batch). Models never draw
 random numbers themselves: the plant hands them standard draws taken from the episode's generator, in the fixed
-layout of :mod:`needle_gym.draws` (uniforms on [0, 1), standard normals; ``offset``, ``drift`` and ``curvature``
+layout of :mod:`needle_gym.plant.draws` (uniforms on [0, 1), standard normals; ``offset``, ``drift`` and ``curvature``
 are the curvature models'). This keeps every run
 reproducible bit for bit and makes a batch of N envs draw exactly what N single envs would.
 
@@ -22,7 +22,7 @@ is a model here, and the scenarios say which one they use:
 
 The measurement model (``y = x + noise``: Gaussian noise of variance R, a per-step deviation of the variance by
 +/-q %, a breathing-like periodic factor, outliers, dropouts (NaN) and a bias) is the sensor's:
-:class:`needle_gym.sensor.Ultrasound`, re-exported here under its former name ``MeasurementNoise``.
+:class:`needle_gym.plant.ultrasound.Ultrasound`, re-exported here under its former name ``MeasurementNoise``.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .sensor import Ultrasound as MeasurementNoise
+from needle_gym.plant.ultrasound import Ultrasound as MeasurementNoise
 
 __all__ = [
     "Nominal",

@@ -1,14 +1,15 @@
-"""The reduced needle model (``s = [x, beta, gamma]``, ``y = x``) as batched callables for :mod:`filters`.
+"""The reduced needle model (``s = [x, beta, gamma]``, ``y = x``) as batched callables for :mod:`needle_gym.filters`.
 
-:func:`needle_models` returns ``(fx, hx)`` with the calling convention of :class:`filters.SigmaPointFilter`:
+:func:`needle_models` returns ``(fx, hx)`` with the calling convention of :class:`needle_gym.filters.SigmaPointFilter`:
 ``fx(x, u)`` takes sigma points ``x`` of shape ``(..., 3)`` and the input ``u`` of shape ``(..., 1)``
 broadcastable against ``x[..., :1]`` (the filter passes ``(B, k, 3)`` and ``(B, 1, 1)``), and returns the
 states one sample later, same shape as ``x``; ``hx`` is the sensor's measurement function
-:attr:`needle_gym.sensor.Ultrasound.hx` (``x[..., :1]``): the measurement model has its one home there.
+:attr:`needle_gym.plant.ultrasound.Ultrasound.hx` (``x[..., :1]``): the measurement model has its one home there.
 
 ``fx`` is one zero-order-hold step (``substeps`` steps) of the classical Runge-Kutta scheme of
-:func:`needle_gym.dynamics.rk4` applied to :func:`needle_gym.dynamics.reduced_rates` (eq. 9), whose literal
-array form is :func:`needle_gym.dynamics.step_reduced` (some eighty small NumPy calls, about 45 us for the 7
+:func:`needle_gym.plant.kinematics.rk4` applied to :func:`needle_gym.plant.kinematics.reduced_rates` (eq. 9), whose
+literal
+array form is :func:`needle_gym.plant.kinematics.step_reduced` (some eighty small NumPy calls, about 45 us for the 7
 sigma points of one filter). ``fx`` has two kernels, chosen by the number of points:
 
 * up to 16 points (one filter): the same arithmetic in Python floats, one stage loop (~9 us for 7 points)
@@ -37,8 +38,8 @@ from itertools import repeat
 
 import numpy as np
 
-from .dynamics import K_NOMINAL
-from .sensor import Ultrasound
+from needle_gym.plant.kinematics import K_NOMINAL
+from needle_gym.plant.ultrasound import Ultrasound
 
 __all__ = ["needle_models", "default_filter_setup", "DEFAULT_Q_DIAG", "DEFAULT_ANGLE_SD0", "DEFAULT_LOG_KAPPA_SD0",
            "DEFAULT_LOG_KAPPA_Q"]
@@ -92,10 +93,10 @@ def needle_models(
     -------
     fx(x, u) -> x_next : ``x`` ``(..., 3)`` (``(..., 4)`` with ``estimate_curvature``); ``u`` the bevel
         rotation speed in rad/s, ``(..., 1)`` (or ``None`` for zero), broadcast against ``x[..., :1]``.
-    hx(x) -> y : ``x[..., :1]`` (the tip x-position in mm), a view: :attr:`needle_gym.sensor.Ultrasound.hx`
+    hx(x) -> y : ``x[..., :1]`` (the tip x-position in mm), a view: :attr:`needle_gym.plant.ultrasound.Ultrasound.hx`
         (any state dimension).
 
-    Both carry ``float_points`` (the float protocol of :mod:`needle_gym.filter_kernel`, the B = 1 kernel):
+    Both carry ``float_points`` (the float protocol of :mod:`needle_gym.estimation.float_kernel`, the B = 1 kernel):
     ``fx.float_points(flat, u)`` / ``hx.float_points(flat)`` take the points as a flat point-major list of
     Python floats (``u`` a float or None) and return the same numbers as ``fx`` / ``hx`` as a flat list.
     ``hx.float_points`` reads 3-state points (the float kernel's ``n = 3``, which declines the augmented model).
@@ -282,7 +283,8 @@ def default_filter_setup(
 
     * ``P0[3, 3] = log_kappa_sd0^2`` (default sd 0.45): the prior ``log k' ~ N(log k, 0.45^2)`` puts +/-2 sd
       at radius ``122 exp(-/+0.9)`` = 50-300 mm, the range reported for needles in tissue (MODEL.md
-      "Scenarios"); the mean (``log k``, the nominal) is the caller's (:func:`needle_gym.estimation.filter_prior`);
+      "Scenarios"); the mean (``log k``, the nominal) is the caller's
+      (:func:`needle_gym.estimation.estimator.filter_prior`);
     * ``Q[3, 3] = log_kappa_q`` (default 1e-7 per step, sd 3.2e-4 in ``log k'``): the curvature is nearly
       constant over one run, so the random walk is small: 1.4 % over 100 s (2000 steps), 0.7 % over 25 s;
       it keeps the filter from growing over-confident in ``k'`` and lets it follow a slow change

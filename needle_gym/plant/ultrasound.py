@@ -4,8 +4,8 @@
 measurement:
 
 * the draws it uses, by name (:attr:`Ultrasound.STEP_NORMALS`, :attr:`~Ultrasound.STEP_UNIFORMS`,
-  :attr:`~Ultrasound.RESET_NORMALS`, :attr:`~Ultrasound.RESET_UNIFORMS`); :mod:`needle_gym.draws` puts them
-  first in each step's draws and hands them to the plant as fields of a :class:`~needle_gym.draws.StepDraws`
+  :attr:`~Ultrasound.RESET_NORMALS`, :attr:`~Ultrasound.RESET_UNIFORMS`); :mod:`needle_gym.plant.draws` puts them
+  first in each step's draws and hands them to the plant as fields of a :class:`~needle_gym.plant.draws.StepDraws`
   (``draws.noise``, ``draws.dropout``, ...);
 * the frame the plant produces, :meth:`Ultrasound.measure` (``y = x + b + sqrt(R_k) N_k + outlier_k``, or NaN
   when the frame is dropped) and the true variance ``R_k`` of that frame;
@@ -14,7 +14,7 @@ measurement:
   covariance :attr:`Ultrasound.R` (``[[variance]]``, never the true ``R_k``).
 
 A different measurement model is a change of this file only. Its formulas are written against a namespace
-``xp`` (:mod:`needle_gym.backend`): Python floats for one env, arrays ``(N,)`` for a batch.
+``xp`` (:mod:`needle_gym.plant.backend`): Python floats for one env, arrays ``(N,)`` for a batch.
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ class Ultrasound:
         return np.array([[self.variance]])
 
     def init(self, draws, xp):
-        """Episode state from the reset draws (a :class:`~needle_gym.draws.ResetDraws`): the breathing phase."""
+        """Episode state from the reset draws (a :class:`~needle_gym.plant.draws.ResetDraws`): the breathing phase."""
         return 2.0 * math.pi * draws.phase
 
     def measure(self, phase, q, t, draws, xp, *, can_drop: bool = True):
@@ -120,7 +120,7 @@ class Ultrasound:
         sees the tip offset ``x`` in mm, as :attr:`hx` does on the filter's state) at time ``t`` (s) from one step's
         draws.
 
-        ``draws`` is a :class:`~needle_gym.draws.StepDraws` (fields ``noise, deviation, outlier, outlier_sign,
+        ``draws`` is a :class:`~needle_gym.plant.draws.StepDraws` (fields ``noise, deviation, outlier, outlier_sign,
         dropout``); ``phase`` the episode state of :meth:`init`. ``can_drop=False``: the frame is never
         dropped (the first frame of an episode). ``y`` is NaN for a dropped frame.
         """

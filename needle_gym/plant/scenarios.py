@@ -21,9 +21,9 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
-from .dynamics import K_NOMINAL
-from .sensor import Ultrasound
-from .uncertainty import ConstantOffset, Drift, LogUniformRadius, Nominal, PerStep, Scaled, TissueLayers
+from needle_gym.plant.curvature import ConstantOffset, Drift, LogUniformRadius, Nominal, PerStep, Scaled, TissueLayers
+from needle_gym.plant.kinematics import K_NOMINAL
+from needle_gym.plant.ultrasound import Ultrasound
 
 __all__ = ["Scenario", "SCENARIOS", "get_scenario", "list_scenarios", "scenario_from_arg", "scenario_to_dict",
            "PAPER_START"]
@@ -42,8 +42,8 @@ class Scenario:
         name: the preset's id.
         description: one line for humans.
         kappa: nominal curvature (1/mm) — what controllers and filters are told.
-        curvature: curvature model (:mod:`needle_gym.uncertainty`) giving the true k'.
-        noise: the sensor (:class:`~needle_gym.sensor.Ultrasound`): the measurement model, and the ``hx`` and
+        curvature: curvature model (:mod:`needle_gym.plant.curvature`) giving the true k'.
+        noise: the sensor (:class:`~needle_gym.plant.ultrasound.Ultrasound`): the measurement model, and the ``hx`` and
             nominal ``R`` (``[[noise.variance]]``) a filter is told.
         start: mean start state [x mm, beta rad, gamma rad].
         start_std: standard deviation of the start state per component (0 = deterministic start).
@@ -262,7 +262,8 @@ def scenario_from_arg(value) -> Scenario:
 
     A dict is checked: unknown keys are named; fields it leaves out come from the preset named by its ``name``
     (or the Scenario defaults); ``curvature`` as a dict is resolved by :func:`_curvature_from_dict`, ``noise`` as a
-    dict builds an :class:`~needle_gym.sensor.Ultrasound`. Anything else is a ``TypeError`` naming what is allowed.
+    dict builds an :class:`~needle_gym.plant.ultrasound.Ultrasound`. Anything else is a ``TypeError`` naming what is
+    allowed.
     """
     if isinstance(value, Scenario):
         return value

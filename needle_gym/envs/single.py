@@ -6,15 +6,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .backend import SCALAR
-from .core import advance, init_episode, score
-from .draws import ScalarDraws
-from .env_setup import configure_env
-from .env_spec import complete_spec
-from .inputs import parse_action, parse_seed, reset_options
-from .render import render_path
+from needle_gym.envs.inputs import parse_action, parse_seed, reset_options
+from needle_gym.envs.render import render_path
+from needle_gym.envs.settings import configure_env
+from needle_gym.envs.spec import complete_spec
+from needle_gym.plant.backend import SCALAR
+from needle_gym.plant.draws import ScalarDraws
+from needle_gym.plant.step import advance, init_episode, score
 
-__all__ = ["NeedleSteeringEnv", "parse_action"]  # parse_action: re-exported from needle_gym.inputs
+__all__ = ["NeedleSteeringEnv", "parse_action"]  # parse_action: re-exported from needle_gym.envs.inputs
 
 
 class NeedleSteeringEnv(gym.Env):
@@ -44,7 +44,7 @@ class NeedleSteeringEnv(gym.Env):
 
     ``u = a * u_max`` rad/s (``u_max`` = 0.5 rad/s by default). Actions outside [-1, 1] are clipped; a NaN or
     infinite action raises ``ValueError``, a string, complex or bool action ``TypeError``
-    (:mod:`needle_gym.inputs`).
+    (:mod:`needle_gym.envs.inputs`).
 
     ## Observation Space
 
@@ -61,7 +61,7 @@ class NeedleSteeringEnv(gym.Env):
     measurements, told only the scenario's nominal curvature and nominal noise variance. With
     ``estimate_curvature=True`` it also estimates the curvature (state ``[x, beta, gamma, log k']``, MODEL.md
     §3.1) and the observation is ``x_hat, beta_hat, gamma_hat, kappa_hat (1/mm), [sd_x, sd_beta, sd_gamma,
-    sd_kappa], x_ref, x_ref', a_prev`` (``controllers.observation.observation_names``).
+    sd_kappa], x_ref, x_ref', a_prev`` (``needle_gym.controllers.observation.observation_names``).
 
     ## Rewards
 
@@ -93,17 +93,17 @@ class NeedleSteeringEnv(gym.Env):
     estimate_curvature=False)``
 
     * ``scenario``: a name from ``list_scenarios()``, a ``Scenario`` or a dict of its fields (what
-      ``EnvSpec.to_json()`` makes of one; :func:`~needle_gym.scenarios.scenario_from_arg`);
+      ``EnvSpec.to_json()`` makes of one; :func:`~needle_gym.plant.scenarios.scenario_from_arg`);
     * ``reference``: ``"regulate"`` (x_ref = 0), ``"step"`` (0 then 2 mm at 40 s), ``"sinusoid"`` (0.5 mm,
-      period 80 s) or a reference object (:mod:`controllers.references`);
-    * ``filter``: a preset name of ``filters.list_filters()`` or a filter object (default ``"asvd-ukf"``);
+      period 80 s) or a reference object (:mod:`needle_gym.controllers.references`);
+    * ``filter``: a preset name of ``needle_gym.filters.list_filters()`` or a filter object (default ``"asvd-ukf"``);
       ``filter``, ``filter_options`` and ``include_cov=True`` apply to ``obs_mode="estimate"`` only (else
       ValueError);
     * ``estimate_curvature``: the filter estimates ``k'`` too (``obs_mode="estimate"`` only, else ValueError);
     * the numeric settings (``dt, substeps, u_max, x_limit, angle_limit_deg, x_scale, action_cost, max_time``) are
-      real numbers (else ``TypeError`` naming the setting) within the ranges :class:`~needle_gym.core.PlantConfig`
+      real numbers (else ``TypeError`` naming the setting) within the ranges :class:`~needle_gym.plant.step.PlantConfig`
       checks (else ``ValueError``), which keep every observation finite and inside ``observation_space`` and every
-      reward finite; ``reset(seed=...)`` takes None or an int >= 0 and ``options`` as :mod:`needle_gym.inputs`
+      reward finite; ``reset(seed=...)`` takes None or an int >= 0 and ``options`` as :mod:`needle_gym.envs.inputs`
       says (a ``start_state`` inside the safe region).
 
     ``info`` holds ``state`` (true [x, beta, gamma], float64), ``full_state`` (all six), ``curvature`` (true
@@ -119,7 +119,7 @@ class NeedleSteeringEnv(gym.Env):
     ## Vectorized environment
 
     ``gym.make_vec("NeedleSteering-v0", num_envs=N)`` returns
-    :class:`~needle_gym.vector_env.NeedleSteeringVectorEnv`: the same formulas on arrays of N envs (and one
+    :class:`~needle_gym.envs.vector.NeedleSteeringVectorEnv`: the same formulas on arrays of N envs (and one
     batched filter), with next-step autoreset; it takes what ``make_vec`` passes to ``SyncVectorEnv``
     (``max_episode_steps``, seed lists, ``render_mode``). Env i of a vector env reset with ``seed=s`` makes the
     draws, and so follows the trajectory, of a single env reset with ``seed=s + i``.

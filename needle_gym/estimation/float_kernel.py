@@ -2,17 +2,18 @@
 
 One env runs one filter (``B = 1``) with ``n = 3`` states and ``p = 1`` measurement, where NumPy's cost per
 call on tiny arrays outweighs the arithmetic. :func:`needle_float_kernel` is the factory to pass as
-``single_kernel=`` to :class:`filters.SigmaPointFilter` (or :func:`filters.make_filter`); the filter calls it
+``single_kernel=`` to :class:`needle_gym.filters.SigmaPointFilter` (or :func:`needle_gym.filters.make_filter`); the
+filter calls it
 once at construction, and it returns a :class:`NeedleFloatKernel` when it applies (``B = 1``, ``n = 3``,
 ``p = 1``, Merwe weights with ``Wm_i = Wc_i >= 0`` for ``i >= 1``, no Yang timing of the adaptive factor, not
 ``kernel="vectorized"``) and None otherwise (then the batched code runs).
 
-The kernel computes the same equations as the batched code (paper sec. 3.4, ``filters.sigma_point_filter``)
+The kernel computes the same equations as the batched code (paper sec. 3.4, ``needle_gym.filters.sigma_point_filter``)
 with the factorisations by the same LAPACK routines, written out for three states: the sigma points (eq. 25),
 the weighted mean and spread of the propagated points (eqs. 30, 35), the predicted measurement, ``P_zz`` and
 ``P_xy`` (eqs. 37, 41-42) and the gain update (eqs. 44-46). The filter does the rest (the Sage-Husa step, the
 adaptive factor, eqs. 38-40 and 47-49) with the same functions as for a batch. It agrees with the batched code to
-about 1e-12 (the order of the sums differs). ``fx``/``hx`` of :func:`needle_gym.filter_model.needle_models`
+about 1e-12 (the order of the sums differs). ``fx``/``hx`` of :func:`needle_gym.estimation.model.needle_models`
 carry ``float_points`` (the model on a flat point-major list of floats), which the kernel uses when present.
 """
 
@@ -30,7 +31,8 @@ _dpotrf = lapack.dpotrf
 
 
 def needle_float_kernel(f) -> NeedleFloatKernel | None:
-    """The kernel for the :class:`filters.SigmaPointFilter` ``f``, or None if it does not apply (module docstring)."""
+    """The kernel for the :class:`needle_gym.filters.SigmaPointFilter` ``f``, or None if it does not apply (module
+    docstring)."""
     cfg, w = f.config, f.weights
     if f.batch_size != 1 or f.dim_x != 3 or f.dim_z != 1 or cfg.kernel == "vectorized":
         return None
@@ -58,7 +60,7 @@ class FloatPrior:
 
 class NeedleFloatKernel:
     """Predict and update pieces of one filter with ``n = 3``, ``p = 1`` in Python floats (see the module
-    docstring); the interface of ``single_kernel`` of :class:`filters.SigmaPointFilter`."""
+    docstring); the interface of ``single_kernel`` of :class:`needle_gym.filters.SigmaPointFilter`."""
 
     def __init__(self, *, sqrt: str, scale: float, Wm: list, Wc: list):
         self._svd = sqrt == "svd"
@@ -169,7 +171,7 @@ class NeedleFloatKernel:
             + (d5 * w5) * d5 + (d6 * w6) * d6
         )
         h1, h2 = self._h1, self._h2
-        M0 = h1[0] * y1 + h2[0] * y4  # eq. 42: P_xy = A M (see filters.unscented.measurement_moments)
+        M0 = h1[0] * y1 + h2[0] * y4  # eq. 42: P_xy = A M (see needle_gym.filters.unscented.measurement_moments)
         M1 = h1[1] * y2 + h2[1] * y5
         M2 = h1[2] * y3 + h2[2] * y6
         a, b, c, d, e, f, g, h, i = prior.A

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from .scenarios import Scenario, scenario_to_dict
+from needle_gym.plant.scenarios import Scenario, scenario_to_dict
 
 __all__ = ["complete_spec"]
 
@@ -12,7 +12,8 @@ __all__ = ["complete_spec"]
 def complete_spec(spec, max_episode_steps: int):
     """``spec`` (set by ``gym.make`` / ``make_vec``) with ``max_episode_steps`` filled in when it is None (the
     env truncates there itself, so ``spec.max_episode_steps`` tells the truth without a ``TimeLimit``) and a
-    :class:`~needle_gym.scenarios.Scenario` kwarg stored as :func:`~needle_gym.scenarios.scenario_to_dict`, so
+    :class:`~needle_gym.plant.scenarios.Scenario` kwarg stored as :func:`~needle_gym.plant.scenarios.scenario_to_dict`,
+    so
     that ``spec.to_json()`` / ``EnvSpec.from_json()`` and ``gym.make`` of the result rebuild the same env."""
     if spec is None:
         return None

@@ -1,6 +1,6 @@
-"""The draws of :class:`~needle_gym.draws.BatchDraws` in a tenth of its memory, for very large vector envs.
+"""The draws of :class:`~needle_gym.plant.draws.BatchDraws` in a tenth of its memory, for very large vector envs.
 
-:class:`~needle_gym.draws.BatchDraws` holds every env's whole block of ``BLOCK`` steps (about 14 KB per env) and
+:class:`~needle_gym.plant.draws.BatchDraws` holds every env's whole block of ``BLOCK`` steps (about 14 KB per env) and
 one :class:`numpy.random.Generator` per env (about 0.9 KB): 16 GB at 10^6 envs. :class:`LeanBatchDraws` makes
 the same numbers, bit for bit, from the same generator calls in the same order, holding only the current
 ``CHUNK`` steps of each env's block (1 KB) and three PCG64 states per env instead of a generator.
@@ -24,7 +24,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .draws import BLOCK, RESET_NORMALS, RESET_UNIFORMS, STEP_NORMALS, STEP_UNIFORMS, ColumnDraws, ResetDraws
+from needle_gym.plant.draws import (
+    BLOCK,
+    RESET_NORMALS,
+    RESET_UNIFORMS,
+    STEP_NORMALS,
+    STEP_UNIFORMS,
+    ColumnDraws,
+    ResetDraws,
+)
 
 __all__ = ["CHUNK", "LeanBatchDraws"]
 
@@ -42,7 +50,7 @@ def _pcg64_state(state: int, inc: int) -> dict:
 
 
 class LeanBatchDraws(ColumnDraws):
-    """The numbers of :class:`~needle_gym.draws.BatchDraws` (same interface, the same ``step``) from a chunk of
+    """The numbers of :class:`~needle_gym.plant.draws.BatchDraws` (same interface, the same ``step``) from a chunk of
     ``CHUNK`` steps per env; ``rngs``: one PCG64 generator per env, whose states are copied (the generators are not
     kept)."""
 

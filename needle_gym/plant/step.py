@@ -2,9 +2,9 @@
 
 A plant step (one control period ``dt``) is: draw the true curvature from the scenario's curvature model,
 integrate the full kinematics (eq. 6) with RK4 under a zero-order hold on the rotation speed, measure the tip
-offset with the scenario's sensor (:class:`~needle_gym.sensor.Ultrasound`), and score the step. Every function
-takes the state as a tuple of components, the named draws of :mod:`needle_gym.draws` and a namespace ``xp``
-(:mod:`needle_gym.backend`): Python floats for a single env, arrays of shape (N,) for N envs — the same
+offset with the scenario's sensor (:class:`~needle_gym.plant.ultrasound.Ultrasound`), and score the step. Every function
+takes the state as a tuple of components, the named draws of :mod:`needle_gym.plant.draws` and a namespace ``xp``
+(:mod:`needle_gym.plant.backend`): Python floats for a single env, arrays of shape (N,) for N envs — the same
 formulas, so a single env is a batch of one.
 """
 
@@ -16,17 +16,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.observation import BOUNDS
-
-from .backend import SCALAR
-from .draws import ResetDraws, StepDraws
-from .dynamics import full_rates, rk4, rk4_full_float
-from .inputs import check_safe_start, real_setting
-from .scenarios import Scenario, get_scenario
+from needle_gym.controllers.observation import BOUNDS
+from needle_gym.plant.backend import SCALAR
+from needle_gym.plant.checks import check_safe_start, real_setting
+from needle_gym.plant.draws import ResetDraws, StepDraws
+from needle_gym.plant.kinematics import full_rates, rk4, rk4_full_float
+from needle_gym.plant.scenarios import Scenario, get_scenario
 
 __all__ = ["PlantConfig", "init_episode", "advance", "score"]
 
-#: the observation space's bound on lengths, mm (controllers.observation.BOUNDS["x"])
+#: the observation space's bound on lengths, mm (needle_gym.controllers.observation.BOUNDS["x"])
 X_BOUND = BOUNDS["x"][1]
 #: RK4 steps per control period at most (1 is accurate to ~1e-12; more only costs time)
 MAX_SUBSTEPS = 1000
@@ -42,7 +41,7 @@ class PlantConfig:
     """Everything that defines the plant and the task besides the random draws.
 
     Attributes:
-        scenario: the :class:`~needle_gym.scenarios.Scenario` (or its name).
+        scenario: the :class:`~needle_gym.plant.scenarios.Scenario` (or its name).
         dt: control period in s (the paper's sampling time 0.05 s).
         substeps: RK4 steps per control period (1 is accurate to ~1e-12 here; see the tests).
         u_max: largest bevel rotation speed in rad/s; the env's action a in [-1, 1] means u = a * u_max.
@@ -146,8 +145,8 @@ def advance(cfg: PlantConfig, q, cstate, phase, t, u, draws: StepDraws, xp):
 
     Returns ``(q_next, cstate_next, kappa_true, y, R_true)``: the true curvature used over the period,
     the sensor's frame of the new tip offset (NaN when dropped) and its true noise variance. ``q`` holds the
-    six components, floats (``SCALAR``: the written-out :func:`~needle_gym.dynamics.rk4_full_float`) or arrays
-    of one shape (``NUMPY``: the generic :func:`~needle_gym.dynamics.rk4`); the same numbers either way.
+    six components, floats (``SCALAR``: the written-out :func:`~needle_gym.plant.kinematics.rk4_full_float`) or arrays
+    of one shape (``NUMPY``: the generic :func:`~needle_gym.plant.kinematics.rk4`); the same numbers either way.
     """
     sc = cfg.scenario
     kappa, cstate = sc.curvature.step(cstate, sc.kappa, t, q[2], draws.curvature, draws.drift, cfg.dt, xp)

@@ -1,29 +1,30 @@
 """The seam between the plant and the filters: a batched filter running inside the env (``obs_mode="estimate"``).
 
 The filter is told only what a clinician would know: the scenario's NOMINAL curvature (its process model is
-:func:`needle_gym.filter_model.needle_models` with ``kappa = scenario.kappa``), the NOMINAL measurement-noise
+:func:`needle_gym.estimation.model.needle_models` with ``kappa = scenario.kappa``), the NOMINAL measurement-noise
 variance ``scenario.noise.variance``, and the prior of the start state (mean ``scenario.start``, covariance
-``P0`` of :func:`~needle_gym.filter_model.default_filter_setup` plus ``diag(scenario.start_std^2)``); never the
+``P0`` of :func:`~needle_gym.estimation.model.default_filter_setup` plus ``diag(scenario.start_std^2)``); never the
 true curvature or the true noise. At each env step it predicts with the applied rotation speed and updates with
 the new frame (no update on a dropped frame). A new episode resets the rows of its envs to the prior.
 
 ``filter_options`` (all optional): ``Q``, ``P0`` (override the defaults), ``Q_scale``, ``P0_scale`` (multiply
 them), ``x0_offset`` (added to the prior mean: a biased initial estimate), ``start_prior`` (the start block of
 ``P0``, :func:`start_covariance`: ``"design"``, the default, or ``"scenario"``), and any keyword option of
-:func:`filters.make_filter` (``rho``, ``spread``, ``timing``, ``b``, ...). Filter rows that fail (a Cholesky
+:func:`needle_gym.filters.make_filter` (``rho``, ``spread``, ``timing``, ``b``, ...). Filter rows that fail (a Cholesky
 failure, a non-finite estimate) are marked diverged and frozen (``on_failure="mark"``), never raised, so one bad
 episode cannot stop a batch; ``diverged`` tells which, the envs report it as ``info["filter_diverged"]`` and the
 first divergence warns (:class:`FilterDivergedWarning`). The observation then holds the row's last estimate before
 it diverged (the filter keeps the frozen state) until that env resets, when the row starts again from the prior.
 
-A sigma-point preset gets ``single_kernel=`` :func:`needle_gym.filter_kernel.needle_float_kernel`, which a single
+A sigma-point preset gets ``single_kernel=`` :func:`needle_gym.estimation.float_kernel.needle_float_kernel`, which a
+single
 env's filter (``B = 1``) runs on (Python floats, same equations); a batch declines it and runs the batched code.
 ``filter_options={"single_kernel": None}`` runs the batched code for one env too.
 
 ``estimate_curvature=True`` (MODEL.md §3.1): the filter runs on ``[x, beta, gamma, log k']`` with the augmented
-model (:func:`~needle_gym.filter_model.needle_models` ``(estimate_curvature=True)``), prior ``log k' ~ N(log k,
+model (:func:`~needle_gym.estimation.model.needle_models` ``(estimate_curvature=True)``), prior ``log k' ~ N(log k,
 0.45^2)`` (radius 50-300 mm at +/-2 sd) and a random walk of variance ``1e-7`` per step
-(:func:`~needle_gym.filter_model.default_filter_setup`; options ``log_kappa_sd0``, ``log_kappa_q``; a ``Q`` or
+(:func:`~needle_gym.estimation.model.default_filter_setup`; options ``log_kappa_sd0``, ``log_kappa_q``; a ``Q`` or
 ``P0`` of ``(3, 3)`` is completed by them). :attr:`EnvEstimator.x` and :attr:`EnvEstimator.P` stay the reduced
 ``[x, beta, gamma]`` estimate and its covariance block (what controllers take); the curvature is
 :attr:`EnvEstimator.curvature_estimate` ``exp(log k')`` (1/mm) with sd ``curvature_estimate_sd`` (1/mm, to first
@@ -38,7 +39,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from controllers.observation import observation_bounds, observation_names
+from needle_gym.controllers.observation import observation_bounds, observation_names
 
 __all__ = ["FilterDivergedWarning", "EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior",
            "start_covariance", "START_PRIORS", "START_SD_FLOOR"]
@@ -53,7 +54,8 @@ _AUG_KEYS = ("log_kappa_sd0", "log_kappa_q")
 
 
 def _bounds(include_cov: bool, estimate_curvature: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Observation bounds of the estimate (and its sds): the head of the one layout, controllers.observation."""
+    """Observation bounds of the estimate (and its sds): the head of the one layout,
+    needle_gym.controllers.observation."""
     names = observation_names("estimate", include_cov, estimate_curvature)
     return observation_bounds(names[: len(names) - 3])  # without x_ref, x_ref_rate, a_prev
 
@@ -100,7 +102,7 @@ def start_covariance(scenario, design_P0: np.ndarray, start_prior="design") -> n
     """The ``(3, 3)`` prior covariance of the start ``[x, beta, gamma]`` that the env's filter is given.
 
     ``"design"`` (the default; the paper's tables): the design prior ``design_P0`` (``diag(R0, (2 deg)^2,
-    (5 deg)^2)``, :func:`~needle_gym.filter_model.default_filter_setup`) plus the scenario's start spread
+    (5 deg)^2)``, :func:`~needle_gym.estimation.model.default_filter_setup`) plus the scenario's start spread
     ``diag(start_std^2)``. ``"scenario"``: what the scenario says about the start and nothing else,
     ``diag(max(start_std, START_SD_FLOOR)^2)``: the paper's scenarios start at the known ``s0`` (sd 0, so the
     floor :data:`START_SD_FLOOR`), ``wide-start`` draws ``x0 ~ N(-3, 1.5^2)`` mm. Either is fixed by the
@@ -117,7 +119,7 @@ def start_covariance(scenario, design_P0: np.ndarray, start_prior="design") -> n
 def filter_prior(config, options: dict | None = None, estimate_curvature: bool = False):
     """``(x0 (n,), P0 (n, n), Q (n, n), R (1, 1), overrides)`` of the env's filter for ``config``; ``n = 3``, or
     4 with ``estimate_curvature`` (``x0[3] = log k``, the nominal; module docstring)."""
-    from .filter_model import default_filter_setup
+    from needle_gym.estimation.model import default_filter_setup
 
     if options is not None and not isinstance(options, Mapping):
         raise TypeError(f"filter_options must be None or a dict of filter options (module docstring), got "
@@ -136,7 +138,7 @@ def filter_prior(config, options: dict | None = None, estimate_curvature: bool =
         x0 = np.asarray(sc.start, dtype=np.float64) + _matrix(opts.pop("x0_offset", (0.0, 0.0, 0.0)), "x0_offset")
         if x0.shape != (3,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"x0_offset must be 3 finite numbers [x, beta, gamma], got {x0 - np.asarray(sc.start)!r}")
-        return x0, P0, Q, sc.noise.R, opts  # R: the sensor's nominal covariance (needle_gym.sensor)
+        return x0, P0, Q, sc.noise.R, opts  # R: the sensor's nominal covariance (needle_gym.plant.ultrasound)
     aug = {k: float(opts.pop(k)) for k in _AUG_KEYS if k in opts}
     setup = default_filter_setup(sc.noise.variance, estimate_curvature=True, **aug)
     Q = _complete(_matrix(opts.pop("Q", setup["Q"]), "Q"), setup["Q"], "Q")
@@ -179,10 +181,9 @@ class EnvEstimator:
 
     def __init__(self, filter, config, batch_size: int, options: dict | None = None, *,
                  estimate_curvature: bool = False):
-        import filters
-
-        from .filter_kernel import needle_float_kernel
-        from .filter_model import needle_models
+        from needle_gym import filters
+        from needle_gym.estimation.float_kernel import needle_float_kernel
+        from needle_gym.estimation.model import needle_models
 
         self.config = config
         self.estimate_curvature = aug = bool(estimate_curvature)
@@ -225,7 +226,7 @@ class EnvEstimator:
         return state
 
     def __setstate__(self, state):
-        from .filter_model import needle_models
+        from needle_gym.estimation.model import needle_models
 
         self.__dict__.update(state)
         if self.__dict__.get("_package_model", True):
@@ -278,7 +279,7 @@ class EnvEstimator:
     def observation(self, include_cov: bool) -> np.ndarray:
         """``(B, 3)`` estimates, or ``(B, 6)`` with the standard deviations, clipped to the observation bounds;
         with ``estimate_curvature`` ``(B, 4)`` / ``(B, 8)``: ``kappa_hat`` after the angles (``sd_kappa`` after
-        ``sd_gamma``), the layout of :func:`controllers.observation.observation_names`."""
+        ``sd_gamma``), the layout of :func:`needle_gym.controllers.observation.observation_names`."""
         x = self.filter.x
         if self.estimate_curvature:
             k = _kappa(x[:, 3:])
@@ -373,7 +374,7 @@ class EnvEstimatorRows:
 
 def make_env_estimator(filter, config, batch_size: int, options: dict | None = None, *,
                        estimate_curvature: bool = False, rows: bool = False) -> EnvEstimator | EnvEstimatorRows:
-    """The env's filter: ``filter`` is a preset name of :func:`filters.list_filters` or a factory.
+    """The env's filter: ``filter`` is a preset name of :func:`needle_gym.filters.list_filters` or a factory.
 
     ``rows=True`` (a small vector env): ``batch_size`` single filters (:class:`EnvEstimatorRows`) if the filter
     runs on its float kernel, else the one batched filter."""

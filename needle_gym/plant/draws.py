@@ -7,7 +7,7 @@ generator, a vector env of N envs seeded ``seed, seed + 1, ...`` makes exactly t
 seeded, at the cost of one generator call per env every ``BLOCK`` steps.
 
 Layout (the order of the generator's columns; the sensor's names come from
-:class:`~needle_gym.sensor.Ultrasound`, so a new measurement model changes only its own file):
+:class:`~needle_gym.plant.ultrasound.Ultrasound`, so a new measurement model changes only its own file):
 
 * reset normals: ``start_x, start_beta, start_gamma`` (start-state perturbation), ``drift`` (curvature-drift
   initial value), then the sensor's (none);
@@ -26,7 +26,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from .sensor import Ultrasound
+from needle_gym.plant.ultrasound import Ultrasound
 
 __all__ = ["BLOCK", "RESET_NORMALS", "RESET_UNIFORMS", "STEP_NORMALS", "STEP_UNIFORMS", "ResetDraws", "StepDraws",
            "ScalarDraws", "ColumnDraws", "BatchDraws", "RowDraws"]
@@ -82,7 +82,7 @@ class ColumnDraws:
     """The step of draws held as one array ``_d`` of columns, env i's from column ``_base[i]``, and ``_pos[i]``,
     the row of env i's block its next step reads. A subclass says which envs must refill before a step reads
     (:meth:`_due`), at which column of its own a row lies (:meth:`_row`) and how env i refills (``_refill(i)``):
-    :class:`BatchDraws` holds whole blocks, :class:`~needle_gym.lean_draws.LeanBatchDraws` a chunk of one."""
+    :class:`BatchDraws` holds whole blocks, :class:`~needle_gym.plant.lean_draws.LeanBatchDraws` a chunk of one."""
 
     def _due(self, pos: np.ndarray) -> np.ndarray:
         raise NotImplementedError

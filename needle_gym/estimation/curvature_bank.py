@@ -3,7 +3,8 @@
 :func:`curvature_bank` returns a filter factory for ``estimate_curvature=True`` (``gym.make(...,
 filter=curvature_bank(), estimate_curvature=True)``, ``rollout``, ``filter_offline``): for each run, ``n_models``
 filters of the augmented model ``[x, beta, gamma, log k']``, each with ``log k'`` fixed at one point of a grid
-(variance 0, no random walk), weighted by their likelihoods (:class:`filters.MultipleModelEstimator`). The grid
+(variance 0, no random walk), weighted by their likelihoods (:class:`needle_gym.filters.MultipleModelEstimator`). The
+grid
 spans the prior ``log k' ~ N(m, s^2)`` of the env's filter over ``m +/- half_width s`` with equally spaced
 points and prior weights ``N(theta_m; m, s^2)``. Its estimate is the mixture: ``x`` the posterior mean of the
 state (``log k'`` included, so ``k_hat = exp(E[log k'])`` like the Gaussian filters'), ``P`` the mixture's
@@ -20,8 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from filters import MultipleModelEstimator, list_filters, make_filter
-from filters.validation import as_rows
+from needle_gym.filters import MultipleModelEstimator, list_filters, make_filter
+from needle_gym.filters.validation import as_rows
 
 __all__ = ["curvature_bank", "MEMBERS"]
 
@@ -37,7 +38,8 @@ def _check(n_models, half_width, filter):
         raise ValueError(f"half_width must be a finite number > 0 (prior sd), got half_width={half_width!r}")
     if filter not in MEMBERS:
         raise ValueError(f"filter must be a sigma-point preset with a fixed R and no adaptation, one of {MEMBERS} "
-                         f"(filters.MultipleModelEstimator weighs by the predictive likelihood), got filter={filter!r}")
+                         "(needle_gym.filters.MultipleModelEstimator weighs by the predictive likelihood), "
+                         f"got filter={filter!r}")
 
 
 def curvature_bank(n_models: int = 41, half_width: float = 3.0, filter: str = "svd-ukf"):
@@ -83,7 +85,8 @@ def _hypotheses(x0, P0, offsets):
 
 
 class _Bank(MultipleModelEstimator):
-    """:class:`filters.MultipleModelEstimator` on a curvature grid, with the env's ``reset_rows(rows, x0, P0)``:
+    """:class:`needle_gym.filters.MultipleModelEstimator` on a curvature grid, with the env's ``reset_rows(rows, x0,
+    P0)``:
     the runs restart from the grid of that prior."""
 
     def __init__(self, member, offsets, log_prior):

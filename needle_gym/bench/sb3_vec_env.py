@@ -1,7 +1,10 @@
-"""Throughput of the SB3 adapter (:class:`~needle_gym.sb3_vec_env.NeedleSB3VecEnv`, one batched env, with the
-action-repeat wrapper :class:`~needle_gym.rl.vec_wrappers.VecActionRepeat` as training uses it:
-:func:`~needle_gym.sb3_vec_env.make_sb3_vec_env`) against SB3's own ``make_vec_env`` with ``DummyVecEnv`` (N
-single envs in a loop, each holding its action in the single-env :class:`~needle_gym.sb3_vec_env.ActionRepeat`),
+"""Throughput of the SB3 adapter (:class:`~needle_gym.rl.vec_env.NeedleSB3VecEnv`, one batched env, with
+the
+action-repeat wrapper :class:`~needle_gym.rl.vec_env.VecActionRepeat` as training uses it:
+:func:`~needle_gym.rl.vec_env.make_sb3_vec_env`) against SB3's own ``make_vec_env`` with ``DummyVecEnv``
+(N
+single envs in a loop, each holding its action in the single-env
+:class:`~needle_gym.rl.env_wrappers.ActionRepeat`),
 measured in the same process.
 
 Figures (medians of ``repeats`` timed runs after a warm-up; ratios are adapter / DummyVecEnv):
@@ -9,7 +12,7 @@ Figures (medians of ``repeats`` timed runs after a warm-up; ratios are adapter /
 * VecEnv stepping with random actions, 16 envs, on the ASVD-UKF estimate (the env's default observation and
   the shipped policies' training setting: the adapter batches the 16 filters, DummyVecEnv runs 16 single
   filters): env-steps/s, without and with the training's 0.5 s action holds (action_repeat=10, the single envs
-  wrapped in the equivalent :class:`~needle_gym.sb3_vec_env.ActionRepeat`);
+  wrapped in the equivalent :class:`~needle_gym.rl.env_wrappers.ActionRepeat`);
 * the same on true-state observations (no filter), for reference, without a target: there each single env is
   a written-out float step, so batching 16 envs gains less;
 * PPO training throughput on the estimate (``learn``, 16 envs, 64 steps per env per rollout, 4 epochs, 64x64
@@ -24,7 +27,7 @@ import time
 
 import numpy as np
 
-from ..bench.timing import median_run
+from needle_gym.bench.timing import median_run
 
 __all__ = ["run", "step_rate", "ppo_rate"]
 
@@ -34,7 +37,7 @@ N_ENVS = 16
 def _adapter(n, action_repeat=1, **kw):
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from ..sb3_vec_env import make_sb3_vec_env
+    from needle_gym.rl.vec_env import make_sb3_vec_env
 
     return VecMonitor(make_sb3_vec_env(n, action_repeat=action_repeat, **kw))
 
@@ -44,8 +47,7 @@ def _dummy(n, action_repeat=1, **kw):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     import needle_gym  # noqa: F401
-
-    from ..sb3_vec_env import ActionRepeat
+    from needle_gym.rl.env_wrappers import ActionRepeat
 
     if action_repeat == 1:
         return make_vec_env("NeedleSteering-v0", n_envs=n, env_kwargs=kw, vec_env_cls=DummyVecEnv)

@@ -8,14 +8,14 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .backend import NUMPY, SCALAR
-from .core import advance, init_episode, score
-from .draws import BatchDraws, RowDraws
-from .env_setup import configure_env
-from .env_spec import complete_spec
-from .inputs import parse_actions, parse_seed, reset_options
-from .lean_draws import LeanBatchDraws
-from .render import render_path
+from needle_gym.envs.inputs import parse_actions, parse_seed, reset_options
+from needle_gym.envs.render import render_path
+from needle_gym.envs.settings import configure_env
+from needle_gym.envs.spec import complete_spec
+from needle_gym.plant.backend import NUMPY, SCALAR
+from needle_gym.plant.draws import BatchDraws, RowDraws
+from needle_gym.plant.lean_draws import LeanBatchDraws
+from needle_gym.plant.step import advance, init_episode, score
 
 __all__ = ["NeedleSteeringVectorEnv"]
 
@@ -25,7 +25,7 @@ _COPY_ON_RESET = ("_cs", "_phase", "_t", "_k", "_a", "_y", "_fresh", "_var", "_k
 
 
 class NeedleSteeringVectorEnv(VectorEnv):
-    """``num_envs`` needle-steering envs stepped as one batch (see :class:`~needle_gym.env.NeedleSteeringEnv`).
+    """``num_envs`` needle-steering envs stepped as one batch (see :class:`~needle_gym.envs.single.NeedleSteeringEnv`).
 
     Same arguments as the single env plus ``num_envs``, ``autoreset_mode`` (``AutoresetMode.NEXT_STEP``, the
     default; ``SAME_STEP``, which returns the reset observation at once and puts the last one in
@@ -33,7 +33,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
     with ``reset(options={"reset_mask": mask})``), ``max_episode_steps`` (truncate there too, as
     ``gym.make(..., max_episode_steps=...)``'s ``TimeLimit`` does, so that ``make_vec`` takes the same kwargs
     for this env as for ``SyncVectorEnv``), ``render_envs`` (the envs :meth:`render` draws, default all) and
-    ``lean_draws`` (hold the random draws as :class:`~needle_gym.lean_draws.LeanBatchDraws`: the same numbers in
+    ``lean_draws`` (hold the random draws as :class:`~needle_gym.plant.lean_draws.LeanBatchDraws`: the same numbers in
     1.2 KB per env instead of 15 KB, at a cost in speed; ``None``, the default, chooses it from
     :attr:`LEAN_MIN_ENVS` envs on, so that 10^6 envs fit in 4 GB; its ``np_random`` is then a copy of env 0's
     generator; batches of up to :attr:`SCALAR_MAX_ENVS` envs step on floats either way).
@@ -49,7 +49,7 @@ class NeedleSteeringVectorEnv(VectorEnv):
     ``reset(options=...)``: ``{"start_state": (3,) or (N, 3)}`` and Gymnasium's partial reset
     ``{"reset_mask": bool (N,)}`` (only those envs restart, as ``SyncVectorEnv`` resets them: with ``seed`` given,
     env i is reseeded with its seed, else its generator continues; the first reset must reset every env). Other
-    keys, and actions that are not real numbers, are refused (:mod:`needle_gym.inputs`).
+    keys, and actions that are not real numbers, are refused (:mod:`needle_gym.envs.inputs`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -57,7 +57,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
     SCALAR_MAX_ENVS = 8
     #: keywords of this class besides the env's (named in the error for an unknown keyword)
     OWN_KWARGS = ("num_envs", "autoreset_mode", "max_episode_steps", "render_envs", "lean_draws")
-    #: ``lean_draws=None`` holds the draws as :class:`~needle_gym.lean_draws.LeanBatchDraws` from this many envs on
+    #: ``lean_draws=None`` holds the draws as :class:`~needle_gym.plant.lean_draws.LeanBatchDraws` from this many envs
+    # on
     LEAN_MIN_ENVS = 2**17
 
     def __init__(self, num_envs: int = 1, *, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,

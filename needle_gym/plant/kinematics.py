@@ -13,13 +13,13 @@ With insertion speed ``u1`` (mm/s), bevel rotation speed ``u`` (rad/s) and true 
     dbeta/dt  =  u1 kappa sin(gamma)
     dgamma/dt = -u1 kappa cos(gamma) tan(beta) + u
 
-Every function here is written per component against a namespace ``xp`` (:mod:`needle_gym.backend`), so one
+Every function here is written per component against a namespace ``xp`` (:mod:`needle_gym.plant.backend`), so one
 formula serves a Python float (a single env) and arrays of any batch shape (a vector env, a Monte Carlo study).
 The array wrappers at the bottom take and return stacked states ``(..., 6)`` / ``(..., 3)``. One RK4,
 :func:`rk4`, serves both models (with :func:`full_rates` or :func:`reduced_rates`) on floats and on arrays;
 the one written-out form, :func:`rk4_full_float` (one state of Python floats: the single env's plant step),
 gives its numbers bit for bit with fewer interpreter steps. The filters' reduced model
-(:mod:`needle_gym.filter_model`) has its own float and batched kernels, tested against :func:`rk4`.
+(:mod:`needle_gym.estimation.model`) has its own float and batched kernels, tested against :func:`rk4`.
 """
 
 from __future__ import annotations
@@ -29,9 +29,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from controllers.needle import K_NOMINAL, from_z, to_z
-
-from .backend import NUMPY
+from needle_gym.controllers.needle import K_NOMINAL, from_z, to_z
+from needle_gym.plant.backend import NUMPY
 
 __all__ = [
     "K_NOMINAL",
@@ -46,7 +45,8 @@ __all__ = [
     "from_z",
 ]
 
-# K_NOMINAL, to_z and from_z live in controllers.needle (one home for both packages) and are re-exported here.
+# K_NOMINAL, to_z and from_z live in needle_gym.controllers.needle (one home for both packages) and are re-exported
+# here.
 
 #: Positions of the reduced state ``[x, beta, gamma]`` inside the full state.
 REDUCED_INDEX = (0, 4, 5)

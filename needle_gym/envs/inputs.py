@@ -1,6 +1,7 @@
 """What the envs accept, checked in one place: actions, reset seeds and options, numeric settings.
 
-The single env (:class:`~needle_gym.env.NeedleSteeringEnv`), the native vector env and the SB3 adapter read their
+The single env (:class:`~needle_gym.envs.single.NeedleSteeringEnv`), the native vector env and the SB3 adapter read
+their
 inputs through these functions, so that a misuse gets the same ``TypeError`` / ``ValueError`` everywhere, naming
 the argument, the value and what is allowed:
 
@@ -17,21 +18,22 @@ the argument, the value and what is allowed:
   or start state is a ``ValueError`` naming it.
 * ``reset(seed=...)`` (:func:`parse_seed`): None or an int >= 0; the vector env also takes one int >= 0 / None per
   env. Else ``ValueError`` (Gymnasium's own seeding would raise ``gymnasium.error.Error``).
-* a numeric constructor setting (``dt``, ``u_max``, ...: :func:`real_setting`) is a real number (``TypeError``
+* a numeric constructor setting (``dt``, ``u_max``, ...: :func:`needle_gym.plant.checks.real_setting`) is a real number
+  (``TypeError``
   for a string, None, a bool, a complex number or a container, naming the setting), finite (``ValueError``); its
-  range is checked where it is defined (:class:`~needle_gym.core.PlantConfig`).
+  range is checked where it is defined (:class:`~needle_gym.plant.step.PlantConfig`).
 """
 
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["RESET_OPTIONS", "VECTOR_RESET_OPTIONS", "check_safe_start", "parse_action", "parse_actions", "parse_seed",
-           "real_setting", "reset_options"]
+from needle_gym.plant.checks import check_safe_start
+
+__all__ = ["RESET_OPTIONS", "VECTOR_RESET_OPTIONS", "parse_action", "parse_actions", "parse_seed", "reset_options"]
 
 #: the reset options of the single env
 RESET_OPTIONS = ("start_state",)
@@ -42,17 +44,6 @@ _REAL_KINDS = "fiu"  # numpy dtype kinds of real numbers: float, signed and unsi
 #: ``dtype.kind`` or a set of dtypes (hashed by value) cost ~250-330 ns
 _FLOAT_SCALARS = frozenset((np.float16, np.float32, np.float64))
 _ALLOWED = "a real number in [-1, 1] (float or int; values outside are clipped)"
-
-
-def real_setting(name: str, value, allowed: str) -> float:
-    """A numeric constructor setting as a float: ``TypeError`` naming ``name`` unless ``value`` is a real number
-    (``numbers.Real``: int, float, NumPy scalars; not a bool), ``ValueError`` unless it is finite."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be {allowed}, a real number, got {name}={value!r} (a {type(value).__name__})")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be {allowed}, a finite number, got {name}={value!r}")
-    return v
 
 
 def _as_array(name: str, value) -> np.ndarray:
@@ -105,17 +96,6 @@ def parse_actions(actions, n: int) -> np.ndarray:
         raise ValueError(f"actions must be finite numbers in [-1, 1] (clipped), got non-finite rows "
                          f"{np.flatnonzero(~np.isfinite(a)).tolist()}")
     return a
-
-
-def check_safe_start(name: str, s0, value, limits: tuple[float, float]) -> None:
-    """``ValueError`` naming ``name`` unless every start ``s0`` (``(3,)`` or ``(N, 3)``: ``[x, beta, gamma]``) lies in
-    the safe region ``limits = (x_limit, angle_limit)``: ``|x| <= x_limit``, ``|beta|, |gamma| <= angle_limit``
-    (``value``: what the caller gave, for the message)."""
-    x_lim, a_lim = limits
-    s0 = np.asarray(s0, dtype=np.float64)
-    if np.any((np.abs(s0[..., 0]) > x_lim) | (np.abs(s0[..., 1:]) > a_lim).any(axis=-1)):
-        raise ValueError(f"{name} must lie in the safe region |x| <= x_limit = {x_lim:g} mm, |beta|, |gamma| <= "
-                         f"angle_limit = {a_lim:.6g} rad, got {value!r}")
 
 
 def _is_seed(s) -> bool:
