@@ -24,7 +24,7 @@ driven by a saturated linear feedback, which is globally asymptotically stabilis
 law is not enough in general, Teel nests one saturation per integrator. Here the inner loop is unsaturated
 (``z3`` is a state of the needle, bounded anyway), so this is a cascade of Teel's ``n = 2`` design with a
 first-order lag; its global stability is not proven here, it is checked numerically (from x0 = -6 mm on the
-true state no run terminates; ``tests/test_controllers_bounded_fl.py``).
+true state no run terminates; ``tests/controllers/test_bounded_fl.py``).
 
 Gain scheduling on the curvature (``schedule = a > 0``). A needle of curvature ``k`` turns ``k / k_design`` times
 as fast as the design's, so its outer loop is slowed (or sped up) with it: at call-time curvature ``k`` every

@@ -12,8 +12,9 @@ settings.load_profile("default")
 
 @pytest.fixture(scope="session")
 def ray_cluster(tmp_path_factory):
-    """The Ray drivers that the collected test modules declared (tests/ray_namespace.py ``register_driver``), run
-    once on one two-node cluster in a loopback-only namespace: ``{name: (completed process, its folder)}``."""
+    """The Ray drivers that the collected test modules declared (``register_driver`` of
+    tests/support/ray_namespace.py), run once on one two-node cluster in a loopback-only namespace:
+    ``{name: (completed process, its folder)}``."""
     from ray_namespace import run_registered
 
     return run_registered(tmp_path_factory.mktemp("ray_cluster"))

@@ -79,7 +79,7 @@ class NeedleSB3VecEnv(VecEnv):
     ``u_max``, ``filter``, ``reference``, ``render_mode``, ...). Action repeat and history:
     :func:`make_sb3_vec_env`.
 
-    The VecEnv contract as ``DummyVecEnv`` of single envs keeps it (tests/test_sb3_vec_contract.py):
+    The VecEnv contract as ``DummyVecEnv`` of single envs keeps it (tests/rl/test_sb3_vec_contract.py):
     ``get_attr`` answers per env (``observation_space`` / ``action_space``: one env's spaces; ``env_kwargs``:
     copies of the settings); ``set_attr`` sets an attribute of the batched env for all envs at once -- one batch
     cannot hold per-env values, so a subset of indices, a setting fixed at construction (``u_max``, ``obs_mode``,

@@ -20,7 +20,7 @@ from needle_gym.controllers.policy_file import (
     write_policy,
 )
 
-POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies")
+POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "policies")
 
 
 def test_policy_paths_from_any_file_or_the_stem():
@@ -34,7 +34,7 @@ def test_policy_paths_from_any_file_or_the_stem():
 
 
 #: the policy shipped before its retraining, its record upgraded from needle-gym-policy/1 (tests/data)
-LEGACY = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "legacy_policy")
+LEGACY = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data", "legacy_policy")
 
 
 @pytest.mark.parametrize("stem", sorted(os.path.join(d, f[:-5]) for d in (POLICIES, LEGACY) for f in os.listdir(d)

@@ -28,7 +28,7 @@ from needle_gym.rl.config import (  # noqa: E402
     load_hyperparams,
 )
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _shipped(algo):

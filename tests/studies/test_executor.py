@@ -1,6 +1,6 @@
 """The executor layer of the studies without Ray (needle_gym.studies.executor): a failing cell is reported with
 its settings and error while the others are saved, and bad arguments are refused by name. The Ray side:
-tests/test_studies_ray.py."""
+tests/studies/test_ray.py."""
 
 import os
 

@@ -102,7 +102,7 @@ def test_the_check_sees_a_policy_without_its_normalisation(monkeypatch):
 
 #: a policy trained before the effective settings were recorded, as upgraded to needle-gym-policy/2 (the
 #: sac_estimate_paper-table3 shipped until its retraining on training seeds; kept for the upgrade's test)
-LEGACY = os.path.join(os.path.dirname(__file__), "data", "legacy_policy", "sac_estimate_paper-table3")
+LEGACY = os.path.join(os.path.dirname(os.path.dirname(__file__)), "data", "legacy_policy", "sac_estimate_paper-table3")
 
 
 def test_the_upgrade_recovers_the_effective_config_and_refuses_a_wrong_one(tmp_path):
@@ -190,7 +190,7 @@ def test_the_policies_table_is_written_from_the_records(tmp_path):
         ln = lines[os.path.basename(stem)]
         assert f" {ev['policy']['rmse_mm']:.4f} (per run {ev['policy']['run_rmse_mean_mm']:.4f} " in ln
         assert f" {ev['fl']['rmse_mm']:.4f}, {ev['fl']['terminated']}/{ev['n_runs']} terminated" in ln
-    root = pathlib.Path(__file__).parents[1]
+    root = pathlib.Path(__file__).parents[2]
     for readme in (root / "README.md", root / "policies" / "README.md"):
         assert table in readme.read_text(), f"{readme}: the policies table is not policies_table()'s output"
     csv_path = tmp_path / "baselines.csv"

@@ -1,4 +1,4 @@
-"""Controllers planted in a study by the Ray tests (tests/test_studies_ray.py): feedback linearisation that kills
+"""Controllers planted in a study by the Ray tests (tests/studies/test_ray.py): feedback linearisation that kills
 its own worker process the first time it runs, and one that always raises. The workers import this module
 (the tests put tests/ on their PYTHONPATH); in the test process they behave as described too."""
 

@@ -12,7 +12,7 @@ import pytest
 import needle_gym.rl
 from needle_gym import cli
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 #: key options of the scripts each subcommand replaced (scripts/reproduce_paper.py, closed_loop.py, benchmark.py)
 OPTIONS = {

@@ -1,5 +1,5 @@
 """The studies on a real two-node Ray cluster (issue 12), started by the test in a loopback-only network
-namespace (tests/ray_namespace.py; 1 CPU per node): the paper study through ``needle-gym reproduce --ray
+namespace (tests/support/ray_namespace.py; 1 CPU per node): the paper study through ``needle-gym reproduce --ray
 HEAD:PORT`` writes the same files (tables, CSV, cells, figures) as the serial API run, byte for byte, and its
 cells ran on both nodes; a closed-loop study whose cell SIGKILLs its own worker the first time completes with
 the serial run's files; a cell that always fails is retried (``max_retries``), then reported with its
@@ -18,7 +18,7 @@ from needle_gym.studies.paper import run_paper_study
 
 pytestmark = [pytest.mark.ray, pytest.mark.skipif(SKIP_REASON is not None, reason=SKIP_REASON or "")]
 
-TESTS = pathlib.Path(__file__).resolve().parent
+TESTS = pathlib.Path(__file__).resolve().parents[1] / "support"
 PAPER = ["--runs", "4", "--sweep-runs", "3", "--max-time", "1"]
 LOOP = dict(n_runs=3, max_time=1.0, scenarios=("paper-table3",), figures=False)
 RETRIES = 1

@@ -10,7 +10,7 @@ import pytest
 from needle_gym.plant.scenarios import get_scenario
 from needle_gym.studies.estimation_study import oracle_rollout
 
-SCRIPTS = pathlib.Path(__file__).resolve().parents[1] / "scripts"
+SCRIPTS = pathlib.Path(__file__).resolve().parents[2] / "scripts"
 
 
 def _load(name):

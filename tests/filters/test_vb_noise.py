@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from test_filters_robust import KINDS, build, kind_opts, linear_model, simulate
+from robust_cases import KINDS, build, kind_opts, linear_model, simulate
 
 from needle_gym import filters
 

@@ -1,5 +1,5 @@
 """RL sweeps on Ray Tune (needle_gym.rl.sweep): a real two-node Ray cluster on 127.0.0.1 in a loopback-only
-namespace (tests/ray_namespace.py), no mocks; and the sweep file's checks (needle_gym.rl.sweep_spec, no Ray)."""
+namespace (tests/support/ray_namespace.py), no mocks; and the sweep file's checks (needle_gym.rl.sweep_spec, no Ray)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from ray_namespace import SKIP_REASON, register_driver
 from needle_gym.rl.sweep import leaderboard
 from needle_gym.rl.sweep_spec import EXAMPLE, load_sweep
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 #: two trials (run seeds 0 and 1) of a tiny SAC on true states: 200 decisions, two evaluations on 2 episodes of
 #: 20 s each, a trainer checkpoint every 100 decisions

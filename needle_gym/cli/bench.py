@@ -1,0 +1,62 @@
+"""``needle-gym bench``: the speed figures against outside references, one table, exit code 1 if a target is
+missed."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+
+from needle_gym.cli.arguments import positive_int
+
+__all__ = ["add_bench", "bench_sections", "cmd_bench"]
+
+
+def add_bench(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--repeats", type=positive_int(1), default=5, help="timed runs per figure (median reported)")
+    p.add_argument("--quick", action="store_true", help="fewer steps per run (a smoke run, noisier)")
+    p.add_argument("--json", help="also write the rows to this JSON file")
+
+
+def bench_sections():
+    from needle_gym.bench import env as env_bench
+    from needle_gym.bench import filters as filter_bench
+    from needle_gym.bench import studies as study_bench
+
+    yield "environment", env_bench.run
+    yield "filters", filter_bench.run
+    yield "studies", study_bench.run  # Ray inside a loopback-only namespace; its rows say so if skipped
+    try:  # the RL extra (stable-baselines3, torch)
+        from needle_gym.bench import sb3_vec_env as rl_bench
+    except ImportError as err:
+        print(f"(rl section skipped: {err})")
+        return
+    yield "rl", rl_bench.run
+
+
+def cmd_bench(a: argparse.Namespace) -> int:
+    stamp = f"{datetime.date.today()}, {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    print(f"# needle-gym benchmark ({stamp})\n")
+    print("| section | figure | value | unit | ratio | target | met |")
+    print("|---|---|---:|---|---:|---|---|")
+    rows = []
+    for section, run in bench_sections():
+        kwargs = {"repeats": a.repeats}
+        if "quick" in run.__code__.co_varnames:
+            kwargs["quick"] = a.quick
+        for row in run(**kwargs):
+            row["section"] = section
+            rows.append(row)
+            ratio = f"{row['ratio']:.3g}" if "ratio" in row else ""
+            met = {True: "yes", False: "NO"}.get(row.get("ok"), "-")
+            print(f"| {section} | {row['name']} | {row['value']:,.4g} | {row['unit']} | {ratio} | "
+                  f"{row.get('target', '-')} | {met} |", flush=True)
+    if a.json:
+        tmp = a.json + ".tmp"
+        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
+        with open(tmp, "w") as f:
+            json.dump({"machine": stamp, "rows": rows}, f, indent=1, default=float)
+        os.replace(tmp, a.json)
+    return 0 if all(r.get("ok", True) for r in rows) else 1
