@@ -14,7 +14,8 @@ Docstrings and ``__all__`` are not mutated. Two phases:
     runs the suite once (Ray tests deselected) under coverage.py, one coverage context per test, and writes which
     tests execute each line and how long each test takes (``results/mutation/coverage.json``).
 ``run PATH ...``
-    for each mutant of each module under the paths: the tests that execute its lines, fastest first, run with
+    for each mutant of each module under the paths: the tests that execute its lines, fastest first (at most
+    ``--max-tests`` of them), run with
     ``pytest -x`` in a process forked from one that has already imported the third-party libraries, with the
     mutated module served from memory by an import hook (the tree on disk is never changed, so runs can go in
     parallel, ``--jobs``). A mutant is *killed* if a test fails or the time limit is hit, *survived* if they pass,
@@ -253,7 +254,7 @@ def _mutants(module: str, fraction: float, seed: int):
     tree = ast.parse(src)
     every = sites(tree)
     chosen = list(range(len(every)))
-    if fraction < 1.0:
+    if fraction < 1.0 and every:
         chosen = sorted(random.Random(f"{seed}:{module}").sample(chosen, max(1, round(fraction * len(every)))))
     lines = src.splitlines()
     for k in chosen:
@@ -262,7 +263,8 @@ def _mutants(module: str, fraction: float, seed: int):
             (a, b, key, tree)
 
 
-def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: int, log=print) -> None:
+def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: int, max_tests: int | None = None,
+        log=print) -> None:
     for lib in PRELOAD:  # imported once here, before any fork; none of the package's own modules is
         try:
             __import__(lib)
@@ -288,7 +290,7 @@ def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: i
     while queue or running:
         while queue and len(running) < jobs:
             log_file, rec, a, b, key, tree = queue.pop(0)
-            tests = _tests_for(cmap, rec["module"], a, b)
+            tests = _tests_for(cmap, rec["module"], a, b)[:max_tests]
             if not tests:
                 _append(log_file, dict(rec, status="uncovered", seconds=0.0, tests=0))
                 n_done += 1
@@ -406,6 +408,8 @@ def main(argv=None) -> int:
     r.add_argument("--jobs", type=int, default=1)
     r.add_argument("--fraction", type=float, default=1.0, help="a random share of each module's mutants")
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--max-tests", type=int, default=None,
+                   help="run at most the fastest N of a mutant's covering tests (a survivor then may be a miss)")
     p = sub.add_parser("report", help="the table per package")
     p.add_argument("--out", default="results/mutation")
     p.add_argument("--page", default=None, help="also write it as a results page")
@@ -421,7 +425,9 @@ def main(argv=None) -> int:
     for path in a.paths:
         if not os.path.exists(path):
             ap.error(f"path {path!r} does not exist (give .py files or folders)")
-    run(a.paths, a.map, a.out, a.jobs, a.fraction, a.seed)
+    if a.max_tests is not None and a.max_tests < 1:
+        ap.error(f"--max-tests must be an integer >= 1, got {a.max_tests}")
+    run(a.paths, a.map, a.out, a.jobs, a.fraction, a.seed, a.max_tests)
     return 0
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from gymnasium import logger, spaces
 from gymnasium.utils import seeding
@@ -21,6 +23,33 @@ __all__ = ["NeedleSteeringVectorEnv"]
 
 _MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED)
 _NONE = np.zeros(0, dtype=np.intp)
+
+
+class Period(NamedTuple):
+    """What one control period of every env gives (``(N,)`` arrays unless said): the full state ``q`` (six
+    ``(N,)`` components), the curvature model's state ``cs``, the true curvature ``kappa``, this period's frame
+    ``y`` (NaN if dropped) and its noise variance ``var``, the time ``t``, the reference ``ref`` ``(N, 2)``
+    (value, rate), ``reward``, ``terminated``, ``truncated``, ``fresh`` (a frame arrived) and ``held`` (the last
+    frame received: what the observation shows)."""
+
+    q: tuple
+    cs: np.ndarray
+    kappa: np.ndarray
+    y: np.ndarray
+    var: np.ndarray
+    t: np.ndarray
+    ref: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    fresh: np.ndarray
+    held: np.ndarray
+
+
+#: the columns of one env's row in the float path (:meth:`NeedleSteeringVectorEnv._advance_scalar`)
+_ROW_COLUMN = {name: i for i, name in enumerate(("x", "y_pos", "z", "alpha", "beta", "gamma", "cs", "t", "kappa", "y",
+                                                  "var", "r", "dr", "reward", "terminated", "truncated", "fresh",
+                                                  "held"))}
 _COPY_ON_RESET = ("_cs", "_phase", "_t", "_k", "_a", "_y", "_fresh", "_var", "_kappa", "_ref", "_done")
 
 
@@ -213,14 +242,16 @@ class NeedleSteeringVectorEnv(VectorEnv):
                 reward += worst * (n_max - ki)
             fresh = y == y
             rows.append((*q, c, t, kappa, y, var, r, dr, reward, term, (ki >= n_max and not term) or ki >= limit,
-                         fresh, y if fresh else held))
+                         fresh, y if fresh else held))  # the columns of _ROW_COLUMN
         self._rows = rows
         rows_array = np.array(rows)
         self._full = rows_array[:, :6].copy()  # info["full_state"] of this step (None once a reset changes it)
         out = rows_array.T  # (18, n) views: never written in place (resets copy them first)
-        flags = out[14:17].astype(bool)  # terminated, truncated, fresh
-        return (tuple(out[:6]), out[6], out[8], out[9], out[10], out[7], out[11:13].T, out[13], flags[0], flags[1],
-                flags[2], out[17])
+        c = _ROW_COLUMN
+        flags = out[c["terminated"]:c["fresh"] + 1].astype(bool)  # terminated, truncated, fresh
+        return Period(q=tuple(out[:6]), cs=out[c["cs"]], kappa=out[c["kappa"]], y=out[c["y"]], var=out[c["var"]],
+                      t=out[c["t"]], ref=out[c["r"]:c["dr"] + 1].T, reward=out[c["reward"]], terminated=flags[0],
+                      truncated=flags[1], fresh=flags[2], held=out[c["held"]])
 
     def _advance_numpy(self, a: np.ndarray, k: np.ndarray, skip: np.ndarray):
         """One period of every env on arrays."""
@@ -235,7 +266,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
         if self.max_episode_steps is not None:  # what gym.make's TimeLimit adds
             trunc |= k >= self.max_episode_steps
         fresh = y == y
-        return q, cs, kappa, y, var, t, ref, reward, term, trunc, fresh, np.where(fresh, y, self._y)
+        return Period(q=q, cs=cs, kappa=kappa, y=y, var=var, t=t, ref=ref, reward=reward, terminated=term,
+                      truncated=trunc, fresh=fresh, held=np.where(fresh, y, self._y))
 
     def step(self, actions):
         if self._q is None:
@@ -256,10 +288,11 @@ class NeedleSteeringVectorEnv(VectorEnv):
         self._k = k = self._k + 1
         step = self._advance_scalar if self._scalar else self._advance_numpy
         # y: this period's frame (NaN if dropped); held: the last frame received (what the observation shows)
-        q, cs, kappa, y, var, t, ref, reward, terminated, truncated, fresh, held = step(a, k, redo)
-        self._q, self._cs, self._t, self._ref = q, cs, t, ref
-        self._a, self._kappa, self._var = a, kappa, var
-        self._fresh, self._y = fresh, held
+        p = step(a, k, redo)
+        self._q, self._cs, self._t, self._ref = p.q, p.cs, p.t, p.ref
+        self._a, self._kappa, self._var = a, p.kappa, p.var
+        self._fresh, self._y = p.fresh, p.held
+        y, reward, terminated, truncated = p.y, p.reward, p.terminated, p.truncated
         if self.estimator is not None:
             if n == 1:  # floats: the single env's filter kernel
                 self.estimator.step(float(y[0]), float(a[0]) * cfg.u_max)

@@ -20,19 +20,19 @@ is a model here, and the scenarios say which one they use:
 :class:`Scaled`            a fixed ratio, ``k' = ratio k`` (a curvature-mismatch sweep)
 =========================  ==============================================================================
 
-The measurement model (``y = x + noise``: Gaussian noise of variance R, a per-step deviation of the variance by
-+/-q %, a breathing-like periodic factor, outliers, dropouts (NaN) and a bias) is the sensor's:
-:class:`needle_gym.plant.ultrasound.Ultrasound`, re-exported here under its former name ``MeasurementNoise``.
+Every model keeps to :class:`CurvatureModel`. The measurement model (``y = x + noise``: Gaussian noise of
+variance R, a per-step deviation of the variance by +/-q %, a breathing-like periodic factor, outliers, dropouts
+(NaN) and a bias) is the sensor's: :class:`needle_gym.plant.ultrasound.Ultrasound`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-from needle_gym.plant.ultrasound import Ultrasound as MeasurementNoise
+from typing import Protocol, runtime_checkable
 
 __all__ = [
+    "CurvatureModel",
     "Nominal",
     "ConstantOffset",
     "PerStep",
@@ -40,8 +40,28 @@ __all__ = [
     "TissueLayers",
     "LogUniformRadius",
     "Scaled",
-    "MeasurementNoise",
 ]
+
+
+@runtime_checkable
+class CurvatureModel(Protocol):
+    """The contract of a curvature model: the true curvature ``k'`` of each control period (paper eq. 8).
+
+    A model is a frozen object; its formulas use only the namespace ``xp`` (:mod:`needle_gym.plant.backend`),
+    so that one model serves a single env (Python floats) and a batch (arrays ``(N,)``). It draws nothing
+    itself: the plant hands it standard draws of the episode's generator (:mod:`needle_gym.plant.draws`), so a
+    batch of N envs draws exactly what N single envs would.
+    """
+
+    def init(self, uniform, normal, xp):
+        """The episode's model state from the reset draws: ``uniform`` on [0, 1) (the draw ``offset``) and
+        ``normal`` standard normal (``drift``)."""
+
+    def step(self, state, kappa, t, depth, uniform, normal, dt, xp):
+        """``(k', new state)`` of one control period of length ``dt`` (s) at time ``t`` (s) and insertion depth
+        ``depth`` (mm, the tip's z) for the nominal curvature ``kappa`` (1/mm), from the step draws ``uniform``
+        (the draw ``curvature``) and ``normal`` (``drift``). Every returned value has the shape of ``kappa +
+        depth`` (a float, or ``(N,)``)."""
 
 
 def _check_fraction(name: str, value: float, upper: float = 1.0) -> None:
@@ -53,12 +73,12 @@ def _check_fraction(name: str, value: float, upper: float = 1.0) -> None:
 class Nominal:
     """True curvature equals the nominal one: ``k' = k``."""
 
-    def init(self, u0, n0, xp):
-        """Episode state from the reset draws ``u0`` (uniform) and ``n0`` (normal)."""
-        return 0.0 * u0
+    def init(self, uniform, normal, xp):
+        """Episode state from the reset draws (see :class:`CurvatureModel`)."""
+        return 0.0 * uniform
 
-    def step(self, state, kappa, t, depth, u, n, dt, xp):
-        """Return ``(k', new_state)`` for one control period given the step draws ``u, n``."""
+    def step(self, state, kappa, t, depth, uniform, normal, dt, xp):
+        """``(k', new_state)`` of one control period (see :class:`CurvatureModel`)."""
         return kappa + 0.0 * depth, state
 
 
@@ -71,10 +91,10 @@ class ConstantOffset:
     def __post_init__(self):
         _check_fraction("percent/100", self.percent / 100.0, 0.99)
 
-    def init(self, u0, n0, xp):
-        return (self.percent / 100.0) * (2.0 * u0 - 1.0)
+    def init(self, uniform, normal, xp):
+        return (self.percent / 100.0) * (2.0 * uniform - 1.0)
 
-    def step(self, state, kappa, t, depth, u, n, dt, xp):
+    def step(self, state, kappa, t, depth, uniform, normal, dt, xp):
         return kappa * (1.0 + state), state
 
 
@@ -87,11 +107,11 @@ class PerStep:
     def __post_init__(self):
         _check_fraction("percent/100", self.percent / 100.0, 0.99)
 
-    def init(self, u0, n0, xp):
-        return 0.0 * u0
+    def init(self, uniform, normal, xp):
+        return 0.0 * uniform
 
-    def step(self, state, kappa, t, depth, u, n, dt, xp):
-        return kappa * (1.0 + (self.percent / 100.0) * (2.0 * u - 1.0)), state
+    def step(self, state, kappa, t, depth, uniform, normal, dt, xp):
+        return kappa * (1.0 + (self.percent / 100.0) * (2.0 * uniform - 1.0)), state
 
 
 @dataclass(frozen=True)
@@ -110,14 +130,14 @@ class Drift:
         if not (math.isfinite(self.tau) and self.tau > 0):
             raise ValueError(f"tau must be a drift time constant > 0 s, got tau={self.tau!r}")
 
-    def init(self, u0, n0, xp):
+    def init(self, uniform, normal, xp):
         p = self.percent / 100.0
-        return xp.clip(0.5 * p * n0, -p, p)
+        return xp.clip(0.5 * p * normal, -p, p)
 
-    def step(self, state, kappa, t, depth, u, n, dt, xp):
+    def step(self, state, kappa, t, depth, uniform, normal, dt, xp):
         p = self.percent / 100.0
         a = math.exp(-dt / self.tau)
-        new = xp.clip(a * state + 0.5 * p * math.sqrt(1.0 - a * a) * n, -p, p)
+        new = xp.clip(a * state + 0.5 * p * math.sqrt(1.0 - a * a) * normal, -p, p)
         return kappa * (1.0 + state), new
 
 
@@ -142,10 +162,10 @@ class TissueLayers:
         if any(not (math.isfinite(f) and f > 0) for f in self.factors):
             raise ValueError(f"factors must be finite and > 0 (curvature > 0), got factors={self.factors!r}")
 
-    def init(self, u0, n0, xp):
-        return 0.0 * u0
+    def init(self, uniform, normal, xp):
+        return 0.0 * uniform
 
-    def step(self, state, kappa, t, depth, u, n, dt, xp):
+    def step(self, state, kappa, t, depth, uniform, normal, dt, xp):
         factor = self.factors[0] + 0.0 * depth
         for start, prev, cur in zip(self.starts[1:], self.factors, self.factors[1:]):
             factor = factor + xp.where(depth >= start, cur - prev, 0.0)
@@ -166,11 +186,11 @@ class LogUniformRadius:
             raise ValueError(f"r_min and r_max must be radii of curvature with 0 < r_min < r_max (mm), got "
                              f"r_min={self.r_min!r}, r_max={self.r_max!r}")
 
-    def init(self, u0, n0, xp):
+    def init(self, uniform, normal, xp):
         lo = math.log(self.r_min)
-        return xp.exp(-(lo + (math.log(self.r_max) - lo) * u0))  # k' = 1 / R
+        return xp.exp(-(lo + (math.log(self.r_max) - lo) * uniform))  # k' = 1 / R
 
-    def step(self, state, kappa, t, depth, u, n, dt, xp):
+    def step(self, state, kappa, t, depth, uniform, normal, dt, xp):
         return state + 0.0 * depth, state
 
 
@@ -185,8 +205,8 @@ class Scaled:
         if not (math.isfinite(self.ratio) and self.ratio > 0):
             raise ValueError(f"ratio must be a finite curvature ratio k'/k > 0, got ratio={self.ratio!r}")
 
-    def init(self, u0, n0, xp):
-        return 0.0 * u0
+    def init(self, uniform, normal, xp):
+        return 0.0 * uniform
 
-    def step(self, state, kappa, t, depth, u, n, dt, xp):
+    def step(self, state, kappa, t, depth, uniform, normal, dt, xp):
         return kappa * self.ratio + 0.0 * depth, state

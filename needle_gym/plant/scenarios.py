@@ -21,7 +21,16 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
-from needle_gym.plant.curvature import ConstantOffset, Drift, LogUniformRadius, Nominal, PerStep, Scaled, TissueLayers
+from needle_gym.plant.curvature import (
+    ConstantOffset,
+    CurvatureModel,
+    Drift,
+    LogUniformRadius,
+    Nominal,
+    PerStep,
+    Scaled,
+    TissueLayers,
+)
 from needle_gym.plant.kinematics import K_NOMINAL
 from needle_gym.plant.ultrasound import Ultrasound
 
@@ -54,7 +63,7 @@ class Scenario:
     name: str
     description: str
     kappa: float = K_NOMINAL
-    curvature: object = field(default_factory=Nominal)
+    curvature: CurvatureModel = field(default_factory=Nominal)
     noise: Ultrasound = field(default_factory=Ultrasound)
     start: tuple[float, float, float] = PAPER_START
     start_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -68,6 +77,9 @@ class Scenario:
         if not (real(self.kappa) and 0 < self.kappa <= 1.0):
             raise ValueError(f"kappa must be a finite curvature in (0, 1] 1/mm (a radius of curvature >= 1 mm), got "
                              f"kappa={self.kappa!r}")
+        if not isinstance(self.curvature, CurvatureModel):
+            raise TypeError(f"curvature must be a curvature model (init and step of "
+                            f"needle_gym.plant.curvature.CurvatureModel), got curvature={self.curvature!r}")
         if not (real(self.horizon) and 0 < self.horizon <= MAX_HORIZON):
             raise ValueError(f"horizon must be a time in (0, {MAX_HORIZON:g}] s, got horizon={self.horizon!r}")
         for name in ("start", "start_std"):
