@@ -207,6 +207,34 @@ class BatchFilter:
         self._fail(bad, "update", "updated state x or covariance P")
         return bad if skip is None else (skip | bad)
 
+    def _factorisation_failed(self, bad: np.ndarray, step: str, what: str, M: np.ndarray) -> None:
+        """Rows ``bad`` could not be factorised (``M`` the matrices): raise, or mark them diverged."""
+        rows = np.flatnonzero(bad & ~self.diverged)
+        if rows.size == 0:
+            return
+        if not self._mark:
+            self._before_raise()
+            nonfinite = ~np.isfinite(M[rows].reshape(rows.size, -1)).all(axis=1)
+            if nonfinite.any():
+                raise NonFiniteError(step=step, rows=rows[nonfinite], what=f"{what} (from fx/hx)")
+            raise CholeskyError(step=step, rows=rows, what=what)
+        self._fail(bad, step, what)
+
+    def _fail_rows(self, skip: np.ndarray | None, what: str, *arrays: np.ndarray, fill=0.0):
+        """Rows of ``arrays`` with NaN/inf (not in ``skip``) failed in the update: raise :class:`NonFiniteError`,
+        or mark them and return them added to ``skip`` with ``fill`` in their place (so that the other rows'
+        arithmetic stays warning-free and NumPy's eigen solvers are never given NaN)."""
+        bad = self._nonfinite_rows(*arrays)
+        if bad is None:
+            return skip, arrays
+        if skip is not None:
+            bad &= ~skip
+        if not bad.any():
+            return skip, arrays
+        self._fail(bad, "update", what)
+        fixed = tuple(np.where(bad.reshape((-1,) + (1,) * (a.ndim - 1)), fill, a) for a in arrays)
+        return (bad if skip is None else (skip | bad)), fixed
+
     def _before_raise(self) -> None:
         """A step is about to raise: the VB statistics it changed are restored (the filter stays as it was)."""
         rob = getattr(self, "_robust", None)

@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["GUARDS", "DEFAULT_B", "fading_weight", "sage_husa_update"]
+from .validation import as_bound
+
+__all__ = ["GUARDS", "DEFAULT_B", "SageHusaNoise", "fading_weight", "sage_husa_update"]
 
 GUARDS = ("clamp", "fallback")
 #: Default fading factor, inside the paper's range 0.95 < b < 0.99.
@@ -128,3 +130,51 @@ def sage_husa_update(
     lo, hi = (None if b is None else np.broadcast_to(b, bad.shape)[good] for b in (R_lo_eig, hi_eig))
     out[good] = _eig_clip(Rn[good], lo, hi)
     return out, r, e
+
+
+class SageHusaNoise:
+    """The Sage-Husa estimate's state for a batch of ``B`` filters (eqs. 38-40 corrected): ``R_0``, the guard's
+    bounds (``R_min``, ``R_max``; defaults ``0.01 R_0`` and ``100 R_0``) and each row's fading counter ``b^k``.
+
+    ``estimate(R, r_prev, resid, Pzz, one)`` is :func:`sage_husa_update` with this state (``one``: the scalars of
+    a single filter as Python floats); ``advance(skip)`` counts an update (``skip``: rows that were not updated);
+    ``reset(rows)`` restarts rows at ``R_0``, counter 0.
+    """
+
+    def __init__(self, R: np.ndarray, *, b: float, guard: str, R_min, R_max, B: int, p: int):
+        self.R0 = np.broadcast_to(R, (B, p, p)).copy()
+        self.b, self.guard = b, guard
+        self.lo = as_bound("R_min", R_min, 0.01 * self.R0, B, p)
+        self.hi = as_bound("R_max", R_max, 100.0 * self.R0, B, p)
+        w_lo = np.linalg.eigvalsh(np.broadcast_to(self.lo, (B, p, p)))
+        w_hi = np.linalg.eigvalsh(np.broadcast_to(self.hi, (B, p, p)))
+        if (w_lo.max(axis=-1) > w_hi.min(axis=-1)).any():
+            raise ValueError(f"R_min must not exceed R_max, got R_min={R_min!r:.200}, R_max={R_max!r:.200} "
+                             f"(defaults 0.01 R0 and 100 R0)")
+        self.lo_eig, self.hi_eig = (w_lo.min(axis=-1), w_hi.max(axis=-1)) if p > 1 else (None, None)
+        self.b_pow = np.full(B, b)
+        self.lo_f = float(np.broadcast_to(self.lo, (B, p, p))[0, 0, 0])  # the bounds as floats (one filter)
+        self.hi_f = float(np.broadcast_to(self.hi, (B, p, p))[0, 0, 0])
+
+    def estimate(self, R, r_prev, resid, Pzz, one: bool):
+        """``(R_k, r_k, e_k)`` of this update (eqs. 38-40) from the current ``R`` and ``r_prev`` (None: no mean)."""
+        if one:
+            R, d, lo, hi = R.item(), fading_weight(self.b, self.b_pow.item()), self.lo_f, self.hi_f
+        else:
+            d, lo, hi = fading_weight(self.b, self.b_pow), self.lo, self.hi
+        return sage_husa_update(R, r_prev, resid, Pzz, d, guard=self.guard, R_lo=lo, R_hi=hi,
+                                R_lo_eig=self.lo_eig, R_hi_eig=self.hi_eig)
+
+    def advance(self, skip: np.ndarray | None = None) -> None:
+        """One more update of every row not in ``skip``: ``b^k -> b^(k+1)``."""
+        nxt = self.b_pow * self.b
+        self.b_pow = nxt if skip is None else np.where(skip, self.b_pow, nxt)
+
+    def advance_one(self) -> None:
+        """:meth:`advance` of a single filter, in place (its own array: :meth:`reset` and :meth:`advance` copy)."""
+        self.b_pow[0] *= self.b
+
+    def reset(self, rows: np.ndarray) -> None:
+        """Rows ``rows`` restart their counter (``R`` itself is the filter's: it restarts at :attr:`R0`)."""
+        self.b_pow = np.array(self.b_pow)
+        self.b_pow[rows] = self.b

@@ -48,7 +48,6 @@ weights from the NIS, ``R_k`` by VB, ``P_yy = P_zz + R_k / w`` (:mod:`needle_gym
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
@@ -57,17 +56,18 @@ from . import linalg
 from .adaptive import adaptive_factor, inflation_scale, residual_statistic
 from .base import BatchFilter, Diagnostics
 from .config import SigmaPointConfig, make_config
-from .errors import CholeskyError, NonFiniteError
 from .robust import from_options, nis_of
-from .sage_husa import fading_weight, sage_husa_update
-from .sigma_points import SigmaPointWeights, merwe_weights, offset_matrix, sigma_points
-from .unscented import BATCH_LAST_MIN, expand_weights, gain_update, measurement_moments, moments
-from .validation import as_bound, as_measurement, as_real
+from .sage_husa import SageHusaNoise
+from .sigma_points import merwe_weights, sigma_points
+from .single_kernel_steps import SingleKernelSteps
+from .step_plan import StepPlan
+from .unscented import gain_update, measurement_moments, moments
+from .validation import as_measurement, as_real
 
 __all__ = ["SigmaPointFilter", "make_config"]
 
 
-class SigmaPointFilter(BatchFilter):
+class SigmaPointFilter(SingleKernelSteps, BatchFilter):
     """Batch of ``B`` sigma-point Kalman filters sharing ``fx``, ``hx`` and the options.
 
     Parameters (keyword-only)
@@ -109,49 +109,18 @@ class SigmaPointFilter(BatchFilter):
         **options,
     ):
         cfg = make_config(config, **options)
-        self.config = cfg
+        self._config = cfg
         self._init_state(fx=fx, hx=hx, x0=x0, P0=P0, Q=Q, R=R, on_failure=cfg.on_failure)
         B, n, p = self._B, self._n, self._p
-        w: SigmaPointWeights = merwe_weights(
-            n, alpha=cfg.alpha, beta=cfg.beta, kappa=cfg.kappa, rho=cfg.rho, spread=cfg.spread
-        )
+        w = merwe_weights(n, alpha=cfg.alpha, beta=cfg.beta, kappa=cfg.kappa, rho=cfg.rho, spread=cfg.spread)
         self.weights = w
         self.Wm, self.Wc = w.Wm, w.Wc
-        self._scale = w.scale
-        self._wc_nonneg = bool((w.Wc >= 0).all())
-        self._E = offset_matrix(n, w.scale)
-        self._y_shape = (B, w.num_sigmas, p)
-        self._svd = cfg.sqrt == "svd"
-        self._kernel = cfg.kernel
-        self._yang_timing = cfg.adaptive is not None and cfg.timing == "yang"
-        self._inflation, self._factor_args = cfg.inflation, (cfg.adaptive, cfg.c, cfg.c1, cfg.factor_min)
-        self._paper_timing = cfg.adaptive is not None and cfg.timing == "paper"
-        self._b, self._estimate_mean, self._guard = cfg.b, cfg.estimate_mean, cfg.guard
-        self._sage = cfg.noise == "sage-husa"
-        # SVD square root by the vectorised Jacobi kernel: P- is factorised from the eigenvectors of P found in
-        # the same predict (P- = spread of f(points of P) + Q is close to P), which saves about a third of the
-        # rotations. Only within one step: a chain of warm starts across steps would carry the basis's
-        # non-orthogonality along (a few ulps more per link), so P itself always starts from the identity.
-        self._jacobi = self._svd and linalg.uses_vectorized(cfg.kernel, B, n, "eigh")
-        self._basis: np.ndarray | None = None  # eigenvectors of the last factorisation of this step
-        self._Wc_b = expand_weights(w.Wc, B) if B >= BATCH_LAST_MIN else None
-        if self._sage:
-            self.R = np.broadcast_to(self.R, (B, p, p)).copy()
-            R0 = self._R0 = self.R.copy()
-            self._R_lo = as_bound("R_min", cfg.R_min, 0.01 * R0, B, p)
-            self._R_hi = as_bound("R_max", cfg.R_max, 100.0 * R0, B, p)
-            w_lo = np.linalg.eigvalsh(np.broadcast_to(self._R_lo, (B, p, p)))
-            w_hi = np.linalg.eigvalsh(np.broadcast_to(self._R_hi, (B, p, p)))
-            if (w_lo.max(axis=-1) > w_hi.min(axis=-1)).any():
-                raise ValueError(f"R_min must not exceed R_max, got R_min={cfg.R_min!r:.200}, R_max={cfg.R_max!r:.200} "
-                                 f"(defaults 0.01 R0 and 100 R0)")
-            if p > 1:
-                self._R_lo_eig, self._R_hi_eig = w_lo.min(axis=-1), w_hi.max(axis=-1)
-            else:
-                self._R_lo_eig = self._R_hi_eig = None
-            self._b_pow = np.full(B, cfg.b)
-            self._R_lo_f = float(np.broadcast_to(self._R_lo, (B, p, p))[0, 0, 0])  # the bounds as floats
-            self._R_hi_f = float(np.broadcast_to(self._R_hi, (B, p, p))[0, 0, 0])  # (single kernel)
+        self._plan = plan = StepPlan.of(cfg, w, B, n, p)  # every path of the steps, derived here once
+        self._basis: np.ndarray | None = None  # eigenvectors of the last factorisation of this step (Jacobi)
+        self._sh = None  # the Sage-Husa state
+        if plan.sage:
+            self._sh = SageHusaNoise(self.R, b=cfg.b, guard=cfg.guard, R_min=cfg.R_min, R_max=cfg.R_max, B=B, p=p)
+            self.R = self._sh.R0.copy()
         self.r = np.zeros((B, p))
         self._alpha_next: np.ndarray | None = None  # paper timing: factor to apply at the next predict
         self._sigmas_f = self._A_prior = self._spread = None  # prior points, their factor, the spread (eq. 35)
@@ -160,20 +129,18 @@ class SigmaPointFilter(BatchFilter):
         self._robust = from_options(cfg, self.R, B)  # gate, weights, VB noise (None: all off)
         if self._robust is not None and self._robust.vb:
             self.R = self._robust.R
-        usable = B == p == 1 and not self._yang_timing and self._robust is None and self._wc_nonneg  # kernel.py
+        usable = B == p == 1 and not plan.yang_timing and self._robust is None and plan.wc_nonneg  # kernel.py
         self._single = single_kernel(self) if single_kernel and usable and cfg.kernel != "vectorized" else None
 
     @property
-    def sigmas_f(self) -> np.ndarray | None:
-        """The prior sigma points ``(B, k, n)`` of the last predict (redrawn from ``(x-, P-)``)."""
-        if self._sigmas_f is None and self._prior is not None:
-            self._sigmas_f, self._A_prior = self._prior.arrays()
-        return self._sigmas_f
+    def config(self) -> SigmaPointConfig:
+        """The filter's options (frozen; every path of its steps is derived from them at construction)."""
+        return self._config
 
-    @sigmas_f.setter
-    def sigmas_f(self, X: np.ndarray | None) -> None:
-        self._sigmas_f = X
-        self._prior = None
+    @property
+    def sage_husa(self) -> SageHusaNoise | None:
+        """The Sage-Husa state (``R_0``, the guard's bounds, each row's counter ``b^k``), or None."""
+        return self._sh
 
     @property
     def single_kernel(self):
@@ -187,51 +154,23 @@ class SigmaPointFilter(BatchFilter):
             f"noise={c.noise!r})"
         )
 
-    def _failed(self, bad: np.ndarray, step: str, what: str, M: np.ndarray) -> None:
-        """Rows ``bad`` could not be factorised (``M`` the matrices): raise, or mark them diverged."""
-        rows = np.flatnonzero(bad & ~self.diverged)
-        if rows.size == 0:
-            return
-        if not self._mark:
-            self._before_raise()
-            nonfinite = ~np.isfinite(M[rows].reshape(rows.size, -1)).all(axis=1)
-            if nonfinite.any():
-                raise NonFiniteError(step=step, rows=rows[nonfinite], what=f"{what} (from fx/hx)")
-            raise CholeskyError(step=step, rows=rows, what=what)
-        self._fail(bad, step, what)
-
-    def _fail_rows(self, skip: np.ndarray | None, what: str, *arrays: np.ndarray, fill=0.0):
-        """Rows of ``arrays`` with NaN/inf (not in ``skip``) failed in the update: raise :class:`NonFiniteError`,
-        or mark them and return them added to ``skip`` with ``fill`` in their place (so that the other rows'
-        arithmetic stays warning-free and NumPy's eigen solvers are never given NaN)."""
-        bad = self._nonfinite_rows(*arrays)
-        if bad is None:
-            return skip, arrays
-        if skip is not None:
-            bad &= ~skip
-        if not bad.any():
-            return skip, arrays
-        self._fail(bad, "update", what)
-        fixed = tuple(np.where(bad.reshape((-1,) + (1,) * (a.ndim - 1)), fill, a) for a in arrays)
-        return (bad if skip is None else (skip | bad)), fixed
-
     def _factor(self, P: np.ndarray, step: str, what: str, warm: bool = False) -> np.ndarray:
         """Square-root factor of ``P`` (failed rows: raise, or mark and zero). ``warm``: ``P`` is close to the
         matrix factorised last in this step (Jacobi kernel: start from its eigenvectors)."""
-        if self._jacobi:
+        if self._plan.jacobi:
             A, bad, V = linalg.svd_sqrt_jacobi(P, self._basis if warm else None)
             self._basis = None
             if bad is not None:
-                self._failed(bad, step, what, P)
+                self._factorisation_failed(bad, step, what, P)
             self._basis = V
             return A
-        A, bad = linalg.sqrt_factor(P, self.config.sqrt, self._kernel)
+        A, bad = linalg.sqrt_factor(P, self.config.sqrt, self._plan.kernel)
         if bad is not None:
-            self._failed(bad, step, what, P)
+            self._factorisation_failed(bad, step, what, P)
         return A
 
     def _points(self, x: np.ndarray, A: np.ndarray) -> np.ndarray:
-        return sigma_points(x, A, self._scale, self._E)
+        return sigma_points(x, A, self._plan.scale, self._plan.E)
 
     def _draw(self, x: np.ndarray, P: np.ndarray, step: str, what: str, warm: bool = False):
         """Square-root factor of ``P`` and the sigma points of ``(x, P)``; failed rows handled."""
@@ -245,9 +184,9 @@ class SigmaPointFilter(BatchFilter):
             out = as_real(f"the value {name} returned", out)
         if name == "fx" and out.shape != X.shape:
             raise ValueError(f"fx must return the shape of its input (B, k, n) = {X.shape}, got shape {out.shape}")
-        if name == "hx" and out.shape != self._y_shape:
-            raise ValueError(f"hx must return shape (B, k, p) = {self._y_shape} for points of shape {X.shape}, got "
-                             f"shape {out.shape}")
+        if name == "hx" and out.shape != self._plan.y_shape:
+            raise ValueError(f"hx must return shape (B, k, p) = {self._plan.y_shape} for points of shape {X.shape}, "
+                             f"got shape {out.shape}")
         return out
 
     # ---------------------------------------------------------------------------------------------- steps
@@ -255,34 +194,20 @@ class SigmaPointFilter(BatchFilter):
     def predict(self, u=None) -> None:
         """Time update (eqs. 24-35): sigma points of ``(x, P)`` through ``fx``, then points redrawn from
         ``(x-, P-)``. ``u``: ``(B, m)``, ``(B,)`` when ``m = 1``, a scalar when ``B = m = 1``, or None."""
-        if type(u) is float and math.isfinite(u) and self._m in (None, 1):
-            uf, u3 = u, None  # one number, checked; an array is made only if the batched code runs
-        else:
-            u3 = self._input(u)
-            uf = None if u3 is None else (u3.item() if u3.size == 1 else u3)
+        if self._single is not None and self._predict_single(u):
+            return
+        self._predict_batched(self._input(u))
+
+    def _predict_batched(self, u3: np.ndarray | None) -> None:
         alpha = self._alpha_next
-        if self._single is not None and not self._any_diverged and type(uf) is not np.ndarray:
-            scale = None if alpha is None else inflation_scale(alpha.item(), self._inflation)
-            prior = self._single.predict(self.fx, self.x, self.P, self.Q, scale, uf)
-            if prior is not None:
-                if uf is not None:
-                    self._m = 1
-                self._sigmas_f = self._A_prior = self._spread = None
-                self._prior = prior
-                self.x = self.x_prior = prior.x
-                self.P = self.P_prior = prior.P
-                self._alpha_next = None
-                return
-        if u3 is None and uf is not None:
-            u3 = self._input(uf)
         x, P = self.x, self.P
         X = self._points(x, self._factor(P, "predict", "covariance P"))
         Xf = self._model("fx", self.fx, X, u3)
-        x_prior, spread = moments(Xf, self.Wm, self.Wc, self._Wc_b)  # eqs. 30, 35 (weighted mean; from i = 0)
+        x_prior, spread = moments(Xf, self.Wm, self.Wc, self._plan.Wc_b)  # eqs. 30, 35 (weighted mean; from i = 0)
         if alpha is None:
             P_prior = spread + self.Q
         else:  # paper timing: factor of the previous step inflates this prediction (eqs. 31-33)
-            P_prior = spread * inflation_scale(alpha, self._inflation)[:, None, None]
+            P_prior = spread * inflation_scale(alpha, self._plan.inflation)[:, None, None]
             P_prior += self.Q
         bad = self._nonfinite_rows(x_prior, P_prior)
         if bad is not None:  # NaN/inf from fx (or an overflow): raise, or mark the rows (frozen below)
@@ -305,26 +230,26 @@ class SigmaPointFilter(BatchFilter):
     def _measure(self, X: np.ndarray, A: np.ndarray):
         """``y-``, ``P_zz`` and ``P_xy`` (eqs. 36-37, 41 without R, 42) from the prior points ``X``."""
         Y = self._model("hx", self.hx, X)
-        return measurement_moments(Y, A, self.Wm, self.Wc, self._scale, self._Wc_b)
+        return measurement_moments(Y, A, self.Wm, self.Wc, self._plan.scale, self._plan.Wc_b)
 
     def _inverse(self, Pyy: np.ndarray) -> np.ndarray:
-        if self._p == 1 and self._wc_nonneg:
+        if self._p == 1 and self._plan.wc_nonneg:
             return 1.0 / Pyy  # Pyy >= R > 0 here; equals the pseudo-inverse for a positive scalar
-        if self._svd:
-            return linalg.sym_pinv(Pyy, self._kernel)
-        _, bad = linalg.cholesky_lower(Pyy, self._kernel)
+        if self._plan.svd:
+            return linalg.sym_pinv(Pyy, self._plan.kernel)
+        _, bad = linalg.cholesky_lower(Pyy, self._plan.kernel)
         if bad is not None:
-            self._failed(bad, "update", "innovation covariance S = P_yy", Pyy)
+            self._factorisation_failed(bad, "update", "innovation covariance S = P_yy", Pyy)
             Pyy = np.where(bad[:, None, None], np.eye(self._p), Pyy)
         Sinv, bad = linalg.inverse(Pyy)
         if bad is not None:  # factorised, yet an exact zero pivot (entries near the float minimum)
-            self._failed(bad, "update", "innovation covariance S = P_yy (singular)", Pyy)
+            self._factorisation_failed(bad, "update", "innovation covariance S = P_yy (singular)", Pyy)
             Sinv = np.where(bad[:, None, None], np.eye(self._p), Sinv)
         return Sinv
 
     def _inflate_and_redraw(self, f: np.ndarray, skip: np.ndarray | None):
         """Yang timing: ``P- = spread / alpha + Q`` (or ``/ sqrt(alpha)``), points redrawn (eqs. 31-35)."""
-        P_prior = self._spread * inflation_scale(f, self._inflation)[:, None, None]
+        P_prior = self._spread * inflation_scale(f, self._plan.inflation)[:, None, None]
         P_prior += self.Q
         A, X = self._draw(self.x_prior, P_prior, "update", "inflated predicted covariance P-", warm=True)
         if self._any_diverged:
@@ -339,34 +264,27 @@ class SigmaPointFilter(BatchFilter):
 
     def _factor_of(self, dV):
         """The adaptive factor (eqs. 48-49) for ``dV`` (``(B,)`` or a float)."""
-        return adaptive_factor(dV, *self._factor_args)
+        return adaptive_factor(dV, *self._plan.factor_args)
 
     def _noise(self, resid, Pzz, one: bool):
         """``(R_k, r_k, e_k)`` of this update (eqs. 38-40, :func:`needle_gym.filters.sage_husa.sage_husa_update` when it
         is on); ``one``: the scalars of a single filter as Python floats."""
-        r_prev = None if not self._estimate_mean else (self.r.item() if one else self.r)
-        if not self._sage:
+        r_prev = None if not self._plan.estimate_mean else (self.r.item() if one else self.r)
+        if self._sh is None:
             return (self.R.item() if one else self.R), r_prev, (resid if r_prev is None else resid - r_prev)
-        if one:
-            R, d, lo, hi = self.R.item(), fading_weight(self._b, self._b_pow.item()), self._R_lo_f, self._R_hi_f
-        else:
-            R, d, lo, hi = self.R, fading_weight(self._b, self._b_pow), self._R_lo, self._R_hi
-        return sage_husa_update(R, r_prev, resid, Pzz, d, guard=self._guard, R_lo=lo, R_hi=hi,
-                                R_lo_eig=self._R_lo_eig, R_hi_eig=self._R_hi_eig)
+        return self._sh.estimate(self.R, r_prev, resid, Pzz, one)
 
     def update(self, y) -> None:
         """Measurement update (eqs. 36-49). ``y``: ``(B, p)`` (``(B,)`` when ``p = 1``); NaN rows are skipped."""
-        prior = self._prior
-        if prior is not None and (prior.x is not self.x_prior or prior.P is not self.P_prior):
-            self.sigmas_f  # noqa: B018  (x- or P- were replaced since the kernel's predict: the batched code)
-            prior = self._prior = None
-        if prior is None and self._sigmas_f is None:
+        if self._single is not None and self._update_by_kernel(y):
+            return
+        if self._sigmas_f is None and self._prior is None:
             raise RuntimeError("update() needs a predict() first (the sigma points come from the prior)")
-        if prior is not None and type(y) is float and math.isfinite(y):
-            return self._update_single(prior, y)
-        y, skip = as_measurement(y, self._B, self._p)
-        if prior is not None and skip is None:
-            return self._update_single(prior, y.item())
+        self._update_batched(*as_measurement(y, self._B, self._p))
+
+    def _update_batched(self, y: np.ndarray, skip: np.ndarray | None) -> None:
+        """:meth:`update` on arrays: measurement moments, the Yang-timed factor, the gate and weights, the noise
+        estimate, the gain update, the paper-timed factor, then the skipped rows put back."""
         skip = self._skip_diverged(skip)
         y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
         skip, (y_pred, Pzz, Pxy) = self._fail_rows(skip, "predicted measurement y- or P_zz, P_xy (from hx)",
@@ -374,31 +292,24 @@ class SigmaPointFilter(BatchFilter):
         if skip is not None:
             y = np.where(skip[:, None], y_pred, y)  # skipped rows: zero residual, results discarded below
         resid = y - y_pred
-        V = resid if not self._estimate_mean else resid - self.r  # less the noise mean going into the update
+        V = resid if not self._plan.estimate_mean else resid - self.r  # less the noise mean going into the update
         d = self.diagnostics
         af, dv = d.adaptive_factor, d.residual_statistic
         rob = self._robust
         nis0 = None  # the predictive NIS where S of this update depends on its own residual (Diagnostics.nis)
-        if self._sage or self._yang_timing:
+        if self._plan.sage or self._plan.yang_timing:
             nis0 = nis_of(V, Pzz + self.R)
             if skip is not None:
                 nis0 = np.where(skip, np.nan, nis0)
-        if self._yang_timing:  # eqs. 47-49 on the uninflated prior, then inflate and redraw
-            dv = residual_statistic(V, Pzz + self.R)
-            af = self._factor_of(dv)
-            if skip is not None:
-                af = np.where(skip, 1.0, af)
-            if rob is not None and rob.threshold is not None:  # a frame the gate will reject: no inflation
-                af = np.where(nis0 > rob.threshold, 1.0, af)  # (the gate's test, needle_gym.filters.robust; NaN: False)
-            if (af < 1.0).any():
-                skip = self._inflate_and_redraw(af, skip)
-                y_pred, Pzz, Pxy = self._measure(self.sigmas_f, self._A_prior)
+        if self._plan.yang_timing:  # eqs. 47-49 on the uninflated prior, then inflate and redraw
+            af, dv, skip, moments_ = self._yang_factor(V, Pzz, nis0, skip)
+            if moments_ is not None:
+                y_pred, Pzz, Pxy = moments_
                 if skip is not None:
                     y = np.where(skip[:, None], y_pred, y)
                 resid = y - y_pred
-                V = resid if not self._estimate_mean else resid - self.r
-        x_prior, P_prior = self.x_prior, self.P_prior
-        if rob is not None:  # NIS gate and robust weights from S0 = P_zz + R (needle_gym.filters.robust)
+                V = resid if not self._plan.estimate_mean else resid - self.r
+        if rob is not None:  # NIS gate and robust weights from S0 = P_zz + R (robust.py)
             skip = rob.screen(V, Pzz, self.R, skip)
         R, r, e = self._noise(resid, Pzz, False)  # eqs. 38-40: R_k from this step's residual and P_zz
         if rob is not None:
@@ -408,33 +319,15 @@ class SigmaPointFilter(BatchFilter):
                                        fill=np.eye(self._p))
         Sinv = self._inverse(Pyy)
         skip = self._skip_diverged(skip)
-        K, x, P = gain_update(x_prior, P_prior, Pxy, Sinv, e)  # eqs. 44-46
+        K, x, P = gain_update(self.x_prior, self.P_prior, Pxy, Sinv, e)  # eqs. 44-46
         skip = self._fail_update(x, P, skip)  # (NaN/inf from an overflow in the update: raise or mark)
-        if self._paper_timing:  # eqs. 47-49 at the end of step k, used at k + 1
+        if self._plan.paper_timing:  # eqs. 47-49 at the end of step k, used at k + 1
             dv = residual_statistic(e, Pyy)
             af = self._factor_of(dv)
             if skip is not None:
                 af = np.where(skip, 1.0, af)
             self._alpha_next = af if (af < 1.0).any() else None
-        if skip is None:
-            if self._sage:
-                self.R = R
-                self._b_pow = self._b_pow * self._b
-                if r is not None:
-                    self.r = r
-        else:
-            s1, s3 = skip[:, None], skip[:, None, None]
-            x = np.where(s1, x_prior, x)
-            P = np.where(s3, P_prior, P)
-            e = np.where(s1, np.nan, e)
-            if self._sage:
-                self.R = np.where(s3, self.R, R)
-                self._b_pow = np.where(skip, self._b_pow, self._b_pow * self._b)
-                if r is not None:
-                    self.r = np.where(s1, self.r, r)
-        if rob is not None and rob.vb:
-            self.R = rob.finish(skip)
-        self._pending = None
+        x, P, e = self._commit(x, P, e, R, r, skip)
         extras = {} if rob is None else dict(rob.extras)
         if nis0 is not None:
             extras["nis_given"] = nis0
@@ -443,42 +336,55 @@ class SigmaPointFilter(BatchFilter):
         self.x = self.x_post = x
         self.P = self.P_post = P
 
-    def _update_single(self, prior, yv: float) -> None:
-        """:meth:`update` through the single kernel: its measurement moments and gain update, the Sage-Husa
-        step and the adaptive factor on Python floats (the same functions as the batched code)."""
-        kern = self._single
-        y_pred, pzz, Pxy = kern.measure(self.hx, prior)
-        nis0 = None
-        if self._sage:  # the predictive NIS (Diagnostics.nis): against R before this update
-            v0 = yv - y_pred if not self._estimate_mean else yv - y_pred - self.r.item()
-            nis0 = v0 * v0 / (pzz + self.R.item())
-        R, r, e = self._noise(yv - y_pred, pzz, True)
-        pyy = pzz + R  # eq. 41
-        sinv = 1.0 / pyy
-        x, P, K = kern.correct(prior, Pxy, sinv, e)  # eqs. 44-46
-        f = dV = None
-        if self._paper_timing:  # eqs. 47-49, used at the next predict
-            dV = residual_statistic(e, pyy)
-            f = adaptive_factor(dV, *self._factor_args)
-            self._alpha_next = np.array([f]) if f < 1.0 else None
-        if self._sage:
-            self.R = np.array(R).reshape(1, 1, 1)
-            self._b_pow[0] *= self._b  # (an array of this filter's own: reset_rows and the batched code copy)
-            if r is not None:
-                self.r = np.array(r).reshape(1, 1)
-        self._pending = (K, e, pyy, sinv, f, dV, nis0)
-        self.x = self.x_post = x
-        self.P = self.P_post = P
+    def _yang_factor(self, V, Pzz, nis0, skip):
+        """Yang timing (eqs. 47-49 on the uninflated prior): ``(factor, dV, skip, moments)``; where some row's
+        factor is < 1, its prior inflated and redrawn and ``moments = (y-, P_zz, P_xy)`` measured again (else
+        None). A frame the gate will reject (its test in robust.py; NaN: not rejected) inflates nothing."""
+        rob = self._robust
+        dv = residual_statistic(V, Pzz + self.R)
+        af = self._factor_of(dv)
+        if skip is not None:
+            af = np.where(skip, 1.0, af)
+        if rob is not None and rob.threshold is not None:
+            af = np.where(nis0 > rob.threshold, 1.0, af)
+        if not (af < 1.0).any():
+            return af, dv, skip, None
+        skip = self._inflate_and_redraw(af, skip)
+        return af, dv, skip, self._measure(self.sigmas_f, self._A_prior)
+
+    def _commit(self, x, P, e, R, r, skip):
+        """The update's results kept for the rows not in ``skip`` (the others keep their prior, their noise state
+        and get a NaN innovation); the Sage-Husa and VB states advanced; ``(x, P, e)``."""
+        if skip is None:
+            if self._plan.sage:
+                self.R = R
+                self._sh.advance()
+                if r is not None:
+                    self.r = r
+        else:
+            s1, s3 = skip[:, None], skip[:, None, None]
+            x = np.where(s1, self.x_prior, x)
+            P = np.where(s3, self.P_prior, P)
+            e = np.where(s1, np.nan, e)
+            if self._plan.sage:
+                self.R = np.where(s3, self.R, R)
+                self._sh.advance(skip)
+                if r is not None:
+                    self.r = np.where(s1, self.r, r)
+        rob = self._robust
+        if rob is not None and rob.vb:
+            self.R = rob.finish(skip)
+        self._pending = None
+        return x, P, e
 
     def _reset_state(self, rows: np.ndarray) -> None:
         """The rest of :meth:`reset_rows`: ``R = R_0``, counter 0, ``r = 0``, no pending adaptive factor."""
-        if self._sage:
+        if self._plan.sage:
             R = np.array(self.R)
-            R[rows] = self._R0[rows]
+            R[rows] = self._sh.R0[rows]
             self.R = R
-            self._b_pow = np.array(self._b_pow)
-            self._b_pow[rows] = self._b
-        if self._estimate_mean:
+            self._sh.reset(rows)
+        if self._plan.estimate_mean:
             self.r = np.array(self.r)
             self.r[rows] = 0.0
         if self._alpha_next is not None:
@@ -489,11 +395,3 @@ class SigmaPointFilter(BatchFilter):
             self.R = self._robust.R
         self.sigmas_f = None  # a reset row has no prior sigma points: the next call must be predict()
         self._basis = None
-
-    @property
-    def diagnostics(self) -> Diagnostics:
-        """The :class:`needle_gym.filters.base.Diagnostics` of the last update."""
-        if self._pending is not None:  # the single kernel's floats, as arrays
-            self._diagnostics = Diagnostics.of_one(*self._pending, previous=self._diagnostics)
-            self._pending = None
-        return self._diagnostics

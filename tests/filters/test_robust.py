@@ -269,7 +269,8 @@ def test_every_preset_takes_the_gate_and_a_gated_row_keeps_its_noise_state(name)
     for t in range(30):
         f.step(ys[t])
     R_before = np.array(np.broadcast_to(f.R, (B, 1, 1)))
-    b_pow = getattr(f, "_b_pow", None)
+    sh = getattr(f, "sage_husa", None)  # (the EKF has none)
+    b_pow = None if sh is None else sh.b_pow.copy()
     f.predict()
     x_prior = f.x.copy()
     f.update(np.array([[40.0], [ys[-1, 1, 0]], [ys[-1, 2, 0]]]))
@@ -277,7 +278,7 @@ def test_every_preset_takes_the_gate_and_a_gated_row_keeps_its_noise_state(name)
     np.testing.assert_array_equal(f.x[0], x_prior[0])
     np.testing.assert_array_equal(np.broadcast_to(f.R, (B, 1, 1))[0], R_before[0])
     if b_pow is not None:  # the Sage-Husa counter of the gated row did not advance
-        assert f._b_pow[0] == b_pow[0] and f._b_pow[1] != b_pow[1]
+        assert f.sage_husa.b_pow[0] == b_pow[0] and f.sage_husa.b_pow[1] != b_pow[1]
 
 
 @pytest.mark.parametrize("timing", ["paper", "yang"])

@@ -362,7 +362,7 @@ def test_vectorised_svd_filter_is_deterministic_and_resets_rows(name):
     x0b = np.tile(x0, (B, 1)) + np.random.default_rng(3).normal(size=(B, 3)) * [0.1, 0.01, 0.02]
     a = make_filter(name, fx, hx, x0b, P0, Q, R)
     b = make_filter(name, fx, hx, x0b, P0, Q, R)
-    assert a._jacobi
+    assert a._plan.jacobi
     for t in range(30):
         a.step(ys[t], us[t])
         b.step(ys[t], us[t])
