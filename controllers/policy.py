@@ -206,10 +206,9 @@ class PolicyController:
         (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it was trained on).
 
         By default only data is read: the record's ``network`` and ``<stem>.weights.npz``
-        (:mod:`needle_gym.controllers.policy_data`); nothing in the files runs. ``trusted=True`` reads SB3's ``.zip``
-        and the
-        ``.vecnormalize.pkl`` instead, which RUN CODE when unpickled: only for files you made or trust. A record
-        that says its observations were normalised refuses to load without its statistics."""
+        (:mod:`needle_gym.controllers.policy_data`); nothing in the files runs. ``trusted=True`` reads SB3's
+        ``.zip`` and the ``.vecnormalize.pkl`` instead, which RUN CODE when unpickled: only for files you made or
+        trust. A record that says its observations were normalised refuses to load without its statistics."""
         if not isinstance(trusted, bool):
             raise ValueError(f"trusted must be True or False, got trusted={trusted!r}")
         zip_path, norm_path, json_path = policy_paths(path)
@@ -235,40 +234,8 @@ class PolicyController:
         if reference is None and ref_name not in (None, "regulate"):
             raise ValueError(f"{zip_path} was trained on reference={ref_name!r}: pass reference=<callable>")
         normalized = bool((rec.meta.get("normalize") or {}).get("norm_obs", False))
-        if not trusted:
-            network = rec.meta.get("network")
-            if network is None:
-                raise ValueError(f"{json_path} names no data-only weights ('network', <stem>.weights.npz): this "
-                                 "policy exists only as SB3's .zip / .vecnormalize.pkl, which run code when loaded; "
-                                 "convert it (needle_gym.controllers.policy_file.convert_policy) or pass "
-                                 "trusted=True for a file you trust")
-            stem = json_path[: -len(".json")]
-            model, norm = load_network(stem, rec.algo, network)
-            if normalized and (norm is None or norm[0] is None):
-                raise ValueError(f"{json_path} says its observations were normalised (normalize.norm_obs) but "
-                                 f"{network_path(stem)} holds no statistics")
-            mean, var, clip, eps = norm if norm is not None else (None, None, 10.0, 1e-8)
-            return cls(model, rec, mean, var, clip, eps, reference=reference)
-        import stable_baselines3 as sb3
-
-        if not os.path.exists(zip_path):
-            raise ValueError(f"no saved policy at {path!r}: {zip_path} is missing")
-        algo = getattr(sb3, rec.algo, None)
-        if algo is None:
-            import sb3_contrib  # pragma: no cover - optional
-
-            algo = getattr(sb3_contrib, rec.algo)
-        model = algo.load(zip_path, device=device)
-        mean = var = None
-        clip, eps = 10.0, 1e-8
-        norm = read_normalization(path)
-        if norm is None and normalized:
-            raise ValueError(f"{json_path} says its observations were normalised (normalize.norm_obs) but "
-                             f"{norm_path} is missing")
-        if norm is not None:
-            if norm.norm_obs:
-                mean, var = norm.obs_rms.mean, norm.obs_rms.var
-            clip, eps = norm.clip_obs, norm.epsilon
+        load = _load_data_only if not trusted else _load_pickled
+        model, (mean, var, clip, eps) = load(path, rec, normalized, device)
         return cls(model, rec, mean, var, clip, eps, reference=reference)
 
     # -- state -------------------------------------------------------------------------------------------------
@@ -363,3 +330,47 @@ class PolicyController:
                 + (f", history_stride={self.history_stride}" if self.history_stride > 1 else "")
                 + (f", history_reduce={self.history_reduce!r}" if self.history_reduce != "last" else "")
                 + (f", weights={digest}" if digest else "") + ")")
+
+
+def _load_data_only(path: str, rec, normalized: bool, device: str):
+    """``(model, (mean, var, clip, eps))`` from the record's ``network`` and ``<stem>.weights.npz`` (no code runs)."""
+    _, _, json_path = policy_paths(path)
+    network = rec.meta.get("network")
+    if network is None:
+        raise ValueError(f"{json_path} names no data-only weights ('network', <stem>.weights.npz): this "
+                         "policy exists only as SB3's .zip / .vecnormalize.pkl, which run code when loaded; "
+                         "convert it (needle_gym.controllers.policy_file.convert_policy) or pass "
+                         "trusted=True for a file you trust")
+    stem = json_path[: -len(".json")]
+    model, norm = load_network(stem, rec.algo, network)
+    if normalized and (norm is None or norm[0] is None):
+        raise ValueError(f"{json_path} says its observations were normalised (normalize.norm_obs) but "
+                         f"{network_path(stem)} holds no statistics")
+    return model, (norm if norm is not None else (None, None, 10.0, 1e-8))
+
+
+def _load_pickled(path: str, rec, normalized: bool, device: str):
+    """``(model, (mean, var, clip, eps))`` from SB3's ``.zip`` and the ``.vecnormalize.pkl`` (``trusted=True``:
+    unpickling RUNS CODE)."""
+    import stable_baselines3 as sb3
+
+    zip_path, norm_path, json_path = policy_paths(path)
+    if not os.path.exists(zip_path):
+        raise ValueError(f"no saved policy at {path!r}: {zip_path} is missing")
+    algo = getattr(sb3, rec.algo, None)
+    if algo is None:
+        import sb3_contrib  # pragma: no cover - optional
+
+        algo = getattr(sb3_contrib, rec.algo)
+    model = algo.load(zip_path, device=device)
+    mean = var = None
+    clip, eps = 10.0, 1e-8
+    norm = read_normalization(path)
+    if norm is None and normalized:
+        raise ValueError(f"{json_path} says its observations were normalised (normalize.norm_obs) but "
+                         f"{norm_path} is missing")
+    if norm is not None:
+        if norm.norm_obs:
+            mean, var = norm.obs_rms.mean, norm.obs_rms.var
+        clip, eps = norm.clip_obs, norm.epsilon
+    return model, (mean, var, clip, eps)

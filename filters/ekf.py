@@ -180,22 +180,9 @@ class ExtendedKalmanFilter(BatchFilter):
 
     def update(self, y) -> None:
         """``K = P- H^T S^-1``, ``x = x- + K e``, ``P = P- - K S K^T``; NaN rows of ``y`` are skipped."""
-        B, n, p = self._B, self._n, self._p
-        y, skip = as_measurement(y, B, p)
+        y, skip = as_measurement(y, self._B, self._p)
         x, P = self.x_prior, self.P_prior
-        if self.H_jacobian is None:
-            yp, H = central_difference_jacobian(self.hx, x, self.fd_step, name="hx")
-        else:
-            yp = as_real("the value hx returned", self.hx(x[:, None, :]))
-            if yp.ndim != 3 or yp.shape[:2] != (B, 1):
-                raise ValueError(f"hx must return shape ({B}, 1, {p}) for points of shape {(B, 1, n)}, got shape "
-                                 f"{yp.shape}")
-            yp = yp[:, 0, :]
-            H = as_real("the value H_jacobian returned", self.H_jacobian(x))
-            if H.shape != (B, p, n):
-                raise ValueError(f"H_jacobian must return shape {(B, p, n)}, got shape {H.shape}")
-        if yp.shape != (B, p):
-            raise ValueError(f"hx must return measurements of dimension {p}, got shape {yp.shape}")
+        yp, H = self._measurement_model(x)
         skip = self._skip_diverged(skip)
         bad = self._nonfinite_rows(yp, H)
         if bad is not None:  # a non-finite measurement model: the row is not updated
@@ -214,36 +201,12 @@ class ExtendedKalmanFilter(BatchFilter):
             PHt = P @ H.swapaxes(-1, -2)
             if rob is None:
                 S = H @ PHt + R
-            else:  # gate, weights and VB R from (e, H P- H^T, R), needle_gym.filters.robust
+            else:  # gate, weights and VB R from (e, H P- H^T, R), robust.py
                 Pzz = H @ PHt
                 skip = rob.screen(e, Pzz, R, skip)
                 R = rob.noise(e, Pzz, R, skip)
                 S = Pzz + R
-            S_ok = S if skip is None else np.where(skip[:, None, None], R, S)
-            if p == 1:
-                s0 = S_ok[:, 0, 0]
-                if B == 1:
-                    v = s0.item()
-                    ok = v > 0.0 and math.isfinite(v)
-                else:
-                    ok = s0.min() > 0.0 and math.isfinite(s0.max())
-                if not ok:
-                    bad = ~(s0 > 0.0) | ~np.isfinite(s0)
-                    self._failed(bad, "update", "innovation covariance S = H P- H^T + R", cholesky=True)
-                    S_ok = np.where(bad[:, None, None], 1.0, S_ok)
-                    skip = bad if skip is None else (skip | bad)
-                Sinv = 1.0 / S_ok
-            else:
-                _, bad = linalg.cholesky_lower(S_ok)
-                if bad is not None:
-                    self._failed(bad, "update", "innovation covariance S = H P- H^T + R", cholesky=True)
-                    S_ok = np.where(bad[:, None, None], np.eye(p), S_ok)
-                    skip = bad if skip is None else (skip | bad)
-                Sinv, bad = linalg.inverse(S_ok)
-                if bad is not None:  # factorised, yet an exact zero pivot (entries near the float minimum)
-                    self._failed(bad, "update", "innovation covariance S = H P- H^T + R (singular)", cholesky=True)
-                    Sinv = np.where(bad[:, None, None], np.eye(p), Sinv)
-                    skip = bad if skip is None else (skip | bad)
+            Sinv, skip = self._innovation_inverse(S if skip is None else np.where(skip[:, None, None], R, S), skip)
             K = PHt @ Sinv
             xn = x + (K @ e[:, :, None])[:, :, 0]
             Pn = linalg.symmetrize(P - K @ S @ K.swapaxes(-1, -2))
@@ -260,6 +223,53 @@ class ExtendedKalmanFilter(BatchFilter):
                                           **({} if rob is None else rob.extras)))
         self.x = self.x_post = xn
         self.P = self.P_post = Pn
+
+    def _measurement_model(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(h(x-) (B, p), H (B, p, n))``: by central differences, or ``hx`` and ``H_jacobian``; shapes checked."""
+        B, n, p = self._B, self._n, self._p
+        if self.H_jacobian is None:
+            yp, H = central_difference_jacobian(self.hx, x, self.fd_step, name="hx")
+        else:
+            yp = as_real("the value hx returned", self.hx(x[:, None, :]))
+            if yp.ndim != 3 or yp.shape[:2] != (B, 1):
+                raise ValueError(f"hx must return shape ({B}, 1, {p}) for points of shape {(B, 1, n)}, got shape "
+                                 f"{yp.shape}")
+            yp = yp[:, 0, :]
+            H = as_real("the value H_jacobian returned", self.H_jacobian(x))
+            if H.shape != (B, p, n):
+                raise ValueError(f"H_jacobian must return shape {(B, p, n)}, got shape {H.shape}")
+        if yp.shape != (B, p):
+            raise ValueError(f"hx must return measurements of dimension {p}, got shape {yp.shape}")
+        return yp, H
+
+    def _innovation_inverse(self, S_ok: np.ndarray, skip: np.ndarray | None):
+        """``(S^-1, skip)``: a row whose ``S`` is not positive definite raises, or is marked and skipped."""
+        B, p = self._B, self._p
+        what = "innovation covariance S = H P- H^T + R"
+        if p == 1:
+            s0 = S_ok[:, 0, 0]
+            if B == 1:
+                v = s0.item()
+                ok = v > 0.0 and math.isfinite(v)
+            else:
+                ok = s0.min() > 0.0 and math.isfinite(s0.max())
+            if not ok:
+                bad = ~(s0 > 0.0) | ~np.isfinite(s0)
+                self._failed(bad, "update", what, cholesky=True)
+                S_ok = np.where(bad[:, None, None], 1.0, S_ok)
+                skip = bad if skip is None else (skip | bad)
+            return 1.0 / S_ok, skip
+        _, bad = linalg.cholesky_lower(S_ok)
+        if bad is not None:
+            self._failed(bad, "update", what, cholesky=True)
+            S_ok = np.where(bad[:, None, None], np.eye(p), S_ok)
+            skip = bad if skip is None else (skip | bad)
+        Sinv, bad = linalg.inverse(S_ok)
+        if bad is not None:  # factorised, yet an exact zero pivot (entries near the float minimum)
+            self._failed(bad, "update", what + " (singular)", cholesky=True)
+            Sinv = np.where(bad[:, None, None], np.eye(p), Sinv)
+            skip = bad if skip is None else (skip | bad)
+        return Sinv, skip
 
     def _reset_state(self, rows: np.ndarray) -> None:
         """The rest of :meth:`reset_rows`: the VB statistics of ``rows`` (with ``noise="vb"``)."""

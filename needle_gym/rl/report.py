@@ -183,26 +183,32 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
                    test_sd_mm=statistics.stdev(t) if len(t) > 1 else 0.0, test_min_mm=min(t), test_max_mm=max(t),
                    selection_seeds=f"{s0}..{s0 + n_sel - 1}", test_seeds=f"0..{n_test - 1}")
     if dest:
-        lines = [f"Training seeds {', '.join(str(r['seed']) for r in rows)} (env i of seed s starts at "
-                 "`needle_gym.seeds.training_seed(s) + i`), each seed's checkpoint its `best/model` (the eval "
-                 "callback's 16 episodes, selection seeds from 100000); the seed shipped is the one with the lowest "
-                 f"RMSE on the selection seeds {summary['selection_seeds']}, not the test seeds. Written by "
-                 "`needle_gym.rl.report.select_seed`.", "",
-                 f"| seed | selection RMSE (mm), terminated | test RMSE {summary['test_seeds']} (mm, 95 % CI), "
-                 "terminated | x FL |", "|---|---|---|---|"]
-        for r in rows:
-            b = "**" if r is best else ""
-            lines.append(f"| {b}{r['seed']}{b} | {r['selection_rmse_mm']:.4f}, {r['selection_terminated']}/{n_sel} | "
-                         f"{r['test_rmse_mm']:.4f} +- {r['test_rmse_ci95_mm']:.4f}, {r['test_terminated']}/{n_test} "
-                         f"| {r['ratio_to_fl']:.3f} |")
-        spread = (f"Over the {len(rows)} seeds on the test seeds: mean {summary['test_mean_mm']:.4f} mm, sd "
-                  f"{summary['test_sd_mm']:.4f} mm, range {summary['test_min_mm']:.4f} .. "
-                  f"{summary['test_max_mm']:.4f} mm. " if len(rows) > 1 else "One training seed. ")
-        lines += ["", spread + f"FL (default gains, fed {'the true state' if fl_mode == 'state' else 'the same filter'}"
-                  f"): {fl['rmse_mm']:.4f} mm, {fl['terminated']}/{n_test} terminated."]
-        ship(os.path.join(best["run"], "best", "model"), dest, note="\n".join(lines))
+        note = _seeds_note(rows, best, summary, n_sel, n_test, fl, fl_mode)
+        ship(os.path.join(best["run"], "best", "model"), dest, note=note)
         write_evaluation(dest, summary, key="training_seeds")
     return summary
+
+
+def _seeds_note(rows, best, summary, n_sel: int, n_test: int, fl: dict, fl_mode: str) -> str:
+    """The shipped policy's note: every training seed's selection and test figures, their mean and spread, FL."""
+    lines = [f"Training seeds {', '.join(str(r['seed']) for r in rows)} (env i of seed s starts at "
+             "`needle_gym.seeds.training_seed(s) + i`), each seed's checkpoint its `best/model` (the eval "
+             "callback's 16 episodes, selection seeds from 100000); the seed shipped is the one with the lowest "
+             f"RMSE on the selection seeds {summary['selection_seeds']}, not the test seeds. Written by "
+             "`needle_gym.rl.report.select_seed`.", "",
+             f"| seed | selection RMSE (mm), terminated | test RMSE {summary['test_seeds']} (mm, 95 % CI), "
+             "terminated | x FL |", "|---|---|---|---|"]
+    for r in rows:
+        b = "**" if r is best else ""
+        lines.append(f"| {b}{r['seed']}{b} | {r['selection_rmse_mm']:.4f}, {r['selection_terminated']}/{n_sel} | "
+                     f"{r['test_rmse_mm']:.4f} +- {r['test_rmse_ci95_mm']:.4f}, {r['test_terminated']}/{n_test} "
+                     f"| {r['ratio_to_fl']:.3f} |")
+    spread = (f"Over the {len(rows)} seeds on the test seeds: mean {summary['test_mean_mm']:.4f} mm, sd "
+              f"{summary['test_sd_mm']:.4f} mm, range {summary['test_min_mm']:.4f} .. "
+              f"{summary['test_max_mm']:.4f} mm. " if len(rows) > 1 else "One training seed. ")
+    lines += ["", spread + f"FL (default gains, fed {'the true state' if fl_mode == 'state' else 'the same filter'}"
+              f"): {fl['rmse_mm']:.4f} mm, {fl['terminated']}/{n_test} terminated."]
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:

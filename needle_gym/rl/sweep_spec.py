@@ -150,54 +150,13 @@ def _algo_keys(algo: str) -> set:
 def load_sweep(source) -> SweepSpec:
     """Read and check a sweep: ``source`` is a path to its YAML or the parsed dict (a dict's name defaults to
     ``"sweep"``). Every base setting is checked by building the base trial's ``TrainConfig``."""
-    if isinstance(source, (str, os.PathLike)):
-        path = os.fspath(source)
-        if not os.path.exists(path):
-            raise ValueError(f"sweep file {path!r} does not exist")
-        with open(path) as f:
-            data = yaml.safe_load(f)
-        default_name = os.path.splitext(os.path.basename(path))[0]
-    else:
-        data, default_name = copy.deepcopy(source), "sweep"
-    if not isinstance(data, dict):
-        _fail("sweep", data, "expected a mapping with keys " + ", ".join(_TOP))
-    bad = sorted(set(data) - set(_TOP))
-    if bad:
-        _fail(f"sweep key {bad[0]!r}", data[bad[0]], f"unknown key; allowed: {', '.join(_TOP)}")
+    data, default_name = _read_sweep(source)
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name or os.sep in name or name.startswith("."):
         _fail("name", name, "expected a folder name (no '/')")
     base, space = data.get("base") or {}, data.get("space") or {}
-    for where, d in (("base", base), ("space", space)):
-        if not isinstance(d, dict):
-            _fail(where, d, "expected a mapping")
-    allowed_base = ("algo", "scenario", "hp", "env_kwargs") + BUILD_ARGS + SETTINGS
-    for key in base:
-        if key not in allowed_base:
-            _fail(f"base.{key}", base[key], f"unknown setting; allowed: {', '.join(allowed_base)}")
-    for key in ("hp", "env_kwargs"):
-        if key in base and not isinstance(base[key], dict):
-            _fail(f"base.{key}", base[key], "expected a mapping")
-    algo_keys = _algo_keys(base.get("algo", "sac"))
-    for key, dom in space.items():
-        if key not in BUILD_ARGS and key not in SETTINGS and key not in algo_keys:
-            _fail(f"space key {key!r}", dom, f"not a setting ({', '.join(BUILD_ARGS + SETTINGS)}) nor a "
-                                             f"{str(base.get('algo', 'sac')).upper()} hyperparameter")
-        _check_domain(key, dom)
     search = data.get("search", "random")
-    if search not in SEARCHES:
-        _fail("search", search, f"expected one of {SEARCHES}")
-    for key, dom in space.items():
-        kind = next(iter(dom))
-        if search == "grid" and kind != "grid":
-            _fail(f"space.{key}", dom, "search: grid needs every domain to be a grid")
-        if search != "grid" and kind == "grid" and key != "seed":
-            _fail(f"space.{key}", dom, f"search: {search} samples its domains; a grid (other than seed) needs "
-                                       "search: grid, use choice")
-    seed_dom = space.get("seed", {})
-    for s in seed_dom.get("grid", seed_dom.get("choice", [])):
-        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
-            _fail("space.seed", seed_dom, "expected run seeds, integers >= 0")
+    _check_base_and_space(base, space, search)
     metric = data.get("metric", "eval_rmse")
     if metric not in METRICS:
         _fail("metric", metric, f"expected one of {tuple(METRICS)}")
@@ -227,3 +186,55 @@ def load_sweep(source) -> SweepSpec:
         _fail("base.eval_freq", cfg.eval_freq, f"a trial reports at each evaluation; expected <= n_timesteps "
                                                f"({cfg.n_timesteps})")
     return spec
+
+
+def _read_sweep(source) -> tuple[dict, str]:
+    """``(the sweep's mapping, its default name)`` from a YAML path or a dict (copied); only its top keys."""
+    if isinstance(source, (str, os.PathLike)):
+        path = os.fspath(source)
+        if not os.path.exists(path):
+            raise ValueError(f"sweep file {path!r} does not exist")
+        with open(path) as f:
+            data = yaml.safe_load(f)
+        default_name = os.path.splitext(os.path.basename(path))[0]
+    else:
+        data, default_name = copy.deepcopy(source), "sweep"
+    if not isinstance(data, dict):
+        _fail("sweep", data, "expected a mapping with keys " + ", ".join(_TOP))
+    bad = sorted(set(data) - set(_TOP))
+    if bad:
+        _fail(f"sweep key {bad[0]!r}", data[bad[0]], f"unknown key; allowed: {', '.join(_TOP)}")
+    return data, default_name
+
+
+def _check_base_and_space(base, space, search) -> None:
+    """The base settings and the search space's domains, against each other and the search kind."""
+    for where, d in (("base", base), ("space", space)):
+        if not isinstance(d, dict):
+            _fail(where, d, "expected a mapping")
+    allowed_base = ("algo", "scenario", "hp", "env_kwargs") + BUILD_ARGS + SETTINGS
+    for key in base:
+        if key not in allowed_base:
+            _fail(f"base.{key}", base[key], f"unknown setting; allowed: {', '.join(allowed_base)}")
+    for key in ("hp", "env_kwargs"):
+        if key in base and not isinstance(base[key], dict):
+            _fail(f"base.{key}", base[key], "expected a mapping")
+    algo_keys = _algo_keys(base.get("algo", "sac"))
+    for key, dom in space.items():
+        if key not in BUILD_ARGS and key not in SETTINGS and key not in algo_keys:
+            _fail(f"space key {key!r}", dom, f"not a setting ({', '.join(BUILD_ARGS + SETTINGS)}) nor a "
+                                             f"{str(base.get('algo', 'sac')).upper()} hyperparameter")
+        _check_domain(key, dom)
+    if search not in SEARCHES:
+        _fail("search", search, f"expected one of {SEARCHES}")
+    for key, dom in space.items():
+        kind = next(iter(dom))
+        if search == "grid" and kind != "grid":
+            _fail(f"space.{key}", dom, "search: grid needs every domain to be a grid")
+        if search != "grid" and kind == "grid" and key != "seed":
+            _fail(f"space.{key}", dom, f"search: {search} samples its domains; a grid (other than seed) needs "
+                                       "search: grid, use choice")
+    seed_dom = space.get("seed", {})
+    for s in seed_dom.get("grid", seed_dom.get("choice", [])):
+        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
+            _fail("space.seed", seed_dom, "expected run seeds, integers >= 0")

@@ -47,7 +47,7 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
     """
     from needle_gym.controllers import reset_controller
     from needle_gym.envs.vector import NeedleSteeringVectorEnv
-    from needle_gym.studies.rollout import curvature_invalid, refuse_episode_cut
+    from needle_gym.studies.rollout import refuse_episode_cut
 
     refuse_episode_cut("evaluate_controller", env_kwargs)
     env = NeedleSteeringVectorEnv(n_runs, **env_kwargs)
@@ -69,17 +69,7 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
     max_u = 0.0
     t0 = time.perf_counter()
     for step in range(T):
-        if uses_obs:
-            a = np.asarray(controller.act(obs), dtype=np.float64).reshape(n)
-        else:
-            if uses_k:  # certainty equivalence; a k_hat that is not a finite number > 0: the nominal k
-                k_hat = info["curvature_estimate"]
-                k_hat = np.where(curvature_invalid(k_hat), cfg.scenario.kappa, k_hat)
-                u = np.asarray(controller(info[feed], info["t"], curvature=k_hat), dtype=np.float64).reshape(n)
-            else:
-                u = np.asarray(controller(info[feed], info["t"]), dtype=np.float64).reshape(n)
-            a = u / env.u_max
-        a = np.clip(np.nan_to_num(a, nan=0.0), -1.0, 1.0)
+        a = _action(controller, obs, info, feed, uses_obs, uses_k, cfg.scenario.kappa, env.u_max, n)
         max_u = max(max_u, float(np.max(np.abs(a[alive]))) * env.u_max if alive.any() else 0.0)
         obs, _, term, trunc, info = env.step(a.astype(np.float32)[:, None])
         e = info["state"][:, 0] - info["x_ref"]
@@ -92,7 +82,29 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
             sq[ended] += left * cfg.x_limit**2
             final_abs[ended] = cfg.x_limit
             alive &= ~ended
-    wall = time.perf_counter() - t0
+    return _metrics(sq, alive, final_abs, max_u, n, T, seed, time.perf_counter() - t0)
+
+
+def _action(controller, obs, info, feed, uses_obs: bool, uses_k: bool, nominal: float, u_max: float, n: int):
+    """The normalised action of every run (NaN -> 0, clipped to [-1, 1]); certainty equivalence for a
+    ``uses_curvature`` controller, a ``k_hat`` that is not a finite number > 0 replaced by the nominal ``k``."""
+    from needle_gym.studies.rollout import curvature_invalid
+
+    if uses_obs:
+        a = np.asarray(controller.act(obs), dtype=np.float64).reshape(n)
+    else:
+        if uses_k:
+            k_hat = info["curvature_estimate"]
+            k_hat = np.where(curvature_invalid(k_hat), nominal, k_hat)
+            u = np.asarray(controller(info[feed], info["t"], curvature=k_hat), dtype=np.float64).reshape(n)
+        else:
+            u = np.asarray(controller(info[feed], info["t"]), dtype=np.float64).reshape(n)
+        a = u / u_max
+    return np.clip(np.nan_to_num(a, nan=0.0), -1.0, 1.0)
+
+
+def _metrics(sq, alive, final_abs, max_u: float, n: int, T: int, seed: int, wall: float) -> dict:
+    """The metrics of the module docstring from each run's summed squared error ``sq`` and final ``|e|``."""
     run_rmse = np.sqrt(sq / T)
     rmse = math.sqrt(sq.sum() / (n * T))
     return dict(

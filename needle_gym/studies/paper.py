@@ -125,16 +125,51 @@ def _estimate(ro, runs: int, filt: str):
 def _paper_study(out_dir, n_runs, seed, sweep_runs, resume, progress, figures, max_time, ex, log) -> dict:
     t_start = time.perf_counter()
     store = CellStore(out_dir, resume=resume)
-    most = max(n_runs, sweep_runs)
-    rollouts: dict = {}
+    rollout_job = _RolloutJobs(max(n_runs, sweep_runs), seed, max_time)
+    cells, rows_def, n_table = _paper_cells(rollout_job, n_runs, seed, sweep_runs, figures, max_time)
+    results, aux = run_cells(store, cells, ex, progress=progress)
 
-    def rollout_job(scenario, drive="fl") -> Job:
-        """Runs 0..most-1 of the scenario under ``drive``: one job per scenario and drive, its cells take heads."""
+    estimates = {key: a for c, a in zip(cells, aux) if c.split and a is not None
+                 for key in [(c.settings["scenario"], c.settings["filter"])]}
+    all_rows, tables_md = _write_tables(out_dir, rows_def, results, n_runs, sweep_runs, log)
+    sweep = _sensitivity(results[n_table:], log)
+    atomic_write(os.path.join(out_dir, "sensitivity.md"), _sweep_markdown(sweep, sweep_runs))
+    write_csv(os.path.join(out_dir, "sensitivity.csv"), sweep)
+
+    figs = []
+    if figures:
+        missing = sorted(FIGURE_ESTIMATES - set(estimates))
+        jobs = [Job(_estimate, (rollout_job(sc), n_runs, f)) for sc, f in missing]
+        for key, est in zip(missing, ex.run(jobs)):
+            if isinstance(est, JobFailed):
+                raise CellsFailed([(dict(figure_estimate=key, n_runs=n_runs, seed=seed), est.error)])
+            estimates[key] = est
+        figs = _figures(out_dir, lambda sc: ex.get(rollout_job(sc)).head(n_runs), estimates)
+    elapsed = time.perf_counter() - t_start
+    meta = dict(n_runs=n_runs, seed=seed, sweep_runs=sweep_runs, seconds=elapsed, cells_computed=store.computed,
+                cells_reused=store.reused, figures=[os.path.basename(f) for f in figs])
+    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
+    return dict(meta, tables=tables_md, rows=all_rows, sweep=sweep, figure_paths=figs)
+
+
+class _RolloutJobs:
+    """``jobs(scenario, drive="fl")``: the one job of runs 0..most-1 of the scenario under ``drive``; the cells
+    of that scenario and drive take heads of it."""
+
+    def __init__(self, most: int, seed: int, max_time):
+        self.most, self.seed, self.max_time, self.jobs = most, seed, max_time, {}
+
+    def __call__(self, scenario, drive: str = "fl") -> Job:
         key = (scenario if isinstance(scenario, str) else scenario.name, drive)
-        if key not in rollouts:
-            rollouts[key] = Job(oracle_rollout, (scenario, most, seed), dict(drive=drive, max_time=max_time))
-        return rollouts[key]
+        if key not in self.jobs:
+            self.jobs[key] = Job(oracle_rollout, (scenario, self.most, self.seed),
+                                 dict(drive=drive, max_time=self.max_time))
+        return self.jobs[key]
 
+
+def _paper_cells(rollout_job, n_runs, seed, sweep_runs, figures, max_time):
+    """``(cells, rows_def, n_table)``: two cells per table row (the paper's reading and the literal rho, C6) and
+    the sensitivity sweep's cells after the first ``n_table``."""
     cells, rows_def, keep = [], [], set()
     for table, (_, rows) in TABLES.items():
         for label, scenario, filt, paper in rows:
@@ -156,10 +191,11 @@ def _paper_study(out_dir, n_runs, seed, sweep_runs, resume, progress, figures, m
             settings = dict(study="paper-sweep", v=_SETTINGS_VERSION, variant=label, filter=filt, options=opts,
                             scenario=repr(scenario), drive=drive, n_runs=sweep_runs, seed=seed, max_time=max_time)
             cells.append(Cell(settings, Job(_summary, (rollout_job(scenario, drive), sweep_runs, filt, opts))))
-    results, aux = run_cells(store, cells, ex, progress=progress)
+    return cells, rows_def, n_table
 
-    estimates = {key: a for c, a in zip(cells, aux) if c.split and a is not None
-                 for key in [(c.settings["scenario"], c.settings["filter"])]}
+
+def _write_tables(out_dir, rows_def, results, n_runs, sweep_runs, log):
+    """Tables 1-4 (Markdown each, one CSV) from the table cells' results; ``(rows, {table: markdown})``."""
     all_rows, tables_md, by_table = [], {}, {}
     for k, (table, label, scenario, filt, paper) in enumerate(rows_def):
         s, lit = results[2 * k], results[2 * k + 1]
@@ -176,25 +212,7 @@ def _paper_study(out_dir, n_runs, seed, sweep_runs, resume, progress, figures, m
         md = tables_md[table] = _table_markdown(title, by_table[table], n_runs, sweep_runs)
         atomic_write(os.path.join(out_dir, f"{table}.md"), md)
     write_csv(os.path.join(out_dir, "tables.csv"), all_rows)
-
-    sweep = _sensitivity(results[n_table:], log)
-    atomic_write(os.path.join(out_dir, "sensitivity.md"), _sweep_markdown(sweep, sweep_runs))
-    write_csv(os.path.join(out_dir, "sensitivity.csv"), sweep)
-
-    figs = []
-    if figures:
-        missing = sorted(FIGURE_ESTIMATES - set(estimates))
-        jobs = [Job(_estimate, (rollout_job(sc), n_runs, f)) for sc, f in missing]
-        for key, est in zip(missing, ex.run(jobs)):
-            if isinstance(est, JobFailed):
-                raise CellsFailed([(dict(figure_estimate=key, n_runs=n_runs, seed=seed), est.error)])
-            estimates[key] = est
-        figs = _figures(out_dir, lambda sc: ex.get(rollout_job(sc)).head(n_runs), estimates)
-    elapsed = time.perf_counter() - t_start
-    meta = dict(n_runs=n_runs, seed=seed, sweep_runs=sweep_runs, seconds=elapsed, cells_computed=store.computed,
-                cells_reused=store.reused, figures=[os.path.basename(f) for f in figs])
-    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
-    return dict(meta, tables=tables_md, rows=all_rows, sweep=sweep, figure_paths=figs)
+    return all_rows, tables_md
 
 
 def _table_markdown(title: str, rows: list[dict], n_runs: int, sweep_runs: int) -> str:

@@ -145,6 +145,31 @@ def rollout(
     ``curvature_feedback=True`` had been passed.
     """
     curvature_feedback = bool(curvature_feedback or getattr(controller, "uses_curvature", False))
+    _check_feedback(controller, filter, estimate_curvature, curvature_feedback)
+    env = _rollout_env(controller, n_runs, scenario, reference, filter, filter_options, estimate_curvature,
+                       env_kwargs)
+    cfg = env.config
+    steps = cfg.max_steps
+    obs, info = env.reset(seed=seed)
+    if hasattr(controller, "reset"):
+        controller.reset(n_runs)
+    rec = _Record(n_runs, steps, env.estimator is not None, estimate_curvature)
+    rec.record(0, info)
+    bar = _progress(steps, progress, f"rollout {cfg.scenario.name} x{n_runs}")
+    for k in range(steps):
+        states = info["estimate"] if rec.in_loop else info["state"]
+        k_hat = rec.curvature_input(info, cfg.scenario.kappa) if curvature_feedback else None
+        a = _policy_action(controller, obs, states, info["t"], cfg.u_max, k_hat).astype(np.float32)
+        obs, _, term, trunc, info = env.step(a[:, None])
+        rec.after_step(k, info, a.astype(np.float64) * cfg.u_max, term, env.estimator)  # u: what the env applied
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return rec.rollout(cfg, seed, curvature_feedback)
+
+
+def _check_feedback(controller, filter, estimate_curvature: bool, curvature_feedback: bool) -> None:
     if curvature_feedback and filter is not None and not estimate_curvature:
         raise ValueError("curvature_feedback=True with a filter needs estimate_curvature=True: the controller is "
                          "given the filter's curvature estimate (without a filter: the true curvature)")
@@ -153,6 +178,10 @@ def rollout(
     if curvature_feedback and getattr(controller, "uses_observations", False):
         raise ValueError("curvature_feedback=True needs a controller(states, t, curvature=...); this controller "
                          "acts on observations (with estimate_curvature they hold kappa_hat)")
+
+
+def _rollout_env(controller, n_runs, scenario, reference, filter, filter_options, estimate_curvature, env_kwargs):
+    """The vector env of a rollout: the controller's ``env_kwargs``, then the caller's, the filter's settings."""
     kwargs = dict(getattr(controller, "env_kwargs", {}) or {})
     kwargs.update(env_kwargs)
     refuse_episode_cut("rollout", kwargs)
@@ -164,81 +193,80 @@ def rollout(
         kwargs["filter_options"] = filter_options
     else:
         kwargs.setdefault("obs_mode", "state")
-    env = NeedleSteeringVectorEnv(n_runs, scenario=scenario, reference=reference, **kwargs)
-    cfg = env.config
-    steps = cfg.max_steps
-    obs, info = env.reset(seed=seed)
-    if hasattr(controller, "reset"):
-        controller.reset(n_runs)
-    R = n_runs
-    rec = dict(
-        state=np.empty((R, steps + 1, 3)), depth=np.empty((R, steps + 1)), lateral=np.empty((R, steps + 1)),
-        x_ref=np.empty((R, steps + 1)), measurement=np.empty((R, steps + 1)), u=np.empty((R, steps)),
-        curvature=np.empty((R, steps)),
-    )
-    in_loop = env.estimator is not None
-    if in_loop:
-        rec["estimate"], rec["estimate_var"] = np.empty((R, steps + 1, 3)), np.empty((R, steps + 1, 3))
-    if estimate_curvature:
-        rec["curvature_estimate"], rec["curvature_estimate_sd"] = np.empty((R, steps + 1)), np.empty((R, steps + 1))
-    alive = np.ones((R, steps + 1), dtype=bool)
-    terminated = np.zeros(R, dtype=bool)
-    cons = ConsistencyRecorder(R, steps + 1) if in_loop else None
+    return NeedleSteeringVectorEnv(n_runs, scenario=scenario, reference=reference, **kwargs)
 
-    def record(k, info):
+
+class _Record:
+    """What a rollout records, step by step: the arrays of :class:`Rollout`, the runs alive and terminated, the
+    consistency statistics, the filter failures and the rows given the nominal curvature instead of ``k_hat``."""
+
+    def __init__(self, R: int, steps: int, in_loop: bool, estimate_curvature: bool):
+        e = np.empty
+        self.rec = dict(state=e((R, steps + 1, 3)), depth=e((R, steps + 1)), lateral=e((R, steps + 1)),
+                        x_ref=e((R, steps + 1)), measurement=e((R, steps + 1)), u=e((R, steps)),
+                        curvature=e((R, steps)))
+        self.in_loop, self.estimate_curvature = in_loop, estimate_curvature
+        if in_loop:
+            self.rec["estimate"], self.rec["estimate_var"] = e((R, steps + 1, 3)), e((R, steps + 1, 3))
+        if estimate_curvature:
+            self.rec["curvature_estimate"], self.rec["curvature_estimate_sd"] = e((R, steps + 1)), e((R, steps + 1))
+        self.alive = np.ones((R, steps + 1), dtype=bool)
+        self.terminated = np.zeros(R, dtype=bool)
+        self.cons = ConsistencyRecorder(R, steps + 1) if in_loop else None
+        self.fallback = np.zeros(R, dtype=bool)
+        self.failed = np.zeros(R, dtype=bool) if in_loop else None
+
+    def record(self, k: int, info: dict) -> None:
+        rec = self.rec
         rec["state"][:, k] = info["state"]
         rec["depth"][:, k] = info["full_state"][:, 2]
         rec["lateral"][:, k] = info["full_state"][:, 1]
         rec["x_ref"][:, k] = info["x_ref"]
         rec["measurement"][:, k] = np.where(info["measurement_fresh"], info["measurement"], np.nan)  # NaN: dropped
-        if in_loop:
+        if self.in_loop:
             rec["estimate"][:, k] = info["estimate"]
             rec["estimate_var"][:, k] = np.diagonal(info["estimate_cov"], axis1=1, axis2=2)
-        if estimate_curvature:
+        if self.estimate_curvature:
             rec["curvature_estimate"][:, k] = info["curvature_estimate"]
             rec["curvature_estimate_sd"][:, k] = info["curvature_estimate_sd"]
 
-    record(0, info)
-    fallback = np.zeros(R, dtype=bool)
-    failed = np.zeros(R, dtype=bool) if in_loop else None
-    bar = _progress(steps, progress, f"rollout {cfg.scenario.name} x{R}")
-    for k in range(steps):
-        states = info["estimate"] if in_loop else info["state"]
-        k_hat = None
-        if curvature_feedback and in_loop:  # a diverged row's k_hat may be NaN or 0: the controller gets the nominal
-            k_hat = info["curvature_estimate"]
-            bad = curvature_invalid(k_hat)
-            if bad.any():
-                fallback |= bad
-                k_hat = np.where(bad, cfg.scenario.kappa, k_hat)
-        elif curvature_feedback:  # the oracle: the true k' of the last period (a copy: the env's array)
-            k_hat = np.array(info["curvature"], dtype=np.float64)
-        a = _policy_action(controller, obs, states, info["t"], cfg.u_max, k_hat).astype(np.float32)
-        obs, _, term, trunc, info = env.step(a[:, None])
-        rec["u"][:, k] = a.astype(np.float64) * cfg.u_max  # exactly what the env applied
-        rec["curvature"][:, k] = info["curvature"]
-        record(k + 1, info)
-        if cons is not None:
-            cons.record_estimator(k + 1, info["state"], info["curvature"], env.estimator)
-        if in_loop:  # before an autoreset clears the row's mark (a run that terminates has failed anyway)
-            failed |= env.estimator.diverged
-        alive[:, k + 1] = alive[:, k] & ~terminated
-        terminated |= term
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    if curvature_feedback and in_loop:
-        rec["curvature_fallback"] = fallback
-    if cons is not None:
-        rec.update(nees=cons.nees, nis=cons.nis, nees_dof=cons.dim_x, nis_dof=cons.dim_z)
-    if in_loop:
-        failed |= ~np.all(np.isfinite(rec["estimate"]), axis=(1, 2))
-        if estimate_curvature:
-            failed |= curvature_invalid(rec["curvature_estimate"]).any(axis=1)
-        rec["filter_failed"] = failed
-    return Rollout(config=cfg, seed=seed, estimate=rec.pop("estimate", None),
-                   estimate_var=rec.pop("estimate_var", None), alive=alive, terminated=terminated, **rec)
+    def curvature_input(self, info: dict, nominal: float) -> np.ndarray:
+        """The curvature fed to the controller: the filter's ``k_hat`` (a diverged row's may be NaN or 0: it gets
+        the nominal), or without a filter the oracle's true ``k'`` of the last period (a copy: the env's array)."""
+        if not self.in_loop:
+            return np.array(info["curvature"], dtype=np.float64)
+        k_hat = info["curvature_estimate"]
+        bad = curvature_invalid(k_hat)
+        if bad.any():
+            self.fallback |= bad
+            k_hat = np.where(bad, nominal, k_hat)
+        return k_hat
+
+    def after_step(self, k: int, info: dict, u: np.ndarray, term: np.ndarray, estimator) -> None:
+        self.rec["u"][:, k] = u
+        self.rec["curvature"][:, k] = info["curvature"]
+        self.record(k + 1, info)
+        if self.cons is not None:
+            self.cons.record_estimator(k + 1, info["state"], info["curvature"], estimator)
+        if self.in_loop:  # before an autoreset clears the row's mark (a run that terminates has failed anyway)
+            self.failed |= estimator.diverged
+        self.alive[:, k + 1] = self.alive[:, k] & ~self.terminated
+        self.terminated |= term
+
+    def rollout(self, cfg, seed: int, curvature_feedback: bool) -> Rollout:
+        rec = self.rec
+        if curvature_feedback and self.in_loop:
+            rec["curvature_fallback"] = self.fallback
+        if self.cons is not None:
+            rec.update(nees=self.cons.nees, nis=self.cons.nis, nees_dof=self.cons.dim_x, nis_dof=self.cons.dim_z)
+        if self.in_loop:
+            failed = self.failed | ~np.all(np.isfinite(rec["estimate"]), axis=(1, 2))
+            if self.estimate_curvature:
+                failed |= curvature_invalid(rec["curvature_estimate"]).any(axis=1)
+            rec["filter_failed"] = failed
+        return Rollout(config=cfg, seed=seed, estimate=rec.pop("estimate", None),
+                       estimate_var=rec.pop("estimate_var", None), alive=self.alive, terminated=self.terminated,
+                       **rec)
 
 
 def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, estimate_curvature: bool = False,

@@ -257,15 +257,46 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
     if all_scenarios and in_loop and RECOMMENDED in names:
         variants += [(s, s) for s in list_scenarios() if s not in scenarios]
     store = CellStore(out_dir, resume=resume)
-    env = {} if max_time is None else {"max_time": max_time}
-    cells = []  # (label, scenario, mode, row) in table order
+    cells = _sweep_cells(variants, full, names, offline, in_loop)
+    order = sorted(range(len(cells)), key=lambda c: (_priority(cells[c][4], cells[c][3]), c))
+    jobs = _sweep_jobs(cells, order, n_runs, seed, max_time)
+    deadline = None if budget is None else t0 + budget
+    ex, owned = resolve_executor(executor, ray_address)
+    try:
+        outcome = run_cells(store, jobs, ex, progress=progress, deadline=deadline)[0]
+    finally:
+        if owned:
+            ex.close()
+    results, cut = _sweep_results(cells, order, outcome, budget, log)
+    files = []
+    for mode, rows in results.items():
+        if rows:
+            atomic_write(os.path.join(out_dir, f"sweep_{mode}.md"), _markdown(mode, rows, n_runs, base))
+            write_csv(os.path.join(out_dir, f"sweep_{mode}.csv"), rows)
+            files += [f"sweep_{mode}.md", f"sweep_{mode}.csv"]
+    meta = dict(n_runs=n_runs, seed=seed, ratios=list(ratios), filters=names, scenarios=list(scenarios),
+                recommended_scenarios=[label for label, _ in variants[full:]], seconds=time.perf_counter() - t0,
+                cells_computed=store.computed, cells_reused=store.reused, cut=cut, files=files)
+    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
+    return dict(meta, **results)
+
+
+def _sweep_cells(variants, full: int, names, offline: bool, in_loop: bool) -> list[tuple]:
+    """``(variant index, label, scenario, mode, row)`` of every cell, in table order: the offline rows on the
+    first ``full`` variants, the loop rows on those and the recommended rows on the rest."""
+    cells = []
     for i, (label, scenario) in enumerate(variants):
         if offline and i < full:
             cells += [(i, label, scenario, "offline", row) for row in offline_rows(names)]
         if in_loop:
             cells += [(i, label, scenario, "loop", row) for row in (loop_rows(names) if i < full
                                                                     else recommended_loop_rows())]
-    order = sorted(range(len(cells)), key=lambda c: (_priority(cells[c][4], cells[c][3]), c))
+    return cells
+
+
+def _sweep_jobs(cells, order, n_runs: int, seed: int, max_time) -> list[Cell]:
+    """The store's cells in the order ``order``: an offline cell filters the variant's one oracle rollout."""
+    env = {} if max_time is None else {"max_time": max_time}
     rollouts, jobs = {}, []
     for c in order:
         i, label, scenario, mode, row = cells[c]
@@ -277,13 +308,11 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
         else:
             jobs.append(Cell(_settings(scenario, mode, row, n_runs, seed, max_time),
                              Job(loop_cell, (row, scenario, n_runs, seed, False), env)))
-    deadline = None if budget is None else t0 + budget
-    ex, owned = resolve_executor(executor, ray_address)
-    try:
-        outcome = run_cells(store, jobs, ex, progress=progress, deadline=deadline)[0]
-    finally:
-        if owned:
-            ex.close()
+    return jobs
+
+
+def _sweep_results(cells, order, outcome, budget, log) -> tuple[dict, list[str]]:
+    """``({"offline": rows, "loop": rows}, cut)`` in table order from the cells' outcomes (None: cut)."""
     done, cut = {}, []
     for c, s in zip(order, outcome):
         _, label, _, mode, row = cells[c]
@@ -303,17 +332,7 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
     for c, (_, label, _, mode, row) in enumerate(cells):
         if c in done:
             results[mode].append(dict(variant=label, row=row.name, **done[c]))
-    files = []
-    for mode, rows in results.items():
-        if rows:
-            atomic_write(os.path.join(out_dir, f"sweep_{mode}.md"), _markdown(mode, rows, n_runs, base))
-            write_csv(os.path.join(out_dir, f"sweep_{mode}.csv"), rows)
-            files += [f"sweep_{mode}.md", f"sweep_{mode}.csv"]
-    meta = dict(n_runs=n_runs, seed=seed, ratios=list(ratios), filters=names, scenarios=list(scenarios),
-                recommended_scenarios=[label for label, _ in variants[full:]], seconds=time.perf_counter() - t0,
-                cells_computed=store.computed, cells_reused=store.reused, cut=cut, files=files)
-    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
-    return dict(meta, **results)
+    return results, cut
 
 
 def _markdown(mode: str, rows: list[dict], n_runs: int, base: str) -> str:
