@@ -56,7 +56,7 @@ def test_settings_that_disagree_with_the_model_are_named(model_and_stats):
         (dict(obs_mode="measurement", u_max=0.3), "observation shape"),
         (dict(obs_mode="state", u_max=0.3, history=2), "history=2"),
         (dict(obs_mode="pixels", u_max=0.3), "obs_mode"),
-        (dict(obs_mode="state", u_max=0.0), "u_max"),
+        (dict(obs_mode="state", u_max=0.0), "u_max must be the rotation speed > 0"),
         (dict(obs_mode="state", u_max=0.3, action_repeat=0), "action_repeat"),
         (dict(obs_mode="state", u_max=0.3, include_cov=True), "include_cov"),
         (dict(obs_mode="state", u_max=0.3, vecnormalize="/no/such.pkl"), "no such file"),

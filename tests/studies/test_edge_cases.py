@@ -1,0 +1,47 @@
+"""Edge properties of the studies that the mutation run (scripts/mutation.py) found unguarded, each against a
+value written out here: the baselines' seed range, the sweep's curvature ratio, the store's cell key, the
+rollout's lateral coordinate."""
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from needle_gym.envs.vector import NeedleSteeringVectorEnv
+from needle_gym.seeds import TEST_SEEDS
+from needle_gym.studies.baselines import run_baselines
+from needle_gym.studies.rollout import rollout
+from needle_gym.studies.store import CellStore
+from needle_gym.studies.sweeps import mismatch_scenario
+
+
+@pytest.mark.parametrize("seed, n_runs", [(TEST_SEEDS.stop - 3, 5), (-1, 2)])
+def test_the_baselines_refuse_seeds_that_leave_the_test_range(tmp_path, seed, n_runs):
+    with pytest.raises(ValueError, match="the baselines run on test seeds"):
+        run_baselines(str(tmp_path), n_runs=n_runs, seed=seed)
+
+
+@pytest.mark.parametrize("ratio", [0.0, -0.4, float("nan"), float("inf")])
+def test_a_curvature_ratio_must_be_a_finite_positive_number(ratio):
+    with pytest.raises(ValueError, match="ratio must be a finite k'/k > 0"):
+        mismatch_scenario(ratio)
+
+
+def test_a_cell_key_is_the_start_of_the_sha256_of_its_sorted_json():
+    settings = {"b": 2, "a": [1, 2.5], "name": "x"}
+    want = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+    assert CellStore.key(settings) == want
+
+
+def test_the_rollout_records_the_lateral_coordinate_and_the_depth():
+    ro = rollout(lambda s, t: np.full(len(s), 0.05), scenario="paper-table3", n_runs=2, seed=3, max_time=1.0)
+    env = NeedleSteeringVectorEnv(2, scenario="paper-table3", max_time=1.0, obs_mode="state")
+    _, info = env.reset(seed=3)
+    lateral, depth = [info["full_state"][:, 1].copy()], [info["full_state"][:, 2].copy()]
+    for _ in range(ro.u.shape[1]):
+        _, _, _, _, info = env.step(np.full((2, 1), 0.05 / env.u_max, dtype=np.float32))
+        lateral.append(info["full_state"][:, 1].copy())
+        depth.append(info["full_state"][:, 2].copy())
+    np.testing.assert_array_equal(ro.lateral, np.array(lateral).T)
+    np.testing.assert_array_equal(ro.depth, np.array(depth).T)
