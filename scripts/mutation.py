@@ -264,7 +264,9 @@ def _mutants(module: str, fraction: float, seed: int):
 
 
 def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: int, max_tests: int | None = None,
-        log=print) -> None:
+        rerun: str | None = None, log=print) -> None:
+    """Run the mutants (see the module docstring); ``rerun``: an earlier run's folder, whose survivors are tried
+    again on this tree (every site of the same module, kind and source line)."""
     for lib in PRELOAD:  # imported once here, before any fork; none of the package's own modules is
         try:
             __import__(lib)
@@ -275,13 +277,16 @@ def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: i
     os.makedirs(out_dir, exist_ok=True)
     queue = []
     for module in modules_under(paths):
-        log_file = os.path.join(out_dir, module.replace("/", ".").removesuffix(".py") + ".jsonl")
+        name = module.replace("/", ".").removesuffix(".py") + ".jsonl"
+        log_file = os.path.join(out_dir, name)
         done = set()
         if os.path.exists(log_file):
             with open(log_file) as f:
                 done = {json.loads(line)["site"] for line in f if line.strip()}
-        for rec, (a, b, key, tree) in _mutants(module, fraction, seed):
-            if rec["site"] not in done:
+        wanted = None if rerun is None else {(r["kind"], r["source"]) for r in _records(os.path.join(rerun, name))
+                                             if r["status"] != "killed"}
+        for rec, (a, b, key, tree) in _mutants(module, 1.0 if rerun else fraction, seed):
+            if rec["site"] not in done and (wanted is None or (rec["kind"], rec["source"]) in wanted):
                 queue.append((log_file, rec, a, b, key, tree))
     random.Random(seed).shuffle(queue)  # an interrupted run is then a uniform sample of every module's mutants
     log(f"{len(queue)} mutants to run, {jobs} at a time")
@@ -324,6 +329,14 @@ def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: i
             time.sleep(0.02)
 
 
+def _records(path: str) -> list[dict]:
+    """The records of a run's ``.jsonl``, the last one per site (an empty list without the file)."""
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return list({r["site"]: r for r in map(json.loads, filter(str.strip, f))}.values())
+
+
 def _append(path: str, rec: dict) -> None:
     with open(path, "a") as f:
         f.write(json.dumps(rec) + "\n")
@@ -346,15 +359,21 @@ def _equivalents() -> dict[tuple[str, str, str], str]:
     return {(r["module"], r["kind"], r["source"]): r["reason"] for r in rows}
 
 
-def report(out_dir: str, page: str | None) -> int:
+def report(out_dir: str, page: str | None, rerun: str | None = None) -> int:
+    """The table per package; with ``rerun`` (a later run of the survivors on a newer tree) a survivor counts as
+    killed when every mutant of its module, kind and source line there was killed."""
     import glob
 
     eq = _equivalents()
-    rows, open_rows = {}, []
+    rows, open_rows, later = {}, [], 0
     for log_file in sorted(glob.glob(os.path.join(out_dir, "*.jsonl"))):
-        with open(log_file) as f:
-            recs = {r["site"]: r for r in map(json.loads, filter(str.strip, f))}.values()
-        for r in recs:
+        again: dict = {}
+        for r in _records(os.path.join(rerun, os.path.basename(log_file))) if rerun else []:
+            again.setdefault((r["kind"], r["source"]), []).append(r["status"] == "killed")
+        for r in _records(log_file):
+            if r["status"] != "killed" and all(again.get((r["kind"], r["source"]), [False])):
+                r = dict(r, status="killed")
+                later += 1
             pkg = next((p for p in sorted(PACKAGES, key=len, reverse=True) if r["module"].startswith(p + "/")),
                        os.path.dirname(r["module"]))
             c = rows.setdefault(pkg, dict(mutants=0, killed=0, equivalent=0, survived=0))
@@ -375,7 +394,11 @@ def report(out_dir: str, page: str | None) -> int:
         ok &= share >= 0.95
         lines.append(f"| `{pkg}` | {n_sites} | {c['mutants']} | {c['killed']} | {c['equivalent']} | "
                      f"{c['survived']} | {100 * share:.1f} % |")
-    lines += ["", f"Survivors neither killed nor named equivalent: {len(open_rows)}.", ""]
+    lines += ["", f"Survivors neither killed nor named equivalent: {len(open_rows)}."]
+    if rerun:
+        lines.append(f"Killed by tests added after the run ({rerun}, the survivors tried again on a newer tree): "
+                     f"{later}, counted as killed above.")
+    lines.append("")
     if open_rows:
         lines += ["| module | line | kind | status | source |", "|---|---|---|---|---|"]
         lines += [f"| `{r['module']}` | {r['line']} | {r['kind']} | {r['status']} | `{r['source'][:90]}` |"
@@ -408,16 +431,18 @@ def main(argv=None) -> int:
     r.add_argument("--jobs", type=int, default=1)
     r.add_argument("--fraction", type=float, default=1.0, help="a random share of each module's mutants")
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--rerun", default=None, help="try the survivors of this earlier run's folder again")
     r.add_argument("--max-tests", type=int, default=None,
                    help="run at most the fastest N of a mutant's covering tests (a survivor then may be a miss)")
     p = sub.add_parser("report", help="the table per package")
     p.add_argument("--out", default="results/mutation")
     p.add_argument("--page", default=None, help="also write it as a results page")
+    p.add_argument("--rerun", default=None, help="a later run of the survivors (run --rerun) to count in")
     a = ap.parse_args(argv)
     if a.phase == "map":
         return coverage_map(a.out, a.pytest_args)
     if a.phase == "report":
-        return report(a.out, a.page)
+        return report(a.out, a.page, a.rerun)
     if not 1 <= a.jobs <= 64:
         ap.error(f"--jobs must be an integer in [1, 64], got {a.jobs}")
     if not 0.0 < a.fraction <= 1.0:
@@ -427,7 +452,7 @@ def main(argv=None) -> int:
             ap.error(f"path {path!r} does not exist (give .py files or folders)")
     if a.max_tests is not None and a.max_tests < 1:
         ap.error(f"--max-tests must be an integer >= 1, got {a.max_tests}")
-    run(a.paths, a.map, a.out, a.jobs, a.fraction, a.seed, a.max_tests)
+    run(a.paths, a.map, a.out, a.jobs, a.fraction, a.seed, a.max_tests, a.rerun)
     return 0
 
 
