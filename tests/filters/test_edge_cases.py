@@ -142,3 +142,16 @@ def test_a_skipped_row_has_no_predictive_nis_under_sage_husa():
     f.step(np.array([[0.2], [np.nan]]))
     nis = f.diagnostics.nis
     assert np.isfinite(nis[0]) and np.isnan(nis[1])
+
+
+def test_symmetrize_is_the_mean_of_a_matrix_and_its_transpose():
+    P = np.array([[[1.0, 2.0], [0.0, 3.0]], [[4.0, -1.0], [5.0, 6.0]]])
+    np.testing.assert_array_equal(linalg.symmetrize(P), 0.5 * (P + np.transpose(P, (0, 2, 1))))
+
+
+def test_a_failed_row_of_the_svd_square_root_is_zero():
+    P = np.array([np.eye(2), [[np.nan, 0.0], [0.0, 1.0]]])
+    A, bad = linalg.sqrt_factor(P, "svd", "numpy")
+    assert bad.tolist() == [False, True]
+    np.testing.assert_array_equal(A[1], np.zeros((2, 2)))
+    np.testing.assert_allclose(A[0] @ A[0].T, np.eye(2), atol=1e-15)
