@@ -14,7 +14,7 @@ from needle_gym import cli
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
-#: key options of the scripts each subcommand replaced (scripts/reproduce_paper.py, closed_loop.py, benchmark.py)
+#: key options of each subcommand (those of the scripts it replaced)
 OPTIONS = {
     "reproduce": ["--runs", "--seed", "--sweep-runs", "--out", "--no-resume", "--no-figures", "--progress",
                   "--max-time", "--ray", "--ray-cpus"],

@@ -48,3 +48,13 @@ def test_scripts_write_their_tables_and_name_bad_arguments(tmp_path, capsys):
     with pytest.raises(SystemExit):
         crb.main(["--runs", "501", "--out", str(tmp_path / "bad")])
     assert "--runs" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
+def test_the_old_train_script_warns_and_runs_needle_gym_train():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, str(SCRIPTS / "train_rl.py"), "--help"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "FutureWarning" in out.stderr and "needle-gym train" in out.stderr
+    assert "--algo" in out.stdout
