@@ -45,3 +45,35 @@ def test_the_rollout_records_the_lateral_coordinate_and_the_depth():
         depth.append(info["full_state"][:, 2].copy())
     np.testing.assert_array_equal(ro.lateral, np.array(lateral).T)
     np.testing.assert_array_equal(ro.depth, np.array(depth).T)
+
+
+def test_per_run_errors_refuse_a_flat_error_array():
+    from needle_gym.studies.metrics import per_run_errors
+
+    with pytest.raises(ValueError, match=r"err must have shape \(runs, steps\)"):
+        per_run_errors(np.zeros(5))
+
+
+def test_an_error_exactly_on_the_band_counts_as_settled():
+    from needle_gym.studies.metrics import settling_time
+
+    err = np.array([[0.5, 0.2, 0.1, 0.1], [0.5, 0.3, 0.3, 0.1]])  # band 0.3: run 1 ends on the band twice
+    np.testing.assert_array_equal(settling_time(err, 0.5, 0.3), [0.5, 0.5])
+
+
+@pytest.mark.parametrize("T1, dt, seconds, want", [(2001, 0.05, 50.0, (1001, 2001)), (401, 0.05, 50.0, (200, 401)),
+                                                   (3, 0.05, 50.0, (1, 3))])
+def test_the_metric_window_is_the_last_seconds_at_most_the_second_half(T1, dt, seconds, want):
+    from needle_gym.studies.sweeps import _window
+
+    w = _window(T1, dt, seconds)
+    assert (w.start, w.stop) == want
+
+
+@pytest.mark.parametrize("T1, dt, t0, want", [(2001, 0.05, 30.0, (600, 2001)), (401, 0.05, 30.0, (200, 401)),
+                                               (2, 0.05, 30.0, (1, 2))])
+def test_the_after_window_starts_at_t0_or_the_second_half(T1, dt, t0, want):
+    from needle_gym.studies.sweeps import _after
+
+    a = _after(T1, dt, t0)
+    assert (a.start, a.stop) == want
