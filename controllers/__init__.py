@@ -12,7 +12,8 @@ Every controller has the interface of :class:`Controller`::
 - :class:`PDController`, :class:`OpenLoop`: plain baselines.
 - :func:`to_normalized_action`: rad/s to the environment's action in [-1, 1] (``u = u_max * a``).
 
-The package knows nothing of filters and does not import ``needle_gym``.
+The package knows nothing of filters and imports nothing of ``needle_gym`` outside ``needle_gym.controllers``
+(tests/test_imports.py).
 """
 
 from .base import (

@@ -6,7 +6,8 @@ A controller maps a batch of state estimates and the time to a batch of bevel ro
                                    # u (B,) float64, rad/s
 
 Nothing here knows about filters or the environment: ``states`` may be the simulator's true state, a filter's
-estimate, or anything else of that shape. This module deliberately does not import ``needle_gym``.
+estimate, or anything else of that shape. This module imports nothing
+of ``needle_gym`` outside ``needle_gym.controllers``.
 """
 
 from __future__ import annotations

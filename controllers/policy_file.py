@@ -32,7 +32,8 @@ were recorded; ``needle_gym.rl.records.upgrade_record`` turns them into /2): the
 ``history_stride`` / ``history_reduce`` only when not 1 / ``"last"``, no ``config`` or ``git_commit``. Both give
 the same :class:`PolicyFile` record.
 
-This module does not import ``needle_gym``; stable-baselines3 is imported only inside :func:`write_policy`.
+This module imports nothing of ``needle_gym`` outside ``needle_gym.controllers``; stable-baselines3 is imported only
+inside :func:`write_policy`.
 """
 
 from __future__ import annotations
