@@ -359,7 +359,7 @@ def _equivalents() -> dict[tuple[str, str, str], str]:
     return {(r["module"], r["kind"], r["source"]): r["reason"] for r in rows}
 
 
-def report(out_dir: str, page: str | None, rerun: str | None = None) -> int:
+def report(out_dir: str, page: str | None, rerun: str | None = None, about: str | None = None) -> int:
     """The table per package; with ``rerun`` (a later run of the survivors on a newer tree) a survivor counts as
     killed when every mutant of its module, kind and source line there was killed."""
     import glob
@@ -396,7 +396,7 @@ def report(out_dir: str, page: str | None, rerun: str | None = None) -> int:
                      f"{c['survived']} | {100 * share:.1f} % |")
     lines += ["", f"Survivors neither killed nor named equivalent: {len(open_rows)}."]
     if rerun:
-        lines.append(f"Killed by tests added after the run ({rerun}, the survivors tried again on a newer tree): "
+        lines.append(f"Killed when tried again on the newer tree ({rerun}: its tests, with those added since): "
                      f"{later}, counted as killed above.")
     lines.append("")
     if open_rows:
@@ -410,7 +410,7 @@ def report(out_dir: str, page: str | None, rerun: str | None = None) -> int:
 
         head = ["# Mutation testing (`scripts/mutation.py`)", "", provenance(), "",
                 "Written by `python scripts/mutation.py report`. Equivalent mutants, each with its reason: "
-                "`scripts/mutation_equivalent.json`.", ""]
+                "`scripts/mutation_equivalent.json`.", ""] + ([about, ""] if about else [])
         tmp = f"{page}.tmp{os.getpid()}"
         with open(tmp, "w") as f:
             f.write("\n".join(head) + "\n" + text)
@@ -438,11 +438,12 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="results/mutation")
     p.add_argument("--page", default=None, help="also write it as a results page")
     p.add_argument("--rerun", default=None, help="a later run of the survivors (run --rerun) to count in")
+    p.add_argument("--about", default=None, help="a paragraph on the runs (sample, limits) for the page")
     a = ap.parse_args(argv)
     if a.phase == "map":
         return coverage_map(a.out, a.pytest_args)
     if a.phase == "report":
-        return report(a.out, a.page, a.rerun)
+        return report(a.out, a.page, a.rerun, a.about)
     if not 1 <= a.jobs <= 64:
         ap.error(f"--jobs must be an integer in [1, 64], got {a.jobs}")
     if not 0.0 < a.fraction <= 1.0:
