@@ -77,3 +77,57 @@ def test_the_after_window_starts_at_t0_or_the_second_half(T1, dt, t0, want):
 
     a = _after(T1, dt, t0)
     assert (a.start, a.stop) == want
+
+
+def test_two_validation_seeds_are_enough_and_one_is_not():
+    from needle_gym.seeds import VALIDATION_SEEDS
+    from needle_gym.studies.tuning import validation_seeds
+
+    assert validation_seeds(2) == range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + 2)
+    with pytest.raises(ValueError, match="n_runs must be an int in 2"):
+        validation_seeds(1)
+
+
+def test_the_open_loop_drive_applies_no_rotation_and_fl_does():
+    from needle_gym.studies.estimation_study import oracle_rollout
+
+    open_loop = oracle_rollout("paper-table3", 2, 0, drive="open-loop", max_time=1.0)
+    fl = oracle_rollout("paper-table3", 2, 0, drive="fl", max_time=1.0)
+    assert np.all(open_loop.u == 0.0) and np.any(fl.u != 0.0)
+
+
+def test_a_closed_serial_executor_forgets_its_results():
+    from needle_gym.studies.executor import Job, SerialExecutor
+
+    calls = []
+    job = Job(lambda: calls.append(1) or len(calls))
+    ex = SerialExecutor()
+    assert ex.get(job) == 1 and ex.get(job) == 1  # computed once while open
+    ex.close()
+    assert ex.get(job) == 2  # computed again after close
+
+
+def test_the_curvature_estimate_of_a_four_state_filter_is_exp_of_its_last_state():
+    from types import SimpleNamespace
+
+    from needle_gym.studies.sweeps import _curvature_estimate
+
+    est = np.zeros((2, 3, 4))
+    est[..., 3] = np.log(1 / 122.0)
+    np.testing.assert_allclose(_curvature_estimate(est, SimpleNamespace()), np.full((2, 3), 1 / 122.0))
+    assert _curvature_estimate(np.zeros((2, 3, 3)), SimpleNamespace()) is None
+
+
+def test_the_curvature_check_of_a_short_episode_is_its_last_step():
+    from types import SimpleNamespace
+
+    from needle_gym.studies.sweeps import _estimate_metrics
+
+    T1, k = 5, 1 / 122.0
+    ro = SimpleNamespace(state=np.zeros((2, T1, 3)), dt=0.05, curvature=np.full((2, T1 - 1), k))
+    est = np.zeros((2, T1, 4))
+    est[..., 3] = np.log(k)
+    est[1, -1, 3] = np.log(1.5 * k)  # run 1 is 50 % off at the last step only
+    per_run, out = _estimate_metrics(est, ro, np.zeros(2, dtype=bool))
+    np.testing.assert_allclose(per_run["curvature_rel_err"], [0.0, 0.5], atol=1e-12)
+    assert out["curvature_within_5pct"] == 0.5
