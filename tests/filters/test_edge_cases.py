@@ -155,3 +155,53 @@ def test_a_failed_row_of_the_svd_square_root_is_zero():
     assert bad.tolist() == [False, True]
     np.testing.assert_array_equal(A[1], np.zeros((2, 2)))
     np.testing.assert_allclose(A[0] @ A[0].T, np.eye(2), atol=1e-15)
+
+
+@pytest.mark.parametrize("dV", [0.5, 1.2, 2.0, 3.5, 6.0, -2.5])
+def test_the_three_segment_factor_of_a_float_is_the_formula_and_the_array_value(dV):
+    from needle_gym.filters.adaptive import three_segment_factor
+
+    c0, c1 = 1.0, 4.0
+    a = abs(dV)
+    want = 1.0 if a <= c0 else 0.0 if a >= c1 else (c0 / a) * ((c1 - a) / (c1 - c0)) ** 2
+    assert three_segment_factor(dV, c0, c1) == pytest.approx(want, rel=1e-15, abs=0.0)
+    assert three_segment_factor(dV, c0, c1) == three_segment_factor(np.array([dV]), c0, c1)[0]
+
+
+def test_reset_rows_hands_out_new_vb_statistics_and_noise_mean():
+    F, H, Q, R, fx, hx = linear_model()
+    f = SigmaPointFilter(fx=fx, hx=hx, x0=np.zeros((2, 2)), P0=np.eye(2), Q=Q, R=R, noise="vb")
+    for _ in range(3):
+        f.step(np.array([[0.4], [0.1]]))
+    alpha, beta = f.robust.alpha, f.robust.beta
+    kept = alpha.copy(), beta.copy()
+    f.reset_rows([0], np.zeros(2), np.eye(2))
+    np.testing.assert_array_equal(alpha, kept[0])  # the arrays handed out before are not modified
+    np.testing.assert_array_equal(beta, kept[1])
+    g = SigmaPointFilter(fx=fx, hx=hx, x0=np.zeros((2, 2)), P0=np.eye(2), Q=Q, R=R, noise="sage-husa",
+                         estimate_mean=True)
+    for _ in range(3):
+        g.step(np.array([[0.4], [0.1]]))
+    r = g.r
+    r_kept = r.copy()
+    g.reset_rows([0], np.zeros(2), np.eye(2))
+    np.testing.assert_array_equal(r, r_kept)
+    assert g.r[0, 0] == 0.0 and g.r[1, 0] == r_kept[1, 0]
+
+
+def test_the_ekf_names_the_shape_fx_must_return():
+    F, H, Q, R, fx, hx = linear_model()
+    f = ExtendedKalmanFilter(fx=lambda X, u: X[:, 0, :], hx=hx, x0=np.zeros((2, 2)), P0=np.eye(2), Q=Q, R=R,
+                             F_jacobian=lambda x, u: np.broadcast_to(F, (2, 2, 2)))
+    with pytest.raises(ValueError, match=r"fx must return shape \(2, 1, 2\) for points of shape \(2, 1, 2\)"):
+        f.predict()
+
+
+def test_a_bank_refuses_an_ekf_whose_noise_adapts():
+    from needle_gym.filters import MultipleModelEstimator
+
+    F, H, Q, R, fx, hx = linear_model()
+    ekf = ExtendedKalmanFilter(fx=fx, hx=hx, x0=np.zeros((4, 2)), P0=np.eye(2), Q=Q, R=R, noise="vb")
+    with pytest.raises(ValueError, match="noise"):
+        MultipleModelEstimator(ekf, 2)
+    MultipleModelEstimator(ExtendedKalmanFilter(fx=fx, hx=hx, x0=np.zeros((4, 2)), P0=np.eye(2), Q=Q, R=R), 2)
