@@ -233,7 +233,16 @@ def _child(name: str, path: str, source: str, tests: list[str]) -> None:
         os._exit(code)
 
 
-def _tests_for(cmap, module, a, b) -> list[str]:
+def tests_added_since(rev: str) -> set[str]:
+    """The test files added since git revision ``rev`` (renames are not additions)."""
+    import subprocess
+
+    out = subprocess.run(["git", "diff", "--diff-filter=A", "-M", "--name-only", f"{rev}..HEAD", "--", "tests"],
+                         capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    return {line for line in out.split() if line.endswith(".py")}
+
+
+def _tests_for(cmap, module, a, b, first: set[str] = frozenset()) -> list[str]:
     """The tests that execute lines ``a..b`` of ``module``, fastest first. A line run only at import time (a
     module constant, a ``def`` line's defaults) is guarded by every test that executes the module: the fastest
     ``IMPORT_TIME_TESTS`` of them."""
@@ -241,7 +250,8 @@ def _tests_for(cmap, module, a, b) -> list[str]:
     tests = set()
     for n in range(a, b + 1):
         tests.update(by_line.get(str(n), ()))
-    fastest = lambda names: sorted(names, key=lambda t: (cmap["durations"].get(t, 0.0), t))  # noqa: E731
+    fastest = lambda names: sorted(names, key=lambda t: (t.split("::")[0] not in first,  # noqa: E731
+                                                         cmap["durations"].get(t, 0.0), t))
     if IMPORT_TIME in tests:
         tests.discard(IMPORT_TIME)
         every = set().union(*by_line.values()) - {IMPORT_TIME}
@@ -264,9 +274,10 @@ def _mutants(module: str, fraction: float, seed: int):
 
 
 def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: int, max_tests: int | None = None,
-        rerun: str | None = None, log=print) -> None:
+        rerun: str | None = None, prefer_since: str | None = None, log=print) -> None:
     """Run the mutants (see the module docstring); ``rerun``: an earlier run's folder, whose survivors are tried
-    again on this tree (every site of the same module, kind and source line)."""
+    again on this tree (every site of the same module, kind and source line); ``prefer_since``: a git revision,
+    the tests of files added since it go first in each mutant's selection (before the cap ``max_tests``)."""
     for lib in PRELOAD:  # imported once here, before any fork; none of the package's own modules is
         try:
             __import__(lib)
@@ -274,6 +285,7 @@ def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: i
             pass
     with open(cmap_file) as f:
         cmap = json.load(f)
+    first = tests_added_since(prefer_since) if prefer_since else frozenset()
     os.makedirs(out_dir, exist_ok=True)
     queue = []
     for module in modules_under(paths):
@@ -295,7 +307,7 @@ def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: i
     while queue or running:
         while queue and len(running) < jobs:
             log_file, rec, a, b, key, tree = queue.pop(0)
-            tests = _tests_for(cmap, rec["module"], a, b)[:max_tests]
+            tests = _tests_for(cmap, rec["module"], a, b, first)[:max_tests]
             if not tests:
                 _append(log_file, dict(rec, status="uncovered", seconds=0.0, tests=0))
                 n_done += 1
@@ -432,6 +444,8 @@ def main(argv=None) -> int:
     r.add_argument("--fraction", type=float, default=1.0, help="a random share of each module's mutants")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--rerun", default=None, help="try the survivors of this earlier run's folder again")
+    r.add_argument("--prefer-since", default=None, metavar="REV",
+                   help="the tests of files added since git revision REV first in each selection")
     r.add_argument("--max-tests", type=int, default=None,
                    help="run at most the fastest N of a mutant's covering tests (a survivor then may be a miss)")
     p = sub.add_parser("report", help="the table per package")
@@ -453,7 +467,7 @@ def main(argv=None) -> int:
             ap.error(f"path {path!r} does not exist (give .py files or folders)")
     if a.max_tests is not None and a.max_tests < 1:
         ap.error(f"--max-tests must be an integer >= 1, got {a.max_tests}")
-    run(a.paths, a.map, a.out, a.jobs, a.fraction, a.seed, a.max_tests, a.rerun)
+    run(a.paths, a.map, a.out, a.jobs, a.fraction, a.seed, a.max_tests, a.rerun, a.prefer_since)
     return 0
 
 

@@ -205,3 +205,13 @@ def test_a_bank_refuses_an_ekf_whose_noise_adapts():
     with pytest.raises(ValueError, match="noise"):
         MultipleModelEstimator(ekf, 2)
     MultipleModelEstimator(ExtendedKalmanFilter(fx=fx, hx=hx, x0=np.zeros((4, 2)), P0=np.eye(2), Q=Q, R=R), 2)
+
+
+def test_the_most_vb_iterations_are_allowed_and_one_more_is_not():
+    from needle_gym.filters.robust import MAX_VB_ITERATIONS
+
+    F, H, Q, R, fx, hx = linear_model()
+    kw = dict(fx=fx, hx=hx, x0=np.zeros((1, 2)), P0=np.eye(2), Q=Q, R=R, noise="vb")
+    SigmaPointFilter(**kw, vb_iterations=MAX_VB_ITERATIONS)
+    with pytest.raises(ValueError, match="vb_iterations"):
+        SigmaPointFilter(**kw, vb_iterations=MAX_VB_ITERATIONS + 1)
