@@ -215,3 +215,14 @@ def test_the_most_vb_iterations_are_allowed_and_one_more_is_not():
     SigmaPointFilter(**kw, vb_iterations=MAX_VB_ITERATIONS)
     with pytest.raises(ValueError, match="vb_iterations"):
         SigmaPointFilter(**kw, vb_iterations=MAX_VB_ITERATIONS + 1)
+
+
+def test_the_adaptive_presets_use_the_papers_c_and_the_stated_b():
+    """The paper's threshold c = 2.0 of the two-segment factor (eq. 48) and the fading factor b = 0.97 (MODEL.md
+    C15): an AUKF's factor at |dV| = 3 is c / 3."""
+    F, H, Q, R, fx, hx = linear_model()
+    f = filters.make_filter("asvd-ukf", fx, hx, np.zeros((1, 2)), np.eye(2), Q, R)
+    assert f.config.c == 2.0 and f.config.b == 0.97
+    from needle_gym.filters.adaptive import adaptive_factor
+
+    assert adaptive_factor(3.0, f.config.adaptive, f.config.c, f.config.c1, f.config.factor_min) == pytest.approx(2 / 3)
