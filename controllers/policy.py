@@ -235,7 +235,7 @@ class PolicyController:
             raise ValueError(f"{zip_path} was trained on reference={ref_name!r}: pass reference=<callable>")
         normalized = bool((rec.meta.get("normalize") or {}).get("norm_obs", False))
         load = _load_data_only if not trusted else _load_pickled
-        model, (mean, var, clip, eps) = load(path, rec, normalized, device)
+        model, (mean, var, clip, eps) = load(path, (zip_path, norm_path, json_path), rec, normalized, device)
         return cls(model, rec, mean, var, clip, eps, reference=reference)
 
     # -- state -------------------------------------------------------------------------------------------------
@@ -332,9 +332,10 @@ class PolicyController:
                 + (f", weights={digest}" if digest else "") + ")")
 
 
-def _load_data_only(path: str, rec, normalized: bool, device: str):
-    """``(model, (mean, var, clip, eps))`` from the record's ``network`` and ``<stem>.weights.npz`` (no code runs)."""
-    _, _, json_path = policy_paths(path)
+def _load_data_only(path: str, paths: tuple, rec, normalized: bool, device: str):
+    """``(model, (mean, var, clip, eps))`` from the record's ``network`` and ``<stem>.weights.npz`` (no code runs);
+    ``paths``: the policy's ``(zip, normalisation, json)`` paths."""
+    json_path = paths[2]
     network = rec.meta.get("network")
     if network is None:
         raise ValueError(f"{json_path} names no data-only weights ('network', <stem>.weights.npz): this "
@@ -349,12 +350,12 @@ def _load_data_only(path: str, rec, normalized: bool, device: str):
     return model, (norm if norm is not None else (None, None, 10.0, 1e-8))
 
 
-def _load_pickled(path: str, rec, normalized: bool, device: str):
+def _load_pickled(path: str, paths: tuple, rec, normalized: bool, device: str):
     """``(model, (mean, var, clip, eps))`` from SB3's ``.zip`` and the ``.vecnormalize.pkl`` (``trusted=True``:
     unpickling RUNS CODE)."""
     import stable_baselines3 as sb3
 
-    zip_path, norm_path, json_path = policy_paths(path)
+    zip_path, norm_path, json_path = paths
     if not os.path.exists(zip_path):
         raise ValueError(f"no saved policy at {path!r}: {zip_path} is missing")
     algo = getattr(sb3, rec.algo, None)

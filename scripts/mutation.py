@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import ast
 import copy
+import functools
 import json
 import os
 import random
@@ -132,12 +133,18 @@ def _replace(tree, old, new) -> None:
                 return
 
 
-def module_name(path: str) -> str:
-    """The import name of a source file, through ``[tool.setuptools.package-dir]`` of pyproject.toml if any."""
+@functools.cache
+def _package_dirs() -> dict[str, str]:
+    """``[tool.setuptools.package-dir]`` of pyproject.toml (read once)."""
     import tomllib
 
     with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
-        dirs = tomllib.load(f).get("tool", {}).get("setuptools", {}).get("package-dir", {})
+        return tomllib.load(f).get("tool", {}).get("setuptools", {}).get("package-dir", {})
+
+
+def module_name(path: str) -> str:
+    """The import name of a source file, through ``[tool.setuptools.package-dir]`` of pyproject.toml if any."""
+    dirs = _package_dirs()
     rel = os.path.relpath(os.path.abspath(path), ROOT).removesuffix(".py").replace(os.sep, "/")
     for name, folder in sorted(dirs.items(), key=lambda kv: -len(kv[1])):
         if folder and (rel == folder or rel.startswith(folder + "/")):
@@ -254,8 +261,10 @@ def _tests_for(cmap, module, a, b, first: set[str] = frozenset()) -> list[str]:
                                                          cmap["durations"].get(t, 0.0), t))
     if IMPORT_TIME in tests:
         tests.discard(IMPORT_TIME)
-        every = set().union(*by_line.values()) - {IMPORT_TIME}
-        tests.update(fastest(every - tests)[:IMPORT_TIME_TESTS])
+        every = cmap.setdefault("_every", {})  # every test of a module, computed once per module
+        if module not in every:
+            every[module] = set().union(*by_line.values()) - {IMPORT_TIME}
+        tests.update(fastest(every[module] - tests)[:IMPORT_TIME_TESTS])
     return fastest(tests)
 
 

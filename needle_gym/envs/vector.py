@@ -46,10 +46,12 @@ class Period(NamedTuple):
     held: np.ndarray
 
 
-#: the columns of one env's row in the float path (:meth:`NeedleSteeringVectorEnv._advance_scalar`)
-_ROW_COLUMN = {name: i for i, name in enumerate(("x", "y_pos", "z", "alpha", "beta", "gamma", "cs", "t", "kappa", "y",
-                                                  "var", "r", "dr", "reward", "terminated", "truncated", "fresh",
-                                                  "held"))}
+#: the columns of one env's row in the float path (:meth:`NeedleSteeringVectorEnv._advance_scalar`): the full state
+#: (columns 0-5), then these, looked up once here
+_ROW_COLUMNS = ("x", "y_pos", "z", "alpha", "beta", "gamma", "cs", "t", "kappa", "y", "var", "r", "dr", "reward",
+                "terminated", "truncated", "fresh", "held")
+_CS, _T, _KAPPA, _Y, _VAR, _R, _DR, _REWARD, _TERM, _FRESH, _HELD = (
+    _ROW_COLUMNS.index(n) for n in ("cs", "t", "kappa", "y", "var", "r", "dr", "reward", "terminated", "fresh", "held"))
 _COPY_ON_RESET = ("_cs", "_phase", "_t", "_k", "_a", "_y", "_fresh", "_var", "_kappa", "_ref", "_done")
 
 
@@ -242,16 +244,15 @@ class NeedleSteeringVectorEnv(VectorEnv):
                 reward += worst * (n_max - ki)
             fresh = y == y
             rows.append((*q, c, t, kappa, y, var, r, dr, reward, term, (ki >= n_max and not term) or ki >= limit,
-                         fresh, y if fresh else held))  # the columns of _ROW_COLUMN
+                         fresh, y if fresh else held))  # the columns of _ROW_COLUMNS
         self._rows = rows
         rows_array = np.array(rows)
         self._full = rows_array[:, :6].copy()  # info["full_state"] of this step (None once a reset changes it)
         out = rows_array.T  # (18, n) views: never written in place (resets copy them first)
-        c = _ROW_COLUMN
-        flags = out[c["terminated"]:c["fresh"] + 1].astype(bool)  # terminated, truncated, fresh
-        return Period(q=tuple(out[:6]), cs=out[c["cs"]], kappa=out[c["kappa"]], y=out[c["y"]], var=out[c["var"]],
-                      t=out[c["t"]], ref=out[c["r"]:c["dr"] + 1].T, reward=out[c["reward"]], terminated=flags[0],
-                      truncated=flags[1], fresh=flags[2], held=out[c["held"]])
+        flags = out[_TERM:_FRESH + 1].astype(bool)  # terminated, truncated, fresh
+        return Period(q=tuple(out[:6]), cs=out[_CS], kappa=out[_KAPPA], y=out[_Y], var=out[_VAR], t=out[_T],
+                      ref=out[_R:_DR + 1].T, reward=out[_REWARD], terminated=flags[0], truncated=flags[1],
+                      fresh=flags[2], held=out[_HELD])
 
     def _advance_numpy(self, a: np.ndarray, k: np.ndarray, skip: np.ndarray):
         """One period of every env on arrays."""

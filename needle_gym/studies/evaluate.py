@@ -25,6 +25,8 @@ import time
 
 import numpy as np
 
+from needle_gym.studies.rollout import curvature_invalid, refuse_episode_cut
+
 __all__ = ["evaluate_controller", "fl_controller", "compare"]
 
 
@@ -47,8 +49,6 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
     """
     from needle_gym.controllers import reset_controller
     from needle_gym.envs.vector import NeedleSteeringVectorEnv
-    from needle_gym.studies.rollout import refuse_episode_cut
-
     refuse_episode_cut("evaluate_controller", env_kwargs)
     env = NeedleSteeringVectorEnv(n_runs, **env_kwargs)
     cfg = env.config
@@ -88,8 +88,6 @@ def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: 
 def _action(controller, obs, info, feed, uses_obs: bool, uses_k: bool, nominal: float, u_max: float, n: int):
     """The normalised action of every run (NaN -> 0, clipped to [-1, 1]); certainty equivalence for a
     ``uses_curvature`` controller, a ``k_hat`` that is not a finite number > 0 replaced by the nominal ``k``."""
-    from needle_gym.studies.rollout import curvature_invalid
-
     if uses_obs:
         a = np.asarray(controller.act(obs), dtype=np.float64).reshape(n)
     else:
