@@ -217,8 +217,7 @@ def write_policy(stem: str, model, venv, *, algo: str, env_id: str, env_kwargs: 
                  commit: str | None = None) -> dict:
     """Write ``stem.zip`` (``model``, without replay buffer), ``stem.vecnormalize.pkl`` (if ``venv`` is a
     ``VecNormalize``), the data-only ``stem.weights.npz`` (:mod:`needle_gym.controllers.policy_data`) and ``stem.json``
-    (the
-    settings above and its ``network`` entry; ``commit``: default :func:`git_commit`); return the JSON dict.
+    (the settings above and its ``network`` entry; ``commit``: default :func:`git_commit`); return the JSON dict.
     ``config``: the effective training settings as a plain dict."""
     from stable_baselines3.common.vec_env import VecNormalize
 

@@ -58,8 +58,7 @@ class Diagnostics:
         prior as predicted (NaN for rows without a measurement), the statistic of the NIS test. Where ``S`` does
         not depend on the update's own residual it is ``e^T S^-1 e``, computed from ``y`` and ``S_inv`` when first
         read; with the robust update (:mod:`needle_gym.filters.robust`: before any weighting or VB step, given for the
-        gated
-        rows too), Sage-Husa (``S`` holds the ``R_k`` of this residual) or Yang's timing of the adaptive factor
+        gated rows too), Sage-Husa (``S`` holds the ``R_k`` of this residual) or Yang's timing of the adaptive factor
         (before the inflation) it is given, and differs from ``e^T S^-1 e``.
     gated : ``(B,)`` bool, rows rejected by the NIS gate (None: no gate). weight : robust weight ``w`` ``(B,)``
         (None: no weighting).

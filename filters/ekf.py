@@ -19,9 +19,8 @@ The outlier-robust update and the VB noise estimate are those of the sigma-point
 :class:`needle_gym.filters.SigmaPointConfig`; all off by default).
 
 Failures (``on_failure``, as :class:`needle_gym.filters.SigmaPointFilter`): a row whose innovation covariance ``S``
-cannot
-be inverted (not positive definite, or not finite) or whose predicted or updated state/covariance is not
-finite (the model returned NaN/inf, or the covariance overflowed) raises :class:`needle_gym.filters.CholeskyError` /
+cannot be inverted (not positive definite, or not finite) or whose predicted or updated state/covariance is not finite
+(the model returned NaN/inf, or the covariance overflowed) raises :class:`needle_gym.filters.CholeskyError` /
 :class:`needle_gym.filters.NonFiniteError` naming the step and rows (``"raise"``, the default; the filter is left as it
 was before the call), or is marked in ``diverged`` and frozen at its last good estimate (``"mark"``: its
 innovation and log-likelihood are NaN, the other rows carry on) until :meth:`ExtendedKalmanFilter.reset_rows`.
@@ -88,8 +87,7 @@ class ExtendedKalmanFilter(BatchFilter):
     on_failure : ``"raise"`` (default) or ``"mark"``, see the module docstring.
     gate, weighting, huber_k, dof, noise, vb_forgetting, vb_iterations, vb_strength : the robust update and the
         VB noise estimate (:mod:`needle_gym.filters.robust`; ``noise`` is ``None`` or ``"vb"``); ``R`` is then the
-        current
-        estimate ``(B, p, p)``, and :meth:`reset_rows` restarts the VB statistics of its rows.
+        current estimate ``(B, p, p)``, and :meth:`reset_rows` restarts the VB statistics of its rows.
 
     Attributes: ``x, P, x_prior, P_prior, x_post, P_post, Q, R, F, H, diverged`` (``(B,)`` bool: rows marked
     with ``on_failure="mark"``) and the :class:`needle_gym.filters.base.Diagnostics` of the last update (``K, y, S,

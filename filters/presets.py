@@ -22,22 +22,20 @@ estimated. ``Q``, ``R``, ``x0`` and ``P0`` are always the caller's (the needle d
 features off (``noise=None``, ``adaptive=None``, ``sqrt="cholesky"``) gives the plain UKF.
 
 ``"robust-ukf"`` (:mod:`needle_gym.filters.robust`; any state dimension ``n``): SVD square root, no adaptive factor, NIS
-gate
-``gate = 0.9999`` (NIS > 15.1 for p = 1, i.e. 3.9 sd), Huber weights ``huber_k = 3``, VB noise with
-``vb_forgetting = 0.97`` (memory ~ 1 / (1 - rho) = 33 updates) and ``vb_iterations = 2``, prior strength the
-stationary ``alpha_0 = 1 / (2 (1 - rho))``. Chosen offline on simulated needle data (the needle driven by
-feedback linearisation on the true state, validation seeds 5000-; scenarios paper-table3, nominal,
-outliers-dropouts and a noise jump: nominal with the true measurement variance x25 from t = 30 s, the filter told
-the nominal): mean |x error| over 500 runs, UKF -> robust-ukf: paper-table3 0.0140 -> 0.0140 mm, nominal
-0.0140 -> 0.0140 mm, outliers-dropouts 0.0667 -> 0.0348 mm (0.52x), after the noise jump 0.0628 -> 0.0422 mm
-(0.67x); mean |gamma error| 0.57, 0.54, 0.72, 0.66 deg. One option at a time (200 runs): the gate at 0.99 /
-0.999 / 0.9999 / off gives 0.0365 / 0.0349 / 0.0347 / 0.0374 mm with outliers and 0.0492 / 0.0427 / 0.0422 /
-0.0413 mm after the jump (a tight gate hides the jump from VB); Huber k = 3 equals no weighting on these
-scenarios (their outliers are gated) and is kept against moderate outliers the gate passes (k = 2 and a
-Student-t with dof = 4 cost 1-10 %); forgetting 0.95 / 0.97 / 0.98 / 0.99 / 0.995: 0.0416 / 0.0423 / 0.0427 /
-0.0452 / 0.0518 mm after the jump at an unchanged nominal error; 1, 3 or 5 VB iterations give the same figures to
-4 digits (p = 1, P_zz << R), 2 leave a margin for a less certain prior (e.g. the curvature state). At B = 10 000
-it costs about the ASVD-UKF's time per filter-step (0.95-1.07x on the needle model, 0.99x with a 4th state).
+gate ``gate = 0.9999`` (NIS > 15.1 for p = 1, i.e. 3.9 sd), Huber weights ``huber_k = 3``, VB noise with
+``vb_forgetting = 0.97`` (memory ~ 1 / (1 - rho) = 33 updates) and ``vb_iterations = 2``, prior strength the stationary
+``alpha_0 = 1 / (2 (1 - rho))``. Chosen offline on simulated needle data (the needle driven by feedback linearisation on
+the true state, validation seeds 5000-; scenarios paper-table3, nominal, outliers-dropouts and a noise jump: nominal
+with the true measurement variance x25 from t = 30 s, the filter told the nominal): mean |x error| over 500 runs, UKF ->
+robust-ukf: paper-table3 0.0140 -> 0.0140 mm, nominal 0.0140 -> 0.0140 mm, outliers-dropouts 0.0667 -> 0.0348 mm
+(0.52x), after the noise jump 0.0628 -> 0.0422 mm (0.67x); mean |gamma error| 0.57, 0.54, 0.72, 0.66 deg. One option at
+a time (200 runs): the gate at 0.99 / 0.999 / 0.9999 / off gives 0.0365 / 0.0349 / 0.0347 / 0.0374 mm with outliers and
+0.0492 / 0.0427 / 0.0422 / 0.0413 mm after the jump (a tight gate hides the jump from VB); Huber k = 3 equals no
+weighting on these scenarios (their outliers are gated) and is kept against moderate outliers the gate passes (k = 2 and
+a Student-t with dof = 4 cost 1-10 %); forgetting 0.95 / 0.97 / 0.98 / 0.99 / 0.995: 0.0416 / 0.0423 / 0.0427 / 0.0452 /
+0.0518 mm after the jump at an unchanged nominal error; 1, 3 or 5 VB iterations give the same figures to 4 digits (p =
+1, P_zz << R), 2 leave a margin for a less certain prior (e.g. the curvature state). At B = 10 000 it costs about the
+ASVD-UKF's time per filter-step (0.95-1.07x on the needle model, 0.99x with a 4th state).
 """
 
 from __future__ import annotations

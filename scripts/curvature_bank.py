@@ -1,10 +1,9 @@
 """The augmented filter's estimate of k' against a bank of filters over a curvature grid (MODEL.md O17).
 
 Does a better approximation of the posterior of ``k'`` than the augmented UKF's Gaussian one close issue 10's
-curvature gaps? The bank (:func:`needle_gym.estimation.curvature_bank.curvature_bank`: 41 ``svd-ukf`` members with ``log
-k'``
-held on a grid of +/-3 prior sd, weighted by their likelihoods) is near-exact in ``log k'``; ``svd-ukf +k'`` is the
-same member filter with ``log k'`` as a Gaussian state, ``robust-ukf +k'`` the recommended preset. Rows:
+curvature gaps? The bank (:func:`needle_gym.estimation.curvature_bank.curvature_bank`: 41 ``svd-ukf`` members with
+``log k'`` held on a grid of +/-3 prior sd, weighted by their likelihoods) is near-exact in ``log k'``; ``svd-ukf +k'``
+is the same member filter with ``log k'`` as a Gaussian state, ``robust-ukf +k'`` the recommended preset. Rows:
 
 * offline on ``curvature-unknown`` (the filters on the frames of FL at its default gains on the true state, the
   protocol of the sweep's estimation lines): ``k_hat`` within 5 % at 60 s, mean |gamma error| over the last 50 s;

@@ -1,10 +1,7 @@
-"""Throughput of the SB3 adapter (:class:`~needle_gym.rl.vec_env.NeedleSB3VecEnv`, one batched env, with
-the
+"""Throughput of the SB3 adapter (:class:`~needle_gym.rl.vec_env.NeedleSB3VecEnv`, one batched env, with the
 action-repeat wrapper :class:`~needle_gym.rl.vec_env.VecActionRepeat` as training uses it:
-:func:`~needle_gym.rl.vec_env.make_sb3_vec_env`) against SB3's own ``make_vec_env`` with ``DummyVecEnv``
-(N
-single envs in a loop, each holding its action in the single-env
-:class:`~needle_gym.rl.env_wrappers.ActionRepeat`),
+:func:`~needle_gym.rl.vec_env.make_sb3_vec_env`) against SB3's own ``make_vec_env`` with ``DummyVecEnv`` (N single
+envs in a loop, each holding its action in the single-env :class:`~needle_gym.rl.env_wrappers.ActionRepeat`),
 measured in the same process.
 
 Figures (medians of ``repeats`` timed runs after a warm-up; ratios are adapter / DummyVecEnv):

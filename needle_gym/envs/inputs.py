@@ -1,8 +1,7 @@
 """What the envs accept, checked in one place: actions, reset seeds and options, numeric settings.
 
 The single env (:class:`~needle_gym.envs.single.NeedleSteeringEnv`), the native vector env and the SB3 adapter read
-their
-inputs through these functions, so that a misuse gets the same ``TypeError`` / ``ValueError`` everywhere, naming
+their inputs through these functions, so that a misuse gets the same ``TypeError`` / ``ValueError`` everywhere, naming
 the argument, the value and what is allowed:
 
 * an action is a real number in [-1, 1] (values outside are clipped): a float or int, or an array of them of

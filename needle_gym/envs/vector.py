@@ -88,8 +88,8 @@ class NeedleSteeringVectorEnv(VectorEnv):
     SCALAR_MAX_ENVS = 8
     #: keywords of this class besides the env's (named in the error for an unknown keyword)
     OWN_KWARGS = ("num_envs", "autoreset_mode", "max_episode_steps", "render_envs", "lean_draws")
-    #: ``lean_draws=None`` holds the draws as :class:`~needle_gym.plant.lean_draws.LeanBatchDraws` from this many envs
-    # on
+    #: ``lean_draws=None`` holds the draws as :class:`~needle_gym.plant.lean_draws.LeanBatchDraws` from this many
+    #: envs on
     LEAN_MIN_ENVS = 2**17
 
     def __init__(self, num_envs: int = 1, *, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,

@@ -4,11 +4,9 @@
 filter=curvature_bank(), estimate_curvature=True)``, ``rollout``, ``filter_offline``): for each run, ``n_models``
 filters of the augmented model ``[x, beta, gamma, log k']``, each with ``log k'`` fixed at one point of a grid
 (variance 0, no random walk), weighted by their likelihoods (:class:`needle_gym.filters.MultipleModelEstimator`). The
-grid
-spans the prior ``log k' ~ N(m, s^2)`` of the env's filter over ``m +/- half_width s`` with equally spaced
-points and prior weights ``N(theta_m; m, s^2)``. Its estimate is the mixture: ``x`` the posterior mean of the
-state (``log k'`` included, so ``k_hat = exp(E[log k'])`` like the Gaussian filters'), ``P`` the mixture's
-covariance.
+grid spans the prior ``log k' ~ N(m, s^2)`` of the env's filter over ``m +/- half_width s`` with equally spaced points
+and prior weights ``N(theta_m; m, s^2)``. Its estimate is the mixture: ``x`` the posterior mean of the state (``log k'``
+included, so ``k_hat = exp(E[log k'])`` like the Gaussian filters'), ``P`` the mixture's covariance.
 
 For a linear-Gaussian model such a bank is the exact posterior over the grid; here each member is a sigma-point
 filter of a model whose only strongly nonlinear parameter is held fixed, so the bank takes the one approximation

@@ -17,8 +17,7 @@ first divergence warns (:class:`FilterDivergedWarning`). The observation then ho
 it diverged (the filter keeps the frozen state) until that env resets, when the row starts again from the prior.
 
 A sigma-point preset gets ``single_kernel=`` :func:`needle_gym.estimation.float_kernel.needle_float_kernel`, which a
-single
-env's filter (``B = 1``) runs on (Python floats, same equations); a batch declines it and runs the batched code.
+single env's filter (``B = 1``) runs on (Python floats, same equations); a batch declines it and runs the batched code.
 ``filter_options={"single_kernel": None}`` runs the batched code for one env too.
 
 ``estimate_curvature=True`` (MODEL.md §3.1): the filter runs on ``[x, beta, gamma, log k']`` with the augmented

@@ -3,8 +3,7 @@
 One env runs one filter (``B = 1``) with ``n = 3`` states and ``p = 1`` measurement, where NumPy's cost per
 call on tiny arrays outweighs the arithmetic. :func:`needle_float_kernel` is the factory to pass as
 ``single_kernel=`` to :class:`needle_gym.filters.SigmaPointFilter` (or :func:`needle_gym.filters.make_filter`); the
-filter calls it
-once at construction, and it returns a :class:`NeedleFloatKernel` when it applies (``B = 1``, ``n = 3``,
+filter calls it once at construction, and it returns a :class:`NeedleFloatKernel` when it applies (``B = 1``, ``n = 3``,
 ``p = 1``, Merwe weights with ``Wm_i = Wc_i >= 0`` for ``i >= 1``, no Yang timing of the adaptive factor, not
 ``kernel="vectorized"``) and None otherwise (then the batched code runs).
 

@@ -8,9 +8,8 @@ states one sample later, same shape as ``x``; ``hx`` is the sensor's measurement
 
 ``fx`` is one zero-order-hold step (``substeps`` steps) of the classical Runge-Kutta scheme of
 :func:`needle_gym.plant.kinematics.rk4` applied to :func:`needle_gym.plant.kinematics.reduced_rates` (eq. 9), whose
-literal
-array form is :func:`needle_gym.plant.kinematics.step_reduced` (some eighty small NumPy calls, about 45 us for the 7
-sigma points of one filter). ``fx`` has two kernels, chosen by the number of points:
+literal array form is :func:`needle_gym.plant.kinematics.step_reduced` (some eighty small NumPy calls, about 45 us for
+the 7 sigma points of one filter). ``fx`` has two kernels, chosen by the number of points:
 
 * up to 16 points (one filter): the same arithmetic in Python floats, one stage loop (~9 us for 7 points)
   with the literal form's floating-point operations in its order, so the two agree bit for bit (tested);

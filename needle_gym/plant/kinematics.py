@@ -45,8 +45,8 @@ __all__ = [
     "from_z",
 ]
 
-# K_NOMINAL, to_z and from_z live in needle_gym.controllers.needle (one home for both packages) and are re-exported
-# here.
+# K_NOMINAL, to_z and from_z live in needle_gym.controllers.needle (one home for both packages) and are
+# re-exported here.
 
 #: Positions of the reduced state ``[x, beta, gamma]`` inside the full state.
 REDUCED_INDEX = (0, 4, 5)

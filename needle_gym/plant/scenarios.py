@@ -274,8 +274,8 @@ def scenario_from_arg(value) -> Scenario:
 
     A dict is checked: unknown keys are named; fields it leaves out come from the preset named by its ``name``
     (or the Scenario defaults); ``curvature`` as a dict is resolved by :func:`_curvature_from_dict`, ``noise`` as a
-    dict builds an :class:`~needle_gym.plant.ultrasound.Ultrasound`. Anything else is a ``TypeError`` naming what is
-    allowed.
+    dict builds an :class:`~needle_gym.plant.ultrasound.Ultrasound`. Anything else is a ``TypeError`` naming what
+    is allowed.
     """
     if isinstance(value, Scenario):
         return value

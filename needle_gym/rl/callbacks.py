@@ -10,9 +10,9 @@
   (``eval/tracking_rmse_mm``), writes a CSV row per evaluation and saves the policy with the lowest RMSE.
 * :class:`TrainStateCallback` — writes ``train_state.json`` (wall time so far, timesteps) every ``every`` calls,
   so a resumed run reports its whole wall time.
-* :class:`PolicyWriter` — writes a policy of the run through :func:`needle_gym.controllers.policy_file.write_policy`
-  with
-  the run's effective settings (the :class:`~needle_gym.rl.config.TrainConfig`).
+* :class:`PolicyWriter` — writes a policy of the run through
+  :func:`needle_gym.controllers.policy_file.write_policy` with the run's effective settings (the
+  :class:`~needle_gym.rl.config.TrainConfig`).
 """
 
 from __future__ import annotations

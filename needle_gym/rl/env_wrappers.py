@@ -39,8 +39,7 @@ class ActionRepeat(gym.Wrapper):
 
 class ObservationHistory(gym.Wrapper):
     """Stack the last ``h`` control-period observations (oldest first; the rule and ring of
-    :mod:`needle_gym.controllers.history`, as :class:`~needle_gym.rl.vec_env.VecObservationHistory`); put it
-    inside
+    :mod:`needle_gym.controllers.history`, as :class:`~needle_gym.rl.vec_env.VecObservationHistory`); put it inside
     :class:`ActionRepeat`, i.e. ``ActionRepeat(ObservationHistory(env, h), k)``, so every period enters the
     history."""
 

@@ -6,11 +6,10 @@
 
 Each row is ``name: (controller, filter or None, env_kwargs)``. The controller is a
 :class:`needle_gym.controllers.policy.PolicyController`; the study's rollout calls ``controller.reset(n_runs)``, then
-once
-per control period ``controller(states, t)`` with the row filter's estimate (or the true state when the filter is
+once per control period ``controller(states, t)`` with the row filter's estimate (or the true state when the filter is
 None), or ``controller.act(obs)`` for a measurement policy (``uses_observations``), and builds its env from
-``controller.env_kwargs`` (``u_max`` and the like; never the scenario) merged with the row's ``env_kwargs``.
-The adapter holds each action for the policy's ``action_repeat`` periods itself.
+``controller.env_kwargs`` (``u_max`` and the like; never the scenario) merged with the row's ``env_kwargs``. The adapter
+holds each action for the policy's ``action_repeat`` periods itself.
 
 Only the policies for the study's own setting (u_max 0.5 rad/s, the rows of feedback linearisation it is compared
 with) are rows; the two u_max 0.01 policies are not (their FL comparisons: ``policies/README.md`` and

@@ -51,8 +51,7 @@ class TrainingReward(VecEnvWrapper):
 def repeat_and_history(env, action_repeat: int = 1, history: int | None = None, measurement_history: int = 10,
                        history_stride: int = 1, history_reduce: str = "last"):
     """``ActionRepeat(ObservationHistory(env, h, history_stride, history_reduce), action_repeat)`` (each only
-    where it does something, as :func:`~needle_gym.rl.env_wrappers.make_single_env`), with ``h`` by the rule
-    of
+    where it does something, as :func:`~needle_gym.rl.env_wrappers.make_single_env`), with ``h`` by the rule of
     :func:`~needle_gym.rl.config.history_for` from the env's ``obs_mode`` (``measurement_history`` frames of raw
     measurements, else ``history`` or 1).
 

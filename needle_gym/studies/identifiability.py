@@ -17,10 +17,9 @@ averaged over the prior: for one true value near the prior's mean an estimate th
 better. Its recursion is that of the extended Kalman filter run with
 ``Q = 0`` on the noiseless frames from the true ``theta`` (the estimate then stays on the true trajectory, where
 the Jacobians are taken), so :func:`curvature_crb` is :class:`needle_gym.filters.ExtendedKalmanFilter` doing exactly
-that,
-with its central-difference Jacobians. The inputs are taken as given (the bound conditional on the recorded
-``u``): a controller that turns the needle more makes ``k'`` easier to know, which is the point of computing the
-bound per trajectory.
+that, with its central-difference Jacobians. The inputs are taken as given (the bound conditional on the recorded
+``u``): a controller that turns the needle more makes ``k'`` easier to know, which is the point of computing the bound
+per trajectory.
 """
 
 from __future__ import annotations
@@ -36,9 +35,8 @@ def curvature_crb(ro, *, P0: np.ndarray | None = None, variance: float | None = 
     per run): the true start ``ro.state[:, 0]`` and curvature ``ro.curvature[:, 0]``, the applied ``ro.u``, the
     prior ``P0 (4, 4)`` of ``[x, beta, gamma, log k']`` (default: the env filter's,
     :func:`needle_gym.estimation.estimator.filter_prior`) and the measurement variance ``variance`` (default: the one
-    the
-    filter is told). Entry ``[:, 0]`` is the prior's sd. Runs that ended early (left the safe region) are NaN
-    from their end on; a curvature that varies within a run raises ``ValueError`` (the bound here is for a
+    the filter is told). Entry ``[:, 0]`` is the prior's sd. Runs that ended early (left the safe region) are NaN from
+    their end on; a curvature that varies within a run raises ``ValueError`` (the bound here is for a
     constant one)."""
     from needle_gym.estimation.estimator import filter_prior
     from needle_gym.estimation.model import needle_models

@@ -1,6 +1,6 @@
-"""needle_gym.controllers.MPC: adjoint gradient vs finite differences, closed loops on the true state (regulation from
-the
-paper's start, no termination from x0 = -6 mm), the input bound, batch = rows, the decision schedule, errors."""
+"""needle_gym.controllers.MPC: adjoint gradient vs finite differences, closed loops on the true state (regulation
+from the paper's start, no termination from x0 = -6 mm), the input bound, batch = rows, the decision schedule,
+errors."""
 
 import numpy as np
 import pytest

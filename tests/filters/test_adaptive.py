@@ -235,8 +235,7 @@ def test_sage_husa_fallback_keeps_the_positive_part_of_the_bracket():
 def test_the_nis_of_an_adapting_filter_is_against_the_covariance_predicted_before_the_frame():
     # Sage-Husa puts this frame's residual into R_k and so into S = P_zz + R_k; the NIS test needs the S predicted
     # before the frame, P_zz + R_(k-1) (needle_gym.filters.base.Diagnostics.nis). Checked by hand at every step, batched
-    # and
-    # on the single kernel, and at the first frame against the plain UKF from the same prior (R_(k-1) = R0)
+    # and on the single kernel, and at the first frame against the plain UKF from the same prior (R_(k-1) = R0)
     from needle_gym.estimation.float_kernel import needle_float_kernel
 
     fx, hx = needle_models()

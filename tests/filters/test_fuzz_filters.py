@@ -2,8 +2,7 @@
 
 Constructor arguments (``x0, P0, Q, R``, the model callables, the options of every preset of
 :func:`needle_gym.filters.make_filter`) and ``predict`` / ``update`` inputs of every shape, dtype (object, str, complex,
-bool),
-NaN/inf and 1e300 values, at batch sizes 1..5. The property (filters/errors.py, filters/validation.py): a call
+bool), NaN/inf and 1e300 values, at batch sizes 1..5. The property (filters/errors.py, filters/validation.py): a call
 either raises ``ValueError`` / ``TypeError`` naming the argument, or one of the package's
 :class:`needle_gym.filters.FilterDivergedError` s naming the step, or it returns, and then every number the filter holds
 (``x``, ``P``) is finite, except rows marked in ``diverged`` with ``on_failure="mark"``, which keep their last

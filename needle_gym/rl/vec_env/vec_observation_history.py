@@ -2,8 +2,7 @@
 
 * :class:`VecObservationHistory` (``history=h``, ``stride=s``, ``reduce``): the observation is h frames of the
   inner env's observations, oldest first, by the one rule of :mod:`needle_gym.controllers.history` (the frame of every
-  s-th
-  period, the mean of each s periods, or geometric blocks); a new episode fills every slot with its first
+  s-th period, the mean of each s periods, or geometric blocks); a new episode fills every slot with its first
   observation; ``terminal_observation`` becomes the stacked frames of the episode's last period.
 """
 
