@@ -18,7 +18,7 @@ Two ways to use it (:meth:`PolicyController.load` picks nothing for you; both ar
 * the :class:`~needle_gym.controllers.Controller` protocol, for policies on ``"state"`` or ``"estimate"`` observations
   (without covariance)::
 
-      ctrl = PolicyController.load("policies/sac_estimate_paper-table3.zip")
+      ctrl = PolicyController.load("sac_estimate_paper-table3")   # a shipped policy, or a path
       ctrl.reset(batch_size)
       u = ctrl(states, t)        # states (B, 3) true state or filter estimate, t (s) -> u (B,) rad/s
 
@@ -54,7 +54,7 @@ from .base import check_states, check_time
 from .history import HistoryBuffer, check_history_reduce, history_window
 from .observation import check_obs_mode, observation_bounds, observation_names
 from .policy_data import load_network, network_path
-from .policy_file import FORMAT, Normalization, PolicyFile, policy_paths, read_normalization, read_policy
+from .policy_file import FORMAT, Normalization, PolicyFile, find_policy, policy_paths, read_normalization, read_policy
 from .references import evaluate_reference
 
 __all__ = ["PolicyController", "policy_paths"]
@@ -201,9 +201,11 @@ class PolicyController:
     @classmethod
     def load(cls, path: str, *, obs_mode: str | None = None, obs_dim: int | None = None, reference=None,
              device: str = "cpu", trusted: bool = False) -> PolicyController:
-        """Load ``path`` (the model's .zip, .json or stem). ``obs_mode`` / ``obs_dim`` (per frame): refuse a policy
-        trained on other observations with a ``ValueError``. ``reference``: the x-reference the policy is to track
-        (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it was trained on).
+        """Load ``path`` (the model's .zip, .json or stem, or a shipped policy's name such as
+        ``"sac_estimate_paper-table3"``: :func:`~needle_gym.controllers.policy_file.find_policy`). ``obs_mode`` /
+        ``obs_dim`` (per frame): refuse a policy trained on other observations with a ``ValueError``. ``reference``: the
+        x-reference the policy is to track (callable ``ref(t) -> [r, r', r'', r''']``; default: the regulation to 0 it
+        was trained on).
 
         By default only data is read: the record's ``network`` and ``<stem>.weights.npz``
         (:mod:`needle_gym.controllers.policy_data`); nothing in the files runs. ``trusted=True`` reads SB3's
@@ -211,6 +213,7 @@ class PolicyController:
         trust. A record that says its observations were normalised refuses to load without its statistics."""
         if not isinstance(trusted, bool):
             raise ValueError(f"trusted must be True or False, got trusted={trusted!r}")
+        path = find_policy(path)
         zip_path, norm_path, json_path = policy_paths(path)
         if os.path.exists(zip_path) and not os.path.exists(json_path):
             raise ValueError(f"{json_path} is missing: load() reads a policy the project's trainer saved (model, "

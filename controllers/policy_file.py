@@ -51,7 +51,7 @@ from .observation import check_obs_mode
 
 __all__ = ["FORMAT", "READABLE_FORMATS", "SUFFIXES", "DEFAULT_OBS_MODE", "PolicyFile", "Normalization",
            "policy_paths", "read_policy", "read_normalization", "write_policy", "write_evaluation", "git_commit",
-           "convert_policy", "write_json"]
+           "convert_policy", "write_json", "SHIPPED_DIR", "shipped_names", "find_policy"]
 
 FORMAT = "needle-gym-policy/2"
 READABLE_FORMATS = ("needle-gym-policy/1", FORMAT)
@@ -61,6 +61,9 @@ SUFFIXES = (".zip", ".vecnormalize.pkl", ".json")
 #: ``obs_mode="estimate"`` when not told otherwise), so the observations such a policy was trained on. Every
 #: file training writes (both formats, all shipped policies) names its ``obs_mode``.
 DEFAULT_OBS_MODE = "estimate"
+#: the policies that install with the package (package data, ``needle_gym/controllers/policies/``): readers find
+#: them by name (:func:`find_policy`), from any folder
+SHIPPED_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "policies")
 
 
 def policy_paths(path: str) -> tuple[str, str, str]:
@@ -71,6 +74,28 @@ def policy_paths(path: str) -> tuple[str, str, str]:
             stem = stem[: -len(ext)]
             break
     return tuple(stem + ext for ext in SUFFIXES)
+
+
+def shipped_names() -> list[str]:
+    """The names of the shipped policies (the stems in :data:`SHIPPED_DIR` that have a ``.json``), sorted."""
+    if not os.path.isdir(SHIPPED_DIR):
+        return []
+    return sorted(f[: -len(".json")] for f in os.listdir(SHIPPED_DIR) if f.endswith(".json"))
+
+
+def find_policy(path: str) -> str:
+    """``path`` itself if any of its files exists; else, for a shipped policy's name (e.g.
+    ``"sac_estimate_paper-table3"``, with or without a suffix), its stem in :data:`SHIPPED_DIR`; else ``ValueError``
+    naming the path and the shipped names. Only readers resolve names: writers take ``path`` as given."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ValueError(f"path must be a file path or a shipped policy's name, got path={path!r}")
+    if any(os.path.exists(p) for p in policy_paths(path)):
+        return str(path)
+    stem = policy_paths(path)[0][: -len(SUFFIXES[0])]
+    if os.path.basename(stem) == stem and stem in shipped_names():
+        return os.path.join(SHIPPED_DIR, stem)
+    raise ValueError(f"no saved policy at path={str(path)!r} (none of {', '.join(policy_paths(path))} exists), "
+                     f"and it is not a shipped policy's name; shipped: {', '.join(shipped_names())}")
 
 
 @dataclass(frozen=True)
@@ -134,8 +159,9 @@ def _count(meta: dict, name: str) -> int:
 
 def read_policy(path: str) -> PolicyFile:
     """The :class:`PolicyFile` of the policy at ``path`` (its .zip, .json or stem); ``ValueError`` naming the file
-    if its JSON is missing, unreadable or holds an invalid setting."""
-    _, _, meta_path = policy_paths(path)
+    if its JSON is missing, unreadable or holds an invalid setting. ``path`` may be a shipped policy's name
+    (:func:`find_policy`)."""
+    _, _, meta_path = policy_paths(find_policy(path))
     if not os.path.exists(meta_path):
         raise ValueError(f"no saved policy at {path!r}: {meta_path} is missing")
     try:

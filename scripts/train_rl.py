@@ -1,5 +1,5 @@
 """`needle-gym train` under its old name, kept because the shipped policies' records name it in their training
-command (``policies/*.json``): ``python scripts/train_rl.py [OPTIONS]`` warns and runs ``needle-gym train``.
+command (``controllers/policies/*.json``): ``python scripts/train_rl.py [OPTIONS]`` warns and runs ``needle-gym train``.
 Options: ``needle-gym train --help``; the code is in :mod:`needle_gym.rl.cli`."""
 
 import sys

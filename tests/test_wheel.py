@@ -1,7 +1,9 @@
-"""The built wheel installs under ``needle_gym/`` only (issue 24): its file list, read from the wheel itself.
+"""The built wheel installs under ``needle_gym/`` only: its file list, read from the wheel itself; and, installed
+(not editable) into a venv of its own, it runs from another folder.
 
 So it installs beside the PyPI distributions named ``filters`` and ``controllers`` without touching their files,
-and it carries what the package reads at run time (the tuned-gain records, the RL YAML files)."""
+it carries every data file of the package's folders (the shipped policies, the tuned-gain records, the RL YAML
+files), and a closed-loop study with the shipped policies and a policy loaded by name work from the wheel alone."""
 
 import pathlib
 import shutil
@@ -11,9 +13,11 @@ import zipfile
 
 import pytest
 
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
 
 @pytest.fixture(scope="module")
-def wheel_names(tmp_path_factory):
+def wheel(tmp_path_factory):
     out = tmp_path_factory.mktemp("wheel")
     root = pathlib.Path(__file__).resolve().parents[1]
     src = tmp_path_factory.mktemp("src") / "needle-gym"  # a copy: setuptools writes build/ beside the sources
@@ -22,7 +26,12 @@ def wheel_names(tmp_path_factory):
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
                         str(out), str(src)], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
-    (wheel,) = out.glob("needle_gym-*.whl")
+    (path,) = out.glob("needle_gym-*.whl")
+    return path
+
+
+@pytest.fixture(scope="module")
+def wheel_names(wheel):
     with zipfile.ZipFile(wheel) as z:
         return z.namelist()
 
@@ -42,3 +51,51 @@ def test_the_wheel_holds_the_filters_the_controllers_and_the_run_time_data(wheel
             "needle_gym/plant/kinematics.py", "needle_gym/envs/single.py", "needle_gym/cli/__main__.py"} <= names
     assert {"needle_gym/recommended_gains.json", "needle_gym/studies/tuned_gains.json",
             "needle_gym/rl/hyperparams/sac.yml"} <= names
+
+
+def test_every_data_file_of_the_package_folders_is_in_the_wheel(wheel_names):
+    """Whatever git tracks in the package folders that is not Python (policies, JSON, YAML, Markdown records)
+    installs with the wheel, at the path the package reads it from."""
+    homes = {"needle_gym": "needle_gym", "filters": "needle_gym/filters", "controllers": "needle_gym/controllers"}
+    tracked = subprocess.run(["git", "ls-files", *homes], cwd=ROOT, capture_output=True, text=True)
+    if tracked.returncode != 0:
+        pytest.skip("not a git checkout")
+    data = [f for f in tracked.stdout.split() if not f.endswith(".py")]
+    assert any(f.startswith("controllers/policies/") for f in data)
+    missing = [f for f in data if homes[f.split("/")[0]] + f[len(f.split("/")[0]):] not in set(wheel_names)]
+    assert not missing, f"package data left out of the wheel (pyproject.toml package-data): {missing}"
+
+
+def _venv_with_wheel(wheel, where):
+    """A venv at ``where`` with the wheel installed (not editable) and the test venv's other packages visible
+    through a .pth line (so nothing is downloaded; the test venv's editable needle-gym is not: a .pth named by a
+    .pth line is not read)."""
+    import sysconfig
+
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(where)], check=True)
+    py = where / "bin" / "python"
+    site = subprocess.run([py, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"], check=True,
+                          capture_output=True, text=True).stdout.strip()
+    pathlib.Path(site, "test-venv-deps.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    r = subprocess.run([py, "-m", "pip", "install", "-q", "--no-deps", "--ignore-installed", "--no-index",
+                        str(wheel)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return py
+
+
+def test_the_installed_wheel_runs_a_closed_loop_study_and_loads_a_policy_by_name(wheel, tmp_path):
+    py = _venv_with_wheel(wheel, tmp_path / "venv")
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    code = ("import needle_gym, needle_gym.controllers.policy as p; print(needle_gym.__file__); "
+            "c = p.PolicyController.load('sac_estimate_paper-table3'); print(c.trained_env_kwargs['obs_mode'])")
+    r = subprocess.run([py, "-c", code], cwd=work, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    where, mode = r.stdout.split()
+    assert where.startswith(str(tmp_path / "venv")) and mode == "estimate"
+    cli = tmp_path / "venv" / "bin" / "needle-gym"
+    r = subprocess.run([cli, "closed-loop", "--runs", "2", "--max-time", "1", "--no-figures", "--quiet"], cwd=work,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    table = (work / "results" / "closed_loop" / "closed_loop.md").read_text()
+    assert "RL (SAC) on asvd-ukf estimate" in table and "asvd-ukf" in table

@@ -7,7 +7,8 @@ import argparse
 import sys
 import time
 
-__all__ = ["PROG", "positive_int", "positive_number", "max_time", "add_study_options", "executor_of", "run_study",
+__all__ = ["PROG", "positive_int", "positive_number", "max_time", "add_study_options", "add_progress_options",
+           "show_progress", "executor_of", "run_study",
            "tuning_command", "policy_rows"]
 
 
@@ -54,7 +55,7 @@ def add_study_options(p: argparse.ArgumentParser, out: str, figures: bool = True
     p.add_argument("--no-resume", action="store_true", help="recompute every cell (default: reuse finished ones)")
     if figures:
         p.add_argument("--no-figures", action="store_true", help="tables only, no PNG figures")
-    p.add_argument("--progress", action="store_true", help="progress bars")
+    add_progress_options(p)
     p.add_argument("--max-time", type=max_time, default=None,
                    help="shorten every episode to this many seconds (a smoke run; default: the scenarios' 100 s)")
     p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
@@ -62,6 +63,20 @@ def add_study_options(p: argparse.ArgumentParser, out: str, figures: bool = True
                         "or without ADDRESS on a local Ray started here; same results as without --ray")
     p.add_argument("--ray-cpus", type=positive_int(1), default=None,
                    help="CPUs of the local Ray started by --ray without ADDRESS (default: all)")
+
+
+def add_progress_options(p: argparse.ArgumentParser) -> None:
+    """``--progress`` / ``--quiet``: bars on stderr always / never; neither: bars when stderr is a terminal."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--progress", dest="progress", action="store_true", default=None,
+                   help="progress bars on stderr even when it is not a terminal")
+    g.add_argument("--quiet", dest="progress", action="store_false",
+                   help="no progress bars (default: bars when stderr is a terminal)")
+
+
+def show_progress(a: argparse.Namespace) -> bool:
+    """Whether to draw progress bars: ``--progress`` / ``--quiet`` if given, else whether stderr is a terminal."""
+    return sys.stderr.isatty() if a.progress is None else a.progress
 
 
 def executor_of(a: argparse.Namespace):

@@ -9,7 +9,7 @@ import json
 import os
 import platform
 
-from needle_gym.cli.arguments import positive_int
+from needle_gym.cli.arguments import add_progress_options, positive_int, show_progress
 
 __all__ = ["add_bench", "bench_sections", "cmd_bench"]
 
@@ -18,6 +18,7 @@ def add_bench(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=positive_int(1), default=5, help="timed runs per figure (median reported)")
     p.add_argument("--quick", action="store_true", help="fewer steps per run (a smoke run, noisier)")
     p.add_argument("--json", help="also write the rows to this JSON file")
+    add_progress_options(p)
 
 
 def bench_sections():
@@ -36,13 +37,24 @@ def bench_sections():
     yield "rl", rl_bench.run
 
 
+def _sections_bar(enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(unit="section", leave=False)  # sections done (the rl one only with the rl extra)
+
+
 def cmd_bench(a: argparse.Namespace) -> int:
     stamp = f"{datetime.date.today()}, {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     print(f"# needle-gym benchmark ({stamp})\n")
     print("| section | figure | value | unit | ratio | target | met |")
     print("|---|---|---:|---|---:|---|---|")
     rows = []
+    bar = _sections_bar(show_progress(a))
     for section, run in bench_sections():
+        if bar is not None:
+            bar.set_description(section)
         kwargs = {"repeats": a.repeats}
         if "quick" in run.__code__.co_varnames:
             kwargs["quick"] = a.quick
@@ -53,6 +65,10 @@ def cmd_bench(a: argparse.Namespace) -> int:
             met = {True: "yes", False: "NO"}.get(row.get("ok"), "-")
             print(f"| {section} | {row['name']} | {row['value']:,.4g} | {row['unit']} | {ratio} | "
                   f"{row.get('target', '-')} | {met} |", flush=True)
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
     if a.json:
         tmp = a.json + ".tmp"
         os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)

@@ -13,6 +13,7 @@ from needle_gym.cli.arguments import (
     positive_int,
     positive_number,
     run_study,
+    show_progress,
     tuning_command,
 )
 
@@ -31,7 +32,7 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     from needle_gym.studies.paper import run_paper_study
 
     r, rc = run_study("reproduce", a, lambda ex: run_paper_study(
-        a.out, n_runs=a.runs, seed=a.seed, sweep_runs=a.sweep_runs, resume=not a.no_resume, progress=a.progress,
+        a.out, n_runs=a.runs, seed=a.seed, sweep_runs=a.sweep_runs, resume=not a.no_resume, progress=show_progress(a),
         figures=not a.no_figures, max_time=a.max_time, executor=ex))
     if r is None:
         return rc
@@ -54,7 +55,7 @@ def cmd_closed_loop(a: argparse.Namespace) -> int:
 
     extra = {} if a.no_policies else policy_rows()
     r, rc = run_study("closed-loop", a, lambda ex: run_closed_loop_study(
-        a.out, n_runs=a.runs, seed=a.seed, extra_rows=extra, resume=not a.no_resume, progress=a.progress,
+        a.out, n_runs=a.runs, seed=a.seed, extra_rows=extra, resume=not a.no_resume, progress=show_progress(a),
         figures=not a.no_figures, max_time=a.max_time, executor=ex))
     if r is None:
         return rc
@@ -114,7 +115,7 @@ def cmd_sweep_curvature(a: argparse.Namespace) -> int:
     r, rc = run_study("sweep-curvature", a, lambda ex: run_curvature_sweep(
         a.out, n_runs=a.runs, seed=a.seed, ratios=a.ratios, filter_names=a.filters, scenarios=a.scenarios,
         offline=not a.loop_only, in_loop=not a.offline_only, all_scenarios=not a.named_only, budget=a.budget,
-        resume=not a.no_resume, progress=a.progress, max_time=a.max_time, executor=ex))
+        resume=not a.no_resume, progress=show_progress(a), max_time=a.max_time, executor=ex))
     if r is None:
         return rc
     print(f"curvature sweep: {r['seconds']:.1f} s ({r['cells_computed']} cells computed, {r['cells_reused']} "
@@ -193,7 +194,7 @@ def cmd_stack(a: argparse.Namespace) -> int:
     try:
         r, rc = run_study("stack", a, lambda ex: run_stack_table(
             a.out, n_runs=a.runs, seed=a.seed, sweep_dir=a.sweep_dir, baselines_dir=a.baselines_dir,
-            resume=not a.no_resume, progress=a.progress, max_time=a.max_time, executor=ex))
+            resume=not a.no_resume, progress=show_progress(a), max_time=a.max_time, executor=ex))
     except ValueError as exc:
         print(f"{PROG} stack: {exc}", file=sys.stderr)
         return 2

@@ -33,9 +33,9 @@ import sys
 __all__ = ["compare_start_states", "compare_saturation", "compare_near_singularity", "WIDE_START_POLICY",
            "UMAX_POLICY"]
 
-#: The shipped policy trained on the ``wide-start`` scenario (policies/).
+#: The shipped policy trained on the ``wide-start`` scenario (controllers/policies/).
 WIDE_START_POLICY = "sac_estimate_wide-start"
-#: The shipped policy trained on the estimate with u_max = 0.01 rad/s, where FL saturates (policies/).
+#: The shipped policy trained on the estimate with u_max = 0.01 rad/s, where FL saturates (controllers/policies/).
 UMAX_POLICY = "sac_estimate_umax0.01_paper-table3"
 
 

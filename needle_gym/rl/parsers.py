@@ -39,7 +39,7 @@ EVALUATE_DESCRIPTION = """Evaluate a saved policy against feedback linearisation
 (needle_gym.rl.evaluate).
 
 examples:
-  %(prog)s policies/sac_estimate_paper-table3.zip --n-runs 100
+  %(prog)s sac_estimate_paper-table3 --n-runs 100
   %(prog)s results/rl/runs/sac-state-paper-table3-s0/model --scenario wide-start --json eval.json
 
 Both controllers run the policy's env settings (obs_mode, filter, u_max, ...; the scenario it was trained on
@@ -100,7 +100,8 @@ def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
     a("--hyperparams", default=None, help="another YAML file in the same layout")
     a("--hp", action="append", default=[], metavar="KEY=VALUE", help="override a hyperparameter (repeatable)")
     a("--threads", type=int, default=None, help=f"torch threads (default {d('threads')}: a shared 2-core machine)")
-    a("--no-progress-bar", action="store_true", help="no progress bar")
+    a("--no-progress-bar", "--quiet", dest="no_progress_bar", action="store_true",
+      help="no progress bar (default: one when stderr is a terminal)")
     a("--no-tensorboard", action="store_true", help="no TensorBoard logs")
     a("--final-runs", type=int, default=1000, help="seeded runs of the final evaluation (0: skip; default 1000)")
     a("--verbose", type=int, default=None, help=f"SB3 verbosity (0, 1, 2; default {d('verbose')})")
@@ -112,7 +113,8 @@ def evaluate_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=EVALUATE_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     a = p.add_argument
-    a("policy", help="a saved policy: its .zip, .json or stem (e.g. policies/sac_estimate_paper-table3.zip)")
+    a("policy", help="a saved policy: its .zip, .json or stem, or a shipped policy's name "
+                     "(e.g. sac_estimate_paper-table3)")
     a("--n-runs", type=int, default=1000, help="seeded runs per controller (default 1000)")
     a("--seed", type=int, default=0, help="run i uses seed + i (default 0)")
     a("--scenario", default=None, help="evaluate on this scenario instead of the policy's own")

@@ -1,8 +1,8 @@
 """Policy records written by code: the evaluation block of a saved policy, and the upgrade of the older records.
 
-    python -m needle_gym.rl.records evaluate policies/sac_estimate_wide-start      # (re)write its evaluation
+    python -m needle_gym.rl.records evaluate sac_estimate_wide-start               # (re)write its evaluation
     python -m needle_gym.rl.records upgrade path/to/OLD_POLICY                    # needle-gym-policy/1 -> /2
-    needle-gym evaluate policies/NAME.zip --write-record                          # the same as ``evaluate``
+    needle-gym evaluate NAME --write-record                                       # the same as ``evaluate``
     python -m needle_gym.rl.records table [--baselines results/baselines/baselines.csv]  # the policies' table
 
 :func:`write_evaluation_record` evaluates a policy and feedback linearisation (default gains, the policy's
@@ -218,7 +218,7 @@ def _best_baseline(rows: list[dict], meta: dict) -> str:
 
 
 def policies_table(policies_dir: str | None = None, baselines_csv: str | None = None) -> str:
-    """The Markdown table of the shipped policies (README.md, policies/README.md) from their records alone:
+    """The Markdown table of the shipped policies (controllers/policies/README.md) from their records alone:
     observations, setting, the evaluation block's test-seed RMSE (pooled, per-run mean with its 95 % interval,
     terminations), the training seeds (``training_seeds``: each seed's test RMSE, their mean and sd, the seed
     shipped; chosen on selection seeds), default FL in the same comparison; with ``baselines_csv`` (written by
@@ -264,7 +264,8 @@ def policies_table(policies_dir: str | None = None, baselines_csv: str | None = 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("cmd", choices=("evaluate", "upgrade", "table"))
-    p.add_argument("policies", nargs="*", help="policy stems (evaluate, upgrade); table: the folder (policies/)")
+    p.add_argument("policies", nargs="*", help="policy stems (evaluate, upgrade); table: the folder "
+                                                    "(default: the shipped policies)")
     p.add_argument("--n-runs", type=int, default=1000)
     p.add_argument("--baselines", default=None, help="table: baselines.csv of needle-gym baselines")
     a = p.parse_args(argv)

@@ -1,12 +1,13 @@
 """Learning curves over training seeds, and shipping a trained policy.
 
     python -m needle_gym.rl.report curves results/rl/runs/sac-estimate-paper-table3-s{0,1,2} --out results/rl/sac
-    python -m needle_gym.rl.report ship results/rl/runs/sac-estimate-paper-table3-s0/best/model policies/NAME
+    python -m needle_gym.rl.report ship results/rl/runs/sac-estimate-paper-table3-s0/best/model DEST
 
 ``curves`` merges each run's ``eval_curve.csv`` into ``<out>_curves.csv`` (one row per evaluation and seed) and
 plots eval tracking RMSE against env steps and wall time (``<out>_curves.png``, if matplotlib is installed);
 it prints the final / best RMSE per seed and their spread. ``ship`` copies a policy's three files
-(.zip, .vecnormalize.pkl, .json) to ``policies/NAME.*`` and writes ``policies/NAME.md`` from its settings.
+(.zip, .vecnormalize.pkl, .json) to ``DEST.*`` and writes ``DEST.md`` from its settings
+(the shipped policies' folder: ``controllers/policies/`` in a checkout, package data when installed).
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ def ship(stem: str, dest: str, note: str = "") -> None:
     """Copy ``stem.{zip,vecnormalize.pkl,json,weights.npz}`` to ``dest.*`` (the record's ``network.file`` renamed
     with it) and write ``dest.md`` describing its training."""
     from needle_gym.controllers.policy_data import network_path
-    from needle_gym.controllers.policy_file import policy_paths, read_policy
+    from needle_gym.controllers.policy_file import SHIPPED_DIR, policy_paths, read_policy
 
     os.makedirs(os.path.dirname(os.path.abspath(dest)), exist_ok=True)
     rec = read_policy(stem)
@@ -118,8 +119,9 @@ def ship(stem: str, dest: str, note: str = "") -> None:
                      f"(seed {sel['eval_seed']}, disjoint from the 1,000 test seeds 0..999)")
     if note:
         lines += ["", note]
-    lines += ["", "Load: `needle_gym.controllers.policy.PolicyController.load(\"" + os.path.relpath(dest) + ".zip\")`.",
-              ""]
+    shipped = os.path.dirname(os.path.abspath(dest)) == os.path.abspath(SHIPPED_DIR)
+    where = os.path.basename(dest) if shipped else os.path.relpath(dest) + ".zip"
+    lines += ["", f"Load: `needle_gym.controllers.policy.PolicyController.load(\"{where}\")`.", ""]
     with open(dest + ".md", "w") as f:
         f.write("\n".join(lines))
 

@@ -1,4 +1,5 @@
-"""The policies shipped in ``policies/`` as rows of the closed-loop study (``needle_gym.studies.closed_loop``).
+"""The shipped policies (``controllers/policies/``, package data) as rows of the closed-loop study
+(``needle_gym.studies.closed_loop``).
 
     from needle_gym.rl.shipped import closed_loop_rows
     from needle_gym.studies.closed_loop import run_closed_loop_study
@@ -12,7 +13,7 @@ None), or ``controller.act(obs)`` for a measurement policy (``uses_observations`
 holds each action for the policy's ``action_repeat`` periods itself.
 
 Only the policies for the study's own setting (u_max 0.5 rad/s, the rows of feedback linearisation it is compared
-with) are rows; the two u_max 0.01 policies are not (their FL comparisons: ``policies/README.md`` and
+with) are rows; the two u_max 0.01 policies are not (their FL comparisons: ``controllers/policies/README.md`` and
 :func:`needle_gym.rl.limits.compare_saturation`).
 Importing this module does not load anything; :func:`closed_loop_rows` loads the models (stable-baselines3).
 """
@@ -21,12 +22,14 @@ from __future__ import annotations
 
 import os
 
+from needle_gym.controllers.policy_file import SHIPPED_DIR
+
 __all__ = ["POLICIES_DIR", "SHIPPED", "BASELINE_POLICIES", "closed_loop_rows", "baseline_rows", "shipped_path"]
 
-POLICIES_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
-                            "policies")
+#: the shipped policies' folder (package data; its one home: :mod:`needle_gym.controllers.policy_file`)
+POLICIES_DIR = SHIPPED_DIR
 
-#: row name -> (policy file stem in policies/, filter feeding it or None for the true state, required)
+#: row name -> (policy file stem in POLICIES_DIR, filter feeding it or None for the true state, required)
 SHIPPED = {
     "RL (SAC) on asvd-ukf estimate": ("sac_estimate_paper-table3", "asvd-ukf", True),
     "RL (SAC, trained on wide-start) on asvd-ukf estimate": ("sac_estimate_wide-start", "asvd-ukf", True),
@@ -56,7 +59,7 @@ def baseline_rows(policies_dir: str | None = None) -> dict:
 
 
 def shipped_path(stem: str, policies_dir: str | None = None) -> str:
-    """``policies/<stem>.zip`` (the model file, :func:`needle_gym.controllers.policy_file.policy_paths`)."""
+    """``POLICIES_DIR/<stem>.zip`` (the model file, :func:`needle_gym.controllers.policy_file.policy_paths`)."""
     from needle_gym.controllers.policy_file import policy_paths
 
     return policy_paths(os.path.join(policies_dir or POLICIES_DIR, stem))[0]

@@ -37,6 +37,7 @@ import glob
 import json
 import os
 import re
+import sys
 import time
 from dataclasses import dataclass
 
@@ -221,8 +222,11 @@ def learn(run: TrainingRun, *, on_evaluation=None):
     remaining = max(c.n_timesteps - run.start_steps, 0)
     # the evaluation before the checkpoint of the same step: a run resumed from the checkpoint at step n has had
     # (and reported) its evaluation at n, else a run stopped between the two would skip that evaluation for good
-    model.learn(remaining, callback=CallbackList([eval_cb, ckpt_cb, state_cb]), progress_bar=c.progress_bar,
-                reset_num_timesteps=not run.resumed, tb_log_name=c.algo.lower())
+    # the bar only on a terminal (the config keeps what was asked, so a record's settings do not depend on where
+    # it ran)
+    model.learn(remaining, callback=CallbackList([eval_cb, ckpt_cb, state_cb]),
+                progress_bar=c.progress_bar and sys.stderr.isatty(), reset_num_timesteps=not run.resumed,
+                tb_log_name=c.algo.lower())
     return eval_cb
 
 

@@ -242,10 +242,8 @@ def resolve_executor(executor: Executor | None, ray_address: str | None) -> tupl
 def _progress_bar(total: int, initial: int, enabled: bool):
     if not enabled:
         return None
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover - tqdm comes with the rl extra
-        return None
+    from tqdm.auto import tqdm
+
     return tqdm(total=total, initial=initial, desc="cells", unit="cell")
 
 

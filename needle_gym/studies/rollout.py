@@ -310,8 +310,6 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, e
 def _progress(total, enabled, desc):
     if not enabled:
         return None
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover - tqdm comes with the rl extra
-        return None
+    from tqdm.auto import tqdm
+
     return tqdm(total=total, desc=desc, leave=False)

@@ -133,3 +133,31 @@ def test_the_stack_command_refuses_validation_seeds_and_runs_a_short_table(tmp_p
                      "--sweep-dir", str(tmp_path / "none"), "--baselines-dir", str(tmp_path / "none")]) == 0
     text = (tmp_path / "s" / "stack.md").read_text()
     assert "not measured" in text and "| u_max = 0.01 |" in text and text.count("\n| ") == 17
+
+
+def test_progress_bars_follow_the_terminal_unless_told(monkeypatch, capsys):
+    """Studies and the benchmark: bars when stderr is a terminal, none otherwise; ``--progress`` / ``--quiet``
+    override either way, and together are refused."""
+    import io
+
+    from needle_gym.cli.arguments import show_progress
+    from needle_gym.cli.main import build_parser
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    p = build_parser()
+    for argv in (["closed-loop"], ["reproduce"], ["bench"], ["sweep-curvature"]):
+        a = p.parse_args(argv)
+        monkeypatch.setattr(sys, "stderr", Tty())
+        assert show_progress(a) is True
+        monkeypatch.setattr(sys, "stderr", io.StringIO())
+        assert show_progress(a) is False
+        assert show_progress(p.parse_args([*argv, "--progress"])) is True
+        monkeypatch.setattr(sys, "stderr", Tty())
+        assert show_progress(p.parse_args([*argv, "--quiet"])) is False
+    monkeypatch.undo()
+    with pytest.raises(SystemExit):
+        p.parse_args(["closed-loop", "--progress", "--quiet"])
+    assert "not allowed with argument" in capsys.readouterr().err

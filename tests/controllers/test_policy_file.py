@@ -2,6 +2,7 @@
 evaluation block, and the layering (no needle_gym, no SB3 at import)."""
 
 import dataclasses
+import glob
 import json
 import os
 import subprocess
@@ -20,7 +21,8 @@ from needle_gym.controllers.policy_file import (
     write_policy,
 )
 
-POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "policies")
+POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "controllers",
+                        "policies")
 
 
 def test_policy_paths_from_any_file_or_the_stem():
@@ -170,3 +172,21 @@ def test_obs_mode_is_the_files_or_the_envs_default():
         assert rec.obs_mode == rec.env_kwargs["obs_mode"]  # every shipped file names its own
     with pytest.raises(ValueError, match="obs_mode"):
         PolicyFile.from_meta({"env_kwargs": {"obs_mode": "pixels"}}).obs_mode  # noqa: B018
+
+
+def test_readers_find_a_shipped_policy_by_name_and_writers_do_not(tmp_path, monkeypatch):
+    from needle_gym.controllers.policy_file import SHIPPED_DIR, find_policy, shipped_names
+
+    names = shipped_names()
+    assert "sac_estimate_paper-table3" in names and len(names) == len(glob.glob(os.path.join(POLICIES, "*.json")))
+    monkeypatch.chdir(tmp_path)
+    for given in ("sac_estimate_paper-table3", "sac_estimate_paper-table3.zip", "sac_estimate_paper-table3.json"):
+        assert find_policy(given) == os.path.join(SHIPPED_DIR, "sac_estimate_paper-table3")
+    assert read_policy("sac_state_paper-table3").obs_mode == "state"
+    (tmp_path / "sac_state_paper-table3.json").write_text("{}")  # a file of the caller's own wins over the name
+    assert find_policy("sac_state_paper-table3") == "sac_state_paper-table3"
+    for bad in ("no_such_policy", os.path.join("sub", "sac_estimate_paper-table3")):
+        with pytest.raises(ValueError, match=r"path='.*' .*not a shipped policy's name; shipped: .*sac_estimate"):
+            find_policy(bad)
+    with pytest.raises(ValueError, match="path must be a file path or a shipped policy's name, got path=3"):
+        find_policy(3)

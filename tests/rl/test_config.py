@@ -215,6 +215,6 @@ def test_observation_choices_are_the_observation_modules():
 def test_train_script_does_nothing_on_import():
     import runpy
 
-    script = os.path.join(os.path.dirname(POLICIES_DIR), "scripts", "train_rl.py")
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "scripts", "train_rl.py")
     ns = runpy.run_path(script, run_name="not_main")  # no training, no SystemExit
     assert callable(ns["train_main"])

@@ -1,13 +1,13 @@
 """Every shipped policy's record is written by code, and the policy still tracks as its record says.
 
-Per policy in ``policies/``: the JSON is ``needle-gym-policy/2`` with the effective settings (``config``, equal
-to the settings it acts with), a git commit or an explicit "unknown", and an evaluation block on test seeds. The
-regression check runs it on the first 32 of those test seeds and asks for the per-run RMSE mean to lie inside
-the recorded interval, widened for the smaller sample: the record gives the mean m_N of N runs and the half-width
-h_N = 1.96 s / sqrt(N) of its 95 % interval, so s = h_N sqrt(N) / 1.96; the mean of n = 32 of those N runs
-(drawn without replacement) differs from m_N with standard deviation s sqrt(1/n - 1/N); the tolerance is
-3.29 of those (two-sided 99.9 %). A policy that acts otherwise than it was evaluated (another action hold, a
-lost normalisation, another observation) falls outside (the test below shows it for a lost normalisation).
+Per shipped policy (``controllers/policies/``): the JSON is ``needle-gym-policy/2`` with the effective settings
+(``config``, equal to the settings it acts with), a git commit or an explicit "unknown", and an evaluation block
+on test seeds. The regression check runs it on the first 32 of those test seeds and asks for the per-run RMSE mean
+to lie inside the recorded interval, widened for the smaller sample: the record gives the mean m_N of N runs and
+the half-width h_N = 1.96 s / sqrt(N) of its 95 % interval, so s = h_N sqrt(N) / 1.96; the mean of n = 32 of those
+N runs (drawn without replacement) differs from m_N with standard deviation s sqrt(1/n - 1/N); the tolerance is
+3.29 of those (two-sided 99.9 %). A policy that acts otherwise than it was evaluated (another action hold, a lost
+normalisation, another observation) falls outside (the test below shows it for a lost normalisation).
 """
 
 import glob
@@ -175,7 +175,7 @@ def test_write_record_rewrites_the_evaluation_block_by_code(tmp_path, capsys):
 
 
 def test_the_policies_table_is_written_from_the_records(tmp_path):
-    """``records.policies_table`` (the table in README.md and policies/README.md, which must be its output
+    """``records.policies_table`` (the table in controllers/policies/README.md, which must be its output
     verbatim) quotes each record's evaluation block; the best-baseline column takes the lowest model-based row of
     the policy's own setting (its scenario and u_max, no fixed start), never an RL row."""
     import pathlib
@@ -191,7 +191,7 @@ def test_the_policies_table_is_written_from_the_records(tmp_path):
         assert f" {ev['policy']['rmse_mm']:.4f} (per run {ev['policy']['run_rmse_mean_mm']:.4f} " in ln
         assert f" {ev['fl']['rmse_mm']:.4f}, {ev['fl']['terminated']}/{ev['n_runs']} terminated" in ln
     root = pathlib.Path(__file__).parents[2]
-    for readme in (root / "README.md", root / "policies" / "README.md"):
+    for readme in (root / "controllers" / "policies" / "README.md",):
         assert table in readme.read_text(), f"{readme}: the policies table is not policies_table()'s output"
     csv_path = tmp_path / "baselines.csv"
     csv_path.write_text("setting,controller,rmse_mm,terminated,n_runs\n"
