@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(PIP) --upgrade pip
 	$(PIP) torch==2.13.0
-	$(PIP) -e ".[rl,plots,test,distributed]"
+	$(PIP) -e ".[rl,plots,test,distributed,docs]"
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -26,6 +26,11 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/python -m pytest
+
+# The documentation site: html and the pages' examples as doctests, warnings as errors
+docs: $(STAMP)
+	$(BIN)/sphinx-build -q -W --keep-going -b html docs docs/_build/html
+	$(BIN)/sphinx-build -q -W --keep-going -b doctest docs docs/_build/doctest
 
 bench: $(STAMP)
 	$(BIN)/needle-gym bench

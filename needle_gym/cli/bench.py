@@ -46,6 +46,8 @@ def _sections_bar(enabled: bool):
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
+    from needle_gym.studies.store import provenance
+
     stamp = f"{datetime.date.today()}, {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     print(f"# needle-gym benchmark ({stamp})\n")
     print("| section | figure | value | unit | ratio | target | met |")
@@ -73,6 +75,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
         tmp = a.json + ".tmp"
         os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
         with open(tmp, "w") as f:
-            json.dump({"machine": stamp, "rows": rows}, f, indent=1, default=float)
+            json.dump({"machine": stamp, "provenance": provenance().strip(), "rows": rows}, f, indent=1,
+                      default=float)
         os.replace(tmp, a.json)
     return 0 if all(r.get("ok", True) for r in rows) else 1

@@ -14,7 +14,8 @@
     needle-gym train        train an SB3 policy (needs the ``rl`` extra; options: ``needle-gym train --help``)
     needle-gym evaluate     evaluate a saved policy (needs the ``rl`` extra)
     needle-gym sweep        RL seeds / hyperparameter search on Ray Tune (``rl`` and ``distributed`` extras)
-    needle-gym bench        the speed figures against outside references (the README's table)
+    needle-gym report       the results pages, figures and README headlines from results/ -> docs/
+    needle-gym bench        the speed figures against outside references
 
 Every subcommand has ``--help``. Without the console script (not installed): ``python -m needle_gym.cli ...``.
 ``main(argv)`` returns the exit code, so scripts and tests can call it. Heavy modules (the studies, matplotlib,
@@ -33,6 +34,7 @@ from needle_gym.cli.bench import add_bench, cmd_bench
 from needle_gym.cli.studies import (
     add_baselines,
     add_closed_loop,
+    add_report,
     add_reproduce,
     add_stack,
     add_sweep_curvature,
@@ -40,6 +42,7 @@ from needle_gym.cli.studies import (
     add_tune_stack,
     cmd_baselines,
     cmd_closed_loop,
+    cmd_report,
     cmd_reproduce,
     cmd_stack,
     cmd_sweep_curvature,
@@ -120,6 +123,12 @@ SUBCOMMANDS = {
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "
         "both with their default settings (about 7 min on 2 cores).", None, cmd_demo),
+    "report": (
+        "the results pages, the README's figures and headlines from results/ -> docs/results/, docs/figures/",
+        "Write the documentation's results pages (docs/results/) from what the studies wrote in results/, each "
+        "headed by the commit, machine and date of its run; copy the demo's figures the README shows into "
+        "docs/figures/; rewrite the README's headline block from those pages. A page whose results are absent "
+        "is left as it is.", add_report, cmd_report),
     "bench": (
         "speed figures against outside references (the README's table)",
         "Speed figures of needle-gym against outside references run in the same process (medians of several "

@@ -17,9 +17,9 @@ from needle_gym.cli.arguments import (
     tuning_command,
 )
 
-__all__ = ["add_reproduce", "cmd_reproduce", "add_closed_loop", "cmd_closed_loop", "add_sweep_curvature",
-           "cmd_sweep_curvature", "add_tune", "cmd_tune", "add_baselines", "cmd_baselines", "add_tune_stack",
-           "cmd_tune_stack", "add_stack", "cmd_stack"]
+__all__ = ["add_report", "cmd_report", "add_reproduce", "cmd_reproduce", "add_closed_loop", "cmd_closed_loop",
+           "add_sweep_curvature", "cmd_sweep_curvature", "add_tune", "cmd_tune", "add_baselines", "cmd_baselines",
+           "add_tune_stack", "cmd_tune_stack", "add_stack", "cmd_stack"]
 
 
 def add_reproduce(p: argparse.ArgumentParser) -> None:
@@ -202,4 +202,22 @@ def cmd_stack(a: argparse.Namespace) -> int:
         return rc
     print(r["markdown"])
     print(f"stack: {r['seconds']:.0f} s, results in {a.out}/")
+    return 0
+
+
+def add_report(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--results", default="results", help="what the studies wrote (default results)")
+    p.add_argument("--docs", default="docs", help="the documentation folder (default docs)")
+    p.add_argument("--readme", default="README.md", help="the README whose headline block to rewrite ('' : none)")
+
+
+def cmd_report(a: argparse.Namespace) -> int:
+    from needle_gym.studies.report import write_report
+
+    try:
+        written = write_report(a.results, a.docs, a.readme or None)
+    except (OSError, ValueError, KeyError) as err:
+        print(f"{PROG} report: {err}", file=sys.stderr)
+        return 2
+    print("\n".join(written) if written else "nothing to write: no results found")
     return 0

@@ -15,14 +15,13 @@ RMSE with its 95 % interval, terminations, final |e| (mean over the last 10 s). 
 
 from __future__ import annotations
 
-import json
 import os
 import time
 
 from needle_gym.seeds import TEST_SEEDS
 from needle_gym.studies.rows import STACK_ROW
 from needle_gym.studies.settings import FILTER, get_setting, list_settings
-from needle_gym.studies.store import CellStore, atomic_write, markdown_table, provenance, write_csv
+from needle_gym.studies.store import CellStore, atomic_write, markdown_table, provenance, write_csv, write_run_record
 
 __all__ = ["ROW_RUNS", "builtin_rows", "run_baselines"]
 
@@ -105,7 +104,6 @@ def run_baselines(out_dir: str = "results/baselines", *, n_runs: int = 1000, see
     write_csv(os.path.join(out_dir, "baselines.csv"), [{k: v for k, v in r.items() if k not in ("ci", "term")}
                                                        for r in rows])
     seconds = time.perf_counter() - t0
-    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(dict(n_runs=n_runs, seed=seed, seconds=seconds,
-                                                                     cells_computed=store.computed,
-                                                                     cells_reused=store.reused), indent=1))
+    write_run_record(out_dir, n_runs=n_runs, seed=seed, seconds=seconds, cells_computed=store.computed,
+                     cells_reused=store.reused)
     return dict(rows=rows, markdown=md, seconds=seconds)

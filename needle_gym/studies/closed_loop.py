@@ -10,7 +10,6 @@ and failure rate; one table per scenario. Every row of a scenario runs on the sa
 
 from __future__ import annotations
 
-import json
 import os
 import time
 
@@ -23,7 +22,7 @@ from needle_gym.studies.metrics import per_run_errors, settling_time, summarize_
 from needle_gym.studies.rollout import rollout
 from needle_gym.studies.rows import STACK_ROW, stack_row
 from needle_gym.studies.rows import Row as _Row
-from needle_gym.studies.store import CellStore, atomic_write, markdown_table, write_csv
+from needle_gym.studies.store import CellStore, atomic_write, markdown_table, write_csv, write_run_record
 
 __all__ = ["SCENARIOS", "FILTER_ROWS", "TUNED_ROWS", "CURVATURE_ROWS", "curvature_rows", "run_closed_loop_study",
            "closed_loop_cell"]
@@ -195,7 +194,7 @@ def _closed_loop_study(out_dir, n_runs, seed, scenarios, extra_rows, resume, pro
     write_csv(os.path.join(out_dir, "closed_loop.csv"), all_rows)
     meta = dict(n_runs=n_runs, seed=seed, seconds=time.perf_counter() - t0, cells_computed=store.computed,
                 cells_reused=store.reused)
-    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
+    write_run_record(out_dir, **meta)
     return dict(markdown="\n".join(md), rows=all_rows, **meta)
 
 

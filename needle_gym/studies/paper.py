@@ -8,7 +8,6 @@ MSE beside it and say which it resembles in REPRODUCTION.md.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 
@@ -16,7 +15,7 @@ from needle_gym.studies.consistency import CONSISTENCY_HEADS, CONSISTENCY_KEYS, 
 from needle_gym.studies.estimation_study import estimation_cell, oracle_rollout
 from needle_gym.studies.executor import Cell, CellsFailed, Executor, Job, JobFailed, resolve_executor, run_cells
 from needle_gym.studies.figures import error_figure, estimate_figure, states_figure
-from needle_gym.studies.store import CellStore, atomic_write, markdown_table, write_csv
+from needle_gym.studies.store import CellStore, atomic_write, markdown_table, write_csv, write_run_record
 
 __all__ = ["TABLES", "SENSITIVITY", "FIGURE_ESTIMATES", "run_paper_study"]
 
@@ -148,7 +147,7 @@ def _paper_study(out_dir, n_runs, seed, sweep_runs, resume, progress, figures, m
     elapsed = time.perf_counter() - t_start
     meta = dict(n_runs=n_runs, seed=seed, sweep_runs=sweep_runs, seconds=elapsed, cells_computed=store.computed,
                 cells_reused=store.reused, figures=[os.path.basename(f) for f in figs])
-    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
+    write_run_record(out_dir, **meta)
     return dict(meta, tables=tables_md, rows=all_rows, sweep=sweep, figure_paths=figs)
 
 

@@ -23,7 +23,6 @@ paper-table3, <= 2n elsewhere) are columns of the table, computed from the figur
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 import time
@@ -32,7 +31,15 @@ from needle_gym.seeds import TEST_SEEDS
 from needle_gym.studies.executor import Cell, Job, resolve_executor, run_cells
 from needle_gym.studies.rows import STACK_ROW
 from needle_gym.studies.stack_tuning import RMSE_FACTOR
-from needle_gym.studies.store import CellStore, as_number, atomic_write, markdown_table, provenance, write_csv
+from needle_gym.studies.store import (
+    CellStore,
+    as_number,
+    atomic_write,
+    markdown_table,
+    provenance,
+    write_csv,
+    write_run_record,
+)
 
 __all__ = ["run_stack_table", "stack_cell", "best_sweep_row", "best_baseline_row", "TUNED_BASELINES"]
 
@@ -150,9 +157,8 @@ def run_stack_table(out_dir: str = "results/stack", *, n_runs: int = 1000, seed:
     atomic_write(os.path.join(out_dir, "stack.md"), md)
     write_csv(os.path.join(out_dir, "stack.csv"), rows)
     seconds = time.perf_counter() - t0
-    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(dict(n_runs=n_runs, seed=seed, seconds=seconds,
-                                                                     cells_computed=store.computed,
-                                                                     cells_reused=store.reused), indent=1))
+    write_run_record(out_dir, n_runs=n_runs, seed=seed, seconds=seconds, cells_computed=store.computed,
+                     cells_reused=store.reused)
     return dict(rows=rows, markdown=md, seconds=seconds)
 
 

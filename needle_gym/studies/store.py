@@ -154,6 +154,14 @@ def write_csv(path: str, rows: list[dict]) -> None:
     atomic_write(path, buf.getvalue())
 
 
+def write_run_record(out_dir: str, **meta) -> dict:
+    """Write ``out_dir/run.json``: the study's ``meta`` (runs, seed, seconds, cells computed and reused, ...) and
+    its ``provenance`` (:func:`provenance`, the line that heads its results pages); returns what it wrote."""
+    meta = dict(meta, provenance=provenance().strip())
+    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
+    return meta
+
+
 def provenance() -> str:
     """The line that heads a results page: the commit, the machine and the date."""
     import datetime

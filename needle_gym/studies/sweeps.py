@@ -23,7 +23,6 @@ window longer than half a (shortened) episode is cut to its second half.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -35,7 +34,7 @@ from needle_gym.studies.consistency import CONSISTENCY_KEYS, CONSISTENCY_NOTE
 from needle_gym.studies.estimation_study import estimation_cell, oracle_rollout
 from needle_gym.studies.executor import Cell, Executor, Job, resolve_executor, run_cells
 from needle_gym.studies.rows import CONTROLLERS, STACK_ROW, Row, stack_row
-from needle_gym.studies.store import CellStore, atomic_write, markdown_table, write_csv
+from needle_gym.studies.store import CellStore, atomic_write, markdown_table, write_csv, write_run_record
 
 __all__ = ["RATIOS", "EXTRA_SCENARIOS", "CONTROLLERS", "Row", "mismatch_scenario", "RECOMMENDED", "ORACLE",
            "ORACLE_CE", "ORACLE_BFL", "BFL", "CONSISTENT", "CONSISTENT_BFL", "CONSISTENT_OPTIONS",
@@ -277,7 +276,7 @@ def run_curvature_sweep(out_dir: str = "results/curvature_sweep", *, n_runs: int
     meta = dict(n_runs=n_runs, seed=seed, ratios=list(ratios), filters=names, scenarios=list(scenarios),
                 recommended_scenarios=[label for label, _ in variants[full:]], seconds=time.perf_counter() - t0,
                 cells_computed=store.computed, cells_reused=store.reused, cut=cut, files=files)
-    atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
+    write_run_record(out_dir, **meta)
     return dict(meta, **results)
 
 

@@ -1,0 +1,187 @@
+"""``needle-gym report``: the results pages (``docs/results/``), the README's figures (``docs/figures/``) and the
+README's headline findings, all from what the studies wrote in ``results/``; nothing is typed in.
+
+Each page is the study's own Markdown, headed by the provenance line of the run that wrote it (its ``run.json``,
+:func:`needle_gym.studies.store.write_run_record`, or the page's own first line where the study writes one). A
+page whose results are not in ``results/`` is left as it is (so one study re-run rewrites one page). The figures are
+byte copies of the demo's PNGs. :func:`headlines` reads the five headline numbers back from the pages, and
+``report`` writes them into the README between :data:`START` and :data:`END` (``tests/test_readme.py`` checks that
+the README's block is what the committed pages give).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+
+from needle_gym.studies.store import atomic_write
+
+__all__ = ["PAGES", "FIGURES", "START", "END", "write_report", "headlines", "read_tables", "readme_block"]
+
+#: page -> (title, the study's files under results/, the folder of its run.json, the command that writes them)
+PAGES = {
+    "paper.md": ("The paper's tables", ["paper/table1.md", "paper/table2.md", "paper/table3.md", "paper/table4.md",
+                                        "paper/sensitivity.md"], "paper", "needle-gym reproduce"),
+    "closed_loop.md": ("The closed-loop study", ["closed_loop/closed_loop.md"], "closed_loop",
+                       "needle-gym closed-loop"),
+    "baselines.md": (None, ["baselines/baselines.md"], None, "needle-gym baselines"),
+    "stack.md": (None, ["stack/stack.md"], None, "needle-gym stack"),
+    "sweep_summary.md": (None, ["curvature_sweep/summary.md"], None, "needle-gym sweep-curvature"),
+    "benchmarks.md": ("Speed", ["bench/bench.json"], None, "needle-gym bench --json results/bench/bench.json"),
+}
+#: the README's figures (docs/figures/NAME) -> the demo's file under results/
+FIGURES = {
+    "states.png": "paper/fig6_asvd-ukf_states.png",
+    "tracking.png": "closed_loop/tracking_vs_depth_paper-table3.png",
+    "path.png": "closed_loop/needle_path_3d.png",
+}
+START, END = "<!-- headlines: written by needle-gym report -->", "<!-- end of headlines -->"
+
+
+def _provenance(results: str, run_dir: str) -> str:
+    path = os.path.join(results, run_dir, "run.json")
+    with open(path) as f:
+        line = json.load(f).get("provenance")
+    if not line:
+        raise ValueError(f"{path} has no provenance (written before 0.4.0): run the study again (it resumes)")
+    return line
+
+
+def _bench_page(path: str) -> str:
+    with open(path) as f:
+        data = json.load(f)
+    if not data.get("provenance"):
+        raise ValueError(f"{path} has no provenance (written before 0.4.0): run `needle-gym bench --json` again")
+    lines = [data["provenance"], "",
+             "| section | figure | value | unit | ratio | target | met |", "|---|---|---:|---|---:|---|---|"]
+    for r in data["rows"]:
+        ratio = f"{r['ratio']:.3g}" if "ratio" in r else ""
+        met = {True: "yes", False: "NO"}.get(r.get("ok"), "-")
+        lines.append(f"| {r['section']} | {r['name']} | {r['value']:,.4g} | {r['unit']} | {ratio} | "
+                     f"{r.get('target', '-')} | {met} |")
+    return "\n".join(lines) + "\n"
+
+
+def _page(results: str, title, sources, run_dir, command) -> str | None:
+    paths = [os.path.join(results, s) for s in sources]
+    if not all(os.path.exists(p) for p in paths):
+        return None
+    if paths[0].endswith(".json"):
+        body = _bench_page(paths[0])
+    else:
+        body = "\n\n".join(open(p).read().strip() for p in paths) + "\n"
+    if title is None:  # the study's page heads itself (provenance and command)
+        return body
+    prov = _provenance(results, run_dir) if run_dir else ""
+    return f"# {title}\n\n" + (prov + "\n\n" if prov else "") + f"Written by `{command}`.\n\n" + body
+
+
+def write_report(results: str = "results", docs: str = "docs", readme: str | None = "README.md") -> list[str]:
+    """Write every page whose results exist, copy the figures that exist, and rewrite the README's headline
+    block from the pages; returns the files written. ``ValueError`` names a results folder without provenance."""
+    for name in (results, docs):
+        if not os.path.isdir(name):
+            raise ValueError(f"no folder {name!r} (results: what the studies wrote; docs: the documentation)")
+    written = []
+    pages = {name: _page(results, *spec) for name, spec in PAGES.items()}  # every page built before one is written
+    for name, text in pages.items():
+        if text is not None:
+            atomic_write(os.path.join(docs, "results", name), text)
+            written.append(os.path.join(docs, "results", name))
+    for name, src in FIGURES.items():
+        src = os.path.join(results, src)
+        if os.path.exists(src):
+            dst = os.path.join(docs, "figures", name)
+            os.makedirs(os.path.dirname(dst), exist_ok=True)
+            shutil.copyfile(src, dst)
+            written.append(dst)
+    if readme is not None:
+        with open(readme) as f:
+            text = f.read()
+        new = readme_block(text, headlines(os.path.join(docs, "results")))
+        if new != text:
+            atomic_write(readme, new)
+            written.append(readme)
+    return written
+
+
+def read_tables(text: str) -> dict[str, list[dict]]:
+    """The Markdown tables of a page by the heading above each (``""`` before any heading): rows as
+    ``{column: cell}``."""
+    tables, heading, rows, cols = {}, "", None, None
+    for line in text.splitlines() + [""]:
+        if line.startswith("#"):
+            heading = line.lstrip("#").strip()
+        if line.startswith("|") and rows is None:
+            cols, rows = [c.strip() for c in line.strip().strip("|").split(" | ")], []
+        elif line.startswith("|---") or line.startswith("|:"):
+            continue
+        elif line.startswith("|"):
+            rows.append(dict(zip(cols, (c.strip() for c in line.strip().strip("|").split(" | ")))))
+        elif rows is not None:
+            tables.setdefault(heading, rows)
+            rows = None
+    return tables
+
+
+def _table(pages: str, page: str, heading: str) -> list[dict]:
+    with open(os.path.join(pages, page)) as f:
+        tables = read_tables(f.read())
+    for h, rows in tables.items():
+        if h.startswith(heading):
+            return rows
+    raise ValueError(f"{page}: no table under a heading starting {heading!r}")
+
+
+def _row(rows: list[dict], first: str, value: str) -> dict:
+    for r in rows:
+        if r[first] == value:
+            return r
+    raise ValueError(f"no row {value!r} in column {first!r}")
+
+
+def headlines(pages: str = os.path.join("docs", "results")) -> list[str]:
+    """The README's five findings, each read from its page in ``pages``."""
+    t3 = _table(pages, "paper.md", "Estimation errors of three filters (curvature ±5 %, noise ±5 %)")
+    mean = {f: _row(t3, "", f)["mean abs (mm)"] for f in ("UKF", "AUKF", "ASVD-UKF")}
+    stack = _table(pages, "stack.md", "The recommended stack beside")
+    failed = sum(int(r["failed runs"]) for r in stack)
+    worst = max(float(r["stack: final abs e, last 10 s (mm)"]) for r in stack)
+    loop = _table(pages, "closed_loop.md", "outliers-dropouts")
+    asvd, rec = (_row(loop, "row", r)["failure rate"] for r in ("asvd-ukf + FL", "recommended"))
+    base = _table(pages, "baselines.md", "")
+    settings = sorted({r["setting"] for r in base})
+
+    def best(setting, rl):
+        return min(float(r["tracking RMSE (mm)"]) for r in base if r["setting"] == setting
+                   and r["controller"].startswith("RL") == rl and r["controller"] != "recommended")
+
+    with_rl = [s for s in settings if any(r["setting"] == s and r["controller"].startswith("RL") for r in base)]
+    rl_wins = [s for s in with_rl if best(s, True) < best(s, False)]
+    bench = _table(pages, "benchmarks.md", "")
+    vec = next(r for r in bench if r["figure"].startswith("native vector env, 1024 envs, obs_mode=estimate"))
+    return [
+        f"- **The paper's Table 3 order does not reproduce**: mean x error UKF {mean['UKF']} < AUKF {mean['AUKF']} < "
+        f"ASVD-UKF {mean['ASVD-UKF']} mm over 1,000 runs, the reverse of the paper's "
+        "([the paper's tables](docs/results/paper.md), [why](REPRODUCTION.md)).",
+        f"- **The recommended stack fails no run**: {failed} failed runs over {len(stack)} conditions of 1,000 test "
+        f"runs, final error at most {worst:g} mm ([stack](docs/results/stack.md)).",
+        f"- **The paper's adaptive factor is unsafe with outliers**: in the loop on outliers-dropouts, "
+        f"ASVD-UKF + FL fails {float(asvd):.0%} of runs, the recommended stack {float(rec):.0%} "
+        "([closed loop](docs/results/closed_loop.md)).",
+        f"- **RL does not beat tuned model-based control here**: the best shipped policy beats the best tuned "
+        f"baseline on {len(rl_wins)} of the {len(with_rl)} settings with a policy "
+        "([baselines](docs/results/baselines.md)).",
+        f"- **One batch for many needles**: 1,024 envs with their filters step at {vec['value']} {vec['unit']}, "
+        f"{vec['ratio']}x Gymnasium's `SyncVectorEnv` of the same envs ([benchmarks](docs/results/benchmarks.md)).",
+    ]
+
+
+def readme_block(text: str, lines: list[str]) -> str:
+    """``text`` with the lines between :data:`START` and :data:`END` replaced by ``lines``."""
+    pattern = re.compile(re.escape(START) + r"\n.*?" + re.escape(END), re.S)
+    if not pattern.search(text):
+        raise ValueError(f"the README has no headline block ({START!r} ... {END!r})")
+    return pattern.sub(lambda m: START + "\n" + "\n".join(lines) + "\n" + END, text)
