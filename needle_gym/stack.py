@@ -93,6 +93,7 @@ def recommended(u_max: float = 0.5, *, record: str = RECORD) -> tuple[dict, obje
     ``evaluate_controller`` feed it ``k_hat``. The gains are the record's set tuned at the ``u_max`` nearest
     to ``u_max`` in log scale (module docstring).
 
+    >>> from needle_gym import recommended
     >>> env_kwargs, controller = recommended()
     >>> env_kwargs["filter"], env_kwargs["estimate_curvature"]
     ('robust-ukf', True)

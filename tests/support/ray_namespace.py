@@ -3,6 +3,9 @@
 :func:`run_all_in_cluster` runs, in a fresh ``unshare --net --pid --fork --mount-proc --kill-child`` namespace with
 ``ip link set lo up`` (so that Ray can neither listen on nor probe any address but 127.0.0.1):
 
+0. ``ray get-auth-token --generate``: Ray's token authentication (the default from Ray 2.61 on; asked for with
+   ``RAY_AUTH_MODE=token`` on every node and driver, so that Ray 2.60 runs the same way): the token is written to
+   ``$HOME/.ray/auth_token``, the one ``HOME`` that the nodes and drivers share,
 1. ``ray start --head --node-ip-address=127.0.0.1 --port=PORT --num-cpus=C --include-dashboard=false``,
 2. ``ray start --address=127.0.0.1:PORT --num-cpus=C`` for each further node,
 3. the Python drivers, one after the other (each connects with ``ray.init(address=ADDRESS)``; ``RAY_ADDRESS`` is
@@ -84,13 +87,17 @@ def run_all_in_cluster(drivers, *, nodes: int = 2, cpus_per_node: int = 1,
             full_env.update({k: v for k, v in extra.items() if k != "PYTHONPATH"})
             paths += [p for p in path_of(extra) if p not in paths]
         full_env["PYTHONPATH"] = os.pathsep.join(paths)
-        full_env.update(HOME=tmp, RAY_USAGE_STATS_ENABLED="0")
+        full_env.update(HOME=tmp, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_MODE="token")
+        for var in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):  # the token is the one made below, in HOME
+            full_env.pop(var, None)
         full_env.pop("RAY_ADDRESS", None)
         q = shlex.quote
         common = (f"--node-ip-address=127.0.0.1 --num-cpus={int(cpus_per_node)} "
                   f"--object-store-memory={OBJECT_STORE_BYTES}")
         lines = [
             "ip link set lo up",
+            f"{q(_RAY)} get-auth-token --generate > /dev/null 2> {q(tmp)}/token.log "
+            f"|| {{ cat {q(tmp)}/token.log >&2; exit 97; }}",
             f"{q(_RAY)} start --head --port={PORT} {common} --include-dashboard=false --temp-dir={q(tmp)}/ray "
             f"--disable-usage-stats > {q(tmp)}/node0.log 2>&1 || {{ cat {q(tmp)}/node0.log >&2; exit 97; }}",
         ]
