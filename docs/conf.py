@@ -1,9 +1,10 @@
 """Sphinx configuration of the needle-gym documentation (``make docs``: html and doctest, warnings as errors).
 
-The pages are MyST Markdown; the API reference is autodoc from the docstrings. Two things are generated at build
+The pages are MyST Markdown; the API reference is autodoc from the docstrings. Four things are generated at build
 time, never typed in: the environment's manual (``_generated/env_manual.md``, the class docstring of
-``NeedleSteeringEnv``, which is Markdown as Gymnasium's env docstrings are) and the list of subcommands
-(``_generated/cli.md``, from the parser)."""
+``NeedleSteeringEnv``, which is Markdown as Gymnasium's env docstrings are), the list of subcommands
+(``_generated/cli.md``, from the parser) the shipped policies' table (``_generated/policies.md``, from their
+records) and REPRODUCTION.md with its links made the site's (``_generated/reproduction.md``)."""
 
 import inspect
 import os
@@ -14,6 +15,7 @@ import needle_gym
 
 project = "needle-gym"
 author = "the needle-gym developers"
+copyright = "the needle-gym developers, MIT licence"
 release = version = needle_gym.__version__
 extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.autosummary", "sphinx.ext.doctest",
               "sphinx.ext.napoleon", "sphinx.ext.viewcode"]
@@ -51,11 +53,11 @@ def _env_manual() -> str:
     from needle_gym.envs.single import NeedleSteeringEnv
 
     doc = inspect.cleandoc(NeedleSteeringEnv.__doc__)
-    doc = _ROLE.sub(lambda m: "{py:%s}`%s`" % (m.group(1), m.group(2)), doc)
-    doc = doc.replace("``", "`").replace("## ", "### ")
+    doc = _ROLE.sub(lambda m: f"{{py:{m.group(1)}}}`{m.group(2)}`", doc)
+    doc = doc.replace("``", "`")
     doc = re.sub(r"::\n\n((?:    .*\n|\n)+)", lambda m: ":\n\n```\n" + inspect.cleandoc(m.group(1)) + "\n```\n\n",
                  doc + "\n")
-    return doc
+    return "# The manual\n\n" + doc
 
 
 def _cli_table() -> str:
@@ -110,8 +112,22 @@ def _markdown_habits(lines):
     lines[:] = out
 
 
+def _policies_table() -> str:
+    from needle_gym.rl.records import policies_table
+
+    return policies_table() + "\n"
+
+
+def _reproduction() -> str:
+    """REPRODUCTION.md with its links to MODEL.md pointed at the site's page of it."""
+    with open(os.path.join(HERE, "..", "REPRODUCTION.md")) as f:
+        return f.read().replace("](MODEL.md)", "](/model.md)")
+
+
 def setup(app):
+    _write("reproduction.md", _reproduction())
     _write("env_manual.md", _env_manual())
+    _write("policies.md", _policies_table())
     _write("cli.md", _cli_table())
     app.connect("autodoc-process-docstring", _docstring)
 

@@ -75,7 +75,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
         tmp = a.json + ".tmp"
         os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
         with open(tmp, "w") as f:
-            json.dump({"machine": stamp, "provenance": provenance().strip(), "rows": rows}, f, indent=1,
-                      default=float)
+            json.dump({"machine": stamp, "provenance": provenance().strip(), "repeats": a.repeats, "rows": rows}, f,
+                      indent=1, default=float)
         os.replace(tmp, a.json)
     return 0 if all(r.get("ok", True) for r in rows) else 1

@@ -41,7 +41,7 @@ import sys
 import time
 from dataclasses import dataclass
 
-from needle_gym.controllers.policy_file import policy_paths, read_normalization, read_policy
+from needle_gym.controllers.policy_file import find_policy, policy_paths, read_normalization, read_policy
 from needle_gym.rl.config import TrainConfig
 
 __all__ = ["train", "setup", "learn", "save", "TrainingRun", "make_training_env", "latest_checkpoint"]
@@ -98,9 +98,10 @@ def _warm_start(model, env, init_from: str, history: tuple | None = None) -> Non
     """Load the network weights of the saved policy ``init_from`` into ``model`` and its VecNormalize observation
     statistics into ``env`` (shapes must match: same observation layout, history and network). ``history``:
     this run's ``(history, history_stride, history_reduce)``, which the saved policy's must equal (the same
-    shapes with other frames would pass unnoticed)."""
+    shapes with other frames would pass unnoticed). ``init_from`` may be a shipped policy's name."""
     from stable_baselines3.common.vec_env import VecNormalize
 
+    init_from = find_policy(init_from)
     zip_path, _, meta_path = policy_paths(init_from)
     if history is not None:
         if not os.path.exists(meta_path):

@@ -39,7 +39,7 @@ def fl_controller(u_max: float = 0.5, **kwargs):
 
 def evaluate_controller(controller, *, n_runs: int = 1000, seed: int = 0, feed: str | None = None,
                         start_state=None, **env_kwargs) -> dict:
-    """Run ``controller`` on ``n_runs`` envs (seeds ``seed .. seed + n_runs - 1``); return the metrics above.
+    """Run ``controller`` on ``n_runs`` envs (seeds ``seed`` to ``seed + n_runs - 1``); return the metrics above.
 
     ``env_kwargs`` go to :class:`~needle_gym.envs.vector.NeedleSteeringVectorEnv` (``scenario``, ``obs_mode``,
     ``filter``, ``u_max``, ...). ``feed`` defaults to ``"estimate"`` in estimate mode, else ``"state"``.

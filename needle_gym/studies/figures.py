@@ -80,11 +80,12 @@ def error_figure(path, t, errors: dict, title: str, run: int = 0) -> str:
 def tracking_vs_depth_figure(path, depth_grid, curves: dict, title: str) -> str:
     """RMS tracking error over runs against insertion depth, one line per row of the closed-loop study."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for name, e in curves.items():
-        ax.plot(depth_grid, e, lw=1.0, label=name)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    colors = plt.get_cmap("tab20").colors  # one colour per row (up to 20), the legend beside the axes
+    for i, (name, e) in enumerate(curves.items()):
+        ax.plot(depth_grid, e, lw=1.1, label=name, color=colors[(2 * i) % 20 + (2 * i) // 20 % 2])
     ax.set(xlabel="insertion depth z (mm)", ylabel="RMS of x - x_ref over runs (mm)", yscale="log", title=title)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     return _save(fig, path)
 
 

@@ -16,6 +16,7 @@ import os
 import re
 import shutil
 
+from needle_gym.stack import RECORD
 from needle_gym.studies.store import atomic_write
 
 __all__ = ["PAGES", "FIGURES", "START", "END", "write_report", "headlines", "read_tables", "readme_block"]
@@ -26,8 +27,12 @@ PAGES = {
                                         "paper/sensitivity.md"], "paper", "needle-gym reproduce"),
     "closed_loop.md": ("The closed-loop study", ["closed_loop/closed_loop.md"], "closed_loop",
                        "needle-gym closed-loop"),
-    "baselines.md": (None, ["baselines/baselines.md"], None, "needle-gym baselines"),
-    "stack.md": (None, ["stack/stack.md"], None, "needle-gym stack"),
+    "baselines.md": ("The model-based baselines and the policies", ["baselines/baselines.md"], None,
+                     "needle-gym baselines"),
+    "stack.md": ("The recommended stack on every condition", ["stack/stack.md"], None, "needle-gym stack"),
+    # the packaged record of the stack's gains (an absolute path: not under results/)
+    "recommended_gains.md": ("The recommended stack's gains", [os.path.splitext(RECORD)[0] + ".md"], None,
+                             "needle-gym tune-stack"),
     "sweep_summary.md": (None, ["curvature_sweep/summary.md"], None, "needle-gym sweep-curvature"),
     "benchmarks.md": ("Speed", ["bench/bench.json"], None, "needle-gym bench --json results/bench/bench.json"),
 }
@@ -49,12 +54,12 @@ def _provenance(results: str, run_dir: str) -> str:
     return line
 
 
-def _bench_page(path: str) -> str:
+def _bench_page(path: str, command: str) -> str:
     with open(path) as f:
         data = json.load(f)
     if not data.get("provenance"):
         raise ValueError(f"{path} has no provenance (written before 0.4.0): run `needle-gym bench --json` again")
-    lines = [data["provenance"], "",
+    lines = [data["provenance"], "", f"Written by `{command}`; medians of {data.get('repeats', 'several')} runs.", "",
              "| section | figure | value | unit | ratio | target | met |", "|---|---|---:|---|---:|---|---|"]
     for r in data["rows"]:
         ratio = f"{r['ratio']:.3g}" if "ratio" in r else ""
@@ -64,18 +69,27 @@ def _bench_page(path: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _under_title(body: str) -> str:
+    """The study's headings moved so that its highest is a second level (``##``), under the page's title."""
+    levels = [len(m.group(1)) for m in re.finditer(r"^(#+) ", body, re.M)]
+    if not levels:
+        return body
+    shift = min(levels) - 2
+    return re.sub(r"^(#+) ", lambda m: "#" * max(len(m.group(1)) - shift, 2) + " ", body, flags=re.M)
+
+
 def _page(results: str, title, sources, run_dir, command) -> str | None:
     paths = [os.path.join(results, s) for s in sources]
     if not all(os.path.exists(p) for p in paths):
         return None
     if paths[0].endswith(".json"):
-        body = _bench_page(paths[0])
-    else:
-        body = "\n\n".join(open(p).read().strip() for p in paths) + "\n"
-    if title is None:  # the study's page heads itself (provenance and command)
-        return body
-    prov = _provenance(results, run_dir) if run_dir else ""
-    return f"# {title}\n\n" + (prov + "\n\n" if prov else "") + f"Written by `{command}`.\n\n" + body
+        return f"# {title}\n\n" + _bench_page(paths[0], command)
+    body = "\n\n".join(open(p).read().strip() for p in paths) + "\n"
+    if title:
+        body = _under_title(body)
+    if run_dir is None:  # the study's file names its provenance and command itself
+        return (f"# {title}\n\n" if title else "") + body
+    return f"# {title}\n\n{_provenance(results, run_dir)}\n\nWritten by `{command}`.\n\n" + body
 
 
 def write_report(results: str = "results", docs: str = "docs", readme: str | None = "README.md") -> list[str]:
@@ -87,7 +101,7 @@ def write_report(results: str = "results", docs: str = "docs", readme: str | Non
     written = []
     pages = {name: _page(results, *spec) for name, spec in PAGES.items()}  # every page built before one is written
     for name, text in pages.items():
-        if text is not None:
+        if text is not None and not _same_numbers(os.path.join(docs, "results", name), text):
             atomic_write(os.path.join(docs, "results", name), text)
             written.append(os.path.join(docs, "results", name))
     for name, src in FIGURES.items():
@@ -105,6 +119,17 @@ def write_report(results: str = "results", docs: str = "docs", readme: str | Non
             atomic_write(readme, new)
             written.append(readme)
     return written
+
+
+def _same_numbers(path: str, text: str) -> bool:
+    """Whether the page at ``path`` says what ``text`` says but for its provenance line (then it stays: a re-run of
+    the same numbers, or an older copy of them, is no news)."""
+    if not os.path.exists(path):
+        return False
+    with open(path) as f:
+        old = f.read()
+    drop = re.compile(r"^Commit \S+, .*\d{4}-\d\d-\d\d\.$", re.M)
+    return drop.sub("", old) == drop.sub("", text)
 
 
 def read_tables(text: str) -> dict[str, list[dict]]:
@@ -148,7 +173,9 @@ def headlines(pages: str = os.path.join("docs", "results")) -> list[str]:
     mean = {f: _row(t3, "", f)["mean abs (mm)"] for f in ("UKF", "AUKF", "ASVD-UKF")}
     stack = _table(pages, "stack.md", "The recommended stack beside")
     failed = sum(int(r["failed runs"]) for r in stack)
-    worst = max(float(r["stack: final abs e, last 10 s (mm)"]) for r in stack)
+    targeted = [r for r in stack if r["final <= target"] != "-"]  # u_max = 0.01: reported, no target
+    worst = max(float(r["stack: final abs e, last 10 s (mm)"]) for r in targeted)
+    met = sum(r["final <= target"] == "yes" for r in targeted)
     loop = _table(pages, "closed_loop.md", "outliers-dropouts")
     asvd, rec = (_row(loop, "row", r)["failure rate"] for r in ("asvd-ukf + FL", "recommended"))
     base = _table(pages, "baselines.md", "")
@@ -166,14 +193,15 @@ def headlines(pages: str = os.path.join("docs", "results")) -> list[str]:
         f"- **The paper's Table 3 order does not reproduce**: mean x error UKF {mean['UKF']} < AUKF {mean['AUKF']} < "
         f"ASVD-UKF {mean['ASVD-UKF']} mm over 1,000 runs, the reverse of the paper's "
         "([the paper's tables](docs/results/paper.md), [why](REPRODUCTION.md)).",
-        f"- **The recommended stack fails no run**: {failed} failed runs over {len(stack)} conditions of 1,000 test "
-        f"runs, final error at most {worst:g} mm ([stack](docs/results/stack.md)).",
+        f"- **The recommended stack fails no run**: {failed} failed runs in {len(stack)} conditions of 1,000 test "
+        f"runs each; final error at most {worst:g} mm, within its target in {met} of the {len(targeted)} conditions "
+        "that have one ([stack](docs/results/stack.md)).",
         f"- **The paper's adaptive factor is unsafe with outliers**: in the loop on outliers-dropouts, "
         f"ASVD-UKF + FL fails {float(asvd):.0%} of runs, the recommended stack {float(rec):.0%} "
         "([closed loop](docs/results/closed_loop.md)).",
-        f"- **RL does not beat tuned model-based control here**: the best shipped policy beats the best tuned "
-        f"baseline on {len(rl_wins)} of the {len(with_rl)} settings with a policy "
-        "([baselines](docs/results/baselines.md)).",
+        f"- **RL rarely beats tuned model-based control here**: a shipped policy (its training seed chosen on "
+        f"selection seeds) beats the best tuned model-based baseline on {len(rl_wins)} of the {len(with_rl)} "
+        "settings with a policy ([baselines](docs/results/baselines.md); every training seed: [RL](docs/rl.md)).",
         f"- **One batch for many needles**: 1,024 envs with their filters step at {vec['value']} {vec['unit']}, "
         f"{vec['ratio']}x Gymnasium's `SyncVectorEnv` of the same envs ([benchmarks](docs/results/benchmarks.md)).",
     ]
