@@ -17,17 +17,18 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 #: key options of each subcommand (those of the scripts it replaced)
 OPTIONS = {
     "reproduce": ["--runs", "--seed", "--sweep-runs", "--out", "--no-resume", "--no-figures", "--progress",
-                  "--max-time", "--ray", "--ray-cpus"],
+                  "--quiet", "--max-time", "--ray", "--ray-cpus"],
     "closed-loop": ["--runs", "--seed", "--out", "--no-policies", "--no-resume", "--no-figures", "--progress",
-                    "--max-time", "--ray", "--ray-cpus"],
-    "bench": ["--repeats", "--quick", "--json"],
+                    "--quiet", "--max-time", "--ray", "--ray-cpus"],
+    "bench": ["--repeats", "--quick", "--json", "--progress", "--quiet"],
     "sweep-curvature": ["--runs", "--ratios", "--filters", "--scenarios", "--offline-only", "--loop-only", "--seed",
-                        "--out", "--no-resume", "--progress", "--max-time", "--ray", "--summary-only"],
+                        "--out", "--no-resume", "--progress", "--quiet", "--max-time", "--ray", "--summary-only"],
     "tune": ["--runs", "--settings"],
     "baselines": ["--runs", "--settings", "--out", "--no-resume", "--no-policies", "--only-policies"],
     "tune-stack": ["--runs", "--refine-runs", "--u-max", "--workers"],
     "stack": ["--runs", "--sweep-dir", "--baselines-dir", "--seed", "--out", "--no-resume", "--max-time", "--ray"],
     "demo": [],
+    "report": ["--results", "--docs", "--readme"],
 }
 
 

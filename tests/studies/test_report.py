@@ -33,8 +33,8 @@ def test_a_page_is_the_studys_files_under_its_runs_provenance(tmp_path):
     written = write_report(str(res), str(tmp_path / "docs"), readme=None)
     page = (tmp_path / "docs" / "results" / "paper.md").read_text()
     assert page.startswith("# The paper's tables\n\n" + provenance().strip() + "\n\nWritten by `needle-gym reproduce`")
-    for i in (1, 2, 3, 4):
-        assert (res / "paper" / f"table{i}.md").read_text().strip() in page
+    for i in (1, 2, 3, 4):  # each table whole, its heading under the page's title
+        assert (res / "paper" / f"table{i}.md").read_text().strip().replace("### ", "## ") in page
     assert read_tables(page)["Table 3"] == [{"": "UKF", "a": "3"}]
     fig = tmp_path / "docs" / "figures" / "states.png"
     assert fig.read_bytes() == (res / FIGURES["states.png"]).read_bytes() and str(fig) in written
@@ -62,3 +62,17 @@ def test_the_readme_block_is_replaced_and_a_readme_without_one_refused(tmp_path,
     readme.write_text("# x\n")
     with pytest.raises(ValueError, match="the README has no headline block"):
         write_report(str(res), str(tmp_path / "docs"), readme=str(readme))
+
+
+def test_a_page_with_the_same_numbers_is_kept_and_new_numbers_replace_it(tmp_path):
+    res = _results(tmp_path)
+    page = tmp_path / "docs" / "results" / "paper.md"
+    write_report(str(res), str(tmp_path / "docs"), readme=None)
+    other_run = "Commit abc, x86_64 with 2 cores, Python 3.11.7, 2026-01-01."
+    older = page.read_text().replace(provenance().strip(), other_run)
+    page.write_text(older)
+    write_report(str(res), str(tmp_path / "docs"), readme=None)
+    assert page.read_text() == older  # the same tables under another run's line: no news
+    (res / "paper" / "table3.md").write_text("### Table 3\n\n| | a |\n|---|---|\n| UKF | 30 |\n")
+    write_report(str(res), str(tmp_path / "docs"), readme=None)
+    assert "| UKF | 30 |" in page.read_text() and provenance().strip() in page.read_text()
