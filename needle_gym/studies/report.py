@@ -151,6 +151,15 @@ def read_tables(text: str) -> dict[str, list[dict]]:
     return tables
 
 
+def _runs(pages: str, page: str, pattern: str) -> int:
+    """The number of runs a page states (``pattern``: a regex whose group is the number)."""
+    with open(os.path.join(pages, page)) as f:
+        m = re.search(pattern, f.read())
+    if m is None:
+        raise ValueError(f"{page}: no {pattern!r}")
+    return int(m.group(1))
+
+
 def _table(pages: str, page: str, heading: str) -> list[dict]:
     with open(os.path.join(pages, page)) as f:
         tables = read_tables(f.read())
@@ -171,6 +180,8 @@ def headlines(pages: str = os.path.join("docs", "results")) -> list[str]:
     """The README's five findings, each read from its page in ``pages``."""
     t3 = _table(pages, "paper.md", "Estimation errors of three filters (curvature ±5 %, noise ±5 %)")
     mean = {f: _row(t3, "", f)["mean abs (mm)"] for f in ("UKF", "AUKF", "ASVD-UKF")}
+    n3 = _runs(pages, "paper.md", r"Estimation errors of three filters.*\n\n(\d+) runs per row")
+    n_stack = _runs(pages, "stack.md", r"(\d+) test runs per cell")
     stack = _table(pages, "stack.md", "The recommended stack beside")
     failed = sum(int(r["failed runs"]) for r in stack)
     targeted = [r for r in stack if r["final <= target"] != "-"]  # u_max = 0.01: reported, no target
@@ -191,18 +202,19 @@ def headlines(pages: str = os.path.join("docs", "results")) -> list[str]:
     vec = next(r for r in bench if r["figure"].startswith("native vector env, 1024 envs, obs_mode=estimate"))
     return [
         f"- **The paper's Table 3 order does not reproduce**: mean x error UKF {mean['UKF']} < AUKF {mean['AUKF']} < "
-        f"ASVD-UKF {mean['ASVD-UKF']} mm over 1,000 runs, the reverse of the paper's "
+        f"ASVD-UKF {mean['ASVD-UKF']} mm over {n3:,} runs, the reverse of the paper's "
         "([the paper's tables](docs/results/paper.md), [why](REPRODUCTION.md)).",
-        f"- **The recommended stack fails no run**: {failed} failed runs in {len(stack)} conditions of 1,000 test "
-        f"runs each; final error at most {worst:g} mm, within its target in {met} of the {len(targeted)} conditions "
-        "that have one ([stack](docs/results/stack.md)).",
+        f"- **The recommended stack fails no run**: {failed} failed runs in {len(stack)} conditions of {n_stack:,} "
+        f"test runs each; final error at most {worst:g} mm, within its target in {met} of the {len(targeted)} "
+        "conditions that have one ([stack](docs/results/stack.md)).",
         f"- **The paper's adaptive factor is unsafe with outliers**: in the loop on outliers-dropouts, "
         f"ASVD-UKF + FL fails {float(asvd):.0%} of runs, the recommended stack {float(rec):.0%} "
         "([closed loop](docs/results/closed_loop.md)).",
         f"- **RL rarely beats tuned model-based control here**: a shipped policy (its training seed chosen on "
         f"selection seeds) beats the best tuned model-based baseline on {len(rl_wins)} of the {len(with_rl)} "
         "settings with a policy ([baselines](docs/results/baselines.md); every training seed: [RL](docs/rl.md)).",
-        f"- **One batch for many needles**: 1,024 envs with their filters step at {vec['value']} {vec['unit']}, "
+        f"- **One batch for many needles**: 1,024 envs with their filters step at {float(vec['value']):,.0f} "
+        f"{vec['unit']}, "
         f"{vec['ratio']}x Gymnasium's `SyncVectorEnv` of the same envs ([benchmarks](docs/results/benchmarks.md)).",
     ]
 
