@@ -5,7 +5,7 @@ of ``--max-time`` s) in state and estimate mode, then memory and throughput at 4
 throughput also over ``--block-steps`` steps with episode ends and draw refills). Smaller runs:
 ``--single-steps``, ``--vector-episodes``, ``--sizes``, ``--modes``; ``--lean-draws auto on off`` measures the
 vector env with each choice of its ``lean_draws`` keyword (default: ``auto`` only). ``--table F ...`` prints the
-memory results of earlier runs (their JSON lines in files ``F``) as the README's Markdown table, and runs nothing.
+memory results of earlier runs (their JSON lines in files ``F``) as a Markdown table, and runs nothing.
 """
 
 import argparse

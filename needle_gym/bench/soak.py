@@ -6,7 +6,7 @@
   have ended, with a short ``max_time`` so that many episodes fit;
 * :func:`memory_per_env`: RSS growth of building, resetting and stepping a vector env of ``num_envs`` envs, per env,
   its throughput, and where the bytes go (the NumPy arrays the env holds, by attribute, plus its generators);
-* :func:`size_table`: those results as a Markdown table (what the README shows).
+* :func:`size_table`: those results as a Markdown table.
 
 RSS is read from ``/proc/self/statm`` (Linux; no psutil needed). Each run goes into a fresh spawned process, so
 that one run's freed memory does not hide the next one's growth. Memory is called flat when the least-squares

@@ -69,7 +69,7 @@ def cmd_demo(a: argparse.Namespace) -> int:
     rc = cmd_reproduce(parser.parse_args(["reproduce"]))
     rc |= cmd_closed_loop(parser.parse_args(["closed-loop"]))
     print(f"\nmake demo: {time.perf_counter() - t0:.0f} s. Results: results/paper/ (tables, figures, sensitivity) and "
-          "results/closed_loop/; what they mean: REPRODUCTION.md and README.md.")
+          "results/closed_loop/; what they mean: REPRODUCTION.md; the results pages: needle-gym report.")
     return rc
 
 
@@ -130,10 +130,10 @@ SUBCOMMANDS = {
         "docs/figures/; rewrite the README's headline block from those pages. A page whose results are absent "
         "is left as it is.", add_report, cmd_report),
     "bench": (
-        "speed figures against outside references (the README's table)",
+        "speed figures against outside references (the benchmarks page)",
         "Speed figures of needle-gym against outside references run in the same process (medians of several "
-        "runs). Prints the README's Markdown table with each target and whether it was met; the exit code is 1 "
-        "if a target was missed.", add_bench, cmd_bench),
+        "runs). Prints a Markdown table with each target and whether it was met (--json FILE keeps the rows for "
+        "needle-gym report's benchmarks page); the exit code is 1 if a target was missed.", add_bench, cmd_bench),
 }
 
 

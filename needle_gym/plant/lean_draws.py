@@ -16,7 +16,7 @@ block's start its normals are drawn once in full, to find where its uniforms sta
 chunk are thrown away and drawn again when their chunk comes.
 
 The price is Python work per env at every chunk (setting and reading a PCG64 state through NumPy's documented
-``bit_generator.state``): measured by ``scripts/soak.py`` and stated in the README. The states are the env
+``bit_generator.state``): measured by ``scripts/soak.py`` (docs/benchmarks.md). The states are the env
 generators' own (``seeding.np_random(seed)``, PCG64), so reseeding needs no new layout.
 """
 
@@ -38,7 +38,7 @@ __all__ = ["CHUNK", "LeanBatchDraws"]
 
 #: Steps of each env's block held at a time (a divisor of ``BLOCK``). 16, not 32: with 32 a vector env of 10^6
 #: envs in estimate mode peaks at 4.3 GB (its filter step takes about 1 KB per env of temporaries); each halving
-#: of the chunk saves 0.9 KB per env and doubles the refills (``scripts/soak.py --lean-draws on``; README).
+#: of the chunk saves 0.9 KB per env and doubles the refills (``scripts/soak.py --lean-draws on``).
 CHUNK = 16
 _FIELDS = STEP_NORMALS + STEP_UNIFORMS
 assert BLOCK % CHUNK == 0

@@ -12,8 +12,8 @@ Three comparisons against FL at its DEFAULT gains (both controllers fed the same
 seeds). They show where untuned FL fails, not what RL is good for: tuned FL, the curvature-limit-aware
 :class:`needle_gym.controllers.BoundedFeedbackLinearization` and :class:`needle_gym.controllers.MPC` beat every shipped
 policy on every setting but one, wide-start, where the shipped wide-start policy (one training seed of three; the three
-on average do not) beats the tuned FL (``needle-gym baselines``, :mod:`needle_gym.studies.baselines`; the README's "RL
-against the model-based baselines").
+on average do not) beats the tuned FL (``needle-gym baselines``, :mod:`needle_gym.studies.baselines`; the baselines
+results page).
 
 * :func:`compare_start_states`: the policy trained on ``wide-start`` (the paper's Table 3 uncertainty with
   ``x0 ~ N(-3, 1.5^2) mm``) and the one trained on paper-table3 (from the paper's start only) against FL, on
