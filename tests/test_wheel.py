@@ -5,6 +5,7 @@ So it installs beside the PyPI distributions named ``filters`` and ``controllers
 it carries every data file of the package's folders (the shipped policies, the tuned-gain records, the RL YAML
 files), and a closed-loop study with the shipped policies and a policy loaded by name work from the wheel alone."""
 
+import json
 import pathlib
 import shutil
 import subprocess
@@ -99,3 +100,5 @@ def test_the_installed_wheel_runs_a_closed_loop_study_and_loads_a_policy_by_name
     assert r.returncode == 0, r.stdout + r.stderr
     table = (work / "results" / "closed_loop" / "closed_loop.md").read_text()
     assert "RL (SAC) on asvd-ukf estimate" in table and "asvd-ukf" in table
+    run = json.loads((work / "results" / "closed_loop" / "run.json").read_text())
+    assert run["provenance"].startswith("needle-gym ") and "(installed, no git commit)" in run["provenance"]

@@ -128,7 +128,7 @@ def _same_numbers(path: str, text: str) -> bool:
         return False
     with open(path) as f:
         old = f.read()
-    drop = re.compile(r"^Commit \S+, .*\d{4}-\d\d-\d\d\.$", re.M)
+    drop = re.compile(r"^(Commit \S+|needle-gym \S+ \(installed, no git commit\)), .*\d{4}-\d\d-\d\d\.$", re.M)
     return drop.sub("", old) == drop.sub("", text)
 
 

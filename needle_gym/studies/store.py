@@ -167,8 +167,12 @@ def provenance() -> str:
     import datetime
     import platform
 
+    from needle_gym import __version__
+
     machine = " ".join(x for x in (platform.machine(), platform.processor()) if x)
-    return (f"Commit {git_commit()}, {machine} with {os.cpu_count()} cores, Python {platform.python_version()}, "
+    commit = git_commit()
+    code = f"Commit {commit}" if commit != "unknown" else f"needle-gym {__version__} (installed, no git commit)"
+    return (f"{code}, {machine} with {os.cpu_count()} cores, Python {platform.python_version()}, "
             f"{datetime.date.today().isoformat()}.\n\n")
 
 
