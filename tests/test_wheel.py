@@ -88,17 +88,21 @@ def test_the_installed_wheel_runs_a_closed_loop_study_and_loads_a_policy_by_name
     py = _venv_with_wheel(wheel, tmp_path / "venv")
     work = tmp_path / "elsewhere"
     work.mkdir()
+    cli = tmp_path / "venv" / "bin" / "needle-gym"  # the console script, on the paper study (a few seconds)
+    r = subprocess.run([cli, "reproduce", "--runs", "2", "--sweep-runs", "2", "--max-time", "1", "--no-figures",
+                        "--quiet"], cwd=work, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    run = json.loads((work / "results" / "paper" / "run.json").read_text())
+    assert run["provenance"].startswith("needle-gym ") and "(installed, no git commit)" in run["provenance"]
     code = ("import needle_gym, needle_gym.controllers.policy as p; print(needle_gym.__file__); "
-            "c = p.PolicyController.load('sac_estimate_paper-table3'); print(c.trained_env_kwargs['obs_mode'])")
+            "c = p.PolicyController.load('sac_estimate_paper-table3'); print(c.trained_env_kwargs['obs_mode']); "
+            "from needle_gym.rl.shipped import closed_loop_rows; "
+            "from needle_gym.studies.closed_loop import run_closed_loop_study as s; "
+            "s('out', n_runs=2, scenarios=('paper-table3',), extra_rows=closed_loop_rows(), max_time=1.0, "
+            "figures=False, log=lambda *a: None)")
     r = subprocess.run([py, "-c", code], cwd=work, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 0, r.stdout + r.stderr
     where, mode = r.stdout.split()
     assert where.startswith(str(tmp_path / "venv")) and mode == "estimate"
-    cli = tmp_path / "venv" / "bin" / "needle-gym"
-    r = subprocess.run([cli, "closed-loop", "--runs", "2", "--max-time", "1", "--no-figures", "--quiet"], cwd=work,
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout + r.stderr
-    table = (work / "results" / "closed_loop" / "closed_loop.md").read_text()
-    assert "RL (SAC) on asvd-ukf estimate" in table and "asvd-ukf" in table
-    run = json.loads((work / "results" / "closed_loop" / "run.json").read_text())
-    assert run["provenance"].startswith("needle-gym ") and "(installed, no git commit)" in run["provenance"]
+    table = (work / "out" / "closed_loop.md").read_text()
+    assert "RL (SAC) on asvd-ukf estimate" in table and "RL (SAC) on measurements" in table
