@@ -67,7 +67,10 @@ from scipy.optimize import minimize
 from .base import DEFAULT_U_MAX, K_NOMINAL, check_curvature, check_positive, check_states, check_time
 from .references import evaluate_reference
 
-__all__ = ["MPC", "MPC_DEFAULTS", "shooting_cost"]
+__all__ = ["MPC", "MPC_DEFAULTS", "SOLVERS", "shooting_cost"]
+
+#: the solvers of :class:`MPC`: the batched adjoint with L-BFGS-B, or IPOPT row by row (CasADi)
+SOLVERS = ("lbfgs", "ipopt")
 
 #: Tuning of :class:`MPC` (cost weights, horizon, rate): set by hand on the nominal true-state loop from the paper's
 #: start, then checked on validation seeds 5000.. only (``needle_gym.studies.mpc_eval.tune_mpc``); never on test seeds.
@@ -154,6 +157,9 @@ class MPC:
         w_terminal: seconds of stage cost (x, slope) charged at the horizon's end;
         gamma_max_deg, q_gamma: soft bound |gamma| <= gamma_max (deg, in (0, 90)) and its penalty weight.
         maxiter: L-BFGS-B iterations per decision; pgtol: its projected-gradient tolerance.
+        solver: ``"lbfgs"`` (the batched adjoint and L-BFGS-B, above) or ``"ipopt"`` (the same problem solved row
+            by row by IPOPT through CasADi to its optimum, :mod:`needle_gym.controllers.mpc_ipopt`; the ``mpc``
+            extra).
     """
 
     def __init__(self, *, curvature: float = K_NOMINAL, u_max: float = DEFAULT_U_MAX,
@@ -162,7 +168,12 @@ class MPC:
                  substeps: int = MPC_DEFAULTS["substeps"], q_x: float = MPC_DEFAULTS["q_x"],
                  q_v: float = MPC_DEFAULTS["q_v"], r_u: float = MPC_DEFAULTS["r_u"],
                  w_terminal: float = MPC_DEFAULTS["w_terminal"], gamma_max_deg: float = MPC_DEFAULTS["gamma_max_deg"],
-                 q_gamma: float = MPC_DEFAULTS["q_gamma"], maxiter: int = 30, pgtol: float = 1e-6):
+                 q_gamma: float = MPC_DEFAULTS["q_gamma"], maxiter: int = 30, pgtol: float = 1e-6,
+                 solver: str = "lbfgs"):
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {', '.join(map(repr, SOLVERS))}, got solver={solver!r}")
+        self.solver = solver
+        self._ipopt = None
         self.curvature = check_positive("curvature", curvature, "a finite nominal curvature > 0 (1/mm)")
         self.u_max = check_positive("u_max", u_max, "a finite rotation speed > 0 rad/s")
         self.period = check_positive("period", period, "a finite decision period > 0 s")
@@ -223,6 +234,14 @@ class MPC:
     def _solve(self, s, t, k, a0) -> np.ndarray:
         n, nm = a0.shape
         ref, kw = self._ref(t), self._cost_kwargs()
+        if self.solver == "ipopt":
+            if self._ipopt is None:
+                from .mpc_ipopt import IpoptPlanner
+
+                self._ipopt = IpoptPlanner(nm, kw)
+            a = self._ipopt.solve(s, k, ref, a0)
+            self.last_solve = dict(self._ipopt.last_solve)
+            return a
 
         def fun(flat):
             J, g = shooting_cost(flat.reshape(n, nm), s, k, ref, **kw)
@@ -257,4 +276,4 @@ class MPC:
         return (f"MPC(curvature={self.curvature!r}, u_max={self.u_max!r}, period={self.period!r}, "
                 f"n_moves={self.n_moves}, substeps={self.substeps}, q_x={self.q_x}, q_v={self.q_v}, r_u={self.r_u}, "
                 f"w_terminal={self.w_terminal}, gamma_max_deg={np.degrees(self.gamma_max):g}, q_gamma={self.q_gamma}, "
-                f"reference={self.reference!r})")
+                f"reference={self.reference!r}, solver={self.solver!r})")

@@ -24,10 +24,12 @@ def add_bench(p: argparse.ArgumentParser) -> None:
 def bench_sections():
     from needle_gym.bench import env as env_bench
     from needle_gym.bench import filters as filter_bench
+    from needle_gym.bench import mpc as mpc_bench
     from needle_gym.bench import studies as study_bench
 
     yield "environment", env_bench.run
     yield "filters", filter_bench.run
+    yield "mpc", mpc_bench.run  # against IPOPT (CasADi, the mpc extra); a row says so if it is absent
     yield "studies", study_bench.run  # Ray inside a loopback-only namespace; its rows say so if skipped
     try:  # the RL extra (stable-baselines3, torch)
         from needle_gym.bench import sb3_vec_env as rl_bench
