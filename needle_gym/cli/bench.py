@@ -25,8 +25,10 @@ def bench_sections():
     from needle_gym.bench import env as env_bench
     from needle_gym.bench import filters as filter_bench
     from needle_gym.bench import mpc as mpc_bench
+    from needle_gym.bench import startup as startup_bench
     from needle_gym.bench import studies as study_bench
 
+    yield "startup", startup_bench.run
     yield "environment", env_bench.run
     yield "filters", filter_bench.run
     yield "mpc", mpc_bench.run  # against IPOPT (CasADi, the mpc extra); a row says so if it is absent
