@@ -41,23 +41,16 @@ def bench_sections():
     yield "rl", rl_bench.run
 
 
-def _sections_bar(enabled: bool):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(unit="section", leave=False)  # sections done (the rl one only with the rl extra)
-
-
 def cmd_bench(a: argparse.Namespace) -> int:
+    from needle_gym.studies.executor import progress_bar
+    from needle_gym.studies.report import BENCH_HEAD, bench_line
     from needle_gym.studies.store import provenance
 
     stamp = f"{datetime.date.today()}, {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     print(f"# needle-gym benchmark ({stamp})\n")
-    print("| section | figure | value | unit | ratio | target | met |")
-    print("|---|---|---:|---|---:|---|---|")
+    print("\n".join(BENCH_HEAD))
     rows = []
-    bar = _sections_bar(show_progress(a))
+    bar = progress_bar(show_progress(a), unit="section", leave=False)  # sections done (rl: with the rl extra)
     for section, run in bench_sections():
         if bar is not None:
             bar.set_description(section)
@@ -67,10 +60,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
         for row in run(**kwargs):
             row["section"] = section
             rows.append(row)
-            ratio = f"{row['ratio']:.3g}" if "ratio" in row else ""
-            met = {True: "yes", False: "NO"}.get(row.get("ok"), "-")
-            print(f"| {section} | {row['name']} | {row['value']:,.4g} | {row['unit']} | {ratio} | "
-                  f"{row.get('target', '-')} | {met} |", flush=True)
+            print(bench_line(row), flush=True)
         if bar is not None:
             bar.update()
     if bar is not None:

@@ -219,5 +219,5 @@ def cmd_report(a: argparse.Namespace) -> int:
     except (OSError, ValueError, KeyError) as err:
         print(f"{PROG} report: {err}", file=sys.stderr)
         return 2
-    print("\n".join(written) if written else "nothing to write: no results found")
+    print("\n".join(written) if written else f"nothing to write: the pages and figures of {a.results} are up to date")
     return 0

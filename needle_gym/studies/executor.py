@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = ["Job", "Cell", "JobFailed", "CellsFailed", "Executor", "SerialExecutor", "RayExecutor", "run_cells",
-           "resolve_executor"]
+           "resolve_executor", "progress_bar"]
 
 
 @dataclass(eq=False)
@@ -239,12 +239,13 @@ def resolve_executor(executor: Executor | None, ray_address: str | None) -> tupl
     return SerialExecutor(), True
 
 
-def _progress_bar(total: int, initial: int, enabled: bool):
+def progress_bar(enabled: bool, **tqdm_kwargs):
+    """A tqdm bar on stderr (``tqdm_kwargs``: total, desc, unit, ...), or None when not ``enabled``."""
     if not enabled:
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, initial=initial, desc="cells", unit="cell")
+    return tqdm(**tqdm_kwargs)
 
 
 def run_cells(store, cells: Sequence[Cell], executor: Executor, *, progress: bool = False,
@@ -261,7 +262,7 @@ def run_cells(store, cells: Sequence[Cell], executor: Executor, *, progress: boo
             todo.append(i)
         else:
             results[i] = saved
-    bar = _progress_bar(len(cells), len(cells) - len(todo), progress)
+    bar = progress_bar(progress, total=len(cells), initial=len(cells) - len(todo), desc="cells", unit="cell")
     failures = []
 
     def done(k, value):

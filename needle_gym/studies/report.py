@@ -11,6 +11,7 @@ the README's block is what the committed pages give).
 
 from __future__ import annotations
 
+import filecmp
 import json
 import os
 import re
@@ -19,7 +20,8 @@ import shutil
 from needle_gym.stack import RECORD
 from needle_gym.studies.store import atomic_write
 
-__all__ = ["PAGES", "FIGURES", "START", "END", "write_report", "headlines", "read_tables", "readme_block"]
+__all__ = ["PAGES", "FIGURES", "START", "END", "BENCH_HEAD", "write_report", "headlines", "read_tables",
+           "readme_block", "bench_line"]
 
 #: page -> (title, the study's files under results/, the folder of its run.json, the command that writes them)
 PAGES = {
@@ -45,27 +47,33 @@ FIGURES = {
 START, END = "<!-- headlines: written by needle-gym report -->", "<!-- end of headlines -->"
 
 
-def _provenance(results: str, run_dir: str) -> str:
-    path = os.path.join(results, run_dir, "run.json")
-    with open(path) as f:
-        line = json.load(f).get("provenance")
-    if not line:
-        raise ValueError(f"{path} has no provenance (written before 0.4.0): run the study again (it resumes)")
-    return line
+#: the head of the benchmark table (``needle-gym bench`` prints it, the benchmarks page shows it)
+BENCH_HEAD = ("| section | figure | value | unit | ratio | target | met |", "|---|---|---:|---|---:|---|---|")
 
 
-def _bench_page(path: str, command: str) -> str:
+def bench_line(row: dict) -> str:
+    """One row of ``needle-gym bench`` (``section``, ``name``, ``value``, ``unit``; ``ratio``, ``target``, ``ok`` if
+    it has them) as a line of the benchmark table."""
+    ratio = f"{row['ratio']:.3g}" if "ratio" in row else ""
+    met = {True: "yes", False: "NO"}.get(row.get("ok"), "-")
+    return (f"| {row['section']} | {row['name']} | {row['value']:,.4g} | {row['unit']} | {ratio} | "
+            f"{row.get('target', '-')} | {met} |")
+
+
+def _read_provenance(path: str) -> dict:
+    """The JSON record at ``path`` (a study's run.json, the bench's rows), which must name its provenance."""
     with open(path) as f:
         data = json.load(f)
     if not data.get("provenance"):
-        raise ValueError(f"{path} has no provenance (written before 0.4.0): run `needle-gym bench --json` again")
+        raise ValueError(f"{path} has no provenance (written before 0.4.0): run what wrote it again (a study "
+                         "resumes)")
+    return data
+
+
+def _bench_page(path: str, command: str) -> str:
+    data = _read_provenance(path)
     lines = [data["provenance"], "", f"Written by `{command}`; medians of {data.get('repeats', 'several')} runs.", "",
-             "| section | figure | value | unit | ratio | target | met |", "|---|---|---:|---|---:|---|---|"]
-    for r in data["rows"]:
-        ratio = f"{r['ratio']:.3g}" if "ratio" in r else ""
-        met = {True: "yes", False: "NO"}.get(r.get("ok"), "-")
-        lines.append(f"| {r['section']} | {r['name']} | {r['value']:,.4g} | {r['unit']} | {ratio} | "
-                     f"{r.get('target', '-')} | {met} |")
+             *BENCH_HEAD, *(bench_line(r) for r in data["rows"])]
     return "\n".join(lines) + "\n"
 
 
@@ -89,7 +97,8 @@ def _page(results: str, title, sources, run_dir, command) -> str | None:
         body = _under_title(body)
     if run_dir is None:  # the study's file names its provenance and command itself
         return (f"# {title}\n\n" if title else "") + body
-    return f"# {title}\n\n{_provenance(results, run_dir)}\n\nWritten by `{command}`.\n\n" + body
+    prov = _read_provenance(os.path.join(results, run_dir, "run.json"))["provenance"]
+    return f"# {title}\n\n{prov}\n\nWritten by `{command}`.\n\n" + body
 
 
 def write_report(results: str = "results", docs: str = "docs", readme: str | None = "README.md") -> list[str]:
@@ -106,8 +115,8 @@ def write_report(results: str = "results", docs: str = "docs", readme: str | Non
             written.append(os.path.join(docs, "results", name))
     for name, src in FIGURES.items():
         src = os.path.join(results, src)
-        if os.path.exists(src):
-            dst = os.path.join(docs, "figures", name)
+        dst = os.path.join(docs, "figures", name)
+        if os.path.exists(src) and not (os.path.exists(dst) and filecmp.cmp(src, dst, shallow=False)):
             os.makedirs(os.path.dirname(dst), exist_ok=True)
             shutil.copyfile(src, dst)
             written.append(dst)
@@ -151,22 +160,19 @@ def read_tables(text: str) -> dict[str, list[dict]]:
     return tables
 
 
-def _runs(pages: str, page: str, pattern: str) -> int:
-    """The number of runs a page states (``pattern``: a regex whose group is the number)."""
-    with open(os.path.join(pages, page)) as f:
-        m = re.search(pattern, f.read())
+def _runs(text: str, pattern: str) -> int:
+    """The number of runs a page's ``text`` states (``pattern``: a regex whose group is the number)."""
+    m = re.search(pattern, text)
     if m is None:
-        raise ValueError(f"{page}: no {pattern!r}")
+        raise ValueError(f"no {pattern!r} in the page")
     return int(m.group(1))
 
 
-def _table(pages: str, page: str, heading: str) -> list[dict]:
-    with open(os.path.join(pages, page)) as f:
-        tables = read_tables(f.read())
-    for h, rows in tables.items():
+def _table(text: str, heading: str) -> list[dict]:
+    for h, rows in read_tables(text).items():
         if h.startswith(heading):
             return rows
-    raise ValueError(f"{page}: no table under a heading starting {heading!r}")
+    raise ValueError(f"no table under a heading starting {heading!r}")
 
 
 def _row(rows: list[dict], first: str, value: str) -> dict:
@@ -177,19 +183,23 @@ def _row(rows: list[dict], first: str, value: str) -> dict:
 
 
 def headlines(pages: str = os.path.join("docs", "results")) -> list[str]:
-    """The README's five findings, each read from its page in ``pages``."""
-    t3 = _table(pages, "paper.md", "Estimation errors of three filters (curvature ±5 %, noise ±5 %)")
+    """The README's five findings, each read from its page in ``pages`` (each page read once)."""
+    text = {}
+    for name in ("paper.md", "stack.md", "closed_loop.md", "baselines.md", "benchmarks.md"):
+        with open(os.path.join(pages, name)) as f:
+            text[name] = f.read()
+    t3 = _table(text["paper.md"], "Estimation errors of three filters (curvature ±5 %, noise ±5 %)")
     mean = {f: _row(t3, "", f)["mean abs (mm)"] for f in ("UKF", "AUKF", "ASVD-UKF")}
-    n3 = _runs(pages, "paper.md", r"Estimation errors of three filters.*\n\n(\d+) runs per row")
-    n_stack = _runs(pages, "stack.md", r"(\d+) test runs per cell")
-    stack = _table(pages, "stack.md", "The recommended stack beside")
+    n3 = _runs(text["paper.md"], r"Estimation errors of three filters.*\n\n(\d+) runs per row")
+    n_stack = _runs(text["stack.md"], r"(\d+) test runs per cell")
+    stack = _table(text["stack.md"], "The recommended stack beside")
     failed = sum(int(r["failed runs"]) for r in stack)
     targeted = [r for r in stack if r["final <= target"] != "-"]  # u_max = 0.01: reported, no target
     worst = max(float(r["stack: final abs e, last 10 s (mm)"]) for r in targeted)
     met = sum(r["final <= target"] == "yes" for r in targeted)
-    loop = _table(pages, "closed_loop.md", "outliers-dropouts")
+    loop = _table(text["closed_loop.md"], "outliers-dropouts")
     asvd, rec = (_row(loop, "row", r)["failure rate"] for r in ("asvd-ukf + FL", "recommended"))
-    base = _table(pages, "baselines.md", "")
+    base = _table(text["baselines.md"], "")
     settings = sorted({r["setting"] for r in base})
 
     def best(setting, rl):
@@ -198,7 +208,7 @@ def headlines(pages: str = os.path.join("docs", "results")) -> list[str]:
 
     with_rl = [s for s in settings if any(r["setting"] == s and r["controller"].startswith("RL") for r in base)]
     rl_wins = [s for s in with_rl if best(s, True) < best(s, False)]
-    bench = _table(pages, "benchmarks.md", "")
+    bench = _table(text["benchmarks.md"], "")
     vec = next(r for r in bench if r["figure"].startswith("native vector env, 1024 envs, obs_mode=estimate"))
     return [
         f"- **The paper's Table 3 order does not reproduce**: mean x error UKF {mean['UKF']} < AUKF {mean['AUKF']} < "

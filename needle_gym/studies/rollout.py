@@ -19,6 +19,7 @@ from needle_gym.envs.vector import NeedleSteeringVectorEnv
 from needle_gym.estimation.estimator import make_env_estimator
 from needle_gym.plant.step import PlantConfig
 from needle_gym.studies.consistency import ConsistencyRecorder
+from needle_gym.studies.executor import progress_bar
 
 __all__ = ["Rollout", "rollout", "filter_offline", "curvature_invalid", "refuse_episode_cut"]
 
@@ -155,7 +156,7 @@ def rollout(
         controller.reset(n_runs)
     rec = _Record(n_runs, steps, env.estimator is not None, estimate_curvature)
     rec.record(0, info)
-    bar = _progress(steps, progress, f"rollout {cfg.scenario.name} x{n_runs}")
+    bar = progress_bar(progress, total=steps, desc=f"rollout {cfg.scenario.name} x{n_runs}", leave=False)
     for k in range(steps):
         states = info["estimate"] if rec.in_loop else info["state"]
         k_hat = rec.curvature_input(info, cfg.scenario.kappa) if curvature_feedback else None
@@ -307,9 +308,3 @@ def filter_offline(ro: Rollout, filter, filter_options: dict | None = None, *, e
     return x, var, diverged
 
 
-def _progress(total, enabled, desc):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, leave=False)
