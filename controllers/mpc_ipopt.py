@@ -22,6 +22,11 @@ import numpy as np
 __all__ = ["IpoptPlanner"]
 
 
+def _euler_step(x, b, g, u, k, h, sin, cos):
+    """One explicit Euler step of eq. 9 (the step of ``shooting_cost``), in CasADi's symbols or in floats."""
+    return x + h * sin(b), b + h * k * sin(g), g + h * (u - k * cos(g) * sin(b) / cos(b))
+
+
 def _casadi():
     try:
         import casadi
@@ -46,11 +51,8 @@ class IpoptPlanner:
         a, xs, p = ca.SX.sym("a", nm), ca.SX.sym("X", 3, m), ca.SX.sym("p", 4 + 2 * m)  # p: s0, k, r_j, r'_j
         k, prev, cost, gaps = p[3], p[0:3], 0, []
         for j in range(m):
-            x, b, g = prev[0], prev[1], prev[2]
-            u = c["u_max"] * a[j // ss]
-            step = ca.vertcat(x + h * ca.sin(b), b + h * k * ca.sin(g),
-                              g + h * (u - k * ca.cos(g) * ca.sin(b) / ca.cos(b)))
-            gaps.append(xs[:, j] - step)
+            step = _euler_step(prev[0], prev[1], prev[2], c["u_max"] * a[j // ss], k, h, ca.sin, ca.cos)
+            gaps.append(xs[:, j] - ca.vertcat(*step))
             prev = xs[:, j]
             e, d = xs[0, j] - p[4 + j], ca.sin(xs[1, j]) - p[4 + m + j]
             over = ca.fmax(ca.fabs(xs[2, j]) - c["gamma_max"], 0)
@@ -70,9 +72,7 @@ class IpoptPlanner:
         x, b, g = s0
         out = np.empty((self._m, 3))
         for j in range(self._m):
-            u = self.u_max * a[j // self.substeps]
-            x, b, g = (x + self._h * np.sin(b), b + self._h * k * np.sin(g),
-                       g + self._h * (u - k * np.cos(g) * np.sin(b) / np.cos(b)))
+            x, b, g = _euler_step(x, b, g, self.u_max * a[j // self.substeps], k, self._h, np.sin, np.cos)
             out[j] = x, b, g
         return out
 

@@ -89,13 +89,14 @@ def find_policy(path: str) -> str:
     naming the path and the shipped names. Only readers resolve names: writers take ``path`` as given."""
     if not isinstance(path, (str, os.PathLike)):
         raise ValueError(f"path must be a file path or a shipped policy's name, got path={path!r}")
-    if any(os.path.exists(p) for p in policy_paths(path)):
+    files = policy_paths(path)
+    if any(os.path.exists(p) for p in files):
         return str(path)
-    stem = policy_paths(path)[0][: -len(SUFFIXES[0])]
-    if os.path.basename(stem) == stem and stem in shipped_names():
+    stem, shipped = files[0][: -len(SUFFIXES[0])], shipped_names()
+    if os.path.basename(stem) == stem and stem in shipped:
         return os.path.join(SHIPPED_DIR, stem)
-    raise ValueError(f"no saved policy at path={str(path)!r} (none of {', '.join(policy_paths(path))} exists), "
-                     f"and it is not a shipped policy's name; shipped: {', '.join(shipped_names())}")
+    raise ValueError(f"no saved policy at path={str(path)!r} (none of {', '.join(files)} exists), "
+                     f"and it is not a shipped policy's name; shipped: {', '.join(shipped)}")
 
 
 @dataclass(frozen=True)
