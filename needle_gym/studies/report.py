@@ -18,7 +18,7 @@ import re
 import shutil
 
 from needle_gym.stack import RECORD
-from needle_gym.studies.store import atomic_write
+from needle_gym.studies.store import PROVENANCE_RE, atomic_write
 
 __all__ = ["PAGES", "FIGURES", "START", "END", "BENCH_HEAD", "write_report", "headlines", "read_tables",
            "readme_block", "bench_line"]
@@ -137,8 +137,7 @@ def _same_numbers(path: str, text: str) -> bool:
         return False
     with open(path) as f:
         old = f.read()
-    drop = re.compile(r"^(Commit \S+|needle-gym \S+ \(installed, no git commit\)), .*\d{4}-\d\d-\d\d\.$", re.M)
-    return drop.sub("", old) == drop.sub("", text)
+    return PROVENANCE_RE.sub("", old) == PROVENANCE_RE.sub("", text)
 
 
 def read_tables(text: str) -> dict[str, list[dict]]:

@@ -16,11 +16,12 @@ import io
 import json
 import math
 import os
+import re
 import warnings
 from collections.abc import Callable
 
-__all__ = ["atomic_write", "CellStore", "markdown_table", "write_csv", "remove_stale_tmp", "provenance", "git_commit",
-           "as_number"]
+__all__ = ["atomic_write", "CellStore", "markdown_table", "write_csv", "remove_stale_tmp", "provenance",
+           "PROVENANCE_RE", "git_commit", "write_run_record", "as_number"]
 
 
 def atomic_write(path: str, data: str | bytes) -> None:
@@ -160,6 +161,10 @@ def write_run_record(out_dir: str, **meta) -> dict:
     meta = dict(meta, provenance=provenance().strip())
     atomic_write(os.path.join(out_dir, "run.json"), json.dumps(meta, indent=1))
     return meta
+
+
+#: a line :func:`provenance` writes (for a page that is the same but for the run that wrote it)
+PROVENANCE_RE = re.compile(r"^(Commit \S+|needle-gym \S+ \(installed, no git commit\)), .*\d{4}-\d\d-\d\d\.$", re.M)
 
 
 def provenance() -> str:
