@@ -1,8 +1,8 @@
 """needle-gym: steering flexible bevel-tip needles under uncertainty (Lou, Zhang & Liang 2022).
 
 ``import needle_gym`` registers ``NeedleSteering-v0`` (single env and native vector env, which ``make_vec`` picks
-by default). The registration sets no ``max_episode_steps`` (so no ``TimeLimit`` wrapper): the env truncates at
-``max_time / dt`` steps itself and reports that length as ``env.spec.max_episode_steps``.
+by default) and ``NeedleTarget3D-v0`` (the 3-D task, :mod:`needle_gym.target3d`). The registrations set no
+``max_episode_steps`` (so no ``TimeLimit`` wrapper): the envs truncate themselves.
 """
 
 from gymnasium.envs.registration import register
@@ -48,4 +48,9 @@ register(
     id="NeedleSteering-v0",
     entry_point="needle_gym.envs.single:NeedleSteeringEnv",
     vector_entry_point="needle_gym.envs.vector:NeedleSteeringVectorEnv",
+)
+register(
+    id="NeedleTarget3D-v0",
+    entry_point="needle_gym.target3d.single:NeedleTarget3DEnv",
+    vector_entry_point="needle_gym.target3d.vector:NeedleTarget3DVectorEnv",
 )

@@ -10,6 +10,7 @@
     needle-gym baselines    default / tuned / bounded FL per setting on test seeds -> results/baselines/
     needle-gym tune-stack   the recommended stack's one gain set, tuned over every condition -> recommended_gains.json
     needle-gym stack        the recommended stack beside the best row of every cell -> results/stack/
+    needle-gym target3d     the 3-D task: each controller on each 3-D scenario and curvature ratio -> results/target3d/
     needle-gym demo         ``make demo``: reproduce, then closed-loop, both with their defaults
     needle-gym train        train an SB3 policy (needs the ``rl`` extra; options: ``needle-gym train --help``)
     needle-gym evaluate     evaluate a saved policy (needs the ``rl`` extra)
@@ -38,6 +39,7 @@ from needle_gym.cli.studies import (
     add_reproduce,
     add_stack,
     add_sweep_curvature,
+    add_target3d,
     add_tune,
     add_tune_stack,
     cmd_baselines,
@@ -46,6 +48,7 @@ from needle_gym.cli.studies import (
     cmd_reproduce,
     cmd_stack,
     cmd_sweep_curvature,
+    cmd_target3d,
     cmd_tune,
     cmd_tune_stack,
 )
@@ -119,6 +122,13 @@ SUBCOMMANDS = {
         "The recommended stack on every condition (1,000 test runs per cell) beside the best row of the same cell "
         "in the curvature sweep and the best tuned baseline of the baselines table, with each target met or not, "
         "into results/stack/stack.md and .csv.", add_stack, cmd_stack),
+    "target3d": (
+        "the 3-D task: every controller on every 3-D scenario and curvature ratio -> results/target3d/",
+        "The 3-D targeting study (NeedleTarget3D-v0): the straight insertion, the aim-and-spin law (obstacle-blind), "
+        "the law with the arc planner (with and without the curvature state) and the planner on the true state, on "
+        "every 3-D scenario and, on 'obstacles', curvature ratios the controllers are not told; success, obstacle "
+        "hits, targeting error, path length, estimation error, into results/target3d/target3d.md and .csv "
+        "(resumable; --ray for Ray tasks).", add_target3d, cmd_target3d),
     "demo": (
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "

@@ -19,7 +19,7 @@ from needle_gym.cli.arguments import (
 
 __all__ = ["add_report", "cmd_report", "add_reproduce", "cmd_reproduce", "add_closed_loop", "cmd_closed_loop",
            "add_sweep_curvature", "cmd_sweep_curvature", "add_tune", "cmd_tune", "add_baselines", "cmd_baselines",
-           "add_tune_stack", "cmd_tune_stack", "add_stack", "cmd_stack"]
+           "add_tune_stack", "cmd_tune_stack", "add_stack", "cmd_stack", "add_target3d", "cmd_target3d"]
 
 
 def add_reproduce(p: argparse.ArgumentParser) -> None:
@@ -220,4 +220,31 @@ def cmd_report(a: argparse.Namespace) -> int:
         print(f"{PROG} report: {err}", file=sys.stderr)
         return 2
     print("\n".join(written) if written else f"nothing to write: the pages and figures of {a.results} are up to date")
+    return 0
+
+
+def add_target3d(p: argparse.ArgumentParser) -> None:
+    from needle_gym.studies.target3d import DEFAULT_RATIOS, DEFAULT_SCENARIOS
+
+    p.add_argument("--runs", type=positive_int(2), default=1000,
+                   help="runs per cell (test seeds seed .. seed + runs - 1)")
+    p.add_argument("--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS),
+                   help=f"3-D scenarios (default {' '.join(DEFAULT_SCENARIOS)})")
+    p.add_argument("--ratios", type=ratio, nargs="*", default=list(DEFAULT_RATIOS),
+                   help="curvature ratios k'/k swept on 'obstacles' (default "
+                        f"{' '.join(f'{r:g}' for r in DEFAULT_RATIOS)})")
+    add_study_options(p, "results/target3d")
+
+
+def cmd_target3d(a: argparse.Namespace) -> int:
+    from needle_gym.studies.target3d import run_target3d_study
+
+    r, rc = run_study("target3d", a, lambda ex: run_target3d_study(
+        a.out, n_runs=a.runs, seed=a.seed, scenarios=a.scenarios, ratios=a.ratios, resume=not a.no_resume,
+        progress=show_progress(a), figures=not a.no_figures, max_time=a.max_time, executor=ex))
+    if r is None:
+        return rc
+    print()
+    print(r["markdown"])
+    print(f"3-D targeting study: {r['seconds']:.1f} s, results in {a.out}/")
     return 0

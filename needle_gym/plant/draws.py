@@ -29,7 +29,7 @@ import numpy as np
 from needle_gym.plant.ultrasound import Ultrasound
 
 __all__ = ["BLOCK", "RESET_NORMALS", "RESET_UNIFORMS", "STEP_NORMALS", "STEP_UNIFORMS", "ResetDraws", "StepDraws",
-           "ScalarDraws", "ColumnDraws", "BatchDraws", "RowDraws"]
+           "DrawLayout", "LAYOUT", "ScalarDraws", "ColumnDraws", "BatchDraws", "RowDraws"]
 
 BLOCK = 256
 _RESET_NORMAL_NAMES = ("start_x", "start_beta", "start_gamma", "drift", *Ultrasound.RESET_NORMALS)
@@ -45,6 +45,23 @@ ResetDraws = namedtuple("ResetDraws", _RESET_NORMAL_NAMES + _RESET_UNIFORM_NAMES
 #: The draws of one control period, by name (the normals, then the uniforms).
 StepDraws = namedtuple("StepDraws", _STEP_NORMAL_NAMES + _STEP_UNIFORM_NAMES)
 _new_tuple = tuple.__new__
+
+
+class DrawLayout(namedtuple("DrawLayout", "Reset Step reset_normals reset_uniforms step_normals step_uniforms")):
+    """Which draws an env takes, by name: ``Reset`` / ``Step`` the named tuples of the reset and step draws (their
+    fields the normals, then the uniforms) and the four counts. :data:`LAYOUT` is the 2-D env's; another task (the
+    3-D env of :mod:`needle_gym.target3d`) names its own with :meth:`of` and draws them with :class:`BatchDraws`."""
+
+    @classmethod
+    def of(cls, Reset, Step, reset_normals: int, step_normals: int) -> DrawLayout:
+        """The layout of the named tuples ``Reset`` and ``Step`` (module-level, so that an env pickles), whose first
+        ``reset_normals`` / ``step_normals`` fields are the normals and the rest the uniforms."""
+        return cls(Reset, Step, reset_normals, len(Reset._fields) - reset_normals, step_normals,
+                   len(Step._fields) - step_normals)
+
+
+#: The 2-D env's layout (the module docstring).
+LAYOUT = DrawLayout(ResetDraws, StepDraws, RESET_NORMALS, RESET_UNIFORMS, STEP_NORMALS, STEP_UNIFORMS)
 _NO_ENVS = np.zeros(0, dtype=np.intp)
 
 
@@ -84,6 +101,8 @@ class ColumnDraws:
     (:meth:`_due`), at which column of its own a row lies (:meth:`_row`) and how env i refills (``_refill(i)``):
     :class:`BatchDraws` holds whole blocks, :class:`~needle_gym.plant.lean_draws.LeanBatchDraws` a chunk of one."""
 
+    _Step = StepDraws  # the named tuple of one step's draws (BatchDraws: its layout's)
+
     def _due(self, pos: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
@@ -118,7 +137,7 @@ class ColumnDraws:
                 self._refill(i)
             flat = self._base[idx] + self._row(pos[idx])
             pos[idx] += 1
-        return StepDraws(*self._d.take(flat, axis=1))
+        return self._Step(*self._d.take(flat, axis=1))
 
 
 class BatchDraws(ColumnDraws):
@@ -130,10 +149,12 @@ class BatchDraws(ColumnDraws):
     put them all in the same few cache sets: three times slower when the envs keep step.
     """
 
-    def __init__(self, rngs: list[np.random.Generator]):
+    def __init__(self, rngs: list[np.random.Generator], layout: DrawLayout = LAYOUT):
         self.rngs = list(rngs)
+        self.layout = layout
+        self._Step = layout.Step
         n = len(self.rngs)
-        self._d = np.zeros((STEP_NORMALS + STEP_UNIFORMS, n * (BLOCK + 1)))
+        self._d = np.zeros((layout.step_normals + layout.step_uniforms, n * (BLOCK + 1)))
         self._pos = np.full(n, BLOCK, dtype=np.intp)
         self._base = np.arange(n, dtype=np.intp) * (BLOCK + 1)
 
@@ -146,8 +167,9 @@ class BatchDraws(ColumnDraws):
 
     def _refill(self, i: int) -> None:
         cols = slice(int(self._base[i]), int(self._base[i]) + BLOCK)
-        self._d[:STEP_NORMALS, cols] = self.rngs[i].standard_normal((BLOCK, STEP_NORMALS)).T
-        self._d[STEP_NORMALS:, cols] = self.rngs[i].random((BLOCK, STEP_UNIFORMS)).T
+        lay = self.layout
+        self._d[:lay.step_normals, cols] = self.rngs[i].standard_normal((BLOCK, lay.step_normals)).T
+        self._d[lay.step_normals:, cols] = self.rngs[i].random((BLOCK, lay.step_uniforms)).T
         self._pos[i] = 0
 
     def reseed(self, i: int, rng: np.random.Generator) -> None:
@@ -161,13 +183,14 @@ class BatchDraws(ColumnDraws):
     def episode(self, idx) -> ResetDraws:
         """Reset draws for envs ``idx``: each field an array ``(len(idx),)``."""
         idx = np.atleast_1d(idx)
-        rn = np.empty((RESET_NORMALS, idx.size))
-        ru = np.empty((RESET_UNIFORMS, idx.size))
+        lay = self.layout
+        rn = np.empty((lay.reset_normals, idx.size))
+        ru = np.empty((lay.reset_uniforms, idx.size))
         for j, i in enumerate(idx.tolist()):
-            rn[:, j] = self.rngs[i].standard_normal(RESET_NORMALS)
-            ru[:, j] = self.rngs[i].random(RESET_UNIFORMS)
+            rn[:, j] = self.rngs[i].standard_normal(lay.reset_normals)
+            ru[:, j] = self.rngs[i].random(lay.reset_uniforms)
             self._refill(i)
-        return ResetDraws(*rn, *ru)
+        return lay.Reset(*rn, *ru)
 
 class RowDraws:
     """Draws of N envs as one :class:`ScalarDraws` each: lists of float :data:`StepDraws` / :data:`ResetDraws`,
