@@ -1,8 +1,8 @@
 """Sphinx configuration of the needle-gym documentation (``make docs``: html and doctest, warnings as errors).
 
 The pages are MyST Markdown; the API reference is autodoc from the docstrings. Four things are generated at build
-time, never typed in: the environment's manual (``_generated/env_manual.md``, the class docstring of
-``NeedleSteeringEnv``, which is Markdown as Gymnasium's env docstrings are), the list of subcommands
+time, never typed in: the environments' manuals (``_generated/env_manual.md`` and ``target3d_manual.md``, the class
+docstrings of ``NeedleSteeringEnv`` and ``NeedleTarget3DEnv``, Markdown as Gymnasium's env docstrings are), the list of subcommands
 (``_generated/cli.md``, from the parser) the shipped policies' table (``_generated/policies.md``, from their
 records) and REPRODUCTION.md with its links made the site's (``_generated/reproduction.md``)."""
 
@@ -47,12 +47,10 @@ def _write(name: str, text: str) -> None:
             f.write(text)
 
 
-def _env_manual() -> str:
-    """The env class docstring as a Markdown page: its ``## Section`` headings one level down, reST roles as
+def _env_manual(cls) -> str:
+    """An env class docstring as a Markdown page: its ``## Section`` headings one level down, reST roles as
     MyST roles, ``double backticks`` as code."""
-    from needle_gym.envs.single import NeedleSteeringEnv
-
-    doc = inspect.cleandoc(NeedleSteeringEnv.__doc__)
+    doc = inspect.cleandoc(cls.__doc__)
     doc = _ROLE.sub(lambda m: f"{{py:{m.group(1)}}}`{m.group(2)}`", doc)
     doc = doc.replace("``", "`")
     doc = re.sub(r"::\n\n((?:    .*\n|\n)+)", lambda m: ":\n\n```\n" + inspect.cleandoc(m.group(1)) + "\n```\n\n",
@@ -126,7 +124,11 @@ def _reproduction() -> str:
 
 def setup(app):
     _write("reproduction.md", _reproduction())
-    _write("env_manual.md", _env_manual())
+    from needle_gym.envs.single import NeedleSteeringEnv
+    from needle_gym.target3d.single import NeedleTarget3DEnv
+
+    _write("env_manual.md", _env_manual(NeedleSteeringEnv))
+    _write("target3d_manual.md", _env_manual(NeedleTarget3DEnv))
     _write("policies.md", _policies_table())
     _write("cli.md", _cli_table())
     app.connect("autodoc-process-docstring", _docstring)

@@ -27,9 +27,11 @@ def bench_sections():
     from needle_gym.bench import mpc as mpc_bench
     from needle_gym.bench import startup as startup_bench
     from needle_gym.bench import studies as study_bench
+    from needle_gym.bench import target3d as target3d_bench
 
     yield "startup", startup_bench.run
     yield "environment", env_bench.run
+    yield "target3d", target3d_bench.run
     yield "filters", filter_bench.run
     yield "mpc", mpc_bench.run  # against IPOPT (CasADi, the mpc extra); a row says so if it is absent
     yield "studies", study_bench.run  # Ray inside a loopback-only namespace; its rows say so if skipped

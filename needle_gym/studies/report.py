@@ -20,7 +20,7 @@ import shutil
 from needle_gym.stack import RECORD
 from needle_gym.studies.store import PROVENANCE_RE, atomic_write
 
-__all__ = ["PAGES", "FIGURES", "START", "END", "BENCH_HEAD", "write_report", "headlines", "read_tables",
+__all__ = ["PAGES", "FIGURES", "DOC_FIGURES", "START", "END", "BENCH_HEAD", "write_report", "headlines", "read_tables",
            "readme_block", "bench_line"]
 
 #: page -> (title, the study's files under results/, the folder of its run.json, the command that writes them)
@@ -37,12 +37,18 @@ PAGES = {
                              "needle-gym tune-stack"),
     "sweep_summary.md": (None, ["curvature_sweep/summary.md"], None, "needle-gym sweep-curvature"),
     "benchmarks.md": ("Speed", ["bench/bench.json"], None, "needle-gym bench --json results/bench/bench.json"),
+    "target3d.md": ("The 3-D targeting study", ["target3d/target3d.md"], None, "needle-gym target3d"),
 }
 #: the README's figures (docs/figures/NAME) -> the demo's file under results/
 FIGURES = {
     "states.png": "paper/fig6_asvd-ukf_states.png",
     "tracking.png": "closed_loop/tracking_vs_depth_paper-table3.png",
     "path.png": "closed_loop/needle_path_3d.png",
+}
+#: the docs' other figures (docs/figures/NAME) -> the study's file under results/
+DOC_FIGURES = {
+    "target3d_paths.png": "target3d/target3d_paths.png",
+    "target3d_mismatch.png": "target3d/target3d_mismatch.png",
 }
 START, END = "<!-- headlines: written by needle-gym report -->", "<!-- end of headlines -->"
 
@@ -113,7 +119,7 @@ def write_report(results: str = "results", docs: str = "docs", readme: str | Non
         if text is not None and not _same_numbers(os.path.join(docs, "results", name), text):
             atomic_write(os.path.join(docs, "results", name), text)
             written.append(os.path.join(docs, "results", name))
-    for name, src in FIGURES.items():
+    for name, src in {**FIGURES, **DOC_FIGURES}.items():
         src = os.path.join(results, src)
         dst = os.path.join(docs, "figures", name)
         if os.path.exists(src) and not (os.path.exists(dst) and filecmp.cmp(src, dst, shallow=False)):

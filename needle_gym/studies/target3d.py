@@ -225,8 +225,8 @@ def _markdown(table, n_runs, seed) -> str:
     heads = ["scenario", "k'/k", "controller", "runs", "success", "obstacle hits", "left workspace",
              "targeting error mean (mm)", "p95 (mm)", "path (mm)", "tip estimation error (mm)",
              "decision (ms per env, batched)"]
-    return (provenance() + f"# 3-D targeting (`needle-gym target3d`)\n\nTest seeds {seed}..{seed + n_runs - 1}, the "
-            f"same for every row; the filter `{FILTER}` on the full pose (rows fed the estimate). Success: the tip "
+    return (provenance() + f"Test seeds {seed}..{seed + n_runs - 1}, the same for every row; the filter "
+            f"`{FILTER}` on the full pose (rows fed the estimate); written by `needle-gym target3d`. Success: the tip "
             "crosses the target's depth inside the target sphere (radius 1.5 mm); the targeting error is taken over "
             "the runs that reached the depth. `k'/k`: `model` is the scenario's own curvature model, a number a "
             "fixed ratio the controllers are not told.\n\n" + markdown_table(table, cols, heads, digits=3))

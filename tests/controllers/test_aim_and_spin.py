@@ -78,3 +78,28 @@ def test_planned_arcs_keep_their_margin():
 def test_bad_gains_are_named(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         AimAndSpin(**kwargs)
+
+
+def test_an_aligned_bevel_is_held_against_eq6_drift():
+    """With the bevel on the arc's plane (err = 0) the law's rotation rate cancels eq. 6's drift of gamma at the
+    curvature it commands: d gamma / dt = 0 (u = k_eff cos(gamma) tan(beta))."""
+    from needle_gym.controllers.arcs import bevel_angle
+    from needle_gym.plant.kinematics import full_rates
+
+    rng = np.random.default_rng(5)
+    n = 20
+    alpha, beta = rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n)
+    p = rng.normal(0, 1, (n, 3))
+    t, ea, eb = tip_frame(alpha, beta)
+    aim = p + 60 * t + rng.normal(0, 4, (n, 3))
+    law = AimAndSpin(lookahead=0.0, gain=1.0)
+    _, nrm, _, _ = arc_to(p, t, aim)
+    gamma = bevel_angle(nrm, ea, eb)
+    k_hat = 1 / 122.0
+    a = law(np.column_stack([p, alpha, beta, gamma]), aim, k_hat)
+    k_eff = (1 - a[:, 1]) * k_hat
+    assert np.all(a[:, 1] < 1)  # it curves
+    dgamma = full_rates((0, 0, 0, alpha, beta, gamma), k_eff, a[:, 0] * law.u_max)[5]
+    np.testing.assert_allclose(dgamma, 0.0, atol=1e-15)
+    k_need = arc_to(p, t, aim)[0]
+    np.testing.assert_allclose(k_eff, np.minimum(k_need, k_hat), rtol=1e-12)  # and steers the arc's curvature

@@ -109,3 +109,75 @@ def test_a_diverged_filter_is_visible():
     with pytest.warns(UserWarning, match="diverged"):
         obs, *_, info = env.step(np.array([0.0, 1.0]))
     assert info["filter_diverged"] is True and env.observation_space.contains(obs)
+
+
+def test_sb3_vec_env_follows_single_envs_and_trains():
+    from stable_baselines3 import PPO
+
+    from needle_gym.rl.vec_env import Target3DSB3VecEnv
+
+    n, seed, horizon = 2, 21, 9
+    venv = Target3DSB3VecEnv(n, scenario="obstacles", obs_mode="state", max_episode_steps=horizon)
+    venv.seed(seed)
+    obs = venv.reset()
+    singles = [NeedleTarget3DEnv(scenario="obstacles", obs_mode="state", max_episode_steps=horizon)
+               for _ in range(n)]
+    sobs = [e.reset(seed=seed + i)[0] for i, e in enumerate(singles)]
+    np.testing.assert_array_equal(obs, np.stack(sobs))
+    rng = np.random.default_rng(1)
+    ends = 0
+    for _ in range(25):
+        a = _actions(rng, n)
+        obs, r, done, infos = venv.step(a)
+        for i, e in enumerate(singles):
+            o, ri, te, tr, _ = e.step(a[i])
+            assert ri == pytest.approx(r[i], rel=1e-6) and done[i] == (te or tr)
+            if te or tr:
+                np.testing.assert_array_equal(infos[i]["terminal_observation"], o)
+                assert infos[i]["TimeLimit.truncated"] == (tr and not te)
+                o, _ = e.reset()
+                ends += 1
+            np.testing.assert_array_equal(obs[i], o)
+    assert ends >= 2 * n
+    PPO("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu").learn(32)
+
+
+def test_manual_has_gymnasium_sections_and_its_example_runs():
+    import doctest
+
+    import needle_gym.target3d.single as single
+
+    doc = single.NeedleTarget3DEnv.__doc__
+    for section in ["## Description", "## Action Space", "## Observation Space", "## Rewards", "## Starting State",
+                    "## Episode End", "## Arguments", "## Vectorized environment", "## Version History"]:
+        assert section in doc
+    result = doctest.testmod(single, verbose=False)
+    assert result.attempted >= 3 and result.failed == 0
+
+
+def test_observation_names_match_the_spaces():
+    from needle_gym.target3d.vector import observation_names
+
+    for mode, n in (("state", 17), ("estimate", 22), ("measurement", 14)):
+        env = NeedleTarget3DEnv(obs_mode=mode)
+        assert len(observation_names(mode)) == env.observation_space.shape[0] == n
+    assert len(observation_names("estimate", True)) == 24
+
+
+def test_reset_observations_hold_the_prior_and_no_frame():
+    """After a reset the estimate is the scenario's prior (the entry, heading +z, sds of start_std) and the
+    measurement mode shows no frame yet (the entry point), in every env of a batch and after an autoreset."""
+    from needle_gym.target3d.scenarios import get_scenario3d
+
+    sc = get_scenario3d("open")
+    venv = NeedleTarget3DVectorEnv(3, obs_mode="estimate", max_episode_steps=2)
+    obs, info = venv.reset(seed=0)
+    sd = np.array([sc.start_std[0], sc.start_std[1], 1e-4, *sc.start_std[2:]])
+    np.testing.assert_allclose(info["estimate_sd"], np.tile(sd, (3, 1)), rtol=1e-12)
+    np.testing.assert_array_equal(info["estimate"], 0.0)
+    m = NeedleTarget3DVectorEnv(3, obs_mode="measurement", max_episode_steps=2)
+    obs, info = m.reset(seed=0)
+    for _ in range(3):  # the third step autoresets every env
+        obs, *_, info = m.step(np.tile([0.3, 0.2], (3, 1)))
+    np.testing.assert_allclose(obs[:, :2], -info["target"][:, :2], rtol=1e-6)
+    assert np.all(obs[:, 2] == 0.0)  # no fresh frame
