@@ -59,10 +59,17 @@ class AimAndSpin:
 
     def __call__(self, pose, aim, kappa_hat) -> np.ndarray:
         pose = np.asarray(pose, dtype=np.float64)
-        alpha, beta, gamma = pose[:, 3], pose[:, 4], pose[:, 5]
-        t, e_a, e_b = tip_frame(alpha, beta)
+        t, _, _ = tip_frame(pose[:, 3], pose[:, 4])
         p = pose[:, :3] + self.lookahead * t
         k_need, n, _, _ = arc_to(p, t, np.asarray(aim, dtype=np.float64))
+        return self.steer(pose, n, k_need, kappa_hat)
+
+    def steer(self, pose, n, k_need, kappa_hat) -> np.ndarray:
+        """Actions ``(N, 2)`` that turn the bevel toward the unit normal ``n`` ``(N, 3)`` and curve with ``k_need``
+        ``(N,)`` (the two bullets of the module docstring); another planner (:mod:`needle_gym.controllers.mpc3d`)
+        hands its curvature vector here."""
+        alpha, beta, gamma = pose[:, 3], pose[:, 4], pose[:, 5]
+        _, e_a, e_b = tip_frame(alpha, beta)
         k_hat = np.broadcast_to(np.asarray(kappa_hat, dtype=np.float64), alpha.shape)
         err = _wrap(bevel_angle(n, e_a, e_b) - gamma)
         k_cmd = np.minimum(self.gain * k_need * np.maximum(np.cos(err), 0.0) ** 2, k_hat)

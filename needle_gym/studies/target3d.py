@@ -3,15 +3,18 @@
 Every cell runs ``n_runs`` episodes of :class:`~needle_gym.target3d.vector.NeedleTarget3DVectorEnv` on test seeds
 ``seed .. seed + n_runs - 1`` (run i: seed + i, the same for every row), each to its end, and records success (the
 tip crosses the target's depth inside the target sphere), obstacle hits, leaving the workspace, the targeting error
-(the crossing point's distance from the target's centre), the path length, the estimation error of the tip
-position (mean over the run's periods) and the controller's wall time per decision (the batch's call time
-over its envs: an amortised figure, a batch of one costs more). Rows (:data:`ROWS`): the straight insertion
-(no steering: how often the straight path hits), the aim-and-spin law aimed at the target (obstacle-blind: the
-naive path), the law with the arc planner (:class:`~needle_gym.controllers.aim_and_spin.ArcPlanner`, replanning
-every 1 s from the estimate), the same with the curvature state in the filter (its ``k_hat`` feeds the law and the
-planner), and the planner on the true state (an oracle). Curvature ratios: each scenario's own model (``model``),
-and on ``obstacles`` a fixed ratio ``k'/k`` (:class:`~needle_gym.plant.curvature.Scaled`) the controllers are not
-told. Results: ``target3d.md`` / ``.csv``, figures ``target3d_paths.png`` and ``target3d_mismatch.png``.
+(the crossing point's distance from the target's centre), the path length, the estimation error of the tip position
+(mean over the run's periods) and the controller's wall time per decision (the batch's call time over its envs: an
+amortised figure, a batch of one costs more). Rows (:data:`ROWS`): the straight insertion (no steering: how often
+the straight path hits), the aim-and-spin law aimed at the target (obstacle-blind: the naive path), the law with the
+arc planner (:class:`~needle_gym.controllers.aim_and_spin.ArcPlanner`, replanning every 1 s from the estimate), the
+same with the curvature state in the filter (its ``k_hat`` feeds the law and the planner), the planner on the true
+state (an oracle), and model-predictive control with the obstacles as constraints
+(:class:`~needle_gym.controllers.mpc3d.TargetMPC`, IPOPT, the curvature state's ``k_hat``; on the first 100 runs of
+each cell, :data:`ROW_RUNS`, on three scenarios, :data:`ROW_SCENARIOS`). Curvature ratios: each scenario's own model
+(``model``), and on ``obstacles`` a fixed ratio ``k'/k`` (:class:`~needle_gym.plant.curvature.Scaled`) the
+controllers are not told. Results: ``target3d.md`` / ``.csv``, figures ``target3d_paths.png`` and
+``target3d_mismatch.png``.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from needle_gym.studies.store import (
     write_run_record,
 )
 
-__all__ = ["ROWS", "Row3D", "run_target3d_study", "run_cell", "DEFAULT_SCENARIOS", "DEFAULT_RATIOS"]
+__all__ = ["ROWS", "ROW_RUNS", "Row3D", "run_target3d_study", "run_cell", "DEFAULT_SCENARIOS", "DEFAULT_RATIOS"]
 
 _SETTINGS_VERSION = 1
 DEFAULT_SCENARIOS = ("open", "obstacles", "curvature-unknown", "tissue-layers", "outliers-dropouts")
@@ -45,7 +48,8 @@ FILTER = "robust-ukf"
 
 @dataclass(frozen=True)
 class Row3D:
-    """A controller of the study: ``law`` (``"straight"`` or ``"aim"``), ``planner`` (route past obstacles),
+    """A controller of the study: ``law`` (``"straight"``, ``"aim"`` or ``"mpc"``: :class:`~needle_gym.controllers.
+    mpc3d.TargetMPC`, the obstacles as its constraints), ``planner`` (route past obstacles),
     ``obs`` (``"estimate"``: fed the filter's estimate; ``"state"``: the true pose), ``curvature_state`` (the filter
     estimates ``log k'`` and the law and planner use its ``k_hat``; else they use the nominal ``k``)."""
 
@@ -67,7 +71,12 @@ ROWS: dict[str, Row3D] = {
     "aim-and-spin + arc planner": Row3D("aim", planner=True),
     "aim-and-spin + arc planner, curvature state": Row3D("aim", planner=True, curvature_state=True),
     "oracle: planner on the true state": Row3D("aim", planner=True, obs="state"),
+    "MPC (IPOPT), obstacles as constraints, curvature state": Row3D("mpc", curvature_state=True),
 }
+#: rows run on the first runs of the cell's seeds only (their cost per decision: the bench's target3d section)
+ROW_RUNS = {"MPC (IPOPT), obstacles as constraints, curvature state": 100}
+#: rows run on some scenarios only (and in no curvature-ratio sweep)
+ROW_SCENARIOS = {"MPC (IPOPT), obstacles as constraints, curvature state": ("open", "obstacles", "curvature-unknown")}
 #: the rows of the mismatch sweep
 SWEEP_ROWS = ("aim-and-spin, obstacle-blind", "aim-and-spin + arc planner",
               "aim-and-spin + arc planner, curvature state")
@@ -96,6 +105,10 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
     k_nom = env.config.scenario.kappa
     law = AimAndSpin(u_max=env.config.u_max)
     planner = ArcPlanner() if spec.planner else None
+    if spec.law == "mpc":
+        from needle_gym.controllers.mpc3d import TargetMPC
+
+        mpc = TargetMPC(dt=env.config.dt, steer=law)
     N = n_runs
     done = np.zeros(N, dtype=bool)
     out = {k: np.zeros(N, dtype=bool) for k in ("success", "obstacle_hit", "out_of_workspace", "reached")}
@@ -114,8 +127,11 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
             k_hat = k_nom
             if spec.curvature_state:
                 k_hat = np.exp(np.clip(info["estimate"][:, 6], math.log(1e-4), math.log(0.1)))
-            aim = info["target"] if planner is None else planner(pose, info["target"], info["obstacles"], k_hat)
-            a = law(pose, aim, k_hat)
+            if spec.law == "mpc":
+                a = mpc(pose, info["target"], info["obstacles"], k_hat)
+            else:
+                aim = info["target"] if planner is None else planner(pose, info["target"], info["obstacles"], k_hat)
+                a = law(pose, aim, k_hat)
         decide += time.perf_counter() - t0
         decisions += int((~done).sum())
         prev = info["state"][:, :3]
@@ -151,7 +167,8 @@ def _cells(scenarios, ratios, rows, n_runs, seed, max_time, keep_paths):
     cells = []
     for sc in scenarios:
         for row in rows:
-            cells.append((row, sc, "model"))
+            if sc in ROW_SCENARIOS.get(row, (sc,)):
+                cells.append((row, sc, "model"))
     if "obstacles" in scenarios:
         for ratio in ratios:
             for row in rows:
@@ -159,9 +176,10 @@ def _cells(scenarios, ratios, rows, n_runs, seed, max_time, keep_paths):
                     cells.append((row, "obstacles", float(ratio)))
     out = []
     for row, sc, ratio in cells:
+        n = min(n_runs, ROW_RUNS.get(row, n_runs))
         settings = dict(study="target3d", v=_SETTINGS_VERSION, row=row, spec=repr(ROWS[row]), scenario=sc,
-                        ratio=ratio, n_runs=n_runs, seed=seed, max_time=max_time, keep_paths=keep_paths)
-        out.append(Cell(settings, Job(run_cell, (row, sc, ratio, n_runs, seed, max_time, keep_paths)), split=True))
+                        ratio=ratio, n_runs=n, seed=seed, max_time=max_time, keep_paths=keep_paths)
+        out.append(Cell(settings, Job(run_cell, (row, sc, ratio, n, seed, max_time, keep_paths)), split=True))
     return out
 
 
@@ -225,7 +243,8 @@ def _markdown(table, n_runs, seed) -> str:
     heads = ["scenario", "k'/k", "controller", "runs", "success", "obstacle hits", "left workspace",
              "targeting error mean (mm)", "p95 (mm)", "path (mm)", "tip estimation error (mm)",
              "decision (ms per env, batched)"]
-    return (provenance() + f"Test seeds {seed}..{seed + n_runs - 1}, the same for every row; the filter "
+    return (provenance() + f"Test seeds {seed}..{seed + n_runs - 1}, the same for every row (rows with fewer runs: "
+            f"the first ones, {ROW_RUNS}); the filter "
             f"`{FILTER}` on the full pose (rows fed the estimate); written by `needle-gym target3d`. Success: the tip "
             "crosses the target's depth inside the target sphere (radius 1.5 mm); the targeting error is taken over "
             "the runs that reached the depth. `k'/k`: `model` is the scenario's own curvature model, a number a "
