@@ -224,7 +224,7 @@ def cmd_report(a: argparse.Namespace) -> int:
 
 
 def add_target3d(p: argparse.ArgumentParser) -> None:
-    from needle_gym.studies.target3d import DEFAULT_RATIOS, DEFAULT_SCENARIOS
+    from needle_gym.studies.target3d import DEFAULT_RATIOS, DEFAULT_SCENARIOS, ROWS
 
     p.add_argument("--runs", type=positive_int(2), default=1000,
                    help="runs per cell (test seeds seed .. seed + runs - 1)")
@@ -233,6 +233,8 @@ def add_target3d(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ratios", type=ratio, nargs="*", default=list(DEFAULT_RATIOS),
                    help="curvature ratios k'/k swept on 'obstacles' (default "
                         f"{' '.join(f'{r:g}' for r in DEFAULT_RATIOS)})")
+    p.add_argument("--rows", nargs="+", choices=list(ROWS), default=None, metavar="ROW",
+                   help="the controllers (default all: " + "; ".join(ROWS) + ")")
     add_study_options(p, "results/target3d")
 
 
@@ -240,7 +242,7 @@ def cmd_target3d(a: argparse.Namespace) -> int:
     from needle_gym.studies.target3d import run_target3d_study
 
     r, rc = run_study("target3d", a, lambda ex: run_target3d_study(
-        a.out, n_runs=a.runs, seed=a.seed, scenarios=a.scenarios, ratios=a.ratios, resume=not a.no_resume,
+        a.out, n_runs=a.runs, seed=a.seed, scenarios=a.scenarios, ratios=a.ratios, rows=a.rows, resume=not a.no_resume,
         progress=show_progress(a), figures=not a.no_figures, max_time=a.max_time, executor=ex))
     if r is None:
         return rc

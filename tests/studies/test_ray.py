@@ -1,11 +1,12 @@
-"""The studies on a real two-node Ray cluster (issue 12), started by the test in a loopback-only network
-namespace (tests/support/ray_namespace.py; 1 CPU per node): the paper study through ``needle-gym reproduce --ray
-HEAD:PORT`` writes the same files (tables, CSV, cells, figures) as the serial API run, byte for byte, and its
-cells ran on both nodes; a closed-loop study whose cell SIGKILLs its own worker the first time completes with
-the serial run's files; a cell that always fails is retried (``max_retries``), then reported with its
-settings and error, and the cells that finished are saved whole, no tables written, no temporary file left.
+"""The studies on a real two-node Ray cluster (issue 12), started by the test in a loopback-only network namespace
+(tests/support/ray_namespace.py; 1 CPU per node): the paper study through ``needle-gym reproduce --ray HEAD:PORT``
+writes the same files (tables, CSV, cells, figures) as the serial API run, byte for byte, and its cells ran on both
+nodes, and so does ``needle-gym target3d --ray``; a closed-loop study whose cell SIGKILLs its own worker the first
+time completes with the serial run's files; a cell that always fails is retried (``max_retries``), then reported
+with its settings and error, and the cells that finished are saved whole, no tables written, no temporary file left.
 One cluster serves the three tests and the RL sweep's (the fixture ``ray_cluster``: starting Ray costs ~15 s)."""
 
+import csv
 import json
 import pathlib
 
@@ -21,6 +22,9 @@ pytestmark = [pytest.mark.ray, pytest.mark.skipif(SKIP_REASON is not None, reaso
 TESTS = pathlib.Path(__file__).resolve().parents[1] / "support"
 PAPER = ["--runs", "4", "--sweep-runs", "3", "--max-time", "1"]
 LOOP = dict(n_runs=3, max_time=1.0, scenarios=("paper-table3",), figures=False)
+T3D_ROWS = ["aim-and-spin, obstacle-blind", "aim-and-spin + arc planner, curvature state"]
+T3D = ["--runs", "3", "--scenarios", "obstacles", "open", "--ratios", "--max-time", "15", "--no-figures", "--quiet",
+       "--rows", *T3D_ROWS]
 RETRIES = 1
 
 DRIVER = """
@@ -38,6 +42,10 @@ buf = io.StringIO()
 with contextlib.redirect_stdout(buf):
     out["cli_rc"] = cli.main(["reproduce", "--ray", cfg["address"], *cfg["paper"], "--out", d + "/paper"])
 out["cli_stdout"] = buf.getvalue()
+buf = io.StringIO()
+with contextlib.redirect_stdout(buf):
+    out["t3d_rc"] = cli.main(["target3d", "--ray", cfg["address"], *cfg["t3d"], "--out", d + "/t3d"])
+out["t3d_stdout"] = buf.getvalue()
 with RayExecutor(address=cfg["address"], max_retries=cfg["retries"]) as ex:
     marker = d + "/killed.pid"
     run_closed_loop_study(d + "/killed", extra_rows={"killer": (KillOnce(marker), None, {})}, executor=ex,
@@ -61,7 +69,7 @@ json.dump(out, open(d + "/out.json", "w"), default=repr)
 
 
 def _env(d) -> dict:
-    cfg = dict(dir=str(d), address=ADDRESS, paper=PAPER, loop=LOOP, retries=RETRIES)
+    cfg = dict(dir=str(d), address=ADDRESS, paper=PAPER, loop=LOOP, retries=RETRIES, t3d=T3D)
     return {"NG_RAY_TEST": json.dumps(cfg), "PYTHONPATH": str(TESTS)}
 
 
@@ -99,6 +107,24 @@ def test_paper_study_on_two_nodes_equals_the_serial_run(cluster_run, tmp_path):
                     max_time=float(ns["--max-time"]), log=lambda *a: None)
     _assert_same_files(tmp_path, d / "paper")
     assert any(name.endswith(".png") for name in _files(tmp_path)) and len(list((tmp_path / "cells").iterdir())) == 70
+
+
+def test_target3d_study_on_two_nodes_equals_the_serial_run(cluster_run, tmp_path):
+    from needle_gym.studies.target3d import run_target3d_study
+
+    out, d, _ = cluster_run
+    assert out["t3d_rc"] == 0, out["t3d_stdout"]
+    run_target3d_study(str(tmp_path), n_runs=3, scenarios=["obstacles", "open"], ratios=[], rows=T3D_ROWS,
+                       max_time=15.0, figures=False, log=lambda *a: None)
+    # every number but the wall time per decision (a measurement, not a result of the seeds)
+    for name in sorted(p.name for p in (tmp_path / "cells").iterdir()):
+        a, b = (json.loads((root / "cells" / name).read_text()) for root in (tmp_path, d / "t3d"))
+        assert a.pop("result").pop("decision_ms") > 0 and b.pop("result").pop("decision_ms") > 0
+        assert a == b
+    rows = [list(csv.DictReader(open(root / "target3d.csv"))) for root in (tmp_path, d / "t3d")]
+    for row in rows[0] + rows[1]:
+        row.pop("decision_ms")
+    assert rows[0] == rows[1] and len(rows[0]) == 4
 
 
 def test_a_worker_killed_mid_study_leaves_a_study_with_the_serial_results(cluster_run, tmp_path):
