@@ -22,8 +22,8 @@ __all__ = ["tip_frame", "bevel_angle", "arc_to", "arc_points", "heading_cosine"]
 
 
 def tip_frame(alpha, beta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(t, e_alpha, e_beta)``, each ``(..., 3)``: the heading and the two curving directions of the module
-    docstring, for angles of any (common) shape."""
+    """The heading and the two curving directions of the module docstring, ``(t, e_alpha, e_beta)``, each of the
+    angles' shape plus a last axis of 3."""
     sa, ca, sb, cb = np.sin(alpha), np.cos(alpha), np.sin(beta), np.cos(beta)
     zero = np.zeros_like(sa)
     t = np.stack([sb, -cb * sa, cb * ca], axis=-1)

@@ -29,7 +29,9 @@ Docstrings and ``__all__`` are not mutated. Two phases:
 Own code rather than mutmut or cosmic-ray: both copy or rewrite the tree and drive the test command themselves;
 this serves the mutant from memory to a forked pytest, and picks each mutant's tests from the coverage map.
 A limit: code executed only in a subprocess (the CLI tests, Ray workers) is not seen by the map, and a subprocess
-does not import the mutant, so its mutants show as uncovered.
+does not import the mutant, so its mutants show as uncovered. A line the map has no entry for at all (inside a
+multi-line statement, e.g. a row of a constant table, for which Python reports no line event) takes the tests of
+the statement around it.
 
     python scripts/mutation.py map
     python scripts/mutation.py run filters controllers needle_gym/studies --jobs 2 [--fraction 0.3 --seed 0]
@@ -241,11 +243,13 @@ def _child(name: str, path: str, source: str, tests: list[str]) -> None:
 
 
 def tests_added_since(rev: str) -> set[str]:
-    """The test files added since git revision ``rev`` (renames are not additions)."""
+    """The test files added since git revision ``rev`` in the tree being measured: committed since, or not yet
+    committed (untracked); renames are not additions."""
     import subprocess
 
-    out = subprocess.run(["git", "diff", "--diff-filter=A", "-M", "--name-only", f"{rev}..HEAD", "--", "tests"],
-                         capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    git = functools.partial(subprocess.run, capture_output=True, text=True, cwd=ROOT, check=True)
+    out = git(["git", "diff", "--diff-filter=A", "-M", "--name-only", rev, "--", "tests"]).stdout
+    out += " " + git(["git", "ls-files", "--others", "--exclude-standard", "--", "tests"]).stdout
     return {line for line in out.split() if line.endswith(".py")}
 
 
@@ -266,6 +270,15 @@ def _tests_for(cmap, module, a, b, first: set[str] = frozenset()) -> list[str]:
             every[module] = set().union(*by_line.values()) - {IMPORT_TIME}
         tests.update(fastest(every[module] - tests)[:IMPORT_TIME_TESTS])
     return fastest(tests)
+
+
+def _statement(tree, line: int) -> tuple[int, int]:
+    """The first and last line of the innermost statement that spans ``line``. Python reports no line event for
+    some lines inside a multi-line statement (the rows of a constant table, folded into one constant): a mutant
+    there is run by the tests of that statement."""
+    spans = [(n.lineno, n.end_lineno or n.lineno) for n in ast.walk(tree)
+             if isinstance(n, ast.stmt) and n.lineno <= line <= (n.end_lineno or n.lineno)]
+    return min(spans, key=lambda s: s[1] - s[0], default=(line, line))
 
 
 def _mutants(module: str, fraction: float, seed: int):
@@ -316,6 +329,9 @@ def run(paths, cmap_file: str, out_dir: str, jobs: int, fraction: float, seed: i
     while queue or running:
         while queue and len(running) < jobs:
             log_file, rec, a, b, key, tree = queue.pop(0)
+            by_line = cmap["lines"].get(rec["module"], {})
+            if not any(str(n) in by_line for n in range(a, b + 1)):  # lines the map never saw (see _statement)
+                a, b = _statement(tree, a)
             tests = _tests_for(cmap, rec["module"], a, b, first)[:max_tests]
             if not tests:
                 _append(log_file, dict(rec, status="uncovered", seconds=0.0, tests=0))

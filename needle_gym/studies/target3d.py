@@ -48,10 +48,11 @@ FILTER = "robust-ukf"
 
 @dataclass(frozen=True)
 class Row3D:
-    """A controller of the study: ``law`` (``"straight"``, ``"aim"`` or ``"mpc"``: :class:`~needle_gym.controllers.
-    mpc3d.TargetMPC`, the obstacles as its constraints), ``planner`` (route past obstacles),
-    ``obs`` (``"estimate"``: fed the filter's estimate; ``"state"``: the true pose), ``curvature_state`` (the filter
-    estimates ``log k'`` and the law and planner use its ``k_hat``; else they use the nominal ``k``)."""
+    """A controller of the study: ``law`` (``"straight"``, ``"aim"`` or ``"mpc"``, the
+    :class:`~needle_gym.controllers.mpc3d.TargetMPC` with the obstacles as its constraints), ``planner`` (route
+    past obstacles), ``obs`` (``"estimate"``: fed the filter's estimate; ``"state"``: the true pose),
+    ``curvature_state`` (the filter estimates ``log k'`` and the law and planner use its ``k_hat``; else they
+    use the nominal ``k``)."""
 
     law: str
     planner: bool = False

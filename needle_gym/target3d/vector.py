@@ -64,8 +64,8 @@ def _bounds(names) -> tuple[np.ndarray, np.ndarray]:
 
 
 class NeedleTarget3DVectorEnv(VectorEnv):
-    """``num_envs`` 3-D needle envs stepped as one batch (arguments: :class:`~needle_gym.target3d.single.
-    NeedleTarget3DEnv`, plus ``num_envs``)."""
+    """``num_envs`` 3-D needle envs stepped as one batch (the arguments of
+    :class:`~needle_gym.target3d.single.NeedleTarget3DEnv`, plus ``num_envs``)."""
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 

@@ -115,3 +115,26 @@ def test_evaluate_controller_figures_equal_on_32_test_seeds():
     a = evaluate_controller(PolicyController.load(stem), **kw)
     b = evaluate_controller(PolicyController.load(stem, trusted=True), **kw)
     assert {k: v for k, v in a.items() if k != "wall_s"} == {k: v for k, v in b.items() if k != "wall_s"}
+
+
+def test_a_pickled_policy_of_an_sb3_contrib_algorithm_loads_through_sb3_contrib(tmp_path):
+    """An algorithm stable-baselines3 itself does not have (TRPO, of sb3-contrib) is looked up there."""
+    contrib = pytest.importorskip("sb3_contrib")
+    import gymnasium as gym
+
+    stem = _copy(SHIPPED[0], tmp_path)
+    meta = json.load(open(stem + ".json"))
+    del meta["network"]
+    meta["algo"] = "TRPO"
+    json.dump(meta, open(stem + ".json", "w"))
+    env = gym.make("NeedleSteering-v0", obs_mode=meta["env_kwargs"]["obs_mode"], max_time=1.0)
+    assert env.observation_space.shape == (len(meta["obs_names"]),)
+    model = contrib.TRPO("MlpPolicy", env, seed=0, n_steps=64, batch_size=64, device="cpu")
+    model.save(stem + ".zip")
+    ctrl = PolicyController.load(stem, trusted=True)
+    assert type(ctrl.model) is contrib.TRPO
+    obs = np.zeros((1, ctrl.obs_dim), dtype=np.float32)
+    x = (obs - ctrl.obs_mean) / ctrl.obs_sd  # the record's normalisation, by hand
+    clip = meta["normalize"]["clip_obs"]
+    want = model.predict(np.clip(x, -clip, clip).astype(np.float32), deterministic=True)[0].ravel()[0]
+    assert ctrl.act(obs)[0] == pytest.approx(float(np.clip(want, -1, 1)), rel=1e-5, abs=1e-7)

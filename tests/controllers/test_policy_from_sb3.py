@@ -75,3 +75,47 @@ def test_load_without_the_json_names_it_and_points_to_from_sb3(model_and_stats, 
     with pytest.raises(ValueError) as e:
         PolicyController.load(str(tmp_path / "zoo_model.zip"))
     assert str(tmp_path / "zoo_model.json") in str(e.value) and "PolicyController.from_sb3" in str(e.value)
+
+
+def test_by_default_the_model_decides_every_control_period(model_and_stats):
+    """Without ``action_repeat`` (SB3's own default: one action per env step) each call is a decision."""
+    model, _ = model_and_stats
+    ctrl = PolicyController.from_sb3(model, obs_mode="state", u_max=0.3)
+    env = gym.make("NeedleSteering-v0", **KW)
+    obs, info = env.reset(seed=5)
+    ctrl.reset(1)
+    for _ in range(3):
+        u = ctrl(info["state"][None], np.array([info["t"]]))
+        a = float(np.clip(model.predict(obs.astype(np.float32)[None], deterministic=True)[0], -1, 1).ravel()[0])
+        assert u[0] == pytest.approx(0.3 * a, rel=1e-5, abs=1e-7)
+        obs, _, _, _, info = env.step(np.array([u[0] / 0.3], dtype=np.float32))
+
+
+def test_a_model_without_torch_weights_has_no_digest_and_its_repr_says_none():
+    class Gain:
+        """A duck-typed model: a fixed linear law, no ``policy.state_dict``."""
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (6,), dtype=np.float32)
+
+        def predict(self, obs, deterministic=True):
+            return np.clip(-0.5 * obs[:, :1], -1, 1), None
+
+    meta = dict(algo="PPO", env_kwargs=dict(obs_mode="state", u_max=0.3))
+    ctrl = PolicyController(Gain(), meta)
+    assert ctrl.weights_digest() is None and ctrl.weights_digest() is None  # computed once, then kept
+    assert "weights=" not in repr(ctrl)
+    u = ctrl(np.array([[-2.0, 0.0, 0.0]]), np.array([0.0]))
+    assert u[0] == pytest.approx(0.3 * 1.0)  # -0.5 x (-2 mm), at the bound
+
+
+def test_a_model_whose_policy_is_not_a_named_policy_is_refused_by_the_data_format(model_and_stats, tmp_path):
+    from needle_gym.controllers.policy_data import save_network
+
+    model, _ = model_and_stats
+    named = type(model.policy)
+    model.policy.__class__ = type("Custom", (named,), {})  # a user's subclass: the data format cannot rebuild it
+    try:
+        with pytest.raises(ValueError, match="policy Custom is not one of PPO's named policies"):
+            save_network(str(tmp_path / "p"), model)
+    finally:
+        model.policy.__class__ = named
+    assert save_network(str(tmp_path / "p"), model)["policy"] == "MlpPolicy"
