@@ -39,7 +39,7 @@ def heading_cosine(alpha, beta):
 
 def bevel_angle(n, e_alpha, e_beta):
     """The bevel angle ``gamma`` whose curving direction ``n(gamma)`` is the unit vector ``n`` ``(..., 3)`` (in the
-    plane of ``e_alpha, e_beta``): ``atan2(n . e_beta, n . e_alpha)``."""
+    plane of ``e_alpha, e_beta``): ``atan2(dot(n, e_beta), dot(n, e_alpha))``."""
     return np.arctan2(np.sum(n * e_beta, axis=-1), np.sum(n * e_alpha, axis=-1))
 
 

@@ -224,7 +224,7 @@ def cmd_report(a: argparse.Namespace) -> int:
 
 
 def add_target3d(p: argparse.ArgumentParser) -> None:
-    from needle_gym.studies.target3d import DEFAULT_RATIOS, DEFAULT_SCENARIOS, ROWS
+    from needle_gym.studies.target3d import DEFAULT_RATIOS, DEFAULT_SCENARIOS, DEFAULT_SEED, ROWS
 
     p.add_argument("--runs", type=positive_int(2), default=1000,
                    help="runs per cell (test seeds seed .. seed + runs - 1)")
@@ -236,6 +236,7 @@ def add_target3d(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rows", nargs="+", choices=list(ROWS), default=None, metavar="ROW",
                    help="the controllers (default all: " + "; ".join(ROWS) + ")")
     add_study_options(p, "results/target3d")
+    p.set_defaults(seed=DEFAULT_SEED)  # seeds 0-1999 ran while the controllers were written (the study's module)
 
 
 def cmd_target3d(a: argparse.Namespace) -> int:

@@ -37,13 +37,17 @@ from needle_gym.studies.store import (
     write_run_record,
 )
 
-__all__ = ["ROWS", "ROW_RUNS", "Row3D", "run_target3d_study", "run_cell", "DEFAULT_SCENARIOS", "DEFAULT_RATIOS"]
+__all__ = ["ROWS", "ROW_RUNS", "DEFAULT_SEED", "Row3D", "run_target3d_study", "run_cell", "DEFAULT_SCENARIOS",
+           "DEFAULT_RATIOS"]
 
 _SETTINGS_VERSION = 1
 DEFAULT_SCENARIOS = ("open", "obstacles", "curvature-unknown", "tissue-layers", "outliers-dropouts")
 #: the curvature ratios k'/k of the mismatch sweep (on ``obstacles``)
 DEFAULT_RATIOS = (0.5, 0.75, 1.5, 2.0)
 FILTER = "robust-ukf"
+#: the first test seed of the table: seeds 0-1999 (test seeds) ran while the controllers were written and debugged,
+#: so the table runs on 2000-2999, which nothing else touched
+DEFAULT_SEED = 2000
 
 
 @dataclass(frozen=True)
@@ -184,7 +188,7 @@ def _cells(scenarios, ratios, rows, n_runs, seed, max_time, keep_paths):
     return out
 
 
-def run_target3d_study(out_dir: str = "results/target3d", *, n_runs: int = 1000, seed: int = 0,
+def run_target3d_study(out_dir: str = "results/target3d", *, n_runs: int = 1000, seed: int = DEFAULT_SEED,
                        scenarios=DEFAULT_SCENARIOS, ratios=DEFAULT_RATIOS, rows=None, resume: bool = True,
                        progress: bool = False, figures: bool = True, max_time: float | None = None,
                        executor: Executor | None = None, ray_address: str | None = None, log=print) -> dict:

@@ -18,7 +18,7 @@ def test_study_writes_every_column_and_resumes(tmp_path):
     for col in ("controller", "scenario", "curvature_ratio", "runs", "success_rate", "obstacle_hits",
                 "targeting_error_mean_mm", "targeting_error_p95_mm", "path_length_mm", "estimation_error_mm"):
         assert col in table[0]
-    assert "Test seeds 0..2" in (tmp_path / "target3d.md").read_text()
+    assert "Test seeds 2000..2002" in (tmp_path / "target3d.md").read_text()  # DEFAULT_SEED
     again = run_target3d_study(str(tmp_path), n_runs=3, scenarios=["obstacles"], ratios=(2.0,), rows=rows,
                                max_time=20.0, figures=False, log=lambda *_: None)
     assert again["cells_reused"] == 2 and again["rows"] == r["rows"]
@@ -36,5 +36,7 @@ def test_cell_counts_what_the_episodes_did():
 def test_study_refuses_seeds_outside_the_test_range(tmp_path):
     with pytest.raises(ValueError, match="test seeds"):
         run_target3d_study(str(tmp_path), n_runs=10, seed=4995)
+    with pytest.raises(ValueError, match="test seeds"):
+        run_target3d_study(str(tmp_path), n_runs=2, seed=5000)  # a validation seed
     with pytest.raises(ValueError, match="rows must be among"):
         run_target3d_study(str(tmp_path), n_runs=2, rows=["mpc"])
