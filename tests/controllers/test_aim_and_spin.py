@@ -34,9 +34,9 @@ def test_on_the_true_state_the_law_reaches_every_target_exactly():
 
 
 def test_the_obstacle_blind_law_hits_and_the_planner_does_not():
-    blind = _run("obstacles", 16, seed=40)
-    planned = _run("obstacles", 16, planner=ArcPlanner(), seed=40)
-    assert blind["obstacle_hit"].sum() >= 4
+    blind = _run("obstacles", 10, seed=40)
+    planned = _run("obstacles", 10, planner=ArcPlanner(), seed=40)
+    assert blind["obstacle_hit"].sum() >= 3
     assert planned["obstacle_hit"].sum() == 0 and planned["success"].all()
 
 

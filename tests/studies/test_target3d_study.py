@@ -10,7 +10,7 @@ from needle_gym.studies.target3d import run_cell, run_target3d_study
 def test_study_writes_every_column_and_resumes(tmp_path):
     rows = ["straight (no steering)", "oracle: planner on the true state"]
     r = run_target3d_study(str(tmp_path), n_runs=3, scenarios=["obstacles"], ratios=(2.0,), rows=rows,
-                           max_time=20.0, figures=False, log=lambda *_: None)
+                           max_time=8.0, figures=False, log=lambda *_: None)
     with open(tmp_path / "target3d.csv") as f:
         table = list(csv.DictReader(f))
     # 2 rows on the scenario's own model; the ratio sweep only for the swept rows (none of these)
@@ -20,7 +20,7 @@ def test_study_writes_every_column_and_resumes(tmp_path):
         assert col in table[0]
     assert "Test seeds 2000..2002" in (tmp_path / "target3d.md").read_text()  # DEFAULT_SEED
     again = run_target3d_study(str(tmp_path), n_runs=3, scenarios=["obstacles"], ratios=(2.0,), rows=rows,
-                               max_time=20.0, figures=False, log=lambda *_: None)
+                               max_time=8.0, figures=False, log=lambda *_: None)
     assert again["cells_reused"] == 2 and again["rows"] == r["rows"]
 
 
