@@ -39,7 +39,7 @@ def _actions(rng, n):
     return np.stack([rng.uniform(-1, 1, n), rng.uniform(0, 1, n)], axis=1).astype(np.float32)
 
 
-@pytest.mark.parametrize("obs_mode", ["state", "estimate"])
+@pytest.mark.parametrize("obs_mode", MODES)
 def test_vector_env_equals_single_envs_across_autoresets(obs_mode):
     n, seed, steps, horizon = 3, 11, 70, 25
     kw = dict(scenario="outliers-dropouts", obs_mode=obs_mode, max_episode_steps=horizon)
