@@ -32,7 +32,7 @@ import numpy as np
 
 from needle_gym.controllers.aim_and_spin import AimAndSpin
 from needle_gym.controllers.arcs import tip_frame
-from needle_gym.controllers.mpc_ipopt import _casadi
+from needle_gym.controllers.mpc_ipopt import import_casadi
 
 __all__ = ["TargetMPC"]
 
@@ -90,7 +90,7 @@ class TargetMPC:
         self.last_solve: dict = {}
 
     def _build(self) -> None:
-        ca = _casadi()
+        ca = import_casadi()
         N, ss, K = self.n_moves, self.substeps, self.max_obstacles
         M = N * ss
         S = ca.SX.sym("S")

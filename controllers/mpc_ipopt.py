@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["IpoptPlanner"]
+__all__ = ["IpoptPlanner", "import_casadi"]
 
 
 def _euler_step(x, b, g, u, k, h, sin, cos):
@@ -27,7 +27,8 @@ def _euler_step(x, b, g, u, k, h, sin, cos):
     return x + h * sin(b), b + h * k * sin(g), g + h * (u - k * cos(g) * sin(b) / cos(b))
 
 
-def _casadi():
+def import_casadi():
+    """The casadi module, or an ``ImportError`` naming the ``mpc`` extra."""
     try:
         import casadi
     except ImportError as err:  # pragma: no cover - the mpc extra is installed by make venv
@@ -43,7 +44,7 @@ class IpoptPlanner:
     ``tol``: IPOPT's convergence tolerance; ``max_iter``: its iteration cap."""
 
     def __init__(self, n_moves: int, cost_kwargs: dict, *, tol: float = 1e-10, max_iter: int = 500):
-        ca = _casadi()
+        ca = import_casadi()
         c = dict(cost_kwargs)
         nm, ss = int(n_moves), int(c["substeps"])
         m, h = nm * ss, c["period"] / ss

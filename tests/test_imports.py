@@ -7,7 +7,7 @@ Layers, lowest first; a module imports only its own subpackage and those its lay
   of needles, the controllers nothing of filters);
 * ``needle_gym.plant``: the controllers' needle coordinates and bounds (their one home);
 * ``needle_gym.estimation``: the plant, the filters, the controllers;
-* ``needle_gym.envs``: the plant and the estimation;
+* ``needle_gym.envs``: the plant and the estimation; ``needle_gym.target3d`` (the 3-D task): also the envs;
 * ``needle_gym.stack`` (the recommended stack) and ``needle_gym.seeds``: what they compose;
 * ``needle_gym.studies``: everything below; ``needle_gym.rl``: also the studies; ``needle_gym.bench``: also rl;
   ``needle_gym.cli``: all.
@@ -29,8 +29,10 @@ BASE = {"needle_gym.filters", "needle_gym.controllers"}
 PLANT = BASE | {"needle_gym.plant"}
 ESTIMATION = PLANT | {"needle_gym.estimation"}
 ENVS = ESTIMATION | {"needle_gym.envs"}
+#: the 3-D task: the envs' layer (it reuses the plant's models, the filters, the 2-D env's input checks)
+TASKS = ENVS | {"needle_gym.target3d"}
 #: ``import needle_gym`` (the root: the registration and ``__version__``, no import of its own): from the studies up
-STUDIES = ENVS | {"needle_gym", "needle_gym.seeds", "needle_gym.stack", "needle_gym.studies"}
+STUDIES = TASKS | {"needle_gym", "needle_gym.seeds", "needle_gym.stack", "needle_gym.studies"}
 #: subpackage (or top-level module) -> the subpackages its modules may import besides their own
 ALLOWED = {
     "needle_gym.filters": set(),
@@ -38,6 +40,7 @@ ALLOWED = {
     "needle_gym.plant": {"needle_gym.controllers"},
     "needle_gym.estimation": PLANT,
     "needle_gym.envs": ESTIMATION,
+    "needle_gym.target3d": ENVS,
     "needle_gym.seeds": set(),
     "needle_gym.stack": ENVS,
     "needle_gym.studies": STUDIES,

@@ -49,5 +49,5 @@ def test_the_pictures_are_the_demo_files_report_copies():
 
 def test_the_command_table_lists_every_subcommand():
     table = README.split("## Command line")[1].split("\n## ")[0]
-    listed = set(re.findall(r"`needle-gym ([a-z-]+)", table)) | set(re.findall(r", `([a-z-]+)`", table))
+    listed = set(re.findall(r"`needle-gym ([a-z0-9-]+)", table)) | set(re.findall(r", `([a-z0-9-]+)`", table))
     assert set(SUBCOMMANDS) | set(PASSTHROUGH) <= listed, set(SUBCOMMANDS) | set(PASSTHROUGH) - listed

@@ -10,10 +10,11 @@ import numpy as np
 from needle_gym.studies.store import atomic_write
 
 __all__ = ["estimate_figure", "error_figure", "states_figure", "tracking_vs_depth_figure", "path_3d_figure",
-           "consistency_figure"]
+           "consistency_figure", "pyplot", "save_png"]
 
 
-def _plt():
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -22,10 +23,11 @@ def _plt():
     return plt
 
 
-def _save(fig, path: str) -> str:
+def save_png(fig, path: str) -> str:
+    """``fig`` as a PNG at ``path`` (written atomically), then closed; returns ``path``."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    _plt().close(fig)
+    pyplot().close(fig)
     atomic_write(path, buf.getvalue())
     return path
 
@@ -33,7 +35,7 @@ def _save(fig, path: str) -> str:
 def estimate_figure(path, t, curves: dict, title: str, run: int = 0) -> str:
     """``curves = {name: (estimate, truth)}`` of x, each ``(runs, steps)``. Left: one run's true x (solid) and
     estimates (dashed); right: each estimate's RMS error over runs against time."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
     ax = axes[0]
     for i, (name, (est, truth)) in enumerate(curves.items()):
@@ -46,12 +48,12 @@ def estimate_figure(path, t, curves: dict, title: str, run: int = 0) -> str:
         ax.plot(t, np.sqrt(np.mean((est - truth) ** 2, axis=0)), lw=1.0, label=name)
     ax.set(xlabel="t (s)", ylabel="RMS error of x over runs (mm)", yscale="log", title="all runs")
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def states_figure(path, t, truth3, est3, title: str, run: int = 0) -> str:
     """The three states of one run: truth and estimate (the paper's Figs. 4-6)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
     labels = ["x (mm)", "beta (deg)", "gamma (deg)"]
     scale = [1.0, 180 / np.pi, 180 / np.pi]
@@ -61,12 +63,12 @@ def states_figure(path, t, truth3, est3, title: str, run: int = 0) -> str:
         ax.set(xlabel="t (s)", ylabel=labels[i])
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def error_figure(path, t, errors: dict, title: str, run: int = 0) -> str:
     """Estimation error of x against time for several filters (the paper's Fig. 7): one run and mean |e|."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
     for name, e in errors.items():
         axes[0].plot(t, e[run], lw=0.9, label=name)
@@ -74,24 +76,24 @@ def error_figure(path, t, errors: dict, title: str, run: int = 0) -> str:
     axes[0].set(xlabel="t (s)", ylabel="x_hat - x (mm)", title=f"{title}: run {run}")
     axes[1].set(xlabel="t (s)", ylabel="mean |error| (mm)", yscale="log", title="mean over all runs")
     axes[0].legend(fontsize=8)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def tracking_vs_depth_figure(path, depth_grid, curves: dict, title: str) -> str:
     """RMS tracking error over runs against insertion depth, one line per row of the closed-loop study."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(9, 4))
     colors = plt.get_cmap("tab20").colors  # one colour per row (up to 20), the legend beside the axes
     for i, (name, e) in enumerate(curves.items()):
         ax.plot(depth_grid, e, lw=1.1, label=name, color=colors[(2 * i) % 20 + (2 * i) // 20 % 2])
     ax.set(xlabel="insertion depth z (mm)", ylabel="RMS of x - x_ref over runs (mm)", yscale="log", title=title)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def path_3d_figure(path, paths: dict, title: str) -> str:
     """3-D needle paths ``{name: (x, y, z)}`` (mm), insertion depth z along the first axis."""
-    plt = _plt()
+    plt = pyplot()
     fig = plt.figure(figsize=(7, 5))
     ax = fig.add_subplot(projection="3d")
     for name, (x, y, z) in paths.items():
@@ -99,7 +101,7 @@ def path_3d_figure(path, paths: dict, title: str) -> str:
     ax.set(xlabel="depth z (mm)", ylabel="y (mm)", zlabel="x (mm)", title=title)
     ax.legend(fontsize=8)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def consistency_figure(path, t, nees: dict, title: str) -> str:
@@ -108,7 +110,7 @@ def consistency_figure(path, t, nees: dict, title: str) -> str:
     value n (dotted)."""
     from needle_gym.studies.consistency import BURN_IN, chi2_band, run_average
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     bands = {}
     for name, (values, dof) in nees.items():
@@ -123,4 +125,4 @@ def consistency_figure(path, t, nees: dict, title: str) -> str:
     ax.set(xlabel="t (s)", ylabel="N-run average NEES", yscale="log",
            title=title + " (shaded: 95 % band; dashed: burn-in)")
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_png(fig, path)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from needle_gym.seeds import TEST_SEEDS
-from needle_gym.studies.executor import Cell, Executor, Job, resolve_executor, run_cells
+from needle_gym.studies.executor import Cell, CellsFailed, Executor, Job, JobFailed, resolve_executor, run_cells
 from needle_gym.studies.store import (
     CellStore,
     atomic_write,
@@ -37,8 +37,8 @@ from needle_gym.studies.store import (
     write_run_record,
 )
 
-__all__ = ["ROWS", "ROW_RUNS", "DEFAULT_SEED", "Row3D", "run_target3d_study", "run_cell", "DEFAULT_SCENARIOS",
-           "DEFAULT_RATIOS"]
+__all__ = ["ROWS", "ROW_RUNS", "DEFAULT_SEED", "Row3D", "run_target3d_study", "run_cell", "controller_of",
+           "DEFAULT_SCENARIOS", "DEFAULT_RATIOS"]
 
 _SETTINGS_VERSION = 1
 DEFAULT_SCENARIOS = ("open", "obstacles", "curvature-unknown", "tissue-layers", "outliers-dropouts")
@@ -95,10 +95,37 @@ def _scenario(name: str, ratio):
     return sc if ratio == "model" else sc.with_(curvature=Scaled(float(ratio)))
 
 
+def controller_of(spec: Row3D, env):
+    """``act(info) -> actions (N, 2)``: the row's controller on the env's info (the estimate or the true pose, and
+    the curvature it is told: the nominal or the curvature state's ``k_hat``)."""
+    from needle_gym.controllers.aim_and_spin import AimAndSpin, ArcPlanner
+
+    k_nom = env.config.scenario.kappa
+    law = AimAndSpin(u_max=env.config.u_max)
+    planner = ArcPlanner() if spec.planner else None
+    if spec.law == "mpc":
+        from needle_gym.controllers.mpc3d import TargetMPC
+
+        mpc = TargetMPC(dt=env.config.dt, steer=law)
+
+    def act(info):
+        if spec.law == "straight":
+            return np.tile([0.0, 1.0], (env.num_envs, 1))
+        pose = info["state"] if spec.obs == "state" else info["estimate"][:, :6]
+        k_hat = k_nom
+        if spec.curvature_state:
+            k_hat = np.exp(np.clip(info["estimate"][:, 6], math.log(1e-4), math.log(0.1)))
+        if spec.law == "mpc":
+            return mpc(pose, info["target"], info["obstacles"], k_hat)
+        aim = info["target"] if planner is None else planner(pose, info["target"], info["obstacles"], k_hat)
+        return law(pose, aim, k_hat)
+
+    return act
+
+
 def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=None, keep_paths: int = 0):
     """``(metrics, paths)`` of one cell (module docstring); ``paths``: the first ``keep_paths`` runs' tip paths
     ``(steps, 3)`` with their target and obstacles, for the figures."""
-    from needle_gym.controllers.aim_and_spin import AimAndSpin, ArcPlanner
     from needle_gym.target3d.vector import NeedleTarget3DVectorEnv
 
     spec = ROWS[row]
@@ -107,13 +134,7 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
         kw["max_time"] = max_time
     env = NeedleTarget3DVectorEnv(n_runs, scenario=_scenario(scenario, ratio), **kw)
     _, info = env.reset(seed=seed)
-    k_nom = env.config.scenario.kappa
-    law = AimAndSpin(u_max=env.config.u_max)
-    planner = ArcPlanner() if spec.planner else None
-    if spec.law == "mpc":
-        from needle_gym.controllers.mpc3d import TargetMPC
-
-        mpc = TargetMPC(dt=env.config.dt, steer=law)
+    act = controller_of(spec, env)
     N = n_runs
     done = np.zeros(N, dtype=bool)
     out = {k: np.zeros(N, dtype=bool) for k in ("success", "obstacle_hit", "out_of_workspace", "reached")}
@@ -125,18 +146,7 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
     decisions = 0
     while not done.all():
         t0 = time.perf_counter()
-        if spec.law == "straight":
-            a = np.tile([0.0, 1.0], (N, 1))
-        else:
-            pose = info["state"] if spec.obs == "state" else info["estimate"][:, :6]
-            k_hat = k_nom
-            if spec.curvature_state:
-                k_hat = np.exp(np.clip(info["estimate"][:, 6], math.log(1e-4), math.log(0.1)))
-            if spec.law == "mpc":
-                a = mpc(pose, info["target"], info["obstacles"], k_hat)
-            else:
-                aim = info["target"] if planner is None else planner(pose, info["target"], info["obstacles"], k_hat)
-                a = law(pose, aim, k_hat)
+        a = act(info)
         decide += time.perf_counter() - t0
         decisions += int((~done).sum())
         prev = info["state"][:, :3]
@@ -209,8 +219,13 @@ def run_target3d_study(out_dir: str = "results/target3d", *, n_runs: int = 1000,
     try:
         results, aux = run_cells(store, cells, ex, progress=progress)
         if figures:
+            # a cell read from the store has no paths: its first runs again, alone (env i of a batch is the env
+            # seeded seed + i whatever the batch's size)
             missing = [i for i, d in enumerate(aux) if d is None and _wants_figure(cells[i].settings)]
-            for i, d in zip(missing, ex.run([cells[i].job for i in missing])):
+            jobs = [Job(run_cell, (*cells[i].job.args[:3], keep, *cells[i].job.args[4:])) for i in missing]
+            for i, d in zip(missing, ex.run(jobs)):
+                if isinstance(d, JobFailed):
+                    raise CellsFailed([(dict(cells[i].settings, figure_data=True), d.error)])
                 aux[i] = d[1]
     finally:
         if owned:

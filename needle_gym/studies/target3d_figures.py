@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from needle_gym.studies.figures import _plt, _save
+from needle_gym.studies.figures import pyplot, save_png
 
 __all__ = ["paths_figure", "mismatch_figure"]
 
@@ -18,7 +18,7 @@ def _sphere(ax, c, r, color):
 def paths_figure(path: str, rows: dict) -> str:
     """One 3-D panel per row (``{name: [{"path", "target", "obstacles", "success"}, ...]}``): the runs' tip paths
     (green: success, red: not), their targets and obstacles (run 0's drawn)."""
-    plt = _plt()
+    plt = pyplot()
     fig = plt.figure(figsize=(4.2 * max(len(rows), 1), 4.4))
     for j, (name, runs) in enumerate(rows.items()):
         ax = fig.add_subplot(1, max(len(rows), 1), j + 1, projection="3d")
@@ -32,13 +32,13 @@ def paths_figure(path: str, rows: dict) -> str:
                 _sphere(ax, run["target"], 1.5, "b")
         ax.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="depth z (mm)", title=name)
         ax.title.set_fontsize(8)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def mismatch_figure(path: str, table: list[dict]) -> str:
     """Success rate against the curvature ratio k'/k on ``obstacles``, one line per swept controller (the ratio-1
     point is the scenario's own +/-5 % model)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.6))
     by_row: dict = {}
     for r in table:
@@ -53,4 +53,4 @@ def mismatch_figure(path: str, table: list[dict]) -> str:
     ax.set(xscale="log", xlabel="curvature ratio k'/k (log)", ylabel="success rate", ylim=(0, 1.02),
            title="obstacles: success against curvature mismatch")
     ax.legend(fontsize=7)
-    return _save(fig, path)
+    return save_png(fig, path)

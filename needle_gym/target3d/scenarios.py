@@ -12,10 +12,11 @@ sphere of radius ``target_radius`` = 1.5 mm whose centre lies at depth ``U(targe
 in a disc of radius ``target_lateral`` times the nominal reach at that depth (``R - sqrt(R^2 - z^2)``, the
 lateral offset of a full-curvature arc, ``R = 1/kappa``), at most ``target_lateral_max`` mm. Obstacles are spheres:
 the first sits on the chord from the entry to the target at a uniform fraction ``obstacle_depth`` of the target's
-depth, its centre off the chord by at most ``obstacle_offset`` of its radius (so the straight path always hits it),
+depth, its centre off the chord by at most ``obstacle_offset`` of its radius (so the chord, the straight line to the
+target, always hits it),
 radius ``U(obstacle_radius)``; a second, if ``obstacles == 2``, sits beside the first on a random side, touching it
-(a wall the path must go round). What share of episodes the straight and the naive (obstacle-blind) paths hit is
-measured by the study (``needle-gym target3d``), not set here.
+(a wall the path must go round). What share of episodes the straight insertion (along +z) and the naive
+(obstacle-blind) path hit is measured by the study (``needle-gym target3d``), not set here.
 """
 
 from __future__ import annotations

@@ -27,6 +27,8 @@ OPTIONS = {
     "baselines": ["--runs", "--settings", "--out", "--no-resume", "--no-policies", "--only-policies"],
     "tune-stack": ["--runs", "--refine-runs", "--u-max", "--workers"],
     "stack": ["--runs", "--sweep-dir", "--baselines-dir", "--seed", "--out", "--no-resume", "--max-time", "--ray"],
+    "target3d": ["--runs", "--scenarios", "--ratios", "--rows", "--seed", "--out", "--no-resume", "--no-figures",
+                 "--progress", "--quiet", "--max-time", "--ray", "--ray-cpus"],
     "demo": [],
     "report": ["--results", "--docs", "--readme"],
 }

@@ -9,17 +9,17 @@ from needle_gym.studies import figures
 
 @pytest.fixture
 def drawn(monkeypatch):
-    """The figures a call hands to ``_save`` (kept open, not written)."""
+    """The figures a call hands to ``save_png`` (kept open, not written)."""
     out = []
 
     def keep(fig, path):
         out.append(fig)
         return path
 
-    monkeypatch.setattr(figures, "_save", keep)
+    monkeypatch.setattr(figures, "save_png", keep)
     yield out
     for fig in out:
-        figures._plt().close(fig)
+        figures.pyplot().close(fig)
 
 
 def _data(rng, runs=3, steps=5):
