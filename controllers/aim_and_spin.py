@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from needle_gym.controllers.arcs import arc_points, arc_to, bevel_angle, tip_frame
+from needle_gym.controllers.arcs import arc_points, arc_to, bevel_angle, normal_basis, polyline_clear, tip_frame
 
 __all__ = ["AimAndSpin", "ArcPlanner"]
 
@@ -79,30 +79,13 @@ class AimAndSpin:
         return np.stack([u / self.u_max, np.clip(duty, 0.0, 1.0)], axis=1)
 
 
-def _clear(points, obstacles, margin):
-    """``(...)`` bools: the polyline through ``points`` ``(..., S, 3)`` keeps out of every obstacle ``(N, K, 4)``
-    inflated by ``margin`` (each segment's closest point to each centre; ``...`` begins with the batch axis N). The
-    arc between two samples bulges from its chord by ``L^2 k / 8`` (0.03 mm for 5 mm at k = 1/122 mm^-1): the
-    margin covers it."""
-    extra = points.ndim - 3
-    obs = obstacles.reshape(obstacles.shape[:1] + (1,) * extra + (1,) + obstacles.shape[1:])  # (N, .., 1, K, 4)
-    a, b = points[..., :-1, None, :], points[..., 1:, None, :]  # (N, .., S-1, 1, 3)
-    seg = b - a
-    w = obs[..., :3] - a
-    s = np.clip(np.sum(w * seg, -1) / np.maximum(np.sum(seg * seg, -1), 1e-300), 0.0, 1.0)
-    d2 = np.sum((a + s[..., None] * seg - obs[..., :3]) ** 2, axis=-1)
-    r = obs[..., 3]
-    inside = (r > 0) & (d2 < (r + margin) ** 2)
-    return ~np.any(inside, axis=(-2, -1))
-
-
 @dataclass
 class ArcPlanner:
     """The via-point planner of the module docstring, with a memory of one aim point per row.
 
     ``__call__(pose (N, 6), target (N, 3), obstacles (N, K, 4), kappa_hat)`` returns the aim points ``(N, 3)``;
-    ``reset(rows)`` forgets rows' plans (new episodes). ``planned`` counts rows that found no clear plan at the last
-    replan (they aim at the target)."""
+    ``reset(rows)`` forgets rows' plans (new episodes). ``unplanned`` counts the rows that found no clear plan at the
+    last replan (they steer away on the least-curved clear first arc, else keep their last aim point)."""
 
     margin: float = 0.5
     kappa_frac: float = 0.9
@@ -127,19 +110,18 @@ class ArcPlanner:
 
     def _clear_arcs(self, p, t, k, n, length, obstacles):
         """Whether the arcs (``(P, 3)`` starts and headings, ``(P,)`` curvatures and lengths) keep clear of
-        ``obstacles`` ``(P, K, 4)``: :func:`_clear` on ``samples`` points of each."""
+        ``obstacles`` ``(P, K, 4)`` inflated by ``margin``: the polyline through ``samples`` points of each
+        (:func:`~needle_gym.controllers.arcs.polyline_clear`; between two samples an arc bulges from its chord by
+        ``L^2 k / 8``, 0.03 mm for 5 mm at k = 1/122 mm^-1: the margin covers it)."""
         s = np.linspace(0.0, 1.0, self.samples)[None, :] * length[:, None]
-        return _clear(arc_points(p, t, n, k, s), obstacles, self.margin)
+        return polyline_clear(arc_points(p, t, n, k, s), obstacles, self.margin)
 
     def _candidates(self, p, target, ob):
         """Via points ``(n, M, 3)`` and whether each is real ``(n, M)``: rings around each obstacle, normal to the
         chord tip -> target, at each clearance and shift along the chord."""
         chord = target - p
         chord /= np.linalg.norm(chord, axis=1, keepdims=True)
-        ref = np.where(np.abs(chord[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-        e1 = np.cross(chord, ref)
-        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-        e2 = np.cross(chord, e1)
+        e1, e2 = normal_basis(chord)
         phi = 2.0 * math.pi * np.arange(self.angles) / self.angles
         ring = np.cos(phi)[None, :, None] * e1[:, None, :] + np.sin(phi)[None, :, None] * e2[:, None, :]  # (n, A, 3)
         C, S = len(self.clearances), len(self.shifts)

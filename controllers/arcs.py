@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["tip_frame", "bevel_angle", "arc_to", "arc_points", "heading_cosine"]
+__all__ = ["tip_frame", "bevel_angle", "arc_to", "arc_points", "heading_cosine", "normal_basis", "polyline_clear"]
 
 
 def tip_frame(alpha, beta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -58,9 +58,7 @@ def arc_to(p, t, g, eps: float = 1e-12):
     h = np.linalg.norm(perp, axis=-1)
     dist2 = np.sum(d * d, axis=-1)
     kappa = 2.0 * h / np.maximum(dist2, eps)
-    # a normal when g is on the line: e = any unit vector normal to t
-    fallback = np.cross(t, np.where(np.abs(t[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
-    fallback /= np.linalg.norm(fallback, axis=-1, keepdims=True)
+    fallback, _ = normal_basis(t)  # a normal when g is on the line: any unit vector normal to t
     n = np.where((h > eps)[..., None], perp / np.maximum(h, eps)[..., None], fallback)
     theta = 2.0 * np.arctan2(h, par)
     length = np.where(kappa > eps, theta / np.maximum(kappa, eps), np.sqrt(dist2))
@@ -79,3 +77,28 @@ def arc_points(p, t, n, kappa, s):
     along = np.where(small, s * (1.0 - ks * ks / 6.0), np.sin(ks) / ksafe)
     side = np.where(small, 0.5 * s * ks, (1.0 - np.cos(ks)) / ksafe)
     return p[..., None, :] + along[..., None] * t[..., None, :] + side[..., None] * n[..., None, :]
+
+
+def normal_basis(c):
+    """Two unit vectors ``(..., 3)`` normal to the unit vectors ``c`` and to each other: ``e1 = c x r / |c x r|``
+    (``r`` the x axis, or the y axis where ``c`` is within 26 deg of x) and ``e2 = c x e1``."""
+    ref = np.where(np.abs(c[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    e1 = np.cross(c, ref)
+    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+    return e1, np.cross(c, e1)
+
+
+def polyline_clear(points, spheres, margin: float = 0.0):
+    """``(N, ...)`` bools: the polyline through ``points`` ``(N, ..., S, 3)`` keeps out of every sphere ``(N, K, 4)``
+    (``[centre, radius]``, radius 0: an unused slot) inflated by ``margin``: each segment's closest point to each
+    centre lies at least ``radius + margin`` away. A segment ``p0 -> p1`` is the polyline of two points."""
+    extra = points.ndim - 3
+    obs = spheres.reshape(spheres.shape[:1] + (1,) * extra + (1,) + spheres.shape[1:])  # (N, .., 1, K, 4)
+    a, b = points[..., :-1, None, :], points[..., 1:, None, :]  # (N, .., S-1, 1, 3)
+    seg = b - a
+    w = obs[..., :3] - a
+    s = np.clip(np.sum(w * seg, -1) / np.maximum(np.sum(seg * seg, -1), 1e-300), 0.0, 1.0)
+    d2 = np.sum((a + s[..., None] * seg - obs[..., :3]) ** 2, axis=-1)
+    r = obs[..., 3]
+    inside = (r > 0) & (d2 < (r + margin) ** 2)
+    return ~np.any(inside, axis=(-2, -1))

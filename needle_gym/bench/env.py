@@ -11,7 +11,7 @@ import numpy as np
 
 from needle_gym.bench.timing import median_rate, median_rates_in_turn
 
-__all__ = ["median_rate", "single_env_rate", "vector_env_rate", "native_vs_sync_rows", "run"]
+__all__ = ["median_rate", "single_env_rate", "vector_env_rate", "vec_stepper", "native_vs_sync_rows", "run"]
 
 
 def single_env_rate(env_id: str, n: int, repeats: int, **kwargs) -> float:
@@ -33,7 +33,7 @@ def vector_env_rate(num_envs: int, n: int, repeats: int, vectorization_mode: str
                     **kwargs) -> float:
     """Env-steps per second of ``make_vec`` (``n`` batched steps of ``num_envs`` envs): the native vector env, or
     with ``vectorization_mode="sync"`` Gymnasium's ``SyncVectorEnv`` of single envs."""
-    return median_rate(_vec_stepper(num_envs, vectorization_mode, **kwargs), n, repeats) * num_envs
+    return median_rate(vec_stepper(num_envs, vectorization_mode, **kwargs), n, repeats) * num_envs
 
 
 #: Batch sizes of the native-vs-SyncVectorEnv rows, and env-steps per timed run by obs_mode (full, quick).
@@ -41,11 +41,12 @@ NATIVE_VS_SYNC_ENVS = (1, 2, 16, 1024)
 _BUDGET = {"state": (40000, 4000), "estimate": (6000, 1200)}
 
 
-def _vec_stepper(num_envs: int, vectorization_mode: str, **kwargs):
-    """``loop(k)``: ``k`` batched steps of ``make_vec`` with a fixed action (after ``reset(seed=0)``)."""
-    env = gym.make_vec("NeedleSteering-v0", num_envs=num_envs, vectorization_mode=vectorization_mode, **kwargs)
+def vec_stepper(num_envs: int, vectorization_mode: str, env_id: str = "NeedleSteering-v0", action=(0.1,), **kwargs):
+    """``loop(k)``: ``k`` batched steps of ``make_vec(env_id)`` with the fixed ``action`` (after
+    ``reset(seed=0)``)."""
+    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=vectorization_mode, **kwargs)
     env.reset(seed=0)
-    actions = np.full((num_envs, 1), 0.1, dtype=np.float32)
+    actions = np.tile(np.asarray(action, dtype=np.float32), (num_envs, 1))
 
     def loop(k):
         for _ in range(k):
@@ -62,8 +63,8 @@ def native_vs_sync_rows(repeats: int = 5, quick: bool = False) -> list[dict]:
     for mode, budget in _BUDGET.items():
         for n in NATIVE_VS_SYNC_ENVS:
             steps = max(3, budget[quick] // n)
-            loops = {"sync": _vec_stepper(n, "sync", obs_mode=mode),
-                     "native": _vec_stepper(n, "vector_entry_point", obs_mode=mode)}
+            loops = {"sync": vec_stepper(n, "sync", obs_mode=mode),
+                     "native": vec_stepper(n, "vector_entry_point", obs_mode=mode)}
             rates = median_rates_in_turn(loops, steps, repeats)
             sync, native = rates["sync"] * n, rates["native"] * n
             rows.append(dict(name=f"SyncVectorEnv, {n} envs, obs_mode={mode}, reference", value=sync,

@@ -5,26 +5,12 @@ from __future__ import annotations
 
 import time
 
-import gymnasium as gym
-import numpy as np
-
+from needle_gym.bench.env import vec_stepper
 from needle_gym.bench.timing import median_rates_in_turn, median_run
 
 __all__ = ["run"]
 
 ENVS = 4096
-
-
-def _stepper(env_id: str, num_envs: int, action):
-    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", obs_mode="state")
-    env.reset(seed=0)
-    actions = np.tile(np.asarray(action, dtype=np.float32), (num_envs, 1))
-
-    def loop(k):
-        for _ in range(k):
-            env.step(actions)
-
-    return loop
 
 
 def _planner_ms(rows: int, steps: int, repeats: int) -> float:
@@ -53,8 +39,10 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
     import needle_gym  # noqa: F401  (registers the envs)
 
     steps = 10 if quick else 40
-    rates = median_rates_in_turn({"2d": _stepper("NeedleSteering-v0", ENVS, [0.1]),
-                                  "3d": _stepper("NeedleTarget3D-v0", ENVS, [0.1, 0.5])}, steps, repeats)
+    native = "vector_entry_point"
+    rates = median_rates_in_turn({"2d": vec_stepper(ENVS, native, obs_mode="state"),
+                                  "3d": vec_stepper(ENVS, native, "NeedleTarget3D-v0", (0.1, 0.5), obs_mode="state")},
+                                 steps, repeats)
     r2, r3 = rates["2d"] * ENVS, rates["3d"] * ENVS
     rows = [dict(name=f"2-D native vector env, {ENVS} envs, obs_mode=state, reference", value=r2,
                  unit="env-steps/s", target="-", ok=True),

@@ -41,7 +41,7 @@ import numpy as np
 from needle_gym.controllers.observation import observation_bounds, observation_names
 
 __all__ = ["FilterDivergedWarning", "EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior",
-           "start_covariance", "START_PRIORS", "START_SD_FLOOR"]
+           "start_covariance", "START_PRIORS", "START_SD_FLOOR", "warn_diverged"]
 
 _OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset", "start_prior", "log_kappa_sd0", "log_kappa_q")
 #: ``start_prior`` values (:func:`start_covariance`)
@@ -163,8 +163,9 @@ class FilterDivergedWarning(UserWarning):
     """The env's filter marked a row diverged: that env's estimate is frozen until it resets."""
 
 
-def _warn_diverged(est) -> None:
-    """Warn once per estimator, the first time one of its rows is marked diverged."""
+def warn_diverged(est) -> None:
+    """Warn once per estimator (its ``_warned``), the first time one of its rows is marked diverged (its
+    ``diverged``, ``name``); :class:`needle_gym.target3d.estimation.Estimator3D` warns with it too."""
     d = est.diverged
     if d.any():
         est._warned = True
@@ -273,7 +274,7 @@ class EnvEstimator:
         else:
             self.filter.step(np.reshape(y, (self.batch_size, 1)), np.reshape(u, (self.batch_size, 1)))
         if not self._warned:
-            _warn_diverged(self)
+            warn_diverged(self)
 
     def observation(self, include_cov: bool) -> np.ndarray:
         """``(B, 3)`` estimates, or ``(B, 6)`` with the standard deviations, clipped to the observation bounds;
@@ -363,7 +364,7 @@ class EnvEstimatorRows:
         for r, yi, ui in zip(self.rows, np.asarray(y).tolist(), np.asarray(u).tolist()):
             r.step(yi, ui)
         if not self._warned:
-            _warn_diverged(self)
+            warn_diverged(self)
 
     def observation(self, include_cov: bool) -> np.ndarray:
         if include_cov or self.estimate_curvature:

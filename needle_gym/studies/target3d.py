@@ -242,8 +242,7 @@ def run_target3d_study(out_dir: str = "results/target3d", *, n_runs: int = 1000,
     if figures:
         from needle_gym.studies.target3d_figures import mismatch_figure, paths_figure
 
-        paths = {s["row"]: d for c, d in zip(cells, aux) if (s := c.settings)["scenario"] == "obstacles"
-                 and s["ratio"] == "model" and d is not None}
+        paths = {c.settings["row"]: d for c, d in zip(cells, aux) if _wants_figure(c.settings) and d is not None}
         paths_figure(os.path.join(out_dir, "target3d_paths.png"), paths)
         mismatch_figure(os.path.join(out_dir, "target3d_mismatch.png"), table)
     meta = dict(n_runs=n_runs, seed=seed, seconds=time.perf_counter() - t0, cells_computed=store.computed,

@@ -21,12 +21,10 @@ scenario's ``start_std`` (every sd floored at 1e-4); ``log k'`` ~ ``N(log k, 0.5
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from needle_gym import filters
-from needle_gym.estimation.estimator import FilterDivergedWarning
+from needle_gym.estimation.estimator import warn_diverged
 from needle_gym.plant.backend import NUMPY
 from needle_gym.plant.kinematics import full_rates, rk4
 from needle_gym.target3d.sensor import hx_lateral
@@ -114,8 +112,5 @@ class Estimator3D:
         """Predict with ``u (N, 2)`` (rotation rate, duty cycle), update with frames ``y (N, 2)`` (NaN rows: none)."""
         self.filter.predict(np.asarray(u, dtype=np.float64).reshape(self.n_envs, 2))
         self.filter.update(np.asarray(y, dtype=np.float64).reshape(self.n_envs, 2))
-        if not self._warned and self.diverged.any():
-            self._warned = True
-            warnings.warn(f"the env's filter {self.name!r} diverged in env(s) "
-                          f"{np.flatnonzero(self.diverged).tolist()[:10]}: frozen at its last estimate until the env "
-                          "resets (info['filter_diverged'])", FilterDivergedWarning, stacklevel=3)
+        if not self._warned:
+            warn_diverged(self)

@@ -18,13 +18,14 @@ whole turns).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
 
-from needle_gym.controllers.arcs import heading_cosine
+from needle_gym.controllers.arcs import heading_cosine, normal_basis, polyline_clear
 from needle_gym.plant.backend import NUMPY
 from needle_gym.plant.checks import real_setting
 from needle_gym.plant.draws import DrawLayout
@@ -99,9 +100,9 @@ class Task3DConfig:
         if self.max_time is not None and not 0 < real_setting("max_time", self.max_time, "None or > 0 s") <= 3600:
             raise ValueError(f"max_time must be None or in (0, 3600] s, got max_time={self.max_time!r}")
 
-    @property
+    @functools.cached_property
     def sensor(self) -> TransverseUltrasound:
-        """The scenario's ultrasound as a transverse frame."""
+        """The scenario's ultrasound as a transverse frame (made once: the plant's step reads it)."""
         return TransverseUltrasound(self.scenario.noise)
 
     @property
@@ -109,14 +110,6 @@ class Task3DConfig:
         """Control periods per episode (truncation)."""
         horizon = self.scenario.horizon if self.max_time is None else self.max_time
         return max(1, int(round(horizon / self.dt)))
-
-
-def _normal_basis(c):
-    """Two unit vectors ``(N, 3)`` normal to the unit vectors ``c`` ``(N, 3)`` and to each other."""
-    ref = np.where(np.abs(c[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    e1 = np.cross(c, ref)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, np.cross(c, e1)
 
 
 def draw_task(sc: Target3DScenario, d) -> tuple[np.ndarray, np.ndarray]:
@@ -132,7 +125,7 @@ def draw_task(sc: Target3DScenario, d) -> tuple[np.ndarray, np.ndarray]:
     obs = np.zeros((gz.shape[0], MAX_OBSTACLES, 4))
     if sc.obstacles:
         chord = g / np.linalg.norm(g, axis=1, keepdims=True)
-        e1, e2 = _normal_basis(chord)
+        e1, e2 = normal_basis(chord)
         f = sc.obstacle_depth[0] + (sc.obstacle_depth[1] - sc.obstacle_depth[0]) * d.obstacle_depth
         rlo, rhi = sc.obstacle_radius
         r1 = rlo + (rhi - rlo) * d.obstacle_radius
@@ -171,15 +164,9 @@ def advance(cfg: Task3DConfig, q, cstate, phase, t, u, duty, d):
 
 def segment_sphere_hit(p0, p1, spheres):
     """Whether the segments ``p0 -> p1`` ``(N, 3)`` pass within any sphere ``(N, K, 4)`` (``[c, r]``, ``r > 0``):
-    ``(N,)`` bools (the closest point of each segment to each centre, inside its radius)."""
-    seg = p1 - p0
-    c, r = spheres[..., :3], spheres[..., 3]
-    w = c - p0[:, None, :]
-    L2 = np.maximum(np.sum(seg * seg, axis=1), 1e-300)[:, None]
-    s = np.clip(np.sum(w * seg[:, None, :], axis=2) / L2, 0.0, 1.0)
-    closest = p0[:, None, :] + s[..., None] * seg[:, None, :]
-    dist2 = np.sum((closest - c) ** 2, axis=2)
-    return np.any((r > 0) & (dist2 < r * r), axis=1)
+    ``(N,)`` bools (the closest point of each segment to each centre, inside its radius:
+    :func:`~needle_gym.controllers.arcs.polyline_clear` of the two points)."""
+    return ~polyline_clear(np.stack([p0, p1], axis=1), spheres)
 
 
 def score(cfg: Task3DConfig, q_prev, q, a_rot, target, obstacles):

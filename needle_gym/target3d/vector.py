@@ -168,16 +168,14 @@ class NeedleTarget3DVectorEnv(VectorEnv):
         u, duty = a[:, 0] * cfg.u_max, a[:, 1]
         q_prev = self.q
         q, cs, kappa, y, var = advance(cfg, q_prev, self._cs, self._phase, self._t, u, duty, d)
-        if skip.size:
-            keep = np.zeros(self.num_envs, dtype=bool)
-            keep[skip] = True
-            q = tuple(np.where(keep, a0, a1) for a0, a1 in zip(q_prev, q))
-            cs = np.where(keep, self._cs, cs)
-            y = np.where(keep[:, None], math.nan, y)
-        reward, term, reached, success, hit, out, err = score(cfg, q_prev, q, a[:, 0], self.target, self.obstacles)
-        self.q, self._cs = q, cs
         moved = np.ones(self.num_envs, dtype=bool)
         moved[skip] = False
+        if skip.size:
+            q = tuple(np.where(moved, a1, a0) for a0, a1 in zip(q_prev, q))
+            cs = np.where(moved, cs, self._cs)
+            y = np.where(moved[:, None], y, math.nan)
+        reward, term, reached, success, hit, out, err = score(cfg, q_prev, q, a[:, 0], self.target, self.obstacles)
+        self.q, self._cs = q, cs
         self._t = np.where(moved, self._t + cfg.dt, self._t)
         self._steps = self._steps + moved
         self._kappa = np.where(moved, kappa, self._kappa)

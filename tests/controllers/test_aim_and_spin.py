@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from needle_gym.controllers.aim_and_spin import AimAndSpin, ArcPlanner, _clear
-from needle_gym.controllers.arcs import arc_points, arc_to, tip_frame
+from needle_gym.controllers.aim_and_spin import AimAndSpin, ArcPlanner
+from needle_gym.controllers.arcs import arc_points, arc_to, polyline_clear, tip_frame
 from needle_gym.target3d.task import segment_sphere_hit
 from needle_gym.target3d.vector import NeedleTarget3DVectorEnv
 
@@ -48,7 +48,7 @@ def test_clear_is_the_exact_polyline_check():
     hit = np.zeros(n, dtype=bool)
     for j in range(5):
         hit |= segment_sphere_hit(pts[:, j], pts[:, j + 1], obs + [0, 0, 0, 0.25])
-    assert np.array_equal(_clear(pts, obs, 0.25), ~hit) and 0.2 < hit.mean() < 0.9
+    assert np.array_equal(polyline_clear(pts, obs, 0.25), ~hit) and 0.2 < hit.mean() < 0.9
 
 
 def test_planned_arcs_keep_their_margin():
