@@ -41,7 +41,7 @@ import numpy as np
 from needle_gym.controllers.observation import observation_bounds, observation_names
 
 __all__ = ["FilterDivergedWarning", "EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior",
-           "start_covariance", "START_PRIORS", "START_SD_FLOOR", "warn_diverged"]
+           "start_covariance", "START_PRIORS", "START_SD_FLOOR", "warn_diverged", "env_filter"]
 
 _OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset", "start_prior", "log_kappa_sd0", "log_kappa_q")
 #: ``start_prior`` values (:func:`start_covariance`)
@@ -174,6 +174,31 @@ def warn_diverged(est) -> None:
                       stacklevel=4)
 
 
+def env_filter(filter, fx, hx, x0, P0, Q, R, overrides: dict, options, single_kernel=None):
+    """``(filter, name)``: an env's filters on the model ``fx, hx`` from ``filter``, a preset name of
+    :func:`needle_gym.filters.list_filters` (built by ``make_filter`` with ``overrides``, diverged rows marked, not
+    raised; ``single_kernel`` for a sigma-point preset) or a factory ``(fx, hx, x0, P0, Q, R, **overrides) ->
+    filter``; the filters' errors name the env's arguments (``options``: the user's ``filter_options``). The 2-D
+    env's :class:`EnvEstimator` and the 3-D env's :class:`~needle_gym.target3d.estimation.Estimator3D` build theirs
+    here."""
+    from needle_gym import filters
+
+    if isinstance(filter, str):
+        if filter not in filters.list_filters():
+            raise ValueError(f"filter must be one of {filters.list_filters()} or a factory, got filter={filter!r}")
+        overrides.setdefault("on_failure", "mark")
+        if filter != "ekf" and single_kernel is not None:
+            overrides.setdefault("single_kernel", single_kernel)
+        try:
+            return filters.make_filter(filter, fx, hx, x0, P0, Q, R, **overrides), filter
+        except (TypeError, ValueError) as err:  # the filters' message, with the env's argument names
+            raise type(err)(f"filter={filter!r} with filter_options={options!r}: {err}") from err
+    if callable(filter):
+        return filter(fx=fx, hx=hx, x0=x0, P0=P0, Q=Q, R=R, **overrides), getattr(filter, "__name__", repr(filter))
+    raise ValueError(f"filter must be a preset name in {filters.list_filters()} or a factory "
+                     f"(fx, hx, x0, P0, Q, R, **options) -> filter, got filter={filter!r}")
+
+
 class EnvEstimator:
     """``batch_size`` filters of one kind for the envs of a (vector) env, with per-env resets."""
 
@@ -181,7 +206,6 @@ class EnvEstimator:
 
     def __init__(self, filter, config, batch_size: int, options: dict | None = None, *,
                  estimate_curvature: bool = False):
-        from needle_gym import filters
         from needle_gym.estimation.float_kernel import needle_float_kernel
         from needle_gym.estimation.model import needle_models
 
@@ -190,25 +214,9 @@ class EnvEstimator:
         self.x0, self.P0, Q, R, overrides = filter_prior(config, options, aug)
         fx, hx = needle_models(dt=config.dt, kappa=config.scenario.kappa, estimate_curvature=aug)
         x0 = np.tile(self.x0, (batch_size, 1))
-        if isinstance(filter, str):
-            if filter not in filters.list_filters():
-                raise ValueError(f"filter must be one of {filters.list_filters()} or a factory, got filter={filter!r}")
-            overrides.setdefault("on_failure", "mark")
-            if filter != "ekf":  # one env, one filter: the float kernel (it declines where it does not apply)
-                overrides.setdefault("single_kernel", needle_float_kernel)
-            self.name = filter
-            try:
-                self.filter = filters.make_filter(filter, fx, hx, x0, self.P0, Q, R, **overrides)
-            except (TypeError, ValueError) as err:  # the filters' message, with the env's argument names
-                raise type(err)(f"filter={filter!r} with filter_options={options!r}: {err}") from err
-        elif callable(filter):
-            self.name = getattr(filter, "__name__", repr(filter))
-            self.filter = filter(fx=fx, hx=hx, x0=x0, P0=self.P0, Q=Q, R=R, **overrides)
-        else:
-            raise ValueError(
-                f"filter must be a preset name in {filters.list_filters()} or a factory "
-                f"(fx, hx, x0, P0, Q, R, **options) -> filter, got filter={filter!r}"
-            )
+        # one env, one filter: the float kernel (it declines where it does not apply)
+        self.filter, self.name = env_filter(filter, fx, hx, x0, self.P0, Q, R, overrides, options,
+                                            single_kernel=needle_float_kernel)
         self.batch_size = batch_size
         # the filter runs the package's needle model (not one a factory brought): copies rebuild it
         self._package_model = getattr(self.filter, "fx", None) is fx and getattr(self.filter, "hx", None) is hx

@@ -23,8 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from needle_gym import filters
-from needle_gym.estimation.estimator import warn_diverged
+from needle_gym.estimation.estimator import env_filter, warn_diverged
 from needle_gym.plant.backend import NUMPY
 from needle_gym.plant.kinematics import full_rates, rk4
 from needle_gym.target3d.sensor import hx_lateral
@@ -71,22 +70,7 @@ class Estimator3D:
         Q = np.diag(q) * float(opts.pop("Q_scale", 1.0))
         fx, hx = target3d_models(cfg.dt, sc.kappa, cfg.substeps, aug)
         X0, P0 = np.tile(self.x0, (n_envs, 1)), np.tile(self.P0, (n_envs, 1, 1))
-        R = cfg.sensor.R
-        if isinstance(filter, str):
-            if filter not in filters.list_filters():
-                raise ValueError(f"filter must be one of {filters.list_filters()} or a factory, got filter={filter!r}")
-            opts.setdefault("on_failure", "mark")
-            try:
-                self.filter = filters.make_filter(filter, fx, hx, X0, P0, Q, R, **opts)
-            except (TypeError, ValueError) as err:
-                raise type(err)(f"filter={filter!r} with filter_options={options!r}: {err}") from err
-            self.name = filter
-        elif callable(filter):
-            self.filter = filter(fx=fx, hx=hx, x0=X0, P0=P0, Q=Q, R=R, **opts)
-            self.name = getattr(filter, "__name__", repr(filter))
-        else:
-            raise ValueError(f"filter must be a preset name in {filters.list_filters()} or a factory, got "
-                             f"filter={filter!r}")
+        self.filter, self.name = env_filter(filter, fx, hx, X0, P0, Q, cfg.sensor.R, opts, options)
         self.n_envs = n_envs
 
     @property
