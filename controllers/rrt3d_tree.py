@@ -1,0 +1,160 @@
+"""The tree of :mod:`needle_gym.controllers.rrt3d`: a rapidly-exploring random tree over duty-cycled arcs, grown
+for many rows at once.
+
+**Model** (Patil, Burgner, Webster & Alterovitz, "Needle steering in 3-D via rapid replanning", IEEE T-RO 30(4),
+2014, sec. III-IV). A node is a tip position ``p`` and unit heading ``t``; an edge is a circular arc leaving ``p``
+along ``t`` with a curvature in ``[0, kmax]`` (duty cycling: Minhas et al. 2007), ``kmax = kappa_frac k_hat``. A
+point ``s`` at ``a = (s - p) . t`` ahead and ``h`` off the heading's line is reached by one such arc iff
+``a > 0`` and ``2 h / (a^2 + h^2) <= kmax`` (:func:`~needle_gym.controllers.arcs.arc_to`), i.e. ``h <= R - sqrt(R^2
+- a^2)``, ``R = 1 / kmax``: the node's reachable set, bounded by its maximum-curvature arcs.
+
+**One iteration**, for every row still searching: draw a sample, the target with probability ``goal_bias``, else
+uniformly in the root's reachable set up to the target's distance along the root's heading (``a ~ U(0, A)``, ``h =
+h_max(a) sqrt(v)``, a uniform angle about the heading); its nearest node in Patil's metric: the length of the arc
+from the node to the sample if the sample is in the node's reachable set, else infinity (no node: a wasted draw);
+extend from that node along that arc by ``min(step, length)``; keep the new node if the arc's points every
+``spacing`` mm keep ``margin`` clear of every obstacle (:func:`~needle_gym.controllers.arcs.polyline_clear`) and it
+does not pass the target's depth; then try to connect the new node to the target by one clear, feasible arc. The
+first connection ends the row's search (the RRT's first solution, as Patil et al. use it in rapid replanning).
+
+**Randomness.** Row i draws only from ``rngs[i]``, one ``(iterations, 4)`` block per tree: a row's tree does not
+depend on the other rows of the batch (so a study's numbers are the same batched, split, serial or on Ray).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from needle_gym.controllers.arcs import arc_points, arc_to, normal_basis, polyline_clear
+
+__all__ = ["ArcPath", "grow_trees", "connect", "arc_clear"]
+
+
+@dataclass(frozen=True)
+class ArcPath:
+    """A path of ``m`` tangent-continuous arcs: ``points`` ``(m + 1, 3)`` from the start to the target,
+    ``headings`` ``(m + 1, 3)`` at those points, and each arc's ``kappa``, ``normal`` ``(m, 3)`` (the direction it
+    curves toward) and ``length`` ``(m,)`` (mm)."""
+
+    points: np.ndarray
+    headings: np.ndarray
+    kappa: np.ndarray
+    normal: np.ndarray
+    length: np.ndarray
+
+
+def arc_clear(p, t, n, kappa, length, obstacles, margin: float, spacing: float) -> np.ndarray:
+    """``(R,)``: whether each arc (starts and headings ``(R, 3)``, normals, curvatures and lengths) keeps ``margin``
+    clear of ``obstacles`` ``(R, K, 4)``: the polyline through points at most ``spacing`` mm apart along it (between
+    two the arc bulges from its chord by ``spacing^2 kappa / 8``, 0.003 mm at 1 mm and 1/50 mm^-1)."""
+    if p.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    m = int(min(max(math.ceil(float(np.max(length)) / spacing), 1), 1000)) + 1
+    s = np.linspace(0.0, 1.0, m)[None, :] * length[:, None]
+    return polyline_clear(arc_points(p, t, n, kappa, s), obstacles, margin)
+
+
+def connect(p, t, goal, obstacles, kmax, margin: float, spacing: float):
+    """The one-arc connection of each ``(p, t)`` to ``goal`` (each ``(R, 3)``): ``(ok, kappa, normal, length)``,
+    ``ok`` where the arc is ahead, within ``kmax`` and clear."""
+    k, n, length, _ = arc_to(p, t, goal)
+    ok = (np.sum((goal - p) * t, axis=-1) > 0) & (k <= kmax)
+    i = np.flatnonzero(ok)
+    ok[i] = arc_clear(p[i], t[i], n[i], k[i], length[i], obstacles[i], margin, spacing)
+    return ok, k, n, length
+
+
+def _samples(u, p, t, e1, e2, goal, reach, kmax, goal_bias):
+    """The iteration's samples ``(R, 3)`` from the draws ``u`` ``(R, 4)`` (module docstring)."""
+    R = 1.0 / kmax
+    a = reach * u[:, 1]
+    h = (R - np.sqrt(np.maximum(R * R - a * a, 0.0))) * np.sqrt(u[:, 2])
+    phi = 2.0 * math.pi * u[:, 3]
+    s = p + a[:, None] * t + h[:, None] * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+    return np.where((u[:, 0] < goal_bias)[:, None], goal, s)
+
+
+def grow_trees(p, t, goal, obstacles, kmax, rngs, *, iterations: int, step: float, goal_bias: float,
+               margin: float, spacing: float = 1.0) -> tuple[list[ArcPath | None], np.ndarray]:
+    """One tree per row (module docstring) from the tips ``p`` and unit headings ``t`` ``(R, 3)`` to ``goal``
+    ``(R, 3)`` past ``obstacles`` ``(R, K, 4)`` with curvature at most ``kmax`` ``(R,)``, row i drawing from
+    ``rngs[i]``: ``(paths, iterations used)``, a path ``None`` where none was found."""
+    Rn = p.shape[0]
+    M = iterations + 1
+    P, T = np.zeros((Rn, M, 3)), np.zeros((Rn, M, 3))
+    K, L, Nrm = np.zeros((Rn, M)), np.zeros((Rn, M)), np.zeros((Rn, M, 3))
+    parent = np.full((Rn, M), -1)
+    P[:, 0] = p
+    T[:] = t[:, None, :]  # unused slots too: a unit heading (they are masked, but arc_to runs on them)
+    count = np.ones(Rn, dtype=np.int64)
+    used = np.zeros(Rn, dtype=np.int64)
+    # the goal: (node, connecting arc's kappa, normal, length); from the root first
+    ok, kg, ng, lg = connect(p, t, goal, obstacles, kmax, margin, spacing)
+    goal_node = np.where(ok, 0, -1)
+    fk, fn, fl = kg.copy(), ng.copy(), lg.copy()
+    reach = np.sum((goal - p) * t, axis=-1)
+    search = np.flatnonzero(~ok & (reach > 0))
+    draws = {int(r): rngs[r].random((iterations, 4)) for r in search}
+    e1, e2 = normal_basis(t)
+    for it in range(iterations):
+        r = search[goal_node[search] < 0]
+        if not r.size:
+            break
+        used[r] += 1
+        u = np.stack([draws[int(i)][it] for i in r])
+        s = _samples(u, p[r], t[r], e1[r], e2[r], goal[r], reach[r], kmax[r], goal_bias)
+        m = int(count[r].max())
+        Pn, Tn = P[r, :m], T[r, :m]
+        kk, nn, ll, _ = arc_to(Pn, Tn, s[:, None, :])
+        ahead = np.sum((s[:, None, :] - Pn) * Tn, axis=-1) > 0
+        real = np.arange(m)[None, :] < count[r, None]
+        dist = np.where(ahead & real & (kk <= kmax[r, None]), ll, np.inf)
+        j = np.argmin(dist, axis=1)
+        has = np.isfinite(dist[np.arange(r.size), j])
+        r, j, row = r[has], j[has], np.flatnonzero(has)
+        if not r.size:
+            continue
+        p0, t0, n0, k0 = P[r, j], T[r, j], nn[row, j], kk[row, j]
+        L0 = np.minimum(step, ll[row, j])
+        end = arc_points(p0, t0, n0, k0, L0[:, None])[:, 0]
+        keep = (end[:, 2] <= goal[r, 2] + 1e-9) & arc_clear(p0, t0, n0, k0, L0, obstacles[r], margin, spacing)
+        r, j, p0, t0, n0, k0, L0, end = (x[keep] for x in (r, j, p0, t0, n0, k0, L0, end))
+        if not r.size:
+            continue
+        th = (k0 * L0)[:, None]
+        t_end = np.cos(th) * t0 + np.sin(th) * n0
+        idx = count[r]
+        P[r, idx], T[r, idx], K[r, idx], L[r, idx], Nrm[r, idx], parent[r, idx] = end, t_end, k0, L0, n0, j
+        count[r] += 1
+        at_goal = np.linalg.norm(end - goal[r], axis=1) < 1e-9
+        ok, kg, ng, lg = connect(end, t_end, goal[r], obstacles[r], kmax[r], margin, spacing)
+        done = ok | at_goal
+        goal_node[r[done]] = idx[done]
+        fk[r[done]], fn[r[done]], fl[r[done]] = kg[done], ng[done], lg[done]
+        fl[r[at_goal]] = 0.0  # the node is the goal: no connecting arc
+    paths: list[ArcPath | None] = []
+    for i in range(Rn):
+        g = int(goal_node[i])
+        if g < 0:
+            paths.append(None)
+            continue
+        chain = []
+        while g > 0:
+            chain.append(g)
+            g = int(parent[i, g])
+        chain = chain[::-1]
+        pts, hds = [P[i, 0]] + [P[i, c] for c in chain], [T[i, 0]] + [T[i, c] for c in chain]
+        ks, ns, ls = [K[i, c] for c in chain], [Nrm[i, c] for c in chain], [L[i, c] for c in chain]
+        if fl[i] > 0:
+            th = fk[i] * fl[i]
+            pts.append(goal[i].copy())
+            hds.append(math.cos(th) * hds[-1] + math.sin(th) * fn[i])
+            ks.append(fk[i])
+            ns.append(fn[i])
+            ls.append(fl[i])
+        paths.append(ArcPath(np.array(pts), np.array(hds), np.array(ks), np.array(ns).reshape(-1, 3),
+                             np.array(ls)))
+    return paths, used
