@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(PIP) --upgrade pip
 	$(PIP) torch==2.13.0
-	$(PIP) -e ".[rl,plots,test,distributed,docs,mpc]"
+	$(PIP) -e ".[rl,plots,test,distributed,docs]"
 	touch $(STAMP)
 
 venv: $(STAMP)

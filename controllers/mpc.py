@@ -24,28 +24,23 @@ plans on the nonlinear model itself, so it sees the limit directly, and the soft
 ``|gamma| <= gamma_max`` (default 60 deg, a quadratic penalty of weight ``q_gamma``) keeps the plan well away
 from 90 deg. beta is not constrained (no penalty; the tracking cost keeps the slope sin(beta) small).
 
-Solver, by measurement (one decision from [-3 mm, 4 deg, 15 deg], N = 30 moves of 1 s, horizon 30 s, u_max
-0.5; ``needle_gym.studies.mpc_eval.time_solvers`` runs both; the 2-core machine was shared, load 5-15):
+Solvers (``solver=``), by measurement (``needle-gym bench``, section mpc, on the identical problem):
 
-* python-control ``control.optimal.solve_ocp`` (shooting over the 31 input points, SLSQP with finite-difference
-  gradients, solve_ivp per cost call), one row: 154 s wall (load ~10) and 484 s (load ~17, ``time_solvers``),
-  both stopped at SLSQP's iteration limit (12,713 cost calls) -- far too slow for 200 runs x 100 decisions;
-* this module, one row, cold start, substeps 4: 1.4 s to convergence (54 L-BFGS-B iterations, 120
-  cost+gradient calls of about 6 ms); ``time_solvers`` with the defaults (substeps 2, maxiter 30, load ~17):
-  2.3 s for one row and 4.2 s for 200 rows at once (30 iterations each), so the batch is ~100x cheaper per
-  row. In closed loop the warm start and ``maxiter = 30`` bound a decision; 200 runs of 100 s took 21-56 s of
-  CPU per setting (``needle_gym.studies.mpc_eval.evaluate_mpc``, including the env and its UKF).
-
-The method: single shooting with the adjoint (reverse-mode) gradient of the Euler-discretised cost written
-out in numpy, all rows' separable costs summed and minimised jointly by ``scipy.optimize`` L-BFGS-B, warm-started
-from the previous plan shifted by one move. The rows are independent problems, but they share the optimiser's
-iterations and line search: solved to convergence a batch gives each row its own optimum (tested, within
-1e-3 rad/s), while at the default ``maxiter = 30`` a row's plan is approximate and depends on the other rows of
-its batch (deterministic for a given batch; the first move of the paper's start was seen at 0.50 rad/s in a
-batch of 2 and 0.19 alone: the cost is flat along how fast gamma is turned within a move).
-
-The own code is the gradient (about 40 lines): neither scipy nor python-control gives the adjoint of a batch of
-independent shooting problems, and finite differences over B N variables would cost B N forward passes.
+* ``"ipopt"`` (the default): multiple shooting solved to IPOPT's optimum (tolerance 1e-10) through CasADi, row by
+  row (:mod:`needle_gym.controllers.mpc_ipopt`): about 15 iterations and 6-11 ms for a cold decision, 5.5
+  iterations per decision in closed loop, where each decision starts from the previous primal-dual solution. Its
+  plan is the optimum; in a batch each row is solved on its own, so a row's plan does not depend on its batch.
+  Solving the rows as one block NLP was tried and is slower (37 iterations for 16 rows: one line search for all).
+* ``"lbfgs"``: single shooting with the adjoint (reverse-mode) gradient of the Euler-discretised cost written
+  out in numpy, all rows' separable costs summed and minimised jointly by ``scipy.optimize`` L-BFGS-B, warm-started
+  from the previous plan shifted by one move. At its cap of ``maxiter = 30`` iterations its plans are 0.8-10 %
+  above the optimum and depend on the other rows of the batch (they share the line search); run to convergence
+  (``maxiter=5000, pgtol=1e-9``) a row takes about 0.3-0.5 s, 26-60x IPOPT. Kept for large batches without CasADi
+  and as the second, independent solve of the same problem in the tests. Its own code is the gradient (about 40
+  lines): neither scipy nor python-control gives the adjoint of a batch of independent shooting problems.
+* python-control's ``control.optimal.solve_ocp`` (shooting over the 31 input points, SLSQP with finite-difference
+  gradients, solve_ivp per cost call) took 154-484 s for one row, stopped at SLSQP's iteration limit
+  (``needle_gym.studies.mpc_eval.time_solvers``): not offered.
 
 Decisions: a row re-solves when ``t >= t_last + period`` (up to 1e-6 s for the float sum of env steps),
 when ``t`` goes back (a new episode) or at its first call; between decisions it returns the held move, so
@@ -156,10 +151,9 @@ class MPC:
         q_x, q_v: weights on (x - r)^2 (1/(mm^2 s)) and (sin(beta) - r')^2; r_u on (u/u_max)^2 per s;
         w_terminal: seconds of stage cost (x, slope) charged at the horizon's end;
         gamma_max_deg, q_gamma: soft bound |gamma| <= gamma_max (deg, in (0, 90)) and its penalty weight.
-        maxiter: L-BFGS-B iterations per decision; pgtol: its projected-gradient tolerance.
-        solver: ``"lbfgs"`` (the batched adjoint and L-BFGS-B, above) or ``"ipopt"`` (the same problem solved row
-            by row by IPOPT through CasADi to its optimum, :mod:`needle_gym.controllers.mpc_ipopt`; the ``mpc``
-            extra).
+        maxiter: L-BFGS-B iterations per decision; pgtol: its projected-gradient tolerance (``"lbfgs"`` only).
+        solver: ``"ipopt"`` (default: the problem solved row by row by IPOPT through CasADi to its optimum,
+            :mod:`needle_gym.controllers.mpc_ipopt`) or ``"lbfgs"`` (the batched adjoint and L-BFGS-B, above).
     """
 
     def __init__(self, *, curvature: float = K_NOMINAL, u_max: float = DEFAULT_U_MAX,
@@ -169,7 +163,7 @@ class MPC:
                  q_v: float = MPC_DEFAULTS["q_v"], r_u: float = MPC_DEFAULTS["r_u"],
                  w_terminal: float = MPC_DEFAULTS["w_terminal"], gamma_max_deg: float = MPC_DEFAULTS["gamma_max_deg"],
                  q_gamma: float = MPC_DEFAULTS["q_gamma"], maxiter: int = 30, pgtol: float = 1e-6,
-                 solver: str = "lbfgs"):
+                 solver: str = "ipopt"):
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(map(repr, SOLVERS))}, got solver={solver!r}")
         self.solver = solver
@@ -207,6 +201,7 @@ class MPC:
         self._plan = np.zeros((n, self.n_moves))
         self._u = np.zeros(n)
         self._t_last = np.full(n, np.nan)
+        self._lam = None  # IPOPT: the rows' last multipliers (lam_x, lam_g), built at the first solve
 
     def _cost_kwargs(self) -> dict:
         return dict(u_max=self.u_max, period=self.period, substeps=self.substeps, q_x=self.q_x, q_v=self.q_v,
@@ -231,7 +226,7 @@ class MPC:
         a0 = np.zeros((n, self.n_moves)) if warm is None else np.clip(np.asarray(warm, float) / self.u_max, -1, 1)
         return self.u_max * self._solve(s, tt, np.asarray(k, dtype=np.float64), a0)
 
-    def _solve(self, s, t, k, a0) -> np.ndarray:
+    def _solve(self, s, t, k, a0, lam=None) -> np.ndarray:
         n, nm = a0.shape
         ref, kw = self._ref(t), self._cost_kwargs()
         if self.solver == "ipopt":
@@ -239,7 +234,7 @@ class MPC:
                 from .mpc_ipopt import IpoptPlanner
 
                 self._ipopt = IpoptPlanner(nm, kw)
-            a = self._ipopt.solve(s, k, ref, a0)
+            a = self._ipopt.solve(s, k, ref, a0, lam)
             self.last_solve = dict(self._ipopt.last_solve)
             return a
 
@@ -251,6 +246,22 @@ class MPC:
                        options=dict(maxiter=self.maxiter, gtol=self.pgtol, ftol=1e-12, maxcor=20))
         self.last_solve = dict(nit=int(res.nit), nfev=int(res.nfev), success=bool(res.success), rows=n)
         return np.clip(res.x.reshape(n, nm), -1.0, 1.0)
+
+    def _warm_multipliers(self, idx: np.ndarray, fresh: np.ndarray):
+        """IPOPT: the multipliers of rows ``idx``'s last solutions shifted by one move (NaN for ``fresh`` rows, which
+        start cold); None for L-BFGS-B."""
+        if self.solver != "ipopt":
+            return None
+        if self._ipopt is None:
+            from .mpc_ipopt import IpoptPlanner
+
+            self._ipopt = IpoptPlanner(self.n_moves, self._cost_kwargs())
+        if self._lam is None:
+            n = self._u.shape[0]
+            self._lam = (np.full((n, self._ipopt.n_lam_x), np.nan), np.full((n, self._ipopt.n_lam_g), np.nan))
+        lx, lg = self._ipopt.shift(self._lam[0][idx], self._lam[1][idx])
+        lx[fresh], lg[fresh] = np.nan, np.nan
+        return lx, lg
 
     def __call__(self, states, t=0.0, curvature=None) -> np.ndarray:
         """Rotation speeds ``u`` (B,) rad/s: re-plan the rows whose decision is due, hold the others' move."""
@@ -268,8 +279,11 @@ class MPC:
             fresh = np.isnan(self._t_last[idx]) | (tt[idx] < self._t_last[idx] - _T_EPS)
             warm = np.concatenate([self._plan[idx, 1:], self._plan[idx, -1:]], axis=1)
             warm[fresh] = 0.0
-            a = self._solve(s[idx], tt[idx], np.asarray(k[idx], dtype=np.float64), warm)
+            lam = self._warm_multipliers(idx, fresh)
+            a = self._solve(s[idx], tt[idx], np.asarray(k[idx], dtype=np.float64), warm, lam)
             self._plan[idx], self._u[idx], self._t_last[idx] = a, self.u_max * a[:, 0], tt[idx]
+            if self.solver == "ipopt":
+                self._lam[0][idx], self._lam[1][idx] = self.last_solve["lam_x"], self.last_solve["lam_g"]
         return self._u.copy()
 
     def __repr__(self) -> str:

@@ -33,7 +33,7 @@ def bench_sections():
     yield "environment", env_bench.run
     yield "target3d", target3d_bench.run
     yield "filters", filter_bench.run
-    yield "mpc", mpc_bench.run  # against IPOPT (CasADi, the mpc extra); a row says so if it is absent
+    yield "mpc", mpc_bench.run  # against IPOPT (CasADi)
     yield "studies", study_bench.run  # Ray inside a loopback-only namespace; its rows say so if skipped
     try:  # the RL extra (stable-baselines3, torch)
         from needle_gym.bench import sb3_vec_env as rl_bench

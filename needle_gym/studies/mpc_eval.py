@@ -90,8 +90,8 @@ def tune_mpc(candidates: dict, settings=None, n_runs: int = 50, seed: int | None
 
 def time_solvers(x0=(-3.0, 0.0698131700797732, 0.2617993877991494), rows: int = 200) -> dict:
     """Seconds for one decision from ``x0`` (default [-3 mm, 4 deg, 15 deg], in rad): ``control.optimal.solve_ocp``
-    (one row) and the MPC (1 and ``rows`` rows, cold start), on the MPC's default problem (horizon, weights,
-    input bound 0.5 rad/s)."""
+    (one row) and the MPC at its defaults (IPOPT; 1 and ``rows`` rows, cold start), on the MPC's default problem
+    (horizon, weights, input bound 0.5 rad/s)."""
     import control
     import control.optimal as opt
 
@@ -122,6 +122,6 @@ def time_solvers(x0=(-3.0, 0.0698131700797732, 0.2617993877991494), rows: int = 
         t0 = time.perf_counter()
         u = mpc.plan(s, 0.0)
         out[f"mpc_{n}_rows_s"] = time.perf_counter() - t0
-        out[f"mpc_{n}_rows_nit"] = mpc.last_solve["nit"]
+        out[f"mpc_{n}_rows_nit"] = int(np.max(mpc.last_solve["nit"]))  # IPOPT: per row, the most
     out["mpc_u0"] = float(u[0, 0])
     return out

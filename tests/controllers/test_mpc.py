@@ -1,6 +1,6 @@
-"""needle_gym.controllers.MPC: adjoint gradient vs finite differences, closed loops on the true state (regulation
-from the paper's start, no termination from x0 = -6 mm), the input bound, batch = rows, the decision schedule,
-errors."""
+"""needle_gym.controllers.MPC: adjoint gradient vs finite differences, closed loops on the true state by both solvers
+(regulation from the paper's start, no termination from x0 = -6 mm), the input bound, batch = rows (L-BFGS-B, whose
+rows share the optimiser), the decision schedule, errors."""
 
 import numpy as np
 import pytest
@@ -17,10 +17,11 @@ STARTS = np.array([PAPER_START, [-6.0, 4 * DEG, 15 * DEG], [-6.0, 0.0, 0.0], [-6
                    [-6.0, 8 * DEG, 45 * DEG]])
 
 
-@pytest.fixture(scope="module")
-def closed_loop():
-    """MPC (defaults, u_max 0.5) on the true state of the nominal reduced model (eq. 9, RK4), all rows at once."""
-    ctrl = MPC()
+@pytest.fixture(scope="module", params=["ipopt", "lbfgs"])
+def closed_loop(request):
+    """MPC (defaults, u_max 0.5; each solver) on the true state of the nominal reduced model (eq. 9, RK4), all rows
+    at once."""
+    ctrl = MPC(solver=request.param)
     reset_controller(ctrl, len(STARTS))
     s = STARTS.copy()
     xs, gs, us = [], [], []
@@ -75,7 +76,7 @@ def test_no_termination_from_x0_minus_6mm(closed_loop):
 def test_batch_equals_rows_one_by_one():
     s = np.array([PAPER_START, [-6.0, 0.0, 0.3], [2.0, -0.05, -0.4]])
     k = np.array([1 / 122, 1 / 100, 1 / 150])
-    kw = dict(maxiter=2000, pgtol=1e-9, n_moves=15)
+    kw = dict(maxiter=2000, pgtol=1e-9, n_moves=15, solver="lbfgs")
     batch = MPC(**kw).plan(s, [0.0, 5.0, 10.0], curvature=k)
     for i in range(len(s)):
         alone = MPC(**kw).plan(s[i:i + 1], [5.0 * i], curvature=k[i:i + 1])
@@ -88,9 +89,10 @@ def test_hold_between_decisions_and_resolve_after_a_reset():
     u0 = ctrl(s, 0.0)
     for t in (0.05, 0.5, 0.95):  # held: even a very different state gets the held move
         np.testing.assert_array_equal(ctrl(s + [5.0, 0.0, 0.0], t), u0)
-    s2 = s + [1.0, 0.0, 0.0]
-    u1 = ctrl(s2, 1.0 - 1e-9)  # the float sum of 20 env steps
-    assert not np.allclose(u1, u0)
+    s2 = s + [3.0, 0.0, 0.0]
+    u1 = ctrl(s2, 1.0 - 1e-9)  # the float sum of 20 env steps: a decision, from the new state
+    assert u1[0] != u0[0]
+    np.testing.assert_allclose(u1, MPC(period=1.0).plan(s2, 1.0 - 1e-9)[:, 0], atol=1e-6)
     # time goes back (a new episode in that row only): row 0 re-plans from scratch, row 1 holds
     u2 = ctrl(s, np.array([0.0, 1.5]))
     assert u2[0] == MPC(period=1.0)(s[:1], 0.0)[0] and u2[1] == u1[1]
@@ -101,7 +103,7 @@ def test_hold_between_decisions_and_resolve_after_a_reset():
 def test_curvature_at_call_time_is_the_controller_built_with_it():
     s = np.array([PAPER_START, [-6.0, 0.0, 0.3]])
     k = np.array([1 / 90, 1 / 200])
-    kw = dict(maxiter=2000, pgtol=1e-9, n_moves=15)  # converged: rows of a batch do not depend on each other
+    kw = dict(maxiter=2000, pgtol=1e-9, n_moves=15, solver="lbfgs")  # converged: rows do not depend on each other
     u = MPC(**kw)(s, 0.0, curvature=k)
     for i in range(2):
         np.testing.assert_allclose(u[i], MPC(curvature=k[i], **kw)(s[i:i + 1], 0.0)[0], atol=2e-3 * 0.5)

@@ -5,8 +5,6 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-pytest.importorskip("casadi")
-
 from needle_gym.controllers.mpc3d import TargetMPC  # noqa: E402
 from needle_gym.target3d.vector import NeedleTarget3DVectorEnv  # noqa: E402
 

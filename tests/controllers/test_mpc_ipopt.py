@@ -9,8 +9,6 @@ from needle_gym.controllers import K_NOMINAL, MPC, SinusoidReference, reset_cont
 from needle_gym.controllers.mpc import shooting_cost
 from needle_gym.plant import kinematics as dynamics
 
-pytest.importorskip("casadi")
-
 DEG = np.pi / 180.0
 #: rows: the paper's start, far starts, a start where the |gamma| penalty is active at once
 STARTS = np.array([[-3.0, 4 * DEG, 15 * DEG], [-6.0, 0.0, 0.0], [2.0, -10 * DEG, 70 * DEG], [0.5, 5 * DEG, -40 * DEG]])
@@ -39,33 +37,33 @@ def test_ipopt_reaches_the_optimum_that_lbfgs_approaches_when_run_to_convergence
     assert np.all(g_ip[~inside] * np.sign(a[~inside]) <= 1e-6)
 
 
-def test_a_warm_start_saves_iterations():
+def test_a_warm_start_saves_iterations_and_reaches_the_same_optimum():
+    """In closed loop (the paper's start, 12 decisions): each decision started from the previous primal-dual solution
+    takes fewer iterations, summed, than one started from the shifted moves and states alone (``plan(warm=)``), which
+    takes fewer than a cold start, and all three reach the same cost."""
     ctrl = MPC(solver="ipopt")
     reset_controller(ctrl, 1)
     s = STARTS[:1].copy()
-    ctrl(s, 0.0)
-    cold = ctrl.last_solve["nit"][0]
-    for i in range(1, 21):  # one period of 20 env steps, then the decision from the shifted plan
-        s = dynamics.step_reduced(s, K_NOMINAL, ctrl(s, i * 0.05), 0.05, substeps=1)
-    assert ctrl.last_solve["nit"][0] < cold
-    fresh = MPC(solver="ipopt")
-    fresh.plan(s, 1.0)
-    assert ctrl.last_solve["nit"][0] < fresh.last_solve["nit"][0]
-
-
-def test_it_regulates_from_the_paper_start_and_from_minus_6_mm_within_the_bounds():
-    """The closed loop of test_mpc.py's L-BFGS-B MPC, with the same criteria: 80 s on the nominal model."""
-    ctrl = MPC(solver="ipopt")
-    reset_controller(ctrl, 2)
-    s = STARTS[:2].copy()
-    us, gs = [], []
-    for i in range(int(80.0 / 0.05)):
-        u = ctrl(s, i * 0.05)
-        us.append(u)
+    nit = {"dual": 0, "primal": 0, "cold": 0}
+    for i in range(12 * 20):
+        t = i * 0.05
+        if i % 20 == 0 and i:
+            shifted = np.concatenate([ctrl._plan[:, 1:], ctrl._plan[:, -1:]], axis=1) * ctrl.u_max
+            primal, cold = MPC(solver="ipopt"), MPC(solver="ipopt")
+            u_p = primal.plan(s, t, warm=shifted)
+            u_c = cold.plan(s, t)
+            nit["primal"] += primal.last_solve["nit"][0]
+            nit["cold"] += cold.last_solve["nit"][0]
+        u = ctrl(s, t)
+        if i % 20 == 0 and i:
+            nit["dual"] += ctrl.last_solve["nit"][0]
+            tt = np.full(1, t)
+            J = [shooting_cost(v / ctrl.u_max, s, K[:1], ctrl._ref(tt), **ctrl._cost_kwargs())[0][0]
+                 for v in (ctrl._plan * ctrl.u_max, u_p, u_c)]
+            assert max(J) - min(J) <= 1e-8 * min(J)
+            assert ctrl.last_solve["success"] == [True]
         s = dynamics.step_reduced(s, K_NOMINAL, u, 0.05, substeps=1)
-        gs.append(s[:, 1:])
-    assert np.all(np.abs(np.array(us)) <= ctrl.u_max + 1e-12) and np.max(np.abs(np.array(gs))) < 80 * DEG
-    assert abs(s[0, 0]) < 0.05 and abs(s[1, 0]) < 0.5
+    assert nit["dual"] < 0.8 * nit["primal"] and nit["primal"] < nit["cold"], nit
 
 
 def test_an_unknown_solver_is_refused_by_name():

@@ -43,12 +43,13 @@ def test_a_decision_due_later_starts_from_the_last_plan_even_with_a_period_under
     time earlier than the last decision (a new episode without reset) starts from zero. Here the decision period
     (1e-6 s) is shorter than the controller's time tolerance, so every call at a later time is due."""
     ctrl = MPC(period=1e-6, n_moves=3)
-    starts = []
+    starts, lams = [], []
     real = ctrl._solve
 
-    def spy(s, t, k, a0):
+    def spy(s, t, k, a0, lam=None):
         starts.append(a0.copy())
-        return real(s, t, k, a0)
+        lams.append(lam)
+        return real(s, t, k, a0, lam)
 
     ctrl._solve = spy
     ctrl.reset(1)
@@ -62,3 +63,6 @@ def test_a_decision_due_later_starts_from_the_last_plan_even_with_a_period_under
     ctrl(s, 5e-6)
     ctrl(s, 0.0)  # earlier than the last decision by more than the tolerance: a cold start
     assert len(starts) == 4 and np.all(starts[3] == 0.0)
+    # IPOPT's multipliers: none at the first decision and after going back in time, the last ones otherwise
+    assert np.isnan(lams[0][0]).all() and np.isnan(lams[3][1]).all()
+    assert np.isfinite(lams[1][0]).all() and np.isfinite(lams[2][1]).all()
