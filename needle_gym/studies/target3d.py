@@ -11,10 +11,13 @@ arc planner (:class:`~needle_gym.controllers.aim_and_spin.ArcPlanner`, replannin
 same with the curvature state in the filter (its ``k_hat`` feeds the law and the planner), the planner on the true
 state (an oracle), and model-predictive control with the obstacles as constraints
 (:class:`~needle_gym.controllers.mpc3d.TargetMPC`, IPOPT, the curvature state's ``k_hat``; on the first 100 runs of
-each cell, :data:`ROW_RUNS`, on three scenarios, :data:`ROW_SCENARIOS`). Curvature ratios: each scenario's own model
-(``model``), and on ``obstacles`` a fixed ratio ``k'/k`` (:class:`~needle_gym.plant.curvature.Scaled`) the
-controllers are not told. Results: ``target3d.md`` / ``.csv``, figures ``target3d_paths.png`` and
-``target3d_mismatch.png``.
+each cell, :data:`ROW_RUNS`, on three scenarios, :data:`ROW_SCENARIOS`), and the law following an RRT over
+duty-cycled arcs (:class:`~needle_gym.controllers.rrt3d.RRTPlanner`, Patil et al. 2014, replanned every 1 s from the
+estimate with the curvature state's ``k_hat``; its settings :data:`~needle_gym.controllers.rrt3d.RRT_DEFAULTS`
+were tuned on validation seeds by :mod:`needle_gym.studies.target3d_tuning`, never on test seeds). Curvature
+ratios: each scenario's own model (``model``), and on ``obstacles`` a fixed ratio ``k'/k``
+(:class:`~needle_gym.plant.curvature.Scaled`) the controllers are not told. Results: ``target3d.md`` / ``.csv``,
+figures ``target3d_paths.png`` and ``target3d_mismatch.png``.
 """
 
 from __future__ import annotations
@@ -54,12 +57,13 @@ DEFAULT_SEED = 2000
 class Row3D:
     """A controller of the study: ``law`` (``"straight"``, ``"aim"`` or ``"mpc"``, the
     :class:`~needle_gym.controllers.mpc3d.TargetMPC` with the obstacles as its constraints), ``planner`` (route
-    past obstacles), ``obs`` (``"estimate"``: fed the filter's estimate; ``"state"``: the true pose),
-    ``curvature_state`` (the filter estimates ``log k'`` and the law and planner use its ``k_hat``; else they
-    use the nominal ``k``)."""
+    past obstacles: ``True`` the arc planner, ``"rrt"`` the RRT; the repr of the rows before the RRT, a key of
+    their stored cells, is unchanged), ``obs`` (``"estimate"``: fed the filter's estimate; ``"state"``: the true
+    pose), ``curvature_state`` (the filter estimates ``log k'`` and the law and planner use its ``k_hat``; else
+    they use the nominal ``k``)."""
 
     law: str
-    planner: bool = False
+    planner: bool | str = False
     obs: str = "estimate"
     curvature_state: bool = False
 
@@ -77,6 +81,7 @@ ROWS: dict[str, Row3D] = {
     "aim-and-spin + arc planner, curvature state": Row3D("aim", planner=True, curvature_state=True),
     "oracle: planner on the true state": Row3D("aim", planner=True, obs="state"),
     "MPC (IPOPT), obstacles as constraints, curvature state": Row3D("mpc", curvature_state=True),
+    "aim-and-spin + RRT, curvature state": Row3D("aim", planner="rrt", curvature_state=True),
 }
 #: rows run on the first runs of the cell's seeds only (their cost per decision: the bench's target3d section)
 ROW_RUNS = {"MPC (IPOPT), obstacles as constraints, curvature state": 100}
@@ -84,7 +89,7 @@ ROW_RUNS = {"MPC (IPOPT), obstacles as constraints, curvature state": 100}
 ROW_SCENARIOS = {"MPC (IPOPT), obstacles as constraints, curvature state": ("open", "obstacles", "curvature-unknown")}
 #: the rows of the mismatch sweep
 SWEEP_ROWS = ("aim-and-spin, obstacle-blind", "aim-and-spin + arc planner",
-              "aim-and-spin + arc planner, curvature state")
+              "aim-and-spin + arc planner, curvature state", "aim-and-spin + RRT, curvature state")
 
 
 def _scenario(name: str, ratio):
@@ -95,14 +100,26 @@ def _scenario(name: str, ratio):
     return sc if ratio == "model" else sc.with_(curvature=Scaled(float(ratio)))
 
 
-def controller_of(spec: Row3D, env):
+def _planner(spec: Row3D, options: dict | None):
+    from needle_gym.controllers.aim_and_spin import ArcPlanner
+    from needle_gym.controllers.rrt3d import RRTPlanner
+
+    if options and spec.planner != "rrt":
+        raise ValueError(f"planner_options are the RRT's settings: the row {spec!r} has none, got {options!r}")
+    if spec.planner == "rrt":
+        return RRTPlanner(**(options or {}))
+    return ArcPlanner() if spec.planner else None
+
+
+def controller_of(spec: Row3D, env, planner_options: dict | None = None):
     """``act(info) -> actions (N, 2)``: the row's controller on the env's info (the estimate or the true pose, and
-    the curvature it is told: the nominal or the curvature state's ``k_hat``)."""
-    from needle_gym.controllers.aim_and_spin import AimAndSpin, ArcPlanner
+    the curvature it is told: the nominal or the curvature state's ``k_hat``); ``planner_options``: settings of
+    the RRT row's :class:`~needle_gym.controllers.rrt3d.RRTPlanner` (the tuning's candidates; default its own)."""
+    from needle_gym.controllers.aim_and_spin import AimAndSpin
 
     k_nom = env.config.scenario.kappa
     law = AimAndSpin(u_max=env.config.u_max)
-    planner = ArcPlanner() if spec.planner else None
+    planner = _planner(spec, planner_options)
     if spec.law == "mpc":
         from needle_gym.controllers.mpc3d import TargetMPC
 
@@ -123,9 +140,11 @@ def controller_of(spec: Row3D, env):
     return act
 
 
-def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=None, keep_paths: int = 0):
+def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=None, keep_paths: int = 0,
+             planner_options: dict | None = None):
     """``(metrics, paths)`` of one cell (module docstring); ``paths``: the first ``keep_paths`` runs' tip paths
-    ``(steps, 3)`` with their target and obstacles, for the figures."""
+    ``(steps, 3)`` with their target and obstacles, for the figures; ``planner_options``: of
+    :func:`controller_of`."""
     from needle_gym.target3d.vector import NeedleTarget3DVectorEnv
 
     spec = ROWS[row]
@@ -134,7 +153,7 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
         kw["max_time"] = max_time
     env = NeedleTarget3DVectorEnv(n_runs, scenario=_scenario(scenario, ratio), **kw)
     _, info = env.reset(seed=seed)
-    act = controller_of(spec, env)
+    act = controller_of(spec, env, planner_options)
     N = n_runs
     done = np.zeros(N, dtype=bool)
     out = {k: np.zeros(N, dtype=bool) for k in ("success", "obstacle_hit", "out_of_workspace", "reached")}
@@ -194,6 +213,10 @@ def _cells(scenarios, ratios, rows, n_runs, seed, max_time, keep_paths):
         n = min(n_runs, ROW_RUNS.get(row, n_runs))
         settings = dict(study="target3d", v=_SETTINGS_VERSION, row=row, spec=repr(ROWS[row]), scenario=sc,
                         ratio=ratio, n_runs=n, seed=seed, max_time=max_time, keep_paths=keep_paths)
+        if ROWS[row].planner == "rrt":  # its tuned settings: a new tuning recomputes its cells (only its)
+            from needle_gym.controllers.rrt3d import RRT_DEFAULTS
+
+            settings["rrt"] = dict(RRT_DEFAULTS)
         out.append(Cell(settings, Job(run_cell, (row, sc, ratio, n, seed, max_time, keep_paths)), split=True))
     return out
 

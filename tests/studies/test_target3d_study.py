@@ -2,6 +2,7 @@
 
 import csv
 
+import numpy as np
 import pytest
 
 from needle_gym.studies.target3d import run_cell, run_target3d_study
@@ -40,3 +41,38 @@ def test_study_refuses_seeds_outside_the_test_range(tmp_path):
         run_target3d_study(str(tmp_path), n_runs=2, seed=5000)  # a validation seed
     with pytest.raises(ValueError, match="rows must be among"):
         run_target3d_study(str(tmp_path), n_runs=2, rows=["mpc"])
+
+
+RRT_ROW = "aim-and-spin + RRT, curvature state"
+
+
+def test_the_rows_before_the_rrt_keep_their_keys():
+    """The repr of a row is a key of its stored cells: adding the RRT row changed none of the others'."""
+    from needle_gym.studies.target3d import ROWS
+
+    assert repr(ROWS["aim-and-spin + arc planner, curvature state"]) == \
+        "Row3D(law='aim', planner=True, obs='estimate', curvature_state=True)"
+    assert repr(ROWS["straight (no steering)"]) == "Row3D(law='straight', planner=False, obs='state', " \
+        "curvature_state=False)"
+    assert repr(ROWS[RRT_ROW]) == "Row3D(law='aim', planner='rrt', obs='estimate', curvature_state=True)"
+
+
+def test_the_rrt_row_steers_past_the_obstacles_and_a_run_is_the_same_in_any_batch():
+    """The RRT row on 3 runs of 'obstacles' (the estimate with the curvature state): no hit, every target
+    reached; run 2 of the batch follows the same path as the same seed run alone (the planner's generators come
+    from the episode, not the batch: a study split over Ray tasks gives the same numbers)."""
+    m, paths = run_cell(RRT_ROW, "obstacles", "model", 3, 40, keep_paths=3)
+    assert m["success_rate"] == 1.0 and m["obstacle_hits"] == 0 and m["decision_ms"] > 0
+    _, alone = run_cell(RRT_ROW, "obstacles", "model", 1, 42, max_time=40.0, keep_paths=1)
+    np.testing.assert_array_equal(alone[0]["path"], paths[2]["path"][:401])
+
+
+def test_planner_options_reach_the_rrt_and_only_the_rrt():
+    import needle_gym.controllers.rrt3d as rrt3d
+
+    with pytest.raises(ValueError, match="iterations must be an integer"):
+        run_cell(RRT_ROW, "obstacles", "model", 2, 40, max_time=1.0, planner_options=dict(iterations=0))
+    with pytest.raises(ValueError, match="planner_options are the RRT's settings"):
+        run_cell("aim-and-spin + arc planner", "obstacles", "model", 2, 40, max_time=1.0,
+                 planner_options=dict(step=5.0))
+    assert set(rrt3d.RRT_DEFAULTS) == {"iterations", "step", "goal_bias", "margin", "replan_every"}
