@@ -19,8 +19,9 @@ around each obstacle (rings normal to the chord tip -> target at the obstacle's 
 at several clearances) whose two arcs (tip
 to via point, via point to target, the second leaving with the first's end heading) are both clear and feasible,
 the least curvature effort ``sum k^2 L`` first: a two-level tree of duty-cycled arcs, replanned every
-``replan_every`` calls from the pose it is given (the estimate, in the env). Not the RRT of Patil et al. 2014: a
-deeper tree would serve cluttered scenes; two spheres need one detour.
+``replan_every`` calls from the pose it is given (the estimate, in the env). Not the RRT of Patil et al. 2014 (that
+is :mod:`needle_gym.controllers.rrt3d`, which hands the law its via points the same way): two spheres need one
+detour.
 """
 
 from __future__ import annotations

@@ -25,10 +25,13 @@ replanning", IEEE T-RO 30(4), 2014, reduced to the task's spheres, with the law 
   episode's target and obstacles (:func:`episode_rng`): a row's plans depend on nothing else, so a study gives the
   same numbers batched or not, serial or on Ray. A new target or obstacle set in a row is a new episode.
 
-Cost: a replan that keeps its plan is a few vectorised arc fits; a tree costs ~0.1-0.3 ms per iteration for the
-batch (its rows' iterations run as one NumPy step). The defaults are :data:`RRT_DEFAULTS`, tuned on validation
-seeds 5000-5499 (``needle_gym/studies/target3d_tuning.json``, written by
-:func:`needle_gym.studies.target3d_tuning.tune`); no test seed was used to choose them.
+Cost (measured on 'obstacles' from the entry, one core): a tree 2.4 ms for one row, 0.4 ms per row in a batch of 500
+(its rows' iterations run as one NumPy step; the targets are found in 2-14 iterations); a replan that keeps its plan
+0.13 ms per row; a call between replans 0.04 ms; in the study 0.02 ms per decision and env (batched).
+
+The defaults are :data:`RRT_DEFAULTS`, tuned on validation seeds 5000-5499 (``needle_gym/studies/
+target3d_tuning.json``, written by :func:`needle_gym.studies.target3d_tuning.tune`); no test seed was used to
+choose them.
 """
 
 from __future__ import annotations
@@ -78,9 +81,9 @@ class RRTPlanner:
         reuse: keep the previous plan while it stays feasible and clear (False: a new tree every replan).
     """
 
-    iterations: int = 200
+    iterations: int = 100
     step: float = 10.0
-    goal_bias: float = 0.2
+    goal_bias: float = 0.05
     margin: float = 0.5
     kappa_frac: float = 0.9
     replan_every: int = 10

@@ -125,23 +125,36 @@ def test_the_same_seed_gives_the_same_plan_whatever_the_batch():
                for x, y in zip(a, other) if x is not None and y is not None)
 
 
-def test_in_the_loop_it_replans_and_reaches_every_target_past_the_obstacles():
-    """12 runs of 'obstacles' on the true pose: no hit, every target reached; the plans are re-fitted and kept
-    most of the time (rapid replanning) and every episode grew a tree."""
-    n = 12
-    env = NeedleTarget3DVectorEnv(n, scenario="obstacles", obs_mode="state")
-    _, info = env.reset(seed=40)
+def _closed_loop(n, seed, max_time=None):
+    env = NeedleTarget3DVectorEnv(n, scenario="obstacles", obs_mode="state", max_time=max_time)
+    _, info = env.reset(seed=seed)
     law, pl = AimAndSpin(), RRTPlanner()
     done = np.zeros(n, dtype=bool)
-    success, hit = np.zeros(n, bool), np.zeros(n, bool)
+    success, hit, path = np.zeros(n, bool), np.zeros(n, bool), [info["state"]]
     while not done.all():
         aim = pl(info["state"], info["target"], info["obstacles"], K)
         _, _, te, tr, info = env.step(law(info["state"], aim, K))
         fin = (te | tr) & ~done
         success[fin], hit[fin] = info["success"][fin], info["obstacle_hit"][fin]
         done |= te | tr
+        path.append(info["state"])
+    return success, hit, pl, np.array(path)
+
+
+def test_in_the_loop_it_replans_and_reaches_every_target_past_the_obstacles():
+    """12 runs of 'obstacles' on the true pose: no hit, every target reached; the plans are re-fitted and kept
+    most of the time (rapid replanning) and every episode grew a tree."""
+    success, hit, pl, _ = _closed_loop(12, 40)
     assert success.all() and not hit.any()
-    assert pl.trees >= n and pl.reused > 5 * pl.trees
+    assert pl.trees >= 12 and pl.reused > 5 * pl.trees
+
+
+def test_a_run_in_the_loop_is_the_same_in_any_batch_bit_for_bit():
+    """Run 2 of a batch of 3 and the same seed alone, for 30 s: the same poses to the last bit (each episode's
+    generator comes from its own target and obstacles)."""
+    batch = _closed_loop(3, 40, max_time=30.0)[3]
+    alone = _closed_loop(1, 42, max_time=30.0)[3]
+    assert np.array_equal(batch[:, 2], alone[:, 0])
 
 
 @pytest.mark.parametrize("kwargs", [dict(iterations=0), dict(iterations=2.5), dict(step=0.0),

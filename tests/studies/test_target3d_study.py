@@ -59,12 +59,13 @@ def test_the_rows_before_the_rrt_keep_their_keys():
 
 def test_the_rrt_row_steers_past_the_obstacles_and_a_run_is_the_same_in_any_batch():
     """The RRT row on 3 runs of 'obstacles' (the estimate with the curvature state): no hit, every target
-    reached; run 2 of the batch follows the same path as the same seed run alone (the planner's generators come
-    from the episode, not the batch: a study split over Ray tasks gives the same numbers)."""
+    reached; run 2 of the batch follows the path of the same seed run alone (the planner's generators come from
+    the episode, not the batch), to rounding: the filter's batched estimate differs between batch sizes in the last
+    bits (4e-16 mm after 8 s here; the planner alone is batch-independent bit for bit: tests/controllers)."""
     m, paths = run_cell(RRT_ROW, "obstacles", "model", 3, 40, keep_paths=3)
     assert m["success_rate"] == 1.0 and m["obstacle_hits"] == 0 and m["decision_ms"] > 0
     _, alone = run_cell(RRT_ROW, "obstacles", "model", 1, 42, max_time=40.0, keep_paths=1)
-    np.testing.assert_array_equal(alone[0]["path"], paths[2]["path"][:401])
+    np.testing.assert_allclose(alone[0]["path"], paths[2]["path"][:401], rtol=0, atol=1e-9)
 
 
 def test_planner_options_reach_the_rrt_and_only_the_rrt():
@@ -76,3 +77,31 @@ def test_planner_options_reach_the_rrt_and_only_the_rrt():
         run_cell("aim-and-spin + arc planner", "obstacles", "model", 2, 40, max_time=1.0,
                  planner_options=dict(step=5.0))
     assert set(rrt3d.RRT_DEFAULTS) == {"iterations", "step", "goal_bias", "margin", "replan_every"}
+
+
+def test_the_rrt_defaults_are_the_packaged_tuning_on_validation_seeds():
+    """RRT_DEFAULTS equals the record's chosen values, the record's validation figures are those of the chosen
+    evaluation, and every seed it ran is a validation seed (the test seeds never)."""
+    import re
+
+    from needle_gym.controllers.rrt3d import RRT_DEFAULTS
+    from needle_gym.seeds import VALIDATION_SEEDS
+    from needle_gym.studies.target3d_tuning import GRID, SCENARIOS, load_record
+
+    rec = load_record()
+    assert rec["chosen"] == RRT_DEFAULTS
+    assert all(rec["chosen"][k] in v for k, v in GRID.items())
+    lo, hi = map(int, re.search(r"validation seeds (\d+)\.\.(\d+)", rec["seeds"]).groups())
+    assert lo in VALIDATION_SEEDS and hi in VALIDATION_SEEDS
+    same = [e for e in rec["evaluations"] if e["settings"] == rec["chosen"]]
+    assert len(same) == 1 and {sc: same[0][sc] for sc in SCENARIOS} == rec["validation"]
+    assert all(e[sc]["runs"] == hi - lo + 1 for e in rec["evaluations"] for sc in SCENARIOS)
+
+
+def test_the_tuning_refuses_test_seeds():
+    from needle_gym.studies.target3d_tuning import tune
+
+    with pytest.raises(ValueError, match="reserved range"):
+        tune(n_runs=2, seed=4999, path=None)
+    with pytest.raises(ValueError, match="validation seeds"):
+        tune(n_runs=2, seed=5499, path=None)
