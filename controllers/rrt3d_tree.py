@@ -77,48 +77,97 @@ def _samples(u, p, t, e1, e2, goal, reach, kmax, goal_bias):
     return np.where((u[:, 0] < goal_bias)[:, None], goal, s)
 
 
+class _Trees:
+    """The nodes of ``R`` trees with room for ``M`` each: positions ``P`` and headings ``T`` ``(R, M, 3)``, the arc
+    from each node's ``parent`` (``K``, ``Nrm``, ``L``), ``count`` nodes per row; ``goal_node`` (-1: none yet) and
+    the arc that connects it to the goal (``fk``, ``fn``, ``fl``; ``fl = 0``: the node is the goal)."""
+
+    def __init__(self, p, t, M):
+        R = p.shape[0]
+        self.P, self.T = np.zeros((R, M, 3)), np.zeros((R, M, 3))
+        self.K, self.L, self.Nrm = np.zeros((R, M)), np.zeros((R, M)), np.zeros((R, M, 3))
+        self.parent = np.full((R, M), -1)
+        self.P[:, 0] = p
+        self.T[:] = t[:, None, :]  # unused slots too: a unit heading (they are masked, but arc_to runs on them)
+        self.count = np.ones(R, dtype=np.int64)
+        self.goal_node = np.full(R, -1)
+        self.fk, self.fl, self.fn = np.zeros(R), np.zeros(R), np.zeros((R, 3))
+
+    def reached(self, r, idx, ok, k, n, length) -> None:
+        """Rows ``r[ok]`` reach the goal from their nodes ``idx[ok]`` by the arcs ``(k, n, length)``."""
+        self.goal_node[r[ok]] = idx[ok]
+        self.fk[r[ok]], self.fn[r[ok]], self.fl[r[ok]] = k[ok], n[ok], length[ok]
+
+    def nearest(self, r, s, kmax):
+        """Each row's nearest node to its sample ``s`` in the arcs' metric: ``(has, j, kappa, normal, length)`` of
+        the rows that have one."""
+        m = int(self.count[r].max())
+        Pn, Tn = self.P[r, :m], self.T[r, :m]
+        kk, nn, ll, _ = arc_to(Pn, Tn, s[:, None, :])
+        ahead = np.sum((s[:, None, :] - Pn) * Tn, axis=-1) > 0
+        real = np.arange(m)[None, :] < self.count[r, None]
+        dist = np.where(ahead & real & (kk <= kmax[:, None]), ll, np.inf)
+        j = np.argmin(dist, axis=1)
+        rows = np.arange(r.size)
+        has = np.isfinite(dist[rows, j])
+        j, rows = j[has], rows[has]
+        return has, j, kk[rows, j], nn[rows, j], ll[rows, j]
+
+    def add(self, r, j, end, t_end, k, length, n) -> np.ndarray:
+        """New nodes of rows ``r`` from their nodes ``j``; returns their indices."""
+        idx = self.count[r]
+        self.P[r, idx], self.T[r, idx], self.parent[r, idx] = end, t_end, j
+        self.K[r, idx], self.L[r, idx], self.Nrm[r, idx] = k, length, n
+        self.count[r] += 1
+        return idx
+
+    def path(self, i, goal) -> ArcPath | None:
+        """Row ``i``'s path from its root to ``goal`` ``(3,)``, None if it has none."""
+        g = int(self.goal_node[i])
+        if g < 0:
+            return None
+        chain = []
+        while g > 0:
+            chain.append(g)
+            g = int(self.parent[i, g])
+        chain = [0] + chain[::-1]
+        pts, hds = list(self.P[i, chain]), list(self.T[i, chain])
+        ks, ns, ls = list(self.K[i, chain[1:]]), list(self.Nrm[i, chain[1:]]), list(self.L[i, chain[1:]])
+        if self.fl[i] > 0:
+            th = self.fk[i] * self.fl[i]
+            pts.append(goal.copy())
+            hds.append(math.cos(th) * hds[-1] + math.sin(th) * self.fn[i])
+            ks.append(self.fk[i])
+            ns.append(self.fn[i])
+            ls.append(self.fl[i])
+        return ArcPath(np.array(pts), np.array(hds), np.array(ks), np.array(ns).reshape(-1, 3), np.array(ls))
+
+
 def grow_trees(p, t, goal, obstacles, kmax, rngs, *, iterations: int, step: float, goal_bias: float,
                margin: float, spacing: float = 1.0) -> tuple[list[ArcPath | None], np.ndarray]:
     """One tree per row (module docstring) from the tips ``p`` and unit headings ``t`` ``(R, 3)`` to ``goal``
     ``(R, 3)`` past ``obstacles`` ``(R, K, 4)`` with curvature at most ``kmax`` ``(R,)``, row i drawing from
     ``rngs[i]``: ``(paths, iterations used)``, a path ``None`` where none was found."""
-    Rn = p.shape[0]
-    M = iterations + 1
-    P, T = np.zeros((Rn, M, 3)), np.zeros((Rn, M, 3))
-    K, L, Nrm = np.zeros((Rn, M)), np.zeros((Rn, M)), np.zeros((Rn, M, 3))
-    parent = np.full((Rn, M), -1)
-    P[:, 0] = p
-    T[:] = t[:, None, :]  # unused slots too: a unit heading (they are masked, but arc_to runs on them)
-    count = np.ones(Rn, dtype=np.int64)
-    used = np.zeros(Rn, dtype=np.int64)
-    # the goal: (node, connecting arc's kappa, normal, length); from the root first
-    ok, kg, ng, lg = connect(p, t, goal, obstacles, kmax, margin, spacing)
-    goal_node = np.where(ok, 0, -1)
-    fk, fn, fl = kg.copy(), ng.copy(), lg.copy()
+    tree = _Trees(p, t, iterations + 1)
+    used = np.zeros(p.shape[0], dtype=np.int64)
+    ok, kg, ng, lg = connect(p, t, goal, obstacles, kmax, margin, spacing)  # from the root first
+    tree.reached(np.arange(p.shape[0]), np.zeros(p.shape[0], dtype=np.int64), ok, kg, ng, lg)
     reach = np.sum((goal - p) * t, axis=-1)
     search = np.flatnonzero(~ok & (reach > 0))
     draws = {int(r): rngs[r].random((iterations, 4)) for r in search}
     e1, e2 = normal_basis(t)
     for it in range(iterations):
-        r = search[goal_node[search] < 0]
+        r = search[tree.goal_node[search] < 0]
         if not r.size:
             break
         used[r] += 1
         u = np.stack([draws[int(i)][it] for i in r])
         s = _samples(u, p[r], t[r], e1[r], e2[r], goal[r], reach[r], kmax[r], goal_bias)
-        m = int(count[r].max())
-        Pn, Tn = P[r, :m], T[r, :m]
-        kk, nn, ll, _ = arc_to(Pn, Tn, s[:, None, :])
-        ahead = np.sum((s[:, None, :] - Pn) * Tn, axis=-1) > 0
-        real = np.arange(m)[None, :] < count[r, None]
-        dist = np.where(ahead & real & (kk <= kmax[r, None]), ll, np.inf)
-        j = np.argmin(dist, axis=1)
-        has = np.isfinite(dist[np.arange(r.size), j])
-        r, j, row = r[has], j[has], np.flatnonzero(has)
+        has, j, k0, n0, l0 = tree.nearest(r, s, kmax[r])
+        r = r[has]
         if not r.size:
             continue
-        p0, t0, n0, k0 = P[r, j], T[r, j], nn[row, j], kk[row, j]
-        L0 = np.minimum(step, ll[row, j])
+        p0, t0, L0 = tree.P[r, j], tree.T[r, j], np.minimum(step, l0)
         end = arc_points(p0, t0, n0, k0, L0[:, None])[:, 0]
         keep = (end[:, 2] <= goal[r, 2] + 1e-9) & arc_clear(p0, t0, n0, k0, L0, obstacles[r], margin, spacing)
         r, j, p0, t0, n0, k0, L0, end = (x[keep] for x in (r, j, p0, t0, n0, k0, L0, end))
@@ -126,35 +175,9 @@ def grow_trees(p, t, goal, obstacles, kmax, rngs, *, iterations: int, step: floa
             continue
         th = (k0 * L0)[:, None]
         t_end = np.cos(th) * t0 + np.sin(th) * n0
-        idx = count[r]
-        P[r, idx], T[r, idx], K[r, idx], L[r, idx], Nrm[r, idx], parent[r, idx] = end, t_end, k0, L0, n0, j
-        count[r] += 1
+        idx = tree.add(r, j, end, t_end, k0, L0, n0)
         at_goal = np.linalg.norm(end - goal[r], axis=1) < 1e-9
         ok, kg, ng, lg = connect(end, t_end, goal[r], obstacles[r], kmax[r], margin, spacing)
-        done = ok | at_goal
-        goal_node[r[done]] = idx[done]
-        fk[r[done]], fn[r[done]], fl[r[done]] = kg[done], ng[done], lg[done]
-        fl[r[at_goal]] = 0.0  # the node is the goal: no connecting arc
-    paths: list[ArcPath | None] = []
-    for i in range(Rn):
-        g = int(goal_node[i])
-        if g < 0:
-            paths.append(None)
-            continue
-        chain = []
-        while g > 0:
-            chain.append(g)
-            g = int(parent[i, g])
-        chain = chain[::-1]
-        pts, hds = [P[i, 0]] + [P[i, c] for c in chain], [T[i, 0]] + [T[i, c] for c in chain]
-        ks, ns, ls = [K[i, c] for c in chain], [Nrm[i, c] for c in chain], [L[i, c] for c in chain]
-        if fl[i] > 0:
-            th = fk[i] * fl[i]
-            pts.append(goal[i].copy())
-            hds.append(math.cos(th) * hds[-1] + math.sin(th) * fn[i])
-            ks.append(fk[i])
-            ns.append(fn[i])
-            ls.append(fl[i])
-        paths.append(ArcPath(np.array(pts), np.array(hds), np.array(ks), np.array(ns).reshape(-1, 3),
-                             np.array(ls)))
-    return paths, used
+        lg = np.where(at_goal, 0.0, lg)  # the node is the goal: no connecting arc
+        tree.reached(r, idx, ok | at_goal, kg, ng, lg)
+    return [tree.path(i, goal[i]) for i in range(p.shape[0])], used
