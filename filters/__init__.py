@@ -9,7 +9,7 @@ likelihoods (a parameter known to lie on a grid). Both run ``B`` filters at once
 (``x (B, n)``, ``P (B, n, n)``) with batched model callables ``fx(X (B, k, n), u (B, 1, m)) -> (B, k, n)``
 and ``hx(X (B, k, n)) -> (B, k, p)``; their common state and methods are :class:`BatchFilter`'s, the quantities of
 the last update one :class:`Diagnostics`. :func:`make_filter` builds the named presets; :mod:`needle_gym.filters.kernel`
-is the hook for a specialised single-filter kernel (``single_kernel=``).
+is the hook for the compiled (numba) kernel of the sigma-point filter (``compiled=``).
 """
 
 from . import linalg

@@ -1,48 +1,79 @@
-"""The hook for a specialised single-filter kernel of :class:`needle_gym.filters.SigmaPointFilter` (``single_kernel=``).
+"""The hook for the compiled kernel of :class:`needle_gym.filters.SigmaPointFilter` (``compiled=``): a model an
+application supplies as numba-jitted code.
 
-For one filter (``B = 1``) with a scalar measurement NumPy's cost per call on tiny arrays outweighs the arithmetic;
-an application may then supply a kernel that computes the same equations its own way (e.g. in Python floats for its
-state dimension). ``single_kernel`` is a factory ``make(filter) -> SingleFilterKernel | None``, called once when
-the filter is built, and only for a filter whose steps the single-filter update can take: one filter (``B = 1``), a
-scalar measurement (``p = 1``), the paper's timing of the adaptive factor (not ``timing="yang"``), weights ``Wc >=
-0``, no robust update or VB noise and not ``kernel="vectorized"``; any other filter runs the batched code without
-asking the factory. It may read the filter's public ``batch_size``, ``dim_x``, ``dim_z``, ``config``, ``weights``,
-``fx`` and ``hx``, and returns None where it does not apply (then the batched code runs every step). The filter
-does the rest of the step (the Sage-Husa step, the adaptive factor) with the same functions as for a batch, and
-runs the batched code for a step the kernel cannot take (a NaN measurement, a diverged row, a prior replaced
-between ``predict`` and ``update``, a failed factorisation).
+The generic filter calls ``fx``/``hx`` on NumPy arrays of sigma points; for a small filter NumPy's cost per call
+outweighs the arithmetic, and even for a large batch the steps between the model calls cost tens of NumPy calls.
+The compiled kernel (:mod:`needle_gym.filters.compiled`: one step, every row, written for numba) takes the whole
+step in one call. It needs the model as jitted functions of one point, and the application compiles the rows'
+loop with them (numba caches a function only when the functions it calls are globals of its module, so the two
+drivers live beside the model). A :class:`CompiledModel` holds them:
+
+``steps(mode, inp, Q, uy, prm, theta) -> (out, n_failed)``
+    a ``numba.njit(cache=True)`` function that allocates ``out = np.empty_like(inp)``, calls
+    :func:`needle_gym.filters.compiled.step_rows` ``(fx, hx, mode, inp, Q, uy, prm, theta, out, 0, B)`` with the
+    application's jitted ``fx``/``hx`` (module globals) and returns ``out`` and the rows it could not take;
+``steps_parallel``
+    the same with ``parallel=True``, the rows split in chunks over ``numba.prange`` (used from
+    :data:`PARALLEL_MIN_ROWS` rows on);
+``theta``
+    the model's parameters, a float64 array handed to ``fx(x, u, theta, out)`` and ``hx(x, theta)``.
+
+Decorate both with :func:`keyed_cache` (outermost). The application must make ``fx``/``hx`` compute what the
+filter's NumPy ``fx``/``hx`` compute (the generic code runs them where the kernel does not apply) and test the two
+equal. Where the kernel applies and what falls back to the generic code: :mod:`needle_gym.filters.compiled_steps`.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["SingleFilterKernel", "KernelPrior"]
+__all__ = ["CompiledModel", "PARALLEL_MIN_ROWS", "keyed_cache"]
+
+#: From this many rows on the filter calls ``steps_parallel`` (numba's threads); below it ``steps``.
+PARALLEL_MIN_ROWS = 256
 
 
-class KernelPrior(Protocol):
-    """What :meth:`SingleFilterKernel.predict` returns: the prior ``x (1, n)``, ``P (1, n, n)`` as arrays."""
+@dataclass(frozen=True, eq=False)
+class CompiledModel:
+    """The application's compiled model (module docstring); ``rebuild``: ``(callable, args)`` that makes it again
+    (how it pickles; numba's dispatchers are module globals, rebuilt by import)."""
 
-    x: np.ndarray
-    P: np.ndarray
+    steps: Callable
+    steps_parallel: Callable
+    theta: np.ndarray
+    rebuild: tuple | None = field(default=None, repr=False)
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(sigmas_f (1, k, n), A (1, n, n))``: the prior sigma points and the factor of ``P-`` they came from."""
+    def __reduce__(self):
+        if self.rebuild is None:
+            raise TypeError("a CompiledModel without rebuild=(callable, args) cannot be pickled")
+        return self.rebuild
 
 
-class SingleFilterKernel(Protocol):
-    """Predict and update pieces of one filter (paper sec. 3.4; the filter calls them in this order)."""
+def keyed_cache(dispatcher):
+    """``dispatcher`` (an application's driver, ``njit(cache=True)``) with its disk cache keyed by the source of
+    :mod:`needle_gym.filters.compiled` as well as its own: numba checks only the driver's file, so a change to the
+    algebra would otherwise load stale code."""
+    from numba.core import caching
 
-    def predict(self, fx, x: np.ndarray, P: np.ndarray, Q: np.ndarray, inflate: float | None,
-                u: float | None) -> KernelPrior | None:
-        """Eqs. 24-35 with ``P- = inflate * spread + Q`` (``inflate`` None: 1); None (nothing changed) when a
-        factorisation failed."""
+    here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "compiled.py")
 
-    def measure(self, hx, prior: KernelPrior) -> tuple[float, float, tuple]:
-        """``(y-, P_zz, P_xy)`` (eqs. 36-37, 42): floats, ``P_xy`` a sequence of ``n``."""
+    def stamped(base):
+        class Locator(base):
+            def get_source_stamp(self):
+                st = os.stat(here)
+                return super().get_source_stamp(), caching._hash_source_file(here, st.st_mtime, st.st_size)
 
-    def correct(self, prior: KernelPrior, Pxy, S_inv: float, e: float) -> tuple[np.ndarray, np.ndarray, tuple]:
-        """``(x (1, n), P (1, n, n), K (n floats))``: ``K = P_xy S^-1``, ``x = x- + K e``,
-        ``P = P- - K P_xy^T`` symmetrised (eqs. 44-46)."""
+        return Locator
+
+    class Impl(caching.CompileResultCacheImpl):
+        _locator_classes = [stamped(c) for c in caching.CompileResultCacheImpl._locator_classes]
+
+    class Cache(caching.FunctionCache):
+        _impl_class = Impl
+
+    dispatcher._cache = Cache(dispatcher.py_func)
+    return dispatcher

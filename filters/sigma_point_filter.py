@@ -13,10 +13,10 @@ batches (``B >= 48``) it is a transposed view of a ``(n, k, B)`` buffer (batch-l
 :mod:`needle_gym.filters.unscented`); index it by shape (``X[..., i]``), and return any layout of the right shape.
 For one filter ``u`` is ``(1, 1, m)``; ``predict`` also accepts a Python float for ``B = m = 1``.
 
-The code below is the one implementation for every batch size. A specialised kernel for a single small filter,
-where NumPy's cost per call outweighs the arithmetic, can be plugged in with ``single_kernel=`` (an application
-supplies it for its model; the interface: :mod:`needle_gym.filters.kernel`); it is not used with the robust update or VB
-noise (``gate``, ``weighting``, ``noise="vb"``, :mod:`needle_gym.filters.robust`): then the batched code runs.
+The code below is the one implementation for every batch size, and the reference. One compiled kernel
+(numba) takes whole steps where it applies (``compiled=``: a model the application supplies as jitted code, the
+hook :mod:`needle_gym.filters.kernel`; the algebra :mod:`needle_gym.filters.compiled`; what it covers and what
+falls back to the code below: :mod:`needle_gym.filters.compiled_steps`); it is tested equal to this code.
 
 One step (paper sec. 3.4, MODEL.md §5.2-5.5; the names are FilterPy's):
 
@@ -55,11 +55,11 @@ import numpy as np
 from . import linalg
 from .adaptive import adaptive_factor, inflation_scale, residual_statistic
 from .base import BatchFilter, Diagnostics
+from .compiled_steps import CompiledKernel, CompiledSteps
 from .config import SigmaPointConfig, make_config
 from .robust import from_options, nis_of
 from .sage_husa import SageHusaNoise
 from .sigma_points import merwe_weights, sigma_points
-from .single_kernel_steps import SingleKernelSteps
 from .step_plan import StepPlan
 from .unscented import gain_update, measurement_moments, moments
 from .validation import as_measurement, as_real
@@ -67,7 +67,7 @@ from .validation import as_measurement, as_real
 __all__ = ["SigmaPointFilter", "make_config"]
 
 
-class SigmaPointFilter(SingleKernelSteps, BatchFilter):
+class SigmaPointFilter(CompiledSteps, BatchFilter):
     """Batch of ``B`` sigma-point Kalman filters sharing ``fx``, ``hx`` and the options.
 
     Parameters (keyword-only)
@@ -81,9 +81,9 @@ class SigmaPointFilter(SingleKernelSteps, BatchFilter):
         finite, diagonal > 0.
     config : a :class:`SigmaPointConfig`; further keyword options override its fields (any of them: ``sqrt``,
         ``adaptive``, ``noise``, ``gate``, ``weighting``, ``on_failure``, ``kernel``, ...; see its docstring).
-    single_kernel : ``None`` (default: the batched code at every step) or a factory ``make(filter) -> kernel
-        | None`` of a specialised kernel for one filter, called once here (the interface:
-        :mod:`needle_gym.filters.kernel`).
+    compiled : ``None`` (default: the code below at every step) or the application's
+        :class:`needle_gym.filters.kernel.CompiledModel` (the same model as ``fx``, ``hx``, jitted): the compiled
+        kernel then takes the steps it applies to (:mod:`needle_gym.filters.compiled_steps`).
 
     Attributes
     ----------
@@ -105,7 +105,7 @@ class SigmaPointFilter(SingleKernelSteps, BatchFilter):
         hx: Callable[[np.ndarray], np.ndarray],
         x0, P0, Q, R,
         config: SigmaPointConfig | None = None,
-        single_kernel: Callable | None = None,
+        compiled=None,
         **options,
     ):
         cfg = make_config(config, **options)
@@ -124,13 +124,11 @@ class SigmaPointFilter(SingleKernelSteps, BatchFilter):
         self.r = np.zeros((B, p))
         self._alpha_next: np.ndarray | None = None  # paper timing: factor to apply at the next predict
         self._sigmas_f = self._A_prior = self._spread = None  # prior points, their factor, the spread (eq. 35)
-        self._prior = None  # the single kernel's prior of the last predict
-        self._pending: tuple | None = None  # the single kernel's diagnostics as floats, until asked for
+        self._pending: np.ndarray | None = None  # the compiled kernel's packed rows, until diagnostics are asked for
         self._robust = from_options(cfg, self.R, B)  # gate, weights, VB noise (None: all off)
         if self._robust is not None and self._robust.vb:
             self.R = self._robust.R
-        usable = B == p == 1 and not plan.yang_timing and self._robust is None and plan.wc_nonneg  # kernel.py
-        self._single = single_kernel(self) if single_kernel and usable and cfg.kernel != "vectorized" else None
+        self._kernel = CompiledKernel.of(self, compiled)  # None where it does not apply
 
     @property
     def config(self) -> SigmaPointConfig:
@@ -141,11 +139,6 @@ class SigmaPointFilter(SingleKernelSteps, BatchFilter):
     def sage_husa(self) -> SageHusaNoise | None:
         """The Sage-Husa state (``R_0``, the guard's bounds, each row's counter ``b^k``), or None."""
         return self._sh
-
-    @property
-    def single_kernel(self):
-        """The single-filter kernel in use (see ``single_kernel``), or None."""
-        return self._single
 
     def __repr__(self):
         c = self.config
@@ -194,9 +187,16 @@ class SigmaPointFilter(SingleKernelSteps, BatchFilter):
     def predict(self, u=None) -> None:
         """Time update (eqs. 24-35): sigma points of ``(x, P)`` through ``fx``, then points redrawn from
         ``(x-, P-)``. ``u``: ``(B, m)``, ``(B,)`` when ``m = 1``, a scalar when ``B = m = 1``, or None."""
-        if self._single is not None and self._predict_single(u):
+        if self._kernel is not None and self._kernel.run(self, 1, None, u):
             return
         self._predict_batched(self._input(u))
+
+    def step(self, y, u=None) -> None:
+        """``predict(u)`` then ``update(y)``: one call of the compiled kernel where it applies."""
+        if self._kernel is not None and self._kernel.run(self, 3, y, u):
+            return
+        self.predict(u)
+        self.update(y)
 
     def _predict_batched(self, u3: np.ndarray | None) -> None:
         alpha = self._alpha_next
@@ -276,9 +276,9 @@ class SigmaPointFilter(SingleKernelSteps, BatchFilter):
 
     def update(self, y) -> None:
         """Measurement update (eqs. 36-49). ``y``: ``(B, p)`` (``(B,)`` when ``p = 1``); NaN rows are skipped."""
-        if self._single is not None and self._update_by_kernel(y):
+        if self._kernel is not None and self._kernel.run(self, 2, y):
             return
-        if self._sigmas_f is None and self._prior is None:
+        if self.sigmas_f is None:  # (the kernel's prior points made here)
             raise RuntimeError("update() needs a predict() first (the sigma points come from the prior)")
         self._update_batched(*as_measurement(y, self._B, self._p))
 

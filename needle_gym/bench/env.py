@@ -87,23 +87,19 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
     vec = vector_env_rate(1024, nv, repeats, obs_mode="measurement")
     rows.append(dict(name="vector env, 1024 envs, obs_mode=measurement", value=vec, unit="env-steps/s",
                      target=">= 2,000,000", ok=vec >= 2e6))
-    try:
-        # 0.2x since one implementation per algorithm (issue 9 allows it): the plant and the filter's float kernels
-        # lost their written-out copies of the RK4 stages and scalar twins of Sage-Husa / the adaptive factor
-        est = single_env_rate("NeedleSteering-v0", n1 // 4, repeats, obs_mode="estimate")
-        rows.append(dict(name="single env, obs_mode=estimate (asvd-ukf)", value=est, unit="steps/s",
-                         target=">= 0.2 x Pendulum-v1", ratio=est / pend, ok=est >= 0.2 * pend))
-        vest = vector_env_rate(1024, nv // 3, repeats, obs_mode="estimate")
-        rows.append(dict(name="vector env, 1024 envs, obs_mode=estimate (asvd-ukf)", value=vest,
-                         unit="env-steps/s", target=">= 500,000", ok=vest >= 5e5))
-        # the recommended stack's env (robust-ukf with the curvature state and its options) against the ASVD-UKF's
-        from needle_gym.stack import recommended
-
-        vrob = vector_env_rate(1024, nv // 3, repeats, **recommended()[0])
-        rows.append(dict(name="vector env, 1024 envs, the recommended stack's env (robust-ukf + curvature state)",
-                         value=vrob, unit="env-steps/s", target=">= 0.5 x the asvd-ukf row", ratio=vrob / vest,
-                         ok=vrob >= 0.5 * vest))
-    except NotImplementedError:
-        pass
+    # the in-env filter on the compiled kernel (issue 26): one env against Pendulum-v1, 1,024 and 65,536 envs
+    for flt, aug in (("asvd-ukf", False), ("asvd-ukf", True), ("robust-ukf", False), ("robust-ukf", True)):
+        label = f"{flt}{' + curvature state' if aug else ''}"
+        est = single_env_rate("NeedleSteering-v0", n1 // 2, repeats, obs_mode="estimate", filter=flt,
+                              estimate_curvature=aug)
+        rows.append(dict(name=f"single env, obs_mode=estimate ({label})", value=est, unit="steps/s",
+                         target=">= 1.0 x Pendulum-v1", ratio=est / pend, ok=est >= pend))
+    for n_envs, steps in ((1024, nv // 3), (65536, max(3, nv // 100))):
+        for flt, aug in (("asvd-ukf", False), ("robust-ukf", True)):
+            label = f"{flt}{' + curvature state' if aug else ''}"
+            v = vector_env_rate(n_envs, steps, repeats, obs_mode="estimate", filter=flt, estimate_curvature=aug)
+            rows.append(dict(name=f"vector env, {n_envs} envs, obs_mode=estimate ({label})", value=v,
+                             unit="env-steps/s", target=">= 500,000" if n_envs == 1024 else "-",
+                             ok=v >= 5e5 if n_envs == 1024 else True))
     rows += native_vs_sync_rows(repeats, quick)
     return rows

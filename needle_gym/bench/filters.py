@@ -3,25 +3,23 @@
 ``run(repeats=5)`` returns a list of dicts ``{name, value, unit, reference, ratio, limit, target, ok}``:
 
 * ``value``: median over ``repeats`` runs of the time per *filter-step* (one predict + update of one
-  filter; for a batch, the batch-step time divided by ``B``), in microseconds. One filter (``B = 1``) runs as
-  in an env: Python floats in, the sigma-point filters on the float kernel
-  :func:`needle_gym.estimation.float_kernel.needle_float_kernel` (``single_kernel=``); one more row times the ASVD-UKF
-  at ``B = 1`` on the batched code alone (no kernel);
+  filter; for a batch, the batch-step time divided by ``B``), in microseconds. The sigma-point filters run on the
+  compiled kernel (``compiled=`` :func:`needle_gym.estimation.compiled_model.needle_compiled_model`, issue 26): one
+  filter (``B = 1``) as in an env, Python floats in; 10 000 filters on one of numba's threads and on all of them
+  (``numba.get_num_threads()``, 2 here); the generic NumPy code's figures beside them (informative);
 * ``reference``: the same median for FilterPy's ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints`` with the
   paper's alpha = 1, beta = 1, kappa = 0), one filter, on the same model callables - FilterPy calls ``fx`` once
   per sigma point on a ``(3,)`` state, which :func:`needle_gym.estimation.model.needle_models` serves in Python
   floats (the fastest form for one point);
-* ``ratio = value / reference`` and ``limit``: the largest acceptable ratio (issue 3: batch of one
-  ASVD-UKF at least 2x faster than FilterPy, 10 000 filters: UKF <= 1/100, ASVD-UKF <= 1/50; ``None`` for
+* ``ratio = value / reference`` and ``limit``: the largest acceptable ratio (issue 26: every preset at ``B = 1``
+  <= 0.05 x FilterPy; at ``B = 10 000`` on one thread the UKF <= 0.0038 x, the ASVD-UKF and robust-ukf <= 0.005 x;
+  on two threads faster than on one: the one-thread figure is that row's reference, limit 1; ``None`` for
   entries that are only informative);
-* one row times the recommended ``robust-ukf`` (NIS gate, Huber weights, VB noise; no single kernel, it
-  declines the robust update) at ``B = 10 000`` against the ASVD-UKF at the same ``B``: its ``reference`` is
-  the ASVD-UKF's figure and its limit 2.5 (issue 10's target, stated for the 4-state curvature model);
-* ``target``: the limit as text (``"<= 0.5 x FilterPy UKF"``, ``"-"`` without one) and ``ok``: whether it was
+* ``target``: the limit as text (``"<= 0.05 x FilterPy UKF"``, ``"-"`` without one) and ``ok``: whether it was
   met (``ratio <= limit``; True for informative entries), as in :mod:`needle_gym.bench.env`.
 
-Timings use :func:`time.perf_counter`; every configuration is warmed up first. Run from the command line:
-``python -m needle_gym.bench.filters [repeats]``.
+Timings use :func:`time.perf_counter`; every configuration is warmed up first (the kernel compiled or loaded from
+numba's cache). Run from the command line: ``python -m needle_gym.bench.filters [repeats]``.
 """
 
 from __future__ import annotations
@@ -68,10 +66,9 @@ def _time_filterpy(steps: int, repeats: int) -> float:
     return median_run(once, repeats)
 
 
-def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, kernel: bool = False,
-               estimate_curvature: bool = False) -> float:
+def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, compiled: bool = True,
+               estimate_curvature: bool = False, threads: int | None = None) -> float:
     from needle_gym import filters
-    from needle_gym.estimation.float_kernel import needle_float_kernel
     from needle_gym.plant.kinematics import K_NOMINAL
 
     fx, hx = needle_models(estimate_curvature=estimate_curvature)
@@ -86,16 +83,29 @@ def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, ker
         ys_in = [float(y) for y in ys[:, 0]]
     else:
         us_in, ys_in = list(us), list(ys)
+    opts = {}
+    if compiled and name != "ekf":
+        from needle_gym.estimation.compiled_model import needle_compiled_model
+
+        opts["compiled"] = needle_compiled_model()
+
     def once(warm: bool) -> float:
-        opts = {"single_kernel": needle_float_kernel} if kernel and name != "ekf" else {}
         f = filters.make_filter(name, fx, hx, x0, d["P0"], d["Q"], d["R"], **opts)
         t0 = time.perf_counter()
         for t in range(steps):
-            f.predict(us_in[t])
-            f.update(ys_in[t])
+            f.step(ys_in[t], us_in[t])
         return (time.perf_counter() - t0) / steps / B * 1e6
 
-    return median_run(once, repeats)
+    if threads is None:
+        return median_run(once, repeats)
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        return median_run(once, repeats)
+    finally:
+        numba.set_num_threads(before)
 
 
 def _entry(name, value, reference, limit, unit="us per filter-step", versus="FilterPy UKF"):
@@ -115,24 +125,31 @@ def _entry(name, value, reference, limit, unit="us per filter-step", versus="Fil
 def run(repeats: int = 5, quick: bool = False) -> list[dict]:
     """Medians of ``repeats`` timed runs (after one warm-up run each); see the module docstring. ``quick``:
     fewer steps per run (a smoke run, noisier)."""
+    import numba
+
     n_ref, n_one, n_big = (60, 100, 2) if quick else (300, 1000, 5)
     ref = _time_filterpy(n_ref, repeats)
     out = []
-    for name in ("ukf", "svd-ukf", "aukf", "asvd-ukf", "ekf"):
-        v = _time_ours(name, 1, n_one, repeats, scalar_io=True, kernel=True)
-        limit = 0.5 if name == "asvd-ukf" else None
-        out.append(_entry(f"{name} B=1 step vs FilterPy UKF", v, ref, limit))
-    v = _time_ours("asvd-ukf", 1, n_one, repeats, scalar_io=True)
-    out.append(_entry("asvd-ukf B=1 step, batched code (no single kernel)", v, ref, None))
-    big = {}
-    for name, limit in (("ukf", 0.01), ("asvd-ukf", 0.02), ("aukf", None), ("svd-ukf", None)):
-        v = big[name] = _time_ours(name, 10_000, n_big, repeats, scalar_io=False)
-        out.append(_entry(f"{name} B=10000 per filter-step vs FilterPy UKF", v, ref, limit))
-    v = _time_ours("robust-ukf", 10_000, n_big, repeats, scalar_io=False)
-    out.append(_entry("robust-ukf B=10000 (n=3) vs ASVD-UKF B=10000", v, big["asvd-ukf"], None, versus="ASVD-UKF"))
-    v = _time_ours("robust-ukf", 10_000, n_big, repeats, scalar_io=False, estimate_curvature=True)
-    out.append(_entry("robust-ukf + curvature state (n=4) B=10000 vs ASVD-UKF B=10000", v, big["asvd-ukf"], 2.5,
-                      versus="ASVD-UKF"))
+    for name in ("ukf", "svd-ukf", "aukf", "asvd-ukf", "robust-ukf"):
+        v = _time_ours(name, 1, n_one, repeats, scalar_io=True)
+        out.append(_entry(f"{name} B=1 step (compiled kernel) vs FilterPy UKF", v, ref, 0.05))
+    v = _time_ours("robust-ukf", 1, n_one, repeats, scalar_io=True, estimate_curvature=True)
+    out.append(_entry("robust-ukf + curvature state (n=4) B=1 step vs FilterPy UKF", v, ref, 0.05))
+    v = _time_ours("ekf", 1, n_one, repeats, scalar_io=True)
+    out.append(_entry("ekf B=1 step (generic code) vs FilterPy UKF", v, ref, None))
+    v = _time_ours("asvd-ukf", 1, n_one, repeats, scalar_io=True, compiled=False)
+    out.append(_entry("asvd-ukf B=1 step, generic NumPy code (no kernel)", v, ref, None))
+    nt = numba.get_num_threads()
+    for name, aug, limit in (("ukf", False, 0.0038), ("asvd-ukf", False, 0.005), ("robust-ukf", False, 0.005),
+                             ("robust-ukf", True, None)):
+        label = f"{name}{' + curvature state (n=4)' if aug else ''} B=10000"
+        one = _time_ours(name, 10_000, n_big, repeats, scalar_io=False, estimate_curvature=aug, threads=1)
+        out.append(_entry(f"{label}, compiled kernel, 1 thread, vs FilterPy UKF", one, ref, limit))
+        two = _time_ours(name, 10_000, n_big, repeats, scalar_io=False, estimate_curvature=aug, threads=nt)
+        out.append(_entry(f"{label}, compiled kernel, {nt} threads, vs 1 thread", two, one, 1.0,
+                          versus="1 thread"))
+        gen = _time_ours(name, 10_000, n_big, repeats, scalar_io=False, estimate_curvature=aug, compiled=False)
+        out.append(_entry(f"{label}, generic NumPy code, vs FilterPy UKF", gen, ref, None))
     out.append(_entry("FilterPy UKF B=1 step (reference)", ref, ref, None))
     return out
 

@@ -16,9 +16,11 @@ episode cannot stop a batch; ``diverged`` tells which, the envs report it as ``i
 first divergence warns (:class:`FilterDivergedWarning`). The observation then holds the row's last estimate before
 it diverged (the filter keeps the frozen state) until that env resets, when the row starts again from the prior.
 
-A sigma-point preset gets ``single_kernel=`` :func:`needle_gym.estimation.float_kernel.needle_float_kernel`, which a
-single env's filter (``B = 1``) runs on (Python floats, same equations); a batch declines it and runs the batched code.
-``filter_options={"single_kernel": None}`` runs the batched code for one env too.
+A sigma-point preset gets ``compiled=`` :func:`needle_gym.estimation.compiled_model.needle_compiled_model` (the
+model as numba code): the filters' compiled kernel takes each step in one call, for one env and for a batch (its rows
+on numba's threads from 256 envs on), every preset with and without the curvature state (where an option is outside
+it, the generic code runs: :mod:`needle_gym.filters.compiled_steps`). Each row of a batch computes what a single
+env's filter computes, bit for bit. ``filter_options={"compiled": None}`` runs the generic NumPy code.
 
 ``estimate_curvature=True`` (MODEL.md §3.1): the filter runs on ``[x, beta, gamma, log k']`` with the augmented
 model (:func:`~needle_gym.estimation.model.needle_models` ``(estimate_curvature=True)``), prior ``log k' ~ N(log k,
@@ -27,8 +29,7 @@ model (:func:`~needle_gym.estimation.model.needle_models` ``(estimate_curvature=
 ``P0`` of ``(3, 3)`` is completed by them). :attr:`EnvEstimator.x` and :attr:`EnvEstimator.P` stay the reduced
 ``[x, beta, gamma]`` estimate and its covariance block (what controllers take); the curvature is
 :attr:`EnvEstimator.curvature_estimate` ``exp(log k')`` (1/mm) with sd ``curvature_estimate_sd`` (1/mm, to first
-order: ``k_hat`` times the sd of ``log k'``). The float kernel declines the 4-state filter (the batched code
-runs, also for one env).
+order: ``k_hat`` times the sd of ``log k'``).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ import numpy as np
 
 from needle_gym.controllers.observation import observation_bounds, observation_names
 
-__all__ = ["FilterDivergedWarning", "EnvEstimator", "EnvEstimatorRows", "make_env_estimator", "filter_prior",
+__all__ = ["FilterDivergedWarning", "EnvEstimator", "make_env_estimator", "filter_prior",
            "start_covariance", "START_PRIORS", "START_SD_FLOOR", "warn_diverged", "env_filter"]
 
 _OPTION_KEYS = ("Q", "P0", "Q_scale", "P0_scale", "x0_offset", "start_prior", "log_kappa_sd0", "log_kappa_q")
@@ -174,21 +175,21 @@ def warn_diverged(est) -> None:
                       stacklevel=4)
 
 
-def env_filter(filter, fx, hx, x0, P0, Q, R, overrides: dict, options, single_kernel=None):
+def env_filter(filter, fx, hx, x0, P0, Q, R, overrides: dict, options, compiled=None):
     """``(filter, name)``: an env's filters on the model ``fx, hx`` from ``filter``, a preset name of
     :func:`needle_gym.filters.list_filters` (built by ``make_filter`` with ``overrides``, diverged rows marked, not
-    raised; ``single_kernel`` for a sigma-point preset) or a factory ``(fx, hx, x0, P0, Q, R, **overrides) ->
-    filter``; the filters' errors name the env's arguments (``options``: the user's ``filter_options``). The 2-D
-    env's :class:`EnvEstimator` and the 3-D env's :class:`~needle_gym.target3d.estimation.Estimator3D` build theirs
-    here."""
+    raised; ``compiled``, the model as numba code, for a sigma-point preset) or a factory ``(fx, hx, x0, P0, Q, R,
+    **overrides) -> filter``; the filters' errors name the env's arguments (``options``: the user's
+    ``filter_options``). The 2-D env's :class:`EnvEstimator` and the 3-D env's
+    :class:`~needle_gym.target3d.estimation.Estimator3D` build theirs here."""
     from needle_gym import filters
 
     if isinstance(filter, str):
         if filter not in filters.list_filters():
             raise ValueError(f"filter must be one of {filters.list_filters()} or a factory, got filter={filter!r}")
         overrides.setdefault("on_failure", "mark")
-        if filter != "ekf" and single_kernel is not None:
-            overrides.setdefault("single_kernel", single_kernel)
+        if filter != "ekf" and compiled is not None:
+            overrides.setdefault("compiled", compiled)
         try:
             return filters.make_filter(filter, fx, hx, x0, P0, Q, R, **overrides), filter
         except (TypeError, ValueError) as err:  # the filters' message, with the env's argument names
@@ -206,7 +207,6 @@ class EnvEstimator:
 
     def __init__(self, filter, config, batch_size: int, options: dict | None = None, *,
                  estimate_curvature: bool = False):
-        from needle_gym.estimation.float_kernel import needle_float_kernel
         from needle_gym.estimation.model import needle_models
 
         self.config = config
@@ -214,9 +214,12 @@ class EnvEstimator:
         self.x0, self.P0, Q, R, overrides = filter_prior(config, options, aug)
         fx, hx = needle_models(dt=config.dt, kappa=config.scenario.kappa, estimate_curvature=aug)
         x0 = np.tile(self.x0, (batch_size, 1))
-        # one env, one filter: the float kernel (it declines where it does not apply)
-        self.filter, self.name = env_filter(filter, fx, hx, x0, self.P0, Q, R, overrides, options,
-                                            single_kernel=needle_float_kernel)
+        compiled = None
+        if isinstance(filter, str) and filter != "ekf" and "compiled" not in overrides:
+            from needle_gym.estimation.compiled_model import needle_compiled_model  # (imports numba)
+
+            compiled = needle_compiled_model(dt=config.dt, kappa=config.scenario.kappa)
+        self.filter, self.name = env_filter(filter, fx, hx, x0, self.P0, Q, R, overrides, options, compiled=compiled)
         self.batch_size = batch_size
         # the filter runs the package's needle model (not one a factory brought): copies rebuild it
         self._package_model = getattr(self.filter, "fx", None) is fx and getattr(self.filter, "hx", None) is hx
@@ -275,7 +278,7 @@ class EnvEstimator:
     def step(self, y, u) -> None:
         """Predict with rotation speeds ``u`` (B,) rad/s, update with frames ``y`` (B,) mm (NaN: no update).
 
-        A single env passes Python floats, which its filter's single kernel takes without making arrays. The first
+        A single env passes Python floats, which the compiled kernel takes without further checks. The first
         step at which a row is marked diverged warns (once per estimator, :class:`FilterDivergedWarning`)."""
         if self.batch_size == 1 and isinstance(y, float):
             self.filter.step(y, u)
@@ -314,82 +317,10 @@ class EnvEstimator:
                 -pi if x2 < -pi else pi if x2 > pi else x2]
 
 
-class _StackedFilter:
-    """The rows' filters read as one: ``x``, ``P`` and ``diagnostics.y`` / ``.S`` / ``.nis`` stacked; the model and
-    the settings (``fx, hx, Q, R, ...``, the same in every row) from the first."""
-
-    def __init__(self, filters):
-        from types import SimpleNamespace
-
-        self._filters = filters
-        self.x = np.concatenate([f.x for f in filters])
-        self.P = np.concatenate([f.P for f in filters])
-        d = [f.diagnostics for f in filters]
-        self.diagnostics = SimpleNamespace(y=np.concatenate([e.y for e in d]), S=np.concatenate([e.S for e in d]),
-                                           nis=np.concatenate([e.nis for e in d]))
-
-    def __getattr__(self, name):
-        return getattr(self._filters[0], name)
-
-
-class EnvEstimatorRows:
-    """``B`` single-env filters (``B = 1`` each) behind the :class:`EnvEstimator` interface.
-
-    For a small vector env whose filter has a float kernel: B float kernels beat one batched filter on arrays
-    of a few rows (NumPy's cost per call dominates there), and each row computes exactly what a single env's
-    filter computes. :attr:`filter` stacks the rows' ``x``, ``P`` and last ``diagnostics.y`` / ``.S`` / ``.nis`` (what
-    :class:`~needle_gym.studies.consistency.ConsistencyRecorder` reads).
-    """
-
-    _warned = False  # as EnvEstimator's; its rows never warn themselves
-
-    def __init__(self, rows: list[EnvEstimator]):
-        self.rows = list(rows)
-        for r in self.rows:
-            r._warned = True
-        self.batch_size = len(self.rows)
-        self.name, self.estimate_curvature = self.rows[0].name, self.rows[0].estimate_curvature
-        self.x0, self.P0, self.config = self.rows[0].x0, self.rows[0].P0, self.rows[0].config
-
-    def _stack(self, name):
-        return np.concatenate([getattr(r, name) for r in self.rows])
-
-    x = property(lambda self: self._stack("x"))
-    P = property(lambda self: self._stack("P"))
-    curvature_estimate = property(lambda self: self._stack("curvature_estimate"))
-    curvature_estimate_sd = property(lambda self: self._stack("curvature_estimate_sd"))
-    diverged = property(lambda self: self._stack("diverged"))
-
-    @property
-    def filter(self):
-        return _StackedFilter([r.filter for r in self.rows])
-
-    def reset_rows(self, idx) -> None:
-        for i in np.atleast_1d(idx).tolist():
-            self.rows[i].reset_rows(0)
-
-    def step(self, y, u) -> None:
-        for r, yi, ui in zip(self.rows, np.asarray(y).tolist(), np.asarray(u).tolist()):
-            r.step(yi, ui)
-        if not self._warned:
-            warn_diverged(self)
-
-    def observation(self, include_cov: bool) -> np.ndarray:
-        if include_cov or self.estimate_curvature:
-            return np.concatenate([r.observation(include_cov) for r in self.rows])
-        return np.array([r.observation_row(False) for r in self.rows])
-
-
 def make_env_estimator(filter, config, batch_size: int, options: dict | None = None, *,
-                       estimate_curvature: bool = False, rows: bool = False) -> EnvEstimator | EnvEstimatorRows:
+                       estimate_curvature: bool = False, rows: bool = False) -> EnvEstimator:
     """The env's filter: ``filter`` is a preset name of :func:`needle_gym.filters.list_filters` or a factory.
 
-    ``rows=True`` (a small vector env): ``batch_size`` single filters (:class:`EnvEstimatorRows`) if the filter
-    runs on its float kernel, else the one batched filter."""
-    if rows and batch_size > 1:
-        first = EnvEstimator(filter, config, 1, options, estimate_curvature=estimate_curvature)
-        if getattr(first.filter, "single_kernel", None) is not None:
-            rest = [EnvEstimator(filter, config, 1, options, estimate_curvature=estimate_curvature)
-                    for _ in range(batch_size - 1)]
-            return EnvEstimatorRows([first, *rest])
+    ``rows`` (a small vector env) is accepted for the envs' settings and changes nothing: on the compiled kernel one
+    batched filter computes in each row what ``batch_size`` single filters would, bit for bit."""
     return EnvEstimator(filter, config, batch_size, options, estimate_curvature=estimate_curvature)

@@ -95,10 +95,8 @@ def needle_models(
     hx(x) -> y : ``x[..., :1]`` (the tip x-position in mm), a view: :attr:`needle_gym.plant.ultrasound.Ultrasound.hx`
         (any state dimension).
 
-    Both carry ``float_points`` (the float protocol of :mod:`needle_gym.estimation.float_kernel`, the B = 1 kernel):
-    ``fx.float_points(flat, u)`` / ``hx.float_points(flat)`` take the points as a flat point-major list of
-    Python floats (``u`` a float or None) and return the same numbers as ``fx`` / ``hx`` as a flat list.
-    ``hx.float_points`` reads 3-state points (the float kernel's ``n = 3``, which declines the augmented model).
+    The filters' compiled kernel takes the same model as numba code:
+    :func:`needle_gym.estimation.compiled_model.needle_compiled_model` (tested equal to ``fx``).
     """
     _check(dt, kappa, substeps)
     n = 4 if estimate_curvature else 3
@@ -245,8 +243,6 @@ def needle_models(
             rk4_block(Z[:3, i0:i1], ut[i0:i1], Zo[:3, i0:i1], i1 - i0, *kk)
         return out
 
-    # the filters' optional float protocol (one filter): the same numbers on flat point-major lists
-    fx.float_points = lambda flat, u: points(flat, repeat(0.0 if u is None else u))
     return fx, Ultrasound.hx
 
 

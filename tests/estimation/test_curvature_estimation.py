@@ -40,8 +40,6 @@ def test_augmented_fx_few_points_is_the_plant_reduced_step_at_exp_log_k(shape, s
     np.testing.assert_array_equal(out[..., :3], ref)
     np.testing.assert_array_equal(out[..., 3], x[..., 3])  # log k' held: a random walk, its noise is Q's
     np.testing.assert_array_equal(hx(x), x[..., :1])
-    flat = np.array(fx.float_points(x.ravel().tolist(), None)).reshape(shape)
-    np.testing.assert_array_equal(flat, fx(x, None))
 
 
 @pytest.mark.parametrize("layout", ["c", "batch-last"])

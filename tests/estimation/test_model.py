@@ -44,17 +44,16 @@ def test_fx_many_points_agrees_with_rk4_of_reduced_rates(shape, substeps):
 
 
 @pytest.mark.parametrize("substeps", [1, 3])
-def test_fx_float_points_keep_signed_zeros_bit_for_bit(substeps):
-    """The float kernel (fx.float_points, the single filter's path) on points with +0.0 / -0.0 components."""
+def test_fx_few_points_keep_signed_zeros_bit_for_bit(substeps):
+    """fx on a few points (Python floats, the single filter's generic path) with +0.0 / -0.0 components."""
     fx, hx = needle_models(substeps=substeps)
     rng = np.random.default_rng(4)
     for _ in range(200):
         x = np.where(rng.random((7, 3)) < 0.4, rng.choice([0.0, -0.0], (7, 3)), rng.uniform(-1.4, 1.4, (7, 3)))
         u = float(rng.choice([0.0, -0.0, rng.uniform(-1, 1)]))
-        out = np.array(fx.float_points(x.ravel().tolist(), u))
-        assert out.tobytes() == reference_fx(x, np.full((7, 1), u), substeps).ravel().tobytes()
-        assert fx(x, np.array([[u]])).tobytes() == out.tobytes()
-        assert hx.float_points(x.ravel().tolist()) == x[:, 0].tolist()
+        out = fx(x, np.array([[u]]))
+        assert out.tobytes() == reference_fx(x, np.full((7, 1), u), substeps).tobytes()
+        assert hx(x)[:, 0].tolist() == x[:, 0].tolist()
 
 
 def test_hx_and_R_come_from_the_sensor():

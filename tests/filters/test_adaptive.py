@@ -235,17 +235,17 @@ def test_sage_husa_fallback_keeps_the_positive_part_of_the_bracket():
 def test_the_nis_of_an_adapting_filter_is_against_the_covariance_predicted_before_the_frame():
     # Sage-Husa puts this frame's residual into R_k and so into S = P_zz + R_k; the NIS test needs the S predicted
     # before the frame, P_zz + R_(k-1) (needle_gym.filters.base.Diagnostics.nis). Checked by hand at every step, batched
-    # and on the single kernel, and at the first frame against the plain UKF from the same prior (R_(k-1) = R0)
-    from needle_gym.estimation.float_kernel import needle_float_kernel
+    # and on the compiled kernel, and at the first frame against the plain UKF from the same prior (R_(k-1) = R0)
+    from needle_gym.estimation.compiled_model import needle_compiled_model
 
     fx, hx = needle_models()
     d = default_filter_setup(R0=0.02)
     B, T = 6, 60
     us, ys, _ = needle_run(B, T, 0.02 * 9.0, seed=7)  # the filter told a variance 9 times too small
     bat = make_filter("aukf", fx, hx, np.tile(S0, (B, 1)), d["P0"], d["Q"], d["R"])
-    one = make_filter("aukf", fx, hx, S0, d["P0"], d["Q"], d["R"], single_kernel=needle_float_kernel)
+    one = make_filter("aukf", fx, hx, S0, d["P0"], d["Q"], d["R"], compiled=needle_compiled_model())
     plain = make_filter("ukf", fx, hx, np.tile(S0, (B, 1)), d["P0"], d["Q"], d["R"])
-    assert one._single is not None
+    assert one.compiled_kernel is not None
     differs = 0
     for t in range(T):
         R_prev = bat.R.copy()

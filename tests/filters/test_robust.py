@@ -200,20 +200,6 @@ def test_batch_equals_single_filters(name, B):
     np.testing.assert_allclose(batch.R, np.concatenate([s.R for s in singles]), rtol=1e-12)
 
 
-def test_the_single_kernel_is_declined_with_the_robust_update():
-    F, H, Q, R, fx, hx = linear_model()
-    calls = []
-
-    def factory(f):
-        calls.append(f)
-        return None
-
-    SigmaPointFilter(fx=fx, hx=hx, x0=np.zeros(2), P0=np.eye(2), Q=Q, R=R, single_kernel=factory)
-    assert len(calls) == 1
-    f = SigmaPointFilter(fx=fx, hx=hx, x0=np.zeros(2), P0=np.eye(2), Q=Q, R=R, single_kernel=factory, gate=0.99)
-    assert len(calls) == 1 and f.single_kernel is None
-
-
 def test_plain_filters_have_no_robust_diagnostics():
     F, H, Q, R, fx, hx = linear_model()
     for f in (SigmaPointFilter(fx=fx, hx=hx, x0=np.zeros(2), P0=np.eye(2), Q=Q, R=R),

@@ -5,11 +5,12 @@ import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from needle_gym import filters
-from needle_gym.estimation.float_kernel import needle_float_kernel
+from needle_gym.estimation.compiled_model import needle_compiled_model
 from needle_gym.estimation.model import default_filter_setup, needle_models
 from needle_gym.filters import SigmaPointFilter, make_filter
 
 SIGMA_PRESETS = ["ukf", "svd-ukf", "aukf", "asvd-ukf"]
+CM = needle_compiled_model()
 
 
 # ----------------------------------------------------------------------------------------- linear model
@@ -271,12 +272,12 @@ def test_u_none_and_shapes_of_u():
 
 @pytest.mark.parametrize("name", SIGMA_PRESETS)
 def test_single_filter_fast_paths_match_the_general_path(name):
-    """B = 1 with the needle's float kernel (single_kernel) == the batched code (here with kernel='vectorized')."""
+    """B = 1 on the compiled kernel (compiled=) == the generic code (here with kernel='vectorized')."""
     fx, hx, x0, P0, Q, R = needle_setup()
     us, ys = needle_data(200, B=1, seed=8)
     ys[::7] = np.nan
-    a = make_filter(name, fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
-    assert a.single_kernel is not None
+    a = make_filter(name, fx, hx, x0, P0, Q, R, compiled=CM)
+    assert a.compiled_kernel is not None
     b = make_filter(name, fx, hx, x0, P0, Q, R, kernel="vectorized")
     for t in range(200):
         y = float(ys[t, 0])
@@ -380,66 +381,33 @@ def test_vectorised_svd_filter_is_deterministic_and_resets_rows(name):
     assert np.all(np.isfinite(a.x)) and np.abs(V.swapaxes(1, 2) @ V - np.eye(3)).max() < 1e-14
 
 
-@pytest.mark.parametrize("name", SIGMA_PRESETS)
-def test_single_filter_float_path_equals_array_paths(name):
-    """B = 1, n = 3, p = 1: predict/update in Python floats == the batched code (1e-12), and fx/hx without
-    their float protocol give the same bits as with it."""
+def test_compiled_kernel_input_forms_and_failure():
     fx, hx, x0, P0, Q, R = needle_setup()
-    us, ys = needle_data(200, B=1, seed=21)
-    ys[::9] = np.nan
-    a = make_filter(name, fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
-    b = make_filter(name, fx, hx, x0, P0, Q, R)  # no kernel: the batched code for B = 1
-    c = make_filter(name, lambda X, u: fx(X, u), lambda X: hx(X), x0, P0, Q, R,  # no float_points
-                    single_kernel=needle_float_kernel)
-    assert a.single_kernel is not None and c.single_kernel is not None and b.single_kernel is None
-    assert not hasattr(c.fx, "float_points")
-    for t in range(200):
-        y, u = float(ys[t, 0]), float(us[t, 0])
-        a.predict(u)
-        b.predict(u)
-        c.predict(u)
-        np.testing.assert_allclose(a.sigmas_f, b.sigmas_f, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(a.sigmas_f, c.sigmas_f)
-        a.update(y)
-        b.update(y)
-        c.update(y)
-        np.testing.assert_array_equal(a.x, c.x)
-        np.testing.assert_array_equal(a.P, c.P)
-    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(a.P, b.P, rtol=0, atol=1e-12)
-    for attr in ("K", "S", "y", "log_likelihood", "adaptive_factor", "residual_statistic", "R"):
-        np.testing.assert_allclose(getattr(a, attr), getattr(b, attr), rtol=1e-12, atol=1e-15, err_msg=attr)
-    assert a.x.shape == (1, 3) and a.P.shape == (1, 3, 3) and a.K.shape == (1, 3, 1)
-    np.testing.assert_array_equal(a.P[0], a.P[0].T)
-
-
-def test_single_filter_float_path_input_forms_and_failure():
-    fx, hx, x0, P0, Q, R = needle_setup()
-    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
-    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
+    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, compiled=CM)
+    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, compiled=CM)
     for _ in range(5):
         a.step(-3.0, 0.1)
-        b.step(np.array([[-3.0]]), np.array([[0.1]]))  # arrays take the same float path: the same bits
+        b.step(np.array([[-3.0]]), np.array([[0.1]]))  # arrays take the same kernel: the same bits
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.P, b.P)
     # a factorisation failure falls back to the general path, which raises / marks
     bad = P0.copy()
     bad[1, 2] = bad[2, 1] = 0.01  # not positive definite
-    f = make_filter("ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
+    f = make_filter("ukf", fx, hx, x0, P0, Q, R, compiled=CM)
     f.P = bad[None].copy()  # indefinite after construction (the constructor refuses an indefinite P0)
-    assert f.single_kernel is not None
+    assert f.compiled_kernel is not None
     with pytest.raises(filters.CholeskyError):
         f.predict(0.0)
-    g = make_filter("ukf", fx, hx, x0, P0, Q, R, on_failure="mark", single_kernel=needle_float_kernel)
+    g = make_filter("ukf", fx, hx, x0, P0, Q, R, on_failure="mark", compiled=CM)
     g.P = bad[None].copy()
     g.step(-3.0, 0.0)
     assert g.diverged[0] and np.all(np.isfinite(g.x))
 
 
-def test_single_filter_float_path_uses_replaced_prior():
-    """Arrays assigned between predict and update (x_prior, P_prior) are used, as by the array paths."""
+def test_compiled_kernel_uses_replaced_prior():
+    """Arrays assigned between predict and update (x_prior, P_prior) are used, as by the generic code."""
     fx, hx, x0, P0, Q, R = needle_setup()
-    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel)
+    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, compiled=CM)
     b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
     for f in (a, b):
         f.predict(0.1)
@@ -449,36 +417,19 @@ def test_single_filter_float_path_uses_replaced_prior():
     np.testing.assert_allclose(a.P, b.P, rtol=0, atol=1e-13)
 
 
-def test_single_kernel_is_chosen_once_and_declines_where_it_does_not_apply():
-    """The factory is asked once at construction; the needle kernel declines a batch, Yang timing and
-    kernel='vectorized' (those filters run the batched code)."""
-    fx, hx, x0, P0, Q, R = needle_setup()
-    asked = []
-
-    def factory(f):
-        asked.append(f.batch_size)
-        return needle_float_kernel(f)
-
-    f = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=factory)
-    for _ in range(3):
-        f.step(-3.0, 0.1)
-    assert asked == [1] and f.single_kernel is not None
-    for opts, x in (({}, np.tile(x0, (2, 1))), ({"timing": "yang"}, x0), ({"kernel": "vectorized"}, x0)):
-        g = make_filter("asvd-ukf", fx, hx, x, P0, Q, R, single_kernel=needle_float_kernel, **opts)
-        assert g.single_kernel is None
-
-
 @pytest.mark.parametrize("name", SIGMA_PRESETS)
-def test_single_kernel_that_declines_every_step_gives_the_batched_bits(name):
-    """A kernel whose predict always fails leaves every step to the batched code: the same bits as no kernel."""
+def test_a_kernel_that_fails_every_row_gives_the_generic_bits(name):
+    """A compiled model whose every row fails leaves every step to the generic code: the same bits as no kernel."""
+    from needle_gym.filters.kernel import CompiledModel
+
     fx, hx, x0, P0, Q, R = needle_setup()
     us, ys = needle_data(60, B=1, seed=5)
 
-    class Declines:
-        def predict(self, *args):  # (fx, x, P, Q, inflate, u)
-            return None
+    def fails(mode, inp, Q, uy, prm, theta):
+        return inp * np.nan, inp.shape[0]
 
-    a = make_filter(name, fx, hx, x0, P0, Q, R, single_kernel=lambda f: Declines())
+    a = make_filter(name, fx, hx, x0, P0, Q, R, compiled=CompiledModel(fails, fails, np.zeros(3)))
+    assert a.compiled_kernel is not None
     b = make_filter(name, fx, hx, x0, P0, Q, R)
     for t in range(60):
         a.step(float(ys[t, 0]), float(us[t, 0]))
@@ -490,10 +441,10 @@ def test_single_kernel_that_declines_every_step_gives_the_batched_bits(name):
 
 def test_diagnostics_dataclass_backs_the_filterpy_attributes():
     """K, y, S, log_likelihood, adaptive_factor, residual_statistic are the fields of filter.diagnostics, for the
-    batched code, the single kernel and the EKF (all BatchFilters)."""
+    batched code, the compiled kernel and the EKF (all BatchFilters)."""
     fx, hx, x0, P0, Q, R = needle_setup()
     made = [make_filter("asvd-ukf", fx, hx, np.tile(x0, (3, 1)), P0, Q, R),
-            make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=needle_float_kernel),
+            make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, compiled=CM),
             make_filter("ekf", fx, hx, np.tile(x0, (2, 1)), P0, Q, R)]
     for f in made:
         assert isinstance(f, filters.BatchFilter)
@@ -509,29 +460,3 @@ def test_diagnostics_dataclass_backs_the_filterpy_attributes():
         np.testing.assert_allclose(d.log_likelihood, ll, rtol=1e-12)
         if not isinstance(f, filters.ExtendedKalmanFilter):
             assert (d.adaptive_factor < 1.0).all() and (d.residual_statistic > 2.0).all()
-
-
-@pytest.mark.parametrize("opts", [{"timing": "yang"}, {"gate": 0.999}, {"noise": "vb"}, {"kernel": "vectorized"}])
-def test_filter_does_not_hand_a_step_it_needs_to_a_kernel_that_would_take_it(opts):
-    """The filter, not the factory, guards the single-kernel preconditions (needle_gym.filters.kernel): a factory that
-    never
-    declines is not asked for Yang timing, the robust update, VB noise or kernel='vectorized', and the filter
-    gives the batched code's numbers bit for bit (with Yang timing a kernel would skip the adaptive factor)."""
-    from needle_gym.estimation.float_kernel import NeedleFloatKernel
-
-    fx, hx, x0, P0, Q, R = needle_setup()
-    asked = []
-
-    def eager(f):  # a kernel for any filter, never declining
-        asked.append(1)
-        w = f.weights
-        return NeedleFloatKernel(sqrt=f.config.sqrt, scale=w.scale, Wm=w.Wm.tolist(), Wc=w.Wc.tolist())
-
-    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, single_kernel=eager, **opts)
-    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, **opts)
-    assert asked == [] and a.single_kernel is None
-    for y in (-3.0, -3.0, 5.0, 5.0, -3.0):
-        a.step(y, 0.1)
-        b.step(y, 0.1)
-    np.testing.assert_array_equal(a.x, b.x)
-    np.testing.assert_array_equal(a.adaptive_factor, b.adaptive_factor)
