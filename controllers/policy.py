@@ -33,6 +33,10 @@ Two ways to use it (:meth:`PolicyController.load` picks nothing for you; both ar
   build the env with them (``needle_gym.studies.rollout.rollout`` does). The scenario is the caller's;
   :attr:`trained_env_kwargs` has the full training settings, scenario included.
 
+The 3-D task (``NeedleTarget3D-v0``, the record's ``env_id``): only ``act(obs)``, on the env's own observations
+(their names: the record's ``obs_names``), returning actions ``(B, 2)`` (rotation in [-1, 1], duty cycle in [0,
+1]); ``uses_observations`` is True whatever the ``obs_mode``.
+
 Action repeat: the policy decides on calls 0, k, 2k, ... after :meth:`reset` (k = ``action_repeat``) and holds
 the action in between, exactly like the training env's decisions from an episode start; so call ``reset(B)``
 before each batch of episodes and call it once per control period.
@@ -46,15 +50,21 @@ stable-baselines3 is imported only when a model is loaded.
 from __future__ import annotations
 
 import os
-import pickle
 
 import numpy as np
 
 from .base import check_states, check_time
 from .history import HistoryBuffer, check_history_reduce, history_window
 from .observation import check_obs_mode, observation_bounds, observation_names
-from .policy_data import load_network, network_path
-from .policy_file import FORMAT, Normalization, PolicyFile, find_policy, policy_paths, read_normalization, read_policy
+from .policy_file import (
+    DEFAULT_ENV_ID,
+    FORMAT,
+    PolicyFile,
+    find_policy,
+    policy_paths,
+    read_policy,
+)
+from .policy_load import load_data_only, load_pickled, normalization_of
 from .references import evaluate_reference
 
 __all__ = ["PolicyController", "policy_paths"]
@@ -65,22 +75,6 @@ _CALLER_KEYS = ("scenario", "reference")
 _FEED_KEYS = ("obs_mode", "filter", "filter_options", "include_cov")
 #: observation bounds of the state components (estimates are clipped to them, as the env does)
 _STATE_LOW, _STATE_HIGH = observation_bounds(("x", "beta", "gamma"))
-
-
-def _normalization(vecnormalize) -> Normalization:
-    """The :class:`~needle_gym.controllers.policy_file.Normalization` of a ``VecNormalize`` (or anything with
-    ``obs_rms``,
-    ``clip_obs``, ``epsilon``) or of the path of its pickle."""
-    vn = vecnormalize
-    if isinstance(vn, (str, os.PathLike)):
-        if not os.path.exists(vn):
-            raise ValueError(f"vecnormalize={str(vn)!r}: no such file (the VecNormalize statistics, a .pkl)")
-        with open(vn, "rb") as f:
-            vn = pickle.load(f)  # noqa: S301 (the caller's own VecNormalize.save)
-    if not all(hasattr(vn, k) for k in ("obs_rms", "clip_obs", "epsilon")):
-        raise ValueError(f"vecnormalize must be a VecNormalize, the path of its .pkl or None, got {vecnormalize!r}")
-    return Normalization(obs_rms=vn.obs_rms, norm_obs=bool(getattr(vn, "norm_obs", True)),
-                         clip_obs=float(vn.clip_obs), epsilon=float(vn.epsilon))
 
 
 class PolicyController:
@@ -111,10 +105,23 @@ class PolicyController:
         self.trained_env_kwargs = dict(rec.env_kwargs)
         self.obs_mode = rec.obs_mode
         self.include_cov = rec.include_cov
-        self.names = observation_names(self.obs_mode, self.include_cov)
+        self.env_id = rec.env_id
+        if self.env_id == DEFAULT_ENV_ID:
+            self.names = observation_names(self.obs_mode, self.include_cov)
+            self.uses_observations = self.obs_mode == "measurement" or self.include_cov
+            self.u_max = float(self.trained_env_kwargs.get("u_max", 0.5))
+        else:  # another env (the 3-D task): its observation layout is the record's, its actions the model's
+            if not rec.obs_names:
+                raise ValueError(f"a policy record of env_id={self.env_id!r} must list its obs_names")
+            self.names = tuple(rec.obs_names)
+            self.uses_observations = True
+            self.u_max = self.trained_env_kwargs.get("u_max")  # None: the env's default
         self.obs_dim = len(self.names)
-        self.uses_observations = self.obs_mode == "measurement" or self.include_cov
-        self.u_max = float(self.trained_env_kwargs.get("u_max", 0.5))
+        act_space = getattr(model, "action_space", None)  # a stand-in without one: the 2-D env's Box(-1, 1, (1,))
+        self.action_shape = tuple(act_space.shape) if act_space is not None else (1,)
+        self._act_low = np.asarray(getattr(act_space, "low", -1.0), dtype=np.float64)
+        self._act_high = np.asarray(getattr(act_space, "high", 1.0), dtype=np.float64)
+        self._per_row = () if self.action_shape == (1,) else self.action_shape  # the 2-D env's actions: (B,)
         # the env settings a caller must build its env with (rollout / closed-loop study merge them with their
         # own): never scenario or reference (the caller's choice, passed separately); for Controller-protocol
         # policies not obs_mode / filter either (the caller decides what feeds the policy)
@@ -131,7 +138,7 @@ class PolicyController:
         if shape != want:
             raise ValueError(
                 f"model observation shape {shape} does not match its settings: obs_mode={self.obs_mode!r}"
-                f" (include_cov={self.include_cov}) x history={self.history} needs {want}"
+                f" (include_cov={self.include_cov}, env_id={self.env_id!r}) x history={self.history} needs {want}"
             )
         if obs_mean is not None and np.shape(obs_mean) != want:
             raise ValueError(f"VecNormalize statistics have shape {np.shape(obs_mean)}, the model needs {want}")
@@ -192,7 +199,7 @@ class PolicyController:
         mean = var = None
         clip, eps = 10.0, 1e-8
         if vecnormalize is not None:
-            norm = _normalization(vecnormalize)
+            norm = normalization_of(vecnormalize)
             if norm.norm_obs:
                 mean, var = norm.obs_rms.mean, norm.obs_rms.var
             clip, eps = norm.clip_obs, norm.epsilon
@@ -237,7 +244,7 @@ class PolicyController:
         if reference is None and ref_name not in (None, "regulate"):
             raise ValueError(f"{zip_path} was trained on reference={ref_name!r}: pass reference=<callable>")
         normalized = bool((rec.meta.get("normalize") or {}).get("norm_obs", False))
-        load = _load_data_only if not trusted else _load_pickled
+        load = load_data_only if not trusted else load_pickled
         model, (mean, var, clip, eps) = load(path, (zip_path, norm_path, json_path), rec, normalized, device)
         return cls(model, rec, mean, var, clip, eps, reference=reference)
 
@@ -248,7 +255,7 @@ class PolicyController:
         self._n = b
         self._hist = None
         self._count = 0
-        self._a = np.zeros(b)
+        self._a = np.zeros((b,) + self._per_row)
 
     def normalize(self, stacked: np.ndarray) -> np.ndarray:
         """The saved VecNormalize transform of stacked observations ``(B, history * obs_dim)``."""
@@ -258,7 +265,8 @@ class PolicyController:
         return x.astype(np.float32)
 
     def act(self, obs) -> np.ndarray:
-        """Normalised actions ``(B,)`` in [-1, 1] for the env's observations ``(B, obs_dim)`` of this period."""
+        """Normalised actions ``(B,)`` in [-1, 1] for the env's observations ``(B, obs_dim)`` of this period (the
+        3-D task: ``(B, 2)`` in its action space's bounds)."""
         obs = np.asarray(obs, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
             raise ValueError(
@@ -276,12 +284,15 @@ class PolicyController:
         if self._count % self.action_repeat == 0:
             x = self.normalize(self._hist.stack(self.history, self.history_stride, self.history_reduce))
             a, _ = self.model.predict(x, deterministic=True)
-            self._a = np.clip(np.asarray(a, dtype=np.float64).reshape(b), -1.0, 1.0)
+            a = np.asarray(a, dtype=np.float64).reshape((b,) + self._per_row)
+            self._a = np.clip(a, self._act_low, self._act_high) if self._per_row else np.clip(a, -1.0, 1.0)
         self._count += 1
         return self._a.astype(np.float32)
 
     def observation(self, states, t) -> np.ndarray:
         """The env's observation ``(B, obs_dim)`` rebuilt from ``states`` (B, 3), ``t`` and the last action."""
+        if self.env_id != DEFAULT_ENV_ID:
+            raise ValueError(f"a policy of env_id={self.env_id!r} acts on the env's observations: act(obs)")
         if self.obs_mode == "measurement" or self.include_cov:
             raise ValueError(
                 f"a policy on obs_mode={self.obs_mode!r}" + (" with include_cov" if self.include_cov else "")
@@ -328,53 +339,9 @@ class PolicyController:
 
     def __repr__(self) -> str:
         digest = self.weights_digest()
-        return (f"PolicyController(algo={self.meta.get('algo')!r}, obs_mode={self.obs_mode!r}, "
+        env = f"env_id={self.env_id!r}, " if self.env_id != DEFAULT_ENV_ID else ""
+        return (f"PolicyController({env}algo={self.meta.get('algo')!r}, obs_mode={self.obs_mode!r}, "
                 f"u_max={self.u_max}, action_repeat={self.action_repeat}, history={self.history}"
                 + (f", history_stride={self.history_stride}" if self.history_stride > 1 else "")
                 + (f", history_reduce={self.history_reduce!r}" if self.history_reduce != "last" else "")
                 + (f", weights={digest}" if digest else "") + ")")
-
-
-def _load_data_only(path: str, paths: tuple, rec, normalized: bool, device: str):
-    """``(model, (mean, var, clip, eps))`` from the record's ``network`` and ``<stem>.weights.npz`` (no code runs);
-    ``paths``: the policy's ``(zip, normalisation, json)`` paths."""
-    json_path = paths[2]
-    network = rec.meta.get("network")
-    if network is None:
-        raise ValueError(f"{json_path} names no data-only weights ('network', <stem>.weights.npz): this "
-                         "policy exists only as SB3's .zip / .vecnormalize.pkl, which run code when loaded; "
-                         "convert it (needle_gym.controllers.policy_file.convert_policy) or pass "
-                         "trusted=True for a file you trust")
-    stem = json_path[: -len(".json")]
-    model, norm = load_network(stem, rec.algo, network)
-    if normalized and (norm is None or norm[0] is None):
-        raise ValueError(f"{json_path} says its observations were normalised (normalize.norm_obs) but "
-                         f"{network_path(stem)} holds no statistics")
-    return model, (norm if norm is not None else (None, None, 10.0, 1e-8))
-
-
-def _load_pickled(path: str, paths: tuple, rec, normalized: bool, device: str):
-    """``(model, (mean, var, clip, eps))`` from SB3's ``.zip`` and the ``.vecnormalize.pkl`` (``trusted=True``:
-    unpickling RUNS CODE)."""
-    import stable_baselines3 as sb3
-
-    zip_path, norm_path, json_path = paths
-    if not os.path.exists(zip_path):
-        raise ValueError(f"no saved policy at {path!r}: {zip_path} is missing")
-    algo = getattr(sb3, rec.algo, None)
-    if algo is None:
-        import sb3_contrib  # pragma: no cover - optional
-
-        algo = getattr(sb3_contrib, rec.algo)
-    model = algo.load(zip_path, device=device)
-    mean = var = None
-    clip, eps = 10.0, 1e-8
-    norm = read_normalization(path)
-    if norm is None and normalized:
-        raise ValueError(f"{json_path} says its observations were normalised (normalize.norm_obs) but "
-                         f"{norm_path} is missing")
-    if norm is not None:
-        if norm.norm_obs:
-            mean, var = norm.obs_rms.mean, norm.obs_rms.var
-        clip, eps = norm.clip_obs, norm.epsilon
-    return model, (mean, var, clip, eps)

@@ -49,9 +49,9 @@ import numpy as np
 from .history import check_history_reduce
 from .observation import check_obs_mode
 
-__all__ = ["FORMAT", "READABLE_FORMATS", "SUFFIXES", "DEFAULT_OBS_MODE", "PolicyFile", "Normalization",
-           "policy_paths", "read_policy", "read_normalization", "write_policy", "write_evaluation", "git_commit",
-           "convert_policy", "write_json", "SHIPPED_DIR", "shipped_names", "find_policy"]
+__all__ = ["FORMAT", "READABLE_FORMATS", "SUFFIXES", "DEFAULT_OBS_MODE", "DEFAULT_ENV_ID", "PolicyFile",
+           "Normalization", "policy_paths", "read_policy", "read_normalization", "write_policy", "write_evaluation",
+           "git_commit", "convert_policy", "write_json", "SHIPPED_DIR", "shipped_names", "find_policy"]
 
 FORMAT = "needle-gym-policy/2"
 READABLE_FORMATS = ("needle-gym-policy/1", FORMAT)
@@ -61,6 +61,8 @@ SUFFIXES = (".zip", ".vecnormalize.pkl", ".json")
 #: ``obs_mode="estimate"`` when not told otherwise), so the observations such a policy was trained on. Every
 #: file training writes (both formats, all shipped policies) names its ``obs_mode``.
 DEFAULT_OBS_MODE = "estimate"
+#: ``env_id`` of a record that lacks it (every record before the 3-D task: the 2-D env)
+DEFAULT_ENV_ID = "NeedleSteering-v0"
 #: the policies that install with the package (package data, ``needle_gym/controllers/policies/``): readers find
 #: them by name (:func:`find_policy`), from any folder
 SHIPPED_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "policies")
@@ -122,6 +124,11 @@ class PolicyFile:
         return check_obs_mode(self.env_kwargs.get("obs_mode", DEFAULT_OBS_MODE))
 
     @property
+    def env_id(self) -> str:
+        """The env it was trained on (the record's ``env_id``, else :data:`DEFAULT_ENV_ID`)."""
+        return str(self.meta.get("env_id", DEFAULT_ENV_ID))
+
+    @property
     def include_cov(self) -> bool:
         """Whether its estimate observations carry the covariance's square-root diagonal (default False)."""
         return bool(self.env_kwargs.get("include_cov", False))
@@ -137,7 +144,7 @@ class PolicyFile:
         env_kwargs = meta.get("env_kwargs", {})
         if not isinstance(env_kwargs, dict):
             raise ValueError(f"policy record: env_kwargs must be a mapping, got env_kwargs={env_kwargs!r}")
-        u_max = env_kwargs.get("u_max", 0.5)
+        u_max = env_kwargs.get("u_max", 0.5)  # a 3-D record without it: the 3-D env's default
         if isinstance(u_max, bool) or not isinstance(u_max, (int, float)) or not (0 < u_max < float("inf")):
             raise ValueError(f"policy record: env_kwargs u_max must be a finite rotation speed > 0 rad/s, got "
                              f"u_max={u_max!r}")

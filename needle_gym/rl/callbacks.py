@@ -5,9 +5,13 @@
   episode per eval env), the squared tracking error ``sq_err`` and the ``periods`` it covers, and charges a
   terminated episode ``x_limit`` for every remaining period (the convention of
   :func:`needle_gym.studies.evaluate.evaluate_controller`).
+* :class:`EvalTargeting` — its twin for the 3-D task (``NeedleTarget3D-v0``): over the same first episodes, the
+  success rate, obstacle hits, exits from the workspace and the mean targeting error of the runs that reached the
+  target's depth.
 * :class:`TrackingEvalCallback` — SB3's ``EvalCallback`` that re-seeds its env before every evaluation (the same
-  episodes every time), reads the tracking RMSE from the eval env's :class:`EvalTracking`, logs it
-  (``eval/tracking_rmse_mm``), writes a CSV row per evaluation and saves the policy with the lowest RMSE.
+  episodes every time), reads the metrics of the eval env's :class:`EvalTracking` or :class:`EvalTargeting`, logs
+  them (``eval/tracking_rmse_mm``; ``eval/success_rate``, ...), writes a CSV row per evaluation and saves the best
+  policy so far (the lowest RMSE; the 3-D task: the highest success rate, then fewer hits, then the lower error).
 * :class:`TrainStateCallback` — writes ``train_state.json`` (wall time so far, timesteps) every ``every`` calls,
   so a resumed run reports its whole wall time.
 * :class:`PolicyWriter` — writes a policy of the run through
@@ -29,7 +33,8 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from needle_gym.controllers.policy_file import git_commit, write_policy
 from needle_gym.rl.config import ENV_ID, TrainConfig
 
-__all__ = ["EvalTracking", "TrackingEvalCallback", "TrainStateCallback", "PolicyWriter", "find_wrapper"]
+__all__ = ["EvalTracking", "EvalTargeting", "TrackingEvalCallback", "TrainStateCallback", "PolicyWriter",
+           "find_wrapper"]
 
 
 def find_wrapper(venv, cls):
@@ -65,6 +70,18 @@ class EvalTracking(VecEnvWrapper):
         self._clear()
         return self.venv.reset()
 
+    def metrics(self) -> dict:
+        """The evaluation's figures (a row of the evaluation curve)."""
+        return dict(tracking_rmse_mm=self.rmse, terminated=self.terminated)
+
+    def key(self) -> tuple:
+        """What the best policy minimises: the RMSE."""
+        return (self.rmse,)
+
+    def selection(self) -> dict:
+        """The figures a selected policy's ``selection`` block records."""
+        return dict(eval_tracking_rmse_mm=self.rmse)
+
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
         for i in range(self.num_envs):
@@ -83,6 +100,54 @@ class EvalTracking(VecEnvWrapper):
         return obs, rewards, dones, infos
 
 
+class EvalTargeting(VecEnvWrapper):
+    """The 3-D task's totals over the first episode of each env since the last ``reset()`` (module docstring), from
+    the infos of :class:`~needle_gym.rl.vec_env.Target3DSB3VecEnv` (``success``, ``obstacle_hit``,
+    ``out_of_workspace``, ``targeting_error`` on reaching the target's depth)."""
+
+    def __init__(self, venv):
+        super().__init__(venv)
+        self._clear()
+
+    def _clear(self) -> None:
+        self.episodes, self.successes, self.hits, self.outs, self.errors = 0, 0, 0, 0, []
+        self._counted = np.zeros(self.num_envs, dtype=bool)
+
+    def reset(self):
+        self._clear()
+        return self.venv.reset()
+
+    def metrics(self) -> dict:
+        n = max(self.episodes, 1)
+        err = float(np.mean(self.errors)) if self.errors else float("nan")
+        return dict(success_rate=self.successes / n, obstacle_hits=self.hits, out_of_workspace=self.outs,
+                    targeting_error_mm=err, episodes=self.episodes)
+
+    def key(self) -> tuple:
+        """What the best policy minimises: the failure rate, then the hits, then the mean targeting error."""
+        m = self.metrics()
+        err = m["targeting_error_mm"]
+        return (1.0 - m["success_rate"], m["obstacle_hits"], err if np.isfinite(err) else np.inf)
+
+    def selection(self) -> dict:
+        m = self.metrics()
+        return dict(eval_success_rate=m["success_rate"], eval_obstacle_hits=m["obstacle_hits"],
+                    eval_targeting_error_mm=m["targeting_error_mm"])
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for i in np.flatnonzero(dones & ~self._counted).tolist():
+            info = infos[i]
+            self._counted[i] = True
+            self.episodes += 1
+            self.successes += bool(info.get("success", False))
+            self.hits += bool(info.get("obstacle_hit", False))
+            self.outs += bool(info.get("out_of_workspace", False))
+            if "targeting_error" in info:
+                self.errors.append(float(info["targeting_error"]))
+        return obs, rewards, dones, infos
+
+
 class TrackingEvalCallback(EvalCallback):
     """``EvalCallback`` on a fixed seed with the tracking RMSE (see the module docstring).
 
@@ -98,17 +163,22 @@ class TrackingEvalCallback(EvalCallback):
     def __init__(self, eval_env, *, eval_seed: int, csv_path: str, best_stem: str | None, writer, t0: float,
                  action_repeat: int, on_evaluation=None, **kwargs):
         super().__init__(eval_env, **kwargs)
-        self.tracking = find_wrapper(eval_env, EvalTracking)
+        self.tracking = find_wrapper(eval_env, (EvalTracking, EvalTargeting))
         if self.tracking is None:
-            raise ValueError("eval_env needs an EvalTracking wrapper (needle_gym.rl.train.make_training_env(..., "
-                             "track=True))")
+            raise ValueError("eval_env needs an EvalTracking or EvalTargeting wrapper "
+                             "(needle_gym.rl.train.make_training_env(..., track=True))")
         if self.n_eval_episodes != eval_env.num_envs:
             raise ValueError(f"n_eval_episodes must equal the eval env's {eval_env.num_envs} envs (one episode "
                              f"each), got n_eval_episodes={self.n_eval_episodes}")
         self.eval_seed, self.csv_path, self.best_stem, self.writer = eval_seed, csv_path, best_stem, writer
         self.t0, self.k, self.on_evaluation = t0, action_repeat, on_evaluation
-        self.best_rmse = np.inf
+        self.best_key: tuple = (np.inf,)
         self.rows: list[dict] = []
+
+    @property
+    def best_rmse(self) -> float:
+        """The best policy's evaluation RMSE (2-D; the 3-D task: its failure rate)."""
+        return float(self.best_key[0])
 
     def _on_step(self) -> bool:
         due = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
@@ -116,11 +186,12 @@ class TrackingEvalCallback(EvalCallback):
             self.eval_env.seed(self.eval_seed)
         cont = super()._on_step()
         if due:
-            rmse = self.tracking.rmse
-            self.logger.record("eval/tracking_rmse_mm", rmse)
+            metrics = self.tracking.metrics()
+            for name, value in metrics.items():
+                self.logger.record(f"eval/{name}", value)
             row = dict(timesteps=self.num_timesteps, env_steps=self.num_timesteps * self.k,
                        wall_s=round(time.perf_counter() - self.t0, 1), mean_reward=float(self.last_mean_reward),
-                       tracking_rmse_mm=rmse, terminated=self.tracking.terminated)
+                       **metrics)
             self.rows.append(row)
             new = not os.path.exists(self.csv_path)
             with open(self.csv_path, "a", newline="") as f:
@@ -128,9 +199,10 @@ class TrackingEvalCallback(EvalCallback):
                 if new:
                     w.writeheader()
                 w.writerow(row)
-            if self.best_stem is not None and rmse < self.best_rmse:
-                self.best_rmse = rmse
-                selection = dict(eval_tracking_rmse_mm=rmse, timesteps=self.num_timesteps,
+            key = self.tracking.key()
+            if self.best_stem is not None and key < self.best_key:
+                self.best_key = key
+                selection = dict(**self.tracking.selection(), timesteps=self.num_timesteps,
                                  eval_seed=self.eval_seed, n_eval_episodes=self.n_eval_episodes)
                 self.writer.save(self.model, self.model.get_env(), self.best_stem, selection=selection)
             if self.on_evaluation is not None:
@@ -174,8 +246,10 @@ class PolicyWriter:
 
     def save(self, model, venv, stem: str, *, selection: dict | None = None) -> dict:
         c = self.config
-        return write_policy(stem, model, venv, algo=c.algo, env_id=ENV_ID,
-                            env_kwargs={**c.env_kwargs, "reference": c.env_kwargs.get("reference", "regulate")},
+        env_kwargs = dict(c.env_kwargs)
+        if c.env_id == ENV_ID:  # the 2-D env's reference (the 3-D task has none)
+            env_kwargs["reference"] = c.env_kwargs.get("reference", "regulate")
+        return write_policy(stem, model, venv, algo=c.algo, env_id=c.env_id, env_kwargs=env_kwargs,
                             action_repeat=c.action_repeat, history=c.history, history_stride=c.history_stride,
                             history_reduce=c.history_reduce, obs_names=self.obs_names, normalize=c.normalize,
                             training_reward=c.reward, config=c.to_dict(), training=self.training_block(model),

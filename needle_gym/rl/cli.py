@@ -25,7 +25,7 @@ def train_main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = p.parse_args(argv)
 
-    from needle_gym.rl.config import TrainConfig, parse_override
+    from needle_gym.rl.config import ENV_ID, TrainConfig, parse_override
     from needle_gym.rl.evaluate import final_evaluation
     from needle_gym.rl.train import train
 
@@ -39,7 +39,7 @@ def train_main(argv=None) -> int:
     command = p.prog + " " + " ".join(shlex.quote(a) for a in argv)
     try:
         config = TrainConfig.build(
-            args.algo, args.scenario, hyperparams_path=args.hyperparams, hp=overrides, obs=args.obs,
+            args.algo, args.scenario, env_id=args.env, hyperparams_path=args.hyperparams, hp=overrides, obs=args.obs,
             filter=args.filter, history=args.history, history_stride=args.history_stride,
             history_reduce=args.history_reduce, action_repeat=args.action_repeat, u_max=args.u_max, seed=args.seed,
             n_timesteps=args.n_timesteps, out=args.out, eval_freq=args.eval_freq, n_eval_envs=args.n_eval_envs,
@@ -51,7 +51,7 @@ def train_main(argv=None) -> int:
     summary = train(config)
     print(f"trained {summary['algo']} seed {summary['seed']}: {summary['env_steps']:,} env steps "
           f"({summary['decisions']:,} decisions) in {summary['wall_s']:.0f} s -> {summary['out']}")
-    if args.final_runs > 0:
+    if args.final_runs > 0 and config.env_id == ENV_ID:  # against FL: the 2-D env's comparison
         res = final_evaluation(summary["out"], n_runs=args.final_runs)
         print(json.dumps(res, indent=1))
     return 0

@@ -44,97 +44,25 @@ import yaml
 from needle_gym.controllers.history import HISTORY_REDUCE, history_window
 from needle_gym.controllers.observation import OBS_MODES
 from needle_gym.rl.policy_kwargs import parse_policy_kwargs
+from needle_gym.rl.zoo_format import (
+    DEFAULT_SCENARIO,
+    ENV_ID,
+    ENV_IDS,
+    ENV_WRAPPER,
+    HYPERPARAMS_DIR,
+    REWARD_WRAPPER,
+    SETUP_KEYS,
+    TARGET3D_ID,
+    TRAINER_KEY,
+    check_env_id,
+    load_hyperparams,
+    zoo_file_data,
+)
 from needle_gym.seeds import SELECTION_SEEDS, check_disjoint, training_seed
 
-__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TRAINER_KEY", "ENV_WRAPPER", "REWARD_WRAPPER", "TrainConfig",
-           "load_hyperparams", "zoo_file_data", "split_hyperparams", "parse_override", "env_settings", "history_for",
-           "field_default"]
-
-HYPERPARAMS_DIR = os.path.join(os.path.dirname(__file__), "hyperparams")
-ENV_ID = "NeedleSteering-v0"
-#: keys of a YAML entry that are not arguments of the algorithm's constructor
-SETUP_KEYS = ("n_envs", "n_timesteps", "policy", "env_kwargs", "normalize", "reward", "eval_freq", "n_eval_envs",
-              "checkpoint_freq")
-#: top-level key of the trainer's own settings in a hyperparameter file (rl-zoo reads only the env id's entry)
-TRAINER_KEY = "needle-gym-trainer"
-#: the zoo ``env_wrapper`` and ``vec_env_wrapper`` the trainer applies itself (on the batched adapter)
-ENV_WRAPPER = "needle_gym.rl.wrappers.repeat_and_history"
-REWARD_WRAPPER = "needle_gym.rl.wrappers.TrainingReward"
-_ENV_WRAPPER_KEYS = ("action_repeat", "history", "measurement_history", "history_stride", "history_reduce")
-
-
-def _entries(path: str, key: str, value) -> list[tuple[str, dict]]:
-    """A zoo wrapper / callback value (a name, ``{name: kwargs}``, or a list of them) as ``[(name, kwargs)]``."""
-    out = []
-    for item in value if isinstance(value, list) else [] if value is None else [value]:
-        if isinstance(item, str):
-            out.append((item, {}))
-        elif isinstance(item, dict) and len(item) == 1 and isinstance(next(iter(item.values())) or {}, dict):
-            name, kw = next(iter(item.items()))
-            out.append((name, dict(kw or {})))
-        else:
-            raise ValueError(f"{path}: {key} entries must be a class name or {{name: {{kwargs}}}}, got {item!r}")
-    return out
-
-
-def zoo_file_data(flat: dict, env_id: str = ENV_ID) -> dict:
-    """The inverse of :func:`load_hyperparams`: a hyperparameter file's content (rl-zoo's format) whose entry for
-    ``env_id`` loads back as ``flat`` (the trainer's flat view, e.g. what an old policy record kept)."""
-    hp = copy.deepcopy(flat)
-    env_kwargs = dict(hp.pop("env_kwargs", None) or {})
-    wrap = {k: env_kwargs.pop(k) for k in _ENV_WRAPPER_KEYS if k in env_kwargs}
-    hp["env_kwargs"] = env_kwargs
-    if wrap:
-        hp["env_wrapper"] = [{ENV_WRAPPER: wrap}]
-    if hp.get("reward"):
-        hp["vec_env_wrapper"] = [{REWARD_WRAPPER: hp.pop("reward")}]
-    hp.pop("reward", None)
-    return {env_id: hp}
-
-
-def load_hyperparams(algo: str, scenario: str = "paper-table3", env_id: str = ENV_ID, path: str | None = None) -> dict:
-    """The entry of ``env_id`` in ``<algo>.yml`` (or the file at ``path``), in the trainer's flat view.
-
-    The zoo entry's ``env_wrapper`` :data:`ENV_WRAPPER` becomes ``env_kwargs`` keys (``action_repeat``,
-    ``history``, ``measurement_history``, ``history_stride``, ``history_reduce``), its ``vec_env_wrapper``
-    :data:`REWARD_WRAPPER` the ``reward`` options; the :data:`TRAINER_KEY` section's entry of ``env_id`` is
-    merged over it. Any other wrapper, a ``callback`` or ``frame_stack``: ``ValueError`` (the trainer would
-    silently not apply it). Every scenario reads the same entry (rl-zoo keys by env id only; ``scenario`` is
-    accepted for the callers' sake and selects nothing: :meth:`TrainConfig.build` puts it into ``env_kwargs``).
-    """
-    path = path or os.path.join(HYPERPARAMS_DIR, f"{algo.lower()}.yml")
-    if not os.path.exists(path):
-        raise ValueError(f"no hyperparameter file for algo={algo!r}: {path} does not exist")
-    with open(path) as f:
-        data = yaml.safe_load(f) or {}
-    if env_id not in data:
-        raise ValueError(f"{path} has no entry for env id {env_id!r} (has {sorted(data)})")
-    hp = copy.deepcopy(data[env_id])
-    if not isinstance(hp, dict) or any(isinstance(hp.get(k), dict) for k in ("default", scenario)):
-        raise ValueError(f"{path}: the entry of {env_id!r} must hold flat keys (rl-zoo's format; scenarios are env "
-                         f"keywords), got keys {sorted(hp) if isinstance(hp, dict) else hp!r}")
-    env_kwargs = dict(hp.get("env_kwargs") or {})
-    for name, kw in _entries(path, "env_wrapper", hp.pop("env_wrapper", None)):
-        if name != ENV_WRAPPER or set(kw) - set(_ENV_WRAPPER_KEYS):
-            raise ValueError(f"{path}: env_wrapper {name!r} {kw}: the project's trainer applies only {ENV_WRAPPER} "
-                             f"with keys {_ENV_WRAPPER_KEYS}")
-        env_kwargs.update(kw)
-    hp["env_kwargs"] = env_kwargs
-    for name, kw in _entries(path, "vec_env_wrapper", hp.pop("vec_env_wrapper", None)):
-        if name != REWARD_WRAPPER:
-            raise ValueError(f"{path}: vec_env_wrapper {name!r}: the project's trainer applies only {REWARD_WRAPPER}")
-        hp["reward"] = kw
-    for key in ("callback", "frame_stack", "monitor_kwargs"):
-        if key in hp:
-            raise ValueError(f"{path}: {key}={hp[key]!r} is an rl-zoo key the project's trainer does not apply; "
-                             "remove it or train with rl_zoo3.train")
-    trainer = (data.get(TRAINER_KEY) or {}).get(env_id) or {}
-    bad = set(trainer) - set(SETUP_KEYS)
-    if bad:
-        raise ValueError(f"{path}: {TRAINER_KEY}.{env_id} has unknown keys {sorted(bad)}; allowed: {SETUP_KEYS}")
-    hp.update(copy.deepcopy(trainer))
-    return hp
-
+__all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TARGET3D_ID", "ENV_IDS", "ENV_WRAPPER", "REWARD_WRAPPER", "TRAINER_KEY",
+           "SETUP_KEYS", "TrainConfig", "load_hyperparams", "zoo_file_data", "split_hyperparams", "parse_override",
+           "env_settings", "history_for", "field_default"]
 
 def history_for(obs_mode: str, history: int | None, measurement_history: int = 10) -> int:
     """Frames of history for ``obs_mode``: ``measurement_history`` for raw measurements (no filter), else
@@ -210,9 +138,8 @@ def env_settings(hp_env: dict, *, obs: str | None = None, filter: str | None = N
     if filter is not None:
         kw["filter"] = filter
     if kw["obs_mode"] != "estimate":
-        kw.pop("filter", None)
-        kw.pop("filter_options", None)
-        kw.pop("include_cov", None)
+        for key in ("filter", "filter_options", "include_cov", "estimate_curvature"):
+            kw.pop(key, None)
     if u_max is not None:
         kw["u_max"] = float(u_max)
     if scenario is not None:
@@ -239,7 +166,9 @@ class TrainConfig:
     (the model's; training env i starts at ``needle_gym.seeds.training_seed(seed) + i``, :attr:`train_env_seed`);
     ``eval_seed``: the evaluation env's fixed seed (its env i: ``eval_seed + i``, all inside
     ``needle_gym.seeds.SELECTION_SEEDS``, checked); ``resume``: continue from the newest checkpoint in ``out``;
-    ``init_from``: a saved policy whose weights and observation statistics start a fresh run.
+    ``init_from``: a saved policy whose weights and observation statistics start a fresh run; ``env_id``: the env
+    (:data:`ENV_IDS`: ``NeedleSteering-v0`` through :class:`~needle_gym.rl.vec_env.NeedleSB3VecEnv`,
+    ``NeedleTarget3D-v0`` through :class:`~needle_gym.rl.vec_env.Target3DSB3VecEnv`; each its own YAML entry).
     """
 
     algo: str = "SAC"
@@ -269,6 +198,7 @@ class TrainConfig:
     verbose: int = 0
     command: str = ""
     hyperparams_path: str | None = None
+    env_id: str = ENV_ID
 
     def __post_init__(self):
         for name, low in _INT_FIELDS.items():
@@ -297,6 +227,7 @@ class TrainConfig:
             raise TypeError(f"TrainConfig.hyperparams must be a dict, got hyperparams={self.hyperparams!r}")
         if "policy_kwargs" in self.hyperparams:  # refused now, not at training time (data only, never code)
             parse_policy_kwargs(self.hyperparams["policy_kwargs"])
+        check_env_id(self.env_id)
         if not self.out:
             raise ValueError("TrainConfig.out must be a run folder, got out=''")
         last = self.eval_seed + self.n_eval_envs - 1
@@ -328,19 +259,21 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
     @classmethod
-    def build(cls, algo: str = "SAC", scenario: str = "paper-table3", *, hyperparams_path: str | None = None,
+    def build(cls, algo: str = "SAC", scenario: str | None = None, *, env_id: str = ENV_ID,
+              hyperparams_path: str | None = None,
               hp: dict | None = None, obs: str | None = None, filter: str | None = None, history: int | None = None,
               history_stride: int | None = None, history_reduce: str | None = None,
               action_repeat: int | None = None, u_max: float | None = None, env_extra: dict | None = None,
               **settings) -> TrainConfig:
-        """The YAML entry of ``algo`` / ``scenario`` (``hyperparams_path``: another file in the same layout) with
-        the ``hp`` overrides (YAML keys, e.g. ``{"learning_rate": 1e-3, "n_envs": 4}``), the env choices (None:
-        the YAML's) and ``settings``: any other field (``seed``, ``n_timesteps``, ``out``, ``eval_freq``,
-        ``n_eval_envs``, ``eval_seed``, ``checkpoint_freq``, ``resume``, ``init_from``, ``threads``,
-        ``progress_bar``, ``tensorboard``, ``verbose``, ``command``; None: the YAML's or the default)."""
+        """The YAML entry of ``env_id`` for ``algo`` (``scenario`` None: the env's default; ``hyperparams_path``:
+        another file in the same layout) with the ``hp`` overrides (YAML keys, e.g. ``{"learning_rate": 1e-3,
+        "n_envs": 4}``), the env choices (None: the YAML's) and ``settings``: any other field (``seed``,
+        ``n_timesteps``, ``out``, ``eval_freq``, ``n_eval_envs``, ``eval_seed``, ``checkpoint_freq``, ``resume``,
+        ``init_from``, ``threads``, ``progress_bar``, ``tensorboard``, ``verbose``, ``command``; None: the YAML's or
+        the default)."""
         names = {f.name for f in dataclasses.fields(cls)}
         fixed = {"algo", "scenario", "env_kwargs", "action_repeat", "history", "history_stride", "history_reduce",
-                 "hyperparams", "normalize", "reward", "policy", "hyperparams_path"}
+                 "hyperparams", "normalize", "reward", "policy", "hyperparams_path", "env_id"}
         bad = set(settings) - (names - fixed)
         if bad:
             raise TypeError(f"TrainConfig.build got unknown settings {sorted(bad)}; allowed: "
@@ -349,7 +282,8 @@ class TrainConfig:
         if not isinstance(algo, str):
             raise TypeError(f"algo must be an SB3 algorithm name, got algo={algo!r}")
         algo = algo.upper()
-        full = load_hyperparams(algo.lower(), scenario, path=hyperparams_path)
+        scenario = DEFAULT_SCENARIO[check_env_id(env_id)] if scenario is None else scenario
+        full = load_hyperparams(algo.lower(), scenario, env_id=env_id, path=hyperparams_path)
         for k, v in (hp or {}).items():
             full[k] = v
         setup = {k: copy.deepcopy(full[k]) for k in SETUP_KEYS if k in full}
@@ -366,7 +300,8 @@ class TrainConfig:
             normalize = {**normalize, "gamma": algo_hp["gamma"]}
         seed = settings.pop("seed", field_default("seed"))
         out = settings.pop("out", None) or os.path.join(
-            "results", "rl", "runs", f"{algo.lower()}-{env_kwargs['obs_mode']}-{scenario}-s{seed}")
+            "results", "rl" if env_id == ENV_ID else "rl3d", "runs",
+            f"{algo.lower()}-{env_kwargs['obs_mode']}-{scenario}-s{seed}")
         command = settings.pop("command", None) or " ".join(shlex.quote(a) for a in sys.argv)
 
         def setting(name):
@@ -386,7 +321,7 @@ class TrainConfig:
                    hyperparams=algo_hp, normalize=normalize or None, reward=setup.get("reward") or None,
                    eval_freq=count("eval_freq"), n_eval_envs=int(setting("n_eval_envs")),
                    checkpoint_freq=count("checkpoint_freq"), out=out, command=command,
-                   hyperparams_path=hyperparams_path, **settings)
+                   hyperparams_path=hyperparams_path, env_id=env_id, **settings)
 
 
 def field_default(name: str):

@@ -15,10 +15,12 @@ from needle_gym.controllers.observation import OBS_MODES
 __all__ = ["program_name", "train_parser", "evaluate_parser", "sweep_parser"]
 
 
-TRAIN_DESCRIPTION = """Train an RL policy on NeedleSteering-v0 with stable-baselines3 (needle_gym.rl.train).
+TRAIN_DESCRIPTION = """Train an RL policy on NeedleSteering-v0 or NeedleTarget3D-v0 with stable-baselines3
+(needle_gym.rl.train).
 
 examples:
   %(prog)s --algo sac --obs estimate --filter asvd-ukf --seed 0
+  %(prog)s --env NeedleTarget3D-v0 --algo ppo --scenario curvature-unknown --seed 1
   %(prog)s --algo ppo --obs measurement --history 10
   %(prog)s --algo sac --obs state --out results/rl/runs/oracle --resume
   %(prog)s --algo sac --hp learning_rate=1e-3 --hp gradient_steps=4
@@ -61,14 +63,17 @@ def program_name(sub: str) -> str:
 def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
     """The argument parser of :func:`train_main`."""
     from needle_gym.rl.config import field_default as d
+    from needle_gym.rl.zoo_format import DEFAULT_SCENARIO, ENV_ID, ENV_IDS
 
     p = argparse.ArgumentParser(prog=prog, description=TRAIN_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     a = p.add_argument
     a("--algo", default=d("algo").lower(),
       help=f"any SB3 algorithm by name (ppo, sac, td3, a2c, ...; default: {d('algo').lower()})")
-    a("--scenario", default=d("scenario"),
-      help=f"scenario of the env (default: {d('scenario')})")
+    a("--env", default=ENV_ID, choices=list(ENV_IDS),
+      help=f"the env (its entry in the YAML; default: {ENV_ID})")
+    a("--scenario", default=None,
+      help="scenario of the env (default: " + ", ".join(f"{k} for {v}" for v, k in DEFAULT_SCENARIO.items()) + ")")
     a("--obs", choices=list(OBS_MODES), default=None,
       help="estimate: a filter's estimate; measurement: raw measurements with a history; state: oracle "
            "(default from the YAML: estimate)")
@@ -103,7 +108,9 @@ def train_parser(prog: str | None = None) -> argparse.ArgumentParser:
     a("--no-progress-bar", "--quiet", dest="no_progress_bar", action="store_true",
       help="no progress bar (default: one when stderr is a terminal)")
     a("--no-tensorboard", action="store_true", help="no TensorBoard logs")
-    a("--final-runs", type=int, default=1000, help="seeded runs of the final evaluation (0: skip; default 1000)")
+    a("--final-runs", type=int, default=1000, help="seeded runs of the final evaluation against FL (0: skip; default "
+                                                 "1000; NeedleSteering-v0 only: the 3-D task's is "
+                                                 "needle_gym.rl.report3d's, beside the model-based rows)")
     a("--verbose", type=int, default=None, help=f"SB3 verbosity (0, 1, 2; default {d('verbose')})")
     return p
 

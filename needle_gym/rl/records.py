@@ -73,7 +73,7 @@ def recover_config(meta: dict) -> dict:
     ``TrainConfig.build`` (as training does)."""
     import yaml
 
-    from needle_gym.rl.config import ENV_ID, TrainConfig, parse_override, zoo_file_data
+    from needle_gym.rl.config import TrainConfig, parse_override, zoo_file_data
     from needle_gym.rl.parsers import train_parser
 
     tr = meta["training"]
@@ -81,9 +81,10 @@ def recover_config(meta: dict) -> dict:
     with tempfile.TemporaryDirectory() as d:
         hp_path = os.path.join(d, f"{args.algo}.yml")
         with open(hp_path, "w") as f:
-            yaml.safe_dump(zoo_file_data(tr["hyperparams"], ENV_ID), f)
+            yaml.safe_dump(zoo_file_data(tr["hyperparams"], args.env), f)
         config = TrainConfig.build(
-            args.algo, args.scenario, hyperparams_path=hp_path, hp=dict(parse_override(h) for h in args.hp),
+            args.algo, args.scenario, env_id=args.env, hyperparams_path=hp_path,
+            hp=dict(parse_override(h) for h in args.hp),
             obs=args.obs, filter=args.filter, history=args.history, history_stride=args.history_stride,
             history_reduce=args.history_reduce, action_repeat=args.action_repeat, u_max=args.u_max, seed=args.seed,
             n_timesteps=args.n_timesteps, out=args.out, eval_freq=args.eval_freq, n_eval_envs=args.n_eval_envs,
@@ -227,6 +228,7 @@ def policies_table(policies_dir: str | None = None, baselines_csv: str | None = 
     import glob
 
     from needle_gym.envs.settings import DEFAULT_FILTER
+    from needle_gym.rl.config import ENV_ID
     from needle_gym.rl.shipped import POLICIES_DIR
 
     rows = []
@@ -239,6 +241,8 @@ def policies_table(policies_dir: str | None = None, baselines_csv: str | None = 
     for path in sorted(glob.glob(os.path.join(policies_dir or POLICIES_DIR, "*.json"))):
         with open(path) as f:
             meta = json.load(f)
+        if meta.get("env_id", ENV_ID) != ENV_ID:  # the 3-D task's: their table is needle_gym.rl.report3d's
+            continue
         ev, kw = meta["evaluation"], meta["env_kwargs"]
         p, fl = ev["policy"], ev["fl"]
         ts = meta.get("training_seeds")

@@ -90,6 +90,7 @@ def ship(stem: str, dest: str, note: str = "") -> None:
     with it) and write ``dest.md`` describing its training."""
     from needle_gym.controllers.policy_data import network_path
     from needle_gym.controllers.policy_file import SHIPPED_DIR, policy_paths, read_policy
+    from needle_gym.rl.config import ENV_ID
 
     os.makedirs(os.path.dirname(os.path.abspath(dest)), exist_ok=True)
     rec = read_policy(stem)
@@ -109,11 +110,17 @@ def ship(stem: str, dest: str, note: str = "") -> None:
         f"action held for {rec.action_repeat} control periods, history {rec.history}.", "",
         f"- command: `{tr['command']}`",
         f"- training seed: {tr['seed']}",
-        f"- env steps (0.05 s periods): {tr['env_steps']:,} ({tr['decisions']:,} decisions over {tr['n_envs']} envs)",
+        f"- env steps ({'0.1' if meta['env_id'] != ENV_ID else '0.05'} s periods): {tr['env_steps']:,} "
+        f"({tr['decisions']:,} decisions over {tr['n_envs']} envs)",
         f"- wall time: {tr['wall_s']:.0f} s ({tr['threads']} torch thread, 2-core machine shared with others)",
         f"- versions: stable-baselines3 {tr['sb3']}, torch {tr['torch']}",
     ] + ([f"- code: git commit {meta['git_commit']}"] if meta.get("git_commit") else [])
-    if sel:
+    if sel and "eval_success_rate" in sel:  # the 3-D task's selection (needle_gym.rl.callbacks.EvalTargeting)
+        lines.append(f"- selected as the best eval success rate ({100 * sel['eval_success_rate']:.1f} %, "
+                     f"{sel['eval_obstacle_hits']} obstacle hits, targeting error "
+                     f"{sel['eval_targeting_error_mm']:.3f} mm) at {sel['timesteps']:,} decisions on "
+                     f"{sel['n_eval_episodes']} fixed eval episodes (seeds from {sel['eval_seed']}, selection seeds)")
+    elif sel:
         lines.append(f"- selected as the lowest eval tracking RMSE ({sel['eval_tracking_rmse_mm']:.3f} mm) at "
                      f"{sel['timesteps']:,} decisions on {sel['n_eval_episodes']} fixed eval episodes "
                      f"(seed {sel['eval_seed']}, disjoint from the 1,000 test seeds 0..999)")

@@ -42,30 +42,37 @@ import time
 from dataclasses import dataclass
 
 from needle_gym.controllers.policy_file import find_policy, policy_paths, read_normalization, read_policy
-from needle_gym.rl.config import TrainConfig
+from needle_gym.rl.config import TARGET3D_ID, TrainConfig
 
 __all__ = ["train", "setup", "learn", "save", "TrainingRun", "make_training_env", "latest_checkpoint"]
 
 
 def make_training_env(config: TrainConfig, *, n_envs: int, seed: int | None, training: bool = True,
                       track: bool = False):
-    """``VecNormalize([TrainingReward](VecMonitor([EvalTracking](make_sb3_vec_env(...)))))`` for ``config``: no
+    """``VecNormalize([TrainingReward](VecMonitor([EvalTracking](make_sb3_vec_env(...)))))`` for ``config`` (the
+    3-D task: :class:`~needle_gym.rl.vec_env.Target3DSB3VecEnv` in the same chain, ``EvalTargeting``): no
     VecNormalize when ``config.normalize`` is None; :class:`~needle_gym.rl.wrappers.TrainingReward` when
     ``config.reward`` is set (VecMonitor sits inside it, so logged episode returns and the eval ``mean_reward``
     stay in the env's own reward); :class:`~needle_gym.rl.callbacks.EvalTracking` when ``track`` (the eval env).
     The adapter chain: :func:`needle_gym.rl.vec_env.make_sb3_vec_env` (action repeat, history)."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from needle_gym.rl.callbacks import EvalTracking
-    from needle_gym.rl.vec_env import make_sb3_vec_env
+    from needle_gym.rl.callbacks import EvalTargeting, EvalTracking
+    from needle_gym.rl.vec_env import Target3DSB3VecEnv, make_sb3_vec_env
     from needle_gym.rl.wrappers import TrainingReward
 
-    venv = make_sb3_vec_env(n_envs, action_repeat=config.action_repeat, history=config.history,
-                            history_stride=config.history_stride, history_reduce=config.history_reduce,
-                            **config.env_kwargs)
+    frames = dict(action_repeat=config.action_repeat, history=config.history, history_stride=config.history_stride,
+                  history_reduce=config.history_reduce)
+    three_d = config.env_id == TARGET3D_ID
+    if three_d:
+        venv = make_sb3_vec_env(venv=Target3DSB3VecEnv(n_envs, **config.env_kwargs), **frames)
+    else:
+        venv = make_sb3_vec_env(n_envs, **frames, **config.env_kwargs)
     if seed is not None:
         venv.seed(seed)
-    if track:
+    if track and three_d:
+        venv = EvalTargeting(venv)
+    elif track:
         cfg = venv.unwrapped.config
         venv = EvalTracking(venv, max_steps=cfg.max_steps, x_limit=cfg.x_limit, dt=cfg.dt)
     venv = VecMonitor(venv)
@@ -194,7 +201,8 @@ def setup(config: TrainConfig) -> TrainingRun:
     # seed + i); the training envs take their own range (needle_gym.seeds.training_seed), also when resumed
     env.seed(c.train_env_seed)
     t0 = time.perf_counter()
-    names = env.unwrapped.venv.observation_names
+    native = env.unwrapped.venv
+    names = native.obs_names if config.env_id == TARGET3D_ID else native.observation_names
     return TrainingRun(config=c, model=model, env=env, eval_env=eval_env, start_steps=start_steps,
                        prior_wall=prior_wall, resumed=ck is not None, t0=t0,
                        writer=PolicyWriter(c, obs_names=names, t0=t0 - prior_wall))
@@ -239,9 +247,13 @@ def save(run: TrainingRun, eval_cb) -> dict:
     run.writer.save(model, run.env, os.path.join(c.out, "model"))
     steps = int(model.num_timesteps)
     summary = dict(out=c.out, algo=c.algo, seed=c.seed, decisions=steps, env_steps=steps * c.action_repeat,
-                   wall_s=round(wall, 1), eval_curve=eval_cb.rows, best_eval_rmse_mm=float(eval_cb.best_rmse),
+                   wall_s=round(wall, 1), eval_curve=eval_cb.rows, env_id=c.env_id,
                    env_kwargs=c.env_kwargs, action_repeat=c.action_repeat, history=c.history,
                    history_stride=c.history_stride, history_reduce=c.history_reduce)
+    if c.env_id == TARGET3D_ID:
+        summary["best_eval_success_rate"] = 1.0 - float(eval_cb.best_key[0])
+    else:
+        summary["best_eval_rmse_mm"] = float(eval_cb.best_rmse)
     with open(os.path.join(c.out, "train_summary.json"), "w") as f:
         json.dump(summary, f, indent=1, default=float)
     run.env.close()

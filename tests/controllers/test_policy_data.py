@@ -19,7 +19,9 @@ from needle_gym.rl.shipped import POLICIES_DIR  # noqa: E402
 from needle_gym.studies.evaluate import evaluate_controller  # noqa: E402
 from needle_gym.studies.rollout import rollout  # noqa: E402
 
-SHIPPED = sorted(os.path.splitext(p)[0] for p in glob.glob(os.path.join(POLICIES_DIR, "*.json")))
+#: the 2-D env's shipped policies (the 3-D task's data copies: tests/rl/test_shipped3d.py)
+SHIPPED = sorted(os.path.splitext(p)[0] for p in glob.glob(os.path.join(POLICIES_DIR, "*.json"))
+                 if json.load(open(p)).get("env_id", "NeedleSteering-v0") == "NeedleSteering-v0")
 
 
 def _copy(stem, tmp_path, with_zip=True):

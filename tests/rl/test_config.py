@@ -196,7 +196,8 @@ def test_defaults_of_build_and_of_the_command_line_are_the_fields(tmp_path, monk
     for opt in ("seed", "n_timesteps", "eval_freq", "n_eval_envs", "eval_seed", "checkpoint_freq", "threads",
                 "verbose"):
         assert getattr(args, opt) is None, opt
-    assert args.algo == fields["algo"].lower() and args.scenario == fields["scenario"]
+    assert args.algo == fields["algo"].lower() and args.env == fields["env_id"] and args.scenario is None
+    assert TrainConfig.build("sac", out="x").scenario == fields["scenario"]  # None: the env's default
     # a changed field default reaches build (nothing repeats it)
     monkeypatch.setitem(config_module._FIELD_DEFAULTS, "n_envs", 3)
     assert TrainConfig.build("sac", hyperparams_path=_yaml(tmp_path, "learning_rate: 1.0e-3"), out="x").n_envs == 3

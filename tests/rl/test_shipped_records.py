@@ -26,7 +26,9 @@ from needle_gym.rl.shipped import POLICIES_DIR  # noqa: E402
 from needle_gym.seeds import TEST_SEEDS  # noqa: E402
 from needle_gym.studies.evaluate import evaluate_controller  # noqa: E402
 
-STEMS = sorted(os.path.splitext(p)[0] for p in glob.glob(os.path.join(POLICIES_DIR, "*.zip")))
+#: the 2-D env's shipped policies (the 3-D task's: tests/rl/test_shipped3d.py)
+STEMS = sorted(os.path.splitext(p)[0] for p in glob.glob(os.path.join(POLICIES_DIR, "*.zip"))
+               if json.load(open(os.path.splitext(p)[0] + ".json")).get("env_id") == "NeedleSteering-v0")
 N_RUNS, Z = 32, 3.29
 
 
@@ -132,7 +134,9 @@ def test_the_upgrade_recovers_the_effective_config_and_refuses_a_wrong_one(tmp_p
             json.dump(rec, f)
         if name == "same":
             new = upgrade_record(dst, evaluate=False)
-            assert new["config"] == meta["config"] and new["provenance"]["checks"] == meta["provenance"]["checks"]
+            # (records written before TrainConfig.env_id lack it: the 2-D env, its default)
+            assert new["config"] == {"env_id": "NeedleSteering-v0", **meta["config"]}
+            assert new["provenance"]["checks"] == meta["provenance"]["checks"]
         else:
             with pytest.raises(ValueError, match="n_timesteps" if name == "budget" else "action_repeat"):
                 upgrade_record(dst, evaluate=False)
