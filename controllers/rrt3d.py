@@ -19,8 +19,12 @@ replanning", IEEE T-RO 30(4), 2014, reduced to the task's spheres, with the law 
   filter's estimate in the study) and the curvature ``k_hat`` it is told (the filter's curvature state, if any).
   First the previous plan is re-fitted from the pose through its remaining via points (each arc leaving with the
   last one's end heading): if every arc is still feasible and clear it is kept (``reused``; Patil et al. keep
-  the previous plan while it stays valid), else a new tree is grown. No path: the previous plan is kept if there is
-  one, else the law aims at the target directly (``fallbacks`` counts both).
+  the previous plan while it stays valid), else a new tree is grown. No path to the target (``fallbacks`` counts
+  them): the previous plan's via points, if any remain before the target; else, if the direct arc to the target
+  passes an obstacle, the new tree's branch to its node nearest the target (clear and feasible), then the target;
+  else the target directly (the law curves as hard as the needle can). On validation seeds of 'obstacles' at half
+  the nominal curvature, aiming at the target directly instead of along that branch hit an obstacle in 1 run of
+  500.
 * **Randomness.** Each episode's rows draw from their own ``numpy.random.Generator``, seeded by ``seed`` and the
   episode's target and obstacles (:func:`episode_rng`): a row's plans depend on nothing else, so a study gives the
   same numbers batched or not, serial or on Ray. A new target or obstacle set in a row is a new episode.
@@ -170,17 +174,24 @@ class RRTPlanner:
         rngs = [self._rng[rows[i]] for i in new]
         paths, _ = grow_trees(p[new], t[new], target[rows[new]], ob[new], kmax[new], rngs,
                               iterations=self.iterations, step=self.step, goal_bias=self.goal_bias,
-                              margin=self.margin, spacing=self.spacing)
+                              margin=self.margin, spacing=self.spacing, partial=True)
         self.trees += int(new.size)
+        # the direct arc to the target at whatever curvature it needs: does it pass an obstacle?
+        k, n, length, _ = arc_to(p, t, target[rows])
+        blocked = ~arc_clear(p, t, n, k, length, ob, self.margin, self.spacing)
         for i, path in zip(new, paths):
             r = rows[i]
-            if path is not None:
+            if path is not None and path.reaches:
                 self._set(r, path.points[1:].copy())
+                continue
+            self.unplanned += 1
+            self.fallbacks += 1
+            if self._via[r] is not None and len(self._via[r]) > 1:
+                continue  # the previous plan's via points
+            if path is not None and blocked[i]:  # the clear branch toward the target, then the target
+                self._set(r, np.concatenate([path.points[1:], target[r][None]]))
             else:
-                self.unplanned += 1
-                self.fallbacks += 1
-                if self._via[r] is None:
-                    self._set(r, target[r][None].copy())
+                self._set(r, target[r][None].copy())
 
     def __call__(self, pose, target, obstacles, kappa_hat) -> np.ndarray:
         pose, target, obstacles, k_hat = self._checked(pose, target, obstacles, kappa_hat)

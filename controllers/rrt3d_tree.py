@@ -35,15 +35,16 @@ __all__ = ["ArcPath", "grow_trees", "connect", "arc_clear"]
 
 @dataclass(frozen=True)
 class ArcPath:
-    """A path of ``m`` tangent-continuous arcs: ``points`` ``(m + 1, 3)`` from the start to the target,
-    ``headings`` ``(m + 1, 3)`` at those points, and each arc's ``kappa``, ``normal`` ``(m, 3)`` (the direction it
-    curves toward) and ``length`` ``(m,)`` (mm)."""
+    """A path of ``m`` tangent-continuous arcs: ``points`` ``(m + 1, 3)`` from the start to the target (``reaches``)
+    or to the tree's node nearest it, ``headings`` ``(m + 1, 3)`` at those points, and each arc's ``kappa``,
+    ``normal`` ``(m, 3)`` (the direction it curves toward) and ``length`` ``(m,)`` (mm)."""
 
     points: np.ndarray
     headings: np.ndarray
     kappa: np.ndarray
     normal: np.ndarray
     length: np.ndarray
+    reaches: bool = True
 
 
 def arc_clear(p, t, n, kappa, length, obstacles, margin: float, spacing: float) -> np.ndarray:
@@ -121,11 +122,17 @@ class _Trees:
         self.count[r] += 1
         return idx
 
-    def path(self, i, goal) -> ArcPath | None:
-        """Row ``i``'s path from its root to ``goal`` ``(3,)``, None if it has none."""
+    def path(self, i, goal, partial: bool = False) -> ArcPath | None:
+        """Row ``i``'s path from its root to ``goal`` ``(3,)``; without one, None, or with ``partial`` the path to
+        its node nearest ``goal`` (None if that is the root)."""
         g = int(self.goal_node[i])
         if g < 0:
-            return None
+            if not partial:
+                return None
+            g = int(np.argmin(np.linalg.norm(self.P[i, :self.count[i]] - goal, axis=1)))
+            if g == 0:
+                return None
+        reaches = self.goal_node[i] >= 0
         chain = []
         while g > 0:
             chain.append(g)
@@ -133,21 +140,23 @@ class _Trees:
         chain = [0] + chain[::-1]
         pts, hds = list(self.P[i, chain]), list(self.T[i, chain])
         ks, ns, ls = list(self.K[i, chain[1:]]), list(self.Nrm[i, chain[1:]]), list(self.L[i, chain[1:]])
-        if self.fl[i] > 0:
+        if reaches and self.fl[i] > 0:
             th = self.fk[i] * self.fl[i]
             pts.append(goal.copy())
             hds.append(math.cos(th) * hds[-1] + math.sin(th) * self.fn[i])
             ks.append(self.fk[i])
             ns.append(self.fn[i])
             ls.append(self.fl[i])
-        return ArcPath(np.array(pts), np.array(hds), np.array(ks), np.array(ns).reshape(-1, 3), np.array(ls))
+        return ArcPath(np.array(pts), np.array(hds), np.array(ks), np.array(ns).reshape(-1, 3), np.array(ls),
+                       bool(reaches))
 
 
 def grow_trees(p, t, goal, obstacles, kmax, rngs, *, iterations: int, step: float, goal_bias: float,
-               margin: float, spacing: float = 1.0) -> tuple[list[ArcPath | None], np.ndarray]:
+               margin: float, spacing: float = 1.0, partial: bool = False) -> tuple[list[ArcPath | None], np.ndarray]:
     """One tree per row (module docstring) from the tips ``p`` and unit headings ``t`` ``(R, 3)`` to ``goal``
     ``(R, 3)`` past ``obstacles`` ``(R, K, 4)`` with curvature at most ``kmax`` ``(R,)``, row i drawing from
-    ``rngs[i]``: ``(paths, iterations used)``, a path ``None`` where none was found."""
+    ``rngs[i]``: ``(paths, iterations used)``, a path ``None`` where none was found (with ``partial``: the path to
+    the tree's node nearest the goal, ``reaches=False``, unless that is the root)."""
     tree = _Trees(p, t, iterations + 1)
     used = np.zeros(p.shape[0], dtype=np.int64)
     ok, kg, ng, lg = connect(p, t, goal, obstacles, kmax, margin, spacing)  # from the root first
@@ -180,4 +189,4 @@ def grow_trees(p, t, goal, obstacles, kmax, rngs, *, iterations: int, step: floa
         ok, kg, ng, lg = connect(end, t_end, goal[r], obstacles[r], kmax[r], margin, spacing)
         lg = np.where(at_goal, 0.0, lg)  # the node is the goal: no connecting arc
         tree.reached(r, idx, ok | at_goal, kg, ng, lg)
-    return [tree.path(i, goal[i]) for i in range(p.shape[0])], used
+    return [tree.path(i, goal[i], partial) for i in range(p.shape[0])], used

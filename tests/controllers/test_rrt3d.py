@@ -109,6 +109,35 @@ def test_a_target_outside_the_reachable_set_has_no_path_and_the_planner_falls_ba
     assert pl.fallbacks == pl.unplanned == 3 and pl.trees == 3
 
 
+def test_without_a_path_past_a_blocking_obstacle_it_follows_a_clear_branch():
+    """The unreachable target of the test above with a sphere on the direct arc to it: no path reaches the target
+    (the branch to the node nearest it does, ``reaches=False``, feasible and clear by the integration); the planner
+    counts the fallback and aims along that branch, not through the sphere."""
+    from needle_gym.controllers.arcs import arc_points, arc_to
+
+    p, t = np.zeros((2, 3)), np.tile([0.0, 0.0, 1.0], (2, 1))
+    g = np.tile([10.0, 0.0, 40.0], (2, 1))
+    k, n, length, _ = arc_to(p, t, g)
+    mid = arc_points(p, t, n, k, 0.5 * length[:, None])[:, 0]
+    obs = np.zeros((2, 2, 4))
+    obs[:, 0, :3], obs[:, 0, 3] = mid, 1.0
+    paths, _ = grow_trees(p, t, g, obs, np.full(2, 0.9 * K), [np.random.default_rng(s) for s in range(2)],
+                          partial=True, **OPTS)
+    for path in paths:
+        assert path is not None and not path.reaches and np.all(path.kappa <= 0.9 * K + 1e-12)
+        for j in range(len(path.kappa)):
+            pts, t_end = _integrate(path.points[j], path.headings[j], path.normal[j], path.kappa[j], path.length[j])
+            np.testing.assert_allclose(pts[-1], path.points[j + 1], atol=1e-7)
+            assert _dense_hits(pts, obs[0]) > OPTS["margin"] - 0.01
+    pl = RRTPlanner(iterations=50)
+    aim = pl(np.zeros((2, 6)), g, obs, K)
+    assert pl.fallbacks == 2 and not np.any(np.all(aim == g, axis=1))
+    seg = np.linspace(0, 1, 200)[:, None]
+    for i in range(2):  # the aim's arc from the tip keeps clear of the sphere
+        ka, na, la, _ = arc_to(p[i:i + 1], t[i:i + 1], aim[i:i + 1])
+        assert _dense_hits(arc_points(p[i:i + 1], t[i:i + 1], na, ka, seg.T * la)[0], obs[i]) > 0
+
+
 def test_the_same_seed_gives_the_same_plan_whatever_the_batch():
     p, t, g, obs = _episodes(12, seed=3)
     kmax = np.full(12, 0.9 * K)
