@@ -238,22 +238,16 @@ def prior_points(i, src, prm, X, A, m):
 
 
 @_jit
-def update(i, src, uy, prm, out, A, m, Y, Pxy):
-    """Eqs. 36-49 for row ``i`` from the prior columns of ``src`` and the measured prior points ``Y``; False if the
-    generic code must take the step."""
-    n = m.shape[0]
+def _moments(prm, A, Y, Pxy, n):
+    """``(y-, P_zz, finite)`` of the measured prior points ``Y`` (eqs. 37, 41-42 without R); ``P_xy`` written to
+    ``Pxy``; ``Y`` left holding ``Wc_j (Y_j - y-)``."""
     k = 2 * n + 1
-    cx, cP = 0, n
-    st = n + n * n
-    cPp = st + _NST + n
-    cK = cPp + 2 * n * n
-    ce = cK + n
     scale, wm0, wc0, w = prm[1], prm[2], prm[3], prm[4]
     yp = wm0 * Y[0]  # eq. 37
     for j in range(1, k):
         yp += w * Y[j]
     d0 = Y[0] - yp
-    pzz = d0 * (d0 * wc0)  # eqs. 41-42 without R
+    pzz = d0 * (d0 * wc0)
     for j in range(1, k):
         d = Y[j] - yp
         pzz += d * (d * w)
@@ -265,13 +259,14 @@ def update(i, src, uy, prm, out, A, m, Y, Pxy):
             s += A[a, j] * (Y[1 + j] - Y[1 + n + j])
         Pxy[a] = s * scale
         ok = ok and _finite(Pxy[a])
-    if not ok:
-        return False
-    y = uy[i, 0]
-    skip = y != y or src[i, st + 4] != 0.0
-    resid = 0.0 if skip else y - yp
-    R = src[i, st + 5]
-    nis = math.nan if skip else resid * resid / (pzz + R)  # the predictive NIS, against S0 = P_zz + R
+    return yp, pzz, ok
+
+
+@_jit
+def _noise(prm, resid, pzz, skip, R, bpow, lo, hi, va, vb):
+    """The NIS gate, the robust weight, Sage-Husa and VB (module docstring): ``(R_k, VB alpha, VB beta, skip,
+    gated, w, nis)`` with ``nis`` the predictive NIS against ``S0 = P_zz + R``."""
+    nis = math.nan if skip else resid * resid / (pzz + R)
     gated = False
     wt = 1.0
     if prm[13] < math.inf and nis > prm[13]:  # the NIS gate
@@ -280,18 +275,15 @@ def update(i, src, uy, prm, out, A, m, Y, Pxy):
         wt = prm[15] / math.sqrt(nis) if prm[14] == 1.0 else (prm[16] + 1.0) / (prm[16] + nis)
         wt = wt if wt < 1.0 else 1.0
     Rk = R
-    bpow = src[i, st + 1]
     if prm[10] != 0.0:  # Sage-Husa (eqs. 38-40 corrected) with its guard
         dk = (1.0 - prm[11]) / (1.0 - bpow)
         br = resid * resid - pzz
         step = dk * br
         if prm[12] != 0.0 and br < 0.0:
             step = 0.0
-        Rk = R * (1.0 - dk) + step
-        Rk = max(Rk, src[i, st + 6])
+        Rk = max(R * (1.0 - dk) + step, lo)
         if prm[12] == 0.0:
-            Rk = min(Rk, src[i, st + 7])
-    va, vb = src[i, st + 2], src[i, st + 3]
+            Rk = min(Rk, hi)
     if prm[17] != 0.0:  # VB noise: the fixed-point iterations of robust.py, R_hat / w
         cw = wt * wt if prm[14] == 1.0 else wt
         bp = prm[18] * vb
@@ -306,6 +298,27 @@ def update(i, src, uy, prm, out, A, m, Y, Pxy):
         Rk = vb / va / wt
     elif prm[13] < math.inf or prm[14] != 0.0:
         Rk = Rk / wt
+    return Rk, va, vb, skip, gated, wt, nis
+
+
+@_jit
+def update(i, src, uy, prm, out, A, m, Y, Pxy):
+    """Eqs. 36-49 for row ``i`` from the prior columns of ``src`` and the measured prior points ``Y``; False if the
+    generic code must take the step."""
+    n = m.shape[0]
+    st = n + n * n
+    cPp = st + _NST + n
+    cK = cPp + 2 * n * n
+    ce = cK + n
+    yp, pzz, ok = _moments(prm, A, Y, Pxy, n)
+    if not ok:
+        return False
+    y = uy[i, 0]
+    skip = y != y or src[i, st + 4] != 0.0
+    resid = 0.0 if skip else y - yp
+    bpow = src[i, st + 1]
+    Rk, va, vb, skip, gated, wt, nis = _noise(prm, resid, pzz, skip, src[i, st + 5], bpow, src[i, st + 6],
+                                              src[i, st + 7], src[i, st + 2], src[i, st + 3])
     pyy = pzz + Rk  # eq. 41
     if not (_finite(pyy) and pyy > 0.0):
         return False
@@ -316,22 +329,19 @@ def update(i, src, uy, prm, out, A, m, Y, Pxy):
     for a in range(n):
         ka = out[i, cK + a]
         if skip:
-            out[i, cx + a] = m[a]
+            out[i, a] = m[a]
             for b in range(n):
-                out[i, cP + a * n + b] = src[i, cPp + a * n + b]
+                out[i, n + a * n + b] = src[i, cPp + a * n + b]
             continue
-        xa = m[a] + ka * e
-        out[i, cx + a] = xa
-        ok = ok and _finite(xa)
+        out[i, a] = m[a] + ka * e
+        ok = ok and _finite(out[i, a])
         for b in range(a + 1):
-            kb = out[i, cK + b]
-            pab = ((src[i, cPp + a * n + b] - ka * Pxy[b]) + (src[i, cPp + b * n + a] - kb * Pxy[a])) * 0.5
-            out[i, cP + a * n + b] = out[i, cP + b * n + a] = pab
+            pab = ((src[i, cPp + a * n + b] - ka * Pxy[b]) + (src[i, cPp + b * n + a] - out[i, cK + b] * Pxy[a])) * 0.5
+            out[i, n + a * n + b] = out[i, n + b * n + a] = pab
             ok = ok and _finite(pab)
     if not ok:
         return False
-    af = 1.0
-    dv = 0.0
+    af, dv = 1.0, 0.0
     if prm[5] != 0.0:  # eqs. 47-49, used at the next predict
         dv = abs(e) / math.sqrt(pyy)
         af = 1.0 if skip else _factor_of(dv, int(prm[5]), prm[6], prm[7], prm[8])
@@ -340,8 +350,7 @@ def update(i, src, uy, prm, out, A, m, Y, Pxy):
         out[i, st + 1] = bpow * prm[11]
         out[i, st + 5] = Rk
     if prm[17] != 0.0:
-        out[i, st + 2], out[i, st + 3] = va, vb
-        out[i, st + 5] = vb / va
+        out[i, st + 2], out[i, st + 3], out[i, st + 5] = va, vb, vb / va
     out[i, ce] = math.nan if skip else e
     out[i, ce + 1], out[i, ce + 2], out[i, ce + 3], out[i, ce + 4] = pyy, sinv, af, dv
     out[i, ce + 5], out[i, ce + 6], out[i, ce + 7] = nis, 1.0 if gated else 0.0, wt

@@ -91,21 +91,30 @@ class CompiledKernel:
         self.buf = None  # the last step's packed rows
         self.ids = ()  # the objects the filter was given from them (identity: unchanged since)
         self.Q = self.Q_of = None
+        self.steps = model.steps_parallel if self.parallel else model.steps
+        self.uy1 = np.zeros((1, 2))  # one filter's measurement and input (read by the kernel during its call only)
+        c, nn = self.c, n * n
+        self.s_x, self.s_P = slice(0, n), slice(n, n + nn)
+        self.s_xp, self.s_Pp = slice(c["x_prior"], c["x_prior"] + n), slice(c["P_prior"], c["P_prior"] + nn)
+        self.s_R = slice(c["R"], c["R"] + 1)
+        self.s_a, self.s_b = slice(c["vb_alpha"], c["vb_alpha"] + 1), slice(c["vb_beta"], c["vb_beta"] + 1)
+        self.c_alpha, self.c_bpow = c["alpha_next"], c["b_pow"]
+        self.shape_P, self.shape_R = (B, n, n), (B, 1, 1)
 
-    def _steps(self):
-        m = self.model
-        return m.steps_parallel if self.parallel else m.steps
-
-    def _state(self, f):
-        sh, rob = f._sh, f._robust
-        return (f.x, f.P, f.R, f.diverged, f._alpha_next, None if sh is None else sh.b_pow,
-                None if not self.vb else rob.alpha, None if not self.vb else rob.beta)
+    def _same(self, f) -> bool:
+        """The filter's arrays are still the ones the last step gave it (nothing replaced since)."""
+        ids = self.ids
+        if not (f.x is ids[0] and f.P is ids[1] and f.R is ids[2] and f.diverged is ids[3]
+                and f._alpha_next is ids[4]):
+            return False
+        if f._sh is not None and f._sh.b_pow is not ids[5]:
+            return False
+        return not self.vb or (f._robust.alpha is ids[6] and f._robust.beta is ids[7])
 
     def _inputs(self, f, mode):
         """The packed rows: the last step's, or rebuilt from the filter's arrays where they were replaced."""
-        buf, ids = self.buf, self.ids
-        now = self._state(f)
-        if buf is not None and all(a is b for a, b in zip(now, ids)):
+        buf = self.buf
+        if buf is not None and self._same(f):
             return buf
         B, n, c = self.B, self.n, self.c
         inp = np.zeros((B, c["end"])) if buf is None else buf.copy()
@@ -135,7 +144,10 @@ class CompiledKernel:
                 return None  # inf or NaN: the generic code raises
             if u is not None:
                 f._m = 1
-            return np.array(((yv, uv),))
+            uy = self.uy1
+            uy[0, 0] = yv
+            uy[0, 1] = uv
+            return uy
         uy = np.zeros((B, 2))
         if mode & 2:
             uy[:, 0] = as_measurement(y, B, 1)[0][:, 0]
@@ -157,41 +169,41 @@ class CompiledKernel:
             return False
         if f.Q is not self.Q_of:
             self.Q_of, self.Q = f.Q, np.ascontiguousarray(np.reshape(f.Q, (-1, self.n, self.n)), dtype=np.float64)
-        out, bad = self._steps()(mode, self._inputs(f, mode), self.Q, uy, self.prm, self.model.theta)
+        out, bad = self.steps(mode, self._inputs(f, mode), self.Q, uy, self.prm, self.model.theta)
         if bad:
             return False
         self._commit(f, out, mode)
         return True
 
     def _commit(self, f, out, mode):
-        B, n, c = self.B, self.n, self.c
-        nn = n * n
-        xp = out[:, c["x_prior"]:c["x_prior"] + n]
-        Pp = out[:, c["P_prior"]:c["P_prior"] + nn].reshape(B, n, n)
+        xp = out[:, self.s_xp]
+        Pp = out[:, self.s_Pp].reshape(self.shape_P)
         if mode & 1:
             f.x_prior, f.P_prior = xp, Pp
             f._sigmas_f = f._A_prior = f._spread = None
             f._kprior = True
             f._alpha_next = None
+        sh = rob = None
         if mode & 2:
-            f.x = f.x_post = out[:, 0:n]
-            f.P = f.P_post = out[:, n:n + nn].reshape(B, n, n)
+            f.x = f.x_post = x = out[:, self.s_x]
+            f.P = f.P_post = P = out[:, self.s_P].reshape(self.shape_P)
             f._pending = out
             if self.paper:
-                a = out[:, c["alpha_next"]]
-                f._alpha_next = a if (a < 1.0).any() else None
+                a = out[:, self.c_alpha]
+                f._alpha_next = a if (out[0, self.c_alpha] < 1.0 if self.B == 1 else (a < 1.0).any()) else None
             if self.sage:
-                f.R = out[:, c["R"]:c["R"] + 1].reshape(B, 1, 1)
-                f._sh.b_pow = out[:, c["b_pow"]]
+                f.R = out[:, self.s_R].reshape(self.shape_R)
+                sh = f._sh.b_pow = out[:, self.c_bpow]
             if self.vb:
-                rob = f._robust
-                rob.alpha = out[:, c["vb_alpha"]:c["vb_alpha"] + 1]
-                rob.beta = out[:, c["vb_beta"]:c["vb_beta"] + 1]
-                f.R = out[:, c["R"]:c["R"] + 1].reshape(B, 1, 1)
+                r = f._robust
+                rob = r.alpha, r.beta = out[:, self.s_a], out[:, self.s_b]
+                f.R = out[:, self.s_R].reshape(self.shape_R)
         else:
-            f.x, f.P = xp, Pp
+            f.x, f.P = x, P = xp, Pp
+            sh = None if f._sh is None else f._sh.b_pow
+            rob = (f._robust.alpha, f._robust.beta) if self.vb else None
         self.buf = out
-        self.ids = (*self._state(f), f.x_prior, f.P_prior)
+        self.ids = (x, P, f.R, f.diverged, f._alpha_next, sh, *(rob or (None, None)), xp, Pp)
 
     def prior_points(self):
         """``(sigmas_f (B, k, n), A (B, n, n))`` of the kernel's last predict."""

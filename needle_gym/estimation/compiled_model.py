@@ -26,7 +26,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from needle_gym.estimation.model import _LOG_KAPPA_MAX, _LOG_KAPPA_MIN, _check
+from needle_gym.estimation.model import LOG_KAPPA_MAX, LOG_KAPPA_MIN, check_model_args
 from needle_gym.filters import compiled as C
 from needle_gym.filters.kernel import CompiledModel, keyed_cache
 from needle_gym.plant.kinematics import K_NOMINAL
@@ -57,7 +57,7 @@ def fx(x, u, theta, out):
     """One sample of the model for one point ``x`` (3 or 4 states) with input ``u``; writes ``out``."""
     h, k = theta[0], theta[2]
     if x.shape[0] == 4:
-        k = math.exp(min(max(x[3], _LOG_KAPPA_MIN), _LOG_KAPPA_MAX))
+        k = math.exp(min(max(x[3], LOG_KAPPA_MIN), LOG_KAPPA_MAX))
         out[3] = x[3]
     h4, h2, h6 = 0.25 * h, 0.5 * h, h / 6.0
     z0, z1, z2 = x[0], x[1], x[2]
@@ -136,7 +136,7 @@ def steps_parallel(mode, inp, Q, uy, prm, theta):
 def needle_compiled_model(dt: float = 0.05, kappa: float = K_NOMINAL, substeps: int = 1) -> CompiledModel:
     """The :class:`needle_gym.filters.kernel.CompiledModel` of ``needle_models(dt, kappa, substeps)`` (either state
     dimension: the filter's ``n`` says which)."""
-    _check(dt, kappa, substeps)
+    check_model_args(dt, kappa, substeps)
     theta = np.array([dt / int(substeps), int(substeps), float(kappa)])
     return CompiledModel(steps=steps, steps_parallel=steps_parallel, theta=theta,
                          rebuild=(needle_compiled_model, (float(dt), float(kappa), int(substeps))))

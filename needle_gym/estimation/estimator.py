@@ -284,7 +284,7 @@ class EnvEstimator:
             self.filter.step(y, u)
         else:
             self.filter.step(np.reshape(y, (self.batch_size, 1)), np.reshape(u, (self.batch_size, 1)))
-        if not self._warned:
+        if not self._warned and getattr(self.filter, "_any_diverged", True):  # (a BatchFilter keeps the flag)
             warn_diverged(self)
 
     def observation(self, include_cov: bool) -> np.ndarray:

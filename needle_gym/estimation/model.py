@@ -41,7 +41,7 @@ from needle_gym.plant.kinematics import K_NOMINAL
 from needle_gym.plant.ultrasound import Ultrasound
 
 __all__ = ["needle_models", "default_filter_setup", "DEFAULT_Q_DIAG", "DEFAULT_ANGLE_SD0", "DEFAULT_LOG_KAPPA_SD0",
-           "DEFAULT_LOG_KAPPA_Q"]
+           "DEFAULT_LOG_KAPPA_Q", "LOG_KAPPA_MIN", "LOG_KAPPA_MAX", "check_model_args"]
 
 #: Default process-noise variances per filter step (dt = 0.05 s) of ``[x (mm^2), beta (rad^2), gamma (rad^2)]``;
 #: see :func:`default_filter_setup` for the reasoning.
@@ -55,7 +55,7 @@ DEFAULT_LOG_KAPPA_Q = 1e-7
 
 #: The augmented model's curvature is ``exp(log k')`` with ``log k'`` clipped to radius 10 mm ... 10 m: a sigma
 #: point far out in ``log k'`` (a covariance inflated by an adaptive factor) then still moves like a needle.
-_LOG_KAPPA_MIN, _LOG_KAPPA_MAX = math.log(1e-4), math.log(1e-1)
+LOG_KAPPA_MIN, LOG_KAPPA_MAX = math.log(1e-4), math.log(1e-1)
 #: Up to this many points ``fx`` runs in Python floats (measured crossover with the NumPy form: ~20).
 _SCALAR_MAX_POINTS = 16
 #: Points per strip of the NumPy form for more than ``_ONE_STRIP_MAX`` points: temporaries of a few tens of kB stay
@@ -65,7 +65,8 @@ _CHUNK = 4096
 _ONE_STRIP_MAX = 8192
 
 
-def _check(dt, kappa, substeps):
+def check_model_args(dt, kappa, substeps):
+    """ValueError naming ``dt``, ``kappa`` or ``substeps`` for a value the model cannot take."""
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a finite time step > 0 s, got dt={dt!r}")
     if not np.isfinite(kappa):
@@ -98,7 +99,7 @@ def needle_models(
     The filters' compiled kernel takes the same model as numba code:
     :func:`needle_gym.estimation.compiled_model.needle_compiled_model` (tested equal to ``fx``).
     """
-    _check(dt, kappa, substeps)
+    check_model_args(dt, kappa, substeps)
     n = 4 if estimate_curvature else 3
     n_sub = int(substeps)
     h = dt / n_sub
@@ -186,7 +187,7 @@ def needle_models(
         lk = flat[3::4]
         flat3 = list(flat)
         del flat3[3::4]
-        out3 = fx_points(flat3, us, np.exp(np.clip(lk, _LOG_KAPPA_MIN, _LOG_KAPPA_MAX)).tolist())
+        out3 = fx_points(flat3, us, np.exp(np.clip(lk, LOG_KAPPA_MIN, LOG_KAPPA_MAX)).tolist())
         out = list(flat)
         out[0::4], out[1::4], out[2::4] = out3[0::3], out3[1::3], out3[2::3]
         return out
@@ -233,7 +234,7 @@ def needle_models(
         chunk = N if N <= _ONE_STRIP_MAX else _CHUNK
         if estimate_curvature:
             Zo[3] = Z[3]  # log k': a random walk, its noise is in Q
-            ks = np.exp(np.clip(Z[3], _LOG_KAPPA_MIN, _LOG_KAPPA_MAX))
+            ks = np.exp(np.clip(Z[3], LOG_KAPPA_MIN, LOG_KAPPA_MAX))
             k2s = np.empty((2, N))
             k2s[0] = 2.0
             np.multiply(ks, 2.0, out=k2s[1])

@@ -14,7 +14,7 @@ import pytest
 
 import needle_gym  # noqa: F401  (registers the envs)
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository
 
 
 @pytest.mark.parametrize("aug", [False, True], ids=["n=3", "n=4"])
@@ -59,9 +59,8 @@ def _run(code, env=None):
 
 
 def test_importing_needle_gym_imports_no_numba():
-    r = _run(f"""
+    r = _run("""
         import sys
-        sys.path.insert(0, {ROOT!r})
         import needle_gym, needle_gym.filters
         assert "numba" not in sys.modules, "numba imported"
         assert "needle_gym.estimation.compiled_model" not in sys.modules
@@ -82,13 +81,11 @@ def test_numba_caches_elsewhere_when_the_package_folder_takes_no_cache(tmp_path)
     home = tmp_path / "home"
     home.mkdir()
     r = _run(f"""
-        import sys
-        sys.path.insert(0, {str(pkg)!r})
         from needle_gym.estimation import compiled_model as cm
         from needle_gym.filters import compiled
         assert cm.__file__.startswith({str(pkg)!r}) and compiled.__file__.startswith({str(pkg)!r}), cm.__file__
         path = cm.steps._cache._cache_path
         assert not path.startswith({str(pkg)!r}) and path.startswith({str(home)!r}), path
         print(path)
-    """, env={"HOME": str(home), "XDG_CACHE_HOME": str(home / ".cache"), "NUMBA_CACHE_DIR": ""})
+    """, env={"HOME": str(home), "XDG_CACHE_HOME": str(home / ".cache"), "NUMBA_CACHE_DIR": "", "PYTHONPATH": str(pkg)})
     assert r.returncode == 0, r.stderr
