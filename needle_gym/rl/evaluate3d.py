@@ -23,7 +23,7 @@ __all__ = ["evaluate_policy3d", "outcome_key", "METRICS3D"]
 
 #: the metrics of a run set that records and tables keep
 METRICS3D = ("runs", "seed", "success_rate", "success_ci95", "obstacle_hits", "out_of_workspace",
-             "targeting_error_mean_mm", "targeting_error_ci95_mm", "targeting_error_p95_mm", "decision_ms")
+             "targeting_error_mean_mm", "targeting_error_ci95_mm", "targeting_error_p95_mm", "decision_ms", "reached")
 
 
 def outcome_key(m: dict) -> tuple:

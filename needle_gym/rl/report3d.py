@@ -1,7 +1,7 @@
 """The 3-D task's policies: choosing a training seed, shipping it, and the one table beside the model-based rows.
 
     python -m needle_gym.rl.report3d select results/rl3d/runs/ppo-estimate-obstacles-s{0,1,2} \
-        --ship needle_gym/controllers/policies/ppo_estimate_target3d-obstacles
+        --ship controllers/policies/ppo_estimate_target3d-obstacles
     python -m needle_gym.rl.report3d table ppo_estimate_target3d-obstacles ... --out results/rl3d
 
 :func:`select_seed3d`: each run's checkpoint is its ``best/model`` (the eval callback's choice on its selection

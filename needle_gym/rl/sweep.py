@@ -75,18 +75,26 @@ def _trainable(config: dict, *, spec_dict: dict, sweep_dir: str) -> None:
 
     def report(cb, row):
         with tempfile.TemporaryDirectory() as d:
-            selection = dict(eval_tracking_rmse_mm=row["tracking_rmse_mm"], timesteps=row["timesteps"],
-                             eval_seed=cb.eval_seed, n_eval_episodes=cb.n_eval_episodes)
+            selection = dict(**cb.tracking.selection(), timesteps=row["timesteps"], eval_seed=cb.eval_seed,
+                             n_eval_episodes=cb.n_eval_episodes)
             cb.writer.save(cb.model, cb.model.get_env(), os.path.join(d, "model"), selection=selection)
-            tune.report(dict(eval_rmse=row["tracking_rmse_mm"], best_eval_rmse=float(cb.best_rmse),
-                             mean_reward=row["mean_reward"], timesteps=row["timesteps"], seed=cfg.seed,
-                             terminated=row["terminated"]),
-                        checkpoint=tune.Checkpoint.from_directory(d))
+            tune.report(dict(_metrics(row, cb.best_rmse), mean_reward=row["mean_reward"], timesteps=row["timesteps"],
+                             seed=cfg.seed), checkpoint=tune.Checkpoint.from_directory(d))
 
     eval_cb = learn(run, on_evaluation=report)
     save(run, eval_cb)
     if not eval_cb.rows:
         _report_stored(tune, out, cfg)
+
+
+def _metrics(row: dict, best: float) -> dict:
+    """What a trial reports of one evaluation row and the callback's best so far (``best_rmse``: the 3-D task's
+    lowest failure rate)."""
+    if "success_rate" in row:  # the 3-D task (needle_gym.rl.callbacks.EvalTargeting)
+        return dict(eval_success=float(row["success_rate"]), best_eval_success=1.0 - float(best),
+                    obstacle_hits=int(float(row["obstacle_hits"])), targeting_error_mm=float(row["targeting_error_mm"]))
+    return dict(eval_rmse=float(row["tracking_rmse_mm"]), best_eval_rmse=float(best),
+                terminated=int(float(row["terminated"])))
 
 
 def _report_stored(tune, out: str, cfg) -> None:
@@ -97,10 +105,10 @@ def _report_stored(tune, out: str, cfg) -> None:
     rows = list(csv.DictReader(open(path))) if os.path.exists(path) else []
     if not rows or not os.path.exists(os.path.join(out, "best", "model.zip")):
         raise ValueError(f"trial {out}: no evaluation in {cfg.n_timesteps} timesteps (eval_freq={cfg.eval_freq})")
-    rmse = [float(r["tracking_rmse_mm"]) for r in rows]
     last = rows[-1]
-    tune.report(dict(eval_rmse=rmse[-1], best_eval_rmse=min(rmse), mean_reward=float(last["mean_reward"]),
-                     timesteps=int(last["timesteps"]), seed=cfg.seed, terminated=int(last["terminated"])),
+    loss = [1.0 - float(r["success_rate"]) if "success_rate" in r else float(r["tracking_rmse_mm"]) for r in rows]
+    tune.report(dict(_metrics(last, min(loss)), mean_reward=float(last["mean_reward"]),
+                     timesteps=int(last["timesteps"]), seed=cfg.seed),
                 checkpoint=tune.Checkpoint.from_directory(os.path.join(out, "best")))
 
 

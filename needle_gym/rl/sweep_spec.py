@@ -45,10 +45,14 @@ EXAMPLE = os.path.join(os.path.dirname(__file__), "sweeps", "example.yml")
 DOMAINS = ("uniform", "loguniform", "randint", "choice", "grid")
 SEARCHES = ("random", "grid", "optuna")
 #: what a trial reports at every evaluation (needle_gym.rl.sweep): this evaluation's tracking RMSE (mm), the
-#: lowest so far, and SB3's mean episode reward
-METRICS = {"eval_rmse": "min", "best_eval_rmse": "min", "mean_reward": "max"}
+#: lowest so far, and SB3's mean episode reward (the 3-D task: its success rate and the best so far)
+METRICS = {"eval_rmse": "min", "best_eval_rmse": "min", "mean_reward": "max", "eval_success": "max",
+           "best_eval_success": "max"}
+#: the metrics of each env (the 3-D task's trials report its success rate on the selection seeds)
+ENV_METRICS = {"NeedleSteering-v0": ("eval_rmse", "best_eval_rmse", "mean_reward"),
+               "NeedleTarget3D-v0": ("eval_success", "best_eval_success", "mean_reward")}
 #: TrainConfig.build's keyword arguments a sweep may set (``hp`` and ``env_kwargs`` are dicts of their own)
-BUILD_ARGS = ("obs", "filter", "history", "history_stride", "history_reduce", "action_repeat", "u_max",
+BUILD_ARGS = ("env_id", "obs", "filter", "history", "history_stride", "history_reduce", "action_repeat", "u_max",
               "hyperparams_path")
 #: TrainConfig fields a sweep may set (``out``, ``resume``, ``command``, ``progress_bar`` belong to the sweep)
 SETTINGS = ("seed", "n_timesteps", "n_envs", "eval_freq", "n_eval_envs", "eval_seed", "checkpoint_freq", "threads",
@@ -122,7 +126,7 @@ class SweepSpec:
 
         b = copy.deepcopy(self.base)
         hp, env_extra = b.pop("hp", None) or {}, b.pop("env_kwargs", None) or {}
-        algo, scenario = b.pop("algo", "sac"), b.pop("scenario", "paper-table3")
+        algo, scenario = b.pop("algo", "sac"), b.pop("scenario", None)  # None: the env's default
         for key, value in params.items():
             if key in BUILD_ARGS or key in SETTINGS:
                 b[key] = value
@@ -182,6 +186,8 @@ def load_sweep(source) -> SweepSpec:
         cfg = spec.train_config(first, out=os.path.join("results", "rl", "sweeps", name))
     except (TypeError, ValueError) as e:
         raise ValueError(f"base (with the first value of each space domain): {e}") from None
+    if metric not in ENV_METRICS[cfg.env_id]:
+        _fail("metric", metric, f"{cfg.env_id}'s trials report {ENV_METRICS[cfg.env_id]}")
     if cfg.eval_freq > cfg.n_timesteps:
         _fail("base.eval_freq", cfg.eval_freq, f"a trial reports at each evaluation; expected <= n_timesteps "
                                                f"({cfg.n_timesteps})")

@@ -15,8 +15,8 @@ from needle_gym.rl.evaluate3d import evaluate_policy3d  # noqa: E402
 from needle_gym.rl.train import train  # noqa: E402
 
 #: 8 s episodes (80 periods of 0.1 s: 8 decisions of 10), the target out of reach: every run times out
-TINY = dict(env_id=TARGET3D_ID, obs="estimate", n_timesteps=256, eval_freq=128, n_eval_envs=3, checkpoint_freq=256,
-            progress_bar=False, tensorboard=False, hp={"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2},
+TINY = dict(env_id=TARGET3D_ID, obs="estimate", n_timesteps=128, eval_freq=64, n_eval_envs=3, checkpoint_freq=128,
+            progress_bar=False, tensorboard=False, hp={"n_envs": 4, "n_steps": 16, "batch_size": 64, "n_epochs": 2},
             env_extra={"max_time": 8.0})
 
 
@@ -33,7 +33,7 @@ def run3d(tmp_path_factory):
 
 def test_tiny_run_saves_and_records_the_3d_settings(run3d):
     out, summary = run3d
-    assert summary["decisions"] == 256 and summary["env_steps"] == 2560 and summary["env_id"] == TARGET3D_ID
+    assert summary["decisions"] == 128 and summary["env_steps"] == 1280 and summary["env_id"] == TARGET3D_ID
     meta = json.load(open(os.path.join(out, "model.json")))
     assert meta["env_id"] == TARGET3D_ID and "reference" not in meta["env_kwargs"]
     assert meta["env_kwargs"] == {"obs_mode": "estimate", "filter": "robust-ukf", "estimate_curvature": True,
@@ -41,7 +41,7 @@ def test_tiny_run_saves_and_records_the_3d_settings(run3d):
     assert len(meta["obs_names"]) == 24 and meta["obs_names"][-2:] == ["kappa_ratio", "sd_log_kappa"]
     assert TrainConfig(**meta["config"]).env_id == TARGET3D_ID
     rows = [json.loads(json.dumps(r)) for r in summary["eval_curve"]]
-    assert [r["timesteps"] for r in rows] == [128, 256]
+    assert [r["timesteps"] for r in rows] == [64, 128]
     assert all(r["episodes"] == 3 and 0.0 <= r["success_rate"] <= 1.0 for r in rows)
     best = json.load(open(os.path.join(out, "best", "model.json")))["selection"]
     assert {"eval_success_rate", "eval_obstacle_hits", "eval_targeting_error_mm"} <= set(best)
@@ -97,3 +97,22 @@ def test_bad_env_id_is_refused(tmp_path):
     assert cfg.scenario == "obstacles" and cfg.action_repeat == 10
     meas = TrainConfig.build("ppo", env_id=TARGET3D_ID, obs="measurement", out=str(tmp_path))
     assert meas.history == 6 and "estimate_curvature" not in meas.env_kwargs and "filter" not in meas.env_kwargs
+
+
+def test_a_3d_sweep_reports_the_success_rate(tmp_path):
+    """A sweep of the 3-D task (needle_gym.rl.sweep on Ray Tune): its file names the env, its trials report the
+    success rate on the selection seeds, and a 2-D metric is refused with the allowed ones named."""
+    from needle_gym.rl.sweep import _metrics
+    from needle_gym.rl.sweep_spec import load_sweep
+
+    base = {"algo": "ppo", "env_id": TARGET3D_ID, "n_timesteps": 256, "eval_freq": 128}
+    spec = load_sweep({"base": base, "space": {"learning_rate": {"grid": [3e-4, 1e-3]}}, "search": "grid",
+                       "metric": "best_eval_success"})
+    cfg = spec.train_config({"learning_rate": 1e-3}, out=str(tmp_path))
+    assert cfg.env_id == TARGET3D_ID and cfg.scenario == "obstacles" and cfg.hyperparams["learning_rate"] == 1e-3
+    assert spec.mode == "max"
+    with pytest.raises(ValueError, match="eval_success"):
+        load_sweep({"base": base, "metric": "eval_rmse"})
+    row = dict(success_rate=0.25, obstacle_hits=1, targeting_error_mm=2.5)
+    assert _metrics(row, 0.6) == dict(eval_success=0.25, best_eval_success=0.4, obstacle_hits=1,
+                                      targeting_error_mm=2.5)
