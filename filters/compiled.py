@@ -67,8 +67,9 @@ def _cholesky(M, A, n):
 @_jit
 def _svd_sqrt(M, A, V, n):
     """``A = V diag(sqrt|w|)`` of symmetric ``M`` (lower triangle read; ``M`` is overwritten) by cyclic Jacobi
-    rotations until the off-diagonal mass is below ``(eps ||M||_F)^2`` (as :func:`~.jacobi.jacobi_eigh`);
-    False for a non-finite ``M``."""
+    rotations until the off-diagonal mass is below ``(eps ||M||_F)^2``, skipping a rotation whose ``a_pq^2`` is
+    below that over the number of pairs (threshold Jacobi, as :func:`~.jacobi.jacobi_eigh`; without the skip,
+    rounding keeps the mass near the bound and the sweeps run to their limit); False for a non-finite ``M``."""
     f2 = 0.0
     for i in range(n):
         for j in range(i + 1):
@@ -80,6 +81,7 @@ def _svd_sqrt(M, A, V, n):
     if not f2 < math.inf:
         return False
     tol = _EPS * _EPS * f2
+    thr = tol / (n * (n - 1) // 2)  # a rotation this small cannot take the mass past the stopping rule: skipped
     for _ in range(_MAX_SWEEPS):
         off = 0.0
         for p in range(n - 1):
@@ -90,7 +92,7 @@ def _svd_sqrt(M, A, V, n):
         for p in range(n - 1):
             for q in range(p + 1, n):
                 apq = M[p, q]
-                if apq == 0.0:
+                if apq * apq <= thr:
                     continue
                 tau = (M[q, q] - M[p, p]) / (2.0 * apq)
                 t = (1.0 if tau >= 0.0 else -1.0) / (abs(tau) + math.sqrt(1.0 + tau * tau))

@@ -75,7 +75,7 @@ def test_numba_caches_elsewhere_when_the_package_folder_takes_no_cache(tmp_path)
     skip = shutil.ignore_patterns("__pycache__", "*.zip", "*.npz", "*.pkl")
     shutil.copytree(os.path.join(ROOT, "needle_gym"), pkg / "needle_gym", ignore=skip)
     for name in ("filters", "controllers"):  # the installed layout (pyproject's package-dir)
-        shutil.copytree(os.path.join(ROOT, name), pkg / "needle_gym" / name, ignore=skip)
+        shutil.copytree(os.path.join(ROOT, name), pkg / "needle_gym" / name, ignore=skip, dirs_exist_ok=True)
     for d in ("estimation", "filters"):
         (pkg / "needle_gym" / d / "__pycache__").write_text("not a folder")
     home = tmp_path / "home"
