@@ -26,12 +26,13 @@ replanning", IEEE T-RO 30(4), 2014, reduced to the task's spheres, with the law 
   the nominal curvature, aiming at the target directly instead of along that branch hit an obstacle in 1 run of
   500.
 * **Randomness.** Each episode's rows draw from their own ``numpy.random.Generator``, seeded by ``seed`` and the
-  episode's target and obstacles (:func:`episode_rng`): a row's plans depend on nothing else, so a study gives the
-  same numbers batched or not, serial or on Ray. A new target or obstacle set in a row is a new episode.
+  episode's target and obstacles (:func:`episode_rng`): given its poses a row's plans depend on nothing else (not
+  the batch, nor serial or Ray). A new target or obstacle set in a row is a new episode.
 
 Cost (measured on 'obstacles' from the entry, one core): a tree 2.4 ms for one row, 0.4 ms per row in a batch of 500
 (its rows' iterations run as one NumPy step; the targets are found in 2-14 iterations); a replan that keeps its plan
-0.13 ms per row; a call between replans 0.04 ms; in the study 0.02 ms per decision and env (batched).
+0.13 ms per row; a call between replans 0.04 ms; in the tuning's runs (batches of 500, a loaded machine) 0.05-0.07 ms
+per decision and env.
 
 The defaults are :data:`RRT_DEFAULTS`, tuned on validation seeds 5000-5499 (``needle_gym/studies/
 target3d_tuning.json``, written by :func:`needle_gym.studies.target3d_tuning.tune`); no test seed was used to
@@ -85,10 +86,10 @@ class RRTPlanner:
         reuse: keep the previous plan while it stays feasible and clear (False: a new tree every replan).
     """
 
-    iterations: int = 100
+    iterations: int = 200
     step: float = 10.0
-    goal_bias: float = 0.05
-    margin: float = 0.5
+    goal_bias: float = 0.2
+    margin: float = 0.3
     kappa_frac: float = 0.9
     replan_every: int = 10
     spacing: float = 1.0
