@@ -7,7 +7,8 @@ paper's timing (either kind, either inflation, ``c, c1, factor_min``), Sage-Husa
 ``R_min``, ``R_max``), VB noise and the robust update (``gate``, ``weighting``, ``huber_k``, ``dof``,
 ``vb_forgetting``, ``vb_iterations``, ``vb_strength``) and ``on_failure``. The generic code takes every step of a
 filter with ``p > 1``, a negative weight ``Wc``, ``timing="yang"``, ``estimate_mean=True`` or ``kernel`` other than
-``"auto"`` (``"lapack"``/``"vectorized"`` ask for the generic code's own kernels), and the steps the kernel cannot
+``"auto"`` (``"lapack"``/``"vectorized"`` ask for the generic code's own kernels) or more rows than
+:data:`~.kernel.COMPILED_MAX_ROWS` (there the generic code is faster), and the steps the kernel cannot
 take: an input of several components, a row whose factorisation fails or whose prior or posterior is not finite
 (the generic code then raises or marks it), an update whose prior was replaced since the kernel's predict.
 Nothing is compiled before the first step (numba is imported then).
@@ -19,6 +20,7 @@ import math
 
 import numpy as np
 
+from . import kernel
 from .base import Diagnostics
 from .kernel import PARALLEL_MIN_ROWS
 from .sigma_points import sigma_points
@@ -71,6 +73,8 @@ class CompiledKernel:
         None where it does not apply."""
         cfg, plan, w = f.config, f._plan, f.weights
         if model is None or f.dim_z != 1 or plan.yang_timing or cfg.estimate_mean or cfg.kernel != "auto":
+            return None
+        if f.batch_size > kernel.COMPILED_MAX_ROWS:  # (the generic code is faster there: kernel.py)
             return None
         if not plan.wc_nonneg or (w.Wm[1:] != w.Wm[1]).any() or (w.Wc[1:] != w.Wm[1]).any():
             return None

@@ -31,10 +31,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["CompiledModel", "PARALLEL_MIN_ROWS", "keyed_cache"]
+__all__ = ["CompiledModel", "PARALLEL_MIN_ROWS", "COMPILED_MAX_ROWS", "keyed_cache"]
 
 #: From this many rows on the filter calls ``steps_parallel`` (numba's threads); below it ``steps``.
 PARALLEL_MIN_ROWS = 256
+#: The largest batch the kernel takes by default; larger batches run the generic code, which is faster there on the
+#: needle model: its NumPy form evaluates the model's tangents with SIMD over the batch, the kernel calls the C
+#: library's scalar ``tan`` per point (measured on 2 cores: 1,024 rows 1.5x, 10,000 rows 2x the generic code's time
+#: per row on one thread; numba's two threads lose further on a loaded machine). Raise it to run large batches on
+#: the kernel (the bench does, to state both).
+COMPILED_MAX_ROWS = 32
 
 
 @dataclass(frozen=True, eq=False)

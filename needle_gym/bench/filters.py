@@ -6,7 +6,8 @@
   filter; for a batch, the batch-step time divided by ``B``), in microseconds. The sigma-point filters run on the
   compiled kernel (``compiled=`` :func:`needle_gym.estimation.compiled_model.needle_compiled_model`, issue 26): one
   filter (``B = 1``) as in an env, Python floats in; 10 000 filters on one of numba's threads and on all of them
-  (``numba.get_num_threads()``, 2 here); the generic NumPy code's figures beside them (informative);
+  (``numba.get_num_threads()``, 2 here; the kernel allowed past ``COMPILED_MAX_ROWS``, which by default leaves such
+  a batch to the generic code), the generic NumPy code's figures beside them (informative);
 * ``reference``: the same median for FilterPy's ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints`` with the
   paper's alpha = 1, beta = 1, kappa = 0), one filter, on the same model callables - FilterPy calls ``fx`` once
   per sigma point on a ``(3,)`` state, which :func:`needle_gym.estimation.model.needle_models` serves in Python
@@ -100,12 +101,16 @@ def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, com
         return median_run(once, repeats)
     import numba
 
-    before = numba.get_num_threads()
+    from needle_gym.filters import kernel
+
+    before, most = numba.get_num_threads(), kernel.COMPILED_MAX_ROWS
     numba.set_num_threads(threads)
+    kernel.COMPILED_MAX_ROWS = max(most, B)  # the kernel's figure past its default largest batch
     try:
         return median_run(once, repeats)
     finally:
         numba.set_num_threads(before)
+        kernel.COMPILED_MAX_ROWS = most
 
 
 def _entry(name, value, reference, limit, unit="us per filter-step", versus="FilterPy UKF"):

@@ -17,10 +17,11 @@ first divergence warns (:class:`FilterDivergedWarning`). The observation then ho
 it diverged (the filter keeps the frozen state) until that env resets, when the row starts again from the prior.
 
 A sigma-point preset gets ``compiled=`` :func:`needle_gym.estimation.compiled_model.needle_compiled_model` (the
-model as numba code): the filters' compiled kernel takes each step in one call, for one env and for a batch (its rows
-on numba's threads from 256 envs on), every preset with and without the curvature state (where an option is outside
-it, the generic code runs: :mod:`needle_gym.filters.compiled_steps`). Each row of a batch computes what a single
-env's filter computes, bit for bit. ``filter_options={"compiled": None}`` runs the generic NumPy code.
+model as numba code): the filters' compiled kernel takes each step in one call, for one env and for a small batch
+(up to :data:`needle_gym.filters.kernel.COMPILED_MAX_ROWS` envs; a larger batch runs the generic code, faster there),
+every preset with and without the curvature state (where an option is outside it, the generic code runs:
+:mod:`needle_gym.filters.compiled_steps`). Each row of a batch on the kernel computes what a single env's filter
+computes, bit for bit. ``filter_options={"compiled": None}`` runs the generic NumPy code.
 
 ``estimate_curvature=True`` (MODEL.md §3.1): the filter runs on ``[x, beta, gamma, log k']`` with the augmented
 model (:func:`~needle_gym.estimation.model.needle_models` ``(estimate_curvature=True)``), prior ``log k' ~ N(log k,
@@ -322,5 +323,6 @@ def make_env_estimator(filter, config, batch_size: int, options: dict | None = N
     """The env's filter: ``filter`` is a preset name of :func:`needle_gym.filters.list_filters` or a factory.
 
     ``rows`` (a small vector env) is accepted for the envs' settings and changes nothing: on the compiled kernel one
-    batched filter computes in each row what ``batch_size`` single filters would, bit for bit."""
+    batched filter computes in each row what ``batch_size`` single filters would, bit for bit (a batch past
+    :data:`needle_gym.filters.kernel.COMPILED_MAX_ROWS` runs the generic code)."""
     return EnvEstimator(filter, config, batch_size, options, estimate_curvature=estimate_curvature)

@@ -117,9 +117,22 @@ def test_a_batch_equals_the_generic_filter(name, aug):
 
 
 @pytest.mark.parametrize("name", ["ukf", "asvd-ukf", "robust-ukf"])
-def test_a_large_batch_on_threads_equals_the_generic_filter(name):
-    """B = 300 (numba's threads; the generic code's batch-last layout and Jacobi kernel) over 60 steps."""
+def test_a_large_batch_on_threads_equals_the_generic_filter(name, monkeypatch):
+    """B = 300 (numba's threads; the generic code's batch-last layout and Jacobi kernel) over 60 steps, the kernel
+    allowed past its default largest batch."""
+    from needle_gym.filters import kernel
+
+    monkeypatch.setattr(kernel, "COMPILED_MAX_ROWS", 10**9)
     run_pair(name, 300, 60, name == "robust-ukf", seed=3)
+
+
+def test_a_batch_past_the_kernels_largest_runs_the_generic_code():
+    from needle_gym.filters import kernel
+
+    fx, hx, x0, P0, Q, R = setup()
+    B = kernel.COMPILED_MAX_ROWS
+    assert make_filter("ukf", fx, hx, np.tile(x0, (B, 1)), P0, Q, R, compiled=CM).compiled_kernel is not None
+    assert make_filter("ukf", fx, hx, np.tile(x0, (B + 1, 1)), P0, Q, R, compiled=CM).compiled_kernel is None
 
 
 OPTIONS = [
