@@ -35,6 +35,7 @@ order: ``k_hat`` times the sd of ``log k'``).
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Mapping
 
@@ -64,6 +65,15 @@ def _bounds(include_cov: bool, estimate_curvature: bool) -> tuple[np.ndarray, np
 _LOW, _HIGH = _bounds(True, False)
 _X_HI, _A_HI = float(_HIGH[0]), float(_HIGH[1])  # the same bounds as floats
 _AUG_BOUNDS = {cov: _bounds(cov, True) for cov in (False, True)}  # with kappa_hat (and sd_kappa)
+_AUG_ROW = tuple(zip(_AUG_BOUNDS[False][0].tolist(), _AUG_BOUNDS[False][1].tolist()))  # the same bounds as floats
+
+
+def _kappa1(log_kappa: float) -> float:
+    """:func:`_kappa` of one float (the single env's path): ``inf`` past exp's range, NaN stays NaN."""
+    try:
+        return math.exp(log_kappa)
+    except OverflowError:
+        return math.inf
 
 
 def _complete(M: np.ndarray, full: np.ndarray, name: str) -> np.ndarray:
@@ -259,11 +269,16 @@ class EnvEstimator:
     def curvature_estimate(self) -> np.ndarray:
         """``(B,)`` ``k_hat = exp(log k')`` in 1/mm (``estimate_curvature`` only; inf for a curvature state that
         has run off, :func:`_kappa`)."""
+        if self.batch_size == 1:
+            return np.array([_kappa1(self.filter.x[0, 3].item())])
         return _kappa(self.filter.x[:, 3])
 
     @property
     def curvature_estimate_sd(self) -> np.ndarray:
         """``(B,)`` sd of ``k_hat`` in 1/mm, to first order ``k_hat sqrt(P[3, 3])`` (``estimate_curvature`` only)."""
+        if self.batch_size == 1:
+            k, p = _kappa1(self.filter.x[0, 3].item()), self.filter.P[0, 3, 3].item()
+            return np.array([k * math.sqrt(p if p > 0.0 else 0.0)])
         with np.errstate(over="ignore"):  # inf for a curvature state that ran off, as k_hat (no warning)
             return _kappa(self.filter.x[:, 3]) * np.sqrt(np.maximum(self.filter.P[:, 3, 3], 0.0))
 
@@ -310,8 +325,11 @@ class EnvEstimator:
 
     def observation_row(self, include_cov: bool) -> list:
         """Row 0 of :meth:`observation` as Python floats (the single env, without NumPy's small-array calls)."""
-        if include_cov or self.estimate_curvature:
+        if include_cov:
             return self.observation(include_cov)[0].tolist()
+        if self.estimate_curvature:
+            x0, x1, x2, lk = self.filter.x[0].tolist()
+            return [lo if v < lo else hi if v > hi else v for v, (lo, hi) in zip((x0, x1, x2, _kappa1(lk)), _AUG_ROW)]
         x0, x1, x2 = self.filter.x[0].tolist()
         hi, pi = _X_HI, _A_HI
         return [-hi if x0 < -hi else hi if x0 > hi else x0, -pi if x1 < -pi else pi if x1 > pi else x1,

@@ -89,3 +89,25 @@ def test_numba_caches_elsewhere_when_the_package_folder_takes_no_cache(tmp_path)
         print(path)
     """, env={"HOME": str(home), "XDG_CACHE_HOME": str(home / ".cache"), "NUMBA_CACHE_DIR": "", "PYTHONPATH": str(pkg)})
     assert r.returncode == 0, r.stderr
+
+
+def test_the_single_envs_float_paths_equal_the_array_paths():
+    """observation_row and the curvature estimate of one env (Python floats) == the batched array forms, also for a
+    curvature state run past exp's range."""
+    from needle_gym.estimation.estimator import EnvEstimator
+
+    env = gym.make("NeedleSteering-v0", obs_mode="estimate", filter="robust-ukf", estimate_curvature=True)
+    env.reset(seed=1)
+    for _ in range(20):
+        env.step(np.array([0.4], np.float32))
+    est = env.unwrapped.estimator
+    for lk in (None, 800.0, float("nan")):
+        if lk is not None:
+            est.filter.x = est.filter.x.copy()
+            est.filter.x[0, 3] = lk
+        np.testing.assert_array_equal(est.observation_row(False), est.observation(False)[0])
+        with np.errstate(over="ignore", invalid="ignore"):
+            np.testing.assert_array_equal(est.curvature_estimate, EnvEstimator.curvature_estimate.fget(
+                type("Batch", (), {"batch_size": 2, "filter": est.filter})()))
+            np.testing.assert_array_equal(est.curvature_estimate_sd, EnvEstimator.curvature_estimate_sd.fget(
+                type("Batch", (), {"batch_size": 2, "filter": est.filter})()))
