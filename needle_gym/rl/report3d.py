@@ -222,6 +222,9 @@ def main(argv=None) -> int:
     t.add_argument("--out", default="results/rl3d")
     t.add_argument("--model-csv", default="results/target3d/target3d.csv")
     a = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)  # as the trainer's default: a shared 2-core machine (more threads only thrash)
     if a.cmd == "select":
         res = select_seed3d(a.runs, a.ship, n_test=a.n_test)
         print(json.dumps({k: v for k, v in res.items() if k != "rows"}, indent=1))
