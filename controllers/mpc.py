@@ -26,18 +26,21 @@ from 90 deg. beta is not constrained (no penalty; the tracking cost keeps the sl
 
 Solvers (``solver=``), by measurement (``needle-gym bench``, section mpc, on the identical problem):
 
-* ``"ipopt"`` (the default): multiple shooting solved to IPOPT's optimum (tolerance 1e-10) through CasADi, row by
+* ``"ipopt"``: multiple shooting solved to IPOPT's optimum (tolerance 1e-10) through CasADi, row by
   row (:mod:`needle_gym.controllers.mpc_ipopt`): about 15 iterations and 6-11 ms for a cold decision, 5.5
   iterations per decision in closed loop, where each decision starts from the previous primal-dual solution. Its
   plan is the optimum; in a batch each row is solved on its own, so a row's plan does not depend on its batch.
   Solving the rows as one block NLP was tried and is slower (37 iterations for 16 rows: one line search for all).
-* ``"lbfgs"``: single shooting with the adjoint (reverse-mode) gradient of the Euler-discretised cost written
-  out in numpy, all rows' separable costs summed and minimised jointly by ``scipy.optimize`` L-BFGS-B, warm-started
-  from the previous plan shifted by one move. At its cap of ``maxiter = 30`` iterations its plans are 0.8-10 %
-  above the optimum and depend on the other rows of the batch (they share the line search); run to convergence
-  (``maxiter=5000, pgtol=1e-9``) a row takes about 0.3-0.5 s, 26-60x IPOPT. Kept for large batches without CasADi
-  and as the second, independent solve of the same problem in the tests. Its own code is the gradient (about 40
-  lines): neither scipy nor python-control gives the adjoint of a batch of independent shooting problems.
+* ``"lbfgs"`` (the default): single shooting with the adjoint (reverse-mode) gradient of the Euler-discretised cost
+  written out in numpy, all rows' separable costs summed and minimised jointly by ``scipy.optimize`` L-BFGS-B,
+  warm-started from the previous plan shifted by one move. At its cap of ``maxiter = 30`` iterations its plans are
+  0.8-10 % above the optimum and depend on the other rows of the batch (they share the line search); run to convergence
+  (``maxiter=5000, pgtol=1e-9``) a row takes about 0.3-0.5 s, 26-60x IPOPT. It stays the default because the
+  weights (:data:`MPC_DEFAULTS`) were tuned with it: at those weights the converged plans are more aggressive (in the
+  closed-loop study, fed the ASVD-UKF: tracking RMSE 0.936 against 0.957 mm on paper-table3, but an effort RMS of
+  0.35 against 0.14 rad/s, and 44 % of the runs failed on breathing against 3.5 %), so IPOPT needs its own tuning on
+  validation seeds before it can replace it. Its own code is the gradient (about 40 lines): neither scipy nor
+  python-control gives the adjoint of a batch of independent shooting problems.
 * python-control's ``control.optimal.solve_ocp`` (shooting over the 31 input points, SLSQP with finite-difference
   gradients, solve_ivp per cost call) took 154-484 s for one row, stopped at SLSQP's iteration limit
   (``needle_gym.studies.mpc_eval.time_solvers``): not offered.
@@ -152,8 +155,8 @@ class MPC:
         w_terminal: seconds of stage cost (x, slope) charged at the horizon's end;
         gamma_max_deg, q_gamma: soft bound |gamma| <= gamma_max (deg, in (0, 90)) and its penalty weight.
         maxiter: L-BFGS-B iterations per decision; pgtol: its projected-gradient tolerance (``"lbfgs"`` only).
-        solver: ``"ipopt"`` (default: the problem solved row by row by IPOPT through CasADi to its optimum,
-            :mod:`needle_gym.controllers.mpc_ipopt`) or ``"lbfgs"`` (the batched adjoint and L-BFGS-B, above).
+        solver: ``"lbfgs"`` (default: the batched adjoint and L-BFGS-B, above) or ``"ipopt"`` (the problem solved
+            row by row by IPOPT through CasADi to its optimum, :mod:`needle_gym.controllers.mpc_ipopt`).
     """
 
     def __init__(self, *, curvature: float = K_NOMINAL, u_max: float = DEFAULT_U_MAX,
@@ -163,7 +166,7 @@ class MPC:
                  q_v: float = MPC_DEFAULTS["q_v"], r_u: float = MPC_DEFAULTS["r_u"],
                  w_terminal: float = MPC_DEFAULTS["w_terminal"], gamma_max_deg: float = MPC_DEFAULTS["gamma_max_deg"],
                  q_gamma: float = MPC_DEFAULTS["q_gamma"], maxiter: int = 30, pgtol: float = 1e-6,
-                 solver: str = "ipopt"):
+                 solver: str = "lbfgs"):
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(map(repr, SOLVERS))}, got solver={solver!r}")
         self.solver = solver

@@ -6,14 +6,13 @@ ok``). The problem is :class:`~needle_gym.controllers.MPC`'s at its defaults (30
 (``MPC(solver="ipopt").plan``: multiple shooting, exact Hessian, solved to 1e-10 from zero moves; its NLP built
 before the timing), whose cost is the optimum. The rows:
 
-* the MPC at its defaults as it runs in closed loop: its decisions over the first ``DECISIONS`` seconds on the
+* ``MPC(solver="ipopt")`` as it runs in closed loop: its decisions over the first ``DECISIONS`` seconds on the
   nominal true state (after the first, each starts from the previous primal-dual solution), timed per decision and
   compared with the reference solving each decision's state cold; the cost gap is ``max (J - J_opt) / J_opt``
-  over the decisions. The default solver is IPOPT itself, so this row measures what the warm start buys;
-* the batched L-BFGS-B (``solver="lbfgs"``) at its cap of 30 iterations and run long (up to 5,000 iterations,
-  projected gradient 1e-9), one decision from the starts, with its gap above the optimum;
-* the targets of the MPC at defaults: cost within 1e-3 of the optimum, at most 2x IPOPT's time per decision for
-  one row and 1x per row for 16.
+  over the decisions: what the warm start buys;
+* the MPC at its defaults (the batched L-BFGS-B, capped at 30 iterations) and run long (up to 5,000 iterations,
+  projected gradient 1e-9), one decision from the starts, with its gap above the optimum; the defaults' targets:
+  cost within 1e-3 of the optimum, at most 2x IPOPT's time per decision for one row and 1x per row for 16.
 """
 
 from __future__ import annotations
@@ -57,9 +56,9 @@ def _timed(ctrl: MPC, s: np.ndarray, repeats: int) -> tuple[float, np.ndarray]:
 
 
 def _closed_loop(s0: np.ndarray, reference: MPC) -> tuple[float, float, float]:
-    """The default MPC's decisions in closed loop from ``s0`` on the nominal true state: ``(median ms per
+    """``MPC(solver="ipopt")``'s decisions in closed loop from ``s0`` on the nominal true state: ``(median ms per
     row-decision, the reference's median ms per row-decision cold on the same states, max cost gap)``."""
-    ctrl = MPC()
+    ctrl = MPC(solver="ipopt")
     reset_controller(ctrl, len(s0))
     s, t_mpc, t_ref, gap = s0.copy(), [], [], 0.0
     for i in range(int(round(DECISIONS / _DT))):
@@ -88,15 +87,17 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
         rows.append(dict(name=f"IPOPT (CasADi) cold, {label}, reference", value=t_ref, unit="ms per row-decision",
                          target="-", ok=True))
         t, t_cold, gap = _closed_loop(s, ipopt)
-        rows.append(dict(name=f"MPC defaults (IPOPT, warm) in closed loop, {label}, {DECISIONS} decisions "
+        rows.append(dict(name=f"MPC(solver='ipopt') warm in closed loop, {label}, {DECISIONS} decisions "
                               f"(cost {gap:.1e} above the optimum)", value=t, unit="ms per row-decision",
-                         reference=t_cold, ratio=t / t_cold, target=f"<= {limit:g} x IPOPT cold, cost <= 1e-3 above",
-                         ok=gap <= 1e-3 and t <= limit * t_cold))
+                         reference=t_cold, ratio=t / t_cold, target="-", ok=True))
         J_opt = _cost(ipopt, s, 0.0, u_opt)
-        for what, ctrl in (("30 iterations", MPC(solver="lbfgs")),
-                           ("run long (5,000 iterations)", MPC(solver="lbfgs", maxiter=5000, pgtol=1e-9))):
-            t, u = _timed(ctrl, s, max(1, repeats if what.startswith("30") else min(repeats, 3)))
+        for what, ctrl in (("defaults (L-BFGS-B, 30 iterations)", MPC()),
+                           ("L-BFGS-B run long (5,000 iterations)", MPC(maxiter=5000, pgtol=1e-9))):
+            default = what.startswith("defaults")
+            t, u = _timed(ctrl, s, max(1, repeats if default else min(repeats, 3)))
             g = float(np.max((_cost(ctrl, s, 0.0, u) - J_opt) / J_opt))
-            rows.append(dict(name=f"MPC L-BFGS-B {what}, {label} (cost {g:.2e} above the optimum)", value=t,
-                             unit="ms per row-decision", reference=t_ref, ratio=t / t_ref, target="-", ok=True))
+            rows.append(dict(name=f"MPC {what}, {label} (cost {g:.2e} above the optimum)", value=t,
+                             unit="ms per row-decision", reference=t_ref, ratio=t / t_ref,
+                             target=f"<= {limit:g} x IPOPT, cost <= 1e-3 above" if default else "-",
+                             ok=(g <= 1e-3 and t <= limit * t_ref) if default else True))
     return rows

@@ -84,7 +84,7 @@ def test_batch_equals_rows_one_by_one():
 
 
 def test_hold_between_decisions_and_resolve_after_a_reset():
-    ctrl = MPC(period=1.0)
+    ctrl = MPC(period=1.0, solver="ipopt")  # converged: a decision equals a fresh solve from the same state
     s = np.array([PAPER_START, [-6.0, 0.0, 0.3]])
     u0 = ctrl(s, 0.0)
     for t in (0.05, 0.5, 0.95):  # held: even a very different state gets the held move
@@ -92,10 +92,10 @@ def test_hold_between_decisions_and_resolve_after_a_reset():
     s2 = s + [3.0, 0.0, 0.0]
     u1 = ctrl(s2, 1.0 - 1e-9)  # the float sum of 20 env steps: a decision, from the new state
     assert u1[0] != u0[0]
-    np.testing.assert_allclose(u1, MPC(period=1.0).plan(s2, 1.0 - 1e-9)[:, 0], atol=1e-6)
+    np.testing.assert_allclose(u1, MPC(period=1.0, solver="ipopt").plan(s2, 1.0 - 1e-9)[:, 0], atol=1e-6)
     # time goes back (a new episode in that row only): row 0 re-plans from scratch, row 1 holds
     u2 = ctrl(s, np.array([0.0, 1.5]))
-    assert u2[0] == MPC(period=1.0)(s[:1], 0.0)[0] and u2[1] == u1[1]
+    assert u2[0] == MPC(period=1.0, solver="ipopt")(s[:1], 0.0)[0] and u2[1] == u1[1]
     ctrl.reset(2)
     np.testing.assert_array_equal(ctrl(s, 0.0), u0)
 

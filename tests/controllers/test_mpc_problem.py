@@ -42,7 +42,7 @@ def test_a_decision_due_later_starts_from_the_last_plan_even_with_a_period_under
     """A due decision at a time not before the last one starts from the last plan shifted by one move; only a
     time earlier than the last decision (a new episode without reset) starts from zero. Here the decision period
     (1e-6 s) is shorter than the controller's time tolerance, so every call at a later time is due."""
-    ctrl = MPC(period=1e-6, n_moves=3)
+    ctrl = MPC(period=1e-6, n_moves=3, solver="ipopt")
     starts, lams = [], []
     real = ctrl._solve
 
