@@ -2,9 +2,9 @@
 
 The pages are MyST Markdown; the API reference is autodoc from the docstrings. Four things are generated at build
 time, never typed in: the environments' manuals (``_generated/env_manual.md`` and ``target3d_manual.md``, the class
-docstrings of ``NeedleSteeringEnv`` and ``NeedleTarget3DEnv``, Markdown as Gymnasium's env docstrings are), the list of subcommands
-(``_generated/cli.md``, from the parser) the shipped policies' table (``_generated/policies.md``, from their
-records) and REPRODUCTION.md with its links made the site's (``_generated/reproduction.md``)."""
+docstrings of ``NeedleSteeringEnv`` and ``NeedleTarget3DEnv``, Markdown as Gymnasium's env docstrings are), the list
+of subcommands (``_generated/cli.md``, from the parser) the shipped policies' table (``_generated/policies.md``, from
+their records) and REPRODUCTION.md with its links made the site's (``_generated/reproduction.md``)."""
 
 import inspect
 import os

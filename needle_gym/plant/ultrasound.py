@@ -37,10 +37,6 @@ def _hx(x):
     return x[..., :1]
 
 
-#: the filters' optional float protocol (one filter): the same numbers on a flat point-major list of 3-states
-_hx.float_points = lambda flat: flat[0::3]
-
-
 @dataclass(frozen=True)
 class Ultrasound:
     """Ultrasound measurement of the tip offset: ``y = x + b + sqrt(R_k) N_k + outlier_k``, or NaN when dropped.
@@ -75,7 +71,7 @@ class Ultrasound:
     RESET_NORMALS: ClassVar[tuple[str, ...]] = ()
     #: Names of the uniforms an episode start uses (after the curvature model's): the breathing phase.
     RESET_UNIFORMS: ClassVar[tuple[str, ...]] = ("phase",)
-    #: The filter's measurement function ``hx(x) = x[..., :1]`` (with ``hx.float_points``).
+    #: The filter's measurement function ``hx(x) = x[..., :1]``.
     hx: ClassVar = staticmethod(_hx)
 
     def __post_init__(self):
