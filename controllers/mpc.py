@@ -233,11 +233,7 @@ class MPC:
         n, nm = a0.shape
         ref, kw = self._ref(t), self._cost_kwargs()
         if self.solver == "ipopt":
-            if self._ipopt is None:
-                from .mpc_ipopt import IpoptPlanner
-
-                self._ipopt = IpoptPlanner(nm, kw)
-            a = self._ipopt.solve(s, k, ref, a0, lam)
+            a = self._planner().solve(s, k, ref, a0, lam)
             self.last_solve = dict(self._ipopt.last_solve)
             return a
 
@@ -250,19 +246,24 @@ class MPC:
         self.last_solve = dict(nit=int(res.nit), nfev=int(res.nfev), success=bool(res.success), rows=n)
         return np.clip(res.x.reshape(n, nm), -1.0, 1.0)
 
+    def _planner(self):
+        """The IPOPT planner of this controller's problem, built at its first use (CasADi's NLP takes ~0.2 s)."""
+        if self._ipopt is None:
+            from .mpc_ipopt import IpoptPlanner
+
+            self._ipopt = IpoptPlanner(self.n_moves, self._cost_kwargs())
+        return self._ipopt
+
     def _warm_multipliers(self, idx: np.ndarray, fresh: np.ndarray):
         """IPOPT: the multipliers of rows ``idx``'s last solutions shifted by one move (NaN for ``fresh`` rows, which
         start cold); None for L-BFGS-B."""
         if self.solver != "ipopt":
             return None
-        if self._ipopt is None:
-            from .mpc_ipopt import IpoptPlanner
-
-            self._ipopt = IpoptPlanner(self.n_moves, self._cost_kwargs())
+        planner = self._planner()
         if self._lam is None:
             n = self._u.shape[0]
-            self._lam = (np.full((n, self._ipopt.n_lam_x), np.nan), np.full((n, self._ipopt.n_lam_g), np.nan))
-        lx, lg = self._ipopt.shift(self._lam[0][idx], self._lam[1][idx])
+            self._lam = (np.full((n, planner.n_lam_x), np.nan), np.full((n, planner.n_lam_g), np.nan))
+        lx, lg = planner.shift(self._lam[0][idx], self._lam[1][idx])
         lx[fresh], lg[fresh] = np.nan, np.nan
         return lx, lg
 

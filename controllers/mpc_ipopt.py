@@ -9,12 +9,12 @@ with each row's state, curvature and reference as parameters.
 
 Warm start: a row's first decision (or a stateless ``plan``) starts IPOPT from the given moves and the states they
 predict, at IPOPT's default barrier parameter. A row's next decisions start from the previous solution shifted by
-one move -- the moves, the predicted states and the multipliers of the Euler constraints and of the move bounds --
-with IPOPT's warm-start options (``warm_start_init_point``, bound pushes 1e-9) and the barrier parameter started at
-1e-5 (:data:`WARM_OPTIONS`): in closed loop from the paper's start this takes 5.5 iterations per decision against
-10 with the moves and states alone (40 decisions; ``tests/controllers/test_mpc_ipopt.py`` checks that it saves
-iterations and reaches the same optimum). A small barrier parameter would cost a cold solve 40 iterations instead of
-15, hence two solvers on one NLP.
+one move -- the moves (with the states they predict from the row's new state) and the multipliers of the Euler
+constraints and of the move bounds -- with IPOPT's warm-start options (``warm_start_init_point``, bound pushes 1e-9)
+and the barrier parameter started at 1e-5 (:data:`WARM_OPTIONS`): in closed loop from the paper's start this takes
+5.5 iterations per decision against 10 with the moves and states alone (40 decisions;
+``tests/controllers/test_mpc_ipopt.py`` checks that it saves iterations and reaches the same optimum). A small
+barrier parameter would cost a cold solve 40 iterations instead of 15, hence two solvers on one NLP.
 
 Why this engine: CasADi with IPOPT is the solver under do-mpc and acados' users, a well-kept package with IPOPT
 inside its wheel; on one row it converges to the optimum in about 15 iterations and 6-11 ms, where the batched
