@@ -14,8 +14,16 @@ Cost: ``w_terminal |p(S) - g|^2 + r_w sum h |w|^2``. Constraints: every step's t
 (h/2)^2)`` from every obstacle's centre (``h`` the step's length: the chord to the next tip then keeps ``r +
 margin``), softened by one slack per obstacle at :data:`SLACK_PRICE` (a pose already inside a margin still has a
 plan). This is the variable-curvature arc model of Patil et al. 2014 as an optimal-control problem over the whole
-remaining insertion, solved again every ``replan_every`` calls from the pose it is given, warm-started from the last
-plan.
+remaining insertion, solved again every ``replan_every`` calls from the pose it is given.
+
+**The warm start.** A replan starts from the last plan's primal-dual solution, shifted by the whole moves inserted
+since (:meth:`TargetMPC.shift`; the states re-predicted from the new pose along the shifted moves), with IPOPT's
+warm-start options (:data:`~needle_gym.controllers.mpc_ipopt.WARM_OPTIONS`, as the 2-D MPC's): on 6 validation runs
+of the obstacle scenario a replan took a median of 11 iterations against 43 from the primal plan alone, and 7 of
+354 solves hit the iteration cap against 36. The saving is the warm-start options' (the barrier parameter started
+small next to a good primal point): the same start with zero multipliers takes about as few iterations (three
+replans: 17/9/9 iterations with the shifted multipliers, 14/10/10 with zeros, 40/41/109 from the primal plan
+alone). ``tests/controllers/test_mpc3d.py`` checks that it saves iterations and reaches the cold solve's optimum.
 
 **The law.** Between solves each row follows its plan's curvature vector of the move it is in (by the arc length
 inserted since the solve): the bevel toward ``w`` and the duty cycle for ``|w|``, by
@@ -32,7 +40,7 @@ import numpy as np
 
 from needle_gym.controllers.aim_and_spin import AimAndSpin
 from needle_gym.controllers.arcs import tip_frame
-from needle_gym.controllers.mpc_ipopt import import_casadi
+from needle_gym.controllers.mpc_ipopt import WARM_OPTIONS, import_casadi
 
 __all__ = ["TargetMPC"]
 
@@ -72,6 +80,7 @@ class TargetMPC:
     dt: float = 0.1
     max_obstacles: int = 2
     max_iter: int = 300
+    warm_multipliers: bool = True
     steer: AimAndSpin = field(default_factory=AimAndSpin)
 
     def __post_init__(self):
@@ -88,6 +97,7 @@ class TargetMPC:
         self._build()
         self._plans = None
         self.last_solve: dict = {}
+        self.last_multipliers = None
 
     def _build(self) -> None:
         ca = import_casadi()
@@ -118,6 +128,7 @@ class TargetMPC:
         opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.max_iter": self.max_iter,
                 "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-5}
         self._solver = ca.nlpsol("needle_mpc3d", "ipopt", nlp, opts)
+        self._warm_solver = ca.nlpsol("needle_mpc3d_warm", "ipopt", nlp, {**opts, **WARM_OPTIONS})
         self._n_gaps, self._n_cons = 5 * M, len(cons)
         self._M = M
 
@@ -129,13 +140,15 @@ class TargetMPC:
             out[j] = q
         return out
 
-    def solve(self, pose, target, obstacles, kmax, warm=None):
+    def solve(self, pose, target, obstacles, kmax, warm=None, lam=None):
         """``(W (2, N), S, success, iterations)`` for one row: ``pose (6,)``, ``target (3,)``, ``obstacles (K, 4)``,
-        ``kmax`` the largest curvature allowed; ``warm``: ``(W, S)`` to start from. Without one (a cold solve: an
-        episode's first) it starts from the straight line and from arcs of half ``kmax`` curving four ways, and
-        keeps the best converged plan (the obstacle constraints make the problem non-convex)."""
+        ``kmax`` the largest curvature allowed; ``warm``: ``(W, S)`` to start from, ``lam``: with it, the
+        multipliers ``(lam_x, lam_g)`` to start from (:meth:`shift`; the warm solver, module docstring). Without a
+        start (a cold solve: an episode's first) it starts from the straight line and from arcs of half ``kmax``
+        curving four ways, and keeps the best converged plan (the obstacle constraints make the problem
+        non-convex). ``last_multipliers``: the returned plan's ``(lam_x, lam_g)``, None where it did not converge."""
         if warm is not None:
-            return self._solve(pose, target, obstacles, kmax, warm)
+            return self._solve(pose, target, obstacles, kmax, warm, lam=lam)
         d = float(np.linalg.norm(target - pose[:3]))
         starts = [None] + [(np.tile(0.5 * kmax * np.array([[math.cos(a)], [math.sin(a)]]), self.n_moves), d)
                            for a in (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)]
@@ -144,12 +157,34 @@ class TargetMPC:
             W, S, ok, it, f = self._solve(pose, target, obstacles, kmax, start, cost=True)
             iters += it
             if ok and (best is None or f < best[3]):
-                best = (W, S, ok, f)
+                best = (W, S, ok, f, self.last_multipliers)
         if best is None:
+            self.last_multipliers = None
             return W, S, False, iters
+        self.last_multipliers = best[4]
         return best[0], best[1], True, iters
 
-    def _solve(self, pose, target, obstacles, kmax, warm, cost: bool = False):
+    def shift(self, lam_x, lam_g, moves: int):
+        """The multipliers ``(lam_x, lam_g)`` of a solution shifted by ``moves`` whole moves, as the plan is (each
+        per-move and per-step block by that many moves, the last block repeated; the horizon's and the slacks'
+        kept). Layout: ``x = [S, W by move (2 N), X by step (5 M), slack (K)]``, ``g = [gaps by step (5 M),
+        obstacle constraints by step (M K), curvature bounds by move (N)]``."""
+        N, ss, K, M = self.n_moves, self.substeps, self.max_obstacles, self._M
+        u = min(int(moves), N)
+        if u == 0:
+            return lam_x, lam_g
+
+        def blocks(v, width, d):
+            b = v.reshape(-1, width)
+            return np.concatenate([b[d:], np.repeat(b[-1:], d, axis=0)]).ravel()
+
+        x1, x2 = 1 + 2 * N, 1 + 2 * N + 5 * M
+        lx = np.concatenate([lam_x[:1], blocks(lam_x[1:x1], 2, u), blocks(lam_x[x1:x2], 5, u * ss), lam_x[x2:]])
+        g1, g2 = 5 * M, 5 * M + M * K
+        lg = np.concatenate([blocks(lam_g[:g1], 5, u * ss), blocks(lam_g[g1:g2], K, u * ss), blocks(lam_g[g2:], 1, u)])
+        return lx, lg
+
+    def _solve(self, pose, target, obstacles, kmax, warm, cost: bool = False, lam=None):
         K = self.max_obstacles
         obs = np.zeros((K, 4))
         obs[:, :3] = _FAR
@@ -167,10 +202,16 @@ class TargetMPC:
         lbg = np.concatenate([np.zeros(self._n_gaps), np.zeros(self._n_cons)])
         ubg = np.concatenate([np.zeros(self._n_gaps), np.full(self._n_cons, np.inf)])
         par = np.concatenate([q0, target, obs.ravel(), [kmax]])
-        r = self._solver(x0=x0, p=par, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        args = dict(x0=x0, p=par, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        solver = self._solver
+        if lam is not None:
+            solver = self._warm_solver
+            args.update(lam_x0=lam[0], lam_g0=lam[1])
+        r = solver(**args)
         x = np.asarray(r["x"]).ravel()
-        st = self._solver.stats()
+        st = solver.stats()
         W, S, ok = x[1:1 + 2 * self.n_moves].reshape(self.n_moves, 2).T, float(x[0]), bool(st["success"])
+        self.last_multipliers = (np.asarray(r["lam_x"]).ravel(), np.asarray(r["lam_g"]).ravel()) if ok else None
         if not ok and warm is not None:  # IPOPT gave up: keep following the start (the last plan)
             W, S = W0, S0
         return (W, S, ok, int(st["iter_count"])) + ((float(r["f"]),) if cost else ())
@@ -185,14 +226,15 @@ class TargetMPC:
             self._age = np.full(n, self.replan_every)
         iters, ok = [], []
         for i in np.flatnonzero(self._age >= self.replan_every).tolist():
-            warm = None
+            warm = lam = None
             if self._plans[i] is not None:  # the last plan, its moves shifted by the arc length inserted since
-                W, S, _ = self._plans[i]
+                W, S, _, lam = self._plans[i]
                 used = int(self._age[i] * self.dt / (S / self.n_moves))
                 W = np.concatenate([W[:, used:], np.repeat(W[:, -1:], min(used, self.n_moves), axis=1)], axis=1)
                 warm = (W[:, : self.n_moves], S - self._age[i] * self.dt)
-            W, S, success, it = self.solve(pose[i], target[i], obstacles[i], self.kappa_frac * k_hat[i], warm)
-            self._plans[i] = (W, S, success)
+                lam = self.shift(*lam, used) if lam is not None and self.warm_multipliers else None
+            W, S, success, it = self.solve(pose[i], target[i], obstacles[i], self.kappa_frac * k_hat[i], warm, lam)
+            self._plans[i] = (W, S, success, self.last_multipliers)
             self._age[i] = 0
             iters.append(it)
             ok.append(success)
@@ -200,7 +242,7 @@ class TargetMPC:
             self.last_solve = dict(iterations=iters, success=ok)
         w = np.empty((n, 2))
         for i in range(n):
-            W, S, _ = self._plans[i]
+            W, S = self._plans[i][:2]
             j = min(int(self._age[i] * self.dt / max(S / self.n_moves, 1e-9)), self.n_moves - 1)
             w[i] = W[:, j]
         self._age += 1

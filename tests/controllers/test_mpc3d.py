@@ -46,3 +46,48 @@ def test_bad_settings_are_named():
         TargetMPC(n_moves=0)
     with pytest.raises(ValueError, match="kappa_frac"):
         TargetMPC(kappa_frac=1.5)
+
+
+def test_warm_multipliers_save_iterations_and_reach_the_same_optimum():
+    """A replan 2 mm on from a solved plan: started from the shifted primal-dual solution (IPOPT's warm start) it
+    takes fewer iterations than from the primal plan alone and reaches the same optimum as a cold solve."""
+    env = NeedleTarget3DVectorEnv(1, scenario="obstacles", obs_mode="state")
+    _, info = env.reset(seed=7)
+    mpc = TargetMPC()
+    kmax = mpc.kappa_frac * env.config.scenario.kappa
+    pose, g, obs = info["state"][0], info["target"][0], info["obstacles"][0]
+    W, S, ok, _ = mpc.solve(pose, g, obs, kmax)
+    lam = mpc.last_multipliers
+    assert ok and lam is not None
+    q = mpc._rollout(pose[:5], W, S)[1]  # the plan's state 2 steps (~2.5 mm) on
+    nxt = np.concatenate([q, [pose[5]]])
+    used = int(np.linalg.norm(q[:3] - pose[:3]) // (S / mpc.n_moves))
+    warm = (W, S - np.linalg.norm(q[:3] - pose[:3]))
+    W1, S1, ok1, it_primal = mpc.solve(nxt, g, obs, kmax, warm)
+    f_primal = mpc._solve(nxt, g, obs, kmax, (W1, S1), cost=True)[4]
+    W2, S2, ok2, it_dual = mpc.solve(nxt, g, obs, kmax, warm, mpc.shift(*lam, used))
+    f_dual = mpc._solve(nxt, g, obs, kmax, (W2, S2), cost=True)[4]
+    W3, S3, ok3, _ = mpc.solve(nxt, g, obs, kmax)
+    f_cold = mpc._solve(nxt, g, obs, kmax, (W3, S3), cost=True)[4]
+    assert ok1 and ok2 and ok3
+    assert it_dual < it_primal
+    assert abs(f_dual - f_cold) <= 1e-6 * abs(f_cold) + 1e-9
+    assert abs(f_primal - f_cold) <= 1e-6 * abs(f_cold) + 1e-9
+
+
+def test_shift_moves_the_multipliers_by_whole_moves():
+    mpc = TargetMPC(n_moves=3, substeps=2, max_obstacles=2)
+    N, M, K = 3, 6, 2
+    lx = np.arange(1 + 2 * N + 5 * M + K, dtype=float)
+    lg = np.arange(5 * M + M * K + N, dtype=float) + 1000
+    sx, sg = mpc.shift(lx, lg, 1)
+    W = lx[1:1 + 2 * N].reshape(N, 2)
+    assert np.array_equal(sx[1:1 + 2 * N].reshape(N, 2), np.vstack([W[1:], W[-1:]]))
+    X = lx[1 + 2 * N:1 + 2 * N + 5 * M].reshape(M, 5)
+    assert np.array_equal(sx[1 + 2 * N:1 + 2 * N + 5 * M].reshape(M, 5), np.vstack([X[2:], X[-1:], X[-1:]]))
+    assert sx[0] == lx[0] and np.array_equal(sx[-K:], lx[-K:])
+    kb = lg[5 * M + M * K:]
+    assert np.array_equal(sg[5 * M + M * K:], np.r_[kb[1:], kb[-1]])
+    ob = lg[5 * M:5 * M + M * K].reshape(M, K)
+    assert np.array_equal(sg[5 * M:5 * M + M * K].reshape(M, K), np.vstack([ob[2:], ob[-1:], ob[-1:]]))
+    assert np.array_equal(mpc.shift(lx, lg, 0)[0], lx)
