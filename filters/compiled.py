@@ -362,9 +362,12 @@ def update(i, src, uy, prm, out, A, m, Y, Pxy):
 @_jit
 def scratch(n):
     """Work arrays of one row: ``X, Xf (2n + 1, n)``, ``M, A, V (n, n)``, ``m (n,)``, ``Y (2n + 1,)``, ``Pxy (n,)``."""
-    k = 2 * n + 1
-    return (np.empty((k, n)), np.empty((k, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty(n),
-            np.empty(k), np.empty(n))
+    k, nn = 2 * n + 1, n * n
+    w = np.empty(2 * k * n + 3 * nn + 2 * n + k)  # one allocation, eight views
+    a, b = k * n, 2 * k * n
+    return (w[:a].reshape((k, n)), w[a:b].reshape((k, n)), w[b:b + nn].reshape((n, n)),
+            w[b + nn:b + 2 * nn].reshape((n, n)), w[b + 2 * nn:b + 3 * nn].reshape((n, n)),
+            w[b + 3 * nn:b + 3 * nn + n], w[b + 3 * nn + n:b + 3 * nn + n + k], w[b + 3 * nn + n + k:])
 
 
 @_jit

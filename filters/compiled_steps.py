@@ -54,7 +54,7 @@ def width(n: int) -> int:
 
 def options(cfg, w, threshold) -> np.ndarray:
     """``prm``: the options of ``cfg`` (a :class:`~.config.SigmaPointConfig`), weights ``w`` and the gate's NIS
-    threshold (None: no gate) as floats, in the order :func:`~.compiled.step_rows` reads them."""
+    threshold (None: no gate) as floats, in the order the kernel (:mod:`.compiled`) reads them."""
     return np.array([
         cfg.sqrt == "svd", w.scale, w.Wm[0], w.Wc[0], w.Wm[1],
         (None, "two-segment", "three-segment").index(cfg.adaptive), cfg.c, cfg.c1, cfg.factor_min,
@@ -173,7 +173,9 @@ class CompiledKernel:
             return False
         if f.Q is not self.Q_of:
             self.Q_of, self.Q = f.Q, np.ascontiguousarray(np.reshape(f.Q, (-1, self.n, self.n)), dtype=np.float64)
-        out, bad = self.steps(mode, self._inputs(f, mode), self.Q, uy, self.prm, self.model.theta)
+        inp = self._inputs(f, mode)
+        out = np.empty_like(inp)
+        bad = self.steps(mode, inp, self.Q, uy, self.prm, self.model.theta, out)
         if bad:
             return False
         self._commit(f, out, mode)

@@ -114,23 +114,21 @@ def _rows(mode, inp, Q, uy, prm, theta, out, lo, hi):
 
 @keyed_cache
 @_jit
-def steps(mode, inp, Q, uy, prm, theta):
+def steps(mode, inp, Q, uy, prm, theta, out):
     """The kernel over every row, on one thread (:mod:`needle_gym.filters.kernel`)."""
-    out = np.empty_like(inp)
-    return out, _rows(mode, inp, Q, uy, prm, theta, out, 0, inp.shape[0])
+    return _rows(mode, inp, Q, uy, prm, theta, out, 0, inp.shape[0])
 
 
 @keyed_cache
 @numba.njit(cache=True, error_model="numpy", parallel=True)
-def steps_parallel(mode, inp, Q, uy, prm, theta):
+def steps_parallel(mode, inp, Q, uy, prm, theta, out):
     """The kernel over every row, in chunks of :data:`CHUNK` rows on numba's threads."""
     B = inp.shape[0]
-    out = np.empty_like(inp)
     nc = (B + CHUNK - 1) // CHUNK
     bad = np.zeros(nc, dtype=np.int64)
     for c in prange(nc):
         bad[c] = _rows(mode, inp, Q, uy, prm, theta, out, c * CHUNK, min(B, (c + 1) * CHUNK))
-    return out, bad.sum()
+    return bad.sum()
 
 
 def needle_compiled_model(dt: float = 0.05, kappa: float = K_NOMINAL, substeps: int = 1) -> CompiledModel:
