@@ -46,9 +46,9 @@ class AimAndSpin:
     returns actions ``(N, 2)``: ``[u / u_max in [-1, 1], duty cycle in [0, 1]]``."""
 
     u_max: float = 3.0
-    k_gamma: float = 4.0
-    lookahead: float = 1.0
-    gain: float = 1.2
+    k_gamma: float = 8.0
+    lookahead: float = 3.0
+    gain: float = 1.5
 
     def __post_init__(self):
         for name, lo in (("u_max", 0.0), ("k_gamma", 0.0), ("gain", 0.0)):
@@ -88,8 +88,8 @@ class ArcPlanner:
     ``reset(rows)`` forgets rows' plans (new episodes). ``unplanned`` counts the rows that found no clear plan at the
     last replan (they steer away on the least-curved clear first arc, else keep their last aim point)."""
 
-    margin: float = 0.5
-    kappa_frac: float = 0.9
+    margin: float = 0.3
+    kappa_frac: float = 0.8
     clearances: tuple[float, ...] = (0.3, 1.0, 2.0)
     shifts: tuple[float, ...] = (0.0, 1.0, 2.0, 4.0)
     angles: int = 16
@@ -97,6 +97,14 @@ class ArcPlanner:
     replan_every: int = 10
 
     def __post_init__(self):
+        for name, lo in (("angles", 1), ("samples", 2), ("replan_every", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 10_000:
+                raise ValueError(f"{name} must be an integer in {lo}..10000, got {name}={v!r}")
+        if isinstance(self.margin, bool) or not (math.isfinite(self.margin) and self.margin >= 0):
+            raise ValueError(f"margin must be a distance >= 0 mm, got margin={self.margin!r}")
+        if isinstance(self.kappa_frac, bool) or not 0 < self.kappa_frac <= 1:
+            raise ValueError(f"kappa_frac must be in (0, 1], got kappa_frac={self.kappa_frac!r}")
         self._aim = None
         self._age = None
         self.unplanned = 0

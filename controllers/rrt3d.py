@@ -15,7 +15,7 @@ replanning", IEEE T-RO 30(4), 2014, reduced to the task's spheres, with the law 
   point is the plan's first arc itself, so the law turns the bevel toward its normal and sets the duty cycle
   ``1 - kappa / k_hat``; between replans it closes the loop on the pose. A via point within 0.5 mm of the tip's
   depth is passed: the next one is aimed at.
-* **Replanning** every ``replan_every`` calls (10 periods of 0.1 s in the env: 1 s), from the pose it is given (the
+* **Replanning** every ``replan_every`` calls (20 periods of 0.1 s in the env: 2 s), from the pose it is given (the
   filter's estimate in the study) and the curvature ``k_hat`` it is told (the filter's curvature state, if any).
   First the previous plan is re-fitted from the pose through its remaining via points (each arc leaving with the
   last one's end heading): if every arc is still feasible and clear it is kept (``reused``; Patil et al. keep
@@ -31,12 +31,12 @@ replanning", IEEE T-RO 30(4), 2014, reduced to the task's spheres, with the law 
 
 Cost (measured on 'obstacles' from the entry, one core): a tree 2.4 ms for one row, 0.4 ms per row in a batch of 500
 (its rows' iterations run as one NumPy step; the targets are found in 2-14 iterations); a replan that keeps its plan
-0.13 ms per row; a call between replans 0.04 ms; in the tuning's runs (batches of 500, a loaded machine) 0.05-0.07 ms
-per decision and env.
+0.13 ms per row; a call between replans 0.04 ms; in the tuning's runs (batches of 100, a loaded machine, replanning
+every 2 s) 0.07-0.09 ms per decision and env.
 
-The defaults are :data:`RRT_DEFAULTS`, tuned on validation seeds 5000-5499 (``needle_gym/studies/
-target3d_tuning.json``, written by :func:`needle_gym.studies.target3d_tuning.tune`); no test seed was used to
-choose them.
+The defaults are :data:`RRT_DEFAULTS`, tuned on validation seeds 5000-5099 with the aim-and-spin law's tuned
+settings (``needle_gym/studies/tuning3d/rrt.json``, written by :func:`needle_gym.studies.target3d_tuning.tune`); no
+test seed was used to choose them.
 """
 
 from __future__ import annotations
@@ -89,9 +89,9 @@ class RRTPlanner:
     iterations: int = 200
     step: float = 10.0
     goal_bias: float = 0.2
-    margin: float = 0.3
+    margin: float = 0.5
     kappa_frac: float = 0.9
-    replan_every: int = 10
+    replan_every: int = 20
     spacing: float = 1.0
     seed: int = 0
     reuse: bool = True

@@ -126,7 +126,7 @@ SUBCOMMANDS = {
         "the 3-D task: every controller on every 3-D scenario and curvature ratio -> results/target3d/",
         "The 3-D targeting study (NeedleTarget3D-v0): the straight insertion, the aim-and-spin law (obstacle-blind), "
         "the law with the arc planner (with and without the curvature state), with the RRT (curvature state), the "
-        "planner on the true state and the MPC (first 100 runs), on every 3-D scenario and, on 'obstacles', "
+        "planner on the true state and the MPC (3 scenarios), on every 3-D scenario and, on 'obstacles', "
         "curvature ratios the controllers are not told; success, obstacle "
         "hits, targeting error, path length, estimation error, into results/target3d/target3d.md and .csv "
         "(resumable; --ray for Ray tasks).", add_target3d, cmd_target3d),

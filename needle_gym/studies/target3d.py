@@ -10,11 +10,11 @@ the straight path hits), the aim-and-spin law aimed at the target (obstacle-blin
 arc planner (:class:`~needle_gym.controllers.aim_and_spin.ArcPlanner`, replanning every 1 s from the estimate), the
 same with the curvature state in the filter (its ``k_hat`` feeds the law and the planner), the planner on the true
 state (an oracle), and model-predictive control with the obstacles as constraints
-(:class:`~needle_gym.controllers.mpc3d.TargetMPC`, IPOPT, the curvature state's ``k_hat``; on the first 100 runs of
-each cell, :data:`ROW_RUNS`, on three scenarios, :data:`ROW_SCENARIOS`), and the law following an RRT over
-duty-cycled arcs (:class:`~needle_gym.controllers.rrt3d.RRTPlanner`, Patil et al. 2014, replanned every 1 s from the
-estimate with the curvature state's ``k_hat``; its settings :data:`~needle_gym.controllers.rrt3d.RRT_DEFAULTS`
-were tuned on validation seeds by :mod:`needle_gym.studies.target3d_tuning`, never on test seeds). Curvature
+(:class:`~needle_gym.controllers.mpc3d.TargetMPC`, IPOPT, the curvature state's ``k_hat``; on three scenarios,
+:data:`ROW_SCENARIOS`: about 1.4 s of IPOPT per run), and the law following an RRT over duty-cycled arcs
+(:class:`~needle_gym.controllers.rrt3d.RRTPlanner`, Patil et al. 2014, replanned every 2 s from the estimate with the
+curvature state's ``k_hat``). The law's, the arc planner's, the RRT's and the MPC's settings are their defaults,
+tuned on validation seeds by :mod:`needle_gym.studies.target3d_tuning`, never on test seeds. Curvature
 ratios: each scenario's own model (``model``), and on ``obstacles`` a fixed ratio ``k'/k``
 (:class:`~needle_gym.plant.curvature.Scaled`) the controllers are not told. Results: ``target3d.md`` / ``.csv``,
 figures ``target3d_paths.png`` and ``target3d_mismatch.png``.
@@ -43,7 +43,7 @@ from needle_gym.studies.store import (
 __all__ = ["ROWS", "ROW_RUNS", "DEFAULT_SEED", "Row3D", "run_target3d_study", "run_cell", "controller_of",
            "DEFAULT_SCENARIOS", "DEFAULT_RATIOS"]
 
-_SETTINGS_VERSION = 1
+_SETTINGS_VERSION = 2
 DEFAULT_SCENARIOS = ("open", "obstacles", "curvature-unknown", "tissue-layers", "outliers-dropouts")
 #: the curvature ratios k'/k of the mismatch sweep (on ``obstacles``)
 DEFAULT_RATIOS = (0.5, 0.75, 1.5, 2.0)
@@ -83,10 +83,11 @@ ROWS: dict[str, Row3D] = {
     "MPC (IPOPT), obstacles as constraints, curvature state": Row3D("mpc", curvature_state=True),
     "aim-and-spin + RRT, curvature state": Row3D("aim", planner="rrt", curvature_state=True),
 }
-#: rows run on the first runs of the cell's seeds only (their cost per decision: the bench's target3d section)
-ROW_RUNS = {"MPC (IPOPT), obstacles as constraints, curvature state": 100}
+#: rows run on the first runs of the cell's seeds only, ``{row: runs}`` (none since the MPC's warm start)
+ROW_RUNS: dict[str, int] = {}
 #: rows run on some scenarios only (and in no curvature-ratio sweep)
-ROW_SCENARIOS = {"MPC (IPOPT), obstacles as constraints, curvature state": ("open", "obstacles", "curvature-unknown")}
+MPC_ROW = "MPC (IPOPT), obstacles as constraints, curvature state"
+ROW_SCENARIOS = {MPC_ROW: ("open", "obstacles", "curvature-unknown")}
 #: the rows of the mismatch sweep
 SWEEP_ROWS = ("aim-and-spin, obstacle-blind", "aim-and-spin + arc planner",
               "aim-and-spin + arc planner, curvature state", "aim-and-spin + RRT, curvature state")
@@ -104,26 +105,32 @@ def _planner(spec: Row3D, options: dict | None):
     from needle_gym.controllers.aim_and_spin import ArcPlanner
     from needle_gym.controllers.rrt3d import RRTPlanner
 
-    if options and spec.planner != "rrt":
-        raise ValueError(f"planner_options are the RRT's settings: the row {spec!r} has none, got {options!r}")
+    if options and not spec.planner:
+        raise ValueError(f"planner_options are a planner's settings: the row {spec!r} has none, got {options!r}")
     if spec.planner == "rrt":
         return RRTPlanner(**(options or {}))
-    return ArcPlanner() if spec.planner else None
+    return ArcPlanner(**(options or {})) if spec.planner else None
 
 
-def controller_of(spec: Row3D, env, planner_options: dict | None = None):
+def controller_of(spec: Row3D, env, planner_options: dict | None = None, law_options: dict | None = None,
+                  mpc_options: dict | None = None):
     """``act(info) -> actions (N, 2)``: the row's controller on the env's info (the estimate or the true pose, and
-    the curvature it is told: the nominal or the curvature state's ``k_hat``); ``planner_options``: settings of
-    the RRT row's :class:`~needle_gym.controllers.rrt3d.RRTPlanner` (the tuning's candidates; default its own)."""
+    the curvature it is told: the nominal or the curvature state's ``k_hat``). Settings other than the defaults
+    (the tuning's candidates, :mod:`needle_gym.studies.target3d_tuning`): ``planner_options`` of the row's planner
+    (:class:`~needle_gym.controllers.aim_and_spin.ArcPlanner` or :class:`~needle_gym.controllers.rrt3d.RRTPlanner`),
+    ``law_options`` of the :class:`~needle_gym.controllers.aim_and_spin.AimAndSpin` law every steering row ends in,
+    ``mpc_options`` of the MPC row's :class:`~needle_gym.controllers.mpc3d.TargetMPC`."""
     from needle_gym.controllers.aim_and_spin import AimAndSpin
 
+    if mpc_options and spec.law != "mpc":
+        raise ValueError(f"mpc_options are the MPC's settings: the row {spec!r} has none, got {mpc_options!r}")
     k_nom = env.config.scenario.kappa
-    law = AimAndSpin(u_max=env.config.u_max)
+    law = AimAndSpin(u_max=env.config.u_max, **(law_options or {}))
     planner = _planner(spec, planner_options)
     if spec.law == "mpc":
         from needle_gym.controllers.mpc3d import TargetMPC
 
-        mpc = TargetMPC(dt=env.config.dt, steer=law)
+        mpc = TargetMPC(dt=env.config.dt, steer=law, **(mpc_options or {}))
 
     def act(info):
         if spec.law == "straight":
@@ -141,10 +148,10 @@ def controller_of(spec: Row3D, env, planner_options: dict | None = None):
 
 
 def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=None, keep_paths: int = 0,
-             planner_options: dict | None = None):
+             planner_options: dict | None = None, law_options: dict | None = None, mpc_options: dict | None = None):
     """``(metrics, paths)`` of one cell (module docstring); ``paths``: the first ``keep_paths`` runs' tip paths
-    ``(steps, 3)`` with their target and obstacles, for the figures; ``planner_options``: of
-    :func:`controller_of`."""
+    ``(steps, 3)`` with their target and obstacles, for the figures; ``planner_options``, ``law_options``,
+    ``mpc_options``: of :func:`controller_of`."""
     from needle_gym.target3d.vector import NeedleTarget3DVectorEnv
 
     spec = ROWS[row]
@@ -153,7 +160,7 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
         kw["max_time"] = max_time
     env = NeedleTarget3DVectorEnv(n_runs, scenario=_scenario(scenario, ratio), **kw)
     _, info = env.reset(seed=seed)
-    act = controller_of(spec, env, planner_options)
+    act = controller_of(spec, env, planner_options, law_options, mpc_options)
     N = n_runs
     done = np.zeros(N, dtype=bool)
     out = {k: np.zeros(N, dtype=bool) for k in ("success", "obstacle_hit", "out_of_workspace", "reached")}
@@ -285,8 +292,10 @@ def _markdown(table, n_runs, seed) -> str:
     heads = ["scenario", "k'/k", "controller", "runs", "success", "obstacle hits", "left workspace",
              "targeting error mean (mm)", "p95 (mm)", "path (mm)", "tip estimation error (mm)",
              "decision (ms per env, batched)"]
-    return (provenance() + f"Test seeds {seed}..{seed + n_runs - 1}, the same for every row (rows with fewer runs: "
-            f"the first ones, {ROW_RUNS}); the filter "
+    fewer = f" (rows with fewer runs: the first ones, {ROW_RUNS})" if ROW_RUNS else ""
+    return (provenance() + f"Test seeds {seed}..{seed + n_runs - 1}, the same for every row{fewer}; the MPC on "
+            f"{', '.join(ROW_SCENARIOS[MPC_ROW])} only; the controllers' settings tuned on validation seeds "
+            "(`python -m needle_gym.studies.target3d_tuning`); the filter "
             f"`{FILTER}` on the full pose (rows fed the estimate); written by `needle-gym target3d`. Success: the tip "
             "crosses the target's depth inside the target sphere (radius 1.5 mm); the targeting error is taken over "
             "the runs that reached the depth. `k'/k`: `model` is the scenario's own curvature model, a number a "

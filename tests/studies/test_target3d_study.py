@@ -68,40 +68,73 @@ def test_the_rrt_row_steers_past_the_obstacles_and_a_run_is_the_same_in_any_batc
     np.testing.assert_allclose(alone[0]["path"], paths[2]["path"][:401], rtol=0, atol=1e-9)
 
 
-def test_planner_options_reach_the_rrt_and_only_the_rrt():
+def test_options_reach_their_controller_and_only_it():
     import needle_gym.controllers.rrt3d as rrt3d
 
     with pytest.raises(ValueError, match="iterations must be an integer"):
         run_cell(RRT_ROW, "obstacles", "model", 2, 40, max_time=1.0, planner_options=dict(iterations=0))
-    with pytest.raises(ValueError, match="planner_options are the RRT's settings"):
+    with pytest.raises(ValueError, match="angles must be an integer"):
         run_cell("aim-and-spin + arc planner", "obstacles", "model", 2, 40, max_time=1.0,
+                 planner_options=dict(angles=0))
+    with pytest.raises(ValueError, match="planner_options are a planner's settings"):
+        run_cell("aim-and-spin, obstacle-blind", "obstacles", "model", 2, 40, max_time=1.0,
                  planner_options=dict(step=5.0))
+    with pytest.raises(ValueError, match="lookahead must be a distance"):
+        run_cell("aim-and-spin, obstacle-blind", "obstacles", "model", 2, 40, max_time=1.0,
+                 law_options=dict(lookahead=-1.0))
+    with pytest.raises(ValueError, match="mpc_options are the MPC's settings"):
+        run_cell("aim-and-spin, obstacle-blind", "obstacles", "model", 2, 40, max_time=1.0,
+                 mpc_options=dict(margin=1.0))
     assert set(rrt3d.RRT_DEFAULTS) == {"iterations", "step", "goal_bias", "margin", "replan_every"}
 
 
-def test_the_rrt_defaults_are_the_packaged_tuning_on_validation_seeds():
-    """RRT_DEFAULTS equals the record's chosen values, the record's validation figures are those of the chosen
-    evaluation, and every seed it ran is a validation seed (the test seeds never)."""
+@pytest.mark.parametrize("name", ["law", "arc", "rrt", "mpc"])
+def test_the_defaults_are_the_packaged_tuning_on_validation_seeds(name):
+    """Each controller's defaults equal its tuning record's chosen values, the record's validation figures are
+    those of the chosen evaluation, and every seed it ran is a validation seed (the test seeds never)."""
     import re
+    from dataclasses import fields
 
-    from needle_gym.controllers.rrt3d import RRT_DEFAULTS
+    from needle_gym.controllers.aim_and_spin import AimAndSpin, ArcPlanner
+    from needle_gym.controllers.mpc3d import TargetMPC
+    from needle_gym.controllers.rrt3d import RRTPlanner
     from needle_gym.seeds import VALIDATION_SEEDS
-    from needle_gym.studies.target3d_tuning import GRID, SCENARIOS, load_record
+    from needle_gym.studies.target3d_tuning import TARGETS, load_record
 
-    rec = load_record()
-    assert rec["chosen"] == RRT_DEFAULTS
-    assert all(rec["chosen"][k] in v for k, v in GRID.items())
+    t, rec = TARGETS[name], load_record(name)
+    cls = dict(law=AimAndSpin, arc=ArcPlanner, rrt=RRTPlanner, mpc=TargetMPC)[name]
+    assert rec["chosen"] == {f.name: f.default for f in fields(cls) if f.name in t.grid}
+    assert rec["row"] == t.row and rec["scenarios"] == list(t.scenarios)
+    assert all(rec["chosen"][k] in v for k, v in t.grid.items())
     lo, hi = map(int, re.search(r"validation seeds (\d+)\.\.(\d+)", rec["seeds"]).groups())
     assert lo in VALIDATION_SEEDS and hi in VALIDATION_SEEDS
     same = [e for e in rec["evaluations"] if e["settings"] == rec["chosen"]]
-    assert len(same) == 1 and {sc: same[0][sc] for sc in SCENARIOS} == rec["validation"]
-    assert all(e[sc]["runs"] == hi - lo + 1 for e in rec["evaluations"] for sc in SCENARIOS)
+    assert len(same) == 1 and {sc: same[0][sc] for sc in t.scenarios} == rec["validation"]
+    assert all(e[sc]["runs"] == hi - lo + 1 for e in rec["evaluations"] for sc in t.scenarios)
+
+
+def test_the_search_keeps_the_incumbent_on_a_tie_and_takes_a_better_value(monkeypatch):
+    """The coordinate search on a made-up objective: a setting whose values all score the same stays at its start,
+    one with a strictly better value moves to it."""
+    import needle_gym.studies.target3d_tuning as T
+
+    def fake(t, opts, n_runs, seed):
+        err = 0.1 + 0.01 * abs(opts["k_gamma"] - 8.0)
+        m = dict(runs=n_runs, success_rate=1.0, obstacle_hits=0, targeting_error_mean_mm=err, decision_ms=0.001)
+        return {sc: m for sc in t.scenarios}
+
+    monkeypatch.setattr(T, "_evaluate", fake)
+    rec = T.tune("law", n_runs=3, path=None, log=lambda *_: None)
+    assert rec["chosen"] == {"lookahead": 1.0, "gain": 1.2, "k_gamma": 8.0}
+    assert len(rec["evaluations"]) == 1 + 3 + 2 + 2
 
 
 def test_the_tuning_refuses_test_seeds():
     from needle_gym.studies.target3d_tuning import tune
 
     with pytest.raises(ValueError, match="reserved range"):
-        tune(n_runs=2, seed=4999, path=None)
+        tune("rrt", n_runs=2, seed=4999, path=None)
     with pytest.raises(ValueError, match="validation seeds"):
-        tune(n_runs=2, seed=5499, path=None)
+        tune("rrt", n_runs=2, seed=5499, path=None)
+    with pytest.raises(ValueError, match="no 3-D tuning named 'pid'"):
+        tune("pid", n_runs=2, path=None)
