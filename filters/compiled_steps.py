@@ -93,6 +93,7 @@ class CompiledKernel:
         self.gate = rob is not None and rob.threshold is not None
         self.weighting = rob is not None and rob.weighting is not None
         self.buf = None  # the last step's packed rows
+        self.prior = (None, None)  # the arrays of the last prior the filter was given (identity: unchanged since)
         self.ids = ()  # the objects the filter was given from them (identity: unchanged since)
         self.Q = self.Q_of = None
         self.steps = model.steps_parallel if self.parallel else model.steps
@@ -103,7 +104,7 @@ class CompiledKernel:
         self.s_R = slice(c["R"], c["R"] + 1)
         self.s_a, self.s_b = slice(c["vb_alpha"], c["vb_alpha"] + 1), slice(c["vb_beta"], c["vb_beta"] + 1)
         self.c_alpha, self.c_bpow = c["alpha_next"], c["b_pow"]
-        self.shape_P, self.shape_R = (B, n, n), (B, 1, 1)
+        self.shape_P, self.shape_R, self.shape_buf = (B, n, n), (B, 1, 1), (B, c["end"])
 
     def _same(self, f) -> bool:
         """The filter's arrays are still the ones the last step gave it (nothing replaced since)."""
@@ -166,7 +167,8 @@ class CompiledKernel:
     def run(self, f, mode: int, y=None, u=None) -> bool:
         """One ``predict`` (``mode=1``), ``update`` (2) or both (3) of ``f`` by the kernel; False (nothing changed)
         where the generic code must take it."""
-        if mode == 2 and not (f._kprior and f.x_prior is self.ids[8] and f.P_prior is self.ids[9]):
+        if mode == 2 and not (f._kprior and (f._lazy_prior is self.buf or (
+                f._x_prior is self.prior[0] and f._P_prior is self.prior[1]))):
             return False
         uy = self._io(f, mode, y, u)
         if uy is None:
@@ -174,29 +176,41 @@ class CompiledKernel:
         if f.Q is not self.Q_of:
             self.Q_of, self.Q = f.Q, np.ascontiguousarray(np.reshape(f.Q, (-1, self.n, self.n)), dtype=np.float64)
         inp = self._inputs(f, mode)
-        out = np.empty_like(inp)
+        out = np.empty(self.shape_buf)
         bad = self.steps(mode, inp, self.Q, uy, self.prm, self.model.theta, out)
         if bad:
             return False
         self._commit(f, out, mode)
         return True
 
+    def prior_of(self, out) -> tuple[np.ndarray, np.ndarray]:
+        """``(x-, P-)`` of the packed rows ``out`` as arrays (views), remembered as the prior the kernel gave."""
+        self.prior = out[:, self.s_xp], out[:, self.s_Pp].reshape(self.shape_P)
+        return self.prior
+
     def _commit(self, f, out, mode):
-        xp = out[:, self.s_xp]
-        Pp = out[:, self.s_Pp].reshape(self.shape_P)
+        # the arrays the filter is given are views of ``out``; each costs about 0.2-0.4 us, as much as a tenth of a
+        # small filter's step, so the prior after a whole step is made only when it is read (CompiledSteps)
         if mode & 1:
-            f.x_prior, f.P_prior = xp, Pp
             f._sigmas_f = f._A_prior = f._spread = None
             f._kprior = True
             f._alpha_next = None
+            if mode == 3:
+                f._lazy_prior = out
+            else:
+                f._lazy_prior = None
+                f._x_prior, f._P_prior = xp, Pp = self.prior_of(out)
         sh = rob = None
         if mode & 2:
             f.x = f.x_post = x = out[:, self.s_x]
             f.P = f.P_post = P = out[:, self.s_P].reshape(self.shape_P)
             f._pending = out
             if self.paper:
-                a = out[:, self.c_alpha]
-                f._alpha_next = a if (out[0, self.c_alpha] < 1.0 if self.B == 1 else (a < 1.0).any()) else None
+                if self.B == 1:
+                    f._alpha_next = out[:, self.c_alpha] if out[0, self.c_alpha] < 1.0 else None
+                else:
+                    a = out[:, self.c_alpha]
+                    f._alpha_next = a if (a < 1.0).any() else None
             if self.sage:
                 f.R = out[:, self.s_R].reshape(self.shape_R)
                 sh = f._sh.b_pow = out[:, self.c_bpow]
@@ -209,7 +223,7 @@ class CompiledKernel:
             sh = None if f._sh is None else f._sh.b_pow
             rob = (f._robust.alpha, f._robust.beta) if self.vb else None
         self.buf = out
-        self.ids = (x, P, f.R, f.diverged, f._alpha_next, sh, *(rob or (None, None)), xp, Pp)
+        self.ids = (x, P, f.R, f.diverged, f._alpha_next, sh, *(rob or (None, None)))
 
     def prior_points(self):
         """``(sigmas_f (B, k, n), A (B, n, n))`` of the kernel's last predict."""
@@ -241,6 +255,38 @@ class CompiledSteps:
     where it applies, and the kernel's prior points and diagnostics made arrays when they are asked for."""
 
     _kprior = False  # the prior of the last predict is the kernel's (its points are made when asked for)
+    _lazy_prior = None  # the kernel's packed rows whose prior x-, P- is not made arrays yet (made when read)
+    _x_prior = _P_prior = None
+
+    def _make_prior(self) -> None:
+        out, self._lazy_prior = self._lazy_prior, None
+        self._x_prior, self._P_prior = self._kernel.prior_of(out)
+
+    @property
+    def x_prior(self) -> np.ndarray:
+        """The prior mean ``(B, n)`` of the last predict."""
+        if self._lazy_prior is not None:
+            self._make_prior()
+        return self._x_prior
+
+    @x_prior.setter
+    def x_prior(self, x: np.ndarray) -> None:
+        if self._lazy_prior is not None:
+            self._make_prior()
+        self._x_prior = x
+
+    @property
+    def P_prior(self) -> np.ndarray:
+        """The prior covariance ``(B, n, n)`` of the last predict."""
+        if self._lazy_prior is not None:
+            self._make_prior()
+        return self._P_prior
+
+    @P_prior.setter
+    def P_prior(self, P: np.ndarray) -> None:
+        if self._lazy_prior is not None:
+            self._make_prior()
+        self._P_prior = P
 
     @property
     def sigmas_f(self) -> np.ndarray | None:

@@ -220,6 +220,28 @@ def test_predict_and_update_alone_equal_step_and_a_replaced_prior_runs_the_gener
     np.testing.assert_allclose(pa, pb, rtol=0, atol=TOL)
 
 
+def test_an_update_after_a_step_uses_the_steps_prior_made_when_read():
+    """After a whole step the prior is made arrays only when read (the kernel's lazy prior): a second update from
+    it, a prior read then updated, and a prior replaced after the step all give the generic code's numbers."""
+    fx, hx, x0, P0, Q, R = setup()
+    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, compiled=CM)
+    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
+    us, ys = data(90, 1, 10)
+    for t in range(90):
+        for f in (a, b):
+            f.step(ys[t], us[t])
+            if t % 3 == 0:
+                f.update(ys[t] + 0.05)  # from the step's prior, not yet read
+            elif t % 3 == 1:
+                _ = f.P_prior  # read, then updated from
+                f.update(ys[t] - 0.05)
+            elif t == 44:
+                f.x_prior = f.x_prior + 0.01  # replaced: the generic update
+                f.update(ys[t])
+        assert worst([same_filters(a, b, t)])[0] <= TOL
+    assert a.compiled_kernel.buf is not None
+
+
 def test_reset_rows_and_a_replaced_noise_state_are_read_back():
     fx, hx, x0, P0, Q, R = setup()
     x0 = np.tile(x0, (4, 1))

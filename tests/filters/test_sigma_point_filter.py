@@ -425,8 +425,9 @@ def test_a_kernel_that_fails_every_row_gives_the_generic_bits(name):
     fx, hx, x0, P0, Q, R = needle_setup()
     us, ys = needle_data(60, B=1, seed=5)
 
-    def fails(mode, inp, Q, uy, prm, theta):
-        return inp * np.nan, inp.shape[0]
+    def fails(mode, inp, Q, uy, prm, theta, out):
+        out[:] = np.nan
+        return inp.shape[0]
 
     a = make_filter(name, fx, hx, x0, P0, Q, R, compiled=CompiledModel(fails, fails, np.zeros(3)))
     assert a.compiled_kernel is not None
