@@ -72,10 +72,10 @@ class TargetMPC:
 
     n_moves: int = 12
     substeps: int = 3
-    margin: float = 0.5
+    margin: float = 0.3
     kappa_frac: float = 0.9
     w_terminal: float = 1.0
-    r_w: float = 10.0
+    r_w: float = 100.0
     replan_every: int = 20
     dt: float = 0.1
     max_obstacles: int = 2
