@@ -26,7 +26,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
-import control
 import numpy as np
 
 from .base import DEFAULT_U_MAX, K_NOMINAL, as_real, check_curvature, check_positive, check_states, check_time
@@ -59,9 +58,17 @@ BIG = 1e100  # bound on each outer-loop term; far beyond anything that does not 
 z_coordinates = to_z
 
 
+def _control():
+    """python-control, imported when a gain is designed (its import pulls SciPy's signal and stats modules and
+    matplotlib, about 1 s: more than the rest of an env's start-up, which needs no design)."""
+    import control
+
+    return control
+
+
 def linear_model() -> control.StateSpace:
     """The nominal linear model of eq. 14 (``Delta A = 0``): ``z' = A z + B v``, ``y = C z = x``."""
-    return control.ss(_A, _B, _C, 0.0, inputs=["v"], outputs=["y"], states=["z1", "z2", "z3"], name="eq14")
+    return _control().ss(_A, _B, _C, 0.0, inputs=["v"], outputs=["y"], states=["z1", "z2", "z3"], name="eq14")
 
 
 def _check_poles(poles) -> np.ndarray:
@@ -123,7 +130,7 @@ def outer_loop_gain(*, poles: Sequence[complex] | None = None, Q=None, R=None) -
     if Q is not None:
         q, r = _check_weights(Q, 1.0 if R is None else R)
         try:
-            K, _, _ = control.lqr(_A, _B, q, r)
+            K, _, _ = _control().lqr(_A, _B, q, r)
         except Exception as err:  # python-control raises several types from the Riccati solver
             raise ValueError(f"control.lqr failed for Q={Q!r}, R={R!r}: {err}") from err
         K, method = np.asarray(K, dtype=np.float64).reshape(1, 3), "lqr"
@@ -138,9 +145,9 @@ def outer_loop_gain(*, poles: Sequence[complex] | None = None, Q=None, R=None) -
     scale = max(1.0, float(np.max(np.abs(p))))
     repeated = any(np.sum(np.abs(p - pi) <= 1e-9 * scale) > 1 for pi in p)
     if repeated:
-        K, method = np.atleast_2d(control.acker(_A, _B, p)), "acker"
+        K, method = np.atleast_2d(_control().acker(_A, _B, p)), "acker"
     else:
-        K, method = np.atleast_2d(control.place(_A, _B, p)), "place"
+        K, method = np.atleast_2d(_control().place(_A, _B, p)), "place"
     return np.real(np.asarray(K)).astype(np.float64).reshape(1, 3), method
 
 
@@ -260,7 +267,7 @@ class FeedbackLinearization:
         (or ``control.initial_response(sys, T, z0)`` when regulating to 0).
         """
         Bcl = _B @ np.hstack([self.K, np.ones((1, 1))])
-        return control.ss(
+        return _control().ss(
             _A - _B @ self.K, Bcl, np.eye(3), np.zeros((3, 4)),
             inputs=["r", "r_d1", "r_d2", "r_d3"], outputs=["z1", "z2", "z3"], states=["z1", "z2", "z3"],
             name="fl_closed_loop",

@@ -60,7 +60,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from scipy.optimize import minimize
 
 from .base import DEFAULT_U_MAX, K_NOMINAL, check_curvature, check_positive, check_states, check_time
 from .references import evaluate_reference
@@ -240,6 +239,8 @@ class MPC:
         def fun(flat):
             J, g = shooting_cost(flat.reshape(n, nm), s, k, ref, **kw)
             return float(J.sum()), g.ravel()
+
+        from scipy.optimize import minimize  # (imported at the first solve: SciPy's optimize takes 0.3-0.5 s)
 
         res = minimize(fun, a0.ravel(), jac=True, method="L-BFGS-B", bounds=[(-1.0, 1.0)] * (n * nm),
                        options=dict(maxiter=self.maxiter, gtol=self.pgtol, ftol=1e-12, maxcor=20))

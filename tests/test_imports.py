@@ -209,3 +209,19 @@ def test_nothing_imports_the_folders_by_their_own_names(folder):
             if module.split(".")[0] in ("filters", "controllers"):
                 bad.append(f"{path.relative_to(ROOT)}:{line}: {module}")
     assert not bad, f"import needle_gym.filters / needle_gym.controllers instead: {bad}"
+
+
+def test_an_envs_first_step_imports_no_control_design_nor_optimizer():
+    """Start-up (issue 26): stepping the env needs neither python-control (it pulls SciPy's signal and stats and
+    matplotlib, about 1 s) nor SciPy's optimize (0.3-0.5 s): they are imported where a gain is designed or an MPC
+    solves, not by ``import needle_gym.controllers``."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np, gymnasium as gym, needle_gym\n"
+            "env = gym.make('NeedleSteering-v0', obs_mode='measurement')\n"
+            "env.reset(seed=0); env.step(np.zeros(1, np.float32))\n"
+            "print(sorted(m for m in ('control', 'scipy.optimize', 'scipy.signal', 'matplotlib.pyplot') "
+            "if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]"
