@@ -177,7 +177,7 @@ class CompiledKernel:
             self.Q_of, self.Q = f.Q, np.ascontiguousarray(np.reshape(f.Q, (-1, self.n, self.n)), dtype=np.float64)
         inp = self._inputs(f, mode)
         out = np.empty(self.shape_buf)
-        bad = self.steps(mode, inp, self.Q, uy, self.prm, self.model.theta, out)
+        bad = self.steps(mode, inp, self.Q, uy, self.prm, self.model.theta, out, 0, inp.shape[0])
         if bad:
             return False
         self._commit(f, out, mode)

@@ -8,11 +8,13 @@ step in one call. It needs the model as jitted functions of one point, and the a
 loop with them (numba caches a function only when the functions it calls are globals of its module, so the two
 drivers live beside the model). A :class:`CompiledModel` holds them:
 
-``steps(mode, inp, Q, uy, prm, theta, out) -> n_failed``
-    a ``numba.njit(cache=True)`` function that fills ``out`` (the filter's new array, shaped as ``inp``: allocated
-    by the caller, as returning an array numba allocated costs more than the step of one small filter) with the
-    rows' step: the algebra of :mod:`needle_gym.filters.compiled` around the application's jitted ``fx``/``hx``
-    (module globals), and returns the number of rows it could not take;
+``steps(mode, inp, Q, uy, prm, theta, out, lo, hi) -> n_failed``
+    a ``numba.njit(cache=True)`` function that fills rows ``lo..hi-1`` of ``out`` (the filter's new array, shaped
+    as ``inp``: allocated by the caller, as returning an array numba allocated costs more than the step of one
+    small filter) with the rows' step: the algebra of :mod:`needle_gym.filters.compiled` around the application's
+    jitted ``fx``/``hx`` (module globals), and returns the number of rows it could not take. The filter calls it
+    with ``lo, hi = 0, B``; the row range lets ``steps_parallel`` call it per chunk, so no wrapper of it is
+    compiled (each level of jitted calls re-optimises the code it inlines: a wrapper cost 1.5 s of a cold start);
 ``steps_parallel``
     the same with ``parallel=True``, the rows split in chunks over ``numba.prange`` (used from
     :data:`PARALLEL_MIN_ROWS` rows on);

@@ -81,9 +81,10 @@ def hx(x, theta):
 
 @keyed_cache
 @_jit
-def _rows(mode, inp, Q, uy, prm, theta, out, lo, hi):
-    """Rows ``lo..hi-1`` of one step: the generic algebra of :mod:`needle_gym.filters.compiled` around this model's
-    calls (the model is called here, not handed to it: numba caches only functions whose callees are globals)."""
+def steps(mode, inp, Q, uy, prm, theta, out, lo, hi):
+    """Rows ``lo..hi-1`` of one step on one thread (:mod:`needle_gym.filters.kernel`): the generic algebra of
+    :mod:`needle_gym.filters.compiled` around this model's calls (the model is called here, not handed to it: numba
+    caches only functions whose callees are globals)."""
     n = Q.shape[1]
     X, Xf, M, A, V, m, Y, Pxy = C.scratch(n)
     k = 2 * n + 1
@@ -113,21 +114,14 @@ def _rows(mode, inp, Q, uy, prm, theta, out, lo, hi):
 
 
 @keyed_cache
-@_jit
-def steps(mode, inp, Q, uy, prm, theta, out):
-    """The kernel over every row, on one thread (:mod:`needle_gym.filters.kernel`)."""
-    return _rows(mode, inp, Q, uy, prm, theta, out, 0, inp.shape[0])
-
-
-@keyed_cache
 @numba.njit(cache=True, error_model="numpy", parallel=True)
-def steps_parallel(mode, inp, Q, uy, prm, theta, out):
-    """The kernel over every row, in chunks of :data:`CHUNK` rows on numba's threads."""
-    B = inp.shape[0]
-    nc = (B + CHUNK - 1) // CHUNK
+def steps_parallel(mode, inp, Q, uy, prm, theta, out, lo, hi):
+    """Rows ``lo..hi-1`` of one step in chunks of :data:`CHUNK` rows on numba's threads."""
+    nc = (hi - lo + CHUNK - 1) // CHUNK
     bad = np.zeros(nc, dtype=np.int64)
     for c in prange(nc):
-        bad[c] = _rows(mode, inp, Q, uy, prm, theta, out, c * CHUNK, min(B, (c + 1) * CHUNK))
+        a = lo + c * CHUNK
+        bad[c] = steps(mode, inp, Q, uy, prm, theta, out, a, min(hi, a + CHUNK))
     return bad.sum()
 
 

@@ -425,7 +425,7 @@ def test_a_kernel_that_fails_every_row_gives_the_generic_bits(name):
     fx, hx, x0, P0, Q, R = needle_setup()
     us, ys = needle_data(60, B=1, seed=5)
 
-    def fails(mode, inp, Q, uy, prm, theta, out):
+    def fails(mode, inp, Q, uy, prm, theta, out, lo, hi):
         out[:] = np.nan
         return inp.shape[0]
 
