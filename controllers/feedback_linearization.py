@@ -24,13 +24,16 @@ With the nominal k the loop becomes the triple integrator of eq. 14 (``Delta A =
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from .base import DEFAULT_U_MAX, K_NOMINAL, as_real, check_curvature, check_positive, check_states, check_time
 from .needle import to_z
 from .references import evaluate_reference
+
+if TYPE_CHECKING:  # python-control is imported when a gain is designed (_control)
+    import control
 
 __all__ = [
     "BIG",
