@@ -92,10 +92,11 @@ class TargetMPC:
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {name}={v!r}")
-        if not 0 < self.kappa_frac <= 1:
+        if isinstance(self.kappa_frac, bool) or not 0 < self.kappa_frac <= 1:
             raise ValueError(f"kappa_frac must be in (0, 1], got kappa_frac={self.kappa_frac!r}")
         self._build()
         self._plans = None
+        self._targets = None
         self.last_solve: dict = {}
         self.last_multipliers = None
 
@@ -216,6 +217,13 @@ class TargetMPC:
             W, S = W0, S0
         return (W, S, ok, int(st["iter_count"])) + ((float(r["f"]),) if cost else ())
 
+    def reset(self, rows=None) -> None:
+        """Forget the plans of ``rows`` (all if None): their next call solves cold, a new episode."""
+        if self._plans is not None:
+            for i in range(len(self._plans)) if rows is None else np.atleast_1d(rows).tolist():
+                self._plans[i] = None
+                self._age[i] = self.replan_every
+
     def __call__(self, pose, target, obstacles, kappa_hat) -> np.ndarray:
         pose = np.asarray(pose, dtype=np.float64)
         target, obstacles = np.asarray(target, dtype=np.float64), np.asarray(obstacles, dtype=np.float64)
@@ -224,6 +232,11 @@ class TargetMPC:
         if self._plans is None or len(self._plans) != n:
             self._plans = [None] * n
             self._age = np.full(n, self.replan_every)
+            self._targets = target.copy()
+        new = np.flatnonzero(np.any(target != self._targets, axis=1))
+        if new.size:  # a row's target moved: a new episode (a vector env's autoreset), not a replan of the last
+            self.reset(new)
+            self._targets[new] = target[new]
         iters, ok = [], []
         for i in np.flatnonzero(self._age >= self.replan_every).tolist():
             warm = lam = None

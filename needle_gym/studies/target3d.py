@@ -43,7 +43,7 @@ from needle_gym.studies.store import (
 __all__ = ["ROWS", "ROW_RUNS", "DEFAULT_SEED", "Row3D", "run_target3d_study", "run_cell", "controller_of",
            "DEFAULT_SCENARIOS", "DEFAULT_RATIOS"]
 
-_SETTINGS_VERSION = 2
+_SETTINGS_VERSION = 3
 DEFAULT_SCENARIOS = ("open", "obstacles", "curvature-unknown", "tissue-layers", "outliers-dropouts")
 #: the curvature ratios k'/k of the mismatch sweep (on ``obstacles``)
 DEFAULT_RATIOS = (0.5, 0.75, 1.5, 2.0)
@@ -147,6 +147,30 @@ def controller_of(spec: Row3D, env, planner_options: dict | None = None, law_opt
     return act
 
 
+def controller_settings(spec: Row3D) -> dict:
+    """The default settings of the row's controllers (its law, planner, MPC), part of its cells' keys."""
+    from dataclasses import fields
+
+    from needle_gym.controllers.aim_and_spin import AimAndSpin, ArcPlanner
+    from needle_gym.controllers.mpc3d import TargetMPC
+    from needle_gym.controllers.rrt3d import RRTPlanner
+
+    def defaults(cls, skip=()):
+        return {f.name: f.default for f in fields(cls) if f.name not in skip and not f.name.startswith("_")
+                and isinstance(f.default, (int, float, str, bool, tuple))}
+
+    if spec.law == "straight":
+        return {}
+    out = {"law": defaults(AimAndSpin, ("u_max",))}
+    if spec.planner == "rrt":
+        out["rrt"] = defaults(RRTPlanner)
+    elif spec.planner:
+        out["arc"] = defaults(ArcPlanner)
+    if spec.law == "mpc":
+        out["mpc"] = defaults(TargetMPC, ("dt",))
+    return out
+
+
 def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=None, keep_paths: int = 0,
              planner_options: dict | None = None, law_options: dict | None = None, mpc_options: dict | None = None):
     """``(metrics, paths)`` of one cell (module docstring); ``paths``: the first ``keep_paths`` runs' tip paths
@@ -174,7 +198,7 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
         t0 = time.perf_counter()
         a = act(info)
         decide += time.perf_counter() - t0
-        decisions += int((~done).sum())
+        decisions += N  # every row the controller was called for (a finished row's env runs its next episode)
         prev = info["state"][:, :3]
         _, _, term, trunc, info = env.step(a)
         live = ~done
@@ -220,10 +244,7 @@ def _cells(scenarios, ratios, rows, n_runs, seed, max_time, keep_paths):
         n = min(n_runs, ROW_RUNS.get(row, n_runs))
         settings = dict(study="target3d", v=_SETTINGS_VERSION, row=row, spec=repr(ROWS[row]), scenario=sc,
                         ratio=ratio, n_runs=n, seed=seed, max_time=max_time, keep_paths=keep_paths)
-        if ROWS[row].planner == "rrt":  # its tuned settings: a new tuning recomputes its cells (only its)
-            from needle_gym.controllers.rrt3d import RRT_DEFAULTS
-
-            settings["rrt"] = dict(RRT_DEFAULTS)
+        settings.update(controller_settings(ROWS[row]))  # a new tuning recomputes the cells of its rows
         out.append(Cell(settings, Job(run_cell, (row, sc, ratio, n, seed, max_time, keep_paths)), split=True))
     return out
 

@@ -91,3 +91,23 @@ def test_shift_moves_the_multipliers_by_whole_moves():
     ob = lg[5 * M:5 * M + M * K].reshape(M, K)
     assert np.array_equal(sg[5 * M:5 * M + M * K].reshape(M, K), np.vstack([ob[2:], ob[-1:], ob[-1:]]))
     assert np.array_equal(mpc.shift(lx, lg, 0)[0], lx)
+
+
+def test_a_row_whose_target_moved_is_a_new_episode_solved_cold():
+    """A vector env's autoreset gives a row a new target between two replans: the MPC forgets that row's plan and
+    solves from scratch at once (the same action as a fresh MPC), while the other row keeps its held plan."""
+    env = NeedleTarget3DVectorEnv(2, scenario="obstacles", obs_mode="state")
+    _, info = env.reset(seed=11)
+    _, other = NeedleTarget3DVectorEnv(1, scenario="obstacles", obs_mode="state").reset(seed=40)
+    k = env.config.scenario.kappa
+    pose, g, obs = info["state"], info["target"].copy(), info["obstacles"].copy()
+    mpc = TargetMPC(dt=env.config.dt)
+    first = mpc(pose, g, obs, k)
+    held = mpc(pose, g, obs, k)  # age 1 < replan_every: both rows follow their plans, no solve
+    np.testing.assert_array_equal(held, first)
+    g[1], obs[1] = other["target"][0], other["obstacles"][0]
+    moved = mpc(pose, g, obs, k)
+    fresh = TargetMPC(dt=env.config.dt)(pose[1:], g[1:], obs[1:], k)
+    np.testing.assert_allclose(moved[1], fresh[0], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(moved[0], held[0])
+    assert mpc.last_solve["iterations"] and len(mpc.last_solve["iterations"]) == 1

@@ -138,3 +138,20 @@ def test_the_tuning_refuses_test_seeds():
         tune("rrt", n_runs=2, seed=5499, path=None)
     with pytest.raises(ValueError, match="no 3-D tuning named 'pid'"):
         tune("pid", n_runs=2, path=None)
+
+
+def test_a_cells_key_holds_the_settings_every_tuning_sets():
+    """Each tuning's settings are in the stored cells' keys of its row and of every row that uses its controller,
+    so a new tuning recomputes those cells (and the others keep theirs)."""
+    from needle_gym.studies.target3d import ROWS, _cells, controller_settings
+    from needle_gym.studies.target3d_tuning import TARGETS
+
+    for t in TARGETS.values():
+        spec = ROWS[t.row]
+        section = {"planner": "rrt" if spec.planner == "rrt" else "arc"}.get(t.options, t.options)
+        users = [r for r, s in ROWS.items() if section in controller_settings(s)]
+        assert t.row in users
+        for r in users:
+            assert set(t.grid) <= set(controller_settings(ROWS[r])[section]), (t, r)
+    cells = _cells(["obstacles"], [], list(ROWS), 4, 2000, None, 0)
+    assert all(c.settings.get("law") for c in cells if ROWS[c.settings["row"]].law != "straight")
