@@ -99,7 +99,7 @@ class ArcPlanner:
     def __post_init__(self):
         for name, lo in (("angles", 1), ("samples", 2), ("replan_every", 1)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 10_000:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not lo <= v <= 10_000:
                 raise ValueError(f"{name} must be an integer in {lo}..10000, got {name}={v!r}")
         if isinstance(self.margin, bool) or not (math.isfinite(self.margin) and self.margin >= 0):
             raise ValueError(f"margin must be a distance >= 0 mm, got margin={self.margin!r}")

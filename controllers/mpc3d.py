@@ -86,7 +86,7 @@ class TargetMPC:
     def __post_init__(self):
         for name in ("n_moves", "substeps", "replan_every", "max_obstacles", "max_iter"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1000:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not 1 <= v <= 1000:
                 raise ValueError(f"{name} must be an integer in 1..1000, got {name}={v!r}")
         for name in ("margin", "w_terminal", "r_w", "dt"):
             v = getattr(self, name)

@@ -14,7 +14,7 @@ settings the earlier ones chose, now the defaults):
     the RRT (:class:`~needle_gym.controllers.rrt3d.RRTPlanner`), on its row, over the same two scenarios;
 ``mpc``
     the MPC (:class:`~needle_gym.controllers.mpc3d.TargetMPC`: ``replan_every``, ``margin``, ``r_w``), on its row,
-    over the same two scenarios, on fewer runs (it costs about 1.4 s of IPOPT per run).
+    over the same two scenarios, on fewer runs (about a second of IPOPT per run).
 
 The RRT and the MPC run on fewer validation runs than the law and the arc planner (100 and 60 per scenario, against
 250): their candidates cost 10-50 times more per run.
@@ -25,12 +25,16 @@ tie). One setting for all of a tuning's scenarios at once (a user does not know 
 runs the row (:func:`needle_gym.studies.target3d.run_cell`) on the same ``n_runs`` validation seeds of each
 scenario, from 5000 (:data:`needle_gym.seeds.VALIDATION_SEEDS`); the test seeds (0-4999) are never run here
 (checked). Objective (:func:`objective`), in this order: the pooled success rate (higher), obstacle hits (fewer),
-the mean targeting error (smaller) to the tuning's resolution (``err_digits`` decimals of a mm: finer differences do
-not tell settings apart over these runs), the controller's time per decision (smaller: of equally good settings
+the mean targeting error (smaller) rounded to the tuning's resolution (``err_digits`` decimals of a mm: finer
+differences do not tell settings apart over these runs; rounding, not a tolerance, so two errors closer than that
+can still round apart), the controller's time per decision (smaller: of equally good settings
 the cheapest; to ``ms_digits`` decimals, or exact).
 
 Writes the tuning's record (:func:`record_path`: ``tuning3d/NAME.json``, package data): the chosen values, their
-validation figures per scenario and every evaluation. The controllers' defaults equal each record's ``chosen``
+validation figures per scenario and every evaluation, the defaults of the row's controllers it ran with (the
+law's too: a later tuning runs with the earlier ones' choices), the commit and whether the tree had uncommitted
+changes (the records before these two fields cannot show which law values they ran with). The controllers'
+defaults equal each record's ``chosen``
 (tested).
 """
 
@@ -111,12 +115,18 @@ def _evaluate(t: Tuning, options: dict, n_runs: int, seed: int) -> dict:
     return {sc: run_cell(t.row, sc, "model", n_runs, seed, **kw)[0] for sc in t.scenarios}
 
 
-def _commit() -> str | None:
+def _git(*args) -> str | None:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=_HERE, capture_output=True, text=True,
-                              timeout=10).stdout.strip() or None
+        return subprocess.run(["git", *args], cwd=_HERE, capture_output=True, text=True, timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+def _commit() -> tuple[str | None, bool | None]:
+    """The checkout's commit and whether its tree had uncommitted changes (None: not a git checkout)."""
+    head = _git("rev-parse", "HEAD") or None
+    status = _git("status", "--porcelain", "--untracked-files=no") if head else None
+    return head, None if status is None else bool(status)
 
 
 def tune(name: str = "rrt", n_runs: int | None = None, seed: int = VALIDATION_SEEDS.start, path: str | None = "",
@@ -129,12 +139,17 @@ def tune(name: str = "rrt", n_runs: int | None = None, seed: int = VALIDATION_SE
     if name not in TARGETS:
         raise ValueError(f"no 3-D tuning named {name!r}: the tunings are {sorted(TARGETS)}")
     t = TARGETS[name]
+    if n_runs is not None and (isinstance(n_runs, bool) or int(n_runs) != n_runs or n_runs < 1):
+        raise ValueError(f"n_runs must be None (the tuning's own) or an integer >= 1, got n_runs={n_runs!r}")
     n_runs = t.n_runs if n_runs is None else int(n_runs)
     seeds = range(seed, seed + n_runs)
     check_disjoint(f"the {name} tuning", seeds)
     if seeds.start not in VALIDATION_SEEDS or seeds[-1] not in VALIDATION_SEEDS:
         raise ValueError(f"the tuning runs on validation seeds {VALIDATION_SEEDS.start}..{VALIDATION_SEEDS.stop - 1},"
                          f" got seeds {seeds.start}..{seeds[-1]}")
+    from needle_gym.studies.target3d import ROWS, controller_settings
+
+    commit, dirty = _commit()
     t0 = time.perf_counter()
     best = dict(t.start)
     done: dict = {}
@@ -166,7 +181,8 @@ def tune(name: str = "rrt", n_runs: int | None = None, seed: int = VALIDATION_SE
         start=t.start, grid={k: list(v) for k, v in t.grid.items()}, chosen=best,
         validation=done[json.dumps(best, sort_keys=True)],
         evaluations=[dict(settings=json.loads(k), **v) for k, v in done.items()],
-        seconds=round(time.perf_counter() - t0, 1), git_commit=_commit())
+        defaults=controller_settings(ROWS[t.row]),
+        seconds=round(time.perf_counter() - t0, 1), git_commit=commit, uncommitted_changes=dirty)
     if path is not None:
         atomic_write(path or record_path(name), json.dumps(record, indent=1) + "\n")
     return record

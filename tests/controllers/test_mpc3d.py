@@ -46,10 +46,22 @@ def test_bad_settings_are_named():
         TargetMPC(n_moves=0)
     with pytest.raises(ValueError, match="kappa_frac"):
         TargetMPC(kappa_frac=1.5)
+    with pytest.raises(ValueError, match="kappa_frac"):
+        TargetMPC(kappa_frac=True)
+    assert TargetMPC(n_moves=np.int64(6)).n_moves == 6  # a NumPy integer is an integer
+
+
+def test_the_arc_planner_names_a_bad_count_and_takes_numpy_integers():
+    from needle_gym.controllers.aim_and_spin import ArcPlanner
+
+    for bad in (0, 2.0, True, np.int64(0)):
+        with pytest.raises(ValueError, match="angles must be an integer"):
+            ArcPlanner(angles=bad)
+    assert ArcPlanner(angles=np.int64(8), replan_every=np.int32(5)).angles == 8
 
 
 def test_warm_multipliers_save_iterations_and_reach_the_same_optimum():
-    """A replan 2 mm on from a solved plan: started from the shifted primal-dual solution (IPOPT's warm start) it
+    """A replan two moves on from a solved plan: started from the shifted primal-dual solution (IPOPT's warm start) it
     takes fewer iterations than from the primal plan alone and reaches the same optimum as a cold solve."""
     env = NeedleTarget3DVectorEnv(1, scenario="obstacles", obs_mode="state")
     _, info = env.reset(seed=7)
@@ -59,10 +71,12 @@ def test_warm_multipliers_save_iterations_and_reach_the_same_optimum():
     W, S, ok, _ = mpc.solve(pose, g, obs, kmax)
     lam = mpc.last_multipliers
     assert ok and lam is not None
-    q = mpc._rollout(pose[:5], W, S)[1]  # the plan's state 2 steps (~2.5 mm) on
+    q = mpc._rollout(pose[:5], W, S)[2 * mpc.substeps]  # the plan's state 7 steps (2 1/3 of its 12 moves) on
     nxt = np.concatenate([q, [pose[5]]])
     used = int(np.linalg.norm(q[:3] - pose[:3]) // (S / mpc.n_moves))
-    warm = (W, S - np.linalg.norm(q[:3] - pose[:3]))
+    assert used == 2  # two whole moves behind: the plan and its multipliers shifted by two
+    warm = (np.concatenate([W[:, used:], np.repeat(W[:, -1:], used, axis=1)], axis=1),
+            S - np.linalg.norm(q[:3] - pose[:3]))
     W1, S1, ok1, it_primal = mpc.solve(nxt, g, obs, kmax, warm)
     f_primal = mpc._solve(nxt, g, obs, kmax, (W1, S1), cost=True)[4]
     W2, S2, ok2, it_dual = mpc.solve(nxt, g, obs, kmax, warm, mpc.shift(*lam, used))
@@ -90,6 +104,8 @@ def test_shift_moves_the_multipliers_by_whole_moves():
     assert np.array_equal(sg[5 * M + M * K:], np.r_[kb[1:], kb[-1]])
     ob = lg[5 * M:5 * M + M * K].reshape(M, K)
     assert np.array_equal(sg[5 * M:5 * M + M * K].reshape(M, K), np.vstack([ob[2:], ob[-1:], ob[-1:]]))
+    gaps = lg[:5 * M].reshape(M, 5)
+    assert np.array_equal(sg[:5 * M].reshape(M, 5), np.vstack([gaps[2:], gaps[-1:], gaps[-1:]]))
     assert np.array_equal(mpc.shift(lx, lg, 0)[0], lx)
 
 

@@ -127,6 +127,8 @@ def test_the_search_keeps_the_incumbent_on_a_tie_and_takes_a_better_value(monkey
     rec = T.tune("law", n_runs=3, path=None, log=lambda *_: None)
     assert rec["chosen"] == {"lookahead": 1.0, "gain": 1.2, "k_gamma": 8.0}
     assert len(rec["evaluations"]) == 1 + 3 + 2 + 2
+    assert rec["defaults"]["law"] == {"lookahead": 3.0, "gain": 1.5, "k_gamma": 8.0}  # what the row ran with
+    assert isinstance(rec["git_commit"], str) and isinstance(rec["uncommitted_changes"], bool)
 
 
 def test_the_tuning_refuses_test_seeds():
@@ -138,6 +140,9 @@ def test_the_tuning_refuses_test_seeds():
         tune("rrt", n_runs=2, seed=5499, path=None)
     with pytest.raises(ValueError, match="no 3-D tuning named 'pid'"):
         tune("pid", n_runs=2, path=None)
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="n_runs must be None"):
+            tune("law", n_runs=bad, path=None)
 
 
 def test_a_cells_key_holds_the_settings_every_tuning_sets():
