@@ -72,7 +72,7 @@ __all__ = ["PolicyController", "policy_paths"]
 #: env settings a policy's caller chooses itself (never in :attr:`PolicyController.env_kwargs`)
 _CALLER_KEYS = ("scenario", "reference")
 #: env settings that choose what feeds a Controller-protocol policy (the caller's filter or the true state)
-_FEED_KEYS = ("obs_mode", "filter", "filter_options", "include_cov")
+_FEED_KEYS = ("obs_mode", "filter", "filter_options", "include_cov", "estimate_curvature")
 #: observation bounds of the state components (estimates are clipped to them, as the env does)
 _STATE_LOW, _STATE_HIGH = observation_bounds(("x", "beta", "gamma"))
 
@@ -105,10 +105,13 @@ class PolicyController:
         self.trained_env_kwargs = dict(rec.env_kwargs)
         self.obs_mode = rec.obs_mode
         self.include_cov = rec.include_cov
+        # a filter with the curvature as a state: kappa_hat (and sd_kappa) in the observation, which states (B, 3)
+        # cannot rebuild: such a policy acts on the env's observations
+        self.estimate_curvature = bool(self.trained_env_kwargs.get("estimate_curvature", False))
         self.env_id = rec.env_id
         if self.env_id == DEFAULT_ENV_ID:
-            self.names = observation_names(self.obs_mode, self.include_cov)
-            self.uses_observations = self.obs_mode == "measurement" or self.include_cov
+            self.names = observation_names(self.obs_mode, self.include_cov, self.estimate_curvature)
+            self.uses_observations = self.obs_mode == "measurement" or self.include_cov or self.estimate_curvature
             self.u_max = float(self.trained_env_kwargs.get("u_max", 0.5))
         else:  # another env (the 3-D task): its observation layout is the record's, its actions the model's
             if not rec.obs_names:
@@ -195,7 +198,8 @@ class PolicyController:
         meta = dict(format=FORMAT, algo=type(model).__name__, env_kwargs=kw, action_repeat=int(action_repeat),
                     history=int(history), history_stride=int(history_stride),
                     history_reduce=check_history_reduce(history_reduce),
-                    obs_names=list(observation_names(obs_mode, include_cov)), source="PolicyController.from_sb3")
+                    obs_names=list(observation_names(obs_mode, include_cov, bool(kw.get("estimate_curvature")))),
+                    source="PolicyController.from_sb3")
         mean = var = None
         clip, eps = 10.0, 1e-8
         if vecnormalize is not None:
@@ -234,7 +238,7 @@ class PolicyController:
             raise ValueError(
                 f"{zip_path} was trained on obs_mode={mode!r} observations; it cannot act on obs_mode={obs_mode!r}"
             )
-        names = observation_names(mode, rec.include_cov)
+        names = observation_names(mode, rec.include_cov, bool(kw.get("estimate_curvature", False)))
         if obs_dim is not None and obs_dim != len(names):
             raise ValueError(
                 f"{zip_path} expects {len(names)} observation components per frame ({', '.join(names)}), "
@@ -293,9 +297,11 @@ class PolicyController:
         """The env's observation ``(B, obs_dim)`` rebuilt from ``states`` (B, 3), ``t`` and the last action."""
         if self.env_id != DEFAULT_ENV_ID:
             raise ValueError(f"a policy of env_id={self.env_id!r} acts on the env's observations: act(obs)")
-        if self.obs_mode == "measurement" or self.include_cov:
+        if self.uses_observations:
+            extra = [n for n, on in (("include_cov", self.include_cov), ("estimate_curvature", self.estimate_curvature))
+                     if on]
             raise ValueError(
-                f"a policy on obs_mode={self.obs_mode!r}" + (" with include_cov" if self.include_cov else "")
+                f"a policy on obs_mode={self.obs_mode!r}" + "".join(f" with {n}" for n in extra)
                 + " cannot act on states (B, 3); feed its env observations to act(obs)"
             )
         s = check_states(states)

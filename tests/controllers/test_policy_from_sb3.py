@@ -119,3 +119,23 @@ def test_a_model_whose_policy_is_not_a_named_policy_is_refused_by_the_data_forma
     finally:
         model.policy.__class__ = named
     assert save_network(str(tmp_path / "p"), model)["policy"] == "MlpPolicy"
+
+
+@pytest.mark.parametrize("include_cov", [False, True])
+def test_a_policy_on_the_curvature_state_acts_on_the_envs_kappa_hat(include_cov):
+    """A policy trained on a filter with the curvature as a state (the recommended stack's estimate) sees kappa_hat
+    (and its sd): it acts on the env's observations, whose layout it takes from the env settings, and refuses
+    states (B, 3), which cannot carry kappa_hat."""
+    kw = dict(obs_mode="estimate", filter="robust-ukf", estimate_curvature=True, include_cov=include_cov)
+    env = gym.make("NeedleSteering-v0", scenario="curvature-unknown", max_time=2.0, **kw)
+    model = PPO("MlpPolicy", env, seed=0, n_steps=64, batch_size=64, device="cpu")
+    pol = PolicyController.from_sb3(model, obs_mode="estimate", u_max=0.5, include_cov=include_cov,
+                                    env_kwargs=dict(filter="robust-ukf", estimate_curvature=True))
+    assert pol.uses_observations and pol.names[3] == "kappa_hat"
+    assert pol.names == tuple(env.unwrapped.observation_names)
+    obs, info = env.reset(seed=3)
+    assert obs[3] == pytest.approx(info["curvature_estimate"], rel=1e-6)
+    want, _ = model.predict(obs[None], deterministic=True)
+    np.testing.assert_allclose(pol.act(obs[None]), np.clip(want.reshape(1), -1, 1), rtol=1e-6)
+    with pytest.raises(ValueError, match="estimate_curvature cannot act on states"):
+        pol(np.zeros((1, 3)), 0.0)
