@@ -181,10 +181,12 @@ def select_seed(runs: list[str], dest: str | None = None, *, n_test: int = 1000,
                    fl_obs=fl_mode, fl_kwargs={})
         write_evaluation(stem, evaluation_block(res, command=f"python -m needle_gym.rl.report select {run}"))
         with open(os.path.join(run, "train_summary.json")) as f:
-            seed = json.load(f)["seed"]
-        rows.append(dict(run=run, seed=seed, selection_rmse_mm=sel["rmse_mm"], selection_terminated=sel["terminated"],
-                         test_rmse_mm=test["rmse_mm"], test_rmse_ci95_mm=test["rmse_ci95_mm"],
-                         test_terminated=test["terminated"], ratio_to_fl=res["ratio_rmse"]))
+            trained = json.load(f)
+        rows.append(dict(run=run, seed=trained["seed"], selection_rmse_mm=sel["rmse_mm"],
+                         selection_terminated=sel["terminated"], test_rmse_mm=test["rmse_mm"],
+                         test_rmse_ci95_mm=test["rmse_ci95_mm"], test_terminated=test["terminated"],
+                         ratio_to_fl=res["ratio_rmse"], env_steps=trained.get("env_steps"),
+                         wall_s=trained.get("wall_s")))
     best = min(rows, key=lambda r: r["selection_rmse_mm"])
     t = [r["test_rmse_mm"] for r in rows]
     summary = dict(rows=rows, chosen_seed=best["seed"], fl_test_rmse_mm=fl["rmse_mm"],
