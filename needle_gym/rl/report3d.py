@@ -198,11 +198,13 @@ def write_table3d(names: list[str], out_dir: str = "results/rl3d",
     heads = ["setting", "controller", "runs", "success", "obstacle hits", "targeting error (mm)",
              "training (env-steps, wall)", "time per decision (ms)"]
     md = ("# RL policies on the 3-D task beside the model-based controllers\n\n" + provenance()
-          + "Test seeds 2000-2999 (the study's `DEFAULT_SEED`; the MPC row: the first 100 of them), written by "
+          + "Test seeds 2000-2999 (the study's `DEFAULT_SEED`; each row's runs in its column), written by "
           "`python -m needle_gym.rl.report3d table`. Policies: each training seed's checkpoint chosen on selection "
           "seeds 100000-100063, the shipped seed on 100200-100399; training wall time on 1 torch thread, a 2-core "
-          "machine shared with other jobs. Time per decision: the batch's call time over its live envs (per "
-          "control period of 0.1 s).\n\n" + markdown_table(table, cols, heads, digits=4) + "\n"
+          "machine shared with other jobs. Time per decision (per control period of 0.1 s): the batch's call time "
+          "over its live envs for the policies (their records), over every env called for the model-based rows (the "
+          "study's table: a finished env runs its next episode).\n\n"
+          + markdown_table(table, cols, heads, digits=4) + "\n"
           + "\n\n".join(verdicts) + "\n")
     os.makedirs(out_dir, exist_ok=True)
     atomic_write(os.path.join(out_dir, "table.md"), md)

@@ -132,7 +132,8 @@ def write_table2d(names: list[str], out_dir: str = "results/rl", n_runs: int = 1
     cols = ["controller", "kind", "rmse_mm", "run_rmse_ci95_mm", "terminated", "final_abs_err_mm", "seeds", "compute"]
     heads = ["controller", "kind", "tracking RMSE (mm)", "per-run RMSE 95 % CI (mm)", "terminated", "final |e| (mm)",
              "training seeds' test RMSE (terminated)", "training compute"]
-    md = (provenance() + f"Scenario `{SCENARIO}` (radius of curvature 50-300 mm), test seeds {seed}.."
+    md = ("# RL policies on the 2-D env with the curvature unknown\n\n" + provenance()
+          + f"Scenario `{SCENARIO}` (radius of curvature 50-300 mm), test seeds {seed}.."
           f"{seed + n_runs - 1} for every row; the model-based rows as on the baselines page (the recommended "
           "stack its own filter, the others the env's ASVD-UKF), each policy on the env settings it was trained on; "
           "a terminated run is charged x_limit for its remaining periods. Written by "

@@ -38,6 +38,8 @@ PAGES = {
     "sweep_summary.md": (None, ["curvature_sweep/summary.md"], None, "needle-gym sweep-curvature"),
     "benchmarks.md": ("Speed", ["bench/bench.json"], None, "needle-gym bench --json results/bench/bench.json"),
     "target3d.md": ("The 3-D targeting study", ["target3d/target3d.md"], None, "needle-gym target3d"),
+    "rl3d.md": (None, ["rl3d/table.md"], None, "python -m needle_gym.rl.report3d table"),
+    "rl_curvature.md": (None, ["rl/table2d.md"], None, "python -m needle_gym.rl.table2d"),
 }
 #: the README's figures (docs/figures/NAME) -> the demo's file under results/
 FIGURES = {
