@@ -49,6 +49,7 @@ from needle_gym.rl.zoo_format import (
     ENV_ID,
     ENV_IDS,
     ENV_WRAPPER,
+    ENV_WRAPPER_KEYS,
     HYPERPARAMS_DIR,
     REWARD_WRAPPER,
     SETUP_KEYS,
@@ -285,6 +286,10 @@ class TrainConfig:
         scenario = DEFAULT_SCENARIO[check_env_id(env_id)] if scenario is None else scenario
         full = load_hyperparams(algo.lower(), scenario, env_id=env_id, path=hyperparams_path)
         for k, v in (hp or {}).items():
+            if k == "env_kwargs" and isinstance(v, dict):  # the env's settings: the entry's env_wrapper stays (in
+                # the zoo's file it is apart from env_kwargs; here its keys ride in env_kwargs)
+                kept = {w: full["env_kwargs"][w] for w in ENV_WRAPPER_KEYS if w in (full.get("env_kwargs") or {})}
+                v = {**kept, **v}
             full[k] = v
         setup = {k: copy.deepcopy(full[k]) for k in SETUP_KEYS if k in full}
         algo_hp = {k: copy.deepcopy(v) for k, v in full.items() if k not in SETUP_KEYS}

@@ -10,7 +10,8 @@ import os
 import yaml
 
 __all__ = ["HYPERPARAMS_DIR", "ENV_ID", "TARGET3D_ID", "ENV_IDS", "SETUP_KEYS", "TRAINER_KEY", "ENV_WRAPPER",
-           "REWARD_WRAPPER", "DEFAULT_SCENARIO", "load_hyperparams", "zoo_file_data", "check_env_id"]
+           "ENV_WRAPPER_KEYS", "REWARD_WRAPPER", "DEFAULT_SCENARIO", "load_hyperparams", "zoo_file_data",
+           "check_env_id"]
 
 HYPERPARAMS_DIR = os.path.join(os.path.dirname(__file__), "hyperparams")
 ENV_ID = "NeedleSteering-v0"
@@ -27,7 +28,8 @@ TRAINER_KEY = "needle-gym-trainer"
 #: the zoo ``env_wrapper`` and ``vec_env_wrapper`` the trainer applies itself (on the batched adapter)
 ENV_WRAPPER = "needle_gym.rl.wrappers.repeat_and_history"
 REWARD_WRAPPER = "needle_gym.rl.wrappers.TrainingReward"
-_ENV_WRAPPER_KEYS = ("action_repeat", "history", "measurement_history", "history_stride", "history_reduce")
+#: the keys of the zoo entry's env_wrapper, kept in the trainer's env_kwargs
+ENV_WRAPPER_KEYS = ("action_repeat", "history", "measurement_history", "history_stride", "history_reduce")
 
 
 def check_env_id(env_id: str) -> str:
@@ -56,7 +58,7 @@ def zoo_file_data(flat: dict, env_id: str = ENV_ID) -> dict:
     ``env_id`` loads back as ``flat`` (the trainer's flat view, e.g. what an old policy record kept)."""
     hp = copy.deepcopy(flat)
     env_kwargs = dict(hp.pop("env_kwargs", None) or {})
-    wrap = {k: env_kwargs.pop(k) for k in _ENV_WRAPPER_KEYS if k in env_kwargs}
+    wrap = {k: env_kwargs.pop(k) for k in ENV_WRAPPER_KEYS if k in env_kwargs}
     hp["env_kwargs"] = env_kwargs
     if wrap:
         hp["env_wrapper"] = [{ENV_WRAPPER: wrap}]
@@ -89,9 +91,9 @@ def load_hyperparams(algo: str, scenario: str = "paper-table3", env_id: str = EN
                          f"keywords), got keys {sorted(hp) if isinstance(hp, dict) else hp!r}")
     env_kwargs = dict(hp.get("env_kwargs") or {})
     for name, kw in _entries(path, "env_wrapper", hp.pop("env_wrapper", None)):
-        if name != ENV_WRAPPER or set(kw) - set(_ENV_WRAPPER_KEYS):
+        if name != ENV_WRAPPER or set(kw) - set(ENV_WRAPPER_KEYS):
             raise ValueError(f"{path}: env_wrapper {name!r} {kw}: the project's trainer applies only {ENV_WRAPPER} "
-                             f"with keys {_ENV_WRAPPER_KEYS}")
+                             f"with keys {ENV_WRAPPER_KEYS}")
         env_kwargs.update(kw)
     hp["env_kwargs"] = env_kwargs
     for name, kw in _entries(path, "vec_env_wrapper", hp.pop("vec_env_wrapper", None)):

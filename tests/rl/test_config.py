@@ -219,3 +219,17 @@ def test_train_script_does_nothing_on_import():
     script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "scripts", "train_rl.py")
     ns = runpy.run_path(script, run_name="not_main")  # no training, no SystemExit
     assert callable(ns["train_main"])
+
+
+def test_an_env_kwargs_override_keeps_the_entrys_action_repeat_and_history():
+    """--hp env_kwargs={...} replaces the env's settings (the zoo's env_kwargs), not the entry's env_wrapper (action
+    repeat, history), which in the zoo's file is a key of its own: a silent action repeat of 1 trained 10x shorter
+    decisions."""
+    from needle_gym.rl.config import TrainConfig
+
+    base = TrainConfig.build("sac", "curvature-unknown")
+    env = {"obs_mode": "estimate", "filter": "robust-ukf", "estimate_curvature": True}
+    c = TrainConfig.build("sac", "curvature-unknown", hp={"env_kwargs": env})
+    assert (c.action_repeat, c.history) == (base.action_repeat, base.history) == (10, 1)
+    assert c.env_kwargs == {**env, "scenario": "curvature-unknown"}
+    assert TrainConfig.build("sac", hp={"env_kwargs": {**env, "action_repeat": 4}}).action_repeat == 4
