@@ -44,8 +44,8 @@ def tolerance(block, n=N_RUNS):
     return Z * sd * math.sqrt(max(1.0 / n - 1.0 / big, 0.0))
 
 
-def test_there_are_six_shipped_policies():
-    assert len(STEMS) == 6, STEMS
+def test_there_are_eight_shipped_policies():
+    assert len(STEMS) == 8, STEMS
 
 
 @pytest.mark.parametrize("stem", STEMS, ids=os.path.basename)
