@@ -119,6 +119,16 @@ def split_hyperparams(hp: dict) -> tuple[dict, dict]:
     return setup, algo
 
 
+def _override(full: dict, hp: dict | None) -> None:
+    """The ``hp`` overrides on the YAML entry ``full``; ``env_kwargs`` replaces the env's settings but keeps the
+    entry's env_wrapper keys (action repeat, history): in the zoo's file they are apart from env_kwargs."""
+    for k, v in (hp or {}).items():
+        if k == "env_kwargs" and isinstance(v, dict):
+            kept = {w: full["env_kwargs"][w] for w in ENV_WRAPPER_KEYS if w in (full.get("env_kwargs") or {})}
+            v = {**kept, **v}
+        full[k] = v
+
+
 def env_settings(hp_env: dict, *, obs: str | None = None, filter: str | None = None, history: int | None = None,
                  action_repeat: int | None = None, u_max: float | None = None, scenario: str | None = None,
                  extra: dict | None = None) -> tuple[dict, int, int]:
@@ -285,12 +295,7 @@ class TrainConfig:
         algo = algo.upper()
         scenario = DEFAULT_SCENARIO[check_env_id(env_id)] if scenario is None else scenario
         full = load_hyperparams(algo.lower(), scenario, env_id=env_id, path=hyperparams_path)
-        for k, v in (hp or {}).items():
-            if k == "env_kwargs" and isinstance(v, dict):  # the env's settings: the entry's env_wrapper stays (in
-                # the zoo's file it is apart from env_kwargs; here its keys ride in env_kwargs)
-                kept = {w: full["env_kwargs"][w] for w in ENV_WRAPPER_KEYS if w in (full.get("env_kwargs") or {})}
-                v = {**kept, **v}
-            full[k] = v
+        _override(full, hp)
         setup = {k: copy.deepcopy(full[k]) for k in SETUP_KEYS if k in full}
         algo_hp = {k: copy.deepcopy(v) for k, v in full.items() if k not in SETUP_KEYS}
         env_kwargs, k_rep, h = env_settings(setup.get("env_kwargs", {}), obs=obs, filter=filter, history=history,
