@@ -242,8 +242,10 @@ def _cells(scenarios, ratios, rows, n_runs, seed, max_time, keep_paths):
     out = []
     for row, sc, ratio in cells:
         n = min(n_runs, ROW_RUNS.get(row, n_runs))
+        # keep_paths=0: a stored cell holds no paths (they are handed back, not stored), so a cell is the same with
+        # or without figures (a run with figures reruns the first runs of the cells it draws, alone)
         settings = dict(study="target3d", v=_SETTINGS_VERSION, row=row, spec=repr(ROWS[row]), scenario=sc,
-                        ratio=ratio, n_runs=n, seed=seed, max_time=max_time, keep_paths=keep_paths)
+                        ratio=ratio, n_runs=n, seed=seed, max_time=max_time, keep_paths=0)
         settings.update(controller_settings(ROWS[row]))  # a new tuning recomputes the cells of its rows
         out.append(Cell(settings, Job(run_cell, (row, sc, ratio, n, seed, max_time, keep_paths)), split=True))
     return out

@@ -160,3 +160,13 @@ def test_a_cells_key_holds_the_settings_every_tuning_sets():
             assert set(t.grid) <= set(controller_settings(ROWS[r])[section]), (t, r)
     cells = _cells(["obstacles"], [], list(ROWS), 4, 2000, None, 0)
     assert all(c.settings.get("law") for c in cells if ROWS[c.settings["row"]].law != "straight")
+
+
+def test_a_cell_is_the_same_with_or_without_figures():
+    """The figures' paths are handed back, not stored: a study with figures reuses the cells of one without."""
+    from needle_gym.studies.target3d import ROWS, _cells
+
+    a = _cells(["obstacles"], [0.5], list(ROWS), 4, 2000, None, 0)
+    b = _cells(["obstacles"], [0.5], list(ROWS), 4, 2000, None, 8)
+    assert [c.settings for c in a] == [c.settings for c in b]
+    assert all(c.job.args[-1] == 8 for c in b)
