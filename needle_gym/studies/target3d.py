@@ -11,7 +11,7 @@ arc planner (:class:`~needle_gym.controllers.aim_and_spin.ArcPlanner`, replannin
 same with the curvature state in the filter (its ``k_hat`` feeds the law and the planner), the planner on the true
 state (an oracle), and model-predictive control with the obstacles as constraints
 (:class:`~needle_gym.controllers.mpc3d.TargetMPC`, IPOPT, the curvature state's ``k_hat``; on three scenarios,
-:data:`ROW_SCENARIOS`: about a second of IPOPT per run), and the law following an RRT over duty-cycled arcs
+:data:`ROW_SCENARIOS`: 1-2 s of IPOPT per run), and the law following an RRT over duty-cycled arcs
 (:class:`~needle_gym.controllers.rrt3d.RRTPlanner`, Patil et al. 2014, replanned every 2 s from the estimate with the
 curvature state's ``k_hat``). The law's, the arc planner's, the RRT's and the MPC's settings are their defaults,
 tuned on validation seeds by :mod:`needle_gym.studies.target3d_tuning`, never on test seeds. Curvature

@@ -14,7 +14,7 @@ settings the earlier ones chose, now the defaults):
     the RRT (:class:`~needle_gym.controllers.rrt3d.RRTPlanner`), on its row, over the same two scenarios;
 ``mpc``
     the MPC (:class:`~needle_gym.controllers.mpc3d.TargetMPC`: ``replan_every``, ``margin``, ``r_w``), on its row,
-    over the same two scenarios, on fewer runs (about a second of IPOPT per run).
+    over the same two scenarios, on fewer runs (1-2 s of IPOPT per run).
 
 The RRT and the MPC run on fewer validation runs than the law and the arc planner (100 and 60 per scenario, against
 250): their candidates cost 10-50 times more per run.
