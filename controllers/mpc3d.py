@@ -64,6 +64,12 @@ def _midpoint(q, w, h, sin, cos):
     return [qi + h * ki for qi, ki in zip(q, k2)]
 
 
+def _shifted(blocks: np.ndarray, d: int) -> np.ndarray:
+    """The rows of ``blocks`` (one per move or step) moved ``d`` rows earlier, the last row repeated into the
+    ``d`` rows left at the end (a plan, or its multipliers, after ``d`` of its moves were used; ``d <= len``)."""
+    return np.concatenate([blocks[d:], np.repeat(blocks[-1:], d, axis=0)])
+
+
 @dataclass
 class TargetMPC:
     """The MPC of the module docstring for up to ``max_obstacles`` spheres. ``__call__(pose (N, 6), target (N, 3),
@@ -176,8 +182,7 @@ class TargetMPC:
             return lam_x, lam_g
 
         def blocks(v, width, d):
-            b = v.reshape(-1, width)
-            return np.concatenate([b[d:], np.repeat(b[-1:], d, axis=0)]).ravel()
+            return _shifted(v.reshape(-1, width), d).ravel()
 
         x1, x2 = 1 + 2 * N, 1 + 2 * N + 5 * M
         lx = np.concatenate([lam_x[:1], blocks(lam_x[1:x1], 2, u), blocks(lam_x[x1:x2], 5, u * ss), lam_x[x2:]])
@@ -243,8 +248,7 @@ class TargetMPC:
             if self._plans[i] is not None:  # the last plan, its moves shifted by the arc length inserted since
                 W, S, _, lam = self._plans[i]
                 used = int(self._age[i] * self.dt / (S / self.n_moves))
-                W = np.concatenate([W[:, used:], np.repeat(W[:, -1:], min(used, self.n_moves), axis=1)], axis=1)
-                warm = (W[:, : self.n_moves], S - self._age[i] * self.dt)
+                warm = (_shifted(W.T, min(used, self.n_moves)).T, S - self._age[i] * self.dt)
                 lam = self.shift(*lam, used) if lam is not None and self.warm_multipliers else None
             W, S, success, it = self.solve(pose[i], target[i], obstacles[i], self.kappa_frac * k_hat[i], warm, lam)
             self._plans[i] = (W, S, success, self.last_multipliers)

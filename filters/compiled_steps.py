@@ -250,6 +250,24 @@ class CompiledKernel:
             nis_given=out[:, c["nis"]] if self.nis_given else None)
 
 
+
+def _lazy_prior_attribute(name: str, doc: str) -> property:
+    """The prior attribute ``name`` (``_x_prior`` or ``_P_prior``), made arrays from the kernel's packed rows first
+    if they are still pending (read or replaced alike)."""
+
+    def get(self):
+        if self._lazy_prior is not None:
+            self._make_prior()
+        return getattr(self, name)
+
+    def set_(self, value):
+        if self._lazy_prior is not None:
+            self._make_prior()
+        setattr(self, name, value)
+
+    return property(get, set_, doc=doc)
+
+
 class CompiledSteps:
     """Mixin of :class:`~.sigma_point_filter.SigmaPointFilter`: its steps by the compiled kernel ``self._kernel``
     where it applies, and the kernel's prior points and diagnostics made arrays when they are asked for."""
@@ -262,31 +280,8 @@ class CompiledSteps:
         out, self._lazy_prior = self._lazy_prior, None
         self._x_prior, self._P_prior = self._kernel.prior_of(out)
 
-    @property
-    def x_prior(self) -> np.ndarray:
-        """The prior mean ``(B, n)`` of the last predict."""
-        if self._lazy_prior is not None:
-            self._make_prior()
-        return self._x_prior
-
-    @x_prior.setter
-    def x_prior(self, x: np.ndarray) -> None:
-        if self._lazy_prior is not None:
-            self._make_prior()
-        self._x_prior = x
-
-    @property
-    def P_prior(self) -> np.ndarray:
-        """The prior covariance ``(B, n, n)`` of the last predict."""
-        if self._lazy_prior is not None:
-            self._make_prior()
-        return self._P_prior
-
-    @P_prior.setter
-    def P_prior(self, P: np.ndarray) -> None:
-        if self._lazy_prior is not None:
-            self._make_prior()
-        self._P_prior = P
+    x_prior = _lazy_prior_attribute("_x_prior", "The prior mean ``(B, n)`` of the last predict.")
+    P_prior = _lazy_prior_attribute("_P_prior", "The prior covariance ``(B, n, n)`` of the last predict.")
 
     @property
     def sigmas_f(self) -> np.ndarray | None:

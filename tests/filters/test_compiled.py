@@ -203,10 +203,14 @@ def test_a_step_the_kernel_cannot_take_falls_back_and_raises_or_marks_as_the_gen
         assert a.diverged.tolist() == [False, True, False]
 
 
-def test_predict_and_update_alone_equal_step_and_a_replaced_prior_runs_the_generic_update():
+def _kernel_and_generic(name="asvd-ukf"):
+    """The same one-row filter with the compiled kernel and without it."""
     fx, hx, x0, P0, Q, R = setup()
-    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, compiled=CM)
-    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
+    return make_filter(name, fx, hx, x0, P0, Q, R, compiled=CM), make_filter(name, fx, hx, x0, P0, Q, R)
+
+
+def test_predict_and_update_alone_equal_step_and_a_replaced_prior_runs_the_generic_update():
+    a, b = _kernel_and_generic()
     us, ys = data(100, 1, 8)
     for t in range(100):
         for f in (a, b):
@@ -223,9 +227,7 @@ def test_predict_and_update_alone_equal_step_and_a_replaced_prior_runs_the_gener
 def test_an_update_after_a_step_uses_the_steps_prior_made_when_read():
     """After a whole step the prior is made arrays only when read (the kernel's lazy prior): a second update from
     it, a prior read then updated, and a prior replaced after the step all give the generic code's numbers."""
-    fx, hx, x0, P0, Q, R = setup()
-    a = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R, compiled=CM)
-    b = make_filter("asvd-ukf", fx, hx, x0, P0, Q, R)
+    a, b = _kernel_and_generic()
     us, ys = data(90, 1, 10)
     for t in range(90):
         for f in (a, b):
