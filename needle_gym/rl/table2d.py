@@ -3,7 +3,8 @@
     python -m needle_gym.rl.table2d sac_stack-estimate_curvature-unknown sac_measurement_curvature-unknown
 
 :func:`write_table2d` runs, on the test seeds ``0 .. n_runs - 1`` of the policies' scenario (``curvature-unknown``:
-radius of curvature 50-300 mm, the controllers told the nominal), every model-based row of :data:`MODEL_ROWS` and
+radius of curvature 50-300 mm, the controllers told the nominal), every model-based row of
+:func:`model_row_controllers` and
 each shipped policy (its shipped seed, on its own env settings), and takes each policy's training seeds from its
 record (``training_seeds``, written by :func:`needle_gym.rl.report.select_seed`: every seed's test figures on the
 same seeds, its training env-steps and wall time). It writes ``table2d.md`` / ``.csv`` (atomically) with a verdict
@@ -18,45 +19,34 @@ import argparse
 import os
 import sys
 
-__all__ = ["MODEL_ROWS", "SCENARIO", "model_rows", "write_table2d", "verdict2d"]
+__all__ = ["SCENARIO", "model_row_controllers", "model_rows", "write_table2d", "verdict2d"]
 
 #: the scenario of the 2-D policies with the curvature unknown
 SCENARIO = "curvature-unknown"
 
 
-def _stack():
-    from needle_gym.stack import recommended
+def model_row_controllers() -> dict:
+    """``{row: (controller, env kwargs)}``: the baselines page's rows (:func:`~needle_gym.studies.baselines.
+    builtin_rows`, one home) on this scenario: the recommended stack (its own filter with the curvature state, one
+    gain set for every scenario) and FL at its default gains, then the tuned FL and bounded FL with the gains of the
+    comparison setting :func:`~needle_gym.studies.tuning.setting_for_scenario` gives this scenario (paper-table3's:
+    none was tuned on it), each fed the baselines' ASVD-UKF (:meth:`~needle_gym.studies.settings.Setting.env`)."""
+    from needle_gym.studies.baselines import builtin_rows
+    from needle_gym.studies.rows import STACK_ROW
+    from needle_gym.studies.settings import Setting, get_setting
+    from needle_gym.studies.tuning import setting_for_scenario
 
-    kw, ctrl = recommended()
-    return ctrl, kw
+    rows, here = builtin_rows(), Setting(SCENARIO, SCENARIO)
+    gains = setting_for_scenario(SCENARIO)
+    feed = {k: v for k, v in here.env().items() if k != "scenario"}
+    stack, stack_env = rows[STACK_ROW](here)
+    out = {STACK_ROW: (stack, {**feed, **stack_env}),
+           "FL, default (-0.1 x3)": (rows["FL, default (-0.1 x3)"](here), feed)}
+    for row in ("FL, tuned", "bounded FL, tuned"):
+        out[f"{row} ({gains}'s gains)"] = (rows[row](get_setting(gains)), feed)
+    return out
 
 
-def _fl(kind):
-    def make():
-        from needle_gym.studies.settings import FILTER
-        from needle_gym.studies.tuning import setting_for_scenario, tuned_controller
-
-        return tuned_controller(setting_for_scenario(SCENARIO), kind), {"obs_mode": "estimate", "filter": FILTER}
-    return make
-
-
-def _fl_default():
-    from needle_gym.studies.evaluate import fl_controller
-    from needle_gym.studies.settings import FILTER
-
-    return fl_controller(0.5), {"obs_mode": "estimate", "filter": FILTER}
-
-
-#: the model-based rows, ``{name: () -> (controller, env kwargs)}``: the recommended stack (its own filter with
-#: the curvature state, one gain set for every scenario), FL at its default gains and the tuned FL and bounded FL
-#: (the gains of the comparison setting :func:`~needle_gym.studies.tuning.setting_for_scenario` gives this scenario:
-#: paper-table3's), fed the baselines' ASVD-UKF, as on the baselines page
-MODEL_ROWS = {
-    "recommended": _stack,
-    "FL, default (-0.1 x3)": _fl_default,
-    "FL, tuned": _fl("fl"),
-    "bounded FL, tuned": _fl("bounded"),
-}
 _METRICS = ("rmse_mm", "run_rmse_ci95_mm", "terminated", "final_abs_err_mm", "n_runs")
 
 
@@ -65,8 +55,7 @@ def model_rows(n_runs: int, seed: int, store) -> list[dict]:
     from needle_gym.studies.evaluate import evaluate_controller
 
     out = []
-    for name, make in MODEL_ROWS.items():
-        ctrl, kw = make()
+    for name, (ctrl, kw) in model_row_controllers().items():
         key = dict(study="table2d", row=name, controller=repr(ctrl), env=kw, scenario=SCENARIO, n_runs=n_runs,
                    seed=seed)
         r = store.get_or_compute(key, lambda c=ctrl, k=kw: evaluate_controller(c, n_runs=n_runs, seed=seed,
