@@ -38,3 +38,28 @@ NeedleSteering-v0:
 # (--eval-freq 10000 --eval-episodes 16 --n-eval-envs 16); the zoo reads only the env id's entry above.
 needle-gym-trainer:
   NeedleSteering-v0: {eval_freq: 10000, n_eval_envs: 16}
+  NeedleTarget3D-v0: {eval_freq: 40000, n_eval_envs: 64}
+
+# The 3-D task (needle-gym train --env NeedleTarget3D-v0 --algo sac): the PPO entry's env, wrappers and reward
+# (ppo.yml says why), with SAC's off-policy update: 32 envs, one gradient step per 4 decisions (gradient_steps 8
+# per step of the 32 envs), a replay buffer of 3e5 decisions (about 3,000 episodes), gamma 0.995 as PPO's.
+NeedleTarget3D-v0:
+  n_envs: 32
+  n_timesteps: !!float 3e5
+  policy: MlpPolicy
+  env_kwargs: {obs_mode: estimate, filter: robust-ukf, estimate_curvature: true}
+  env_wrapper:
+    - needle_gym.rl.wrappers.repeat_and_history: {action_repeat: 10, history: 1, measurement_history: 6}
+  vec_env_wrapper:
+    - needle_gym.rl.wrappers.TrainingReward: {scale: 0.1}
+  normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
+  learning_rate: 3.0e-4
+  buffer_size: 300000
+  learning_starts: 5000
+  batch_size: 256
+  gamma: 0.995
+  tau: 0.01
+  train_freq: 1
+  gradient_steps: 8
+  ent_coef: auto
+  policy_kwargs: {net_arch: [128, 128]}
