@@ -1,6 +1,7 @@
 """Test-suite settings: hypothesis runs derandomized by default, so the suite gives the same result on every run
-(CI included); ``pytest --hypothesis-profile=explore`` searches with fresh random examples instead. And the one Ray
-cluster that the Ray tests share (``ray_cluster``), started in the background as soon as the tests are collected."""
+(CI included); ``pytest --hypothesis-profile=explore`` searches with fresh random examples instead. And the work
+started in the background as soon as the tests are collected: the test modules' jobs (tests/support/background.py)
+and the one Ray cluster that the Ray tests share (``ray_cluster``), which run last."""
 
 import pytest
 from hypothesis import settings
@@ -10,51 +11,39 @@ settings.register_profile("explore", derandomize=False, deadline=None)
 settings.load_profile("default")
 
 
-#: the shared cluster's run, started in the background once the tests are collected (:func:`pytest_collection_finish`)
-_CLUSTER: dict = {}
+def pytest_collection_modifyitems(session, config, items):
+    """The Ray tests last (in their collected order): the shared cluster runs in the background meanwhile, so
+    the first of them waits for it as little as possible."""
+    items[:] = ([i for i in items if not i.get_closest_marker("ray")]
+                + [i for i in items if i.get_closest_marker("ray")])
 
 
 def pytest_collection_finish(session):
-    """If any collected test is a Ray test, start the shared cluster's drivers at once, in a thread: they run in
-    their own processes (mostly on the core the single-process suite leaves idle) while the other tests run, and
-    the first Ray test waits for them. Their timeouts (minutes) leave room for the shared machine."""
-    if not any(item.get_closest_marker("ray") for item in session.items):
-        return
-    import tempfile
-    import threading
+    """Start the background jobs (tests/support/background.py) of the collected test modules, then, if any
+    collected test is a Ray test, the shared cluster's drivers: in one thread, in their own processes (mostly on
+    the core that the single-process suite leaves idle) while the other tests run; each test waits for its own."""
+    import background
 
-    from ray_namespace import run_registered
+    extra = []
+    if any(item.get_closest_marker("ray") for item in session.items):
+        from ray_namespace import run_registered
 
-    root = tempfile.mkdtemp(prefix="needle-gym-ray-cluster-")
-
-    def work():
-        try:
-            _CLUSTER["result"] = run_registered(root)
-        except BaseException as err:  # handed to the Ray tests, which report it
-            _CLUSTER["error"] = err
-
-    _CLUSTER.update(root=root, thread=threading.Thread(target=work, name="ray-cluster", daemon=True))
-    _CLUSTER["thread"].start()
+        extra.append(("ray-cluster", run_registered))
+    background.start({item.path for item in session.items}, extra=extra)
 
 
 def pytest_sessionfinish(session, exitstatus):
-    import shutil
+    import background
 
-    if "thread" in _CLUSTER:
-        _CLUSTER["thread"].join()
-        shutil.rmtree(_CLUSTER["root"], ignore_errors=True)
+    background.finish()
 
 
 @pytest.fixture(scope="session")
-def ray_cluster(tmp_path_factory):
+def ray_cluster():
     """The Ray drivers that the collected test modules declared (``register_driver`` of
     tests/support/ray_namespace.py), run once on one two-node cluster in a loopback-only namespace:
-    ``{name: (completed process, its folder)}``; started when the tests were collected, else here."""
-    if "thread" not in _CLUSTER:
-        from ray_namespace import run_registered
+    ``{name: (completed process, its folder)}``; started when the tests were collected."""
+    import background
+    from ray_namespace import run_registered
 
-        return run_registered(tmp_path_factory.mktemp("ray_cluster"))
-    _CLUSTER["thread"].join()
-    if "error" in _CLUSTER:
-        raise _CLUSTER["error"]
-    return _CLUSTER["result"]
+    return background.result("ray-cluster", run_registered)

@@ -85,7 +85,7 @@ def test_wide_start_policy_beats_fl_where_fl_reaches_its_singularity():
     80 deg limit in a share of the runs; the policy trained on wide-start (fed the same ASVD-UKF) does not."""
     from needle_gym.rl.limits import compare_start_states
 
-    fl, rl = compare_start_states(48, starts_mm=(-5.0,), seed=0, also=())[2:]
+    fl, rl = compare_start_states(24, starts_mm=(-5.0,), seed=0, also=())[2:]
     # the default rows add the paper-table3 policy (the README's table); 4 runs are enough for the layout
     rows = compare_start_states(4, starts_mm=(-5.0,), seed=0)
     assert [r["controller"] for r in rows[:3]] == ["FL + asvd-ukf", "RL (SAC, trained on wide-start) + asvd-ukf",

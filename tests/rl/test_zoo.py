@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 
+import background
 import numpy as np
 import pytest
 
@@ -152,23 +153,44 @@ def test_repeat_and_history_goes_inside_the_monitor_so_it_counts_decisions():
 
 def _zoo(args, cwd):
     env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    out = subprocess.run([sys.executable, "-m", *args, "--gym-packages", "needle_gym"], cwd=cwd, env=env,
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
-    return out.stdout
+    return subprocess.run([sys.executable, "-m", *args, "--gym-packages", "needle_gym"], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
 
 
-def test_zoo_train_and_enjoy_on_the_shipped_file(tmp_path):
-    """``rl_zoo3.train --conf-file needle_gym/rl/hyperparams/sac.yml`` (a few decisions on 2 s episodes), then
-    ``rl_zoo3.enjoy``: the training log, the zoo's eval and enjoy all see episodes of max_steps / k decisions."""
+def _check(proc) -> str:
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc.stdout
+
+
+def _train_and_enjoy(folder):
+    """The background job (tests/support/background.py): ``rl_zoo3.train --conf-file needle_gym/rl/hyperparams/
+    sac.yml`` (a few decisions on 2 s episodes), then ``rl_zoo3.enjoy`` of what it trained, in ``folder``."""
     conf = os.path.join(HYPERPARAMS_DIR, "sac.yml")
-    _zoo(["rl_zoo3.train", "--algo", "sac", "--env", "NeedleSteering-v0", "--conf-file", conf, "-f", "logs",
-          "-n", "40", "--seed", "0", "--num-threads", "1", "--eval-freq", "20", "--eval-episodes", "1",
-          "--n-eval-envs", "1", "--env-kwargs", "max_time:2.0",
-          "--hyperparams", "n_envs:1", "learning_starts:20", "batch_size:16"], tmp_path)
+    train = _zoo(["rl_zoo3.train", "--algo", "sac", "--env", "NeedleSteering-v0", "--conf-file", conf, "-f", "logs",
+                  "-n", "40", "--seed", "0", "--num-threads", "1", "--eval-freq", "20", "--eval-episodes", "1",
+                  "--n-eval-envs", "1", "--env-kwargs", "max_time:2.0",
+                  "--hyperparams", "n_envs:1", "learning_starts:20", "batch_size:16"], folder)
+    if train.returncode != 0:
+        return folder, train, None
+    steps = 40  # 2 s episodes of 0.05 s; enjoy plays three episodes of decisions (the test checks the count)
+    decisions = math.ceil(steps / _wrapper_kwargs("sac")["action_repeat"])
+    enjoy = _zoo(["rl_zoo3.enjoy", "--algo", "sac", "--env", "NeedleSteering-v0", "-f", "logs", "--exp-id", "1",
+                  "--no-render", "--deterministic", "-n", str(3 * decisions), "--num-threads", "1"], folder)
+    return folder, train, enjoy
+
+
+background.register("zoo", _train_and_enjoy, module=__file__)
+
+
+def test_zoo_train_and_enjoy_on_the_shipped_file():
+    """``rl_zoo3.train`` on the shipped YAML, then ``rl_zoo3.enjoy`` (run in the background, :func:`_train_and_enjoy`):
+    the training log, the zoo's eval and enjoy all see episodes of max_steps / k decisions."""
+    tmp_path, train, enjoy = background.result("zoo")
+    _check(train)
     run = tmp_path / "logs" / "sac" / "NeedleSteering-v0_1"
     k = _wrapper_kwargs("sac")["action_repeat"]
     steps = gym.make("NeedleSteering-v0", max_time=2.0).unwrapped.config.max_steps
+    assert steps == 40  # the job's enjoy length assumed it
     decisions = math.ceil(steps / k)
     assert decisions < steps
     lengths = np.loadtxt(run / "0.monitor.csv", delimiter=",", skiprows=2, usecols=1, ndmin=1)
@@ -187,7 +209,6 @@ def test_zoo_train_and_enjoy_on_the_shipped_file(tmp_path):
     action, _ = model.predict(venv.reset(), deterministic=True)
     assert action.shape == (1, 1) and np.all(np.abs(action) <= venv.action_space.high)
 
-    text = _zoo(["rl_zoo3.enjoy", "--algo", "sac", "--env", "NeedleSteering-v0", "-f", "logs", "--exp-id", "1",
-                 "--no-render", "--deterministic", "-n", str(3 * decisions), "--num-threads", "1"], tmp_path)
+    text = _check(enjoy)
     played = [int(m) for m in re.findall(r"Episode Length (\d+)", text)]
     assert played == [decisions] * 3, text[-2000:]
