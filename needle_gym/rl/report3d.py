@@ -135,9 +135,11 @@ def model_rows(scenario: str, model_csv: str, cache_csv: str) -> list[dict]:
     return rows
 
 
-def verdict(name: str, ts: dict, model: list[dict]) -> str:
+def verdict(name: str, ts: dict, model: list[dict], floor: float | None = None) -> str:
     """The sentence for one setting: does the mean over training seeds beat the best model-based row by >= 10 %
-    on the main figure with no more failed runs (module docstring)?"""
+    on the main figure with no more failed runs (module docstring)? And is that bar within reach at all: a success
+    rate above 100 % is not; nor is a mean targeting error below ``floor`` (mm), the estimate's own terminal error
+    (:mod:`needle_gym.studies.target3d_floor`; None: not measured)."""
     from needle_gym.rl.evaluate3d import outcome_key
 
     ref = min(model, key=outcome_key)
@@ -155,14 +157,34 @@ def verdict(name: str, ts: dict, model: list[dict]) -> str:
     return (f"**{name}: over {len(ts['rows'])} training seeds the mean {head} the best model-based controller "
             f"({ref['controller']}) by >= 10 % on the {main} with no more failures**: {fig}; failed runs "
             f"{fail_p:.0f} against {fail_ref:.0f} of {n} (success {100 * p:.1f} % +- "
-            f"{100 * ts['test_success_rate_sd']:.1f} against {100 * ref['success_rate']:.1f} %).")
+            f"{100 * ts['test_success_rate_sd']:.1f} against {100 * ref['success_rate']:.1f} %)."
+            + _reach(main, ref, floor))
+
+
+def _reach(main: str, ref: dict, floor: float | None) -> str:
+    """Whether the 10 % bar of :func:`verdict` can be reached at all by a controller fed the estimate."""
+    if main == "success rate":
+        bar = 1.1 * ref["success_rate"]
+        return f" The bar, {100 * bar:.1f} % success, is out of reach (above 100 %)." if bar > 1 else ""
+    if floor is None or not math.isfinite(floor):
+        return ""
+    bar = 0.9 * ref["targeting_error_mean_mm"]
+    where = ("below it: no controller fed this estimate reaches the bar" if bar < floor
+             else "above it: the bar is within reach of a controller fed this estimate")
+    return (f" The bar, {bar:.4f} mm, against the floor under any controller fed this estimate (its mean terminal "
+            f"error, `results/target3d/floor.csv`), {floor:.4f} mm: {where}.")
 
 
 def write_table3d(names: list[str], out_dir: str = "results/rl3d",
-                  model_csv: str = "results/target3d/target3d.csv") -> dict:
-    """``out_dir/table.md`` and ``table.csv`` (module docstring) for the shipped policies ``names``."""
+                  model_csv: str = "results/target3d/target3d.csv",
+                  floor_csv: str = "results/target3d/floor.csv") -> dict:
+    """``out_dir/table.md`` and ``table.csv`` (module docstring) for the shipped policies ``names``; the verdicts
+    weigh the bar against the floor of ``floor_csv`` (:mod:`needle_gym.studies.target3d_floor`) where it exists."""
     from needle_gym.controllers.policy_file import read_policy
     from needle_gym.studies.store import atomic_write, markdown_table, provenance, write_csv
+    from needle_gym.studies.target3d_floor import read_floor
+
+    floors = read_floor(floor_csv)
 
     table, verdicts = [], []
     for name in names:
@@ -192,7 +214,8 @@ def write_table3d(names: list[str], out_dir: str = "results/rl3d",
         for m in model:
             table.append(dict(base, obs="estimate (robust-ukf + curvature)", **m,
                               training=f"none (model-based; {m['source']})"))
-        verdicts.append(verdict(name, ts, model) if model else f"**{name}**: no model-based rows in {model_csv}.")
+        verdicts.append(verdict(name, ts, model, floors.get(scenario)) if model
+                        else f"**{name}**: no model-based rows in {model_csv}.")
     cols = ["setting", "controller", "runs", "success_rate", "obstacle_hits", "targeting_error_mean_mm", "training",
             "decision_ms"]
     heads = ["setting", "controller", "runs", "success", "obstacle hits", "targeting error (mm)",

@@ -172,10 +172,14 @@ def controller_settings(spec: Row3D) -> dict:
 
 
 def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=None, keep_paths: int = 0,
-             planner_options: dict | None = None, law_options: dict | None = None, mpc_options: dict | None = None):
+             planner_options: dict | None = None, law_options: dict | None = None, mpc_options: dict | None = None,
+             per_run: bool = False):
     """``(metrics, paths)`` of one cell (module docstring); ``paths``: the first ``keep_paths`` runs' tip paths
     ``(steps, 3)`` with their target and obstacles, for the figures; ``planner_options``, ``law_options``,
-    ``mpc_options``: of :func:`controller_of`."""
+    ``mpc_options``: of :func:`controller_of`. ``per_run``: ``metrics["per_run"]`` holds each run's
+    ``targeting_error`` (NaN: it did not reach the target's depth), ``success`` and, on the estimate, the filter's
+    error at the run's last period in the target's plane (``terminal_error_xy``, mm) and its normalised square
+    with the filter's own sds of x and y (``terminal_nees_xy``; 2 on average for a consistent filter)."""
     from needle_gym.target3d.vector import NeedleTarget3DVectorEnv
 
     spec = ROWS[row]
@@ -191,6 +195,7 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
     err = np.full(N, math.nan)
     length = np.zeros(N)
     est_sum, est_n = np.zeros(N), np.zeros(N)
+    end_xy, end_nees = np.full(N, math.nan), np.full(N, math.nan)
     paths = [[info["state"][i, :3].copy()] for i in range(keep_paths)]
     decide = 0.0
     decisions = 0
@@ -207,6 +212,9 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
             e = np.linalg.norm(info["estimate"][:, :3] - info["state"][:, :3], axis=1)
             est_sum[live] += e[live]
             est_n[live] += 1
+            d = info["estimate"][:, :2] - info["state"][:, :2]
+            end_xy[live], end_nees[live] = np.hypot(d[:, 0], d[:, 1])[live], np.sum(
+                (d / info["estimate_sd"][:, :2]) ** 2, axis=1)[live]
         for i in range(keep_paths):
             if live[i]:
                 paths[i].append(info["state"][i, :3].copy())
@@ -215,17 +223,25 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
             out[k][fin] = info[k][fin]
         err[fin] = info["targeting_error"][fin]
         done |= term | trunc
-    reached = err[np.isfinite(err)]
-    metrics = dict(runs=N, success_rate=float(out["success"].mean()), obstacle_hits=int(out["obstacle_hit"].sum()),
-                   out_of_workspace=int(out["out_of_workspace"].sum()),
-                   targeting_error_mean_mm=float(reached.mean()) if reached.size else math.nan,
-                   targeting_error_p95_mm=float(np.percentile(reached, 95)) if reached.size else math.nan,
-                   path_length_mm=float(length.mean()),
-                   estimation_error_mm=float(np.mean(est_sum / np.maximum(est_n, 1))) if est_n.any() else math.nan,
-                   decision_ms=1e3 * decide / max(decisions, 1))
+    metrics = _metrics(out, err, length, est_sum, est_n, 1e3 * decide / max(decisions, 1))
+    if per_run:
+        metrics["per_run"] = dict(targeting_error=err, success=out["success"], terminal_error_xy=end_xy,
+                                  terminal_nees_xy=end_nees)
     figs = [dict(path=np.array(p), target=env.target[i].copy(), obstacles=env.obstacles[i].copy(),
                  success=bool(out["success"][i])) for i, p in enumerate(paths)]
     return metrics, figs
+
+
+def _metrics(out: dict, err, length, est_sum, est_n, decision_ms: float) -> dict:
+    """A cell's figures from its runs' outcomes (:func:`run_cell`)."""
+    reached = err[np.isfinite(err)]
+    return dict(runs=len(err), success_rate=float(out["success"].mean()), obstacle_hits=int(out["obstacle_hit"].sum()),
+                out_of_workspace=int(out["out_of_workspace"].sum()),
+                targeting_error_mean_mm=float(reached.mean()) if reached.size else math.nan,
+                targeting_error_p95_mm=float(np.percentile(reached, 95)) if reached.size else math.nan,
+                path_length_mm=float(length.mean()),
+                estimation_error_mm=float(np.mean(est_sum / np.maximum(est_n, 1))) if est_n.any() else math.nan,
+                decision_ms=decision_ms)
 
 
 def _cells(scenarios, ratios, rows, n_runs, seed, max_time, keep_paths):
