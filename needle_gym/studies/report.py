@@ -38,6 +38,7 @@ PAGES = {
     "sweep_summary.md": (None, ["curvature_sweep/summary.md"], None, "needle-gym sweep-curvature"),
     "benchmarks.md": ("Speed", ["bench/bench.json"], None, "needle-gym bench --json results/bench/bench.json"),
     "target3d.md": ("The 3-D targeting study", ["target3d/target3d.md"], None, "needle-gym target3d"),
+    "target3d_floor.md": (None, ["target3d/floor.md"], None, "python -m needle_gym.studies.target3d_floor"),
     "rl3d.md": (None, ["rl3d/table.md"], None, "python -m needle_gym.rl.report3d table"),
     "rl_curvature.md": (None, ["rl/table2d.md"], None, "python -m needle_gym.rl.table2d"),
 }

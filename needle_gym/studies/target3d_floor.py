@@ -82,7 +82,7 @@ def write_floor(rows: list[dict], out_dir: str = os.path.join("results", "target
     os.makedirs(out_dir, exist_ok=True)
     heads = ("scenario", "controller", "runs", "success", "targeting error mean (mm)", "floor (mm)", "+- 95 %",
              "error / floor", "terminal NEES (x, y)")
-    md = (provenance() + "The floor under the targeting error of any controller fed the estimate "
+    md = ("# The floor under the 3-D targeting error\n\n" + provenance() + "The floor under the targeting error of any controller fed the estimate "
           "(`python -m needle_gym.studies.target3d_floor`; why it is one: the module's docstring): the estimate's "
           "mean error in the target's plane at the end of the runs that reached the target's depth, on the 3-D "
           "study's test seeds. Terminal NEES: the filter's normalised squared error in x and y, 2 on average if "
