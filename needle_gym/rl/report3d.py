@@ -135,11 +135,11 @@ def model_rows(scenario: str, model_csv: str, cache_csv: str) -> list[dict]:
     return rows
 
 
-def verdict(name: str, ts: dict, model: list[dict], floor: float | None = None) -> str:
+def verdict(name: str, ts: dict, model: list[dict], floor: tuple | None = None) -> str:
     """The sentence for one setting: does the mean over training seeds beat the best model-based row by >= 10 %
     on the main figure with no more failed runs (module docstring)? And is that bar within reach at all: a success
-    rate above 100 % is not; nor is a mean targeting error below ``floor`` (mm), the estimate's own terminal error
-    (:mod:`needle_gym.studies.target3d_floor`; None: not measured)."""
+    rate above 100 % is not; nor is a mean targeting error below ``floor = (mm, 95 % half-width)``, the estimate's
+    own terminal error (:mod:`needle_gym.studies.target3d_floor`; None: not measured)."""
     from needle_gym.rl.evaluate3d import outcome_key
 
     ref = min(model, key=outcome_key)
@@ -161,18 +161,22 @@ def verdict(name: str, ts: dict, model: list[dict], floor: float | None = None) 
             + _reach(main, ref, floor))
 
 
-def _reach(main: str, ref: dict, floor: float | None) -> str:
+def _reach(main: str, ref: dict, floor: tuple | None) -> str:
     """Whether the 10 % bar of :func:`verdict` can be reached at all by a controller fed the estimate."""
     if main == "success rate":
         bar = 1.1 * ref["success_rate"]
         return f" The bar, {100 * bar:.1f} % success, is out of reach (above 100 %)." if bar > 1 else ""
-    if floor is None or not math.isfinite(floor):
+    if floor is None or not math.isfinite(floor[0]):
         return ""
-    bar = 0.9 * ref["targeting_error_mean_mm"]
-    where = ("below it: no controller fed this estimate reaches the bar" if bar < floor
-             else "above it: the bar is within reach of a controller fed this estimate")
+    (f, ci), bar = floor, 0.9 * ref["targeting_error_mean_mm"]
+    if bar < f - ci:
+        where = "below it: no controller fed this estimate reaches the bar"
+    elif bar <= f + ci:
+        where = "within its 95 % interval: a controller fed this estimate would have to sit on the floor"
+    else:
+        where = "above it: the bar is within reach of a controller fed this estimate"
     return (f" The bar, {bar:.4f} mm, against the floor under any controller fed this estimate (its mean terminal "
-            f"error, `results/target3d/floor.csv`), {floor:.4f} mm: {where}.")
+            f"error, `results/target3d/floor.csv`), {f:.4f} +- {ci:.4f} mm: {where}.")
 
 
 def write_table3d(names: list[str], out_dir: str = "results/rl3d",

@@ -82,7 +82,8 @@ def write_floor(rows: list[dict], out_dir: str = os.path.join("results", "target
     os.makedirs(out_dir, exist_ok=True)
     heads = ("scenario", "controller", "runs", "success", "targeting error mean (mm)", "floor (mm)", "+- 95 %",
              "error / floor", "terminal NEES (x, y)")
-    md = ("# The floor under the 3-D targeting error\n\n" + provenance() + "The floor under the targeting error of any controller fed the estimate "
+    md = ("# The floor under the 3-D targeting error\n\n" + provenance()
+          + "The floor under the targeting error of any controller fed the estimate "
           "(`python -m needle_gym.studies.target3d_floor`; why it is one: the module's docstring): the estimate's "
           "mean error in the target's plane at the end of the runs that reached the target's depth, on the 3-D "
           "study's test seeds. Terminal NEES: the filter's normalised squared error in x and y, 2 on average if "
@@ -93,7 +94,8 @@ def write_floor(rows: list[dict], out_dir: str = os.path.join("results", "target
 
 
 def read_floor(path: str = os.path.join("results", "target3d", "floor.csv")) -> dict:
-    """``{scenario: lowest floor of its rows (mm)}`` from :func:`write_floor`'s CSV; ``{}`` if it is absent."""
+    """``{scenario: (floor, its 95 % half-width)}`` (mm) of the row with the lowest floor, from :func:`write_floor`'s
+    CSV; ``{}`` if it is absent."""
     import csv
 
     if not os.path.exists(path):
@@ -101,7 +103,8 @@ def read_floor(path: str = os.path.join("results", "target3d", "floor.csv")) -> 
     floors: dict = {}
     with open(path, newline="") as f:
         for r in csv.DictReader(f):
-            floors[r["scenario"]] = min(floors.get(r["scenario"], math.inf), float(r["floor_mm"]))
+            pair = (float(r["floor_mm"]), float(r["floor_ci95_mm"]))
+            floors[r["scenario"]] = min(floors.get(r["scenario"], pair), pair)
     return floors
 
 

@@ -44,15 +44,18 @@ def test_the_floor_table_reads_back_its_lowest_floor_per_scenario(tmp_path):
                             log=lambda *a: None)
     assert [r["controller"] for r in rows] == [ROW, "aim-and-spin + RRT, curvature state"]
     write_floor(rows, str(tmp_path))
-    assert read_floor(str(tmp_path / "floor.csv")) == {"obstacles": pytest.approx(min(r["floor_mm"] for r in rows))}
+    low = min(rows, key=lambda r: r["floor_mm"])
+    assert read_floor(str(tmp_path / "floor.csv")) == {"obstacles": pytest.approx((low["floor_mm"],
+                                                                                 low["floor_ci95_mm"]))}
     assert "floor (mm)" in (tmp_path / "floor.md").read_text()
     assert read_floor(str(tmp_path / "absent.csv")) == {}
     with pytest.raises(ValueError, match="fed the estimate"):
         estimation_floor(rows=("oracle: planner on the true state",), n_runs=2)
 
 
-@pytest.mark.parametrize("error, floor, reach", [(0.0235, 0.0218, "no controller fed this estimate"),
-                                                 (0.0281, 0.0218, "within reach"), (0.0281, None, None)])
+@pytest.mark.parametrize("error, floor, reach", [(0.0235, (0.0240, 0.0007), "no controller fed this estimate"),
+                                                 (0.0235, (0.0218, 0.0007), "would have to sit on the floor"),
+                                                 (0.0281, (0.0218, 0.0007), "within reach"), (0.0281, None, None)])
 def test_the_verdict_weighs_its_bar_against_the_floor(error, floor, reach):
     from needle_gym.rl.report3d import verdict
 
@@ -63,6 +66,6 @@ def test_the_verdict_weighs_its_bar_against_the_floor(error, floor, reach):
     assert "does NOT beat" in v and "targeting error" in v
     assert (reach in v) if reach else ("floor" not in v)
     if floor:
-        assert f"{0.9 * error:.4f} mm" in v and f"{floor:.4f} mm" in v
+        assert f"{0.9 * error:.4f} mm" in v and f"{floor[0]:.4f} +- {floor[1]:.4f} mm" in v
     low = [dict(model[0], success_rate=0.95)]  # the bar is success 104.5 %
     assert "out of reach (above 100 %)" in verdict("p", seeds, low)
