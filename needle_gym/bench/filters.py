@@ -114,13 +114,14 @@ def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, com
 
 
 def _entry(name, value, reference, limit, unit="us per filter-step", versus="FilterPy UKF"):
+    # unrounded: ``ok`` is the stored ratio against the limit (a ratio rounded to the limit read as met and missed)
     ratio = value / reference
     return {
         "name": name,
-        "value": round(value, 3),
+        "value": value,
         "unit": unit,
-        "reference": round(reference, 3),
-        "ratio": round(ratio, 4),
+        "reference": reference,
+        "ratio": ratio,
         "limit": limit,
         "target": "-" if limit is None else f"<= {limit:g} x {versus}",
         "ok": True if limit is None else bool(ratio <= limit),
