@@ -12,34 +12,61 @@ import glob
 import json
 import math
 import os
+import subprocess
+import sys
 
+import background
 import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from needle_gym.controllers.policy import PolicyController  # noqa: E402
 from needle_gym.controllers.policy_file import SHIPPED_DIR, shipped_names  # noqa: E402
 from needle_gym.rl.config import TARGET3D_ID  # noqa: E402
-from needle_gym.rl.evaluate3d import evaluate_policy3d, outcome_key  # noqa: E402
+from needle_gym.rl.evaluate3d import outcome_key  # noqa: E402
 from needle_gym.seeds import SELECTION_SEEDS, TEST_SEEDS, training_seed  # noqa: E402
 from needle_gym.studies.target3d import DEFAULT_SEED  # noqa: E402
 
 NAMES = sorted(os.path.basename(p)[:-5] for p in glob.glob(os.path.join(SHIPPED_DIR, "*.json"))
                if json.load(open(p)).get("env_id") == TARGET3D_ID)
 N_RUNS, Z = 32, 3.29
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+#: the evaluations, in a process of their own started in the background (tests/support/background.py): every
+#: shipped policy by name on the first N_RUNS test seeds, and the first one once more without its normalisation
+EVALUATE = r"""
+import json, sys
+import torch
+torch.set_num_threads(1)  # as the trainer: batches of 32 rows gain nothing from two threads on a shared machine
+from needle_gym.controllers.policy import PolicyController
+from needle_gym.rl.evaluate3d import evaluate_policy3d
+from needle_gym.studies.target3d import DEFAULT_SEED
+names, n_runs, out = json.loads(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+got = {name: evaluate_policy3d(PolicyController.load(name), n_runs=n_runs, seed=DEFAULT_SEED) for name in names}
+pol = PolicyController.load("ppo_estimate_target3d-obstacles")
+pol.obs_mean = None
+got["no normalisation"] = evaluate_policy3d(pol, n_runs=n_runs, seed=DEFAULT_SEED)
+with open(out, "w") as f:
+    json.dump(got, f)
+"""
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """One torch thread, as the trainer (and every training test) sets: batches of 32 rows gain nothing from two
-    on a shared machine, and lose much to contention."""
-    import torch
+def _evaluate_all(folder):
+    out = folder / "evaluations.json"
+    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.run([sys.executable, "-c", EVALUATE, json.dumps(NAMES), str(N_RUNS), str(out)], env=env,
+                          capture_output=True, text=True, timeout=600)
+    return proc, (json.loads(out.read_text()) if proc.returncode == 0 else None)
 
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+
+background.register("shipped3d", _evaluate_all, module=__file__)
+
+
+@pytest.fixture(scope="module")
+def evaluated():
+    proc, got = background.result("shipped3d")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return got
 
 
 def _meta(name):
@@ -79,10 +106,9 @@ def test_record_is_written_by_code(name):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_figures_reproduce_on_32_test_seeds(name):
+def test_figures_reproduce_on_32_test_seeds(name, evaluated):
     ev = _meta(name)["evaluation"]
-    pol = PolicyController.load(name)  # by name, data only
-    got = evaluate_policy3d(pol, n_runs=N_RUNS, seed=DEFAULT_SEED)
+    got = evaluated[name]  # loaded by name (data only) and run in the background process
     p, n = ev["success_rate"], ev["n_runs"]
     tol = _tol(math.sqrt(p * (1 - p)), n, N_RUNS)
     assert abs(got["success_rate"] - p) <= tol, f"{name}: success {got['success_rate']}, recorded {p} +- {tol}"
@@ -93,13 +119,11 @@ def test_figures_reproduce_on_32_test_seeds(name):
         assert abs(got["targeting_error_mean_mm"] - want) <= tol, f"{name}: error {got['targeting_error_mean_mm']}"
 
 
-def test_a_lost_normalisation_falls_outside():
+def test_a_lost_normalisation_falls_outside(evaluated):
     """The check has teeth: the same policy without its observation statistics misses its recorded figures."""
     name = "ppo_estimate_target3d-obstacles"
     ev = _meta(name)["evaluation"]
-    pol = PolicyController.load(name)
-    pol.obs_mean = None
-    got = evaluate_policy3d(pol, n_runs=N_RUNS, seed=DEFAULT_SEED)
+    got = evaluated["no normalisation"]
     p = ev["success_rate"]
     off_success = abs(got["success_rate"] - p) > _tol(math.sqrt(p * (1 - p)), ev["n_runs"], N_RUNS)
     sd = ev["targeting_error_ci95_mm"] * math.sqrt(ev["reached"]) / 1.96
