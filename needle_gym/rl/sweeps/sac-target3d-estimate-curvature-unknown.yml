@@ -1,0 +1,19 @@
+# Three training seeds of SAC on the 3-D task, estimate / curvature-unknown, at the learning rate the search chose
+# (needle_gym/rl/sweeps/sac-target3d-estimate-obstacles.yml, leaderboard: mean best selection success over its
+# three seeds 0.0156; a tie keeps the YAML's 3e-4), 2e5 decisions a trial as the search's.
+#   needle-gym sweep needle_gym/rl/sweeps/sac-target3d-estimate-curvature-unknown.yml --ray 127.0.0.1:6379
+name: sac-target3d-estimate-curvature-unknown
+base:
+  env_id: NeedleTarget3D-v0
+  algo: sac
+  obs: estimate
+  scenario: curvature-unknown
+  n_timesteps: 200000
+  eval_freq: 40000
+  hp: {learning_rate: 0.0003}
+space:
+  seed: {grid: [0, 1, 2]}
+search: grid
+metric: best_eval_success
+mode: max
+cpus_per_trial: 1
