@@ -101,8 +101,10 @@ def test_record_is_written_by_code(name):
     assert first_sel in SELECTION_SEEDS and last_sel in SELECTION_SEEDS and first_sel >= cfg["eval_seed"] + 64
     assert cfg["eval_seed"] in SELECTION_SEEDS and all(training_seed(r["seed"]) not in TEST_SEEDS for r in rows)
     assert all(r["env_steps"] > 0 and r["wall_s"] > 0 for r in rows)
+    # small enough for the wheel: an SAC zip holds, beside the actor, two critics, their target copies and three
+    # optimisers' states (1.3 MB for 128 x 128 networks on the 3-D measurement history)
     for ext in (".json", ".weights.npz", ".zip", ".vecnormalize.pkl"):
-        assert os.path.getsize(os.path.join(SHIPPED_DIR, name + ext)) < 1_000_000
+        assert os.path.getsize(os.path.join(SHIPPED_DIR, name + ext)) < 1_500_000
 
 
 @pytest.mark.parametrize("name", NAMES)
