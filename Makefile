@@ -25,7 +25,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check needle_gym filters controllers scripts tests
 
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=15  # the slowest tests in the log: the suite keeps under 4 minutes
 
 # The documentation site: html and the pages' examples as doctests, warnings as errors
 docs: $(STAMP)
