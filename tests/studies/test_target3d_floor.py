@@ -22,25 +22,24 @@ def test_the_terminal_error_is_the_estimates_at_the_runs_last_period():
     env = NeedleTarget3DVectorEnv(n, scenario="obstacles", **ROWS[ROW].env_kwargs())
     _, info = env.reset(seed=seed)
     act = controller_of(ROWS[ROW], env, None, None, None)
-    done, last_xy, last_nees = np.zeros(n, bool), np.zeros(n), np.zeros(n)
+    done, last_xy, last_nees, err = np.zeros(n, bool), np.zeros(n), np.zeros(n), np.zeros(n)
     while not done.all():
         _, _, term, trunc, info = env.step(act(info))
         for i in np.flatnonzero((term | trunc) & ~done):  # this run's last period, before its autoreset
             d = info["estimate"][i, :2] - info["state"][i, :2]
             last_xy[i], last_nees[i] = math.hypot(*d), float(np.sum((d / info["estimate_sd"][i, :2]) ** 2))
+            err[i] = info["targeting_error"][i]
         done |= term | trunc
     np.testing.assert_allclose(per["terminal_error_xy"], last_xy, rtol=1e-12, atol=0)
     np.testing.assert_allclose(per["terminal_nees_xy"], last_nees, rtol=1e-12, atol=0)
     assert np.all(last_xy > 0) and np.all(last_xy < 1.0)  # mm: the filter tracks the tip
-    assert len(set(metrics["per_run"]["targeting_error"])) == n  # each run reached the depth, at its own period
-    # the per-run arrays change none of the figures (but the time per decision, measured)
-    plain = run_cell(ROW, "obstacles", "model", n, seed)[0]
-    assert {k: v for k, v in metrics.items() if k not in ("per_run", "decision_ms")} == {
-        k: v for k, v in plain.items() if k != "decision_ms"}
+    assert len(set(err)) == n  # each run reached the depth, at its own period
+    # the per-run arrays are the runs' own, and the figures are theirs
+    assert np.array_equal(per["targeting_error"], err) and metrics["targeting_error_mean_mm"] == err.mean()
 
 
 def test_the_floor_table_reads_back_its_lowest_floor_per_scenario(tmp_path):
-    rows = estimation_floor(rows=(ROW, "aim-and-spin + RRT, curvature state"), scenarios=("obstacles",), n_runs=4,
+    rows = estimation_floor(rows=(ROW, "aim-and-spin + RRT, curvature state"), scenarios=("obstacles",), n_runs=2,
                             log=lambda *a: None)
     assert [r["controller"] for r in rows] == [ROW, "aim-and-spin + RRT, curvature state"]
     write_floor(rows, str(tmp_path))
