@@ -94,8 +94,9 @@ def write_floor(rows: list[dict], out_dir: str = os.path.join("results", "target
 
 
 def read_floor(path: str = os.path.join("results", "target3d", "floor.csv")) -> dict:
-    """``{scenario: (floor, its 95 % half-width)}`` (mm) of the row with the lowest floor, from :func:`write_floor`'s
-    CSV; ``{}`` if it is absent."""
+    """``{scenario: (floor, its 95 % half-width)}`` (mm) from :func:`write_floor`'s CSV, of the row measured most
+    tightly (the narrowest interval: the most runs; among equals the lowest floor); ``{}`` if it is absent. The
+    floor is the filter's: the rows agree on it to within a fraction of their intervals."""
     import csv
 
     if not os.path.exists(path):
@@ -103,9 +104,10 @@ def read_floor(path: str = os.path.join("results", "target3d", "floor.csv")) -> 
     floors: dict = {}
     with open(path, newline="") as f:
         for r in csv.DictReader(f):
-            pair = (float(r["floor_mm"]), float(r["floor_ci95_mm"]))
-            floors[r["scenario"]] = min(floors.get(r["scenario"], pair), pair)
-    return floors
+            ci, floor = float(r["floor_ci95_mm"]), float(r["floor_mm"])
+            best = floors.get(r["scenario"], (math.inf, math.inf))
+            floors[r["scenario"]] = min(best, (ci, floor))
+    return {sc: (floor, ci) for sc, (ci, floor) in floors.items()}
 
 
 def main(argv=None) -> int:

@@ -43,7 +43,7 @@ def test_the_floor_table_reads_back_its_lowest_floor_per_scenario(tmp_path):
                             log=lambda *a: None)
     assert [r["controller"] for r in rows] == [ROW, "aim-and-spin + RRT, curvature state"]
     write_floor(rows, str(tmp_path))
-    low = min(rows, key=lambda r: r["floor_mm"])
+    low = min(rows, key=lambda r: (r["floor_ci95_mm"], r["floor_mm"]))  # the tightest measured
     assert read_floor(str(tmp_path / "floor.csv")) == {"obstacles": pytest.approx((low["floor_mm"],
                                                                                  low["floor_ci95_mm"]))}
     assert "floor (mm)" in (tmp_path / "floor.md").read_text()
