@@ -17,8 +17,9 @@ control period (at most 0.1 s, 0.1 mm of insertion, past the crossing).
 
 :func:`estimation_floor` runs the study's model-based rows (:data:`FLOOR_ROWS`) by
 :func:`needle_gym.studies.target3d.run_cell` on the study's test seeds (the same runs as its table, whose figures
-it reproduces) and gives per row the mean targeting error, the floor and the best row's target 10 % lower (the
-RL verdict's bar, :mod:`needle_gym.rl.report3d`). No tuning, training or selection reads these seeds.
+it reproduces) and gives per row the mean targeting error and the floor; the RL verdicts
+(:mod:`needle_gym.rl.report3d`) weigh their 10 % bar against it. No tuning, training or selection reads these
+seeds.
 """
 
 from __future__ import annotations
