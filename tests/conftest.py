@@ -12,10 +12,12 @@ settings.load_profile("default")
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """The Ray tests last (in their collected order): the shared cluster runs in the background meanwhile, so
-    the first of them waits for it as little as possible."""
-    items[:] = ([i for i in items if not i.get_closest_marker("ray")]
-                + [i for i in items if i.get_closest_marker("ray")])
+    """The tests that wait for a background job (marked ``background``) after the others, and the Ray tests last
+    (each group in its collected order): their jobs run meanwhile, so they wait for them as little as possible."""
+    def group(item):
+        return 2 if item.get_closest_marker("ray") else 1 if item.get_closest_marker("background") else 0
+
+    items.sort(key=group)  # stable: the collected order within a group
 
 
 def pytest_collection_finish(session):

@@ -16,6 +16,7 @@ import background
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.background  # every test here waits for the wheel's background job
 
 
 def _build_install_and_run(folder):

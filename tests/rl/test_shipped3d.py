@@ -107,6 +107,7 @@ def test_record_is_written_by_code(name):
         assert os.path.getsize(os.path.join(SHIPPED_DIR, name + ext)) < 1_500_000
 
 
+@pytest.mark.background
 @pytest.mark.parametrize("name", NAMES)
 def test_figures_reproduce_on_32_test_seeds(name, evaluated):
     ev = _meta(name)["evaluation"]
@@ -121,6 +122,7 @@ def test_figures_reproduce_on_32_test_seeds(name, evaluated):
         assert abs(got["targeting_error_mean_mm"] - want) <= tol, f"{name}: error {got['targeting_error_mean_mm']}"
 
 
+@pytest.mark.background
 def test_a_lost_normalisation_falls_outside(evaluated):
     """The check has teeth: the same policy without its observation statistics misses its recorded figures."""
     name = "ppo_estimate_target3d-obstacles"

@@ -182,6 +182,7 @@ def _train_and_enjoy(folder):
 background.register("zoo", _train_and_enjoy, module=__file__)
 
 
+@pytest.mark.background
 def test_zoo_train_and_enjoy_on_the_shipped_file():
     """``rl_zoo3.train`` on the shipped YAML, then ``rl_zoo3.enjoy`` (run in the background, :func:`_train_and_enjoy`):
     the training log, the zoo's eval and enjoy all see episodes of max_steps / k decisions."""

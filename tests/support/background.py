@@ -6,7 +6,8 @@ module=__file__)`` with ``fn(folder) -> result`` (``folder`` empty and its own).
 collected modules one after the other in one thread, in the order given, while the single-process suite runs the
 other tests on the core it leaves idle; the test calls :func:`result` (``name``), which waits for its job and returns
 what ``fn`` returned, or raises what it raised. A job only runs processes and writes its folder: it asserts nothing
-(the test does), so a failure reaches the test that owns it.
+(the test does), so a failure reaches the test that owns it. Mark such a test ``@pytest.mark.background``: the suite
+runs those after the others (tests/conftest.py), so they find their jobs done.
 """
 
 from __future__ import annotations
