@@ -1,39 +1,10 @@
-"""needle_gym.bench.filters: every row carries its target text and whether it was met.
-
-The quick bench runs in a process of its own, started in the background when the tests are collected
-(tests/support/background.py): it compiles every variant of the filters' kernel, which then lands in numba's
-on-disk cache for the tests that follow, and its timings, which the test does not judge, may share the core."""
-
-import json
-import os
-import subprocess
-import sys
-
-import background
-import pytest
+"""needle_gym.bench.filters: every row carries its target text and whether it was met."""
 
 from needle_gym.bench import filters as filter_bench
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-QUICK = ("import json, sys; from needle_gym.bench import filters; "
-         "json.dump(filters.run(repeats=1, quick=True), open(sys.argv[1], 'w'))")
 
-
-def _quick_bench(folder):
-    out = folder / "rows.json"
-    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.run([sys.executable, "-c", QUICK, str(out)], env=env, capture_output=True, text=True,
-                          timeout=600)
-    return proc, (json.loads(out.read_text()) if proc.returncode == 0 else None)
-
-
-background.register("filter-bench", _quick_bench, module=__file__)
-
-
-@pytest.mark.background
 def test_filter_bench_rows_have_target_and_ok():
-    proc, rows = background.result("filter-bench")
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    rows = filter_bench.run(repeats=1, quick=True)
     assert len(rows) == 21
     for row in rows:
         assert isinstance(row["ok"], bool) and isinstance(row["target"], str), row
