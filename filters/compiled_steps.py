@@ -250,7 +250,6 @@ class CompiledKernel:
             nis_given=out[:, c["nis"]] if self.nis_given else None)
 
 
-
 def _lazy_prior_attribute(name: str, doc: str) -> property:
     """The prior attribute ``name`` (``_x_prior`` or ``_P_prior``), made arrays from the kernel's packed rows first
     if they are still pending (read or replaced alike)."""

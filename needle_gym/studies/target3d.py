@@ -212,9 +212,10 @@ def run_cell(row: str, scenario: str, ratio, n_runs: int, seed: int, max_time=No
             e = np.linalg.norm(info["estimate"][:, :3] - info["state"][:, :3], axis=1)
             est_sum[live] += e[live]
             est_n[live] += 1
-            d = info["estimate"][:, :2] - info["state"][:, :2]
-            end_xy[live], end_nees[live] = np.hypot(d[:, 0], d[:, 1])[live], np.sum(
-                (d / info["estimate_sd"][:, :2]) ** 2, axis=1)[live]
+            if per_run:  # the error in the target's plane at the period each run ends (kept once it ends)
+                d = info["estimate"][:, :2] - info["state"][:, :2]
+                end_xy[live], end_nees[live] = np.hypot(d[:, 0], d[:, 1])[live], np.sum(
+                    (d / info["estimate_sd"][:, :2]) ** 2, axis=1)[live]
         for i in range(keep_paths):
             if live[i]:
                 paths[i].append(info["state"][i, :3].copy())

@@ -52,7 +52,7 @@ def estimation_floor(rows=FLOOR_ROWS, scenarios=FLOOR_SCENARIOS, n_runs: int = 1
     from needle_gym.studies.target3d import DEFAULT_SEED, ROWS, run_cell
 
     seed = DEFAULT_SEED if seed is None else seed
-    bad = [r for r in rows if r not in ROWS or not ROWS[r].env_kwargs().get("obs_mode") == "estimate"]
+    bad = [r for r in rows if r not in ROWS or ROWS[r].obs != "estimate"]
     if bad:
         raise ValueError(f"rows must be rows of the 3-D study fed the estimate ({list(ROWS)}), got {bad}")
     out = []
@@ -62,12 +62,12 @@ def estimation_floor(rows=FLOOR_ROWS, scenarios=FLOOR_SCENARIOS, n_runs: int = 1
             metrics, _ = run_cell(row, sc, "model", n, seed, per_run=True)
             per = metrics["per_run"]
             ok = np.isfinite(per["targeting_error"])
-            floor = per["terminal_error_xy"][ok]
-            ci = 1.96 * floor.std(ddof=1) / math.sqrt(floor.size) if floor.size > 1 else math.nan
+            ends = per["terminal_error_xy"][ok]
+            floor = float(ends.mean())
+            ci = 1.96 * ends.std(ddof=1) / math.sqrt(ends.size) if ends.size > 1 else math.nan
             out.append(dict(scenario=sc, controller=row, runs=n, success_rate=metrics["success_rate"],
-                            targeting_error_mean_mm=metrics["targeting_error_mean_mm"], floor_mm=float(floor.mean()),
-                            floor_ci95_mm=float(ci),
-                            targeting_over_floor=metrics["targeting_error_mean_mm"] / float(floor.mean()),
+                            targeting_error_mean_mm=metrics["targeting_error_mean_mm"], floor_mm=floor,
+                            floor_ci95_mm=float(ci), targeting_over_floor=metrics["targeting_error_mean_mm"] / floor,
                             terminal_nees_xy=float(np.mean(per["terminal_nees_xy"][ok]))))
             r = out[-1]
             log(f"  {sc:18s} {row:55s} runs {n}, success {r['success_rate']:.3f}, error "
