@@ -26,21 +26,18 @@ from 90 deg. beta is not constrained (no penalty; the tracking cost keeps the sl
 
 Solvers (``solver=``), by measurement (``needle-gym bench``, section mpc, on the identical problem):
 
-* ``"ipopt"``: multiple shooting solved to IPOPT's optimum (tolerance 1e-10) through CasADi, row by
+* ``"ipopt"`` (the default): multiple shooting solved to IPOPT's optimum (tolerance 1e-10) through CasADi, row by
   row (:mod:`needle_gym.controllers.mpc_ipopt`): about 15 iterations and 6-11 ms for a cold decision, 5.5
   iterations per decision in closed loop, where each decision starts from the previous primal-dual solution. Its
   plan is the optimum; in a batch each row is solved on its own, so a row's plan does not depend on its batch.
   Solving the rows as one block NLP was tried and is slower (37 iterations for 16 rows: one line search for all).
-* ``"lbfgs"`` (the default): single shooting with the adjoint (reverse-mode) gradient of the Euler-discretised cost
-  written out in numpy, all rows' separable costs summed and minimised jointly by ``scipy.optimize`` L-BFGS-B,
-  warm-started from the previous plan shifted by one move. At its cap of ``maxiter = 30`` iterations its plans are
-  0.8-10 % above the optimum and depend on the other rows of the batch (they share the line search); run to convergence
-  (``maxiter=5000, pgtol=1e-9``) a row takes about 0.3-0.5 s, 26-60x IPOPT. It stays the default because the
-  weights (:data:`MPC_DEFAULTS`) were tuned with it: at those weights the converged plans are more aggressive (in the
-  closed-loop study, fed the ASVD-UKF: tracking RMSE 0.936 against 0.957 mm on paper-table3, but an effort RMS of
-  0.35 against 0.14 rad/s, and 44 % of the runs failed on breathing against 3.5 %), so IPOPT needs its own tuning on
-  validation seeds before it can replace it. Its own code is the gradient (about 40 lines): neither scipy nor
-  python-control gives the adjoint of a batch of independent shooting problems.
+* ``"lbfgs"``: single shooting with the adjoint (reverse-mode) gradient of the Euler-discretised cost written out
+  in numpy, all rows' separable costs summed and minimised jointly by ``scipy.optimize`` L-BFGS-B, warm-started
+  from the previous plan shifted by one move. At its cap of ``maxiter = 30`` iterations its plans are 0.8-10 %
+  above the optimum and depend on the other rows of the batch (they share the line search); run to convergence
+  (``maxiter=5000, pgtol=1e-9``) a row takes about 0.3-0.5 s, 26-60x IPOPT. It was the default until the weights
+  were tuned for IPOPT; its own code is the gradient (about 40 lines): neither scipy nor python-control gives the
+  adjoint of a batch of independent shooting problems.
 * python-control's ``control.optimal.solve_ocp`` (shooting over the 31 input points, SLSQP with finite-difference
   gradients, solve_ivp per cost call) took 154-484 s for one row, stopped at SLSQP's iteration limit
   (``needle_gym.studies.mpc_eval.time_solvers``): not offered.
@@ -71,8 +68,12 @@ SOLVERS = ("lbfgs", "ipopt")
 
 #: Tuning of :class:`MPC` (cost weights, horizon, rate): set by hand on the nominal true-state loop from the paper's
 #: start, then checked on validation seeds 5000.. only (``needle_gym.studies.mpc_eval.tune_mpc``); never on test seeds.
+#: ``gamma_max_deg`` and ``r_u`` tuned for IPOPT (the default solver) by :mod:`needle_gym.studies.mpc_tuning` (grid,
+#: rule and record there; a test checks that its winner is this): at the 60 deg of the L-BFGS-B tuning IPOPT's
+#: converged plans ended 14 of 30 validation runs on ``breathing`` and 3 on ``tissue-layers`` at the bevel-angle
+#: limit, at 45 deg none.
 MPC_DEFAULTS = dict(period=1.0, n_moves=30, substeps=2, q_x=1.0, q_v=100.0, r_u=1e-3, w_terminal=10.0,
-                    gamma_max_deg=60.0, q_gamma=1e3)
+                    gamma_max_deg=45.0, q_gamma=1e3)
 
 _T_EPS = 1e-6
 
@@ -154,8 +155,8 @@ class MPC:
         w_terminal: seconds of stage cost (x, slope) charged at the horizon's end;
         gamma_max_deg, q_gamma: soft bound |gamma| <= gamma_max (deg, in (0, 90)) and its penalty weight.
         maxiter: L-BFGS-B iterations per decision; pgtol: its projected-gradient tolerance (``"lbfgs"`` only).
-        solver: ``"lbfgs"`` (default: the batched adjoint and L-BFGS-B, above) or ``"ipopt"`` (the problem solved
-            row by row by IPOPT through CasADi to its optimum, :mod:`needle_gym.controllers.mpc_ipopt`).
+        solver: ``"ipopt"`` (default: the problem solved row by row by IPOPT through CasADi to its optimum,
+            :mod:`needle_gym.controllers.mpc_ipopt`) or ``"lbfgs"`` (the batched adjoint and L-BFGS-B, above).
     """
 
     def __init__(self, *, curvature: float = K_NOMINAL, u_max: float = DEFAULT_U_MAX,
@@ -165,7 +166,7 @@ class MPC:
                  q_v: float = MPC_DEFAULTS["q_v"], r_u: float = MPC_DEFAULTS["r_u"],
                  w_terminal: float = MPC_DEFAULTS["w_terminal"], gamma_max_deg: float = MPC_DEFAULTS["gamma_max_deg"],
                  q_gamma: float = MPC_DEFAULTS["q_gamma"], maxiter: int = 30, pgtol: float = 1e-6,
-                 solver: str = "lbfgs"):
+                 solver: str = "ipopt"):
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(map(repr, SOLVERS))}, got solver={solver!r}")
         self.solver = solver

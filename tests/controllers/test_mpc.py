@@ -1,6 +1,7 @@
-"""needle_gym.controllers.MPC: adjoint gradient vs finite differences, closed loops on the true state by both solvers
-(regulation from the paper's start, no termination from x0 = -6 mm), the input bound, batch = rows (L-BFGS-B, whose
-rows share the optimiser), the decision schedule, errors."""
+"""needle_gym.controllers.MPC: adjoint gradient vs finite differences, the closed loop of the defaults (IPOPT) on the
+true state (regulation from the paper's start, no termination from x0 = -6 mm), the input bound, batch = rows
+(L-BFGS-B, whose rows share the optimiser), the decision schedule, errors. L-BFGS-B's plans are checked against
+IPOPT's optimum in test_mpc_ipopt.py."""
 
 import numpy as np
 import pytest
@@ -17,11 +18,10 @@ STARTS = np.array([PAPER_START, [-6.0, 4 * DEG, 15 * DEG], [-6.0, 0.0, 0.0], [-6
                    [-6.0, 8 * DEG, 45 * DEG]])
 
 
-@pytest.fixture(scope="module", params=["ipopt", "lbfgs"])
-def closed_loop(request):
-    """MPC (defaults, u_max 0.5; each solver) on the true state of the nominal reduced model (eq. 9, RK4), all rows
-    at once."""
-    ctrl = MPC(solver=request.param)
+@pytest.fixture(scope="module")
+def closed_loop():
+    """MPC (defaults, u_max 0.5) on the true state of the nominal reduced model (eq. 9, RK4), all rows at once."""
+    ctrl = MPC()
     reset_controller(ctrl, len(STARTS))
     s = STARTS.copy()
     xs, gs, us = [], [], []
@@ -73,14 +73,18 @@ def test_no_termination_from_x0_minus_6mm(closed_loop):
     assert np.max(np.abs(xs[-1, 1:])) < 0.5  # and it does get there
 
 
-def test_batch_equals_rows_one_by_one():
+@pytest.mark.parametrize("kw, atol", [
+    (dict(n_moves=15), 1e-9),  # the default, IPOPT: each row solved on its own to its optimum
+    # L-BFGS-B run long: the rows share the optimiser, so equal to its tolerance (at 60 deg, where the bound on
+    # gamma stays inactive on these rows and 2,000 iterations converge)
+    (dict(maxiter=2000, pgtol=1e-9, n_moves=15, solver="lbfgs", gamma_max_deg=60.0), 2e-3 * 0.5)])
+def test_batch_equals_rows_one_by_one(kw, atol):
     s = np.array([PAPER_START, [-6.0, 0.0, 0.3], [2.0, -0.05, -0.4]])
     k = np.array([1 / 122, 1 / 100, 1 / 150])
-    kw = dict(maxiter=2000, pgtol=1e-9, n_moves=15, solver="lbfgs")
     batch = MPC(**kw).plan(s, [0.0, 5.0, 10.0], curvature=k)
     for i in range(len(s)):
         alone = MPC(**kw).plan(s[i:i + 1], [5.0 * i], curvature=k[i:i + 1])
-        np.testing.assert_allclose(batch[i], alone[0], atol=2e-3 * 0.5)
+        np.testing.assert_allclose(batch[i], alone[0], atol=atol)
 
 
 def test_hold_between_decisions_and_resolve_after_a_reset():
@@ -103,10 +107,10 @@ def test_hold_between_decisions_and_resolve_after_a_reset():
 def test_curvature_at_call_time_is_the_controller_built_with_it():
     s = np.array([PAPER_START, [-6.0, 0.0, 0.3]])
     k = np.array([1 / 90, 1 / 200])
-    kw = dict(maxiter=2000, pgtol=1e-9, n_moves=15, solver="lbfgs")  # converged: rows do not depend on each other
+    kw = dict(n_moves=15)  # IPOPT, converged: rows do not depend on each other
     u = MPC(**kw)(s, 0.0, curvature=k)
     for i in range(2):
-        np.testing.assert_allclose(u[i], MPC(curvature=k[i], **kw)(s[i:i + 1], 0.0)[0], atol=2e-3 * 0.5)
+        np.testing.assert_allclose(u[i], MPC(curvature=k[i], **kw)(s[i:i + 1], 0.0)[0], atol=1e-9)
     np.testing.assert_array_equal(MPC()(s, 0.0, curvature=1 / 90), MPC(curvature=1 / 90)(s, 0.0))
 
 
