@@ -3,12 +3,30 @@
 started in the background as soon as the tests are collected: the test modules' jobs (tests/support/background.py)
 and the one Ray cluster that the Ray tests share (``ray_cluster``), which run last."""
 
+import os
+import shutil
+import tempfile
+
 import pytest
 from hypothesis import settings
 
 settings.register_profile("default", derandomize=True, deadline=None)
 settings.register_profile("explore", derandomize=False, deadline=None)
 settings.load_profile("default")
+
+
+def pytest_configure(config):
+    """SB3 makes a log folder in the system's temp dir at every ``learn`` unless ``SB3_LOGDIR`` names one: the
+    suite's go to one folder of its own (the background jobs' processes inherit it), removed at the end."""
+    if "SB3_LOGDIR" not in os.environ:
+        config._sb3_logdir = os.environ["SB3_LOGDIR"] = tempfile.mkdtemp(prefix="needle-gym-tests-sb3-")
+
+
+def pytest_unconfigure(config):
+    folder = getattr(config, "_sb3_logdir", None)
+    if folder is not None:
+        os.environ.pop("SB3_LOGDIR", None)
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(session, config, items):

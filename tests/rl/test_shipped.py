@@ -85,12 +85,11 @@ def test_wide_start_policy_beats_fl_where_fl_reaches_its_singularity():
     80 deg limit in a share of the runs; the policy trained on wide-start (fed the same ASVD-UKF) does not."""
     from needle_gym.rl.limits import compare_start_states
 
-    fl, rl = compare_start_states(24, starts_mm=(-5.0,), seed=0, also=())[2:]
-    # the default rows add the paper-table3 policy (the README's table); 4 runs are enough for the layout
-    rows = compare_start_states(4, starts_mm=(-5.0,), seed=0)
+    rows = compare_start_states(24, starts_mm=(-5.0,), seed=0)  # the default rows add the paper-table3 policy
     assert [r["controller"] for r in rows[:3]] == ["FL + asvd-ukf", "RL (SAC, trained on wide-start) + asvd-ukf",
                                                    "RL (SAC, trained on paper-table3) + asvd-ukf"]
     assert len(rows) == 6 and rows[3]["start"] == "x0 = -5 mm" and rows[3]["controller"] == "FL + asvd-ukf"
+    fl, rl = rows[3:5]
     assert fl["controller"].startswith("FL") and rl["controller"].startswith("RL")
     assert fl["terminated"] >= 3 and rl["terminated"] == 0
     assert rl["rmse_mm"] < 0.6 * fl["rmse_mm"]
