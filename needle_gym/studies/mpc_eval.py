@@ -19,9 +19,10 @@ __all__ = ["SETTING_TUNING", "mpc_for_setting", "evaluate_mpc", "tune_mpc", "tim
 #: Per-setting departures from ``needle_gym.controllers.MPC_DEFAULTS``, chosen with :func:`tune_mpc` on validation seeds
 #: 5000..5029 (30 runs): at u_max = 0.01 rad/s gamma turns at most 0.3 rad in the default 30 s horizon; of the
 #: default, 30 moves of 2 s and 60 moves of 1 s (both a 60 s horizon), the last had the lowest validation RMSE.
-#: Chosen with the L-BFGS-B solver (the default), and checked again with ``solver="ipopt"`` (``tune_mpc``, the three
-#: candidates on every setting, the same 30 validation runs): at u_max = 0.01 the RMSE is 1.995 / 1.777 / 1.766 mm,
-#: the same order; on the other settings the three are within 1 % of each other, the default no worse than 60 moves.
+#: Chosen with the L-BFGS-B solver (then the default), and checked again with ``solver="ipopt"`` (``tune_mpc``, the
+#: three candidates on every setting, the same 30 validation runs): at u_max = 0.01 the RMSE is 1.995 / 1.777 /
+#: 1.766 mm, the same order; on the other settings the three are within 1 % of each other, the default no worse than
+#: 60 moves. Not searched again at the IPOPT weights (:mod:`needle_gym.studies.mpc_tuning`, which keeps it).
 SETTING_TUNING = {"u_max = 0.01": dict(n_moves=60)}
 
 
