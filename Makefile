@@ -14,6 +14,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PIP) --upgrade pip
 	$(PIP) torch==2.13.0
 	$(PIP) -e ".[rl,plots,test,distributed,docs]"
+	$(BIN)/needle-gym compile  # the filters' kernel into numba's cache (its first use would compile it)
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -1,7 +1,8 @@
 """Speed of the environment, measured against Gymnasium's Pendulum-v1 in the same process.
 
-Each figure is the median of ``repeats`` timed runs after a warm-up; ratios compare medians taken in the same
-process, so the machine's speed cancels out. Called by ``needle-gym bench``.
+Each figure is the median of ``repeats`` timed runs after a warm-up; a row compared with a reference (Pendulum-v1,
+``SyncVectorEnv``) is timed in turn with it (:func:`~needle_gym.bench.timing.median_rates_in_turn`), each row with
+its own reference runs, so the machine's speed cancels out of the ratio. Called by ``needle-gym bench``.
 """
 
 from __future__ import annotations
@@ -11,11 +12,18 @@ import numpy as np
 
 from needle_gym.bench.timing import median_rate, median_rates_in_turn
 
-__all__ = ["median_rate", "single_env_rate", "vector_env_rate", "vec_stepper", "native_vs_sync_rows", "run"]
+__all__ = ["median_rate", "single_env_loop", "single_env_rate", "vector_env_rate", "vec_stepper",
+           "native_vs_sync_rows", "run"]
 
 
 def single_env_rate(env_id: str, n: int, repeats: int, **kwargs) -> float:
     """Steps per second of ``gym.make(env_id, **kwargs)`` (its default wrappers included) with a fixed action."""
+    return median_rate(single_env_loop(env_id, **kwargs), n, repeats)
+
+
+def single_env_loop(env_id: str, **kwargs):
+    """``loop(k)``: ``k`` steps of ``gym.make(env_id, **kwargs)`` with a fixed action, resetting at an episode's
+    end (after ``reset(seed=0)``)."""
     env = gym.make(env_id, **kwargs)
     env.reset(seed=0)
     action = np.full(env.action_space.shape, 0.1, dtype=np.float32)
@@ -26,7 +34,7 @@ def single_env_rate(env_id: str, n: int, repeats: int, **kwargs) -> float:
             if term or trunc:
                 env.reset()
 
-    return median_rate(loop, n, repeats)
+    return loop
 
 
 def vector_env_rate(num_envs: int, n: int, repeats: int, vectorization_mode: str = "vector_entry_point",
@@ -79,20 +87,26 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
     import needle_gym  # noqa: F401  (registers the env)
 
     n1, nv = (4000, 40) if quick else (20000, 300)
-    pend = single_env_rate("Pendulum-v1", n1, repeats)
-    rows = [dict(name="Pendulum-v1 (gym.make), reference", value=pend, unit="steps/s", target="-", ok=True)]
-    meas = single_env_rate("NeedleSteering-v0", n1, repeats, obs_mode="measurement")
-    rows.append(dict(name="single env, obs_mode=measurement", value=meas, unit="steps/s",
-                     target=">= 0.5 x Pendulum-v1", ratio=meas / pend, ok=meas >= 0.5 * pend))
+    pendulum = single_env_loop("Pendulum-v1")
+
+    def vs_pendulum(n, **kwargs):  # (the env's steps/s, Pendulum-v1's timed in turn with it)
+        r = median_rates_in_turn({"pendulum": pendulum, "env": single_env_loop("NeedleSteering-v0", **kwargs)}, n,
+                                 repeats)
+        return r["env"], r["pendulum"]
+
+    meas, pend = vs_pendulum(n1, obs_mode="measurement")
+    rows = [dict(name="Pendulum-v1 (gym.make), reference (timed in turn with the first row below)", value=pend,
+                 unit="steps/s", target="-", ok=True),
+            dict(name="single env, obs_mode=measurement", value=meas, unit="steps/s", reference=pend,
+                 target=">= 0.5 x Pendulum-v1", ratio=meas / pend, ok=meas >= 0.5 * pend)]
     vec = vector_env_rate(1024, nv, repeats, obs_mode="measurement")
     rows.append(dict(name="vector env, 1024 envs, obs_mode=measurement", value=vec, unit="env-steps/s",
                      target=">= 2,000,000", ok=vec >= 2e6))
     # the in-env filter on the compiled kernel (issue 26): one env against Pendulum-v1, 1,024 and 65,536 envs
     for flt, aug in (("asvd-ukf", False), ("asvd-ukf", True), ("robust-ukf", False), ("robust-ukf", True)):
         label = f"{flt}{' + curvature state' if aug else ''}"
-        est = single_env_rate("NeedleSteering-v0", n1 // 2, repeats, obs_mode="estimate", filter=flt,
-                              estimate_curvature=aug)
-        rows.append(dict(name=f"single env, obs_mode=estimate ({label})", value=est, unit="steps/s",
+        est, pend = vs_pendulum(n1 // 2, obs_mode="estimate", filter=flt, estimate_curvature=aug)
+        rows.append(dict(name=f"single env, obs_mode=estimate ({label})", value=est, unit="steps/s", reference=pend,
                          target=">= 1.0 x Pendulum-v1", ratio=est / pend, ok=est >= pend))
     for n_envs, steps in ((1024, nv // 3), (65536, max(3, nv // 100))):
         for flt, aug in (("asvd-ukf", False), ("robust-ukf", True)):

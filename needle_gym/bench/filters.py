@@ -11,7 +11,8 @@
 * ``reference``: the same median for FilterPy's ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints`` with the
   paper's alpha = 1, beta = 1, kappa = 0), one filter, on the same model callables - FilterPy calls ``fx`` once
   per sigma point on a ``(3,)`` state, which :func:`needle_gym.estimation.model.needle_models` serves in Python
-  floats (the fastest form for one point);
+  floats (the fastest form for one point). Each row's figures and FilterPy's are timed in turn
+  (:func:`~needle_gym.bench.timing.medians_in_turn`): the row's reference is FilterPy's median of those runs;
 * ``ratio = value / reference`` and ``limit``: the largest acceptable ratio (issue 26: every preset at ``B = 1``
   <= 0.05 x FilterPy; at ``B = 10 000`` on one thread the UKF <= 0.0038 x, the ASVD-UKF and robust-ukf <= 0.005 x;
   on two threads faster than on one: the one-thread figure is that row's reference, limit 1; ``None`` for
@@ -30,7 +31,7 @@ import time
 
 import numpy as np
 
-from needle_gym.bench.timing import median_run
+from needle_gym.bench.timing import medians_in_turn
 from needle_gym.estimation.model import default_filter_setup, needle_models
 
 __all__ = ["run", "main"]
@@ -45,7 +46,8 @@ def _inputs(B: int, T: int, seed: int = 0):
     return us, ys
 
 
-def _time_filterpy(steps: int, repeats: int) -> float:
+def _filterpy_once(steps: int):
+    """``once(warm)``: microseconds per step of FilterPy's UKF over ``steps`` steps (a fresh filter each run)."""
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
     fx, hx = needle_models()
@@ -64,11 +66,14 @@ def _time_filterpy(steps: int, repeats: int) -> float:
             ukf.update(y_arr[t])
         return (time.perf_counter() - t0) / steps * 1e6
 
-    return median_run(once, repeats)
+    return once
 
 
-def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, compiled: bool = True,
-               estimate_curvature: bool = False, threads: int | None = None) -> float:
+def _ours_once(name: str, B: int, steps: int, scalar_io: bool, compiled: bool = True,
+               estimate_curvature: bool = False, threads: int | None = None):
+    """``once(warm)``: microseconds per filter-step of ``B`` filters of preset ``name`` over ``steps`` steps (a
+    fresh filter each run); ``threads``: numba's threads during the run, the kernel allowed past
+    ``COMPILED_MAX_ROWS`` (which by default leaves such a batch to the generic code)."""
     from needle_gym import filters
     from needle_gym.plant.kinematics import K_NOMINAL
 
@@ -90,27 +95,30 @@ def _time_ours(name: str, B: int, steps: int, repeats: int, scalar_io: bool, com
 
         opts["compiled"] = needle_compiled_model()
 
-    def once(warm: bool) -> float:
+    def timed() -> float:
         f = filters.make_filter(name, fx, hx, x0, d["P0"], d["Q"], d["R"], **opts)
         t0 = time.perf_counter()
         for t in range(steps):
             f.step(ys_in[t], us_in[t])
         return (time.perf_counter() - t0) / steps / B * 1e6
 
-    if threads is None:
-        return median_run(once, repeats)
-    import numba
+    def once(warm: bool) -> float:
+        if threads is None:
+            return timed()
+        import numba
 
-    from needle_gym.filters import kernel
+        from needle_gym.filters import kernel
 
-    before, most = numba.get_num_threads(), kernel.COMPILED_MAX_ROWS
-    numba.set_num_threads(threads)
-    kernel.COMPILED_MAX_ROWS = max(most, B)  # the kernel's figure past its default largest batch
-    try:
-        return median_run(once, repeats)
-    finally:
-        numba.set_num_threads(before)
-        kernel.COMPILED_MAX_ROWS = most
+        before, most = numba.get_num_threads(), kernel.COMPILED_MAX_ROWS
+        numba.set_num_threads(threads)
+        kernel.COMPILED_MAX_ROWS = max(most, B)
+        try:
+            return timed()
+        finally:
+            numba.set_num_threads(before)
+            kernel.COMPILED_MAX_ROWS = most
+
+    return once
 
 
 def _entry(name, value, reference, limit, unit="us per filter-step", versus="FilterPy UKF"):
@@ -134,29 +142,35 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
     import numba
 
     n_ref, n_one, n_big = (60, 100, 2) if quick else (300, 1000, 5)
-    ref = _time_filterpy(n_ref, repeats)
-    out = []
-    for name in ("ukf", "svd-ukf", "aukf", "asvd-ukf", "robust-ukf"):
-        v = _time_ours(name, 1, n_one, repeats, scalar_io=True)
-        out.append(_entry(f"{name} B=1 step (compiled kernel) vs FilterPy UKF", v, ref, 0.05))
-    v = _time_ours("robust-ukf", 1, n_one, repeats, scalar_io=True, estimate_curvature=True)
-    out.append(_entry("robust-ukf + curvature state (n=4) B=1 step vs FilterPy UKF", v, ref, 0.05))
-    v = _time_ours("ekf", 1, n_one, repeats, scalar_io=True)
-    out.append(_entry("ekf B=1 step (generic code) vs FilterPy UKF", v, ref, None))
-    v = _time_ours("asvd-ukf", 1, n_one, repeats, scalar_io=True, compiled=False)
-    out.append(_entry("asvd-ukf B=1 step, generic NumPy code (no kernel)", v, ref, None))
+    filterpy = _filterpy_once(n_ref)
+
+    def in_turn(**ours) -> dict:  # the figures of ``ours`` (by name) and FilterPy's ("ref"), timed in turn
+        return medians_in_turn({"ref": filterpy, **ours}, repeats)
+
+    out, first_ref = [], None
+    b1 = [(f"{name} B=1 step (compiled kernel) vs FilterPy UKF", 0.05, dict(name=name))
+          for name in ("ukf", "svd-ukf", "aukf", "asvd-ukf", "robust-ukf")]
+    b1 += [("robust-ukf + curvature state (n=4) B=1 step vs FilterPy UKF", 0.05,
+            dict(name="robust-ukf", estimate_curvature=True)),
+           ("ekf B=1 step (generic code) vs FilterPy UKF", None, dict(name="ekf")),
+           ("asvd-ukf B=1 step, generic NumPy code (no kernel)", None, dict(name="asvd-ukf", compiled=False))]
+    for label, limit, kw in b1:
+        r = in_turn(ours=_ours_once(B=1, steps=n_one, scalar_io=True, **kw))
+        first_ref = r["ref"] if first_ref is None else first_ref
+        out.append(_entry(label, r["ours"], r["ref"], limit))
     nt = numba.get_num_threads()
     for name, aug, limit in (("ukf", False, 0.0038), ("asvd-ukf", False, 0.005), ("robust-ukf", False, 0.005),
                              ("robust-ukf", True, None)):
         label = f"{name}{' + curvature state (n=4)' if aug else ''} B=10000"
-        one = _time_ours(name, 10_000, n_big, repeats, scalar_io=False, estimate_curvature=aug, threads=1)
-        out.append(_entry(f"{label}, compiled kernel, 1 thread, vs FilterPy UKF", one, ref, limit))
-        two = _time_ours(name, 10_000, n_big, repeats, scalar_io=False, estimate_curvature=aug, threads=nt)
-        out.append(_entry(f"{label}, compiled kernel, {nt} threads, vs 1 thread", two, one, 1.0,
+        kw = dict(name=name, B=10_000, steps=n_big, scalar_io=False, estimate_curvature=aug)
+        r = in_turn(one=_ours_once(threads=1, **kw), two=_ours_once(threads=nt, **kw),
+                    gen=_ours_once(compiled=False, **kw))
+        out.append(_entry(f"{label}, compiled kernel, 1 thread, vs FilterPy UKF", r["one"], r["ref"], limit))
+        out.append(_entry(f"{label}, compiled kernel, {nt} threads, vs 1 thread", r["two"], r["one"], 1.0,
                           versus="1 thread"))
-        gen = _time_ours(name, 10_000, n_big, repeats, scalar_io=False, estimate_curvature=aug, compiled=False)
-        out.append(_entry(f"{label}, generic NumPy code, vs FilterPy UKF", gen, ref, None))
-    out.append(_entry("FilterPy UKF B=1 step (reference)", ref, ref, None))
+        out.append(_entry(f"{label}, generic NumPy code, vs FilterPy UKF", r["gen"], r["ref"], None))
+    out.append(_entry("FilterPy UKF B=1 step (reference, timed in turn with the first row)", first_ref, first_ref,
+                      None))
     return out
 
 

@@ -4,7 +4,8 @@ action-repeat wrapper :class:`~needle_gym.rl.vec_env.VecActionRepeat` as trainin
 envs in a loop, each holding its action in the single-env :class:`~needle_gym.rl.env_wrappers.ActionRepeat`),
 measured in the same process.
 
-Figures (medians of ``repeats`` timed runs after a warm-up; ratios are adapter / DummyVecEnv):
+Figures (medians of ``repeats`` timed runs after a warm-up, the adapter's and DummyVecEnv's runs taking turns,
+:func:`~needle_gym.bench.timing.medians_in_turn`; ratios are adapter / DummyVecEnv):
 
 * VecEnv stepping with random actions, 16 envs, on the ASVD-UKF estimate (the env's default observation and
   the shipped policies' training setting: the adapter batches the 16 filters, DummyVecEnv runs 16 single
@@ -24,9 +25,9 @@ import time
 
 import numpy as np
 
-from needle_gym.bench.timing import median_run
+from needle_gym.bench.timing import medians_in_turn
 
-__all__ = ["run", "step_rate", "ppo_rate"]
+__all__ = ["run", "step_once", "ppo_once"]
 
 N_ENVS = 16
 
@@ -52,8 +53,9 @@ def _dummy(n, action_repeat=1, **kw):
                         wrapper_class=ActionRepeat, wrapper_kwargs={"k": action_repeat})
 
 
-def step_rate(make, n_decisions: int, repeats: int, action_repeat: int = 1, **kw) -> float:
-    """Median env-steps/s (control periods) of ``make(N_ENVS, ...)`` stepped with random actions."""
+def step_once(make, n_decisions: int, action_repeat: int = 1, **kw):
+    """``(once, venv)``: ``once(warm)`` gives env-steps/s (control periods) of ``make(N_ENVS, ...)`` stepped with
+    random actions for ``n_decisions`` decisions (a tenth to warm up)."""
     venv = make(N_ENVS, action_repeat=action_repeat, **kw)
     venv.seed(0)
     venv.reset()
@@ -67,13 +69,12 @@ def step_rate(make, n_decisions: int, repeats: int, action_repeat: int = 1, **kw
             venv.step(acts[i % 64])
         return m * N_ENVS * action_repeat / (time.perf_counter() - t0)
 
-    r = median_run(once, repeats)
-    venv.close()
-    return r
+    return once, venv
 
 
-def ppo_rate(make, timesteps: int, repeats: int, action_repeat: int = 10, **kw) -> float:
-    """Median SB3 timesteps/s of PPO ``learn`` on ``make(N_ENVS, ...)`` (VecNormalize on, one torch thread)."""
+def ppo_once(make, timesteps: int, action_repeat: int = 10, **kw):
+    """``(once, venv)``: ``once(warm)`` gives SB3 timesteps/s of PPO ``learn`` for ``timesteps`` on ``make(N_ENVS,
+    ...)`` (VecNormalize on, one torch thread; one rollout to warm up)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
@@ -90,9 +91,16 @@ def ppo_rate(make, timesteps: int, repeats: int, action_repeat: int = 10, **kw) 
         model.learn(m, reset_num_timesteps=False)
         return m / (time.perf_counter() - t0)
 
-    r = median_run(once, repeats)
-    venv.close()
-    return r
+    return once, venv
+
+
+def _in_turn(pairs: dict, repeats: int) -> dict[str, float]:
+    """:func:`~needle_gym.bench.timing.medians_in_turn` of ``{name: (once, venv)}``, the venvs closed after."""
+    try:
+        return medians_in_turn({key: once for key, (once, _) in pairs.items()}, repeats)
+    finally:
+        for _, venv in pairs.values():
+            venv.close()
 
 
 def run(repeats: int = 3, quick: bool = False) -> list[dict]:
@@ -105,8 +113,8 @@ def run(repeats: int = 3, quick: bool = False) -> list[dict]:
             n = nd // k * 2 if k > 1 else nd
             if mode == "estimate":
                 n //= 4
-            dummy = step_rate(_dummy, n, repeats, k, **kw)
-            ours = step_rate(_adapter, n, repeats, k, **kw)
+            r = _in_turn({"dummy": step_once(_dummy, n, k, **kw), "ours": step_once(_adapter, n, k, **kw)}, repeats)
+            dummy, ours = r["dummy"], r["ours"]
             what = f"{N_ENVS} envs, obs_mode={mode}, {label}"
             rows.append(dict(name=f"make_vec_env DummyVecEnv, {what}, reference", value=dummy, unit="env-steps/s",
                              target="-", ok=True))
@@ -115,8 +123,8 @@ def run(repeats: int = 3, quick: bool = False) -> list[dict]:
                              ratio=ours / dummy, ok=ours >= 1.5 * dummy if targeted else True))
     kw = {"obs_mode": "estimate"}
     ts = N_ENVS * 64 * (2 if quick else 4)
-    dummy = ppo_rate(_dummy, ts, repeats, 10, **kw)
-    ours = ppo_rate(_adapter, ts, repeats, 10, **kw)
+    r = _in_turn({"dummy": ppo_once(_dummy, ts, 10, **kw), "ours": ppo_once(_adapter, ts, 10, **kw)}, repeats)
+    dummy, ours = r["dummy"], r["ours"]
     what = f"{N_ENVS} envs, obs_mode=estimate, action_repeat=10"
     rows.append(dict(name=f"PPO learn on DummyVecEnv, {what}, reference", value=dummy, unit="timesteps/s",
                      target="-", ok=True))

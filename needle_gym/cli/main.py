@@ -17,6 +17,7 @@
     needle-gym sweep        RL seeds / hyperparameter search on Ray Tune (``rl`` and ``distributed`` extras)
     needle-gym report       the results pages, figures and README headlines from results/ -> docs/
     needle-gym bench        the speed figures against outside references
+    needle-gym compile      compile the filters' kernel into numba's cache now (after installing)
 
 Every subcommand has ``--help``. Without the console script (not installed): ``python -m needle_gym.cli ...``.
 ``main(argv)`` returns the exit code, so scripts and tests can call it. Heavy modules (the studies, matplotlib,
@@ -74,6 +75,17 @@ def cmd_demo(a: argparse.Namespace) -> int:
     print(f"\nmake demo: {time.perf_counter() - t0:.0f} s. Results: results/paper/ (tables, figures, sensitivity) and "
           "results/closed_loop/; what they mean: REPRODUCTION.md; the results pages: needle-gym report.")
     return rc
+
+
+def cmd_compile(a: argparse.Namespace) -> int:
+    """``needle-gym compile``: each driver of the filters' kernel into numba's cache
+    (:func:`needle_gym.estimation.compiled_model.warm_cache`)."""
+    from needle_gym.estimation.compiled_model import DRIVERS, steps, warm_cache
+
+    for driver in DRIVERS:
+        print(f"{driver}: {warm_cache(driver):.1f} s")
+    print(f"numba's cache: {steps._cache._cache_path}")
+    return 0
 
 
 #: name -> (one-line help, description, function adding the options or None, function running the namespace)
@@ -134,6 +146,13 @@ SUBCOMMANDS = {
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "
         "both with their default settings (about 7 min on 2 cores).", None, cmd_demo),
+    "compile": (
+        "compile the filters' kernel into numba's cache now",
+        "Compile the filters' kernel (numba) into numba's disk cache now, as its first use would: run it once after "
+        "installing (or in a container build) so that the first env step in estimate mode does not pay for it "
+        "(about 20 s on 2 cores; a kernel already in the cache loads in a fraction of a second). The cache is "
+        "numba's: beside the package, or where its folder is read-only in the user's cache directory, or in "
+        "NUMBA_CACHE_DIR.", None, cmd_compile),
     "report": (
         "the results pages, the README's figures and headlines from results/ -> docs/results/, docs/figures/",
         "Write the documentation's results pages (docs/results/) from what the studies wrote in results/, each "

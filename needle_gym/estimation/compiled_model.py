@@ -15,7 +15,9 @@ is ``exp(log k')`` of the point, ``log k'`` clipped as there, and ``log k'`` is 
 state dimension (3 or 4). :data:`steps` and :data:`steps_parallel` are the kernel's drivers over the rows
 (:mod:`needle_gym.filters.compiled`); both are compiled on first use and cached on disk (``cache=True``: numba's
 cache beside this file, or, where the package's folder is read-only, in the user's cache directory, or in
-``NUMBA_CACHE_DIR``). Importing this module compiles nothing.
+``NUMBA_CACHE_DIR``). Importing this module compiles nothing; :func:`warm_cache` (``needle-gym compile``) compiles a
+driver into the cache ahead of its first use, e.g. right after installing (about 14 s for :data:`steps` on this
+2-core machine; the first env step otherwise pays it).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from needle_gym.filters import compiled as C
 from needle_gym.filters.kernel import CompiledModel, keyed_cache
 from needle_gym.plant.kinematics import K_NOMINAL
 
-__all__ = ["fx", "hx", "steps", "steps_parallel", "needle_compiled_model", "CHUNK"]
+__all__ = ["fx", "hx", "steps", "steps_parallel", "needle_compiled_model", "CHUNK", "DRIVERS", "warm_cache"]
 
 #: Rows per task of :data:`steps_parallel` (numba's threads take the chunks).
 CHUNK = 64
@@ -132,3 +134,40 @@ def needle_compiled_model(dt: float = 0.05, kappa: float = K_NOMINAL, substeps: 
     theta = np.array([dt / int(substeps), int(substeps), float(kappa)])
     return CompiledModel(steps=steps, steps_parallel=steps_parallel, theta=theta,
                          rebuild=(needle_compiled_model, (float(dt), float(kappa), int(substeps))))
+
+
+#: the kernel's drivers, by name (:func:`warm_cache`)
+DRIVERS = ("steps", "steps_parallel")
+
+
+def warm_cache(driver: str = "steps") -> float:
+    """Compile ``driver`` (a name of :data:`DRIVERS`) into numba's disk cache now, as its first use would: one step
+    of an ASVD-UKF batch through the filters' own call (one row for :data:`steps`; for :data:`steps_parallel`,
+    ``PARALLEL_MIN_ROWS`` rows with the kernel allowed past ``COMPILED_MAX_ROWS``). Every preset, state dimension
+    and batch calls a driver with the same argument types, so one signature serves them all. Returns the seconds
+    it took (a fraction of one when the cache already held it)."""
+    import time
+
+    from needle_gym import filters
+    from needle_gym.estimation.model import default_filter_setup, needle_models
+    from needle_gym.filters import kernel
+
+    if driver not in DRIVERS:
+        raise ValueError(f"driver must be one of {DRIVERS}, got driver={driver!r}")
+    B = 1 if driver == "steps" else kernel.PARALLEL_MIN_ROWS
+    fx_np, hx_np = needle_models()
+    d = default_filter_setup()
+    x0 = np.tile([-3.0, 0.07, 0.26], (B, 1))
+    y, u = (-3.0, 0.1) if B == 1 else (np.full(B, -3.0), np.full(B, 0.1))
+    most = kernel.COMPILED_MAX_ROWS
+    kernel.COMPILED_MAX_ROWS = max(most, B)
+    try:
+        f = filters.make_filter("asvd-ukf", fx_np, hx_np, x0, d["P0"], d["Q"], d["R"], compiled=needle_compiled_model())
+        t0 = time.perf_counter()
+        f.step(y, u)
+        took = time.perf_counter() - t0
+    finally:
+        kernel.COMPILED_MAX_ROWS = most
+    if not globals()[driver].signatures:
+        raise RuntimeError(f"the filter's step did not run the compiled driver {driver!r}")
+    return took

@@ -43,3 +43,23 @@ def test_median_run_discards_the_warm_up_and_takes_the_median():
     assert median_run(once, 3) == 2.0 and calls == [True, False, False, False]
     with pytest.raises(ValueError, match="repeats"):
         median_run(once, 0)
+
+
+def test_medians_in_turn_warms_each_up_then_alternates_the_timed_runs():
+    import pytest
+
+    from needle_gym.bench.timing import medians_in_turn
+
+    calls = []
+    figures = {"a": iter([100.0, 1.0, 5.0, 3.0]), "b": iter([200.0, 7.0, 6.0, 8.0])}
+
+    def maker(key):
+        def once(warm):
+            calls.append((key, warm))
+            return next(figures[key])
+        return once
+
+    assert medians_in_turn({"a": maker("a"), "b": maker("b")}, 3) == {"a": 3.0, "b": 7.0}
+    assert calls == [("a", True), ("b", True)] + [("a", False), ("b", False)] * 3  # the timed runs take turns
+    with pytest.raises(ValueError, match="repeats"):
+        medians_in_turn({"a": maker("a")}, 0)

@@ -30,6 +30,7 @@ OPTIONS = {
     "target3d": ["--runs", "--scenarios", "--ratios", "--rows", "--seed", "--out", "--no-resume", "--no-figures",
                  "--progress", "--quiet", "--max-time", "--ray", "--ray-cpus"],
     "demo": [],
+    "compile": [],
     "report": ["--results", "--docs", "--readme"],
 }
 

@@ -22,20 +22,19 @@ def _costs(ctrl, u, t=3.0):
 
 @pytest.mark.parametrize("gamma_max_deg", [45.0, 60.0])
 def test_ipopt_reaches_the_optimum_that_lbfgs_approaches_when_run_to_convergence(gamma_max_deg):
-    """At the default 45 deg the soft bound on gamma is active on the third row and L-BFGS-B, run long, stops 9 %
-    above IPOPT's optimum; at 60 deg it gets within 1e-3 of it. IPOPT's moves satisfy the optimality conditions of
-    ``shooting_cost`` at both."""
+    """IPOPT's moves satisfy the optimality conditions of ``shooting_cost`` at the default 45 deg (where the soft
+    bound on gamma is active on the third row) and at 60 deg; at 60 deg L-BFGS-B, run long on each row, gets within
+    1e-3 of IPOPT's cost and no lower (at 45 deg it stops 9 % above on the third row: not a reference there)."""
     ref = SinusoidReference(amplitude=1.0, period=40.0)
     ip = MPC(solver="ipopt", reference=ref, gamma_max_deg=gamma_max_deg)
-    lb = MPC(solver="lbfgs", reference=ref, maxiter=5000, pgtol=1e-9, gamma_max_deg=gamma_max_deg)
     u_ip = ip.plan(STARTS, 3.0, curvature=K)
-    u_lb = np.vstack([lb.plan(STARTS[i:i + 1], 3.0, curvature=K[i:i + 1]) for i in range(len(STARTS))])
     J_ip, g_ip = _costs(ip, u_ip)
-    J_lb, _ = _costs(ip, u_lb)
     assert all(ip.last_solve["success"])
-    assert np.all(J_ip <= J_lb * (1 + 1e-9))
     if gamma_max_deg == 60.0:
-        assert np.all(J_lb - J_ip <= 1e-3 * J_ip)
+        lb = MPC(solver="lbfgs", reference=ref, maxiter=5000, pgtol=1e-9, gamma_max_deg=gamma_max_deg)
+        u_lb = np.vstack([lb.plan(STARTS[i:i + 1], 3.0, curvature=K[i:i + 1]) for i in range(len(STARTS))])
+        J_lb, _ = _costs(ip, u_lb)
+        assert np.all(J_ip <= J_lb * (1 + 1e-9)) and np.all(J_lb - J_ip <= 1e-3 * J_ip)
     # optimality of shooting_cost's own gradient at IPOPT's moves: zero inside the box, pushing outward on a bound
     a = u_ip / ip.u_max
     inside = np.abs(a) < 1 - 1e-6

@@ -111,3 +111,22 @@ def test_the_single_envs_float_paths_equal_the_array_paths():
                 type("Batch", (), {"batch_size": 2, "filter": est.filter})()))
             np.testing.assert_array_equal(est.curvature_estimate_sd, EnvEstimator.curvature_estimate_sd.fget(
                 type("Batch", (), {"batch_size": 2, "filter": est.filter})()))
+
+
+def test_the_compile_command_leaves_every_driver_in_numbas_cache(capsys):
+    """``needle-gym compile`` (``make test`` runs it after installing): each driver has its one signature and an
+    index file in the cache folder it prints; a driver's name outside DRIVERS is refused by name."""
+    import glob
+
+    from needle_gym import cli
+    from needle_gym.estimation import compiled_model as cm
+
+    assert cli.main(["compile"]) == 0
+    out = capsys.readouterr().out
+    folder = cm.steps._cache._cache_path
+    assert f"numba's cache: {folder}" in out
+    for name in cm.DRIVERS:
+        assert f"{name}: " in out and len(getattr(cm, name).signatures) == 1
+        assert glob.glob(os.path.join(folder, f"compiled_model.{name}-*.nbi")), name
+    with pytest.raises(ValueError, match="driver must be one of"):
+        cm.warm_cache("steps_fast")
