@@ -93,7 +93,7 @@ def run_mpc_tuning(n_runs: int = 30, seed: int | None = None, out_dir: str = os.
     resumes), then, with the whole grid in, write the ranking to ``record`` and ``table``; returns it."""
     from needle_gym.seeds import VALIDATION_SEEDS
     from needle_gym.studies.executor import Cell, Job, resolve_executor, run_cells
-    from needle_gym.studies.store import CellStore, atomic_write, git_commit, markdown_table
+    from needle_gym.studies.store import CellStore, atomic_write, git_commit, markdown_table, provenance
 
     seed = VALIDATION_SEEDS.start if seed is None else seed
     grid = candidates()
@@ -122,7 +122,7 @@ def run_mpc_tuning(n_runs: int = 30, seed: int | None = None, out_dir: str = os.
                                                              for p, m in sc.items()} for label, sc in scores.items()}),
                                         indent=1) + "\n")
         heads = ["candidate (IPOPT)", "terminated (sum)", "mean RMSE / best", *(f"{p} RMSE (mm)" for p in PLACES)]
-        atomic_write(table, f"MPC weights for IPOPT (validation seeds {seed}..{seed + n_runs - 1}, {n_runs} runs "
+        atomic_write(table, provenance() + f"MPC weights for IPOPT (validation seeds {seed}..{seed + n_runs - 1}, {n_runs} runs "
                      "per place, fed the env's asvd-ukf; written by `python -m needle_gym.studies.mpc_tuning`; "
                      "best first)\n\n" + markdown_table(rows, ["label", "terminated", "relative_rmse", *PLACES],
                                                         heads, digits=4))

@@ -35,6 +35,10 @@ PAGES = {
     # the packaged record of the stack's gains (an absolute path: not under results/)
     "recommended_gains.md": ("The recommended stack's gains", [os.path.splitext(RECORD)[0] + ".md"], None,
                              "needle-gym tune-stack"),
+    # the packaged record of the MPC's weights for IPOPT (an absolute path, as above)
+    "mpc_tuning.md": ("The MPC's weights for IPOPT", [os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                                                   "mpc_tuning.md")], None,
+                      "python -m needle_gym.studies.mpc_tuning"),
     "sweep_summary.md": (None, ["curvature_sweep/summary.md"], None, "needle-gym sweep-curvature"),
     "benchmarks.md": ("Speed", ["bench/bench.json"], None, "needle-gym bench --json results/bench/bench.json"),
     "target3d.md": ("The 3-D targeting study", ["target3d/target3d.md"], None, "needle-gym target3d"),
