@@ -115,6 +115,7 @@ def run_mpc_tuning(n_runs: int = 30, seed: int | None = None, out_dir: str = os.
               for i, label in enumerate(chosen)}
     rows = rank(scores)
     if record is not None:
+        head = provenance()  # before the record is written (which makes the tree differ from its commit)
         winner = grid[rows[0]["label"]]
         atomic_write(record, json.dumps(dict(n_runs=n_runs, seeds=[seed, seed + n_runs - 1], places=list(PLACES),
                                              winner=winner, ranking=rows, commit=git_commit(),
@@ -122,7 +123,7 @@ def run_mpc_tuning(n_runs: int = 30, seed: int | None = None, out_dir: str = os.
                                                              for p, m in sc.items()} for label, sc in scores.items()}),
                                         indent=1) + "\n")
         heads = ["candidate (IPOPT)", "terminated (sum)", "mean RMSE / best", *(f"{p} RMSE (mm)" for p in PLACES)]
-        atomic_write(table, provenance() + f"MPC weights for IPOPT (validation seeds {seed}..{seed + n_runs - 1}, {n_runs} runs "
+        atomic_write(table, head + f"MPC weights for IPOPT (validation seeds {seed}..{seed + n_runs - 1}, {n_runs} runs "
                      "per place, fed the env's asvd-ukf; written by `python -m needle_gym.studies.mpc_tuning`; "
                      "best first)\n\n" + markdown_table(rows, ["label", "terminated", "relative_rmse", *PLACES],
                                                         heads, digits=4))
