@@ -123,9 +123,9 @@ def run_mpc_tuning(n_runs: int = 30, seed: int | None = None, out_dir: str = os.
                                                              for p, m in sc.items()} for label, sc in scores.items()}),
                                         indent=1) + "\n")
         heads = ["candidate (IPOPT)", "terminated (sum)", "mean RMSE / best", *(f"{p} RMSE (mm)" for p in PLACES)]
-        atomic_write(table, head + f"MPC weights for IPOPT (validation seeds {seed}..{seed + n_runs - 1}, {n_runs} runs "
-                     "per place, fed the env's asvd-ukf; written by `python -m needle_gym.studies.mpc_tuning`; "
-                     "best first)\n\n" + markdown_table(rows, ["label", "terminated", "relative_rmse", *PLACES],
+        what = (f"MPC weights for IPOPT (validation seeds {seed}..{seed + n_runs - 1}, {n_runs} runs per place, fed "
+                "the env's asvd-ukf; written by `python -m needle_gym.studies.mpc_tuning`; best first)\n\n")
+        atomic_write(table, head + what + markdown_table(rows, ["label", "terminated", "relative_rmse", *PLACES],
                                                         heads, digits=4))
     return rows
 
