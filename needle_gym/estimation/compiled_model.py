@@ -16,7 +16,7 @@ state dimension (3 or 4). :data:`steps` and :data:`steps_parallel` are the kerne
 (:mod:`needle_gym.filters.compiled`); both are compiled on first use and cached on disk (``cache=True``: numba's
 cache beside this file, or, where the package's folder is read-only, in the user's cache directory, or in
 ``NUMBA_CACHE_DIR``). Importing this module compiles nothing; :func:`warm_cache` (``needle-gym compile``) compiles a
-driver into the cache ahead of its first use, e.g. right after installing (about 14 s for :data:`steps` on this
+driver into the cache ahead of its first use, e.g. right after installing (about 10 s for :data:`steps` on this
 2-core machine; the first env step otherwise pays it).
 """
 
