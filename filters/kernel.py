@@ -28,13 +28,14 @@ equal. Where the kernel applies and what falls back to the generic code: :mod:`n
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["CompiledModel", "PARALLEL_MIN_ROWS", "COMPILED_MAX_ROWS", "keyed_cache"]
+__all__ = ["CompiledModel", "PARALLEL_MIN_ROWS", "COMPILED_MAX_ROWS", "allow_rows", "keyed_cache"]
 
 #: From this many rows on the filter calls ``steps_parallel`` (numba's threads); below it ``steps``.
 PARALLEL_MIN_ROWS = 256
@@ -44,6 +45,19 @@ PARALLEL_MIN_ROWS = 256
 #: per row on one thread; numba's two threads lose further on a loaded machine). Raise it to run large batches on
 #: the kernel (the bench does, to state both).
 COMPILED_MAX_ROWS = 32
+
+
+@contextlib.contextmanager
+def allow_rows(rows: int):
+    """Within the block the kernel takes batches of up to ``rows`` rows (:data:`COMPILED_MAX_ROWS` raised to it,
+    never lowered), then the cap is put back: to compile or time the kernel on a large batch."""
+    global COMPILED_MAX_ROWS
+    before = COMPILED_MAX_ROWS
+    COMPILED_MAX_ROWS = max(before, int(rows))
+    try:
+        yield
+    finally:
+        COMPILED_MAX_ROWS = before
 
 
 @dataclass(frozen=True, eq=False)

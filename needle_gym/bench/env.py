@@ -12,18 +12,12 @@ import numpy as np
 
 from needle_gym.bench.timing import median_rate, median_rates_in_turn
 
-__all__ = ["median_rate", "single_env_loop", "single_env_rate", "vector_env_rate", "vec_stepper",
-           "native_vs_sync_rows", "run"]
-
-
-def single_env_rate(env_id: str, n: int, repeats: int, **kwargs) -> float:
-    """Steps per second of ``gym.make(env_id, **kwargs)`` (its default wrappers included) with a fixed action."""
-    return median_rate(single_env_loop(env_id, **kwargs), n, repeats)
+__all__ = ["median_rate", "single_env_loop", "vector_env_rate", "vec_stepper", "native_vs_sync_rows", "run"]
 
 
 def single_env_loop(env_id: str, **kwargs):
-    """``loop(k)``: ``k`` steps of ``gym.make(env_id, **kwargs)`` with a fixed action, resetting at an episode's
-    end (after ``reset(seed=0)``)."""
+    """``loop(k)``: ``k`` steps of ``gym.make(env_id, **kwargs)`` (its default wrappers included) with a fixed
+    action, resetting at an episode's end (after ``reset(seed=0)``)."""
     env = gym.make(env_id, **kwargs)
     env.reset(seed=0)
     action = np.full(env.action_space.shape, 0.1, dtype=np.float32)

@@ -109,14 +109,13 @@ def _ours_once(name: str, B: int, steps: int, scalar_io: bool, compiled: bool = 
 
         from needle_gym.filters import kernel
 
-        before, most = numba.get_num_threads(), kernel.COMPILED_MAX_ROWS
+        before = numba.get_num_threads()
         numba.set_num_threads(threads)
-        kernel.COMPILED_MAX_ROWS = max(most, B)
         try:
-            return timed()
+            with kernel.allow_rows(B):
+                return timed()
         finally:
             numba.set_num_threads(before)
-            kernel.COMPILED_MAX_ROWS = most
 
     return once
 

@@ -159,15 +159,11 @@ def warm_cache(driver: str = "steps") -> float:
     d = default_filter_setup()
     x0 = np.tile([-3.0, 0.07, 0.26], (B, 1))
     y, u = (-3.0, 0.1) if B == 1 else (np.full(B, -3.0), np.full(B, 0.1))
-    most = kernel.COMPILED_MAX_ROWS
-    kernel.COMPILED_MAX_ROWS = max(most, B)
-    try:
+    with kernel.allow_rows(B):
         f = filters.make_filter("asvd-ukf", fx_np, hx_np, x0, d["P0"], d["Q"], d["R"], compiled=needle_compiled_model())
         t0 = time.perf_counter()
         f.step(y, u)
         took = time.perf_counter() - t0
-    finally:
-        kernel.COMPILED_MAX_ROWS = most
     if not globals()[driver].signatures:
         raise RuntimeError(f"the filter's step did not run the compiled driver {driver!r}")
     return took

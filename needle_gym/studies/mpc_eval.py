@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-__all__ = ["SETTING_TUNING", "mpc_for_setting", "evaluate_mpc", "tune_mpc", "time_solvers"]
+__all__ = ["SETTING_TUNING", "mpc_for_setting", "evaluate_mpc", "check_validation_runs", "tune_mpc", "time_solvers"]
 
 #: Per-setting departures from ``needle_gym.controllers.MPC_DEFAULTS``, chosen with :func:`tune_mpc` on validation seeds
 #: 5000..5029 (30 runs): at u_max = 0.01 rad/s gamma turns at most 0.3 rad in the default 30 s horizon; of the
@@ -82,14 +82,21 @@ def evaluate_mpc(settings=None, n_runs: int = 200, seed: int = 0, *, with_fl: bo
     return out
 
 
+def check_validation_runs(seed: int, n_runs: int) -> None:
+    """``ValueError`` unless runs ``seed .. seed + n_runs - 1`` are all validation seeds (an MPC tuning's runs)."""
+    from needle_gym.seeds import VALIDATION_SEEDS
+
+    if seed not in VALIDATION_SEEDS or seed + n_runs - 1 not in VALIDATION_SEEDS:
+        raise ValueError(f"tuning must use validation seeds {VALIDATION_SEEDS.start}..{VALIDATION_SEEDS.stop - 1}, "
+                         f"got seed={seed}, n_runs={n_runs}")
+
+
 def tune_mpc(candidates: dict, settings=None, n_runs: int = 50, seed: int | None = None) -> dict:
     """Score each ``{label: mpc_kwargs}`` on validation seeds (default: the first of the validation range)."""
     from needle_gym.seeds import VALIDATION_SEEDS
 
     seed = VALIDATION_SEEDS.start if seed is None else seed
-    if seed not in VALIDATION_SEEDS or seed + n_runs - 1 not in VALIDATION_SEEDS:
-        raise ValueError(f"tuning must use validation seeds {VALIDATION_SEEDS.start}..{VALIDATION_SEEDS.stop - 1}, "
-                         f"got seed={seed}, n_runs={n_runs}")
+    check_validation_runs(seed, n_runs)
     return {label: evaluate_mpc(settings, n_runs, seed, with_fl=False, **kw) for label, kw in candidates.items()}
 
 

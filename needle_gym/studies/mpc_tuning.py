@@ -62,12 +62,10 @@ def evaluate_candidate(mpc_kwargs: dict, place: str, n_runs: int, seed: int) -> 
     """The MPC with ``mpc_kwargs`` on ``n_runs`` validation seeds from ``seed`` at ``place``:
     :func:`~needle_gym.studies.evaluate.evaluate_controller`'s metrics."""
     from needle_gym.controllers import MPC
-    from needle_gym.seeds import VALIDATION_SEEDS
     from needle_gym.studies.evaluate import evaluate_controller
+    from needle_gym.studies.mpc_eval import check_validation_runs
 
-    if seed not in VALIDATION_SEEDS or seed + n_runs - 1 not in VALIDATION_SEEDS:
-        raise ValueError(f"the tuning must run on validation seeds {VALIDATION_SEEDS.start}.."
-                         f"{VALIDATION_SEEDS.stop - 1}, got seed={seed}, n_runs={n_runs}")
+    check_validation_runs(seed, n_runs)
     u_max, env, departures = place_env(place)
     return evaluate_controller(MPC(u_max=u_max, **{**departures, **mpc_kwargs}), n_runs=n_runs, seed=seed, **env)
 

@@ -291,3 +291,17 @@ def test_a_filter_on_the_kernel_pickles():
     cm = pickle.loads(pickle.dumps(CM))
     np.testing.assert_array_equal(cm.theta, CM.theta)
     assert cm.steps is CM.steps
+
+
+def test_allow_rows_raises_the_cap_for_its_block_only_and_never_lowers_it():
+    from needle_gym.filters import kernel
+
+    before = kernel.COMPILED_MAX_ROWS
+    with kernel.allow_rows(10_000):
+        assert kernel.COMPILED_MAX_ROWS == 10_000
+    assert kernel.COMPILED_MAX_ROWS == before
+    with kernel.allow_rows(1):
+        assert kernel.COMPILED_MAX_ROWS == before
+    with pytest.raises(RuntimeError), kernel.allow_rows(500):
+        raise RuntimeError("inside")
+    assert kernel.COMPILED_MAX_ROWS == before
