@@ -9,6 +9,7 @@ import os
 import pickle
 import shutil
 
+import background
 import numpy as np
 import pytest
 
@@ -16,8 +17,6 @@ pytest.importorskip("stable_baselines3")
 
 from needle_gym.controllers.policy import PolicyController  # noqa: E402
 from needle_gym.rl.shipped import POLICIES_DIR  # noqa: E402
-from needle_gym.studies.evaluate import evaluate_controller  # noqa: E402
-from needle_gym.studies.rollout import rollout  # noqa: E402
 
 #: the 2-D env's shipped policies (the 3-D task's data copies: tests/rl/test_shipped3d.py)
 SHIPPED = sorted(os.path.splitext(p)[0] for p in glob.glob(os.path.join(POLICIES_DIR, "*.json"))
@@ -31,16 +30,35 @@ def _copy(stem, tmp_path, with_zip=True):
     return dst
 
 
+#: both loads of every policy acting on 32 test seeds, in a process of their own started in the background
+#: (tests/support/background.py): per stem the reprs and the rollouts' actions and states of the data copy and of
+#: the zip; and ``evaluate_controller``'s figures of both loads of one policy
+background.register_code("policy-data", """
+from needle_gym.controllers.policy import PolicyController
+from needle_gym.studies.evaluate import evaluate_controller
+from needle_gym.studies.rollout import rollout
+
+RESULT = {}
+for stem in ARGS["stems"]:
+    data, zipped = PolicyController.load(stem), PolicyController.load(stem, trusted=True)
+    feed = {} if data.uses_observations else {"filter": "asvd-ukf"} if data.obs_mode == "estimate" else {}
+    a, b = (rollout(p, scenario="paper-table3", n_runs=32, seed=0, max_time=20.0, **feed, **data.env_kwargs)
+            for p in (data, zipped))
+    RESULT[stem] = {"repr": (repr(data), repr(zipped)), "u": (a.u, b.u), "state": (a.state, b.state)}
+kw = dict(n_runs=32, seed=0, scenario="paper-table3", obs_mode="estimate", filter="asvd-ukf")
+RESULT["evaluate"] = [evaluate_controller(PolicyController.load(ARGS["evaluated"], trusted=t), **kw)
+                      for t in (False, True)]
+""", {"stems": SHIPPED, "evaluated": [s for s in SHIPPED if s.endswith("sac_estimate_paper-table3")][0]},
+    module=__file__)
+
+
+@pytest.mark.background
 @pytest.mark.parametrize("stem", SHIPPED, ids=os.path.basename)
 def test_the_data_copy_acts_bit_for_bit_as_the_zip_on_32_test_seeds(stem):
-    data, zipped = PolicyController.load(stem), PolicyController.load(stem, trusted=True)
-    assert repr(data) == repr(zipped)  # the same weights digest: the same study cells
-    env = {k: v for k, v in data.env_kwargs.items()}
-    feed = {} if data.uses_observations else {"filter": "asvd-ukf"} if data.obs_mode == "estimate" else {}
-    a = rollout(data, scenario="paper-table3", n_runs=32, seed=0, max_time=20.0, **feed, **env)
-    b = rollout(zipped, scenario="paper-table3", n_runs=32, seed=0, max_time=20.0, **feed, **env)
-    np.testing.assert_array_equal(a.u, b.u)
-    np.testing.assert_array_equal(a.state, b.state)
+    got = background.code_result("policy-data")[stem]
+    assert got["repr"][0] == got["repr"][1]  # the same weights digest: the same study cells
+    np.testing.assert_array_equal(*got["u"])
+    np.testing.assert_array_equal(*got["state"])
 
 
 class _Payload:
@@ -111,11 +129,9 @@ def test_a_truncated_record_or_weights_file_is_named(tmp_path):
         PolicyController.load(stem)
 
 
+@pytest.mark.background
 def test_evaluate_controller_figures_equal_on_32_test_seeds():
-    stem = [s for s in SHIPPED if s.endswith("sac_estimate_paper-table3")][0]
-    kw = dict(n_runs=32, seed=0, scenario="paper-table3", obs_mode="estimate", filter="asvd-ukf")
-    a = evaluate_controller(PolicyController.load(stem), **kw)
-    b = evaluate_controller(PolicyController.load(stem, trusted=True), **kw)
+    a, b = background.code_result("policy-data")["evaluate"]
     assert {k: v for k, v in a.items() if k != "wall_s"} == {k: v for k, v in b.items() if k != "wall_s"}
 
 

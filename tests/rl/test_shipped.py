@@ -2,6 +2,7 @@
 
 import os
 
+import background
 import numpy as np
 import pytest
 
@@ -13,6 +14,14 @@ from needle_gym.studies.rollout import rollout  # noqa: E402
 EST = "RL (SAC) on asvd-ukf estimate"
 STATE = "RL (SAC) on true state"
 MEAS = "RL (SAC) on measurements"
+
+
+#: the two comparisons with FL, in a process of their own started in the background (tests/support/background.py)
+background.register_code("shipped2d-limits", """
+from needle_gym.rl.limits import compare_saturation, compare_start_states
+RESULT = {"starts": compare_start_states(24, starts_mm=(-5.0,), seed=0),  # the default rows add paper-table3's
+          "saturation": compare_saturation(32, seed=0)}
+""", None, module=__file__)
 
 
 @pytest.fixture(scope="module")
@@ -80,12 +89,12 @@ def test_state_policy_in_the_study_rollout(rows):
     assert ro.estimate is None and not ro.terminated.any()
 
 
+@pytest.mark.background
 def test_wide_start_policy_beats_fl_where_fl_reaches_its_singularity():
     """From x0 = -5 mm FL's outer loop asks for more curvature than the needle has and drives gamma to the
-    80 deg limit in a share of the runs; the policy trained on wide-start (fed the same ASVD-UKF) does not."""
-    from needle_gym.rl.limits import compare_start_states
-
-    rows = compare_start_states(24, starts_mm=(-5.0,), seed=0)  # the default rows add the paper-table3 policy
+    80 deg limit in a share of the runs; the policy trained on wide-start (fed the same ASVD-UKF) does not
+    (``compare_start_states(24, starts_mm=(-5.0,), seed=0)``, run in the background)."""
+    rows = background.code_result("shipped2d-limits")["starts"]
     assert [r["controller"] for r in rows[:3]] == ["FL + asvd-ukf", "RL (SAC, trained on wide-start) + asvd-ukf",
                                                    "RL (SAC, trained on paper-table3) + asvd-ukf"]
     assert len(rows) == 6 and rows[3]["start"] == "x0 = -5 mm" and rows[3]["controller"] == "FL + asvd-ukf"
@@ -96,12 +105,11 @@ def test_wide_start_policy_beats_fl_where_fl_reaches_its_singularity():
     assert rl["run_rmse_mean_mm"] < fl["run_rmse_mean_mm"]
 
 
+@pytest.mark.background
 def test_umax_policy_trained_on_the_estimate_beats_saturated_fl():
     """At u_max = 0.01 rad/s FL saturates; the policy trained there on the ASVD-UKF estimate (2 s holds), fed the
-    same filter, tracks better on the same seeds."""
-    from needle_gym.rl.limits import compare_saturation
-
-    fl, rl = compare_saturation(32, seed=0)
+    same filter, tracks better on the same seeds (``compare_saturation(32, seed=0)``, run in the background)."""
+    fl, rl = background.code_result("shipped2d-limits")["saturation"]
     assert fl["controller"].startswith("FL") and rl["controller"].startswith("RL")
     assert rl["terminated"] == fl["terminated"] == 0
     assert rl["rmse_mm"] < 0.85 * fl["rmse_mm"] and rl["final_abs_err_mm"] < fl["final_abs_err_mm"]

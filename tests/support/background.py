@@ -12,12 +12,29 @@ runs those after the others (tests/conftest.py), so they find their jobs done.
 
 from __future__ import annotations
 
+import json
+import os
 import pathlib
+import pickle
 import shutil
+import subprocess
+import sys
 import tempfile
 import threading
 
-__all__ = ["register", "start", "result", "finish"]
+__all__ = ["register", "register_code", "start", "result", "code_result", "finish"]
+
+_ROOT = str(pathlib.Path(__file__).resolve().parents[2])  # the repository (the package's sources)
+#: runs a job's code (:func:`register_code`): ``ARGS`` bound, ``RESULT`` pickled to the file named by argv[2]
+_RUNNER = r"""
+import json, pickle, sys
+import torch
+torch.set_num_threads(1)  # one core: the suite's process has the other
+ARGS = json.loads(sys.argv[1])
+exec(compile(sys.argv[3], "<background job>", "exec"))
+with open(sys.argv[2], "wb") as f:
+    pickle.dump(RESULT, f)
+"""
 
 _JOBS: dict = {}  # name -> (fn, module path)
 _RUN: dict = {}  # name -> {"done": Event, "result"/"error": ...}
@@ -27,6 +44,28 @@ _STATE: dict = {}
 def register(name: str, fn, module: str) -> None:
     """Declare the job ``name`` (``fn(folder) -> result``) of the test module at path ``module``."""
     _JOBS[name] = (fn, str(pathlib.Path(module).resolve()))
+
+
+def register_code(name: str, code: str, args, module: str) -> None:
+    """Declare the job ``name`` that runs Python ``code`` in a process of its own (torch on one thread), with
+    ``ARGS`` bound to ``args`` (JSON) and the package importable; the code sets ``RESULT`` (picklable), which
+    :func:`code_result` returns. For a test whose time goes into computing figures that it only compares."""
+    def run(folder):
+        out = folder / "result.pkl"
+        env = {**os.environ, "PYTHONPATH": _ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        proc = subprocess.run([sys.executable, "-c", _RUNNER, json.dumps(args), str(out), code], env=env,
+                              capture_output=True, text=True, timeout=900)
+        return proc, (pickle.loads(out.read_bytes()) if proc.returncode == 0 else None)
+
+    register(name, run, module)
+
+
+def code_result(name: str):
+    """The ``RESULT`` of the job ``name`` of :func:`register_code` (waiting for it); an AssertionError with the
+    process's output if it failed."""
+    proc, got = result(name)
+    assert proc.returncode == 0, f"background job {name!r} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    return got
 
 
 def start(collected_paths, extra=()) -> None:
