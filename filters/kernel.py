@@ -19,7 +19,12 @@ drivers live beside the model). A :class:`CompiledModel` holds them:
     the same with ``parallel=True``, the rows split in chunks over ``numba.prange`` (used from
     :data:`PARALLEL_MIN_ROWS` rows on);
 ``theta``
-    the model's parameters, a float64 array handed to ``fx(x, u, theta, out)`` and ``hx(x, theta)``.
+    the model's parameters, a float64 array handed to ``fx(x, u, theta, out)`` and ``hx(x, theta)``;
+``fx_batch`` (optional)
+    ``fx_batch(X, u) -> X_next``: the filter's ``fx`` (same arguments, same result) in compiled code, for a batch of
+    points. The generic code calls it instead of ``fx`` where the kernel does not apply (a batch over
+    :data:`COMPILED_MAX_ROWS` rows, an option outside the kernel): there the rows' algebra is NumPy's, vectorised
+    over the batch, and the model, the largest cost, is compiled.
 
 Decorate both with :func:`keyed_cache` (outermost). The application must make ``fx``/``hx`` compute what the
 filter's NumPy ``fx``/``hx`` compute (the generic code runs them where the kernel does not apply) and test the two
@@ -39,12 +44,12 @@ __all__ = ["CompiledModel", "PARALLEL_MIN_ROWS", "COMPILED_MAX_ROWS", "allow_row
 
 #: From this many rows on the filter calls ``steps_parallel`` (numba's threads); below it ``steps``.
 PARALLEL_MIN_ROWS = 256
-#: The largest batch the kernel takes by default; larger batches run the generic code, which is faster there on the
-#: needle model: its NumPy form evaluates the model's tangents with SIMD over the batch, the kernel calls the C
-#: library's scalar ``tan`` per point (measured on 2 cores: 1,024 rows 1.5x, 10,000 rows 2x the generic code's time
-#: per row on one thread; numba's two threads lose further on a loaded machine). Raise it to run large batches on
-#: the kernel (the bench does, to state both).
-COMPILED_MAX_ROWS = 32
+#: The largest batch the kernel takes by default: the largest where it is faster than the generic code for every
+#: preset (measured on the needle model, one thread, us per row, kernel / generic code with the model's
+#: ``fx_batch``: UKF 1.72 / 2.08 at 64 rows, 1.68 / 1.25 at 128, 1.43 / 0.61 at 512; robust-ukf 2.29 / 5.07 at 64,
+#: 2.05 / 1.54 at 512). Larger batches run the generic code, vectorised over the rows. Raise it to run large batches
+#: on the kernel (the bench does, to state both).
+COMPILED_MAX_ROWS = 64
 
 
 @contextlib.contextmanager
@@ -69,6 +74,7 @@ class CompiledModel:
     steps_parallel: Callable
     theta: np.ndarray
     rebuild: tuple | None = field(default=None, repr=False)
+    fx_batch: Callable | None = field(default=None, repr=False)
 
     def __reduce__(self):
         if self.rebuild is None:

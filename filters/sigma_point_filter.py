@@ -129,6 +129,7 @@ class SigmaPointFilter(CompiledSteps, BatchFilter):
         if self._robust is not None and self._robust.vb:
             self.R = self._robust.R
         self._kernel = CompiledKernel.of(self, compiled)  # None where it does not apply
+        self._fx_batch = None if compiled is None else compiled.fx_batch  # fx in compiled code (kernel.py)
 
     @property
     def config(self) -> SigmaPointConfig:
@@ -202,7 +203,7 @@ class SigmaPointFilter(CompiledSteps, BatchFilter):
         alpha = self._alpha_next
         x, P = self.x, self.P
         X = self._points(x, self._factor(P, "predict", "covariance P"))
-        Xf = self._model("fx", self.fx, X, u3)
+        Xf = self._model("fx", self._fx_batch or self.fx, X, u3)
         x_prior, spread = moments(Xf, self.Wm, self.Wc, self._plan.Wc_b)  # eqs. 30, 35 (weighted mean; from i = 0)
         if alpha is None:
             P_prior = spread + self.Q

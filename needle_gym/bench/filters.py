@@ -5,9 +5,10 @@
 * ``value``: median over ``repeats`` runs of the time per *filter-step* (one predict + update of one
   filter; for a batch, the batch-step time divided by ``B``), in microseconds. The sigma-point filters run on the
   compiled kernel (``compiled=`` :func:`needle_gym.estimation.compiled_model.needle_compiled_model`, issue 26): one
-  filter (``B = 1``) as in an env, Python floats in; 10 000 filters on one of numba's threads and on all of them
-  (``numba.get_num_threads()``, 2 here; the kernel allowed past ``COMPILED_MAX_ROWS``, which by default leaves such
-  a batch to the generic code), the generic NumPy code's figures beside them (informative);
+  filter (``B = 1``) as in an env, Python floats in; 10 000 filters as the package runs them by default (the
+  generic code, vectorised over the rows, with the model's compiled ``fx_batch``: ``COMPILED_MAX_ROWS`` leaves such
+  a batch to it) on one of numba's threads and on all of them (``numba.get_num_threads()``, 2 here), with the
+  kernel allowed past its row cap and the generic code on the NumPy model beside them (informative);
 * ``reference``: the same median for FilterPy's ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints`` with the
   paper's alpha = 1, beta = 1, kappa = 0), one filter, on the same model callables - FilterPy calls ``fx`` once
   per sigma point on a ``(3,)`` state, which :func:`needle_gym.estimation.model.needle_models` serves in Python
@@ -70,10 +71,10 @@ def _filterpy_once(steps: int):
 
 
 def _ours_once(name: str, B: int, steps: int, scalar_io: bool, compiled: bool = True,
-               estimate_curvature: bool = False, threads: int | None = None):
+               estimate_curvature: bool = False, threads: int | None = None, on_kernel: bool = False):
     """``once(warm)``: microseconds per filter-step of ``B`` filters of preset ``name`` over ``steps`` steps (a
-    fresh filter each run); ``threads``: numba's threads during the run, the kernel allowed past
-    ``COMPILED_MAX_ROWS`` (which by default leaves such a batch to the generic code)."""
+    fresh filter each run); ``threads``: numba's threads during the run; ``on_kernel``: the kernel allowed past
+    ``COMPILED_MAX_ROWS`` (which by default leaves such a batch to the generic code and the model's ``fx_batch``)."""
     from needle_gym import filters
     from needle_gym.plant.kinematics import K_NOMINAL
 
@@ -112,7 +113,7 @@ def _ours_once(name: str, B: int, steps: int, scalar_io: bool, compiled: bool = 
         before = numba.get_num_threads()
         numba.set_num_threads(threads)
         try:
-            with kernel.allow_rows(B):
+            with kernel.allow_rows(B if on_kernel else 0):
                 return timed()
         finally:
             numba.set_num_threads(before)
@@ -163,11 +164,14 @@ def run(repeats: int = 5, quick: bool = False) -> list[dict]:
         label = f"{name}{' + curvature state (n=4)' if aug else ''} B=10000"
         kw = dict(name=name, B=10_000, steps=n_big, scalar_io=False, estimate_curvature=aug)
         r = in_turn(one=_ours_once(threads=1, **kw), two=_ours_once(threads=nt, **kw),
-                    gen=_ours_once(compiled=False, **kw))
-        out.append(_entry(f"{label}, compiled kernel, 1 thread, vs FilterPy UKF", r["one"], r["ref"], limit))
-        out.append(_entry(f"{label}, compiled kernel, {nt} threads, vs 1 thread", r["two"], r["one"], 1.0,
+                    kern=_ours_once(threads=1, on_kernel=True, **kw), gen=_ours_once(compiled=False, **kw))
+        out.append(_entry(f"{label}, default (generic code + compiled model), 1 thread, vs FilterPy UKF", r["one"],
+                          r["ref"], limit))
+        out.append(_entry(f"{label}, default, {nt} threads, vs 1 thread", r["two"], r["one"], 1.0,
                           versus="1 thread"))
-        out.append(_entry(f"{label}, generic NumPy code, vs FilterPy UKF", r["gen"], r["ref"], None))
+        out.append(_entry(f"{label}, compiled kernel (past its row cap), 1 thread, vs FilterPy UKF", r["kern"],
+                          r["ref"], None))
+        out.append(_entry(f"{label}, generic NumPy code (NumPy model), vs FilterPy UKF", r["gen"], r["ref"], None))
     out.append(_entry("FilterPy UKF B=1 step (reference, timed in turn with the first row)", first_ref, first_ref,
                       None))
     return out

@@ -5,7 +5,7 @@ from needle_gym.bench import filters as filter_bench
 
 def test_filter_bench_rows_have_target_and_ok():
     rows = filter_bench.run(repeats=1, quick=True)
-    assert len(rows) == 21
+    assert len(rows) == 25
     for row in rows:
         assert isinstance(row["ok"], bool) and isinstance(row["target"], str), row
         assert row["value"] > 0 and row["reference"] > 0
@@ -15,7 +15,9 @@ def test_filter_bench_rows_have_target_and_ok():
             assert row["target"].startswith("<= ") and row["ok"] == (row["ratio"] <= row["limit"])
     assert sum(r["limit"] is not None for r in rows) == 13
     assert all(r["target"] == "<= 0.05 x FilterPy UKF" for r in rows[:6])  # every preset at B = 1 (issue 26)
-    assert [r["limit"] for r in rows if "1 thread, vs FilterPy" in r["name"]] == [0.0038, 0.005, 0.005, None]
+    assert [r["limit"] for r in rows if "default (generic code + compiled model), 1 thread" in r["name"]] == [
+        0.0038, 0.005, 0.005, None]  # B = 10,000 as the package runs it (issue 26)
+    assert all(r["limit"] is None for r in rows if "past its row cap" in r["name"] or "NumPy model" in r["name"])
     assert all(r["target"] == "<= 1 x 1 thread" for r in rows if "threads, vs 1 thread" in r["name"])
 
 

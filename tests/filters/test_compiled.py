@@ -163,7 +163,7 @@ def test_options_outside_the_kernel_run_the_generic_code(opts):
     fx, hx, x0, P0, Q, R = setup()
     name = "asvd-ukf" if "timing" in opts else "ukf"
     a = make_filter(name, fx, hx, x0, P0, Q, R, compiled=CM, **opts)
-    b = make_filter(name, fx, hx, x0, P0, Q, R, **opts)
+    b = make_filter(name, CM.fx_batch, hx, x0, P0, Q, R, **opts)  # the generic code on the compiled model's fx
     assert a.compiled_kernel is None
     us, ys = data(50, 1, 6)
     for t in range(50):
@@ -261,16 +261,18 @@ def test_reset_rows_and_a_replaced_noise_state_are_read_back():
 
 
 @pytest.mark.parametrize("aug", [False, True], ids=["n=3", "n=4"])
-def test_the_compiled_model_equals_the_numpy_model(aug):
-    """numba's second form of the model (compiled_model.fx) == needle_models' fx (its NumPy tangent form), to an ulp
-    of tan, for points of the range the filter meets (|beta| < 1.3)."""
+@pytest.mark.parametrize("wide", [False, True], ids=["within", "beyond"])
+def test_the_compiled_model_equals_the_numpy_model(aug, wide):
+    """numba's second form of the model (compiled_model.fx, one point) == needle_models' fx (its NumPy tangent form)
+    to an ulp of tan: within the range where the half angles' tangent is Cephes' form (|beta|, |gamma| < 1.3, half
+    angles under pi/4) and beyond it, where the points are taken again with the library's tan."""
     from needle_gym.estimation import compiled_model
 
     fx, _ = needle_models(dt=0.05, kappa=1 / 90, substeps=2, estimate_curvature=aug)
     theta = needle_compiled_model(dt=0.05, kappa=1 / 90, substeps=2).theta
     rng = np.random.default_rng(10)
     n = 4 if aug else 3
-    X = rng.uniform(-1.3, 1.3, size=(64, n))
+    X = rng.uniform(-2.8, 2.8, size=(64, n)) if wide else rng.uniform(-1.3, 1.3, size=(64, n))
     if aug:
         X[:, 3] = rng.uniform(-12.0, 0.0, size=64)
     u = rng.uniform(-0.5, 0.5, size=64)
@@ -280,6 +282,8 @@ def test_the_compiled_model_equals_the_numpy_model(aug):
         compiled_model.fx(X[j], u[j], theta, got[j])
         assert compiled_model.hx(X[j], theta) == X[j, 0]
     np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14)
+    # the batch form (fx_batch: the same fx_points over every point) gives the same points, bit for bit
+    np.testing.assert_array_equal(needle_compiled_model(dt=0.05, kappa=1 / 90, substeps=2).fx_batch(X, u[:, None]), got)
 
 
 def test_a_filter_on_the_kernel_pickles():
