@@ -81,8 +81,10 @@ def tan(x):
 def _rates(hb, hg, u, k, exact):
     """eq. 9's reduced rates (u1 = 1) at the half angles ``hb = beta/2``, ``hg = gamma/2`` (module docstring);
     ``exact`` False: :func:`_tan_pi4` (the caller checks the range)."""
-    tb = tan(hb) if exact else _tan_pi4(hb)
-    tg = tan(hg) if exact else _tan_pi4(hg)
+    if exact:
+        tb, tg = tan(hb), tan(hg)
+    else:
+        tb, tg = _tan_pi4(hb), _tan_pi4(hg)
     tb2, tg2 = tb * tb, tg * tg
     denb, deng = tb2 + 1.0, tg2 + 1.0
     t0, t1 = tb * 2.0, tg * (k * 2.0)
