@@ -9,8 +9,8 @@ form's order of operations, so the two agree to an ulp of ``tan`` (:func:`tan`: 
 library's beyond its range; NumPy's is its own SIMD one; tested to 1e-14). It is a second form of the model
 because numba compiles scalar code, not NumPy's array calls; the formulas' home stays
 :mod:`~needle_gym.estimation.model`. With 4 states (the curvature state, MODEL.md §3.1) the curvature is
-``exp(log k')`` of the point, ``log k'`` clipped as there, and ``log k'`` is held. :func:`fx` takes one point;
-:func:`hx` is the sensor's ``x[0]`` (:attr:`needle_gym.plant.ultrasound.Ultrasound.hx`).
+``exp(log k')`` of the point, ``log k'`` clipped as there, and ``log k'`` is held. :func:`hx` is the sensor's
+``x[0]`` (:attr:`needle_gym.plant.ultrasound.Ultrasound.hx`).
 
 ``theta = [h, substeps, kappa]`` (``h = dt / substeps``): one compiled kernel serves every scenario, time step and
 state dimension (3 or 4). :data:`steps` and :data:`steps_parallel` are the kernel's drivers over the rows
@@ -39,7 +39,7 @@ from needle_gym.filters import compiled as C
 from needle_gym.filters.kernel import CompiledModel, keyed_cache
 from needle_gym.plant.kinematics import K_NOMINAL
 
-__all__ = ["tan", "fx_points", "fx", "hx", "steps", "steps_parallel", "points", "points_parallel", "fx_batch",
+__all__ = ["tan", "fx_points", "hx", "steps", "steps_parallel", "points", "points_parallel", "fx_batch",
            "needle_compiled_model", "CHUNK", "POINTS_CHUNK", "POINTS_PARALLEL", "DRIVERS", "warm_cache"]
 
 #: Rows per task of :data:`steps_parallel` (numba's threads take the chunks).
@@ -147,16 +147,6 @@ def fx_points(Z, U, theta, O, lo, hi):
     pass at every other point)."""
     if _pass(Z, U, theta, O, lo, hi, False):
         _pass(Z, U, theta, O, lo, hi, True)
-
-
-@_jit
-def fx(x, u, theta, out):
-    """One sample of the model for one point ``x`` (3 or 4 states) with input ``u``; writes ``out``."""
-    n = x.shape[0]
-    Z, O, U = np.empty((n, 1)), np.empty((n, 1)), np.full(1, u)
-    Z[:, 0] = x
-    fx_points(Z, U, theta, O, 0, 1)
-    out[:] = O[:, 0]
 
 
 @_jit

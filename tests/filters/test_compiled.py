@@ -263,9 +263,10 @@ def test_reset_rows_and_a_replaced_noise_state_are_read_back():
 @pytest.mark.parametrize("aug", [False, True], ids=["n=3", "n=4"])
 @pytest.mark.parametrize("wide", [False, True], ids=["within", "beyond"])
 def test_the_compiled_model_equals_the_numpy_model(aug, wide):
-    """numba's second form of the model (compiled_model.fx, one point) == needle_models' fx (its NumPy tangent form)
-    to an ulp of tan: within the range where the half angles' tangent is Cephes' form (|beta|, |gamma| < 1.3, half
-    angles under pi/4) and beyond it, where the points are taken again with the library's tan."""
+    """numba's second form of the model (compiled_model.fx_points, the kernel's, here through the batch form
+    fx_batch) == needle_models' fx (its NumPy tangent form) to an ulp of tan: within the range where the half
+    angles' tangent is Cephes' form (|beta|, |gamma| < 1.3, half angles under pi/4) and beyond it, where the points
+    are taken again with the library's tan; hx is the tip's x."""
     from needle_gym.estimation import compiled_model
 
     fx, _ = needle_models(dt=0.05, kappa=1 / 90, substeps=2, estimate_curvature=aug)
@@ -277,13 +278,9 @@ def test_the_compiled_model_equals_the_numpy_model(aug, wide):
         X[:, 3] = rng.uniform(-12.0, 0.0, size=64)
     u = rng.uniform(-0.5, 0.5, size=64)
     want = fx(X, u[:, None])
-    got = np.empty_like(X)
-    for j in range(64):
-        compiled_model.fx(X[j], u[j], theta, got[j])
-        assert compiled_model.hx(X[j], theta) == X[j, 0]
+    got = needle_compiled_model(dt=0.05, kappa=1 / 90, substeps=2).fx_batch(X, u[:, None])
     np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14)
-    # the batch form (fx_batch: the same fx_points over every point) gives the same points, bit for bit
-    np.testing.assert_array_equal(needle_compiled_model(dt=0.05, kappa=1 / 90, substeps=2).fx_batch(X, u[:, None]), got)
+    assert all(compiled_model.hx(X[j], theta) == X[j, 0] for j in range(64))
 
 
 def test_a_filter_on_the_kernel_pickles():

@@ -15,7 +15,6 @@ import json
 import math
 import os
 
-import background
 import pytest
 
 pytest.importorskip("stable_baselines3")
@@ -68,44 +67,38 @@ def test_record_is_written_by_code(stem):
     assert ev["ratio_rmse"] == pytest.approx(ev["policy"]["rmse_mm"] / ev["fl"]["rmse_mm"])
 
 
-#: the figures the checks below compare, in a process of their own started in the background
-#: (tests/support/background.py): every policy's per-run RMSE mean on the first N_RUNS test seeds, and the
-#: true-state policy's once more acting on unnormalised observations (its VecNormalize statistics lost)
-RAW = os.path.join(POLICIES_DIR, "sac_state_paper-table3")
-background.register_code("shipped2d-records", """
-import numpy as np
-from needle_gym.controllers.policy import PolicyController
-from needle_gym.rl.evaluate import policy_env_kwargs
-from needle_gym.studies.evaluate import evaluate_controller
-
-def run(pol):
-    return evaluate_controller(pol, n_runs=ARGS["n_runs"], seed=ARGS["seed"],
-                               **policy_env_kwargs(pol))["run_rmse_mean_mm"]
-
-RESULT = {stem: run(PolicyController.load(stem)) for stem in ARGS["stems"]}
-raw = PolicyController.load(ARGS["raw"])
-raw.obs_mean, raw.obs_sd = np.zeros_like(raw.obs_mean), np.ones_like(raw.obs_sd)
-RESULT["unnormalised"] = run(raw)
-""", {"stems": STEMS, "raw": RAW, "n_runs": N_RUNS, "seed": TEST_SEEDS.start}, module=__file__)
+def _run(stem, **env_overrides):
+    pol = PolicyController.load(stem)
+    return evaluate_controller(pol, n_runs=N_RUNS, seed=TEST_SEEDS.start, **{**policy_env_kwargs(pol),
+                                                                             **env_overrides})
 
 
-@pytest.mark.background
 @pytest.mark.parametrize("stem", STEMS, ids=os.path.basename)
 def test_policy_tracks_as_recorded(stem):
     block = _record(stem)["evaluation"]
-    got = background.code_result("shipped2d-records")[stem]
+    got = _run(stem)["run_rmse_mean_mm"]
     want, tol = block["policy"]["run_rmse_mean_mm"], tolerance(block)
     assert abs(got - want) <= tol, f"{os.path.basename(stem)}: {got:.4f} mm, recorded {want:.4f} +- {tol:.4f} mm"
 
 
-@pytest.mark.background
-def test_the_check_sees_a_policy_without_its_normalisation():
+def test_the_check_sees_a_policy_without_its_normalisation(monkeypatch):
     """The true-state policy acting on unnormalised observations (its VecNormalize statistics lost) is far outside
     its interval (32 runs: 14.8 mm against 0.997 mm). (The old u_max 0.01 policy held for 10 periods instead of
     its 40, what its old record claimed, was not: it acted almost the same every 0.5 s, 1.7273 against 1.7276 mm
     on 32 runs; nor was the new one without its normalisation, 1.886 against 1.892 mm.)"""
-    block = _record(RAW)["evaluation"]
-    got = background.code_result("shipped2d-records")["unnormalised"]
+    import numpy as np
+
+    stem = os.path.join(POLICIES_DIR, "sac_state_paper-table3")
+    block = _record(stem)["evaluation"]
+    load = PolicyController.load
+
+    def load_raw(path, **kw):
+        ctrl = load(path, **kw)
+        ctrl.obs_mean, ctrl.obs_sd = np.zeros_like(ctrl.obs_mean), np.ones_like(ctrl.obs_sd)
+        return ctrl
+
+    monkeypatch.setattr(PolicyController, "load", staticmethod(load_raw))
+    got = _run(stem)["run_rmse_mean_mm"]
     assert abs(got - block["policy"]["run_rmse_mean_mm"]) > tolerance(block)
 
 
