@@ -4,8 +4,8 @@ application supplies as numba-jitted code.
 The generic filter calls ``fx``/``hx`` on NumPy arrays of sigma points; for a small filter NumPy's cost per call
 outweighs the arithmetic, and even for a large batch the steps between the model calls cost tens of NumPy calls.
 The compiled kernel (:mod:`needle_gym.filters.compiled`: one step, every row, written for numba) takes the whole
-step in one call. It needs the model as jitted functions of one point, and the application compiles the rows'
-loop with them (numba caches a function only when the functions it calls are globals of its module, so the two
+step in one call. It needs the model as jitted functions (of one row's sigma points), and the application compiles
+the rows' loop with them (numba caches a function only when the functions it calls are globals of its module, so the two
 drivers live beside the model). A :class:`CompiledModel` holds them:
 
 ``steps(mode, inp, Q, uy, prm, theta, out, lo, hi) -> n_failed``
@@ -19,7 +19,8 @@ drivers live beside the model). A :class:`CompiledModel` holds them:
     the same with ``parallel=True``, the rows split in chunks over ``numba.prange`` (used from
     :data:`PARALLEL_MIN_ROWS` rows on);
 ``theta``
-    the model's parameters, a float64 array handed to ``fx(x, u, theta, out)`` and ``hx(x, theta)``;
+    the model's parameters, a float64 array that the drivers hand to the model's jitted functions (the needle
+    model's: ``fx_points(Z, U, theta, O, lo, hi)`` and ``hx(x, theta)``);
 ``fx_batch`` (optional)
     ``fx_batch(X, u) -> X_next``: the filter's ``fx`` (same arguments, same result) in compiled code, for a batch of
     points. The generic code calls it instead of ``fx`` where the kernel does not apply (a batch over

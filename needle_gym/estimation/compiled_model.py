@@ -114,9 +114,10 @@ def _rk4(z0, z1, z2, u, k, h, exact):
 
 @_jit
 def _pass(Z, U, theta, O, lo, hi, exact):
-    """:func:`fx_points` with :func:`tan` (``exact``) or :func:`_tan_pi4`; returns how many steps took a half angle
-    outside ``|x| <= pi/4`` (or NaN). (The point index is unsigned: with a signed one of unknown sign numba checks
-    every access for a negative index, and the loop no longer vectorises: 7x slower.)"""
+    """:func:`fx_points` with :func:`tan` (``exact``) or :func:`_tan_pi4`; returns how many steps took a finite half
+    angle outside ``|x| <= pi/4`` (a NaN angle gives NaN in either form, counted or not). (The point index is
+    unsigned: with a signed one of unknown sign numba checks every access for a negative index, and the loop no
+    longer vectorises: 7x slower.)"""
     n = Z.shape[0]
     h, k = theta[0], theta[2]
     a, b = np.uint64(lo), np.uint64(hi)
