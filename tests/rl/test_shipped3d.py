@@ -12,8 +12,6 @@ import glob
 import json
 import math
 import os
-import subprocess
-import sys
 
 import background
 import numpy as np
@@ -30,43 +28,24 @@ from needle_gym.studies.target3d import DEFAULT_SEED  # noqa: E402
 NAMES = sorted(os.path.basename(p)[:-5] for p in glob.glob(os.path.join(SHIPPED_DIR, "*.json"))
                if json.load(open(p)).get("env_id") == TARGET3D_ID)
 N_RUNS, Z = 32, 3.29
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 #: the evaluations, in a process of their own started in the background (tests/support/background.py): every
 #: shipped policy by name on the first N_RUNS test seeds, and the first one once more without its normalisation
-EVALUATE = r"""
-import json, sys
-import torch
-torch.set_num_threads(1)  # as the trainer: batches of 32 rows gain nothing from two threads on a shared machine
+background.register_code("shipped3d", """
 from needle_gym.controllers.policy import PolicyController
 from needle_gym.rl.evaluate3d import evaluate_policy3d
 from needle_gym.studies.target3d import DEFAULT_SEED
-names, n_runs, out = json.loads(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
-got = {name: evaluate_policy3d(PolicyController.load(name), n_runs=n_runs, seed=DEFAULT_SEED) for name in names}
+RESULT = {name: evaluate_policy3d(PolicyController.load(name), n_runs=ARGS["n_runs"], seed=DEFAULT_SEED)
+          for name in ARGS["names"]}
 pol = PolicyController.load("ppo_estimate_target3d-obstacles")
 pol.obs_mean = None
-got["no normalisation"] = evaluate_policy3d(pol, n_runs=n_runs, seed=DEFAULT_SEED)
-with open(out, "w") as f:
-    json.dump(got, f)
-"""
-
-
-def _evaluate_all(folder):
-    out = folder / "evaluations.json"
-    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.run([sys.executable, "-c", EVALUATE, json.dumps(NAMES), str(N_RUNS), str(out)], env=env,
-                          capture_output=True, text=True, timeout=600)
-    return proc, (json.loads(out.read_text()) if proc.returncode == 0 else None)
-
-
-background.register("shipped3d", _evaluate_all, module=__file__)
+RESULT["no normalisation"] = evaluate_policy3d(pol, n_runs=ARGS["n_runs"], seed=DEFAULT_SEED)
+""", {"names": NAMES, "n_runs": N_RUNS}, module=__file__)
 
 
 @pytest.fixture(scope="module")
 def evaluated():
-    proc, got = background.result("shipped3d")
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return got
+    return background.code_result("shipped3d")
 
 
 def _meta(name):
