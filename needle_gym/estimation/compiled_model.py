@@ -165,7 +165,7 @@ def steps(mode, inp, Q, uy, prm, theta, out, lo, hi):
     n = Q.shape[1]
     X, Xf, M, A, V, m, Y, Pxy = C.scratch(n)
     k = 2 * n + 1
-    Z, O, U = np.empty((n, k)), np.empty((n, k)), np.empty(k)  # the row's points as columns (fx_points)
+    Z, O, U = np.empty((n, k)), np.empty((n, k)), np.empty(k)  # the row's points as columns (_through_columns)
     bad = 0
     for i in range(lo, hi):
         C.begin_row(i, inp, out, n)
@@ -173,14 +173,8 @@ def steps(mode, inp, Q, uy, prm, theta, out, lo, hi):
         if mode & 1:
             r = C.predict_points(i, inp, prm, out, X, M, A, V, m)
             if r == 1:
-                for j in range(k):
-                    U[j] = uy[i, 1]
-                    for c in range(n):
-                        Z[c, j] = X[j, c]
-                fx_points(Z, U, theta, O, 0, k)
-                for j in range(k):
-                    for c in range(n):
-                        Xf[j, c] = O[c, j]
+                U[:] = uy[i, 1]
+                _through_columns(X, U, theta, Xf, 0, k, Z, O)
                 ok = C.predict_moments(i, inp, Q, prm, out, Xf, M, A, V, m)
             ok = ok and r != 0
             if ok:
@@ -209,20 +203,26 @@ def steps_parallel(mode, inp, Q, uy, prm, theta, out, lo, hi):
     return bad.sum()
 
 
-@_jit
-def _chunk(X, U, theta, out, lo, hi):
-    """:func:`fx_points` on the points ``lo..hi-1`` of ``X`` (``(N, n)``, a state per row), through columns."""
+@_inline
+def _through_columns(X, U, theta, out, lo, hi, Z, O):
+    """:func:`fx_points` on the points ``lo..hi-1`` of ``X`` (``(N, n)``, a state per row) into the same rows of
+    ``out``, through the columns ``Z``, ``O`` (``(n, >= hi - lo)``, work arrays)."""
     n = X.shape[1]
     a, b = np.uint64(lo), np.uint64(hi)
-    m = hi - lo
-    Z, O = np.empty((n, m)), np.empty((n, m))
     for j in range(a, b):
         for c in range(n):
             Z[c, j - a] = X[j, c]
-    fx_points(Z, U[lo:hi], theta, O, 0, m)
+    fx_points(Z, U[lo:hi], theta, O, 0, hi - lo)
     for j in range(a, b):
         for c in range(n):
             out[j, c] = O[c, j - a]
+
+
+@_jit
+def _chunk(X, U, theta, out, lo, hi):
+    """:func:`_through_columns` with work arrays of its own."""
+    n, m = X.shape[1], hi - lo
+    _through_columns(X, U, theta, out, lo, hi, np.empty((n, m)), np.empty((n, m)))
 
 
 @_jit
