@@ -145,12 +145,12 @@ SUBCOMMANDS = {
     "demo": (
         "what `make demo` runs: reproduce, then closed-loop (defaults)",
         "The package's main job, what `make demo` runs: `needle-gym reproduce`, then `needle-gym closed-loop`, "
-        "both with their default settings (about 7 min on 2 cores).", None, cmd_demo),
+        "both with their default settings (about 20 min on 2 cores: 1,108 s measured).", None, cmd_demo),
     "compile": (
         "compile the filters' kernel into numba's cache now",
         "Compile the filters' kernel (numba) into numba's disk cache now, as its first use would: run it once after "
         "installing (or in a container build) so that the first env step in estimate mode does not pay for it "
-        "(about 20 s on 2 cores; a kernel already in the cache loads in a fraction of a second). The cache is "
+        "(about 30 s on 2 cores; a kernel already in the cache loads in a fraction of a second). The cache is "
         "numba's: beside the package, or where its folder is read-only in the user's cache directory, or in "
         "NUMBA_CACHE_DIR.", None, cmd_compile),
     "report": (
